@@ -1,0 +1,37 @@
+"""Where the project's YAML configs live and how library code reads them.
+
+Hydra entry points in ``experiments/`` compose ``conf/``; library code that
+needs a default (``Arm.default()``, the planner's defaults) reads the same
+files through :func:`load_config`, so each number exists in one place.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from omegaconf import OmegaConf
+
+
+def conf_dir() -> Path:
+    """The ``conf/`` folder: ``$TTRL_CONF_DIR`` if set, else the one beside the package."""
+    env = os.environ.get("TTRL_CONF_DIR")
+    path = Path(env) if env else Path(__file__).resolve().parent.parent / "conf"
+    if not path.is_dir():
+        raise FileNotFoundError(
+            f"ttrl config folder not found at {path}; install ttrl from a clone "
+            "(pip install -e .) or set TTRL_CONF_DIR"
+        )
+    return path
+
+
+def load_config(group: str, name: str) -> dict[str, Any]:
+    """``conf/<group>/<name>.yaml`` as a plain dict (interpolations resolved)."""
+    path = conf_dir() / group / f"{name}.yaml"
+    if not path.is_file():
+        choices = sorted(p.stem for p in (conf_dir() / group).glob("*.yaml"))
+        raise FileNotFoundError(f"no config {group}/{name}.yaml; choices: {choices}")
+    cfg = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    assert isinstance(cfg, dict)
+    return cfg

@@ -1,0 +1,87 @@
+"""The world frame and the table geometry, defined once for the whole project.
+
+World frame
+-----------
+- origin on the floor, under the centre of the table;
+- x along the long side of the table, pointing towards the opponent
+  (the robot stands at negative x);
+- z up, y completes a right-handed frame (y = z x x);
+- the table top is the plane z = 0.76 m, 2.74 m long (x) and 1.525 m wide (y);
+- the net is the plane x = 0, 0.1525 m high above the table top.
+
+Units are SI (m, s, m/s, kg) and angles are radians in code; configs may use
+degrees where the paper does, and say so.
+
+Orientation convention (used everywhere): roll-pitch-yaw ``rpy = (r, p, y)``
+means ``R = Rz(y) @ Ry(p) @ Rx(r)`` (extrinsic x-y-z, like scipy's
+``Rotation.from_euler("xyz", rpy)``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+# ITTF dimensions (shared/reference/constants.md).
+TABLE_HEIGHT = 0.76
+TABLE_LENGTH = 2.74
+TABLE_WIDTH = 1.525
+NET_HEIGHT = 0.1525
+
+
+@dataclass(frozen=True)
+class Table:
+    """Table geometry in the world frame.
+
+    Attributes:
+        height: z of the table top [m].
+        length: extent along x [m], centred on x = 0.
+        width: extent along y [m], centred on y = 0.
+        net_height: height of the net above the table top [m].
+    """
+
+    height: float = TABLE_HEIGHT
+    length: float = TABLE_LENGTH
+    width: float = TABLE_WIDTH
+    net_height: float = NET_HEIGHT
+
+    @property
+    def half_length(self) -> float:
+        return 0.5 * self.length
+
+    @property
+    def half_width(self) -> float:
+        return 0.5 * self.width
+
+    def over_table(self, pos: torch.Tensor) -> torch.Tensor:
+        """``pos [..., 3]`` -> bool ``[...]``: True where (x, y) lies inside the table footprint."""
+        return (pos[..., 0].abs() <= self.half_length) & (pos[..., 1].abs() <= self.half_width)
+
+    def robot_half(self, pos: torch.Tensor) -> torch.Tensor:
+        """``pos [..., 3]`` -> bool ``[...]``: inside the footprint on the robot's side (x < 0)."""
+        return self.over_table(pos) & (pos[..., 0] < 0)
+
+    def opponent_half(self, pos: torch.Tensor) -> torch.Tensor:
+        """``pos [..., 3]`` -> bool ``[...]``: inside the footprint on the opponent's side (x > 0)."""
+        return self.over_table(pos) & (pos[..., 0] > 0)
+
+
+def rpy_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
+    """Roll-pitch-yaw ``[..., 3]`` (rad) -> rotation matrices ``[..., 3, 3]``, R = Rz(y) Ry(p) Rx(r)."""
+    r, p, y = rpy.unbind(-1)
+    cr, sr = torch.cos(r), torch.sin(r)
+    cp, sp = torch.cos(p), torch.sin(p)
+    cy, sy = torch.cos(y), torch.sin(y)
+    row0 = torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1)
+    row1 = torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1)
+    row2 = torch.stack([-sp, cp * sr, cp * cr], -1)
+    return torch.stack([row0, row1, row2], -2)
+
+
+def matrix_to_rpy(rot: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices ``[..., 3, 3]`` -> roll-pitch-yaw ``[..., 3]`` (rad), pitch in [-pi/2, pi/2]."""
+    pitch = torch.asin((-rot[..., 2, 0]).clamp(-1.0, 1.0))
+    roll = torch.atan2(rot[..., 2, 1], rot[..., 2, 2])
+    yaw = torch.atan2(rot[..., 1, 0], rot[..., 0, 0])
+    return torch.stack([roll, pitch, yaw], -1)
