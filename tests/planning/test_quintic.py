@@ -1,0 +1,61 @@
+"""Quintic phases (eq. 6) and their exact extrema against dense evaluation."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ttrl.planning.quintic import (
+    abs_max_on_unit_interval,
+    polyder,
+    polyval,
+    quintic_coefficients,
+    range_on_unit_interval,
+)
+
+
+def _rand(B: int, seed: int):
+    g = torch.Generator().manual_seed(seed)
+    return [torch.randn(B, 6, generator=g, dtype=torch.float64) for _ in range(6)], (
+        0.1 + torch.rand(B, 1, generator=g, dtype=torch.float64)
+    )
+
+
+def test_boundary_conditions_in_physical_time() -> None:
+    (q0, v0, a0, q1, v1, a1), T = _rand(500, 0)
+    c = quintic_coefficients(q0, v0, a0, q1, v1, a1, T)
+    # Independent check: numpy's polynomial class in physical time t = eta * T.
+    for i in range(0, 500, 37):
+        for j in range(6):
+            Ti = float(T[i, 0])
+            p = np.polynomial.Polynomial(c[i, j].numpy() / Ti ** np.arange(6))
+            dp, ddp = p.deriv(), p.deriv(2)
+            np.testing.assert_allclose(
+                [p(0), dp(0), ddp(0), p(Ti), dp(Ti), ddp(Ti)],
+                [q0[i, j], v0[i, j], a0[i, j], q1[i, j], v1[i, j], a1[i, j]],
+                atol=1e-9, rtol=1e-9,
+            )
+
+
+def test_exact_extrema_bound_dense_grid() -> None:
+    (q0, v0, a0, q1, v1, a1), T = _rand(200, 1)
+    c = quintic_coefficients(q0, v0, a0, q1, v1, a1, T)
+    dc = polyder(c)
+    eta = torch.linspace(0, 1, 20001, dtype=torch.float64)
+    dense_v = polyval(dc.unsqueeze(-2), eta).abs().amax(-1)
+    exact_v = abs_max_on_unit_interval(dc)
+    # The exact maximum is never below any sample, and a fine grid gets close to it.
+    assert bool((exact_v >= dense_v - 1e-12).all())
+    assert float((exact_v - dense_v).max()) < 1e-6 * float(exact_v.max())
+    lo, hi = range_on_unit_interval(c)
+    dense_q = polyval(c.unsqueeze(-2), eta)
+    assert bool((lo <= dense_q.amin(-1) + 1e-12).all()) and bool((hi >= dense_q.amax(-1) - 1e-12).all())
+    assert float((dense_q.amin(-1) - lo).max()) < 1e-7
+
+
+def test_degenerate_polynomials() -> None:
+    # Lower-degree polynomials (vanishing leading terms) still give exact extrema.
+    c = torch.tensor([[0.0, 1.0, -1.0, 0.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    lo, hi = range_on_unit_interval(c)
+    torch.testing.assert_close(hi, torch.tensor([0.25, 2.0], dtype=torch.float64))
+    torch.testing.assert_close(lo, torch.tensor([0.0, 2.0], dtype=torch.float64))

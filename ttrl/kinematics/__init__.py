@@ -1,0 +1,13 @@
+"""Arm kinematics: one DH table (Table II) -> URDF, pytorch-kinematics chain, FK, Jacobian, IK.
+
+Frames: the arm's base frame is DH frame 0 (z along joint 1); :attr:`Arm.base_pose`
+places it in the world frame of :mod:`ttrl.frames`. The racket frame sits at the racket
+centre with z along the racket normal.
+"""
+
+from __future__ import annotations
+
+from ttrl.kinematics.arm import Arm
+from ttrl.kinematics.dh import DHRow, dh_fk_jacobian, so3_log
+
+__all__ = ["Arm", "DHRow", "dh_fk_jacobian", "so3_log"]

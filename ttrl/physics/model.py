@@ -1,0 +1,90 @@
+"""The ball model: parameters of the free-flight (eq. 1) and bouncing (eq. 2) models."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+
+from ttrl.frames import Table
+
+
+def _check_k(name: str, k: object) -> tuple[float, float, float]:
+    """Restitution diagonal (tangential x, tangential y, normal z): tangentials >= 0, normal < 0."""
+    try:
+        vals = tuple(float(v) for v in k)  # type: ignore[union-attr]
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}: expected 3 numbers, got {k!r}") from err
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"{name}: expected 3 finite numbers, got {k!r}")
+    if vals[0] < 0 or vals[1] < 0 or vals[2] >= 0:
+        raise ValueError(
+            f"{name}: tangential entries must be >= 0 and the normal (z) entry < 0, got {vals}"
+        )
+    return vals  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class BallModel:
+    """Ball flight and bounce parameters (section II-B-1), SI units, world frame z up.
+
+    Free flight (eq. 1): ``acc = g - drag * |v| * v`` with ``g = (0, 0, -gravity)``.
+    Bounce (eq. 2): ``b_o = (I - R K R^T) v + R K R^T b_i`` with ``K = diag(k)``; for the
+    table ``R = I``, ``v = 0`` so ``b_o = diag(k_table) b_i``. ``k`` is (tangential x,
+    tangential y, normal z) in the object's frame, the normal entry negative (it flips
+    the normal velocity). The racket's normal is the z axis of the racket frame.
+
+    Attributes:
+        gravity: magnitude of gravity [m/s^2], > 0.
+        drag: C_d of eq. 1 [1/m], >= 0.
+        k_table: diag(K_table) of eq. 2, world axes (x, y, z).
+        k_racket: diag(K_r) of eq. 2/3, racket axes (x, y, normal z).
+        radius: ball radius [m]; a bounce happens when the ball's bottom meets the table.
+        mass: ball mass [kg] (not used by eq. 1/2; kept for simulators).
+        table: table geometry (:class:`ttrl.frames.Table`).
+    """
+
+    # Koc et al., RobotLearning/optimpoly include/tabletennis.h (shared/reference/constants.md).
+    gravity: float = 9.802
+    # optimpoly C_d = 0.1414 1/m; agrees with Tebbe/tt3d 3.8e-4 kg/m / 2.7 g = 0.141.
+    drag: float = 0.1414
+    # optimpoly table model: tangential x 0.68, y 0.72, normal restitution 0.88.
+    k_table: tuple[float, float, float] = (0.68, 0.72, -0.88)
+    # Normal 0.78 from optimpoly and MPI pam_mujoco; optimpoly's racket model keeps the
+    # tangential relative velocity (no friction), hence 1.0.
+    k_racket: tuple[float, float, float] = (1.0, 1.0, -0.78)
+    # ITTF 40 mm, 2.7 g ball.
+    radius: float = 0.02
+    mass: float = 0.0027
+    table: Table = field(default_factory=Table)
+
+    def __post_init__(self) -> None:
+        for name in ("gravity", "radius", "mass"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+        if not isinstance(self.drag, int | float) or not math.isfinite(self.drag) or self.drag < 0:
+            raise ValueError(f"drag: must be a finite number >= 0, got {self.drag!r}")
+        if not isinstance(self.table, Table):
+            raise ValueError(
+                f"table: expected a ttrl.frames.Table, got {type(self.table).__name__}"
+            )
+        # Frozen dataclass: normalise the tuples in place once, here.
+        object.__setattr__(self, "k_table", _check_k("k_table", self.k_table))
+        object.__setattr__(self, "k_racket", _check_k("k_racket", self.k_racket))
+        for name in ("gravity", "drag", "radius", "mass"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+
+    def gravity_vector(self, like: torch.Tensor) -> torch.Tensor:
+        """``g = (0, 0, -gravity)`` [3] with ``like``'s dtype and device."""
+        return torch.tensor((0.0, 0.0, -self.gravity), dtype=like.dtype, device=like.device)
+
+    def k_table_tensor(self, like: torch.Tensor) -> torch.Tensor:
+        """``k_table`` [3] with ``like``'s dtype and device."""
+        return torch.tensor(self.k_table, dtype=like.dtype, device=like.device)
+
+    @property
+    def contact_height(self) -> float:
+        """z of the ball centre when its bottom touches the table top [m]."""
+        return self.table.height + self.radius

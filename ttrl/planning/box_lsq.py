@@ -1,0 +1,103 @@
+"""Batched bound-constrained linear least squares (the solver behind eq. 5).
+
+``min_x 0.5 ||A x - b||^2  s.t.  lo <= x <= hi`` for a batch of small problems.
+
+Written here rather than calling ``scipy.optimize.lsq_linear`` because the
+planner needs it batched, in torch, inside one 200 Hz control period; scipy
+solves one problem per call. The method is the primal active-set method for a
+convex QP (Nocedal & Wright, Numerical Optimization, Alg. 16.3), run for all
+rows at once with masks: it terminates with the exact KKT point (up to
+round-off) in at most a few dozen iterations for 6 variables.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def solve_box_lsq(
+    A: torch.Tensor,
+    b: torch.Tensor,
+    lo: torch.Tensor,
+    hi: torch.Tensor,
+    max_iter: int = 100,
+    ridge: float = 1e-12,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Solve ``min 0.5 ||A x - b||^2`` subject to ``lo <= x <= hi`` row by row.
+
+    Args:
+        A: ``[B, m, n]`` design matrices.
+        b: ``[B, m]`` targets.
+        lo: ``[B, n]`` or ``[n]`` lower bounds (finite, ``lo <= hi``).
+        hi: ``[B, n]`` or ``[n]`` upper bounds.
+        max_iter: cap on active-set iterations.
+        ridge: Tikhonov term added to ``A^T A``, relative to its trace, so a
+            rank-deficient ``A`` (an arm at a singularity) still has a unique
+            solution.
+
+    Returns:
+        ``(x [B, n], converged [B])``: the minimiser and whether its KKT
+        conditions hold.
+    """
+    if A.ndim != 3 or b.ndim != 2 or A.shape[:2] != b.shape:
+        raise ValueError(f"A must be [B,m,n] and b [B,m]; got A {tuple(A.shape)}, b {tuple(b.shape)}")
+    B, _, n = A.shape
+    lo = lo.expand(B, n).to(A)
+    hi = hi.expand(B, n).to(A)
+    if bool((lo > hi).any()):
+        raise ValueError("lo must be <= hi elementwise")
+    H = A.transpose(1, 2) @ A
+    scale = H.diagonal(dim1=1, dim2=2).sum(-1, keepdim=True).clamp_min(1.0)
+    H = H + ridge * scale.unsqueeze(-1) * torch.eye(n, dtype=A.dtype, device=A.device)
+    g = (A.transpose(1, 2) @ b.unsqueeze(-1)).squeeze(-1)
+    eye = torch.eye(n, dtype=A.dtype, device=A.device).expand(B, n, n)
+
+    # Feasible start: the clamped unconstrained minimiser; its clamped
+    # coordinates form the initial working set.
+    x = torch.linalg.solve(H, g).clamp(lo, hi)
+    at_lo = x <= lo
+    at_hi = (x >= hi) & ~at_lo
+    done = torch.zeros(B, dtype=torch.bool, device=A.device)
+    # True once x minimises the objective with the working-set variables fixed.
+    stationary = torch.zeros(B, dtype=torch.bool, device=A.device)
+    inf = torch.tensor(float("inf"), dtype=A.dtype, device=A.device)
+    for _ in range(max_iter):
+        work = at_lo | at_hi
+        free = ~work
+        grad = (H @ x.unsqueeze(-1)).squeeze(-1) - g
+        tol = 1e-10 * (grad.abs().amax(-1) + g.abs().amax(-1) + 1.0)
+
+        # Stationary rows: optimal if every working-set multiplier is >= 0,
+        # else release the bound with the most negative one.
+        lam = torch.where(at_lo, grad, torch.where(at_hi, -grad, inf))
+        lam_min, j_min = lam.min(-1)
+        check = stationary & ~done
+        done = done | (check & (lam_min >= -tol))
+        release = check & ~done
+        rel = torch.nn.functional.one_hot(j_min, n).bool() & release.unsqueeze(-1)
+        at_lo, at_hi = at_lo & ~rel, at_hi & ~rel
+        stationary = stationary & ~release
+        if bool(done.all()):
+            break
+
+        # Other rows: Newton step in the free variables, H_FF p_F = -grad_F,
+        # cut at the first bound it meets.
+        work = at_lo | at_hi
+        free = ~work
+        grad = (H @ x.unsqueeze(-1)).squeeze(-1) - g
+        Hm = torch.where(free.unsqueeze(-1) & free.unsqueeze(-2), H, torch.zeros_like(H))
+        Hm = torch.where(work.unsqueeze(-1), eye, Hm)
+        p = torch.linalg.solve(Hm, torch.where(free, -grad, torch.zeros_like(grad)))
+        move = ~stationary & ~done
+        ratio_hi = torch.where(free & (p > 0), (hi - x) / p, inf)
+        ratio_lo = torch.where(free & (p < 0), (lo - x) / p, inf)
+        alpha, j_blk = torch.minimum(ratio_hi, ratio_lo).clamp_min(0.0).min(-1)
+        blocked = move & (alpha < 1.0)
+        alpha = torch.where(blocked, alpha, torch.ones_like(alpha))
+        x = torch.where(move.unsqueeze(-1), x + alpha.unsqueeze(-1) * p, x)
+        blk = torch.nn.functional.one_hot(j_blk, n).bool() & blocked.unsqueeze(-1)
+        hit_hi, hit_lo = blk & (p > 0), blk & (p < 0)
+        x = torch.where(hit_hi, hi, torch.where(hit_lo, lo, x))
+        at_hi, at_lo = at_hi | hit_hi, at_lo | hit_lo
+        stationary = stationary | (move & ~blocked)
+    return x.clamp(lo, hi), done

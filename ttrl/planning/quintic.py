@@ -1,0 +1,107 @@
+"""Quintic joint polynomials (eq. 6, Table I) and their exact extrema.
+
+A phase is stored in normalised time eta = t / T in [0, 1] so that time
+scaling (section III-D-2) only rescales derivatives: with the phase stretched
+by sigma, dq/dt = (dq/deta) / (sigma T) and d2q/dt2 = (d2q/deta2) / (sigma T)^2.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def quintic_coefficients(
+    q0: torch.Tensor,
+    qd0: torch.Tensor,
+    qdd0: torch.Tensor,
+    q1: torch.Tensor,
+    qd1: torch.Tensor,
+    qdd1: torch.Tensor,
+    T: torch.Tensor,
+) -> torch.Tensor:
+    """Coefficients ``c [..., 6]`` of ``q(eta) = sum_n c_n eta^n`` meeting eq. (6).
+
+    Boundary values are in physical time units (rad, rad/s, rad/s^2) over a
+    phase of duration ``T [...]`` (s, broadcast against the others); the
+    returned polynomial is in normalised time eta = t / T.
+    """
+    T = T.to(q0)
+    # Derivatives with respect to eta.
+    v0, v1 = qd0 * T, qd1 * T
+    a0, a1 = qdd0 * T * T, qdd1 * T * T
+    h = q1 - q0
+    c0, c1, c2 = q0, v0, 0.5 * a0
+    # Closed-form solution of the 3x3 system for c3, c4, c5 at eta = 1.
+    c3 = 10.0 * h - 6.0 * v0 - 4.0 * v1 - 1.5 * a0 + 0.5 * a1
+    c4 = -15.0 * h + 8.0 * v0 + 7.0 * v1 + 1.5 * a0 - a1
+    c5 = 6.0 * h - 3.0 * v0 - 3.0 * v1 - 0.5 * a0 + 0.5 * a1
+    return torch.stack([c0, c1, c2, c3, c4, c5], -1)
+
+
+def polyval(c: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """Evaluate polynomials ``c [..., K]`` (ascending powers) at ``x [...]`` (Horner)."""
+    out = torch.zeros_like(x) + c[..., -1]
+    for k in range(c.shape[-1] - 2, -1, -1):
+        out = out * x + c[..., k]
+    return out
+
+
+def polyder(c: torch.Tensor) -> torch.Tensor:
+    """Derivative coefficients ``[..., K-1]`` of ``c [..., K]`` (ascending powers)."""
+    k = torch.arange(1, c.shape[-1], dtype=c.dtype, device=c.device)
+    return c[..., 1:] * k
+
+
+def real_roots_candidates(c: torch.Tensor) -> torch.Tensor:
+    """Candidate real roots ``[..., R]`` of polynomials ``c [..., K]`` (ascending powers).
+
+    Returns the real parts of all complex roots (companion-matrix eigenvalues),
+    polished by two Newton steps. Used only to locate extrema: every real root
+    is among the candidates, extra candidates are harmless because callers
+    evaluate the function there and take a maximum. A vanishing leading
+    coefficient is handled by also returning the roots of the truncated
+    polynomial (a superset again), recursively.
+    """
+    K = c.shape[-1]
+    deg = K - 1
+    lead = c[..., -1:]
+    scale = c.abs().amax(-1, keepdim=True).clamp_min(torch.finfo(c.dtype).tiny)
+    degenerate = lead.abs() <= 1e-9 * scale
+    safe_lead = torch.where(degenerate, scale, lead)
+    comp = torch.zeros(*c.shape[:-1], deg, deg, dtype=c.dtype, device=c.device)
+    if deg > 1:
+        comp[..., 1:, :-1] = torch.eye(deg - 1, dtype=c.dtype, device=c.device)
+    comp[..., :, -1] = -c[..., :-1] / safe_lead
+    roots = torch.linalg.eigvals(comp).real
+    if deg > 1:
+        roots = torch.cat([roots, real_roots_candidates(c[..., :-1])], -1)
+    dc = polyder(c)
+    cc, dcc = c.unsqueeze(-2), dc.unsqueeze(-2)
+    for _ in range(2):
+        f, df = polyval(cc, roots), polyval(dcc, roots)
+        step = f / torch.where(df == 0, torch.ones_like(df), df)
+        ok = step.isfinite() & (df != 0)
+        roots = torch.where(ok, roots - step, roots)
+    return roots
+
+
+def abs_max_on_unit_interval(c: torch.Tensor) -> torch.Tensor:
+    """Exact ``max_{eta in [0, 1]} |p(eta)|`` for polynomials ``c [..., K]``.
+
+    The maximum of |p| lies at an end point or at a root of p'; all of them
+    are evaluated.
+    """
+    cand = real_roots_candidates(polyder(c)).clamp(0.0, 1.0)
+    ends = torch.tensor([0.0, 1.0], dtype=c.dtype, device=c.device).expand(*c.shape[:-1], 2)
+    pts = torch.cat([cand, ends], -1)
+    vals = polyval(c.unsqueeze(-2), pts).abs()
+    return vals.amax(-1)
+
+
+def range_on_unit_interval(c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Exact ``(min, max)`` of ``p(eta)`` over ``eta in [0, 1]`` for ``c [..., K]``."""
+    cand = real_roots_candidates(polyder(c)).clamp(0.0, 1.0)
+    ends = torch.tensor([0.0, 1.0], dtype=c.dtype, device=c.device).expand(*c.shape[:-1], 2)
+    pts = torch.cat([cand, ends], -1)
+    vals = polyval(c.unsqueeze(-2), pts)
+    return vals.amin(-1), vals.amax(-1)

@@ -1,0 +1,437 @@
+"""Safe swing planning (section III-D): a 10-number HitAction -> a SwingPlan.
+
+Pipeline per row, all rows at once:
+  checks on p_h -> IK (eq. 4) -> joint velocity at hit (eq. 5, box LSQ)
+  -> forward and backward quintics (eq. 6, Table I) -> time scaling sigma
+  -> checks on the whole swept trajectory (beyond the paper).
+A row that fails anywhere is infeasible, carries a :class:`PlanStatus` and
+holds ``q_init`` (the arm does not move). Nothing raises inside a batch.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from enum import IntEnum
+
+import torch
+
+from ttrl.frames import matrix_to_rpy, rpy_to_matrix
+from ttrl.kinematics import Arm
+from ttrl.planning.box_lsq import solve_box_lsq
+from ttrl.planning.config import PlannerConfig
+from ttrl.planning.quintic import (
+    abs_max_on_unit_interval,
+    polyder,
+    polyval,
+    quintic_coefficients,
+    range_on_unit_interval,
+)
+
+_DTYPE = torch.float64  # planning runs in float64: limits are checked to 1e-9
+
+
+class PlanStatus(IntEnum):
+    """Why a plan is (in)feasible; the first failed check wins."""
+
+    OK = 0
+    NON_FINITE_INPUT = 1  # NaN or inf in the action or in q_init
+    BAD_HIT_TIME = 2  # T_h outside [min_hit_time, max_hit_time]
+    INVALID_Q_INIT = 3  # q_init outside the joint position limits
+    TOO_LOW = 4  # p_h less than min_hit_height above the table top
+    OUT_OF_REACH = 5  # p_h farther than max_reach from the base origin
+    IK_FAILED = 6  # no joint configuration reaches the hit pose (eq. 4)
+    VELOCITY_SOLVE_FAILED = 7  # eq. (5) did not converge
+    JOINT_LIMIT = 8  # the trajectory leaves the joint position limits
+    SIGMA_TOO_LARGE = 9  # time scaling beyond config.max_sigma
+    TABLE_COLLISION = 10  # racket or wrist too close to the table
+    BASE_COLLISION = 11  # racket or wrist inside the base keep-out cylinder
+
+    @classmethod
+    def name_of(cls, code: int) -> str:
+        return cls(int(code)).name
+
+
+@dataclass
+class HitAction:
+    """The paper's 10-number swing action (section III-A), batched.
+
+    Attributes:
+        pos: ``[B, 3]`` hitting position p_h of the racket centre, world frame [m].
+        rpy: ``[B, 3]`` hitting orientation phi_h of the racket frame, roll-pitch-yaw
+            in the world frame [rad] (R = Rz(yaw) Ry(pitch) Rx(roll)).
+        vel: ``[B, 3]`` racket velocity v_h at the hit, world frame [m/s].
+        time: ``[B]`` hitting time T_h, seconds from now [s].
+    """
+
+    pos: torch.Tensor
+    rpy: torch.Tensor
+    vel: torch.Tensor
+    time: torch.Tensor
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, torch.Tensor):
+                raise ValueError(f"HitAction.{f.name} must be a torch.Tensor, got {type(v).__name__}")
+            if not v.is_floating_point():
+                raise ValueError(f"HitAction.{f.name} must be floating point, got {v.dtype}")
+        B = self.time.shape[0] if self.time.ndim == 1 else None
+        if B is None:
+            raise ValueError(f"HitAction.time must be [B], got {tuple(self.time.shape)}")
+        for name in ("pos", "rpy", "vel"):
+            shape = tuple(getattr(self, name).shape)
+            if shape != (B, 3):
+                raise ValueError(f"HitAction.{name} must be [{B}, 3], got {shape}")
+
+    @property
+    def batch_size(self) -> int:
+        return self.time.shape[0]
+
+    @classmethod
+    def from_tensor(cls, a: torch.Tensor) -> HitAction:
+        """``a [B, 10]`` = [p_h, phi_h, v_h, T_h] -> HitAction."""
+        if a.ndim != 2 or a.shape[-1] != 10:
+            raise ValueError(f"action must be [B, 10], got {tuple(a.shape)}")
+        return cls(a[:, 0:3], a[:, 3:6], a[:, 6:9], a[:, 9])
+
+    def to_tensor(self) -> torch.Tensor:
+        """``[B, 10]`` = [p_h, phi_h, v_h, T_h]."""
+        return torch.cat([self.pos, self.rpy, self.vel, self.time.unsqueeze(-1)], -1)
+
+
+@dataclass
+class SwingPlan:
+    """A planned swing for a batch of arms; times are seconds since plan start.
+
+    Attributes:
+        q_init: ``[B, 6]`` start (and end) configuration [rad].
+        q_hit: ``[B, 6]`` configuration at the hit, eq. (4) [rad] (q_init if infeasible).
+        qd_hit: ``[B, 6]`` joint velocity at the hit from eq. (5), before time
+            scaling [rad/s]; the executed velocity at the hit is ``qd_hit / sigma``.
+        coeffs: ``[B, 2, 6, 6]`` quintic coefficients (phase, joint, power) in
+            normalised phase time eta in [0, 1]; phase 0 forward, 1 backward.
+        phase_time: ``[B]`` duration of one scaled phase, sigma * T_h [s].
+        sigma: ``[B]`` time-scaling factor (>= 1; 1 for rows rejected before it is known).
+        feasible: ``[B]`` bool.
+        reason: ``[B]`` int64 :class:`PlanStatus` codes.
+        safe: False if planned with ``PlannerConfig(safe=False)``: not for hardware.
+    """
+
+    q_init: torch.Tensor
+    q_hit: torch.Tensor
+    qd_hit: torch.Tensor
+    coeffs: torch.Tensor
+    phase_time: torch.Tensor
+    sigma: torch.Tensor
+    feasible: torch.Tensor
+    reason: torch.Tensor
+    safe: bool = True
+
+    @property
+    def batch_size(self) -> int:
+        return self.q_init.shape[0]
+
+    @property
+    def t_hit(self) -> torch.Tensor:
+        """``[B]`` time of the hit after scaling, sigma * T_h [s] (0 if infeasible)."""
+        return torch.where(self.feasible, self.phase_time, torch.zeros_like(self.phase_time))
+
+    @property
+    def duration(self) -> torch.Tensor:
+        """``[B]`` duration of the whole swing, forward plus backward [s] (0 if infeasible)."""
+        return 2.0 * self.t_hit
+
+    def reason_names(self) -> list[str]:
+        """Readable :class:`PlanStatus` name of every row."""
+        return [PlanStatus.name_of(c) for c in self.reason.tolist()]
+
+    def sample(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Joint states at absolute times ``t [N]`` (or ``[B, N]``) since plan start.
+
+        Returns ``(q, qd, qdd)``, each ``[B, N, 6]`` (rad, rad/s, rad/s^2).
+        Before 0 and after the end the arm holds ``q_init`` at rest.
+        """
+        t = torch.as_tensor(t, dtype=self.coeffs.dtype, device=self.coeffs.device)
+        if t.ndim == 1:
+            t = t.expand(self.batch_size, -1)
+        if t.ndim != 2 or t.shape[0] != self.batch_size:
+            raise ValueError(f"t must be [N] or [{self.batch_size}, N], got {tuple(t.shape)}")
+        Tp = torch.where(self.feasible, self.phase_time, torch.ones_like(self.phase_time))
+        s = t / Tp.unsqueeze(-1)  # in units of one phase
+        phase = (s >= 1.0).long()  # [B, N]
+        eta = torch.where(phase == 1, s - 1.0, s)
+        moving = (s >= 0.0) & (s <= 2.0) & self.feasible.unsqueeze(-1)
+        eta = eta.clamp(0.0, 1.0).unsqueeze(-1)  # [B, N, 1]
+        c = torch.gather(
+            self.coeffs, 1, phase[..., None, None].expand(-1, -1, 6, 6)
+        )  # [B, N, 6, 6]
+        dc = polyder(c)
+        q = polyval(c, eta)
+        qd = polyval(dc, eta) / Tp[:, None, None]
+        qdd = polyval(polyder(dc), eta) / Tp[:, None, None] ** 2
+        hold = self.q_init.unsqueeze(1).expand_as(q)
+        m = moving.unsqueeze(-1)
+        return (
+            torch.where(m, q, hold),
+            torch.where(m, qd, torch.zeros_like(qd)),
+            torch.where(m, qdd, torch.zeros_like(qdd)),
+        )
+
+    def waypoints(self, rate: float = 200.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The plan as waypoints for the hardware controller (200 Hz interpolation mode).
+
+        Returns ``(t [N], q [B, N, 6], qd [B, N, 6])`` from 0 to the longest
+        duration in the batch (inclusive); rows that end earlier hold ``q_init``.
+        """
+        if not rate > 0:
+            raise ValueError(f"rate must be > 0, got {rate}")
+        end = float(self.duration.max()) if self.batch_size else 0.0
+        n = int(math.ceil(end * rate - 1e-9)) + 1
+        t = torch.arange(n, dtype=self.coeffs.dtype, device=self.coeffs.device) / rate
+        q, qd, _ = self.sample(t)
+        return t, q, qd
+
+
+def _racket_speed_bound(arm: Arm, speed: torch.Tensor, point: str) -> torch.Tensor:
+    """Upper bound ``[B]`` on the Cartesian speed of a point of the arm [m/s].
+
+    |p_dot| <= sum_j |qd_j| r_j where r_j bounds the distance from joint j's
+    axis to the point (the summed lengths of the links after joint j).
+    """
+    r = arm.lever_arms(point).to(speed)
+    return (speed * r).sum(-1)
+
+
+def _check_inputs(arm: Arm, q_init: torch.Tensor, action: HitAction) -> None:
+    if not isinstance(arm, Arm):
+        raise ValueError(f"arm must be a ttrl.kinematics.Arm, got {type(arm).__name__}")
+    if not isinstance(action, HitAction):
+        raise ValueError(f"action must be a HitAction, got {type(action).__name__}")
+    if not isinstance(q_init, torch.Tensor) or not q_init.is_floating_point():
+        raise ValueError("q_init must be a floating-point torch.Tensor")
+    B = action.batch_size
+    if tuple(q_init.shape) != (B, arm.n_joints):
+        raise ValueError(f"q_init must be [{B}, {arm.n_joints}], got {tuple(q_init.shape)}")
+
+
+def plan_swing(
+    arm: Arm,
+    q_init: torch.Tensor,
+    action: HitAction,
+    config: PlannerConfig | None = None,
+) -> SwingPlan:
+    """Plan a safe swing for every row of ``action`` (section III-D).
+
+    Args:
+        arm: the robot (:class:`ttrl.kinematics.Arm`).
+        q_init: ``[B, 6]`` current joint configuration [rad]; the swing starts
+            and ends there at rest.
+        action: the hitting action, world frame (:class:`HitAction`).
+        config: planner settings; the paper's values when None.
+
+    Returns:
+        A :class:`SwingPlan` in float64 on ``q_init``'s device. Rows that fail
+        a check are infeasible with a reason and do not move.
+
+    Raises:
+        ValueError: on wrong types or shapes (never for bad values inside a batch).
+    """
+    cfg = config if config is not None else PlannerConfig()
+    _check_inputs(arm, q_init, action)
+    dev = q_init.device
+    B, n = action.batch_size, arm.n_joints
+    q0 = q_init.to(_DTYPE)
+    pos, rpy = action.pos.to(dev, _DTYPE), action.rpy.to(dev, _DTYPE)
+    vel, T = action.vel.to(dev, _DTYPE), action.time.to(dev, _DTYPE)
+    reason = torch.zeros(B, dtype=torch.long, device=dev)
+
+    def fail(mask: torch.Tensor, code: PlanStatus) -> None:
+        reason.masked_fill_(mask & (reason == 0), int(code))
+
+    qlim = arm.position_limits.to(dev, _DTYPE)
+    vlim = arm.velocity_limits.to(dev, _DTYPE)
+
+    finite = torch.cat([pos, rpy, vel, T.unsqueeze(-1), q0], -1).isfinite().all(-1)
+    fail(~finite, PlanStatus.NON_FINITE_INPUT)
+    fail(~((T >= cfg.min_hit_time) & (T <= cfg.max_hit_time)), PlanStatus.BAD_HIT_TIME)
+    q_ok = ((q0 >= qlim[:, 0]) & (q0 <= qlim[:, 1])).all(-1)
+    fail(~q_ok, PlanStatus.INVALID_Q_INIT)
+
+    # Rows already rejected get a harmless placeholder so no NaN spreads.
+    bad = reason != 0
+    home = arm.home.to(dev, _DTYPE).expand(B, n)
+    q0 = torch.where(bad.unsqueeze(-1) & ~q_ok.unsqueeze(-1) | ~q0.isfinite(), home, q0)
+    p_home, r_home = arm.fk_world(q0)
+    pos = torch.where(bad.unsqueeze(-1), p_home, pos)
+    rpy = torch.where(bad.unsqueeze(-1), matrix_to_rpy(r_home), rpy)
+    vel = torch.where(bad.unsqueeze(-1), torch.zeros_like(vel), vel)
+    T = torch.where(bad, torch.ones_like(T), T)
+
+    base_pos, _ = arm.base_pose
+    if cfg.safe:
+        fail(pos[:, 2] < cfg.table.height + cfg.min_hit_height, PlanStatus.TOO_LOW)
+        dist = (pos - base_pos.to(dev, _DTYPE)).norm(dim=-1)
+        fail(dist > cfg.max_reach, PlanStatus.OUT_OF_REACH)
+
+    # Eq. (4): hit pose in the base frame, IK warm-started from q_init.
+    pos_b = arm.world_to_base(pos)
+    rot_b = arm.rot_world_to_base(rpy_to_matrix(rpy))
+    q_hit, ik_ok = arm.ik(pos_b, matrix_to_rpy(rot_b), q0, max_iters=cfg.ik_max_iters, retries=cfg.ik_retries)
+    fail(~ik_ok, PlanStatus.IK_FAILED)
+
+    # Eq. (5): min 0.5 ||W (J qd - [v_h, 0])||^2 s.t. |qd| <= qd_M.
+    J = arm.jacobian(q_hit)
+    v_b = vel @ arm.base_pose[1].to(dev, _DTYPE)  # R_wb^T v, row vectors
+    target = torch.cat([v_b, torch.zeros_like(v_b)], -1)
+    w = torch.tensor(cfg.weights, dtype=_DTYPE, device=dev)
+    qd_hit, lsq_ok = solve_box_lsq(w[:, None] * J, w * target, -vlim, vlim)
+    fail(~lsq_ok, PlanStatus.VELOCITY_SOLVE_FAILED)
+
+    # Eq. (6) with Table I: forward q_init -> q_hit, backward q_hit -> q_init, each T_h long.
+    zero = torch.zeros_like(q0)
+    Tb = T.unsqueeze(-1)
+    c_fwd = quintic_coefficients(q0, zero, zero, q_hit, qd_hit, zero, Tb)
+    c_bwd = quintic_coefficients(q_hit, qd_hit, zero, q0, zero, zero, Tb)
+    coeffs = torch.stack([c_fwd, c_bwd], 1)  # [B, 2, 6, 6]
+
+    # Section III-D-2: sigma from the exact largest |qd| of both phases.
+    speed = abs_max_on_unit_interval(polyder(coeffs)).amax(1) / Tb  # [B, 6] rad/s
+    sigma = (speed / vlim).amax(-1).clamp_min(1.0)
+    if not cfg.safe:
+        sigma = torch.ones_like(sigma)
+    fail(sigma > cfg.max_sigma, PlanStatus.SIGMA_TOO_LARGE)
+
+    # Beyond the paper: joint position limits over the whole motion, exactly.
+    q_min, q_max = range_on_unit_interval(coeffs)
+    inside = (q_min.amin(1) >= qlim[:, 0]) & (q_max.amax(1) <= qlim[:, 1])
+    fail(~inside.all(-1), PlanStatus.JOINT_LIMIT)
+
+    phase_time = sigma * T
+    code = _swept_checks(arm, coeffs, phase_time, speed / sigma.unsqueeze(-1), cfg, reason == 0)
+    fail(code == 1, PlanStatus.TABLE_COLLISION)
+    fail(code == 2, PlanStatus.BASE_COLLISION)
+
+    feasible = reason == 0
+    # Infeasible rows: a constant polynomial at q_init (stay where you are).
+    q_start = q_init.to(_DTYPE)
+    q_start = torch.where(q_start.isfinite(), q_start, home)
+    hold = torch.zeros_like(coeffs)
+    hold[..., 0] = q_start.unsqueeze(1)
+    f4 = feasible[:, None, None, None]
+    return SwingPlan(
+        q_init=q_start,
+        q_hit=torch.where(feasible.unsqueeze(-1), q_hit, q_start),
+        qd_hit=torch.where(feasible.unsqueeze(-1), qd_hit, zero),
+        coeffs=torch.where(f4, coeffs, hold),
+        phase_time=torch.where(feasible, phase_time, torch.zeros_like(phase_time)),
+        sigma=torch.where(sigma.isfinite(), sigma, torch.ones_like(sigma)),
+        feasible=feasible,
+        reason=reason,
+        safe=cfg.safe,
+    )
+
+
+def _outside_box_distance(p: torch.Tensor, half_x, half_y, top) -> torch.Tensor:
+    """Signed distance ``[...]`` from ``p [..., 3]`` to the box |x|<=hx, |y|<=hy, z<=top (open below).
+
+    The box sizes are floats or tensors broadcasting against ``p[..., 0]``.
+    """
+    ex = p[..., 0].abs() - half_x
+    ey = p[..., 1].abs() - half_y
+    ez = p[..., 2] - top
+    e = torch.stack([ex, ey, ez], -1)
+    outside = e.clamp_min(0.0).norm(dim=-1)
+    return torch.where(outside > 0, outside, e.amax(-1))
+
+
+def _outside_cylinder_distance(p: torch.Tensor, radius, top) -> torch.Tensor:
+    """Signed distance ``[...]`` from ``p [..., 3]`` to the z-axis cylinder rho<=r, z<=top (open below).
+
+    ``radius`` and ``top`` are floats or tensors broadcasting against ``p[..., 0]``.
+    """
+    er = p[..., :2].norm(dim=-1) - radius
+    ez = p[..., 2] - top
+    e = torch.stack([er, ez], -1)
+    outside = e.clamp_min(0.0).norm(dim=-1)
+    return torch.where(outside > 0, outside, e.amax(-1))
+
+
+def _swept_checks(
+    arm: Arm,
+    coeffs: torch.Tensor,
+    phase_time: torch.Tensor,
+    speed: torch.Tensor,
+    cfg: PlannerConfig,
+    active: torch.Tensor,
+) -> torch.Tensor:
+    """Check the continuous swept motion against the table and the base.
+
+    Branch and bound over time intervals: an interval of half-width h around
+    a sample is safe when the sample is farther than V h from the keep-out
+    region, V bounding the point's Cartesian speed (from the exact joint speed
+    maxima); unsafe intervals are split until h <= 1 / (2 check_rate), and a
+    row is refused when one still fails. Checked points: the racket centre and
+    the wrist centre.
+
+    Args:
+        coeffs: ``[B, 2, 6, 6]`` phase polynomials in eta.
+        phase_time: ``[B]`` scaled phase duration [s].
+        speed: ``[B, 6]`` largest executed joint speeds [rad/s].
+        active: ``[B]`` rows to check.
+
+    Returns:
+        ``[B]`` int64: 0 clear, 1 table, 2 base.
+    """
+    B = coeffs.shape[0]
+    dev = coeffs.device
+    code = torch.zeros(B, dtype=torch.long, device=dev)
+    levers = arm.lever_arms().to(dev, _DTYPE)  # [P, 6]
+    vmax = speed @ levers.T  # [B, P] bound on each point's speed
+    table = cfg.table
+    r_rack = arm.racket_radius
+    # Keep-out regions per checked point (racket centre, wrist centre).
+    table_half_x = torch.tensor([table.half_length + r_rack, table.half_length], device=dev, dtype=_DTYPE)
+    table_half_y = torch.tensor([table.half_width + r_rack, table.half_width], device=dev, dtype=_DTYPE)
+    table_top = torch.tensor(
+        [table.height + cfg.table_clearance, table.height + cfg.link_clearance], device=dev, dtype=_DTYPE
+    )
+    base_r = torch.tensor([cfg.base_radius + r_rack, cfg.base_radius], device=dev, dtype=_DTYPE)
+    base_pos, base_rot = (x.to(dev, _DTYPE) for x in arm.base_pose)
+
+    k0 = 16  # intervals per phase at the coarsest level
+    rows = active.nonzero().squeeze(-1)
+    n_rows = rows.numel()
+    centre = (torch.arange(k0, dtype=_DTYPE, device=dev) + 0.5) / k0
+    row = rows.repeat_interleave(2 * k0)
+    phase = torch.arange(2, device=dev).repeat_interleave(k0).repeat(n_rows)
+    eta = centre.repeat(2 * n_rows)
+    half = torch.full_like(eta, 0.5 / k0)
+    finest = 0.5 / cfg.check_rate
+    while row.numel():
+        c = coeffs[row, phase]  # [M, 6, 6]
+        q = polyval(c, eta.unsqueeze(-1))  # [M, 6]
+        pts_b = arm.check_points(q)  # [M, P, 3] base frame
+        pts_w = pts_b @ base_rot.T + base_pos
+        d_table = _outside_box_distance(pts_w, table_half_x, table_half_y, table_top)  # [M, P]
+        d_base = _outside_cylinder_distance(pts_b, base_r, cfg.base_height)
+        h_time = half * phase_time[row]
+        margin = vmax[row] * h_time.unsqueeze(-1)  # [M, P]
+        unsure_t = (d_table <= margin).any(-1)
+        unsure_b = (d_base <= margin).any(-1)
+        at_finest = h_time <= finest
+        # A sample inside a region, or an unresolved interval at the finest level, refuses the row.
+        bad_t = unsure_t & (at_finest | (d_table <= 0).any(-1))
+        bad_b = unsure_b & (at_finest | (d_base <= 0).any(-1)) & ~bad_t
+        code[row[bad_b]] = 2
+        code[row[bad_t]] = 1
+        split = (unsure_t | unsure_b) & ~(bad_t | bad_b)
+        split &= code[row] == 0
+        row, phase, eta, half = row[split], phase[split], eta[split], half[split]
+        # Four children per unresolved interval.
+        offs = torch.tensor([-0.75, -0.25, 0.25, 0.75], dtype=_DTYPE, device=dev)
+        eta = (eta.unsqueeze(-1) + offs * half.unsqueeze(-1)).reshape(-1)
+        half = (half / 4).repeat_interleave(4)
+        row = row.repeat_interleave(4)
+        phase = phase.repeat_interleave(4)
+    return code
