@@ -40,7 +40,7 @@ class PlannerConfig:
             checks add a margin equal to the largest distance the racket can
             travel between two checks, so they hold for the continuous motion.
         ik_max_iters: iteration cap of the hit-pose IK (eq. 4).
-        ik_retries: random restarts of the IK when the warm start fails.
+        ik_retries: IK starts tried (home, then random ones) when the warm start fails.
         table: the table the clearance checks use (world frame).
         safe: False gives the paper's "Model-based (no safety)" planner: no
             hit-position checks and no velocity time scaling. NEVER use it on
@@ -59,7 +59,7 @@ class PlannerConfig:
     base_height: float = 0.30
     check_rate: float = 500.0
     ik_max_iters: int = 50
-    ik_retries: int = 2
+    ik_retries: int = 8
     safe: bool = True
     table: Table = field(default_factory=Table)
 

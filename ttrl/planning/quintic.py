@@ -53,28 +53,27 @@ def polyder(c: torch.Tensor) -> torch.Tensor:
 
 
 def real_roots_candidates(c: torch.Tensor) -> torch.Tensor:
-    """Candidate real roots ``[..., R]`` of polynomials ``c [..., K]`` (ascending powers).
+    """Candidate real roots ``[..., K - 1]`` of polynomials ``c [..., K]`` (ascending powers).
 
     Returns the real parts of all complex roots (companion-matrix eigenvalues),
-    polished by two Newton steps. Used only to locate extrema: every real root
-    is among the candidates, extra candidates are harmless because callers
-    evaluate the function there and take a maximum. A vanishing leading
-    coefficient is handled by also returning the roots of the truncated
-    polynomial (a superset again), recursively.
+    polished by two Newton steps on ``c``. Used only to locate extrema: every real
+    root is among the candidates, extra ones are harmless because callers evaluate
+    the function there and take a maximum. A (near) vanishing leading coefficient is
+    replaced by ``1e-9`` times the largest one: the roots that go to infinity leave
+    [0, 1] and the finite ones move by ~1e-9 before the Newton polish, so one
+    eigenvalue call covers every degree (no recursion over degenerate cases).
     """
     K = c.shape[-1]
     deg = K - 1
     lead = c[..., -1:]
-    scale = c.abs().amax(-1, keepdim=True).clamp_min(torch.finfo(c.dtype).tiny)
-    degenerate = lead.abs() <= 1e-9 * scale
-    safe_lead = torch.where(degenerate, scale, lead)
+    floor = 1e-9 * c.abs().amax(-1, keepdim=True).clamp_min(torch.finfo(c.dtype).tiny)
+    sign = torch.where(lead < 0, -1.0, 1.0).to(c.dtype)
+    safe_lead = torch.where(lead.abs() < floor, sign * floor, lead)
     comp = torch.zeros(*c.shape[:-1], deg, deg, dtype=c.dtype, device=c.device)
     if deg > 1:
         comp[..., 1:, :-1] = torch.eye(deg - 1, dtype=c.dtype, device=c.device)
     comp[..., :, -1] = -c[..., :-1] / safe_lead
     roots = torch.linalg.eigvals(comp).real
-    if deg > 1:
-        roots = torch.cat([roots, real_roots_candidates(c[..., :-1])], -1)
     dc = polyder(c)
     cc, dcc = c.unsqueeze(-2), dc.unsqueeze(-2)
     for _ in range(2):
@@ -85,23 +84,40 @@ def real_roots_candidates(c: torch.Tensor) -> torch.Tensor:
     return roots
 
 
+def _values_at_critical_points(c: torch.Tensor) -> torch.Tensor:
+    """``p`` at the end points of [0, 1] and at the candidate roots of ``p'`` inside it."""
+    cand = real_roots_candidates(polyder(c)).clamp(0.0, 1.0)
+    ends = torch.tensor([0.0, 1.0], dtype=c.dtype, device=c.device).expand(*c.shape[:-1], 2)
+    return polyval(c.unsqueeze(-2), torch.cat([cand, ends], -1))
+
+
 def abs_max_on_unit_interval(c: torch.Tensor) -> torch.Tensor:
     """Exact ``max_{eta in [0, 1]} |p(eta)|`` for polynomials ``c [..., K]``.
 
     The maximum of |p| lies at an end point or at a root of p'; all of them
     are evaluated.
     """
-    cand = real_roots_candidates(polyder(c)).clamp(0.0, 1.0)
-    ends = torch.tensor([0.0, 1.0], dtype=c.dtype, device=c.device).expand(*c.shape[:-1], 2)
-    pts = torch.cat([cand, ends], -1)
-    vals = polyval(c.unsqueeze(-2), pts).abs()
-    return vals.amax(-1)
+    return _values_at_critical_points(c).abs().amax(-1)
 
 
 def range_on_unit_interval(c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Exact ``(min, max)`` of ``p(eta)`` over ``eta in [0, 1]`` for ``c [..., K]``."""
-    cand = real_roots_candidates(polyder(c)).clamp(0.0, 1.0)
-    ends = torch.tensor([0.0, 1.0], dtype=c.dtype, device=c.device).expand(*c.shape[:-1], 2)
-    pts = torch.cat([cand, ends], -1)
-    vals = polyval(c.unsqueeze(-2), pts)
+    vals = _values_at_critical_points(c)
     return vals.amin(-1), vals.amax(-1)
+
+
+def speed_and_range(c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(max |p'|, min p, max p)`` over [0, 1] of quintics ``c [..., 6]``, in one pass.
+
+    The same numbers as :func:`abs_max_on_unit_interval` of ``polyder(c)`` and
+    :func:`range_on_unit_interval` of ``c``, from one batched eigenvalue call
+    (the planner's hot path: a torch call costs microseconds at B = 1).
+    """
+    dc = polyder(c)  # degree 4
+    ddc = torch.nn.functional.pad(polyder(dc), (0, 1))  # degree 3, padded to 5 coefficients
+    roots = real_roots_candidates(torch.stack([ddc, dc], -2)).clamp(0.0, 1.0)  # [..., 2, 4]
+    ends = torch.tensor([0.0, 1.0], dtype=c.dtype, device=c.device).expand(*c.shape[:-1], 2, 2)
+    pts = torch.cat([roots, ends], -1)  # [..., 2, 6]: critical points of p' and of p
+    speed = polyval(dc.unsqueeze(-2), pts[..., 0, :]).abs().amax(-1)
+    vals = polyval(c.unsqueeze(-2), pts[..., 1, :])
+    return speed, vals.amin(-1), vals.amax(-1)

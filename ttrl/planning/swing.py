@@ -11,6 +11,7 @@ holds ``q_init`` (the arm does not move). Nothing raises inside a batch.
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, fields
 from enum import IntEnum
 
@@ -20,13 +21,7 @@ from ttrl.frames import matrix_to_rpy, rpy_to_matrix
 from ttrl.kinematics import Arm
 from ttrl.planning.box_lsq import solve_box_lsq
 from ttrl.planning.config import PlannerConfig
-from ttrl.planning.quintic import (
-    abs_max_on_unit_interval,
-    polyder,
-    polyval,
-    quintic_coefficients,
-    range_on_unit_interval,
-)
+from ttrl.planning.quintic import polyder, polyval, quintic_coefficients, speed_and_range
 
 _DTYPE = torch.float64  # planning runs in float64: limits are checked to 1e-9
 
@@ -193,16 +188,6 @@ class SwingPlan:
         return t, q, qd
 
 
-def _racket_speed_bound(arm: Arm, speed: torch.Tensor, point: str) -> torch.Tensor:
-    """Upper bound ``[B]`` on the Cartesian speed of a point of the arm [m/s].
-
-    |p_dot| <= sum_j |qd_j| r_j where r_j bounds the distance from joint j's
-    axis to the point (the summed lengths of the links after joint j).
-    """
-    r = arm.lever_arms(point).to(speed)
-    return (speed * r).sum(-1)
-
-
 def _check_inputs(arm: Arm, q_init: torch.Tensor, action: HitAction) -> None:
     if not isinstance(arm, Arm):
         raise ValueError(f"arm must be a ttrl.kinematics.Arm, got {type(arm).__name__}")
@@ -262,11 +247,12 @@ def plan_swing(
     bad = reason != 0
     home = arm.home.to(dev, _DTYPE).expand(B, n)
     q0 = torch.where(bad.unsqueeze(-1) & ~q_ok.unsqueeze(-1) | ~q0.isfinite(), home, q0)
-    p_home, r_home = arm.fk_world(q0)
-    pos = torch.where(bad.unsqueeze(-1), p_home, pos)
-    rpy = torch.where(bad.unsqueeze(-1), matrix_to_rpy(r_home), rpy)
-    vel = torch.where(bad.unsqueeze(-1), torch.zeros_like(vel), vel)
-    T = torch.where(bad, torch.ones_like(T), T)
+    if bool(bad.any()):
+        p_home, r_home = arm.fk_world(q0)
+        pos = torch.where(bad.unsqueeze(-1), p_home, pos)
+        rpy = torch.where(bad.unsqueeze(-1), matrix_to_rpy(r_home), rpy)
+        vel = torch.where(bad.unsqueeze(-1), torch.zeros_like(vel), vel)
+        T = torch.where(bad, torch.ones_like(T), T)
 
     base_pos, _ = arm.base_pose
     if cfg.safe:
@@ -277,11 +263,13 @@ def plan_swing(
     # Eq. (4): hit pose in the base frame, IK warm-started from q_init.
     pos_b = arm.world_to_base(pos)
     rot_b = arm.rot_world_to_base(rpy_to_matrix(rpy))
-    q_hit, ik_ok = arm.ik(pos_b, matrix_to_rpy(rot_b), q0, max_iters=cfg.ik_max_iters, retries=cfg.ik_retries)
+    q_hit, ik_ok = arm.ik(
+        pos_b, matrix_to_rpy(rot_b), q0, max_iters=cfg.ik_max_iters, restarts=cfg.ik_retries
+    )
     fail(~ik_ok, PlanStatus.IK_FAILED)
 
     # Eq. (5): min 0.5 ||W (J qd - [v_h, 0])||^2 s.t. |qd| <= qd_M.
-    J = arm.jacobian(q_hit)
+    _, _, J = arm.fk_jacobian(q_hit)  # closed-form DH: same J as arm.jacobian, fewer ops
     v_b = vel @ arm.base_pose[1].to(dev, _DTYPE)  # R_wb^T v, row vectors
     target = torch.cat([v_b, torch.zeros_like(v_b)], -1)
     w = torch.tensor(cfg.weights, dtype=_DTYPE, device=dev)
@@ -296,14 +284,14 @@ def plan_swing(
     coeffs = torch.stack([c_fwd, c_bwd], 1)  # [B, 2, 6, 6]
 
     # Section III-D-2: sigma from the exact largest |qd| of both phases.
-    speed = abs_max_on_unit_interval(polyder(coeffs)).amax(1) / Tb  # [B, 6] rad/s
+    dq_max, q_min, q_max = speed_and_range(coeffs)  # [B, 2, 6] each, per phase
+    speed = dq_max.amax(1) / Tb  # [B, 6] rad/s
     sigma = (speed / vlim).amax(-1).clamp_min(1.0)
     if not cfg.safe:
         sigma = torch.ones_like(sigma)
     fail(sigma > cfg.max_sigma, PlanStatus.SIGMA_TOO_LARGE)
 
     # Beyond the paper: joint position limits over the whole motion, exactly.
-    q_min, q_max = range_on_unit_interval(coeffs)
     inside = (q_min.amin(1) >= qlim[:, 0]) & (q_max.amax(1) <= qlim[:, 1])
     fail(~inside.all(-1), PlanStatus.JOINT_LIMIT)
 
@@ -357,6 +345,56 @@ def _outside_cylinder_distance(p: torch.Tensor, radius, top) -> torch.Tensor:
     return torch.where(outside > 0, outside, e.amax(-1))
 
 
+# Spacing of the check points along each link [m]: a point between two checks is
+# at most this far from one, which the clearances (>= 5 cm) must absorb.
+_LINK_SPACING = 0.10
+
+
+_GEOMETRY: weakref.WeakKeyDictionary[Arm, tuple[torch.Tensor, ...]] = weakref.WeakKeyDictionary()
+
+
+def _check_geometry(arm: Arm) -> tuple[torch.Tensor, ...]:
+    """Cached :func:`_make_check_geometry` (it depends on the arm only)."""
+    if arm not in _GEOMETRY:
+        _GEOMETRY[arm] = _make_check_geometry(arm)
+    return _GEOMETRY[arm]
+
+
+def _make_check_geometry(arm: Arm) -> tuple[torch.Tensor, ...]:
+    """Points of the arm the swept checks watch, as convex combinations of link points.
+
+    ``arm.link_points(q)`` gives the origins of DH frames 1..n and the racket
+    centre; every segment between consecutive ones is sampled every
+    ``_LINK_SPACING`` m. A convex combination of two points of one rigid link moves
+    with the same combination of their velocities, so its speed bound is the same
+    combination of their lever bounds.
+
+    Returns:
+        ``(weights [P, n + 1], levers [P, n], is_racket [P] bool, near_base [P] bool)``;
+        ``near_base`` is False for the shoulder and the upper arm, which hang on the base
+        column by construction and are not checked against it.
+    """
+    q_home = arm.home.to(_DTYPE).unsqueeze(0)
+    lp = arm.link_points(q_home)[0]  # [n + 1, 3]
+    n_pts = lp.shape[0]
+    rows, racket, near = [torch.eye(n_pts, dtype=_DTYPE)], [False] * n_pts, [True] * n_pts
+    racket[-1] = True
+    near[0] = False
+    for k in range(n_pts - 1):
+        length = float((lp[k + 1] - lp[k]).norm())
+        m = int(length // _LINK_SPACING)
+        for j in range(1, m + 1):
+            lam = j / (m + 1)
+            w = torch.zeros(n_pts, dtype=_DTYPE)
+            w[k], w[k + 1] = 1.0 - lam, lam
+            rows.append(w.unsqueeze(0))
+            racket.append(False)
+            near.append(k > 0)
+    weights = torch.cat(rows, 0)
+    levers = weights @ arm.lever_bounds().to(_DTYPE)
+    return weights, levers, torch.tensor(racket), torch.tensor(near)
+
+
 def _swept_checks(
     arm: Arm,
     coeffs: torch.Tensor,
@@ -365,14 +403,21 @@ def _swept_checks(
     cfg: PlannerConfig,
     active: torch.Tensor,
 ) -> torch.Tensor:
-    """Check the continuous swept motion against the table and the base.
+    """Check the continuous swept motion against the table and the base column.
 
-    Branch and bound over time intervals: an interval of half-width h around
-    a sample is safe when the sample is farther than V h from the keep-out
-    region, V bounding the point's Cartesian speed (from the exact joint speed
-    maxima); unsafe intervals are split until h <= 1 / (2 check_rate), and a
-    row is refused when one still fails. Checked points: the racket centre and
-    the wrist centre.
+    Branch and bound over time intervals: an interval of half-width h around a
+    sample is clear when every checked point is farther than V h from its keep-out
+    region, V bounding that point's Cartesian speed (lever bounds times the exact
+    joint-speed maxima); unclear intervals are split in four until
+    h <= 1 / (2 check_rate), and a row is refused when one is still unclear there
+    or a sample lies inside a region. So a plan that passes is clear for the whole
+    continuous motion, not only at samples.
+
+    Regions (world frame): the table, a box open below over the footprint and
+    ``table_clearance`` (racket centre, footprint grown by the racket radius) or
+    ``link_clearance`` (arm points) above the top; the base column, a cylinder of
+    ``base_radius`` (+ racket radius for the racket centre) around joint 1's axis up
+    to ``base_height`` above the base origin.
 
     Args:
         coeffs: ``[B, 2, 6, 6]`` phase polynomials in eta.
@@ -386,18 +431,17 @@ def _swept_checks(
     B = coeffs.shape[0]
     dev = coeffs.device
     code = torch.zeros(B, dtype=torch.long, device=dev)
-    levers = arm.lever_arms().to(dev, _DTYPE)  # [P, 6]
-    vmax = speed @ levers.T  # [B, P] bound on each point's speed
+    weights, levers, is_racket, near_base = (x.to(dev) for x in _check_geometry(arm))
+    vmax = speed @ levers.T  # [B, P] bound on each point's speed [m/s]
     table = cfg.table
     r_rack = arm.racket_radius
-    # Keep-out regions per checked point (racket centre, wrist centre).
-    table_half_x = torch.tensor([table.half_length + r_rack, table.half_length], device=dev, dtype=_DTYPE)
-    table_half_y = torch.tensor([table.half_width + r_rack, table.half_width], device=dev, dtype=_DTYPE)
-    table_top = torch.tensor(
-        [table.height + cfg.table_clearance, table.height + cfg.link_clearance], device=dev, dtype=_DTYPE
-    )
-    base_r = torch.tensor([cfg.base_radius + r_rack, cfg.base_radius], device=dev, dtype=_DTYPE)
+    grow = torch.where(is_racket, r_rack, cfg.link_clearance).to(_DTYPE)
+    table_top = torch.where(
+        is_racket, table.height + cfg.table_clearance, table.height + cfg.link_clearance
+    ).to(_DTYPE)
+    base_r = torch.where(is_racket, cfg.base_radius + r_rack, cfg.base_radius).to(_DTYPE)
     base_pos, base_rot = (x.to(dev, _DTYPE) for x in arm.base_pose)
+    far = torch.tensor(float("inf"), dtype=_DTYPE, device=dev)
 
     k0 = 16  # intervals per phase at the coarsest level
     rows = active.nonzero().squeeze(-1)
@@ -408,13 +452,16 @@ def _swept_checks(
     eta = centre.repeat(2 * n_rows)
     half = torch.full_like(eta, 0.5 / k0)
     finest = 0.5 / cfg.check_rate
+    offs = torch.tensor([-0.75, -0.25, 0.25, 0.75], dtype=_DTYPE, device=dev)
     while row.numel():
         c = coeffs[row, phase]  # [M, 6, 6]
         q = polyval(c, eta.unsqueeze(-1))  # [M, 6]
-        pts_b = arm.check_points(q)  # [M, P, 3] base frame
+        pts_b = weights @ arm.link_points(q)  # [M, P, 3] base frame
         pts_w = pts_b @ base_rot.T + base_pos
-        d_table = _outside_box_distance(pts_w, table_half_x, table_half_y, table_top)  # [M, P]
-        d_base = _outside_cylinder_distance(pts_b, base_r, cfg.base_height)
+        d_table = _outside_box_distance(
+            pts_w, table.half_length + grow, table.half_width + grow, table_top
+        )  # [M, P]
+        d_base = torch.where(near_base, _outside_cylinder_distance(pts_b, base_r, cfg.base_height), far)
         h_time = half * phase_time[row]
         margin = vmax[row] * h_time.unsqueeze(-1)  # [M, P]
         unsure_t = (d_table <= margin).any(-1)
@@ -429,7 +476,6 @@ def _swept_checks(
         split &= code[row] == 0
         row, phase, eta, half = row[split], phase[split], eta[split], half[split]
         # Four children per unresolved interval.
-        offs = torch.tensor([-0.75, -0.25, 0.25, 0.75], dtype=_DTYPE, device=dev)
         eta = (eta.unsqueeze(-1) + offs * half.unsqueeze(-1)).reshape(-1)
         half = (half / 4).repeat_interleave(4)
         row = row.repeat_interleave(4)

@@ -1,0 +1,115 @@
+"""Property-based fuzzing of plan_swing (hypothesis): random and adversarial actions.
+
+For every plan: no exception; a feasible plan sampled at 1 kHz keeps every joint
+within its velocity limit (1e-9) and position limits, and the racket centre (from
+pytorch-kinematics FK, not the planner's own points) above the table clearance while
+over the footprint; an infeasible plan has a reason and never moves.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from ttrl.kinematics import Arm
+from ttrl.planning import HitAction, PlannerConfig, PlanStatus, plan_swing
+
+ARM = Arm.default()
+CFG = PlannerConfig()
+VLIM = ARM.velocity_limits
+QLIM = ARM.position_limits
+
+_extreme = st.sampled_from([0.0, -0.0, 1e-12, -1e-12, 1e6, -1e6, 1e300, -1e300,
+                            math.inf, -math.inf, math.nan])
+
+
+def _coord(lo: float, hi: float) -> st.SearchStrategy[float]:
+    """Mostly plausible values, sometimes anything, sometimes extreme."""
+    return st.one_of(
+        st.floats(lo, hi),
+        st.floats(lo, hi),
+        st.floats(allow_nan=True, allow_infinity=True, width=64),
+        _extreme,
+    )
+
+
+_row = st.tuples(
+    _coord(-1.5, -0.6), _coord(-0.8, 0.8), _coord(0.7, 1.6),  # p_h
+    _coord(-math.pi, math.pi), _coord(-math.pi, math.pi), _coord(-math.pi, math.pi),  # phi_h
+    _coord(-6.0, 6.0), _coord(-6.0, 6.0), _coord(-6.0, 6.0),  # v_h
+    _coord(0.02, 0.8),  # T_h
+)
+# q_init: home, a random configuration inside the limits, or an adversarial one.
+_q_choice = st.one_of(
+    st.just(None),
+    st.lists(st.floats(0.0, 1.0), min_size=6, max_size=6),
+    st.lists(st.one_of(st.floats(-10, 10), _extreme), min_size=6, max_size=6),
+)
+
+
+def _q_init(choice) -> torch.Tensor:
+    if choice is None:
+        return ARM.home
+    u = torch.tensor(choice, dtype=torch.float64)
+    if bool(((u >= 0) & (u <= 1)).all()):
+        return QLIM[:, 0] + u * (QLIM[:, 1] - QLIM[:, 0])
+    return u
+
+
+def _check(plan, q0: torch.Tensor) -> None:
+    B = plan.batch_size
+    assert plan.reason.shape == (B,) and plan.feasible.shape == (B,)
+    assert torch.equal(plan.feasible, plan.reason == PlanStatus.OK)
+    assert bool(torch.isfinite(plan.coeffs).all()) and bool(torch.isfinite(plan.sigma).all())
+    end = float(plan.duration.max()) if B else 0.0
+    t = torch.arange(0.0, end + 0.002, 0.001, dtype=torch.float64)
+    q, qd, _ = plan.sample(t)
+    assert bool(torch.isfinite(q).all()) and bool(torch.isfinite(qd).all())
+    feas = plan.feasible
+    if bool(feas.any()):
+        qf, qdf = q[feas], qd[feas]  # [F, N, 6]
+        assert bool((qdf.abs() <= VLIM * (1 + 1e-9) + 1e-12).all())
+        assert bool((qf >= QLIM[:, 0] - 1e-9).all() and (qf <= QLIM[:, 1] + 1e-9).all())
+        p, _ = ARM.fk_world(qf.reshape(-1, 6))  # pytorch-kinematics, not the planner's points
+        tb = CFG.table
+        over = (p[:, 0].abs() <= tb.half_length + ARM.racket_radius) & (
+            p[:, 1].abs() <= tb.half_width + ARM.racket_radius
+        )
+        assert bool((p[over, 2] >= tb.height + CFG.table_clearance - 1e-9).all())
+    for i in (~feas).nonzero().squeeze(-1).tolist():
+        assert int(plan.reason[i]) != PlanStatus.OK
+        PlanStatus.name_of(int(plan.reason[i]))  # a known code
+        assert bool((q[i] == plan.q_init[i]).all()) and bool((qd[i] == 0).all())
+        if bool(torch.isfinite(q0[i]).all()):
+            assert torch.equal(plan.q_init[i], q0[i])
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(rows=st.lists(_row, min_size=1, max_size=6), q_choice=_q_choice)
+def test_any_action_gives_a_safe_plan_or_a_reason(rows, q_choice) -> None:
+    a = torch.tensor(rows, dtype=torch.float64)
+    q0 = _q_init(q_choice).expand(a.shape[0], -1).clone()
+    plan = plan_swing(ARM, q0, HitAction.from_tensor(a))
+    _check(plan, q0)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    speed=st.floats(0.5, 8.0),
+    t_h=st.floats(0.05, 0.6),
+)
+def test_plausible_hits_respect_limits(seed, speed, t_h) -> None:
+    """Hits an agent would ask for (over the robot's half, facing +x), fast and slow."""
+    g = torch.Generator().manual_seed(seed)
+    u = torch.rand(4, 10, generator=g, dtype=torch.float64)
+    pos = torch.stack([-1.35 + 0.5 * u[:, 0], -0.5 + u[:, 1], 0.92 + 0.4 * u[:, 2]], -1)
+    rpy = torch.stack([0.6 * (u[:, 3] - 0.5), math.pi / 2 - 0.6 * u[:, 4], u[:, 5] - 0.5], -1)
+    vel = speed * torch.nn.functional.normalize(u[:, 6:9] - torch.tensor([0.0, 0.5, 0.5]), dim=-1)
+    act = HitAction(pos, rpy, vel, torch.full((4,), t_h, dtype=torch.float64))
+    q0 = ARM.home.expand(4, -1).clone()
+    plan = plan_swing(ARM, q0, act)
+    _check(plan, q0)
