@@ -21,7 +21,13 @@ from ttrl.frames import matrix_to_rpy, rpy_to_matrix
 from ttrl.kinematics import Arm
 from ttrl.planning.box_lsq import solve_box_lsq
 from ttrl.planning.config import PlannerConfig
-from ttrl.planning.quintic import polyder, polyval, quintic_coefficients, speed_and_range
+from ttrl.planning.quintic import (
+    abs_max_on_unit_interval,
+    polyder,
+    polyval,
+    quintic_coefficients,
+    speed_and_range,
+)
 
 _DTYPE = torch.float64  # planning runs in float64: limits are checked to 1e-9
 
@@ -296,7 +302,7 @@ def plan_swing(
     fail(~inside.all(-1), PlanStatus.JOINT_LIMIT)
 
     phase_time = sigma * T
-    code = _swept_checks(arm, coeffs, phase_time, speed / sigma.unsqueeze(-1), cfg, reason == 0)
+    code = _swept_checks(arm, coeffs, phase_time, cfg, reason == 0)
     fail(code == 1, PlanStatus.TABLE_COLLISION)
     fail(code == 2, PlanStatus.BASE_COLLISION)
 
@@ -399,19 +405,20 @@ def _swept_checks(
     arm: Arm,
     coeffs: torch.Tensor,
     phase_time: torch.Tensor,
-    speed: torch.Tensor,
     cfg: PlannerConfig,
     active: torch.Tensor,
 ) -> torch.Tensor:
     """Check the continuous swept motion against the table and the base column.
 
-    Branch and bound over time intervals: an interval of half-width h around a
-    sample is clear when every checked point is farther than V h from its keep-out
-    region, V bounding that point's Cartesian speed (lever bounds times the exact
-    joint-speed maxima); unclear intervals are split in four until
-    h <= 1 / (2 check_rate), and a row is refused when one is still unclear there
-    or a sample lies inside a region. So a plan that passes is clear for the whole
-    continuous motion, not only at samples.
+    Branch and bound over time intervals: an interval of half-width h (in phase
+    time eta) around a sample eta0 is clear when every checked point is farther from
+    its keep-out region than the most it can move in the interval,
+    ``sum_j L_pj (|q_j'(eta0)| h + max|q_j''| h^2 / 2)`` (lever bounds ``L`` of
+    :meth:`Arm.lever_bounds` times a Taylor bound on each joint's travel, with the
+    exact largest |q''| of the phase); unclear intervals are split in four until
+    they last <= 1 / (2 check_rate) s, and a row is refused when one is still unclear
+    there or a sample lies inside a region. So a plan that passes is clear for the
+    whole continuous motion, not only at samples.
 
     Regions (world frame): the table, a box open below over the footprint and
     ``table_clearance`` (racket centre, footprint grown by the racket radius) or
@@ -422,7 +429,6 @@ def _swept_checks(
     Args:
         coeffs: ``[B, 2, 6, 6]`` phase polynomials in eta.
         phase_time: ``[B]`` scaled phase duration [s].
-        speed: ``[B, 6]`` largest executed joint speeds [rad/s].
         active: ``[B]`` rows to check.
 
     Returns:
@@ -432,7 +438,8 @@ def _swept_checks(
     dev = coeffs.device
     code = torch.zeros(B, dtype=torch.long, device=dev)
     weights, levers, is_racket, near_base = (x.to(dev) for x in _check_geometry(arm))
-    vmax = speed @ levers.T  # [B, P] bound on each point's speed [m/s]
+    # Largest |d2q/deta2| per row, phase and joint (exact: a cubic's extrema).
+    acc_max = abs_max_on_unit_interval(polyder(polyder(coeffs)))  # [B, 2, 6]
     table = cfg.table
     r_rack = arm.racket_radius
     grow = torch.where(is_racket, r_rack, cfg.link_clearance).to(_DTYPE)
@@ -456,6 +463,7 @@ def _swept_checks(
     while row.numel():
         c = coeffs[row, phase]  # [M, 6, 6]
         q = polyval(c, eta.unsqueeze(-1))  # [M, 6]
+        dq = polyval(polyder(c), eta.unsqueeze(-1)).abs()  # [M, 6] per unit eta
         pts_b = weights @ arm.link_points(q)  # [M, P, 3] base frame
         pts_w = pts_b @ base_rot.T + base_pos
         d_table = _outside_box_distance(
@@ -463,7 +471,8 @@ def _swept_checks(
         )  # [M, P]
         d_base = torch.where(near_base, _outside_cylinder_distance(pts_b, base_r, cfg.base_height), far)
         h_time = half * phase_time[row]
-        margin = vmax[row] * h_time.unsqueeze(-1)  # [M, P]
+        travel = dq * half.unsqueeze(-1) + 0.5 * acc_max[row, phase] * (half * half).unsqueeze(-1)
+        margin = travel @ levers.T  # [M, P] farthest each point can move in the interval [m]
         unsure_t = (d_table <= margin).any(-1)
         unsure_b = (d_base <= margin).any(-1)
         at_finest = h_time <= finest
