@@ -8,6 +8,23 @@ centre with z along the racket normal.
 from __future__ import annotations
 
 from ttrl.kinematics.arm import Arm
-from ttrl.kinematics.dh import DHRow, dh_fk_jacobian, so3_log
+from ttrl.kinematics.dh import (
+    DHRow,
+    dh_fk_jacobian,
+    dh_frames,
+    dh_lever_bounds,
+    dh_link_points,
+    dh_params,
+    so3_log,
+)
 
-__all__ = ["Arm", "DHRow", "dh_fk_jacobian", "so3_log"]
+__all__ = [
+    "Arm",
+    "DHRow",
+    "dh_fk_jacobian",
+    "dh_frames",
+    "dh_lever_bounds",
+    "dh_link_points",
+    "dh_params",
+    "so3_log",
+]

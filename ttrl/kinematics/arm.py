@@ -18,7 +18,15 @@ import torch
 
 from ttrl.config import load_config
 from ttrl.frames import rpy_to_matrix
-from ttrl.kinematics.dh import DHRow, dh_fk_jacobian, dh_params, so3_log
+from ttrl.kinematics.dh import (
+    DHRow,
+    DHTensors,
+    dh_fk_jacobian,
+    dh_lever_bounds,
+    dh_link_points,
+    dh_params,
+    so3_log,
+)
 from ttrl.kinematics.urdf import build_urdf, joint_origins
 
 _CONFIG_KEYS = {
@@ -35,6 +43,8 @@ _CONFIG_KEYS = {
     "workspace",
 }
 _ConstKey = tuple[torch.dtype, str]
+_TWO_PI = 2.0 * math.pi
+_RESTART_CHUNK = 8  # restart starts solved together per failing row (stop once one converges)
 
 
 def _pose_fields(cfg: Any, field: str) -> tuple[list[float], list[float]]:
@@ -47,19 +57,34 @@ def _pose_fields(cfg: Any, field: str) -> tuple[list[float], list[float]]:
 
 
 def _floats(value: Any, field: str, n: int | None = None) -> list[float]:
+    if isinstance(value, str | bytes) or not isinstance(value, Sequence):
+        raise ValueError(f"config field {field!r} must be a list of numbers, got {value!r}")
     try:
         out = [float(v) for v in value]
     except (TypeError, ValueError) as err:
-        raise ValueError(f"{field} must be a list of numbers, got {value!r}") from err
+        raise ValueError(
+            f"config field {field!r} must be a list of numbers, got {value!r}"
+        ) from err
     if n is not None and len(out) != n:
-        raise ValueError(f"{field} must have {n} entries, got {len(out)}")
+        raise ValueError(f"config field {field!r} must have {n} entries, got {len(out)}")
     if not all(math.isfinite(v) for v in out):
-        raise ValueError(f"{field} must be finite, got {out}")
+        raise ValueError(f"config field {field!r} must be finite, got {out}")
     return out
 
 
+def _positive(value: Any, field: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"{field} must be a positive number, got {value!r}")
+    if value <= 0:
+        raise ValueError(f"{field} must be a positive number, got {value!r}")
+    return float(value)
+
+
 def _as_tensor_1d(value: Any, name: str, n: int) -> torch.Tensor:
-    t = torch.as_tensor(value, dtype=torch.float64).detach().clone().cpu()
+    try:
+        t = torch.as_tensor(value, dtype=torch.float64).detach().clone().cpu()
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise ValueError(f"{name} must be {n} numbers, got {value!r}") from err
     if t.shape != (n,):
         raise ValueError(f"{name} must have shape [{n}], got {list(t.shape)}")
     if not torch.isfinite(t).all():
@@ -77,15 +102,21 @@ def _transform(position: torch.Tensor, rpy: torch.Tensor) -> np.ndarray:
 class Arm:
     """A serial revolute arm described by one standard DH table (the paper's: Table II).
 
+    Everything is derived from the table: the URDF (:meth:`urdf`, for PyBullet), the
+    float64 pytorch-kinematics chain (:meth:`chain`, for :meth:`fk` / :meth:`jacobian`)
+    and the closed-form kernel that :meth:`ik` iterates on.
+
     Args:
         dh: n :class:`DHRow` (m, rad).
-        position_limits: ``[n, 2]`` lower/upper joint limits [rad]; default +-pi.
+        position_limits: ``[n, 2]`` lower/upper joint limits [rad]; default +-pi. A joint
+            whose range spans a full turn (``upper - lower >= 2 pi``) is treated as
+            wrapping by IK (it may pass from the upper to the lower limit).
         velocity_limits: ``[n]`` joint speed limits [rad/s]; default pi.
         home: ``[n]`` rest configuration between strokes [rad]; default zeros.
         base_position: ``[3]`` base-frame origin in the world frame [m].
         base_rpy: ``[3]`` base-frame orientation in the world frame [rad] (R = Rz Ry Rx).
         racket_position: ``[3]`` racket centre in DH frame n [m].
-        racket_rpy: ``[3]`` racket frame orientation in DH frame n [rad]; z must be the normal.
+        racket_rpy: ``[3]`` racket frame orientation in DH frame n [rad]; z is the normal.
         racket_radius, racket_thickness: the racket disc [m].
         link_radius: radius of the URDF link cylinders [m].
         joint_names: n names; default ``joint_1 .. joint_n``.
@@ -116,11 +147,16 @@ class Arm:
         self._n = n
         if position_limits is None:
             position_limits = [[-math.pi, math.pi]] * n
-        lim = torch.as_tensor(position_limits, dtype=torch.float64).detach().clone().cpu()
+        try:
+            lim = torch.as_tensor(position_limits, dtype=torch.float64).detach().clone().cpu()
+        except (TypeError, ValueError, RuntimeError) as err:
+            raise ValueError(f"position_limits must be [{n}, 2] numbers") from err
         if lim.shape != (n, 2):
             raise ValueError(f"position_limits must have shape [{n}, 2], got {list(lim.shape)}")
         if not torch.isfinite(lim).all() or not (lim[:, 0] < lim[:, 1]).all():
-            raise ValueError(f"position_limits must be finite with lower < upper, got {lim.tolist()}")
+            raise ValueError(
+                f"position_limits must be finite with lower < upper, got {lim.tolist()}"
+            )
         self._position_limits = lim
         vel = _as_tensor_1d(
             [math.pi] * n if velocity_limits is None else velocity_limits, "velocity_limits", n
@@ -134,80 +170,98 @@ class Arm:
         self._home = home_t
         self._base_position = _as_tensor_1d(base_position, "base_position", 3)
         self._base_rotation = rpy_to_matrix(_as_tensor_1d(base_rpy, "base_rpy", 3))
-        self._tool = _transform(
-            _as_tensor_1d(racket_position, "racket_position", 3),
-            _as_tensor_1d(racket_rpy, "racket_rpy", 3),
-        )
-        for field, value in (
-            ("racket_radius", racket_radius),
-            ("racket_thickness", racket_thickness),
-            ("link_radius", link_radius),
-        ):
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{field} must be a positive number, got {value!r}")
-        self._racket_radius = float(racket_radius)
-        self._racket_thickness = float(racket_thickness)
-        self._link_radius = float(link_radius)
+        racket_pos = _as_tensor_1d(racket_position, "racket_position", 3)
+        self._tool = _transform(racket_pos, _as_tensor_1d(racket_rpy, "racket_rpy", 3))
+        self._racket_radius = _positive(racket_radius, "racket_radius")
+        self._racket_thickness = _positive(racket_thickness, "racket_thickness")
+        self._link_radius = _positive(link_radius, "link_radius")
         names = [f"joint_{i + 1}" for i in range(n)] if joint_names is None else list(joint_names)
-        if len(names) != n or len(set(names)) != n or not all(isinstance(s, str) for s in names):
-            raise ValueError(f"joint_names must be {n} distinct strings, got {names!r}")
+        if (
+            len(names) != n
+            or not all(isinstance(s, str) and s for s in names)
+            or len(set(names)) != n
+        ):
+            raise ValueError(f"joint_names must be {n} distinct non-empty strings, got {names!r}")
         self._joint_names = tuple(names)
         self._name = str(name)
+        self._wrap = (lim[:, 1] - lim[:, 0]) >= _TWO_PI - 1e-9
+        self._lever_bounds = dh_lever_bounds(dh, float(racket_pos.norm()))
         self._chains: dict[_ConstKey, pk.SerialChain] = {}
-        self._consts: dict[_ConstKey, tuple[torch.Tensor, ...]] = {}
+        self._consts: dict[_ConstKey, tuple[Any, ...]] = {}
 
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> Arm:
-        """An arm from a ``conf/robot/*.yaml`` dict (degrees where the YAML says ``_deg``).
+        """An arm from a ``conf/robot/*.yaml`` dict (degrees where the key says ``_deg``).
 
         Required: ``dh`` (rows ``[d m, theta_offset deg, a m, alpha deg]``),
         ``position_limits_deg`` (``[n, 2]``), ``velocity_limits_deg_s`` (``[n]``), ``home_deg``.
         Optional: ``base``/``racket_offset`` (``{position, rpy_deg}``), ``racket``
         (``{radius, thickness}``), ``link_radius``, ``joint_names``, ``name``, ``workspace``
-        (documentation for the planner; not used here).
+        (the hitting workspace the limits are chosen for; documentation, not used here).
+        Errors are ``ValueError`` naming the config field.
         """
         if not isinstance(cfg, Mapping):
             raise ValueError(f"robot config must be a mapping, got {type(cfg).__name__}")
         unknown = set(cfg) - _CONFIG_KEYS
         if unknown:
-            raise ValueError(f"unknown robot config fields {sorted(unknown)}; known: {sorted(_CONFIG_KEYS)}")
+            raise ValueError(
+                f"unknown robot config fields {sorted(unknown)}; known: {sorted(_CONFIG_KEYS)}"
+            )
         for key in ("dh", "position_limits_deg", "velocity_limits_deg_s", "home_deg"):
             if key not in cfg:
                 raise ValueError(f"robot config is missing field {key!r}")
-        if not isinstance(cfg["dh"], Sequence) or not cfg["dh"]:
+        rows = cfg["dh"]
+        if isinstance(rows, str) or not isinstance(rows, Sequence) or not rows:
             raise ValueError("config field 'dh' must be a non-empty list of rows")
-        dh = [DHRow.from_deg(*_floats(r, f"dh[{i}]", 4)) for i, r in enumerate(cfg["dh"])]
+        dh = [DHRow.from_deg(*_floats(r, f"dh[{i}]", 4)) for i, r in enumerate(rows)]
         n = len(dh)
         lims = cfg["position_limits_deg"]
-        if not isinstance(lims, Sequence) or len(lims) != n:
-            raise ValueError(f"config field 'position_limits_deg' must have {n} rows [lower, upper]")
-        limits = [[math.radians(v) for v in _floats(r, f"position_limits_deg[{i}]", 2)]
-                  for i, r in enumerate(lims)]
-        vel = [math.radians(v) for v in _floats(cfg["velocity_limits_deg_s"], "velocity_limits_deg_s", n)]
+        if isinstance(lims, str) or not isinstance(lims, Sequence) or len(lims) != n:
+            raise ValueError(
+                f"config field 'position_limits_deg' must have {n} rows [lower, upper]"
+            )
+        limits = []
+        for i, r in enumerate(lims):
+            lo, hi = _floats(r, f"position_limits_deg[{i}]", 2)
+            if not lo < hi:
+                raise ValueError(
+                    f"config field 'position_limits_deg[{i}]' needs lower < upper, got {r}"
+                )
+            limits.append([math.radians(lo), math.radians(hi)])
+        vel_deg = _floats(cfg["velocity_limits_deg_s"], "velocity_limits_deg_s", n)
+        if not all(v > 0 for v in vel_deg):
+            raise ValueError(
+                f"config field 'velocity_limits_deg_s' must be positive, got {vel_deg}"
+            )
         home = [math.radians(v) for v in _floats(cfg["home_deg"], "home_deg", n)]
+        if not all(lo <= h <= hi for h, (lo, hi) in zip(home, limits, strict=True)):
+            raise ValueError("config field 'home_deg' lies outside 'position_limits_deg'")
         base_pos, base_rpy = _pose_fields(cfg.get("base", {}), "base")
         rk_pos, rk_rpy = _pose_fields(cfg.get("racket_offset", {}), "racket_offset")
         racket = cfg.get("racket", {})
         if not isinstance(racket, Mapping) or set(racket) - {"radius", "thickness"}:
             raise ValueError("config field 'racket' must be a mapping with keys radius, thickness")
+        names = cfg.get("joint_names")
+        if names is not None and (isinstance(names, str) or not isinstance(names, Sequence)):
+            raise ValueError(f"config field 'joint_names' must be a list of {n} strings")
         try:
             return cls(
                 dh,
                 position_limits=limits,
-                velocity_limits=vel,
+                velocity_limits=[math.radians(v) for v in vel_deg],
                 home=home,
                 base_position=base_pos,
                 base_rpy=base_rpy,
                 racket_position=rk_pos,
                 racket_rpy=rk_rpy,
-                racket_radius=float(racket.get("radius", 0.075)),
-                racket_thickness=float(racket.get("thickness", 0.01)),
-                link_radius=float(cfg.get("link_radius", 0.04)),
-                joint_names=cfg.get("joint_names"),
+                racket_radius=racket.get("radius", 0.075),
+                racket_thickness=racket.get("thickness", 0.01),
+                link_radius=cfg.get("link_radius", 0.04),
+                joint_names=names,
                 name=str(cfg.get("name", "ttrl_arm")),
             )
-        except (TypeError, ValueError) as err:
+        except ValueError as err:
             raise ValueError(f"invalid robot config: {err}") from err
 
     @classmethod
@@ -218,14 +272,17 @@ class Arm:
     # ------------------------------------------------------------------ description
     @property
     def n_joints(self) -> int:
+        """Number of joints n."""
         return self._n
 
     @property
     def dh(self) -> tuple[DHRow, ...]:
+        """The n DH rows (m, rad)."""
         return self._dh
 
     @property
     def joint_names(self) -> tuple[str, ...]:
+        """The n joint names, as in the URDF."""
         return self._joint_names
 
     @property
@@ -260,12 +317,14 @@ class Arm:
 
     @property
     def base_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(position ``[3]`` [m], rotation ``[3, 3]``) of the base frame in the world frame, float64."""
+        """(position ``[3]`` [m], rotation ``[3, 3]``) of the base frame in the world frame,
+        float64."""
         return self._base_position.clone(), self._base_rotation.clone()
 
     def urdf(self) -> str:
         """The URDF text: ``base_link`` (= base frame), ``link_1..n``, revolute joints with
-        position/velocity limits, and a ``racket`` link (origin = racket centre, z = normal)."""
+        position/velocity limits, and a ``racket`` link (origin = racket centre, z = normal)
+        on a fixed joint. Simple cylinders as visual and collision geometry."""
         return build_urdf(
             self._dh,
             self._position_limits.numpy(),
@@ -282,37 +341,59 @@ class Arm:
     def chain(
         self, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu"
     ) -> pk.SerialChain:
-        """The pytorch-kinematics chain ``base_link -> racket`` built by hand from the DH table
-        (URDF parsing would round origins to float32), cached per (dtype, device)."""
+        """The pytorch-kinematics chain ``base_link -> racket``, cached per (dtype, device).
+
+        Built by hand from the same joint origins the URDF is written from, because
+        pytorch-kinematics parses URDF origins in float32 (~1e-8 m off in float64).
+        """
         key = (dtype, str(torch.device(device)))
         if key not in self._chains:
+
             def offset(m: np.ndarray) -> pk.Transform3d:
                 mat = torch.tensor(m, dtype=dtype, device=device).unsqueeze(0)
                 return pk.Transform3d(matrix=mat, dtype=dtype, device=device)
 
             origins = joint_origins(self._dh, self._tool)
-            root = pk.Frame("base_link", link=pk.Link("base_link"),
-                            joint=pk.Joint("base_fixed", dtype=dtype, device=device))
+            root = pk.Frame(
+                "base_link",
+                link=pk.Link("base_link"),
+                joint=pk.Joint("base_fixed", dtype=dtype, device=device),
+            )
             frame = root
             for i, name in enumerate(self._joint_names):
                 lo, hi = self._position_limits[i].tolist()
                 v = float(self._velocity_limits[i])
-                joint = pk.Joint(name, offset=offset(origins[i]), joint_type="revolute",
-                                 axis=(0.0, 0.0, 1.0), dtype=dtype, device=device,
-                                 limits=(lo, hi), velocity_limits=(-v, v))
+                joint = pk.Joint(
+                    name,
+                    offset=offset(origins[i]),
+                    joint_type="revolute",
+                    axis=(0.0, 0.0, 1.0),
+                    dtype=dtype,
+                    device=device,
+                    limits=(lo, hi),
+                    velocity_limits=(-v, v),
+                )
                 child = pk.Frame(f"link_{i + 1}", link=pk.Link(f"link_{i + 1}"), joint=joint)
                 frame.children = [child]
                 frame = child
-            frame.children = [pk.Frame("racket", link=pk.Link("racket"),
-                                       joint=pk.Joint("racket_joint", offset=offset(origins[-1]),
-                                                      dtype=dtype, device=device))]
+            frame.children = [
+                pk.Frame(
+                    "racket",
+                    link=pk.Link("racket"),
+                    joint=pk.Joint(
+                        "racket_joint", offset=offset(origins[-1]), dtype=dtype, device=device
+                    ),
+                )
+            ]
             chain = pk.Chain(root, dtype=dtype, device=device)
             self._chains[key] = pk.SerialChain(chain, "racket", dtype=dtype, device=device)
         return self._chains[key]
 
-    def _constants(self, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, ...]:
-        """(dh params, tool [4,4], lower [n], upper [n], home [n]) in dtype/device, cached."""
-        key = (dtype, str(device))
+    def _constants(
+        self, dtype: torch.dtype, device: torch.device | str
+    ) -> tuple[DHTensors, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(DH tensors, tool [4,4], lower [n], upper [n], home [n], wrap [n] bool), cached."""
+        key = (dtype, str(torch.device(device)))
         if key not in self._consts:
             self._consts[key] = (
                 dh_params(self._dh, dtype, device),
@@ -320,18 +401,19 @@ class Arm:
                 self._position_limits[:, 0].to(dtype=dtype, device=device),
                 self._position_limits[:, 1].to(dtype=dtype, device=device),
                 self._home.to(dtype=dtype, device=device),
+                self._wrap.to(device=device),
             )
         return self._consts[key]
 
     # ------------------------------------------------------------------ checks
-    def _check_q(self, q: Any, name: str) -> torch.Tensor:
+    def _check_q(self, q: Any, name: str, finite: bool = True) -> torch.Tensor:
         if not isinstance(q, torch.Tensor):
             raise ValueError(f"{name} must be a torch.Tensor, got {type(q).__name__}")
         if not q.is_floating_point():
             raise ValueError(f"{name} must be a floating-point tensor, got {q.dtype}")
         if q.ndim == 0 or q.shape[-1] != self._n:
             raise ValueError(f"{name} must have shape [..., {self._n}], got {list(q.shape)}")
-        if not bool(torch.isfinite(q).all()):
+        if finite and not bool(torch.isfinite(q).all()):
             raise ValueError(f"{name} contains NaN or inf")
         return q
 
@@ -346,15 +428,16 @@ class Arm:
         return x
 
     def within_limits(self, q: torch.Tensor, atol: float = 1e-9) -> torch.Tensor:
-        """``q [..., n]`` -> bool ``[...]``: every joint inside its position limits (+- atol rad)."""
+        """``q [..., n]`` -> bool ``[...]``: every joint inside its position limits (+- atol
+        rad)."""
         q = self._check_vec(q, "q", self._n)
-        _, _, lo, hi, _ = self._constants(q.dtype, q.device)
+        _, _, lo, hi, _, _ = self._constants(q.dtype, q.device)
         return ((q >= lo - atol) & (q <= hi + atol)).all(-1)
 
     def clamp(self, q: torch.Tensor) -> torch.Tensor:
         """``q [..., n]`` clamped into the position limits [rad]."""
         q = self._check_vec(q, "q", self._n)
-        _, _, lo, hi, _ = self._constants(q.dtype, q.device)
+        _, _, lo, hi, _, _ = self._constants(q.dtype, q.device)
         return torch.clamp(q, lo, hi)
 
     # ------------------------------------------------------------------ kinematics
@@ -362,7 +445,7 @@ class Arm:
         """Racket pose in the BASE frame (pytorch-kinematics, float64-exact chain).
 
         Args:
-            q: ``[..., n]`` joint angles [rad]; dtype/device of the outputs follow it.
+            q: ``[..., n]`` joint angles [rad], finite; dtype/device of the outputs follow it.
 
         Returns:
             ``pos [..., 3]`` racket centre [m] and ``rot [..., 3, 3]`` racket frame
@@ -370,22 +453,28 @@ class Arm:
         """
         q = self._check_q(q, "q")
         batch = q.shape[:-1]
+        if q.numel() == 0:
+            return q.new_zeros(*batch, 3), q.new_zeros(*batch, 3, 3)
         mat = self.chain(q.dtype, q.device).forward_kinematics(q.reshape(-1, self._n)).get_matrix()
         return mat[:, :3, 3].reshape(*batch, 3), mat[:, :3, :3].reshape(*batch, 3, 3)
 
     def jacobian(self, q: torch.Tensor) -> torch.Tensor:
-        """Geometric Jacobian ``[..., 6, n]`` at the racket centre, base frame, linear rows first:
-        ``[v; w] = J qd`` with v [m/s], w [rad/s] in the base frame. ``q [..., n]`` [rad]."""
+        """Geometric Jacobian ``[..., 6, n]`` at the racket centre, base frame, linear rows first
+        (pytorch-kinematics): ``[v; w] = J qd`` with v [m/s], w [rad/s] in the base frame.
+        ``q [..., n]`` [rad], finite."""
         q = self._check_q(q, "q")
         batch = q.shape[:-1]
+        if q.numel() == 0:
+            return q.new_zeros(*batch, 6, self._n)
         jac = self.chain(q.dtype, q.device).jacobian(q.reshape(-1, self._n))
         return jac.reshape(*batch, 6, self._n)
 
     def fk_jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Racket pose and Jacobian in one pass of the closed-form DH product (what :meth:`ik`
-        iterates on; same numbers as :meth:`fk`/:meth:`jacobian` to 1e-12, ~3x cheaper at B=1).
+        iterates on; the same numbers as :meth:`fk` / :meth:`jacobian`, several times cheaper).
 
-        ``q [..., n]`` [rad] -> ``pos [..., 3]``, ``rot [..., 3, 3]``, ``jac [..., 6, n]`` (base frame).
+        ``q [..., n]`` [rad] -> ``pos [..., 3]`` [m], ``rot [..., 3, 3]``, ``jac [..., 6, n]``
+        (base frame, linear rows first).
         """
         q = self._check_q(q, "q")
         batch = q.shape[:-1]
@@ -393,10 +482,43 @@ class Arm:
         pos, rot, jac = dh_fk_jacobian(q.reshape(-1, self._n), params, tool)
         return pos.reshape(*batch, 3), rot.reshape(*batch, 3, 3), jac.reshape(*batch, 6, self._n)
 
+    def link_points(self, q: torch.Tensor) -> torch.Tensor:
+        """Points along the arm for swept-volume checks, in the BASE frame.
+
+        Args:
+            q: ``[..., n]`` joint angles [rad], finite.
+
+        Returns:
+            ``[..., n + 1, 3]`` [m]: the origins of DH frames 1..n (index i-1 = frame i;
+            for Table II: shoulder, elbow, elbow offset, wrist, wrist offset, flange),
+            then the racket centre (the last entry equals ``fk(q)[0]``). Consecutive
+            points are joined by straight links (the URDF's cylinders).
+        """
+        q = self._check_q(q, "q")
+        batch = q.shape[:-1]
+        params, tool, *_ = self._constants(q.dtype, q.device)
+        pts = dh_link_points(q.reshape(-1, self._n), params, tool)
+        return pts.reshape(*batch, self._n + 1, 3)
+
+    def lever_bounds(self) -> torch.Tensor:
+        """``[n + 1, n]`` float64 [m]: for each point of :meth:`link_points` (rows) and joint j
+        (columns), an upper bound, valid for every q, on the distance from the point to joint
+        j's axis; 0 where joint j does not move the point. Hence, for any motion,
+        ``|d point / dt| <= sum_j lever[p, j] |qd_j|`` [m/s].
+
+        The bound is the length of the DH chain from joint j's axis to the point, summed in
+        orthogonal pairs ``hypot(a_i, d_{i+1})`` (see :func:`ttrl.kinematics.dh_lever_bounds`),
+        plus the racket offset length for the racket centre. For Table II it is exact for
+        most entries and at most ~30 % above the true maximum.
+        """
+        return self._lever_bounds.clone()
+
     # ------------------------------------------------------------------ frames
     def _base(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return (self._base_position.to(dtype=like.dtype, device=like.device),
-                self._base_rotation.to(dtype=like.dtype, device=like.device))
+        return (
+            self._base_position.to(dtype=like.dtype, device=like.device),
+            self._base_rotation.to(dtype=like.dtype, device=like.device),
+        )
 
     def world_to_base(self, pos: torch.Tensor) -> torch.Tensor:
         """Points ``[..., 3]`` from the world frame to the base frame [m]."""
@@ -425,7 +547,8 @@ class Arm:
         return r @ rot
 
     def fk_world(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Racket pose in the WORLD frame: ``q [..., n]`` -> ``pos [..., 3]`` [m], ``rot [..., 3, 3]``."""
+        """Racket pose in the WORLD frame: ``q [..., n]`` -> ``pos [..., 3]`` [m],
+        ``rot [..., 3, 3]``."""
         pos, rot = self.fk(q)
         return self.base_to_world(pos), self.rot_base_to_world(rot)
 
@@ -439,7 +562,7 @@ class Arm:
         pos_tol: float = 1e-4,
         rot_tol: float = 1e-3,
         restarts: int = 0,
-        seed: int = 0,
+        rng_seed: int = 0,
         damping: float = 1e-4,
         max_step: float = 0.5,
     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -447,96 +570,198 @@ class Arm:
 
         Batched damped least squares (Levenberg-Marquardt with Sugihara's damping
         ``lambda = E + damping``, ``E = |e|^2 / 2``) on the 6-D error
-        ``e = [p* - p; log(R* R^T)]``, warm-started from ``q_seed``, clamped to the joint
-        limits every iteration; converged rows freeze and the loop stops once all have.
-        Our own loop rather than ``pk.PseudoInverseIK``: that solver has a large fixed cost per
-        call (retry bookkeeping, Transform3d goals, several FK passes per iteration), tens of
-        ms for one goal, while the planner solves one goal per ball in a few ms.
+        ``e = [p* - p; log(R* R^T)]`` (m, rad), warm-started from ``q_seed``; every iterate is
+        projected into the joint limits (full-turn joints wrap); converged rows freeze and
+        the loop stops once all have. Computed in float64 whatever the input dtype.
+        Our own loop rather than ``pk.PseudoInverseIK``: that solver has a large fixed cost
+        per call (retry bookkeeping, Transform3d goals, several FK passes per iteration);
+        ``benchmarks/bench_kinematics.py`` compares the two.
 
         Args:
-            pos: ``[B, 3]`` (or ``[..., 3]``) racket-centre target in the base frame [m].
-            rpy: ``[B, 3]`` racket orientation target, R = Rz Ry Rx [rad].
-            q_seed: ``[B, n]`` warm start [rad] (or ``[n]``, broadcast); must be finite.
+            pos: ``[..., 3]`` racket-centre target in the base frame [m].
+            rpy: ``[..., 3]`` racket orientation target, R = Rz(yaw) Ry(pitch) Rx(roll) [rad].
+            q_seed: ``[..., n]`` (or ``[n]``, broadcast) warm start [rad]; projected into the
+                limits; rows with NaN/inf start from ``home``.
             max_iters: LM updates per start.
             pos_tol: convergence threshold on ``|p* - p|`` [m].
             rot_tol: convergence threshold on the rotation angle of ``R* R^T`` [rad].
-            restarts: if > 0, rows that failed from ``q_seed`` are retried from ``home`` and
-                ``restarts - 1`` uniform random configurations; among converged starts the one
-                closest to ``q_seed`` wins.
-            seed: seed of the random restarts (reproducible).
-            damping: constant part of the LM damping [dimensionless, error units squared].
+            restarts: extra starts for rows that fail from ``q_seed``: ``home`` (unless the
+                seed is home) then scrambled-Sobol configurations spread over the limits,
+                tried in chunks of 8 until one converges; among the converged starts of a
+                chunk the one closest to ``q_seed`` wins.
+            rng_seed: scrambling seed of the Sobol starts (reproducible).
+            damping: constant part of the LM damping [error units squared].
             max_step: largest joint change per iteration [rad] (trust region).
 
         Returns:
-            ``q [B, n]`` inside the limits, finite (for failed rows the best iterate; for rows
-            with a NaN/inf target the clamped seed) and ``converged [B]`` bool. Dtype/device
-            follow ``pos``. Never raises for unreachable or invalid targets.
+            ``q [..., n]`` inside the limits and finite (for failed rows the best iterate;
+            for rows with a NaN/inf target the projected seed) and ``converged [...]`` bool.
+            Dtype/device of ``q`` follow ``pos``. Never raises for unreachable or NaN
+            targets; raises ``ValueError`` for wrong shapes/dtypes or bad options.
         """
         pos = self._check_vec(pos, "pos", 3)
         rpy = self._check_vec(rpy, "rpy", 3)
         if rpy.shape != pos.shape:
-            raise ValueError(f"rpy must have the shape of pos {list(pos.shape)}, got {list(rpy.shape)}")
-        q_seed = self._check_q(q_seed, "q_seed")
-        batch = pos.shape[:-1]
-        if q_seed.shape[:-1] != batch and q_seed.ndim != 1:
-            raise ValueError(f"q_seed must have shape {[*batch, self._n]} or [{self._n}], "
-                             f"got {list(q_seed.shape)}")
-        if not (isinstance(max_iters, int) and max_iters >= 0):
-            raise ValueError(f"max_iters must be an int >= 0, got {max_iters!r}")
-        if not isinstance(restarts, int) or restarts < 0:
-            raise ValueError(f"restarts must be an int >= 0, got {restarts!r}")
-        for field, value in (("pos_tol", pos_tol), ("rot_tol", rot_tol), ("damping", damping),
-                             ("max_step", max_step)):
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{field} must be a positive number, got {value!r}")
-        dtype, device = pos.dtype, pos.device
-        n = self._n
-        with torch.no_grad():
-            p_t = pos.reshape(-1, 3)
-            rpy_t = rpy.to(dtype=dtype, device=device).reshape(-1, 3)
-            B = p_t.shape[0]
-            q0 = q_seed.to(dtype=dtype, device=device).expand(*batch, n).reshape(B, n)
-            params, tool, lo, hi, home = self._constants(dtype, device)
-            q0 = torch.clamp(q0, lo, hi)
-            valid = torch.isfinite(p_t).all(-1) & torch.isfinite(rpy_t).all(-1)
-            p_t = torch.where(valid.unsqueeze(-1), p_t, torch.zeros_like(p_t))
-            r_t = rpy_to_matrix(torch.where(valid.unsqueeze(-1), rpy_t, torch.zeros_like(rpy_t)))
-            consts = (params, tool, lo, hi)
-            opts = (max_iters, pos_tol, rot_tol, damping, max_step)
-            q, ok = _lm_solve(p_t, r_t, q0, valid, consts, opts)
-            if restarts > 0 and B > 0:
-                fail = (valid & ~ok).nonzero().squeeze(-1)
-                if fail.numel() > 0:
-                    F = fail.numel()
-                    gen = torch.Generator().manual_seed(seed)
-                    rand = torch.rand(restarts - 1, F, n, generator=gen, dtype=torch.float64)
-                    rand = rand.to(dtype=dtype, device=device) * (hi - lo) + lo
-                    seeds = torch.cat([home.expand(1, F, n), rand], 0)  # [R, F, n]
-                    R = seeds.shape[0]
-                    qs, oks = _lm_solve(p_t[fail].repeat(R, 1), r_t[fail].repeat(R, 1, 1),
-                                        seeds.reshape(R * F, n), valid.new_ones(R * F),
-                                        consts, opts)
-                    qs, oks = qs.view(R, F, n), oks.view(R, F)
-                    dist = ((qs - q0[fail]) ** 2).sum(-1).masked_fill(~oks, math.inf)
-                    pick = dist.argmin(0)
-                    found = oks.any(0)
-                    best = qs[pick, torch.arange(F, device=device)]
-                    q[fail] = torch.where(found.unsqueeze(-1), best, q[fail])
-                    ok[fail] = found
-            q = torch.where(valid.unsqueeze(-1), q, q0)
-        return q.reshape(*batch, n), (ok & valid).reshape(batch)
+            raise ValueError(
+                f"rpy must have the shape of pos {list(pos.shape)}, got {list(rpy.shape)}"
+            )
+        rot = rpy_to_matrix(rpy.to(device=pos.device, dtype=torch.float64))
+        return self._ik(
+            pos, rot, q_seed, max_iters, pos_tol, rot_tol, restarts, rng_seed, damping, max_step
+        )
 
     def ik_world(
         self, pos: torch.Tensor, rpy: torch.Tensor, q_seed: torch.Tensor, **kwargs: Any
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`ik` for a racket target given in the WORLD frame (``pos [B, 3]`` m, ``rpy [B, 3]``
-        rad); keyword arguments as :meth:`ik`. Returns ``(q [B, n], converged [B])``."""
-        from ttrl.frames import matrix_to_rpy
-
+        """:meth:`ik` for a racket target in the WORLD frame (``pos [..., 3]`` m, ``rpy [..., 3]``
+        rad); keyword arguments as :meth:`ik`. Returns ``(q [..., n], converged [...])``."""
         pos = self._check_vec(pos, "pos", 3)
         rpy = self._check_vec(rpy, "rpy", 3)
-        rot_b = self.rot_world_to_base(rpy_to_matrix(rpy))
-        return self.ik(self.world_to_base(pos), matrix_to_rpy(rot_b), q_seed, **kwargs)
+        if rpy.shape != pos.shape:
+            raise ValueError(
+                f"rpy must have the shape of pos {list(pos.shape)}, got {list(rpy.shape)}"
+            )
+        # Compose rotations as matrices: going through rpy again would lose the yaw/roll split
+        # at pitch = +-pi/2 (a racket frame whose x axis is vertical).
+        rot_b = self.rot_world_to_base(
+            rpy_to_matrix(rpy.to(device=pos.device, dtype=torch.float64))
+        )
+        pos_b = self.world_to_base(pos)
+        opts = dict(
+            max_iters=50,
+            pos_tol=1e-4,
+            rot_tol=1e-3,
+            restarts=0,
+            rng_seed=0,
+            damping=1e-4,
+            max_step=0.5,
+        )
+        unknown = set(kwargs) - set(opts)
+        if unknown:
+            raise ValueError(f"unknown ik_world arguments {sorted(unknown)}; known: {sorted(opts)}")
+        opts.update(kwargs)
+        return self._ik(pos_b, rot_b, q_seed, **opts)
+
+    def _ik(
+        self,
+        pos: torch.Tensor,
+        rot: torch.Tensor,
+        q_seed: Any,
+        max_iters: int,
+        pos_tol: float,
+        rot_tol: float,
+        restarts: int,
+        rng_seed: int,
+        damping: float,
+        max_step: float,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`ik` with the orientation target as rotation matrices ``[..., 3, 3]``."""
+        n = self._n
+        q_seed = self._check_q(q_seed, "q_seed", finite=False)
+        batch = pos.shape[:-1]
+        if q_seed.shape[:-1] != batch and q_seed.ndim != 1:
+            raise ValueError(
+                f"q_seed must have shape {[*batch, n]} or [{n}], got {list(q_seed.shape)}"
+            )
+        if isinstance(max_iters, bool) or not isinstance(max_iters, int) or max_iters < 0:
+            raise ValueError(f"max_iters must be an int >= 0, got {max_iters!r}")
+        if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
+            raise ValueError(f"restarts must be an int >= 0, got {restarts!r}")
+        if isinstance(rng_seed, bool) or not isinstance(rng_seed, int):
+            raise ValueError(f"rng_seed must be an int, got {rng_seed!r}")
+        for field, value in (
+            ("pos_tol", pos_tol),
+            ("rot_tol", rot_tol),
+            ("damping", damping),
+            ("max_step", max_step),
+        ):
+            _positive(value, field)
+        out_dtype, device = pos.dtype, pos.device
+        dtype = torch.float64
+        params, tool, lo, hi, home, wrap = self._constants(dtype, device)
+        with torch.no_grad():
+            p_t = pos.detach().to(dtype).reshape(-1, 3)
+            r_t = rot.detach().to(device=device, dtype=dtype).reshape(-1, 3, 3)
+            B = p_t.shape[0]
+            q0 = q_seed.detach().to(device=device, dtype=dtype).expand(*batch, n).reshape(B, n)
+            if not bool(torch.isfinite(q0).all()):
+                q0 = torch.where(torch.isfinite(q0).all(-1, keepdim=True), q0, home)
+            q0 = _project(q0, lo, hi, wrap)  # a seed outside the limits: the nearest valid one
+            valid = torch.isfinite(p_t).all(-1) & torch.isfinite(r_t).flatten(1).all(-1)
+            if not bool(valid.all()):
+                p_t = torch.where(valid.unsqueeze(-1), p_t, 0.0)
+                eye3 = torch.eye(3, dtype=dtype, device=device)
+                r_t = torch.where(valid.view(B, 1, 1), r_t, eye3)
+            limits = (lo, hi, wrap if bool(wrap.any()) else None)
+            opts = (max_iters, pos_tol, rot_tol, damping, max_step)
+            q, ok = _lm_solve(p_t, r_t, q0, valid, params, tool, limits, opts)
+            if restarts > 0 and B > 0:
+                self._restart(
+                    p_t, r_t, q0, q, ok, valid, restarts, rng_seed, params, tool, limits, opts
+                )
+            q = torch.where(valid.unsqueeze(-1), q, q0)
+        return q.to(out_dtype).reshape(*batch, n), (ok & valid).reshape(batch)
+
+    def _restart(
+        self,
+        p_t: torch.Tensor,
+        r_t: torch.Tensor,
+        q0: torch.Tensor,
+        q: torch.Tensor,
+        ok: torch.Tensor,
+        valid: torch.Tensor,
+        restarts: int,
+        rng_seed: int,
+        params: DHTensors,
+        tool: torch.Tensor,
+        limits: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
+        opts: tuple[Any, ...],
+    ) -> None:
+        """Retry the failed rows from other starts; updates ``q`` and ``ok`` in place."""
+        lo, hi, _ = limits
+        dtype, device = q.dtype, q.device
+        n = self._n
+        sobol = torch.quasirandom.SobolEngine(n, scramble=True, seed=rng_seed)
+        unit = sobol.draw(restarts, dtype=torch.float64).to(device=device, dtype=dtype)
+        home = self._home.to(device=device, dtype=dtype)
+        starts = torch.cat([home.unsqueeze(0), lo + unit * (hi - lo)], 0)  # [restarts + 1, n]
+        # Rows seeded at home skip the home start.
+        skip = ((q0 - home).abs() <= 1e-12).all(-1).long()  # [B]
+        for first in range(0, restarts, _RESTART_CHUNK):
+            rows = (valid & ~ok).nonzero().squeeze(-1)
+            if rows.numel() == 0:
+                return
+            k = min(_RESTART_CHUNK, restarts - first)
+            F = rows.numel()
+            idx = first + torch.arange(k, device=device).unsqueeze(0) + skip[rows].unsqueeze(1)
+            seeds = starts[idx]  # [F, k, n]
+            qs, oks = _lm_solve(
+                p_t[rows].repeat_interleave(k, 0),
+                r_t[rows].repeat_interleave(k, 0),
+                seeds.reshape(F * k, n),
+                torch.ones(F * k, dtype=torch.bool, device=device),
+                params,
+                tool,
+                limits,
+                opts,
+            )
+            qs, oks = qs.view(F, k, n), oks.view(F, k)
+            dist = ((qs - q0[rows].unsqueeze(1)) ** 2).sum(-1).masked_fill(~oks, math.inf)
+            best = qs[torch.arange(F, device=device), dist.argmin(1)]
+            found = oks.any(1)
+            q[rows] = torch.where(found.unsqueeze(-1), best, q[rows])
+            ok[rows] = found
+
+
+def _project(
+    q: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, wrap: torch.Tensor | None
+) -> torch.Tensor:
+    """Joint angles ``[B, n]`` into the limits: full-turn joints (``wrap``; None if there
+    are none) that leave their range wrap by 2 pi, the others clamp."""
+    if wrap is not None:
+        outside = wrap & ((q < lo) | (q > hi))
+        q = torch.where(outside, lo + torch.remainder(q - lo, _TWO_PI), q)
+    return torch.clamp(q, lo, hi)
 
 
 def _lm_solve(
@@ -544,33 +769,42 @@ def _lm_solve(
     r_t: torch.Tensor,
     q: torch.Tensor,
     active: torch.Tensor,
-    consts: tuple[torch.Tensor, ...],
+    params: DHTensors,
+    tool: torch.Tensor,
+    limits: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
     opts: tuple[Any, ...],
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Batched LM from ``q [B, n]`` towards (``p_t [B, 3]``, ``r_t [B, 3, 3]``); rows with
-    ``active`` False are left alone. Returns (q [B, n], converged [B])."""
-    params, tool, lo, hi = consts
+    ``active`` False are left alone. Returns (q [B, n], converged [B]).
+
+    Written for few torch ops per iteration (one-ball IK is launch-overhead bound)."""
+    lo, hi, wrap = limits
     max_iters, pos_tol, rot_tol, damping, max_step = opts
     B, n = q.shape
     eye = torch.eye(n, dtype=q.dtype, device=q.device)
-    best_q = q.clone()
+    inactive = ~active
+    pos_tol2, rot_tol2, inv_step = pos_tol**2, rot_tol**2, 1.0 / max_step
+    best_q = q
     best_e = torch.full((B,), math.inf, dtype=q.dtype, device=q.device)
     conv = torch.zeros(B, dtype=torch.bool, device=q.device)
     for k in range(max_iters + 1):
         p, r, jac = dh_fk_jacobian(q, params, tool)
-        err = torch.cat([p_t - p, so3_log(r_t @ r.transpose(1, 2))], -1)
-        conv = (err[:, :3].norm(dim=-1) <= pos_tol) & (err[:, 3:].norm(dim=-1) <= rot_tol)
-        e2 = 0.5 * (err * err).sum(-1)
+        err = torch.cat([p_t - p, so3_log(torch.bmm(r_t, r.transpose(1, 2)))], -1)
+        # Targets km away (unreachable anyway) must not overflow |e|^2 into inf/NaN steps.
+        err = err.clamp(-1e3, 1e3)
+        sq = (err * err).view(B, 2, 3).sum(-1)  # [B, 2]: |e_pos|^2, |e_rot|^2
+        conv = (sq[:, 0] <= pos_tol2) & (sq[:, 1] <= rot_tol2)
+        e2 = 0.5 * sq.sum(-1)
         better = e2 < best_e
         best_e = torch.where(better, e2, best_e)
         best_q = torch.where(better.unsqueeze(-1), q, best_q)
-        done = conv | ~active
+        done = conv | inactive
         if k == max_iters or bool(done.all()):
             break
         jt = jac.transpose(1, 2)
-        a = jt @ jac + (e2 + damping).view(B, 1, 1) * eye
-        dq = torch.linalg.solve(a, jt @ err.unsqueeze(-1)).squeeze(-1)
-        scale = (max_step / dq.abs().amax(-1).clamp_min(1e-12)).clamp(max=1.0)
-        q_new = torch.clamp(q + dq * scale.unsqueeze(-1), lo, hi)
-        q = torch.where(done.unsqueeze(-1), q, q_new)
+        a = torch.baddbmm((e2 + damping).view(B, 1, 1) * eye, jt, jac)
+        dq = torch.linalg.solve_ex(a, torch.bmm(jt, err.unsqueeze(-1)))[0].squeeze(-1)
+        # Trust region: the largest joint step is at most max_step.
+        dq = dq / (dq.abs().amax(-1, keepdim=True).clamp_min(max_step) * inv_step)
+        q = torch.where(done.unsqueeze(-1), q, _project(q + dq, lo, hi, wrap))
     return torch.where(conv.unsqueeze(-1), q, best_q), conv & active

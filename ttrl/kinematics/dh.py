@@ -1,14 +1,16 @@
-"""Standard Denavit-Hartenberg rows and a batched torch kernel for FK + Jacobian.
+"""Standard Denavit-Hartenberg rows and batched torch kernels for FK, Jacobian and link points.
 
 Standard DH (Table II of the paper): the transform from frame i-1 to frame i is
 ``T_i = Rz(q_i + theta_offset_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``; joint i rotates
-about z_{i-1}. Frame 0 (the arm's base frame) has z along joint 1's axis.
+about z_{i-1} through o_{i-1}. Frame 0 (the arm's base frame) has z along joint 1.
 
-:func:`dh_fk_jacobian` is the inverse-kinematics workhorse: it returns the tool
-pose and the geometric Jacobian from one pass of about 25 torch ops, 3-5x less
-per-call overhead than pytorch-kinematics' generic tree traversal at B = 1. The
-public ``Arm.fk``/``Arm.jacobian`` use pytorch-kinematics; the tests check that
-the two agree to 1e-12.
+Why a kernel of our own next to pytorch-kinematics: the public ``Arm.fk`` /
+``Arm.jacobian`` use pytorch-kinematics, but its generic tree traversal costs
+~0.8 ms per call at B = 1 here, and IK needs FK + Jacobian every iteration.
+Writing ``T_i = cos(theta_i) C_i + sin(theta_i) S_i + K_i`` with constant
+matrices gives pose and Jacobian together ~6x cheaper than pytorch-kinematics'
+FK + Jacobian at B = 1 and ~5x at B = 1024 (``benchmarks/bench_kinematics.py``);
+the tests check both paths against a hand-written DH product.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 
@@ -38,7 +41,8 @@ class DHRow:
 
     @classmethod
     def from_deg(cls, d: float, theta_offset_deg: float, a: float, alpha_deg: float) -> DHRow:
-        """A row from the paper's units: ``d`` [m], ``theta_offset`` [deg], ``a`` [m], ``alpha`` [deg]."""
+        """A row in the paper's units: ``d`` [m], ``theta_offset`` [deg], ``a`` [m],
+        ``alpha`` [deg]."""
         return cls(float(d), math.radians(theta_offset_deg), float(a), math.radians(alpha_deg))
 
     def __post_init__(self) -> None:
@@ -47,88 +51,177 @@ class DHRow:
                 raise ValueError(f"DHRow.{name} must be finite, got {getattr(self, name)}")
 
 
-def dh_params(
-    dh: Sequence[DHRow], dtype: torch.dtype, device: torch.device | str
-) -> torch.Tensor:
-    """``[n, 6]`` tensor of per-row constants ``(d, theta_offset, a, cos alpha, sin alpha, 0)``."""
-    rows = [
-        (r.d, r.theta_offset, r.a, math.cos(r.alpha), math.sin(r.alpha), 0.0) for r in dh
-    ]
-    return torch.tensor(rows, dtype=dtype, device=device)
+class DHTensors(NamedTuple):
+    """Constants of a DH table in one dtype/device (built by :func:`dh_params`).
+
+    ``theta_offset [n]``; ``cos_part``, ``sin_part``, ``const_part`` ``[n, 4, 4]`` with
+    ``T_i(theta) = cos(theta) cos_part_i + sin(theta) sin_part_i + const_part_i``;
+    ``base_axis [1, 3, 2]``: joint 1's axis z_0 and origin o_0 in frame 0 (columns).
+    """
+
+    theta_offset: torch.Tensor
+    cos_part: torch.Tensor
+    sin_part: torch.Tensor
+    const_part: torch.Tensor
+    base_axis: torch.Tensor
+
+
+def dh_params(dh: Sequence[DHRow], dtype: torch.dtype, device: torch.device | str) -> DHTensors:
+    """The :class:`DHTensors` of ``dh`` (computed in float64, then cast)."""
+    pc = torch.diag(torch.tensor([1.0, 1.0, 0.0, 0.0], dtype=torch.float64))
+    ps = torch.zeros(4, 4, dtype=torch.float64)
+    ps[0, 1], ps[1, 0] = -1.0, 1.0
+    p1 = torch.diag(torch.tensor([0.0, 0.0, 1.0, 1.0], dtype=torch.float64))
+    tails = torch.stack([row_tail(r) for r in dh])  # Tz(d) Tx(a) Rx(alpha), [n, 4, 4]
+    offsets = torch.tensor([r.theta_offset for r in dh], dtype=torch.float64)
+    base_axis = torch.tensor([[[0.0, 0.0], [0.0, 0.0], [1.0, 0.0]]], dtype=torch.float64)
+    consts = (offsets, pc @ tails, ps @ tails, p1 @ tails, base_axis)
+    return DHTensors(*(t.to(dtype=dtype, device=device) for t in consts))
+
+
+def row_tail(row: DHRow) -> torch.Tensor:
+    """``Tz(d) Tx(a) Rx(alpha)`` of one row (what follows the joint rotation), ``[4, 4]``,
+    float64."""
+    c, s = math.cos(row.alpha), math.sin(row.alpha)
+    return torch.tensor(
+        [[1.0, 0.0, 0.0, row.a], [0.0, c, -s, 0.0], [0.0, s, c, row.d], [0.0, 0.0, 0.0, 1.0]],
+        dtype=torch.float64,
+    )
+
+
+def dh_frames(q: torch.Tensor, params: DHTensors) -> torch.Tensor:
+    """Poses of DH frames 1..n in frame 0, batched.
+
+    Args:
+        q: ``[B, n]`` joint angles [rad].
+        params: :func:`dh_params` in the dtype/device of ``q``.
+
+    Returns:
+        ``[B, n, 4, 4]`` homogeneous transforms ``T_1 T_2 ... T_i`` (translations in m).
+    """
+    B, n = q.shape
+    theta = q + params.theta_offset
+    c = torch.cos(theta).view(B, n, 1, 1)
+    s = torch.sin(theta).view(B, n, 1, 1)
+    local = torch.addcmul(torch.addcmul(params.const_part, c, params.cos_part), s, params.sin_part)
+    steps = local.unbind(1)
+    out = [steps[0]]
+    for t in steps[1:]:
+        out.append(torch.bmm(out[-1], t))
+    return torch.stack(out, 1)
 
 
 def dh_fk_jacobian(
-    q: torch.Tensor, params: torch.Tensor, tool: torch.Tensor
+    q: torch.Tensor, params: DHTensors, tool: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Tool pose and geometric Jacobian of a standard-DH serial arm, batched.
 
     Args:
         q: ``[B, n]`` joint angles [rad].
-        params: ``[n, 6]`` from :func:`dh_params` (same dtype/device as ``q``).
+        params: :func:`dh_params` in the dtype/device of ``q``.
         tool: ``[4, 4]`` fixed transform from DH frame n to the tool frame.
 
     Returns:
         ``pos [B, 3]`` [m] and ``rot [B, 3, 3]`` of the tool frame in frame 0, and
-        ``jac [B, 6, n]``: geometric Jacobian in frame 0 at the tool origin, linear rows first.
+        ``jac [B, 6, n]``: geometric Jacobian in frame 0 at the tool origin, linear rows
+        first (``[v; w] = jac @ qd``).
     """
-    B, n = q.shape
-    theta = q + params[:, 1]
-    c, s = torch.cos(theta), torch.sin(theta)
-    d, a, ca, sa = params[:, 0], params[:, 2], params[:, 3], params[:, 4]
-    zero = torch.zeros_like(c)
-    one = torch.ones_like(c)
-    sa_b, ca_b, d_b = sa.expand_as(c), ca.expand_as(c), d.expand_as(c)
-    # T_i = Rz(theta) Tz(d) Tx(a) Rx(alpha), rows of the 4x4 matrix.
-    T = torch.stack(
-        [
-            c, -s * ca, s * sa, a * c,
-            s, c * ca, -c * sa, a * s,
-            zero, sa_b, ca_b, d_b,
-            zero, zero, zero, one,
-        ],
-        -1,
-    ).view(B, n, 4, 4)
-    frames = [T[:, 0]]
-    for i in range(1, n):
-        frames.append(frames[-1] @ T[:, i])
-    end = frames[-1] @ tool
-    # Joint i turns about z_{i-1} through o_{i-1}: frames 0 .. n-1 (frame 0 is identity).
-    eye = torch.eye(4, dtype=q.dtype, device=q.device).expand(B, 4, 4)
-    prev = torch.stack([eye, *frames[:-1]], 1)  # [B, n, 4, 4]
-    z = prev[..., :3, 2]
+    frames = dh_frames(q, params)
+    end = torch.matmul(frames[:, -1], tool)
     p_end = end[:, :3, 3]
-    jv = torch.linalg.cross(z, p_end.unsqueeze(1) - prev[..., :3, 3], dim=-1)
+    # Joint i turns about z_{i-1} through o_{i-1}; frame 0 is the identity: (z_0, o_0).
+    head = params.base_axis.expand(q.shape[0], 1, 3, 2)
+    axes = torch.cat([head, frames[:, :-1, :3, 2:]], 1)  # [B, n, 3, 2]: (z_{i-1}, o_{i-1})
+    z, o = axes.unbind(-1)
+    jv = torch.linalg.cross(z, p_end.unsqueeze(1) - o, dim=-1)
     jac = torch.cat([jv, z], -1).transpose(1, 2)
     return p_end, end[:, :3, :3], jac
 
 
+def dh_link_points(q: torch.Tensor, params: DHTensors, tool: torch.Tensor) -> torch.Tensor:
+    """Origins of DH frames 1..n and of the tool frame, in frame 0.
+
+    Args:
+        q: ``[B, n]`` joint angles [rad].
+        params: :func:`dh_params` in the dtype/device of ``q``.
+        tool: ``[4, 4]`` fixed transform from DH frame n to the tool frame.
+
+    Returns:
+        ``[B, n + 1, 3]`` positions [m].
+    """
+    frames = dh_frames(q, params)
+    tip = frames[:, -1, :3, :] @ tool[:, 3]  # [B, 3]
+    return torch.cat([frames[:, :, :3, 3], tip.unsqueeze(1)], 1)
+
+
+def dh_lever_bounds(dh: Sequence[DHRow], tool_offset: float) -> torch.Tensor:
+    """Upper bounds, valid for every q, on the distance from each link point to each joint axis.
+
+    The link points are the origins of DH frames 1..n and the tool origin (as in
+    :func:`dh_link_points`). Joint j turns about z_{j-1}; the point ``o_{j-1} + d_j z_{j-1}``
+    lies on that axis, and from there the chain to frame k is
+    ``a_j x_j + d_{j+1} z_j + a_{j+1} x_{j+1} + ... + a_k x_k``. Since x_i is orthogonal to
+    z_i, each pair ``(a_i, d_{i+1})`` is bounded by ``hypot(a_i, d_{i+1})``, so by the
+    triangle inequality the distance is at most
+    ``sum_{i=j..k-1} hypot(a_i, d_{i+1}) + |a_k|`` (plus ``tool_offset`` for the tool point).
+    Hence ``|d p / dt| <= sum_j bound[p, j] |qd_j|``.
+
+    Args:
+        dh: the n rows.
+        tool_offset: distance from the origin of frame n to the tool origin [m].
+
+    Returns:
+        ``[n + 1, n]`` float64 [m]; 0 where joint j does not move point p (j > k).
+    """
+    n = len(dh)
+    out = torch.zeros(n + 1, n, dtype=torch.float64)
+    for p in range(n + 1):
+        k = min(p, n - 1)  # 0-based row of the point's frame (the tool hangs on frame n)
+        for j in range(k + 1):
+            pairs = sum(math.hypot(dh[i].a, dh[i + 1].d) for i in range(j, k))
+            out[p, j] = pairs + abs(dh[k].a) + (tool_offset if p == n else 0.0)
+    return out
+
+
+_LOG_INDICES: dict[torch.device, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+
+
+def _log_indices(device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Flat indices of R_21, R_02, R_10 / R_12, R_20, R_01 / the diagonal, cached per device."""
+    if device not in _LOG_INDICES:
+        _LOG_INDICES[device] = tuple(
+            torch.tensor(i, device=device) for i in ([7, 2, 3], [5, 6, 1], [0, 4, 8])
+        )
+    return _LOG_INDICES[device]
+
+
 def so3_log(rot: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices ``[..., 3, 3]`` -> rotation vectors ``[..., 3]`` (axis * angle, angle in [0, pi]).
+    """Rotation matrices ``[..., 3, 3]`` -> rotation vectors ``[..., 3]`` (axis * angle, angle
+    in [0, pi]).
 
     Accurate for small angles (``vee(R - R^T) / 2 * theta / sin theta``) and near pi,
     where the axis comes from the symmetric part ``(R + R^T)/2 - cos(theta) I = (1 - cos) a a^T``.
     """
-    r = rot
-    vee = torch.stack(
-        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1
-    )
-    tr = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
-    cos = ((tr - 1.0) * 0.5).clamp(-1.0, 1.0)
-    sin = 0.5 * vee.norm(dim=-1)
+    r9 = rot.reshape(*rot.shape[:-2], 9)
+    plus, minus, diag = _log_indices(rot.device)
+    vee = r9.index_select(-1, plus) - r9.index_select(-1, minus)
+    cos = ((r9.index_select(-1, diag).sum(-1) - 1.0) * 0.5).clamp(-1.0, 1.0)
+    sin = 0.5 * torch.linalg.vector_norm(vee, dim=-1)
     angle = torch.atan2(sin, cos)
-    tiny = torch.finfo(r.dtype).tiny
-    # theta / (2 sin theta) -> 1/2 as theta -> 0.
-    factor = torch.where(sin > 1e-12, angle / (2.0 * sin.clamp_min(tiny)), torch.full_like(sin, 0.5))
-    regular = vee * factor.unsqueeze(-1)
-    if not bool((cos < -0.9).any()):  # the common case in IK: skip the near-pi branch
+    tiny = torch.finfo(rot.dtype).tiny
+    # theta / (2 sin theta) -> 1/2 as theta -> 0 (atan2 keeps the ratio exact down to
+    # subnormal sin); at sin = 0 exactly vee = 0 and the product is 0 as it should be.
+    regular = vee * (angle / (2.0 * sin).clamp_min(tiny)).unsqueeze(-1)
+    near = cos < -0.9
+    if not bool(near.any()):  # the common case in IK: skip the near-pi branch
         return regular
     # Near pi: vee is ~0 and ill-conditioned; take the axis from the largest column of a a^T.
-    sym = 0.5 * (r + r.transpose(-1, -2))
+    sym = 0.5 * (rot + rot.transpose(-1, -2))
     diag = torch.diagonal(sym, dim1=-2, dim2=-1) - cos.unsqueeze(-1)  # (1 - cos) a_k^2
     k = diag.argmax(-1, keepdim=True)
     col = torch.gather(sym, -1, k.unsqueeze(-2).expand(*sym.shape[:-1], 1)).squeeze(-1)
-    col = col - cos.unsqueeze(-1) * torch.nn.functional.one_hot(k.squeeze(-1), 3).to(r.dtype)
+    col = col - cos.unsqueeze(-1) * torch.nn.functional.one_hot(k.squeeze(-1), 3).to(rot.dtype)
     axis = col / col.norm(dim=-1, keepdim=True).clamp_min(tiny)
-    sign = torch.where((axis * vee).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(r.dtype)
+    sign = torch.where((axis * vee).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(rot.dtype)
     near_pi = (axis * sign) * angle.unsqueeze(-1)
-    return torch.where((cos < -0.9).unsqueeze(-1), near_pi, regular)
+    return torch.where(near.unsqueeze(-1), near_pi, regular)

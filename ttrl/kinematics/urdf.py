@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ttrl.kinematics.dh import DHRow
+from ttrl.kinematics.dh import DHRow, row_tail
 
 # Not from the paper: PyBullet drives the arm kinematically (resetJointState), so
 # masses and efforts only have to be plausible (aluminium links, Eyoubot-class motors).
@@ -25,48 +25,30 @@ _MIN_MASS_KG = 0.3
 
 
 def rz(theta: float) -> np.ndarray:
+    """``[4, 4]`` rotation about z by ``theta`` [rad]."""
     c, s = math.cos(theta), math.sin(theta)
     return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
 
 
-def rx(alpha: float) -> np.ndarray:
-    c, s = math.cos(alpha), math.sin(alpha)
-    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
-
-
-def translation(x: float, y: float, z: float) -> np.ndarray:
-    t = np.eye(4)
-    t[:3, 3] = (x, y, z)
-    return t
-
-
-def row_tail(row: DHRow) -> np.ndarray:
-    """``Tz(d) Tx(a) Rx(alpha)`` of one DH row (the part after the joint rotation), ``[4, 4]``."""
-    return translation(row.a, 0.0, row.d) @ rx(row.alpha)
-
-
 def joint_origins(dh: Sequence[DHRow], tool: np.ndarray) -> list[np.ndarray]:
-    """The n revolute-joint origins (each in its parent link's frame) and the racket joint's, ``[4, 4]`` each."""
+    """The n revolute-joint origins (each in its parent link's frame), then the racket
+    joint's, ``[4, 4]`` each."""
     out = []
     prev = np.eye(4)
     for row in dh:
         out.append(prev @ rz(row.theta_offset))
-        prev = row_tail(row)
+        prev = row_tail(row).numpy()
     out.append(prev @ tool)
     return out
 
 
 def matrix_to_rpy_np(rot: np.ndarray) -> tuple[float, float, float]:
-    """``[3, 3]`` -> URDF rpy (R = Rz(y) Ry(p) Rx(r)), robust at pitch = +-pi/2 (roll set to 0)."""
-    s = -rot[2, 0]
-    if abs(s) > 1.0 - 1e-12:
-        pitch = math.copysign(math.pi / 2, s)
+    """``[3, 3]`` -> URDF rpy (R = Rz(y) Ry(p) Rx(r)); at pitch = +-pi/2 roll is set to 0."""
+    cp = math.hypot(rot[0, 0], rot[1, 0])
+    pitch = math.atan2(-rot[2, 0], cp)
+    if cp < 1e-12:
         return 0.0, pitch, math.atan2(-rot[0, 1], rot[1, 1])
-    return (
-        math.atan2(rot[2, 1], rot[2, 2]),
-        math.asin(s),
-        math.atan2(rot[1, 0], rot[0, 0]),
-    )
+    return math.atan2(rot[2, 1], rot[2, 2]), pitch, math.atan2(rot[1, 0], rot[0, 0])
 
 
 def _num(x: float) -> str:

@@ -7,9 +7,12 @@ so bad input never turns into silent garbage downstream.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
 import torch
+
+from ttrl.physics.model import BallModel
 
 
 def check_tensor(
@@ -60,8 +63,13 @@ def check_batch(names: Sequence[str], tensors: Sequence[torch.Tensor]) -> int:
 
 
 def check_positive(name: str, value: object, *, allow_zero: bool = False) -> float:
-    """A finite real scalar > 0 (>= 0 with ``allow_zero``), as a float."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    """A finite real scalar > 0 (>= 0 with ``allow_zero``), as a float.
+
+    Python and numpy numbers and one-element tensors are accepted; ``bool`` is not.
+    """
+    if isinstance(value, torch.Tensor) and value.numel() == 1 and not value.dtype == torch.bool:
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ValueError(f"{name}: expected a real number, got {type(value).__name__}")
     v = float(value)
     if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
@@ -70,13 +78,20 @@ def check_positive(name: str, value: object, *, allow_zero: bool = False) -> flo
 
 
 def check_positive_int(name: str, value: object, minimum: int = 1) -> int:
-    """An ``int`` >= ``minimum``."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+    """An integer >= ``minimum`` (Python or numpy int, not ``bool``), as an ``int``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
         raise ValueError(f"{name}: expected an int >= {minimum}, got {value!r}")
-    return value
+    return int(value)
 
 
 def check_increasing(name: str, t: torch.Tensor) -> None:
     """Strictly increasing along the last dimension."""
     if t.shape[-1] > 1 and not bool((t.diff(dim=-1) > 0).all()):
         raise ValueError(f"{name}: times must be strictly increasing")
+
+
+def check_model(model: object, name: str = "model") -> BallModel:
+    """``model`` is a :class:`ttrl.physics.BallModel`."""
+    if not isinstance(model, BallModel):
+        raise ValueError(f"{name}: expected a BallModel, got {type(model).__name__}")
+    return model

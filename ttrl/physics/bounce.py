@@ -33,6 +33,10 @@ def racket_bounce(
 
     Returns:
         ``b_o`` [B, 3] [m/s], world frame, dtype/device of ``ball_vel``.
+
+    Raises:
+        ValueError: naming the argument, for wrong shapes/dtypes, NaN/inf, or a
+            ``racket_rot`` that is not a rotation (orthonormal to 1e-3, det > 0).
     """
     ball_vel = check_tensor("ball_vel", ball_vel, (None, 3))
     racket_vel = check_tensor("racket_vel", racket_vel, (None, 3))
@@ -44,6 +48,8 @@ def racket_bounce(
     ortho = (racket_rot.transpose(-1, -2) @ racket_rot - eye).abs().amax(dim=(-1, -2))
     if b and bool((ortho > _ORTHO_TOL).any()):
         raise ValueError("racket_rot: not a rotation matrix (R^T R != I)")
+    if b and bool((torch.linalg.det(racket_rot) <= 0).any()):
+        raise ValueError("racket_rot: not a rotation matrix (det R <= 0, a reflection)")
     if not isinstance(k, torch.Tensor):
         try:
             k = torch.as_tensor([float(x) for x in k], dtype=ball_vel.dtype)

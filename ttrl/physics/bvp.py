@@ -7,6 +7,7 @@ import torch
 from ttrl.physics._checks import (
     check_batch,
     check_like,
+    check_model,
     check_positive,
     check_positive_int,
     check_tensor,
@@ -15,6 +16,8 @@ from ttrl.physics.model import BallModel
 
 # Launch speeds above this [m/s] mean Newton diverged (a table-tennis ball never gets near).
 _MAX_SPEED = 1e3
+# Smallest line-search step fraction before a row gives up.
+_MIN_SCALE = 1.0 / 256
 
 
 def _accel(vel: torch.Tensor, g: torch.Tensor, drag: float) -> torch.Tensor:
@@ -66,26 +69,33 @@ def solve_bvp(
     model: BallModel,
     *,
     steps: int = 100,
-    max_iter: int = 12,
-    tol: float = 1e-5,
+    max_iter: int = 20,
+    tol: float | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """phi_bvp (III-B): launch velocity taking the ball from ``start`` to ``target`` in free flight.
 
     Batched Newton shooting on eq. (1) (no bounce), started from the drag-free ballistic
-    solution, Jacobian by forward sensitivity, RK4 with ``steps`` steps over each row's time.
+    solution, Jacobian by forward sensitivity (exact for the RK4 map, so convergence is
+    quadratic), with a per-row backtracking line search (a row whose trial step does not
+    reduce the miss halves its step instead of diverging).
 
     Args:
         start: launch positions ``b_h`` [B, 3] [m], world frame.
         target: target positions ``b_tgt`` [B, 3] [m], world frame.
         flight_time: ``T_tgt`` [B] [s], > 0.
         model: the ball model (gravity, drag).
-        steps: RK4 steps per flight.
-        max_iter: Newton iterations at most.
-        tol: a row is converged when its RK4 end point is within ``tol`` [m] of the target.
+        steps: RK4 steps per flight (each row's time split evenly).
+        max_iter: shooting evaluations after the initial guess, at most.
+        tol: a row is converged when its end point is within ``tol`` [m] of the target;
+            default 1e-6 m in float64, 1e-4 m in float32.
 
     Returns:
-        ``(vel [B, 3] [m/s], converged [B] bool)``. Rows that do not converge keep their best
-        iterate and get ``converged = False``; no exception is raised for them.
+        ``(vel [B, 3] [m/s], converged [B] bool)``, dtype/device of ``start``. Rows that do
+        not converge keep their best iterate and get ``converged = False``; no exception is
+        raised for them (only for bad input).
+
+    Raises:
+        ValueError: naming the argument, for wrong shapes/dtypes, NaN/inf, ``flight_time <= 0``.
     """
     start = check_tensor("start", start, (None, 3))
     target = check_tensor("target", target, (None, 3))
@@ -95,35 +105,41 @@ def solve_bvp(
     check_batch(names, (start, target, flight_time))
     if not bool((flight_time > 0).all()):
         raise ValueError("flight_time: must be > 0")
+    model = check_model(model)
     steps = check_positive_int("steps", steps)
     max_iter = check_positive_int("max_iter", max_iter)
+    if tol is None:
+        tol = 1e-4 if start.dtype == torch.float32 else 1e-6
     tol = check_positive("tol", tol)
 
     h = (flight_time / steps).unsqueeze(-1)  # [B, 1]
     g = model.gravity_vector(start)
-    vel = (target - start) / flight_time.unsqueeze(-1) - 0.5 * g * flight_time.unsqueeze(-1)
-    best_vel = vel.clone()
-    best_err = torch.full_like(flight_time, float("inf"))
-    active = torch.ones_like(flight_time, dtype=torch.bool)
+    ft = flight_time.unsqueeze(-1)
+    vel = (target - start) / ft - 0.5 * g * ft  # exact without drag
+    eye = torch.eye(3, dtype=start.dtype, device=start.device)
+    inf = torch.full_like(flight_time, float("inf"))
+    best_vel, best_err = vel, inf
+    direction = torch.zeros_like(vel)
+    scale = torch.ones_like(flight_time)
     for _ in range(max_iter + 1):
         x, sx = _shoot(start, vel, h, steps, model)
         resid = x - target
         err = resid.norm(dim=-1)
-        err = torch.where(torch.isfinite(err), err, torch.full_like(err, float("inf")))
+        ok = torch.isfinite(err) & (vel.norm(dim=-1) <= _MAX_SPEED)
+        err = torch.where(ok, err, inf)
         better = err < best_err
         best_err = torch.where(better, err, best_err)
         best_vel = torch.where(better.unsqueeze(-1), vel, best_vel)
-        # A row stops when converged or when it blew up (keeping its best iterate).
-        active = active & (err > tol) & torch.isfinite(err)
+        # Newton direction at a new best iterate; otherwise retry the old one, halved.
+        jac = torch.where(better[:, None, None], sx.nan_to_num(), eye)
+        step, info = torch.linalg.solve_ex(jac, resid.nan_to_num().unsqueeze(-1))
+        step = step.squeeze(-1)
+        good_step = better & (info == 0) & torch.isfinite(step).all(-1)
+        direction = torch.where(good_step.unsqueeze(-1), step, direction)
+        scale = torch.where(better, torch.ones_like(scale), 0.5 * scale)
+        active = (best_err > tol) & (scale >= _MIN_SCALE) & ~(better & ~good_step)
         if not bool(active.any()):
             break
-        eye = torch.eye(3, dtype=sx.dtype, device=sx.device)
-        sx_safe = torch.where(active[:, None, None], sx.nan_to_num(), eye)
-        delta, info = torch.linalg.solve_ex(sx_safe, resid.nan_to_num().unsqueeze(-1))
-        delta = delta.squeeze(-1)
-        active = active & (info == 0) & torch.isfinite(delta).all(-1)
-        vel = torch.where(active.unsqueeze(-1), vel - delta, vel)
-        too_fast = vel.norm(dim=-1) > _MAX_SPEED
-        active = active & ~too_fast
-    converged = best_err <= tol
-    return best_vel, converged
+        trial = best_vel - scale.unsqueeze(-1) * direction
+        vel = torch.where(active.unsqueeze(-1), trial, best_vel)
+    return best_vel, best_err <= tol

@@ -8,6 +8,9 @@ import torch
 
 from ttrl.physics._checks import check_batch, check_increasing, check_like, check_tensor
 
+# The paper estimates from seven measurements (II-B-2).
+N_SAMPLES = 7
+
 
 def fit_design(s: torch.Tensor, order: int) -> torch.Tensor:
     """Vandermonde matrix ``[s^0 .. s^order]`` [B, M, order + 1] for scaled times ``s [B, M]``."""
@@ -22,9 +25,13 @@ def estimate_state(
     """Ball state at the latest sample by least-squares polynomial fits (II-B-2).
 
     x and y are fitted by 1st-order and z by 2nd-order polynomials of time (the paper's
-    choice, 7 samples); the fitted polynomial and its derivative are evaluated at
-    ``t[:, -1]``. Time is shifted to the last sample and scaled by the window span, so the
-    design matrix is well conditioned in float32 too.
+    choice, from ``N_SAMPLES = 7`` samples; any M >= 3 works); the fitted polynomial and
+    its derivative are evaluated at the latest sample ``t[:, -1]``. Time is shifted to the
+    last sample and scaled by the window span, so the design matrix is well conditioned in
+    float32 too. Exact for a drag-free parabola; with i.i.d. noise of std ``s`` the errors
+    have the ordinary least-squares covariance ``s^2 (A^T A)^-1`` (A the design matrix).
+    The polynomial ignores drag: for a 5 m/s ball over 7 samples at 63 Hz that biases the
+    horizontal velocity by about 0.15 m/s (the paper's model, kept as published).
 
     Args:
         t: sample times [B, M] [s], strictly increasing per row, M >= 3 and > max(order).
@@ -32,7 +39,11 @@ def estimate_state(
         order: polynomial order per axis (x, y, z), each >= 1.
 
     Returns:
-        ``(pos [B, 3] [m], vel [B, 3] [m/s])`` at ``t[:, -1]``.
+        ``(pos [B, 3] [m], vel [B, 3] [m/s])`` at ``t[:, -1]``, dtype/device of ``t``.
+
+    Raises:
+        ValueError: naming the argument, for NaN/inf, wrong shapes, mismatched dtypes or
+            devices, M < 3, non-increasing times or a bad ``order``.
     """
     t = check_tensor("t", t, (None, None))
     pos = check_tensor("pos", pos, (None, t.shape[1], 3))

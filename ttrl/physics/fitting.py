@@ -19,7 +19,13 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
-from ttrl.physics._checks import check_increasing, check_positive, check_positive_int, check_tensor
+from ttrl.physics._checks import (
+    check_increasing,
+    check_model,
+    check_positive,
+    check_positive_int,
+    check_tensor,
+)
 from ttrl.physics.bvp import solve_bvp
 from ttrl.physics.flight import _free_flight_at, predict
 from ttrl.physics.model import BallModel
@@ -53,6 +59,7 @@ def synthetic_trajectories(
     i.i.d. Gaussian position noise of std ``noise`` [m] per axis. float64, CPU.
     """
     n = check_positive_int("n", n)
+    model = check_model(model)
     rate = check_positive("rate", rate)
     noise = check_positive("noise", noise, allow_zero=True)
     rng = np.random.default_rng(seed)
@@ -77,9 +84,11 @@ def synthetic_trajectories(
     t_bounce = torch.tensor(rng.uniform(0.4, 0.6, n), dtype=f64)
     duration = t_bounce.numpy() + rng.uniform(0.25, 0.4, n)
     vel, ok = solve_bvp(start, target, t_bounce, model)
-    assert bool(ok.all()), "synthetic launch BVP did not converge"
+    if not bool(ok.all()):
+        raise RuntimeError("synthetic_trajectories: a launch BVP did not converge")
     traj = predict(start, vel, float(duration.max()), 1.0 / rate, model)
-    assert bool(traj.bounce.any(1).all()), "a synthetic launch missed the table"
+    if not bool(traj.bounce.any(1).all()):
+        raise RuntimeError("synthetic_trajectories: a launch missed the table")
     out = []
     for i in range(n):
         keep = traj.t <= duration[i]
@@ -126,14 +135,19 @@ def _find_bounce(t: np.ndarray, pos: np.ndarray, model: BallModel, side: int) ->
 def _smoothed_velocity(t: np.ndarray, x: np.ndarray, sigma: float) -> np.ndarray:
     """Finite-difference velocities [T, 3] of Gaussian-smoothed positions ``x [T, 3]``.
 
-    The segment is padded at both ends by quadratic extrapolation before smoothing, so the
-    smoothing does not bend the ends (a symmetric kernel keeps linear trends exact).
+    ``sigma`` is in samples (the camera rate is taken as uniform over the segment).
+
+    The segment is padded at both ends by cubic extrapolation (fitted to the end samples)
+    before smoothing, so the kernel does not bend the ends: with quadratic padding the
+    drag's jerk biased the end velocities by ~2 cm/s and K_table by ~2 %. The derivative is
+    second-order accurate at the ends too (``edge_order=2``).
     """
     pad = int(4.0 * sigma + 0.5)  # gaussian_filter1d's kernel radius (truncate=4)
     dt = float(np.mean(np.diff(t)))
     nfit = min(len(t), max(2 * pad, 5))
-    head = np.polyfit(t[:nfit] - t[0], x[:nfit], 2)
-    tail = np.polyfit(t[-nfit:] - t[-1], x[-nfit:], 2)
+    deg = min(3, nfit - 2)  # keep the end fits over-determined on short segments
+    head = np.polyfit(t[:nfit] - t[0], x[:nfit], deg)
+    tail = np.polyfit(t[-nfit:] - t[-1], x[-nfit:], deg)
     th = -dt * np.arange(pad, 0, -1)
     tt = dt * np.arange(1, pad + 1)
     padded = np.concatenate(
@@ -144,7 +158,7 @@ def _smoothed_velocity(t: np.ndarray, x: np.ndarray, sigma: float) -> np.ndarray
         ]
     )
     smooth = gaussian_filter1d(padded, sigma, axis=0, mode="nearest")[pad : pad + len(t)]
-    return np.gradient(smooth, t, axis=0)
+    return np.gradient(smooth, t, axis=0, edge_order=2)
 
 
 def _bounce_time(t: np.ndarray, z: np.ndarray, zc: float, lo: float, hi: float) -> float | None:
@@ -231,7 +245,7 @@ def fit_parameters(
     trajectories: Sequence[ObservedTrajectory | tuple[torch.Tensor, torch.Tensor]],
     model: BallModel | None = None,
     *,
-    sigma: float = 1.5,
+    sigma: float = 2.5,
     window: int = 6,
     substeps: int = 4,
 ) -> BallModel:
@@ -252,9 +266,7 @@ def fit_parameters(
         when no trajectory shows a bounce. ``k_racket`` is always kept: table bounces do
         not inform it.
     """
-    model = BallModel() if model is None else model
-    if not isinstance(model, BallModel):
-        raise ValueError(f"model: expected a BallModel, got {type(model).__name__}")
+    model = BallModel() if model is None else check_model(model)
     if isinstance(trajectories, ObservedTrajectory | tuple) or len(trajectories) == 0:
         raise ValueError("trajectories: expected a non-empty list of trajectories")
     sigma = check_positive("sigma", sigma)

@@ -2,19 +2,32 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import numbers
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 
 from ttrl.frames import Table
 
 
+def _real(name: str, v: object) -> float:
+    """A finite real number (not ``bool``) as a float."""
+    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(float(v)):
+        raise ValueError(f"{name}: must be a finite real number, got {v!r}")
+    return float(v)
+
+
 def _check_k(name: str, k: object) -> tuple[float, float, float]:
     """Restitution diagonal (tangential x, tangential y, normal z): tangentials >= 0, normal < 0."""
+    if isinstance(k, str | bytes):
+        raise ValueError(f"{name}: expected 3 numbers, got {k!r}")
     try:
         vals = tuple(float(v) for v in k)  # type: ignore[union-attr]
-    except (TypeError, ValueError) as err:
+    except (TypeError, ValueError, RuntimeError) as err:
         raise ValueError(f"{name}: expected 3 numbers, got {k!r}") from err
     if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
         raise ValueError(f"{name}: expected 3 finite numbers, got {k!r}")
@@ -61,11 +74,10 @@ class BallModel:
 
     def __post_init__(self) -> None:
         for name in ("gravity", "radius", "mass"):
-            v = getattr(self, name)
-            if not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
-        if not isinstance(self.drag, int | float) or not math.isfinite(self.drag) or self.drag < 0:
-            raise ValueError(f"drag: must be a finite number >= 0, got {self.drag!r}")
+            if _real(name, getattr(self, name)) <= 0:
+                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)!r}")
+        if _real("drag", self.drag) < 0:
+            raise ValueError(f"drag: must be >= 0, got {self.drag!r}")
         if not isinstance(self.table, Table):
             raise ValueError(
                 f"table: expected a ttrl.frames.Table, got {type(self.table).__name__}"
@@ -83,6 +95,34 @@ class BallModel:
     def k_table_tensor(self, like: torch.Tensor) -> torch.Tensor:
         """``k_table`` [3] with ``like``'s dtype and device."""
         return torch.tensor(self.k_table, dtype=like.dtype, device=like.device)
+
+    def k_racket_tensor(self, like: torch.Tensor) -> torch.Tensor:
+        """``k_racket`` [3] with ``like``'s dtype and device."""
+        return torch.tensor(self.k_racket, dtype=like.dtype, device=like.device)
+
+    @classmethod
+    def from_dict(cls, cfg: Mapping[str, Any]) -> BallModel:
+        """A model from a mapping (e.g. a Hydra/YAML config group) of field names to values.
+
+        ``table`` may be a :class:`Table` or a mapping of its fields; missing keys keep the
+        defaults; unknown keys raise ``ValueError`` (a typo must not be ignored).
+        """
+        if not isinstance(cfg, Mapping):
+            raise ValueError(f"cfg: expected a mapping, got {type(cfg).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(cfg) - known)
+        if unknown:
+            raise ValueError(f"cfg: unknown BallModel fields {unknown}; known: {sorted(known)}")
+        kw = dict(cfg)
+        if isinstance(kw.get("table"), Mapping):
+            try:
+                kw["table"] = Table(**kw["table"])
+            except TypeError as err:
+                raise ValueError(f"table: {err}") from err
+        for key in ("k_table", "k_racket"):
+            if key in kw and not isinstance(kw[key], str | bytes):
+                kw[key] = tuple(kw[key])
+        return cls(**kw)
 
     @property
     def contact_height(self) -> float:

@@ -1,0 +1,87 @@
+# TableTennisEnv (ttrl.envs, section V-A), read by ttrl.envs.EnvConfig.default() and composed
+# by Hydra as the `env` group. SI units (m, s, m/s); angles in deg only where a key says _deg.
+# Every field is documented in ttrl/envs/config.py; tests check this file equals those defaults.
+
+backend: torch          # torch (batched, beyond the paper) | pybullet (reference simulator)
+contact: analytic       # analytic: eq. (2) at the contact event | engine: PyBullet's response (pybullet only)
+target: random          # random (training, V-A-1) | center (evaluation, V-A-2)
+robot: paper_arm        # conf/robot/<name>.yaml
+miss_if_infeasible: true  # an infeasible plan leaves the arm at rest: recorded as a miss
+
+ball: {}                # BallModel overrides for the simulated ball (gravity, drag, k_table, k_racket, radius, mass)
+predictor_ball: null    # BallModel overrides for the pred_* observation (null: the true ball)
+planner: {}             # PlannerConfig overrides (min_hit_height, max_reach, safe, ...)
+hit_point:              # select_hit_point for pred_*: horizon T_pred (III-B) and sample period [s]
+  horizon: 1.5
+  dt: 0.005
+
+launch:                 # V-A-1; these ranges give launch speeds of mean 5.3 m/s, range ~[4.1, 7.2]
+  start_x: [1.2, 1.6]   # m, opponent's side (table end at 1.37)
+  start_y: [-0.4, 0.4]
+  start_height: [0.1, 0.3]   # m above the table top
+  bounce_x: [-0.8, -0.4]     # first bounce on the robot's half
+  bounce_y: [-0.5, 0.5]
+  bounce_time: [0.4, 0.6]    # s from launch, the paper's [400, 600] ms
+  net_clearance: 0.02        # m, the incoming ball's bottom over the net top
+  max_tries: 20
+
+vision:                 # IV-A, II-B-2
+  rate: 63.0            # Hz
+  n_obs: 7
+  noise_std: 0.002      # m, Gaussian, per coordinate
+  latency: 0.0          # s, last frame -> stroke start (the real pipeline: ~0.0155)
+  dropout: 0.0          # probability a frame is lost
+  first_frame: [0.0, 0.015873015873015872]  # s after launch (camera phase, one period)
+  order: [1, 1, 2]      # estimate_state polynomial orders x, y, z
+
+tracking:               # IV-B: 200 Hz interpolation mode
+  waypoint_rate: 200.0  # Hz
+  interpolation: cubic  # cubic (Hermite, positions + velocities) | linear
+  delay: 0.0            # s, dead time before the first waypoint
+  time_constant: 0.005  # s, first-order lag of the joints (0: exact tracking)
+
+reward:                 # III-C-3; weights are ours (the paper gives none)
+  w_hit: 1.0
+  w_net: 1.0
+  w_height: 0.5
+  w_land: 2.0
+  w_distance: 2.0
+  height_band: [0.05, 0.40]   # m, ball-centre clearance over the net top that earns +1
+  height_tolerance: 0.20      # m outside the band where the term reaches -1
+  distance_scale: 0.20        # m, d0 of d0 / (d0 + distance)
+
+target_region:
+  x: [0.3, 1.1]         # m, random targets on the opponent's half
+  y: [-0.55, 0.55]
+  center: [0.685, 0.0]  # evaluation target: middle of the opponent's half
+
+action:                 # the env's Bounded action box, [p_h, phi_h, v_h, T_h], world frame
+  pos_low: [-2.1, -1.0, 0.76]
+  pos_high: [-0.5, 1.0, 1.8]
+  rpy_limit_deg: [180.0, 180.0, 180.0]
+  vel_limit: [6.0, 6.0, 6.0]  # m/s per axis
+  time: [0.05, 1.5]           # s
+  out_of_spec: reject         # reject (miss, arm stays) | clip; NaN/inf is always rejected
+  tolerance: 1.0e-05
+
+sim:
+  dt: 0.001             # s, PyBullet step / torch continuous-collision resolution
+  coarse_dt: 0.01       # s, torch ball samples and broad phase
+  horizon: 1.6          # s from launch, longest incoming play
+  post_hit_horizon: 1.5 # s, longest flight after the hit
+  net_overhang: 0.1525  # m, net beyond each table side (ITTF)
+
+pybullet:
+  gui: false
+  table_friction: 0.25  # engine contact mode only
+  racket_friction: 0.3
+  net_thickness: 0.004  # m
+  solver_iterations: 50
+  camera:               # ttrl.envs.render.record_video
+    width: 480
+    height: 320
+    fps: 100            # frames per simulated second
+    distance: 2.6
+    yaw_deg: 50.0
+    pitch_deg: -25.0
+    target: [-0.6, 0.0, 0.9]

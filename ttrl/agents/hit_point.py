@@ -1,0 +1,147 @@
+"""Hitting-point selection of the model-based pipeline (section III-B, "Trajectory prediction").
+
+Shared by the model-based agent, the hybrid agent's observation (its ``pred_*`` inputs) and
+the environment, which computes the prediction once per ball at reset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ttrl.kinematics import Arm
+from ttrl.physics import BallModel, predict
+from ttrl.planning import PlannerConfig
+
+# Placeholder hitting time of rows without a candidate [s]: finite, inside the planner's
+# accepted T_h range, so downstream code never sees NaN.
+_NO_HIT_TIME = 0.3
+
+
+@dataclass(frozen=True)
+class HitPoint:
+    """The predicted hitting point of a batch of balls (section III-B).
+
+    Attributes:
+        pos: ``[N, 3]`` ball centre at the hit = racket hitting position p_h, world frame [m].
+        time: ``[N]`` hitting time T_h from now (the time of ``ball_pos``) [s].
+        ball_vel: ``[N, 3]`` ball velocity just before the hit, bdot_h, world frame [m/s].
+        valid: ``[N]`` bool; False where no predicted sample passes the checks (then ``pos`` is
+            the racket position at ``q_init``, ``time`` 0.3 s and ``ball_vel`` 0).
+    """
+
+    pos: torch.Tensor
+    time: torch.Tensor
+    ball_vel: torch.Tensor
+    valid: torch.Tensor
+
+
+def select_hit_point(
+    ball_pos: torch.Tensor,
+    ball_vel: torch.Tensor,
+    arm: Arm,
+    q_init: torch.Tensor,
+    model: BallModel,
+    planner_cfg: PlannerConfig | None = None,
+    horizon: float = 1.5,
+    dt: float = 1.0 / 200.0,
+) -> HitPoint:
+    """Pick the hitting point on the predicted trajectory (section III-B).
+
+    The trajectory is predicted over ``horizon`` (T_pred = 1.5 s in the paper) with eq. (1)
+    and the table bounce of eq. (2). Candidates are the samples after the first table bounce
+    and before a second one that
+
+    - pass the planner's hit-position checks (III-D): ``z >= table top + min_hit_height`` and
+      ``|p - base origin| <= max_reach`` (skipped when ``planner_cfg.safe`` is False, the
+      paper's "no safety" variant);
+    - lie in front of the robot: ``x < 0`` (over the robot's half or behind its end), our
+      addition so the racket never reaches over the net;
+    - have a hitting time the planner accepts (``min_hit_time <= t <= max_hit_time``).
+
+    Among them the one closest to the racket centre at ``q_init`` wins.
+
+    Args:
+        ball_pos: ``[N, 3]`` estimated ball position b_init, world frame [m].
+        ball_vel: ``[N, 3]`` estimated ball velocity bdot_init, world frame [m/s].
+        arm: the robot; its racket position at ``q_init`` is the reference point.
+        q_init: ``[N, 6]`` (or ``[6]``) arm configuration at stroke start [rad].
+        model: the ball model of the prediction.
+        planner_cfg: the planner settings whose checks the hitting point must pass
+            (defaults: :class:`PlannerConfig`).
+        horizon: prediction horizon T_pred [s].
+        dt: prediction sample period [s]; the resolution of the chosen hitting time.
+
+    Returns:
+        :class:`HitPoint` with the dtype and device of ``ball_pos``. Rows with non-finite
+        inputs or no candidate get ``valid = False`` and finite placeholders; nothing raises
+        inside a batch.
+
+    Raises:
+        ValueError: wrong shapes or types, or non-positive ``horizon``/``dt``.
+    """
+    cfg = planner_cfg if planner_cfg is not None else PlannerConfig()
+    ball_pos, ball_vel, q_init = _check_inputs(ball_pos, ball_vel, arm, q_init)
+    if not (isinstance(horizon, int | float) and horizon > 0):
+        raise ValueError(f"horizon must be a number > 0, got {horizon!r}")
+    if not (isinstance(dt, int | float) and 0 < dt <= horizon):
+        raise ValueError(f"dt must be a number in (0, horizon], got {dt!r}")
+    n = ball_pos.shape[0]
+    dtype, dev = ball_pos.dtype, ball_pos.device
+
+    racket_pos, _ = arm.fk_world(q_init.to(dtype))  # [N, 3]
+    finite = torch.isfinite(ball_pos).all(-1) & torch.isfinite(ball_vel).all(-1)
+    # Non-finite rows are predicted from a harmless state and masked out below.
+    p0 = torch.where(finite.unsqueeze(-1), ball_pos, racket_pos)
+    v0 = torch.where(finite.unsqueeze(-1), ball_vel, torch.zeros_like(ball_vel))
+    traj = predict(p0, v0, float(horizon), float(dt), model)
+
+    n_bounce = traj.bounce.long().cumsum(-1)  # [N, T]
+    cand = n_bounce == 1
+    pos = traj.pos
+    if cfg.safe:
+        cand &= pos[..., 2] >= cfg.table.height + cfg.min_hit_height
+        base = arm.base_pose[0].to(dtype=dtype, device=dev)
+        cand &= (pos - base).norm(dim=-1) <= cfg.max_reach
+    cand &= pos[..., 0] < 0.0
+    t = traj.t.unsqueeze(0)
+    cand &= (t >= cfg.min_hit_time) & (t <= cfg.max_hit_time)
+    cand &= finite.unsqueeze(-1)
+
+    dist = (pos - racket_pos.unsqueeze(1)).norm(dim=-1)
+    dist = dist.masked_fill(~cand, float("inf"))
+    idx = dist.argmin(-1)  # [N]
+    valid = cand.any(-1)
+    rows = torch.arange(n, device=dev)
+    hit_pos = torch.where(valid.unsqueeze(-1), pos[rows, idx], racket_pos)
+    hit_vel = torch.where(valid.unsqueeze(-1), traj.vel[rows, idx], torch.zeros_like(ball_vel))
+    hit_time = torch.where(valid, traj.t[idx], torch.full_like(traj.t[idx], _NO_HIT_TIME))
+    return HitPoint(pos=hit_pos, time=hit_time, ball_vel=hit_vel, valid=valid)
+
+
+def _check_inputs(
+    ball_pos: object, ball_vel: object, arm: object, q_init: object
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    if not isinstance(arm, Arm):
+        raise ValueError(f"arm must be a ttrl.kinematics.Arm, got {type(arm).__name__}")
+    for name, x in (("ball_pos", ball_pos), ("ball_vel", ball_vel), ("q_init", q_init)):
+        if not isinstance(x, torch.Tensor) or not x.is_floating_point():
+            raise ValueError(f"{name} must be a floating-point torch.Tensor")
+    assert isinstance(ball_pos, torch.Tensor)
+    assert isinstance(ball_vel, torch.Tensor) and isinstance(q_init, torch.Tensor)
+    if ball_pos.ndim != 2 or ball_pos.shape[-1] != 3:
+        raise ValueError(f"ball_pos must be [N, 3], got {list(ball_pos.shape)}")
+    n = ball_pos.shape[0]
+    if tuple(ball_vel.shape) != (n, 3):
+        raise ValueError(f"ball_vel must be [{n}, 3], got {list(ball_vel.shape)}")
+    if ball_vel.dtype != ball_pos.dtype or ball_vel.device != ball_pos.device:
+        raise ValueError("ball_vel must have the dtype and device of ball_pos")
+    nj = arm.n_joints
+    if tuple(q_init.shape) == (nj,):
+        q_init = q_init.expand(n, nj)
+    if tuple(q_init.shape) != (n, nj):
+        raise ValueError(f"q_init must be [{n}, {nj}] or [{nj}], got {list(q_init.shape)}")
+    if not bool(torch.isfinite(q_init).all()):
+        raise ValueError("q_init contains NaN or inf")
+    return ball_pos, ball_vel, q_init.to(device=ball_pos.device)

@@ -1,0 +1,510 @@
+"""Settings of the table-tennis environment (section V-A), mirrored by ``conf/env/default.yaml``.
+
+Every field is in SI units (m, s, m/s) and radians, except fields whose name ends in
+``_deg``. :func:`EnvConfig.from_mapping` builds a config from a (possibly partial) dict or
+Hydra ``DictConfig`` on top of the defaults and rejects unknown keys by name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from ttrl.config import load_config
+from ttrl.physics import BallModel
+from ttrl.planning import PlannerConfig
+
+Range = tuple[float, float]
+
+BACKENDS = ("torch", "pybullet")
+CONTACTS = ("analytic", "engine")
+TARGETS = ("random", "center")
+OUT_OF_SPEC = ("reject", "clip")
+INTERPOLATIONS = ("cubic", "linear")
+
+
+def _range(name: str, value: Any, *, lo: float = -math.inf, strict: bool = False) -> Range:
+    """A ``(low, high)`` pair of finite numbers with ``low <= high`` (``<`` if strict), ``low >= lo``."""
+    try:
+        a, b = (float(v) for v in value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}: expected [low, high], got {value!r}") from err
+    if not (math.isfinite(a) and math.isfinite(b)) or a > b or (strict and a == b) or a < lo:
+        raise ValueError(f"{name}: expected finite low <= high (low >= {lo}), got {value!r}")
+    return a, b
+
+
+def _positive(name: str, value: Any, *, allow_zero: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}: expected a number, got {value!r}") from err
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise ValueError(f"{name}: expected a finite number {'>=' if allow_zero else '>'} 0, got {value!r}")
+    return v
+
+
+def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ValueError(f"{name}: expected one of {list(choices)}, got {value!r}")
+    return str(value)
+
+
+@dataclass
+class LaunchConfig:
+    """Ball launch of section V-A-1: a random start on the opponent's side and the initial
+    velocity (``ttrl.physics.solve_bvp``) that makes the first bounce land on the robot's
+    half after a random time. The ranges reproduce the paper's evaluation speeds (mean
+    5.3 m/s, range [4.0, 7.1]); benchmarks/bench_envs.py prints the distribution.
+
+    Attributes:
+        start_x, start_y: launch position ranges, world frame [m] (x > 0: opponent's side).
+        start_height: launch height above the table top [m].
+        bounce_x, bounce_y: first-bounce point ranges on the robot's half [m].
+        bounce_time: time from launch to the first bounce [s]; the paper's [0.4, 0.6].
+        net_clearance: the incoming ball's bottom passes at least this far over the net [m];
+            launches that would touch the net are drawn again.
+        max_tries: redraws of launches that fail the BVP or the net check.
+    """
+
+    start_x: Range = (1.2, 1.6)
+    start_y: Range = (-0.4, 0.4)
+    start_height: Range = (0.1, 0.3)
+    bounce_x: Range = (-0.8, -0.4)
+    bounce_y: Range = (-0.5, 0.5)
+    bounce_time: Range = (0.4, 0.6)
+    net_clearance: float = 0.02
+    max_tries: int = 20
+
+    def __post_init__(self) -> None:
+        for name in ("start_x", "start_y", "bounce_x", "bounce_y"):
+            setattr(self, name, _range(f"launch.{name}", getattr(self, name)))
+        self.start_height = _range("launch.start_height", self.start_height, lo=0.0)
+        self.bounce_time = _range("launch.bounce_time", self.bounce_time, lo=0.0)
+        if self.bounce_time[0] <= 0:
+            raise ValueError("launch.bounce_time: must be > 0")
+        if self.start_x[0] <= 0:
+            raise ValueError("launch.start_x: the ball starts on the opponent's side (x > 0)")
+        if self.bounce_x[1] >= 0:
+            raise ValueError("launch.bounce_x: the first bounce is on the robot's half (x < 0)")
+        self.net_clearance = _positive("launch.net_clearance", self.net_clearance, allow_zero=True)
+        if not isinstance(self.max_tries, int) or self.max_tries < 1:
+            raise ValueError(f"launch.max_tries: expected an int >= 1, got {self.max_tries!r}")
+
+
+@dataclass
+class VisionConfig:
+    """The observation model of the vision system (section IV-A, II-B-2).
+
+    Attributes:
+        rate: ball positions per second (63 Hz: 12 ms grab + 3.5 ms detection) [Hz].
+        n_obs: positions fed to ``estimate_state`` (the paper's 7).
+        noise_std: Gaussian noise on each coordinate of each position [m].
+        latency: time from the last frame to the start of the stroke (processing and
+            communication) [s]; the model-based prediction does not know about it.
+        dropout: probability that a frame has no detection; the first ``n_obs`` detected
+            frames are used, so the window gets longer.
+        first_frame: time of the first frame after the launch, drawn uniformly [s]
+            (the camera's phase relative to the launch).
+        order: polynomial orders (x, y, z) of the state estimate (II-B-2: 1, 1, 2).
+    """
+
+    rate: float = 63.0
+    n_obs: int = 7
+    noise_std: float = 0.002
+    latency: float = 0.0
+    dropout: float = 0.0
+    first_frame: Range = (0.0, 1.0 / 63.0)
+    order: tuple[int, int, int] = (1, 1, 2)
+
+    def __post_init__(self) -> None:
+        self.rate = _positive("vision.rate", self.rate)
+        if not isinstance(self.n_obs, int) or self.n_obs < 3:
+            raise ValueError(f"vision.n_obs: expected an int >= 3, got {self.n_obs!r}")
+        self.noise_std = _positive("vision.noise_std", self.noise_std, allow_zero=True)
+        self.latency = _positive("vision.latency", self.latency, allow_zero=True)
+        d = float(self.dropout)
+        if not 0.0 <= d < 1.0:
+            raise ValueError(f"vision.dropout: expected a probability in [0, 1), got {self.dropout!r}")
+        self.dropout = d
+        self.first_frame = _range("vision.first_frame", self.first_frame, lo=0.0)
+        order = tuple(int(o) for o in self.order)
+        if len(order) != 3 or min(order) < 1 or self.n_obs <= max(order):
+            raise ValueError(f"vision.order: expected 3 ints >= 1 below n_obs, got {self.order!r}")
+        self.order = order  # type: ignore[assignment]
+
+
+@dataclass
+class TrackingConfig:
+    """How the arm follows the planned waypoint stream (section IV-B: 200 Hz interpolation
+    mode). The reference is the ``SwingPlan`` sampled at ``waypoint_rate`` and interpolated
+    between waypoints, delayed by ``delay``; the joints follow it through a first-order lag
+    ``tau qd = r - q`` (``time_constant`` 0: perfect tracking of the interpolated reference).
+
+    Attributes:
+        waypoint_rate: controller rate [Hz].
+        interpolation: ``cubic`` (Hermite on waypoint positions and velocities, the
+            controller's feed-forward) or ``linear`` (positions only).
+        delay: dead time from the plan start to the first waypoint being executed [s].
+        time_constant: first-order tracking lag tau [s].
+    """
+
+    waypoint_rate: float = 200.0
+    interpolation: str = "cubic"
+    delay: float = 0.0
+    time_constant: float = 0.005
+
+    def __post_init__(self) -> None:
+        self.waypoint_rate = _positive("tracking.waypoint_rate", self.waypoint_rate)
+        self.interpolation = _choice("tracking.interpolation", self.interpolation, INTERPOLATIONS)
+        self.delay = _positive("tracking.delay", self.delay, allow_zero=True)
+        self.time_constant = _positive("tracking.time_constant", self.time_constant, allow_zero=True)
+
+
+@dataclass
+class RewardConfig:
+    """The five reward terms of section III-C-3; the paper gives no weights, these are ours.
+
+    ``r = w_hit hit + w_net passed_net + w_height h(net_height) + w_land returned
+    + w_distance returned d0 / (d0 + distance)``, where ``h`` is 1 inside
+    ``height_band`` and falls linearly to -1 at ``height_tolerance`` outside it.
+
+    Attributes:
+        w_hit, w_net, w_height, w_land, w_distance: term weights.
+        height_band: good clearance of the ball centre over the net top [m].
+        height_tolerance: distance outside the band at which the height term reaches -1 [m].
+        distance_scale: d0 of the inverse-distance term [m] (the term is 0.5 at d = d0).
+    """
+
+    w_hit: float = 1.0
+    w_net: float = 1.0
+    w_height: float = 0.5
+    w_land: float = 2.0
+    w_distance: float = 2.0
+    height_band: Range = (0.05, 0.40)
+    height_tolerance: float = 0.20
+    distance_scale: float = 0.20
+
+    def __post_init__(self) -> None:
+        for name in ("w_hit", "w_net", "w_height", "w_land", "w_distance"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v):
+                raise ValueError(f"reward.{name}: expected a finite number, got {v!r}")
+            setattr(self, name, v)
+        self.height_band = _range("reward.height_band", self.height_band)
+        self.height_tolerance = _positive("reward.height_tolerance", self.height_tolerance)
+        self.distance_scale = _positive("reward.distance_scale", self.distance_scale)
+
+
+@dataclass
+class TargetConfig:
+    """Landing target b_tgt on the opponent's half (V-A).
+
+    Attributes:
+        x, y: ranges of the random (training) target, world frame [m].
+        center: the fixed evaluation target, the middle of the opponent's half [m].
+    """
+
+    x: Range = (0.3, 1.1)
+    y: Range = (-0.55, 0.55)
+    center: tuple[float, float] = (0.685, 0.0)
+
+    def __post_init__(self) -> None:
+        self.x = _range("target_region.x", self.x)
+        self.y = _range("target_region.y", self.y)
+        try:
+            c = tuple(float(v) for v in self.center)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"target_region.center: expected [x, y], got {self.center!r}") from err
+        if len(c) != 2 or not all(math.isfinite(v) for v in c):
+            raise ValueError(f"target_region.center: expected 2 finite numbers, got {self.center!r}")
+        self.center = c  # type: ignore[assignment]
+
+
+@dataclass
+class ActionConfig:
+    """The env-level action box: ``[p_h (3), phi_h (3), v_h (3), T_h (1)]``, world frame.
+
+    Attributes:
+        pos_low, pos_high: hitting position box [m].
+        rpy_limit_deg: |roll|, |pitch|, |yaw| bounds [deg].
+        vel_limit: |v_h| bound per axis [m/s].
+        time: hitting time range [s].
+        out_of_spec: ``reject`` (the episode is a miss, the arm stays) or ``clip`` (clipped
+            into the box and executed); either way ``info/invalid_action`` is set. Non-finite
+            actions are always rejected.
+        tolerance: slack on the bounds before an action counts as out of spec (float32
+            rounding of policies that saturate at the bounds).
+    """
+
+    pos_low: tuple[float, float, float] = (-2.1, -1.0, 0.76)
+    pos_high: tuple[float, float, float] = (-0.5, 1.0, 1.8)
+    rpy_limit_deg: tuple[float, float, float] = (180.0, 180.0, 180.0)
+    vel_limit: tuple[float, float, float] = (6.0, 6.0, 6.0)
+    time: Range = (0.05, 1.5)
+    out_of_spec: str = "reject"
+    tolerance: float = 1e-5
+
+    def __post_init__(self) -> None:
+        for name in ("pos_low", "pos_high", "rpy_limit_deg", "vel_limit"):
+            try:
+                v = tuple(float(x) for x in getattr(self, name))
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"action.{name}: expected 3 numbers") from err
+            if len(v) != 3 or not all(math.isfinite(x) for x in v):
+                raise ValueError(f"action.{name}: expected 3 finite numbers, got {v!r}")
+            setattr(self, name, v)
+        if any(lo >= hi for lo, hi in zip(self.pos_low, self.pos_high, strict=True)):
+            raise ValueError("action.pos_low must be below action.pos_high")
+        if any(v <= 0 for v in (*self.rpy_limit_deg, *self.vel_limit)):
+            raise ValueError("action.rpy_limit_deg and action.vel_limit must be > 0")
+        self.time = _range("action.time", self.time, lo=0.0, strict=True)
+        self.out_of_spec = _choice("action.out_of_spec", self.out_of_spec, OUT_OF_SPEC)
+        self.tolerance = _positive("action.tolerance", self.tolerance, allow_zero=True)
+
+    def bounds(self) -> tuple[list[float], list[float]]:
+        """(low [10], high [10]) in SI units and radians."""
+        rpy = [math.radians(v) for v in self.rpy_limit_deg]
+        low = [*self.pos_low, *(-v for v in rpy), *(-v for v in self.vel_limit), self.time[0]]
+        high = [*self.pos_high, *rpy, *self.vel_limit, self.time[1]]
+        return low, high
+
+
+@dataclass
+class SimConfig:
+    """Time resolution and length of a simulated episode.
+
+    Attributes:
+        dt: fine step [s]: PyBullet's physics step and the torch backend's continuous
+            collision resolution (1 ms holds a 20 m/s racket-ball contact, pybullet.md).
+        coarse_dt: the torch backend's ball and broad-phase sample period [s].
+        horizon: longest time from launch to the end of the incoming ball's play [s].
+        post_hit_horizon: longest flight after the hit before the episode times out [s].
+        net_overhang: how far the net extends beyond each side of the table [m] (ITTF:
+            15.25 cm); a ball passing outside it does not touch the net.
+    """
+
+    dt: float = 0.001
+    coarse_dt: float = 0.01
+    horizon: float = 1.6
+    post_hit_horizon: float = 1.5
+    net_overhang: float = 0.1525
+
+    def __post_init__(self) -> None:
+        self.net_overhang = _positive("sim.net_overhang", self.net_overhang, allow_zero=True)
+        for name in ("dt", "coarse_dt", "horizon", "post_hit_horizon"):
+            setattr(self, name, _positive(f"sim.{name}", getattr(self, name)))
+        ratio = self.coarse_dt / self.dt
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError("sim.coarse_dt must be an integer multiple of sim.dt")
+
+
+# Video camera of the PyBullet world: looking at the robot's half from the side, behind it.
+_CAMERA: dict[str, Any] = {
+    "width": 480,
+    "height": 320,
+    "fps": 100,
+    "distance": 2.6,
+    "yaw_deg": 50.0,
+    "pitch_deg": -25.0,
+    "target": [-0.6, 0.0, 0.9],
+}
+
+
+@dataclass
+class PyBulletConfig:
+    """PyBullet world settings (backend ``pybullet``), see shared/reference/pybullet.md.
+
+    Attributes:
+        gui: open the GUI (one per process) instead of DIRECT.
+        table_friction, racket_friction: Coulomb friction in ``engine`` contact mode.
+        net_thickness: the net box's extent along x [m].
+        solver_iterations: PyBullet's numSolverIterations.
+        camera: video settings for :func:`ttrl.envs.render.record_video`: ``width``,
+            ``height`` [px], ``fps`` (frames per simulated second), ``distance`` [m],
+            ``yaw_deg``, ``pitch_deg``, ``target`` [m].
+    """
+
+    gui: bool = False
+    table_friction: float = 0.25
+    racket_friction: float = 0.3
+    net_thickness: float = 0.004
+    solver_iterations: int = 50
+    camera: dict[str, Any] = field(default_factory=lambda: dict(_CAMERA))
+
+    def __post_init__(self) -> None:
+        self.gui = bool(self.gui)
+        for name in ("table_friction", "racket_friction"):
+            setattr(self, name, _positive(f"pybullet.{name}", getattr(self, name), allow_zero=True))
+        self.net_thickness = _positive("pybullet.net_thickness", self.net_thickness)
+        if not isinstance(self.solver_iterations, int) or self.solver_iterations < 1:
+            raise ValueError("pybullet.solver_iterations: expected an int >= 1")
+        if not isinstance(self.camera, Mapping) or set(self.camera) - set(_CAMERA):
+            raise ValueError(f"pybullet.camera: expected a mapping with keys {sorted(_CAMERA)}")
+        self.camera = {**_CAMERA, **dict(self.camera)}
+
+
+@dataclass
+class EnvConfig:
+    """All settings of :class:`ttrl.envs.TableTennisEnv`.
+
+    Attributes:
+        backend: ``torch`` (batched, default) or ``pybullet`` (the reference simulator).
+        contact: ``analytic`` (eq. 2 at the contact event, both backends) or ``engine``
+            (PyBullet's own contact response; pybullet backend only).
+        target: ``random`` (training) or ``center`` (evaluation) landing target.
+        robot: name of the ``conf/robot`` arm.
+        miss_if_infeasible: an infeasible plan leaves the arm at rest and the episode is
+            recorded as a miss (no credit for a ball that bounces off the resting racket).
+        ball: overrides of :class:`ttrl.physics.BallModel` for the simulated (true) ball.
+        predictor_ball: overrides for the model behind the ``pred_*`` observation
+            (``None``: the true model; set it to study model mismatch).
+        planner: overrides of :class:`ttrl.planning.PlannerConfig`.
+        hit_point: ``horizon`` and ``dt`` [s] of ``select_hit_point`` for ``pred_*``.
+    """
+
+    backend: str = "torch"
+    contact: str = "analytic"
+    target: str = "random"
+    robot: str = "paper_arm"
+    miss_if_infeasible: bool = True
+    ball: dict[str, Any] = field(default_factory=dict)
+    predictor_ball: dict[str, Any] | None = None
+    planner: dict[str, Any] = field(default_factory=dict)
+    hit_point: dict[str, float] = field(default_factory=lambda: {"horizon": 1.5, "dt": 0.005})
+    launch: LaunchConfig = field(default_factory=LaunchConfig)
+    vision: VisionConfig = field(default_factory=VisionConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    target_region: TargetConfig = field(default_factory=TargetConfig)
+    action: ActionConfig = field(default_factory=ActionConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    pybullet: PyBulletConfig = field(default_factory=PyBulletConfig)
+
+    def __post_init__(self) -> None:
+        self.backend = _choice("backend", self.backend, BACKENDS)
+        self.contact = _choice("contact", self.contact, CONTACTS)
+        self.target = _choice("target", self.target, TARGETS)
+        if self.contact == "engine" and self.backend != "pybullet":
+            raise ValueError("contact: 'engine' needs backend 'pybullet' (the torch backend is analytic)")
+        self.miss_if_infeasible = bool(self.miss_if_infeasible)
+        if set(self.hit_point) - {"horizon", "dt"}:
+            raise ValueError(f"hit_point: known keys are horizon, dt; got {sorted(self.hit_point)}")
+        self.hit_point = {"horizon": 1.5, "dt": 0.005, **{k: float(v) for k, v in self.hit_point.items()}}
+        # Build the models once here so a bad override fails at construction, by name.
+        self.ball_model()
+        self.predictor_model()
+        self.planner_config()
+
+    # ------------------------------------------------------------------ derived objects
+    def ball_model(self) -> BallModel:
+        """The simulated (true) ball."""
+        return _ball_model("ball", self.ball)
+
+    def predictor_model(self) -> BallModel:
+        """The ball model of the ``pred_*`` observation."""
+        if self.predictor_ball is None:
+            return self.ball_model()
+        return _ball_model("predictor_ball", {**self.ball, **self.predictor_ball})
+
+    def planner_config(self) -> PlannerConfig:
+        """The planner settings of the episode's swings and of ``pred_*``."""
+        known = {f.name for f in dataclasses.fields(PlannerConfig)} - {"table"}
+        unknown = set(self.planner) - known
+        if unknown:
+            raise ValueError(f"planner: unknown fields {sorted(unknown)}; known: {sorted(known)}")
+        kwargs = dict(self.planner)
+        if "weights" in kwargs:
+            kwargs["weights"] = tuple(float(w) for w in kwargs["weights"])
+        try:
+            return PlannerConfig(**kwargs)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"planner: {err}") from err
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_mapping(cls, cfg: Mapping[str, Any] | None = None) -> EnvConfig:
+        """An :class:`EnvConfig` from a (partial) mapping on top of the defaults.
+
+        Accepts plain dicts and OmegaConf/Hydra ``DictConfig`` (resolved). Unknown keys
+        raise ValueError naming the key.
+        """
+        if cfg is None:
+            return cls()
+        if isinstance(cfg, EnvConfig):
+            return cfg
+        try:
+            from omegaconf import DictConfig, OmegaConf
+
+            if isinstance(cfg, DictConfig):
+                cfg = OmegaConf.to_container(cfg, resolve=True)  # type: ignore[assignment]
+        except ImportError:  # pragma: no cover - omegaconf ships with hydra
+            pass
+        if not isinstance(cfg, Mapping):
+            raise ValueError(f"env config must be a mapping, got {type(cfg).__name__}")
+        return _build(cls, dict(cfg), "")
+
+    @classmethod
+    def default(cls) -> EnvConfig:
+        """``conf/env/default.yaml``."""
+        return cls.from_mapping(load_config("env", "default"))
+
+    def to_dict(self) -> dict[str, Any]:
+        """A plain dict (YAML-able) of every field."""
+        return dataclasses.asdict(self)
+
+
+_SECTIONS = {
+    "launch": LaunchConfig,
+    "vision": VisionConfig,
+    "tracking": TrackingConfig,
+    "reward": RewardConfig,
+    "target_region": TargetConfig,
+    "action": ActionConfig,
+    "sim": SimConfig,
+    "pybullet": PyBulletConfig,
+}
+
+
+def _build(cls: type, values: dict[str, Any], prefix: str) -> Any:
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(values) - names
+    if unknown:
+        raise ValueError(f"unknown env config fields {sorted(prefix + k for k in unknown)}; "
+                         f"known: {sorted(names)}")
+    kwargs: dict[str, Any] = {}
+    for key, value in values.items():
+        if cls is EnvConfig and key in _SECTIONS:
+            if value is None:
+                continue
+            if isinstance(value, _SECTIONS[key]):
+                kwargs[key] = value
+                continue
+            if not isinstance(value, Mapping):
+                raise ValueError(f"{key}: expected a mapping, got {type(value).__name__}")
+            kwargs[key] = _build(_SECTIONS[key], dict(value), f"{key}.")
+        elif isinstance(value, list):
+            kwargs[key] = tuple(value)
+        else:
+            kwargs[key] = value
+    try:
+        return cls(**kwargs)
+    except TypeError as err:
+        raise ValueError(f"{prefix or 'env'}: {err}") from err
+
+
+def _ball_model(name: str, overrides: Mapping[str, Any]) -> BallModel:
+    known = {f.name for f in dataclasses.fields(BallModel)} - {"table"}
+    if not isinstance(overrides, Mapping):
+        raise ValueError(f"{name}: expected a mapping of BallModel fields")
+    unknown = set(overrides) - known
+    if unknown:
+        raise ValueError(f"{name}: unknown BallModel fields {sorted(unknown)}; known: {sorted(known)}")
+    kwargs = {k: tuple(v) if isinstance(v, list | tuple) else v for k, v in overrides.items()}
+    try:
+        return BallModel(**kwargs)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}: {err}") from err

@@ -1,0 +1,363 @@
+"""``TableTennisEnv``: the single-step, batched TorchRL environment of section V-A.
+
+``reset()`` launches N balls, observes them and returns what every agent needs (pure RL
+state b_init, bdot_init, b_tgt; the hybrid agent's predicted p_h, T_h, bdot_h); one
+``step(action)`` plans the swing (``ttrl.planning.plan_swing``), executes it in the
+simulator chosen by ``backend`` and returns reward, ``done`` and the episode's ``info``.
+Keys, shapes and units: :class:`TableTennisEnv`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from ttrl.agents.model_based import HitPoint, select_hit_point
+from ttrl.config import load_config
+from ttrl.envs.config import EnvConfig
+from ttrl.envs.launch import Launch, sample_launch
+from ttrl.envs.outcome import Outcome, Termination
+from ttrl.envs.reward import TERMS, reward_terms
+from ttrl.envs.tracking import ArmMotion, track
+from ttrl.envs.vision_model import Observation, frame_times, observe
+from ttrl.kinematics import Arm
+from ttrl.physics import BallModel
+from ttrl.planning import HitAction, PlanStatus, SwingPlan, plan_swing
+
+OBS_KEYS = ("ball_obs", "ball_obs_t", "ball_pos", "ball_vel", "target", "pred_hit_pos",
+            "pred_hit_time", "pred_ball_vel", "pred_valid", "q_init")
+INFO_KEYS = ("hit", "returned", "passed_net", "net_hit", "landing_pos", "distance",
+             "net_height", "hit_time", "sigma", "feasible", "plan_reason", "invalid_action",
+             "termination", "launch_speed", *TERMS)
+
+
+class Simulator(Protocol):
+    """What a backend provides (``ttrl.envs.torch_sim``, ``ttrl.envs.pybullet_sim``)."""
+
+    name: str
+
+    def observe(self, launch: Launch, times: torch.Tensor) -> torch.Tensor: ...
+
+    def run(self, launch: Launch, motion: ArmMotion, active: torch.Tensor) -> Outcome: ...
+
+    def close(self) -> None: ...
+
+
+def make_simulator(cfg: EnvConfig, arm: Arm, model: BallModel) -> Simulator:
+    """The backend of ``cfg.backend``."""
+    if cfg.backend == "torch":
+        from ttrl.envs.torch_sim import TorchSimulator
+
+        return TorchSimulator(arm, model, cfg)
+    from ttrl.envs.pybullet_sim import PyBulletSimulator
+
+    return PyBulletSimulator(arm, model, cfg)
+
+
+@dataclass
+class Episode:
+    """The state of a batch of episodes between ``reset`` and ``step`` (float64, env device).
+
+    Attributes:
+        launch: the launched balls (time 0 = launch).
+        obs: the observations and the state estimate.
+        target: ``[N, 2]`` landing target [m].
+        q_init: ``[N, 6]`` arm configuration at stroke start [rad].
+        hit_point: ``select_hit_point`` on the estimate (times from the last frame).
+    """
+
+    launch: Launch
+    obs: Observation
+    target: torch.Tensor
+    q_init: torch.Tensor
+    hit_point: HitPoint
+
+    def merge(self, other: Episode, rows: torch.Tensor) -> Episode:
+        """This episode batch with ``rows`` (bool ``[N]``) taken from ``other``."""
+        def pick(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+            m = rows.view(-1, *([1] * (a.ndim - 1)))
+            return torch.where(m, b, a)
+
+        return Episode(
+            launch=Launch(*(pick(getattr(self.launch, f), getattr(other.launch, f))
+                            for f in ("pos", "vel", "bounce_pos", "bounce_time"))),
+            obs=Observation(*(pick(getattr(self.obs, f), getattr(other.obs, f))
+                              for f in ("times", "pos", "est_pos", "est_vel"))),
+            target=pick(self.target, other.target),
+            q_init=pick(self.q_init, other.q_init),
+            hit_point=HitPoint(*(pick(getattr(self.hit_point, f), getattr(other.hit_point, f))
+                                 for f in ("pos", "time", "ball_vel", "valid"))),
+        )
+
+
+@dataclass
+class StepRecord:
+    """Everything about the last ``step`` (for rendering and debugging).
+
+    Attributes:
+        episode: the episodes that were played.
+        action: ``[N, 10]`` the action as received (float64).
+        executed: ``[N]`` bool, the stroke was executed.
+        plan: the planned swings (time 0 = plan start).
+        plan_start: ``[N]`` plan start since launch [s] (last frame + vision latency).
+        motion: the executed arm motion (times since launch).
+        outcome: what happened.
+    """
+
+    episode: Episode
+    action: torch.Tensor
+    executed: torch.Tensor
+    plan: SwingPlan
+    plan_start: torch.Tensor
+    motion: ArmMotion
+    outcome: Outcome
+
+
+class TableTennisEnv(EnvBase):
+    """Batched single-step table-tennis environment (section V-A), TorchRL ``EnvBase``.
+
+    Every episode is one ball and one stroke: ``reset`` observes the incoming ball, ``step``
+    executes the 10-number action and ends the episode (``done = terminated = True``).
+
+    Observation (reset and step), float32 unless stated, world frame, SI units:
+        ``ball_obs [N, 7, 3]`` noisy observed positions; ``ball_obs_t [N, 7]`` their times
+        (latest = 0, earlier negative) [s]; ``ball_pos [N, 3]``, ``ball_vel [N, 3]`` the
+        state estimated from them at the latest frame (b_init, bdot_init); ``target [N, 2]``
+        landing target b_tgt; ``pred_hit_pos [N, 3]``, ``pred_hit_time [N, 1]`` (s from the
+        latest frame), ``pred_ball_vel [N, 3]``, ``pred_valid [N, 1]`` bool: the model-based
+        hitting point (``select_hit_point``); ``q_init [N, 6]`` [rad]; ``info`` (below; zeros
+        after ``reset``).
+
+    Action ``action [N, 10]`` = ``[p_h (3), phi_h rpy (3), v_h (3), T_h (1)]`` (HitAction
+    layout, world frame, T_h in s from the plan start = latest frame + vision latency),
+    inside the ``Bounded`` box of ``cfg.action``; NaN/inf or out-of-box actions are rejected
+    (or clipped, ``action.out_of_spec``) and flagged in ``info/invalid_action``.
+
+    ``info`` [N]: ``hit``, ``returned``, ``passed_net``, ``net_hit``, ``feasible``,
+    ``invalid_action`` bool [N, 1]; ``landing_pos`` [N, 2] [m]; ``distance`` [N, 1] landing
+    to target [m] (0 unless returned); ``net_height`` [N, 1] ball-centre clearance over the
+    net top at x = 0 [m]; ``hit_time`` [N, 1] contact time from the latest frame [s] (0
+    without a hit); ``sigma`` [N, 1]; ``plan_reason`` [N, 1] int64 (``PlanStatus``);
+    ``termination`` [N, 1] int64 (``Termination``); ``launch_speed`` [N, 1] [m/s]; the
+    reward terms ``r_hit``, ``r_net``, ``r_height``, ``r_land``, ``r_distance`` [N, 1].
+
+    Args:
+        cfg: an :class:`EnvConfig`, a (partial) mapping of its fields, or None for
+            ``conf/env/default.yaml``.
+        batch_size: N, episodes per step.
+        device: device of the TensorDicts (and of the torch backend's computation).
+        seed: seed of the env's generator; None draws it from torch's global generator.
+    """
+
+    batch_locked = True
+
+    def __init__(self, cfg: EnvConfig | Mapping[str, Any] | None = None, batch_size: int | Any = 1,
+                 device: torch.device | str = "cpu", seed: int | None = None) -> None:
+        if isinstance(batch_size, int):
+            n = batch_size
+        else:
+            size = torch.Size(batch_size)
+            if len(size) != 1:
+                raise ValueError(f"batch_size: expected an int or a 1-d size, got {batch_size!r}")
+            n = size[0]
+        if not isinstance(n, int) or n < 1:
+            raise ValueError(f"batch_size: expected an int >= 1, got {batch_size!r}")
+        self.config = EnvConfig.default() if cfg is None else EnvConfig.from_mapping(cfg)
+        super().__init__(device=device, batch_size=torch.Size([n]))
+        cfg_ = self.config
+        self.arm = Arm.from_config(load_config("robot", cfg_.robot))
+        self.ball_model = cfg_.ball_model()
+        self.predictor_model = cfg_.predictor_model()
+        self.planner_config = cfg_.planner_config()
+        self._gen = torch.Generator()
+        self._gen.manual_seed(int(torch.randint(0, 2**62, (1,))) if seed is None else int(seed))
+        self.simulator = make_simulator(cfg_, self.arm, self.ball_model)
+        self._episode: Episode | None = None
+        self.last_step: StepRecord | None = None
+        self._make_specs()
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        b = self.batch_size
+        f32 = torch.float32
+        low, high = self.config.action.bounds()
+        self._low = torch.tensor(low, dtype=torch.float64, device=self.device)
+        self._high = torch.tensor(high, dtype=torch.float64, device=self.device)
+        self.action_spec = Bounded(
+            low=self._low.to(f32).expand(*b, 10).clone(), high=self._high.to(f32).expand(*b, 10).clone(),
+            shape=(*b, 10), dtype=f32, device=self.device)
+        m = self.config.vision.n_obs
+        flag = lambda: Binary(n=1, shape=(*b, 1), dtype=torch.bool, device=self.device)  # noqa: E731
+        real = lambda *s: Unbounded(shape=(*b, *s), dtype=f32, device=self.device)  # noqa: E731
+        info = Composite(
+            hit=flag(), returned=flag(), passed_net=flag(), net_hit=flag(), feasible=flag(),
+            invalid_action=flag(), landing_pos=real(2), distance=real(1), net_height=real(1),
+            hit_time=real(1), sigma=real(1), launch_speed=real(1),
+            plan_reason=Categorical(n=len(PlanStatus), shape=(*b, 1), dtype=torch.int64,
+                                    device=self.device),
+            termination=Categorical(n=len(Termination), shape=(*b, 1), dtype=torch.int64,
+                                    device=self.device),
+            **{k: real(1) for k in TERMS},
+            shape=b, device=self.device)
+        self.observation_spec = Composite(
+            ball_obs=real(m, 3), ball_obs_t=real(m), ball_pos=real(3), ball_vel=real(3),
+            target=real(2), pred_hit_pos=real(3), pred_hit_time=real(1), pred_ball_vel=real(3),
+            pred_valid=flag(), q_init=real(6), info=info, shape=b, device=self.device)
+        self.reward_spec = Unbounded(shape=(*b, 1), dtype=f32, device=self.device)
+
+    # ------------------------------------------------------------------ seeding
+    def _set_seed(self, seed: int | None) -> None:
+        self._gen.manual_seed(int(torch.randint(0, 2**62, (1,))) if seed is None else int(seed))
+
+    # ------------------------------------------------------------------ episodes
+    @property
+    def episode(self) -> Episode | None:
+        """The episodes of the last ``reset`` (None before the first)."""
+        return self._episode
+
+    def sample_episode(self, n: int | None = None) -> Episode:
+        """Launch and observe ``n`` (default N) new balls (consumes the env's generator)."""
+        cfg = self.config
+        n = self.batch_size[0] if n is None else n
+        gen, dev = self._gen, self.device
+        launch = sample_launch(n, cfg.launch, self.ball_model, gen)
+        times = frame_times(n, cfg.vision, gen)
+        if cfg.target == "random":
+            u = torch.rand(n, 2, generator=gen, dtype=torch.float64)
+            (x0, x1), (y0, y1) = cfg.target_region.x, cfg.target_region.y
+            target = torch.stack([x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1]], -1)
+        else:
+            target = torch.tensor(cfg.target_region.center, dtype=torch.float64).expand(n, 2).clone()
+        launch = Launch(*(getattr(launch, f).to(dev) for f in ("pos", "vel", "bounce_pos", "bounce_time")))
+        true_pos = self.simulator.observe(launch, times.to(dev))
+        obs = observe(true_pos, times.to(dev), cfg.vision, gen)
+        q_init = self.arm.home.to(dev).expand(n, -1).clone()
+        hp = cfg.hit_point
+        hit_point = select_hit_point(obs.est_pos, obs.est_vel, self.arm, q_init, self.predictor_model,
+                                     self.planner_config, horizon=hp["horizon"], dt=hp["dt"])
+        return Episode(launch=launch, obs=obs, target=target.to(dev), q_init=q_init, hit_point=hit_point)
+
+    def _observation(self, ep: Episode) -> TensorDict:
+        f32 = torch.float32
+        hp = ep.hit_point
+        return TensorDict(
+            {
+                "ball_obs": ep.obs.pos.to(f32),
+                "ball_obs_t": ep.obs.relative_times.to(f32),
+                "ball_pos": ep.obs.est_pos.to(f32),
+                "ball_vel": ep.obs.est_vel.to(f32),
+                "target": ep.target.to(f32),
+                "pred_hit_pos": hp.pos.to(f32),
+                "pred_hit_time": hp.time.to(f32).unsqueeze(-1),
+                "pred_ball_vel": hp.ball_vel.to(f32),
+                "pred_valid": hp.valid.unsqueeze(-1),
+                "q_init": ep.q_init.to(f32),
+            },
+            batch_size=self.batch_size, device=self.device)
+
+    def _zero_info(self) -> TensorDictBase:
+        return self.observation_spec["info"].zero()
+
+    # ------------------------------------------------------------------ TorchRL API
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        new = self.sample_episode()
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        if mask is not None and self._episode is not None and not bool(mask.all()):
+            new = self._episode.merge(new, mask.reshape(-1).to(self.device))
+        self._episode = new
+        out = self._observation(new)
+        out.set("info", self._zero_info())
+        return out
+
+    def _check_action(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(action to plan [N, 10] float64, executed [N] bool, invalid [N] bool)."""
+        n = self.batch_size[0]
+        if action.shape != (n, 10):
+            raise ValueError(f"action: expected shape [{n}, 10], got {list(action.shape)}")
+        a = action.to(device=self.device, dtype=torch.float64)
+        finite = torch.isfinite(a).all(-1)
+        cfg = self.config.action
+        tol_lo = cfg.tolerance * self._low.abs().clamp_min(1.0)
+        tol_hi = cfg.tolerance * self._high.abs().clamp_min(1.0)
+        inside = ((a >= self._low - tol_lo) & (a <= self._high + tol_hi)).all(-1) & finite
+        invalid = ~inside
+        if cfg.out_of_spec == "clip":
+            a = torch.where(finite.unsqueeze(-1), torch.clamp(a, self._low, self._high), a)
+            executed = finite
+        else:
+            # Within-tolerance rows are clamped onto the box; the others are not executed.
+            a = torch.where(inside.unsqueeze(-1), torch.clamp(a, self._low, self._high), a)
+            executed = inside
+        return a, executed, invalid
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._episode is None:
+            raise RuntimeError("step() before reset()")
+        ep = self._episode
+        cfg = self.config
+        action, executed, invalid = self._check_action(tensordict.get("action"))
+        # Planning never raises inside a batch: NaN rows come back infeasible with a reason.
+        plan = plan_swing(self.arm, ep.q_init, HitAction.from_tensor(action), self.planner_config)
+        plan_start = ep.obs.t_now + cfg.vision.latency
+        motion = track(plan, plan_start, cfg.tracking, until=cfg.sim.horizon)
+        run = executed & (plan.feasible | (not cfg.miss_if_infeasible))
+        outcome = self.simulator.run(ep.launch, motion, run)
+        outcome.mark_not_executed(~run)
+        self.last_step = StepRecord(ep, action, run, plan, plan_start, motion, outcome)
+        return self._step_output(ep, outcome, plan, invalid)
+
+    def _step_output(self, ep: Episode, outcome: Outcome, plan: SwingPlan,
+                     invalid: torch.Tensor) -> TensorDictBase:
+        f32 = torch.float32
+        terms = reward_terms(outcome, ep.target, self.config.reward)
+        reward = sum(terms.values())
+        col = lambda x: x.to(f32).unsqueeze(-1)  # noqa: E731
+        hit_time = torch.where(outcome.hit, outcome.hit_time - ep.obs.t_now,
+                               torch.zeros_like(outcome.hit_time))
+        info = TensorDict(
+            {
+                "hit": outcome.hit.unsqueeze(-1),
+                "returned": outcome.returned.unsqueeze(-1),
+                "passed_net": outcome.passed_net.unsqueeze(-1),
+                "net_hit": outcome.net_hit.unsqueeze(-1),
+                "landing_pos": outcome.landing_pos.to(f32),
+                "distance": col(outcome.distance(ep.target)),
+                "net_height": col(outcome.net_height),
+                "hit_time": col(hit_time),
+                "sigma": col(plan.sigma.to(self.device)),
+                "feasible": plan.feasible.to(self.device).unsqueeze(-1),
+                "plan_reason": plan.reason.to(self.device).unsqueeze(-1),
+                "invalid_action": invalid.unsqueeze(-1),
+                "termination": outcome.termination.unsqueeze(-1),
+                "launch_speed": col(ep.launch.speed),
+                **{k: col(v) for k, v in terms.items()},
+            },
+            batch_size=self.batch_size, device=self.device)
+        out = self._observation(ep)
+        out.set("info", info)
+        out.set("reward", col(reward))
+        done = torch.ones(*self.batch_size, 1, dtype=torch.bool, device=self.device)
+        out.set("done", done)
+        out.set("terminated", done.clone())
+        return out
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        sim = getattr(self, "simulator", None)
+        if sim is not None:
+            sim.close()
+        try:
+            super().close(raise_if_closed=raise_if_closed)
+        except TypeError:  # pragma: no cover - older signature
+            super().close()
+
+
+def make_env(cfg: EnvConfig | Mapping[str, Any] | None = None, batch_size: int = 1,
+             device: torch.device | str = "cpu", seed: int | None = None) -> TableTennisEnv:
+    """A :class:`TableTennisEnv` from a config dict (e.g. Hydra's ``cfg.env``)."""
+    return TableTennisEnv(cfg, batch_size=batch_size, device=device, seed=seed)

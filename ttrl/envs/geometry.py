@@ -1,0 +1,73 @@
+"""Geometry shared by the simulators: the racket disc, the arm's reach, flight events."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ttrl.kinematics import Arm
+from ttrl.physics import BallModel
+
+
+def disc_distance(p: torch.Tensor, radius: float, half_thickness: float) -> torch.Tensor:
+    """Distance ``[...]`` from points ``p [..., 3]`` given in the racket frame to the solid
+    racket disc (cylinder of ``radius`` about z, ``|z| <= half_thickness``) [m]; negative inside.
+
+    A ball of radius r touches the racket where this is <= r (the Minkowski sum of disc and
+    ball: a rounded cylinder), the shape PyBullet's collision detection sees too.
+    """
+    rho = p[..., :2].norm(dim=-1)
+    dx = rho - radius
+    dz = p[..., 2].abs() - half_thickness
+    outside = torch.stack([dx.clamp_min(0.0), dz.clamp_min(0.0)], -1).norm(dim=-1)
+    inside = torch.maximum(dx, dz).clamp_max(0.0)
+    return outside + inside
+
+
+def lever_arms(arm: Arm) -> torch.Tensor:
+    """``[n]`` upper bounds on the distance from joint j's axis to any point of the racket
+    disc [m]: the summed translations of the DH rows from j on, the racket offset and radius.
+
+    A racket point then moves at most ``sum_j |qd_j| lever_j`` [m/s].
+    """
+    rows = [math.hypot(r.d, r.a) for r in arm.dh]
+    tool = float(arm.racket_offset[:3, 3].norm())
+    tail = torch.tensor(rows, dtype=torch.float64).flip(0).cumsum(0).flip(0)
+    return tail + tool + arm.racket_radius
+
+
+def reach(arm: Arm) -> float:
+    """Upper bound on the distance from the base origin to any racket point [m]."""
+    return float(lever_arms(arm)[0])
+
+
+def ball_acc(vel: torch.Tensor, model: BallModel) -> torch.Tensor:
+    """Eq. (1) acceleration ``g - C_d |v| v`` for ``vel [..., 3]`` [m/s^2]."""
+    g = model.gravity_vector(vel)
+    return g - model.drag * vel.norm(dim=-1, keepdim=True) * vel
+
+
+def first_root(c0: torch.Tensor, c1: torch.Tensor, c2: torch.Tensor, h: float) -> torch.Tensor:
+    """Smallest ``s`` in ``[0, h]`` with ``c0 + c1 s + c2 s^2 / 2 = 0``; ``h`` if none [s].
+
+    Over one sample interval the flight is this quadratic to ``jerk h^3 / 6`` (micrometres
+    at 10 ms): that is how event instants (bounce, net, leaving the table plane) are placed
+    between samples. Shapes broadcast; float64.
+    """
+    a = 0.5 * c2
+    disc = c1 * c1 - 4.0 * a * c0
+    sq = disc.clamp_min(0.0).sqrt()
+    # Stable roots: q = -(b + sign(b) sqrt(disc)) / 2; roots q / a and c / q.
+    q = -0.5 * (c1 + torch.where(c1 >= 0, sq, -sq))
+    inf = torch.full_like(c0, math.inf)
+    safe_q = torch.where(q != 0, q, torch.ones_like(q))
+    safe_a = torch.where(a != 0, a, torch.ones_like(a))
+    r1 = torch.where(q != 0, c0 / safe_q, inf)
+    r2 = torch.where(a != 0, q / safe_a, inf)
+    r1 = torch.where(disc >= 0, r1, inf)
+    r2 = torch.where(disc >= 0, r2, inf)
+    ok1 = (r1 >= -1e-12) & (r1 <= h * (1 + 1e-9))
+    ok2 = (r2 >= -1e-12) & (r2 <= h * (1 + 1e-9))
+    best = torch.minimum(torch.where(ok1, r1, inf), torch.where(ok2, r2, inf))
+    return torch.where(torch.isfinite(best), best, torch.full_like(best, h)).clamp(0.0, h)

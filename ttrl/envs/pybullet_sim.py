@@ -1,0 +1,499 @@
+"""The PyBullet world of section V-A: ITTF table and net, the arm from ``Arm.urdf()`` with its
+racket disc, a 40 mm 2.7 g ball. One PyBullet client per simulator; the episodes of a batch
+are played one after the other. Settings and measured facts: shared reference pybullet.md.
+
+Ball flight: PyBullet integrates gravity; the drag of eq. (1) is applied every step with
+``applyExternalForce`` (forces clear after each step); damping off; step ``sim.dt`` (1 ms
+holds a 20 m/s racket contact without tunnelling).
+
+Contacts, ``contact`` setting:
+- ``analytic`` (default): the ball's collisions are filtered out and contacts are found with
+  ``getClosestPoints`` against the table, the racket link and the net; at a contact the
+  instant is interpolated inside the step from the signed distances, the response is eq. (2)
+  (table: ``diag(k_table)``; racket: ``racket_bounce`` with ``k_racket`` and the racket
+  link's pose and velocity from PyBullet at that instant) and the ball's state is reset, as
+  MPI's pam_mujoco does in MuJoCo. Later racket contacts are ignored.
+- ``engine``: PyBullet's own response (restitution = product of the two bodies' values, the
+  ball's is 1; ``contactERP = 0`` and ``contactProcessingThreshold = 0`` so the configured
+  restitution holds; Coulomb friction instead of eq. (2)'s tangential factors).
+
+The arm is driven kinematically along the motion of :mod:`ttrl.envs.tracking`
+(``resetJointStatesMultiDof`` with positions and velocities; motors off).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+import torch
+from pybullet_utils.bullet_client import BulletClient
+
+from ttrl.envs.config import EnvConfig
+from ttrl.envs.geometry import reach
+from ttrl.envs.launch import Launch
+from ttrl.envs.outcome import Outcome, Termination
+from ttrl.envs.tracking import ArmMotion
+from ttrl.kinematics import Arm
+from ttrl.physics import BallModel, racket_bounce
+
+_TABLE_THICKNESS = 0.04  # m, collision box of the table top
+StepHook = Callable[[float], None]
+
+
+def _quat_from_matrix(rot: np.ndarray) -> list[float]:
+    """``[3, 3]`` -> PyBullet quaternion (x, y, z, w)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(rot).as_quat().tolist()
+
+
+@dataclass
+class _Result:
+    """One episode's outcome as Python numbers (filled while simulating)."""
+
+    hit: bool = False
+    hit_time: float = 0.0
+    hit_pos: tuple = (0.0, 0.0, 0.0)
+    vel_in: tuple = (0.0, 0.0, 0.0)
+    vel_out: tuple = (0.0, 0.0, 0.0)
+    racket_vel: tuple = (0.0, 0.0, 0.0)
+    passed_net: bool = False
+    net_hit: bool = False
+    net_height: float = 0.0
+    landing: tuple = (0.0, 0.0)
+    end_time: float = 0.0
+    termination: int = int(Termination.MISSED)
+    path: list = field(default_factory=list)
+
+
+class PyBulletSimulator:
+    """The PyBullet backend (section V-A), CPU, one client per instance.
+
+    Args:
+        arm: the robot (its URDF is loaded).
+        model: the true ball model.
+        cfg: environment settings (``sim``, ``contact``, ``pybullet``).
+        gui: open the GUI (default ``cfg.pybullet.gui``); one GUI per process.
+    """
+
+    name = "pybullet"
+
+    def __init__(self, arm: Arm, model: BallModel, cfg: EnvConfig, gui: bool | None = None) -> None:
+        self.arm = arm
+        self.model = model
+        self.cfg = cfg
+        self.dt = cfg.sim.dt
+        self.analytic = cfg.contact == "analytic"
+        gui = cfg.pybullet.gui if gui is None else gui
+        self.client = BulletClient(connection_mode=pb.GUI if gui else pb.DIRECT)
+        self._reach = reach(arm)
+        self._build()
+
+    # ------------------------------------------------------------------ world
+    def _build(self) -> None:
+        c, m, table = self.client, self.model, self.model.table
+        pcfg = self.cfg.pybullet
+        c.resetSimulation()
+        c.setGravity(0.0, 0.0, -m.gravity)
+        c.setTimeStep(self.dt)
+        # contactERP = 0: the default error reduction adds energy at impacts (pybullet.md).
+        c.setPhysicsEngineParameter(numSolverIterations=pcfg.solver_iterations, contactERP=0.0,
+                                    restitutionVelocityThreshold=0.0)
+        if pcfg.gui:
+            c.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0)
+        top = table.height
+        half = [table.half_length, table.half_width, 0.5 * _TABLE_THICKNESS]
+        self.table = c.createMultiBody(
+            0.0, c.createCollisionShape(pb.GEOM_BOX, halfExtents=half),
+            c.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.05, 0.2, 0.45, 1]),
+            [0.0, 0.0, top - 0.5 * _TABLE_THICKNESS])
+        # White lines and legs, visual only.
+        line = 0.01
+        for pos, ext in (
+            ([0.0, table.half_width - line, top + 1e-3], [table.half_length, line, 1e-3]),
+            ([0.0, -table.half_width + line, top + 1e-3], [table.half_length, line, 1e-3]),
+            ([table.half_length - line, 0.0, top + 1e-3], [line, table.half_width, 1e-3]),
+            ([-table.half_length + line, 0.0, top + 1e-3], [line, table.half_width, 1e-3]),
+            ([0.0, 0.0, top + 1e-3], [table.half_length, 0.0015, 1e-3]),
+        ):
+            c.createMultiBody(0.0, -1, c.createVisualShape(pb.GEOM_BOX, halfExtents=ext,
+                                                           rgbaColor=[1, 1, 1, 1]), pos)
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                leg = [0.03, 0.03, 0.5 * (top - _TABLE_THICKNESS)]
+                c.createMultiBody(0.0, -1, c.createVisualShape(
+                    pb.GEOM_BOX, halfExtents=leg, rgbaColor=[0.2, 0.2, 0.2, 1]),
+                    [sx * (table.half_length - 0.2), sy * (table.half_width - 0.15), leg[2]])
+        c.createMultiBody(0.0, -1, c.createVisualShape(
+            pb.GEOM_BOX, halfExtents=[4.0, 3.0, 0.001], rgbaColor=[0.55, 0.5, 0.45, 1]),
+            [0.0, 0.0, -0.001])
+        net_half = [0.5 * pcfg.net_thickness, table.half_width + self.cfg.sim.net_overhang,
+                    0.5 * table.net_height]
+        self.net = c.createMultiBody(
+            0.0, c.createCollisionShape(pb.GEOM_BOX, halfExtents=net_half),
+            c.createVisualShape(pb.GEOM_BOX, halfExtents=net_half, rgbaColor=[0.9, 0.9, 0.9, 0.6]),
+            [0.0, 0.0, top + 0.5 * table.net_height])
+        # The arm: URDF written to a temporary file (loadURDF reads files only).
+        fd, path = tempfile.mkstemp(suffix=".urdf", prefix="ttrl_arm_")
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(self.arm.urdf())
+            base_pos, base_rot = self.arm.base_pose
+            self.robot = c.loadURDF(path, base_pos.tolist(), _quat_from_matrix(base_rot.numpy()),
+                                    useFixedBase=True, flags=pb.URDF_USE_IMPLICIT_CYLINDER)
+        finally:
+            os.remove(path)
+        names = [c.getJointInfo(self.robot, j)[12].decode() for j in range(c.getNumJoints(self.robot))]
+        self.racket = names.index("racket")
+        self.joints = [c.getJointInfo(self.robot, j)[0] for j in range(c.getNumJoints(self.robot))
+                       if c.getJointInfo(self.robot, j)[2] == pb.JOINT_REVOLUTE]
+        if len(self.joints) != self.arm.n_joints:
+            raise RuntimeError(f"URDF has {len(self.joints)} revolute joints, arm {self.arm.n_joints}")
+        c.setJointMotorControlArray(self.robot, self.joints, pb.VELOCITY_CONTROL,
+                                    forces=[0.0] * len(self.joints))
+        links = [-1, *range(c.getNumJoints(self.robot))]
+        for link in links:  # the kinematic arm never pushes the table or the net
+            c.setCollisionFilterPair(self.robot, self.table, link, -1, 0)
+            c.setCollisionFilterPair(self.robot, self.net, link, -1, 0)
+        # The ball: ITTF 40 mm, 2.7 g, hollow shell inertia 2/3 m r^2.
+        r = m.radius
+        self.ball = c.createMultiBody(
+            m.mass, c.createCollisionShape(pb.GEOM_SPHERE, radius=r),
+            c.createVisualShape(pb.GEOM_SPHERE, radius=r, rgbaColor=[1.0, 0.55, 0.0, 1]),
+            [0.0, 0.0, 2.0])
+        inertia = 2.0 / 3.0 * m.mass * r * r
+        c.changeDynamics(self.ball, -1, linearDamping=0.0, angularDamping=0.0, restitution=1.0,
+                         lateralFriction=1.0, rollingFriction=0.0, spinningFriction=0.0,
+                         localInertiaDiagonal=[inertia] * 3, contactProcessingThreshold=0.0)
+        if self.analytic:
+            c.setCollisionFilterPair(self.ball, self.table, -1, -1, 0)
+            c.setCollisionFilterPair(self.ball, self.net, -1, -1, 0)
+            for link in links:
+                c.setCollisionFilterPair(self.ball, self.robot, -1, link, 0)
+        else:
+            # Restitution is the product of both bodies' values; the ball's is 1 (pybullet.md).
+            c.changeDynamics(self.table, -1, restitution=abs(m.k_table[2]),
+                             lateralFriction=pcfg.table_friction, contactProcessingThreshold=0.0)
+            c.changeDynamics(self.robot, self.racket, restitution=abs(m.k_racket[2]),
+                             lateralFriction=pcfg.racket_friction, contactProcessingThreshold=0.0)
+            c.changeDynamics(self.net, -1, restitution=0.1, contactProcessingThreshold=0.0)
+
+    def close(self) -> None:
+        """Disconnect the PyBullet client."""
+        client = getattr(self, "client", None)
+        if client is not None:
+            try:
+                client.disconnect()
+            except pb.error:  # already disconnected
+                pass
+            self.client = None
+
+    def __del__(self) -> None:  # pragma: no cover - best effort
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    # ------------------------------------------------------------------ helpers
+    def _set_arm(self, q: np.ndarray, qd: np.ndarray) -> None:
+        self.client.resetJointStatesMultiDof(self.robot, self.joints, [[float(v)] for v in q],
+                                             targetVelocities=[[float(v)] for v in qd])
+
+    def _reset_ball(self, pos, vel) -> None:
+        self.client.resetBasePositionAndOrientation(self.ball, [float(v) for v in pos], [0, 0, 0, 1])
+        self.client.resetBaseVelocity(self.ball, [float(v) for v in vel], [0.0, 0.0, 0.0])
+
+    def _closest(self, body: int, link: int, max_dist: float) -> float:
+        """Signed ball-to-body distance [m] (negative: penetrating), ``inf`` beyond ``max_dist``."""
+        pts = self.client.getClosestPoints(self.ball, body, max_dist, -1, link)
+        return min((p[8] for p in pts), default=math.inf)
+
+    def racket_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Racket link (centre [3], rotation [3, 3], linear velocity [3], angular velocity [3])
+        in the world frame, from PyBullet's forward kinematics of the current joint state."""
+        ls = self.client.getLinkState(self.robot, self.racket, computeLinkVelocity=1,
+                                      computeForwardKinematics=1)
+        rot = np.asarray(self.client.getMatrixFromQuaternion(ls[5]), dtype=np.float64).reshape(3, 3)
+        return (np.asarray(ls[4], dtype=np.float64), rot, np.asarray(ls[6], dtype=np.float64),
+                np.asarray(ls[7], dtype=np.float64))
+
+    # ------------------------------------------------------------------ backend API
+    def observe(self, launch: Launch, times: torch.Tensor) -> torch.Tensor:
+        """True ball positions ``[N, M, 3]`` at ``times [N, M]`` since launch, from PyBullet."""
+        n, m = times.shape
+        out = np.zeros((n, m, 3))
+        t_np = times.detach().cpu().double().numpy()
+        q_rest = self.arm.home.numpy()
+        for i in range(n):
+            res = self._simulate(launch.pos[i].tolist(), launch.vel[i].tolist(), None, q_rest,
+                                 stop_time=float(t_np[i].max()) + self.dt, record=True)
+            path = np.asarray(res.path)  # [K, 4] (t, x, y, z)
+            for d in range(3):
+                out[i, :, d] = np.interp(t_np[i], path[:, 0], path[:, 1 + d])
+        return torch.as_tensor(out, dtype=launch.pos.dtype, device=launch.pos.device)
+
+    def run(self, launch: Launch, motion: ArmMotion, active: torch.Tensor,
+            on_step: StepHook | None = None, record: bool = False) -> Outcome:
+        """Play the episodes of ``active [N]`` rows one by one; the rest are MISSED.
+
+        ``on_step(t)`` is called after every physics step (for video capture); with
+        ``record`` the ball paths ``[K, 4]`` (t, x, y, z) are kept in ``self.paths``.
+        """
+        n = launch.pos.shape[0]
+        dev = launch.pos.device
+        out = Outcome.empty(n, device=dev)
+        self.paths: dict[int, np.ndarray] = {}
+        for i in active.nonzero().squeeze(-1).tolist():
+            res = self._simulate(launch.pos[i].tolist(), launch.vel[i].tolist(), (motion, i),
+                                 motion.q_rest[i].cpu().numpy(), stop_time=None, record=record,
+                                 on_step=on_step)
+            if record:
+                self.paths[i] = np.asarray(res.path)
+            out.hit[i] = res.hit
+            out.hit_time[i] = res.hit_time
+            out.hit_pos[i] = torch.tensor(res.hit_pos)
+            out.ball_vel_in[i] = torch.tensor(res.vel_in)
+            out.ball_vel_out[i] = torch.tensor(res.vel_out)
+            out.racket_vel[i] = torch.tensor(res.racket_vel)
+            out.passed_net[i] = res.passed_net
+            out.net_hit[i] = res.net_hit
+            out.net_height[i] = res.net_height
+            out.landing_pos[i] = torch.tensor(res.landing)
+            out.end_time[i] = res.end_time
+            out.termination[i] = res.termination
+            out.returned[i] = res.termination == int(Termination.RETURNED)
+        return out
+
+    # ------------------------------------------------------------------ one episode
+    def _arm_track(self, motion: ArmMotion, row: int) -> tuple[float, np.ndarray, np.ndarray]:
+        """The motion of ``row`` on the step grid: (first step time, q [K, 6], qd [K, 6])."""
+        dt = self.dt
+        t0 = max(0.0, math.floor((float(motion.start[row]) - dt) / dt) * dt)
+        t1 = float(motion.end[row]) + dt
+        k = max(1, int(math.ceil((t1 - t0) / dt)) + 1)
+        t = t0 + dt * torch.arange(k, dtype=torch.float64, device=motion.start.device)
+        q, qd = motion.state_of(torch.full((k,), row, dtype=torch.long, device=t.device), t)
+        return t0, q.cpu().numpy(), qd.cpu().numpy()
+
+    def _simulate(self, pos0, vel0, motion_row, q_rest: np.ndarray, stop_time: float | None,
+                  record: bool = False, on_step: StepHook | None = None) -> _Result:
+        """One episode from the launch state; ``motion_row`` = (motion, row) or None (no
+        stroke: observation only, until ``stop_time``)."""
+        c, m, dt = self.client, self.model, self.dt
+        table, sim = m.table, self.cfg.sim
+        r, zc = m.radius, m.contact_height
+        net_top = table.height + table.net_height
+        net_reach = 0.5 * self.cfg.pybullet.net_thickness + r
+        k_table = np.asarray(m.k_table)
+        base = self.arm.base_pose[0].numpy()
+        grid = None
+        if motion_row is not None:
+            motion, row = motion_row
+            if float(motion.end[row]) > float(motion.start[row]):
+                grid = self._arm_track(motion, row)
+        self._reset_ball(pos0, vel0)
+        self._arm_at(grid, 0.0, q_rest)
+        res = _Result()
+        pos = np.asarray(pos0, dtype=np.float64)
+        vel = np.asarray(vel0, dtype=np.float64)
+        if record:
+            res.path.append((0.0, *pos))
+        n_bounce = 0
+        table_contact_prev = False
+        d_racket_prev = d_table_prev = math.inf
+        horizon = sim.horizon if stop_time is None else stop_time
+        t = 0.0
+        k = 0
+        while True:
+            k += 1
+            t = k * dt
+            prev_pos, prev_vel = pos, vel
+            if not self.analytic and motion_row is not None:
+                self._arm_at(grid, t - dt, q_rest)  # the solver sees the arm's velocities
+            speed = math.sqrt(float(vel @ vel))
+            drag = -m.mass * m.drag * speed * vel  # eq. (1), at the centre of mass
+            c.applyExternalForce(self.ball, -1, drag.tolist(), pos.tolist(), pb.WORLD_FRAME)
+            c.stepSimulation()
+            pos = np.asarray(c.getBasePositionAndOrientation(self.ball)[0], dtype=np.float64)
+            vel = np.asarray(c.getBaseVelocity(self.ball)[0], dtype=np.float64)
+            over = abs(pos[0]) <= table.half_length + r and abs(pos[1]) <= table.half_width + r
+            if self.analytic:
+                # ---- table: eq. (2) with K_table at the interpolated instant
+                if over and pos[2] - zc < 0.005 + abs(vel[2]) * dt:
+                    d = self._closest(self.table, -1, 0.05)
+                    if d <= 0.0 and vel[2] < 0:
+                        frac = _fraction(d_table_prev, d, prev_pos[2] - zc)
+                        p_c = prev_pos + frac * (pos - prev_pos)
+                        v_c = prev_vel + frac * (vel - prev_vel)
+                        t_c = t - (1.0 - frac) * dt
+                        if res.hit:
+                            self._land(res, p_c, t_c)
+                            break
+                        n_bounce += 1
+                        if n_bounce >= 2:  # the incoming ball bounced twice: not playable
+                            res.end_time = t_c
+                            break
+                        vel = k_table * v_c
+                        pos = p_c + (1.0 - frac) * dt * vel
+                        self._reset_ball(pos, vel)
+                        d = math.inf
+                    d_table_prev = d
+                else:
+                    d_table_prev = math.inf
+                # ---- racket: eq. (2) with the racket's pose and velocity at the instant
+                if not res.hit and motion_row is not None:
+                    if float(np.linalg.norm(pos - base)) <= self._reach + r + speed * dt + 0.01:
+                        self._arm_at(grid, t, q_rest)
+                        d = self._closest(self.robot, self.racket, 0.1)
+                        if d <= 0.0:
+                            frac = _fraction(d_racket_prev, d, None)
+                            pos, vel = self._racket_hit(res, motion_row, t, frac, prev_pos, pos,
+                                                        prev_vel, vel)
+                            self._arm_at(grid, t, q_rest)
+                            d = math.inf
+                        d_racket_prev = d
+                    else:
+                        d_racket_prev = math.inf
+                # ---- net, after the hit
+                if res.hit and abs(pos[0]) <= net_reach + abs(vel[0]) * dt + 0.005:
+                    if self._closest(self.net, -1, 0.02) <= 0.0:
+                        self._net(res, pos, t, net_top)
+                        break
+            else:
+                table_contact = False
+                for cp in c.getContactPoints(bodyA=self.ball):
+                    body, link = cp[2], cp[4]
+                    if body == self.table:
+                        table_contact = True
+                    elif body == self.robot and link == self.racket and not res.hit:
+                        self._engine_hit(res, t, prev_vel, pos, vel)
+                    elif body == self.net and res.hit:
+                        res.net_hit = True
+                if res.net_hit:
+                    self._net(res, pos, t, net_top)
+                    break
+                if table_contact and not table_contact_prev:  # a new bounce
+                    if res.hit:
+                        self._land(res, pos, t)
+                        break
+                    n_bounce += 1
+                    if n_bounce >= 2:
+                        res.end_time = t
+                        break
+                table_contact_prev = table_contact
+            if on_step is not None:
+                if self.analytic:
+                    self._arm_at(grid, t, q_rest)
+                on_step(t)
+            if record:
+                res.path.append((t, *pos))
+            # ---- crossing the net plane towards the opponent, after the hit
+            if res.hit and prev_pos[0] < 0 <= pos[0] and not res.passed_net:
+                frac = -prev_pos[0] / max(pos[0] - prev_pos[0], 1e-12)
+                res.passed_net = True
+                res.net_height = float(prev_pos[2] + frac * (pos[2] - prev_pos[2]) - net_top)
+            # ---- leaving through the table plane outside the footprint
+            inside = abs(pos[0]) <= table.half_length and abs(pos[1]) <= table.half_width
+            if pos[2] < zc and not inside:
+                frac = (prev_pos[2] - zc) / max(prev_pos[2] - pos[2], 1e-12) \
+                    if prev_pos[2] >= zc else 1.0
+                p_x = prev_pos + frac * (pos - prev_pos)
+                res.end_time = t - (1.0 - frac) * dt
+                if res.hit:
+                    res.landing = (float(p_x[0]), float(p_x[1]))
+                    res.termination = int(Termination.OUT)
+                break
+            if stop_time is not None and t >= stop_time:
+                break
+            if res.hit and t - res.hit_time >= sim.post_hit_horizon:
+                res.end_time = t
+                res.termination = int(Termination.TIMEOUT)
+                break
+            if not res.hit and t >= horizon:
+                res.end_time = t
+                break
+        if record and res.path[-1][0] != t:
+            res.path.append((t, *pos))
+        return res
+
+    def _land(self, res: _Result, p: np.ndarray, t: float) -> None:
+        """The first bounce after the hit ends the episode (V-A)."""
+        res.landing = (float(p[0]), float(p[1]))
+        res.end_time = t
+        res.termination = int(Termination.RETURNED if p[0] > 0 else Termination.ROBOT_SIDE)
+
+    def _net(self, res: _Result, pos: np.ndarray, t: float, net_top: float) -> None:
+        """The ball touched the net after the hit: the episode ends (V-A)."""
+        res.net_hit = True
+        res.passed_net = False
+        res.net_height = float(pos[2] - net_top)
+        res.landing = (0.0, float(pos[1]))
+        res.end_time = t
+        res.termination = int(Termination.NET)
+
+    def _arm_at(self, grid: tuple[float, np.ndarray, np.ndarray] | None, t: float,
+                q_rest: np.ndarray) -> None:
+        """Put the arm at its state at time ``t`` (at rest outside the motion). Always reset:
+        the unpowered arm would sag under gravity between steps."""
+        if grid is not None:
+            t0, q, qd = grid
+            i = int(round((t - t0) / self.dt))
+            if 0 <= i < q.shape[0]:
+                self._set_arm(q[i], qd[i])
+                return
+        self._set_arm(q_rest, np.zeros_like(q_rest))
+
+    def _racket_hit(self, res: _Result, motion_row, t: float, frac: float, prev_pos: np.ndarray,
+                    pos: np.ndarray, prev_vel: np.ndarray, vel: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. (2) at the interpolated contact instant; resets the ball, returns its new
+        (position, velocity) at the end of the step."""
+        dt = self.dt
+        t_c = t - (1.0 - frac) * dt
+        p_c = prev_pos + frac * (pos - prev_pos)
+        v_c = prev_vel + frac * (vel - prev_vel)
+        if motion_row is not None:
+            motion, row = motion_row
+            q, qd = motion.state_of(torch.tensor([row], device=motion.start.device),
+                                    torch.tensor([t_c], dtype=torch.float64, device=motion.start.device))
+            self._set_arm(q[0].cpu().numpy(), qd[0].cpu().numpy())
+        centre, rot, v_lin, w = self.racket_state()
+        rel = rot.T @ (p_c - centre)
+        xy = rel[:2]
+        rho = float(np.linalg.norm(xy))
+        if rho > self.arm.racket_radius:
+            xy = xy * (self.arm.racket_radius / rho)
+        contact = centre + rot[:, :2] @ xy
+        v_point = v_lin + np.cross(w, contact - centre)
+        out = racket_bounce(torch.tensor(v_c).unsqueeze(0), torch.tensor(v_point).unsqueeze(0),
+                            torch.tensor(rot).unsqueeze(0), self.model.k_racket)[0].numpy()
+        new_pos = p_c + (1.0 - frac) * dt * out
+        self._reset_ball(new_pos, out)
+        res.hit, res.hit_time = True, t_c
+        res.hit_pos, res.vel_in = tuple(p_c.tolist()), tuple(v_c.tolist())
+        res.vel_out, res.racket_vel = tuple(out.tolist()), tuple(v_point.tolist())
+        return new_pos, out
+
+    def _engine_hit(self, res: _Result, t: float, prev_vel: np.ndarray, pos: np.ndarray,
+                    vel: np.ndarray) -> None:
+        """Record PyBullet's own racket contact (engine mode)."""
+        centre, rot, v_lin, w = self.racket_state()
+        res.hit, res.hit_time = True, t
+        res.hit_pos, res.vel_in = tuple(pos.tolist()), tuple(prev_vel.tolist())
+        res.vel_out = tuple(vel.tolist())
+        res.racket_vel = tuple((v_lin + np.cross(w, pos - centre)).tolist())
+
+
+def _fraction(d_prev: float, d_now: float, fallback_prev: float | None) -> float:
+    """Fraction of the last step at which a signed distance crossed 0 (linear in time)."""
+    if not math.isfinite(d_prev) and fallback_prev is not None:
+        d_prev = fallback_prev
+    if not math.isfinite(d_prev) or d_prev <= 0.0:
+        return 0.0 if math.isfinite(d_prev) else 1.0
+    return min(1.0, max(0.0, d_prev / (d_prev - d_now)))

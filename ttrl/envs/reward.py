@@ -1,0 +1,47 @@
+"""The reward of section III-C-3: five terms (hit; passes the net; net-crossing height in a good
+band, too low or too high penalised; lands on the opponent's side; inverse distance to the
+target), each weighted by ``RewardConfig`` and reported separately."""
+
+from __future__ import annotations
+
+import torch
+
+from ttrl.envs.config import RewardConfig
+from ttrl.envs.outcome import Outcome
+
+TERMS = ("r_hit", "r_net", "r_height", "r_land", "r_distance")
+
+
+def height_score(height: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
+    """``[N]`` in [-1, 1]: 1 inside ``cfg.height_band``, falling linearly to -1 at
+    ``cfg.height_tolerance`` outside it (net_height is the clearance over the net top [m])."""
+    lo, hi = cfg.height_band
+    gap = torch.clamp(lo - height, min=0.0) + torch.clamp(height - hi, min=0.0)
+    return torch.where(gap > 0, 1.0 - 2.0 * (gap / cfg.height_tolerance).clamp(max=1.0),
+                       torch.ones_like(height))
+
+
+def reward_terms(outcome: Outcome, target: torch.Tensor, cfg: RewardConfig) -> dict[str, torch.Tensor]:
+    """The five weighted terms ``{name: [N]}`` (names in :data:`TERMS`).
+
+    - ``r_hit = w_hit * hit``
+    - ``r_net = w_net * passed_net`` (crossed x = 0 above the net after the hit)
+    - ``r_height = w_height * height_score(net_height)`` for balls that reached the net
+      plane (passed or touched the net), else 0
+    - ``r_land = w_land * returned``
+    - ``r_distance = w_distance * returned * d0 / (d0 + distance)``, d0 = distance_scale
+    """
+    dtype = outcome.net_height.dtype
+    hit = outcome.hit.to(dtype)
+    passed = outcome.passed_net.to(dtype)
+    reached = (outcome.passed_net | outcome.net_hit).to(dtype)
+    returned = outcome.returned.to(dtype)
+    dist = outcome.distance(target)
+    d0 = cfg.distance_scale
+    return {
+        "r_hit": cfg.w_hit * hit,
+        "r_net": cfg.w_net * passed,
+        "r_height": cfg.w_height * reached * height_score(outcome.net_height, cfg),
+        "r_land": cfg.w_land * returned,
+        "r_distance": cfg.w_distance * returned * d0 / (d0 + dist),
+    }

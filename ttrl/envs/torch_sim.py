@@ -1,0 +1,389 @@
+"""The batched pure-torch simulator (beyond the paper): the same episode as the PyBullet world,
+for all N episodes at once.
+
+- Ball: ``ttrl.physics.predict`` (RK4 of eq. 1, table bounces of eq. 2 at their exact
+  instant), sampled every ``sim.coarse_dt``; between samples cubic Hermite interpolation
+  (position and velocity known at both ends; 1e-9 m at 10 ms).
+- Arm: the executed motion of :mod:`ttrl.envs.tracking`, racket pose by ``arm.fk_world``.
+- Contact: continuous collision of the ball's path relative to the racket with the racket
+  disc grown by the ball radius. A broad phase on the coarse samples keeps only intervals
+  where the ball can reach the racket (a bound on the racket's speed from the joint speeds
+  and lever arms); a narrow phase samples those intervals every ``sim.dt`` and, on each
+  sub-interval, minimises the (convex) distance from the linear relative path to the disc,
+  then bisects the first touching instant.
+- Response: eq. (2) (``ttrl.physics.racket_bounce``) with ``k_racket`` and the racket's
+  velocity at the contact point (``v + w x r`` from the Jacobian); later contacts with the
+  racket are ignored (as MPI's pam_mujoco mutes contacts after a hit).
+- Flight after the hit: ``predict`` again; the first net crossing, bounce or exit through
+  the table plane decides the outcome (section V-A).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ttrl.envs.config import EnvConfig
+from ttrl.envs.geometry import ball_acc, disc_distance, first_root, lever_arms, reach
+from ttrl.envs.launch import Launch
+from ttrl.envs.outcome import Outcome, Termination
+from ttrl.envs.tracking import ArmMotion
+from ttrl.kinematics import Arm
+from ttrl.physics import BallModel, BallTrajectory, predict, racket_bounce
+
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+_SEARCH_ITERS = 40  # golden section and bisection: 0.618^40 ~ 4e-9 of a fine step
+
+
+def hermite(p0: torch.Tensor, v0: torch.Tensor, p1: torch.Tensor, v1: torch.Tensor,
+            s: torch.Tensor, h: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Cubic Hermite position and velocity at local times ``s [...]`` in ``[0, h]`` between
+    states ``(p0, v0)`` and ``(p1, v1)`` ``[..., 3]``."""
+    u = (s / h).unsqueeze(-1)
+    u2, u3 = u * u, u * u * u
+    pos = (2 * u3 - 3 * u2 + 1) * p0 + (u3 - 2 * u2 + u) * h * v0 + (3 * u2 - 2 * u3) * p1 \
+        + (u3 - u2) * h * v1
+    vel = (6 * u2 - 6 * u) / h * p0 + (3 * u2 - 4 * u + 1) * v0 + (6 * u - 6 * u2) / h * p1 \
+        + (3 * u2 - 2 * u) * v1
+    return pos, vel
+
+
+def ball_between(p0: torch.Tensor, v0: torch.Tensor, p1: torch.Tensor, v1: torch.Tensor,
+                 bounced: torch.Tensor, s: torch.Tensor, h: float, model: BallModel
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ball state at local time ``s [...]`` of a sample interval of length ``h``.
+
+    Hermite interpolation when no table bounce lies inside (``bounced`` False); otherwise a
+    quadratic from the sample on the same side of the bounce instant.
+    """
+    pos, vel = hermite(p0, v0, p1, v1, s, h)
+    if bool(bounced.any()):
+        a0, a1 = ball_acc(v0, model), ball_acc(v1, model)
+        sb = first_root(p0[..., 2] - model.contact_height, v0[..., 2], a0[..., 2], h)
+        early = (s <= sb).unsqueeze(-1)
+        ss = s.unsqueeze(-1)
+        back = ss - h
+        pos_q = torch.where(early, p0 + v0 * ss + 0.5 * a0 * ss * ss, p1 + v1 * back + 0.5 * a1 * back * back)
+        vel_q = torch.where(early, v0 + a0 * ss, v1 + a1 * back)
+        b = bounced.unsqueeze(-1)
+        pos, vel = torch.where(b, pos_q, pos), torch.where(b, vel_q, vel)
+    return pos, vel
+
+
+def sample_trajectory(traj: BallTrajectory, t: torch.Tensor, dt: float, model: BallModel
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ball states ``[N, M, 3]`` at times ``t [N, M]`` (since the trajectory's t = 0) from the
+    samples of ``traj`` (period ``dt``); times past the end are clamped to the last interval."""
+    n_t = traj.pos.shape[1]
+    k = torch.floor(t / dt).long().clamp(0, n_t - 2)
+    s = (t - k.to(t) * dt).clamp(0.0, dt)
+    gather = lambda x: torch.gather(x, 1, k.unsqueeze(-1).expand(-1, -1, 3))  # noqa: E731
+    gather1 = lambda x: torch.gather(x, 1, (k + 1).unsqueeze(-1).expand(-1, -1, 3))  # noqa: E731
+    p0, v0, p1, v1 = gather(traj.pos), gather(traj.vel), gather1(traj.pos), gather1(traj.vel)
+    bounced = torch.gather(traj.bounce, 1, k + 1)
+    return ball_between(p0, v0, p1, v1, bounced, s, dt, model)
+
+
+class TorchSimulator:
+    """Batched episode simulation in torch (float64, on the device of the inputs).
+
+    Args:
+        arm: the robot.
+        model: the true ball model.
+        cfg: the environment settings (``sim``, ``planner`` table).
+    """
+
+    name = "torch"
+
+    def __init__(self, arm: Arm, model: BallModel, cfg: EnvConfig) -> None:
+        self.arm = arm
+        self.model = model
+        self.cfg = cfg
+        self.dt = cfg.sim.coarse_dt
+        self.fine = cfg.sim.dt
+        self.n_fine = int(round(self.dt / self.fine))
+        self.levers = lever_arms(arm)
+        self.reach = reach(arm)
+        self.touch = arm.racket_radius + 0.5 * arm.racket_thickness + model.radius
+
+    def close(self) -> None:
+        """Nothing to release (kept for the backend interface)."""
+
+    # ------------------------------------------------------------------ observation
+    def observe(self, launch: Launch, times: torch.Tensor) -> torch.Tensor:
+        """True ball positions ``[N, M, 3]`` at ``times [N, M]`` since launch [m]."""
+        horizon = float(times.max()) + 2 * self.dt
+        traj = predict(launch.pos, launch.vel, horizon, self.dt, self.model)
+        pos, _ = sample_trajectory(traj, times.to(launch.pos), self.dt, self.model)
+        return pos
+
+    # ------------------------------------------------------------------ episode
+    def run(self, launch: Launch, motion: ArmMotion, active: torch.Tensor) -> Outcome:
+        """Simulate the episodes of ``active [N]`` (bool) rows; the rest are MISSED.
+
+        ``launch`` and ``motion`` (times since launch) cover all N rows.
+        """
+        n = launch.pos.shape[0]
+        dev = launch.pos.device
+        out = Outcome.empty(n, device=dev)
+        rows = active.nonzero().squeeze(-1)
+        if rows.numel() == 0:
+            return out
+        res = self._run(launch.index(rows), motion.index(rows))
+        out.set_rows(rows, res)
+        return out
+
+    def _run(self, launch: Launch, motion: ArmMotion) -> Outcome:
+        model, dt = self.model, self.dt
+        n = launch.pos.shape[0]
+        traj = predict(launch.pos, launch.vel, self.cfg.sim.horizon, dt, model)
+        t_end = self._end_of_play(traj)
+        t_hit, info = self._first_contact(traj, t_end, motion)
+        out = Outcome.empty(n, device=launch.pos.device)
+        out.end_time = t_end.clone()
+        hit = torch.isfinite(t_hit)
+        if not bool(hit.any()):
+            return out
+        hrows = hit.nonzero().squeeze(-1)
+        b_pos, b_vel, r_vel, vel_out = self._respond(hrows, t_hit[hrows], info, motion)
+        post = self._after_hit(b_pos, vel_out, t_hit[hrows])
+        post.hit_pos, post.ball_vel_in, post.racket_vel = b_pos, b_vel, r_vel
+        out.set_rows(hrows, post)
+        return out
+
+    def _end_of_play(self, traj: BallTrajectory) -> torch.Tensor:
+        """``[N]`` time the incoming ball stops being playable: its second bounce or its exit
+        through the table plane outside the footprint (or the horizon) [s]."""
+        model, dt = self.model, self.dt
+        zc = model.contact_height
+        z = traj.pos[..., 2]
+        nb = traj.bounce.long().cumsum(-1)
+        second = traj.bounce & (nb == 2)
+        exit_ = (z[:, :-1] >= zc) & (z[:, 1:] < zc) & ~traj.bounce[:, 1:]
+        ev = second[:, 1:] | exit_  # interval k -> k + 1
+        has = ev.any(-1)
+        k = ev.long().argmax(-1)
+        rows = torch.arange(z.shape[0], device=z.device)
+        p0, v0 = traj.pos[rows, k], traj.vel[rows, k]
+        a0 = ball_acc(v0, model)
+        s = first_root(p0[:, 2] - zc, v0[:, 2], a0[:, 2], dt)
+        t = traj.t[k] + s
+        horizon = traj.t[-1]
+        return torch.where(has, t, horizon.expand_as(t))
+
+    def _racket_accel_bound(self, motion: ArmMotion) -> torch.Tensor:
+        """``[N]`` bound on the acceleration of any racket point during the motion [m/s^2]:
+        ``sum_j |qdd_j| L_j + (sum_j |qd_j|) (sum_j |qd_j| L_j)`` (tangential plus the
+        velocity-product terms of ``J qdd + Jdot qd``), ``L_j`` the lever arms."""
+        lev = self.levers.to(motion.max_speed)
+        return motion.max_accel @ lev + motion.max_speed.sum(-1) * (motion.max_speed @ lev)
+
+    def _first_contact(self, traj: BallTrajectory, t_end: torch.Tensor, motion: ArmMotion
+                       ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Earliest racket contact per row: ``t_hit [N]`` (inf without one) and the data to
+        evaluate the contact state (fine ball samples of the winning interval)."""
+        arm, model, dt = self.arm, self.model, self.dt
+        n, n_t = traj.pos.shape[:2]
+        dev, dtype = traj.pos.device, traj.pos.dtype
+        t = traj.t  # [T]
+        speed = traj.vel.norm(dim=-1)  # [N, T]
+        base = arm.base_pose[0].to(dtype=dtype, device=dev)
+        # Broad phase 1: samples where the ball may be within reach of the racket.
+        near = (traj.pos - base).norm(dim=-1) <= self.reach + model.radius + 1.1 * speed * dt + 0.01
+        near &= t.unsqueeze(0) <= (t_end + dt).unsqueeze(-1)
+        r_idx, k_idx = near.nonzero(as_tuple=True)
+        centre = torch.full((n, n_t, 3), math.inf, dtype=dtype, device=dev)
+        if r_idx.numel():
+            tk = t[k_idx]
+            moving = (tk >= motion.start[r_idx] - dt) & (tk <= motion.end[r_idx] + dt)
+            rest_pos, _ = arm.fk_world(motion.q_rest)
+            c = rest_pos[r_idx]
+            if bool(moving.any()):
+                mi = moving.nonzero().squeeze(-1)
+                q, _ = motion.state_of(r_idx[mi], tk[mi])
+                c[mi] = arm.fk_world(q)[0]
+            centre[r_idx, k_idx] = c
+        # Broad phase 2: intervals [k, k + 1] whose relative chord passes within reach of the
+        # racket. The true relative path stays within a_rel dt^2 / 8 of its chord, a_rel
+        # bounding the ball's (eq. 1) plus the racket points' accelerations.
+        rel = traj.pos - centre  # inf where not near
+        d0, d1 = rel[:, :-1], rel[:, 1:]
+        seg = d1 - d0
+        u = (-(d0 * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
+        u = torch.nan_to_num(u, nan=0.0)
+        chord = (d0 + u.unsqueeze(-1) * seg).norm(dim=-1)
+        vmax = traj.vel.norm(dim=-1).amax(-1, keepdim=True)
+        a_ball = model.gravity + model.drag * vmax * vmax
+        a_rel = a_ball + self._racket_accel_bound(motion).unsqueeze(-1)
+        cand = chord <= self.touch + a_rel * dt * dt / 8.0 + 1e-4
+        cand &= torch.isfinite(d0).all(-1) & torch.isfinite(d1).all(-1)
+        cand &= t[:-1].unsqueeze(0) < t_end.unsqueeze(-1)
+        t_hit = torch.full((n,), math.inf, dtype=dtype, device=dev)
+        cr, ck = cand.nonzero(as_tuple=True)
+        if cr.numel() == 0:
+            return t_hit, {}
+        # Narrow phase: fine samples of each candidate interval.
+        m = self.n_fine
+        fine = predict(traj.pos[cr, ck], traj.vel[cr, ck], dt, self.fine, model)  # [C, m + 1]
+        tf = t[ck].unsqueeze(-1) + fine.t.unsqueeze(0)  # [C, m + 1]
+        q, _ = motion.state_of(cr.repeat_interleave(m + 1), tf.reshape(-1))
+        c_pos, c_rot = arm.fk_world(q)
+        c_pos = c_pos.reshape(-1, m + 1, 3)
+        c_rot = c_rot.reshape(-1, m + 1, 3, 3)
+        rel = torch.einsum("cmji,cmj->cmi", c_rot, fine.pos - c_pos)  # ball in racket frame
+        p_a, p_b = rel[:, :-1], rel[:, 1:]  # sub-interval ends [C, m, 3]
+        rad, half_t, r = self.arm.racket_radius, 0.5 * self.arm.racket_thickness, model.radius
+        f_a = disc_distance(p_a, rad, half_t)
+        f_b = disc_distance(p_b, rad, half_t)
+        seg = (p_b - p_a).norm(dim=-1)
+        # The distance is 1-Lipschitz: a sub-interval farther than r + seg/2 at both ends is clear.
+        maybe = torch.minimum(f_a, f_b) - 0.5 * seg <= r
+        maybe &= tf[:, :-1] < t_end[cr].unsqueeze(-1)
+        ci, ii = maybe.nonzero(as_tuple=True)
+        if ci.numel() == 0:
+            return t_hit, {}
+        a, b = p_a[ci, ii], p_b[ci, ii]
+        s_touch = _first_touch(a, b, rad, half_t, r)  # [E] in [0, 1] or inf
+        t_e = tf[ci, ii] + s_touch * self.fine
+        ok = torch.isfinite(t_e) & (t_e <= t_end[cr[ci]])
+        if not bool(ok.any()):
+            return t_hit, {}
+        ci, ii, s_touch, t_e = ci[ok], ii[ok], s_touch[ok], t_e[ok]
+        row_e = cr[ci]
+        t_hit = t_hit.scatter_reduce(0, row_e, t_e, reduce="amin")
+        # One winner per row: the first entry at the row's earliest time.
+        entry = torch.arange(row_e.numel(), device=dev)
+        entry = torch.where(t_e == t_hit[row_e], entry, torch.full_like(entry, row_e.numel()))
+        win = torch.full((n,), row_e.numel(), dtype=torch.long, device=dev)
+        win = win.scatter_reduce(0, row_e, entry, reduce="amin")
+        we = win[torch.isfinite(t_hit)]  # ascending hit rows
+        ci_w, ii_w = ci[we], ii[we]
+        info = {
+            "p0": fine.pos[ci_w, ii_w], "v0": fine.vel[ci_w, ii_w],
+            "p1": fine.pos[ci_w, ii_w + 1], "v1": fine.vel[ci_w, ii_w + 1],
+            "bounced": fine.bounce[ci_w, ii_w + 1],
+            "s": s_touch[we] * self.fine,
+        }
+        return t_hit, info
+
+    def _respond(self, hrows: torch.Tensor, t_hit: torch.Tensor, info: dict[str, torch.Tensor],
+                 motion: ArmMotion) -> tuple[torch.Tensor, ...]:
+        """Eq. (2) at the contact: (ball pos, ball vel in, racket point vel, ball vel out)."""
+        arm, model = self.arm, self.model
+        pos_in, vel_in = ball_between(info["p0"], info["v0"], info["p1"], info["v1"],
+                                      info["bounced"], info["s"], self.fine, model)
+        q, qd = motion.state_of(hrows, t_hit)
+        c, rot = arm.fk_world(q)
+        jac = arm.jacobian(q)  # base frame, linear rows first
+        twist = (jac @ qd.unsqueeze(-1)).squeeze(-1)
+        base_rot = arm.base_pose[1].to(twist)
+        v_c, w = twist[:, :3] @ base_rot.T, twist[:, 3:] @ base_rot.T
+        rel = torch.einsum("bji,bj->bi", rot, pos_in - c)  # ball centre in the racket frame
+        xy = rel[:, :2]
+        rho = xy.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        xy = xy * (arm.racket_radius / rho).clamp(max=1.0)
+        contact = c + torch.einsum("bij,bj->bi", rot[..., :2], xy)
+        v_point = v_c + torch.cross(w, contact - c, dim=-1)
+        vel_out = racket_bounce(vel_in, v_point, rot, model.k_racket)
+        return pos_in, vel_in, v_point, vel_out
+
+    def _after_hit(self, pos: torch.Tensor, vel: torch.Tensor, t_hit: torch.Tensor) -> Outcome:
+        """Flight after the hit and its outcome (V-A), rows of the hit balls."""
+        model, dt = self.model, self.dt
+        table = model.table
+        n = pos.shape[0]
+        out = Outcome.empty(n, device=pos.device)
+        out.hit[:] = True
+        out.hit_time = t_hit.clone()
+        out.ball_vel_out = vel.clone()
+        traj = predict(pos, vel, self.cfg.sim.post_hit_horizon, dt, model)
+        p, v = traj.pos, traj.vel
+        rows = torch.arange(n, device=pos.device)
+        zc = model.contact_height
+        # First net-plane crossing towards the opponent.
+        xing = (p[:, :-1, 0] < 0) & (p[:, 1:, 0] >= 0)
+        has_x = xing.any(-1)
+        kx = xing.long().argmax(-1)
+        p0, v0 = p[rows, kx], v[rows, kx]
+        a0 = ball_acc(v0, model)
+        sx = first_root(p0[:, 0], v0[:, 0], a0[:, 0], dt)
+        at_net = p0 + v0 * sx.unsqueeze(-1) + 0.5 * a0 * (sx * sx).unsqueeze(-1)
+        t_net = traj.t[kx] + sx
+        # First bounce or exit through the table plane.
+        exit_ = (p[:, :-1, 2] >= zc) & (p[:, 1:, 2] < zc) & ~traj.bounce[:, 1:]
+        ev = traj.bounce[:, 1:] | exit_
+        has_e = ev.any(-1)
+        ke = ev.long().argmax(-1)
+        p0, v0 = p[rows, ke], v[rows, ke]
+        a0 = ball_acc(v0, model)
+        se = first_root(p0[:, 2] - zc, v0[:, 2], a0[:, 2], dt)
+        land = p0 + v0 * se.unsqueeze(-1) + 0.5 * a0 * (se * se).unsqueeze(-1)
+        t_ev = torch.where(has_e, traj.t[ke] + se, torch.full_like(se, math.inf))
+        bounce = has_e & traj.bounce[rows, ke + 1]
+        net_first = has_x & (t_net < t_ev)
+        net_top = table.height + table.net_height
+        over_net_span = at_net[:, 1].abs() <= table.half_width + self.cfg.sim.net_overhang
+        touches = over_net_span & (at_net[:, 2] <= net_top + model.radius) & \
+            (at_net[:, 2] >= table.height - model.radius)
+        net_hit = net_first & touches
+        out.net_hit = net_hit
+        out.passed_net = net_first & ~touches
+        out.net_height = torch.where(net_first, at_net[:, 2] - net_top, torch.zeros_like(sx))
+        term = torch.full((n,), int(Termination.TIMEOUT), dtype=torch.long, device=pos.device)
+        term = torch.where(has_e & ~bounce, int(Termination.OUT), term)
+        term = torch.where(bounce & (land[:, 0] <= 0), int(Termination.ROBOT_SIDE), term)
+        term = torch.where(bounce & (land[:, 0] > 0), int(Termination.RETURNED), term)
+        term = torch.where(net_hit, int(Termination.NET), term)
+        out.termination = term
+        out.returned = term == int(Termination.RETURNED)
+        net_xy = torch.stack([torch.zeros_like(sx), at_net[:, 1]], -1)
+        land_xy = torch.where(has_e.unsqueeze(-1), land[:, :2], p[:, -1, :2])
+        out.landing_pos = torch.where(net_hit.unsqueeze(-1), net_xy, land_xy)
+        t_end = torch.where(has_e, t_ev, traj.t[-1].expand_as(t_ev))
+        out.end_time = t_hit + torch.where(net_hit, t_net, t_end)
+        return out
+
+
+def _first_touch(a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float, r: float
+                 ) -> torch.Tensor:
+    """First ``s`` in [0, 1] where the segment ``a + s (b - a)`` (``[E, 3]``, racket frame)
+    comes within ``r`` of the disc; ``inf`` where it never does.
+
+    The distance to a convex body is convex along a line: golden-section search finds its
+    minimum, and the touching instant is bisected on the decreasing part before it.
+    """
+    d = b - a
+
+    def f(s: torch.Tensor) -> torch.Tensor:
+        return disc_distance(a + s.unsqueeze(-1) * d, radius, half_t)
+
+    e = a.shape[0]
+    lo = torch.zeros(e, dtype=a.dtype, device=a.device)
+    hi = torch.ones_like(lo)
+    x1 = hi - _GOLDEN * (hi - lo)
+    x2 = lo + _GOLDEN * (hi - lo)
+    f1, f2 = f(x1), f(x2)
+    for _ in range(_SEARCH_ITERS):
+        left = f1 <= f2  # minimum in [lo, x2]
+        hi = torch.where(left, x2, hi)
+        lo = torch.where(left, lo, x1)
+        x2n = torch.where(left, x1, lo + _GOLDEN * (hi - lo))
+        x1n = torch.where(left, hi - _GOLDEN * (hi - lo), x2)
+        f2n = torch.where(left, f1, f(x2n))
+        f1n = torch.where(left, f(x1n), f2)
+        x1, x2, f1, f2 = x1n, x2n, f1n, f2n
+    s_min = 0.5 * (lo + hi)
+    f_min = torch.minimum(f(s_min), torch.minimum(f(torch.zeros_like(lo)), f(torch.ones_like(lo))))
+    s_min = torch.where(f(torch.ones_like(lo)) <= f_min, torch.ones_like(lo), s_min)
+    touch = f_min <= r
+    f0 = f(torch.zeros_like(lo))
+    lo = torch.zeros_like(lo)
+    hi = s_min.clone()
+    for _ in range(_SEARCH_ITERS):
+        mid = 0.5 * (lo + hi)
+        inside = f(mid) <= r
+        hi = torch.where(inside, mid, hi)
+        lo = torch.where(inside, lo, mid)
+    s = torch.where(f0 <= r, torch.zeros_like(hi), hi)
+    return torch.where(touch, s, torch.full_like(s, math.inf))
