@@ -30,7 +30,8 @@ def _actions(n: int, seed: int = 0) -> HitAction:
     g = torch.Generator().manual_seed(seed)
     u = torch.rand(n, 10, generator=g, dtype=torch.float64)
     pos = torch.stack([-1.30 + 0.45 * u[:, 0], -0.45 + 0.9 * u[:, 1], 0.95 + 0.35 * u[:, 2]], -1)
-    rpy = torch.stack([0.8 * (u[:, 3] - 0.5), np.pi / 2 - 0.4 * u[:, 4], 0.8 * (u[:, 5] - 0.5)], -1)
+    # Racket normal near +x with its y axis up: rpy (90, 0, 90) deg, perturbed by +-23 deg.
+    rpy = np.pi / 2 * torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64) + 0.8 * (u[:, 3:6] - 0.5)
     vel = torch.stack([1.0 + 2.0 * u[:, 6], 0.6 * (u[:, 7] - 0.5), 0.6 * (u[:, 8] - 0.5)], -1)
     return HitAction(pos, rpy, vel, 0.25 + 0.35 * u[:, 9])
 

@@ -80,8 +80,17 @@ def rpy_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
 
 
 def matrix_to_rpy(rot: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices ``[..., 3, 3]`` -> roll-pitch-yaw ``[..., 3]`` (rad), pitch in [-pi/2, pi/2]."""
-    pitch = torch.asin((-rot[..., 2, 0]).clamp(-1.0, 1.0))
-    roll = torch.atan2(rot[..., 2, 1], rot[..., 2, 2])
-    yaw = torch.atan2(rot[..., 1, 0], rot[..., 0, 0])
+    """Rotation matrices ``[..., 3, 3]`` -> roll-pitch-yaw ``[..., 3]`` (rad), pitch in [-pi/2, pi/2].
+
+    At gimbal lock (pitch = +-pi/2, only roll -+ yaw is defined) roll is set to 0 and
+    the yaw carries the whole rotation about z, so ``rpy_to_matrix`` gives ``rot`` back.
+    """
+    r = rot
+    cos_p = torch.hypot(r[..., 0, 0], r[..., 1, 0])
+    pitch = torch.atan2(-r[..., 2, 0], cos_p)
+    locked = cos_p < 1e-9
+    roll = torch.where(locked, torch.zeros_like(cos_p), torch.atan2(r[..., 2, 1], r[..., 2, 2]))
+    yaw = torch.where(
+        locked, torch.atan2(-r[..., 0, 1], r[..., 1, 1]), torch.atan2(r[..., 1, 0], r[..., 0, 0])
+    )
     return torch.stack([roll, pitch, yaw], -1)

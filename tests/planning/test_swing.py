@@ -30,10 +30,8 @@ def _hit_actions(n: int, seed: int = 0, speed: float = 1.5) -> HitAction:
     g = torch.Generator().manual_seed(seed)
     u = torch.rand(n, 10, generator=g, dtype=torch.float64)
     pos = torch.stack([-1.30 + 0.45 * u[:, 0], -0.45 + 0.9 * u[:, 1], 0.95 + 0.35 * u[:, 2]], -1)
-    # Racket normal near +x: R = Ry(90 deg) maps z to +x; perturb roll/pitch/yaw by +-25 deg.
-    rpy = torch.stack(
-        [0.44 * (u[:, 3] - 0.5) * 2, math.pi / 2 - 0.44 * u[:, 4], 0.44 * (u[:, 5] - 0.5) * 2], -1
-    )
+    # Racket normal near +x with its y axis up: rpy (90, 0, 90) deg; perturbed by +-25 deg.
+    rpy = math.pi / 2 * torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64) + 0.88 * (u[:, 3:6] - 0.5)
     vel = torch.stack(
         [speed * (0.5 + u[:, 6]), 0.6 * (u[:, 7] - 0.5), 0.6 * (u[:, 8] - 0.5)], -1
     )

@@ -107,7 +107,8 @@ def test_plausible_hits_respect_limits(seed, speed, t_h) -> None:
     g = torch.Generator().manual_seed(seed)
     u = torch.rand(4, 10, generator=g, dtype=torch.float64)
     pos = torch.stack([-1.35 + 0.5 * u[:, 0], -0.5 + u[:, 1], 0.92 + 0.4 * u[:, 2]], -1)
-    rpy = torch.stack([0.6 * (u[:, 3] - 0.5), math.pi / 2 - 0.6 * u[:, 4], u[:, 5] - 0.5], -1)
+    # Around the natural hitting orientation rpy (90, 0, 90) deg: normal +x, racket y up.
+    rpy = math.pi / 2 * torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64) + 0.6 * (u[:, 3:6] - 0.5)
     vel = speed * torch.nn.functional.normalize(u[:, 6:9] - torch.tensor([0.0, 0.5, 0.5]), dim=-1)
     act = HitAction(pos, rpy, vel, torch.full((4,), t_h, dtype=torch.float64))
     q0 = ARM.home.expand(4, -1).clone()

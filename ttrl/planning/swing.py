@@ -17,7 +17,7 @@ from enum import IntEnum
 
 import torch
 
-from ttrl.frames import matrix_to_rpy, rpy_to_matrix
+from ttrl.frames import matrix_to_rpy
 from ttrl.kinematics import Arm
 from ttrl.planning.box_lsq import solve_box_lsq
 from ttrl.planning.config import PlannerConfig
@@ -266,11 +266,9 @@ def plan_swing(
         dist = (pos - base_pos.to(dev, _DTYPE)).norm(dim=-1)
         fail(dist > cfg.max_reach, PlanStatus.OUT_OF_REACH)
 
-    # Eq. (4): hit pose in the base frame, IK warm-started from q_init.
-    pos_b = arm.world_to_base(pos)
-    rot_b = arm.rot_world_to_base(rpy_to_matrix(rpy))
-    q_hit, ik_ok = arm.ik(
-        pos_b, matrix_to_rpy(rot_b), q0, max_iters=cfg.ik_max_iters, restarts=cfg.ik_retries
+    # Eq. (4): hit pose (world frame) by IK, warm-started from q_init.
+    q_hit, ik_ok = arm.ik_world(
+        pos, rpy, q0, max_iters=cfg.ik_max_iters, restarts=cfg.ik_retries
     )
     fail(~ik_ok, PlanStatus.IK_FAILED)
 
