@@ -718,6 +718,8 @@ class Arm:
         opts: tuple[Any, ...],
     ) -> None:
         """Retry the failed rows from other starts; updates ``q`` and ``ok`` in place."""
+        if not bool((valid & ~ok).any()):  # the common case: nothing to retry
+            return
         lo, hi, _ = limits
         dtype, device = q.dtype, q.device
         n = self._n

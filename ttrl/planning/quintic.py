@@ -106,18 +106,25 @@ def range_on_unit_interval(c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]
     return vals.amin(-1), vals.amax(-1)
 
 
-def speed_and_range(c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``(max |p'|, min p, max p)`` over [0, 1] of quintics ``c [..., 6]``, in one pass.
+def speed_and_range(
+    c: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(max |p'|, min p, max p, max |p''|)`` over [0, 1] of quintics ``c [..., 6]``.
 
-    The same numbers as :func:`abs_max_on_unit_interval` of ``polyder(c)`` and
-    :func:`range_on_unit_interval` of ``c``, from one batched eigenvalue call
-    (the planner's hot path: a torch call costs microseconds at B = 1).
+    The same numbers as :func:`abs_max_on_unit_interval` of ``polyder(c)`` (and of
+    ``polyder(polyder(c))``) and :func:`range_on_unit_interval` of ``c``, from ONE
+    batched eigenvalue call (the planner's hot path: a torch call costs microseconds
+    at B = 1).
     """
     dc = polyder(c)  # degree 4
-    ddc = torch.nn.functional.pad(polyder(dc), (0, 1))  # degree 3, padded to 5 coefficients
-    roots = real_roots_candidates(torch.stack([ddc, dc], -2)).clamp(0.0, 1.0)  # [..., 2, 4]
-    ends = torch.tensor([0.0, 1.0], dtype=c.dtype, device=c.device).expand(*c.shape[:-1], 2, 2)
-    pts = torch.cat([roots, ends], -1)  # [..., 2, 6]: critical points of p' and of p
-    speed = polyval(dc.unsqueeze(-2), pts[..., 0, :]).abs().amax(-1)
-    vals = polyval(c.unsqueeze(-2), pts[..., 1, :])
-    return speed, vals.amin(-1), vals.amax(-1)
+    ddc = polyder(dc)  # degree 3
+    jerk = polyder(ddc)  # degree 2
+    pad = torch.nn.functional.pad
+    stacked = torch.stack([pad(jerk, (0, 2)), pad(ddc, (0, 1)), dc], -2)  # [..., 3, 5]
+    roots = real_roots_candidates(stacked).clamp(0.0, 1.0)  # [..., 3, 4]
+    ends = torch.tensor([0.0, 1.0], dtype=c.dtype, device=c.device).expand(*c.shape[:-1], 3, 2)
+    pts = torch.cat([roots, ends], -1)  # critical points of p'', p' and p
+    acc = polyval(ddc.unsqueeze(-2), pts[..., 0, :]).abs().amax(-1)
+    speed = polyval(dc.unsqueeze(-2), pts[..., 1, :]).abs().amax(-1)
+    vals = polyval(c.unsqueeze(-2), pts[..., 2, :])
+    return speed, vals.amin(-1), vals.amax(-1), acc

@@ -22,7 +22,6 @@ from ttrl.kinematics import Arm
 from ttrl.planning.box_lsq import solve_box_lsq
 from ttrl.planning.config import PlannerConfig
 from ttrl.planning.quintic import (
-    abs_max_on_unit_interval,
     polyder,
     polyval,
     quintic_coefficients,
@@ -288,7 +287,7 @@ def plan_swing(
     coeffs = torch.stack([c_fwd, c_bwd], 1)  # [B, 2, 6, 6]
 
     # Section III-D-2: sigma from the exact largest |qd| of both phases.
-    dq_max, q_min, q_max = speed_and_range(coeffs)  # [B, 2, 6] each, per phase
+    dq_max, q_min, q_max, ddq_max = speed_and_range(coeffs)  # [B, 2, 6] each, per phase
     speed = dq_max.amax(1) / Tb  # [B, 6] rad/s
     sigma = (speed / vlim).amax(-1).clamp_min(1.0)
     if not cfg.safe:
@@ -300,7 +299,7 @@ def plan_swing(
     fail(~inside.all(-1), PlanStatus.JOINT_LIMIT)
 
     phase_time = sigma * T
-    code = _swept_checks(arm, coeffs, phase_time, cfg, reason == 0)
+    code = _swept_checks(arm, coeffs, ddq_max, phase_time, cfg, reason == 0)
     fail(code == 1, PlanStatus.TABLE_COLLISION)
     fail(code == 2, PlanStatus.BASE_COLLISION)
 
@@ -402,6 +401,7 @@ def _make_check_geometry(arm: Arm) -> tuple[torch.Tensor, ...]:
 def _swept_checks(
     arm: Arm,
     coeffs: torch.Tensor,
+    acc_max: torch.Tensor,
     phase_time: torch.Tensor,
     cfg: PlannerConfig,
     active: torch.Tensor,
@@ -426,6 +426,7 @@ def _swept_checks(
 
     Args:
         coeffs: ``[B, 2, 6, 6]`` phase polynomials in eta.
+        acc_max: ``[B, 2, 6]`` exact largest |d2q/deta2| per phase and joint.
         phase_time: ``[B]`` scaled phase duration [s].
         active: ``[B]`` rows to check.
 
@@ -436,8 +437,6 @@ def _swept_checks(
     dev = coeffs.device
     code = torch.zeros(B, dtype=torch.long, device=dev)
     weights, levers, is_racket, near_base = (x.to(dev) for x in _check_geometry(arm))
-    # Largest |d2q/deta2| per row, phase and joint (exact: a cubic's extrema).
-    acc_max = abs_max_on_unit_interval(polyder(polyder(coeffs)))  # [B, 2, 6]
     table = cfg.table
     r_rack = arm.racket_radius
     grow = torch.where(is_racket, r_rack, cfg.link_clearance).to(_DTYPE)
