@@ -784,29 +784,54 @@ def _lm_solve(
     max_iters, pos_tol, rot_tol, damping, max_step = opts
     B, n = q.shape
     eye = torch.eye(n, dtype=q.dtype, device=q.device)
-    inactive = ~active
     pos_tol2, rot_tol2, inv_step = pos_tol**2, rot_tol**2, 1.0 / max_step
+    q_out = q.clone()
+    conv_out = torch.zeros(B, dtype=torch.bool, device=q.device)
+    # Only the rows still iterating are computed: converged rows leave the batch (a large
+    # batch is otherwise paid for until its slowest, often unreachable, row gives up).
+    idx = active.nonzero().squeeze(-1)
+    if idx.numel() < B:
+        q, p_t, r_t = q[idx], p_t[idx], r_t[idx]
     best_q = q
-    best_e = torch.full((B,), math.inf, dtype=q.dtype, device=q.device)
-    conv = torch.zeros(B, dtype=torch.bool, device=q.device)
+    best_e = torch.full((q.shape[0],), math.inf, dtype=q.dtype, device=q.device)
     for k in range(max_iters + 1):
+        if idx.numel() == 0:
+            break
+        m = q.shape[0]
         p, r, jac = dh_fk_jacobian(q, params, tool)
         err = torch.cat([p_t - p, so3_log(torch.bmm(r_t, r.transpose(1, 2)))], -1)
         # Targets km away (unreachable anyway) must not overflow |e|^2 into inf/NaN steps.
         err = err.clamp(-1e3, 1e3)
-        sq = (err * err).view(B, 2, 3).sum(-1)  # [B, 2]: |e_pos|^2, |e_rot|^2
+        sq = (err * err).view(m, 2, 3).sum(-1)  # [m, 2]: |e_pos|^2, |e_rot|^2
         conv = (sq[:, 0] <= pos_tol2) & (sq[:, 1] <= rot_tol2)
         e2 = 0.5 * sq.sum(-1)
         better = e2 < best_e
         best_e = torch.where(better, e2, best_e)
         best_q = torch.where(better.unsqueeze(-1), q, best_q)
-        done = conv | inactive
-        if k == max_iters or bool(done.all()):
+        if k == max_iters:
             break
+        if bool(conv.any()):
+            q_out[idx[conv]] = q[conv]
+            conv_out[idx[conv]] = True
+            keep = ~conv
+            idx, q, p_t, r_t = idx[keep], q[keep], p_t[keep], r_t[keep]
+            best_q, best_e, err, jac, e2 = (
+                best_q[keep], best_e[keep], err[keep], jac[keep], e2[keep]
+            )
+            m = q.shape[0]
+            if m == 0:
+                break
         jt = jac.transpose(1, 2)
-        a = torch.baddbmm((e2 + damping).view(B, 1, 1) * eye, jt, jac)
+        a = torch.baddbmm((e2 + damping).view(m, 1, 1) * eye, jt, jac)
         dq = torch.linalg.solve_ex(a, torch.bmm(jt, err.unsqueeze(-1)))[0].squeeze(-1)
         # Trust region: the largest joint step is at most max_step.
         dq = dq / (dq.abs().amax(-1, keepdim=True).clamp_min(max_step) * inv_step)
-        q = torch.where(done.unsqueeze(-1), q, _project(q + dq, lo, hi, wrap))
-    return torch.where(conv.unsqueeze(-1), q, best_q), conv & active
+        q = _project(q + dq, lo, hi, wrap)
+    if idx.numel():
+        # Rows that did not converge return their best iterate (those at k == max_iters
+        # may have converged on the last evaluation).
+        last_conv = conv if k == max_iters else torch.zeros_like(best_e, dtype=torch.bool)
+        q_out[idx] = torch.where(last_conv.unsqueeze(-1), q, best_q)
+        conv_out[idx] = last_conv
+    return q_out, conv_out
+
