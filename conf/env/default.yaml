@@ -70,18 +70,18 @@ sim:
   horizon: 1.6          # s from launch, longest incoming play
   post_hit_horizon: 1.5 # s, longest flight after the hit
   net_overhang: 0.1525  # m, net beyond each table side (ITTF)
+  net_thickness: 0.004  # m, the net plate along x
 
 pybullet:
   gui: false
   table_friction: 0.25  # engine contact mode only
   racket_friction: 0.3
-  net_thickness: 0.004  # m
   solver_iterations: 50
   camera:               # ttrl.envs.render.record_video
     width: 480
     height: 320
     fps: 100            # frames per simulated second
-    distance: 2.6
-    yaw_deg: 50.0
-    pitch_deg: -25.0
-    target: [-0.6, 0.0, 0.9]
+    distance: 2.4
+    yaw_deg: -50.0
+    pitch_deg: -22.0
+    target: [-0.9, 0.0, 0.9]

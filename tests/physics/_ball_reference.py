@@ -33,7 +33,7 @@ def _hop_state(model, y0, dt):
     pos, vel = y0[:3].copy(), y0[3:].copy()
     for _ in range(10_000):
         hop = 2.0 * vel[2] / g
-        if hop <= 0.0 or dt <= 0.0:
+        if hop < 1e-15 or dt <= 0.0:  # the rest of the series is below 1e-14 m
             break
         if dt < hop:
             pos[:2] += vel[:2] * dt
@@ -47,7 +47,7 @@ def _hop_state(model, y0, dt):
     return np.concatenate([pos, np.zeros(3)])  # at rest on the table
 
 
-def reference_trajectory(model, pos0, vel0, t_eval, rest_speed=1e-3):
+def reference_trajectory(model, pos0, vel0, t_eval, rest_speed=0.02):
     """Ball states at ``t_eval`` [T] with table bounces as solve_ivp events.
 
     The event is the ball's bottom meeting the table top moving down; at the event, if the
@@ -91,6 +91,7 @@ def reference_trajectory(model, pos0, vel0, t_eval, rest_speed=1e-3):
         inside = abs(ye[0]) <= 0.5 * model.table.length and abs(ye[1]) <= 0.5 * model.table.width
         if inside:
             ye[3:] *= k
+            ye[2] = zc + 1e-12  # a start exactly on the plane can re-trigger the event at once
             bounces.append(te)
             if ye[5] < rest_speed:
                 ye[2] = zc

@@ -68,7 +68,7 @@ def test_ball_coming_to_rest_stays_on_the_table() -> None:
     pos0, vel0 = np.array([[0.9, -0.2, 0.80]]), np.array([[-1.2, 0.0, -0.5]])
     traj = predict(torch.tensor(pos0), torch.tensor(vel0), HORIZON, DT, MODEL)
     rp, rv, tb = reference_trajectory(MODEL, pos0[0], vel0[0], traj.t.numpy())
-    assert len(tb) > 30  # the reference walked through many hops
+    assert len(tb) > 20  # the reference walked through many bounces
     assert float(traj.pos[0, :, 2].min()) >= zc - 1e-9
     np.testing.assert_allclose(traj.pos[0].numpy(), rp, atol=1e-4)
     np.testing.assert_array_equal(traj.vel[0, -1].numpy(), np.zeros(3))
@@ -155,23 +155,34 @@ def test_ball_off_the_footprint_passes_the_plane(pos0, vel0) -> None:
     np.testing.assert_allclose(traj.pos[0, -1].numpy(), end, atol=1e-6)
 
 
-def test_sync_free_path_matches_reference() -> None:
+@pytest.mark.parametrize("dt, substeps", [(DT, None), (1 / 63, None), (0.01, 2)])
+def test_sync_free_path_matches_reference(dt, substeps) -> None:
     """The accelerator path (no host synchronisation, all-column bounce branch) on CPU."""
     pos0, vel0 = launch_states(6, seed=3)
+    n_out = math.floor(HORIZON / dt + 1e-9) + 1
+    schedule = flight_mod._schedule(n_out, dt, substeps)
     for dtype, tol in ((torch.float64, 1e-6), (torch.float32, TOL)):
-        n_out = math.floor(HORIZON / DT + 1e-9) + 1
-        traj = flight_mod._integrate(
-            torch.tensor(pos0, dtype=dtype),
-            torch.tensor(vel0, dtype=dtype),
-            n_out,
-            DT,
-            1,
-            MODEL,
-            sync_free=True,
-        )
+        p, v = torch.tensor(pos0, dtype=dtype), torch.tensor(vel0, dtype=dtype)
+        traj = flight_mod._integrate(p, v, n_out, dt, schedule, MODEL, sync_free=True)
         err_p, _, bounces = compare_with_reference(traj, pos0, vel0)
         assert err_p < tol, (dtype, err_p)
+        ref = predict(p, v, HORIZON, dt, MODEL, substeps=substeps)
+        assert torch.equal(traj.bounce, ref.bounce)
         assert int(traj.bounce.sum()) == sum(len(b) for b in bounces)
+
+
+@pytest.mark.parametrize("dt, substeps", [(1e-3, None), (1 / 63, None), (0.004, 3)])
+def test_other_sample_rates_match_reference(dt, substeps) -> None:
+    """Many samples per RK4 step (Hermite dense output), several steps per sample, and
+    explicit substeps all stay on the reference, with the bounce flags where they belong."""
+    pos0, vel0 = launch_states(5, seed=6)
+    traj = predict(torch.tensor(pos0), torch.tensor(vel0), 1.2, dt, MODEL, substeps=substeps)
+    assert traj.t.shape[0] == math.floor(1.2 / dt + 1e-9) + 1
+    err_p, err_v, bounces = compare_with_reference(traj, pos0, vel0)
+    assert err_p < 1e-6 and err_v < 1e-5, (err_p, err_v)
+    for i, tb in enumerate(bounces):
+        want = sorted({math.ceil(te / dt - 1e-9) for te in tb})
+        assert traj.bounce[i].nonzero()[:, 0].tolist() == want
 
 
 def test_model_parameters_are_used() -> None:

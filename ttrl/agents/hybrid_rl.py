@@ -40,8 +40,10 @@ class HybridRLConfig:
     obs_scale: tuple[float, ...]
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any], include_target: bool = True) -> HybridRLConfig:
-        """From the agent config; ``include_target`` comes from the training env (random targets)."""
+    def from_mapping(cls, cfg: Mapping[str, Any], include_target: bool = True,
+                     home_rpy: tuple[float, float, float] | None = None) -> HybridRLConfig:
+        """From the agent config; ``include_target`` comes from the training env (random
+        targets), ``home_rpy`` resolves ``face_rpy_deg: home`` [rad]."""
         a = cfg["action"]
         check_keys("agent.action", a, {"dpos_limit", "dtime_range", "orientation", "vel_low",
                                        "vel_high"})
@@ -55,7 +57,7 @@ class HybridRLConfig:
         o = cfg["observation"]
         check_keys("agent.observation", o, {"center", "scale"})
         return cls(dpos_limit=dpos, dtime_range=dt,
-                   orientation=LearnedOrientation.from_mapping(a["orientation"]),
+                   orientation=LearnedOrientation.from_mapping(a["orientation"], home_rpy),
                    vel_low=vel[0], vel_high=vel[1], include_target=bool(include_target),
                    obs_center=floats("observation.center", o["center"], 9),
                    obs_scale=floats("observation.scale", o["scale"], 9))

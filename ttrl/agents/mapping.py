@@ -22,7 +22,7 @@ from torchrl.envs.transforms import Transform
 
 from ttrl.agents.racket import DEFAULT_FACE_RPY, face_matrix, facing_to_rpy
 
-SIGN_MODES = ("target_y", "positive", "negative")
+SIGN_MODES = ("target_y", "-target_y", "positive", "negative")
 
 
 def affine(u: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
@@ -64,13 +64,15 @@ class LearnedOrientation:
     Attributes:
         magnitude_low, magnitude_high: ``[3]`` range of each angle's magnitude [rad], >= 0.
         signs: per angle, ``"target_y"`` (sign of ``target_y - p_h,y``: the normal turns
-            towards the target's side), ``"positive"`` or ``"negative"``.
+            towards the target's side), ``"-target_y"`` (the opposite sign), ``"positive"``
+            or ``"negative"``. The defaults (elevation up, azimuth towards the target, spin
+            against it) are the signs the model-based agent's solutions take on the paper arm.
         face_rpy: world rpy of R_face [rad].
     """
 
     magnitude_low: tuple[float, float, float]
     magnitude_high: tuple[float, float, float]
-    signs: tuple[str, str, str] = ("positive", "target_y", "target_y")
+    signs: tuple[str, str, str] = ("positive", "target_y", "-target_y")
     face_rpy: tuple[float, float, float] = DEFAULT_FACE_RPY
 
     def __post_init__(self) -> None:
@@ -85,16 +87,25 @@ class LearnedOrientation:
         object.__setattr__(self, "face_rpy", floats("face_rpy", self.face_rpy, 3))
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any]) -> LearnedOrientation:
-        """From ``{magnitude_low_deg, magnitude_high_deg, signs, face_rpy_deg}``."""
+    def from_mapping(cls, cfg: Mapping[str, Any],
+                     home_rpy: tuple[float, float, float] | None = None) -> LearnedOrientation:
+        """From ``{magnitude_low_deg, magnitude_high_deg, signs, face_rpy_deg}``;
+        ``face_rpy_deg: home`` takes ``home_rpy`` [rad] (the arm's home racket orientation)."""
         check_keys("orientation", cfg, {"magnitude_low_deg", "magnitude_high_deg", "signs",
                                         "face_rpy_deg"})
         rad = lambda k: tuple(math.radians(v) for v in floats(k, cfg[k], 3))  # noqa: E731
+        face = cfg.get("face_rpy_deg")
+        if face == "home":
+            if home_rpy is None:
+                raise ValueError("orientation.face_rpy_deg: 'home' needs the arm's home orientation")
+            face_rpy = tuple(home_rpy)
+        else:
+            face_rpy = rad("face_rpy_deg") if face is not None else DEFAULT_FACE_RPY
         return cls(
             magnitude_low=rad("magnitude_low_deg"),  # type: ignore[arg-type]
             magnitude_high=rad("magnitude_high_deg"),  # type: ignore[arg-type]
-            signs=tuple(cfg.get("signs", ("positive", "target_y", "target_y"))),  # type: ignore[arg-type]
-            face_rpy=rad("face_rpy_deg") if "face_rpy_deg" in cfg else DEFAULT_FACE_RPY,  # type: ignore[arg-type]
+            signs=tuple(cfg.get("signs", ("positive", "target_y", "-target_y"))),  # type: ignore[arg-type]
+            face_rpy=face_rpy,  # type: ignore[arg-type]
         )
 
     def angles(self, u: torch.Tensor, hit_y: torch.Tensor, target_y: torch.Tensor) -> torch.Tensor:
@@ -106,7 +117,10 @@ class LearnedOrientation:
         side = torch.where(target_y >= hit_y, 1.0, -1.0).to(u.dtype)
         cols = []
         for i, mode in enumerate(self.signs):
-            sign = side if mode == "target_y" else torch.full_like(side, 1.0 if mode == "positive" else -1.0)
+            if mode in ("target_y", "-target_y"):
+                sign = side if mode == "target_y" else -side
+            else:
+                sign = torch.full_like(side, 1.0 if mode == "positive" else -1.0)
             cols.append(sign * mag[:, i])
         return torch.stack(cols, -1)
 

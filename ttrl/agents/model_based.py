@@ -18,7 +18,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from ttrl.agents.hit_point import HitPoint, select_hit_point
-from ttrl.agents.racket import RacketStateBounds, facing_to_rpy, face_matrix, solve_racket_state
+from ttrl.agents.racket import DEFAULT_FACE_RPY, RacketStateBounds, facing_to_rpy, face_matrix, solve_racket_state
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, solve_bvp
 from ttrl.planning import HitAction
@@ -63,7 +63,7 @@ class ModelBasedConfig:
         angle_low=(math.radians(-30.0), math.radians(-60.0), math.radians(-30.0)),
         angle_high=(math.radians(60.0), math.radians(60.0), math.radians(30.0)),
     )
-    face_rpy: tuple[float, float, float] = (math.pi, -math.pi / 2, 0.0)
+    face_rpy: tuple[float, float, float] = DEFAULT_FACE_RPY
     max_iter: int = 30
     ball_model: Mapping[str, Any] | None = None
     spin_candidates: tuple[float, ...] = tuple(math.radians(v) for v in range(-90, 91, 15))
@@ -75,8 +75,10 @@ class ModelBasedConfig:
             raise ValueError(f"max_iter must be an int >= 1, got {self.max_iter!r}")
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any]) -> ModelBasedConfig:
-        """From ``conf/agent/model_based.yaml`` (degrees where a key ends in ``_deg``)."""
+    def from_mapping(cls, cfg: Mapping[str, Any],
+                     home_rpy: tuple[float, float, float] | None = None) -> ModelBasedConfig:
+        """From ``conf/agent/model_based.yaml`` (degrees where a key ends in ``_deg``);
+        ``racket.face_rpy_deg: home`` takes ``home_rpy`` [rad], the arm's home racket frame."""
         known = {"name", "kind", "target_flight_time", "racket", "ball_model", "env_overrides",
                  "description", "spin_candidates_deg"}
         unknown = set(cfg) - known
@@ -98,13 +100,20 @@ class ModelBasedConfig:
             spin_reg=float(r.get("spin_reg", d.bounds.spin_reg)),
         )
         ball = cfg.get("ball_model")
+        face = r.get("face_rpy_deg")
+        if face == "home":
+            if home_rpy is None:
+                raise ValueError("racket.face_rpy_deg: 'home' needs the arm's home orientation")
+            face_rpy = tuple(float(v) for v in home_rpy)
+        else:
+            face_rpy = rad("face_rpy_deg") if face is not None else d.face_rpy
         spins = cfg.get("spin_candidates_deg")
         return cls(
             spin_candidates=d.spin_candidates if spins is None
             else tuple(math.radians(float(v)) for v in spins),
             target_flight_time=float(cfg.get("target_flight_time", d.target_flight_time)),
             bounds=bounds,
-            face_rpy=rad("face_rpy_deg") if "face_rpy_deg" in r else d.face_rpy,  # type: ignore[arg-type]
+            face_rpy=face_rpy,  # type: ignore[arg-type]
             max_iter=int(r.get("max_iter", d.max_iter)),
             ball_model=dict(ball) if ball else None,
         )

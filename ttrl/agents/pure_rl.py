@@ -36,7 +36,9 @@ class PureRLConfig:
     obs_scale: tuple[float, ...]
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any]) -> PureRLConfig:
+    def from_mapping(cls, cfg: Mapping[str, Any],
+                     home_rpy: tuple[float, float, float] | None = None) -> PureRLConfig:
+        """From the agent config; ``home_rpy`` resolves ``face_rpy_deg: home`` [rad]."""
         a = cfg["action"]
         check_keys("agent.action", a, {"pos_low", "pos_high", "orientation", "vel_low",
                                        "vel_high", "time_range"})
@@ -48,7 +50,7 @@ class PureRLConfig:
         o = cfg["observation"]
         check_keys("agent.observation", o, {"center", "scale"})
         return cls(pos_low=pos[0], pos_high=pos[1],
-                   orientation=LearnedOrientation.from_mapping(a["orientation"]),
+                   orientation=LearnedOrientation.from_mapping(a["orientation"], home_rpy),
                    vel_low=vel[0], vel_high=vel[1], time_range=t,
                    obs_center=floats("observation.center", o["center"], 8),
                    obs_scale=floats("observation.scale", o["scale"], 8))

@@ -2,11 +2,11 @@
 
 Facing angles
 -------------
-HitAction carries the racket orientation as world roll-pitch-yaw, but the racket poses that
-return a ball (normal close to world +x) sit next to that convention's singularity (pitch
--90 deg: the paper arm's home racket frame is exactly there). The agents therefore bound,
-learn and optimise the orientation in *facing angles* ``(elevation, azimuth, spin)``
-relative to a facing frame ``R_face`` (normal = world +x):
+HitAction carries the racket orientation as world roll-pitch-yaw, whose bounds mean little
+for a racket that must face the opponent (normal near world +x) and which is singular when
+the blade's x axis is vertical. The agents therefore bound, learn and optimise the
+orientation in *facing angles* ``(elevation, azimuth, spin)`` relative to a facing frame
+``R_face`` (normal = world +x; by default the arm's home racket frame):
 
     R(e, a, s) = Rz(a) @ Ry(-e) @ R_face @ Rz(s),    normal = (cos a cos e, sin a cos e, sin e)
 
@@ -25,8 +25,9 @@ import torch
 
 from ttrl.frames import matrix_to_rpy, rpy_to_matrix
 
-# R_face of the paper arm's home pose: normal +x, blade x axis up, blade y = world -y.
-DEFAULT_FACE_RPY = (math.pi, -math.pi / 2, 0.0)
+# R_face of the paper arm's home pose (conf/robot/paper_arm.yaml): normal +x, blade x axis
+# = world +y, blade y axis = world +z.
+DEFAULT_FACE_RPY = (math.pi / 2, 0.0, math.pi / 2)
 
 
 def _rot_z(angle: torch.Tensor) -> torch.Tensor:
@@ -61,9 +62,25 @@ def facing_rotation(angles: torch.Tensor, face: torch.Tensor) -> torch.Tensor:
     return _rot_z(a) @ _rot_y(-e) @ face @ _rot_z(s)
 
 
+def rotation_to_rpy(rot: torch.Tensor) -> torch.Tensor:
+    """Rotations ``[..., 3, 3]`` -> roll-pitch-yaw ``[..., 3]`` [rad], exact also at gimbal lock.
+
+    ``ttrl.frames.matrix_to_rpy`` loses the rotation when pitch is exactly +-90 deg (atan2 of
+    two exact zeros); there the roll is set to 0 and the yaw to ``atan2(-R01, R11)``, which
+    gives the same matrix for both signs of the pitch.
+    """
+    rpy = matrix_to_rpy(rot)
+    locked = rot[..., 2, 0].abs() > 1.0 - 1e-12
+    if bool(locked.any()):
+        yaw = torch.atan2(-rot[..., 0, 1], rot[..., 1, 1])
+        fixed = torch.stack([torch.zeros_like(yaw), rpy[..., 1], yaw], -1)
+        rpy = torch.where(locked.unsqueeze(-1), fixed, rpy)
+    return rpy
+
+
 def facing_to_rpy(angles: torch.Tensor, face: torch.Tensor) -> torch.Tensor:
     """Facing angles ``[..., 3]`` [rad] -> world roll-pitch-yaw ``[..., 3]`` [rad] (HitAction)."""
-    return matrix_to_rpy(facing_rotation(angles, face))
+    return rotation_to_rpy(facing_rotation(angles, face))
 
 
 def racket_normal(angles: torch.Tensor) -> torch.Tensor:

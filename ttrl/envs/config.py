@@ -285,6 +285,7 @@ class SimConfig:
         post_hit_horizon: longest flight after the hit before the episode times out [s].
         net_overhang: how far the net extends beyond each side of the table [m] (ITTF:
             15.25 cm); a ball passing outside it does not touch the net.
+        net_thickness: the net's extent along x [m] (a thin plate at x = 0).
     """
 
     dt: float = 0.001
@@ -292,9 +293,11 @@ class SimConfig:
     horizon: float = 1.6
     post_hit_horizon: float = 1.5
     net_overhang: float = 0.1525
+    net_thickness: float = 0.004
 
     def __post_init__(self) -> None:
         self.net_overhang = _positive("sim.net_overhang", self.net_overhang, allow_zero=True)
+        self.net_thickness = _positive("sim.net_thickness", self.net_thickness)
         for name in ("dt", "coarse_dt", "horizon", "post_hit_horizon"):
             setattr(self, name, _positive(f"sim.{name}", getattr(self, name)))
         ratio = self.coarse_dt / self.dt
@@ -302,15 +305,15 @@ class SimConfig:
             raise ValueError("sim.coarse_dt must be an integer multiple of sim.dt")
 
 
-# Video camera of the PyBullet world: looking at the robot's half from the side, behind it.
+# Video camera of the PyBullet world: the robot's half seen from its right-hand side.
 _CAMERA: dict[str, Any] = {
     "width": 480,
     "height": 320,
     "fps": 100,
-    "distance": 2.6,
-    "yaw_deg": 50.0,
-    "pitch_deg": -25.0,
-    "target": [-0.6, 0.0, 0.9],
+    "distance": 2.4,
+    "yaw_deg": -50.0,
+    "pitch_deg": -22.0,
+    "target": [-0.9, 0.0, 0.9],
 }
 
 
@@ -321,7 +324,6 @@ class PyBulletConfig:
     Attributes:
         gui: open the GUI (one per process) instead of DIRECT.
         table_friction, racket_friction: Coulomb friction in ``engine`` contact mode.
-        net_thickness: the net box's extent along x [m].
         solver_iterations: PyBullet's numSolverIterations.
         camera: video settings for :func:`ttrl.envs.render.record_video`: ``width``,
             ``height`` [px], ``fps`` (frames per simulated second), ``distance`` [m],
@@ -331,7 +333,6 @@ class PyBulletConfig:
     gui: bool = False
     table_friction: float = 0.25
     racket_friction: float = 0.3
-    net_thickness: float = 0.004
     solver_iterations: int = 50
     camera: dict[str, Any] = field(default_factory=lambda: dict(_CAMERA))
 
@@ -339,7 +340,6 @@ class PyBulletConfig:
         self.gui = bool(self.gui)
         for name in ("table_friction", "racket_friction"):
             setattr(self, name, _positive(f"pybullet.{name}", getattr(self, name), allow_zero=True))
-        self.net_thickness = _positive("pybullet.net_thickness", self.net_thickness)
         if not isinstance(self.solver_iterations, int) or self.solver_iterations < 1:
             raise ValueError("pybullet.solver_iterations: expected an int >= 1")
         if not isinstance(self.camera, Mapping) or set(self.camera) - set(_CAMERA):

@@ -70,4 +70,5 @@ def first_root(c0: torch.Tensor, c1: torch.Tensor, c2: torch.Tensor, h: float) -
     ok1 = (r1 >= -1e-12) & (r1 <= h * (1 + 1e-9))
     ok2 = (r2 >= -1e-12) & (r2 <= h * (1 + 1e-9))
     best = torch.minimum(torch.where(ok1, r1, inf), torch.where(ok2, r2, inf))
+    best = torch.where(c0 == 0, torch.zeros_like(best), best)  # already on the level
     return torch.where(torch.isfinite(best), best, torch.full_like(best, h)).clamp(0.0, h)

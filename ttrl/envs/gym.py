@@ -1,8 +1,9 @@
 """Gymnasium registration: ``gymnasium.make("ttrl/TableTennis-v0", **kwargs)``.
 
 TorchRL's ``EnvBase.register_gym`` wraps :class:`~ttrl.envs.TableTennisEnv` in a gymnasium
-env (TensorDict observations, ``to_numpy=False``); keyword arguments of ``gymnasium.make``
-go to the constructor (``cfg``, ``batch_size``, ``device``, ``seed``).
+env; keyword arguments of ``gymnasium.make`` go to the constructor (``cfg``, ``batch_size``,
+``device``, ``seed``). The env is batched (``[N, ...]`` torch tensors, ``to_numpy=False``),
+so gymnasium's passive checker, written for unbatched numpy envs, is disabled.
 """
 
 from __future__ import annotations
@@ -18,4 +19,5 @@ def register_gym(env_id: str = ENV_ID) -> None:
         return
     from ttrl.envs.env import TableTennisEnv
 
-    TableTennisEnv.register_gym(env_id, backend="gymnasium", to_numpy=False)
+    TableTennisEnv.register_gym(env_id, backend="gymnasium", to_numpy=False,
+                                disable_env_checker=True)

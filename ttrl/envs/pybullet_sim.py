@@ -28,6 +28,7 @@ import os
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 import pybullet as pb
@@ -35,7 +36,7 @@ import torch
 from pybullet_utils.bullet_client import BulletClient
 
 from ttrl.envs.config import EnvConfig
-from ttrl.envs.geometry import reach
+from ttrl.envs.geometry import lever_arms, reach
 from ttrl.envs.launch import Launch
 from ttrl.envs.outcome import Outcome, Termination
 from ttrl.envs.tracking import ArmMotion
@@ -43,6 +44,7 @@ from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, racket_bounce
 
 _TABLE_THICKNESS = 0.04  # m, collision box of the table top
+_CENTRE_PERIOD = 0.005  # s, racket centres kept for the proximity test
 StepHook = Callable[[float], None]
 
 
@@ -70,6 +72,7 @@ class _Result:
     end_time: float = 0.0
     termination: int = int(Termination.MISSED)
     path: list = field(default_factory=list)
+    states: list = field(default_factory=list)
 
 
 class PyBulletSimulator:
@@ -93,7 +96,9 @@ class PyBulletSimulator:
         gui = cfg.pybullet.gui if gui is None else gui
         self.client = BulletClient(connection_mode=pb.GUI if gui else pb.DIRECT)
         self._reach = reach(arm)
+        self._touch = arm.racket_radius + 0.5 * arm.racket_thickness + model.radius
         self._build()
+        self._bind()
 
     # ------------------------------------------------------------------ world
     def _build(self) -> None:
@@ -133,7 +138,7 @@ class PyBulletSimulator:
         c.createMultiBody(0.0, -1, c.createVisualShape(
             pb.GEOM_BOX, halfExtents=[4.0, 3.0, 0.001], rgbaColor=[0.55, 0.5, 0.45, 1]),
             [0.0, 0.0, -0.001])
-        net_half = [0.5 * pcfg.net_thickness, table.half_width + self.cfg.sim.net_overhang,
+        net_half = [0.5 * self.cfg.sim.net_thickness, table.half_width + self.cfg.sim.net_overhang,
                     0.5 * table.net_height]
         self.net = c.createMultiBody(
             0.0, c.createCollisionShape(pb.GEOM_BOX, halfExtents=net_half),
@@ -155,6 +160,7 @@ class PyBulletSimulator:
                        if c.getJointInfo(self.robot, j)[2] == pb.JOINT_REVOLUTE]
         if len(self.joints) != self.arm.n_joints:
             raise RuntimeError(f"URDF has {len(self.joints)} revolute joints, arm {self.arm.n_joints}")
+        c.changeVisualShape(self.robot, self.racket, rgbaColor=[0.8, 0.1, 0.1, 1.0])
         c.setJointMotorControlArray(self.robot, self.joints, pb.VELOCITY_CONTROL,
                                     forces=[0.0] * len(self.joints))
         links = [-1, *range(c.getNumJoints(self.robot))]
@@ -201,17 +207,54 @@ class PyBulletSimulator:
             pass
 
     # ------------------------------------------------------------------ helpers
-    def _set_arm(self, q: np.ndarray, qd: np.ndarray) -> None:
-        self.client.resetJointStatesMultiDof(self.robot, self.joints, [[float(v)] for v in q],
-                                             targetVelocities=[[float(v)] for v in qd])
+    def _bind(self) -> None:
+        """Raw PyBullet calls bound to this client: BulletClient's attribute lookup costs more
+        than a physics step of this small world."""
+        cid = self.client._client
+        self._step = partial(pb.stepSimulation, physicsClientId=cid)
+        self._get_pose = partial(pb.getBasePositionAndOrientation, self.ball, physicsClientId=cid)
+        self._get_vel = partial(pb.getBaseVelocity, self.ball, physicsClientId=cid)
+        self._force = partial(pb.applyExternalForce, self.ball, -1, physicsClientId=cid)
+        self._query = partial(pb.getClosestPoints, self.ball, physicsClientId=cid)
+        self._contacts = partial(pb.getContactPoints, self.ball, physicsClientId=cid)
+        self._set_joints = partial(pb.resetJointStatesMultiDof, self.robot, self.joints,
+                                   physicsClientId=cid)
+        self._set_pose = partial(pb.resetBasePositionAndOrientation, self.ball, physicsClientId=cid)
+        self._set_vel = partial(pb.resetBaseVelocity, self.ball, physicsClientId=cid)
+
+    def _set_arm(self, q, qd) -> None:
+        self._set_joints([[float(v)] for v in q], targetVelocities=[[float(v)] for v in qd])
+
+    def _acc(self, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        """Eq. (1) acceleration at velocity ``v`` [m/s^2]."""
+        k = -self.model.drag * math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        return k * v[0], k * v[1], k * v[2] - self.model.gravity
 
     def _reset_ball(self, pos, vel) -> None:
-        self.client.resetBasePositionAndOrientation(self.ball, [float(v) for v in pos], [0, 0, 0, 1])
-        self.client.resetBaseVelocity(self.ball, [float(v) for v in vel], [0.0, 0.0, 0.0])
+        """Put the ball at state (pos, vel) of the current time.
+
+        PyBullet's integrator is semi-implicit Euler, whose velocity is best read as the
+        velocity half a step earlier (leapfrog): we store ``v - a dt / 2`` and read back
+        ``v_pb + a dt / 2``, which makes the flight second order (about 1e-5 m from RK4 over
+        0.5 s instead of the 3.5 mm of plain use, pybullet.md).
+        """
+        v = tuple(float(x) for x in vel)
+        a = self._acc(v)
+        h = 0.5 * self.dt
+        self._set_pose([float(x) for x in pos], (0.0, 0.0, 0.0, 1.0))
+        self._set_vel((v[0] - h * a[0], v[1] - h * a[1], v[2] - h * a[2]), (0.0, 0.0, 0.0))
+
+    def _ball_state(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(position, velocity) of the ball at the current time (see :meth:`_reset_ball`)."""
+        pos = self._get_pose()[0]
+        v = self._get_vel()[0]
+        a = self._acc(v)
+        h = 0.5 * self.dt
+        return pos, (v[0] + h * a[0], v[1] + h * a[1], v[2] + h * a[2])
 
     def _closest(self, body: int, link: int, max_dist: float) -> float:
         """Signed ball-to-body distance [m] (negative: penetrating), ``inf`` beyond ``max_dist``."""
-        pts = self.client.getClosestPoints(self.ball, body, max_dist, -1, link)
+        pts = self._query(body, max_dist, -1, link)
         return min((p[8] for p in pts), default=math.inf)
 
     def racket_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -230,12 +273,19 @@ class PyBulletSimulator:
         out = np.zeros((n, m, 3))
         t_np = times.detach().cpu().double().numpy()
         q_rest = self.arm.home.numpy()
+        self._resume = {}
         for i in range(n):
-            res = self._simulate(launch.pos[i].tolist(), launch.vel[i].tolist(), None, q_rest,
+            pos0, vel0 = launch.pos[i].tolist(), launch.vel[i].tolist()
+            res = self._simulate(pos0, vel0, None, q_rest,
                                  stop_time=float(t_np[i].max()) + self.dt, record=True)
             path = np.asarray(res.path)  # [K, 4] (t, x, y, z)
             for d in range(3):
                 out[i, :, d] = np.interp(t_np[i], path[:, 0], path[:, 1 + d])
+            # The stroke starts after the last frame: run() continues from the last step
+            # before it instead of replaying the launch (PyBullet is deterministic here).
+            k = int(math.floor(float(t_np[i].max()) / self.dt + 1e-9))
+            if 0 < k < len(res.path) and res.states:
+                self._resume[(tuple(pos0), tuple(vel0))] = (k, res.states[k])
         return torch.as_tensor(out, dtype=launch.pos.dtype, device=launch.pos.device)
 
     def run(self, launch: Launch, motion: ArmMotion, active: torch.Tensor,
@@ -249,10 +299,13 @@ class PyBulletSimulator:
         dev = launch.pos.device
         out = Outcome.empty(n, device=dev)
         self.paths: dict[int, np.ndarray] = {}
+        resume = getattr(self, "_resume", {})
         for i in active.nonzero().squeeze(-1).tolist():
-            res = self._simulate(launch.pos[i].tolist(), launch.vel[i].tolist(), (motion, i),
-                                 motion.q_rest[i].cpu().numpy(), stop_time=None, record=record,
-                                 on_step=on_step)
+            pos0, vel0 = launch.pos[i].tolist(), launch.vel[i].tolist()
+            replay = record or on_step is not None  # recordings start at the launch
+            start = None if replay else resume.get((tuple(pos0), tuple(vel0)))
+            res = self._simulate(pos0, vel0, (motion, i), motion.q_rest[i].cpu().numpy(),
+                                 stop_time=None, record=record, on_step=on_step, start=start)
             if record:
                 self.paths[i] = np.asarray(res.path)
             out.hit[i] = res.hit
@@ -271,76 +324,118 @@ class PyBulletSimulator:
         return out
 
     # ------------------------------------------------------------------ one episode
-    def _arm_track(self, motion: ArmMotion, row: int) -> tuple[float, np.ndarray, np.ndarray]:
-        """The motion of ``row`` on the step grid: (first step time, q [K, 6], qd [K, 6])."""
+    def _arm_track(self, motion: ArmMotion, row: int) -> _ArmGrid:
+        """The motion of ``row`` on the step grid, plus racket centres every 5 ms for the
+        cheap proximity test."""
         dt = self.dt
         t0 = max(0.0, math.floor((float(motion.start[row]) - dt) / dt) * dt)
         t1 = float(motion.end[row]) + dt
         k = max(1, int(math.ceil((t1 - t0) / dt)) + 1)
-        t = t0 + dt * torch.arange(k, dtype=torch.float64, device=motion.start.device)
-        q, qd = motion.state_of(torch.full((k,), row, dtype=torch.long, device=t.device), t)
-        return t0, q.cpu().numpy(), qd.cpu().numpy()
+        dev = motion.start.device
+        t = t0 + dt * torch.arange(k, dtype=torch.float64, device=dev)
+        q, qd = motion.state_of(torch.full((k,), row, dtype=torch.long, device=dev), t)
+        stride = max(1, int(round(_CENTRE_PERIOD / dt)))
+        centres, _ = self.arm.fk_world(q[::stride])
+        lev = lever_arms(self.arm).to(motion.max_speed)
+        v_racket = float(motion.max_speed[row] @ lev)
+        return _ArmGrid(t0, q.cpu().numpy(), qd.cpu().numpy(), stride,
+                        centres.cpu().numpy().tolist(), v_racket)
+
+    def _arm_at(self, grid: _ArmGrid | None, t: float, q_rest: np.ndarray) -> None:
+        """Put the arm at its state at time ``t`` (at rest outside the motion). Always reset:
+        the unpowered arm would sag under gravity between steps."""
+        if grid is not None:
+            i = int(round((t - grid.t0) / self.dt))
+            if 0 <= i < grid.q.shape[0]:
+                self._set_arm(grid.q[i], grid.qd[i])
+                return
+        self._set_arm(q_rest, np.zeros_like(q_rest))
+
+    def _racket_near(self, grid: _ArmGrid | None, rest_centre: list[float], t: float,
+                     pos: tuple[float, ...], speed: float) -> bool:
+        """Whether the ball may touch the racket within this step (conservative)."""
+        reach_ = self._touch + speed * self.dt + 0.005
+        c = rest_centre
+        if grid is not None:
+            i = int(round((t - grid.t0) / self.dt))
+            if 0 <= i < grid.q.shape[0]:
+                j = min(int(round(i / grid.stride)), len(grid.centres) - 1)
+                c = grid.centres[j]
+                reach_ += grid.v_racket * (abs(i - j * grid.stride) + 1) * self.dt
+        dx, dy, dz = pos[0] - c[0], pos[1] - c[1], pos[2] - c[2]
+        return dx * dx + dy * dy + dz * dz <= reach_ * reach_
 
     def _simulate(self, pos0, vel0, motion_row, q_rest: np.ndarray, stop_time: float | None,
-                  record: bool = False, on_step: StepHook | None = None) -> _Result:
+                  record: bool = False, on_step: StepHook | None = None,
+                  start: tuple[int, tuple] | None = None) -> _Result:
         """One episode from the launch state; ``motion_row`` = (motion, row) or None (no
-        stroke: observation only, until ``stop_time``)."""
-        c, m, dt = self.client, self.model, self.dt
+        stroke: observation only, until ``stop_time``, keeping the states on the path).
+        ``start = (k, (pos, vel))`` continues a flight recorded by :meth:`observe` at step k
+        (free flight before the stroke, so nothing else is needed)."""
+        m, dt = self.model, self.dt
         table, sim = m.table, self.cfg.sim
         r, zc = m.radius, m.contact_height
+        hl, hw = table.half_length, table.half_width
         net_top = table.height + table.net_height
-        net_reach = 0.5 * self.cfg.pybullet.net_thickness + r
-        k_table = np.asarray(m.k_table)
-        base = self.arm.base_pose[0].numpy()
+        net_reach = 0.5 * sim.net_thickness + r
+        kx, ky, kz = m.k_table
+        drag_k = -m.mass * m.drag
         grid = None
+        rest_centre = self.arm.fk_world(torch.as_tensor(q_rest).unsqueeze(0))[0][0].tolist()
         if motion_row is not None:
             motion, row = motion_row
             if float(motion.end[row]) > float(motion.start[row]):
                 grid = self._arm_track(motion, row)
-        self._reset_ball(pos0, vel0)
-        self._arm_at(grid, 0.0, q_rest)
         res = _Result()
-        pos = np.asarray(pos0, dtype=np.float64)
-        vel = np.asarray(vel0, dtype=np.float64)
+        k = 0
+        pos = tuple(float(x) for x in pos0)
+        vel = tuple(float(x) for x in vel0)
+        if start is not None:
+            k, (pos, vel) = start
+        self._reset_ball(pos, vel)
+        self._arm_at(grid, k * dt, q_rest)
+        keep_states = motion_row is None
         if record:
-            res.path.append((0.0, *pos))
+            res.path.append((k * dt, *pos))
+            if keep_states:
+                res.states.append((pos, vel))
         n_bounce = 0
         table_contact_prev = False
         d_racket_prev = d_table_prev = math.inf
         horizon = sim.horizon if stop_time is None else stop_time
-        t = 0.0
-        k = 0
+        engine_arm = not self.analytic and motion_row is not None
+        t = k * dt
         while True:
             k += 1
             t = k * dt
             prev_pos, prev_vel = pos, vel
-            if not self.analytic and motion_row is not None:
+            if engine_arm:
                 self._arm_at(grid, t - dt, q_rest)  # the solver sees the arm's velocities
-            speed = math.sqrt(float(vel @ vel))
-            drag = -m.mass * m.drag * speed * vel  # eq. (1), at the centre of mass
-            c.applyExternalForce(self.ball, -1, drag.tolist(), pos.tolist(), pb.WORLD_FRAME)
-            c.stepSimulation()
-            pos = np.asarray(c.getBasePositionAndOrientation(self.ball)[0], dtype=np.float64)
-            vel = np.asarray(c.getBaseVelocity(self.ball)[0], dtype=np.float64)
-            over = abs(pos[0]) <= table.half_length + r and abs(pos[1]) <= table.half_width + r
+            speed = math.sqrt(vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
+            f = drag_k * speed  # eq. (1) drag, at the centre of mass
+            self._force((f * vel[0], f * vel[1], f * vel[2]), pos, pb.WORLD_FRAME)
+            self._step()
+            pos, vel = self._ball_state()
+            x, y, z = pos
             if self.analytic:
                 # ---- table: eq. (2) with K_table at the interpolated instant
-                if over and pos[2] - zc < 0.005 + abs(vel[2]) * dt:
+                if abs(x) <= hl + r and abs(y) <= hw + r and z - zc < 0.005 + abs(vel[2]) * dt:
                     d = self._closest(self.table, -1, 0.05)
                     if d <= 0.0 and vel[2] < 0:
                         frac = _fraction(d_table_prev, d, prev_pos[2] - zc)
-                        p_c = prev_pos + frac * (pos - prev_pos)
-                        v_c = prev_vel + frac * (vel - prev_vel)
+                        p_c = _lerp(prev_pos, pos, frac)
+                        v_c = _lerp(prev_vel, vel, frac)
                         t_c = t - (1.0 - frac) * dt
                         if res.hit:
                             self._land(res, p_c, t_c)
                             break
                         n_bounce += 1
-                        if n_bounce >= 2:  # the incoming ball bounced twice: not playable
+                        if n_bounce >= 2:  # the incoming ball bounced twice: out of play
                             res.end_time = t_c
                             break
-                        vel = k_table * v_c
-                        pos = p_c + (1.0 - frac) * dt * vel
+                        vel = (kx * v_c[0], ky * v_c[1], kz * v_c[2])
+                        rest = (1.0 - frac) * dt
+                        pos = (p_c[0] + rest * vel[0], p_c[1] + rest * vel[1], p_c[2] + rest * vel[2])
                         self._reset_ball(pos, vel)
                         d = math.inf
                     d_table_prev = d
@@ -348,7 +443,7 @@ class PyBulletSimulator:
                     d_table_prev = math.inf
                 # ---- racket: eq. (2) with the racket's pose and velocity at the instant
                 if not res.hit and motion_row is not None:
-                    if float(np.linalg.norm(pos - base)) <= self._reach + r + speed * dt + 0.01:
+                    if self._racket_near(grid, rest_centre, t, pos, speed):
                         self._arm_at(grid, t, q_rest)
                         d = self._closest(self.robot, self.racket, 0.1)
                         if d <= 0.0:
@@ -367,7 +462,7 @@ class PyBulletSimulator:
                         break
             else:
                 table_contact = False
-                for cp in c.getContactPoints(bodyA=self.ball):
+                for cp in self._contacts():
                     body, link = cp[2], cp[4]
                     if body == self.table:
                         table_contact = True
@@ -393,20 +488,21 @@ class PyBulletSimulator:
                 on_step(t)
             if record:
                 res.path.append((t, *pos))
+                if keep_states:
+                    res.states.append((pos, vel))
+            x, y, z = pos
             # ---- crossing the net plane towards the opponent, after the hit
-            if res.hit and prev_pos[0] < 0 <= pos[0] and not res.passed_net:
-                frac = -prev_pos[0] / max(pos[0] - prev_pos[0], 1e-12)
+            if res.hit and prev_pos[0] < 0 <= x and not res.passed_net:
+                frac = -prev_pos[0] / max(x - prev_pos[0], 1e-12)
                 res.passed_net = True
-                res.net_height = float(prev_pos[2] + frac * (pos[2] - prev_pos[2]) - net_top)
+                res.net_height = prev_pos[2] + frac * (z - prev_pos[2]) - net_top
             # ---- leaving through the table plane outside the footprint
-            inside = abs(pos[0]) <= table.half_length and abs(pos[1]) <= table.half_width
-            if pos[2] < zc and not inside:
-                frac = (prev_pos[2] - zc) / max(prev_pos[2] - pos[2], 1e-12) \
-                    if prev_pos[2] >= zc else 1.0
-                p_x = prev_pos + frac * (pos - prev_pos)
+            if z < zc and not (abs(x) <= hl and abs(y) <= hw):
+                frac = (prev_pos[2] - zc) / max(prev_pos[2] - z, 1e-12) if prev_pos[2] >= zc else 1.0
+                p_x = _lerp(prev_pos, pos, frac)
                 res.end_time = t - (1.0 - frac) * dt
                 if res.hit:
-                    res.landing = (float(p_x[0]), float(p_x[1]))
+                    res.landing = (p_x[0], p_x[1])
                     res.termination = int(Termination.OUT)
                 break
             if stop_time is not None and t >= stop_time:
@@ -422,13 +518,13 @@ class PyBulletSimulator:
             res.path.append((t, *pos))
         return res
 
-    def _land(self, res: _Result, p: np.ndarray, t: float) -> None:
+    def _land(self, res: _Result, p, t: float) -> None:
         """The first bounce after the hit ends the episode (V-A)."""
         res.landing = (float(p[0]), float(p[1]))
         res.end_time = t
         res.termination = int(Termination.RETURNED if p[0] > 0 else Termination.ROBOT_SIDE)
 
-    def _net(self, res: _Result, pos: np.ndarray, t: float, net_top: float) -> None:
+    def _net(self, res: _Result, pos, t: float, net_top: float) -> None:
         """The ball touched the net after the hit: the episode ends (V-A)."""
         res.net_hit = True
         res.passed_net = False
@@ -437,35 +533,20 @@ class PyBulletSimulator:
         res.end_time = t
         res.termination = int(Termination.NET)
 
-    def _arm_at(self, grid: tuple[float, np.ndarray, np.ndarray] | None, t: float,
-                q_rest: np.ndarray) -> None:
-        """Put the arm at its state at time ``t`` (at rest outside the motion). Always reset:
-        the unpowered arm would sag under gravity between steps."""
-        if grid is not None:
-            t0, q, qd = grid
-            i = int(round((t - t0) / self.dt))
-            if 0 <= i < q.shape[0]:
-                self._set_arm(q[i], qd[i])
-                return
-        self._set_arm(q_rest, np.zeros_like(q_rest))
-
-    def _racket_hit(self, res: _Result, motion_row, t: float, frac: float, prev_pos: np.ndarray,
-                    pos: np.ndarray, prev_vel: np.ndarray, vel: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
+    def _racket_hit(self, res: _Result, motion_row, t: float, frac: float, prev_pos, pos,
+                    prev_vel, vel) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """Eq. (2) at the interpolated contact instant; resets the ball, returns its new
         (position, velocity) at the end of the step."""
         dt = self.dt
         t_c = t - (1.0 - frac) * dt
-        p_c = prev_pos + frac * (pos - prev_pos)
-        v_c = prev_vel + frac * (vel - prev_vel)
-        if motion_row is not None:
-            motion, row = motion_row
-            q, qd = motion.state_of(torch.tensor([row], device=motion.start.device),
-                                    torch.tensor([t_c], dtype=torch.float64, device=motion.start.device))
-            self._set_arm(q[0].cpu().numpy(), qd[0].cpu().numpy())
+        p_c = np.asarray(_lerp(prev_pos, pos, frac))
+        v_c = np.asarray(_lerp(prev_vel, vel, frac))
+        motion, row = motion_row
+        q, qd = motion.state_of(torch.tensor([row], device=motion.start.device),
+                                torch.tensor([t_c], dtype=torch.float64, device=motion.start.device))
+        self._set_arm(q[0].cpu().numpy(), qd[0].cpu().numpy())
         centre, rot, v_lin, w = self.racket_state()
-        rel = rot.T @ (p_c - centre)
-        xy = rel[:2]
+        xy = (rot.T @ (p_c - centre))[:2]
         rho = float(np.linalg.norm(xy))
         if rho > self.arm.racket_radius:
             xy = xy * (self.arm.racket_radius / rho)
@@ -478,16 +559,32 @@ class PyBulletSimulator:
         res.hit, res.hit_time = True, t_c
         res.hit_pos, res.vel_in = tuple(p_c.tolist()), tuple(v_c.tolist())
         res.vel_out, res.racket_vel = tuple(out.tolist()), tuple(v_point.tolist())
-        return new_pos, out
+        return tuple(new_pos.tolist()), tuple(out.tolist())
 
-    def _engine_hit(self, res: _Result, t: float, prev_vel: np.ndarray, pos: np.ndarray,
-                    vel: np.ndarray) -> None:
+    def _engine_hit(self, res: _Result, t: float, prev_vel, pos, vel) -> None:
         """Record PyBullet's own racket contact (engine mode)."""
         centre, rot, v_lin, w = self.racket_state()
         res.hit, res.hit_time = True, t
-        res.hit_pos, res.vel_in = tuple(pos.tolist()), tuple(prev_vel.tolist())
-        res.vel_out = tuple(vel.tolist())
-        res.racket_vel = tuple((v_lin + np.cross(w, pos - centre)).tolist())
+        res.hit_pos, res.vel_in = tuple(pos), tuple(prev_vel)
+        res.vel_out = tuple(vel)
+        res.racket_vel = tuple((v_lin + np.cross(w, np.asarray(pos) - centre)).tolist())
+
+
+@dataclass
+class _ArmGrid:
+    """An episode's arm motion sampled on the physics steps (``q``, ``qd`` [K, 6] from ``t0``)
+    and its racket centres every ``stride`` steps with a bound on the racket's speed."""
+
+    t0: float
+    q: np.ndarray
+    qd: np.ndarray
+    stride: int
+    centres: list
+    v_racket: float
+
+
+def _lerp(a, b, s: float) -> tuple[float, float, float]:
+    return a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), a[2] + s * (b[2] - a[2])
 
 
 def _fraction(d_prev: float, d_now: float, fallback_prev: float | None) -> float:

@@ -194,78 +194,113 @@ class TorchSimulator:
         near &= t.unsqueeze(0) <= (t_end + dt).unsqueeze(-1)
         r_idx, k_idx = near.nonzero(as_tuple=True)
         centre = torch.full((n, n_t, 3), math.inf, dtype=dtype, device=dev)
+        frame = torch.zeros(n, n_t, 3, 3, dtype=dtype, device=dev)
         if r_idx.numel():
             tk = t[k_idx]
             moving = (tk >= motion.start[r_idx] - dt) & (tk <= motion.end[r_idx] + dt)
-            rest_pos, _ = arm.fk_world(motion.q_rest)
-            c = rest_pos[r_idx]
+            rest_pos, rest_rot = arm.fk_world(motion.q_rest)
+            c, rot = rest_pos[r_idx], rest_rot[r_idx]
             if bool(moving.any()):
                 mi = moving.nonzero().squeeze(-1)
                 q, _ = motion.state_of(r_idx[mi], tk[mi])
-                c[mi] = arm.fk_world(q)[0]
+                c[mi], rot[mi] = arm.fk_world(q)
             centre[r_idx, k_idx] = c
+            frame[r_idx, k_idx] = rot
         # Broad phase 2: intervals [k, k + 1] whose relative chord passes within reach of the
-        # racket. The true relative path stays within a_rel dt^2 / 8 of its chord, a_rel
-        # bounding the ball's (eq. 1) plus the racket points' accelerations.
+        # racket centre. The true relative path stays within a_rel dt^2 / 8 of its chord,
+        # a_rel bounding the ball's (eq. 1) plus the racket points' accelerations.
         rel = traj.pos - centre  # inf where not near
         d0, d1 = rel[:, :-1], rel[:, 1:]
         seg = d1 - d0
         u = (-(d0 * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
         u = torch.nan_to_num(u, nan=0.0)
         chord = (d0 + u.unsqueeze(-1) * seg).norm(dim=-1)
-        vmax = traj.vel.norm(dim=-1).amax(-1, keepdim=True)
+        vmax = speed.amax(-1)
         a_ball = model.gravity + model.drag * vmax * vmax
-        a_rel = a_ball + self._racket_accel_bound(motion).unsqueeze(-1)
-        cand = chord <= self.touch + a_rel * dt * dt / 8.0 + 1e-4
+        a_rel = a_ball + self._racket_accel_bound(motion)
+        cand = chord <= self.touch + (a_rel * dt * dt / 8.0 + 1e-4).unsqueeze(-1)
         cand &= torch.isfinite(d0).all(-1) & torch.isfinite(d1).all(-1)
         cand &= t[:-1].unsqueeze(0) < t_end.unsqueeze(-1)
-        t_hit = torch.full((n,), math.inf, dtype=dtype, device=dev)
+        # Broad phase 3: the same chord in the racket frame against the disc itself. In that
+        # frame the path also bends by the racket's rotation: |p''| <= a_rel + 2 w v_rel
+        # + (dw + w^2) |p| with |p| <= 0.5 m here (w, dw from the joint speed bounds).
         cr, ck = cand.nonzero(as_tuple=True)
-        if cr.numel() == 0:
-            return t_hit, {}
-        # Narrow phase: fine samples of each candidate interval.
+        if cr.numel():
+            pa = torch.einsum("cji,cj->ci", frame[cr, ck], rel[cr, ck])
+            pb = torch.einsum("cji,cj->ci", frame[cr, ck + 1], rel[cr, ck + 1])
+            rad, half_t = arm.racket_radius, 0.5 * arm.racket_thickness
+            _, f_min = _segment_min(pa, pb, rad, half_t)
+            w = motion.max_speed.sum(-1)
+            dw = motion.max_accel.sum(-1) + w * w
+            v_rel = vmax + motion.max_speed @ self.levers.to(w)
+            bend = (a_rel + 2.0 * w * v_rel + (dw + w * w) * 0.5) * dt * dt / 8.0
+            keep = f_min <= model.radius + bend[cr] + 1e-4
+            cand[cr[~keep], ck[~keep]] = False
+        # Narrow phase, in time order: each round takes every row's earliest remaining
+        # candidate interval; rows stop at their first contact (most hit in round one).
+        t_hit = torch.full((n,), math.inf, dtype=dtype, device=dev)
+        info = {k: torch.zeros(n, 3, dtype=dtype, device=dev) for k in ("p0", "v0", "p1", "v1")}
+        info["bounced"] = torch.zeros(n, dtype=torch.bool, device=dev)
+        info["s"] = torch.zeros(n, dtype=dtype, device=dev)
+        while True:
+            rows = cand.any(-1).nonzero().squeeze(-1)
+            if rows.numel() == 0:
+                break
+            ks = cand[rows].long().argmax(-1)
+            cand[rows, ks] = False
+            found = self._narrow(rows, ks, traj, t_end, motion)
+            if found is None:
+                continue
+            hit_rows, t_c, data = found
+            t_hit[hit_rows] = t_c
+            for key, val in data.items():
+                info[key][hit_rows] = val
+            cand[hit_rows] = False
+        hit = torch.isfinite(t_hit)
+        return t_hit, {k: v[hit] for k, v in info.items()}
+
+    def _narrow(self, rows: torch.Tensor, ks: torch.Tensor, traj: BallTrajectory,
+                t_end: torch.Tensor, motion: ArmMotion
+                ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]] | None:
+        """Continuous collision in the coarse intervals ``[ks, ks + 1]`` of ``rows`` (one per
+        row): fine samples every ``sim.dt``, exact ball flight by ``predict``; returns the rows
+        with a contact, its time and the fine ball samples around it, or None."""
+        arm, model, dt = self.arm, self.model, self.dt
         m = self.n_fine
-        fine = predict(traj.pos[cr, ck], traj.vel[cr, ck], dt, self.fine, model)  # [C, m + 1]
-        tf = t[ck].unsqueeze(-1) + fine.t.unsqueeze(0)  # [C, m + 1]
-        q, _ = motion.state_of(cr.repeat_interleave(m + 1), tf.reshape(-1))
+        fine = predict(traj.pos[rows, ks], traj.vel[rows, ks], dt, self.fine, model)  # [C, m + 1]
+        tf = traj.t[ks].unsqueeze(-1) + fine.t.unsqueeze(0)  # [C, m + 1]
+        q, _ = motion.state_of(rows.repeat_interleave(m + 1), tf.reshape(-1))
         c_pos, c_rot = arm.fk_world(q)
         c_pos = c_pos.reshape(-1, m + 1, 3)
         c_rot = c_rot.reshape(-1, m + 1, 3, 3)
         rel = torch.einsum("cmji,cmj->cmi", c_rot, fine.pos - c_pos)  # ball in racket frame
         p_a, p_b = rel[:, :-1], rel[:, 1:]  # sub-interval ends [C, m, 3]
-        rad, half_t, r = self.arm.racket_radius, 0.5 * self.arm.racket_thickness, model.radius
+        rad, half_t, r = arm.racket_radius, 0.5 * arm.racket_thickness, model.radius
         f_a = disc_distance(p_a, rad, half_t)
         f_b = disc_distance(p_b, rad, half_t)
         seg = (p_b - p_a).norm(dim=-1)
         # The distance is 1-Lipschitz: a sub-interval farther than r + seg/2 at both ends is clear.
         maybe = torch.minimum(f_a, f_b) - 0.5 * seg <= r
-        maybe &= tf[:, :-1] < t_end[cr].unsqueeze(-1)
+        maybe &= tf[:, :-1] < t_end[rows].unsqueeze(-1)
         ci, ii = maybe.nonzero(as_tuple=True)
         if ci.numel() == 0:
-            return t_hit, {}
-        a, b = p_a[ci, ii], p_b[ci, ii]
-        s_touch = _first_touch(a, b, rad, half_t, r)  # [E] in [0, 1] or inf
+            return None
+        s_touch = _first_touch(p_a[ci, ii], p_b[ci, ii], rad, half_t, r)  # [E] in [0, 1] or inf
         t_e = tf[ci, ii] + s_touch * self.fine
-        ok = torch.isfinite(t_e) & (t_e <= t_end[cr[ci]])
+        ok = torch.isfinite(t_e) & (t_e <= t_end[rows[ci]])
         if not bool(ok.any()):
-            return t_hit, {}
+            return None
         ci, ii, s_touch, t_e = ci[ok], ii[ok], s_touch[ok], t_e[ok]
-        row_e = cr[ci]
-        t_hit = t_hit.scatter_reduce(0, row_e, t_e, reduce="amin")
-        # One winner per row: the first entry at the row's earliest time.
-        entry = torch.arange(row_e.numel(), device=dev)
-        entry = torch.where(t_e == t_hit[row_e], entry, torch.full_like(entry, row_e.numel()))
-        win = torch.full((n,), row_e.numel(), dtype=torch.long, device=dev)
-        win = win.scatter_reduce(0, row_e, entry, reduce="amin")
-        we = win[torch.isfinite(t_hit)]  # ascending hit rows
-        ci_w, ii_w = ci[we], ii[we]
-        info = {
-            "p0": fine.pos[ci_w, ii_w], "v0": fine.vel[ci_w, ii_w],
-            "p1": fine.pos[ci_w, ii_w + 1], "v1": fine.vel[ci_w, ii_w + 1],
-            "bounced": fine.bounce[ci_w, ii_w + 1],
-            "s": s_touch[we] * self.fine,
+        # Earliest entry per candidate interval (entries are sorted by (ci, ii): take the first).
+        first = torch.ones_like(ci, dtype=torch.bool)
+        first[1:] = ci[1:] != ci[:-1]
+        ci, ii, s_touch, t_e = ci[first], ii[first], s_touch[first], t_e[first]
+        data = {
+            "p0": fine.pos[ci, ii], "v0": fine.vel[ci, ii],
+            "p1": fine.pos[ci, ii + 1], "v1": fine.vel[ci, ii + 1],
+            "bounced": fine.bounce[ci, ii + 1], "s": s_touch * self.fine,
         }
-        return t_hit, info
+        return rows[ci], t_e, data
 
     def _respond(self, hrows: torch.Tensor, t_hit: torch.Tensor, info: dict[str, torch.Tensor],
                  motion: ArmMotion) -> tuple[torch.Tensor, ...]:
@@ -305,10 +340,10 @@ class TorchSimulator:
         xing = (p[:, :-1, 0] < 0) & (p[:, 1:, 0] >= 0)
         has_x = xing.any(-1)
         kx = xing.long().argmax(-1)
-        p0, v0 = p[rows, kx], v[rows, kx]
-        a0 = ball_acc(v0, model)
-        sx = first_root(p0[:, 0], v0[:, 0], a0[:, 0], dt)
-        at_net = p0 + v0 * sx.unsqueeze(-1) + 0.5 * a0 * (sx * sx).unsqueeze(-1)
+        p0, v0x = p[rows, kx], v[rows, kx]
+        a0x = ball_acc(v0x, model)
+        sx = first_root(p0[:, 0], v0x[:, 0], a0x[:, 0], dt)
+        at_net = p0 + v0x * sx.unsqueeze(-1) + 0.5 * a0x * (sx * sx).unsqueeze(-1)
         t_net = traj.t[kx] + sx
         # First bounce or exit through the table plane.
         exit_ = (p[:, :-1, 2] >= zc) & (p[:, 1:, 2] < zc) & ~traj.bounce[:, 1:]
@@ -323,9 +358,19 @@ class TorchSimulator:
         bounce = has_e & traj.bounce[rows, ke + 1]
         net_first = has_x & (t_net < t_ev)
         net_top = table.height + table.net_height
+        # The net is a plate x in [-w/2, w/2], z in [table, net_top]. Near x = 0 the centre
+        # path is a line in the x-z plane: it touches the plate when it passes below the top
+        # edge or within one ball radius of either top corner.
+        v_net = v0x + a0x * sx.unsqueeze(-1)
+        vxz = v_net[:, [0, 2]]
+        speed_xz = vxz.norm(dim=-1).clamp_min(1e-12)
+        half_w = 0.5 * self.cfg.sim.net_thickness
+        gap = net_top - at_net[:, 2]
+        corner = torch.stack([(e * v_net[:, 2] - gap * v_net[:, 0]).abs() / speed_xz
+                              for e in (-half_w, half_w)], -1).amin(-1)
         over_net_span = at_net[:, 1].abs() <= table.half_width + self.cfg.sim.net_overhang
-        touches = over_net_span & (at_net[:, 2] <= net_top + model.radius) & \
-            (at_net[:, 2] >= table.height - model.radius)
+        touches = over_net_span & (at_net[:, 2] >= table.height - model.radius) & \
+            ((gap >= 0) | (corner <= model.radius))
         net_hit = net_first & touches
         out.net_hit = net_hit
         out.passed_net = net_first & ~touches
@@ -345,45 +390,59 @@ class TorchSimulator:
         return out
 
 
-def _first_touch(a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float, r: float
-                 ) -> torch.Tensor:
-    """First ``s`` in [0, 1] where the segment ``a + s (b - a)`` (``[E, 3]``, racket frame)
-    comes within ``r`` of the disc; ``inf`` where it never does.
+def _segment_min(a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Minimum over the segments ``a + s (b - a)``, s in [0, 1] (``[E, 3]``, racket frame), of
+    the distance to the disc: ``(s_min [E], f_min [E])``.
 
-    The distance to a convex body is convex along a line: golden-section search finds its
-    minimum, and the touching instant is bisected on the decreasing part before it.
+    The distance to a convex body is convex along a line, so golden-section search finds the
+    minimum (0.618^40 of the segment).
     """
     d = b - a
 
     def f(s: torch.Tensor) -> torch.Tensor:
         return disc_distance(a + s.unsqueeze(-1) * d, radius, half_t)
 
-    e = a.shape[0]
-    lo = torch.zeros(e, dtype=a.dtype, device=a.device)
+    lo = torch.zeros(a.shape[0], dtype=a.dtype, device=a.device)
     hi = torch.ones_like(lo)
-    x1 = hi - _GOLDEN * (hi - lo)
-    x2 = lo + _GOLDEN * (hi - lo)
+    x1, x2 = hi - _GOLDEN, lo + _GOLDEN
     f1, f2 = f(x1), f(x2)
     for _ in range(_SEARCH_ITERS):
-        left = f1 <= f2  # minimum in [lo, x2]
+        left = f1 <= f2  # the minimum lies in [lo, x2]
         hi = torch.where(left, x2, hi)
         lo = torch.where(left, lo, x1)
-        x2n = torch.where(left, x1, lo + _GOLDEN * (hi - lo))
-        x1n = torch.where(left, hi - _GOLDEN * (hi - lo), x2)
-        f2n = torch.where(left, f1, f(x2n))
-        f1n = torch.where(left, f(x1n), f2)
-        x1, x2, f1, f2 = x1n, x2n, f1n, f2n
-    s_min = 0.5 * (lo + hi)
-    f_min = torch.minimum(f(s_min), torch.minimum(f(torch.zeros_like(lo)), f(torch.ones_like(lo))))
-    s_min = torch.where(f(torch.ones_like(lo)) <= f_min, torch.ones_like(lo), s_min)
-    touch = f_min <= r
-    f0 = f(torch.zeros_like(lo))
-    lo = torch.zeros_like(lo)
+        x_new = torch.where(left, hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo))
+        f_new = f(x_new)
+        x1, x2, f1, f2 = (torch.where(left, x_new, x2), torch.where(left, x1, x_new),
+                          torch.where(left, f_new, f2), torch.where(left, f1, f_new))
+    s_min = torch.where(f1 <= f2, x1, x2)
+    f_min = torch.minimum(f1, f2)
+    # The search brackets interior minima; the ends are checked explicitly.
+    f_a, f_b = f(torch.zeros_like(lo)), f(torch.ones_like(lo))
+    s_min = torch.where(f_a <= f_min, torch.zeros_like(s_min), s_min)
+    f_min = torch.minimum(f_min, f_a)
+    s_min = torch.where(f_b < f_min, torch.ones_like(s_min), s_min)
+    return s_min, torch.minimum(f_min, f_b)
+
+
+def _first_touch(a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float, r: float
+                 ) -> torch.Tensor:
+    """First ``s`` in [0, 1] where the segment ``a + s (b - a)`` (``[E, 3]``, racket frame)
+    comes within ``r`` of the disc; ``inf`` where it never does. The distance is convex along
+    the segment: after its minimum (:func:`_segment_min`) the touching instant is bisected on
+    the decreasing part before it."""
+    d = b - a
+
+    def f(s: torch.Tensor) -> torch.Tensor:
+        return disc_distance(a + s.unsqueeze(-1) * d, radius, half_t)
+
+    s_min, f_min = _segment_min(a, b, radius, half_t)
+    lo = torch.zeros_like(s_min)
     hi = s_min.clone()
     for _ in range(_SEARCH_ITERS):
         mid = 0.5 * (lo + hi)
         inside = f(mid) <= r
         hi = torch.where(inside, mid, hi)
         lo = torch.where(inside, lo, mid)
-    s = torch.where(f0 <= r, torch.zeros_like(hi), hi)
-    return torch.where(touch, s, torch.full_like(s, math.inf))
+    s = torch.where(f(lo) <= r, lo, hi)
+    return torch.where(f_min <= r, s, torch.full_like(s, math.inf))

@@ -151,9 +151,11 @@ def track(plan: SwingPlan, start: torch.Tensor, cfg: TrackingConfig,
     slope = (q[:, 1:] - q[:, :-1]) / h
     if cfg.interpolation == "cubic":
         coeffs = _hermite(q[:, :-1], qd[:, :-1], q[:, 1:], qd[:, 1:], h)
-        # On a Hermite interval |c'| <= |v0| + |v1| + 1.5 |slope| and c'' is linear.
-        speed = qd[:, :-1].abs() + qd[:, 1:].abs() + 1.5 * slope.abs()
-        c2, c3 = coeffs[..., 2], coeffs[..., 3]
+        # Exact extrema on each interval: c' is quadratic (ends or vertex), c'' linear (ends).
+        c1, c2, c3 = coeffs[..., 1], coeffs[..., 2], coeffs[..., 3]
+        s_v = (-c2 / torch.where(c3 != 0, 3.0 * c3, torch.ones_like(c3))).clamp(0.0, h)
+        v_vertex = c1 + s_v * (2.0 * c2 + 3.0 * c3 * s_v)
+        speed = torch.maximum(torch.maximum(qd[:, :-1].abs(), qd[:, 1:].abs()), v_vertex.abs())
         accel = torch.maximum((2.0 * c2).abs(), (2.0 * c2 + 6.0 * c3 * h).abs())
     else:
         speed = slope.abs()

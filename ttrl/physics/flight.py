@@ -1,8 +1,8 @@
 """Ball trajectory prediction phi_ivp: free flight (eq. 1) plus table bounces (eq. 2).
 
 The integrator is our own fixed-step RK4 in torch rather than scipy's ``solve_ivp``:
-it is batched over balls, differentiable, and runs on the GPU inside the simulator and
-the agents (``benchmarks/bench_physics.py`` measures it against a loop of ``solve_ivp``).
+it is batched over balls and runs on the GPU inside the simulator and the agents
+(``benchmarks/bench_physics.py`` measures it against a loop of ``solve_ivp`` calls).
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from ttrl.physics._checks import (
@@ -22,8 +23,10 @@ from ttrl.physics._checks import (
 )
 from ttrl.physics.model import BallModel
 
-# Default largest internal RK4 step [s]; at 5 ms RK4 is ~1e-10 m off over 1.5 s (float64).
-MAX_STEP = 0.005
+# Default largest internal RK4 step [s]: over 1.5 s at 10 ms RK4 is ~1e-9 m off (float64).
+# Output samples inside a step come from the cubic Hermite dense output of the step
+# (O(h^4), ~1e-11 m here), as in scipy's solvers; at dt = 5 ms that halves the work.
+MAX_STEP = 0.01
 # A ball whose centre starts a step up to this far [m] below the contact plane still counts
 # as on it: float32 rounding after a bounce must not let a slow ball sink through the table.
 _PLANE_SLACK = 1e-6
@@ -64,15 +67,21 @@ def _axpy(x: torch.Tensor, h: float | torch.Tensor, y: torch.Tensor) -> torch.Te
 
 
 def _rk4(
-    pos: torch.Tensor, vel: torch.Tensor, h: float | torch.Tensor, g: torch.Tensor, drag: float
+    pos: torch.Tensor,
+    vel: torch.Tensor,
+    h: float | torch.Tensor,
+    g: torch.Tensor,
+    drag: float,
+    k1: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One classical RK4 step of eq. (1) on component-major ``pos, vel [3, N]``.
 
-    ``h`` is a float or a per-column tensor [1, N]. The acceleration depends on the
-    velocity only, so the RK4 position average reduces to ``x + h v + h^2/6 (k1 + k2 + k3)``.
+    ``h`` is a float or a per-column tensor [1, N]; ``k1`` the acceleration at ``vel`` if
+    known. The acceleration depends on the velocity only, so the RK4 position average
+    reduces to ``x + h v + h^2/6 (k1 + k2 + k3)``.
     """
     half = 0.5 * h
-    k1 = _accel(vel, g, drag)
+    k1 = _accel(vel, g, drag) if k1 is None else k1
     k2 = _accel(_axpy(vel, half, k1), g, drag)
     k3 = _accel(_axpy(vel, half, k2), g, drag)
     k4 = _accel(_axpy(vel, h, k3), g, drag)
@@ -83,9 +92,78 @@ def _rk4(
     return new_pos, new_vel
 
 
-def _hops(
-    p: torch.Tensor, v: torch.Tensor, r: torch.Tensor, k: torch.Tensor, model: BallModel
-) -> tuple[torch.Tensor, torch.Tensor]:
+def _hermite_weights(s: float) -> tuple[float, float, float, float]:
+    """Cubic Hermite basis (h00, h01, h10, h11) at ``s`` in [0, 1]."""
+    s2, s3 = s * s, s * s * s
+    return 2 * s3 - 3 * s2 + 1, 3 * s2 - 2 * s3, s3 - 2 * s2 + s, s3 - s2
+
+
+def _hermite(
+    x0: torch.Tensor, d0: torch.Tensor, x1: torch.Tensor, d1: torch.Tensor, h: float, s: float
+) -> torch.Tensor:
+    """Cubic Hermite interpolant at fraction ``s`` of a step ``h`` from values ``x`` and
+    time derivatives ``d`` at both ends (torch, scalar ``s``: four fused kernels)."""
+    w00, w01, w10, w11 = _hermite_weights(s)
+    out = torch.mul(x0, w00).add_(x1, alpha=w01)
+    return out.add_(d0, alpha=h * w10).add_(d1, alpha=h * w11)
+
+
+# The bounce branch below is written with operators and ``xp.<fn>`` calls only, so that one
+# implementation runs on torch tensors (accelerators, autograd) and on numpy arrays: on CPU
+# the few balls that meet the table in a step are handled in numpy, whose per-op overhead on
+# tiny arrays is several times below torch's (benchmarks/bench_physics.py).
+
+
+def _lo(x, lo: float, xp):
+    """``max(x, lo)`` elementwise (a numpy ufunc: ``np.clip`` has a slow Python wrapper)."""
+    return xp.maximum(x, lo) if xp is np else x.clamp_min(lo)
+
+
+def _hi(x, hi: float, xp):
+    """``min(x, hi)`` elementwise."""
+    return xp.minimum(x, hi) if xp is np else x.clamp_max(hi)
+
+
+def _acc_x(v, g, drag: float, xp):
+    """Eq. (1) for ``xp`` = torch or numpy, ``v [3, n]``."""
+    return g - (drag * xp.sqrt((v * v).sum(0))) * v
+
+
+def _rk4_x(pos, vel, h, g, drag: float, xp, k1=None):
+    """:func:`_rk4` for ``xp`` = torch or numpy; ``h`` a float or [1, n]."""
+    k1 = _acc_x(vel, g, drag, xp) if k1 is None else k1
+    k2 = _acc_x(vel + (0.5 * h) * k1, g, drag, xp)
+    k3 = _acc_x(vel + (0.5 * h) * k2, g, drag, xp)
+    k4 = _acc_x(vel + h * k3, g, drag, xp)
+    new_pos = pos + h * vel + (h * h / 6.0) * (k1 + k2 + k3)
+    new_vel = vel + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    return new_pos, new_vel
+
+
+def _hermite_w(s):
+    """Cubic Hermite basis (h00, h01, h10, h11) at array fractions ``s`` (operators only)."""
+    s2 = s * s
+    s3 = s2 * s
+    return 2 * s3 - 3 * s2 + 1, 3 * s2 - 2 * s3, s3 - 2 * s2 + s, s3 - s2
+
+
+def _hermite_x(x0, d0, x1, d1, h, w):
+    """:func:`_hermite` with array step ``h [1, n]`` and weights ``w`` of :func:`_hermite_w`."""
+    return w[0] * x0 + w[1] * x1 + h * (w[2] * d0 + w[3] * d1)
+
+
+def _down_crossing(c, vz, az, xp):
+    """Time [1, n] at which ``c + vz t + az t^2 / 2`` (height over the contact plane) falls
+    through 0: the later root when rising first (``vz > 0``, so ``az < 0``), else the first;
+    written without cancellation. Not meaningful for columns that do not cross.
+    """
+    sq = xp.sqrt(_lo(vz * vz - 2.0 * az * c, 0.0, xp))
+    falling_t = 2.0 * c / _lo(sq - vz, 1e-30, xp)
+    rising_t = (vz + sq) / _lo(-az, 1e-30, xp)
+    return xp.where(vz > 0, rising_t, falling_t)
+
+
+def _hops(p, v, r, k, model: BallModel, xp):
     """State after ``r [1, n]`` s of the hops that follow a bounce so slow that the ball
     meets the table again within the same step (it is coming to rest; eq. 2 applied
     infinitely often converges in finite, Zeno, time).
@@ -95,110 +173,163 @@ def _hops(
     below 1 um here): hop ``j`` lasts ``2 vz q^j / g`` (``q = -k_z``) with tangential
     velocity ``v_t k_t^j``; after the last hop the ball rests on the table (v = 0).
     """
-    zc = model.contact_height
-    gm = model.gravity
-    q = (-k[2:3]).clamp(max=1.0 - 1e-6)  # [1, 1]
-    kq = (k[:2] * q).clamp(max=1.0 - 1e-6)  # [2, 1]
-    vz = v[2:3].clamp(min=0.0)
+    zc, gm = model.contact_height, model.gravity
+    q = _hi(-k[2:3], 1.0 - 1e-6, xp)  # [1, 1]
+    kt = k[:2]
+    kq = _hi(kt * q, 1.0 - 1e-6, xp)  # [2, 1]
+    vz = _lo(v[2:3], 0.0, xp)
     period = 2.0 * vz / gm  # first hop [1, n]
-    zeno = period / (1.0 - q)  # all hops
-    rest = r >= zeno
-    ratio = (1.0 - r * (1.0 - q) / period.clamp(min=1e-30)).clamp(min=1e-30, max=1.0)
-    n = torch.where(rest, torch.zeros_like(r), torch.floor(torch.log(ratio) / torch.log(q)))
+    rest = r >= period / (1.0 - q)  # all hops done
+    ratio = _hi(_lo(1.0 - r * (1.0 - q) / _lo(period, 1e-30, xp), 1e-30, xp), 1.0, xp)
+    n = xp.where(rest, 0.0 * r, xp.floor(xp.log(ratio) / xp.log(q)))  # whole hops in r
     qn = q**n
-    s = (r - period * (1.0 - qn) / (1.0 - q)).clamp(min=0.0)  # into the current hop
+    s = _lo(r - period * (1.0 - qn) / (1.0 - q), 0.0, xp)  # time into the current hop
     vt = v[:2]
-    xy = p[:2] + vt * period * (1.0 - kq**n) / (1.0 - kq) + vt * k[:2] ** n * s
+    xy = p[:2] + vt * period * (1.0 - kq**n) / (1.0 - kq) + vt * kt**n * s
     vz_n = vz * qn
     z = zc + vz_n * s - 0.5 * gm * s * s
-    new_v = torch.cat([vt * k[:2] ** n, vz_n - gm * s])
-    xy = torch.where(rest, p[:2] + vt * period / (1.0 - kq), xy)
-    z = torch.where(rest, torch.full_like(z, zc), z)
-    new_v = torch.where(rest, torch.zeros_like(new_v), new_v)
-    return torch.cat([xy, z]), new_v
+    xy = xp.where(rest, p[:2] + vt * period / (1.0 - kq), xy)
+    z = xp.where(rest, 0.0 * z + zc, z)
+    new_v = xp.where(rest, 0.0 * v, xp.concatenate([vt * kt**n, vz_n - gm * s]))
+    return xp.concatenate([xy, z]), new_v
 
 
-def _bounce_in_step(
-    p0: torch.Tensor,
-    v0: torch.Tensor,
-    z1: torch.Tensor,
-    h: float,
-    g: torch.Tensor,
-    k: torch.Tensor,
-    model: BallModel,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Columns ``p0, v0 [3, n]`` that cross the contact plane (``z1 [1, n]`` after the step).
+def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model, xp):
+    """Columns ``p0, v0 [3, n]`` (acceleration ``a0``) that cross the contact plane
+    downwards within a step of ``h`` s.
 
-    Finds the crossing time ``tau`` in the step (secant guess, RK4 to it, a second-order
-    Newton correction on z, a Taylor move of the state onto the root: the left-over error
-    is O(jerk d^3), far below 1e-12 m), applies eq. (2) with ``K_table`` there when the
-    contact point lies in the table footprint, and integrates the remaining ``h - tau``
-    (by :func:`_hops` if the ball would meet the table again within the step).
-    Returns the state at the end of the step ``(pos, vel) [3, n]``, ``on [n]`` (eq. 2 was
-    applied) and ``flag [n]`` (a bounce worth reporting: the ball arrived moving, not
-    resting on the table). Balls off the footprint just pass the plane (their returned
-    state is the free flight to the end of the step, split at ``tau``).
+    Finds the crossing time ``tau`` (the downward root of the quadratic in time at the step
+    start, RK4 to it, the same on the local quadratic there, a Taylor move of the state
+    onto the root: the left-over error is O(jerk d^3), far below 1e-12 m, and none without
+    drag), applies eq. (2) with ``K_table`` there when the contact point lies in the table
+    footprint, and integrates the remaining ``h - tau`` (by :func:`_hops` if the ball would
+    meet the table again within the step). Balls off the footprint just pass the plane
+    (free flight split at ``tau``).
+
+    Returns ``(pos, vel, acc)`` [3, n] at the step end, ``tau [n]``, ``flag [n]`` (a bounce
+    worth reporting: eq. 2 applied to a ball that arrived moving, not resting) and the
+    samples ``[(pos, vel)]`` at the interior fractions ``fracs`` of the step (cubic Hermite
+    on the side of ``tau`` they fall on).
     """
-    zc = model.contact_height
-    z0 = p0[2:3]
-    gap = z0 - z1
-    gap = torch.where(gap > 0, gap, torch.ones_like(gap))  # only crossing columns matter
-    tau0 = (h * (z0 - zc) / gap).clamp(0.0, h)  # secant guess [1, n], O(g h^2 / |vz|) off
-    p, v = _rk4(p0, v0, tau0, g, model.drag)
-    a = _accel(v, g, model.drag)
-    vz = v[2:3].clamp(max=-1e-6)
-    d = -(p[2:3] - zc) / vz
-    d = -(p[2:3] - zc + 0.5 * a[2:3] * d * d) / vz
-    tau = (tau0 + d).clamp(0.0, h)
+    zc, drag = model.contact_height, model.drag
+    tau0 = _hi(_lo(_down_crossing(p0[2:3] - zc, v0[2:3], a0[2:3], xp), 0.0, xp), h, xp)
+    p, v = _rk4_x(p0, v0, tau0, g, drag, xp, k1=a0)
+    a = _acc_x(v, g, drag, xp)
+    tau = _hi(_lo(tau0 + _down_crossing(p[2:3] - zc, v[2:3], a[2:3], xp), 0.0, xp), h, xp)
     d = tau - tau0
     p = p + v * d + (0.5 * d * d) * a
-    v = v + a * d
-    on = (p[0].abs() <= model.table.half_length) & (p[1].abs() <= model.table.half_width)
-    flag = on & (v[2] < -_REST_SPEED)
-    v = torch.where(on, v * k, v)
-    p_end, v_end = _rk4(p, v, h - tau, g, model.drag)
+    v_in = v + a * d
+    on = (xp.abs(p[0]) <= model.table.half_length) & (xp.abs(p[1]) <= model.table.half_width)
+    flag = on & (v_in[2] < -_REST_SPEED)
+    v_out = xp.where(on, v_in * k, v_in)
+    a_out = _acc_x(v_out, g, drag, xp)
+    rest_h = h - tau
+    p_end, v_end = _rk4_x(p, v_out, rest_h, g, drag, xp, k1=a_out)
     again = on & (p_end[2] < zc)
-    if bool(again.any()) if p.device.type == "cpu" else True:
-        p_hop, v_hop = _hops(torch.cat([p[:2], torch.full_like(p[2:3], zc)]), v, h - tau, k, model)
-        p_end = torch.where(again, p_hop, p_end)
-        v_end = torch.where(again, v_hop, v_end)
-    return p_end, v_end, on, flag
+    # Skip the (rare) hop branch when nothing needs it, except on accelerators (no sync).
+    hopping = (xp is torch and p.device.type != "cpu") or bool(again.any())
+    if hopping:
+        p_c = xp.concatenate([p[:2], 0.0 * p[2:3] + zc])
+        p_hop, v_hop = _hops(p_c, v_out, rest_h, k, model, xp)
+        p_end = xp.where(again, p_hop, p_end)
+        v_end = xp.where(again, v_hop, v_end)
+    a_end = _acc_x(v_end, g, drag, xp)
+    samples = []
+    if fracs:
+        a_in = _acc_x(v_in, g, drag, xp)
+        t_pre = _lo(tau, 1e-30, xp)
+        t_post = _lo(rest_h, 1e-30, xp)
+        for f in fracs:
+            t = f * h
+            w = _hermite_w(_hi(t / t_pre, 1.0, xp))
+            pre = (_hermite_x(p0, v0, p, v_in, tau, w), _hermite_x(v0, a0, v_in, a_in, tau, w))
+            w = _hermite_w(_lo((t - tau) / t_post, 0.0, xp))
+            post_p = _hermite_x(p, v_out, p_end, v_end, rest_h, w)
+            post_v = _hermite_x(v_out, a_out, v_end, a_end, rest_h, w)
+            if hopping:
+                p_hop, v_hop = _hops(p_c, v_out, _lo(t - tau, 0.0, xp), k, model, xp)
+                post_p = xp.where(again, p_hop, post_p)
+                post_v = xp.where(again, v_hop, post_v)
+            before = t < tau
+            samples.append((xp.where(before, pre[0], post_p), xp.where(before, pre[1], post_v)))
+    return p_end, v_end, a_end, tau[0], flag, samples
 
 
 def _step_with_table(
-    pos: torch.Tensor,
-    vel: torch.Tensor,
+    p: torch.Tensor,
+    v: torch.Tensor,
+    a: torch.Tensor,
     h: float,
+    fracs: tuple[float, ...],
     g: torch.Tensor,
     k: torch.Tensor,
     model: BallModel,
-    sync_free: bool = False,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """RK4 step of size ``h`` (component-major [3, B]) with the table bounce at its exact
-    instant (:func:`_bounce_in_step`).
+    sync_free: bool,
+) -> tuple[
+    torch.Tensor, torch.Tensor, torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]], object
+]:
+    """One RK4 step of ``h`` s of component-major ``p, v [3, B]`` (``a`` = eq. 1 at ``v``)
+    with the table bounce at its exact instant (:func:`_bounce_in_step`), and the samples
+    at the interior step fractions ``fracs`` (Hermite dense output).
+
+    Returns ``(pos, vel, acc)`` at the step end, the interior samples ``[(pos, vel)]`` and
+    the bounces: None (none), or ``(columns [n], tau [n])`` with the balls that bounced and
+    when (s into the step), as a tensor pair on the accelerator path (``tau = inf`` where
+    no bounce).
 
     ``sync_free`` (used on accelerators) computes the bounce branch for every column and
     selects with ``torch.where``: no host synchronisation. Otherwise (CPU) only the
-    crossing columns are gathered, after one cheap ``any`` check. Returns (pos, vel,
-    bounced [B] bool).
+    crossing columns are gathered and handled, in numpy unless autograd is recording.
     """
-    zc = model.contact_height
-    new_pos, new_vel = _rk4(pos, vel, h, g, model.drag)
-    cand = (pos[2] >= zc - _PLANE_SLACK) & (new_pos[2] < zc)
+    zc, drag = model.contact_height, model.drag
+    new_p, new_v = _rk4(p, v, h, g, drag, k1=a)
+    new_a = _accel(new_v, g, drag)
+    samples = []
+    for f in fracs:
+        samples.append((_hermite(p, v, new_p, new_v, h, f), _hermite(v, a, new_v, new_a, h, f)))
     if sync_free:
-        p, v, on, flag = _bounce_in_step(pos, vel, new_pos[2:3], h, g, k, model)
-        hit = cand & on
-        return torch.where(hit, p, new_pos), torch.where(hit, v, new_vel), cand & flag
-    if not bool(cand.any()):  # the common case: one cheap check per step
-        return new_pos, new_vel, cand
-    idx = cand.nonzero()[:, 0]
-    p, v, on, flag = _bounce_in_step(pos[:, idx], vel[:, idx], new_pos[2:3, idx], h, g, k, model)
-    hit = idx[on]
-    new_pos[:, hit] = p[:, on]
-    new_vel[:, hit] = v[:, on]
-    bounced = torch.zeros_like(cand)
-    bounced[idx[flag]] = True
-    return new_pos, new_vel, bounced
+        cand = (p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc)
+        bp, bv, ba, tau, flag, bs = _bounce_in_step(p, v, a, h, fracs, g, k, model, torch)
+        sel = cand  # off-footprint crossings came back as free flight split at tau: as good
+        samples = [
+            (torch.where(sel, sp, s0), torch.where(sel, sv, s1))
+            for (s0, s1), (sp, sv) in zip(samples, bs, strict=True)
+        ]
+        tau = torch.where(cand & flag, tau, torch.full_like(tau, math.inf))
+        return (
+            torch.where(sel, bp, new_p),
+            torch.where(sel, bv, new_v),
+            torch.where(sel, ba, new_a),
+            samples,
+            tau,
+        )
+    if torch.is_grad_enabled() and (p.requires_grad or v.requires_grad):
+        cand = (p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc)
+        if not bool(cand.any()):
+            return new_p, new_v, new_a, samples, None
+        idx = cand.nonzero()[:, 0]
+        sub = [x.index_select(1, idx) for x in (p, v, a)]
+        bp, bv, ba, tau, flag, bs = _bounce_in_step(*sub, h, fracs, g, k, model, torch)
+        samples = [
+            (s0.index_copy(1, idx, sp), s1.index_copy(1, idx, sv))
+            for (s0, s1), (sp, sv) in zip(samples, bs, strict=True)
+        ]
+        out = [x.index_copy(1, idx, y) for x, y in ((new_p, bp), (new_v, bv), (new_a, ba))]
+        return *out, samples, (idx[flag], tau[flag])
+    # CPU without autograd: the glue in numpy too (views of the same memory).
+    pn, nn = p.numpy(), new_p.numpy()
+    idx = np.flatnonzero((pn[2] >= zc - _PLANE_SLACK) & (nn[2] < zc))
+    if idx.size == 0:  # the common case
+        return new_p, new_v, new_a, samples, None
+    sub = [x.numpy()[:, idx] for x in (p, v, a)]
+    bp, bv, ba, tau, flag, bs = _bounce_in_step(*sub, h, fracs, g.numpy(), k.numpy(), model, np)
+    # new_* and the samples are fresh tensors of this step: written in place.
+    for x, y in ((new_p, bp), (new_v, bv), (new_a, ba)):
+        x.numpy()[:, idx] = y
+    for (s0, s1), (sp, sv) in zip(samples, bs, strict=True):
+        s0.numpy()[:, idx] = sp
+        s1.numpy()[:, idx] = sv
+    return new_p, new_v, new_a, samples, (idx[flag], tau[flag])
 
 
 def predict(
@@ -219,18 +350,22 @@ def predict(
         horizon: prediction horizon [s] (the paper uses T_pred = 1.5 s, III-B).
         dt: output sample period [s]; samples at t = 0, dt, ..., <= horizon.
         model: the ball model.
-        substeps: RK4 steps per output sample; default ``ceil(dt / 5 ms)``.
+        substeps: RK4 steps per output sample. Default: one RK4 step of at most
+            ``MAX_STEP`` (10 ms) spanning ``floor(MAX_STEP / dt)`` samples, those inside it
+            from the step's cubic Hermite dense output, or ``ceil(dt / MAX_STEP)`` steps
+            per sample when ``dt > MAX_STEP``.
 
     Returns:
         :class:`BallTrajectory` with ``T = floor(horizon / dt) + 1`` samples, dtype and
         device of ``pos``. A bounce happens when the ball's bottom (z - radius) meets the
         table top moving down with the contact point inside the footprint; the bounce
         instant is solved inside the step, so detection adds no error. Elsewhere the ball
-        passes the plane (it fell past the table's edge).
+        passes the plane (it fell past the table's edge). A ball that comes to rest on
+        the table (its hops shorter than a step) stays on it.
 
     Raises:
         ValueError: naming the argument, for wrong shapes, dtypes, NaN/inf or non-positive
-            ``horizon``/``dt``.
+            ``horizon``/``dt``/``substeps``.
     """
     pos = check_tensor("pos", pos, (None, 3))
     vel = check_tensor("vel", vel, (None, 3))
@@ -239,12 +374,29 @@ def predict(
     horizon = check_positive("horizon", horizon)
     dt = check_positive("dt", dt)
     model = check_model(model)
-    if substeps is None:
-        substeps = max(1, math.ceil(dt / MAX_STEP - 1e-9))
-    n_sub = check_positive_int("substeps", substeps)
-
+    if substeps is not None:
+        substeps = check_positive_int("substeps", substeps)
     n_out = math.floor(horizon / dt + 1e-9) + 1
-    return _integrate(pos, vel, n_out, dt, n_sub, model, sync_free=pos.device.type != "cpu")
+    schedule = _schedule(n_out, dt, substeps)
+    return _integrate(pos, vel, n_out, dt, schedule, model, sync_free=pos.device.type != "cpu")
+
+
+def _schedule(
+    n_out: int, dt: float, substeps: int | None
+) -> list[tuple[float, tuple[float, ...], int]]:
+    """RK4 steps as ``(h, interior sample fractions, samples ending here)``: each step ends
+    on an output sample (``samples`` of them passed, 0 for a substep)."""
+    if substeps is None and dt <= MAX_STEP:
+        m = max(1, math.floor(MAX_STEP / dt + 1e-9))  # samples per step
+        steps, left = [], n_out - 1
+        while left > 0:
+            r = min(m, left)
+            steps.append((r * dt, tuple(j / r for j in range(1, r)), r))
+            left -= r
+        return steps
+    n_sub = substeps if substeps is not None else math.ceil(dt / MAX_STEP - 1e-9)
+    one = [(dt / n_sub, (), 0)] * (n_sub - 1) + [(dt / n_sub, (), 1)]
+    return one * (n_out - 1)
 
 
 def _integrate(
@@ -252,12 +404,11 @@ def _integrate(
     vel: torch.Tensor,
     n_out: int,
     dt: float,
-    n_sub: int,
+    schedule: list[tuple[float, tuple[float, ...], int]],
     model: BallModel,
     sync_free: bool,
 ) -> BallTrajectory:
     """The loop of :func:`predict` on checked input; ``sync_free`` picks the accelerator path."""
-    h = dt / n_sub
     g = model.gravity_vector(pos).unsqueeze(-1)  # [3, 1]
     k = model.k_table_tensor(pos).unsqueeze(-1)
     b = pos.shape[0]
@@ -265,19 +416,42 @@ def _integrate(
     out_vel = pos.new_empty(n_out, 3, b)
     bounce = torch.zeros(n_out, b, dtype=torch.bool, device=pos.device)
     p, v = pos.T.contiguous(), vel.T.contiguous()
+    a = _accel(v, g, model.drag)
     out_pos[0], out_vel[0] = p, v
-    for i in range(1, n_out):
-        for _ in range(n_sub):
-            p, v, hit = _step_with_table(p, v, h, g, k, model, sync_free)
-            bounce[i] |= hit
-        out_pos[i], out_vel[i] = p, v
+    i = 0  # last sample written
+    for h, fracs, n_samples in schedule:
+        p, v, a, samples, hits = _step_with_table(p, v, a, h, fracs, g, k, model, sync_free)
+        for j, (sp, sv) in enumerate(samples, start=i + 1):
+            out_pos[j], out_vel[j] = sp, sv
+        if hits is not None:
+            # Flag the first sample at or after each bounce: an interior one, the step's
+            # last, or (after a substep that ends on no sample) the next one.
+            times = torch.tensor([f * h for f in fracs], dtype=a.dtype, device=a.device)
+            if sync_free:  # hits = tau [B], inf where no bounce
+                first = torch.searchsorted(times, hits.contiguous())
+                rows = torch.arange(max(n_samples, 1), device=a.device).unsqueeze(1)
+                bounce[i + 1 : i + 1 + rows.shape[0]] |= (first == rows) & torch.isfinite(hits)
+            else:
+                cols, tau = (torch.as_tensor(x, device=a.device) for x in hits)
+                first = torch.searchsorted(times, tau.to(a.dtype).contiguous())
+                bounce[i + 1 + first, cols] = True
+        if n_samples:
+            i += n_samples
+            out_pos[i], out_vel[i] = p, v
     t = torch.arange(n_out, dtype=pos.dtype, device=pos.device) * dt
     return BallTrajectory(
         t=t,
-        pos=out_pos.permute(2, 0, 1).contiguous(),
-        vel=out_vel.permute(2, 0, 1).contiguous(),
+        pos=_to_batch_major(out_pos),
+        vel=_to_batch_major(out_vel),
         bounce=bounce.T.contiguous(),
     )
+
+
+def _to_batch_major(x: torch.Tensor) -> torch.Tensor:
+    """[T, 3, B] -> contiguous [B, T, 3]; as one 2-D transpose it is ~3x faster on CPU than
+    the equivalent 3-D permute copy."""
+    t, _, b = x.shape
+    return x.view(t * 3, b).t().contiguous().view(b, t, 3)
 
 
 def _free_flight_at(

@@ -1,0 +1,27 @@
+# Model-based agent (section III-B; ttrl.agents.model_based):
+#   estimated ball state -> trajectory over T_pred (env.hit_point.horizon) -> hitting point
+#   closest to the racket at q_init among the safe post-bounce samples -> phi_bvp: outgoing
+#   velocity reaching the target in T_tgt -> racket velocity and orientation by eq. (3).
+# Angles in deg, speeds in m/s, times in s.
+name: model_based
+kind: model_based
+description: physics prediction + BVP + eq. (3), no learning
+
+target_flight_time: 0.6   # s, T_tgt of phi_bvp (the paper gives none): 0.55-0.65 return most
+                          # balls on the paper arm (0.45 and 0.75 clearly fewer)
+# Blade spins about the normal tried after eq. (3) (beyond the paper): eq. (3) cannot see the
+# spin of a frictionless racket, the agent keeps the one needing the shortest swing.
+spin_candidates_deg: [-90, -75, -60, -45, -30, -15, 0, 15, 30, 45, 60, 75, 90]
+ball_model: null          # BallModel overrides for phi_bvp and K_r; null: the env's predictor
+racket:                   # eq. (3) (the paper's bounds are not published; ours)
+  # Orientation as facing angles (elevation, azimuth, spin) relative to R_face
+  # (ttrl/agents/racket.py); `home`: the arm's home racket frame (normal towards +x).
+  face_rpy_deg: home
+  angle_low_deg: [-30.0, -60.0, -30.0]   # phi_m: elevation, azimuth, spin
+  angle_high_deg: [60.0, 60.0, 30.0]     # phi_M
+  vel_low: [-1.0, -1.5, -1.0]            # v_m, world frame
+  vel_high: [3.0, 1.5, 2.0]              # v_M
+  vel_reg: 1.0e-4   # weight of |v|^2: the slowest racket among eq. (3)'s equal minimisers
+  spin_reg: 1.0e-4  # weight of spin^2 (rad^2)
+  max_iter: 30      # Levenberg-Marquardt iterations
+env_overrides: {}   # merged into the env config for this agent

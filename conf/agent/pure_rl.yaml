@@ -1,0 +1,46 @@
+# Pure RL agent (section III-C-1; ttrl.agents.pure_rl), trained with TD3.
+# State: b_init [m], bdot_init [m/s] (estimated from the 7 observations), b_tgt [m]: R^8.
+# Action: policy output in [-1, 1]^10 = [p_h (3), |phi_h| (3), v_h (3), T_h (1)], each mapped
+# affinely onto its box below, the Euler angles as magnitudes with forced signs.
+name: pure_rl
+kind: pure_rl
+description: model-free TD3 on the estimated ball state
+
+observation:   # (x - center) / scale; mean and spread of 500 launches of conf/env/default.yaml
+  #        b_init x  y    z     bdot_init x  y    z     b_tgt x  y
+  center: [0.93,  0.0,  1.12, -4.5,  0.0,  1.0,  0.69, 0.0]
+  scale:  [0.10,  0.20, 0.06,  0.65, 0.85, 0.40, 0.23, 0.32]
+action:
+  pos_low: [-1.30, -0.75, 0.92]   # m, p_h box (world); covers the predicted hits of the
+  pos_high: [-0.80, 0.75, 1.20]   # launch distribution, >= 15 cm above the table (III-D)
+  time_range: [0.35, 0.95]        # s, T_h (predicted hits: 0.39-0.89)
+  vel_low: [0.0, -1.0, -0.5]      # m/s, v_h box, world frame
+  vel_high: [2.5, 1.0, 1.5]
+  orientation:
+    face_rpy_deg: home
+    magnitude_low_deg: [0.0, 0.0, 0.0]     # elevation, azimuth, spin
+    magnitude_high_deg: [40.0, 30.0, 45.0]
+    signs: [positive, target_y, -target_y]  # III-C-1: signs forced to face the target
+
+td3:   # ttrl.training.td3.TD3Config
+  hidden: [256, 256]
+  activation: relu
+  actor_lr: 1.0e-3
+  critic_lr: 1.0e-3
+  weight_decay: 0.0
+  batch_size: 256
+  buffer_size: 20000        # transitions; >= the longest run (8,000 episodes), so nothing is dropped
+  memmap_dir: null
+  gamma: 0.99
+  tau: 0.005
+  policy_delay: 2
+  policy_noise: 0.2
+  noise_clip: 0.5
+  loss_function: l2
+  updates_per_episode: 1.0
+  init_random_episodes: 200
+  explore_std: 0.2
+  explore_sigma_init: 1.0
+  explore_sigma_end: 0.5
+  explore_anneal_episodes: 4000
+env_overrides: {}

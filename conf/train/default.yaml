@@ -1,0 +1,12 @@
+# Training run settings (ttrl.training.trainer.TrainSettings).
+episodes: 1500         # training episodes (balls); the paper's Hybrid RL 1.5k (Table III)
+env_batch: 50          # balls per env step; the torch backend is ~4x faster per ball at 50
+                       # than at 10, and TD3 still updates every 50 balls
+checkpoint_every: 500  # episodes; the final checkpoint is always written
+keep_checkpoints: false  # also keep checkpoints/ep<N>.pt for every periodic checkpoint
+log_every: 100         # episodes between TensorBoard points
+eval_episodes: 1000    # evaluation after training (Table III protocol); 0 to skip
+eval_batch: 250        # balls per evaluation env step
+eval_seed: 2024        # evaluation balls (equal to evaluate.yaml's seed)
+threads: null          # torch CPU threads (null: torch default)
+progress: true         # tqdm bars

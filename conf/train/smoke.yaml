@@ -1,0 +1,11 @@
+# A tiny budget for CI smoke runs and tests: python experiments/train.py train=smoke
+episodes: 40
+env_batch: 10
+checkpoint_every: 20
+keep_checkpoints: false
+log_every: 20
+eval_episodes: 20
+eval_batch: 10
+eval_seed: 2024
+threads: 1
+progress: false

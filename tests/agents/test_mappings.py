@@ -1,0 +1,200 @@
+"""Pure RL and Hybrid RL observation/action mappings (section III-C) against hand formulas."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+from tensordict import TensorDict
+
+from ttrl.agents import (
+    HybridRLConfig,
+    HybridRLMapping,
+    LearnedOrientation,
+    PureRLConfig,
+    PureRLMapping,
+)
+from ttrl.config import load_config
+from ttrl.frames import rpy_to_matrix
+
+HOME_RPY = (math.pi / 2, 0.0, math.pi / 2)  # the paper arm's home racket frame (normal +x)
+ENV_BOX = load_config("env", "default")["action"]
+
+
+@functools.lru_cache(maxsize=None)
+def _pure() -> PureRLMapping:
+    return PureRLMapping(PureRLConfig.from_mapping(load_config("agent", "pure_rl"), HOME_RPY))
+
+
+@functools.lru_cache(maxsize=None)
+def _hybrid(include_target: bool = True) -> HybridRLMapping:
+    cfg = HybridRLConfig.from_mapping(load_config("agent", "hybrid_rl"), include_target, HOME_RPY)
+    return HybridRLMapping(cfg)
+
+
+def _td(n: int, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    r = lambda *s: torch.rand(*s, generator=g)  # noqa: E731
+    return TensorDict({
+        "ball_pos": torch.stack([0.9 + 0.1 * r(n), 0.4 * r(n) - 0.2, 1.1 + 0.05 * r(n)], -1),
+        "ball_vel": torch.stack([-4.5 + r(n), r(n) - 0.5, 1.0 + 0.2 * r(n)], -1),
+        "target": torch.stack([0.3 + 0.8 * r(n), 1.1 * r(n) - 0.55], -1),
+        "pred_hit_pos": torch.stack([-1.05 + 0.1 * r(n), 1.2 * r(n) - 0.6, 1.0 + 0.05 * r(n)], -1),
+        "pred_hit_time": 0.4 + 0.4 * r(n, 1),
+        "pred_ball_vel": torch.stack([-2.3 + r(n), r(n) - 0.5, r(n)], -1),
+    }, batch_size=[n])
+
+
+def _normal_hand(elev: float, azim: float) -> np.ndarray:
+    return np.array([math.cos(azim) * math.cos(elev), math.sin(azim) * math.cos(elev), math.sin(elev)])
+
+
+def _facing_hand(angles: np.ndarray) -> np.ndarray:
+    """R = Rz(a) Ry(-e) R_face Rz(s) with scipy (independent of ttrl)."""
+    e, a, s = angles
+    r = (Rotation.from_euler("z", a) * Rotation.from_euler("y", -e)
+         * Rotation.from_euler("xyz", HOME_RPY) * Rotation.from_euler("z", s))
+    return r.as_matrix()
+
+
+def test_pure_action_matches_hand_formula() -> None:
+    m = _pure()
+    raw = load_config("agent", "pure_rl")["action"]
+    td = _td(6)
+    g = torch.Generator().manual_seed(1)
+    a = torch.rand(6, 10, generator=g) * 2 - 1
+    out = m.action(a, td).numpy()
+    an = a.numpy()
+    u = (an + 1) / 2
+    pos = np.array(raw["pos_low"]) + u[:, 0:3] * (np.array(raw["pos_high"]) - np.array(raw["pos_low"]))
+    vel = np.array(raw["vel_low"]) + u[:, 6:9] * (np.array(raw["vel_high"]) - np.array(raw["vel_low"]))
+    t0, t1 = raw["time_range"]
+    np.testing.assert_allclose(out[:, 0:3], pos, atol=1e-6)
+    np.testing.assert_allclose(out[:, 6:9], vel, atol=1e-6)
+    np.testing.assert_allclose(out[:, 9], t0 + u[:, 9] * (t1 - t0), atol=1e-6)
+    lo = np.radians(raw["orientation"]["magnitude_low_deg"])
+    hi = np.radians(raw["orientation"]["magnitude_high_deg"])
+    for i in range(6):
+        mag = lo + u[i, 3:6] * (hi - lo)
+        side = 1.0 if td["target"][i, 1] >= pos[i, 1] else -1.0
+        angles = np.array([mag[0], side * mag[1], -side * mag[2]])  # positive, target_y, -target_y
+        rot = rpy_to_matrix(torch.tensor(out[i, 3:6], dtype=torch.float64)).numpy()
+        np.testing.assert_allclose(rot, _facing_hand(angles), atol=1e-5)
+
+
+def test_sign_forcing_faces_the_target() -> None:
+    """Azimuth turns the normal towards the target's side, elevation always up."""
+    m = _pure()
+    td = _td(2)
+    td["target"] = torch.tensor([[0.7, 0.5], [0.7, -0.5]])
+    a = torch.zeros(2, 10)
+    a[:, 1] = 0.0  # p_h y = 0 (box centre): target sides +y and -y
+    a[:, 3:6] = 0.5  # non-zero magnitudes
+    out = m.action(a, td)
+    rot = rpy_to_matrix(out[:, 3:6].double())
+    normal = rot[..., :, 2]
+    assert normal[0, 1] > 0.05 and normal[1, 1] < -0.05
+    assert (normal[:, 2] > 0.05).all() and (normal[:, 0] > 0.5).all()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=10, max_size=10), st.integers(0, 1000))
+def test_actions_stay_inside_bounds_and_env_box(a: list[float], seed: int) -> None:
+    env_box = ENV_BOX
+    for m in (_pure(), _hybrid()):
+        td = _td(1, seed)
+        out = m.action(torch.tensor([a]), td)[0].double()
+        assert torch.isfinite(out).all()
+        assert (out[0:3] >= torch.tensor(env_box["pos_low"]) - 1e-6).all()
+        assert (out[0:3] <= torch.tensor(env_box["pos_high"]) + 1e-6).all()
+        assert (out[3:6].abs() <= math.pi + 1e-6).all()
+        assert (out[6:9].abs() <= torch.tensor(env_box["vel_limit"])).all()
+        assert env_box["time"][0] <= float(out[9]) <= env_box["time"][1]
+        # the normal always points to the opponent's side: elevation, azimuth < 90 deg
+        normal = rpy_to_matrix(out[3:6])[:, 2]
+        assert normal[0] > 0
+    # Out-of-range policy outputs are clipped onto the boxes, not extrapolated.
+    m = _pure()
+    td = _td(1, seed)
+    big = m.action(torch.full((1, 10), 5.0), td)
+    one = m.action(torch.ones(1, 10), td)
+    torch.testing.assert_close(big, one)
+
+
+def test_hybrid_offsets_on_the_prediction() -> None:
+    m = _hybrid()
+    raw = load_config("agent", "hybrid_rl")["action"]
+    td = _td(5)
+    g = torch.Generator().manual_seed(2)
+    a = torch.rand(5, 10, generator=g) * 2 - 1
+    out = m.action(a, td)
+    dp = torch.tensor(raw["dpos_limit"]) * a[:, 0:3]
+    torch.testing.assert_close(out[:, 0:3], td["pred_hit_pos"] + dp)
+    assert (out[:, 0:3] - td["pred_hit_pos"]).abs().max() <= max(raw["dpos_limit"]) + 1e-6
+    t0, t1 = raw["dtime_range"]
+    dt = t0 + (a[:, 9] + 1) / 2 * (t1 - t0)
+    torch.testing.assert_close(out[:, 9], td["pred_hit_time"][:, 0] + dt)
+    # a = 0 is the centre of every box: the prediction shifted by the window's middle
+    zero = m.action(torch.zeros(5, 10), td)
+    torch.testing.assert_close(zero[:, 0:3], td["pred_hit_pos"])
+    torch.testing.assert_close(zero[:, 9], td["pred_hit_time"][:, 0] + 0.5 * (t0 + t1))
+
+
+def test_observations_normalise_by_hand() -> None:
+    td = _td(4)
+    pure = _pure()
+    raw = load_config("agent", "pure_rl")["observation"]
+    x = torch.cat([td["ball_pos"], td["ball_vel"], td["target"]], -1)
+    ref = (x - torch.tensor(raw["center"])) / torch.tensor(raw["scale"])
+    torch.testing.assert_close(pure.observation(td), ref)
+    for inc, dim in ((True, 9), (False, 7)):
+        hyb = _hybrid(inc)
+        assert hyb.obs_dim == dim
+        rawh = load_config("agent", "hybrid_rl")["observation"]
+        parts = [td["pred_hit_pos"], td["pred_hit_time"], td["pred_ball_vel"]] + ([td["target"]] if inc else [])
+        xh = torch.cat(parts, -1)
+        refh = (xh - torch.tensor(rawh["center"][:dim])) / torch.tensor(rawh["scale"][:dim])
+        torch.testing.assert_close(hyb.observation(td), refh)
+
+
+def test_bad_configs_name_the_field() -> None:
+    raw = load_config("agent", "hybrid_rl")
+    bad = {**raw, "action": {**raw["action"], "dtime_range": [0.2, 0.1]}}
+    with pytest.raises(ValueError, match="dtime_range"):
+        HybridRLConfig.from_mapping(bad, True, HOME_RPY)
+    bad = {**raw, "action": {**raw["action"], "typo": 1}}
+    with pytest.raises(ValueError, match="typo"):
+        HybridRLConfig.from_mapping(bad, True, HOME_RPY)
+    with pytest.raises(ValueError, match="magnitude_low"):
+        LearnedOrientation((-0.1, 0, 0), (1, 1, 1))
+    with pytest.raises(ValueError, match="signs"):
+        LearnedOrientation((0, 0, 0), (1, 1, 1), signs=("up", "target_y", "positive"))
+    rawp = load_config("agent", "pure_rl")
+    bad = {**rawp, "action": {**rawp["action"], "pos_low": [0, 0]}}
+    with pytest.raises(ValueError, match="pos_low"):
+        PureRLConfig.from_mapping(bad, HOME_RPY)
+
+
+def test_transforms_expose_the_agent_spaces() -> None:
+    """On the real env: normalised action spec, 'observation' key, world action reaches the env."""
+    from ttrl.training.problem import TableTennisProblem
+
+    p = TableTennisProblem(load_config("agent", "hybrid_rl"), load_config("env", "default"))
+    env = p.make_env(batch_size=3, seed=0)
+    spec = env.action_spec
+    assert spec.shape == (3, 10)
+    assert float(spec.space.low.min()) == -1.0 and float(spec.space.high.max()) == 1.0
+    td = env.reset()
+    assert td["observation"].shape == (3, 9)
+    td["action"] = torch.zeros(3, 10)
+    out = env.step(td)
+    assert out["action"].abs().max() == 0  # the outer TensorDict keeps the policy's action
+    assert out["next", "observation"].shape == (3, 9)
+    world = env.base_env.last_step.action  # what the env executed
+    torch.testing.assert_close(world[:, 0:3].float(), td["pred_hit_pos"], atol=1e-6, rtol=0)

@@ -1,0 +1,108 @@
+"""Racket contact physics against a hand computation: a racket held still facing +x (the
+home pose), a ball thrown at it; the rebound must be eq. (2), the contact instant where the
+ball touches the disc (face or rim) by an independent scipy integration of eq. (1)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.integrate import solve_ivp
+
+from ttrl.envs.config import EnvConfig
+from ttrl.envs.launch import Launch
+from ttrl.envs.outcome import Termination
+from ttrl.physics import solve_bvp
+
+CFG = EnvConfig()
+MODEL = CFG.ball_model()
+# Lateral offsets of the aim point from the racket centre [m]: centre, inside the face,
+# on the rim (R = 7.5 cm < 9 cm < R + r = 9.5 cm) and a clear miss.
+OFFSETS = [0.0, 0.05, 0.09, 0.11]
+
+
+def _sim(backend: str, arm):
+    if backend == "torch":
+        from ttrl.envs.torch_sim import TorchSimulator
+
+        return TorchSimulator(arm, MODEL, CFG)
+    from ttrl.envs.pybullet_sim import PyBulletSimulator
+
+    return PyBulletSimulator(arm, MODEL, EnvConfig(backend="pybullet"))
+
+
+def _throw(arm, n_rows: int):
+    centre, rot = arm.fk_world(arm.home.unsqueeze(0))
+    centre, rot = centre[0], rot[0]
+    assert torch.allclose(rot[:, 2], torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), atol=1e-9)
+    # Aim points beside the centre along the racket's in-plane y (world y), 0.06 s flights.
+    aim = centre + torch.tensor([[0.0, o, 0.0] for o in OFFSETS], dtype=torch.float64)
+    start = aim + torch.tensor([0.45, 0.0, 0.05], dtype=torch.float64)
+    vel, ok = solve_bvp(start, aim, torch.full((len(OFFSETS),), 0.08, dtype=torch.float64), MODEL)
+    assert bool(ok.all())
+    return centre, rot, Launch(start, vel, aim, torch.full((len(OFFSETS),), 0.08, dtype=torch.float64))
+
+
+def _hand_contact(p0, v0, centre, offset: float, arm):
+    """Contact instant and ball state by scipy: the first time the ball centre comes within
+    one ball radius of the disc (normal = world x; face, rim or corner by cases)."""
+    r, ht, rad = MODEL.radius, 0.5 * arm.racket_thickness, arm.racket_radius
+    if abs(offset) >= rad + r:
+        return None
+    g, cd = MODEL.gravity, MODEL.drag
+
+    def rhs(_t, s):
+        v = s[3:]
+        return np.concatenate([v, np.array([0, 0, -g]) - cd * np.linalg.norm(v) * v])
+
+    def ev(_t, s):
+        axial = abs(s[0] - centre[0])
+        radial = math.hypot(s[1] - centre[1], s[2] - centre[2])
+        if radial <= rad:
+            d = axial - ht  # facing the disc
+        elif axial <= ht:
+            d = radial - rad  # beside the rim
+        else:
+            d = math.hypot(radial - rad, axial - ht)  # off the edge circle
+        return d - r
+
+    ev.terminal, ev.direction = True, -1
+    sol = solve_ivp(rhs, (0, 1.0), np.concatenate([p0, v0]), events=ev, rtol=1e-11, atol=1e-12,
+                    max_step=1e-4)
+    return sol.t_events[0][0], sol.y_events[0][0]
+
+
+@pytest.mark.parametrize("backend", ["torch", "pybullet"])
+def test_still_racket_rebound_is_eq2(arm, resting, backend: str) -> None:
+    centre, rot, launch = _throw(arm, len(OFFSETS))
+    motion = resting(arm, len(OFFSETS))
+    sim = _sim(backend, arm)
+    try:
+        out = sim.run(launch, motion, torch.ones(len(OFFSETS), dtype=torch.bool))
+    finally:
+        sim.close()
+    kn = MODEL.k_racket[2]
+    # Torch: continuous collision on 1 ms chords of the relative path (curvature a h^2 / 8 ~
+    # 1e-6 m); PyBullet: contacts on its 1 ms steps, the instant interpolated.
+    tol_t, tol_p = (2e-6, 5e-6) if backend == "torch" else (3e-4, 2e-3)
+    for i, off in enumerate(OFFSETS):
+        hand = _hand_contact(launch.pos[i].numpy(), launch.vel[i].numpy(), centre.numpy(), off, arm)
+        if hand is None:
+            assert not bool(out.hit[i])
+            assert int(out.termination[i]) == int(Termination.MISSED)
+            continue
+        t_c, state = hand
+        assert bool(out.hit[i])
+        assert abs(float(out.hit_time[i]) - t_c) < tol_t
+        assert np.allclose(out.hit_pos[i].numpy(), state[:3], atol=tol_p)
+        v_in = out.ball_vel_in[i].numpy()
+        assert np.allclose(v_in, state[3:], atol=20 * tol_p)
+        # Eq. (2) by hand for a still racket with normal +x: only v_x changes, by k_z.
+        expected = np.array([kn * v_in[0], v_in[1], v_in[2]])
+        assert np.allclose(out.ball_vel_out[i].numpy(), expected, atol=1e-6 if backend == "torch" else 1e-4)
+        assert np.allclose(out.racket_vel[i].numpy(), 0.0, atol=1e-6)
+        # The ball flies back towards the opponent: it went forward and the episode ended.
+        assert float(out.ball_vel_out[i, 0]) > 0
+        assert int(out.termination[i]) != int(Termination.MISSED)

@@ -1,0 +1,67 @@
+"""Racket-disc distance and event roots against brute force and numpy."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ttrl.envs.geometry import disc_distance, first_root, lever_arms, reach
+
+R, HT = 0.075, 0.005
+
+
+def _brute(p: np.ndarray) -> float:
+    """Distance to the solid cylinder by dense sampling of its surface (outside points)."""
+    th = np.linspace(0, 2 * np.pi, 721)
+    rr = np.linspace(0, R, 151)
+    zz = np.linspace(-HT, HT, 21)
+    caps = np.stack(np.meshgrid(rr, th, [-HT, HT], indexing="ij"), -1).reshape(-1, 3)
+    side = np.stack(np.meshgrid([R], th, zz, indexing="ij"), -1).reshape(-1, 3)
+    pts = np.concatenate([caps, side])
+    xyz = np.stack([pts[:, 0] * np.cos(pts[:, 1]), pts[:, 0] * np.sin(pts[:, 1]), pts[:, 2]], -1)
+    return float(np.linalg.norm(xyz - p, axis=-1).min())
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(-0.2, 0.2), st.floats(-0.2, 0.2), st.floats(-0.1, 0.1))
+def test_disc_distance_matches_brute_force(x: float, y: float, z: float) -> None:
+    p = np.array([x, y, z])
+    d = float(disc_distance(torch.tensor(p), R, HT))
+    inside = np.hypot(x, y) <= R and abs(z) <= HT
+    if inside:
+        assert d <= 0 and abs(d + min(R - np.hypot(x, y), HT - abs(z))) < 1e-12
+    else:
+        assert abs(d - _brute(p)) < 1.5e-3  # sampling resolution of the brute force
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.floats(-1, 1), st.floats(-10, 10), st.floats(-30, 30))
+def test_first_root_is_the_first_sign_change(c0: float, c1: float, c2: float) -> None:
+    h = 0.01
+    s = float(first_root(torch.tensor(c0, dtype=torch.float64), torch.tensor(c1, dtype=torch.float64),
+                         torch.tensor(c2, dtype=torch.float64), h))
+
+    def poly(x):
+        return c0 + c1 * x + 0.5 * c2 * x * x
+
+    grid = np.linspace(0.0, h, 20001)
+    vals = poly(grid)
+    change = np.nonzero(np.sign(vals[1:]) != np.sign(vals[:-1]))[0]
+    if c0 == 0.0:
+        assert s == 0.0
+    elif change.size:  # a crossing inside [0, h]: s is the first one
+        assert grid[change[0]] - 1e-9 <= s <= grid[change[0] + 1] + 1e-9
+        assert abs(poly(s)) < 1e-9 * (1 + abs(c1) + abs(c2))
+    else:
+        assert s == h or abs(poly(s)) < 1e-12
+
+
+def test_lever_arms_bound_the_racket_distance(arm) -> None:
+    lev = lever_arms(arm)
+    assert lev.shape == (6,) and bool((lev[:-1] >= lev[1:]).all())
+    q = arm.position_limits[:, 0] + torch.rand(2000, 6, dtype=torch.float64) * (
+        arm.position_limits[:, 1] - arm.position_limits[:, 0])
+    pos, _ = arm.fk(q)
+    assert float(pos.norm(dim=-1).max()) <= reach(arm) - arm.racket_radius + 1e-9

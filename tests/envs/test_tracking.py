@@ -1,0 +1,92 @@
+"""The arm's tracking model against plan.sample and a scipy solution of tau qd = r - q."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.integrate import solve_ivp
+from scipy.interpolate import CubicHermiteSpline
+
+from ttrl.envs.config import TrackingConfig
+from ttrl.envs.tracking import track
+from ttrl.frames import matrix_to_rpy
+from ttrl.kinematics import Arm
+from ttrl.planning import HitAction, plan_swing
+
+
+@pytest.fixture(scope="module")
+def plan():
+    arm = Arm.default()
+    q0 = arm.home.unsqueeze(0).expand(2, -1).clone()
+    p, r = arm.fk_world(q0)
+    offset = torch.tensor([[0.10, 0.05, 0.05], [0.05, -0.10, 0.02]], dtype=torch.float64)
+    action = HitAction(p + offset, matrix_to_rpy(r), torch.tensor([[1.0, 0.0, 0.2], [0.5, 0.3, 0.0]],
+                       dtype=torch.float64), torch.tensor([0.4, 0.5], dtype=torch.float64))
+    pl = plan_swing(arm, q0, action)
+    assert bool(pl.feasible.all()), pl.reason_names()
+    return pl
+
+
+def test_exact_tracking_reproduces_the_plan(plan) -> None:
+    start = torch.tensor([0.2, 0.3], dtype=torch.float64)
+    m = track(plan, start, TrackingConfig(time_constant=0.0))
+    t = torch.linspace(0.0, float(plan.duration.max()), 301, dtype=torch.float64)
+    q, qd = m.state(start.unsqueeze(-1) + t)
+    q_ref, qd_ref, _ = plan.sample(t)
+    # Waypoints are exact; in between, cubic Hermite interpolation of a quintic (5 ms).
+    assert torch.allclose(q, q_ref, atol=2e-5)
+    assert torch.allclose(qd, qd_ref, atol=5e-3)
+    knots = torch.arange(0, 100, dtype=torch.float64) / 200.0
+    qk, _ = m.state(start.unsqueeze(-1) + knots)
+    assert torch.allclose(qk, plan.sample(knots)[0], atol=1e-12)
+    # Before the start and after the end the arm rests at q_init.
+    q_b, qd_b = m.state(start.unsqueeze(-1) - 0.05)
+    assert torch.allclose(q_b, plan.q_init.unsqueeze(1)) and bool((qd_b == 0).all())
+    q_a, _ = m.state(start.unsqueeze(-1) + float(plan.duration.max()) + 0.1)
+    assert torch.allclose(q_a, plan.q_init.unsqueeze(1), atol=1e-12)
+
+
+@pytest.mark.parametrize("interp", ["cubic", "linear"])
+def test_lag_and_delay_match_scipy(plan, interp: str) -> None:
+    cfg = TrackingConfig(time_constant=0.012, delay=0.007, interpolation=interp)
+    start = torch.tensor([0.1, 0.1], dtype=torch.float64)
+    m = track(plan, start, cfg)
+    row, joint = 0, 1
+    h = 1.0 / cfg.waypoint_rate
+    tk = np.arange(0, int(math.ceil(float(plan.duration[row]) / h)) + 2) * h
+    qk, qdk, _ = plan.sample(torch.as_tensor(tk))
+    y, dy = qk[row, :, joint].numpy(), qdk[row, :, joint].numpy()
+    if interp == "cubic":
+        ref = CubicHermiteSpline(tk, y, dy)
+    else:
+        ref = lambda s: np.interp(s, tk, y)  # noqa: E731
+    t0 = 0.1 + 0.007
+    q_rest = float(plan.q_init[row, joint])
+
+    def r(t: float) -> float:
+        s = t - t0
+        return q_rest if s < 0 or s > tk[-1] else float(ref(s))
+
+    tau = 0.012
+    t_eval = np.linspace(0.05, t0 + tk[-1] + 0.05, 400)
+    sol = solve_ivp(lambda t, q: [(r(t) - q[0]) / tau], (0.0, t_eval[-1]), [q_rest],
+                    t_eval=t_eval, max_step=2e-4, rtol=1e-10, atol=1e-12)
+    q, qd = m.state(torch.as_tensor(t_eval).expand(2, -1))
+    assert np.allclose(q[row, :, joint].numpy(), sol.y[0], atol=2e-6)
+    # qd follows from the ODE itself: (r - q) / tau.
+    rq = np.array([r(t) for t in t_eval])
+    assert np.allclose(qd[row, :, joint].numpy(), (rq - sol.y[0]) / tau, atol=1e-3)
+
+
+def test_speed_and_acceleration_bounds_hold(plan) -> None:
+    m = track(plan, torch.zeros(2, dtype=torch.float64), TrackingConfig())
+    t = torch.linspace(0, float(plan.duration.max()), 2001, dtype=torch.float64).expand(2, -1)
+    _, qd = m.state(t)
+    assert bool((qd.abs().amax(1) <= m.max_speed + 1e-9).all())
+    # The bounds are tight enough to be useful (within 25 % of the sampled peak speed).
+    assert bool((m.max_speed <= 1.25 * qd.abs().amax(1) + 1e-3).all())
+    acc = qd.diff(dim=1) / (t[:, 1:2] - t[:, :1]).unsqueeze(-1)
+    assert bool((acc.abs().amax(1) <= m.max_accel * 1.001 + 1e-6).all())

@@ -1,0 +1,164 @@
+"""Evaluation protocol (section V-A-2) and its statistics.
+
+Batched deterministic rollouts of single-step episodes; hit rate and return rate with
+Wilson score intervals, mean landing distance of returned balls with a Student-t interval.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from scipy import stats
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion; ``(nan, nan)`` for ``n = 0``."""
+    if n <= 0:
+        return math.nan, math.nan
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def t_interval(values: np.ndarray, level: float = 0.95) -> tuple[float, float]:
+    """Student-t interval of the mean; ``(nan, nan)`` with fewer than 2 values."""
+    n = len(values)
+    if n < 2:
+        return math.nan, math.nan
+    mean = float(np.mean(values))
+    sem = float(np.std(values, ddof=1)) / math.sqrt(n)
+    q = float(stats.t.ppf(0.5 + level / 2, n - 1))
+    return mean - q * sem, mean + q * sem
+
+
+@dataclass
+class EvalResult:
+    """Outcome of an evaluation run; rates in [0, 1], distances in m.
+
+    ``distance_*`` are over returned balls only (the paper's d-bar); ``rewards`` holds the
+    mean of each reward term and of the total.
+    """
+
+    episodes: int
+    hits: int
+    returns: int
+    hit_rate: float
+    hit_ci: tuple[float, float]
+    return_rate: float
+    return_ci: tuple[float, float]
+    distance_mean: float
+    distance_ci: tuple[float, float]
+    sigma_mean: float
+    feasible_rate: float
+    rewards: dict[str, float] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (NaN -> None)."""
+        def clean(x: Any) -> Any:
+            if isinstance(x, float) and not math.isfinite(x):
+                return None
+            if isinstance(x, tuple | list):
+                return [clean(v) for v in x]
+            if isinstance(x, dict):
+                return {k: clean(v) for k, v in x.items()}
+            return x
+
+        return clean(asdict(self))
+
+    def table(self, title: str = "evaluation") -> str:
+        """The results as a small text table (percent and cm, as Table III)."""
+        def pct(r: float, ci: tuple[float, float]) -> str:
+            return f"{100 * r:5.1f} %  [{100 * ci[0]:5.1f}, {100 * ci[1]:5.1f}]"
+
+        d = self.distance_mean
+        dist = "   n/a" if not math.isfinite(d) else (
+            f"{100 * d:5.1f} cm [{100 * self.distance_ci[0]:5.1f}, {100 * self.distance_ci[1]:5.1f}]"
+            if math.isfinite(self.distance_ci[0]) else f"{100 * d:5.1f} cm")
+        rows = [
+            f"{title} ({self.episodes} episodes, 95 % CI)",
+            f"  hit rate       {pct(self.hit_rate, self.hit_ci)}",
+            f"  return rate    {pct(self.return_rate, self.return_ci)}",
+            f"  mean distance  {dist}   (returned balls)",
+            f"  feasible plans {100 * self.feasible_rate:5.1f} %   mean sigma {self.sigma_mean:.3f}",
+        ]
+        return "\n".join(rows)
+
+
+def summarise(info: dict[str, np.ndarray], meta: dict[str, Any] | None = None) -> EvalResult:
+    """EvalResult from per-episode arrays ``hit``, ``returned``, ``distance``, ``sigma``,
+    ``feasible`` and reward terms ``r_*`` / ``reward``."""
+    n = int(info["reward"].size)
+    none = np.zeros(n, dtype=bool)
+    hit = info["hit"].astype(bool) if "hit" in info else none
+    ret = info["returned"].astype(bool) if "returned" in info else none
+    dist = info["distance"][ret] if "distance" in info else np.zeros(0)
+    rewards = {k: float(np.mean(v)) for k, v in info.items() if k.startswith("r_") or k == "reward"}
+    return EvalResult(
+        episodes=n, hits=int(hit.sum()), returns=int(ret.sum()),
+        hit_rate=float(hit.mean()) if n else math.nan, hit_ci=wilson_interval(int(hit.sum()), n),
+        return_rate=float(ret.mean()) if n else math.nan,
+        return_ci=wilson_interval(int(ret.sum()), n),
+        distance_mean=float(dist.mean()) if dist.size else math.nan,
+        distance_ci=t_interval(dist),
+        sigma_mean=float(np.mean(info["sigma"])) if "sigma" in info else math.nan,
+        feasible_rate=float(np.mean(info["feasible"])) if "feasible" in info else math.nan,
+        rewards=rewards, meta=dict(meta or {}))
+
+
+def episode_arrays(td: TensorDictBase) -> dict[str, np.ndarray]:
+    """Per-episode arrays from a step's output (``TableTennisEnv`` info, or just the reward)."""
+    nxt = td.get("next")
+    out = {"reward": nxt.get("reward").reshape(-1).float().cpu().numpy()}
+    info = nxt.get("info", None)
+    if info is not None:
+        for k in ("hit", "returned", "feasible", "distance", "sigma", "net_height",
+                  "r_hit", "r_net", "r_height", "r_land", "r_distance"):
+            if k in info.keys():
+                out[k] = info.get(k).reshape(-1).float().cpu().numpy()
+    return out
+
+
+def rollout_batches(env: EnvBase, policy: Callable[[TensorDictBase], TensorDictBase],
+                    episodes: int, seed: int, progress: bool = False, desc: str = "evaluate"
+                    ) -> dict[str, np.ndarray]:
+    """Run ``episodes`` single-step episodes in batches of ``env.batch_size``, deterministic
+    policy; batch i uses env seed ``seed_sequence(seed, i)``. Returns concatenated arrays."""
+    from tqdm import tqdm
+
+    n = env.batch_size.numel()
+    chunks: list[dict[str, np.ndarray]] = []
+    done = 0
+    bar = tqdm(total=episodes, desc=desc, unit="ep", disable=not progress, leave=False)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        i = 0
+        while done < episodes:
+            env.set_seed(batch_seed(seed, i))
+            td = env.step(policy(env.reset()))
+            arr = episode_arrays(td)
+            take = min(n, episodes - done)
+            chunks.append({k: v[:take] for k, v in arr.items()})
+            done += take
+            bar.update(take)
+            i += 1
+    bar.close()
+    keys = chunks[0].keys()
+    return {k: np.concatenate([c[k] for c in chunks]) for k in keys}
+
+
+def batch_seed(seed: int, index: int) -> int:
+    """Independent 62-bit seed for batch ``index`` of a run seeded with ``seed``."""
+    return int(np.random.SeedSequence([int(seed) % 2**63, int(index)]).generate_state(1, np.uint64)[0]
+               >> np.uint64(2))

@@ -1,0 +1,150 @@
+"""From configs to environments and agents: the one place that knows the agent kinds.
+
+``TableTennisProblem(agent_cfg, env_cfg)`` builds the env every agent of section III plays
+in (``TableTennisEnv``, wrapped in the learning agents' observation/action transforms) and
+the model-based policy; ``BanditProblem`` stands in for it in tests of the TD3 machinery.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.envs import Compose, EnvBase, TransformedEnv
+
+from ttrl.agents import (
+    ActionMapping,
+    HybridRLConfig,
+    HybridRLMapping,
+    ModelBasedAgent,
+    ModelBasedConfig,
+    ObservationMapping,
+    PureRLConfig,
+    PureRLMapping,
+)
+from ttrl.config import load_config
+from ttrl.frames import matrix_to_rpy
+from ttrl.kinematics import Arm
+from ttrl.training.bandit import ContextualBanditEnv
+from ttrl.training.td3 import TD3Config
+
+AGENT_KINDS = ("model_based", "pure_rl", "hybrid_rl")
+LEARNING_KINDS = ("pure_rl", "hybrid_rl")
+
+
+def plain(cfg: Any) -> Any:
+    """A plain (resolved) dict/list from an OmegaConf node, or a deep copy of a plain value."""
+    if isinstance(cfg, DictConfig) or OmegaConf.is_config(cfg):
+        return OmegaConf.to_container(cfg, resolve=True)
+    return copy.deepcopy(cfg)
+
+
+def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """Recursive dict merge, ``over`` wins."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+class TableTennisProblem:
+    """Env and agent factory for one agent config and one env config.
+
+    Args:
+        agent_cfg: ``conf/agent/<name>.yaml`` (``kind``: model_based | pure_rl | hybrid_rl);
+            its ``env_overrides`` are merged into the env config (e.g. the no-safety planner).
+        env_cfg: ``conf/env/default.yaml`` (with overrides).
+        device: env and policy device.
+        include_target: hybrid agent only; None decides from the env (random targets: yes).
+            A checkpoint passes its training value so the observation size matches.
+    """
+
+    def __init__(self, agent_cfg: Mapping[str, Any], env_cfg: Mapping[str, Any],
+                 device: str | torch.device = "cpu", include_target: bool | None = None) -> None:
+        from ttrl.envs import EnvConfig
+
+        self.agent_cfg = plain(agent_cfg)
+        kind = self.agent_cfg.get("kind")
+        if kind not in AGENT_KINDS:
+            raise ValueError(f"agent.kind: expected one of {list(AGENT_KINDS)}, got {kind!r}")
+        self.kind: str = kind
+        self.name: str = str(self.agent_cfg.get("name", kind))
+        self.device = torch.device(device)
+        overrides = self.agent_cfg.get("env_overrides") or {}
+        self.env_cfg: dict[str, Any] = merge(plain(env_cfg) or {}, overrides)
+        self.env_config = EnvConfig.from_mapping(self.env_cfg)  # validates, names bad keys
+        self.arm = Arm.from_config(load_config("robot", self.env_config.robot))
+        _, rot = self.arm.fk_world(self.arm.home.unsqueeze(0))
+        home_rpy = tuple(float(v) for v in matrix_to_rpy(rot)[0])
+        self.mapping: PureRLMapping | HybridRLMapping | None = None
+        self.model_based_config: ModelBasedConfig | None = None
+        if kind == "model_based":
+            self.model_based_config = ModelBasedConfig.from_mapping(self.agent_cfg, home_rpy)
+        elif kind == "pure_rl":
+            self.mapping = PureRLMapping(PureRLConfig.from_mapping(self.agent_cfg, home_rpy))
+        else:
+            inc = self.env_config.target == "random" if include_target is None else include_target
+            self.mapping = HybridRLMapping(HybridRLConfig.from_mapping(self.agent_cfg, inc, home_rpy))
+        self.td3 = TD3Config.from_mapping(self.agent_cfg.get("td3", {})) if self.learning else None
+
+    @property
+    def learning(self) -> bool:
+        return self.kind in LEARNING_KINDS
+
+    @property
+    def obs_dim(self) -> int:
+        return self.mapping.obs_dim if self.mapping is not None else 0
+
+    @property
+    def act_dim(self) -> int:
+        return 10
+
+    @property
+    def include_target(self) -> bool | None:
+        m = self.mapping
+        return m.config.include_target if isinstance(m, HybridRLMapping) else None
+
+    def env_settings(self, evaluation: bool = False) -> dict[str, Any]:
+        """The env config dict; evaluation fixes the target at the centre (V-A-2)."""
+        cfg = copy.deepcopy(self.env_cfg)
+        if evaluation:
+            cfg["target"] = "center"
+        return cfg
+
+    def make_env(self, batch_size: int, seed: int, evaluation: bool = False) -> EnvBase:
+        """``TableTennisEnv`` (N = batch_size), wrapped in the agent's transforms if it learns."""
+        from ttrl.envs import TableTennisEnv
+
+        base = TableTennisEnv(self.env_settings(evaluation), batch_size=batch_size,
+                              device=self.device, seed=seed)
+        if self.mapping is None:
+            return base
+        return TransformedEnv(base, Compose(ObservationMapping(self.mapping),
+                                            ActionMapping(self.mapping)))
+
+    def make_model_based(self, env: EnvBase) -> ModelBasedAgent:
+        """The model-based policy, with the env's predictor ball model and arm."""
+        assert self.model_based_config is not None
+        base = env.base_env if isinstance(env, TransformedEnv) else env
+        return ModelBasedAgent(self.model_based_config, base.predictor_model, base.arm)
+
+
+class BanditProblem:
+    """:class:`~ttrl.training.bandit.ContextualBanditEnv` behind the problem interface."""
+
+    kind = "bandit"
+    name = "bandit"
+    learning = True
+    include_target = None
+
+    def __init__(self, td3: TD3Config, obs_dim: int = 4, act_dim: int = 3) -> None:
+        self.td3 = td3
+        self.obs_dim = obs_dim
+        self.act_dim = act_dim
+        self.device = torch.device("cpu")
+
+    def make_env(self, batch_size: int, seed: int, evaluation: bool = False) -> EnvBase:
+        return ContextualBanditEnv(self.obs_dim, self.act_dim, batch_size=batch_size, seed=seed)

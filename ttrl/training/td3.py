@@ -1,0 +1,214 @@
+"""TD3 (section III-C-3) from TorchRL parts, laid out like TorchRL's sota-implementations/td3.
+
+Every factory builds one piece from the agent's ``td3`` config (``conf/agent/*.yaml``):
+actor and twin critics, Gaussian exploration, ``TD3Loss`` + ``SoftUpdate``, Adam optimisers,
+the replay buffer and the ``Collector``; :func:`td3_update` is one gradient step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import Bounded, LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import MLP, AdditiveGaussianModule, TanhModule, ValueOperator
+from torchrl.objectives import SoftUpdate, TD3Loss
+
+_ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU,
+                                             "leaky_relu": nn.LeakyReLU}
+
+# What the TD3 loss reads; the replay buffer stores only these (and so do checkpoints).
+REPLAY_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
+               ("next", "done"), ("next", "terminated"))
+
+
+@dataclass(frozen=True)
+class TD3Config:
+    """TD3 hyper-parameters (``td3:`` of ``conf/agent/{pure_rl,hybrid_rl}.yaml``).
+
+    Attributes:
+        hidden: hidden layer sizes of actor and critics (MLP).
+        activation: relu | tanh | elu | leaky_relu.
+        actor_lr, critic_lr: Adam learning rates.
+        weight_decay: Adam weight decay.
+        batch_size: replay samples per update.
+        buffer_size: replay capacity [transitions].
+        memmap_dir: if set, the replay buffer lives on disk there (``LazyMemmapStorage``).
+        gamma: discount; single-step episodes end in a terminal state, so the TD target is
+            the reward alone and gamma has no effect (kept for completeness).
+        tau: soft target update rate (``SoftUpdate(tau=...)``).
+        policy_delay: critic updates per actor (and target) update.
+        policy_noise, noise_clip: target policy smoothing, in normalised action units.
+        loss_function: l2 | l1 | smooth_l1 (critic regression).
+        updates_per_episode: gradient steps per collected episode (UTD ratio).
+        init_random_episodes: episodes with uniformly random actions before learning.
+        explore_std: exploration noise std (normalised units) at sigma = 1.
+        explore_sigma_init, explore_sigma_end, explore_anneal_episodes: linear annealing of
+            the noise scale by ``AdditiveGaussianModule``.
+    """
+
+    hidden: tuple[int, ...] = (256, 256)
+    activation: str = "relu"
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    weight_decay: float = 0.0
+    batch_size: int = 256
+    buffer_size: int = 20_000
+    memmap_dir: str | None = None
+    gamma: float = 0.99
+    tau: float = 0.005
+    policy_delay: int = 2
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    loss_function: str = "l2"
+    updates_per_episode: float = 1.0
+    init_random_episodes: int = 100
+    explore_std: float = 0.2
+    explore_sigma_init: float = 1.0
+    explore_sigma_end: float = 0.5
+    explore_anneal_episodes: int = 1500
+
+    def __post_init__(self) -> None:
+        if self.activation not in _ACTIVATIONS:
+            raise ValueError(f"td3.activation: expected one of {list(_ACTIVATIONS)}, got {self.activation!r}")
+        if self.loss_function not in ("l2", "l1", "smooth_l1"):
+            raise ValueError(f"td3.loss_function: expected l2 | l1 | smooth_l1, got {self.loss_function!r}")
+        for name in ("actor_lr", "critic_lr", "tau", "explore_std", "updates_per_episode"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"td3.{name}: expected a number > 0, got {v!r}")
+        for name in ("batch_size", "buffer_size", "policy_delay", "explore_anneal_episodes"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"td3.{name}: expected an int >= 1, got {v!r}")
+        if not (isinstance(self.init_random_episodes, int) and self.init_random_episodes >= 0):
+            raise ValueError(f"td3.init_random_episodes: expected an int >= 0, got {self.init_random_episodes!r}")
+        if not self.tau <= 1:
+            raise ValueError(f"td3.tau: expected <= 1, got {self.tau}")
+
+    @classmethod
+    def from_mapping(cls, cfg: Mapping[str, Any]) -> TD3Config:
+        known = set(cls.__dataclass_fields__)
+        unknown = set(cfg) - known
+        if unknown:
+            raise ValueError(f"td3: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+        kw = dict(cfg)
+        if "hidden" in kw:
+            kw["hidden"] = tuple(int(h) for h in kw["hidden"])
+        for name in ("actor_lr", "critic_lr", "weight_decay", "gamma", "tau", "policy_noise",
+                     "noise_clip", "updates_per_episode", "explore_std", "explore_sigma_init",
+                     "explore_sigma_end"):
+            if name in kw:
+                kw[name] = float(kw[name])
+        return cls(**kw)
+
+
+def unit_action_spec(act_dim: int, device: torch.device | str = "cpu") -> Bounded:
+    """The policies' normalised action box [-1, 1]^act_dim (unbatched)."""
+    return Bounded(low=-1.0, high=1.0, shape=(act_dim,), dtype=torch.float32, device=device)
+
+
+def make_actor(obs_dim: int, act_dim: int, cfg: TD3Config, device: torch.device | str = "cpu"
+               ) -> TensorDictSequential:
+    """Deterministic actor: ``observation -> MLP -> tanh -> action`` in [-1, 1]."""
+    net = MLP(in_features=obs_dim, out_features=act_dim, num_cells=list(cfg.hidden),
+              activation_class=_ACTIVATIONS[cfg.activation], device=device)
+    return TensorDictSequential(
+        TensorDictModule(net, in_keys=["observation"], out_keys=["param"]),
+        TanhModule(in_keys=["param"], out_keys=["action"], spec=unit_action_spec(act_dim, device)),
+    )
+
+
+def make_critic(obs_dim: int, act_dim: int, cfg: TD3Config, device: torch.device | str = "cpu"
+                ) -> ValueOperator:
+    """Q-network ``(action, observation) -> state_action_value``; TD3Loss makes the twin."""
+    net = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=list(cfg.hidden),
+              activation_class=_ACTIVATIONS[cfg.activation], device=device)
+    return ValueOperator(module=net, in_keys=["action", "observation"])
+
+
+def make_exploration(actor: TensorDictSequential, act_dim: int, cfg: TD3Config,
+                     device: torch.device | str = "cpu") -> TensorDictSequential:
+    """Actor plus additive Gaussian noise, clipped to the action box and annealed per episode."""
+    noise = AdditiveGaussianModule(
+        spec=unit_action_spec(act_dim, device), sigma_init=cfg.explore_sigma_init,
+        sigma_end=cfg.explore_sigma_end, annealing_num_steps=cfg.explore_anneal_episodes,
+        mean=0.0, std=cfg.explore_std, device=device)
+    return TensorDictSequential(actor, noise)
+
+
+def make_loss(actor: TensorDictSequential, critic: ValueOperator, act_dim: int, cfg: TD3Config
+              ) -> tuple[TD3Loss, SoftUpdate]:
+    """``TD3Loss`` (twin critics, target policy smoothing, delayed targets) and its ``SoftUpdate``."""
+    loss = TD3Loss(
+        actor_network=actor, qvalue_network=critic, num_qvalue_nets=2,
+        loss_function=cfg.loss_function, delay_actor=True, delay_qvalue=True,
+        action_spec=unit_action_spec(act_dim), policy_noise=cfg.policy_noise,
+        noise_clip=cfg.noise_clip)
+    loss.make_value_estimator(gamma=cfg.gamma)
+    return loss, SoftUpdate(loss, tau=cfg.tau)
+
+
+def make_optimizers(loss: TD3Loss, cfg: TD3Config) -> tuple[torch.optim.Adam, torch.optim.Adam]:
+    """Adam for the actor and for the twin critics (targets are not optimised)."""
+    actor_params = list(loss.actor_network_params.flatten_keys().values())
+    critic_params = list(loss.qvalue_network_params.flatten_keys().values())
+    return (torch.optim.Adam(actor_params, lr=cfg.actor_lr, weight_decay=cfg.weight_decay),
+            torch.optim.Adam(critic_params, lr=cfg.critic_lr, weight_decay=cfg.weight_decay))
+
+
+def make_replay_buffer(cfg: TD3Config) -> TensorDictReplayBuffer:
+    """Uniform replay in RAM (``LazyTensorStorage``) or on disk (``LazyMemmapStorage``)."""
+    if cfg.memmap_dir:
+        storage: Any = LazyMemmapStorage(cfg.buffer_size, scratch_dir=cfg.memmap_dir)
+    else:
+        storage = LazyTensorStorage(cfg.buffer_size)
+    return TensorDictReplayBuffer(storage=storage, batch_size=cfg.batch_size)
+
+
+def make_collector(env: EnvBase, policy: Callable, episodes: int, random_episodes: int
+                   ) -> Collector:
+    """One env step (= ``env.batch_size`` single-step episodes) per batch; the first
+    ``random_episodes`` episodes use uniformly random actions."""
+    n = env.batch_size.numel()
+    return Collector(env, policy, frames_per_batch=n, total_frames=episodes,
+                     init_random_frames=random_episodes, exploration_type=ExplorationType.RANDOM,
+                     auto_register_policy_transforms=False)
+
+
+def init_lazy(modules: list[nn.Module], td: TensorDictBase) -> None:
+    """Run each module once on a fake TensorDict (materialises shapes, checks keys)."""
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        for m in modules:
+            m(td.clone())
+
+
+def td3_update(batch: TensorDictBase, loss: TD3Loss, actor_opt: torch.optim.Optimizer,
+               critic_opt: torch.optim.Optimizer, target_update: SoftUpdate, update_actor: bool
+               ) -> dict[str, float]:
+    """One TD3 step: critic regression, and every ``policy_delay`` steps the actor and targets."""
+    q_loss, q_info = loss.value_loss(batch)
+    critic_opt.zero_grad(set_to_none=True)
+    q_loss.backward()
+    critic_opt.step()
+    out = {"loss_qvalue": float(q_loss.detach())}
+    for key in ("pred_value", "target_value"):
+        if key in q_info:
+            out[key] = float(q_info[key].detach().float().mean())
+    if update_actor:
+        a_loss, _ = loss.actor_loss(batch)
+        actor_opt.zero_grad(set_to_none=True)
+        a_loss.backward()
+        actor_opt.step()
+        target_update.step()
+        out["loss_actor"] = float(a_loss.detach())
+    return out

@@ -1,0 +1,310 @@
+"""The TD3 training loop (CleanRL-style: the whole algorithm in :meth:`TD3Trainer.train`).
+
+One collector batch = one env step = ``env_batch`` single-step episodes. The balls of batch
+k come from the env's k-th reset, made right after seeding the env with
+``batch_seed(seed, k)`` (:class:`ReseedOnReset`); every other random draw (exploration,
+replay sampling, target smoothing) comes from torch's global generator, whose state is
+checkpointed. A run resumed from a checkpoint therefore continues exactly as if it had
+never stopped.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs.transforms import Transform
+
+from ttrl.training.checkpoint import (
+    CheckpointError,
+    rng_state,
+    save_checkpoint,
+    seed_everything,
+    set_rng_state,
+)
+from ttrl.training.evaluation import EvalResult, batch_seed, episode_arrays, rollout_batches, summarise
+from ttrl.training.td3 import (
+    REPLAY_KEYS,
+    TD3Config,
+    init_lazy,
+    make_actor,
+    make_collector,
+    make_critic,
+    make_exploration,
+    make_loss,
+    make_optimizers,
+    make_replay_buffer,
+    td3_update,
+)
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Run settings (``conf/train/*.yaml``).
+
+    Attributes:
+        episodes: training episodes (balls) in total; a multiple of ``env_batch``.
+        env_batch: episodes per env step (TorchRL batch size of the training env).
+        checkpoint_every: episodes between checkpoints (a multiple of ``env_batch``); the
+            final checkpoint is always written.
+        keep_checkpoints: also keep every periodic checkpoint as ``checkpoints/ep<N>.pt``.
+        log_every: episodes between TensorBoard points (a multiple of ``env_batch``).
+        eval_episodes: evaluation episodes after training (0: none).
+        eval_batch: episodes per evaluation env step.
+        eval_seed: seed of the evaluation balls (the same for every run: comparable numbers).
+        threads: torch CPU threads (None: torch's default).
+        progress: tqdm progress bars.
+    """
+
+    episodes: int = 1500
+    env_batch: int = 10
+    checkpoint_every: int = 500
+    keep_checkpoints: bool = False
+    log_every: int = 100
+    eval_episodes: int = 1000
+    eval_batch: int = 250
+    eval_seed: int = 2024
+    threads: int | None = None
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "env_batch", "checkpoint_every", "log_every", "eval_batch"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise ValueError(f"train.{name}: expected an int >= 1, got {v!r}")
+        if not (isinstance(self.eval_episodes, int) and self.eval_episodes >= 0):
+            raise ValueError(f"train.eval_episodes: expected an int >= 0, got {self.eval_episodes!r}")
+        for name in ("episodes", "checkpoint_every", "log_every"):
+            if getattr(self, name) % self.env_batch:
+                raise ValueError(f"train.{name} ({getattr(self, name)}) must be a multiple of "
+                                 f"train.env_batch ({self.env_batch})")
+        if self.threads is not None and not (isinstance(self.threads, int) and self.threads >= 1):
+            raise ValueError(f"train.threads: expected null or an int >= 1, got {self.threads!r}")
+
+    @classmethod
+    def from_mapping(cls, cfg: Mapping[str, Any]) -> TrainSettings:
+        known = set(cls.__dataclass_fields__)
+        unknown = set(cfg) - known
+        if unknown:
+            raise ValueError(f"train: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+        return cls(**dict(cfg))
+
+
+class ReseedOnReset(Transform):
+    """Seeds the wrapped env with ``batch_seed(seed, k)`` before its k-th reset, so every
+    batch of balls is a function of (seed, k) alone, whoever resets the env and when."""
+
+    def __init__(self, seed: int, count: int = 0) -> None:
+        super().__init__()
+        self.seed = int(seed)
+        self.count = int(count)
+
+    def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase | None:
+        self.container.base_env.set_seed(batch_seed(self.seed, self.count))
+        self.count += 1
+        return tensordict
+
+
+class Problem(Protocol):
+    """What the trainer needs from a problem (``ttrl.training.problem``)."""
+
+    name: str
+    obs_dim: int
+    act_dim: int
+    td3: TD3Config | None
+    include_target: bool | None
+
+    def make_env(self, batch_size: int, seed: int, evaluation: bool = False) -> EnvBase: ...
+
+
+class TD3Trainer:
+    """TD3 on a problem's env; owns the modules, buffer, counters and checkpoints.
+
+    Args:
+        problem: env factory and sizes (``TableTennisProblem`` or ``BanditProblem``).
+        settings: run settings.
+        seed: run seed (network init, exploration, balls).
+        run_dir: where checkpoints (and TensorBoard logs, if a logger is given) go.
+        config: the run's resolved config, stored in checkpoints.
+        logger: a TorchRL logger (``TensorboardLogger``) or None.
+    """
+
+    def __init__(self, problem: Problem, settings: TrainSettings, seed: int, run_dir: str | Path,
+                 config: Mapping[str, Any] | None = None, logger: Any = None) -> None:
+        if problem.td3 is None:
+            raise ValueError(f"agent {problem.name} does not learn: nothing to train")
+        self.problem, self.settings, self.seed = problem, settings, int(seed)
+        self.cfg: TD3Config = problem.td3
+        self.run_dir = Path(run_dir)
+        self.config = dict(config or {})
+        self.logger = logger
+        if settings.threads:
+            torch.set_num_threads(settings.threads)
+        seed_everything(self.seed)
+        self.reseed = ReseedOnReset(self.seed)
+        env = problem.make_env(settings.env_batch, self.seed)
+        if isinstance(env, TransformedEnv):
+            env.append_transform(self.reseed)
+        else:
+            env = TransformedEnv(env, self.reseed)
+        self.env = env
+        o, a = problem.obs_dim, problem.act_dim
+        self.actor = make_actor(o, a, self.cfg)
+        self.critic = make_critic(o, a, self.cfg)
+        init_lazy([self.actor, self.critic], self.env.fake_tensordict())
+        self.explore = make_exploration(self.actor, a, self.cfg)
+        self.loss, self.target_update = make_loss(self.actor, self.critic, a, self.cfg)
+        self.actor_opt, self.critic_opt = make_optimizers(self.loss, self.cfg)
+        self.replay = make_replay_buffer(self.cfg)
+        self.episodes = 0
+        self.batches = 0
+        self.updates = 0
+        self.update_credit = 0.0
+        self._pending_rng: dict[str, Any] | None = None
+        self._window: list[dict[str, np.ndarray]] = []
+        self._losses: list[dict[str, float]] = []
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly (see :mod:`ttrl.training.checkpoint`)."""
+        return {
+            "agent": self.problem.name, "obs_dim": self.problem.obs_dim,
+            "act_dim": self.problem.act_dim, "include_target": self.problem.include_target,
+            "seed": self.seed, "episodes": self.episodes, "batches": self.batches,
+            "updates": self.updates, "update_credit": self.update_credit,
+            "config": self.config, "td3": asdict(self.cfg),
+            "actor": self.actor.state_dict(), "loss": self.loss.state_dict(),
+            "exploration": self.explore[1].state_dict(),
+            "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
+            "replay": self.replay.state_dict(), "rng": rng_state(),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict`; raises CheckpointError if it does not fit this run."""
+        p = self.problem
+        for key, mine in (("agent", p.name), ("obs_dim", p.obs_dim), ("act_dim", p.act_dim),
+                          ("seed", self.seed)):
+            if state.get(key) != mine:
+                raise CheckpointError(f"checkpoint {key} = {state.get(key)!r} does not match this "
+                                      f"run's {mine!r}")
+        if state.get("td3") != asdict(self.cfg):
+            raise CheckpointError("checkpoint TD3 hyper-parameters differ from this run's")
+        try:
+            self.actor.load_state_dict(state["actor"])
+            self.loss.load_state_dict(state["loss"])
+            self.explore[1].load_state_dict(state["exploration"])
+            self.actor_opt.load_state_dict(state["actor_opt"])
+            self.critic_opt.load_state_dict(state["critic_opt"])
+            self.replay.load_state_dict(state["replay"])
+        except (KeyError, RuntimeError, ValueError) as err:
+            msg = str(err).strip().splitlines()[0]
+            raise CheckpointError(f"checkpoint does not fit the networks: {msg}") from err
+        self.episodes = int(state["episodes"])
+        self.batches = int(state["batches"])
+        self.updates = int(state["updates"])
+        self.update_credit = float(state["update_credit"])
+        # Applied once the collector exists (building it draws random numbers).
+        self._pending_rng = state["rng"]
+
+    def save(self, final: bool = False) -> Path:
+        """Write ``run_dir/checkpoint.pt`` (and ``checkpoints/ep<N>.pt`` if kept)."""
+        state = self.state_dict()
+        path = save_checkpoint(self.run_dir / "checkpoint.pt", state)
+        if self.settings.keep_checkpoints and not final:
+            save_checkpoint(self.run_dir / "checkpoints" / f"ep{self.episodes:07d}.pt", state)
+        return path
+
+    # ------------------------------------------------------------------ training
+    def train(self) -> None:
+        """Collect and learn until ``settings.episodes``; checkpoints on the way and at the end."""
+        from tqdm import tqdm
+
+        s, cfg = self.settings, self.cfg
+        remaining = s.episodes - self.episodes
+        if remaining <= 0:
+            return
+        self.reseed.count = self.batches  # the collector's first reset makes batch `batches`
+        collector = make_collector(self.env, self.explore, remaining,
+                                   max(0, cfg.init_random_episodes - self.episodes))
+        if self._pending_rng is not None:
+            set_rng_state(self._pending_rng)
+            self._pending_rng = None
+        bar = tqdm(total=s.episodes, initial=self.episodes, desc=f"train {self.problem.name}",
+                   unit="ep", disable=not s.progress)
+        t0 = time.time()
+        for data in collector:
+            data = data.reshape(-1)
+            n = data.numel()
+            self.replay.extend(data.select(*REPLAY_KEYS).cpu())
+            self._window.append(episode_arrays(data))
+            self.explore[1].step(n)
+            self.episodes += n
+            self.batches += 1
+            if self.episodes >= cfg.init_random_episodes and len(self.replay) >= cfg.batch_size:
+                self.update_credit += n * cfg.updates_per_episode
+                k = int(math.floor(self.update_credit + 1e-9))
+                self.update_credit -= k
+                for _ in range(k):
+                    self.updates += 1
+                    batch = self.replay.sample().clone()
+                    self._losses.append(td3_update(batch, self.loss, self.actor_opt,
+                                                   self.critic_opt, self.target_update,
+                                                   self.updates % cfg.policy_delay == 0))
+            bar.update(n)
+            if self.episodes % s.log_every == 0:
+                self._log(time.time() - t0)
+            if self.episodes % s.checkpoint_every == 0 and self.episodes < s.episodes:
+                self.save()
+        collector.shutdown()
+        bar.close()
+        self.save(final=True)
+
+    def _log(self, elapsed: float) -> None:
+        window = {k: np.concatenate([w[k] for w in self._window]) for k in self._window[0]}
+        self._window.clear()
+        losses = self._losses
+        self._losses = []
+        if self.logger is None:
+            return
+        step = self.episodes
+        m: dict[str, float] = {"train/reward": float(window["reward"].mean()),
+                               "train/explore_sigma": float(self.explore[1].sigma),
+                               "train/updates": float(self.updates),
+                               "train/episodes_per_s": self.episodes / max(elapsed, 1e-9)}
+        if "hit" in window:
+            ret = window["returned"].astype(bool)
+            m["train/hit_rate"] = float(window["hit"].mean())
+            m["train/return_rate"] = float(ret.mean())
+            if ret.any():
+                m["train/distance"] = float(window["distance"][ret].mean())
+            m["train/feasible_rate"] = float(window["feasible"].mean())
+            m["train/sigma"] = float(window["sigma"].mean())
+            for k in ("r_hit", "r_net", "r_height", "r_land", "r_distance"):
+                if k in window:
+                    m[f"train/{k}"] = float(window[k].mean())
+            if hasattr(self.logger, "log_histogram"):
+                self.logger.log_histogram("train/sigma_hist", torch.as_tensor(window["sigma"]),
+                                          step=step, bins="auto")
+        for key in ("loss_qvalue", "loss_actor", "pred_value", "target_value"):
+            vals = [d[key] for d in losses if key in d]
+            if vals:
+                m[f"train/{key}"] = float(np.mean(vals))
+        for k, v in m.items():
+            self.logger.log_scalar(k, v, step=step)
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, episodes: int, seed: int, batch: int, progress: bool = False) -> EvalResult:
+        """The deterministic actor on the evaluation env (fixed centre target)."""
+        env = self.problem.make_env(min(batch, episodes), seed, evaluation=True)
+        arrays = rollout_batches(env, self.actor, episodes, seed, progress=progress)
+        env.close()
+        return summarise(arrays, meta={"agent": self.problem.name, "train_episodes": self.episodes,
+                                       "seed": self.seed, "eval_seed": seed})
