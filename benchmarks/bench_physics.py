@@ -1,10 +1,12 @@
 """Benchmark: ttrl.physics.predict against a loop of scipy solve_ivp calls (with events).
 
 Both predict the paper's horizon (T_pred = 1.5 s, III-B) sampled every 5 ms, with table
-bounces by eq. (2). The baseline is one ``solve_ivp`` call per flight segment (RK45,
-rtol 1e-6 / atol 1e-8, which keeps it under 1 mm), the bounce as a terminal event, eq. (2)
-applied at the event and integration restarted; it is measured in the same run on a subset
-of the balls and reported per ball. Both run on one CPU thread.
+bounces by eq. (2). The baseline is one ``solve_ivp`` call per flight segment (RK45, the
+bounce as a terminal event, eq. (2) applied at the event and integration restarted), at
+three tolerances: scipy's default (about 6 mm off, so outside the issue's 1 mm), rtol 1e-6
+(the cheapest under 1 mm: the speed-up target is against this one) and rtol 1e-8 (closer
+to predict's ~1e-9 m). It is measured in the same run on a subset of the balls and
+reported per ball. Everything runs on one CPU thread.
 
     python benchmarks/bench_physics.py [--repeats 5] [--scipy-balls 64]
 """
@@ -83,6 +85,14 @@ def timed(fn, repeats: int) -> float:
     return best
 
 
+SCIPY_TOLS = (
+    (1e-3, 1e-6, "rtol 1e-3 (default)"),
+    (1e-6, 1e-8, "rtol 1e-6"),
+    (1e-8, 1e-10, "rtol 1e-8"),
+)
+BASELINE = 1  # rtol 1e-6: the cheapest setting that stays under the issue's 1 mm
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
@@ -92,14 +102,18 @@ def main() -> None:
     model = BallModel()
     pos, vel = launches(4096)
     t_eval = np.arange(int(HORIZON / DT + 1e-9) + 1) * DT
-
-    # Baseline per ball (same balls as the first of the batch), and its accuracy.
     n_ref = min(args.scipy_balls, len(pos))
-    t = time.perf_counter()
-    ref = [scipy_predict(model, pos[i], vel[i], t_eval) for i in range(n_ref)]
-    scipy_per_ball = (time.perf_counter() - t) / n_ref
     tight = [scipy_predict(model, pos[i], vel[i], t_eval, 1e-11, 1e-13) for i in range(n_ref)]
-    scipy_err = max(np.abs(a - b).max() for a, b in zip(ref, tight, strict=True))
+
+    scipy_rows = []
+    for rtol, atol, name in SCIPY_TOLS:
+        t = time.perf_counter()
+        got = [scipy_predict(model, pos[i], vel[i], t_eval, rtol, atol) for i in range(n_ref)]
+        per = (time.perf_counter() - t) / n_ref
+        err = max(np.abs(a - b).max() for a, b in zip(got, tight, strict=True))
+        scipy_rows.append((name, per, err))
+    base = scipy_rows[BASELINE][1]
+    matched = scipy_rows[2][1]
 
     rows = []
     for b in (1, 4096):
@@ -112,28 +126,30 @@ def main() -> None:
             rows.append((b, str(dtype).split(".")[1], wall, wall / b, err))
 
     print(
-        f"predict over {HORIZON} s, dt = {DT * 1e3:.0f} ms ({len(t_eval)} samples), "
-        f"1 CPU thread; scipy loop measured on {n_ref} balls in this run"
+        f"predict over {HORIZON} s, dt = {DT * 1e3:.0f} ms ({len(t_eval)} samples), 1 CPU "
+        f"thread; scipy loop measured on {n_ref} balls in this run"
     )
     print()
     print(
-        "| B | dtype | predict total [ms] | per ball [us] | scipy per ball [us] "
-        "| speed-up per ball | max pos. error [m] |"
+        "| B | dtype | predict total [ms] | per ball [us] | speed-up vs scipy rtol 1e-6 "
+        "| speed-up vs scipy rtol 1e-8 | max pos. error [m] |"
     )
     print("|---|---|---|---|---|---|---|")
     for b, dt_name, wall, per, err in rows:
         print(
-            f"| {b} | {dt_name} | {wall * 1e3:.1f} | {per * 1e6:.1f} | "
-            f"{scipy_per_ball * 1e6:.0f} | {scipy_per_ball / per:.1f}x | {err:.1e} |"
+            f"| {b} | {dt_name} | {wall * 1e3:.1f} | {per * 1e6:.1f} | {base / per:.1f}x "
+            f"| {matched / per:.1f}x | {err:.1e} |"
         )
-    print(
-        f"| (scipy RK45 loop) | float64 | {scipy_per_ball * n_ref * 1e3:.1f} for {n_ref} | "
-        f"{scipy_per_ball * 1e6:.0f} | - | 1x | {scipy_err:.1e} |"
-    )
+    print()
+    print("| scipy solve_ivp loop (RK45, events) | per ball [us] | max pos. error [m] |")
+    print("|---|---|---|")
+    for name, per, err in scipy_rows:
+        print(f"| {name} | {per * 1e6:.0f} | {err:.1e} |")
     print()
     print(
         "Errors against solve_ivp (DOP853, rtol 1e-11) with the same events, over the "
-        f"first min(B, {n_ref}) balls."
+        f"first min(B, {n_ref}) balls. Speed-ups are per ball: scipy per-ball time / "
+        "(predict time / B)."
     )
 
 

@@ -40,8 +40,8 @@ def compare_with_reference(traj: BallTrajectory, pos0, vel0, model=MODEL):
     errs_p, errs_v, bounces = [], [], []
     for i in range(len(pos0)):
         rp, rv, tb = reference_trajectory(model, pos0[i], vel0[i], t)
-        errs_p.append(np.abs(traj.pos[i].double().numpy() - rp).max())
-        errs_v.append(np.abs(traj.vel[i].double().numpy() - rv).max())
+        errs_p.append(np.abs(traj.pos[i].detach().double().numpy() - rp).max())
+        errs_v.append(np.abs(traj.vel[i].detach().double().numpy() - rv).max())
         bounces.append(tb)
     return max(errs_p), max(errs_v), bounces
 
@@ -230,3 +230,24 @@ def test_bad_input_raises_value_error_naming_the_argument(kwargs, name) -> None:
     args.update(kwargs)
     with pytest.raises(ValueError, match=rf"^{name}\b"):
         predict(**args, substeps=substeps)
+
+
+def test_autograd_path_matches_finite_differences_and_reference() -> None:
+    """With inputs that require grad the bounce branch runs in torch: same trajectory, and
+    d(final position)/d(launch velocity) through a bounce matches central differences."""
+    pos0, vel0 = launch_states(3, seed=7, slow=False)
+    v = torch.tensor(vel0, requires_grad=True)
+    traj = predict(torch.tensor(pos0), v, 1.0, DT, MODEL)
+    assert bool(traj.bounce.any(1).all())
+    err_p, _, _ = compare_with_reference(traj, pos0, vel0)
+    assert err_p < 1e-6
+    traj.pos[:, -1].sum().backward()
+    eps, fd = 1e-6, np.zeros_like(vel0)
+    for j in range(3):
+        d = np.zeros_like(vel0)
+        d[:, j] = eps
+        with torch.no_grad():
+            up = predict(torch.tensor(pos0), torch.tensor(vel0 + d), 1.0, DT, MODEL).pos[:, -1]
+            dn = predict(torch.tensor(pos0), torch.tensor(vel0 - d), 1.0, DT, MODEL).pos[:, -1]
+        fd[:, j] = ((up - dn).sum(-1) / (2 * eps)).numpy()
+    np.testing.assert_allclose(v.grad.numpy(), fd, atol=1e-5)

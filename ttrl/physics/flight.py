@@ -73,12 +73,14 @@ def _rk4(
     g: torch.Tensor,
     drag: float,
     k1: torch.Tensor | None = None,
+    out: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One classical RK4 step of eq. (1) on component-major ``pos, vel [3, N]``.
 
     ``h`` is a float or a per-column tensor [1, N]; ``k1`` the acceleration at ``vel`` if
-    known. The acceleration depends on the velocity only, so the RK4 position average
-    reduces to ``x + h v + h^2/6 (k1 + k2 + k3)``.
+    known; ``out`` (float ``h``, no autograd) receives the result. The acceleration
+    depends on the velocity only, so the RK4 position average reduces to
+    ``x + h v + h^2/6 (k1 + k2 + k3)``.
     """
     half = 0.5 * h
     k1 = _accel(vel, g, drag) if k1 is None else k1
@@ -87,9 +89,11 @@ def _rk4(
     k4 = _accel(_axpy(vel, h, k3), g, drag)
     s = k1 + k2
     s += k3
-    new_pos = _axpy(_axpy(pos, h, vel), h * h / 6.0, s)
-    new_vel = _axpy(vel, h / 6.0, torch.add(k4, s, alpha=2.0).sub_(k1))  # k1 + 2k2 + 2k3 + k4
-    return new_pos, new_vel
+    k4 = torch.add(k4, s, alpha=2.0).sub_(k1)  # k1 + 2k2 + 2k3 + k4
+    if out is not None:
+        torch.add(pos, vel, alpha=h, out=out[0]).add_(s, alpha=h * h / 6.0)
+        return out[0], torch.add(vel, k4, alpha=h / 6.0, out=out[1])
+    return _axpy(_axpy(pos, h, vel), h * h / 6.0, s), _axpy(vel, h / 6.0, k4)
 
 
 def _hermite_weights(s: float) -> tuple[float, float, float, float]:
@@ -99,13 +103,20 @@ def _hermite_weights(s: float) -> tuple[float, float, float, float]:
 
 
 def _hermite(
-    x0: torch.Tensor, d0: torch.Tensor, x1: torch.Tensor, d1: torch.Tensor, h: float, s: float
+    x0: torch.Tensor,
+    d0: torch.Tensor,
+    x1: torch.Tensor,
+    d1: torch.Tensor,
+    h: float,
+    s: float,
+    out: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Cubic Hermite interpolant at fraction ``s`` of a step ``h`` from values ``x`` and
-    time derivatives ``d`` at both ends (torch, scalar ``s``: four fused kernels)."""
+    time derivatives ``d`` at both ends (torch, scalar ``s``: four fused kernels), into
+    ``out`` if given (no autograd)."""
     w00, w01, w10, w11 = _hermite_weights(s)
-    out = torch.mul(x0, w00).add_(x1, alpha=w01)
-    return out.add_(d0, alpha=h * w10).add_(d1, alpha=h * w11)
+    res = torch.mul(x0, w00) if out is None else torch.mul(x0, w00, out=out)
+    return res.add_(x1, alpha=w01).add_(d0, alpha=h * w10).add_(d1, alpha=h * w11)
 
 
 # The bounce branch below is written with operators and ``xp.<fn>`` calls only, so that one
@@ -265,6 +276,8 @@ def _step_with_table(
     k: torch.Tensor,
     model: BallModel,
     sync_free: bool,
+    out_end: tuple[torch.Tensor, torch.Tensor] | None = None,
+    out_samples: list[tuple[torch.Tensor, torch.Tensor]] | None = None,
 ) -> tuple[
     torch.Tensor, torch.Tensor, torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]], object
 ]:
@@ -279,14 +292,21 @@ def _step_with_table(
 
     ``sync_free`` (used on accelerators) computes the bounce branch for every column and
     selects with ``torch.where``: no host synchronisation. Otherwise (CPU) only the
-    crossing columns are gathered and handled, in numpy unless autograd is recording.
+    crossing columns are gathered and handled, in numpy unless autograd is recording;
+    there the step end and the samples are written straight into ``out_end`` and
+    ``out_samples`` (``[3, B]`` output slots) when given.
     """
     zc, drag = model.contact_height, model.drag
-    new_p, new_v = _rk4(p, v, h, g, drag, k1=a)
+    grad = torch.is_grad_enabled() and (p.requires_grad or v.requires_grad)
+    direct = not (sync_free or grad)  # results straight into the output slots
+    new_p, new_v = _rk4(p, v, h, g, drag, k1=a, out=out_end if direct else None)
     new_a = _accel(new_v, g, drag)
     samples = []
-    for f in fracs:
-        samples.append((_hermite(p, v, new_p, new_v, h, f), _hermite(v, a, new_v, new_a, h, f)))
+    for j, f in enumerate(fracs):
+        sp, sv = out_samples[j] if direct and out_samples else (None, None)
+        samples.append(
+            (_hermite(p, v, new_p, new_v, h, f, sp), _hermite(v, a, new_v, new_a, h, f, sv))
+        )
     if sync_free:
         cand = (p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc)
         bp, bv, ba, tau, flag, bs = _bounce_in_step(p, v, a, h, fracs, g, k, model, torch)
@@ -303,7 +323,7 @@ def _step_with_table(
             samples,
             tau,
         )
-    if torch.is_grad_enabled() and (p.requires_grad or v.requires_grad):
+    if grad:
         cand = (p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc)
         if not bool(cand.any()):
             return new_p, new_v, new_a, samples, None
@@ -419,14 +439,34 @@ def _integrate(
     a = _accel(v, g, model.drag)
     out_pos[0], out_vel[0] = p, v
     i = 0  # last sample written
+    times_of: dict[tuple[float, tuple[float, ...]], torch.Tensor] = {}
     for h, fracs, n_samples in schedule:
-        p, v, a, samples, hits = _step_with_table(p, v, a, h, fracs, g, k, model, sync_free)
-        for j, (sp, sv) in enumerate(samples, start=i + 1):
-            out_pos[j], out_vel[j] = sp, sv
+        end = i + n_samples
+        slots = [(out_pos[j], out_vel[j]) for j in range(i + 1, end)]
+        p, v, a, samples, hits = _step_with_table(
+            p,
+            v,
+            a,
+            h,
+            fracs,
+            g,
+            k,
+            model,
+            sync_free,
+            (out_pos[end], out_vel[end]) if n_samples else None,
+            slots,
+        )
+        for (sp, sv), (op, ov) in zip(samples, slots, strict=True):
+            if sp.data_ptr() != op.data_ptr():  # not written in place
+                op.copy_(sp)
+                ov.copy_(sv)
         if hits is not None:
             # Flag the first sample at or after each bounce: an interior one, the step's
             # last, or (after a substep that ends on no sample) the next one.
-            times = torch.tensor([f * h for f in fracs], dtype=a.dtype, device=a.device)
+            key = (h, fracs)
+            if key not in times_of:  # built once per step kind: no host-device copies later
+                times_of[key] = torch.tensor([f * h for f in fracs], dtype=a.dtype, device=a.device)
+            times = times_of[key]
             if sync_free:  # hits = tau [B], inf where no bounce
                 first = torch.searchsorted(times, hits.contiguous())
                 rows = torch.arange(max(n_samples, 1), device=a.device).unsqueeze(1)
@@ -436,8 +476,9 @@ def _integrate(
                 first = torch.searchsorted(times, tau.to(a.dtype).contiguous())
                 bounce[i + 1 + first, cols] = True
         if n_samples:
-            i += n_samples
-            out_pos[i], out_vel[i] = p, v
+            i = end
+            if p.data_ptr() != out_pos[i].data_ptr():
+                out_pos[i], out_vel[i] = p, v
     t = torch.arange(n_out, dtype=pos.dtype, device=pos.device) * dt
     return BallTrajectory(
         t=t,
