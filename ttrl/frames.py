@@ -63,12 +63,12 @@ class Table:
         return self.over_table(pos) & (pos[..., 0] < 0)
 
     def opponent_half(self, pos: torch.Tensor) -> torch.Tensor:
-        """``pos [..., 3]`` -> bool ``[...]``: inside the footprint on the opponent's side (x > 0)."""
+        """``pos [..., 3]`` -> bool ``[...]``: inside the footprint, opponent's side (x > 0)."""
         return self.over_table(pos) & (pos[..., 0] > 0)
 
 
 def rpy_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
-    """Roll-pitch-yaw ``[..., 3]`` (rad) -> rotation matrices ``[..., 3, 3]``, R = Rz(y) Ry(p) Rx(r)."""
+    """Roll-pitch-yaw ``[..., 3]`` (rad) -> rotations ``[..., 3, 3]``, R = Rz(y) Ry(p) Rx(r)."""
     r, p, y = rpy.unbind(-1)
     cr, sr = torch.cos(r), torch.sin(r)
     cp, sp = torch.cos(p), torch.sin(p)
@@ -80,7 +80,7 @@ def rpy_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
 
 
 def matrix_to_rpy(rot: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices ``[..., 3, 3]`` -> roll-pitch-yaw ``[..., 3]`` (rad), pitch in [-pi/2, pi/2].
+    """Rotations ``[..., 3, 3]`` -> roll-pitch-yaw ``[..., 3]`` (rad), pitch in [-pi/2, pi/2].
 
     At gimbal lock (pitch = +-pi/2, only roll -+ yaw is defined) roll is set to 0 and
     the yaw carries the whole rotation about z, so ``rpy_to_matrix`` gives ``rot`` back.

@@ -47,7 +47,8 @@ def test_matches_scipy_lsq_linear(seed: int) -> None:
 
 def test_interior_solution_is_plain_least_squares() -> None:
     A, b, _, _ = _problems(50, 3)
-    x, ok = solve_box_lsq(A, b, torch.full((6,), -1e6, dtype=torch.float64), torch.full((6,), 1e6, dtype=torch.float64))
+    big = torch.full((6,), 1e6, dtype=torch.float64)
+    x, ok = solve_box_lsq(A, b, -big, big)
     ref = torch.linalg.lstsq(A, b.unsqueeze(-1)).solution.squeeze(-1)
     assert bool(ok.all())
     torch.testing.assert_close(x, ref, atol=1e-6, rtol=1e-6)

@@ -49,13 +49,16 @@ def test_exact_extrema_bound_dense_grid() -> None:
     assert float((exact_v - dense_v).max()) < 1e-6 * float(exact_v.max())
     lo, hi = range_on_unit_interval(c)
     dense_q = polyval(c.unsqueeze(-2), eta)
-    assert bool((lo <= dense_q.amin(-1) + 1e-12).all()) and bool((hi >= dense_q.amax(-1) - 1e-12).all())
+    assert bool((lo <= dense_q.amin(-1) + 1e-12).all())
+    assert bool((hi >= dense_q.amax(-1) - 1e-12).all())
     assert float((dense_q.amin(-1) - lo).max()) < 1e-7
 
 
 def test_degenerate_polynomials() -> None:
     # Lower-degree polynomials (vanishing leading terms) still give exact extrema.
-    c = torch.tensor([[0.0, 1.0, -1.0, 0.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    c = torch.tensor(
+        [[0.0, 1.0, -1.0, 0.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0, 0.0, 0.0]], dtype=torch.float64
+    )
     lo, hi = range_on_unit_interval(c)
     torch.testing.assert_close(hi, torch.tensor([0.25, 2.0], dtype=torch.float64))
     torch.testing.assert_close(lo, torch.tensor([0.0, 2.0], dtype=torch.float64))

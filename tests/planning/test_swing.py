@@ -31,7 +31,8 @@ def _hit_actions(n: int, seed: int = 0, speed: float = 1.5) -> HitAction:
     u = torch.rand(n, 10, generator=g, dtype=torch.float64)
     pos = torch.stack([-1.30 + 0.45 * u[:, 0], -0.45 + 0.9 * u[:, 1], 0.95 + 0.35 * u[:, 2]], -1)
     # Racket normal near +x with its y axis up: rpy (90, 0, 90) deg; perturbed by +-25 deg.
-    rpy = math.pi / 2 * torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64) + 0.88 * (u[:, 3:6] - 0.5)
+    natural = math.pi / 2 * torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64)
+    rpy = natural + 0.88 * (u[:, 3:6] - 0.5)
     vel = torch.stack(
         [speed * (0.5 + u[:, 6]), 0.6 * (u[:, 7] - 0.5), 0.6 * (u[:, 8] - 0.5)], -1
     )

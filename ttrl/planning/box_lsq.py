@@ -40,7 +40,9 @@ def solve_box_lsq(
         conditions hold.
     """
     if A.ndim != 3 or b.ndim != 2 or A.shape[:2] != b.shape:
-        raise ValueError(f"A must be [B,m,n] and b [B,m]; got A {tuple(A.shape)}, b {tuple(b.shape)}")
+        raise ValueError(
+            f"A must be [B,m,n] and b [B,m]; got A {tuple(A.shape)}, b {tuple(b.shape)}"
+        )
     B, _, n = A.shape
     lo = lo.expand(B, n).to(A)
     hi = hi.expand(B, n).to(A)

@@ -73,7 +73,9 @@ class HitAction:
         for f in fields(self):
             v = getattr(self, f.name)
             if not isinstance(v, torch.Tensor):
-                raise ValueError(f"HitAction.{f.name} must be a torch.Tensor, got {type(v).__name__}")
+                raise ValueError(
+                    f"HitAction.{f.name} must be a torch.Tensor, got {type(v).__name__}"
+                )
             if not v.is_floating_point():
                 raise ValueError(f"HitAction.{f.name} must be floating point, got {v.dtype}")
         B = self.time.shape[0] if self.time.ndim == 1 else None
@@ -324,7 +326,9 @@ def plan_swing(
 
 
 def _outside_box_distance(p: torch.Tensor, half_x, half_y, top) -> torch.Tensor:
-    """Signed distance ``[...]`` from ``p [..., 3]`` to the box |x|<=hx, |y|<=hy, z<=top (open below).
+    """Signed distance ``[...]`` of ``p [..., 3]`` to the box |x|<=hx, |y|<=hy, z<=top.
+
+    The box is open below (the table's footprint from the floor up).
 
     The box sizes are floats or tensors broadcasting against ``p[..., 0]``.
     """
@@ -337,7 +341,9 @@ def _outside_box_distance(p: torch.Tensor, half_x, half_y, top) -> torch.Tensor:
 
 
 def _outside_cylinder_distance(p: torch.Tensor, radius, top) -> torch.Tensor:
-    """Signed distance ``[...]`` from ``p [..., 3]`` to the z-axis cylinder rho<=r, z<=top (open below).
+    """Signed distance ``[...]`` of ``p [..., 3]`` to the z-axis cylinder rho<=r, z<=top.
+
+    The cylinder is open below (the base column).
 
     ``radius`` and ``top`` are floats or tensors broadcasting against ``p[..., 0]``.
     """
@@ -466,7 +472,8 @@ def _swept_checks(
         d_table = _outside_box_distance(
             pts_w, table.half_length + grow, table.half_width + grow, table_top
         )  # [M, P]
-        d_base = torch.where(near_base, _outside_cylinder_distance(pts_b, base_r, cfg.base_height), far)
+        d_col = _outside_cylinder_distance(pts_b, base_r, cfg.base_height)
+        d_base = torch.where(near_base, d_col, far)
         h_time = half * phase_time[row]
         travel = dq * half.unsqueeze(-1) + 0.5 * acc_max[row, phase] * (half * half).unsqueeze(-1)
         margin = travel @ levers.T  # [M, P] farthest each point can move in the interval [m]
