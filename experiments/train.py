@@ -26,7 +26,8 @@ def main(cfg: DictConfig) -> None:
     from ttrl.training.run import run_training
 
     with user_errors():
-        run_training(cfg, HydraConfig.get().runtime.output_dir)
+        hc = HydraConfig.get()
+        run_training(cfg, hc.runtime.output_dir, hc.overrides.task)
 
 
 if __name__ == "__main__":

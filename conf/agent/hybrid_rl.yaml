@@ -17,7 +17,7 @@ action:
   # racket would reach the predicted point after the ball has passed it in our simulator,
   # where the predicted T_h is already the time the ball is there, so the default is a
   # window of the same 100 ms width centred on the prediction. [0.05, 0.15] is the literal
-  # paper range (experiment hybrid_rl_paper_dt).
+  # paper range (+experiment=hybrid_rl_paper_dt).
   dtime_range: [-0.05, 0.05]
   vel_low: [0.0, -1.0, -0.5]    # m/s, v_h box, world frame (model-based hits: x 1.0-1.9,
   vel_high: [2.5, 1.0, 1.5]     # |y| < 0.6, z 0.2-1.5)

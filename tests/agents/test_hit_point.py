@@ -145,5 +145,6 @@ def test_bad_shapes_raise(arm: Arm) -> None:
     with pytest.raises(ValueError, match="q_init"):
         select_hit_point(torch.zeros(2, 3), torch.zeros(2, 3), arm, torch.zeros(3, 6), model)
     with pytest.raises(ValueError, match="horizon"):
-        select_hit_point(torch.zeros(1, 3), torch.zeros(1, 3), arm, arm.home.float(), model,
-                         horizon=0.0)
+        select_hit_point(
+            torch.zeros(1, 3), torch.zeros(1, 3), arm, arm.home.float(), model, horizon=0.0
+        )

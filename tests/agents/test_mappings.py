@@ -27,12 +27,12 @@ HOME_RPY = (math.pi / 2, 0.0, math.pi / 2)  # the paper arm's home racket frame 
 ENV_BOX = load_config("env", "default")["action"]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _pure() -> PureRLMapping:
     return PureRLMapping(PureRLConfig.from_mapping(load_config("agent", "pure_rl"), HOME_RPY))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _hybrid(include_target: bool = True) -> HybridRLMapping:
     cfg = HybridRLConfig.from_mapping(load_config("agent", "hybrid_rl"), include_target, HOME_RPY)
     return HybridRLMapping(cfg)
@@ -41,25 +41,36 @@ def _hybrid(include_target: bool = True) -> HybridRLMapping:
 def _td(n: int, seed: int = 0) -> TensorDict:
     g = torch.Generator().manual_seed(seed)
     r = lambda *s: torch.rand(*s, generator=g)  # noqa: E731
-    return TensorDict({
-        "ball_pos": torch.stack([0.9 + 0.1 * r(n), 0.4 * r(n) - 0.2, 1.1 + 0.05 * r(n)], -1),
-        "ball_vel": torch.stack([-4.5 + r(n), r(n) - 0.5, 1.0 + 0.2 * r(n)], -1),
-        "target": torch.stack([0.3 + 0.8 * r(n), 1.1 * r(n) - 0.55], -1),
-        "pred_hit_pos": torch.stack([-1.05 + 0.1 * r(n), 1.2 * r(n) - 0.6, 1.0 + 0.05 * r(n)], -1),
-        "pred_hit_time": 0.4 + 0.4 * r(n, 1),
-        "pred_ball_vel": torch.stack([-2.3 + r(n), r(n) - 0.5, r(n)], -1),
-    }, batch_size=[n])
+    return TensorDict(
+        {
+            "ball_pos": torch.stack([0.9 + 0.1 * r(n), 0.4 * r(n) - 0.2, 1.1 + 0.05 * r(n)], -1),
+            "ball_vel": torch.stack([-4.5 + r(n), r(n) - 0.5, 1.0 + 0.2 * r(n)], -1),
+            "target": torch.stack([0.3 + 0.8 * r(n), 1.1 * r(n) - 0.55], -1),
+            "pred_hit_pos": torch.stack(
+                [-1.05 + 0.1 * r(n), 1.2 * r(n) - 0.6, 1.0 + 0.05 * r(n)], -1
+            ),
+            "pred_hit_time": 0.4 + 0.4 * r(n, 1),
+            "pred_ball_vel": torch.stack([-2.3 + r(n), r(n) - 0.5, r(n)], -1),
+        },
+        batch_size=[n],
+    )
 
 
 def _normal_hand(elev: float, azim: float) -> np.ndarray:
-    return np.array([math.cos(azim) * math.cos(elev), math.sin(azim) * math.cos(elev), math.sin(elev)])
+    return np.array(
+        [math.cos(azim) * math.cos(elev), math.sin(azim) * math.cos(elev), math.sin(elev)]
+    )
 
 
 def _facing_hand(angles: np.ndarray) -> np.ndarray:
     """R = Rz(a) Ry(-e) R_face Rz(s) with scipy (independent of ttrl)."""
     e, a, s = angles
-    r = (Rotation.from_euler("z", a) * Rotation.from_euler("y", -e)
-         * Rotation.from_euler("xyz", HOME_RPY) * Rotation.from_euler("z", s))
+    r = (
+        Rotation.from_euler("z", a)
+        * Rotation.from_euler("y", -e)
+        * Rotation.from_euler("xyz", HOME_RPY)
+        * Rotation.from_euler("z", s)
+    )
     return r.as_matrix()
 
 
@@ -72,8 +83,12 @@ def test_pure_action_matches_hand_formula() -> None:
     out = m.action(a, td).numpy()
     an = a.numpy()
     u = (an + 1) / 2
-    pos = np.array(raw["pos_low"]) + u[:, 0:3] * (np.array(raw["pos_high"]) - np.array(raw["pos_low"]))
-    vel = np.array(raw["vel_low"]) + u[:, 6:9] * (np.array(raw["vel_high"]) - np.array(raw["vel_low"]))
+    pos = np.array(raw["pos_low"]) + u[:, 0:3] * (
+        np.array(raw["pos_high"]) - np.array(raw["pos_low"])
+    )
+    vel = np.array(raw["vel_low"]) + u[:, 6:9] * (
+        np.array(raw["vel_high"]) - np.array(raw["vel_low"])
+    )
     t0, t1 = raw["time_range"]
     np.testing.assert_allclose(out[:, 0:3], pos, atol=1e-6)
     np.testing.assert_allclose(out[:, 6:9], vel, atol=1e-6)
@@ -157,7 +172,9 @@ def test_observations_normalise_by_hand() -> None:
         hyb = _hybrid(inc)
         assert hyb.obs_dim == dim
         rawh = load_config("agent", "hybrid_rl")["observation"]
-        parts = [td["pred_hit_pos"], td["pred_hit_time"], td["pred_ball_vel"]] + ([td["target"]] if inc else [])
+        parts = [td["pred_hit_pos"], td["pred_hit_time"], td["pred_ball_vel"]] + (
+            [td["target"]] if inc else []
+        )
         xh = torch.cat(parts, -1)
         refh = (xh - torch.tensor(rawh["center"][:dim])) / torch.tensor(rawh["scale"][:dim])
         torch.testing.assert_close(hyb.observation(td), refh)

@@ -65,15 +65,19 @@ def test_batch_equals_rows_and_invalid_rows(arm: Arm) -> None:
     batch, _, conv = agent.act(hit, target)
     assert not bool(conv[1]) and batch.vel[1].abs().max() == 0
     for i in (0, 2, 3):
-        one = HitPoint(hit.pos[i:i + 1], hit.time[i:i + 1], hit.ball_vel[i:i + 1], hit.valid[i:i + 1])
-        row, _, _ = agent.act(one, target[i:i + 1])
-        torch.testing.assert_close(row.to_tensor(), batch.to_tensor()[i:i + 1], atol=1e-6, rtol=0)
+        one = HitPoint(
+            hit.pos[i : i + 1], hit.time[i : i + 1], hit.ball_vel[i : i + 1], hit.valid[i : i + 1]
+        )
+        row, _, _ = agent.act(one, target[i : i + 1])
+        torch.testing.assert_close(row.to_tensor(), batch.to_tensor()[i : i + 1], atol=1e-6, rtol=0)
     with pytest.raises(ValueError, match="target"):
         agent.act(hit, target[:2])
 
 
 def test_config_from_yaml() -> None:
-    cfg = ModelBasedConfig.from_mapping(load_config("agent", "model_based"), (math.pi / 2, 0, math.pi / 2))
+    cfg = ModelBasedConfig.from_mapping(
+        load_config("agent", "model_based"), (math.pi / 2, 0, math.pi / 2)
+    )
     assert cfg.target_flight_time == pytest.approx(0.6)
     assert cfg.bounds.angle_high[0] == pytest.approx(math.radians(60.0))
     with pytest.raises(ValueError, match="unknown"):
@@ -86,8 +90,9 @@ def test_returns_balls_in_the_simulator_on_noiseless_observations() -> None:
     """Noiseless vision, analytic contact, target at the centre.
 
     Measured (seed 5, 100 balls): hit 75 %, return 43 %, mean distance 12 cm; every one of
-    the 32 balls whose plan needed no time scaling (sigma <= 1.05) is returned. The losses are the planner's doing (joint-3
-    limit during the swing, time scaling), not the agent's physics.
+    the 32 balls whose plan needed no time scaling (sigma <= 1.05) is returned. The losses
+    are the planner's doing (joint-3 limit during the swing, time scaling), not the agent's
+    physics.
     """
     from ttrl.training.problem import TableTennisProblem
 

@@ -15,9 +15,9 @@ from scipy.spatial.transform import Rotation
 from ttrl.agents.racket import (
     DEFAULT_FACE_RPY,
     RacketStateBounds,
+    face_matrix,
     facing_rotation,
     facing_to_rpy,
-    face_matrix,
     racket_normal,
     solve_racket_state,
 )
@@ -26,8 +26,10 @@ from ttrl.physics import racket_bounce
 
 D = math.radians
 BOUNDS = RacketStateBounds(
-    vel_low=(-1.5, -1.5, -1.5), vel_high=(3.0, 1.5, 2.0),
-    angle_low=(D(-30), D(-60), D(-30)), angle_high=(D(60), D(60), D(30)),
+    vel_low=(-1.5, -1.5, -1.5),
+    vel_high=(3.0, 1.5, 2.0),
+    angle_low=(D(-30), D(-60), D(-30)),
+    angle_high=(D(60), D(60), D(30)),
 )
 
 
@@ -60,10 +62,22 @@ def _np_cost(x: np.ndarray, b_out, b_in, k, bounds: RacketStateBounds) -> float:
 
 def _cases(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
-    b_in = torch.stack([-4 + torch.randn(n, generator=g), 0.5 * torch.randn(n, generator=g),
-                        torch.randn(n, generator=g)], -1).double()
-    b_out = torch.stack([4 + torch.randn(n, generator=g), 0.5 * torch.randn(n, generator=g),
-                         1.5 + torch.randn(n, generator=g)], -1).double()
+    b_in = torch.stack(
+        [
+            -4 + torch.randn(n, generator=g),
+            0.5 * torch.randn(n, generator=g),
+            torch.randn(n, generator=g),
+        ],
+        -1,
+    ).double()
+    b_out = torch.stack(
+        [
+            4 + torch.randn(n, generator=g),
+            0.5 * torch.randn(n, generator=g),
+            1.5 + torch.randn(n, generator=g),
+        ],
+        -1,
+    ).double()
     return b_out, b_in
 
 
@@ -85,8 +99,14 @@ def test_matches_scipy_minimize(k: tuple[float, float, float]) -> None:
         best = math.inf
         starts = [0.5 * (lo + hi), rng.uniform(lo, hi)]
         for x0 in starts:
-            res = minimize(_np_cost, x0, args=args, method="L-BFGS-B", bounds=list(zip(lo, hi)),
-                           options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 5000})
+            res = minimize(
+                _np_cost,
+                x0,
+                args=args,
+                method="L-BFGS-B",
+                bounds=list(zip(lo, hi, strict=True)),
+                options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 5000},
+            )
             best = min(best, res.fun)
         ours = _np_cost(np.concatenate([vel[i].numpy(), ang[i].numpy()]), *args)
         assert ours <= best + 1e-9 + 1e-6 * best, (i, ours, best)
@@ -118,11 +138,16 @@ def test_facing_angles(angles: list[float]) -> None:
     face = face_matrix(DEFAULT_FACE_RPY, ang)
     rot = facing_rotation(ang, face)[0].numpy()
     e, a, s = angles
-    ref = (Rotation.from_euler("z", a) * Rotation.from_euler("y", -e)
-           * Rotation.from_euler("xyz", DEFAULT_FACE_RPY) * Rotation.from_euler("z", s))
+    ref = (
+        Rotation.from_euler("z", a)
+        * Rotation.from_euler("y", -e)
+        * Rotation.from_euler("xyz", DEFAULT_FACE_RPY)
+        * Rotation.from_euler("z", s)
+    )
     np.testing.assert_allclose(rot, ref.as_matrix(), atol=1e-12)
-    np.testing.assert_allclose(rot[:, 2], [math.cos(a) * math.cos(e), math.sin(a) * math.cos(e),
-                                           math.sin(e)], atol=1e-12)
+    np.testing.assert_allclose(
+        rot[:, 2], [math.cos(a) * math.cos(e), math.sin(a) * math.cos(e), math.sin(e)], atol=1e-12
+    )
     # world rpy (HitAction) describes the same rotation
     back = rpy_to_matrix(facing_to_rpy(ang, face))[0].numpy()
     np.testing.assert_allclose(back, rot, atol=1e-9)

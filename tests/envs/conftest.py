@@ -28,8 +28,14 @@ def resting_motion(arm: Arm, n: int, cfg: EnvConfig | None = None) -> ArmMotion:
     coeffs = torch.zeros(n, 2, 6, 6, dtype=torch.float64)
     coeffs[..., 0] = q0.unsqueeze(1)
     zeros = torch.zeros(n, dtype=torch.float64)
-    plan = SwingPlan(q_init=q0, q_hit=q0, qd_hit=torch.zeros_like(q0), coeffs=coeffs,
-                     phase_time=zeros, sigma=torch.ones(n, dtype=torch.float64),
-                     feasible=torch.zeros(n, dtype=torch.bool),
-                     reason=torch.full((n,), int(PlanStatus.IK_FAILED)))
+    plan = SwingPlan(
+        q_init=q0,
+        q_hit=q0,
+        qd_hit=torch.zeros_like(q0),
+        coeffs=coeffs,
+        phase_time=zeros,
+        sigma=torch.ones(n, dtype=torch.float64),
+        feasible=torch.zeros(n, dtype=torch.bool),
+        reason=torch.full((n,), int(PlanStatus.IK_FAILED)),
+    )
     return track(plan, zeros, (cfg or EnvConfig()).tracking)

@@ -22,8 +22,13 @@ def test_every_yaml_key_is_a_field() -> None:
 
 
 def test_partial_override_merges_on_defaults() -> None:
-    cfg = EnvConfig.from_mapping({"backend": "pybullet", "vision": {"noise_std": 0.01},
-                                  "launch": {"bounce_time": [0.45, 0.5]}})
+    cfg = EnvConfig.from_mapping(
+        {
+            "backend": "pybullet",
+            "vision": {"noise_std": 0.01},
+            "launch": {"bounce_time": [0.45, 0.5]},
+        }
+    )
     assert cfg.backend == "pybullet"
     assert cfg.vision.noise_std == 0.01
     assert cfg.vision.rate == 63.0  # untouched default

@@ -42,7 +42,11 @@ def _throw(arm, n_rows: int):
     start = aim + torch.tensor([0.45, 0.0, 0.05], dtype=torch.float64)
     vel, ok = solve_bvp(start, aim, torch.full((len(OFFSETS),), 0.08, dtype=torch.float64), MODEL)
     assert bool(ok.all())
-    return centre, rot, Launch(start, vel, aim, torch.full((len(OFFSETS),), 0.08, dtype=torch.float64))
+    return (
+        centre,
+        rot,
+        Launch(start, vel, aim, torch.full((len(OFFSETS),), 0.08, dtype=torch.float64)),
+    )
 
 
 def _hand_contact(p0, v0, centre, offset: float, arm):
@@ -69,8 +73,9 @@ def _hand_contact(p0, v0, centre, offset: float, arm):
         return d - r
 
     ev.terminal, ev.direction = True, -1
-    sol = solve_ivp(rhs, (0, 1.0), np.concatenate([p0, v0]), events=ev, rtol=1e-11, atol=1e-12,
-                    max_step=1e-4)
+    sol = solve_ivp(
+        rhs, (0, 1.0), np.concatenate([p0, v0]), events=ev, rtol=1e-11, atol=1e-12, max_step=1e-4
+    )
     return sol.t_events[0][0], sol.y_events[0][0]
 
 
@@ -101,8 +106,33 @@ def test_still_racket_rebound_is_eq2(arm, resting, backend: str) -> None:
         assert np.allclose(v_in, state[3:], atol=20 * tol_p)
         # Eq. (2) by hand for a still racket with normal +x: only v_x changes, by k_z.
         expected = np.array([kn * v_in[0], v_in[1], v_in[2]])
-        assert np.allclose(out.ball_vel_out[i].numpy(), expected, atol=1e-6 if backend == "torch" else 1e-4)
+        assert np.allclose(
+            out.ball_vel_out[i].numpy(), expected, atol=1e-6 if backend == "torch" else 1e-4
+        )
         assert np.allclose(out.racket_vel[i].numpy(), 0.0, atol=1e-6)
         # The ball flies back towards the opponent: it went forward and the episode ended.
         assert float(out.ball_vel_out[i, 0]) > 0
         assert int(out.termination[i]) != int(Termination.MISSED)
+
+
+def test_engine_mode_restitution(arm, resting) -> None:
+    """PyBullet's own response (contact: engine): the configured normal restitution holds
+    for the racket (pybullet.md: contactERP = 0, restitution = product, ball 1)."""
+    from ttrl.envs.pybullet_sim import PyBulletSimulator
+
+    _, _, launch = _throw(arm, len(OFFSETS))
+    sim = PyBulletSimulator(arm, MODEL, EnvConfig(backend="pybullet", contact="engine"))
+    try:
+        out = sim.run(
+            launch.index(slice(0, 1)), resting(arm, 1), torch.ones(1, dtype=torch.bool), record=True
+        )
+        path = sim.paths[0]
+    finally:
+        sim.close()
+    assert bool(out.hit[0])
+    # Normal (x) velocity just before and a few steps after the contact, from the path.
+    t = path[:, 0]
+    k = int(np.searchsorted(t, float(out.hit_time[0])))
+    v_before = (path[k - 2, 1] - path[k - 3, 1]) / (t[k - 2] - t[k - 3])
+    v_after = (path[k + 4, 1] - path[k + 3, 1]) / (t[k + 4] - t[k + 3])
+    assert v_after / v_before == pytest.approx(MODEL.k_racket[2], abs=0.03)

@@ -40,8 +40,14 @@ def test_disc_distance_matches_brute_force(x: float, y: float, z: float) -> None
 @given(st.floats(-1, 1), st.floats(-10, 10), st.floats(-30, 30))
 def test_first_root_is_the_first_sign_change(c0: float, c1: float, c2: float) -> None:
     h = 0.01
-    s = float(first_root(torch.tensor(c0, dtype=torch.float64), torch.tensor(c1, dtype=torch.float64),
-                         torch.tensor(c2, dtype=torch.float64), h))
+    s = float(
+        first_root(
+            torch.tensor(c0, dtype=torch.float64),
+            torch.tensor(c1, dtype=torch.float64),
+            torch.tensor(c2, dtype=torch.float64),
+            h,
+        )
+    )
 
     def poly(x):
         return c0 + c1 * x + 0.5 * c2 * x * x
@@ -62,6 +68,7 @@ def test_lever_arms_bound_the_racket_distance(arm) -> None:
     lev = lever_arms(arm)
     assert lev.shape == (6,) and bool((lev[:-1] >= lev[1:]).all())
     q = arm.position_limits[:, 0] + torch.rand(2000, 6, dtype=torch.float64) * (
-        arm.position_limits[:, 1] - arm.position_limits[:, 0])
+        arm.position_limits[:, 1] - arm.position_limits[:, 0]
+    )
     pos, _ = arm.fk(q)
     assert float(pos.norm(dim=-1).max()) <= reach(arm) - arm.racket_radius + 1e-9

@@ -32,8 +32,15 @@ def _first_bounce(p0, v0, model: BallModel):
         return s[2] - zc
 
     hit.terminal, hit.direction = True, -1
-    sol = solve_ivp(rhs, (0, 2.0), np.concatenate([p0, v0]), events=hit, rtol=1e-10, atol=1e-12,
-                    dense_output=True)
+    sol = solve_ivp(
+        rhs,
+        (0, 2.0),
+        np.concatenate([p0, v0]),
+        events=hit,
+        rtol=1e-10,
+        atol=1e-12,
+        dense_output=True,
+    )
     t = sol.t_events[0][0]
     return t, sol.y_events[0][0][:3], sol
 
@@ -76,7 +83,8 @@ def test_same_seed_same_launch_and_inconsistent_ranges_raise() -> None:
     a = sample_launch(5, cfg, model, torch.Generator().manual_seed(7))
     b = sample_launch(5, cfg, model, torch.Generator().manual_seed(7))
     assert torch.equal(a.vel, b.vel)
-    low = LaunchConfig(start_height=(0.0, 0.0), bounce_time=(0.05, 0.06), max_tries=2,
-                       net_clearance=0.5)
+    low = LaunchConfig(
+        start_height=(0.0, 0.0), bounce_time=(0.05, 0.06), max_tries=2, net_clearance=0.5
+    )
     with pytest.raises(ValueError, match="launch"):
         sample_launch(4, low, model, torch.Generator().manual_seed(0))

@@ -23,10 +23,28 @@ CASES = [
     # (outcome fields, target, expected (r_hit, r_net, r_height, r_land, r_distance))
     ({}, (0.685, 0.0), (0, 0, 0, 0, 0)),  # missed
     ({"hit": True, "termination": int(Termination.ROBOT_SIDE)}, (0.685, 0.0), (1, 0, 0, 0, 0)),
-    ({"hit": True, "passed_net": True, "net_height": 0.2, "returned": True,
-      "landing_pos": (0.785, 0.0)}, (0.685, 0.0), (1, 1, 0.5, 2, 2 * 0.2 / 0.3)),
-    ({"hit": True, "passed_net": True, "net_height": 0.5, "returned": True,
-      "landing_pos": (0.685, 0.3)}, (0.685, 0.0), (1, 1, 0.0, 2, 2 * 0.2 / 0.5)),  # 0.1 too high
+    (
+        {
+            "hit": True,
+            "passed_net": True,
+            "net_height": 0.2,
+            "returned": True,
+            "landing_pos": (0.785, 0.0),
+        },
+        (0.685, 0.0),
+        (1, 1, 0.5, 2, 2 * 0.2 / 0.3),
+    ),
+    (
+        {
+            "hit": True,
+            "passed_net": True,
+            "net_height": 0.5,
+            "returned": True,
+            "landing_pos": (0.685, 0.3),
+        },
+        (0.685, 0.0),
+        (1, 1, 0.0, 2, 2 * 0.2 / 0.5),
+    ),  # 0.1 too high
     ({"hit": True, "passed_net": True, "net_height": 0.8}, (0.685, 0.0), (1, 1, -0.5, 0, 0)),
     ({"hit": True, "passed_net": True, "net_height": 0.0}, (0.685, 0.0), (1, 1, 0.25, 0, 0)),
     ({"hit": True, "net_hit": True, "net_height": -0.05}, (0.685, 0.0), (1, 0, 0.0, 0, 0)),
@@ -44,8 +62,9 @@ def test_terms_match_hand_values(fields: dict, target, expected) -> None:
 
 def test_weights_scale_each_term() -> None:
     out = _outcome([CASES[2][0]])
-    cfg = RewardConfig(w_hit=3.0, w_net=0.0, w_height=2.0, w_land=-1.0, w_distance=10.0,
-                       distance_scale=0.1)
+    cfg = RewardConfig(
+        w_hit=3.0, w_net=0.0, w_height=2.0, w_land=-1.0, w_distance=10.0, distance_scale=0.1
+    )
     terms = reward_terms(out, torch.tensor([[0.685, 0.0]], dtype=torch.float64), cfg)
     got = [float(terms[k][0]) for k in ("r_hit", "r_net", "r_height", "r_land", "r_distance")]
     assert got == pytest.approx([3.0, 0.0, 2.0, -1.0, 10.0 * 0.1 / 0.2], abs=1e-12)

@@ -23,8 +23,12 @@ def plan():
     q0 = arm.home.unsqueeze(0).expand(2, -1).clone()
     p, r = arm.fk_world(q0)
     offset = torch.tensor([[0.10, 0.05, 0.05], [0.05, -0.10, 0.02]], dtype=torch.float64)
-    action = HitAction(p + offset, matrix_to_rpy(r), torch.tensor([[1.0, 0.0, 0.2], [0.5, 0.3, 0.0]],
-                       dtype=torch.float64), torch.tensor([0.4, 0.5], dtype=torch.float64))
+    action = HitAction(
+        p + offset,
+        matrix_to_rpy(r),
+        torch.tensor([[1.0, 0.0, 0.2], [0.5, 0.3, 0.0]], dtype=torch.float64),
+        torch.tensor([0.4, 0.5], dtype=torch.float64),
+    )
     pl = plan_swing(arm, q0, action)
     assert bool(pl.feasible.all()), pl.reason_names()
     return pl
@@ -72,8 +76,15 @@ def test_lag_and_delay_match_scipy(plan, interp: str) -> None:
 
     tau = 0.012
     t_eval = np.linspace(0.05, t0 + tk[-1] + 0.05, 400)
-    sol = solve_ivp(lambda t, q: [(r(t) - q[0]) / tau], (0.0, t_eval[-1]), [q_rest],
-                    t_eval=t_eval, max_step=2e-4, rtol=1e-10, atol=1e-12)
+    sol = solve_ivp(
+        lambda t, q: [(r(t) - q[0]) / tau],
+        (0.0, t_eval[-1]),
+        [q_rest],
+        t_eval=t_eval,
+        max_step=2e-4,
+        rtol=1e-10,
+        atol=1e-12,
+    )
     q, qd = m.state(torch.as_tensor(t_eval).expand(2, -1))
     assert np.allclose(q[row, :, joint].numpy(), sol.y[0], atol=2e-6)
     # qd follows from the ODE itself: (r - q) / tau.

@@ -40,7 +40,9 @@ def test_noise_level_and_noise_free_estimate() -> None:
     assert abs(float((obs.pos - true).std()) - 0.003) < 1e-4
     clean = observe(true[:3], t[:3], VisionConfig(noise_std=0.0), torch.Generator())
     t_last = 6 / 63
-    assert torch.allclose(clean.est_pos, (p0 + v0 * t_last + 0.5 * g * t_last**2).expand(3, 3), atol=1e-9)
+    assert torch.allclose(
+        clean.est_pos, (p0 + v0 * t_last + 0.5 * g * t_last**2).expand(3, 3), atol=1e-9
+    )
     assert torch.allclose(clean.est_vel, (v0 + g * t_last).expand(3, 3), atol=1e-7)
     assert torch.allclose(clean.relative_times[0, -1], torch.zeros((), dtype=torch.float64))
     assert math.isclose(float(clean.relative_times[0, 0]), -6 / 63)

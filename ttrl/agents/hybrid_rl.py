@@ -40,13 +40,18 @@ class HybridRLConfig:
     obs_scale: tuple[float, ...]
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any], include_target: bool = True,
-                     home_rpy: tuple[float, float, float] | None = None) -> HybridRLConfig:
+    def from_mapping(
+        cls,
+        cfg: Mapping[str, Any],
+        include_target: bool = True,
+        home_rpy: tuple[float, float, float] | None = None,
+    ) -> HybridRLConfig:
         """From the agent config; ``include_target`` comes from the training env (random
         targets), ``home_rpy`` resolves ``face_rpy_deg: home`` [rad]."""
         a = cfg["action"]
-        check_keys("agent.action", a, {"dpos_limit", "dtime_range", "orientation", "vel_low",
-                                       "vel_high"})
+        check_keys(
+            "agent.action", a, {"dpos_limit", "dtime_range", "orientation", "vel_low", "vel_high"}
+        )
         dpos = floats("dpos_limit", a["dpos_limit"], 3)
         if min(dpos) < 0:
             raise ValueError(f"dpos_limit: expected >= 0, got {dpos}")
@@ -56,11 +61,16 @@ class HybridRLConfig:
         vel = box("vel", a["vel_low"], a["vel_high"], 3)
         o = cfg["observation"]
         check_keys("agent.observation", o, {"center", "scale"})
-        return cls(dpos_limit=dpos, dtime_range=dt,
-                   orientation=LearnedOrientation.from_mapping(a["orientation"], home_rpy),
-                   vel_low=vel[0], vel_high=vel[1], include_target=bool(include_target),
-                   obs_center=floats("observation.center", o["center"], 9),
-                   obs_scale=floats("observation.scale", o["scale"], 9))
+        return cls(
+            dpos_limit=dpos,
+            dtime_range=dt,
+            orientation=LearnedOrientation.from_mapping(a["orientation"], home_rpy),
+            vel_low=vel[0],
+            vel_high=vel[1],
+            include_target=bool(include_target),
+            obs_center=floats("observation.center", o["center"], 9),
+            obs_scale=floats("observation.scale", o["scale"], 9),
+        )
 
 
 class HybridRLMapping:

@@ -87,17 +87,21 @@ class LearnedOrientation:
         object.__setattr__(self, "face_rpy", floats("face_rpy", self.face_rpy, 3))
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any],
-                     home_rpy: tuple[float, float, float] | None = None) -> LearnedOrientation:
+    def from_mapping(
+        cls, cfg: Mapping[str, Any], home_rpy: tuple[float, float, float] | None = None
+    ) -> LearnedOrientation:
         """From ``{magnitude_low_deg, magnitude_high_deg, signs, face_rpy_deg}``;
         ``face_rpy_deg: home`` takes ``home_rpy`` [rad] (the arm's home racket orientation)."""
-        check_keys("orientation", cfg, {"magnitude_low_deg", "magnitude_high_deg", "signs",
-                                        "face_rpy_deg"})
+        check_keys(
+            "orientation", cfg, {"magnitude_low_deg", "magnitude_high_deg", "signs", "face_rpy_deg"}
+        )
         rad = lambda k: tuple(math.radians(v) for v in floats(k, cfg[k], 3))  # noqa: E731
         face = cfg.get("face_rpy_deg")
         if face == "home":
             if home_rpy is None:
-                raise ValueError("orientation.face_rpy_deg: 'home' needs the arm's home orientation")
+                raise ValueError(
+                    "orientation.face_rpy_deg: 'home' needs the arm's home orientation"
+                )
             face_rpy = tuple(home_rpy)
         else:
             face_rpy = rad("face_rpy_deg") if face is not None else DEFAULT_FACE_RPY
@@ -147,7 +151,9 @@ class Normaliser:
 
     def __init__(self, center: Sequence[float], scale: Sequence[float]) -> None:
         if len(center) != len(scale) or any(s <= 0 for s in scale):
-            raise ValueError(f"obs_center/obs_scale: same length and scale > 0, got {center} / {scale}")
+            raise ValueError(
+                f"obs_center/obs_scale: same length and scale > 0, got {center} / {scale}"
+            )
         self.center = tuple(float(c) for c in center)
         self.scale = tuple(float(s) for s in scale)
 
@@ -169,7 +175,9 @@ class ObservationMapping(Transform):
         next_tensordict.set("observation", obs)
         return next_tensordict
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
         return self._call(tensordict_reset)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -178,8 +186,10 @@ class ObservationMapping(Transform):
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         batch = observation_spec.shape
         observation_spec["observation"] = Unbounded(
-            shape=(*batch, self.mapping.obs_dim), dtype=torch.float32,
-            device=observation_spec.device)
+            shape=(*batch, self.mapping.obs_dim),
+            dtype=torch.float32,
+            device=observation_spec.device,
+        )
         return observation_spec
 
 
@@ -199,8 +209,9 @@ class ActionMapping(Transform):
 
     def transform_action_spec(self, action_spec: Any) -> Any:
         def unit(spec: Any) -> Bounded:
-            return Bounded(low=-1.0, high=1.0, shape=spec.shape, dtype=torch.float32,
-                           device=spec.device)
+            return Bounded(
+                low=-1.0, high=1.0, shape=spec.shape, dtype=torch.float32, device=spec.device
+            )
 
         if isinstance(action_spec, Composite):
             action_spec["action"] = unit(action_spec["action"])

@@ -18,7 +18,13 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from ttrl.agents.hit_point import HitPoint, select_hit_point
-from ttrl.agents.racket import DEFAULT_FACE_RPY, RacketStateBounds, facing_to_rpy, face_matrix, solve_racket_state
+from ttrl.agents.racket import (
+    DEFAULT_FACE_RPY,
+    RacketStateBounds,
+    face_matrix,
+    facing_to_rpy,
+    solve_racket_state,
+)
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, solve_bvp
 from ttrl.planning import HitAction
@@ -59,7 +65,8 @@ class ModelBasedConfig:
 
     target_flight_time: float = 0.5
     bounds: RacketStateBounds = RacketStateBounds(
-        vel_low=(-1.0, -1.5, -1.0), vel_high=(3.0, 1.5, 2.0),
+        vel_low=(-1.0, -1.5, -1.0),
+        vel_high=(3.0, 1.5, 2.0),
         angle_low=(math.radians(-30.0), math.radians(-60.0), math.radians(-30.0)),
         angle_high=(math.radians(60.0), math.radians(60.0), math.radians(30.0)),
     )
@@ -75,18 +82,35 @@ class ModelBasedConfig:
             raise ValueError(f"max_iter must be an int >= 1, got {self.max_iter!r}")
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any],
-                     home_rpy: tuple[float, float, float] | None = None) -> ModelBasedConfig:
+    def from_mapping(
+        cls, cfg: Mapping[str, Any], home_rpy: tuple[float, float, float] | None = None
+    ) -> ModelBasedConfig:
         """From ``conf/agent/model_based.yaml`` (degrees where a key ends in ``_deg``);
         ``racket.face_rpy_deg: home`` takes ``home_rpy`` [rad], the arm's home racket frame."""
-        known = {"name", "kind", "target_flight_time", "racket", "ball_model", "env_overrides",
-                 "description", "spin_candidates_deg"}
+        known = {
+            "name",
+            "kind",
+            "target_flight_time",
+            "racket",
+            "ball_model",
+            "env_overrides",
+            "description",
+            "spin_candidates_deg",
+        }
         unknown = set(cfg) - known
         if unknown:
             raise ValueError(f"model-based agent config: unknown keys {sorted(unknown)}")
         r = dict(cfg.get("racket", {}))
-        rkeys = {"face_rpy_deg", "vel_low", "vel_high", "angle_low_deg", "angle_high_deg",
-                 "vel_reg", "spin_reg", "max_iter"}
+        rkeys = {
+            "face_rpy_deg",
+            "vel_low",
+            "vel_high",
+            "angle_low_deg",
+            "angle_high_deg",
+            "vel_reg",
+            "spin_reg",
+            "max_iter",
+        }
         if set(r) - rkeys:
             raise ValueError(f"agent.racket: unknown keys {sorted(set(r) - rkeys)}")
         d = cls()
@@ -109,7 +133,8 @@ class ModelBasedConfig:
             face_rpy = rad("face_rpy_deg") if face is not None else d.face_rpy
         spins = cfg.get("spin_candidates_deg")
         return cls(
-            spin_candidates=d.spin_candidates if spins is None
+            spin_candidates=d.spin_candidates
+            if spins is None
             else tuple(math.radians(float(v)) for v in spins),
             target_flight_time=float(cfg.get("target_flight_time", d.target_flight_time)),
             bounds=bounds,
@@ -138,8 +163,12 @@ class ModelBasedAgent(TensorDictModuleBase):
     in_keys = list(IN_KEYS)
     out_keys = ["action", "mb_residual", "mb_converged"]
 
-    def __init__(self, config: ModelBasedConfig | None = None, model: BallModel | None = None,
-                 arm: Arm | None = None):
+    def __init__(
+        self,
+        config: ModelBasedConfig | None = None,
+        model: BallModel | None = None,
+        arm: Arm | None = None,
+    ):
         super().__init__()
         self.arm = arm
         self.config = config if config is not None else ModelBasedConfig()
@@ -150,8 +179,9 @@ class ModelBasedAgent(TensorDictModuleBase):
             base = dataclasses.replace(base, **self.config.ball_model)
         self.model = base
 
-    def act(self, hit: HitPoint, target: torch.Tensor, q_init: torch.Tensor | None = None
-            ) -> tuple[HitAction, torch.Tensor, torch.Tensor]:
+    def act(
+        self, hit: HitPoint, target: torch.Tensor, q_init: torch.Tensor | None = None
+    ) -> tuple[HitAction, torch.Tensor, torch.Tensor]:
         """The hitting action for predicted hits.
 
         Args:
@@ -185,12 +215,14 @@ class ModelBasedAgent(TensorDictModuleBase):
         rpy = facing_to_rpy(angles, face_matrix(cfg.face_rpy, angles))
         valid = hit.valid.to(p_h.device)
         vel = torch.where(valid.unsqueeze(-1), vel, torch.zeros_like(vel))
-        action = HitAction(pos=p_h.to(dtype), rpy=rpy.to(dtype), vel=vel.to(dtype),
-                           time=hit.time.to(dtype))
+        action = HitAction(
+            pos=p_h.to(dtype), rpy=rpy.to(dtype), vel=vel.to(dtype), time=hit.time.to(dtype)
+        )
         return action, residual.to(dtype), converged & valid
 
-    def _choose_spin(self, pos: torch.Tensor, angles: torch.Tensor,
-                     q_init: torch.Tensor | None) -> torch.Tensor:
+    def _choose_spin(
+        self, pos: torch.Tensor, angles: torch.Tensor, q_init: torch.Tensor | None
+    ) -> torch.Tensor:
         """Facing angles [N, 3] with the spin of ``config.spin_candidates`` that needs the
         shortest swing from ``q_init`` (rows where no candidate's IK converges keep theirs)."""
         arm, cfg = self.arm, self.config

@@ -14,9 +14,11 @@ from ttrl.agents.mapping import LearnedOrientation, Normaliser, affine, box, che
 
 OBS_KEYS = ("ball_pos", "ball_vel", "target")
 
+
 @dataclass(frozen=True)
 class PureRLConfig:
-    """Observation normalisation and action bounds of the Pure RL agent (``conf/agent/pure_rl.yaml``).
+    """Observation normalisation and action bounds of the Pure RL agent
+    (``conf/agent/pure_rl.yaml``).
 
     Attributes:
         pos_low, pos_high: ``[3]`` box of the hitting position p_h, world frame [m].
@@ -36,12 +38,16 @@ class PureRLConfig:
     obs_scale: tuple[float, ...]
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any],
-                     home_rpy: tuple[float, float, float] | None = None) -> PureRLConfig:
+    def from_mapping(
+        cls, cfg: Mapping[str, Any], home_rpy: tuple[float, float, float] | None = None
+    ) -> PureRLConfig:
         """From the agent config; ``home_rpy`` resolves ``face_rpy_deg: home`` [rad]."""
         a = cfg["action"]
-        check_keys("agent.action", a, {"pos_low", "pos_high", "orientation", "vel_low",
-                                       "vel_high", "time_range"})
+        check_keys(
+            "agent.action",
+            a,
+            {"pos_low", "pos_high", "orientation", "vel_low", "vel_high", "time_range"},
+        )
         pos = box("pos", a["pos_low"], a["pos_high"], 3)
         vel = box("vel", a["vel_low"], a["vel_high"], 3)
         t = floats("time_range", a["time_range"], 2)
@@ -49,11 +55,17 @@ class PureRLConfig:
             raise ValueError(f"time_range: expected 0 < low <= high, got {t}")
         o = cfg["observation"]
         check_keys("agent.observation", o, {"center", "scale"})
-        return cls(pos_low=pos[0], pos_high=pos[1],
-                   orientation=LearnedOrientation.from_mapping(a["orientation"], home_rpy),
-                   vel_low=vel[0], vel_high=vel[1], time_range=t,
-                   obs_center=floats("observation.center", o["center"], 8),
-                   obs_scale=floats("observation.scale", o["scale"], 8))
+        return cls(
+            pos_low=pos[0],
+            pos_high=pos[1],
+            orientation=LearnedOrientation.from_mapping(a["orientation"], home_rpy),
+            vel_low=vel[0],
+            vel_high=vel[1],
+            time_range=t,
+            obs_center=floats("observation.center", o["center"], 8),
+            obs_scale=floats("observation.scale", o["scale"], 8),
+        )
+
 
 class PureRLMapping:
     """Observation ``[N, 8]`` and action mapping of the Pure RL agent.

@@ -127,7 +127,10 @@ class RacketStateBounds:
 
 
 def bounce_residual(
-    x: torch.Tensor, ball_out: torch.Tensor, ball_in: torch.Tensor, k: torch.Tensor,
+    x: torch.Tensor,
+    ball_out: torch.Tensor,
+    ball_in: torch.Tensor,
+    k: torch.Tensor,
     face: torch.Tensor,
 ) -> torch.Tensor:
     """Residual of eq. (3), ``bdot_out - (I - K_r) v - K_r bdot_h`` [..., 3] [m/s].
@@ -153,8 +156,12 @@ def _d_rot_y(angle: torch.Tensor) -> torch.Tensor:
 
 
 def _terms_and_jacobian(
-    x: torch.Tensor, ball_out: torch.Tensor, ball_in: torch.Tensor, k: torch.Tensor,
-    face: torch.Tensor, reg_sqrt: torch.Tensor,
+    x: torch.Tensor,
+    ball_out: torch.Tensor,
+    ball_in: torch.Tensor,
+    k: torch.Tensor,
+    face: torch.Tensor,
+    reg_sqrt: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Stacked residuals [N, 7] (eq. 3, then sqrt(vel_reg) v and sqrt(spin_reg) s) and their
     analytic Jacobian [N, 7, 6] (a hand-written Jacobian: ~20x faster than torch.func here)."""
@@ -191,8 +198,9 @@ def _terms_and_jacobian(
 def initial_guess(ball_out: torch.Tensor, ball_in: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     """Closed-form solution of eq. (3) for ``k = (1, 1, k_n)`` (frictionless racket) [..., 6].
 
-    The ball's velocity change is along the normal n: ``bdot_out - bdot_h = (1 - k_n) n n.(v - bdot_h)``,
-    so n is the change's direction (turned to face +x) and the slowest racket moves along n.
+    The ball's velocity change is along the normal n,
+    ``bdot_out - bdot_h = (1 - k_n) n n.(v - bdot_h)``, so n is the change's direction (turned
+    to face +x) and the slowest racket moves along n.
     """
     delta = ball_out - ball_in
     size = delta.norm(dim=-1, keepdim=True).clamp_min(1e-9)
@@ -242,7 +250,12 @@ def solve_racket_state(
         the box centre and residual ``inf``. Dtype/device of ``ball_out``.
     """
     for name, x in (("ball_out", ball_out), ("ball_in", ball_in)):
-        if not isinstance(x, torch.Tensor) or not x.is_floating_point() or x.ndim != 2 or x.shape[-1] != 3:
+        if (
+            not isinstance(x, torch.Tensor)
+            or not x.is_floating_point()
+            or x.ndim != 2
+            or x.shape[-1] != 3
+        ):
             raise ValueError(f"{name} must be a floating-point tensor [N, 3]")
     if ball_in.shape != ball_out.shape:
         raise ValueError(f"ball_in must have the shape of ball_out {list(ball_out.shape)}")
@@ -257,7 +270,9 @@ def solve_racket_state(
     face = face_matrix(face_rpy, ball_out)
     lo = torch.tensor((*bounds.vel_low, *bounds.angle_low), dtype=dtype, device=dev)
     hi = torch.tensor((*bounds.vel_high, *bounds.angle_high), dtype=dtype, device=dev)
-    reg_sqrt = torch.tensor([bounds.vel_reg] * 3 + [bounds.spin_reg], dtype=dtype, device=dev).sqrt()
+    reg_sqrt = torch.tensor(
+        [bounds.vel_reg] * 3 + [bounds.spin_reg], dtype=dtype, device=dev
+    ).sqrt()
 
     finite = torch.isfinite(ball_out).all(-1) & torch.isfinite(ball_in).all(-1)
     b_out = torch.where(finite.unsqueeze(-1), ball_out, torch.zeros_like(ball_out))
@@ -279,7 +294,9 @@ def solve_racket_state(
         jtj = jac.transpose(-1, -2) @ jac
         mask = free.unsqueeze(-1) * free.unsqueeze(-2)
         h = jtj * mask + torch.diag_embed(1.0 - free)  # frozen variables: identity rows
-        h = h + mu[:, None, None] * (torch.diagonal(jtj, dim1=-2, dim2=-1).clamp_min(1e-9)[:, None, :] * eye)
+        h = h + mu[:, None, None] * (
+            torch.diagonal(jtj, dim1=-2, dim2=-1).clamp_min(1e-9)[:, None, :] * eye
+        )
         step = -torch.linalg.solve(h, (grad * free).unsqueeze(-1)).squeeze(-1) * free
         x_new = torch.minimum(torch.maximum(x + step, lo), hi)
         r_new, jac_new = _terms_and_jacobian(x_new, b_out, b_in, k, face, reg_sqrt)

@@ -27,7 +27,7 @@ INTERPOLATIONS = ("cubic", "linear")
 
 
 def _range(name: str, value: Any, *, lo: float = -math.inf, strict: bool = False) -> Range:
-    """A ``(low, high)`` pair of finite numbers with ``low <= high`` (``<`` if strict), ``low >= lo``."""
+    """A finite ``(low, high)`` pair, ``low <= high`` (``<`` if strict) and ``low >= lo``."""
     try:
         a, b = (float(v) for v in value)
     except (TypeError, ValueError) as err:
@@ -43,7 +43,9 @@ def _positive(name: str, value: Any, *, allow_zero: bool = False) -> float:
     except (TypeError, ValueError) as err:
         raise ValueError(f"{name}: expected a number, got {value!r}") from err
     if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise ValueError(f"{name}: expected a finite number {'>=' if allow_zero else '>'} 0, got {value!r}")
+        raise ValueError(
+            f"{name}: expected a finite number {'>=' if allow_zero else '>'} 0, got {value!r}"
+        )
     return v
 
 
@@ -128,7 +130,9 @@ class VisionConfig:
         self.latency = _positive("vision.latency", self.latency, allow_zero=True)
         d = float(self.dropout)
         if not 0.0 <= d < 1.0:
-            raise ValueError(f"vision.dropout: expected a probability in [0, 1), got {self.dropout!r}")
+            raise ValueError(
+                f"vision.dropout: expected a probability in [0, 1), got {self.dropout!r}"
+            )
         self.dropout = d
         self.first_frame = _range("vision.first_frame", self.first_frame, lo=0.0)
         order = tuple(int(o) for o in self.order)
@@ -161,7 +165,9 @@ class TrackingConfig:
         self.waypoint_rate = _positive("tracking.waypoint_rate", self.waypoint_rate)
         self.interpolation = _choice("tracking.interpolation", self.interpolation, INTERPOLATIONS)
         self.delay = _positive("tracking.delay", self.delay, allow_zero=True)
-        self.time_constant = _positive("tracking.time_constant", self.time_constant, allow_zero=True)
+        self.time_constant = _positive(
+            "tracking.time_constant", self.time_constant, allow_zero=True
+        )
 
 
 @dataclass
@@ -220,7 +226,9 @@ class TargetConfig:
         except (TypeError, ValueError) as err:
             raise ValueError(f"target_region.center: expected [x, y], got {self.center!r}") from err
         if len(c) != 2 or not all(math.isfinite(v) for v in c):
-            raise ValueError(f"target_region.center: expected 2 finite numbers, got {self.center!r}")
+            raise ValueError(
+                f"target_region.center: expected 2 finite numbers, got {self.center!r}"
+            )
         self.center = c  # type: ignore[assignment]
 
 
@@ -389,11 +397,17 @@ class EnvConfig:
         self.contact = _choice("contact", self.contact, CONTACTS)
         self.target = _choice("target", self.target, TARGETS)
         if self.contact == "engine" and self.backend != "pybullet":
-            raise ValueError("contact: 'engine' needs backend 'pybullet' (the torch backend is analytic)")
+            raise ValueError(
+                "contact: 'engine' needs backend 'pybullet' (the torch backend is analytic)"
+            )
         self.miss_if_infeasible = bool(self.miss_if_infeasible)
         if set(self.hit_point) - {"horizon", "dt"}:
             raise ValueError(f"hit_point: known keys are horizon, dt; got {sorted(self.hit_point)}")
-        self.hit_point = {"horizon": 1.5, "dt": 0.005, **{k: float(v) for k, v in self.hit_point.items()}}
+        self.hit_point = {
+            "horizon": 1.5,
+            "dt": 0.005,
+            **{k: float(v) for k, v in self.hit_point.items()},
+        }
         # Build the models once here so a bad override fails at construction, by name.
         self.ball_model()
         self.predictor_model()
@@ -473,8 +487,10 @@ def _build(cls: type, values: dict[str, Any], prefix: str) -> Any:
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(values) - names
     if unknown:
-        raise ValueError(f"unknown env config fields {sorted(prefix + k for k in unknown)}; "
-                         f"known: {sorted(names)}")
+        raise ValueError(
+            f"unknown env config fields {sorted(prefix + k for k in unknown)}; "
+            f"known: {sorted(names)}"
+        )
     kwargs: dict[str, Any] = {}
     for key, value in values.items():
         if cls is EnvConfig and key in _SECTIONS:
@@ -502,7 +518,9 @@ def _ball_model(name: str, overrides: Mapping[str, Any]) -> BallModel:
         raise ValueError(f"{name}: expected a mapping of BallModel fields")
     unknown = set(overrides) - known
     if unknown:
-        raise ValueError(f"{name}: unknown BallModel fields {sorted(unknown)}; known: {sorted(known)}")
+        raise ValueError(
+            f"{name}: unknown BallModel fields {sorted(unknown)}; known: {sorted(known)}"
+        )
     kwargs = {k: tuple(v) if isinstance(v, list | tuple) else v for k, v in overrides.items()}
     try:
         return BallModel(**kwargs)

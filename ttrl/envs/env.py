@@ -30,11 +30,35 @@ from ttrl.kinematics import Arm
 from ttrl.physics import BallModel
 from ttrl.planning import HitAction, PlanStatus, SwingPlan, plan_swing
 
-OBS_KEYS = ("ball_obs", "ball_obs_t", "ball_pos", "ball_vel", "target", "pred_hit_pos",
-            "pred_hit_time", "pred_ball_vel", "pred_valid", "q_init")
-INFO_KEYS = ("hit", "returned", "passed_net", "net_hit", "landing_pos", "distance",
-             "net_height", "hit_time", "sigma", "feasible", "plan_reason", "invalid_action",
-             "termination", "launch_speed", *TERMS)
+OBS_KEYS = (
+    "ball_obs",
+    "ball_obs_t",
+    "ball_pos",
+    "ball_vel",
+    "target",
+    "pred_hit_pos",
+    "pred_hit_time",
+    "pred_ball_vel",
+    "pred_valid",
+    "q_init",
+)
+INFO_KEYS = (
+    "hit",
+    "returned",
+    "passed_net",
+    "net_hit",
+    "landing_pos",
+    "distance",
+    "net_height",
+    "hit_time",
+    "sigma",
+    "feasible",
+    "plan_reason",
+    "invalid_action",
+    "termination",
+    "launch_speed",
+    *TERMS,
+)
 
 
 class Simulator(Protocol):
@@ -80,19 +104,32 @@ class Episode:
 
     def merge(self, other: Episode, rows: torch.Tensor) -> Episode:
         """This episode batch with ``rows`` (bool ``[N]``) taken from ``other``."""
+
         def pick(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
             m = rows.view(-1, *([1] * (a.ndim - 1)))
             return torch.where(m, b, a)
 
         return Episode(
-            launch=Launch(*(pick(getattr(self.launch, f), getattr(other.launch, f))
-                            for f in ("pos", "vel", "bounce_pos", "bounce_time"))),
-            obs=Observation(*(pick(getattr(self.obs, f), getattr(other.obs, f))
-                              for f in ("times", "pos", "est_pos", "est_vel"))),
+            launch=Launch(
+                *(
+                    pick(getattr(self.launch, f), getattr(other.launch, f))
+                    for f in ("pos", "vel", "bounce_pos", "bounce_time")
+                )
+            ),
+            obs=Observation(
+                *(
+                    pick(getattr(self.obs, f), getattr(other.obs, f))
+                    for f in ("times", "pos", "est_pos", "est_vel")
+                )
+            ),
             target=pick(self.target, other.target),
             q_init=pick(self.q_init, other.q_init),
-            hit_point=HitPoint(*(pick(getattr(self.hit_point, f), getattr(other.hit_point, f))
-                                 for f in ("pos", "time", "ball_vel", "valid"))),
+            hit_point=HitPoint(
+                *(
+                    pick(getattr(self.hit_point, f), getattr(other.hit_point, f))
+                    for f in ("pos", "time", "ball_vel", "valid")
+                )
+            ),
         )
 
 
@@ -157,8 +194,13 @@ class TableTennisEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, cfg: EnvConfig | Mapping[str, Any] | None = None, batch_size: int | Any = 1,
-                 device: torch.device | str = "cpu", seed: int | None = None) -> None:
+    def __init__(
+        self,
+        cfg: EnvConfig | Mapping[str, Any] | None = None,
+        batch_size: int | Any = 1,
+        device: torch.device | str = "cpu",
+        seed: int | None = None,
+    ) -> None:
         if isinstance(batch_size, int):
             n = batch_size
         else:
@@ -190,25 +232,53 @@ class TableTennisEnv(EnvBase):
         self._low = torch.tensor(low, dtype=torch.float64, device=self.device)
         self._high = torch.tensor(high, dtype=torch.float64, device=self.device)
         self.action_spec = Bounded(
-            low=self._low.to(f32).expand(*b, 10).clone(), high=self._high.to(f32).expand(*b, 10).clone(),
-            shape=(*b, 10), dtype=f32, device=self.device)
+            low=self._low.to(f32).expand(*b, 10).clone(),
+            high=self._high.to(f32).expand(*b, 10).clone(),
+            shape=(*b, 10),
+            dtype=f32,
+            device=self.device,
+        )
         m = self.config.vision.n_obs
         flag = lambda: Binary(n=1, shape=(*b, 1), dtype=torch.bool, device=self.device)  # noqa: E731
         real = lambda *s: Unbounded(shape=(*b, *s), dtype=f32, device=self.device)  # noqa: E731
         info = Composite(
-            hit=flag(), returned=flag(), passed_net=flag(), net_hit=flag(), feasible=flag(),
-            invalid_action=flag(), landing_pos=real(2), distance=real(1), net_height=real(1),
-            hit_time=real(1), sigma=real(1), launch_speed=real(1),
-            plan_reason=Categorical(n=len(PlanStatus), shape=(*b, 1), dtype=torch.int64,
-                                    device=self.device),
-            termination=Categorical(n=len(Termination), shape=(*b, 1), dtype=torch.int64,
-                                    device=self.device),
+            hit=flag(),
+            returned=flag(),
+            passed_net=flag(),
+            net_hit=flag(),
+            feasible=flag(),
+            invalid_action=flag(),
+            landing_pos=real(2),
+            distance=real(1),
+            net_height=real(1),
+            hit_time=real(1),
+            sigma=real(1),
+            launch_speed=real(1),
+            plan_reason=Categorical(
+                n=len(PlanStatus), shape=(*b, 1), dtype=torch.int64, device=self.device
+            ),
+            termination=Categorical(
+                n=len(Termination), shape=(*b, 1), dtype=torch.int64, device=self.device
+            ),
             **{k: real(1) for k in TERMS},
-            shape=b, device=self.device)
+            shape=b,
+            device=self.device,
+        )
         self.observation_spec = Composite(
-            ball_obs=real(m, 3), ball_obs_t=real(m), ball_pos=real(3), ball_vel=real(3),
-            target=real(2), pred_hit_pos=real(3), pred_hit_time=real(1), pred_ball_vel=real(3),
-            pred_valid=flag(), q_init=real(6), info=info, shape=b, device=self.device)
+            ball_obs=real(m, 3),
+            ball_obs_t=real(m),
+            ball_pos=real(3),
+            ball_vel=real(3),
+            target=real(2),
+            pred_hit_pos=real(3),
+            pred_hit_time=real(1),
+            pred_ball_vel=real(3),
+            pred_valid=flag(),
+            q_init=real(6),
+            info=info,
+            shape=b,
+            device=self.device,
+        )
         self.reward_spec = Unbounded(shape=(*b, 1), dtype=f32, device=self.device)
 
     # ------------------------------------------------------------------ seeding
@@ -233,15 +303,29 @@ class TableTennisEnv(EnvBase):
             (x0, x1), (y0, y1) = cfg.target_region.x, cfg.target_region.y
             target = torch.stack([x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1]], -1)
         else:
-            target = torch.tensor(cfg.target_region.center, dtype=torch.float64).expand(n, 2).clone()
-        launch = Launch(*(getattr(launch, f).to(dev) for f in ("pos", "vel", "bounce_pos", "bounce_time")))
+            target = (
+                torch.tensor(cfg.target_region.center, dtype=torch.float64).expand(n, 2).clone()
+            )
+        launch = Launch(
+            *(getattr(launch, f).to(dev) for f in ("pos", "vel", "bounce_pos", "bounce_time"))
+        )
         true_pos = self.simulator.observe(launch, times.to(dev))
         obs = observe(true_pos, times.to(dev), cfg.vision, gen)
         q_init = self.arm.home.to(dev).expand(n, -1).clone()
         hp = cfg.hit_point
-        hit_point = select_hit_point(obs.est_pos, obs.est_vel, self.arm, q_init, self.predictor_model,
-                                     self.planner_config, horizon=hp["horizon"], dt=hp["dt"])
-        return Episode(launch=launch, obs=obs, target=target.to(dev), q_init=q_init, hit_point=hit_point)
+        hit_point = select_hit_point(
+            obs.est_pos,
+            obs.est_vel,
+            self.arm,
+            q_init,
+            self.predictor_model,
+            self.planner_config,
+            horizon=hp["horizon"],
+            dt=hp["dt"],
+        )
+        return Episode(
+            launch=launch, obs=obs, target=target.to(dev), q_init=q_init, hit_point=hit_point
+        )
 
     def _observation(self, ep: Episode) -> TensorDict:
         f32 = torch.float32
@@ -259,7 +343,9 @@ class TableTennisEnv(EnvBase):
                 "pred_valid": hp.valid.unsqueeze(-1),
                 "q_init": ep.q_init.to(f32),
             },
-            batch_size=self.batch_size, device=self.device)
+            batch_size=self.batch_size,
+            device=self.device,
+        )
 
     def _zero_info(self) -> TensorDictBase:
         return self.observation_spec["info"].zero()
@@ -275,7 +361,9 @@ class TableTennisEnv(EnvBase):
         out.set("info", self._zero_info())
         return out
 
-    def _check_action(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _check_action(
+        self, action: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(action to plan [N, 10] float64, executed [N] bool, invalid [N] bool)."""
         n = self.batch_size[0]
         if action.shape != (n, 10):
@@ -312,14 +400,16 @@ class TableTennisEnv(EnvBase):
         self.last_step = StepRecord(ep, action, run, plan, plan_start, motion, outcome)
         return self._step_output(ep, outcome, plan, invalid)
 
-    def _step_output(self, ep: Episode, outcome: Outcome, plan: SwingPlan,
-                     invalid: torch.Tensor) -> TensorDictBase:
+    def _step_output(
+        self, ep: Episode, outcome: Outcome, plan: SwingPlan, invalid: torch.Tensor
+    ) -> TensorDictBase:
         f32 = torch.float32
         terms = reward_terms(outcome, ep.target, self.config.reward)
         reward = sum(terms.values())
         col = lambda x: x.to(f32).unsqueeze(-1)  # noqa: E731
-        hit_time = torch.where(outcome.hit, outcome.hit_time - ep.obs.t_now,
-                               torch.zeros_like(outcome.hit_time))
+        hit_time = torch.where(
+            outcome.hit, outcome.hit_time - ep.obs.t_now, torch.zeros_like(outcome.hit_time)
+        )
         info = TensorDict(
             {
                 "hit": outcome.hit.unsqueeze(-1),
@@ -338,7 +428,9 @@ class TableTennisEnv(EnvBase):
                 "launch_speed": col(ep.launch.speed),
                 **{k: col(v) for k, v in terms.items()},
             },
-            batch_size=self.batch_size, device=self.device)
+            batch_size=self.batch_size,
+            device=self.device,
+        )
         out = self._observation(ep)
         out.set("info", info)
         out.set("reward", col(reward))
@@ -357,7 +449,11 @@ class TableTennisEnv(EnvBase):
             super().close()
 
 
-def make_env(cfg: EnvConfig | Mapping[str, Any] | None = None, batch_size: int = 1,
-             device: torch.device | str = "cpu", seed: int | None = None) -> TableTennisEnv:
+def make_env(
+    cfg: EnvConfig | Mapping[str, Any] | None = None,
+    batch_size: int = 1,
+    device: torch.device | str = "cpu",
+    seed: int | None = None,
+) -> TableTennisEnv:
     """A :class:`TableTennisEnv` from a config dict (e.g. Hydra's ``cfg.env``)."""
     return TableTennisEnv(cfg, batch_size=batch_size, device=device, seed=seed)

@@ -19,5 +19,6 @@ def register_gym(env_id: str = ENV_ID) -> None:
         return
     from ttrl.envs.env import TableTennisEnv
 
-    TableTennisEnv.register_gym(env_id, backend="gymnasium", to_numpy=False,
-                                disable_env_checker=True)
+    TableTennisEnv.register_gym(
+        env_id, backend="gymnasium", to_numpy=False, disable_env_checker=True
+    )

@@ -87,11 +87,21 @@ def sample_launch(
             break
         m = todo.numel()
         start = torch.stack(
-            [_uniform(cfg.start_x, m, generator), _uniform(cfg.start_y, m, generator),
-             table.height + _uniform(cfg.start_height, m, generator)], -1)
+            [
+                _uniform(cfg.start_x, m, generator),
+                _uniform(cfg.start_y, m, generator),
+                table.height + _uniform(cfg.start_height, m, generator),
+            ],
+            -1,
+        )
         bounce = torch.stack(
-            [_uniform(cfg.bounce_x, m, generator), _uniform(cfg.bounce_y, m, generator),
-             torch.full((m,), model.contact_height, dtype=torch.float64)], -1)
+            [
+                _uniform(cfg.bounce_x, m, generator),
+                _uniform(cfg.bounce_y, m, generator),
+                torch.full((m,), model.contact_height, dtype=torch.float64),
+            ],
+            -1,
+        )
         time = _uniform(cfg.bounce_time, m, generator)
         # 25 RK4 steps over <= 0.6 s: ~1e-7 m from the converged 100-step solution.
         v, ok = solve_bvp(start, bounce, time, model, steps=25)

@@ -62,18 +62,28 @@ class Outcome:
     termination: torch.Tensor
 
     @classmethod
-    def empty(cls, n: int, dtype: torch.dtype = torch.float64,
-              device: torch.device | str = "cpu") -> Outcome:
+    def empty(
+        cls, n: int, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu"
+    ) -> Outcome:
         """``n`` episodes without a hit (MISSED)."""
         z = torch.zeros(n, dtype=dtype, device=device)
         z3 = torch.zeros(n, 3, dtype=dtype, device=device)
         f = torch.zeros(n, dtype=torch.bool, device=device)
-        return cls(hit=f.clone(), hit_time=z.clone(), hit_pos=z3.clone(), ball_vel_in=z3.clone(),
-                   ball_vel_out=z3.clone(), racket_vel=z3.clone(), passed_net=f.clone(),
-                   net_hit=f.clone(), net_height=z.clone(), returned=f.clone(),
-                   landing_pos=torch.zeros(n, 2, dtype=dtype, device=device), end_time=z.clone(),
-                   termination=torch.full((n,), int(Termination.MISSED), dtype=torch.long,
-                                          device=device))
+        return cls(
+            hit=f.clone(),
+            hit_time=z.clone(),
+            hit_pos=z3.clone(),
+            ball_vel_in=z3.clone(),
+            ball_vel_out=z3.clone(),
+            racket_vel=z3.clone(),
+            passed_net=f.clone(),
+            net_hit=f.clone(),
+            net_height=z.clone(),
+            returned=f.clone(),
+            landing_pos=torch.zeros(n, 2, dtype=dtype, device=device),
+            end_time=z.clone(),
+            termination=torch.full((n,), int(Termination.MISSED), dtype=torch.long, device=device),
+        )
 
     def __len__(self) -> int:
         return self.hit.shape[0]

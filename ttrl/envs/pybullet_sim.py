@@ -95,31 +95,154 @@ class PyBulletSimulator:
         self.analytic = cfg.contact == "analytic"
         gui = cfg.pybullet.gui if gui is None else gui
         self.client = BulletClient(connection_mode=pb.GUI if gui else pb.DIRECT)
+        self.kin: BulletClient | None = None
+        self.visual_robot: int | None = None
+        self._scenery = False
         self._reach = reach(arm)
         self._touch = arm.racket_radius + 0.5 * arm.racket_thickness + model.radius
         self._build()
         self._bind()
+        if gui:
+            self.client.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0)
+            self.enable_rendering()
 
     # ------------------------------------------------------------------ world
+    def _load_arm(self, client: BulletClient) -> tuple[int, int, list[int]]:
+        """Load ``arm.urdf()`` (fixed base at the arm's base pose, implicit cylinders) into
+        ``client``; returns (body, racket link, revolute joints), motors off."""
+        fd, path = tempfile.mkstemp(suffix=".urdf", prefix="ttrl_arm_")
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(self.arm.urdf())
+            base_pos, base_rot = self.arm.base_pose
+            body = client.loadURDF(
+                path,
+                base_pos.tolist(),
+                _quat_from_matrix(base_rot.numpy()),
+                useFixedBase=True,
+                flags=pb.URDF_USE_IMPLICIT_CYLINDER,
+            )
+        finally:
+            os.remove(path)
+        info = [client.getJointInfo(body, j) for j in range(client.getNumJoints(body))]
+        racket = [x[12].decode() for x in info].index("racket")
+        joints = [x[0] for x in info if x[2] == pb.JOINT_REVOLUTE]
+        if len(joints) != self.arm.n_joints:
+            raise RuntimeError(f"URDF has {len(joints)} revolute joints, arm {self.arm.n_joints}")
+        client.changeVisualShape(body, racket, rgbaColor=[0.8, 0.1, 0.1, 1.0])
+        client.setJointMotorControlArray(
+            body, joints, pb.VELOCITY_CONTROL, forces=[0.0] * len(joints)
+        )
+        return body, racket, joints
+
     def _build(self) -> None:
+        """The physics world: table, net, ball; the arm (engine mode) or a kinematic racket.
+
+        In ``analytic`` mode the ball never collides through the engine, so the arm's
+        dynamics (most of a step's cost: 42k steps/s with it, 180k without, measured) are not
+        needed: the URDF arm lives in a second, never-stepped client used for forward
+        kinematics only, and the physics world holds a static copy of its racket disc that is
+        moved onto the racket link's pose before each contact query.
+        """
         c, m, table = self.client, self.model, self.model.table
         pcfg = self.cfg.pybullet
         c.resetSimulation()
         c.setGravity(0.0, 0.0, -m.gravity)
         c.setTimeStep(self.dt)
         # contactERP = 0: the default error reduction adds energy at impacts (pybullet.md).
-        c.setPhysicsEngineParameter(numSolverIterations=pcfg.solver_iterations, contactERP=0.0,
-                                    restitutionVelocityThreshold=0.0)
-        if pcfg.gui:
-            c.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0)
+        c.setPhysicsEngineParameter(
+            numSolverIterations=pcfg.solver_iterations,
+            contactERP=0.0,
+            restitutionVelocityThreshold=0.0,
+        )
         top = table.height
         half = [table.half_length, table.half_width, 0.5 * _TABLE_THICKNESS]
         self.table = c.createMultiBody(
-            0.0, c.createCollisionShape(pb.GEOM_BOX, halfExtents=half),
+            0.0,
+            c.createCollisionShape(pb.GEOM_BOX, halfExtents=half),
             c.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.05, 0.2, 0.45, 1]),
-            [0.0, 0.0, top - 0.5 * _TABLE_THICKNESS])
-        # White lines and legs, visual only.
-        line = 0.01
+            [0.0, 0.0, top - 0.5 * _TABLE_THICKNESS],
+        )
+        net_half = [
+            0.5 * self.cfg.sim.net_thickness,
+            table.half_width + self.cfg.sim.net_overhang,
+            0.5 * table.net_height,
+        ]
+        self.net = c.createMultiBody(
+            0.0,
+            c.createCollisionShape(pb.GEOM_BOX, halfExtents=net_half),
+            c.createVisualShape(pb.GEOM_BOX, halfExtents=net_half, rgbaColor=[0.9, 0.9, 0.9, 0.6]),
+            [0.0, 0.0, top + 0.5 * table.net_height],
+        )
+        # The ball: ITTF 40 mm, 2.7 g, hollow shell inertia 2/3 m r^2.
+        r = m.radius
+        self.ball = c.createMultiBody(
+            m.mass,
+            c.createCollisionShape(pb.GEOM_SPHERE, radius=r),
+            c.createVisualShape(pb.GEOM_SPHERE, radius=r, rgbaColor=[1.0, 0.55, 0.0, 1]),
+            [0.0, 0.0, 2.0],
+        )
+        inertia = 2.0 / 3.0 * m.mass * r * r
+        c.changeDynamics(
+            self.ball,
+            -1,
+            linearDamping=0.0,
+            angularDamping=0.0,
+            restitution=1.0,
+            lateralFriction=1.0,
+            rollingFriction=0.0,
+            spinningFriction=0.0,
+            localInertiaDiagonal=[inertia] * 3,
+            contactProcessingThreshold=0.0,
+        )
+        if self.analytic:
+            self.kin = BulletClient(connection_mode=pb.DIRECT)
+            self.robot, self.racket, self.joints = self._load_arm(self.kin)
+            rad, thick = self.arm.racket_radius, self.arm.racket_thickness
+            self.racket_body = c.createMultiBody(
+                0.0,
+                c.createCollisionShape(pb.GEOM_CYLINDER, radius=rad, height=thick),
+                c.createVisualShape(
+                    pb.GEOM_CYLINDER, radius=rad, length=thick, rgbaColor=[0.8, 0.1, 0.1, 1.0]
+                ),
+                [0.0, 0.0, -1.0],
+            )
+            self.racket_link = -1
+            for body in (self.table, self.net, self.racket_body):
+                c.setCollisionFilterPair(self.ball, body, -1, -1, 0)
+        else:
+            self.robot, self.racket, self.joints = self._load_arm(c)
+            self.racket_body, self.racket_link = self.robot, self.racket
+            for link in [-1, *range(c.getNumJoints(self.robot))]:
+                # The kinematic arm never pushes the table or the net.
+                c.setCollisionFilterPair(self.robot, self.table, link, -1, 0)
+                c.setCollisionFilterPair(self.robot, self.net, link, -1, 0)
+            # Restitution is the product of both bodies' values; the ball's is 1 (pybullet.md).
+            c.changeDynamics(
+                self.table,
+                -1,
+                restitution=abs(m.k_table[2]),
+                lateralFriction=pcfg.table_friction,
+                contactProcessingThreshold=0.0,
+            )
+            c.changeDynamics(
+                self.robot,
+                self.racket,
+                restitution=abs(m.k_racket[2]),
+                lateralFriction=pcfg.racket_friction,
+                contactProcessingThreshold=0.0,
+            )
+            c.changeDynamics(self.net, -1, restitution=0.1, contactProcessingThreshold=0.0)
+
+    def enable_rendering(self) -> None:
+        """Add what only a picture needs: table lines and legs, the floor, and (analytic
+        mode) a visible copy of the arm that follows the motion; none of it touches the ball.
+        Stepping gets slower (every body costs), so plain simulations leave it out."""
+        if self._scenery:
+            return
+        self._scenery = True
+        c, table = self.client, self.model.table
+        top, line = table.height, 0.01
         for pos, ext in (
             ([0.0, table.half_width - line, top + 1e-3], [table.half_length, line, 1e-3]),
             ([0.0, -table.half_width + line, top + 1e-3], [table.half_length, line, 1e-3]),
@@ -127,78 +250,40 @@ class PyBulletSimulator:
             ([-table.half_length + line, 0.0, top + 1e-3], [line, table.half_width, 1e-3]),
             ([0.0, 0.0, top + 1e-3], [table.half_length, 0.0015, 1e-3]),
         ):
-            c.createMultiBody(0.0, -1, c.createVisualShape(pb.GEOM_BOX, halfExtents=ext,
-                                                           rgbaColor=[1, 1, 1, 1]), pos)
+            shape = c.createVisualShape(pb.GEOM_BOX, halfExtents=ext, rgbaColor=[1, 1, 1, 1])
+            c.createMultiBody(0.0, -1, shape, pos)
         for sx in (-1, 1):
             for sy in (-1, 1):
                 leg = [0.03, 0.03, 0.5 * (top - _TABLE_THICKNESS)]
-                c.createMultiBody(0.0, -1, c.createVisualShape(
-                    pb.GEOM_BOX, halfExtents=leg, rgbaColor=[0.2, 0.2, 0.2, 1]),
-                    [sx * (table.half_length - 0.2), sy * (table.half_width - 0.15), leg[2]])
-        c.createMultiBody(0.0, -1, c.createVisualShape(
-            pb.GEOM_BOX, halfExtents=[4.0, 3.0, 0.001], rgbaColor=[0.55, 0.5, 0.45, 1]),
-            [0.0, 0.0, -0.001])
-        net_half = [0.5 * self.cfg.sim.net_thickness, table.half_width + self.cfg.sim.net_overhang,
-                    0.5 * table.net_height]
-        self.net = c.createMultiBody(
-            0.0, c.createCollisionShape(pb.GEOM_BOX, halfExtents=net_half),
-            c.createVisualShape(pb.GEOM_BOX, halfExtents=net_half, rgbaColor=[0.9, 0.9, 0.9, 0.6]),
-            [0.0, 0.0, top + 0.5 * table.net_height])
-        # The arm: URDF written to a temporary file (loadURDF reads files only).
-        fd, path = tempfile.mkstemp(suffix=".urdf", prefix="ttrl_arm_")
-        try:
-            with os.fdopen(fd, "w") as f:
-                f.write(self.arm.urdf())
-            base_pos, base_rot = self.arm.base_pose
-            self.robot = c.loadURDF(path, base_pos.tolist(), _quat_from_matrix(base_rot.numpy()),
-                                    useFixedBase=True, flags=pb.URDF_USE_IMPLICIT_CYLINDER)
-        finally:
-            os.remove(path)
-        names = [c.getJointInfo(self.robot, j)[12].decode() for j in range(c.getNumJoints(self.robot))]
-        self.racket = names.index("racket")
-        self.joints = [c.getJointInfo(self.robot, j)[0] for j in range(c.getNumJoints(self.robot))
-                       if c.getJointInfo(self.robot, j)[2] == pb.JOINT_REVOLUTE]
-        if len(self.joints) != self.arm.n_joints:
-            raise RuntimeError(f"URDF has {len(self.joints)} revolute joints, arm {self.arm.n_joints}")
-        c.changeVisualShape(self.robot, self.racket, rgbaColor=[0.8, 0.1, 0.1, 1.0])
-        c.setJointMotorControlArray(self.robot, self.joints, pb.VELOCITY_CONTROL,
-                                    forces=[0.0] * len(self.joints))
-        links = [-1, *range(c.getNumJoints(self.robot))]
-        for link in links:  # the kinematic arm never pushes the table or the net
-            c.setCollisionFilterPair(self.robot, self.table, link, -1, 0)
-            c.setCollisionFilterPair(self.robot, self.net, link, -1, 0)
-        # The ball: ITTF 40 mm, 2.7 g, hollow shell inertia 2/3 m r^2.
-        r = m.radius
-        self.ball = c.createMultiBody(
-            m.mass, c.createCollisionShape(pb.GEOM_SPHERE, radius=r),
-            c.createVisualShape(pb.GEOM_SPHERE, radius=r, rgbaColor=[1.0, 0.55, 0.0, 1]),
-            [0.0, 0.0, 2.0])
-        inertia = 2.0 / 3.0 * m.mass * r * r
-        c.changeDynamics(self.ball, -1, linearDamping=0.0, angularDamping=0.0, restitution=1.0,
-                         lateralFriction=1.0, rollingFriction=0.0, spinningFriction=0.0,
-                         localInertiaDiagonal=[inertia] * 3, contactProcessingThreshold=0.0)
+                shape = c.createVisualShape(
+                    pb.GEOM_BOX, halfExtents=leg, rgbaColor=[0.2, 0.2, 0.2, 1]
+                )
+                pos = [sx * (table.half_length - 0.2), sy * (table.half_width - 0.15), leg[2]]
+                c.createMultiBody(0.0, -1, shape, pos)
+        floor = c.createVisualShape(
+            pb.GEOM_BOX, halfExtents=[4.0, 3.0, 0.001], rgbaColor=[0.55, 0.5, 0.45, 1]
+        )
+        c.createMultiBody(0.0, -1, floor, [0.0, 0.0, -0.001])
         if self.analytic:
-            c.setCollisionFilterPair(self.ball, self.table, -1, -1, 0)
-            c.setCollisionFilterPair(self.ball, self.net, -1, -1, 0)
-            for link in links:
-                c.setCollisionFilterPair(self.ball, self.robot, -1, link, 0)
-        else:
-            # Restitution is the product of both bodies' values; the ball's is 1 (pybullet.md).
-            c.changeDynamics(self.table, -1, restitution=abs(m.k_table[2]),
-                             lateralFriction=pcfg.table_friction, contactProcessingThreshold=0.0)
-            c.changeDynamics(self.robot, self.racket, restitution=abs(m.k_racket[2]),
-                             lateralFriction=pcfg.racket_friction, contactProcessingThreshold=0.0)
-            c.changeDynamics(self.net, -1, restitution=0.1, contactProcessingThreshold=0.0)
+            body, _, _ = self._load_arm(c)
+            for link in [-1, *range(c.getNumJoints(body))]:
+                for other in (self.ball, self.table, self.net, self.racket_body):
+                    c.setCollisionFilterPair(body, other, link, -1, 0)
+            self.visual_robot = body
+            self._set_visual = partial(
+                pb.resetJointStatesMultiDof, body, self.joints, physicsClientId=c._client
+            )
 
     def close(self) -> None:
-        """Disconnect the PyBullet client."""
-        client = getattr(self, "client", None)
-        if client is not None:
-            try:
-                client.disconnect()
-            except pb.error:  # already disconnected
-                pass
-            self.client = None
+        """Disconnect the PyBullet clients."""
+        for name in ("client", "kin"):
+            client = getattr(self, name, None)
+            if client is not None:
+                try:
+                    client.disconnect()
+                except pb.error:  # already disconnected
+                    pass
+                setattr(self, name, None)
 
     def __del__(self) -> None:  # pragma: no cover - best effort
         try:
@@ -217,13 +302,33 @@ class PyBulletSimulator:
         self._force = partial(pb.applyExternalForce, self.ball, -1, physicsClientId=cid)
         self._query = partial(pb.getClosestPoints, self.ball, physicsClientId=cid)
         self._contacts = partial(pb.getContactPoints, self.ball, physicsClientId=cid)
-        self._set_joints = partial(pb.resetJointStatesMultiDof, self.robot, self.joints,
-                                   physicsClientId=cid)
+        arm_cid = self.kin._client if self.kin is not None else cid
+        self._set_joints = partial(
+            pb.resetJointStatesMultiDof, self.robot, self.joints, physicsClientId=arm_cid
+        )
+        self._link_pose = partial(
+            pb.getLinkState,
+            self.robot,
+            self.racket,
+            computeForwardKinematics=1,
+            physicsClientId=arm_cid,
+        )
+        self._set_racket = partial(
+            pb.resetBasePositionAndOrientation, self.racket_body, physicsClientId=cid
+        )
         self._set_pose = partial(pb.resetBasePositionAndOrientation, self.ball, physicsClientId=cid)
         self._set_vel = partial(pb.resetBaseVelocity, self.ball, physicsClientId=cid)
 
     def _set_arm(self, q, qd) -> None:
-        self._set_joints([[float(v)] for v in q], targetVelocities=[[float(v)] for v in qd])
+        """Joint positions ``q`` and velocities ``qd`` [6] of the arm (and, analytic mode, the
+        racket disc of the physics world moved onto the racket link)."""
+        qs, qds = [[float(v)] for v in q], [[float(v)] for v in qd]
+        self._set_joints(qs, targetVelocities=qds)
+        if self.analytic:
+            ls = self._link_pose()
+            self._set_racket(ls[4], ls[5])
+            if self.visual_robot is not None:
+                self._set_visual(qs, targetVelocities=qds)
 
     def _acc(self, v: tuple[float, float, float]) -> tuple[float, float, float]:
         """Eq. (1) acceleration at velocity ``v`` [m/s^2]."""
@@ -260,11 +365,17 @@ class PyBulletSimulator:
     def racket_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Racket link (centre [3], rotation [3, 3], linear velocity [3], angular velocity [3])
         in the world frame, from PyBullet's forward kinematics of the current joint state."""
-        ls = self.client.getLinkState(self.robot, self.racket, computeLinkVelocity=1,
-                                      computeForwardKinematics=1)
-        rot = np.asarray(self.client.getMatrixFromQuaternion(ls[5]), dtype=np.float64).reshape(3, 3)
-        return (np.asarray(ls[4], dtype=np.float64), rot, np.asarray(ls[6], dtype=np.float64),
-                np.asarray(ls[7], dtype=np.float64))
+        arm_client = self.kin if self.kin is not None else self.client
+        ls = arm_client.getLinkState(
+            self.robot, self.racket, computeLinkVelocity=1, computeForwardKinematics=1
+        )
+        rot = np.asarray(pb.getMatrixFromQuaternion(ls[5]), dtype=np.float64).reshape(3, 3)
+        return (
+            np.asarray(ls[4], dtype=np.float64),
+            rot,
+            np.asarray(ls[6], dtype=np.float64),
+            np.asarray(ls[7], dtype=np.float64),
+        )
 
     # ------------------------------------------------------------------ backend API
     def observe(self, launch: Launch, times: torch.Tensor) -> torch.Tensor:
@@ -276,8 +387,9 @@ class PyBulletSimulator:
         self._resume = {}
         for i in range(n):
             pos0, vel0 = launch.pos[i].tolist(), launch.vel[i].tolist()
-            res = self._simulate(pos0, vel0, None, q_rest,
-                                 stop_time=float(t_np[i].max()) + self.dt, record=True)
+            res = self._simulate(
+                pos0, vel0, None, q_rest, stop_time=float(t_np[i].max()) + self.dt, record=True
+            )
             path = np.asarray(res.path)  # [K, 4] (t, x, y, z)
             for d in range(3):
                 out[i, :, d] = np.interp(t_np[i], path[:, 0], path[:, 1 + d])
@@ -288,8 +400,14 @@ class PyBulletSimulator:
                 self._resume[(tuple(pos0), tuple(vel0))] = (k, res.states[k])
         return torch.as_tensor(out, dtype=launch.pos.dtype, device=launch.pos.device)
 
-    def run(self, launch: Launch, motion: ArmMotion, active: torch.Tensor,
-            on_step: StepHook | None = None, record: bool = False) -> Outcome:
+    def run(
+        self,
+        launch: Launch,
+        motion: ArmMotion,
+        active: torch.Tensor,
+        on_step: StepHook | None = None,
+        record: bool = False,
+    ) -> Outcome:
         """Play the episodes of ``active [N]`` rows one by one; the rest are MISSED.
 
         ``on_step(t)`` is called after every physics step (for video capture); with
@@ -304,8 +422,16 @@ class PyBulletSimulator:
             pos0, vel0 = launch.pos[i].tolist(), launch.vel[i].tolist()
             replay = record or on_step is not None  # recordings start at the launch
             start = None if replay else resume.get((tuple(pos0), tuple(vel0)))
-            res = self._simulate(pos0, vel0, (motion, i), motion.q_rest[i].cpu().numpy(),
-                                 stop_time=None, record=record, on_step=on_step, start=start)
+            res = self._simulate(
+                pos0,
+                vel0,
+                (motion, i),
+                motion.q_rest[i].cpu().numpy(),
+                stop_time=None,
+                record=record,
+                on_step=on_step,
+                start=start,
+            )
             if record:
                 self.paths[i] = np.asarray(res.path)
             out.hit[i] = res.hit
@@ -338,8 +464,9 @@ class PyBulletSimulator:
         centres, _ = self.arm.fk_world(q[::stride])
         lev = lever_arms(self.arm).to(motion.max_speed)
         v_racket = float(motion.max_speed[row] @ lev)
-        return _ArmGrid(t0, q.cpu().numpy(), qd.cpu().numpy(), stride,
-                        centres.cpu().numpy().tolist(), v_racket)
+        return _ArmGrid(
+            t0, q.cpu().numpy(), qd.cpu().numpy(), stride, centres.cpu().numpy().tolist(), v_racket
+        )
 
     def _arm_at(self, grid: _ArmGrid | None, t: float, q_rest: np.ndarray) -> None:
         """Put the arm at its state at time ``t`` (at rest outside the motion). Always reset:
@@ -351,8 +478,14 @@ class PyBulletSimulator:
                 return
         self._set_arm(q_rest, np.zeros_like(q_rest))
 
-    def _racket_near(self, grid: _ArmGrid | None, rest_centre: list[float], t: float,
-                     pos: tuple[float, ...], speed: float) -> bool:
+    def _racket_near(
+        self,
+        grid: _ArmGrid | None,
+        rest_centre: list[float],
+        t: float,
+        pos: tuple[float, ...],
+        speed: float,
+    ) -> bool:
         """Whether the ball may touch the racket within this step (conservative)."""
         reach_ = self._touch + speed * self.dt + 0.005
         c = rest_centre
@@ -365,9 +498,17 @@ class PyBulletSimulator:
         dx, dy, dz = pos[0] - c[0], pos[1] - c[1], pos[2] - c[2]
         return dx * dx + dy * dy + dz * dz <= reach_ * reach_
 
-    def _simulate(self, pos0, vel0, motion_row, q_rest: np.ndarray, stop_time: float | None,
-                  record: bool = False, on_step: StepHook | None = None,
-                  start: tuple[int, tuple] | None = None) -> _Result:
+    def _simulate(
+        self,
+        pos0,
+        vel0,
+        motion_row,
+        q_rest: np.ndarray,
+        stop_time: float | None,
+        record: bool = False,
+        on_step: StepHook | None = None,
+        start: tuple[int, tuple] | None = None,
+    ) -> _Result:
         """One episode from the launch state; ``motion_row`` = (motion, row) or None (no
         stroke: observation only, until ``stop_time``, keeping the states on the path).
         ``start = (k, (pos, vel))`` continues a flight recorded by :meth:`observe` at step k
@@ -435,7 +576,11 @@ class PyBulletSimulator:
                             break
                         vel = (kx * v_c[0], ky * v_c[1], kz * v_c[2])
                         rest = (1.0 - frac) * dt
-                        pos = (p_c[0] + rest * vel[0], p_c[1] + rest * vel[1], p_c[2] + rest * vel[2])
+                        pos = (
+                            p_c[0] + rest * vel[0],
+                            p_c[1] + rest * vel[1],
+                            p_c[2] + rest * vel[2],
+                        )
                         self._reset_ball(pos, vel)
                         d = math.inf
                     d_table_prev = d
@@ -445,11 +590,12 @@ class PyBulletSimulator:
                 if not res.hit and motion_row is not None:
                     if self._racket_near(grid, rest_centre, t, pos, speed):
                         self._arm_at(grid, t, q_rest)
-                        d = self._closest(self.robot, self.racket, 0.1)
+                        d = self._closest(self.racket_body, self.racket_link, 0.1)
                         if d <= 0.0:
                             frac = _fraction(d_racket_prev, d, None)
-                            pos, vel = self._racket_hit(res, motion_row, t, frac, prev_pos, pos,
-                                                        prev_vel, vel)
+                            pos, vel = self._racket_hit(
+                                res, motion_row, t, frac, prev_pos, pos, prev_vel, vel
+                            )
                             self._arm_at(grid, t, q_rest)
                             d = math.inf
                         d_racket_prev = d
@@ -498,7 +644,9 @@ class PyBulletSimulator:
                 res.net_height = prev_pos[2] + frac * (z - prev_pos[2]) - net_top
             # ---- leaving through the table plane outside the footprint
             if z < zc and not (abs(x) <= hl and abs(y) <= hw):
-                frac = (prev_pos[2] - zc) / max(prev_pos[2] - z, 1e-12) if prev_pos[2] >= zc else 1.0
+                frac = (
+                    (prev_pos[2] - zc) / max(prev_pos[2] - z, 1e-12) if prev_pos[2] >= zc else 1.0
+                )
                 p_x = _lerp(prev_pos, pos, frac)
                 res.end_time = t - (1.0 - frac) * dt
                 if res.hit:
@@ -533,8 +681,9 @@ class PyBulletSimulator:
         res.end_time = t
         res.termination = int(Termination.NET)
 
-    def _racket_hit(self, res: _Result, motion_row, t: float, frac: float, prev_pos, pos,
-                    prev_vel, vel) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    def _racket_hit(
+        self, res: _Result, motion_row, t: float, frac: float, prev_pos, pos, prev_vel, vel
+    ) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """Eq. (2) at the interpolated contact instant; resets the ball, returns its new
         (position, velocity) at the end of the step."""
         dt = self.dt
@@ -542,8 +691,10 @@ class PyBulletSimulator:
         p_c = np.asarray(_lerp(prev_pos, pos, frac))
         v_c = np.asarray(_lerp(prev_vel, vel, frac))
         motion, row = motion_row
-        q, qd = motion.state_of(torch.tensor([row], device=motion.start.device),
-                                torch.tensor([t_c], dtype=torch.float64, device=motion.start.device))
+        q, qd = motion.state_of(
+            torch.tensor([row], device=motion.start.device),
+            torch.tensor([t_c], dtype=torch.float64, device=motion.start.device),
+        )
         self._set_arm(q[0].cpu().numpy(), qd[0].cpu().numpy())
         centre, rot, v_lin, w = self.racket_state()
         xy = (rot.T @ (p_c - centre))[:2]
@@ -552,8 +703,12 @@ class PyBulletSimulator:
             xy = xy * (self.arm.racket_radius / rho)
         contact = centre + rot[:, :2] @ xy
         v_point = v_lin + np.cross(w, contact - centre)
-        out = racket_bounce(torch.tensor(v_c).unsqueeze(0), torch.tensor(v_point).unsqueeze(0),
-                            torch.tensor(rot).unsqueeze(0), self.model.k_racket)[0].numpy()
+        out = racket_bounce(
+            torch.tensor(v_c).unsqueeze(0),
+            torch.tensor(v_point).unsqueeze(0),
+            torch.tensor(rot).unsqueeze(0),
+            self.model.k_racket,
+        )[0].numpy()
         new_pos = p_c + (1.0 - frac) * dt * out
         self._reset_ball(new_pos, out)
         res.hit, res.hit_time = True, t_c

@@ -59,12 +59,18 @@ def episode_paths(env: TableTennisEnv, index: int = 0) -> dict[str, np.ndarray]:
     if bool(out.hit[i]):
         ball[0] = torch.cat([ball[0], out.hit_pos[i : i + 1].to(ball[0])], 0)
         t_out = max(float(out.end_time[i] - out.hit_time[i]), dt)
-        post = predict(out.hit_pos[i : i + 1].to(ball[0]), out.ball_vel_out[i : i + 1].to(ball[0]),
-                       t_out, dt, model)
+        post = predict(
+            out.hit_pos[i : i + 1].to(ball[0]),
+            out.ball_vel_out[i : i + 1].to(ball[0]),
+            t_out,
+            dt,
+            model,
+        )
         ball.append(post.pos[0])
     hp = env.config.hit_point
-    est = predict(ep.obs.est_pos[i : i + 1], ep.obs.est_vel[i : i + 1], hp["horizon"], dt,
-                  env.predictor_model)
+    est = predict(
+        ep.obs.est_pos[i : i + 1], ep.obs.est_vel[i : i + 1], hp["horizon"], dt, env.predictor_model
+    )
     plan = rec.plan
     dur = float(plan.duration[i])
     ts = torch.linspace(0.0, max(dur, 1e-3), 200, dtype=torch.float64, device=plan.coeffs.device)
@@ -101,7 +107,9 @@ def plot_episode(env: TableTennisEnv, index: int = 0, path: str | Path | None = 
     hl, hw, zt = table.half_length, table.half_width, table.height
     side.plot([-hl, hl], [zt, zt], color="tab:blue", lw=4, label="table")
     side.plot([0, 0], [zt, zt + table.net_height], color="0.3", lw=2, label="net")
-    top.add_patch(matplotlib.patches.Rectangle((-hl, -hw), 2 * hl, 2 * hw, color="tab:blue", alpha=0.25))
+    top.add_patch(
+        matplotlib.patches.Rectangle((-hl, -hw), 2 * hl, 2 * hw, color="tab:blue", alpha=0.25)
+    )
     top.plot([0, 0], [-hw - 0.15, hw + 0.15], color="0.3", lw=2)
     styles = [
         ("ball", dict(color="green", lw=2, label="ball (simulated)")),
@@ -119,8 +127,10 @@ def plot_episode(env: TableTennisEnv, index: int = 0, path: str | Path | None = 
     top.plot(*curves["target"][0, :2], "*", ms=12, color="purple", label="target")
     i = index
     out = rec.outcome
-    status = (f"hit={bool(out.hit[i])} returned={bool(out.returned[i])} "
-              f"sigma={float(rec.plan.sigma[i]):.2f} feasible={bool(rec.plan.feasible[i])}")
+    status = (
+        f"hit={bool(out.hit[i])} returned={bool(out.returned[i])} "
+        f"sigma={float(rec.plan.sigma[i]):.2f} feasible={bool(rec.plan.feasible[i])}"
+    )
     side.set_title(f"episode {i}: {status}")
     side.set_xlabel("x [m]")
     side.set_ylabel("z [m]")
@@ -138,12 +148,13 @@ def plot_episode(env: TableTennisEnv, index: int = 0, path: str | Path | None = 
     return fig
 
 
-def record_video(env: TableTennisEnv, path: str | Path, index: int = 0,
-                 playback_fps: float = 25.0) -> int:
+def record_video(
+    env: TableTennisEnv, path: str | Path, index: int = 0, playback_fps: float = 25.0
+) -> int:
     """Replay episode ``index`` of the last step in the PyBullet world and write an mp4.
 
-    Uses the env's simulator when its backend is ``pybullet``, otherwise a fresh DIRECT
-    PyBullet world with the env's settings (the torch backend's episodes replay there).
+    The episode replays in a fresh DIRECT PyBullet world with the env's settings (contact
+    mode included), whichever backend played it.
     Frames are rendered every ``1 / camera.fps`` simulated seconds with ``getCameraImage``
     (TINY renderer) and written at ``playback_fps`` (slow motion by their ratio).
 
@@ -156,18 +167,24 @@ def record_video(env: TableTennisEnv, path: str | Path, index: int = 0,
 
     rec = _record(env)
     i = _check_index(rec, index)
-    sim = env.simulator if isinstance(env.simulator, PyBulletSimulator) else None
-    own = sim is None
-    if own:
-        sim = PyBulletSimulator(env.arm, env.ball_model, env.config, gui=False)
+    # A fresh world with the scenery (the env's own simulator stays lean and fast).
+    sim = PyBulletSimulator(env.arm, env.ball_model, env.config, gui=False)
+    sim.enable_rendering()
     cam = env.config.pybullet.camera
     w, h = int(cam["width"]), int(cam["height"])
     view = pb.computeViewMatrixFromYawPitchRoll(
-        cameraTargetPosition=[float(v) for v in cam["target"]], distance=float(cam["distance"]),
-        yaw=float(cam["yaw_deg"]), pitch=float(cam["pitch_deg"]), roll=0.0, upAxisIndex=2)
+        cameraTargetPosition=[float(v) for v in cam["target"]],
+        distance=float(cam["distance"]),
+        yaw=float(cam["yaw_deg"]),
+        pitch=float(cam["pitch_deg"]),
+        roll=0.0,
+        upAxisIndex=2,
+    )
     proj = pb.computeProjectionMatrixFOV(fov=55.0, aspect=w / h, nearVal=0.05, farVal=12.0)
     path = Path(path)
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), float(playback_fps), (w, h))
+    writer = cv2.VideoWriter(
+        str(path), cv2.VideoWriter_fourcc(*"mp4v"), float(playback_fps), (w, h)
+    )
     if not writer.isOpened():
         raise RuntimeError(f"cv2.VideoWriter could not open {path}")
     period = 1.0 / float(cam["fps"])
@@ -192,8 +209,7 @@ def record_video(env: TableTennisEnv, path: str | Path, index: int = 0,
         sim.run(rec.episode.launch, motion, active, on_step=grab)
     finally:
         writer.release()
-        if own:
-            sim.close()
+        sim.close()
     if state["frames"] == 0 or math.isnan(state["next"]):
         raise RuntimeError("no frame was rendered")
     return int(state["frames"])

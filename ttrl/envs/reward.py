@@ -17,11 +17,14 @@ def height_score(height: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
     ``cfg.height_tolerance`` outside it (net_height is the clearance over the net top [m])."""
     lo, hi = cfg.height_band
     gap = torch.clamp(lo - height, min=0.0) + torch.clamp(height - hi, min=0.0)
-    return torch.where(gap > 0, 1.0 - 2.0 * (gap / cfg.height_tolerance).clamp(max=1.0),
-                       torch.ones_like(height))
+    return torch.where(
+        gap > 0, 1.0 - 2.0 * (gap / cfg.height_tolerance).clamp(max=1.0), torch.ones_like(height)
+    )
 
 
-def reward_terms(outcome: Outcome, target: torch.Tensor, cfg: RewardConfig) -> dict[str, torch.Tensor]:
+def reward_terms(
+    outcome: Outcome, target: torch.Tensor, cfg: RewardConfig
+) -> dict[str, torch.Tensor]:
     """The five weighted terms ``{name: [N]}`` (names in :data:`TERMS`).
 
     - ``r_hit = w_hit * hit``

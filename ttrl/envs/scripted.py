@@ -23,15 +23,21 @@ def rotation_between(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     v = torch.cross(a, b, dim=-1)
     c = (a * b).sum(-1)
     z = torch.zeros_like(c)
-    vx = torch.stack([torch.stack([z, -v[:, 2], v[:, 1]], -1),
-                      torch.stack([v[:, 2], z, -v[:, 0]], -1),
-                      torch.stack([-v[:, 1], v[:, 0], z], -1)], -2)
+    vx = torch.stack(
+        [
+            torch.stack([z, -v[:, 2], v[:, 1]], -1),
+            torch.stack([v[:, 2], z, -v[:, 0]], -1),
+            torch.stack([-v[:, 1], v[:, 0], z], -1),
+        ],
+        -2,
+    )
     eye = torch.eye(3, dtype=a.dtype, device=a.device).expand_as(vx)
     return eye + vx + vx @ vx / (1.0 + c).clamp_min(1e-9)[:, None, None]
 
 
-def scripted_action(td: TensorDictBase, arm: Arm, model: BallModel, flight_time: float = 0.6,
-                    max_speed: float = 1.0) -> torch.Tensor:
+def scripted_action(
+    td: TensorDictBase, arm: Arm, model: BallModel, flight_time: float = 0.6, max_speed: float = 1.0
+) -> torch.Tensor:
     """``[N, 10]`` float32 actions for the observation ``td`` of a ``TableTennisEnv``.
 
     Args:
@@ -44,10 +50,15 @@ def scripted_action(td: TensorDictBase, arm: Arm, model: BallModel, flight_time:
     b_h = td["pred_hit_pos"].double()
     b_in = td["pred_ball_vel"].double()
     n = b_h.shape[0]
-    target = torch.cat([td["target"].double(),
-                        torch.full((n, 1), model.contact_height, dtype=b_h.dtype, device=b_h.device)], -1)
-    b_out, _ = solve_bvp(b_h, target, torch.full((n,), flight_time, dtype=b_h.dtype, device=b_h.device),
-                         model)
+    target = torch.cat(
+        [
+            td["target"].double(),
+            torch.full((n, 1), model.contact_height, dtype=b_h.dtype, device=b_h.device),
+        ],
+        -1,
+    )
+    flight = torch.full((n,), flight_time, dtype=b_h.dtype, device=b_h.device)
+    b_out, _ = solve_bvp(b_h, target, flight, model, steps=30)
     normal = b_out - b_in
     normal = normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     kn = -model.k_racket[2]

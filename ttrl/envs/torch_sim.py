@@ -2,20 +2,24 @@
 for all N episodes at once.
 
 - Ball: ``ttrl.physics.predict`` (RK4 of eq. 1, table bounces of eq. 2 at their exact
-  instant), sampled every ``sim.coarse_dt``; between samples cubic Hermite interpolation
-  (position and velocity known at both ends; 1e-9 m at 10 ms).
+  instant), sampled every ``sim.coarse_dt`` in chunks that stop at each ball's last event;
+  between samples cubic Hermite interpolation (position and velocity known at both ends;
+  1e-9 m at 10 ms); event instants (bounce, net plane, table plane) from the local quadratic.
 - Arm: the executed motion of :mod:`ttrl.envs.tracking`, racket pose by ``arm.fk_world``.
 - Contact: continuous collision of the ball's path relative to the racket with the racket
-  disc grown by the ball radius. A broad phase on the coarse samples keeps only intervals
-  where the ball can reach the racket (a bound on the racket's speed from the joint speeds
-  and lever arms); a narrow phase samples those intervals every ``sim.dt`` and, on each
-  sub-interval, minimises the (convex) distance from the linear relative path to the disc,
-  then bisects the first touching instant.
+  disc grown by the ball radius. Broad phase, conservative: the relative chord of each
+  40 ms, then 10 ms interval must pass within reach of the racket centre, then of the disc
+  itself in the racket frame, with margins from bounds on the ball's and the racket's
+  accelerations (joint speed and acceleration bounds times lever arms); narrow phase: the
+  surviving intervals are sampled every ``sim.dt`` with the exact flight, and on each
+  sub-interval the (convex) distance from the linear relative path to the disc is minimised
+  and the first touching instant bisected. Rows are processed in time order and stop at
+  their first contact.
 - Response: eq. (2) (``ttrl.physics.racket_bounce``) with ``k_racket`` and the racket's
   velocity at the contact point (``v + w x r`` from the Jacobian); later contacts with the
   racket are ignored (as MPI's pam_mujoco mutes contacts after a hit).
-- Flight after the hit: ``predict`` again; the first net crossing, bounce or exit through
-  the table plane decides the outcome (section V-A).
+- Flight after the hit: the first net contact, bounce or exit through the table plane
+  decides the outcome (section V-A).
 """
 
 from __future__ import annotations
@@ -33,25 +37,48 @@ from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, BallTrajectory, predict, racket_bounce
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+_CHUNK = 0.3  # s of flight per predict call; most balls end within two or three
+_LEVEL = 4  # coarse samples per broad-phase interval (4 x 10 ms)
 _SEARCH_ITERS = 40  # golden section and bisection: 0.618^40 ~ 4e-9 of a fine step
 
 
-def hermite(p0: torch.Tensor, v0: torch.Tensor, p1: torch.Tensor, v1: torch.Tensor,
-            s: torch.Tensor, h: float) -> tuple[torch.Tensor, torch.Tensor]:
+def hermite(
+    p0: torch.Tensor,
+    v0: torch.Tensor,
+    p1: torch.Tensor,
+    v1: torch.Tensor,
+    s: torch.Tensor,
+    h: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Cubic Hermite position and velocity at local times ``s [...]`` in ``[0, h]`` between
     states ``(p0, v0)`` and ``(p1, v1)`` ``[..., 3]``."""
     u = (s / h).unsqueeze(-1)
     u2, u3 = u * u, u * u * u
-    pos = (2 * u3 - 3 * u2 + 1) * p0 + (u3 - 2 * u2 + u) * h * v0 + (3 * u2 - 2 * u3) * p1 \
+    pos = (
+        (2 * u3 - 3 * u2 + 1) * p0
+        + (u3 - 2 * u2 + u) * h * v0
+        + (3 * u2 - 2 * u3) * p1
         + (u3 - u2) * h * v1
-    vel = (6 * u2 - 6 * u) / h * p0 + (3 * u2 - 4 * u + 1) * v0 + (6 * u - 6 * u2) / h * p1 \
+    )
+    vel = (
+        (6 * u2 - 6 * u) / h * p0
+        + (3 * u2 - 4 * u + 1) * v0
+        + (6 * u - 6 * u2) / h * p1
         + (3 * u2 - 2 * u) * v1
+    )
     return pos, vel
 
 
-def ball_between(p0: torch.Tensor, v0: torch.Tensor, p1: torch.Tensor, v1: torch.Tensor,
-                 bounced: torch.Tensor, s: torch.Tensor, h: float, model: BallModel
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
+def ball_between(
+    p0: torch.Tensor,
+    v0: torch.Tensor,
+    p1: torch.Tensor,
+    v1: torch.Tensor,
+    bounced: torch.Tensor,
+    s: torch.Tensor,
+    h: float,
+    model: BallModel,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Ball state at local time ``s [...]`` of a sample interval of length ``h``.
 
     Hermite interpolation when no table bounce lies inside (``bounced`` False); otherwise a
@@ -64,15 +91,18 @@ def ball_between(p0: torch.Tensor, v0: torch.Tensor, p1: torch.Tensor, v1: torch
         early = (s <= sb).unsqueeze(-1)
         ss = s.unsqueeze(-1)
         back = ss - h
-        pos_q = torch.where(early, p0 + v0 * ss + 0.5 * a0 * ss * ss, p1 + v1 * back + 0.5 * a1 * back * back)
+        pos_q = torch.where(
+            early, p0 + v0 * ss + 0.5 * a0 * ss * ss, p1 + v1 * back + 0.5 * a1 * back * back
+        )
         vel_q = torch.where(early, v0 + a0 * ss, v1 + a1 * back)
         b = bounced.unsqueeze(-1)
         pos, vel = torch.where(b, pos_q, pos), torch.where(b, vel_q, vel)
     return pos, vel
 
 
-def sample_trajectory(traj: BallTrajectory, t: torch.Tensor, dt: float, model: BallModel
-                      ) -> tuple[torch.Tensor, torch.Tensor]:
+def sample_trajectory(
+    traj: BallTrajectory, t: torch.Tensor, dt: float, model: BallModel
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Ball states ``[N, M, 3]`` at times ``t [N, M]`` (since the trajectory's t = 0) from the
     samples of ``traj`` (period ``dt``); times past the end are clamped to the last interval."""
     n_t = traj.pos.shape[1]
@@ -135,9 +165,8 @@ class TorchSimulator:
         return out
 
     def _run(self, launch: Launch, motion: ArmMotion) -> Outcome:
-        model, dt = self.model, self.dt
         n = launch.pos.shape[0]
-        traj = predict(launch.pos, launch.vel, self.cfg.sim.horizon, dt, model)
+        traj = self._flight(launch.pos, launch.vel, self.cfg.sim.horizon, bounces=1)
         t_end = self._end_of_play(traj)
         t_hit, info = self._first_contact(traj, t_end, motion)
         out = Outcome.empty(n, device=launch.pos.device)
@@ -151,6 +180,54 @@ class TorchSimulator:
         post.hit_pos, post.ball_vel_in, post.racket_vel = b_pos, b_vel, r_vel
         out.set_rows(hrows, post)
         return out
+
+    def _flight(
+        self, pos: torch.Tensor, vel: torch.Tensor, horizon: float, bounces: int
+    ) -> BallTrajectory:
+        """``predict`` every ``sim.coarse_dt`` up to ``horizon``, in chunks: a row stops once
+        it has bounced more than ``bounces`` times or left through the table plane outside
+        the footprint; its later samples hold the last position at zero velocity (no events).
+        One RK4 step per sample (10 ms: ~1e-8 m over the flight, eq. 1's time scale is
+        1 / (C_d |v|) > 1 s)."""
+        model, dt = self.model, self.dt
+        n = pos.shape[0]
+        total = max(1, int(round(horizon / dt)))
+        chunk = max(1, int(round(_CHUNK / dt)))
+        out_p = pos.new_empty(n, total + 1, 3)
+        out_v = pos.new_empty(n, total + 1, 3)
+        out_b = torch.zeros(n, total + 1, dtype=torch.bool, device=pos.device)
+        out_p[:, 0], out_v[:, 0] = pos, vel
+        last = torch.full((n,), total, dtype=torch.long, device=pos.device)
+        count = torch.zeros(n, dtype=torch.long, device=pos.device)
+        rows = torch.arange(n, device=pos.device)
+        done, zc = 0, model.contact_height
+        while rows.numel() and done < total:
+            k = min(chunk, total - done)
+            tr = predict(out_p[rows, done], out_v[rows, done], k * dt, dt, model, substeps=1)
+            out_p[rows, done + 1 : done + k + 1] = tr.pos[:, 1:]
+            out_v[rows, done + 1 : done + k + 1] = tr.vel[:, 1:]
+            out_b[rows, done + 1 : done + k + 1] = tr.bounce[:, 1:]
+            z = tr.pos[..., 2]
+            exit_ = (z[:, :-1] >= zc) & (z[:, 1:] < zc) & ~tr.bounce[:, 1:]
+            over = (
+                count.index_select(0, rows).unsqueeze(-1) + tr.bounce[:, 1:].long().cumsum(-1)
+                > bounces
+            )
+            ev = exit_ | over
+            stop = ev.any(-1)
+            count[rows] += tr.bounce[:, 1:].long().sum(-1)
+            last[rows[stop]] = done + 1 + ev[stop].long().argmax(-1)
+            rows = rows[~stop]
+            done += k
+        # Rows that stopped hold their last state (at rest) afterwards.
+        idx = torch.arange(total + 1, device=pos.device).unsqueeze(0)
+        after = idx > last.unsqueeze(-1)
+        hold = torch.gather(out_p, 1, last.view(n, 1, 1).expand(n, 1, 3))
+        out_p = torch.where(after.unsqueeze(-1), hold, out_p)
+        out_v = torch.where(after.unsqueeze(-1), torch.zeros_like(out_v), out_v)
+        out_b &= ~after
+        t = torch.arange(total + 1, dtype=pos.dtype, device=pos.device) * dt
+        return BallTrajectory(t=t, pos=out_p, vel=out_v, bounce=out_b)
 
     def _end_of_play(self, traj: BallTrajectory) -> torch.Tensor:
         """``[N]`` time the incoming ball stops being playable: its second bounce or its exit
@@ -179,8 +256,9 @@ class TorchSimulator:
         lev = self.levers.to(motion.max_speed)
         return motion.max_accel @ lev + motion.max_speed.sum(-1) * (motion.max_speed @ lev)
 
-    def _first_contact(self, traj: BallTrajectory, t_end: torch.Tensor, motion: ArmMotion
-                       ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def _first_contact(
+        self, traj: BallTrajectory, t_end: torch.Tensor, motion: ArmMotion
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Earliest racket contact per row: ``t_hit [N]`` (inf without one) and the data to
         evaluate the contact state (fine ball samples of the winning interval)."""
         arm, model, dt = self.arm, self.model, self.dt
@@ -189,38 +267,71 @@ class TorchSimulator:
         t = traj.t  # [T]
         speed = traj.vel.norm(dim=-1)  # [N, T]
         base = arm.base_pose[0].to(dtype=dtype, device=dev)
-        # Broad phase 1: samples where the ball may be within reach of the racket.
-        near = (traj.pos - base).norm(dim=-1) <= self.reach + model.radius + 1.1 * speed * dt + 0.01
-        near &= t.unsqueeze(0) <= (t_end + dt).unsqueeze(-1)
-        r_idx, k_idx = near.nonzero(as_tuple=True)
-        centre = torch.full((n, n_t, 3), math.inf, dtype=dtype, device=dev)
-        frame = torch.zeros(n, n_t, 3, 3, dtype=dtype, device=dev)
-        if r_idx.numel():
-            tk = t[k_idx]
-            moving = (tk >= motion.start[r_idx] - dt) & (tk <= motion.end[r_idx] + dt)
-            rest_pos, rest_rot = arm.fk_world(motion.q_rest)
-            c, rot = rest_pos[r_idx], rest_rot[r_idx]
-            if bool(moving.any()):
-                mi = moving.nonzero().squeeze(-1)
-                q, _ = motion.state_of(r_idx[mi], tk[mi])
-                c[mi], rot[mi] = arm.fk_world(q)
-            centre[r_idx, k_idx] = c
-            frame[r_idx, k_idx] = rot
-        # Broad phase 2: intervals [k, k + 1] whose relative chord passes within reach of the
-        # racket centre. The true relative path stays within a_rel dt^2 / 8 of its chord,
-        # a_rel bounding the ball's (eq. 1) plus the racket points' accelerations.
-        rel = traj.pos - centre  # inf where not near
-        d0, d1 = rel[:, :-1], rel[:, 1:]
-        seg = d1 - d0
-        u = (-(d0 * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
-        u = torch.nan_to_num(u, nan=0.0)
-        chord = (d0 + u.unsqueeze(-1) * seg).norm(dim=-1)
         vmax = speed.amax(-1)
         a_ball = model.gravity + model.drag * vmax * vmax
         a_rel = a_ball + self._racket_accel_bound(motion)
-        cand = chord <= self.touch + (a_rel * dt * dt / 8.0 + 1e-4).unsqueeze(-1)
-        cand &= torch.isfinite(d0).all(-1) & torch.isfinite(d1).all(-1)
-        cand &= t[:-1].unsqueeze(0) < t_end.unsqueeze(-1)
+        centre = torch.full((n, n_t, 3), math.inf, dtype=dtype, device=dev)
+        frame = torch.zeros(n, n_t, 3, 3, dtype=dtype, device=dev)
+        rest_pos, rest_rot = arm.fk_world(motion.q_rest)
+
+        def pose_at(rows: torch.Tensor, ks: torch.Tensor) -> None:
+            """Racket centre and frame at samples (rows, ks) into ``centre``/``frame``."""
+            if rows.numel() == 0:
+                return
+            tk = t[ks]
+            moving = (tk >= motion.start[rows] - dt) & (tk <= motion.end[rows] + dt)
+            c, rot = rest_pos[rows], rest_rot[rows]
+            if bool(moving.any()):
+                mi = moving.nonzero().squeeze(-1)
+                q, _ = motion.state_of(rows[mi], tk[mi])
+                c[mi], rot[mi] = arm.fk_world(q)
+            centre[rows, ks] = c
+            frame[rows, ks] = rot
+
+        def chord_near(k0: torch.Tensor, k1: torch.Tensor, h: float) -> torch.Tensor:
+            """Intervals [k0, k1] (``[N, I]`` sample indices, ``h`` long) whose relative chord
+            passes within reach of the racket centre. The true relative path stays within
+            a_rel h^2 / 8 of its chord (a_rel: the ball's eq. 1 plus the racket's bound)."""
+            d0 = torch.gather(traj.pos - centre, 1, k0.unsqueeze(-1).expand(-1, -1, 3))
+            d1 = torch.gather(traj.pos - centre, 1, k1.unsqueeze(-1).expand(-1, -1, 3))
+            seg = d1 - d0
+            u = (-(d0 * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
+            chord = (d0 + torch.nan_to_num(u, nan=0.0).unsqueeze(-1) * seg).norm(dim=-1)
+            ok = chord <= self.touch + (a_rel * h * h / 8.0 + 1e-4).unsqueeze(-1)
+            ok &= torch.isfinite(d0).all(-1) & torch.isfinite(d1).all(-1)
+            return ok & (t[k0] < t_end.unsqueeze(-1))
+
+        # Broad phase 1: samples where the ball may be within reach of the racket at all,
+        # looked at every `_LEVEL` samples first (one FK per 40 ms), then every sample inside
+        # the coarse intervals that pass the chord test.
+        lv = _LEVEL
+        far = (traj.pos - base).norm(dim=-1) > (
+            self.reach + model.radius + 1.1 * speed * lv * dt + 0.01
+        )
+        far |= t.unsqueeze(0) > (t_end + lv * dt).unsqueeze(-1)
+        coarse = torch.arange(0, n_t, lv, device=dev)
+        if int(coarse[-1]) != n_t - 1:
+            coarse = torch.cat([coarse, torch.tensor([n_t - 1], device=dev)])
+        sel = ~far[:, coarse]
+        r0, c0 = sel.nonzero(as_tuple=True)
+        pose_at(r0, coarse[c0])
+        k0 = coarse[:-1].expand(n, -1)
+        k1 = coarse[1:].expand(n, -1)
+        hit0 = chord_near(k0, k1, lv * dt)  # [N, I]
+        # Broad phase 2: every sample of those coarse intervals, chord test per sample interval.
+        ri, ii = hit0.nonzero(as_tuple=True)
+        if ri.numel():
+            span = torch.arange(1, lv, device=dev)
+            ks = (coarse[ii].unsqueeze(-1) + span).reshape(-1)
+            rs = ri.repeat_interleave(lv - 1)
+            inside = ks < n_t
+            pose_at(rs[inside], ks[inside])
+        ks_all = torch.arange(n_t - 1, device=dev).expand(n, -1)
+        cand = chord_near(ks_all, ks_all + 1, dt)
+        # Only sample intervals inside a coarse interval that passed.
+        owner = (torch.arange(n_t - 1, device=dev) // lv).clamp(max=hit0.shape[1] - 1)
+        cand &= hit0[:, owner]
+        rel = traj.pos - centre
         # Broad phase 3: the same chord in the racket frame against the disc itself. In that
         # frame the path also bends by the racket's rotation: |p''| <= a_rel + 2 w v_rel
         # + (dw + w^2) |p| with |p| <= 0.5 m here (w, dw from the joint speed bounds).
@@ -259,9 +370,14 @@ class TorchSimulator:
         hit = torch.isfinite(t_hit)
         return t_hit, {k: v[hit] for k, v in info.items()}
 
-    def _narrow(self, rows: torch.Tensor, ks: torch.Tensor, traj: BallTrajectory,
-                t_end: torch.Tensor, motion: ArmMotion
-                ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]] | None:
+    def _narrow(
+        self,
+        rows: torch.Tensor,
+        ks: torch.Tensor,
+        traj: BallTrajectory,
+        t_end: torch.Tensor,
+        motion: ArmMotion,
+    ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]] | None:
         """Continuous collision in the coarse intervals ``[ks, ks + 1]`` of ``rows`` (one per
         row): fine samples every ``sim.dt``, exact ball flight by ``predict``; returns the rows
         with a contact, its time and the fine ball samples around it, or None."""
@@ -296,18 +412,34 @@ class TorchSimulator:
         first[1:] = ci[1:] != ci[:-1]
         ci, ii, s_touch, t_e = ci[first], ii[first], s_touch[first], t_e[first]
         data = {
-            "p0": fine.pos[ci, ii], "v0": fine.vel[ci, ii],
-            "p1": fine.pos[ci, ii + 1], "v1": fine.vel[ci, ii + 1],
-            "bounced": fine.bounce[ci, ii + 1], "s": s_touch * self.fine,
+            "p0": fine.pos[ci, ii],
+            "v0": fine.vel[ci, ii],
+            "p1": fine.pos[ci, ii + 1],
+            "v1": fine.vel[ci, ii + 1],
+            "bounced": fine.bounce[ci, ii + 1],
+            "s": s_touch * self.fine,
         }
         return rows[ci], t_e, data
 
-    def _respond(self, hrows: torch.Tensor, t_hit: torch.Tensor, info: dict[str, torch.Tensor],
-                 motion: ArmMotion) -> tuple[torch.Tensor, ...]:
+    def _respond(
+        self,
+        hrows: torch.Tensor,
+        t_hit: torch.Tensor,
+        info: dict[str, torch.Tensor],
+        motion: ArmMotion,
+    ) -> tuple[torch.Tensor, ...]:
         """Eq. (2) at the contact: (ball pos, ball vel in, racket point vel, ball vel out)."""
         arm, model = self.arm, self.model
-        pos_in, vel_in = ball_between(info["p0"], info["v0"], info["p1"], info["v1"],
-                                      info["bounced"], info["s"], self.fine, model)
+        pos_in, vel_in = ball_between(
+            info["p0"],
+            info["v0"],
+            info["p1"],
+            info["v1"],
+            info["bounced"],
+            info["s"],
+            self.fine,
+            model,
+        )
         q, qd = motion.state_of(hrows, t_hit)
         c, rot = arm.fk_world(q)
         jac = arm.jacobian(q)  # base frame, linear rows first
@@ -332,7 +464,7 @@ class TorchSimulator:
         out.hit[:] = True
         out.hit_time = t_hit.clone()
         out.ball_vel_out = vel.clone()
-        traj = predict(pos, vel, self.cfg.sim.post_hit_horizon, dt, model)
+        traj = self._flight(pos, vel, self.cfg.sim.post_hit_horizon, bounces=0)
         p, v = traj.pos, traj.vel
         rows = torch.arange(n, device=pos.device)
         zc = model.contact_height
@@ -366,15 +498,31 @@ class TorchSimulator:
         speed_xz = vxz.norm(dim=-1).clamp_min(1e-12)
         half_w = 0.5 * self.cfg.sim.net_thickness
         gap = net_top - at_net[:, 2]
-        corner = torch.stack([(e * v_net[:, 2] - gap * v_net[:, 0]).abs() / speed_xz
-                              for e in (-half_w, half_w)], -1).amin(-1)
+        corner = torch.stack(
+            [(e * v_net[:, 2] - gap * v_net[:, 0]).abs() / speed_xz for e in (-half_w, half_w)], -1
+        ).amin(-1)
         over_net_span = at_net[:, 1].abs() <= table.half_width + self.cfg.sim.net_overhang
-        touches = over_net_span & (at_net[:, 2] >= table.height - model.radius) & \
-            ((gap >= 0) | (corner <= model.radius))
+        touches = (
+            over_net_span
+            & (at_net[:, 2] >= table.height - model.radius)
+            & ((gap >= 0) | (corner <= model.radius))
+        )
         net_hit = net_first & touches
-        out.net_hit = net_hit
+        # A ball coming down beside the net (centre within r + w/2 of the plate) touches it
+        # before it reaches the table.
+        beside = has_e & ~net_hit & (land[:, 0].abs() <= half_w + model.radius)
+        beside &= land[:, 1].abs() <= table.half_width + self.cfg.sim.net_overhang
         out.passed_net = net_first & ~touches
         out.net_height = torch.where(net_first, at_net[:, 2] - net_top, torch.zeros_like(sx))
+        out.net_height = torch.where(beside, land[:, 2] - net_top, out.net_height)
+        net_xy = torch.stack([torch.zeros_like(sx), at_net[:, 1]], -1)
+        net_xy = torch.where(
+            beside.unsqueeze(-1), torch.stack([torch.zeros_like(sx), land[:, 1]], -1), net_xy
+        )
+        t_net = torch.where(beside, t_ev, t_net)
+        out.passed_net &= ~beside
+        net_hit = net_hit | beside
+        out.net_hit = net_hit
         term = torch.full((n,), int(Termination.TIMEOUT), dtype=torch.long, device=pos.device)
         term = torch.where(has_e & ~bounce, int(Termination.OUT), term)
         term = torch.where(bounce & (land[:, 0] <= 0), int(Termination.ROBOT_SIDE), term)
@@ -382,7 +530,6 @@ class TorchSimulator:
         term = torch.where(net_hit, int(Termination.NET), term)
         out.termination = term
         out.returned = term == int(Termination.RETURNED)
-        net_xy = torch.stack([torch.zeros_like(sx), at_net[:, 1]], -1)
         land_xy = torch.where(has_e.unsqueeze(-1), land[:, :2], p[:, -1, :2])
         out.landing_pos = torch.where(net_hit.unsqueeze(-1), net_xy, land_xy)
         t_end = torch.where(has_e, t_ev, traj.t[-1].expand_as(t_ev))
@@ -390,8 +537,9 @@ class TorchSimulator:
         return out
 
 
-def _segment_min(a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
+def _segment_min(
+    a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Minimum over the segments ``a + s (b - a)``, s in [0, 1] (``[E, 3]``, racket frame), of
     the distance to the disc: ``(s_min [E], f_min [E])``.
 
@@ -413,8 +561,12 @@ def _segment_min(a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float
         lo = torch.where(left, lo, x1)
         x_new = torch.where(left, hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo))
         f_new = f(x_new)
-        x1, x2, f1, f2 = (torch.where(left, x_new, x2), torch.where(left, x1, x_new),
-                          torch.where(left, f_new, f2), torch.where(left, f1, f_new))
+        x1, x2, f1, f2 = (
+            torch.where(left, x_new, x2),
+            torch.where(left, x1, x_new),
+            torch.where(left, f_new, f2),
+            torch.where(left, f1, f_new),
+        )
     s_min = torch.where(f1 <= f2, x1, x2)
     f_min = torch.minimum(f1, f2)
     # The search brackets interior minima; the ends are checked explicitly.
@@ -425,8 +577,9 @@ def _segment_min(a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float
     return s_min, torch.minimum(f_min, f_b)
 
 
-def _first_touch(a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float, r: float
-                 ) -> torch.Tensor:
+def _first_touch(
+    a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float, r: float
+) -> torch.Tensor:
     """First ``s`` in [0, 1] where the segment ``a + s (b - a)`` (``[E, 3]``, racket frame)
     comes within ``r`` of the disc; ``inf`` where it never does. The distance is convex along
     the segment: after its minimum (:func:`_segment_min`) the touching instant is bisected on

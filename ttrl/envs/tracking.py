@@ -56,10 +56,17 @@ class ArmMotion:
 
     def index(self, rows: torch.Tensor) -> ArmMotion:
         """The motions of ``rows`` (index tensor or bool mask)."""
-        return ArmMotion(start=self.start[rows], h=self.h, coeffs=self.coeffs[rows],
-                         knots=self.knots[rows], tau=self.tau, q_rest=self.q_rest[rows],
-                         end=self.end[rows], max_speed=self.max_speed[rows],
-                         max_accel=self.max_accel[rows])
+        return ArmMotion(
+            start=self.start[rows],
+            h=self.h,
+            coeffs=self.coeffs[rows],
+            knots=self.knots[rows],
+            tau=self.tau,
+            q_rest=self.q_rest[rows],
+            end=self.end[rows],
+            max_speed=self.max_speed[rows],
+            max_accel=self.max_accel[rows],
+        )
 
     def state(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint positions and velocities at times ``t [N, T]`` (or ``[N]``) since launch.
@@ -114,8 +121,9 @@ class ArmMotion:
         return q, qd
 
 
-def _hermite(q0: torch.Tensor, v0: torch.Tensor, q1: torch.Tensor, v1: torch.Tensor, h: float
-             ) -> torch.Tensor:
+def _hermite(
+    q0: torch.Tensor, v0: torch.Tensor, q1: torch.Tensor, v1: torch.Tensor, h: float
+) -> torch.Tensor:
     """Cubic Hermite coefficients ``[..., 4]`` (powers 0..3 in local time [s]) through
     ``(q0, v0)`` at 0 and ``(q1, v1)`` at ``h``."""
     dq = q1 - q0
@@ -124,8 +132,9 @@ def _hermite(q0: torch.Tensor, v0: torch.Tensor, q1: torch.Tensor, v1: torch.Ten
     return torch.stack([q0, v0, c2, c3], -1)
 
 
-def track(plan: SwingPlan, start: torch.Tensor, cfg: TrackingConfig,
-          until: float | None = None) -> ArmMotion:
+def track(
+    plan: SwingPlan, start: torch.Tensor, cfg: TrackingConfig, until: float | None = None
+) -> ArmMotion:
     """The executed motion of ``plan`` whose time 0 is at ``start [N]`` (since launch) [s].
 
     The plan is sampled at ``cfg.waypoint_rate`` (``plan.sample`` at the waypoint times, as
@@ -166,8 +175,6 @@ def track(plan: SwingPlan, start: torch.Tensor, cfg: TrackingConfig,
         tau_ = max(cfg.time_constant, 1e-12)
         accel = torch.maximum(jumps[:, :-1], jumps[:, 1:]) / tau_
     tau = cfg.time_constant
-    knots = torch.empty(n, k + 1, 6, dtype=dtype, device=q_rest.device)
-    knots[:, 0] = q_rest
     if tau > 0.0:
         a = math.exp(-h / tau)
         c0, c1, c2, c3 = coeffs.unbind(-1)
@@ -176,19 +183,33 @@ def track(plan: SwingPlan, start: torch.Tensor, cfg: TrackingConfig,
         rd_end = c1 + h * (2.0 * c2 + h * 3.0 * c3)
         rdd_end = 2.0 * c2 + 6.0 * c3 * h
         p_end = r_end - tau * rd_end + tau**2 * rdd_end - 6.0 * tau**3 * c3
+        # Exact propagation across the waypoint intervals, q_{j+1} = p_end_j + a (q_j - p_start_j),
+        # time-major so that every step reads contiguous memory.
+        u = (p_end - a * p_start).transpose(0, 1).contiguous()  # [K, N, 6]
+        out = [q_rest]
         cur = q_rest
-        for j in range(k):  # exact propagation across the waypoint intervals
-            cur = p_end[:, j] + (cur - p_start[:, j]) * a
-            knots[:, j + 1] = cur
+        for j in range(k):
+            cur = torch.add(u[j], cur, alpha=a)
+            out.append(cur)
+        knots = torch.stack(out, 1)
         # The lag leaves q_rest + e exp(-t / tau) after the last waypoint: 1e-9 rad at the end.
         dev = (knots[:, -1] - q_rest).abs().amax(-1).clamp_min(1e-300)
         settle = torch.where(dev > 1e-9, tau * torch.log(dev / 1e-9), torch.zeros_like(dev))
     else:
-        knots[:, 1:] = q[:, 1:]
+        knots = torch.cat([q_rest.unsqueeze(1), q[:, 1:]], 1)
         settle = torch.zeros(n, dtype=dtype, device=q_rest.device)
     end = torch.where(plan.feasible, t0 + plan.duration.to(dtype) + settle, t0)
     if until is not None:
         end = end.clamp(max=max(until, 0.0))
         end = torch.maximum(end, t0)
-    return ArmMotion(start=t0, h=h, coeffs=coeffs, knots=knots, tau=tau, q_rest=q_rest, end=end,
-                     max_speed=speed.amax(1), max_accel=accel.amax(1))
+    return ArmMotion(
+        start=t0,
+        h=h,
+        coeffs=coeffs,
+        knots=knots,
+        tau=tau,
+        q_rest=q_rest,
+        end=end,
+        max_speed=speed.amax(1),
+        max_accel=accel.amax(1),
+    )

@@ -27,8 +27,14 @@ class ContextualBanditEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, obs_dim: int = 4, act_dim: int = 3, batch_size: int = 16,
-                 seed: int | None = None, task_seed: int = 0) -> None:
+    def __init__(
+        self,
+        obs_dim: int = 4,
+        act_dim: int = 3,
+        batch_size: int = 16,
+        seed: int | None = None,
+        task_seed: int = 0,
+    ) -> None:
         if obs_dim < 1 or act_dim < 1 or batch_size < 1:
             raise ValueError("obs_dim, act_dim and batch_size must be >= 1")
         super().__init__(device="cpu", batch_size=torch.Size([batch_size]))
@@ -63,5 +69,12 @@ class ContextualBanditEnv(EnvBase):
         a = tensordict.get("action")
         reward = -((a - self.best_action(self._ctx)) ** 2).mean(-1, keepdim=True)
         done = torch.ones(*self.batch_size, 1, dtype=torch.bool)
-        return TensorDict({"observation": self._ctx.clone(), "reward": reward, "done": done,
-                           "terminated": done.clone()}, batch_size=self.batch_size)
+        return TensorDict(
+            {
+                "observation": self._ctx.clone(),
+                "reward": reward,
+                "done": done,
+                "terminated": done.clone(),
+            },
+            batch_size=self.batch_size,
+        )

@@ -11,7 +11,6 @@ from __future__ import annotations
 import contextlib
 import sys
 from collections.abc import Iterator, Sequence
-
 from pathlib import Path
 
 from ttrl.config import conf_dir
@@ -109,12 +108,17 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
                 load_checkpoint(resume)
             except CheckpointError as err:
                 fail(f"resume: {err}")
-            bad = [o.partition("=")[0] for o in overrides
-                   if not o.lstrip("+~").startswith("hydra.")
-                   and o.lstrip("+~").partition("=")[0] not in RESUME_OVERRIDES]
+            bad = [
+                o.partition("=")[0]
+                for o in overrides
+                if not o.lstrip("+~").startswith("hydra.")
+                and o.lstrip("+~").partition("=")[0] not in RESUME_OVERRIDES
+            ]
             if bad:
-                fail(f"resume: the run's config comes from its checkpoint; cannot override "
-                     f"{', '.join(bad)} (allowed: {', '.join(RESUME_OVERRIDES)})")
+                fail(
+                    f"resume: the run's config comes from its checkpoint; cannot override "
+                    f"{', '.join(bad)} (allowed: {', '.join(RESUME_OVERRIDES)})"
+                )
             from ttrl.training.checkpoint import checkpoint_path
 
             run_dir = str(checkpoint_path(resume).parent)

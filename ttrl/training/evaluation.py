@@ -67,6 +67,7 @@ class EvalResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN -> None)."""
+
         def clean(x: Any) -> Any:
             if isinstance(x, float) and not math.isfinite(x):
                 return None
@@ -80,19 +81,28 @@ class EvalResult:
 
     def table(self, title: str = "evaluation") -> str:
         """The results as a small text table (percent and cm, as Table III)."""
+
         def pct(r: float, ci: tuple[float, float]) -> str:
             return f"{100 * r:5.1f} %  [{100 * ci[0]:5.1f}, {100 * ci[1]:5.1f}]"
 
         d = self.distance_mean
-        dist = "   n/a" if not math.isfinite(d) else (
-            f"{100 * d:5.1f} cm [{100 * self.distance_ci[0]:5.1f}, {100 * self.distance_ci[1]:5.1f}]"
-            if math.isfinite(self.distance_ci[0]) else f"{100 * d:5.1f} cm")
+        dist = (
+            "   n/a"
+            if not math.isfinite(d)
+            else (
+                f"{100 * d:5.1f} cm [{100 * self.distance_ci[0]:5.1f}, "
+                f"{100 * self.distance_ci[1]:5.1f}]"
+                if math.isfinite(self.distance_ci[0])
+                else f"{100 * d:5.1f} cm"
+            )
+        )
         rows = [
             f"{title} ({self.episodes} episodes, 95 % CI)",
             f"  hit rate       {pct(self.hit_rate, self.hit_ci)}",
             f"  return rate    {pct(self.return_rate, self.return_ci)}",
             f"  mean distance  {dist}   (returned balls)",
-            f"  feasible plans {100 * self.feasible_rate:5.1f} %   mean sigma {self.sigma_mean:.3f}",
+            f"  feasible plans {100 * self.feasible_rate:5.1f} %"
+            f"   mean sigma {self.sigma_mean:.3f}",
         ]
         return "\n".join(rows)
 
@@ -107,15 +117,20 @@ def summarise(info: dict[str, np.ndarray], meta: dict[str, Any] | None = None) -
     dist = info["distance"][ret] if "distance" in info else np.zeros(0)
     rewards = {k: float(np.mean(v)) for k, v in info.items() if k.startswith("r_") or k == "reward"}
     return EvalResult(
-        episodes=n, hits=int(hit.sum()), returns=int(ret.sum()),
-        hit_rate=float(hit.mean()) if n else math.nan, hit_ci=wilson_interval(int(hit.sum()), n),
+        episodes=n,
+        hits=int(hit.sum()),
+        returns=int(ret.sum()),
+        hit_rate=float(hit.mean()) if n else math.nan,
+        hit_ci=wilson_interval(int(hit.sum()), n),
         return_rate=float(ret.mean()) if n else math.nan,
         return_ci=wilson_interval(int(ret.sum()), n),
         distance_mean=float(dist.mean()) if dist.size else math.nan,
         distance_ci=t_interval(dist),
         sigma_mean=float(np.mean(info["sigma"])) if "sigma" in info else math.nan,
         feasible_rate=float(np.mean(info["feasible"])) if "feasible" in info else math.nan,
-        rewards=rewards, meta=dict(meta or {}))
+        rewards=rewards,
+        meta=dict(meta or {}),
+    )
 
 
 def episode_arrays(td: TensorDictBase) -> dict[str, np.ndarray]:
@@ -124,16 +139,32 @@ def episode_arrays(td: TensorDictBase) -> dict[str, np.ndarray]:
     out = {"reward": nxt.get("reward").reshape(-1).float().cpu().numpy()}
     info = nxt.get("info", None)
     if info is not None:
-        for k in ("hit", "returned", "feasible", "distance", "sigma", "net_height",
-                  "r_hit", "r_net", "r_height", "r_land", "r_distance"):
+        for k in (
+            "hit",
+            "returned",
+            "feasible",
+            "distance",
+            "sigma",
+            "net_height",
+            "r_hit",
+            "r_net",
+            "r_height",
+            "r_land",
+            "r_distance",
+        ):
             if k in info.keys():
                 out[k] = info.get(k).reshape(-1).float().cpu().numpy()
     return out
 
 
-def rollout_batches(env: EnvBase, policy: Callable[[TensorDictBase], TensorDictBase],
-                    episodes: int, seed: int, progress: bool = False, desc: str = "evaluate"
-                    ) -> dict[str, np.ndarray]:
+def rollout_batches(
+    env: EnvBase,
+    policy: Callable[[TensorDictBase], TensorDictBase],
+    episodes: int,
+    seed: int,
+    progress: bool = False,
+    desc: str = "evaluate",
+) -> dict[str, np.ndarray]:
     """Run ``episodes`` single-step episodes in batches of ``env.batch_size``, deterministic
     policy; batch i uses env seed ``seed_sequence(seed, i)``. Returns concatenated arrays."""
     from tqdm import tqdm
@@ -160,5 +191,7 @@ def rollout_batches(env: EnvBase, policy: Callable[[TensorDictBase], TensorDictB
 
 def batch_seed(seed: int, index: int) -> int:
     """Independent 62-bit seed for batch ``index`` of a run seeded with ``seed``."""
-    return int(np.random.SeedSequence([int(seed) % 2**63, int(index)]).generate_state(1, np.uint64)[0]
-               >> np.uint64(2))
+    return int(
+        np.random.SeedSequence([int(seed) % 2**63, int(index)]).generate_state(1, np.uint64)[0]
+        >> np.uint64(2)
+    )

@@ -46,7 +46,9 @@ def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
     """Recursive dict merge, ``over`` wins."""
     out = dict(base)
     for k, v in over.items():
-        out[k] = merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+        out[k] = (
+            merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+        )
     return out
 
 
@@ -62,8 +64,13 @@ class TableTennisProblem:
             A checkpoint passes its training value so the observation size matches.
     """
 
-    def __init__(self, agent_cfg: Mapping[str, Any], env_cfg: Mapping[str, Any],
-                 device: str | torch.device = "cpu", include_target: bool | None = None) -> None:
+    def __init__(
+        self,
+        agent_cfg: Mapping[str, Any],
+        env_cfg: Mapping[str, Any],
+        device: str | torch.device = "cpu",
+        include_target: bool | None = None,
+    ) -> None:
         from ttrl.envs import EnvConfig
 
         self.agent_cfg = plain(agent_cfg)
@@ -87,7 +94,9 @@ class TableTennisProblem:
             self.mapping = PureRLMapping(PureRLConfig.from_mapping(self.agent_cfg, home_rpy))
         else:
             inc = self.env_config.target == "random" if include_target is None else include_target
-            self.mapping = HybridRLMapping(HybridRLConfig.from_mapping(self.agent_cfg, inc, home_rpy))
+            self.mapping = HybridRLMapping(
+                HybridRLConfig.from_mapping(self.agent_cfg, inc, home_rpy)
+            )
         self.td3 = TD3Config.from_mapping(self.agent_cfg.get("td3", {})) if self.learning else None
 
     @property
@@ -118,12 +127,14 @@ class TableTennisProblem:
         """``TableTennisEnv`` (N = batch_size), wrapped in the agent's transforms if it learns."""
         from ttrl.envs import TableTennisEnv
 
-        base = TableTennisEnv(self.env_settings(evaluation), batch_size=batch_size,
-                              device=self.device, seed=seed)
+        base = TableTennisEnv(
+            self.env_settings(evaluation), batch_size=batch_size, device=self.device, seed=seed
+        )
         if self.mapping is None:
             return base
-        return TransformedEnv(base, Compose(ObservationMapping(self.mapping),
-                                            ActionMapping(self.mapping)))
+        return TransformedEnv(
+            base, Compose(ObservationMapping(self.mapping), ActionMapping(self.mapping))
+        )
 
     def make_model_based(self, env: EnvBase) -> ModelBasedAgent:
         """The model-based policy, with the env's predictor ball model and arm."""

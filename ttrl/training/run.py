@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,9 +20,18 @@ from ttrl.training.td3 import make_actor
 from ttrl.training.trainer import TD3Trainer, TrainSettings
 
 # Overrides a resumed run accepts; everything else comes from its checkpoint.
-RESUME_OVERRIDES = ("resume", "train.episodes", "train.progress", "train.log_every",
-                    "train.checkpoint_every", "train.keep_checkpoints", "train.eval_episodes",
-                    "train.eval_batch", "train.eval_seed", "train.threads")
+RESUME_OVERRIDES = (
+    "resume",
+    "train.episodes",
+    "train.progress",
+    "train.log_every",
+    "train.checkpoint_every",
+    "train.keep_checkpoints",
+    "train.eval_episodes",
+    "train.eval_batch",
+    "train.eval_seed",
+    "train.threads",
+)
 
 
 def flatten(cfg: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -65,11 +74,15 @@ def _eval_filename(backend: str, episodes: int, seed: int) -> str:
     return f"eval_{backend}_{episodes}ep_seed{seed}.json"
 
 
-def run_training(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
+def run_training(
+    cfg: Mapping[str, Any], run_dir: str | Path, overrides: Sequence[str] = ()
+) -> dict[str, Any]:
     """Train (or resume) the configured agent, evaluate it, write checkpoint, logs and JSON.
 
-    ``cfg`` is the composed ``conf/train.yaml``. The model-based agent has nothing to train:
-    it is evaluated only. Returns the evaluation dict (empty without evaluation).
+    ``cfg`` is the composed ``conf/config.yaml``; ``overrides`` the command line's
+    ``key=value`` overrides (a resumed run takes its config from the checkpoint and applies
+    only those of :data:`RESUME_OVERRIDES`). The model-based agent has nothing to train: it
+    is evaluated only. Returns the evaluation dict (empty without evaluation).
     """
     cfg = plain(cfg)
     run_dir = Path(run_dir)
@@ -78,24 +91,44 @@ def run_training(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     if resume:
         state = load_checkpoint(resume)
         base = dict(state["config"])
-        base["train"] = {**base["train"], **{k: v for k, v in cfg["train"].items()
-                                             if f"train.{k}" in RESUME_OVERRIDES}}
+        given = {o.lstrip("+~").partition("=")[0] for o in overrides}
+        base["train"] = {
+            **base["train"],
+            **{
+                k: v
+                for k, v in cfg["train"].items()
+                if f"train.{k}" in given & set(RESUME_OVERRIDES)
+            },
+        }
         base["resume"] = resume
         cfg = base
         run_dir = checkpoint_path(resume).parent
     settings = TrainSettings.from_mapping(cfg["train"])
     if settings.threads:
         torch.set_num_threads(settings.threads)
-    problem = TableTennisProblem(cfg["agent"], cfg["env"], device=cfg.get("device", "cpu"),
-                                 include_target=None if state is None else state.get("include_target"))
+    problem = TableTennisProblem(
+        cfg["agent"],
+        cfg["env"],
+        device=cfg.get("device", "cpu"),
+        include_target=None if state is None else state.get("include_target"),
+    )
     seed = int(cfg["seed"])
     if not problem.learning:
         print(f"{problem.name}: nothing to train; evaluating it")
-        result = evaluate_problem(problem, None, settings.eval_episodes, settings.eval_seed,
-                                  settings.eval_batch, settings.progress)
+        result = evaluate_problem(
+            problem,
+            None,
+            settings.eval_episodes,
+            settings.eval_seed,
+            settings.eval_batch,
+            settings.progress,
+        )
         print(result.table(problem.name))
-        write_json(run_dir / _eval_filename(problem.env_config.backend, result.episodes,
-                                            settings.eval_seed), result.to_dict())
+        write_json(
+            run_dir
+            / _eval_filename(problem.env_config.backend, result.episodes, settings.eval_seed),
+            result.to_dict(),
+        )
         return result.to_dict()
     stored = {k: v for k, v in cfg.items() if k != "resume"}
     logger = make_logger(run_dir)
@@ -108,16 +141,26 @@ def run_training(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     trainer.train()
     out: dict[str, Any] = {}
     if settings.eval_episodes > 0:
-        result = trainer.evaluate(settings.eval_episodes, settings.eval_seed, settings.eval_batch,
-                                  progress=settings.progress)
+        result = trainer.evaluate(
+            settings.eval_episodes,
+            settings.eval_seed,
+            settings.eval_batch,
+            progress=settings.progress,
+        )
         print(result.table(f"{problem.name} after {trainer.episodes} episodes"))
-        for k, v in (("eval/hit_rate", result.hit_rate), ("eval/return_rate", result.return_rate),
-                     ("eval/distance", result.distance_mean)):
+        for k, v in (
+            ("eval/hit_rate", result.hit_rate),
+            ("eval/return_rate", result.return_rate),
+            ("eval/distance", result.distance_mean),
+        ):
             if v == v:  # not NaN
                 logger.log_scalar(k, v, step=trainer.episodes)
         out = result.to_dict()
-        write_json(run_dir / _eval_filename(problem.env_config.backend, result.episodes,
-                                            settings.eval_seed), out)
+        write_json(
+            run_dir
+            / _eval_filename(problem.env_config.backend, result.episodes, settings.eval_seed),
+            out,
+        )
     logger.experiment.flush()
     print(f"checkpoint: {run_dir / 'checkpoint.pt'}")
     return out
@@ -130,27 +173,42 @@ def load_actor(state: Mapping[str, Any], problem: TableTennisProblem) -> torch.n
     if state["obs_dim"] != problem.obs_dim or state["act_dim"] != problem.act_dim:
         raise CheckpointError(
             f"checkpoint observation/action sizes {state['obs_dim']}/{state['act_dim']} do not "
-            f"match agent {problem.name}'s {problem.obs_dim}/{problem.act_dim}")
+            f"match agent {problem.name}'s {problem.obs_dim}/{problem.act_dim}"
+        )
     actor = make_actor(problem.obs_dim, problem.act_dim, problem.td3)
     try:
         actor.load_state_dict(state["actor"])
     except (RuntimeError, KeyError) as err:
-        raise CheckpointError(f"checkpoint actor does not fit agent {problem.name}: "
-                              f"{str(err).strip().splitlines()[0]}") from err
+        raise CheckpointError(
+            f"checkpoint actor does not fit agent {problem.name}: "
+            f"{str(err).strip().splitlines()[0]}"
+        ) from err
     return actor.eval()
 
 
-def evaluate_problem(problem: TableTennisProblem, actor: torch.nn.Module | None, episodes: int,
-                     seed: int, batch: int, progress: bool, meta: Mapping[str, Any] | None = None
-                     ) -> EvalResult:
+def evaluate_problem(
+    problem: TableTennisProblem,
+    actor: torch.nn.Module | None,
+    episodes: int,
+    seed: int,
+    batch: int,
+    progress: bool,
+    meta: Mapping[str, Any] | None = None,
+) -> EvalResult:
     """The evaluation protocol of V-A-2 for a learned actor or the model-based agent."""
     env = problem.make_env(min(batch, episodes), seed, evaluation=True)
     policy = actor if actor is not None else problem.make_model_based(env)
-    arrays = rollout_batches(env, policy, episodes, seed, progress=progress,
-                             desc=f"evaluate {problem.name}")
+    arrays = rollout_batches(
+        env, policy, episodes, seed, progress=progress, desc=f"evaluate {problem.name}"
+    )
     env.close()
-    info = {"agent": problem.name, "backend": problem.env_config.backend, "eval_seed": seed,
-            "contact": problem.env_config.contact, **(meta or {})}
+    info = {
+        "agent": problem.name,
+        "backend": problem.env_config.backend,
+        "eval_seed": seed,
+        "contact": problem.env_config.contact,
+        **(meta or {}),
+    }
     return summarise(arrays, meta=info)
 
 
@@ -163,14 +221,24 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
     if ckpt:
         state = load_checkpoint(ckpt)
         agent_cfg = state["config"]["agent"]
-        problem = TableTennisProblem(agent_cfg, cfg["env"], device=cfg.get("device", "cpu"),
-                                     include_target=state.get("include_target"))
+        problem = TableTennisProblem(
+            agent_cfg,
+            cfg["env"],
+            device=cfg.get("device", "cpu"),
+            include_target=state.get("include_target"),
+        )
         actor = load_actor(state, problem)
-        meta = {"checkpoint": str(checkpoint_path(ckpt)), "train_episodes": state["episodes"],
-                "train_seed": state.get("seed")}
+        meta = {
+            "checkpoint": str(checkpoint_path(ckpt)),
+            "train_episodes": state["episodes"],
+            "train_seed": state.get("seed"),
+        }
         train_env = state["config"].get("env", {})
-        diff = sorted(k for k in set(train_env) | set(cfg["env"])
-                      if k != "target" and train_env.get(k) != cfg["env"].get(k))
+        diff = sorted(
+            k
+            for k in set(train_env) | set(cfg["env"])
+            if k != "target" and train_env.get(k) != cfg["env"].get(k)
+        )
         if diff:
             print(f"note: evaluation env differs from the training env in: {', '.join(diff)}")
     else:
@@ -181,8 +249,9 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
     episodes, seed, batch = int(cfg["episodes"]), int(cfg["seed"]), int(cfg["batch"])
     if episodes < 1 or batch < 1:
         raise ValueError(f"episodes and batch must be >= 1, got {episodes} / {batch}")
-    result = evaluate_problem(problem, actor, episodes, seed, batch, bool(cfg.get("progress", True)),
-                              meta)
+    result = evaluate_problem(
+        problem, actor, episodes, seed, batch, bool(cfg.get("progress", True)), meta
+    )
     print(result.table(problem.name))
     name = _eval_filename(problem.env_config.backend, episodes, seed)
     if cfg.get("out"):

@@ -23,12 +23,22 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, AdditiveGaussianModule, TanhModule, ValueOperator
 from torchrl.objectives import SoftUpdate, TD3Loss
 
-_ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU,
-                                             "leaky_relu": nn.LeakyReLU}
+_ACTIVATIONS: dict[str, type[nn.Module]] = {
+    "relu": nn.ReLU,
+    "tanh": nn.Tanh,
+    "elu": nn.ELU,
+    "leaky_relu": nn.LeakyReLU,
+}
 
 # What the TD3 loss reads; the replay buffer stores only these (and so do checkpoints).
-REPLAY_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
-               ("next", "done"), ("next", "terminated"))
+REPLAY_KEYS = (
+    "observation",
+    "action",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+)
 
 
 @dataclass(frozen=True)
@@ -79,9 +89,13 @@ class TD3Config:
 
     def __post_init__(self) -> None:
         if self.activation not in _ACTIVATIONS:
-            raise ValueError(f"td3.activation: expected one of {list(_ACTIVATIONS)}, got {self.activation!r}")
+            raise ValueError(
+                f"td3.activation: expected one of {list(_ACTIVATIONS)}, got {self.activation!r}"
+            )
         if self.loss_function not in ("l2", "l1", "smooth_l1"):
-            raise ValueError(f"td3.loss_function: expected l2 | l1 | smooth_l1, got {self.loss_function!r}")
+            raise ValueError(
+                f"td3.loss_function: expected l2 | l1 | smooth_l1, got {self.loss_function!r}"
+            )
         for name in ("actor_lr", "critic_lr", "tau", "explore_std", "updates_per_episode"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -91,7 +105,9 @@ class TD3Config:
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"td3.{name}: expected an int >= 1, got {v!r}")
         if not (isinstance(self.init_random_episodes, int) and self.init_random_episodes >= 0):
-            raise ValueError(f"td3.init_random_episodes: expected an int >= 0, got {self.init_random_episodes!r}")
+            raise ValueError(
+                f"td3.init_random_episodes: expected an int >= 0, got {self.init_random_episodes!r}"
+            )
         if not self.tau <= 1:
             raise ValueError(f"td3.tau: expected <= 1, got {self.tau}")
 
@@ -104,9 +120,19 @@ class TD3Config:
         kw = dict(cfg)
         if "hidden" in kw:
             kw["hidden"] = tuple(int(h) for h in kw["hidden"])
-        for name in ("actor_lr", "critic_lr", "weight_decay", "gamma", "tau", "policy_noise",
-                     "noise_clip", "updates_per_episode", "explore_std", "explore_sigma_init",
-                     "explore_sigma_end"):
+        for name in (
+            "actor_lr",
+            "critic_lr",
+            "weight_decay",
+            "gamma",
+            "tau",
+            "policy_noise",
+            "noise_clip",
+            "updates_per_episode",
+            "explore_std",
+            "explore_sigma_init",
+            "explore_sigma_end",
+        ):
             if name in kw:
                 kw[name] = float(kw[name])
         return cls(**kw)
@@ -117,43 +143,68 @@ def unit_action_spec(act_dim: int, device: torch.device | str = "cpu") -> Bounde
     return Bounded(low=-1.0, high=1.0, shape=(act_dim,), dtype=torch.float32, device=device)
 
 
-def make_actor(obs_dim: int, act_dim: int, cfg: TD3Config, device: torch.device | str = "cpu"
-               ) -> TensorDictSequential:
+def make_actor(
+    obs_dim: int, act_dim: int, cfg: TD3Config, device: torch.device | str = "cpu"
+) -> TensorDictSequential:
     """Deterministic actor: ``observation -> MLP -> tanh -> action`` in [-1, 1]."""
-    net = MLP(in_features=obs_dim, out_features=act_dim, num_cells=list(cfg.hidden),
-              activation_class=_ACTIVATIONS[cfg.activation], device=device)
+    net = MLP(
+        in_features=obs_dim,
+        out_features=act_dim,
+        num_cells=list(cfg.hidden),
+        activation_class=_ACTIVATIONS[cfg.activation],
+        device=device,
+    )
     return TensorDictSequential(
         TensorDictModule(net, in_keys=["observation"], out_keys=["param"]),
         TanhModule(in_keys=["param"], out_keys=["action"], spec=unit_action_spec(act_dim, device)),
     )
 
 
-def make_critic(obs_dim: int, act_dim: int, cfg: TD3Config, device: torch.device | str = "cpu"
-                ) -> ValueOperator:
+def make_critic(
+    obs_dim: int, act_dim: int, cfg: TD3Config, device: torch.device | str = "cpu"
+) -> ValueOperator:
     """Q-network ``(action, observation) -> state_action_value``; TD3Loss makes the twin."""
-    net = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=list(cfg.hidden),
-              activation_class=_ACTIVATIONS[cfg.activation], device=device)
+    net = MLP(
+        in_features=obs_dim + act_dim,
+        out_features=1,
+        num_cells=list(cfg.hidden),
+        activation_class=_ACTIVATIONS[cfg.activation],
+        device=device,
+    )
     return ValueOperator(module=net, in_keys=["action", "observation"])
 
 
-def make_exploration(actor: TensorDictSequential, act_dim: int, cfg: TD3Config,
-                     device: torch.device | str = "cpu") -> TensorDictSequential:
+def make_exploration(
+    actor: TensorDictSequential, act_dim: int, cfg: TD3Config, device: torch.device | str = "cpu"
+) -> TensorDictSequential:
     """Actor plus additive Gaussian noise, clipped to the action box and annealed per episode."""
     noise = AdditiveGaussianModule(
-        spec=unit_action_spec(act_dim, device), sigma_init=cfg.explore_sigma_init,
-        sigma_end=cfg.explore_sigma_end, annealing_num_steps=cfg.explore_anneal_episodes,
-        mean=0.0, std=cfg.explore_std, device=device)
+        spec=unit_action_spec(act_dim, device),
+        sigma_init=cfg.explore_sigma_init,
+        sigma_end=cfg.explore_sigma_end,
+        annealing_num_steps=cfg.explore_anneal_episodes,
+        mean=0.0,
+        std=cfg.explore_std,
+        device=device,
+    )
     return TensorDictSequential(actor, noise)
 
 
-def make_loss(actor: TensorDictSequential, critic: ValueOperator, act_dim: int, cfg: TD3Config
-              ) -> tuple[TD3Loss, SoftUpdate]:
-    """``TD3Loss`` (twin critics, target policy smoothing, delayed targets) and its ``SoftUpdate``."""
+def make_loss(
+    actor: TensorDictSequential, critic: ValueOperator, act_dim: int, cfg: TD3Config
+) -> tuple[TD3Loss, SoftUpdate]:
+    """``TD3Loss`` (twin critics, target smoothing, delayed targets) and its ``SoftUpdate``."""
     loss = TD3Loss(
-        actor_network=actor, qvalue_network=critic, num_qvalue_nets=2,
-        loss_function=cfg.loss_function, delay_actor=True, delay_qvalue=True,
-        action_spec=unit_action_spec(act_dim), policy_noise=cfg.policy_noise,
-        noise_clip=cfg.noise_clip)
+        actor_network=actor,
+        qvalue_network=critic,
+        num_qvalue_nets=2,
+        loss_function=cfg.loss_function,
+        delay_actor=True,
+        delay_qvalue=True,
+        action_spec=unit_action_spec(act_dim),
+        policy_noise=cfg.policy_noise,
+        noise_clip=cfg.noise_clip,
+    )
     loss.make_value_estimator(gamma=cfg.gamma)
     return loss, SoftUpdate(loss, tau=cfg.tau)
 
@@ -162,8 +213,10 @@ def make_optimizers(loss: TD3Loss, cfg: TD3Config) -> tuple[torch.optim.Adam, to
     """Adam for the actor and for the twin critics (targets are not optimised)."""
     actor_params = list(loss.actor_network_params.flatten_keys().values())
     critic_params = list(loss.qvalue_network_params.flatten_keys().values())
-    return (torch.optim.Adam(actor_params, lr=cfg.actor_lr, weight_decay=cfg.weight_decay),
-            torch.optim.Adam(critic_params, lr=cfg.critic_lr, weight_decay=cfg.weight_decay))
+    return (
+        torch.optim.Adam(actor_params, lr=cfg.actor_lr, weight_decay=cfg.weight_decay),
+        torch.optim.Adam(critic_params, lr=cfg.critic_lr, weight_decay=cfg.weight_decay),
+    )
 
 
 def make_replay_buffer(cfg: TD3Config) -> TensorDictReplayBuffer:
@@ -175,14 +228,21 @@ def make_replay_buffer(cfg: TD3Config) -> TensorDictReplayBuffer:
     return TensorDictReplayBuffer(storage=storage, batch_size=cfg.batch_size)
 
 
-def make_collector(env: EnvBase, policy: Callable, episodes: int, random_episodes: int
-                   ) -> Collector:
+def make_collector(
+    env: EnvBase, policy: Callable, episodes: int, random_episodes: int
+) -> Collector:
     """One env step (= ``env.batch_size`` single-step episodes) per batch; the first
     ``random_episodes`` episodes use uniformly random actions."""
     n = env.batch_size.numel()
-    return Collector(env, policy, frames_per_batch=n, total_frames=episodes,
-                     init_random_frames=random_episodes, exploration_type=ExplorationType.RANDOM,
-                     auto_register_policy_transforms=False)
+    return Collector(
+        env,
+        policy,
+        frames_per_batch=n,
+        total_frames=episodes,
+        init_random_frames=random_episodes,
+        exploration_type=ExplorationType.RANDOM,
+        auto_register_policy_transforms=False,
+    )
 
 
 def init_lazy(modules: list[nn.Module], td: TensorDictBase) -> None:
@@ -192,9 +252,14 @@ def init_lazy(modules: list[nn.Module], td: TensorDictBase) -> None:
             m(td.clone())
 
 
-def td3_update(batch: TensorDictBase, loss: TD3Loss, actor_opt: torch.optim.Optimizer,
-               critic_opt: torch.optim.Optimizer, target_update: SoftUpdate, update_actor: bool
-               ) -> dict[str, float]:
+def td3_update(
+    batch: TensorDictBase,
+    loss: TD3Loss,
+    actor_opt: torch.optim.Optimizer,
+    critic_opt: torch.optim.Optimizer,
+    target_update: SoftUpdate,
+    update_actor: bool,
+) -> dict[str, float]:
     """One TD3 step: critic regression, and every ``policy_delay`` steps the actor and targets."""
     q_loss, q_info = loss.value_loss(batch)
     critic_opt.zero_grad(set_to_none=True)

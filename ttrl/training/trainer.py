@@ -30,7 +30,13 @@ from ttrl.training.checkpoint import (
     seed_everything,
     set_rng_state,
 )
-from ttrl.training.evaluation import EvalResult, batch_seed, episode_arrays, rollout_batches, summarise
+from ttrl.training.evaluation import (
+    EvalResult,
+    batch_seed,
+    episode_arrays,
+    rollout_batches,
+    summarise,
+)
 from ttrl.training.td3 import (
     REPLAY_KEYS,
     TD3Config,
@@ -81,11 +87,15 @@ class TrainSettings:
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ValueError(f"train.{name}: expected an int >= 1, got {v!r}")
         if not (isinstance(self.eval_episodes, int) and self.eval_episodes >= 0):
-            raise ValueError(f"train.eval_episodes: expected an int >= 0, got {self.eval_episodes!r}")
+            raise ValueError(
+                f"train.eval_episodes: expected an int >= 0, got {self.eval_episodes!r}"
+            )
         for name in ("episodes", "checkpoint_every", "log_every"):
             if getattr(self, name) % self.env_batch:
-                raise ValueError(f"train.{name} ({getattr(self, name)}) must be a multiple of "
-                                 f"train.env_batch ({self.env_batch})")
+                raise ValueError(
+                    f"train.{name} ({getattr(self, name)}) must be a multiple of "
+                    f"train.env_batch ({self.env_batch})"
+                )
         if self.threads is not None and not (isinstance(self.threads, int) and self.threads >= 1):
             raise ValueError(f"train.threads: expected null or an int >= 1, got {self.threads!r}")
 
@@ -137,8 +147,15 @@ class TD3Trainer:
         logger: a TorchRL logger (``TensorboardLogger``) or None.
     """
 
-    def __init__(self, problem: Problem, settings: TrainSettings, seed: int, run_dir: str | Path,
-                 config: Mapping[str, Any] | None = None, logger: Any = None) -> None:
+    def __init__(
+        self,
+        problem: Problem,
+        settings: TrainSettings,
+        seed: int,
+        run_dir: str | Path,
+        config: Mapping[str, Any] | None = None,
+        logger: Any = None,
+    ) -> None:
         if problem.td3 is None:
             raise ValueError(f"agent {problem.name} does not learn: nothing to train")
         self.problem, self.settings, self.seed = problem, settings, int(seed)
@@ -176,25 +193,39 @@ class TD3Trainer:
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue exactly (see :mod:`ttrl.training.checkpoint`)."""
         return {
-            "agent": self.problem.name, "obs_dim": self.problem.obs_dim,
-            "act_dim": self.problem.act_dim, "include_target": self.problem.include_target,
-            "seed": self.seed, "episodes": self.episodes, "batches": self.batches,
-            "updates": self.updates, "update_credit": self.update_credit,
-            "config": self.config, "td3": asdict(self.cfg),
-            "actor": self.actor.state_dict(), "loss": self.loss.state_dict(),
+            "agent": self.problem.name,
+            "obs_dim": self.problem.obs_dim,
+            "act_dim": self.problem.act_dim,
+            "include_target": self.problem.include_target,
+            "seed": self.seed,
+            "episodes": self.episodes,
+            "batches": self.batches,
+            "updates": self.updates,
+            "update_credit": self.update_credit,
+            "config": self.config,
+            "td3": asdict(self.cfg),
+            "actor": self.actor.state_dict(),
+            "loss": self.loss.state_dict(),
             "exploration": self.explore[1].state_dict(),
-            "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
-            "replay": self.replay.state_dict(), "rng": rng_state(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "replay": self.replay.state_dict(),
+            "rng": rng_state(),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         """Restore :meth:`state_dict`; raises CheckpointError if it does not fit this run."""
         p = self.problem
-        for key, mine in (("agent", p.name), ("obs_dim", p.obs_dim), ("act_dim", p.act_dim),
-                          ("seed", self.seed)):
+        for key, mine in (
+            ("agent", p.name),
+            ("obs_dim", p.obs_dim),
+            ("act_dim", p.act_dim),
+            ("seed", self.seed),
+        ):
             if state.get(key) != mine:
-                raise CheckpointError(f"checkpoint {key} = {state.get(key)!r} does not match this "
-                                      f"run's {mine!r}")
+                raise CheckpointError(
+                    f"checkpoint {key} = {state.get(key)!r} does not match this run's {mine!r}"
+                )
         if state.get("td3") != asdict(self.cfg):
             raise CheckpointError("checkpoint TD3 hyper-parameters differ from this run's")
         try:
@@ -232,13 +263,19 @@ class TD3Trainer:
         if remaining <= 0:
             return
         self.reseed.count = self.batches  # the collector's first reset makes batch `batches`
-        collector = make_collector(self.env, self.explore, remaining,
-                                   max(0, cfg.init_random_episodes - self.episodes))
+        collector = make_collector(
+            self.env, self.explore, remaining, max(0, cfg.init_random_episodes - self.episodes)
+        )
         if self._pending_rng is not None:
             set_rng_state(self._pending_rng)
             self._pending_rng = None
-        bar = tqdm(total=s.episodes, initial=self.episodes, desc=f"train {self.problem.name}",
-                   unit="ep", disable=not s.progress)
+        bar = tqdm(
+            total=s.episodes,
+            initial=self.episodes,
+            desc=f"train {self.problem.name}",
+            unit="ep",
+            disable=not s.progress,
+        )
         t0 = time.time()
         for data in collector:
             data = data.reshape(-1)
@@ -255,9 +292,16 @@ class TD3Trainer:
                 for _ in range(k):
                     self.updates += 1
                     batch = self.replay.sample().clone()
-                    self._losses.append(td3_update(batch, self.loss, self.actor_opt,
-                                                   self.critic_opt, self.target_update,
-                                                   self.updates % cfg.policy_delay == 0))
+                    self._losses.append(
+                        td3_update(
+                            batch,
+                            self.loss,
+                            self.actor_opt,
+                            self.critic_opt,
+                            self.target_update,
+                            self.updates % cfg.policy_delay == 0,
+                        )
+                    )
             bar.update(n)
             if self.episodes % s.log_every == 0:
                 self._log(time.time() - t0)
@@ -275,10 +319,12 @@ class TD3Trainer:
         if self.logger is None:
             return
         step = self.episodes
-        m: dict[str, float] = {"train/reward": float(window["reward"].mean()),
-                               "train/explore_sigma": float(self.explore[1].sigma),
-                               "train/updates": float(self.updates),
-                               "train/episodes_per_s": self.episodes / max(elapsed, 1e-9)}
+        m: dict[str, float] = {
+            "train/reward": float(window["reward"].mean()),
+            "train/explore_sigma": float(self.explore[1].sigma),
+            "train/updates": float(self.updates),
+            "train/episodes_per_s": self.episodes / max(elapsed, 1e-9),
+        }
         if "hit" in window:
             ret = window["returned"].astype(bool)
             m["train/hit_rate"] = float(window["hit"].mean())
@@ -291,8 +337,9 @@ class TD3Trainer:
                 if k in window:
                     m[f"train/{k}"] = float(window[k].mean())
             if hasattr(self.logger, "log_histogram"):
-                self.logger.log_histogram("train/sigma_hist", torch.as_tensor(window["sigma"]),
-                                          step=step, bins="auto")
+                self.logger.log_histogram(
+                    "train/sigma_hist", torch.as_tensor(window["sigma"]), step=step, bins="auto"
+                )
         for key in ("loss_qvalue", "loss_actor", "pred_value", "target_value"):
             vals = [d[key] for d in losses if key in d]
             if vals:
@@ -306,5 +353,12 @@ class TD3Trainer:
         env = self.problem.make_env(min(batch, episodes), seed, evaluation=True)
         arrays = rollout_batches(env, self.actor, episodes, seed, progress=progress)
         env.close()
-        return summarise(arrays, meta={"agent": self.problem.name, "train_episodes": self.episodes,
-                                       "seed": self.seed, "eval_seed": seed})
+        return summarise(
+            arrays,
+            meta={
+                "agent": self.problem.name,
+                "train_episodes": self.episodes,
+                "seed": self.seed,
+                "eval_seed": seed,
+            },
+        )
