@@ -44,7 +44,7 @@ td3:   # ttrl.training.td3.TD3Config
   loss_function: l2
   updates_per_episode: 1.0
   init_random_episodes: 100
-  explore_std: 0.2
+  explore_std: 0.35          # normalised units; 0.2 and 0.5 learned less in 1,500 episodes
   explore_sigma_init: 1.0
   explore_sigma_end: 0.5
   explore_anneal_episodes: 1500

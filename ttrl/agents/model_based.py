@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import torch
@@ -32,7 +32,7 @@ from ttrl.planning import HitAction
 __all__ = ["HitPoint", "ModelBasedAgent", "ModelBasedConfig", "select_hit_point"]
 
 # The env keys the agent reads (contract of ttrl.envs.TableTennisEnv).
-IN_KEYS = ("pred_hit_pos", "pred_hit_time", "pred_ball_vel", "pred_valid", "target")
+IN_KEYS = ("pred_hit_pos", "pred_hit_time", "pred_ball_vel", "pred_valid", "target", "q_init")
 
 
 def _triple(name: str, value: Any) -> tuple[float, float, float]:
@@ -148,7 +148,7 @@ class ModelBasedAgent(TensorDictModuleBase):
     """Model-based agent of section III-B as a TorchRL policy module.
 
     Reads the env keys ``pred_hit_pos [N, 3]``, ``pred_hit_time [N, 1]``,
-    ``pred_ball_vel [N, 3]``, ``pred_valid [N, 1]`` and ``target [N, 2]``
+    ``pred_ball_vel [N, 3]``, ``pred_valid [N, 1]``, ``target [N, 2]`` and ``q_init [N, 6]``
     (``TableTennisEnv``) and writes ``action [N, 10]`` (HitAction layout, world frame, SI)
     plus diagnostics ``mb_residual [N, 1]`` (eq. 3 residual, m/s) and ``mb_converged [N, 1]``
     (phi_bvp converged). Rows without a valid hitting point get the env's placeholder hit
@@ -174,9 +174,7 @@ class ModelBasedAgent(TensorDictModuleBase):
         self.config = config if config is not None else ModelBasedConfig()
         base = model if model is not None else BallModel()
         if self.config.ball_model:
-            import dataclasses
-
-            base = dataclasses.replace(base, **self.config.ball_model)
+            base = replace(base, **self.config.ball_model)
         self.model = base
 
     def act(
