@@ -39,6 +39,7 @@ tracking:               # IV-B: 200 Hz interpolation mode
   interpolation: cubic  # cubic (Hermite, positions + velocities) | linear
   delay: 0.0            # s, dead time before the first waypoint
   time_constant: 0.005  # s, first-order lag of the joints (0: exact tracking)
+  saturate_speed: true  # joints never exceed the robot's velocity limits (no-safety plans lag)
 
 reward:                 # III-C-3; weights are ours (the paper gives none)
   w_hit: 1.0

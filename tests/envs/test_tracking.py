@@ -101,3 +101,42 @@ def test_speed_and_acceleration_bounds_hold(plan) -> None:
     assert bool((m.max_speed <= 1.25 * qd.abs().amax(1) + 1e-3).all())
     acc = qd.diff(dim=1) / (t[:, 1:2] - t[:, :1]).unsqueeze(-1)
     assert bool((acc.abs().amax(1) <= m.max_accel * 1.001 + 1e-6).all())
+
+
+def test_motor_speed_saturation() -> None:
+    """A no-safety plan above the speed limits is executed at most at the limits; a safe one
+    is untouched."""
+    from ttrl.planning import PlannerConfig
+
+    arm = Arm.default()
+    vlim = arm.velocity_limits
+    q0 = arm.home.unsqueeze(0).expand(2, -1).clone()
+    p, r = arm.fk_world(q0)
+    offset = torch.tensor([[0.20, 0.25, 0.10], [0.15, -0.25, 0.05]], dtype=torch.float64)
+    action = HitAction(
+        p + offset, matrix_to_rpy(r),
+        torch.tensor([[2.0, 0.0, 0.2], [1.5, 0.3, 0.0]], dtype=torch.float64),
+        torch.tensor([0.12, 0.12], dtype=torch.float64),
+    )
+    fast = plan_swing(arm, q0, action, PlannerConfig(safe=False))
+    assert bool(fast.feasible.all()), fast.reason_names()
+    t = torch.linspace(0.0, float(fast.duration.max()), 2001, dtype=torch.float64)
+    _, qd_plan, _ = fast.sample(t)
+    assert float((qd_plan.abs() / vlim).max()) > 1.5  # the plan itself breaks the limits
+    start = torch.zeros(2, dtype=torch.float64)
+    cfg = TrackingConfig(time_constant=0.0)
+    m = track(fast, start, cfg, velocity_limits=vlim)
+    q, _ = m.state(t.expand(2, -1))
+    # Executed speed from finite differences of the executed positions (1e-3 slack for
+    # the cubic interpolation between waypoints).
+    speed = (q[:, 1:] - q[:, :-1]).abs() / (t[1] - t[0])
+    assert float((speed / vlim).max()) <= 1.0 + 1e-3
+    # Without the limits given, the stream is the plan's.
+    m_free = track(fast, start, cfg)
+    q_free, _ = m_free.state(t.expand(2, -1))
+    assert float(((q_free[:, 1:] - q_free[:, :-1]).abs() / (t[1] - t[0]) / vlim).max()) > 1.5
+    # A safe plan is unchanged by the limiter.
+    safe = plan_swing(arm, q0, action)
+    a = track(safe, start, cfg, velocity_limits=vlim)
+    b = track(safe, start, cfg)
+    assert torch.equal(a.knots, b.knots) and torch.equal(a.coeffs, b.coeffs)

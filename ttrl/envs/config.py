@@ -154,12 +154,17 @@ class TrackingConfig:
             controller's feed-forward) or ``linear`` (positions only).
         delay: dead time from the plan start to the first waypoint being executed [s].
         time_constant: first-order tracking lag tau [s].
+        saturate_speed: the motors cannot turn faster than the arm's velocity limits: the
+            waypoint stream is rate-limited to them (a plan within the limits, every plan
+            of the safe planner, is unchanged; plans of ``planner.safe: false`` fall behind,
+            as on the real arm).
     """
 
     waypoint_rate: float = 200.0
     interpolation: str = "cubic"
     delay: float = 0.0
     time_constant: float = 0.005
+    saturate_speed: bool = True
 
     def __post_init__(self) -> None:
         self.waypoint_rate = _positive("tracking.waypoint_rate", self.waypoint_rate)
@@ -168,6 +173,10 @@ class TrackingConfig:
         self.time_constant = _positive(
             "tracking.time_constant", self.time_constant, allow_zero=True
         )
+        if not isinstance(self.saturate_speed, bool):
+            raise ValueError(
+                f"tracking.saturate_speed: expected true or false, got {self.saturate_speed!r}"
+            )
 
 
 @dataclass

@@ -393,7 +393,10 @@ class TableTennisEnv(EnvBase):
         # Planning never raises inside a batch: NaN rows come back infeasible with a reason.
         plan = plan_swing(self.arm, ep.q_init, HitAction.from_tensor(action), self.planner_config)
         plan_start = ep.obs.t_now + cfg.vision.latency
-        motion = track(plan, plan_start, cfg.tracking, until=cfg.sim.horizon)
+        motion = track(
+            plan, plan_start, cfg.tracking, until=cfg.sim.horizon,
+            velocity_limits=self.arm.velocity_limits,
+        )
         run = executed & (plan.feasible | (not cfg.miss_if_infeasible))
         outcome = self.simulator.run(ep.launch, motion, run)
         outcome.mark_not_executed(~run)

@@ -203,7 +203,9 @@ def record_video(
     active[i] = True
     # The whole swing (the step's motion stops at the end of play); strokes that were not
     # executed show the arm at rest.
-    motion = track(rec.plan, rec.plan_start, env.config.tracking)
+    motion = track(
+        rec.plan, rec.plan_start, env.config.tracking, velocity_limits=env.arm.velocity_limits
+    )
     motion = dataclasses.replace(motion, end=torch.where(rec.executed, motion.end, motion.start))
     try:
         sim.run(rec.episode.launch, motion, active, on_step=grab)

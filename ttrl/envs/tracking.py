@@ -132,8 +132,42 @@ def _hermite(
     return torch.stack([q0, v0, c2, c3], -1)
 
 
+def _rate_limit(
+    q: torch.Tensor, qd: torch.Tensor, vlim: torch.Tensor, h: float
+) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """Motor speed saturation on a waypoint stream ``q, qd [N, K + 1, 6]`` (period ``h``).
+
+    Each waypoint moves at most ``vlim h`` from the previous executed one (a rate limiter:
+    the motor chases its target at full speed); velocities are clipped to ``vlim`` and,
+    where the limiter acted, replaced by the executed slope. The stream is extended at its
+    last value (the rest pose) until the limited motion has caught up. A stream already
+    within the limits comes back unchanged. Returns ``(q, qd, extra waypoints)``.
+    """
+    step = vlim * h * (1.0 + 1e-9)
+    if bool(((q[:, 1:] - q[:, :-1]).abs() <= step).all()):
+        return q, qd, 0
+    # Enough extra waypoints to cover the widest gap at full speed.
+    extra = int(math.ceil(float(((q - q[:, -1:]).abs() / step).amax()))) + 1
+    q = torch.cat([q, q[:, -1:].expand(-1, extra, -1)], 1)
+    qd = torch.cat([qd, torch.zeros_like(qd[:, :1]).expand(-1, extra, -1)], 1)
+    cur = q[:, 0]
+    out = [cur]
+    for j in range(1, q.shape[1]):
+        cur = cur + (q[:, j] - cur).clamp(-step, step)
+        out.append(cur)
+    qs = torch.stack(out, 1)
+    slope = torch.cat([qd[:, :1], (qs[:, 1:] - qs[:, :-1]) / h], 1)
+    moved = (qs - q).abs() > 1e-12
+    qd_s = torch.where(moved, slope, qd)
+    return qs, torch.minimum(torch.maximum(qd_s, -vlim), vlim), extra
+
+
 def track(
-    plan: SwingPlan, start: torch.Tensor, cfg: TrackingConfig, until: float | None = None
+    plan: SwingPlan,
+    start: torch.Tensor,
+    cfg: TrackingConfig,
+    until: float | None = None,
+    velocity_limits: torch.Tensor | None = None,
 ) -> ArmMotion:
     """The executed motion of ``plan`` whose time 0 is at ``start [N]`` (since launch) [s].
 
@@ -144,6 +178,9 @@ def track(
     ``until`` (time since launch [s]) truncates the waypoint stream once every row has passed
     it (the simulators need the arm only while the incoming ball is in play); the motion is
     exact up to ``until`` and must not be read beyond it.
+
+    ``velocity_limits [6]`` (rad/s), when given and ``cfg.saturate_speed``, rate-limits the
+    stream to them (:func:`_rate_limit`).
     """
     h = 1.0 / cfg.waypoint_rate
     dtype = torch.float64
@@ -157,6 +194,20 @@ def track(
     tk = torch.arange(k + 1, dtype=dtype, device=q_rest.device) * h
     q, qd, _ = plan.sample(tk)  # [N, K + 1, 6], holds q_init after each row's end
     q, qd = q.to(dtype), qd.to(dtype)
+    extra = 0
+    if velocity_limits is not None and cfg.saturate_speed:
+        q_lim, qd, extra = _rate_limit(q, qd, velocity_limits.to(q), h)
+        k += extra
+        # Rows the limiter changed are interpolated linearly: a cubic through clipped
+        # velocities could overshoot the speed limit between waypoints.
+        if extra:
+            saturated = (q_lim[:, : q.shape[1]] - q).abs().flatten(1).amax(-1) > 1e-12
+            saturated |= (q_lim[:, q.shape[1] :] - q[:, -1:]).abs().flatten(1).amax(-1) > 1e-12
+        else:
+            saturated = None
+        q = q_lim
+    else:
+        saturated = None
     slope = (q[:, 1:] - q[:, :-1]) / h
     if cfg.interpolation == "cubic":
         coeffs = _hermite(q[:, :-1], qd[:, :-1], q[:, 1:], qd[:, 1:], h)
@@ -174,6 +225,14 @@ def track(
         jumps = torch.cat([slope[:, :1], slope[:, 1:] - slope[:, :-1], -slope[:, -1:]], 1).abs()
         tau_ = max(cfg.time_constant, 1e-12)
         accel = torch.maximum(jumps[:, :-1], jumps[:, 1:]) / tau_
+    if saturated is not None and bool(saturated.any()):
+        zero = torch.zeros_like(slope)
+        linear = torch.stack([q[:, :-1], slope, zero, zero], -1)
+        coeffs = torch.where(saturated.view(-1, 1, 1, 1), linear, coeffs)
+        jumps = torch.cat([slope[:, :1], slope[:, 1:] - slope[:, :-1], -slope[:, -1:]], 1).abs()
+        accel_linear = torch.maximum(jumps[:, :-1], jumps[:, 1:]) / max(cfg.time_constant, 1e-12)
+        speed = torch.where(saturated.view(-1, 1, 1), slope.abs(), speed)
+        accel = torch.where(saturated.view(-1, 1, 1), accel_linear, accel)
     tau = cfg.time_constant
     if tau > 0.0:
         a = math.exp(-h / tau)
@@ -198,7 +257,7 @@ def track(
     else:
         knots = torch.cat([q_rest.unsqueeze(1), q[:, 1:]], 1)
         settle = torch.zeros(n, dtype=dtype, device=q_rest.device)
-    end = torch.where(plan.feasible, t0 + plan.duration.to(dtype) + settle, t0)
+    end = torch.where(plan.feasible, t0 + plan.duration.to(dtype) + extra * h + settle, t0)
     if until is not None:
         end = end.clamp(max=max(until, 0.0))
         end = torch.maximum(end, t0)
