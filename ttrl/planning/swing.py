@@ -107,7 +107,9 @@ class SwingPlan:
     """A planned swing for a batch of arms; times are seconds since plan start.
 
     Attributes:
-        q_init: ``[B, 6]`` start (and end) configuration [rad].
+        q_init: ``[B, 6]`` start (and end) configuration [rad]. A row whose given
+            q_init was not finite reports ``arm.home`` here (NON_FINITE_INPUT): the arm's
+            true position is unknown, so a controller must refuse that row, not hold it.
         q_hit: ``[B, 6]`` configuration at the hit, eq. (4) [rad] (q_init if infeasible).
         qd_hit: ``[B, 6]`` joint velocity at the hit from eq. (5), before time
             scaling [rad/s]; the executed velocity at the hit is ``qd_hit / sigma``.
