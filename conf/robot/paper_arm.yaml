@@ -39,13 +39,16 @@ position_limits_deg:
   #   the disc is symmetric, so every roll the planner may ask for must be reachable.
   - [-180.0, 180.0]
 
-# Rest configuration between strokes (deg): upper arm vertical, forearm 60 deg below the
+# Rest configuration between strokes (deg): upper arm vertical, forearm 45 deg below the
 # horizontal, flange horizontal and pointing at the opponent. Racket centre at world
-# (-1.089, 0.080, 1.042): 0.28 m in from the robot's end of the table (x = -1.37) and
-# 0.28 m above the table top; racket normal = world +x, racket y axis = world +z
-# (world rpy = (90, 0, 90) deg). Every joint is >= 15 deg from its limits (the elbow is
-# the closest) and the wrist is 60 deg from its q5 = 90 singularity.
-home_deg: [0.0, 0.0, 60.0, 0.0, 30.0, 0.0]
+# (-0.997, 0.080, 1.136): 0.37 m in from the robot's end of the table (x = -1.37) and
+# 0.38 m above the table top; racket normal = world +x, racket y axis = world +z
+# (world rpy = (90, 0, 90) deg). Every joint is >= 30 deg from its limits (the elbow is
+# the closest) and the wrist is 45 deg from its q5 = 90 singularity. An elbow 15 deg from
+# its limit (the earlier home, q3 = 60) made ~22 % of model-based swings overshoot it
+# (JOINT_LIMIT); with q3 = 45 the model-based agent's hit / return rates went from
+# 78 / 40 % to 96 / 51 % (experiments/evaluate.py agent=model_based).
+home_deg: [0.0, 0.0, 45.0, 0.0, 45.0, 0.0]
 
 # Base frame (DH frame 0) in the world frame (ttrl.frames): behind the robot's table end
 # (x = -1.37), at table-top height on a stand; x along world +x, z up.
