@@ -35,3 +35,11 @@ def load_config(group: str, name: str) -> dict[str, Any]:
     cfg = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
     assert isinstance(cfg, dict)
     return cfg
+
+
+def check_keys(name: str, cfg: Any, known: set[str]) -> None:
+    """Raise ``ValueError`` naming ``name`` if mapping ``cfg`` has keys outside ``known``
+    (a typo in a config must not be silently ignored)."""
+    unknown = set(cfg) - known
+    if unknown:
+        raise ValueError(f"{name}: unknown keys {sorted(unknown)}; known: {sorted(known)}")

@@ -10,7 +10,8 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
-from ttrl.agents.mapping import LearnedOrientation, Normaliser, affine, box, check_keys, floats
+from ttrl.agents.mapping import LearnedOrientation, Normaliser, affine, box, floats
+from ttrl.config import check_keys
 
 PRED_KEYS = ("pred_hit_pos", "pred_hit_time", "pred_ball_vel")
 

@@ -21,6 +21,7 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from ttrl.agents.racket import DEFAULT_FACE_RPY, face_matrix, facing_to_rpy
+from ttrl.config import check_keys
 
 SIGN_MODES = ("target_y", "-target_y", "positive", "negative")
 
@@ -47,12 +48,6 @@ def box(name: str, low: Any, high: Any, n: int) -> tuple[tuple[float, ...], tupl
     if any(a > b for a, b in zip(lo, hi, strict=True)):
         raise ValueError(f"{name}: low must be <= high, got {lo} / {hi}")
     return lo, hi
-
-
-def check_keys(name: str, cfg: Mapping[str, Any], known: set[str]) -> None:
-    unknown = set(cfg) - known
-    if unknown:
-        raise ValueError(f"{name}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,8 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
-from ttrl.agents.mapping import LearnedOrientation, Normaliser, affine, box, check_keys, floats
+from ttrl.agents.mapping import LearnedOrientation, Normaliser, affine, box, floats
+from ttrl.config import check_keys
 
 OBS_KEYS = ("ball_pos", "ball_vel", "target")
 

@@ -23,6 +23,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, AdditiveGaussianModule, TanhModule, ValueOperator
 from torchrl.objectives import SoftUpdate, TD3Loss
 
+from ttrl.config import check_keys
+
 _ACTIVATIONS: dict[str, type[nn.Module]] = {
     "relu": nn.ReLU,
     "tanh": nn.Tanh,
@@ -113,10 +115,7 @@ class TD3Config:
 
     @classmethod
     def from_mapping(cls, cfg: Mapping[str, Any]) -> TD3Config:
-        known = set(cls.__dataclass_fields__)
-        unknown = set(cfg) - known
-        if unknown:
-            raise ValueError(f"td3: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+        check_keys("td3", cfg, set(cls.__dataclass_fields__))
         kw = dict(cfg)
         if "hidden" in kw:
             kw["hidden"] = tuple(int(h) for h in kw["hidden"])

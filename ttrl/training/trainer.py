@@ -23,6 +23,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.transforms import Transform
 
+from ttrl.config import check_keys
 from ttrl.training.checkpoint import (
     CheckpointError,
     rng_state,
@@ -101,10 +102,7 @@ class TrainSettings:
 
     @classmethod
     def from_mapping(cls, cfg: Mapping[str, Any]) -> TrainSettings:
-        known = set(cls.__dataclass_fields__)
-        unknown = set(cfg) - known
-        if unknown:
-            raise ValueError(f"train: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+        check_keys("train", cfg, set(cls.__dataclass_fields__))
         return cls(**dict(cfg))
 
 
