@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from ttrl.envs.geometry import disc_distance, first_root, lever_arms, reach
@@ -38,6 +38,9 @@ def test_disc_distance_matches_brute_force(x: float, y: float, z: float) -> None
 
 @settings(max_examples=80, deadline=None)
 @given(st.floats(-1, 1), st.floats(-10, 10), st.floats(-30, 30))
+# Found by hypothesis in CI: just past the level and moving away, the next crossing is
+# the later root, not s = 0.
+@example(-1.2038653047855692e-76, -0.00390625, 1.0)
 def test_first_root_is_the_first_sign_change(c0: float, c1: float, c2: float) -> None:
     h = 0.01
     s = float(

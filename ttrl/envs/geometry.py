@@ -67,8 +67,11 @@ def first_root(c0: torch.Tensor, c1: torch.Tensor, c2: torch.Tensor, h: float) -
     r2 = torch.where(a != 0, q / safe_a, inf)
     r1 = torch.where(disc >= 0, r1, inf)
     r2 = torch.where(disc >= 0, r2, inf)
-    ok1 = (r1 >= -1e-12) & (r1 <= h * (1 + 1e-9))
-    ok2 = (r2 >= -1e-12) & (r2 <= h * (1 + 1e-9))
+    # A root before 0 is a crossing that already happened (the previous interval caught it
+    # at its end, where the 1e-9 slack is): never count it again at s = 0. The stable
+    # roots are quotients of exact inputs, so their sign is exact.
+    ok1 = (r1 >= 0.0) & (r1 <= h * (1 + 1e-9))
+    ok2 = (r2 >= 0.0) & (r2 <= h * (1 + 1e-9))
     best = torch.minimum(torch.where(ok1, r1, inf), torch.where(ok2, r2, inf))
     best = torch.where(c0 == 0, torch.zeros_like(best), best)  # already on the level
     return torch.where(torch.isfinite(best), best, torch.full_like(best, h)).clamp(0.0, h)
