@@ -34,6 +34,13 @@ def test_fk_matches_hand_written_dh_product() -> None:
     pos2, rot2, _ = ARM.fk_jacobian(q)  # the IK kernel
     np.testing.assert_allclose(pos2.numpy(), ref[:, :3, 3], rtol=0, atol=1e-12)
     np.testing.assert_allclose(rot2.numpy(), ref[:, :3, :3], rtol=0, atol=1e-12)
+    pos3, rot3 = ARM.fk_dh(q.reshape(4, 50, 6))  # the pose-only closed form, batch dims kept
+    np.testing.assert_allclose(pos3.reshape(-1, 3).numpy(), ref[:, :3, 3], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rot3.reshape(-1, 3, 3).numpy(), ref[:, :3, :3], rtol=0, atol=1e-12)
+    pos_w, rot_w = ARM.fk_world(q, method="dh")
+    np.testing.assert_allclose(pos_w.numpy(), ref[:, :3, 3] + BASE_IN_WORLD, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="method"):
+        ARM.fk_world(q, method="fast")
 
 
 def test_fk_known_configuration() -> None:
@@ -179,7 +186,7 @@ def test_home_pose_is_a_ready_position() -> None:
     ],
 )
 def test_fk_rejects_bad_input(q: object, match: str) -> None:
-    for fn in (ARM.fk, ARM.jacobian, ARM.link_points, ARM.fk_jacobian):
+    for fn in (ARM.fk, ARM.jacobian, ARM.link_points, ARM.fk_jacobian, ARM.fk_dh):
         with pytest.raises(ValueError, match=match):
             fn(q)  # type: ignore[arg-type]
         with pytest.raises(ValueError, match="q"):

@@ -68,6 +68,12 @@ def test_table_one_boundary_conditions(arm: Arm) -> None:
         np.testing.assert_allclose(qdd[ok, 0], 0.0, atol=1e-7 * max(1.0, float(plan.sigma.max())))
     # The backward phase starts where the forward one ends, with the same velocity.
     q_a, qd_a, _ = plan.sample(th.unsqueeze(-1) + 1e-12)
+    # Fewer derivatives give the same leading values.
+    q_b, qd_b = plan.sample(th.unsqueeze(-1) + 1e-12, derivatives=1)
+    (q_c,) = plan.sample(th.unsqueeze(-1) + 1e-12, derivatives=0)
+    assert torch.equal(q_b, q_a) and torch.equal(qd_b, qd_a) and torch.equal(q_c, q_a)
+    with pytest.raises(ValueError, match="derivatives"):
+        plan.sample(th.unsqueeze(-1), derivatives=3)
     np.testing.assert_allclose(q_a[ok, 0], plan.q_hit[ok], atol=1e-9)
     np.testing.assert_allclose(qd_a[ok, 0], (plan.qd_hit / plan.sigma.unsqueeze(-1))[ok], atol=1e-8)
     # The hit pose is the requested one (eq. 4) to the IK tolerance.

@@ -22,6 +22,7 @@ from ttrl.kinematics.dh import (
     DHRow,
     DHTensors,
     dh_fk_jacobian,
+    dh_frames,
     dh_lever_bounds,
     dh_link_points,
     dh_params,
@@ -482,6 +483,19 @@ class Arm:
         pos, rot, jac = dh_fk_jacobian(q.reshape(-1, self._n), params, tool)
         return pos.reshape(*batch, 3), rot.reshape(*batch, 3, 3), jac.reshape(*batch, 6, self._n)
 
+    def fk_dh(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Racket pose in the BASE frame by the closed-form DH product: the numbers of
+        :meth:`fk` (to round-off) for a fraction of the cost, for hot loops such as the
+        batched simulator. ``q [..., n]`` [rad] -> ``pos [..., 3]`` [m], ``rot [..., 3, 3]``.
+        """
+        q = self._check_q(q, "q")
+        batch = q.shape[:-1]
+        if q.numel() == 0:
+            return q.new_zeros(*batch, 3), q.new_zeros(*batch, 3, 3)
+        params, tool, *_ = self._constants(q.dtype, q.device)
+        end = torch.matmul(dh_frames(q.reshape(-1, self._n), params)[:, -1], tool)
+        return end[:, :3, 3].reshape(*batch, 3), end[:, :3, :3].reshape(*batch, 3, 3)
+
     def link_points(self, q: torch.Tensor) -> torch.Tensor:
         """Points along the arm for swept-volume checks, in the BASE frame.
 
@@ -546,10 +560,16 @@ class Arm:
         _, r = self._base(rot)
         return r @ rot
 
-    def fk_world(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def fk_world(self, q: torch.Tensor, method: str = "pk") -> tuple[torch.Tensor, torch.Tensor]:
         """Racket pose in the WORLD frame: ``q [..., n]`` -> ``pos [..., 3]`` [m],
-        ``rot [..., 3, 3]``."""
-        pos, rot = self.fk(q)
+        ``rot [..., 3, 3]``; ``method`` "pk" (:meth:`fk`, pytorch-kinematics) or "dh"
+        (:meth:`fk_dh`, the same numbers, cheaper)."""
+        if method == "pk":
+            pos, rot = self.fk(q)
+        elif method == "dh":
+            pos, rot = self.fk_dh(q)
+        else:
+            raise ValueError(f"method must be 'pk' or 'dh', got {method!r}")
         return self.base_to_world(pos), self.rot_base_to_world(rot)
 
     # ------------------------------------------------------------------ inverse kinematics

@@ -150,12 +150,15 @@ class SwingPlan:
         """Readable :class:`PlanStatus` name of every row."""
         return [PlanStatus.name_of(c) for c in self.reason.tolist()]
 
-    def sample(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def sample(self, t: torch.Tensor, derivatives: int = 2) -> tuple[torch.Tensor, ...]:
         """Joint states at absolute times ``t [N]`` (or ``[B, N]``) since plan start.
 
-        Returns ``(q, qd, qdd)``, each ``[B, N, 6]`` (rad, rad/s, rad/s^2).
+        Returns ``(q, qd, qdd)``, each ``[B, N, 6]`` (rad, rad/s, rad/s^2); with
+        ``derivatives`` 1 only ``(q, qd)``, with 0 only ``(q,)`` (cheaper).
         Before 0 and after the end the arm holds ``q_init`` at rest.
         """
+        if derivatives not in (0, 1, 2):
+            raise ValueError(f"derivatives must be 0, 1 or 2, got {derivatives!r}")
         t = torch.as_tensor(t, dtype=self.coeffs.dtype, device=self.coeffs.device)
         if t.ndim == 1:
             t = t.expand(self.batch_size, -1)
@@ -170,17 +173,16 @@ class SwingPlan:
         c = torch.gather(
             self.coeffs, 1, phase[..., None, None].expand(-1, -1, 6, 6)
         )  # [B, N, 6, 6]
-        dc = polyder(c)
         q = polyval(c, eta)
-        qd = polyval(dc, eta) / Tp[:, None, None]
-        qdd = polyval(polyder(dc), eta) / Tp[:, None, None] ** 2
-        hold = self.q_init.unsqueeze(1).expand_as(q)
         m = moving.unsqueeze(-1)
-        return (
-            torch.where(m, q, hold),
-            torch.where(m, qd, torch.zeros_like(qd)),
-            torch.where(m, qdd, torch.zeros_like(qdd)),
-        )
+        out = [torch.where(m, q, self.q_init.unsqueeze(1).expand_as(q))]
+        scale = torch.ones_like(Tp)[:, None, None]
+        for _ in range(derivatives):
+            c = polyder(c)
+            scale = scale / Tp[:, None, None]
+            d = polyval(c, eta) * scale
+            out.append(torch.where(m, d, torch.zeros_like(d)))
+        return tuple(out)
 
     def waypoints(self, rate: float = 200.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The plan as waypoints for the hardware controller (200 Hz interpolation mode).
@@ -193,7 +195,7 @@ class SwingPlan:
         end = float(self.duration.max()) if self.batch_size else 0.0
         n = int(math.ceil(end * rate - 1e-9)) + 1
         t = torch.arange(n, dtype=self.coeffs.dtype, device=self.coeffs.device) / rate
-        q, qd, _ = self.sample(t)
+        q, qd = self.sample(t, derivatives=1)
         return t, q, qd
 
 
