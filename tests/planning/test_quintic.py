@@ -33,7 +33,8 @@ def test_boundary_conditions_in_physical_time() -> None:
             np.testing.assert_allclose(
                 [p(0), dp(0), ddp(0), p(Ti), dp(Ti), ddp(Ti)],
                 [q0[i, j], v0[i, j], a0[i, j], q1[i, j], v1[i, j], a1[i, j]],
-                atol=1e-9, rtol=1e-9,
+                atol=1e-9,
+                rtol=1e-9,
             )
 
 
@@ -84,3 +85,42 @@ def test_speed_and_range_against_numpy_roots() -> None:
         np.testing.assert_allclose(float(lo[i]), refs[1].min(), rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(float(hi[i]), refs[1].max(), rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(float(acc[i]), np.abs(refs[2]).max(), rtol=1e-9, atol=1e-12)
+
+
+def test_rest_start_extrema_against_numpy_roots() -> None:
+    """Closed-form extrema of both Table I phases equal the values at numpy's roots."""
+    from ttrl.planning.quintic import rest_start_extrema
+
+    g = torch.Generator().manual_seed(4)
+    h = 2.0 * torch.randn(300, generator=g, dtype=torch.float64)
+    v = 3.0 * torch.randn(300, generator=g, dtype=torch.float64)
+    h[:10] = 0.0  # pure velocity
+    v[10:20] = 0.0  # rest to rest
+    v[20:30] = 2.5 * h[20:30]  # c3 = 10 h - 4 v = 0: a root of every quadratic at 0
+    v[30:40] = 2.0 * h[30:40]  # c5 = 6 h - 3 v = 0: the quadratics become linear
+    zero = torch.zeros_like(h)
+    one = torch.ones_like(h)
+    fwd = quintic_coefficients(zero, zero, zero, h, v, zero, one)  # rest -> (h, v)
+    bwd = quintic_coefficients(h, v, zero, zero, zero, zero, one)  # (h, v) -> rest
+    P = np.polynomial.Polynomial
+    for c, sign in ((fwd, 1.0), (bwd, -1.0)):
+        speed, lo, hi, acc = rest_start_extrema(h, sign * v)
+        for i in range(300):
+            p = P(c[i].numpy())
+            refs = []
+            for f in (p.deriv(), p, p.deriv(2)):
+                crit = [
+                    r.real for r in f.deriv().roots() if abs(r.imag) < 1e-7 and 0 <= r.real <= 1
+                ]
+                refs.append(f(np.array([0.0, 1.0, *crit])))
+            # min/max of F are relative to the rest position (0 here for both phases).
+            np.testing.assert_allclose(
+                float(speed[i]), np.abs(refs[0]).max(), rtol=1e-9, atol=1e-12
+            )
+            np.testing.assert_allclose(float(lo[i]), refs[1].min(), rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(float(hi[i]), refs[1].max(), rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(float(acc[i]), np.abs(refs[2]).max(), rtol=1e-9, atol=1e-12)
+        # A dense grid never exceeds the exact maxima.
+        eta = torch.linspace(0, 1, 4001, dtype=torch.float64)
+        dense = polyval(polyder(c).unsqueeze(-2), eta).abs().amax(-1)
+        assert bool((speed >= dense - 1e-12).all())

@@ -128,3 +128,70 @@ def speed_and_range(
     speed = polyval(dc.unsqueeze(-2), pts[..., 1, :]).abs().amax(-1)
     vals = polyval(c.unsqueeze(-2), pts[..., 2, :])
     return speed, vals.amin(-1), vals.amax(-1), acc
+
+
+def _unit_quadratic_roots(q: torch.Tensor) -> torch.Tensor:
+    """Candidate roots ``[..., 2]`` in [0, 1] of ``q0 + q1 x + q2 x^2`` (``q [..., 3]``).
+
+    Every real root in [0, 1] is among them; where there is none (or the
+    polynomial vanishes) the candidates are other points of [0, 1], harmless to
+    callers that take a max or min of a function over candidates and end points.
+    The root pair is computed as ``qq / q2`` and ``q0 / qq`` with
+    ``qq = -(q1 + sign(q1) sqrt(disc)) / 2``, which avoids cancellation and covers the
+    linear case ``q2 = 0``.
+    """
+    a, b, c = q.unbind(-1)
+    disc = (b * b - 4.0 * a * c).clamp_min(0.0)
+    qq = -0.5 * (b + torch.copysign(disc.sqrt(), b))
+    roots = torch.stack([qq / c, a / qq], -1)
+    return torch.nan_to_num(roots, nan=0.0, posinf=0.0, neginf=0.0).clamp(0.0, 1.0)
+
+
+def rest_start_extrema(
+    h: torch.Tensor, v: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Exact extrema over eta in [0, 1] of the Table I phase shape, in closed form.
+
+    The phase starting at rest, ``q(0) = q_a``, ``q'(0) = q''(0) = 0``, and ending at
+    ``q(1) = q_a + h``, ``q'(1) = v``, ``q''(1) = 0`` (derivatives in eta, so ``v`` is the
+    joint velocity times the phase duration) is ``q_a + F`` with
+    ``F = c3 eta^3 + c4 eta^4 + c5 eta^5``. Its derivatives factor as
+    ``F' = eta^2 Q1``, ``F'' = eta Q2`` and ``F''' = Q3`` with quadratics ``Q1..Q3``,
+    so every critical point is a quadratic root: no eigenvalue problem (what
+    :func:`speed_and_range` pays for general quintics). The backward phase of
+    Table I (from the hit back to rest) is this shape reflected in time with ``v``
+    negated, so it has the same extrema for ``(h, -v)``.
+
+    Args:
+        h: ``[...]`` joint travel of the phase [rad].
+        v: ``[...]`` end velocity in eta units [rad] (broadcast against ``h``).
+
+    Returns:
+        ``(max |F'|, min F, max F, max |F''|)``, each ``[...]``.
+    """
+    c3 = 10.0 * h - 4.0 * v
+    c4 = -15.0 * h + 7.0 * v
+    c5 = 6.0 * h - 3.0 * v
+    zero = torch.zeros_like(c3)
+    quads = torch.stack(
+        [
+            torch.stack([3.0 * c3, 4.0 * c4, 5.0 * c5], -1),  # F' / eta^2
+            torch.stack([6.0 * c3, 12.0 * c4, 20.0 * c5], -1),  # F'' / eta
+            torch.stack([6.0 * c3, 24.0 * c4, 60.0 * c5], -1),  # F'''
+        ],
+        -2,
+    )  # [..., 3, 3]
+    ends = torch.tensor([0.0, 1.0], dtype=h.dtype, device=h.device).expand(*quads.shape[:-1], 2)
+    pts = torch.cat([_unit_quadratic_roots(quads), ends], -1)  # [..., 3, 4]
+    # F, F' and F'' as ascending coefficients, evaluated at the critical points of each.
+    polys = torch.stack(
+        [
+            torch.stack([zero, zero, zero, c3, c4, c5], -1),
+            torch.stack([zero, zero, 3.0 * c3, 4.0 * c4, 5.0 * c5, zero], -1),
+            torch.stack([zero, 6.0 * c3, 12.0 * c4, 20.0 * c5, zero, zero], -1),
+        ],
+        -2,
+    )  # [..., 3, 6]
+    vals = polyval(polys.unsqueeze(-2), pts)  # F at its critical points, F' at its, F'' at its
+    pos, speed, acc = vals.unbind(-2)
+    return speed.abs().amax(-1), pos.amin(-1), pos.amax(-1), acc.abs().amax(-1)

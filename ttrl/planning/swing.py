@@ -25,7 +25,7 @@ from ttrl.planning.quintic import (
     polyder,
     polyval,
     quintic_coefficients,
-    speed_and_range,
+    rest_start_extrema,
 )
 
 _DTYPE = torch.float64  # planning runs in float64: limits are checked to 1e-9
@@ -292,8 +292,13 @@ def plan_swing(
     c_bwd = quintic_coefficients(q_hit, qd_hit, zero, q0, zero, zero, Tb)
     coeffs = torch.stack([c_fwd, c_bwd], 1)  # [B, 2, 6, 6]
 
-    # Section III-D-2: sigma from the exact largest |qd| of both phases.
-    dq_max, q_min, q_max, ddq_max = speed_and_range(coeffs)  # [B, 2, 6] each, per phase
+    # Section III-D-2: sigma from the exact largest |qd| of both phases (closed form: the
+    # backward phase is the forward shape reflected in time with the hit velocity negated).
+    v_eta = qd_hit * Tb  # hit velocity in phase-time units
+    dq_max, f_min, f_max, ddq_max = rest_start_extrema(
+        (q_hit - q0).unsqueeze(1), torch.stack([v_eta, -v_eta], 1)
+    )  # [B, 2, 6] each, per phase
+    q_min, q_max = q0.unsqueeze(1) + f_min, q0.unsqueeze(1) + f_max
     speed = dq_max.amax(1) / Tb  # [B, 6] rad/s
     sigma = (speed / vlim).amax(-1).clamp_min(1.0)
     if not cfg.safe:
