@@ -122,6 +122,17 @@ def test_link_points_match_reference_frames() -> None:
     assert ARM.link_points(q.reshape(4, 25, 6)).shape == (4, 25, 7, 3)
 
 
+@pytest.mark.parametrize("n", [3, 600])  # both kernels: the 4x4 chain and the axis vectors
+def test_link_coords_match_reference_frames(n: int) -> None:
+    q = random_q(n, 6)
+    coords = ARM.link_coords(q)
+    assert coords.shape == (7, 3, n)
+    ref = np.stack([[f[:3, 3] for f in frames(qi)] + [racket_pose(qi)[:3, 3]] for qi in q.numpy()])
+    np.testing.assert_allclose(coords.permute(2, 0, 1).numpy(), ref, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="q"):
+        ARM.link_coords(q.reshape(n, 1, 6))
+
+
 def _point_jacobian_norms(q: np.ndarray, h: float = 1e-6) -> np.ndarray:
     """``[7, 6]``: |d point_p / d q_j| by central differences of the reference."""
 

@@ -24,6 +24,7 @@ from ttrl.kinematics.dh import (
     dh_fk_jacobian,
     dh_frames,
     dh_lever_bounds,
+    dh_link_coords,
     dh_link_points,
     dh_params,
     so3_log,
@@ -45,6 +46,8 @@ _CONFIG_KEYS = {
 }
 _ConstKey = tuple[torch.dtype, str]
 _TWO_PI = 2.0 * math.pi
+# Batch size from which Arm.link_coords uses the axis-vector kernel (measured crossover ~300).
+_COORDS_MIN_BATCH = 256
 _RESTART_CHUNK = 8  # restart starts solved together per failing row (stop once one converges)
 
 
@@ -513,6 +516,25 @@ class Arm:
         params, tool, *_ = self._constants(q.dtype, q.device)
         pts = dh_link_points(q.reshape(-1, self._n), params, tool)
         return pts.reshape(*batch, self._n + 1, 3)
+
+    def link_coords(self, q: torch.Tensor) -> torch.Tensor:
+        """:meth:`link_points` of a batch in coordinate-major layout, the swept checks' input.
+
+        Args:
+            q: ``[B, n]`` joint angles [rad], finite.
+
+        Returns:
+            ``[n + 1, 3, B]`` [m], base frame: ``link_coords(q)[k, :, b] ==
+            link_points(q)[b, k]``. Large batches use the axis-vector kernel
+            :func:`ttrl.kinematics.dh_link_coords`, small ones the 4x4 chain (fewer ops).
+        """
+        q = self._check_q(q, "q")
+        if q.ndim != 2:
+            raise ValueError(f"q must have shape [B, {self._n}], got {list(q.shape)}")
+        params, tool, *_ = self._constants(q.dtype, q.device)
+        if q.shape[0] < _COORDS_MIN_BATCH:
+            return dh_link_points(q, params, tool).permute(1, 2, 0)
+        return dh_link_coords(q, self._dh, tool)
 
     def lever_bounds(self) -> torch.Tensor:
         """``[n + 1, n]`` float64 [m]: for each point of :meth:`link_points` (rows) and joint j

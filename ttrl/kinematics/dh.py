@@ -154,6 +154,48 @@ def dh_link_points(q: torch.Tensor, params: DHTensors, tool: torch.Tensor) -> to
     return torch.cat([frames[:, :, :3, 3], tip.unsqueeze(1)], 1)
 
 
+def dh_link_coords(q: torch.Tensor, dh: Sequence[DHRow], tool: torch.Tensor) -> torch.Tensor:
+    """:func:`dh_link_points` in coordinate-major layout, for large batches.
+
+    The frames are propagated as axis vectors, ``x_i = cos(theta) x + sin(theta) y``,
+    ``y' = cos(theta) y - sin(theta) x``, then ``y_i, z_i`` = ``y', z`` turned by alpha about
+    ``x_i``, and ``o_i = o_{i-1} + d_i z_{i-1} + a_i x_i``: about 70 elementwise ops on
+    ``[B]`` rows instead of a chain of ``B`` tiny 4x4 products, which torch's ``bmm`` runs at
+    ~0.4 us per matrix here (6-7x slower at B ~ 30k; slower below B ~ 300, where
+    :func:`dh_link_points` is the better kernel).
+
+    Args:
+        q: ``[B, n]`` joint angles [rad].
+        dh: the n rows.
+        tool: ``[4, 4]`` fixed transform from DH frame n to the tool frame.
+
+    Returns:
+        ``[n + 1, 3, B]`` positions [m] in frame 0 (point, coordinate, row).
+    """
+    B = q.shape[0]
+    offset = q.new_tensor([r.theta_offset for r in dh]).unsqueeze(-1)
+    theta = q.T + offset  # [n, B]: contiguous rows per joint
+    cos, sin = theta.cos(), theta.sin()
+    axes = torch.eye(3, dtype=q.dtype, device=q.device).unsqueeze(-1).expand(3, 3, B)
+    x, y, z = axes.unbind(0)  # frame 0's axes, each [3, B]
+    o = q.new_zeros(3, B)
+    points = []
+    for i, row in enumerate(dh):
+        c, s = cos[i], sin[i]
+        x_new = c * x + s * y
+        y_rot = c * y - s * x
+        if row.d != 0.0:
+            o = o + row.d * z
+        if row.a != 0.0:
+            o = o + row.a * x_new
+        ca, sa = math.cos(row.alpha), math.sin(row.alpha)
+        x, y, z = x_new, ca * y_rot + sa * z, ca * z - sa * y_rot
+        points.append(o)
+    t = tool[:3, 3].tolist()
+    points.append(o + t[0] * x + t[1] * y + t[2] * z)
+    return torch.stack(points, 0)
+
+
 def dh_lever_bounds(dh: Sequence[DHRow], tool_offset: float) -> torch.Tensor:
     """Upper bounds, valid for every q, on the distance from each link point to each joint axis.
 
