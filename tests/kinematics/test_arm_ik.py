@@ -11,12 +11,13 @@ import math
 import numpy as np
 import pytest
 import torch
-from _dh_reference import BASE_IN_WORLD, racket_pose, rot_log, rpy_matrix
+from _dh_reference import BASE_IN_WORLD, RACKET_IN_6, TABLE_II, racket_pose, rot_log, rpy_matrix
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ttrl.frames import matrix_to_rpy
 from ttrl.kinematics import Arm
+from ttrl.kinematics.dh import dh_coords, dh_fk_jacobian_coords
 
 ARM = Arm.default()
 LIM = ARM.position_limits
@@ -225,3 +226,53 @@ def test_ik_rejects_bad_shapes() -> None:
         ARM.ik(pos, rpy, ARM.home.long())
     with pytest.raises(ValueError, match="ik_world"):
         ARM.ik_world(pos, rpy, ARM.home, retries=3)
+
+
+def test_coordinate_major_kernel_matches_reference() -> None:
+    # The IK's batch-last kernel: pose by the reference DH product, Jacobian by central
+    # differences of it (angular rows from the rotation log of the perturbed pose).
+    q = random_q(5, 10)
+    coords = dh_coords(ARM.dh, torch.from_numpy(RACKET_IN_6), torch.float64, "cpu")
+    assert len(coords.rows) == len(TABLE_II)
+    pos, rot, jac = dh_fk_jacobian_coords(q.T.contiguous(), coords)
+    h = 1e-6
+    for b, qb in enumerate(q.numpy()):
+        t = racket_pose(qb)
+        np.testing.assert_allclose(pos[:, b].numpy(), t[:3, 3], atol=1e-12)
+        np.testing.assert_allclose(rot[:, :, b].numpy().T, t[:3, :3], atol=1e-12)
+        for j in range(6):
+            dq = np.zeros(6)
+            dq[j] = h
+            tp, tm = racket_pose(qb + dq), racket_pose(qb - dq)
+            lin = (tp[:3, 3] - tm[:3, 3]) / (2 * h)
+            ang = rot_log(tp[:3, :3] @ tm[:3, :3].T) / (2 * h)
+            np.testing.assert_allclose(jac[j, :3, b].numpy(), lin, atol=1e-7)
+            np.testing.assert_allclose(jac[j, 3:, b].numpy(), ang, atol=1e-7)
+
+
+def test_target_turned_near_pi_converges() -> None:
+    # Orientation error ~179 deg at the seed (the flange roll turned away): the rotation
+    # error's near-pi branch must still point the step the right way.
+    q_true = ARM.home.clone()
+    q_true[5] = math.radians(179.0)
+    q_true[4] += 0.1
+    pos, rpy = targets(q_true.unsqueeze(0))
+    q, ok = ARM.ik(pos, rpy, ARM.home.unsqueeze(0))
+    assert ok.all()
+    check_solution(q, ok, pos, rpy)
+
+
+def test_unreachable_rows_do_not_hold_back_the_batch() -> None:
+    # Stalled rows stop early; reachable rows in the same batch still converge and the
+    # unreachable one returns its best iterate, in the limits.
+    q_true = random_q(6, 11)
+    pos, rpy = targets(q_true)
+    pos = torch.cat([pos, torch.tensor([[0.0, 0.0, 1.5]], dtype=torch.float64)])  # > reach
+    rpy = torch.cat([rpy, torch.zeros(1, 3, dtype=torch.float64)])
+    seed = torch.cat([ARM.clamp(q_true + 0.05), ARM.home.unsqueeze(0)])
+    q, ok = ARM.ik(pos, rpy, seed, restarts=8)
+    assert ok[:6].all() and not ok[6]
+    check_solution(q, ok, pos, rpy)
+    # The best iterate: the racket points as far up as the arm reaches (~1.26 m).
+    p, _ = ARM.fk(q[6:])
+    assert p[0, 2] > 1.2

@@ -19,9 +19,12 @@ import torch
 from ttrl.config import load_config
 from ttrl.frames import rpy_to_matrix
 from ttrl.kinematics.dh import (
+    DHCoords,
     DHRow,
     DHTensors,
+    dh_coords,
     dh_fk_jacobian,
+    dh_fk_jacobian_coords,
     dh_frames,
     dh_lever_bounds,
     dh_link_coords,
@@ -49,6 +52,14 @@ _TWO_PI = 2.0 * math.pi
 # Batch size from which Arm.link_coords uses the axis-vector kernel (measured crossover ~300).
 _COORDS_MIN_BATCH = 256
 _RESTART_CHUNK = 8  # restart starts solved together per failing row (stop once one converges)
+_IK_COORDS_MIN_BATCH = 16  # IK rows from which the axis-vector FK kernel is cheaper (measured)
+# IK stall test: from iteration _STALL_START on, every _STALL_WINDOW iterations, a row whose
+# best error is not below _STALL_RATIO times its value at the previous test stops (chosen on
+# tests/kinematics and the planner's actions: no row that would converge is lost there;
+# failing rows stop after ~20-25 iterations instead of max_iters).
+_STALL_START = 20
+_STALL_WINDOW = 5
+_STALL_RATIO = 0.9
 
 
 def _pose_fields(cfg: Any, field: str) -> tuple[list[float], list[float]]:
@@ -721,28 +732,45 @@ class Arm:
         out_dtype, device = pos.dtype, pos.device
         dtype = torch.float64
         params, tool, lo, hi, home, wrap = self._constants(dtype, device)
-        with torch.no_grad():
+        coords = dh_coords(self._dh, tool, dtype, device)  # cached; built outside inference mode
+        # Inference mode: the loop is bound by per-op overhead, ~10 % lower there; the results
+        # are copied out of it below (callers get normal tensors).
+        with torch.inference_mode():
             p_t = pos.detach().to(dtype).reshape(-1, 3)
             r_t = rot.detach().to(device=device, dtype=dtype).reshape(-1, 3, 3)
             B = p_t.shape[0]
             q0 = q_seed.detach().to(device=device, dtype=dtype).expand(*batch, n).reshape(B, n)
             if not bool(torch.isfinite(q0).all()):
                 q0 = torch.where(torch.isfinite(q0).all(-1, keepdim=True), q0, home)
+            wrap = wrap if bool(wrap.any()) else None
             q0 = _project(q0, lo, hi, wrap)  # a seed outside the limits: the nearest valid one
             valid = torch.isfinite(p_t).all(-1) & torch.isfinite(r_t).flatten(1).all(-1)
-            if not bool(valid.all()):
-                p_t = torch.where(valid.unsqueeze(-1), p_t, 0.0)
-                eye3 = torch.eye(3, dtype=dtype, device=device)
-                r_t = torch.where(valid.view(B, 1, 1), r_t, eye3)
-            limits = (lo, hi, wrap if bool(wrap.any()) else None)
-            opts = (max_iters, pos_tol, rot_tol, damping, max_step)
-            q, ok = _lm_solve(p_t, r_t, q0, valid, params, tool, limits, opts)
-            if restarts > 0 and B > 0:
-                self._restart(
-                    p_t, r_t, q0, q, ok, valid, restarts, rng_seed, params, tool, limits, opts
-                )
-            q = torch.where(valid.unsqueeze(-1), q, q0)
-        return q.to(out_dtype).reshape(*batch, n), (ok & valid).reshape(batch)
+            rows = None if bool(valid.all()) else valid.nonzero().squeeze(-1)
+            q, ok = q0, valid.clone()
+            if rows is None or rows.numel():
+                if rows is not None:
+                    p_t, r_t, q = p_t[rows], r_t[rows], q0[rows]
+                # Coordinate-major layout [..., B]: one contiguous row per coordinate, so the
+                # elementwise kernels cost about the same at B = 1 and B = 1024.
+                p_t = p_t.clamp(-1e3, 1e3).T  # km away: unreachable, but |e|^2 must stay finite
+                r_t = r_t.permute(2, 1, 0)  # [3, 3, B]: r_t[k] = column k
+                q_start = q.T
+                wrap_c = None if wrap is None else wrap.unsqueeze(-1)
+                limits = (lo.unsqueeze(-1), hi.unsqueeze(-1), wrap_c)
+                opts = (max_iters, pos_tol, rot_tol, damping, max_step)
+                chain = (params, tool, coords)
+                q, conv = _lm_solve(p_t, r_t, q_start, chain, limits, opts)
+                if restarts > 0:
+                    self._restart(
+                        p_t, r_t, q_start, q, conv, restarts, rng_seed, chain, limits, opts
+                    )
+                if rows is None:
+                    q, ok = q.T, conv
+                else:
+                    q = q0.index_copy(0, rows, q.T)
+                    ok = ok.masked_scatter(valid, conv)
+        q = q.to(out_dtype, copy=True).reshape(*batch, n)
+        return q, ok.clone().reshape(batch)
 
     def _restart(
         self,
@@ -751,16 +779,15 @@ class Arm:
         q0: torch.Tensor,
         q: torch.Tensor,
         ok: torch.Tensor,
-        valid: torch.Tensor,
         restarts: int,
         rng_seed: int,
-        params: DHTensors,
-        tool: torch.Tensor,
+        chain: tuple[DHTensors, torch.Tensor, DHCoords],
         limits: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
         opts: tuple[Any, ...],
     ) -> None:
-        """Retry the failed rows from other starts; updates ``q`` and ``ok`` in place."""
-        if not bool((valid & ~ok).any()):  # the common case: nothing to retry
+        """Retry the failed rows from other starts (tensors of :func:`_lm_solve`, seeds
+        ``q0 [n, B]``); updates ``q`` and ``ok`` in place."""
+        if bool(ok.all()):  # the common case: nothing to retry
             return
         lo, hi, _ = limits
         dtype, device = q.dtype, q.device
@@ -768,11 +795,11 @@ class Arm:
         sobol = torch.quasirandom.SobolEngine(n, scramble=True, seed=rng_seed)
         unit = sobol.draw(restarts, dtype=torch.float64).to(device=device, dtype=dtype)
         home = self._home.to(device=device, dtype=dtype)
-        starts = torch.cat([home.unsqueeze(0), lo + unit * (hi - lo)], 0)  # [restarts + 1, n]
+        starts = torch.cat([home.unsqueeze(0), lo.T + unit * (hi - lo).T], 0)  # [restarts + 1, n]
         # Rows seeded at home skip the home start.
-        skip = ((q0 - home).abs() <= 1e-12).all(-1).long()  # [B]
+        skip = ((q0 - home.unsqueeze(-1)).abs() <= 1e-12).all(0).long()  # [B]
         for first in range(0, restarts, _RESTART_CHUNK):
-            rows = (valid & ~ok).nonzero().squeeze(-1)
+            rows = (~ok).nonzero().squeeze(-1)
             if rows.numel() == 0:
                 return
             k = min(_RESTART_CHUNK, restarts - first)
@@ -780,100 +807,120 @@ class Arm:
             idx = first + torch.arange(k, device=device).unsqueeze(0) + skip[rows].unsqueeze(1)
             seeds = starts[idx]  # [F, k, n]
             qs, oks = _lm_solve(
-                p_t[rows].repeat_interleave(k, 0),
-                r_t[rows].repeat_interleave(k, 0),
-                seeds.reshape(F * k, n),
-                torch.ones(F * k, dtype=torch.bool, device=device),
-                params,
-                tool,
+                p_t[:, rows].repeat_interleave(k, -1),
+                r_t[:, :, rows].repeat_interleave(k, -1),
+                seeds.reshape(F * k, n).T,
+                chain,
                 limits,
                 opts,
             )
-            qs, oks = qs.view(F, k, n), oks.view(F, k)
-            dist = ((qs - q0[rows].unsqueeze(1)) ** 2).sum(-1).masked_fill(~oks, math.inf)
+            qs, oks = qs.T.reshape(F, k, n), oks.view(F, k)
+            dist = ((qs - q0[:, rows].T.unsqueeze(1)) ** 2).sum(-1).masked_fill(~oks, math.inf)
             best = qs[torch.arange(F, device=device), dist.argmin(1)]
             found = oks.any(1)
-            q[rows] = torch.where(found.unsqueeze(-1), best, q[rows])
+            q[:, rows] = torch.where(found.unsqueeze(-1), best, q[:, rows].T).T
             ok[rows] = found
 
 
 def _project(
     q: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, wrap: torch.Tensor | None
 ) -> torch.Tensor:
-    """Joint angles ``[B, n]`` into the limits: full-turn joints (``wrap``; None if there
-    are none) that leave their range wrap by 2 pi, the others clamp."""
+    """Joint angles into the limits (``lo``, ``hi``, ``wrap`` broadcast against ``q``, either
+    layout): full-turn joints (``wrap``; None if there are none) that leave their range wrap
+    by 2 pi, the others clamp."""
     if wrap is not None:
         outside = wrap & ((q < lo) | (q > hi))
         q = torch.where(outside, lo + torch.remainder(q - lo, _TWO_PI), q)
     return torch.clamp(q, lo, hi)
 
 
+def _fk_jacobian_coords(
+    q: torch.Tensor, chain: tuple[DHTensors, torch.Tensor, DHCoords]
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Pose and Jacobian in the layout of :func:`dh_fk_jacobian_coords` from ``q [n, B]``, by
+    the 4x4 chain for small B (fewer ops) and the axis-vector kernel for large B."""
+    params, tool, coords = chain
+    if q.shape[1] >= _IK_COORDS_MIN_BATCH:
+        return dh_fk_jacobian_coords(q, coords)
+    pos, rot, jac = dh_fk_jacobian(q.T, params, tool)
+    return pos.T, rot.permute(2, 1, 0), jac.permute(2, 1, 0)
+
+
 def _lm_solve(
     p_t: torch.Tensor,
     r_t: torch.Tensor,
     q: torch.Tensor,
-    active: torch.Tensor,
-    params: DHTensors,
-    tool: torch.Tensor,
+    chain: tuple[DHTensors, torch.Tensor, DHCoords],
     limits: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
     opts: tuple[Any, ...],
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Batched LM from ``q [B, n]`` towards (``p_t [B, 3]``, ``r_t [B, 3, 3]``); rows with
-    ``active`` False are left alone. Returns (q [B, n], converged [B]).
+    """Batched LM in coordinate-major layout from ``q [n, B]`` (inside the limits) towards
+    ``p_t [3, B]`` and ``r_t [3, 3, B]`` (``r_t[k]`` = column k of the target rotation);
+    ``limits`` = (lo, hi, wrap) as ``[n, 1]``. Returns ``(q [n, B], converged [B])``.
 
     Written for few torch ops per iteration (one-ball IK is launch-overhead bound)."""
     lo, hi, wrap = limits
     max_iters, pos_tol, rot_tol, damping, max_step = opts
-    B, n = q.shape
-    eye = torch.eye(n, dtype=q.dtype, device=q.device)
-    pos_tol2, rot_tol2, inv_step = pos_tol**2, rot_tol**2, 1.0 / max_step
+    n, B = q.shape
     q_out = q.clone()
     conv_out = torch.zeros(B, dtype=torch.bool, device=q.device)
-    # Only the rows still iterating are computed: converged rows leave the batch (a large
-    # batch is otherwise paid for until its slowest, often unreachable, row gives up).
-    idx = active.nonzero().squeeze(-1)
-    if idx.numel() < B:
-        q, p_t, r_t = q[idx], p_t[idx], r_t[idx]
+    # Rows leave the batch once done (a large batch is otherwise paid for until its slowest,
+    # often unreachable, row gives up); idx maps the remaining rows to the output.
+    idx = torch.arange(B, device=q.device)
     best_q = q
-    best_e = torch.full((q.shape[0],), math.inf, dtype=q.dtype, device=q.device)
+    best_e = torch.full((B,), math.inf, dtype=q.dtype, device=q.device)
+    ref_e = best_e
+    pos_tol2, tiny = pos_tol**2, torch.finfo(q.dtype).tiny
     for k in range(max_iters + 1):
-        if idx.numel() == 0:
-            break
-        m = q.shape[0]
-        p, r, jac = dh_fk_jacobian(q, params, tool)
-        err = torch.cat([p_t - p, so3_log(torch.bmm(r_t, r.transpose(1, 2)))], -1)
-        # Targets km away (unreachable anyway) must not overflow |e|^2 into inf/NaN steps.
-        err = err.clamp(-1e3, 1e3)
-        sq = (err * err).view(m, 2, 3).sum(-1)  # [m, 2]: |e_pos|^2, |e_rot|^2
-        conv = (sq[:, 0] <= pos_tol2) & (sq[:, 1] <= rot_tol2)
-        e2 = 0.5 * sq.sum(-1)
+        p, rc, jt = _fk_jacobian_coords(q, chain)
+        e_p = p_t - p
+        sq_p = (e_p * e_p).sum(0)
+        # so3_log(R* R^T) without forming it: vee(R* R^T - R R*^T) = sum_k R_k x R*_k over
+        # the columns, its norm is 2 sin(angle) and trace(R* R^T) - 1 = 2 cos(angle).
+        vee = torch.linalg.cross(rc, r_t, dim=1).sum(0)
+        cos2 = (rc * r_t).sum((0, 1)) - 1.0
+        sin2 = torch.linalg.vector_norm(vee, dim=0)
+        angle = torch.atan2(sin2, cos2)
+        e_r = vee * (angle / sin2.clamp_min(tiny))
+        near = cos2 < -1.8  # angle > ~154 deg: vee is ill-conditioned, so3_log has the axis
+        if bool(near.any()):
+            r_err = (r_t.unsqueeze(2) * rc.unsqueeze(1)).sum(0)  # [3, 3, B]: R* R^T
+            e_r = torch.where(near, so3_log(r_err.permute(2, 0, 1)).T, e_r)
+        conv = (sq_p <= pos_tol2) & (angle <= rot_tol)
+        e2 = 0.5 * torch.addcmul(sq_p, angle, angle)
         better = e2 < best_e
         best_e = torch.where(better, e2, best_e)
-        best_q = torch.where(better.unsqueeze(-1), q, best_q)
+        best_q = torch.where(better, q, best_q)
         if k == max_iters:
             break
-        if bool(conv.any()):
-            q_out[idx[conv]] = q[conv]
-            conv_out[idx[conv]] = True
-            keep = ~conv
-            idx, q, p_t, r_t = idx[keep], q[keep], p_t[keep], r_t[keep]
-            best_q, best_e, err, jac, e2 = (
-                best_q[keep], best_e[keep], err[keep], jac[keep], e2[keep]
+        done = conv
+        if k % _STALL_WINDOW == 0 and k >= _STALL_START:
+            # Stalled (local minimum, unreachable target, pinned at a limit): give up. Not
+            # before _STALL_START: from far starts LM can bounce for a while and converge.
+            done = conv | (best_e > _STALL_RATIO * ref_e)
+            ref_e = best_e
+        if bool(done.any()):
+            out = idx[done]
+            q_out[:, out] = torch.where(conv[done], q[:, done], best_q[:, done])
+            conv_out[out] = conv[done]
+            keep = (~done).nonzero().squeeze(-1)
+            if keep.numel() == 0:
+                return q_out, conv_out
+            idx, best_e, ref_e, e2 = (t.index_select(0, keep) for t in (idx, best_e, ref_e, e2))
+            q, best_q, p_t, e_p, e_r, r_t, jt = (
+                t.index_select(-1, keep) for t in (q, best_q, p_t, e_p, e_r, r_t, jt)
             )
-            m = q.shape[0]
-            if m == 0:
-                break
-        jt = jac.transpose(1, 2)
-        a = torch.baddbmm((e2 + damping).view(m, 1, 1) * eye, jt, jac)
-        dq = torch.linalg.solve_ex(a, torch.bmm(jt, err.unsqueeze(-1)))[0].squeeze(-1)
+        # Damped normal equations [J^T J + lambda I | J^T e], lambda = E + damping (Sugihara).
+        err = torch.cat([e_p, e_r], 0)
+        rhs = torch.cat([jt, err.unsqueeze(0)], 0)  # [n + 1, 6, B]
+        m = (jt.unsqueeze(1) * rhs.unsqueeze(0)).sum(2)  # [n, n + 1, B]
+        m[:, :n].diagonal(0, 0, 1).add_((e2 + damping).unsqueeze(-1))
+        m = m.permute(2, 0, 1)
+        dq = torch.linalg.solve_ex(m[..., :n], m[..., n:])[0][..., 0].T
         # Trust region: the largest joint step is at most max_step.
-        dq = dq / (dq.abs().amax(-1, keepdim=True).clamp_min(max_step) * inv_step)
-        q = _project(q + dq, lo, hi, wrap)
-    if idx.numel():
-        # Rows that did not converge return their best iterate (those at k == max_iters
-        # may have converged on the last evaluation).
-        last_conv = conv if k == max_iters else torch.zeros_like(best_e, dtype=torch.bool)
-        q_out[idx] = torch.where(last_conv.unsqueeze(-1), q, best_q)
-        conv_out[idx] = last_conv
+        scale = max_step / dq.abs().amax(0).clamp_min(max_step)
+        q = _project(torch.addcmul(q, dq, scale), lo, hi, wrap)
+    # Rows still here return their best iterate (or the last one if it converged).
+    q_out[:, idx] = torch.where(conv, q, best_q)
+    conv_out[idx] = conv
     return q_out, conv_out
-

@@ -196,6 +196,115 @@ def dh_link_coords(q: torch.Tensor, dh: Sequence[DHRow], tool: torch.Tensor) -> 
     return torch.stack(points, 0)
 
 
+def _exact(x: float) -> float:
+    """``x`` with round-off around 0 and +-1 removed (cos 90 deg = 6e-17), so the kernels
+    below skip the terms that vanish and the multiplications by one."""
+    for v in (0.0, 1.0, -1.0):
+        if abs(x - v) <= 1e-12:
+            return v
+    return x
+
+
+def _axpy(terms: Sequence[tuple[float, torch.Tensor | None]]) -> torch.Tensor:
+    """``sum coef * t`` over ``(coef, t)`` with Python-float coefficients, in as few torch ops
+    as the zero and unit coefficients allow (``t`` None stands for a zero vector)."""
+    out = None
+    for coef, t in terms:
+        if coef == 0.0 or t is None:
+            continue
+        if out is None:
+            out = t if coef == 1.0 else (-t if coef == -1.0 else coef * t)
+        else:
+            out = out.add(t, alpha=coef)
+    if out is None:
+        raise ValueError("all terms are zero")
+    return out
+
+
+class DHCoords(NamedTuple):
+    """Constants of :func:`dh_fk_jacobian_coords` (built, cached, by :func:`dh_coords`).
+
+    ``rows``: per joint ``(d, a, cos alpha, sin alpha)`` as exact-ish Python floats;
+    ``tool_rot`` ``[3][3]`` and ``tool_pos`` ``[3]`` Python floats (tool in DH frame n);
+    ``theta_offset [n, 1]`` and ``axes [3, 3, 1]`` (frame 0's x, y, z) as tensors.
+    """
+
+    rows: tuple[tuple[float, float, float, float], ...]
+    tool_rot: tuple[tuple[float, ...], ...]
+    tool_pos: tuple[float, ...]
+    theta_offset: torch.Tensor
+    axes: torch.Tensor
+
+
+_COORDS: dict[tuple, DHCoords] = {}
+
+
+def dh_coords(
+    dh: Sequence[DHRow], tool: torch.Tensor, dtype: torch.dtype, device: torch.device | str
+) -> DHCoords:
+    """The :class:`DHCoords` of ``dh`` and ``tool [4, 4]`` in one dtype/device, cached."""
+    t = torch.as_tensor(tool, dtype=torch.float64).tolist()
+    key = (tuple(dh), tuple(map(tuple, t)), dtype, str(torch.device(device)))
+    if key not in _COORDS:
+        rows = tuple(
+            (_exact(r.d), _exact(r.a), _exact(math.cos(r.alpha)), _exact(math.sin(r.alpha)))
+            for r in dh
+        )
+        _COORDS[key] = DHCoords(
+            rows,
+            tuple(tuple(_exact(v) for v in t[i][:3]) for i in range(3)),
+            tuple(_exact(t[i][3]) for i in range(3)),
+            torch.tensor([[r.theta_offset] for r in dh], dtype=dtype, device=device),
+            torch.eye(3, dtype=dtype, device=device).unsqueeze(-1),
+        )
+    return _COORDS[key]
+
+
+def dh_fk_jacobian_coords(
+    q: torch.Tensor, consts: DHCoords
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`dh_fk_jacobian` in coordinate-major layout (batch last), for the IK loop.
+
+    The frames are propagated as axis vectors as in :func:`dh_link_coords`, with the terms
+    that vanish for the DH table (alpha = 0 or +-90 deg, a or d = 0) skipped: ~45 torch ops
+    whose cost hardly depends on B (up to a few thousand), where the 4x4 ``bmm`` chain costs
+    ~0.2 us per matrix (~9x slower at B = 1024, about as fast at B = 1).
+
+    Args:
+        q: ``[n, B]`` joint angles [rad].
+        consts: :func:`dh_coords` in the dtype/device of ``q``.
+
+    Returns:
+        ``pos [3, B]`` [m]; ``rot [3, 3, B]`` with ``rot[k]`` the tool frame's k-th axis
+        (column k of the rotation matrix); ``jac [n, 6, B]``: the geometric Jacobian with
+        row j = joint j's ``[linear; angular]`` column, all in frame 0.
+    """
+    B = q.shape[1]
+    theta = q + consts.theta_offset
+    cos, sin = theta.cos().unbind(0), theta.sin().unbind(0)
+    x, y, z = consts.axes.unbind(0)  # [3, 1]: broadcast against [B] rows
+    o = None
+    axes, origins = [z.expand(3, B)], [None]
+    n = len(consts.rows)
+    for i, (d, a, ca, sa) in enumerate(consts.rows):
+        c, s = cos[i], sin[i]
+        x_new = torch.addcmul(x * c, y, s)
+        y_rot = torch.addcmul(y * c, x, s, value=-1.0)
+        o = _axpy([(1.0, o), (d, z), (a, x_new)])
+        x, y, z = x_new, _axpy([(ca, y_rot), (sa, z)]), _axpy([(ca, z), (-sa, y_rot)])
+        if i < n - 1:
+            axes.append(z.expand(3, B))
+            origins.append(o.expand(3, B))
+    frame = (x, y, z)
+    tp, tr = consts.tool_pos, consts.tool_rot
+    pos = _axpy([(1.0, o)] + [(tp[k], frame[k]) for k in range(3)]).expand(3, B)
+    rot = torch.stack([_axpy([(tr[k][j], frame[k]) for k in range(3)]) for j in range(3)])
+    origins[0] = torch.zeros_like(pos)
+    zs = torch.stack(axes)  # [n, 3, B]: joint j turns about z_{j-1} through o_{j-1}
+    lin = torch.linalg.cross(zs, pos - torch.stack(origins), dim=1)
+    return pos, rot, torch.cat([lin, zs], 1)
+
+
 def dh_lever_bounds(dh: Sequence[DHRow], tool_offset: float) -> torch.Tensor:
     """Upper bounds, valid for every q, on the distance from each link point to each joint axis.
 
