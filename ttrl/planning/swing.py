@@ -166,22 +166,22 @@ class SwingPlan:
             raise ValueError(f"t must be [N] or [{self.batch_size}, N], got {tuple(t.shape)}")
         Tp = torch.where(self.feasible, self.phase_time, torch.ones_like(self.phase_time))
         s = t / Tp.unsqueeze(-1)  # in units of one phase
-        phase = (s >= 1.0).long()  # [B, N]
-        eta = torch.where(phase == 1, s - 1.0, s)
-        moving = (s >= 0.0) & (s <= 2.0) & self.feasible.unsqueeze(-1)
+        backward = (s >= 1.0).unsqueeze(-1)  # [B, N, 1]
+        eta = torch.where(s >= 1.0, s - 1.0, s)
+        moving = ((s >= 0.0) & (s <= 2.0) & self.feasible.unsqueeze(-1)).unsqueeze(-1)
         eta = eta.clamp(0.0, 1.0).unsqueeze(-1)  # [B, N, 1]
-        c = torch.gather(
-            self.coeffs, 1, phase[..., None, None].expand(-1, -1, 6, 6)
-        )  # [B, N, 6, 6]
-        q = polyval(c, eta)
-        m = moving.unsqueeze(-1)
-        out = [torch.where(m, q, self.q_init.unsqueeze(1).expand_as(q))]
+        # Both phases are evaluated and one is kept: cheaper than gathering a [B, N, 6, 6]
+        # coefficient tensor per sample.
+        c = self.coeffs.unsqueeze(2)  # [B, 2, 1, 6, 6]: phase, (sample), joint, power
+        fwd, bwd = c[:, 0], c[:, 1]
+        q = torch.where(backward, polyval(bwd, eta), polyval(fwd, eta))
+        out = [torch.where(moving, q, self.q_init.unsqueeze(1).expand_as(q))]
         scale = torch.ones_like(Tp)[:, None, None]
         for _ in range(derivatives):
-            c = polyder(c)
+            fwd, bwd = polyder(fwd), polyder(bwd)
             scale = scale / Tp[:, None, None]
-            d = polyval(c, eta) * scale
-            out.append(torch.where(m, d, torch.zeros_like(d)))
+            d = torch.where(backward, polyval(bwd, eta), polyval(fwd, eta)) * scale
+            out.append(torch.where(moving, d, torch.zeros_like(d)))
         return tuple(out)
 
     def waypoints(self, rate: float = 200.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -272,9 +272,7 @@ def plan_swing(
         fail(dist > cfg.max_reach, PlanStatus.OUT_OF_REACH)
 
     # Eq. (4): hit pose (world frame) by IK, warm-started from q_init.
-    q_hit, ik_ok = arm.ik_world(
-        pos, rpy, q0, max_iters=cfg.ik_max_iters, restarts=cfg.ik_retries
-    )
+    q_hit, ik_ok = arm.ik_world(pos, rpy, q0, max_iters=cfg.ik_max_iters, restarts=cfg.ik_retries)
     fail(~ik_ok, PlanStatus.IK_FAILED)
 
     # Eq. (5): min 0.5 ||W (J qd - [v_h, 0])||^2 s.t. |qd| <= qd_M.
@@ -295,9 +293,8 @@ def plan_swing(
     # Section III-D-2: sigma from the exact largest |qd| of both phases (closed form: the
     # backward phase is the forward shape reflected in time with the hit velocity negated).
     v_eta = qd_hit * Tb  # hit velocity in phase-time units
-    dq_max, f_min, f_max, ddq_max = rest_start_extrema(
-        (q_hit - q0).unsqueeze(1), torch.stack([v_eta, -v_eta], 1)
-    )  # [B, 2, 6] each, per phase
+    v_phases = torch.stack([v_eta, -v_eta], 1)  # [B, 2, 6]
+    dq_max, f_min, f_max, ddq_max = rest_start_extrema((q_hit - q0).unsqueeze(1), v_phases)
     q_min, q_max = q0.unsqueeze(1) + f_min, q0.unsqueeze(1) + f_max
     speed = dq_max.amax(1) / Tb  # [B, 6] rad/s
     sigma = (speed / vlim).amax(-1).clamp_min(1.0)
@@ -310,7 +307,7 @@ def plan_swing(
     fail(~inside.all(-1), PlanStatus.JOINT_LIMIT)
 
     phase_time = sigma * T
-    code = _swept_checks(arm, coeffs, ddq_max, phase_time, cfg, reason == 0)
+    code = _swept_checks(arm, q0, q_hit - q0, v_phases, ddq_max, phase_time, cfg, reason == 0)
     fail(code == 1, PlanStatus.TABLE_COLLISION)
     fail(code == 2, PlanStatus.BASE_COLLISION)
 
@@ -334,33 +331,41 @@ def plan_swing(
     )
 
 
-def _outside_box_distance(p: torch.Tensor, half_x, half_y, top) -> torch.Tensor:
-    """Signed distance ``[...]`` of ``p [..., 3]`` to the box |x|<=hx, |y|<=hy, z<=top.
+def _box_excess_sq(x, y, z, centre, half_x, half_y, top) -> torch.Tensor:
+    """Squared distance of points ``(x, y, z)`` (each ``[...]``) to the box
+    |x - cx| <= hx, |y - cy| <= hy, z <= top, open below (the table's footprint from the
+    floor up); 0 inside. Sizes are floats or tensors broadcasting against ``x``.
 
-    The box is open below (the table's footprint from the floor up).
-
-    The box sizes are floats or tensors broadcasting against ``p[..., 0]``.
+    Squared, so the checks compare ``excess <= margin^2`` without a square root; in-place
+    ops on fresh tensors (this runs on ~[17, 30k] tensors per planning call).
     """
-    ex = p[..., 0].abs() - half_x
-    ey = p[..., 1].abs() - half_y
-    ez = p[..., 2] - top
-    e = torch.stack([ex, ey, ez], -1)
-    outside = e.clamp_min(0.0).norm(dim=-1)
-    return torch.where(outside > 0, outside, e.amax(-1))
+    ex = (x - centre[0]).abs_().sub_(half_x).clamp_min_(0.0).square_()
+    ey = (y - centre[1]).abs_().sub_(half_y).clamp_min_(0.0).square_()
+    return ex.add_(ey).add_((z - top).clamp_min_(0.0).square_())
 
 
-def _outside_cylinder_distance(p: torch.Tensor, radius, top) -> torch.Tensor:
-    """Signed distance ``[...]`` of ``p [..., 3]`` to the z-axis cylinder rho<=r, z<=top.
+def _cylinder_excess_sq(x, y, z, radius, top) -> torch.Tensor:
+    """Squared distance of points ``(x, y, z)`` (each ``[...]``) to the z-axis cylinder
+    rho <= r, z <= top, open below (the base column); 0 inside. ``radius`` and ``top``
+    are floats or tensors broadcasting against ``x``."""
+    er = torch.hypot(x, y).sub_(radius).clamp_min_(0.0).square_()
+    return er.add_((z - top).clamp_min_(0.0).square_())
 
-    The cylinder is open below (the base column).
 
-    ``radius`` and ``top`` are floats or tensors broadcasting against ``p[..., 0]``.
+def _rest_shape(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The Table I phase shape ``q_a + h A(s) + v B(s)`` (see
+    :func:`ttrl.planning.quintic.rest_start_extrema`): ``(A, B, A', B')`` at ``s [...]``.
+
+    ``A = 10 s^3 - 15 s^4 + 6 s^5`` (rest to rest over a unit travel) and
+    ``B = -4 s^3 + 7 s^4 - 3 s^5`` (zero travel, unit end velocity).
     """
-    er = p[..., :2].norm(dim=-1) - radius
-    ez = p[..., 2] - top
-    e = torch.stack([er, ez], -1)
-    outside = e.clamp_min(0.0).norm(dim=-1)
-    return torch.where(outside > 0, outside, e.amax(-1))
+    s2 = s * s
+    s3 = s2 * s
+    a = s3 * (10.0 + s * (-15.0 + 6.0 * s))
+    b = s3 * (-4.0 + s * (7.0 - 3.0 * s))
+    da = 30.0 * s2 * (1.0 - s).square()
+    db = s2 * (-12.0 + s * (28.0 - 15.0 * s))
+    return a, b, da, db
 
 
 # Spacing of the check points along each link [m]: a point between two checks is
@@ -415,7 +420,9 @@ def _make_check_geometry(arm: Arm) -> tuple[torch.Tensor, ...]:
 
 def _swept_checks(
     arm: Arm,
-    coeffs: torch.Tensor,
+    q_rest: torch.Tensor,
+    travel: torch.Tensor,
+    v_eta: torch.Tensor,
     acc_max: torch.Tensor,
     phase_time: torch.Tensor,
     cfg: PlannerConfig,
@@ -439,8 +446,18 @@ def _swept_checks(
     ``base_radius`` (+ racket radius for the racket centre) around joint 1's axis up
     to ``base_height`` above the base origin.
 
+    The phases are the Table I shapes: the forward phase is ``q_rest + h A(eta) + v B(eta)``
+    and the backward one is ``q_rest + h A(s) - v B(s)`` at ``s = 1 - eta``
+    (:func:`_rest_shape`), so a sample costs two multiply-adds per joint instead of a
+    quintic's Horner scheme. Both are checked in their own shape's time (eta for one, s
+    for the other): the swept set and the travel bounds do not depend on the direction.
+
     Args:
-        coeffs: ``[B, 2, 6, 6]`` phase polynomials in eta.
+        q_rest: ``[B, 6]`` rest configuration (start of the forward phase, end of the
+            backward one) [rad].
+        travel: ``[B, 6]`` joint travel to the hit, ``q_hit - q_rest`` [rad].
+        v_eta: ``[B, 2, 6]`` hit velocity in phase-time units, ``+v`` for the forward and
+            ``-v`` for the backward phase [rad].
         acc_max: ``[B, 2, 6]`` exact largest |d2q/deta2| per phase and joint.
         phase_time: ``[B]`` scaled phase duration [s].
         active: ``[B]`` rows to check.
@@ -448,19 +465,26 @@ def _swept_checks(
     Returns:
         ``[B]`` int64: 0 clear, 1 table, 2 base.
     """
-    B = coeffs.shape[0]
-    dev = coeffs.device
+    B = q_rest.shape[0]
+    dev = q_rest.device
     code = torch.zeros(B, dtype=torch.long, device=dev)
     weights, levers, is_racket, near_base = (x.to(dev) for x in _check_geometry(arm))
+    n_pts = weights.shape[0]
+    near_idx = near_base.nonzero().squeeze(-1)
     table = cfg.table
     r_rack = arm.racket_radius
-    grow = torch.where(is_racket, r_rack, cfg.link_clearance).to(_DTYPE)
-    table_top = torch.where(
-        is_racket, table.height + cfg.table_clearance, table.height + cfg.link_clearance
-    ).to(_DTYPE)
+    # Per checked point, as [P, 1] columns against [P, M] coordinates.
+    grow = torch.where(is_racket, r_rack, cfg.link_clearance).to(_DTYPE).unsqueeze(-1)
+    clear = torch.where(is_racket, cfg.table_clearance, cfg.link_clearance).to(_DTYPE)
+    table_top = table.height + clear.unsqueeze(-1)
     base_r = torch.where(is_racket, cfg.base_radius + r_rack, cfg.base_radius).to(_DTYPE)
+    base_r = base_r[near_idx].unsqueeze(-1)
+    half_x, half_y = table.half_length + grow, table.half_width + grow
     base_pos, base_rot = (x.to(dev, _DTYPE) for x in arm.base_pose)
-    far = torch.tensor(float("inf"), dtype=_DTYPE, device=dev)
+    rotated = not bool((base_rot == torch.eye(3, dtype=_DTYPE, device=dev)).all())
+    # Without a base rotation the table is checked in the base frame: its centre there.
+    table_centre = (-base_pos).tolist()
+    table_top_b = table_top - base_pos[2]
 
     k0 = 16  # intervals per phase at the coarsest level
     rows = active.nonzero().squeeze(-1)
@@ -473,25 +497,35 @@ def _swept_checks(
     finest = 0.5 / cfg.check_rate
     offs = torch.tensor([-0.75, -0.25, 0.25, 0.75], dtype=_DTYPE, device=dev)
     while row.numel():
-        c = coeffs[row, phase]  # [M, 6, 6]
-        q = polyval(c, eta.unsqueeze(-1))  # [M, 6]
-        dq = polyval(polyder(c), eta.unsqueeze(-1)).abs()  # [M, 6] per unit eta
-        pts_b = weights @ arm.link_points(q)  # [M, P, 3] base frame
-        pts_w = pts_b @ base_rot.T + base_pos
-        d_table = _outside_box_distance(
-            pts_w, table.half_length + grow, table.half_width + grow, table_top
-        )  # [M, P]
-        d_col = _outside_cylinder_distance(pts_b, base_r, cfg.base_height)
-        d_base = torch.where(near_base, d_col, far)
+        M = row.numel()
+        a, b, da, db = (x.unsqueeze(-1) for x in _rest_shape(eta))
+        h_r, v_r = travel[row], v_eta[row, phase]  # [M, 6]
+        q = torch.addcmul(torch.addcmul(q_rest[row], h_r, a), v_r, b)
+        dq = torch.addcmul(h_r * da, v_r, db).abs_()  # [M, 6] per unit eta
+        # Checked points, coordinate-major: [P, 3, M] in the base frame (one matmul).
+        lp = arm.link_coords(q)  # [n + 1, 3, M]
+        pts_b = (weights @ lp.reshape(lp.shape[0], 3 * M)).view(n_pts, 3, M)
+        xb, yb, zb = pts_b.unbind(1)  # [P, M] each
+        if rotated:
+            pts_w = base_rot @ pts_b.transpose(0, 1).reshape(3, n_pts * M)
+            xw, yw, zw = (pts_w + base_pos.unsqueeze(-1)).view(3, n_pts, M).unbind(0)
+            ex_table = _box_excess_sq(xw, yw, zw, (0.0, 0.0), half_x, half_y, table_top)
+        else:
+            ex_table = _box_excess_sq(xb, yb, zb, table_centre, half_x, half_y, table_top_b)
+        ex_base = _cylinder_excess_sq(
+            xb[near_idx], yb[near_idx], zb[near_idx], base_r, cfg.base_height
+        )  # [P_near, M]
         h_time = half * phase_time[row]
-        travel = dq * half.unsqueeze(-1) + 0.5 * acc_max[row, phase] * (half * half).unsqueeze(-1)
-        margin = travel @ levers.T  # [M, P] farthest each point can move in the interval [m]
-        unsure_t = (d_table <= margin).any(-1)
-        unsure_b = (d_base <= margin).any(-1)
+        travel_j = torch.addcmul(
+            dq * half.unsqueeze(-1), acc_max[row, phase], (0.5 * half * half).unsqueeze(-1)
+        )
+        margin_sq = (levers @ travel_j.T).square_()  # [P, M] farthest move in the interval^2
+        unsure_t = (ex_table <= margin_sq).any(0)
+        unsure_b = (ex_base <= margin_sq[near_idx]).any(0)
         at_finest = h_time <= finest
         # A sample inside a region, or an unresolved interval at the finest level, refuses the row.
-        bad_t = unsure_t & (at_finest | (d_table <= 0).any(-1))
-        bad_b = unsure_b & (at_finest | (d_base <= 0).any(-1)) & ~bad_t
+        bad_t = unsure_t & (at_finest | (ex_table == 0).any(0))
+        bad_b = unsure_b & (at_finest | (ex_base == 0).any(0)) & ~bad_t
         code[row[bad_b]] = 2
         code[row[bad_t]] = 1
         split = (unsure_t | unsure_b) & ~(bad_t | bad_b)
