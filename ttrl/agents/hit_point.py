@@ -6,17 +6,21 @@ the environment, which computes the prediction once per ball at reset.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, predict
+from ttrl.physics.flight import MAX_STEP
 from ttrl.planning import PlannerConfig
 
 # Placeholder hitting time of rows without a candidate [s]: finite, inside the planner's
 # accepted T_h range, so downstream code never sees NaN.
 _NO_HIT_TIME = 0.3
+# Prediction chunk [s]: balls whose candidates are over leave the prediction after each.
+_CHUNK = 0.3
 
 
 @dataclass(frozen=True)
@@ -90,34 +94,64 @@ def select_hit_point(
     n = ball_pos.shape[0]
     dtype, dev = ball_pos.dtype, ball_pos.device
 
-    racket_pos, _ = arm.fk_world(q_init.to(dtype))  # [N, 3]
+    racket_pos, _ = arm.fk_world(q_init.to(dtype), method="dh")  # [N, 3]
     finite = torch.isfinite(ball_pos).all(-1) & torch.isfinite(ball_vel).all(-1)
     # Non-finite rows are predicted from a harmless state and masked out below.
-    p0 = torch.where(finite.unsqueeze(-1), ball_pos, racket_pos)
-    v0 = torch.where(finite.unsqueeze(-1), ball_vel, torch.zeros_like(ball_vel))
-    traj = predict(p0, v0, float(horizon), float(dt), model)
-
-    n_bounce = traj.bounce.long().cumsum(-1)  # [N, T]
-    cand = n_bounce == 1
-    pos = traj.pos
-    if cfg.safe:
-        cand &= pos[..., 2] >= cfg.table.height + cfg.min_hit_height
-        base = arm.base_pose[0].to(dtype=dtype, device=dev)
-        cand &= (pos - base).norm(dim=-1) <= cfg.max_reach
-    cand &= pos[..., 0] < 0.0
-    t = traj.t.unsqueeze(0)
-    cand &= (t >= cfg.min_hit_time) & (t <= cfg.max_hit_time)
-    cand &= finite.unsqueeze(-1)
-
-    dist = (pos - racket_pos.unsqueeze(1)).norm(dim=-1)
-    dist = dist.masked_fill(~cand, float("inf"))
-    idx = dist.argmin(-1)  # [N]
-    valid = cand.any(-1)
+    p = torch.where(finite.unsqueeze(-1), ball_pos, racket_pos)
+    v = torch.where(finite.unsqueeze(-1), ball_vel, torch.zeros_like(ball_vel))
+    base = arm.base_pose[0].to(dtype=dtype, device=dev)
+    z_min = cfg.table.height + cfg.min_hit_height
+    n_out = math.floor(float(horizon) / float(dt) + 1e-9) + 1
+    t_all = torch.arange(n_out, dtype=dtype, device=dev) * float(dt)
+    # The prediction runs in chunks that end on RK4 step ends (so each chunk continues the
+    # same steps exactly); a ball leaves once no later sample can be a candidate: after its
+    # second bounce, or (safe checks) falling below the lowest hitting height after the
+    # first (its fall only ends at a second bounce). Most balls need half the horizon.
+    per_step = max(1, math.floor(MAX_STEP / float(dt) + 1e-9)) if dt <= MAX_STEP else 1
+    chunk = per_step * max(1, round(_CHUNK / (per_step * float(dt))))
+    best_d = torch.full((n,), math.inf, dtype=dtype, device=dev)
+    best_i = torch.zeros(n, dtype=torch.long, device=dev)
+    best_pos = racket_pos.clone()
+    best_vel = torch.zeros_like(ball_vel)
+    count = torch.zeros(n, dtype=torch.long, device=dev)
     rows = torch.arange(n, device=dev)
-    hit_pos = torch.where(valid.unsqueeze(-1), pos[rows, idx], racket_pos)
-    hit_vel = torch.where(valid.unsqueeze(-1), traj.vel[rows, idx], torch.zeros_like(ball_vel))
-    hit_time = torch.where(valid, traj.t[idx], torch.full_like(traj.t[idx], _NO_HIT_TIME))
-    return HitPoint(pos=hit_pos, time=hit_time, ball_vel=hit_vel, valid=valid)
+    done = 0
+    while rows.numel() and done < n_out - 1:
+        k = min(chunk, n_out - 1 - done)
+        traj = predict(p[rows], v[rows], k * float(dt), float(dt), model)
+        j0 = 0 if done == 0 else 1  # a chunk's first sample is the previous one's last
+        pos, vel = traj.pos[:, j0:], traj.vel[:, j0:]
+        n_bounce = count[rows].unsqueeze(-1) + traj.bounce[:, j0:].long().cumsum(-1)
+        cand = n_bounce == 1
+        if cfg.safe:
+            cand &= pos[..., 2] >= z_min
+            cand &= (pos - base).norm(dim=-1) <= cfg.max_reach
+        cand &= pos[..., 0] < 0.0
+        t = t_all[done + j0 : done + k + 1].unsqueeze(0)
+        cand &= (t >= cfg.min_hit_time) & (t <= cfg.max_hit_time)
+        cand &= finite[rows].unsqueeze(-1)
+        dist = (pos - racket_pos[rows].unsqueeze(1)).norm(dim=-1)
+        dist = dist.masked_fill(~cand, math.inf)
+        j = dist.argmin(-1)
+        d = dist.gather(1, j.unsqueeze(-1)).squeeze(-1)
+        better = d < best_d[rows]  # strict: the earliest of equal distances wins, as argmin
+        br = rows[better]
+        best_d[br] = d[better]
+        best_i[br] = done + j0 + j[better]
+        best_pos[br] = pos[better, j[better]]
+        best_vel[br] = vel[better, j[better]]
+        nb_end = n_bounce[:, -1]
+        count[rows] = nb_end
+        end_p, end_v = traj.pos[:, -1], traj.vel[:, -1]
+        stop = nb_end >= 2
+        if cfg.safe:
+            stop |= (nb_end >= 1) & (end_v[:, 2] < 0.0) & (end_p[:, 2] < z_min)
+        p[rows], v[rows] = end_p, end_v
+        rows = rows[~stop]
+        done += k
+    valid = torch.isfinite(best_d)
+    hit_time = torch.where(valid, t_all[best_i], torch.full_like(best_d, _NO_HIT_TIME))
+    return HitPoint(pos=best_pos, time=hit_time, ball_vel=best_vel, valid=valid)
 
 
 def _check_inputs(

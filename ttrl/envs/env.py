@@ -68,6 +68,8 @@ class Simulator(Protocol):
 
     def observe(self, launch: Launch, times: torch.Tensor) -> torch.Tensor: ...
 
+    def arm_until(self, launch: Launch) -> float: ...
+
     def run(self, launch: Launch, motion: ArmMotion, active: torch.Tensor) -> Outcome: ...
 
     def close(self) -> None: ...
@@ -393,8 +395,13 @@ class TableTennisEnv(EnvBase):
         # Planning never raises inside a batch: NaN rows come back infeasible with a reason.
         plan = plan_swing(self.arm, ep.q_init, HitAction.from_tensor(action), self.planner_config)
         plan_start = ep.obs.t_now + cfg.vision.latency
+        # The motion only as far as the simulator reads it (the torch backend: the end of
+        # the incoming play, ~1.1 s instead of the 1.6 s horizon).
         motion = track(
-            plan, plan_start, cfg.tracking, until=cfg.sim.horizon,
+            plan,
+            plan_start,
+            cfg.tracking,
+            until=self.simulator.arm_until(ep.launch),
             velocity_limits=self.arm.velocity_limits,
         )
         run = executed & (plan.feasible | (not cfg.miss_if_infeasible))

@@ -378,6 +378,11 @@ class PyBulletSimulator:
         )
 
     # ------------------------------------------------------------------ backend API
+    def arm_until(self, launch: Launch) -> float:
+        """Latest time since launch [s] at which :meth:`run` reads the arm motion: the
+        incoming play's longest, ``sim.horizon``."""
+        return self.cfg.sim.horizon
+
     def observe(self, launch: Launch, times: torch.Tensor) -> torch.Tensor:
         """True ball positions ``[N, M, 3]`` at ``times [N, M]`` since launch, from PyBullet."""
         n, m = times.shape

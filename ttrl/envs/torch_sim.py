@@ -5,7 +5,8 @@ for all N episodes at once.
   instant), sampled every ``sim.coarse_dt`` in chunks that stop at each ball's last event;
   between samples cubic Hermite interpolation (position and velocity known at both ends;
   1e-9 m at 10 ms); event instants (bounce, net plane, table plane) from the local quadratic.
-- Arm: the executed motion of :mod:`ttrl.envs.tracking`, racket pose by ``arm.fk_world``.
+- Arm: the executed motion of :mod:`ttrl.envs.tracking`, racket pose by ``arm.fk_world``
+  (closed-form DH).
 - Contact: continuous collision of the ball's path relative to the racket with the racket
   disc grown by the ball radius. Broad phase, conservative: the relative chord of each
   40 ms, then 10 ms interval must pass within reach of the racket centre, then of the disc
@@ -136,17 +137,38 @@ class TorchSimulator:
         self.levers = lever_arms(arm)
         self.reach = reach(arm)
         self.touch = arm.racket_radius + 0.5 * arm.racket_thickness + model.radius
+        self._memo: tuple[Launch, BallTrajectory, torch.Tensor] | None = None
 
     def close(self) -> None:
         """Nothing to release (kept for the backend interface)."""
 
     # ------------------------------------------------------------------ observation
     def observe(self, launch: Launch, times: torch.Tensor) -> torch.Tensor:
-        """True ball positions ``[N, M, 3]`` at ``times [N, M]`` since launch [m]."""
-        horizon = float(times.max()) + 2 * self.dt
-        traj = predict(launch.pos, launch.vel, horizon, self.dt, self.model)
+        """True ball positions ``[N, M, 3]`` at ``times [N, M]`` since launch [m] (from the
+        incoming flight that :meth:`run` uses too)."""
+        traj, _ = self._incoming(launch)
         pos, _ = sample_trajectory(traj, times.to(launch.pos), self.dt, self.model)
         return pos
+
+    def arm_until(self, launch: Launch) -> float:
+        """Latest time since launch [s] at which :meth:`run` reads the arm motion of these
+        launches: the last end of play plus one broad-phase interval and a sample (at most
+        ``sim.horizon``); ``track(..., until=)`` needs to build no waypoints after it."""
+        _, t_end = self._incoming(launch)
+        if t_end.numel() == 0:
+            return self.cfg.sim.horizon
+        return min(self.cfg.sim.horizon, float(t_end.max()) + (_LEVEL + 1) * self.dt)
+
+    def _incoming(self, launch: Launch) -> tuple[BallTrajectory, torch.Tensor]:
+        """The incoming flight of ``launch`` (``sim.coarse_dt`` samples) and its end of play
+        ``[N]`` [s]; kept for the last launch object (reset observes it, step reads it twice)."""
+        memo = self._memo
+        if memo is not None and memo[0] is launch:
+            return memo[1], memo[2]
+        traj = self._flight(launch.pos, launch.vel, self.cfg.sim.horizon, bounces=1)
+        t_end = self._end_of_play(traj)
+        self._memo = (launch, traj, t_end)
+        return traj, t_end
 
     # ------------------------------------------------------------------ episode
     def run(self, launch: Launch, motion: ArmMotion, active: torch.Tensor) -> Outcome:
@@ -160,16 +182,18 @@ class TorchSimulator:
         rows = active.nonzero().squeeze(-1)
         if rows.numel() == 0:
             return out
-        res = self._run(launch.index(rows), motion.index(rows))
+        full, t_end = self._incoming(launch)
+        traj = BallTrajectory(
+            t=full.t, pos=full.pos[rows], vel=full.vel[rows], bounce=full.bounce[rows]
+        )
+        res = self._run(traj, t_end[rows], motion.index(rows))
         out.set_rows(rows, res)
         return out
 
-    def _run(self, launch: Launch, motion: ArmMotion) -> Outcome:
-        n = launch.pos.shape[0]
-        traj = self._flight(launch.pos, launch.vel, self.cfg.sim.horizon, bounces=1)
-        t_end = self._end_of_play(traj)
+    def _run(self, traj: BallTrajectory, t_end: torch.Tensor, motion: ArmMotion) -> Outcome:
+        n = traj.pos.shape[0]
         t_hit, info = self._first_contact(traj, t_end, motion)
-        out = Outcome.empty(n, device=launch.pos.device)
+        out = Outcome.empty(n, device=traj.pos.device)
         out.end_time = t_end.clone()
         hit = torch.isfinite(t_hit)
         if not bool(hit.any()):
@@ -272,7 +296,7 @@ class TorchSimulator:
         a_rel = a_ball + self._racket_accel_bound(motion)
         centre = torch.full((n, n_t, 3), math.inf, dtype=dtype, device=dev)
         frame = torch.zeros(n, n_t, 3, 3, dtype=dtype, device=dev)
-        rest_pos, rest_rot = arm.fk_world(motion.q_rest)
+        rest_pos, rest_rot = arm.fk_world(motion.q_rest, method="dh")
 
         def pose_at(rows: torch.Tensor, ks: torch.Tensor) -> None:
             """Racket centre and frame at samples (rows, ks) into ``centre``/``frame``."""
@@ -284,7 +308,7 @@ class TorchSimulator:
             if bool(moving.any()):
                 mi = moving.nonzero().squeeze(-1)
                 q, _ = motion.state_of(rows[mi], tk[mi])
-                c[mi], rot[mi] = arm.fk_world(q)
+                c[mi], rot[mi] = arm.fk_world(q, method="dh")
             centre[rows, ks] = c
             frame[rows, ks] = rot
 
@@ -386,7 +410,7 @@ class TorchSimulator:
         fine = predict(traj.pos[rows, ks], traj.vel[rows, ks], dt, self.fine, model)  # [C, m + 1]
         tf = traj.t[ks].unsqueeze(-1) + fine.t.unsqueeze(0)  # [C, m + 1]
         q, _ = motion.state_of(rows.repeat_interleave(m + 1), tf.reshape(-1))
-        c_pos, c_rot = arm.fk_world(q)
+        c_pos, c_rot = arm.fk_world(q, method="dh")
         c_pos = c_pos.reshape(-1, m + 1, 3)
         c_rot = c_rot.reshape(-1, m + 1, 3, 3)
         rel = torch.einsum("cmji,cmj->cmi", c_rot, fine.pos - c_pos)  # ball in racket frame
@@ -441,8 +465,8 @@ class TorchSimulator:
             model,
         )
         q, qd = motion.state_of(hrows, t_hit)
-        c, rot = arm.fk_world(q)
-        jac = arm.jacobian(q)  # base frame, linear rows first
+        _, _, jac = arm.fk_jacobian(q)  # base frame, linear rows first
+        c, rot = arm.fk_world(q, method="dh")
         twist = (jac @ qd.unsqueeze(-1)).squeeze(-1)
         base_rot = arm.base_pose[1].to(twist)
         v_c, w = twist[:, :3] @ base_rot.T, twist[:, 3:] @ base_rot.T

@@ -19,6 +19,10 @@ import torch
 from ttrl.envs.config import TrackingConfig
 from ttrl.planning import SwingPlan
 
+# Rows per block of the per-waypoint arithmetic: a block's [rows, K, 6] float64 arrays stay
+# in the CPU cache, several times faster than whole-batch passes over them at K ~ 200.
+_BLOCK = 64
+
 
 @dataclass(frozen=True)
 class ArmMotion:
@@ -29,20 +33,26 @@ class ArmMotion:
     Attributes:
         start: ``[N]`` time the first waypoint is executed (plan start + delay) [s].
         h: waypoint period [s].
-        coeffs: ``[N, K, 6, 4]`` reference polynomial of each waypoint interval in the local
-            time ``s`` [s], powers 0..3.
+        waypoints: ``[N, K + 1, 6]`` executed waypoint stream (after the motor speed
+            saturation): the reference's joint positions at the interval starts [rad].
+        waypoint_vel: ``[N, K + 1, 6]`` its joint velocities [rad/s] (the cubic reference's).
+        linear: ``[N]`` bool, rows whose reference interpolates the waypoints linearly
+            (``interpolation: linear``, or saturated by the speed limiter); cubic Hermite
+            on positions and velocities otherwise.
         knots: ``[N, K + 1, 6]`` joint positions at the interval starts (after the lag) [rad].
         tau: lag time constant [s] (0: q = r).
         q_rest: ``[N, 6]`` rest configuration before and after the swing [rad].
         end: ``[N]`` time after which the joints are within 1e-9 rad of ``q_rest`` [s].
-        max_speed: ``[N, 6]`` upper bound on ``|qd|`` over the whole motion [rad/s] (the lag
-            never exceeds its reference's peak speed).
-        max_accel: ``[N, 6]`` upper bound on ``|qdd|`` over the whole motion [rad/s^2].
+        max_speed: ``[N, 6]`` upper bound on ``|qd|`` over the motion (up to ``track``'s
+            ``until``) [rad/s] (the lag never exceeds its reference's peak speed).
+        max_accel: ``[N, 6]`` upper bound on ``|qdd|`` over the motion [rad/s^2].
     """
 
     start: torch.Tensor
     h: float
-    coeffs: torch.Tensor
+    waypoints: torch.Tensor
+    waypoint_vel: torch.Tensor
+    linear: torch.Tensor
     knots: torch.Tensor
     tau: float
     q_rest: torch.Tensor
@@ -54,12 +64,25 @@ class ArmMotion:
     def batch_size(self) -> int:
         return self.q_rest.shape[0]
 
+    @property
+    def coeffs(self) -> torch.Tensor:
+        """``[N, K, 6, 4]`` reference polynomial of each waypoint interval in the local time
+        ``s`` [s], powers 0..3 (built on demand; :meth:`state_of` needs only its rows)."""
+        q, qd, h = self.waypoints, self.waypoint_vel, self.h
+        cubic = _hermite(q[:, :-1], qd[:, :-1], q[:, 1:], qd[:, 1:], h)
+        slope = (q[:, 1:] - q[:, :-1]) / h
+        zero = torch.zeros_like(slope)
+        lin = torch.stack([q[:, :-1], slope, zero, zero], -1)
+        return torch.where(self.linear.view(-1, 1, 1, 1), lin, cubic)
+
     def index(self, rows: torch.Tensor) -> ArmMotion:
         """The motions of ``rows`` (index tensor or bool mask)."""
         return ArmMotion(
             start=self.start[rows],
             h=self.h,
-            coeffs=self.coeffs[rows],
+            waypoints=self.waypoints[rows],
+            waypoint_vel=self.waypoint_vel[rows],
+            linear=self.linear[rows],
             knots=self.knots[rows],
             tau=self.tau,
             q_rest=self.q_rest[rows],
@@ -86,22 +109,35 @@ class ArmMotion:
 
     def state_of(self, rows: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint states ``(q, qd)`` ``[M, 6]`` of swings ``rows [M]`` (int64) at times ``t [M]``."""
-        k = self.coeffs.shape[1]
-        t = t.to(self.coeffs)
+        k = self.knots.shape[1] - 1
+        h = self.h
+        t = t.to(self.knots)
         s_all = t - self.start[rows]  # since the first waypoint
-        idx = torch.floor(s_all / self.h).clamp(0, k).long()  # k: after the last waypoint
-        s = (s_all - idx.to(s_all) * self.h).unsqueeze(-1)
+        idx = torch.floor(s_all / h).clamp(0, k).long()  # k: after the last waypoint
+        s = (s_all - idx.to(s_all) * h).unsqueeze(-1)
         before = (s_all < 0).unsqueeze(-1)
         after = (idx >= k).unsqueeze(-1)
-        c = self.coeffs[rows, idx.clamp(max=k - 1)]  # [M, 6, 4]
-        q0 = self.knots[rows, idx]  # [M, 6]
+        # Flat row-major indices: one index_select per quantity.
+        flat = rows * (k + 1) + idx.clamp(max=k - 1)
+        qw = self.waypoints.reshape(-1, self.waypoints.shape[-1])
+        vw = self.waypoint_vel.reshape(-1, qw.shape[-1])
+        p0, p1 = qw.index_select(0, flat), qw.index_select(0, flat + 1)
+        v0, v1 = vw.index_select(0, flat), vw.index_select(0, flat + 1)
+        q0 = self.knots.reshape(-1, qw.shape[-1]).index_select(0, rows * (k + 1) + idx)
         rest = self.q_rest[rows]
+        # The interval's reference polynomial (as _hermite, or the linear piece).
+        dq = p1 - p0
+        c1, c2, c3 = v0, (3.0 * dq / h - 2.0 * v0 - v1) / h, (-2.0 * dq / h + v0 + v1) / (h * h)
+        zero = torch.zeros_like(p0)
+        if bool(self.linear.any()):
+            lin = self.linear[rows].unsqueeze(-1)
+            c1 = torch.where(lin, dq / h, c1)
+            c2, c3 = torch.where(lin, zero, c2), torch.where(lin, zero, c3)
         # After the last waypoint the reference is q_rest (constant); inside, the cubic.
-        c0 = torch.where(after, rest, c[..., 0])
-        zero = torch.zeros_like(c0)
-        c1 = torch.where(after, zero, c[..., 1])
-        c2 = torch.where(after, zero, c[..., 2])
-        c3 = torch.where(after, zero, c[..., 3])
+        c0 = torch.where(after, rest, p0)
+        c1 = torch.where(after, zero, c1)
+        c2 = torch.where(after, zero, c2)
+        c3 = torch.where(after, zero, c3)
         r = c0 + s * (c1 + s * (c2 + s * c3))
         rd = c1 + s * (2.0 * c2 + s * 3.0 * c3)
         if self.tau > 0.0:
@@ -110,10 +146,10 @@ class ArmMotion:
             rddd = 6.0 * c3
             p = r - tau * rd + tau * tau * rdd - tau**3 * rddd
             pd = rd - tau * rdd + tau * tau * rddd
-            p0 = c0 - tau * c1 + 2.0 * tau * tau * c2 - 6.0 * tau**3 * c3
+            p_0 = c0 - tau * c1 + 2.0 * tau * tau * c2 - 6.0 * tau**3 * c3
             decay = torch.exp(-s / tau)
-            q = p + (q0 - p0) * decay
-            qd = pd - (q0 - p0) * decay / tau
+            q = p + (q0 - p_0) * decay
+            qd = pd - (q0 - p_0) * decay / tau
         else:
             q, qd = r, rd
         q = torch.where(before, rest, q)
@@ -162,6 +198,82 @@ def _rate_limit(
     return qs, torch.minimum(torch.maximum(qd_s, -vlim), vlim), extra
 
 
+def _waypoints(
+    coeffs: torch.Tensor,
+    phase_time: torch.Tensor,
+    feasible: torch.Tensor,
+    q_init: torch.Tensor,
+    t: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``SwingPlan.sample(t, derivatives=1)`` of the plan rows with these fields at the
+    waypoint times ``t [K]``: ``(q, qd)`` ``[N, K, 6]``.
+
+    The same polynomials evaluated as (power basis) @ (coefficients) batched matrix products
+    per phase instead of gathering every sample's ``[6, 6]`` coefficients and running Horner
+    on them: several times cheaper at K ~ 200 waypoints, equal to round-off (eta in [0, 1]).
+    """
+    c = coeffs.to(torch.float64)  # [N, 2, 6 joints, 6 powers]
+    tp = torch.where(feasible, phase_time, torch.ones_like(phase_time)).to(c)
+    s = t.to(c).unsqueeze(0) / tp.unsqueeze(-1)  # [N, K] in units of one phase
+    second = s >= 1.0
+    eta = torch.where(second, s - 1.0, s).clamp(0.0, 1.0)
+    moving = ((s >= 0.0) & (s <= 2.0) & feasible.unsqueeze(-1)).unsqueeze(-1)
+    e2 = eta * eta
+    e3 = e2 * eta
+    one = torch.ones_like(eta)
+    basis = torch.stack([one, eta, e2, e3, e3 * eta, e3 * e2], -1)  # [N, K, 6]
+    dbasis = torch.stack(
+        [torch.zeros_like(eta), one, 2.0 * eta, 3.0 * e2, 4.0 * e3, 5.0 * e3 * eta], -1
+    ) / tp.view(-1, 1, 1)
+    c0, c1 = c[:, 0].transpose(1, 2), c[:, 1].transpose(1, 2)  # [N, 6 powers, 6 joints]
+    sec = second.unsqueeze(-1)
+    q = torch.where(sec, torch.bmm(basis, c1), torch.bmm(basis, c0))
+    qd = torch.where(sec, torch.bmm(dbasis, c1), torch.bmm(dbasis, c0))
+    q = torch.where(moving, q, q_init.to(c).unsqueeze(1))
+    qd = torch.where(moving, qd, torch.zeros_like(qd))
+    return q, qd
+
+
+def _intervals(
+    q: torch.Tensor, qd: torch.Tensor, linear: torch.Tensor, h: float, tau: float, w: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Per-row bounds and lag inputs of the waypoint intervals of ``q, qd [B, K + 1, 6]``.
+
+    Returns ``max_speed [B, 6]``, ``max_accel [B, 6]`` over all intervals (exact extrema of
+    the cubic: ``c'`` is quadratic, ends or vertex, ``c''`` linear, ends; for the linear
+    reference the lag smooths the velocity steps, ``|qdd| <= jump / tau``) and
+    ``u = p_end - a p_start`` ``[K, B, 6]`` time-major (None without a lag; ``w`` its weights
+    on the coefficients ``c0..c3``).
+    """
+    q0, q1, v0, v1 = q[:, :-1], q[:, 1:], qd[:, :-1], qd[:, 1:]
+    dq = q1 - q0
+    lin_rows = linear.view(-1, 1, 1)
+    speed = accel = u = None
+    if not bool(linear.all()):
+        c2 = (3.0 * dq / h - 2.0 * v0 - v1) / h
+        c3 = (-2.0 * dq / h + v0 + v1) / (h * h)
+        s_v = (-c2 / torch.where(c3 != 0, 3.0 * c3, torch.ones_like(c3))).clamp(0.0, h)
+        v_vertex = v0 + s_v * (2.0 * c2 + 3.0 * c3 * s_v)
+        speed = torch.maximum(qd.abs().amax(1), v_vertex.abs().amax(1))
+        c2x2 = 2.0 * c2
+        accel = torch.maximum(c2x2.abs().amax(1), (c2x2 + 6.0 * c3 * h).abs().amax(1))
+        if tau > 0.0:
+            u = q0 * w[0] + v0 * w[1] + c2 * w[2] + c3 * w[3]
+    if bool(linear.any()):
+        slope = dq / h
+        jumps = torch.cat([slope[:, :1], slope[:, 1:] - slope[:, :-1], -slope[:, -1:]], 1).abs()
+        speed_l = slope.abs().amax(1)
+        accel_l = jumps.amax(1) / max(tau, 1e-12)
+        lin = linear.view(-1, 1)
+        speed = speed_l if speed is None else torch.where(lin, speed_l, speed)
+        accel = accel_l if accel is None else torch.where(lin, accel_l, accel)
+        if tau > 0.0:
+            u_l = q0 * w[0] + slope * w[1]
+            u = u_l if u is None else torch.where(lin_rows, u_l, u)
+    assert speed is not None and accel is not None
+    return speed, accel, None if u is None else u.transpose(0, 1).contiguous()
+
+
 def track(
     plan: SwingPlan,
     start: torch.Tensor,
@@ -186,65 +298,57 @@ def track(
     dtype = torch.float64
     q_rest = plan.q_init.to(dtype)
     n = q_rest.shape[0]
+    dev = q_rest.device
     t0 = start.to(dtype) + cfg.delay
     end_plan = float(plan.duration.max()) if n else 0.0
     if until is not None and n:
         end_plan = min(end_plan, max(0.0, until - float(t0.min())))
     k = max(1, int(math.ceil(end_plan / h - 1e-9)) + 1)  # intervals; the last ends at rest
-    tk = torch.arange(k + 1, dtype=dtype, device=q_rest.device) * h
-    q, qd, _ = plan.sample(tk)  # [N, K + 1, 6], holds q_init after each row's end
-    q, qd = q.to(dtype), qd.to(dtype)
+    tk = torch.arange(k + 1, dtype=dtype, device=dev) * h
+    limit = velocity_limits is not None and cfg.saturate_speed
+    vlim = velocity_limits.to(device=dev, dtype=dtype) if velocity_limits is not None else None
+    step = vlim * h * (1.0 + 1e-9) if vlim is not None else None
+    blocks = [slice(i, min(i + _BLOCK, n)) for i in range(0, n, _BLOCK)]
+    q = torch.empty(n, k + 1, 6, dtype=dtype, device=dev)
+    qd = torch.empty_like(q)
+    within = True
+    for r in blocks:
+        q[r], qd[r] = _waypoints(
+            plan.coeffs[r], plan.phase_time[r], plan.feasible[r], plan.q_init[r], tk
+        )  # q_init after each row's end
+        if limit and within:
+            within = bool(((q[r, 1:] - q[r, :-1]).abs() <= step).all())
+    linear = torch.full((n,), cfg.interpolation == "linear", dtype=torch.bool, device=dev)
     extra = 0
-    if velocity_limits is not None and cfg.saturate_speed:
-        q_lim, qd, extra = _rate_limit(q, qd, velocity_limits.to(q), h)
+    if limit and not within:
+        q_lim, qd, extra = _rate_limit(q, qd, vlim, h)
         k += extra
         # Rows the limiter changed are interpolated linearly: a cubic through clipped
         # velocities could overshoot the speed limit between waypoints.
         if extra:
             saturated = (q_lim[:, : q.shape[1]] - q).abs().flatten(1).amax(-1) > 1e-12
             saturated |= (q_lim[:, q.shape[1] :] - q[:, -1:]).abs().flatten(1).amax(-1) > 1e-12
-        else:
-            saturated = None
+            linear |= saturated
         q = q_lim
-    else:
-        saturated = None
-    slope = (q[:, 1:] - q[:, :-1]) / h
-    if cfg.interpolation == "cubic":
-        coeffs = _hermite(q[:, :-1], qd[:, :-1], q[:, 1:], qd[:, 1:], h)
-        # Exact extrema on each interval: c' is quadratic (ends or vertex), c'' linear (ends).
-        c1, c2, c3 = coeffs[..., 1], coeffs[..., 2], coeffs[..., 3]
-        s_v = (-c2 / torch.where(c3 != 0, 3.0 * c3, torch.ones_like(c3))).clamp(0.0, h)
-        v_vertex = c1 + s_v * (2.0 * c2 + 3.0 * c3 * s_v)
-        speed = torch.maximum(torch.maximum(qd[:, :-1].abs(), qd[:, 1:].abs()), v_vertex.abs())
-        accel = torch.maximum((2.0 * c2).abs(), (2.0 * c2 + 6.0 * c3 * h).abs())
-    else:
-        speed = slope.abs()
-        zero = torch.zeros_like(slope)
-        coeffs = torch.stack([q[:, :-1], slope, zero, zero], -1)
-        # Piecewise-linear reference: the lag smooths the velocity steps (|qdd| <= jump / tau).
-        jumps = torch.cat([slope[:, :1], slope[:, 1:] - slope[:, :-1], -slope[:, -1:]], 1).abs()
-        tau_ = max(cfg.time_constant, 1e-12)
-        accel = torch.maximum(jumps[:, :-1], jumps[:, 1:]) / tau_
-    if saturated is not None and bool(saturated.any()):
-        zero = torch.zeros_like(slope)
-        linear = torch.stack([q[:, :-1], slope, zero, zero], -1)
-        coeffs = torch.where(saturated.view(-1, 1, 1, 1), linear, coeffs)
-        jumps = torch.cat([slope[:, :1], slope[:, 1:] - slope[:, :-1], -slope[:, -1:]], 1).abs()
-        accel_linear = torch.maximum(jumps[:, :-1], jumps[:, 1:]) / max(cfg.time_constant, 1e-12)
-        speed = torch.where(saturated.view(-1, 1, 1), slope.abs(), speed)
-        accel = torch.where(saturated.view(-1, 1, 1), accel_linear, accel)
     tau = cfg.time_constant
-    if tau > 0.0:
-        a = math.exp(-h / tau)
-        c0, c1, c2, c3 = coeffs.unbind(-1)
-        p_start = c0 - tau * c1 + 2.0 * tau**2 * c2 - 6.0 * tau**3 * c3
-        r_end = c0 + h * (c1 + h * (c2 + h * c3))
-        rd_end = c1 + h * (2.0 * c2 + h * 3.0 * c3)
-        rdd_end = 2.0 * c2 + 6.0 * c3 * h
-        p_end = r_end - tau * rd_end + tau**2 * rdd_end - 6.0 * tau**3 * c3
-        # Exact propagation across the waypoint intervals, q_{j+1} = p_end_j + a (q_j - p_start_j),
-        # time-major so that every step reads contiguous memory.
-        u = (p_end - a * p_start).transpose(0, 1).contiguous()  # [K, N, 6]
+    a = math.exp(-h / tau) if tau > 0.0 else 0.0
+    # The lag's u = p_end - a p_start per interval, p_start = p(0), p_end = p(h) of the
+    # particular solution: both linear in the coefficients c0..c3, so fixed weights.
+    w = (
+        1.0 - a,
+        h - tau + a * tau,
+        h * h - 2.0 * tau * h + 2.0 * tau**2 * (1.0 - a),
+        h**3 - 3.0 * tau * h * h + 6.0 * tau**2 * h - 6.0 * tau**3 * (1.0 - a),
+    )
+    speed = torch.empty(n, 6, dtype=dtype, device=dev)
+    accel = torch.empty_like(speed)
+    u = torch.empty(k, n, 6, dtype=dtype, device=dev) if tau > 0.0 else None
+    for r in blocks:
+        speed[r], accel[r], ub = _intervals(q[r], qd[r], linear[r], h, tau, w)
+        if u is not None:
+            u[:, r] = ub
+    if u is not None:
+        # Exact propagation across the waypoint intervals, q_{j+1} = u_j + a q_j.
         out = [q_rest]
         cur = q_rest
         for j in range(k):
@@ -252,11 +356,13 @@ def track(
             out.append(cur)
         knots = torch.stack(out, 1)
         # The lag leaves q_rest + e exp(-t / tau) after the last waypoint: 1e-9 rad at the end.
-        dev = (knots[:, -1] - q_rest).abs().amax(-1).clamp_min(1e-300)
-        settle = torch.where(dev > 1e-9, tau * torch.log(dev / 1e-9), torch.zeros_like(dev))
+        dev_end = (knots[:, -1] - q_rest).abs().amax(-1).clamp_min(1e-300)
+        settle = torch.where(
+            dev_end > 1e-9, tau * torch.log(dev_end / 1e-9), torch.zeros_like(dev_end)
+        )
     else:
         knots = torch.cat([q_rest.unsqueeze(1), q[:, 1:]], 1)
-        settle = torch.zeros(n, dtype=dtype, device=q_rest.device)
+        settle = torch.zeros(n, dtype=dtype, device=dev)
     end = torch.where(plan.feasible, t0 + plan.duration.to(dtype) + extra * h + settle, t0)
     if until is not None:
         end = end.clamp(max=max(until, 0.0))
@@ -264,11 +370,13 @@ def track(
     return ArmMotion(
         start=t0,
         h=h,
-        coeffs=coeffs,
+        waypoints=q,
+        waypoint_vel=qd,
+        linear=linear,
         knots=knots,
         tau=tau,
         q_rest=q_rest,
         end=end,
-        max_speed=speed.amax(1),
-        max_accel=accel.amax(1),
+        max_speed=speed,
+        max_accel=accel,
     )

@@ -20,46 +20,47 @@ _MAX_SPEED = 1e3
 _MIN_SCALE = 1.0 / 256
 
 
-def _accel(vel: torch.Tensor, g: torch.Tensor, drag: float) -> torch.Tensor:
-    """Eq. (1) for row-major ``vel [B, 3]``: ``g - C_d |v| v``."""
-    return torch.addcmul(g, vel.norm(dim=-1, keepdim=True), vel, value=-drag)
-
-
-def _accel_jac(vel: torch.Tensor, drag: float) -> torch.Tensor:
-    """d(acc)/d(vel) of eq. (1): ``-C_d (|v| I + v v^T / |v|)`` [B, 3, 3]."""
-    speed = vel.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    eye = torch.eye(3, dtype=vel.dtype, device=vel.device)
-    outer = vel.unsqueeze(-1) * (vel / speed).unsqueeze(-2)
-    return -drag * (speed.unsqueeze(-1) * eye + outer)
-
-
 def _shoot(
     start: torch.Tensor, vel: torch.Tensor, h: torch.Tensor, steps: int, model: BallModel
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """RK4 of eq. (1) with forward sensitivities; returns (x(T) [B, 3], dx(T)/dv0 [B, 3, 3]).
 
     RK4 applied to the variational equations is the exact derivative of the RK4 map, so
-    Newton converges quadratically to the discrete solution.
+    Newton converges quadratically to the discrete solution. The sensitivity ``S`` moves
+    by ``d(acc)/d(vel) S = -C_d (|v| S + v (v^T S) / |v|)``, formed without the 3 x 3
+    Jacobian; component-major ``[3, B]`` / ``[3, 3, B]`` layout keeps every op one
+    contiguous elementwise kernel (a trailing dim of 3 is several times slower on CPU).
     """
-    g = model.gravity_vector(start)
+    g = model.gravity_vector(start).unsqueeze(-1)  # [3, 1]
     cd = model.drag
-    x, v = start, vel
-    sx = torch.zeros(start.shape[0], 3, 3, dtype=start.dtype, device=start.device)
-    sv = torch.eye(3, dtype=start.dtype, device=start.device).expand_as(sx)
-    hm = h.unsqueeze(-1)  # [B, 1, 1]
+    b = start.shape[0]
+    x, v = start.T.contiguous(), vel.T.contiguous()  # [3, B]
+    sx = torch.zeros(3, 3, b, dtype=start.dtype, device=start.device)
+    sv = torch.eye(3, dtype=start.dtype, device=start.device).unsqueeze(-1).expand(3, 3, b)
+    hv = h.reshape(1, b)  # [1, B]
+    hs = hv.unsqueeze(0)  # [1, 1, B]
+    half_v, half_s = 0.5 * hv, 0.5 * hs
+
+    def deriv(vel_: torch.Tensor, s_: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        speed = (vel_ * vel_).sum(0, keepdim=True).sqrt()  # [1, B]
+        acc = torch.addcmul(g, speed, vel_, value=-cd)
+        w = (vel_.unsqueeze(1) * s_).sum(0, keepdim=True) / speed.clamp_min(1e-12).unsqueeze(0)
+        ds = torch.addcmul(speed.unsqueeze(0) * s_, vel_.unsqueeze(1), w).mul_(-cd)
+        return acc, ds
+
     for _ in range(steps):
-        a1, s1 = _accel(v, g, cd), _accel_jac(v, cd) @ sv
-        v2, sv2 = v + 0.5 * h * a1, sv + 0.5 * hm * s1
-        a2, s2 = _accel(v2, g, cd), _accel_jac(v2, cd) @ sv2
-        v3, sv3 = v + 0.5 * h * a2, sv + 0.5 * hm * s2
-        a3, s3 = _accel(v3, g, cd), _accel_jac(v3, cd) @ sv3
-        v4, sv4 = v + h * a3, sv + hm * s3
-        a4, s4 = _accel(v4, g, cd), _accel_jac(v4, cd) @ sv4
-        x = x + (h / 6.0) * (v + 2.0 * v2 + 2.0 * v3 + v4)
-        sx = sx + (hm / 6.0) * (sv + 2.0 * sv2 + 2.0 * sv3 + sv4)
-        v = v + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        sv = sv + (hm / 6.0) * (s1 + 2.0 * s2 + 2.0 * s3 + s4)
-    return x, sx
+        a1, s1 = deriv(v, sv)
+        v2, sv2 = torch.addcmul(v, half_v, a1), torch.addcmul(sv, half_s, s1)
+        a2, s2 = deriv(v2, sv2)
+        v3, sv3 = torch.addcmul(v, half_v, a2), torch.addcmul(sv, half_s, s2)
+        a3, s3 = deriv(v3, sv3)
+        v4, sv4 = torch.addcmul(v, hv, a3), torch.addcmul(sv, hs, s3)
+        a4, s4 = deriv(v4, sv4)
+        x = torch.addcmul(x, hv / 6.0, (v + v4).add_(v2 + v3, alpha=2.0))
+        sx = torch.addcmul(sx, hs / 6.0, (sv + sv4).add_(sv2 + sv3, alpha=2.0))
+        v = torch.addcmul(v, hv / 6.0, (a1 + a4).add_(a2 + a3, alpha=2.0))
+        sv = torch.addcmul(sv, hs / 6.0, (s1 + s4).add_(s2 + s3, alpha=2.0))
+    return x.T, sx.permute(2, 0, 1)
 
 
 def solve_bvp(
@@ -121,25 +122,34 @@ def solve_bvp(
     best_vel, best_err = vel, inf
     direction = torch.zeros_like(vel)
     scale = torch.ones_like(flight_time)
+    # Only rows whose trial changed are shot again: a row left at its best iterate would
+    # reproduce its best miss (no improvement), so its update is known without the flight.
+    shoot = torch.ones_like(flight_time, dtype=torch.bool)
     for _ in range(max_iter + 1):
-        x, sx = _shoot(start, vel, h, steps, model)
-        resid = x - target
-        err = resid.norm(dim=-1)
-        ok = torch.isfinite(err) & (vel.norm(dim=-1) <= _MAX_SPEED)
-        err = torch.where(ok, err, inf)
+        idx = shoot.nonzero().squeeze(-1)
+        x, sx = _shoot(start[idx], vel[idx], h[idx], steps, model)
+        resid = x - target[idx]
+        err_i = resid.norm(dim=-1)
+        ok = torch.isfinite(err_i) & (vel[idx].norm(dim=-1) <= _MAX_SPEED)
+        err = best_err.index_copy(0, idx, torch.where(ok, err_i, inf[idx]))
         better = err < best_err
         best_err = torch.where(better, err, best_err)
         best_vel = torch.where(better.unsqueeze(-1), vel, best_vel)
         # Newton direction at a new best iterate; otherwise retry the old one, halved.
-        jac = torch.where(better[:, None, None], sx.nan_to_num(), eye)
+        b_i = better[idx]
+        jac = torch.where(b_i[:, None, None], sx.nan_to_num(), eye)
         step, info = torch.linalg.solve_ex(jac, resid.nan_to_num().unsqueeze(-1))
         step = step.squeeze(-1)
-        good_step = better & (info == 0) & torch.isfinite(step).all(-1)
-        direction = torch.where(good_step.unsqueeze(-1), step, direction)
+        good_i = b_i & (info == 0) & torch.isfinite(step).all(-1)
+        good_step = torch.zeros_like(better).index_copy(0, idx, good_i)
+        direction = direction.index_copy(
+            0, idx, torch.where(good_i.unsqueeze(-1), step, direction[idx])
+        )
         scale = torch.where(better, torch.ones_like(scale), 0.5 * scale)
         active = (best_err > tol) & (scale >= _MIN_SCALE) & ~(better & ~good_step)
         if not bool(active.any()):
             break
         trial = best_vel - scale.unsqueeze(-1) * direction
         vel = torch.where(active.unsqueeze(-1), trial, best_vel)
+        shoot = active
     return best_vel, best_err <= tol
