@@ -46,26 +46,29 @@ def solve_box_lsq(
     B, _, n = A.shape
     lo = lo.expand(B, n).to(A)
     hi = hi.expand(B, n).to(A)
+    lo_all, hi_all = lo, hi
     if bool((lo > hi).any()):
         raise ValueError("lo must be <= hi elementwise")
     H = A.transpose(1, 2) @ A
     scale = H.diagonal(dim1=1, dim2=2).sum(-1, keepdim=True).clamp_min(1.0)
     H = H + ridge * scale.unsqueeze(-1) * torch.eye(n, dtype=A.dtype, device=A.device)
     g = (A.transpose(1, 2) @ b.unsqueeze(-1)).squeeze(-1)
-    eye = torch.eye(n, dtype=A.dtype, device=A.device).expand(B, n, n)
+    eye = torch.eye(n, dtype=A.dtype, device=A.device)
 
     # Feasible start: the clamped unconstrained minimiser; its clamped
     # coordinates form the initial working set.
     x = torch.linalg.solve(H, g).clamp(lo, hi)
     at_lo = x <= lo
     at_hi = (x >= hi) & ~at_lo
-    done = torch.zeros(B, dtype=torch.bool, device=A.device)
+    x_out = x.clone()
+    done_out = torch.zeros(B, dtype=torch.bool, device=A.device)
+    # Only unfinished rows are iterated: rows leave the batch once optimal (most need
+    # 2-4 iterations, a few up to ~10 at B = 1024).
+    idx = torch.arange(B, device=A.device)
     # True once x minimises the objective with the working-set variables fixed.
     stationary = torch.zeros(B, dtype=torch.bool, device=A.device)
     inf = torch.tensor(float("inf"), dtype=A.dtype, device=A.device)
     for _ in range(max_iter):
-        work = at_lo | at_hi
-        free = ~work
         grad = (H @ x.unsqueeze(-1)).squeeze(-1) - g
         tol = 1e-10 * (grad.abs().amax(-1) + g.abs().amax(-1) + 1.0)
 
@@ -73,33 +76,39 @@ def solve_box_lsq(
         # else release the bound with the most negative one.
         lam = torch.where(at_lo, grad, torch.where(at_hi, -grad, inf))
         lam_min, j_min = lam.min(-1)
-        check = stationary & ~done
-        done = done | (check & (lam_min >= -tol))
-        release = check & ~done
+        done = stationary & (lam_min >= -tol)
+        if bool(done.any()):
+            x_out[idx[done]] = x[done]
+            done_out[idx[done]] = True
+            keep = ~done
+            idx, x, H, g, lo, hi = idx[keep], x[keep], H[keep], g[keep], lo[keep], hi[keep]
+            at_lo, at_hi, stationary = at_lo[keep], at_hi[keep], stationary[keep]
+            grad, j_min = grad[keep], j_min[keep]
+            if idx.numel() == 0:
+                break
+        release = stationary
         rel = torch.nn.functional.one_hot(j_min, n).bool() & release.unsqueeze(-1)
         at_lo, at_hi = at_lo & ~rel, at_hi & ~rel
-        stationary = stationary & ~release
-        if bool(done.all()):
-            break
 
-        # Other rows: Newton step in the free variables, H_FF p_F = -grad_F,
-        # cut at the first bound it meets.
+        # Newton step in the free variables, H_FF p_F = -grad_F, cut at the first bound
+        # it meets (released rows step too: their working set just changed).
         work = at_lo | at_hi
         free = ~work
-        grad = (H @ x.unsqueeze(-1)).squeeze(-1) - g
         Hm = torch.where(free.unsqueeze(-1) & free.unsqueeze(-2), H, torch.zeros_like(H))
         Hm = torch.where(work.unsqueeze(-1), eye, Hm)
         p = torch.linalg.solve(Hm, torch.where(free, -grad, torch.zeros_like(grad)))
-        move = ~stationary & ~done
         ratio_hi = torch.where(free & (p > 0), (hi - x) / p, inf)
         ratio_lo = torch.where(free & (p < 0), (lo - x) / p, inf)
         alpha, j_blk = torch.minimum(ratio_hi, ratio_lo).clamp_min(0.0).min(-1)
-        blocked = move & (alpha < 1.0)
+        blocked = alpha < 1.0
         alpha = torch.where(blocked, alpha, torch.ones_like(alpha))
-        x = torch.where(move.unsqueeze(-1), x + alpha.unsqueeze(-1) * p, x)
+        x = x + alpha.unsqueeze(-1) * p
         blk = torch.nn.functional.one_hot(j_blk, n).bool() & blocked.unsqueeze(-1)
         hit_hi, hit_lo = blk & (p > 0), blk & (p < 0)
         x = torch.where(hit_hi, hi, torch.where(hit_lo, lo, x))
         at_hi, at_lo = at_hi | hit_hi, at_lo | hit_lo
-        stationary = stationary | (move & ~blocked)
-    return x.clamp(lo, hi), done
+        stationary = ~blocked
+    else:
+        if idx.numel():
+            x_out[idx] = x  # not converged: the last (feasible) iterate
+    return x_out.clamp(lo_all, hi_all), done_out
