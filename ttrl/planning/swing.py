@@ -371,6 +371,8 @@ def _rest_shape(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
 # Spacing of the check points along each link [m]: a point between two checks is
 # at most this far from one, which the clearances (>= 5 cm) must absorb.
 _LINK_SPACING = 0.10
+# Samples per chunk of the swept checks' evaluation.
+_CHUNK = 8192
 
 
 _GEOMETRY: weakref.WeakKeyDictionary[Arm, tuple[torch.Tensor, ...]] = weakref.WeakKeyDictionary()
@@ -395,7 +397,7 @@ def _make_check_geometry(arm: Arm) -> tuple[torch.Tensor, ...]:
     Returns:
         ``(weights [P, n + 1], levers [P, n], is_racket [P] bool, near_base [P] bool)``;
         ``near_base`` is False for the shoulder and the upper arm, which hang on the base
-        column by construction and are not checked against it.
+        column by construction and are not checked against it; those points come first.
     """
     q_home = arm.home.to(_DTYPE).unsqueeze(0)
     lp = arm.link_points(q_home)[0]  # [n + 1, 3]
@@ -414,8 +416,11 @@ def _make_check_geometry(arm: Arm) -> tuple[torch.Tensor, ...]:
             racket.append(False)
             near.append(k > 0)
     weights = torch.cat(rows, 0)
+    # The points not checked against the base come first, so the others are one slice.
+    order = torch.argsort(torch.tensor(near, dtype=torch.long), stable=True)
+    weights = weights[order]
     levers = weights @ arm.lever_bounds().to(_DTYPE)
-    return weights, levers, torch.tensor(racket), torch.tensor(near)
+    return weights, levers, torch.tensor(racket)[order], torch.tensor(near)[order]
 
 
 def _swept_checks(
@@ -470,7 +475,7 @@ def _swept_checks(
     code = torch.zeros(B, dtype=torch.long, device=dev)
     weights, levers, is_racket, near_base = (x.to(dev) for x in _check_geometry(arm))
     n_pts = weights.shape[0]
-    near_idx = near_base.nonzero().squeeze(-1)
+    first_near = int(near_base.long().argmax())
     table = cfg.table
     r_rack = arm.racket_radius
     # Per checked point, as [P, 1] columns against [P, M] coordinates.
@@ -478,7 +483,7 @@ def _swept_checks(
     clear = torch.where(is_racket, cfg.table_clearance, cfg.link_clearance).to(_DTYPE)
     table_top = table.height + clear.unsqueeze(-1)
     base_r = torch.where(is_racket, cfg.base_radius + r_rack, cfg.base_radius).to(_DTYPE)
-    base_r = base_r[near_idx].unsqueeze(-1)
+    base_r = base_r[first_near:].unsqueeze(-1)
     half_x, half_y = table.half_length + grow, table.half_width + grow
     base_pos, base_rot = (x.to(dev, _DTYPE) for x in arm.base_pose)
     rotated = not bool((base_rot == torch.eye(3, dtype=_DTYPE, device=dev)).all())
@@ -496,7 +501,9 @@ def _swept_checks(
     half = torch.full_like(eta, 0.5 / k0)
     finest = 0.5 / cfg.check_rate
     offs = torch.tensor([-0.75, -0.25, 0.25, 0.75], dtype=_DTYPE, device=dev)
-    while row.numel():
+
+    def classify(row, phase, eta, half):
+        """(unsure_table, unsure_base, inside_table, inside_base) ``[M]`` of the samples."""
         M = row.numel()
         a, b, da, db = (x.unsqueeze(-1) for x in _rest_shape(eta))
         h_r, v_r = travel[row], v_eta[row, phase]  # [M, 6]
@@ -512,20 +519,42 @@ def _swept_checks(
             ex_table = _box_excess_sq(xw, yw, zw, (0.0, 0.0), half_x, half_y, table_top)
         else:
             ex_table = _box_excess_sq(xb, yb, zb, table_centre, half_x, half_y, table_top_b)
+        # The points checked against the base column are the last ones (see _check_geometry).
         ex_base = _cylinder_excess_sq(
-            xb[near_idx], yb[near_idx], zb[near_idx], base_r, cfg.base_height
+            xb[first_near:], yb[first_near:], zb[first_near:], base_r, cfg.base_height
         )  # [P_near, M]
-        h_time = half * phase_time[row]
         travel_j = torch.addcmul(
             dq * half.unsqueeze(-1), acc_max[row, phase], (0.5 * half * half).unsqueeze(-1)
         )
         margin_sq = (levers @ travel_j.T).square_()  # [P, M] farthest move in the interval^2
-        unsure_t = (ex_table <= margin_sq).any(0)
-        unsure_b = (ex_base <= margin_sq[near_idx]).any(0)
-        at_finest = h_time <= finest
+        return (
+            (ex_table <= margin_sq).any(0),
+            (ex_base <= margin_sq[first_near:]).any(0),
+            (ex_table == 0).any(0),
+            (ex_base == 0).any(0),
+        )
+
+    while row.numel():
+        # In chunks that keep the [P, chunk] temporaries in cache (~25 % faster at B = 1024).
+        parts = [
+            classify(
+                row[i : i + _CHUNK],
+                phase[i : i + _CHUNK],
+                eta[i : i + _CHUNK],
+                half[i : i + _CHUNK],
+            )
+            for i in range(0, row.numel(), _CHUNK)
+        ]
+        if len(parts) == 1:
+            unsure_t, unsure_b, inside_t, inside_b = parts[0]
+        else:
+            unsure_t, unsure_b, inside_t, inside_b = (
+                torch.cat(x) for x in zip(*parts, strict=True)
+            )
+        at_finest = half * phase_time[row] <= finest
         # A sample inside a region, or an unresolved interval at the finest level, refuses the row.
-        bad_t = unsure_t & (at_finest | (ex_table == 0).any(0))
-        bad_b = unsure_b & (at_finest | (ex_base == 0).any(0)) & ~bad_t
+        bad_t = unsure_t & (at_finest | inside_t)
+        bad_b = unsure_b & (at_finest | inside_b) & ~bad_t
         code[row[bad_b]] = 2
         code[row[bad_t]] = 1
         split = (unsure_t | unsure_b) & ~(bad_t | bad_b)
