@@ -30,7 +30,14 @@ import math
 import torch
 
 from ttrl.envs.config import EnvConfig
-from ttrl.envs.geometry import ball_acc, disc_distance, first_root, lever_arms, reach
+from ttrl.envs.geometry import (
+    RacketPose,
+    ball_acc,
+    disc_distance,
+    first_root,
+    lever_arms,
+    reach,
+)
 from ttrl.envs.launch import Launch
 from ttrl.envs.outcome import Outcome, Termination
 from ttrl.envs.tracking import ArmMotion
@@ -136,6 +143,7 @@ class TorchSimulator:
         self.n_fine = int(round(self.dt / self.fine))
         self.levers = lever_arms(arm)
         self.reach = reach(arm)
+        self.racket = RacketPose(arm)
         self.touch = arm.racket_radius + 0.5 * arm.racket_thickness + model.radius
         self._memo: tuple[Launch, BallTrajectory, torch.Tensor] | None = None
 
@@ -280,6 +288,31 @@ class TorchSimulator:
         lev = self.levers.to(motion.max_speed)
         return motion.max_accel @ lev + motion.max_speed.sum(-1) * (motion.max_speed @ lev)
 
+    def _pose(
+        self, motion: ArmMotion, rows: torch.Tensor, tk: torch.Tensor, rest_outside: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Racket centre ``[M, 3]`` and frame ``[M, 3, 3]`` of swings ``rows [M]`` at times
+        ``tk [M]``; with ``rest_outside``, the rest pose more than a sample outside the motion."""
+        q, _ = motion.state_of(rows, tk, velocity=False)
+        if rest_outside:
+            dt = self.dt
+            moving = (tk >= motion.start[rows] - dt) & (tk <= motion.end[rows] + dt)
+            q = torch.where(moving.unsqueeze(-1), q, motion.q_rest[rows])
+        return self.racket(q)
+
+    def _chord_near(
+        self, d0: torch.Tensor, d1: torch.Tensor, h: float, a_rel: torch.Tensor
+    ) -> torch.Tensor:
+        """Intervals whose relative chord from ``d0`` to ``d1`` (``[..., I, 3]``, ball minus
+        racket centre, ``h`` long) passes within reach of the racket centre. The true relative
+        path stays within a_rel h^2 / 8 of its chord (``a_rel [...]``: the ball's eq. 1 plus
+        the racket's bound)."""
+        seg = d1 - d0
+        u = (-(d0 * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
+        chord = (d0 + torch.nan_to_num(u, nan=0.0).unsqueeze(-1) * seg).norm(dim=-1)
+        ok = chord <= self.touch + (a_rel * h * h / 8.0 + 1e-4).unsqueeze(-1)
+        return ok & torch.isfinite(d0).all(-1) & torch.isfinite(d1).all(-1)
+
     def _first_contact(
         self, traj: BallTrajectory, t_end: torch.Tensor, motion: ArmMotion
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -294,40 +327,13 @@ class TorchSimulator:
         vmax = speed.amax(-1)
         a_ball = model.gravity + model.drag * vmax * vmax
         a_rel = a_ball + self._racket_accel_bound(motion)
-        centre = torch.full((n, n_t, 3), math.inf, dtype=dtype, device=dev)
-        frame = torch.zeros(n, n_t, 3, 3, dtype=dtype, device=dev)
-        rest_pos, rest_rot = arm.fk_world(motion.q_rest, method="dh")
-
-        def pose_at(rows: torch.Tensor, ks: torch.Tensor) -> None:
-            """Racket centre and frame at samples (rows, ks) into ``centre``/``frame``."""
-            if rows.numel() == 0:
-                return
-            tk = t[ks]
-            moving = (tk >= motion.start[rows] - dt) & (tk <= motion.end[rows] + dt)
-            c, rot = rest_pos[rows], rest_rot[rows]
-            if bool(moving.any()):
-                mi = moving.nonzero().squeeze(-1)
-                q, _ = motion.state_of(rows[mi], tk[mi])
-                c[mi], rot[mi] = arm.fk_world(q, method="dh")
-            centre[rows, ks] = c
-            frame[rows, ks] = rot
-
-        def chord_near(k0: torch.Tensor, k1: torch.Tensor, h: float) -> torch.Tensor:
-            """Intervals [k0, k1] (``[N, I]`` sample indices, ``h`` long) whose relative chord
-            passes within reach of the racket centre. The true relative path stays within
-            a_rel h^2 / 8 of its chord (a_rel: the ball's eq. 1 plus the racket's bound)."""
-            d0 = torch.gather(traj.pos - centre, 1, k0.unsqueeze(-1).expand(-1, -1, 3))
-            d1 = torch.gather(traj.pos - centre, 1, k1.unsqueeze(-1).expand(-1, -1, 3))
-            seg = d1 - d0
-            u = (-(d0 * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
-            chord = (d0 + torch.nan_to_num(u, nan=0.0).unsqueeze(-1) * seg).norm(dim=-1)
-            ok = chord <= self.touch + (a_rel * h * h / 8.0 + 1e-4).unsqueeze(-1)
-            ok &= torch.isfinite(d0).all(-1) & torch.isfinite(d1).all(-1)
-            return ok & (t[k0] < t_end.unsqueeze(-1))
+        t_hit = torch.full((n,), math.inf, dtype=dtype, device=dev)
+        none = {k: torch.zeros(0, 3, dtype=dtype, device=dev) for k in ("p0", "v0", "p1", "v1")}
+        none["bounced"] = torch.zeros(0, dtype=torch.bool, device=dev)
+        none["s"] = torch.zeros(0, dtype=dtype, device=dev)
 
         # Broad phase 1: samples where the ball may be within reach of the racket at all,
-        # looked at every `_LEVEL` samples first (one FK per 40 ms), then every sample inside
-        # the coarse intervals that pass the chord test.
+        # looked at every `_LEVEL` samples (one pose per 40 ms); chord test per interval.
         lv = _LEVEL
         far = (traj.pos - base).norm(dim=-1) > (
             self.reach + model.radius + 1.1 * speed * lv * dt + 0.01
@@ -336,61 +342,61 @@ class TorchSimulator:
         coarse = torch.arange(0, n_t, lv, device=dev)
         if int(coarse[-1]) != n_t - 1:
             coarse = torch.cat([coarse, torch.tensor([n_t - 1], device=dev)])
-        sel = ~far[:, coarse]
-        r0, c0 = sel.nonzero(as_tuple=True)
-        pose_at(r0, coarse[c0])
-        k0 = coarse[:-1].expand(n, -1)
-        k1 = coarse[1:].expand(n, -1)
-        hit0 = chord_near(k0, k1, lv * dt)  # [N, I]
+        r0, c0 = (~far[:, coarse]).nonzero(as_tuple=True)
+        centre = torch.full((n, coarse.numel(), 3), math.inf, dtype=dtype, device=dev)
+        if r0.numel():
+            centre[r0, c0] = self._pose(motion, r0, t[coarse[c0]])[0]
+        d = traj.pos[:, coarse] - centre
+        hit0 = self._chord_near(d[:, :-1], d[:, 1:], lv * dt, a_rel)
+        hit0 &= t[coarse[:-1]].unsqueeze(0) < t_end.unsqueeze(-1)  # [N, I]
+        ri, ii = hit0.nonzero(as_tuple=True)  # sorted by (row, time)
+        if ri.numel() == 0:
+            return t_hit, none
         # Broad phase 2: every sample of those coarse intervals, chord test per sample interval.
-        ri, ii = hit0.nonzero(as_tuple=True)
-        if ri.numel():
-            span = torch.arange(1, lv, device=dev)
-            ks = (coarse[ii].unsqueeze(-1) + span).reshape(-1)
-            rs = ri.repeat_interleave(lv - 1)
-            inside = ks < n_t
-            pose_at(rs[inside], ks[inside])
-        ks_all = torch.arange(n_t - 1, device=dev).expand(n, -1)
-        cand = chord_near(ks_all, ks_all + 1, dt)
-        # Only sample intervals inside a coarse interval that passed.
-        owner = (torch.arange(n_t - 1, device=dev) // lv).clamp(max=hit0.shape[1] - 1)
-        cand &= hit0[:, owner]
-        rel = traj.pos - centre
+        k_hi = coarse[ii + 1].unsqueeze(-1)
+        ks = coarse[ii].unsqueeze(-1) + torch.arange(lv + 1, device=dev)  # [P, lv + 1]
+        valid = ks[:, 1:] <= k_hi  # the last coarse interval may be shorter
+        ks = torch.minimum(ks, k_hi)
+        n_p = ks.shape[0]
+        rows_s = ri.unsqueeze(-1).expand_as(ks)
+        c, rot = self._pose(motion, rows_s.reshape(-1), t[ks.reshape(-1)])
+        c, rot = c.view(n_p, lv + 1, 3), rot.view(n_p, lv + 1, 3, 3)
+        rel = traj.pos[rows_s, ks] - c  # [P, lv + 1, 3]
+        cand = self._chord_near(rel[:, :-1], rel[:, 1:], dt, a_rel[ri]) & valid
+        cand &= t[ks[:, :-1]] < t_end[ri].unsqueeze(-1)
         # Broad phase 3: the same chord in the racket frame against the disc itself. In that
         # frame the path also bends by the racket's rotation: |p''| <= a_rel + 2 w v_rel
         # + (dw + w^2) |p| with |p| <= 0.5 m here (w, dw from the joint speed bounds).
-        cr, ck = cand.nonzero(as_tuple=True)
-        if cr.numel():
-            pa = torch.einsum("cji,cj->ci", frame[cr, ck], rel[cr, ck])
-            pb = torch.einsum("cji,cj->ci", frame[cr, ck + 1], rel[cr, ck + 1])
-            rad, half_t = arm.racket_radius, 0.5 * arm.racket_thickness
-            _, f_min = _segment_min(pa, pb, rad, half_t)
-            w = motion.max_speed.sum(-1)
-            dw = motion.max_accel.sum(-1) + w * w
-            v_rel = vmax + motion.max_speed @ self.levers.to(w)
-            bend = (a_rel + 2.0 * w * v_rel + (dw + w * w) * 0.5) * dt * dt / 8.0
-            keep = f_min <= model.radius + bend[cr] + 1e-4
-            cand[cr[~keep], ck[~keep]] = False
-        # Narrow phase, in time order: each round takes every row's earliest remaining
-        # candidate interval; rows stop at their first contact (most hit in round one).
-        t_hit = torch.full((n,), math.inf, dtype=dtype, device=dev)
-        info = {k: torch.zeros(n, 3, dtype=dtype, device=dev) for k in ("p0", "v0", "p1", "v1")}
-        info["bounced"] = torch.zeros(n, dtype=torch.bool, device=dev)
-        info["s"] = torch.zeros(n, dtype=dtype, device=dev)
-        while True:
-            rows = cand.any(-1).nonzero().squeeze(-1)
-            if rows.numel() == 0:
-                break
-            ks = cand[rows].long().argmax(-1)
-            cand[rows, ks] = False
-            found = self._narrow(rows, ks, traj, t_end, motion)
+        pi, jj = cand.nonzero(as_tuple=True)  # still sorted by (row, time)
+        if pi.numel() == 0:
+            return t_hit, none
+        pa = torch.einsum("cji,cj->ci", rot[pi, jj], rel[pi, jj])
+        pb = torch.einsum("cji,cj->ci", rot[pi, jj + 1], rel[pi, jj + 1])
+        rad, half_t = arm.racket_radius, 0.5 * arm.racket_thickness
+        _, f_min = _segment_min(pa, pb, rad, half_t)
+        w = motion.max_speed.sum(-1)
+        dw = motion.max_accel.sum(-1) + w * w
+        v_rel = vmax + motion.max_speed @ self.levers.to(w)
+        bend = (a_rel + 2.0 * w * v_rel + (dw + w * w) * 0.5) * dt * dt / 8.0
+        crow = ri[pi]
+        keep = f_min <= model.radius + bend[crow] + 1e-4
+        crow, ck = crow[keep], ks[pi[keep], jj[keep]]
+        if crow.numel() == 0:
+            return t_hit, none
+        # Narrow phase in time order: each row's first surviving interval (most rows touch
+        # there), then all the others of the rows without a contact yet.
+        head = torch.ones_like(crow, dtype=torch.bool)
+        head[1:] = crow[1:] != crow[:-1]
+        info = {k: v.new_zeros(n, *v.shape[1:]) for k, v in none.items()}
+        for first_round in (True, False):
+            sel = head if first_round else ~head & ~torch.isfinite(t_hit[crow])
+            found = self._narrow(crow[sel], ck[sel], traj, t_end, motion)
             if found is None:
                 continue
             hit_rows, t_c, data = found
             t_hit[hit_rows] = t_c
             for key, val in data.items():
                 info[key][hit_rows] = val
-            cand[hit_rows] = False
         hit = torch.isfinite(t_hit)
         return t_hit, {k: v[hit] for k, v in info.items()}
 
@@ -402,39 +408,64 @@ class TorchSimulator:
         t_end: torch.Tensor,
         motion: ArmMotion,
     ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]] | None:
-        """Continuous collision in the coarse intervals ``[ks, ks + 1]`` of ``rows`` (one per
-        row): fine samples every ``sim.dt``, exact ball flight by ``predict``; returns the rows
-        with a contact, its time and the fine ball samples around it, or None."""
-        arm, model, dt = self.arm, self.model, self.dt
+        """Continuous collision in the sample intervals ``[ks, ks + 1]`` of ``rows`` (sorted by
+        row, then time): fine samples every ``sim.dt``, exact ball flight by ``predict``;
+        returns each touched row's first contact (rows ascending), its time and the fine ball
+        samples around it, or None."""
+        model, dt = self.model, self.dt
         m = self.n_fine
         fine = predict(traj.pos[rows, ks], traj.vel[rows, ks], dt, self.fine, model)  # [C, m + 1]
         tf = traj.t[ks].unsqueeze(-1) + fine.t.unsqueeze(0)  # [C, m + 1]
-        q, _ = motion.state_of(rows.repeat_interleave(m + 1), tf.reshape(-1))
-        c_pos, c_rot = arm.fk_world(q, method="dh")
+        c_pos, c_rot = self._pose(
+            motion, rows.repeat_interleave(m + 1), tf.reshape(-1), rest_outside=False
+        )
         c_pos = c_pos.reshape(-1, m + 1, 3)
         c_rot = c_rot.reshape(-1, m + 1, 3, 3)
         rel = torch.einsum("cmji,cmj->cmi", c_rot, fine.pos - c_pos)  # ball in racket frame
         p_a, p_b = rel[:, :-1], rel[:, 1:]  # sub-interval ends [C, m, 3]
-        rad, half_t, r = arm.racket_radius, 0.5 * arm.racket_thickness, model.radius
+        rad, half_t, r = self.arm.racket_radius, 0.5 * self.arm.racket_thickness, model.radius
         f_a = disc_distance(p_a, rad, half_t)
         f_b = disc_distance(p_b, rad, half_t)
         seg = (p_b - p_a).norm(dim=-1)
         # The distance is 1-Lipschitz: a sub-interval farther than r + seg/2 at both ends is clear.
         maybe = torch.minimum(f_a, f_b) - 0.5 * seg <= r
         maybe &= tf[:, :-1] < t_end[rows].unsqueeze(-1)
-        ci, ii = maybe.nonzero(as_tuple=True)
+        ci, ii = maybe.nonzero(as_tuple=True)  # sorted by (row, time)
         if ci.numel() == 0:
             return None
-        s_touch = _first_touch(p_a[ci, ii], p_b[ci, ii], rad, half_t, r)  # [E] in [0, 1] or inf
+        # Only each row's first touching sub-interval matters. One that starts or ends
+        # within r touches for sure; one before it in its row touches iff the minimum of
+        # the (convex) distance along it is within r: only those need the search.
+        hr = rows[ci]
+        sure = (f_a[ci, ii] <= r) | (f_b[ci, ii] <= r)
+        # Sure entries earlier in the same row: a running count, less its value at the row's start.
+        csum = sure.long().cumsum(0)
+        start = torch.ones_like(hr, dtype=torch.bool)
+        start[1:] = hr[1:] != hr[:-1]
+        base = (csum - sure.long())[start]  # sure entries before each row's first entry
+        row_of = start.long().cumsum(0) - 1
+        before = csum - sure.long() - base[row_of]  # sure entries earlier in the row
+        check = ~sure & (before == 0)
+        touch = sure.clone()
+        if bool(check.any()):
+            ck = check.nonzero().squeeze(-1)
+            _, f_min = _segment_min(p_a[ci[ck], ii[ck]], p_b[ci[ck], ii[ck]], rad, half_t)
+            touch[ck] = f_min <= r
+        tr = touch.nonzero().squeeze(-1)
+        if tr.numel() == 0:
+            return None
+        first = torch.ones_like(tr, dtype=torch.bool)
+        first[1:] = hr[tr[1:]] != hr[tr[:-1]]
+        ci, ii = ci[tr[first]], ii[tr[first]]
+        s_touch = _first_touch(p_a[ci, ii], p_b[ci, ii], rad, half_t, r)  # [H] in [0, 1]
         t_e = tf[ci, ii] + s_touch * self.fine
+        # Later entries of a row touch later still: a first touch after the end of play
+        # means no contact for that row.
         ok = torch.isfinite(t_e) & (t_e <= t_end[rows[ci]])
         if not bool(ok.any()):
             return None
         ci, ii, s_touch, t_e = ci[ok], ii[ok], s_touch[ok], t_e[ok]
-        # Earliest entry per candidate interval (entries are sorted by (ci, ii): take the first).
-        first = torch.ones_like(ci, dtype=torch.bool)
-        first[1:] = ci[1:] != ci[:-1]
-        ci, ii, s_touch, t_e = ci[first], ii[first], s_touch[first], t_e[first]
+        hr = rows[ci]
         data = {
             "p0": fine.pos[ci, ii],
             "v0": fine.vel[ci, ii],
@@ -443,7 +474,7 @@ class TorchSimulator:
             "bounced": fine.bounce[ci, ii + 1],
             "s": s_touch * self.fine,
         }
-        return rows[ci], t_e, data
+        return hr, t_e, data
 
     def _respond(
         self,

@@ -107,8 +107,11 @@ class ArmMotion:
             return q[:, 0], qd[:, 0]
         return q, qd
 
-    def state_of(self, rows: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Joint states ``(q, qd)`` ``[M, 6]`` of swings ``rows [M]`` (int64) at times ``t [M]``."""
+    def state_of(
+        self, rows: torch.Tensor, t: torch.Tensor, velocity: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Joint states ``(q, qd)`` ``[M, 6]`` of swings ``rows [M]`` (int64) at times ``t [M]``
+        (``qd`` None with ``velocity=False``)."""
         k = self.knots.shape[1] - 1
         h = self.h
         t = t.to(self.knots)
@@ -123,9 +126,8 @@ class ArmMotion:
         vw = self.waypoint_vel.reshape(-1, qw.shape[-1])
         p0, p1 = qw.index_select(0, flat), qw.index_select(0, flat + 1)
         v0, v1 = vw.index_select(0, flat), vw.index_select(0, flat + 1)
-        q0 = self.knots.reshape(-1, qw.shape[-1]).index_select(0, rows * (k + 1) + idx)
         rest = self.q_rest[rows]
-        # The interval's reference polynomial (as _hermite, or the linear piece).
+        # The interval's reference polynomial c (as _hermite, or the linear piece).
         dq = p1 - p0
         c1, c2, c3 = v0, (3.0 * dq / h - 2.0 * v0 - v1) / h, (-2.0 * dq / h + v0 + v1) / (h * h)
         zero = torch.zeros_like(p0)
@@ -138,22 +140,26 @@ class ArmMotion:
         c1 = torch.where(after, zero, c1)
         c2 = torch.where(after, zero, c2)
         c3 = torch.where(after, zero, c3)
-        r = c0 + s * (c1 + s * (c2 + s * c3))
-        rd = c1 + s * (2.0 * c2 + s * 3.0 * c3)
+        qd = None
         if self.tau > 0.0:
             tau = self.tau
-            rdd = 2.0 * c2 + 6.0 * c3 * s
-            rddd = 6.0 * c3
-            p = r - tau * rd + tau * tau * rdd - tau**3 * rddd
-            pd = rd - tau * rdd + tau * tau * rddd
-            p_0 = c0 - tau * c1 + 2.0 * tau * tau * c2 - 6.0 * tau**3 * c3
-            decay = torch.exp(-s / tau)
-            q = p + (q0 - p_0) * decay
-            qd = pd - (q0 - p_0) * decay / tau
+            # The particular solution p = c - tau c' + tau^2 c'' - tau^3 c''' is the cubic
+            # P0 + P1 s + P2 s^2 + P3 s^3 (P3 = c3); q = p + (q_0 - p(0)) exp(-s / tau).
+            q0 = self.knots.reshape(-1, qw.shape[-1]).index_select(0, rows * (k + 1) + idx)
+            pp2 = torch.add(c2, c3, alpha=-3.0 * tau)
+            pp1 = c1 - 2.0 * tau * c2 + 6.0 * tau * tau * c3
+            pp0 = c0 - tau * c1 + 2.0 * tau * tau * c2 - 6.0 * tau**3 * c3
+            e = (q0 - pp0) * torch.exp(-s / tau)
+            q = pp0 + s * (pp1 + s * (pp2 + s * c3)) + e
+            if velocity:
+                qd = pp1 + s * (2.0 * pp2 + s * 3.0 * c3) - e / tau
         else:
-            q, qd = r, rd
+            q = c0 + s * (c1 + s * (c2 + s * c3))
+            if velocity:
+                qd = c1 + s * (2.0 * c2 + s * 3.0 * c3)
         q = torch.where(before, rest, q)
-        qd = torch.where(before, zero, qd)
+        if qd is not None:
+            qd = torch.where(before, zero, qd)
         return q, qd
 
 
