@@ -69,14 +69,16 @@ class Table:
 
 def rpy_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
     """Roll-pitch-yaw ``[..., 3]`` (rad) -> rotations ``[..., 3, 3]``, R = Rz(y) Ry(p) Rx(r)."""
-    r, p, y = rpy.unbind(-1)
-    cr, sr = torch.cos(r), torch.sin(r)
-    cp, sp = torch.cos(p), torch.sin(p)
-    cy, sy = torch.cos(y), torch.sin(y)
-    row0 = torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1)
-    row1 = torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1)
-    row2 = torch.stack([-sp, cp * sr, cp * cr], -1)
-    return torch.stack([row0, row1, row2], -2)
+    # One cos and one sin call and one stack: at B = 1 the cost is the number of torch ops.
+    cr, cp, cy = rpy.cos().unbind(-1)
+    sr, sp, sy = rpy.sin().unbind(-1)
+    spr, spc = sp * sr, sp * cr
+    entries = [
+        cy * cp, cy * spr - sy * cr, cy * spc + sy * sr,
+        sy * cp, sy * spr + cy * cr, sy * spc - cy * sr,
+        -sp, cp * sr, cp * cr,
+    ]  # fmt: skip
+    return torch.stack(entries, -1).unflatten(-1, (3, 3))
 
 
 def matrix_to_rpy(rot: torch.Tensor) -> torch.Tensor:

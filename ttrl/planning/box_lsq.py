@@ -49,11 +49,13 @@ def solve_box_lsq(
     lo_all, hi_all = lo, hi
     if bool((lo > hi).any()):
         raise ValueError("lo must be <= hi elementwise")
-    H = A.transpose(1, 2) @ A
-    scale = H.diagonal(dim1=1, dim2=2).sum(-1, keepdim=True).clamp_min(1.0)
-    H = H + ridge * scale.unsqueeze(-1) * torch.eye(n, dtype=A.dtype, device=A.device)
-    g = (A.transpose(1, 2) @ b.unsqueeze(-1)).squeeze(-1)
-    eye = torch.eye(n, dtype=A.dtype, device=A.device)
+    At = A.transpose(1, 2)
+    H = At @ A
+    scale = H.diagonal(dim1=1, dim2=2).sum(-1).clamp_min(1.0)
+    H = H + torch.diag_embed((ridge * scale).unsqueeze(-1).expand(B, n))
+    g = (At @ b.unsqueeze(-1)).squeeze(-1)
+    g_scale = g.abs().amax(-1) + 1.0
+    cols = torch.arange(n, device=A.device)
 
     # Feasible start: the clamped unconstrained minimiser; its clamped
     # coordinates form the initial working set.
@@ -63,18 +65,20 @@ def solve_box_lsq(
     x_out = x.clone()
     done_out = torch.zeros(B, dtype=torch.bool, device=A.device)
     # Only unfinished rows are iterated: rows leave the batch once optimal (most need
-    # 2-4 iterations, a few up to ~10 at B = 1024).
+    # 2-4 iterations, a few up to ~10 at B = 1024). Written for few torch ops per
+    # iteration: at B = 1 the solve costs its op count.
     idx = torch.arange(B, device=A.device)
     # True once x minimises the objective with the working-set variables fixed.
     stationary = torch.zeros(B, dtype=torch.bool, device=A.device)
-    inf = torch.tensor(float("inf"), dtype=A.dtype, device=A.device)
+    inf = float("inf")
     for _ in range(max_iter):
-        grad = (H @ x.unsqueeze(-1)).squeeze(-1) - g
-        tol = 1e-10 * (grad.abs().amax(-1) + g.abs().amax(-1) + 1.0)
+        grad = torch.baddbmm(g.unsqueeze(-1), H, x.unsqueeze(-1), beta=-1.0).squeeze(-1)
+        tol = 1e-10 * (grad.abs().amax(-1) + g_scale)
+        work = at_lo | at_hi
 
         # Stationary rows: optimal if every working-set multiplier is >= 0,
         # else release the bound with the most negative one.
-        lam = torch.where(at_lo, grad, torch.where(at_hi, -grad, inf))
+        lam = torch.where(at_hi, -grad, grad).masked_fill_(~work, inf)
         lam_min, j_min = lam.min(-1)
         done = stationary & (lam_min >= -tol)
         if bool(done.any()):
@@ -83,28 +87,29 @@ def solve_box_lsq(
             keep = ~done
             idx, x, H, g, lo, hi = idx[keep], x[keep], H[keep], g[keep], lo[keep], hi[keep]
             at_lo, at_hi, stationary = at_lo[keep], at_hi[keep], stationary[keep]
-            grad, j_min = grad[keep], j_min[keep]
+            grad, j_min, g_scale = grad[keep], j_min[keep], g_scale[keep]
             if idx.numel() == 0:
                 break
-        release = stationary
-        rel = torch.nn.functional.one_hot(j_min, n).bool() & release.unsqueeze(-1)
+        rel = (cols == j_min.unsqueeze(-1)) & stationary.unsqueeze(-1)
         at_lo, at_hi = at_lo & ~rel, at_hi & ~rel
 
         # Newton step in the free variables, H_FF p_F = -grad_F, cut at the first bound
-        # it meets (released rows step too: their working set just changed).
+        # it meets (released rows step too: their working set just changed). The working-set
+        # rows of the system are the identity with a zero right-hand side.
         work = at_lo | at_hi
         free = ~work
-        Hm = torch.where(free.unsqueeze(-1) & free.unsqueeze(-2), H, torch.zeros_like(H))
-        Hm = torch.where(work.unsqueeze(-1), eye, Hm)
-        p = torch.linalg.solve(Hm, torch.where(free, -grad, torch.zeros_like(grad)))
-        ratio_hi = torch.where(free & (p > 0), (hi - x) / p, inf)
-        ratio_lo = torch.where(free & (p < 0), (lo - x) / p, inf)
-        alpha, j_blk = torch.minimum(ratio_hi, ratio_lo).clamp_min(0.0).min(-1)
+        Hm = torch.where(
+            free.unsqueeze(-1) & free.unsqueeze(-2), H, torch.diag_embed(work.to(H.dtype))
+        )
+        p = torch.linalg.solve(Hm, grad.neg().masked_fill_(work, 0.0))
+        up = p > 0
+        ratio = (torch.where(up, hi, lo) - x) / p
+        ratio = ratio.masked_fill_(work | (p == 0), inf)
+        alpha, j_blk = ratio.clamp_min_(0.0).min(-1)
         blocked = alpha < 1.0
-        alpha = torch.where(blocked, alpha, torch.ones_like(alpha))
-        x = x + alpha.unsqueeze(-1) * p
-        blk = torch.nn.functional.one_hot(j_blk, n).bool() & blocked.unsqueeze(-1)
-        hit_hi, hit_lo = blk & (p > 0), blk & (p < 0)
+        x = torch.addcmul(x, alpha.clamp_max(1.0).unsqueeze(-1), p)
+        blk = (cols == j_blk.unsqueeze(-1)) & blocked.unsqueeze(-1)
+        hit_hi, hit_lo = blk & up, blk & ~up
         x = torch.where(hit_hi, hi, torch.where(hit_lo, lo, x))
         at_hi, at_lo = at_hi | hit_hi, at_lo | hit_lo
         stationary = ~blocked

@@ -271,8 +271,17 @@ def plan_swing(
         dist = (pos - base_pos.to(dev, _DTYPE)).norm(dim=-1)
         fail(dist > cfg.max_reach, PlanStatus.OUT_OF_REACH)
 
-    # Eq. (4): hit pose (world frame) by IK, warm-started from q_init.
-    q_hit, ik_ok = arm.ik_world(pos, rpy, q0, max_iters=cfg.ik_max_iters, restarts=cfg.ik_retries)
+    # Eq. (4): hit pose (world frame) by IK, warm-started from q_init; only for rows not
+    # refused yet (an out-of-reach target would otherwise pay for every IK restart).
+    live = reason == 0
+    ik_opts = dict(max_iters=cfg.ik_max_iters, restarts=cfg.ik_retries)
+    if bool(live.all()):
+        q_hit, ik_ok = arm.ik_world(pos, rpy, q0, **ik_opts)
+    else:
+        rows = live.nonzero().squeeze(-1)
+        q_live, ok_live = arm.ik_world(pos[rows], rpy[rows], q0[rows], **ik_opts)
+        q_hit = q0.index_copy(0, rows, q_live)  # refused rows: q_init, finite and in limits
+        ik_ok = live.index_copy(0, rows, ok_live)
     fail(~ik_ok, PlanStatus.IK_FAILED)
 
     # Eq. (5): min 0.5 ||W (J qd - [v_h, 0])||^2 s.t. |qd| <= qd_M.
@@ -373,6 +382,7 @@ def _rest_shape(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
 _LINK_SPACING = 0.10
 # Samples per chunk of the swept checks' evaluation.
 _CHUNK = 8192
+_K0_SMALL = 64
 
 
 _GEOMETRY: weakref.WeakKeyDictionary[Arm, tuple[torch.Tensor, ...]] = weakref.WeakKeyDictionary()
@@ -491,9 +501,12 @@ def _swept_checks(
     table_centre = (-base_pos).tolist()
     table_top_b = table_top - base_pos[2]
 
-    k0 = 16  # intervals per phase at the coarsest level
     rows = active.nonzero().squeeze(-1)
     n_rows = rows.numel()
+    # Intervals per phase at the coarsest level: a few plans are bound by the per-level op
+    # overhead, so they start fine enough to finish in one or two levels; large batches
+    # start coarse, since most of their intervals resolve there.
+    k0 = _K0_SMALL if n_rows <= 16 else 16
     centre = (torch.arange(k0, dtype=_DTYPE, device=dev) + 0.5) / k0
     row = rows.repeat_interleave(2 * k0)
     phase = torch.arange(2, device=dev).repeat_interleave(k0).repeat(n_rows)
