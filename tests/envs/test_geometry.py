@@ -75,3 +75,19 @@ def test_lever_arms_bound_the_racket_distance(arm) -> None:
     )
     pos, _ = arm.fk(q)
     assert float(pos.norm(dim=-1).max()) <= reach(arm) - arm.racket_radius + 1e-9
+
+
+def test_racket_pose_matches_pytorch_kinematics() -> None:
+    """The simulator's closed-form racket pose against ``Arm.fk_world`` (pytorch-kinematics
+    chain built from the URDF description), over random configurations."""
+    from ttrl.envs.geometry import RacketPose
+    from ttrl.kinematics import Arm
+
+    arm = Arm.default()
+    gen = torch.Generator().manual_seed(3)
+    lim = arm.position_limits
+    q = lim[:, 0] + (lim[:, 1] - lim[:, 0]) * torch.rand(500, 6, generator=gen, dtype=torch.float64)
+    pos, rot = RacketPose(arm)(q)
+    pos_ref, rot_ref = arm.fk_world(q)
+    assert torch.allclose(pos, pos_ref, atol=1e-12, rtol=0.0)
+    assert torch.allclose(rot, rot_ref, atol=1e-12, rtol=0.0)

@@ -4,12 +4,16 @@ random time in ``launch.bounce_time`` ([0.4, 0.6] s in the paper)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 
 from ttrl.envs.config import LaunchConfig
 from ttrl.physics import BallModel, predict, solve_bvp
+
+# Net-clearance prediction chunk [s]: balls leave it once they have crossed the net plane.
+_CHUNK = 0.2
 
 
 @dataclass(frozen=True)
@@ -49,17 +53,32 @@ def net_clearance(
     """Height of the ball's bottom over the net top where the flight from ``pos [N, 3]``,
     ``vel [N, 3]`` (eq. 1 with table bounces, ``ttrl.physics.predict``) first crosses x = 0
     within ``horizon`` [s]; ``[N]`` [m], +inf for balls that never cross."""
-    traj = predict(pos, vel, horizon, 0.005, model)
-    x, z = traj.pos[..., 0], traj.pos[..., 2]
-    crossed = (x[:, :-1] > 0) & (x[:, 1:] <= 0)
-    k = crossed.long().argmax(-1)  # first crossing interval
-    rows = torch.arange(pos.shape[0])
-    x0, x1 = x[rows, k], x[rows, k + 1]
-    frac = x0 / (x0 - x1).clamp_min(1e-12)
-    z_at = z[rows, k] + frac * (z[rows, k + 1] - z[rows, k])
+    dt = 0.005
+    n_out = math.floor(horizon / dt + 1e-9) + 1
+    # Predicted in chunks of whole RK4 steps (each continues the same steps exactly); a ball
+    # leaves once it has crossed, most within the first chunk.
+    chunk = 2 * max(1, round(_CHUNK / (2 * dt)))
+    out = torch.full((pos.shape[0],), float("inf"), dtype=pos.dtype, device=pos.device)
     net_top = model.table.height + model.table.net_height
-    out = z_at - model.radius - net_top
-    return torch.where(crossed.any(-1), out, torch.full_like(out, float("inf")))
+    rows = torch.arange(pos.shape[0], device=pos.device)
+    p, v = pos, vel
+    done = 0
+    while rows.numel() and done < n_out - 1:
+        k = min(chunk, n_out - 1 - done)
+        traj = predict(p, v, k * dt, dt, model)
+        x, z = traj.pos[..., 0], traj.pos[..., 2]
+        crossed = (x[:, :-1] > 0) & (x[:, 1:] <= 0)
+        has = crossed.any(-1)
+        j = crossed.long().argmax(-1)  # first crossing interval
+        sub = torch.arange(rows.numel(), device=pos.device)
+        x0, x1 = x[sub, j], x[sub, j + 1]
+        frac = x0 / (x0 - x1).clamp_min(1e-12)
+        z_at = z[sub, j] + frac * (z[sub, j + 1] - z[sub, j])
+        out[rows[has]] = (z_at - model.radius - net_top)[has]
+        keep = ~has
+        rows, p, v = rows[keep], traj.pos[keep, -1], traj.vel[keep, -1]
+        done += k
+    return out
 
 
 def sample_launch(
