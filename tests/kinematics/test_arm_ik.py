@@ -206,12 +206,23 @@ def test_ik_world_matches_fk_world_including_pitch_90() -> None:
         ({"rot_tol": math.nan}, "rot_tol"),
         ({"max_step": -1.0}, "max_step"),
         ({"damping": "a"}, "damping"),
+        ({"restart_iters": -1}, "restart_iters"),
     ],
 )
 def test_ik_rejects_bad_options(kwargs: dict, match: str) -> None:
     pos, rpy = targets(ARM.home.unsqueeze(0))
     with pytest.raises(ValueError, match=match):
         ARM.ik(pos, rpy, ARM.home.unsqueeze(0), **kwargs)
+
+
+def test_restart_iters_caps_only_the_restarts() -> None:
+    """With no updates from the seed, the answer comes from the restarts alone: none if they
+    get no updates either, the home start's if they get enough."""
+    pos, rpy = targets(ARM.home.unsqueeze(0) + 0.3)
+    seed = ARM.clamp(ARM.home.unsqueeze(0) - 1.0)
+    _, ok0 = ARM.ik(pos, rpy, seed, max_iters=0, restarts=1, restart_iters=0)
+    _, ok50 = ARM.ik(pos, rpy, seed, max_iters=0, restarts=1, restart_iters=50)
+    assert not bool(ok0.any()) and bool(ok50.all())
 
 
 def test_ik_rejects_bad_shapes() -> None:

@@ -237,6 +237,9 @@ def test_wrong_shapes_and_types_raise(arm: Arm) -> None:
         HitAction.from_tensor(torch.zeros(2, 9))
     with pytest.raises(ValueError, match="arm"):
         plan_swing("arm", _q_init(arm, 2), act)  # type: ignore[arg-type]
+    for name, value in (("ik_restart_iters", -1), ("ik_retries", 2.5), ("ik_max_iters", True)):
+        with pytest.raises(ValueError, match=name):
+            PlannerConfig(**{name: value})
 
 
 def test_action_tensor_round_trip() -> None:

@@ -618,6 +618,7 @@ class Arm:
         rng_seed: int = 0,
         damping: float = 1e-4,
         max_step: float = 0.5,
+        restart_iters: int | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint angles that put the racket frame at a target pose in the BASE frame (eq. 4).
 
@@ -645,6 +646,9 @@ class Arm:
             rng_seed: scrambling seed of the Sobol starts (reproducible).
             damping: constant part of the LM damping [error units squared].
             max_step: largest joint change per iteration [rad] (trust region).
+            restart_iters: LM updates per restart start (None: ``max_iters``); a random start
+                that has not converged after a few updates rarely does, so a planner short of
+                time can cap them (the swing planner uses 15).
 
         Returns:
             ``q [..., n]`` inside the limits and finite (for failed rows the best iterate;
@@ -660,7 +664,17 @@ class Arm:
             )
         rot = rpy_to_matrix(rpy.to(device=pos.device, dtype=torch.float64))
         return self._ik(
-            pos, rot, q_seed, max_iters, pos_tol, rot_tol, restarts, rng_seed, damping, max_step
+            pos,
+            rot,
+            q_seed,
+            max_iters,
+            pos_tol,
+            rot_tol,
+            restarts,
+            rng_seed,
+            damping,
+            max_step,
+            restart_iters,
         )
 
     def ik_world(
@@ -688,6 +702,7 @@ class Arm:
             rng_seed=0,
             damping=1e-4,
             max_step=0.5,
+            restart_iters=None,
         )
         unknown = set(kwargs) - set(opts)
         if unknown:
@@ -707,6 +722,7 @@ class Arm:
         rng_seed: int,
         damping: float,
         max_step: float,
+        restart_iters: int | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`ik` with the orientation target as rotation matrices ``[..., 3, 3]``."""
         n = self._n
@@ -720,6 +736,14 @@ class Arm:
             raise ValueError(f"max_iters must be an int >= 0, got {max_iters!r}")
         if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
             raise ValueError(f"restarts must be an int >= 0, got {restarts!r}")
+        if restart_iters is None:
+            restart_iters = max_iters
+        if (
+            isinstance(restart_iters, bool)
+            or not isinstance(restart_iters, int)
+            or restart_iters < 0
+        ):
+            raise ValueError(f"restart_iters must be an int >= 0 or None, got {restart_iters!r}")
         if isinstance(rng_seed, bool) or not isinstance(rng_seed, int):
             raise ValueError(f"rng_seed must be an int, got {rng_seed!r}")
         for field, value in (
@@ -761,8 +785,9 @@ class Arm:
                 chain = (params, tool, coords)
                 q, conv = _lm_solve(p_t, r_t, q_start, chain, limits, opts)
                 if restarts > 0:
+                    restart_opts = (restart_iters, *opts[1:])
                     self._restart(
-                        p_t, r_t, q_start, q, conv, restarts, rng_seed, chain, limits, opts
+                        p_t, r_t, q_start, q, conv, restarts, rng_seed, chain, limits, restart_opts
                     )
                 if rows is None:
                     q, ok = q.T, conv

@@ -41,6 +41,8 @@ class PlannerConfig:
             travel between two checks, so they hold for the continuous motion.
         ik_max_iters: iteration cap of the hit-pose IK (eq. 4).
         ik_retries: IK starts tried (home, then random ones) when the warm start fails.
+        ik_restart_iters: LM updates per retry start; on hitting actions 15 rescues as many
+            rows as 50 at three quarters of the IK time (``benchmarks/bench_planning.py``).
         table: the table the clearance checks use (world frame).
         safe: False gives the paper's "Model-based (no safety)" planner: no
             hit-position checks and no velocity time scaling. NEVER use it on
@@ -60,6 +62,7 @@ class PlannerConfig:
     check_rate: float = 500.0
     ik_max_iters: int = 50
     ik_retries: int = 8
+    ik_restart_iters: int = 15
     safe: bool = True
     table: Table = field(default_factory=Table)
 
@@ -76,3 +79,7 @@ class PlannerConfig:
         for name in ("table_clearance", "link_clearance", "base_radius", "base_height"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("ik_max_iters", "ik_retries", "ik_restart_iters"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be an int >= 0, got {value!r}")

@@ -274,7 +274,9 @@ def plan_swing(
     # Eq. (4): hit pose (world frame) by IK, warm-started from q_init; only for rows not
     # refused yet (an out-of-reach target would otherwise pay for every IK restart).
     live = reason == 0
-    ik_opts = dict(max_iters=cfg.ik_max_iters, restarts=cfg.ik_retries)
+    ik_opts = dict(
+        max_iters=cfg.ik_max_iters, restarts=cfg.ik_retries, restart_iters=cfg.ik_restart_iters
+    )
     if bool(live.all()):
         q_hit, ik_ok = arm.ik_world(pos, rpy, q0, **ik_opts)
     else:
