@@ -111,3 +111,19 @@ def test_refused_near_misses_do_dip_when_planned_without_the_check(near_misses) 
     # Most refused swings really violate the clearance (the rest are within the check's
     # conservative margin, which is at most a few millimetres at the finest level).
     assert float((closest < 0).double().mean()) >= 0.8
+
+
+@pytest.mark.parametrize("n", [8, 4096])  # both link-point kernels
+def test_float32_geometry_error_is_far_below_the_slack(n: int) -> None:
+    """The swept checks compute points in float32 and widen every margin by a slack; the
+    float32 points must be within a tenth of it of the float64 ones, anywhere in the limits."""
+    from ttrl.planning.swing import _GEOMETRY_SLACK, _check_geometry
+
+    g = torch.Generator().manual_seed(n)
+    lim = ARM.position_limits
+    q = lim[:, 0] + torch.rand(n, 6, generator=g, dtype=torch.float64) * (lim[:, 1] - lim[:, 0])
+    weights = _check_geometry(ARM)[0]
+    p64 = torch.einsum("pk,kcm->pcm", weights, ARM.link_coords(q))
+    p32 = torch.einsum("pk,kcm->pcm", weights.float(), ARM.link_coords(q.float()))
+    err = float((p32.double() - p64).abs().max())
+    assert err < 0.1 * _GEOMETRY_SLACK, err
