@@ -26,6 +26,7 @@ for all N episodes at once.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 
@@ -592,6 +593,26 @@ class TorchSimulator:
         return out
 
 
+def _line_distance(
+    a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float
+) -> Callable[[torch.Tensor], torch.Tensor]:
+    """``f(s) [E]``: :func:`disc_distance` of the points ``a + s (b - a)`` (``a, b [E, 3]``,
+    racket frame) for ``s [E]``, on component-major copies: the searches below call it 80
+    times, and contiguous [E] kernels are several times cheaper than ones over a trailing
+    dim of 3 (the same numbers to round-off)."""
+    ac = a.T.contiguous()
+    dc = (b - a).T.contiguous()
+
+    def f(s: torch.Tensor) -> torch.Tensor:
+        p = torch.addcmul(ac, s.unsqueeze(0), dc)
+        dx = torch.hypot(p[0], p[1]) - radius
+        dz = p[2].abs() - half_t
+        inside = torch.maximum(dx, dz).clamp_max(0.0)
+        return torch.hypot(dx.clamp_min(0.0), dz.clamp_min(0.0)) + inside
+
+    return f
+
+
 def _segment_min(
     a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -601,11 +622,7 @@ def _segment_min(
     The distance to a convex body is convex along a line, so golden-section search finds the
     minimum (0.618^40 of the segment).
     """
-    d = b - a
-
-    def f(s: torch.Tensor) -> torch.Tensor:
-        return disc_distance(a + s.unsqueeze(-1) * d, radius, half_t)
-
+    f = _line_distance(a, b, radius, half_t)
     lo = torch.zeros(a.shape[0], dtype=a.dtype, device=a.device)
     hi = torch.ones_like(lo)
     x1, x2 = hi - _GOLDEN, lo + _GOLDEN
@@ -614,7 +631,8 @@ def _segment_min(
         left = f1 <= f2  # the minimum lies in [lo, x2]
         hi = torch.where(left, x2, hi)
         lo = torch.where(left, lo, x1)
-        x_new = torch.where(left, hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo))
+        w = (hi - lo).mul_(_GOLDEN)
+        x_new = torch.where(left, hi - w, lo + w)
         f_new = f(x_new)
         x1, x2, f1, f2 = (
             torch.where(left, x_new, x2),
@@ -639,11 +657,7 @@ def _first_touch(
     comes within ``r`` of the disc; ``inf`` where it never does. The distance is convex along
     the segment: after its minimum (:func:`_segment_min`) the touching instant is bisected on
     the decreasing part before it."""
-    d = b - a
-
-    def f(s: torch.Tensor) -> torch.Tensor:
-        return disc_distance(a + s.unsqueeze(-1) * d, radius, half_t)
-
+    f = _line_distance(a, b, radius, half_t)
     s_min, f_min = _segment_min(a, b, radius, half_t)
     lo = torch.zeros_like(s_min)
     hi = s_min.clone()

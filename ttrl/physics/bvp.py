@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from ttrl.physics._checks import (
@@ -30,37 +31,50 @@ def _shoot(
     by ``d(acc)/d(vel) S = -C_d (|v| S + v (v^T S) / |v|)``, formed without the 3 x 3
     Jacobian; component-major ``[3, B]`` / ``[3, 3, B]`` layout keeps every op one
     contiguous elementwise kernel (a trailing dim of 3 is several times slower on CPU).
+    On the CPU without autograd the loop runs in numpy (the same operators), whose per-op
+    overhead on these small arrays is about half of torch's.
     """
-    g = model.gravity_vector(start).unsqueeze(-1)  # [3, 1]
-    cd = model.drag
     b = start.shape[0]
     x, v = start.T.contiguous(), vel.T.contiguous()  # [3, B]
-    sx = torch.zeros(3, 3, b, dtype=start.dtype, device=start.device)
-    sv = torch.eye(3, dtype=start.dtype, device=start.device).unsqueeze(-1).expand(3, 3, b)
     hv = h.reshape(1, b)  # [1, B]
-    hs = hv.unsqueeze(0)  # [1, 1, B]
-    half_v, half_s = 0.5 * hv, 0.5 * hs
+    g = model.gravity_vector(start).unsqueeze(-1)  # [3, 1]
+    eye = torch.eye(3, dtype=start.dtype, device=start.device).unsqueeze(-1)
+    grad = torch.is_grad_enabled() and (start.requires_grad or vel.requires_grad)
+    if start.device.type == "cpu" and not grad:
+        arrays = (t.numpy() for t in (x, v, hv, g, eye))
+        xs, sxs = _shoot_x(*arrays, steps, model.drag, np)
+        return torch.from_numpy(xs.T.copy()), torch.from_numpy(sxs.transpose(2, 0, 1).copy())
+    xs, sxs = _shoot_x(x, v, hv, g, eye, steps, model.drag, torch)
+    return xs.T, sxs.permute(2, 0, 1)
 
-    def deriv(vel_: torch.Tensor, s_: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        speed = (vel_ * vel_).sum(0, keepdim=True).sqrt()  # [1, B]
-        acc = torch.addcmul(g, speed, vel_, value=-cd)
-        w = (vel_.unsqueeze(1) * s_).sum(0, keepdim=True) / speed.clamp_min(1e-12).unsqueeze(0)
-        ds = torch.addcmul(speed.unsqueeze(0) * s_, vel_.unsqueeze(1), w).mul_(-cd)
-        return acc, ds
+
+def _shoot_x(x, v, hv, g, eye, steps: int, cd: float, xp):
+    """The loop of :func:`_shoot` on component-major ``x, v [3, B]`` (``hv [1, B]``,
+    ``g [3, 1]``, ``eye [3, 3, 1]``) for ``xp`` = torch or numpy; ``(x [3, B], S [3, 3, B])``."""
+    sx = 0.0 * eye * v[None]  # [3, 3, B] zeros
+    sv = eye + sx
+    hs = hv[None]  # [1, 1, B]
+    keep = {"keepdims": True} if xp is np else {"keepdim": True}
+
+    def deriv(vel_, s_):
+        speed = xp.sqrt((vel_ * vel_).sum(0, **keep))  # [1, B]
+        acc = g - cd * (speed * vel_)
+        w = (vel_[:, None] * s_).sum(0, **keep) / xp.maximum(speed, 1e-12)[None]
+        return acc, -cd * (speed[None] * s_ + vel_[:, None] * w)
 
     for _ in range(steps):
         a1, s1 = deriv(v, sv)
-        v2, sv2 = torch.addcmul(v, half_v, a1), torch.addcmul(sv, half_s, s1)
+        v2, sv2 = v + (0.5 * hv) * a1, sv + (0.5 * hs) * s1
         a2, s2 = deriv(v2, sv2)
-        v3, sv3 = torch.addcmul(v, half_v, a2), torch.addcmul(sv, half_s, s2)
+        v3, sv3 = v + (0.5 * hv) * a2, sv + (0.5 * hs) * s2
         a3, s3 = deriv(v3, sv3)
-        v4, sv4 = torch.addcmul(v, hv, a3), torch.addcmul(sv, hs, s3)
+        v4, sv4 = v + hv * a3, sv + hs * s3
         a4, s4 = deriv(v4, sv4)
-        x = torch.addcmul(x, hv / 6.0, (v + v4).add_(v2 + v3, alpha=2.0))
-        sx = torch.addcmul(sx, hs / 6.0, (sv + sv4).add_(sv2 + sv3, alpha=2.0))
-        v = torch.addcmul(v, hv / 6.0, (a1 + a4).add_(a2 + a3, alpha=2.0))
-        sv = torch.addcmul(sv, hs / 6.0, (s1 + s4).add_(s2 + s3, alpha=2.0))
-    return x.T, sx.permute(2, 0, 1)
+        x = x + (hv / 6.0) * ((v + v4) + 2.0 * (v2 + v3))
+        sx = sx + (hs / 6.0) * ((sv + sv4) + 2.0 * (sv2 + sv3))
+        v = v + (hv / 6.0) * ((a1 + a4) + 2.0 * (a2 + a3))
+        sv = sv + (hs / 6.0) * ((s1 + s4) + 2.0 * (s2 + s3))
+    return x, sx
 
 
 def solve_bvp(

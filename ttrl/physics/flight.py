@@ -398,6 +398,9 @@ def predict(
         substeps = check_positive_int("substeps", substeps)
     n_out = math.floor(horizon / dt + 1e-9) + 1
     schedule = _schedule(n_out, dt, substeps)
+    grad = torch.is_grad_enabled() and (pos.requires_grad or vel.requires_grad)
+    if pos.device.type == "cpu" and not grad:
+        return _integrate_np(pos, vel, n_out, dt, schedule, model)
     return _integrate(pos, vel, n_out, dt, schedule, model, sync_free=pos.device.type != "cpu")
 
 
@@ -485,6 +488,74 @@ def _integrate(
         pos=_to_batch_major(out_pos),
         vel=_to_batch_major(out_vel),
         bounce=bounce.T.contiguous(),
+    )
+
+
+def _integrate_np(
+    pos: torch.Tensor,
+    vel: torch.Tensor,
+    n_out: int,
+    dt: float,
+    schedule: list[tuple[float, tuple[float, ...], int]],
+    model: BallModel,
+) -> BallTrajectory:
+    """:func:`_integrate` on the CPU without autograd, in numpy: the same steps with the
+    same operators (:func:`_rk4_x`, :func:`_hermite_x`, :func:`_bounce_in_step`); numpy's
+    per-op overhead on these [3, B] arrays is about a third of torch's, and the loop is
+    nothing but small ops (``benchmarks/bench_physics.py``)."""
+    g = model.gravity_vector(pos).unsqueeze(-1).numpy()  # [3, 1]
+    k = model.k_table_tensor(pos).unsqueeze(-1).numpy()
+    drag, zc = model.drag, model.contact_height
+    b = pos.shape[0]
+    dtype = pos.numpy().dtype
+    out_pos = np.empty((n_out, 3, b), dtype=dtype)
+    out_vel = np.empty((n_out, 3, b), dtype=dtype)
+    bounce = np.zeros((n_out, b), dtype=bool)
+    p, v = np.ascontiguousarray(pos.numpy().T), np.ascontiguousarray(vel.numpy().T)
+    a = _acc_x(v, g, drag, np)
+    out_pos[0], out_vel[0] = p, v
+    i = 0  # last sample written
+    times_of: dict[tuple[float, tuple[float, ...]], np.ndarray] = {}
+    for h, fracs, n_samples in schedule:
+        new_p, new_v = _rk4_x(p, v, h, g, drag, np, k1=a)
+        new_a = _acc_x(new_v, g, drag, np)
+        samples = []
+        for f in fracs:
+            w = _hermite_weights(f)
+            samples.append(
+                (_hermite_x(p, v, new_p, new_v, h, w), _hermite_x(v, a, new_v, new_a, h, w))
+            )
+        idx = np.flatnonzero((p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc))
+        if idx.size:
+            bp, bv, ba, tau, flag, bs = _bounce_in_step(
+                p[:, idx], v[:, idx], a[:, idx], h, fracs, g, k, model, np
+            )
+            new_p[:, idx], new_v[:, idx], new_a[:, idx] = bp, bv, ba
+            for (s0, s1), (sp, sv) in zip(samples, bs, strict=True):
+                s0[:, idx], s1[:, idx] = sp, sv
+            # Flag the first sample at or after each bounce (see _integrate).
+            key = (h, fracs)
+            if key not in times_of:
+                times_of[key] = np.array([f * h for f in fracs], dtype=dtype)
+            first = np.searchsorted(times_of[key], tau[flag])
+            bounce[i + 1 + first, idx[flag]] = True
+        for j, (sp, sv) in enumerate(samples):
+            out_pos[i + 1 + j], out_vel[i + 1 + j] = sp, sv
+        p, v, a = new_p, new_v, new_a
+        if n_samples:
+            i += n_samples
+            out_pos[i], out_vel[i] = p, v
+    t = torch.arange(n_out, dtype=pos.dtype) * dt
+
+    def batch_major(x: np.ndarray) -> torch.Tensor:
+        flat = np.ascontiguousarray(x.reshape(n_out * 3, b).T)  # one 2-D transpose
+        return torch.from_numpy(flat).reshape(b, n_out, 3)
+
+    return BallTrajectory(
+        t=t,
+        pos=batch_major(out_pos),
+        vel=batch_major(out_vel),
+        bounce=torch.from_numpy(np.ascontiguousarray(bounce.T)),
     )
 
 
