@@ -172,7 +172,6 @@ def rest_start_extrema(
     c3 = 10.0 * h - 4.0 * v
     c4 = -15.0 * h + 7.0 * v
     c5 = 6.0 * h - 3.0 * v
-    zero = torch.zeros_like(c3)
     quads = torch.stack(
         [
             torch.stack([3.0 * c3, 4.0 * c4, 5.0 * c5], -1),  # F' / eta^2
@@ -181,17 +180,14 @@ def rest_start_extrema(
         ],
         -2,
     )  # [..., 3, 3]
-    ends = torch.tensor([0.0, 1.0], dtype=h.dtype, device=h.device).expand(*quads.shape[:-1], 2)
-    pts = torch.cat([_unit_quadratic_roots(quads), ends], -1)  # [..., 3, 4]
-    # F, F' and F'' as ascending coefficients, evaluated at the critical points of each.
-    polys = torch.stack(
-        [
-            torch.stack([zero, zero, zero, c3, c4, c5], -1),
-            torch.stack([zero, zero, 3.0 * c3, 4.0 * c4, 5.0 * c5, zero], -1),
-            torch.stack([zero, 6.0 * c3, 12.0 * c4, 20.0 * c5, zero, zero], -1),
-        ],
-        -2,
-    )  # [..., 3, 6]
-    vals = polyval(polys.unsqueeze(-2), pts)  # F at its critical points, F' at its, F'' at its
-    pos, speed, acc = vals.unbind(-2)
-    return speed.abs().amax(-1), pos.amin(-1), pos.amax(-1), acc.abs().amax(-1)
+    x_pos, x_speed, x_acc = _unit_quadratic_roots(quads).unbind(-2)  # [..., 2] each
+    c3, c4, c5 = c3.unsqueeze(-1), c4.unsqueeze(-1), c5.unsqueeze(-1)
+    # F at the roots of F', F' at those of F'', F'' at those of F''' (factored Horner);
+    # the end points are known: F = 0, h; F' = 0, v; F'' = 0, 0 (Table I).
+    pos = x_pos**3 * (c3 + x_pos * (c4 + x_pos * c5))
+    speed = x_speed**2 * (3.0 * c3 + x_speed * (4.0 * c4 + x_speed * (5.0 * c5)))
+    acc = x_acc * (6.0 * c3 + x_acc * (12.0 * c4 + x_acc * (20.0 * c5)))
+    zero = torch.zeros_like(h)
+    pos_min = torch.minimum(pos.amin(-1), torch.minimum(zero, h))
+    pos_max = torch.maximum(pos.amax(-1), torch.maximum(zero, h))
+    return torch.maximum(speed.abs().amax(-1), v.abs()), pos_min, pos_max, acc.abs().amax(-1)
