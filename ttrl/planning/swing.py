@@ -530,13 +530,28 @@ def _swept_checks(
     finest = 0.5 / cfg.check_rate
     offs = torch.tensor([-0.75, -0.25, 0.25, 0.75], dtype=_DTYPE, device=dev)
 
-    def classify(row, phase, eta, half):
-        """(unsure_table, unsure_base, inside_table, inside_base) ``[M]`` of the samples."""
-        M = row.numel()
+    def joint_states(row, phase, eta):
+        """``q``, ``|dq/deta|`` and the phase's ``max |d2q/deta2|`` of samples, ``[M, 6]`` each."""
         a, b, da, db = (x.unsqueeze(-1) for x in _rest_shape(eta))
         h_r, v_r = travel[row], v_eta[row, phase]  # [M, 6]
         q = torch.addcmul(torch.addcmul(q_rest[row], h_r, a), v_r, b)
-        dq = torch.addcmul(h_r * da, v_r, db).abs_()  # [M, 6] per unit eta
+        dq = torch.addcmul(h_r * da, v_r, db).abs_()
+        return q, dq, acc_max[row, phase]
+
+    def first_level_states(rows):
+        """:func:`joint_states` of the regular first level by broadcasting (no gathers):
+        ``[R, 2, k0, 6]`` flattened in (row, phase, eta) order."""
+        a, b, da, db = (x.view(1, 1, k0, 1) for x in _rest_shape(centre))
+        h_r = travel[rows].view(-1, 1, 1, 6)
+        v_r = v_eta[rows].unsqueeze(2)  # [R, 2, 1, 6]
+        q = torch.addcmul(torch.addcmul(q_rest[rows].view(-1, 1, 1, 6), h_r, a), v_r, b)
+        dq = torch.addcmul(h_r * da, v_r, db).abs_()
+        acc = acc_max[rows].unsqueeze(2).expand(-1, 2, k0, 6)
+        return q.reshape(-1, 6), dq.reshape(-1, 6), acc.reshape(-1, 6)
+
+    def classify(q, dq, acc, half):
+        """(unsure_table, unsure_base, inside_table, inside_base) ``[M]`` of the samples."""
+        M = q.shape[0]
         # Checked points, coordinate-major: [P, 3, M] in the base frame (one matmul).
         lp = arm.link_coords(q.to(geo))  # [n + 1, 3, M]
         pts_b = (weights @ lp.reshape(lp.shape[0], 3 * M)).view(n_pts, 3, M)
@@ -551,9 +566,7 @@ def _swept_checks(
         ex_base = _cylinder_excess_sq(
             xb[first_near:], yb[first_near:], zb[first_near:], base_r, cfg.base_height
         )  # [P_near, M]
-        travel_j = torch.addcmul(
-            dq * half.unsqueeze(-1), acc_max[row, phase], (0.5 * half * half).unsqueeze(-1)
-        )
+        travel_j = torch.addcmul(dq * half.unsqueeze(-1), acc, (0.5 * half * half).unsqueeze(-1))
         # [P, M] farthest move in the interval, plus the geometry's round-off bound, squared.
         margin_sq = (levers @ travel_j.T.to(geo)).add_(_GEOMETRY_SLACK).square_()
         return (
@@ -563,14 +576,14 @@ def _swept_checks(
             (ex_base == 0).any(0),
         )
 
+    first = True
     while row.numel():
+        q, dq, acc = first_level_states(rows) if first else joint_states(row, phase, eta)
+        first = False
         # In chunks that keep the [P, chunk] temporaries in cache (~25 % faster at B = 1024).
         parts = [
             classify(
-                row[i : i + _CHUNK],
-                phase[i : i + _CHUNK],
-                eta[i : i + _CHUNK],
-                half[i : i + _CHUNK],
+                q[i : i + _CHUNK], dq[i : i + _CHUNK], acc[i : i + _CHUNK], half[i : i + _CHUNK]
             )
             for i in range(0, row.numel(), _CHUNK)
         ]
