@@ -5,6 +5,7 @@
    heuristic stroke from ``ttrl.envs.scripted``, is computed outside the timing); the
    simulator's own share (observation + stroke execution) is timed separately, since launch,
    estimation, hit-point prediction and planning are the same batched torch code in both.
+   Then the torch backend's time per batch by stage (where the rest of the time goes).
 2. Backend agreement (same seed, analytic contact, the same actions from the torch env's
    observation): equal hit/return outcome over 1,000 episodes (target >= 95 %), landing
    points of balls both return, contact states.
@@ -16,10 +17,13 @@ Run: ``.venv/bin/python benchmarks/bench_envs.py`` (``--quick`` for a short run)
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
+from collections import defaultdict
 
 import torch
 
+import ttrl.envs.env as env_module
 from ttrl.envs import TableTennisEnv
 from ttrl.envs.config import EnvConfig
 from ttrl.envs.launch import sample_launch
@@ -78,6 +82,66 @@ def throughput(backend: str, n: int, repeats: int) -> dict[str, float]:
         "sim_eps": episodes / timed.seconds,
         "hit": hits / repeats,
     }
+
+
+# The stages of one reset + step, by the names env.py calls them under.
+_STAGES = {
+    "sample_launch": "launch (BVP, net clearance)",
+    "observe": "observation noise + state estimate",
+    "select_hit_point": "hit-point prediction",
+    "plan_swing": "planning (plan_swing)",
+    "track": "tracking (executed arm motion)",
+}
+
+
+@contextlib.contextmanager
+def _timed_stages(env: TableTennisEnv, seconds: dict[str, float]):
+    """Accumulates the wall time of each stage of ``env``'s reset/step into ``seconds``."""
+
+    def timed(label, fn):
+        def call(*a, **k):
+            t = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                seconds[label] += time.perf_counter() - t
+
+        return call
+
+    saved = {name: getattr(env_module, name) for name in _STAGES}
+    sim = env.simulator
+    saved_sim = {name: getattr(sim, name) for name in ("observe", "run")}
+    try:
+        for name, label in _STAGES.items():
+            setattr(env_module, name, timed(label, saved[name]))
+        sim.observe = timed("simulator: true ball flight (reset)", saved_sim["observe"])
+        sim.run = timed("simulator: stroke execution (step)", saved_sim["run"])
+        yield
+    finally:
+        for name, fn in saved.items():
+            setattr(env_module, name, fn)
+        del sim.observe, sim.run
+
+
+def stages(n: int, repeats: int) -> tuple[dict[str, float], float]:
+    """Torch backend: seconds per batch of ``n`` by stage, and the whole reset + step."""
+    env = TableTennisEnv({"backend": "torch", "target": "random"}, batch_size=n, seed=1)
+    td = env.reset()  # warm-up
+    td["action"] = scripted_action(td, env.arm, env.ball_model)
+    env.step(td)
+    seconds: dict[str, float] = defaultdict(float)
+    wall = 0.0
+    with _timed_stages(env, seconds):
+        for _ in range(repeats):
+            t = time.perf_counter()
+            td = env.reset()
+            wall += time.perf_counter() - t
+            td["action"] = scripted_action(td, env.arm, env.ball_model)  # not timed
+            t = time.perf_counter()
+            env.step(td)
+            wall += time.perf_counter() - t
+    env.close()
+    return {k: v / repeats for k, v in seconds.items()}, wall / repeats
 
 
 def agreement(n: int, seed: int) -> dict[str, float]:
@@ -208,6 +272,20 @@ def main() -> None:
             ],
         ],
     )
+
+    per, whole = stages(n_t, r_t)
+    print(f"\n## Torch backend: time per batch of {n_t} by stage\n")
+    rows = [[k, f"{1000 * v:.0f}", f"{100 * v / whole:.0f} %"] for k, v in per.items()]
+    rest = whole - sum(per.values())
+    rows.append(
+        [
+            "other (TensorDicts, action check, reward)",
+            f"{1000 * rest:.0f}",
+            f"{100 * rest / whole:.0f} %",
+        ]
+    )
+    rows.append(["**reset + step**", f"**{1000 * whole:.0f}**", "100 %"])
+    _table(["stage", "ms per batch", "share"], rows)
 
     a = agreement(n_agree, seed=2024)
     print(f"\n## Backend agreement ({a['n']} episodes, same seed and actions, analytic contact)\n")

@@ -210,9 +210,10 @@ def _waypoints(
     feasible: torch.Tensor,
     q_init: torch.Tensor,
     t: torch.Tensor,
+    out: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``SwingPlan.sample(t, derivatives=1)`` of the plan rows with these fields at the
-    waypoint times ``t [K]``: ``(q, qd)`` ``[N, K, 6]``.
+    waypoint times ``t [K]``: ``(q, qd)`` ``[N, K, 6]`` (written into ``out`` if given).
 
     The same polynomials evaluated as (power basis) @ (coefficients) batched matrix products
     per phase instead of gathering every sample's ``[6, 6]`` coefficients and running Horner
@@ -233,15 +234,26 @@ def _waypoints(
     ) / tp.view(-1, 1, 1)
     c0, c1 = c[:, 0].transpose(1, 2), c[:, 1].transpose(1, 2)  # [N, 6 powers, 6 joints]
     sec = second.unsqueeze(-1)
-    q = torch.where(sec, torch.bmm(basis, c1), torch.bmm(basis, c0))
-    qd = torch.where(sec, torch.bmm(dbasis, c1), torch.bmm(dbasis, c0))
-    q = torch.where(moving, q, q_init.to(c).unsqueeze(1))
-    qd = torch.where(moving, qd, torch.zeros_like(qd))
-    return q, qd
+    q = torch.bmm(basis, c0)
+    q = torch.where(sec, torch.bmm(basis, c1), q, out=q)
+    qd = torch.bmm(dbasis, c0)
+    qd = torch.where(sec, torch.bmm(dbasis, c1), qd, out=qd)
+    rest = q_init.to(c).unsqueeze(1)
+    zero = qd.new_zeros(())
+    if out is None:
+        return torch.where(moving, q, rest), torch.where(moving, qd, zero)
+    torch.where(moving, q, rest, out=out[0])
+    torch.where(moving, qd, zero, out=out[1])
+    return out
 
 
 def _intervals(
-    q: torch.Tensor, qd: torch.Tensor, linear: torch.Tensor, h: float, tau: float, w: torch.Tensor
+    q: torch.Tensor,
+    qd: torch.Tensor,
+    linear: torch.Tensor,
+    h: float,
+    tau: float,
+    w: tuple[float, float, float, float],
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """Per-row bounds and lag inputs of the waypoint intervals of ``q, qd [B, K + 1, 6]``.
 
@@ -256,15 +268,19 @@ def _intervals(
     lin_rows = linear.view(-1, 1, 1)
     speed = accel = u = None
     if not bool(linear.all()):
-        c2 = (3.0 * dq / h - 2.0 * v0 - v1) / h
-        c3 = (-2.0 * dq / h + v0 + v1) / (h * h)
-        s_v = (-c2 / torch.where(c3 != 0, 3.0 * c3, torch.ones_like(c3))).clamp(0.0, h)
-        v_vertex = v0 + s_v * (2.0 * c2 + 3.0 * c3 * s_v)
-        speed = torch.maximum(qd.abs().amax(1), v_vertex.abs().amax(1))
+        # _hermite's c2, c3 with fewer passes: m = v0 + v1 - 2 dq / h = c3 h^2.
+        slope = dq / h
+        m = torch.add(v0 + v1, slope, alpha=-2.0)
+        c3 = m / (h * h)
+        c2 = (slope - v0).sub_(m).div_(h)
+        # Vertex of c' (c3 = 0: no vertex, any point of the interval will do).
+        s_v = torch.nan_to_num(c2 / (-3.0 * c3), nan=0.0).clamp_(0.0, h)
+        v_vertex = torch.addcmul(v0, s_v, torch.addcmul(2.0 * c2, c3, s_v, value=3.0))
+        speed = torch.maximum(qd.abs().amax(1), v_vertex.abs_().amax(1))
         c2x2 = 2.0 * c2
-        accel = torch.maximum(c2x2.abs().amax(1), (c2x2 + 6.0 * c3 * h).abs().amax(1))
+        accel = torch.maximum(c2x2.abs().amax(1), torch.add(c2x2, c3, alpha=6.0 * h).abs_().amax(1))
         if tau > 0.0:
-            u = q0 * w[0] + v0 * w[1] + c2 * w[2] + c3 * w[3]
+            u = torch.add(q0 * w[0], v0, alpha=w[1]).add_(c2, alpha=w[2]).add_(c3, alpha=w[3])
     if bool(linear.any()):
         slope = dq / h
         jumps = torch.cat([slope[:, :1], slope[:, 1:] - slope[:, :-1], -slope[:, -1:]], 1).abs()
@@ -319,9 +335,9 @@ def track(
     qd = torch.empty_like(q)
     within = True
     for r in blocks:
-        q[r], qd[r] = _waypoints(
-            plan.coeffs[r], plan.phase_time[r], plan.feasible[r], plan.q_init[r], tk
-        )  # q_init after each row's end
+        _waypoints(  # q_init after each row's end
+            plan.coeffs[r], plan.phase_time[r], plan.feasible[r], plan.q_init[r], tk, (q[r], qd[r])
+        )
         if limit and within:
             within = bool(((q[r, 1:] - q[r, :-1]).abs() <= step).all())
     linear = torch.full((n,), cfg.interpolation == "linear", dtype=torch.bool, device=dev)
