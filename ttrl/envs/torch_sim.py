@@ -374,13 +374,13 @@ class TorchSimulator:
         pa = torch.einsum("cji,cj->ci", rot[pi, jj], rel[pi, jj])
         pb = torch.einsum("cji,cj->ci", rot[pi, jj + 1], rel[pi, jj + 1])
         rad, half_t = arm.racket_radius, 0.5 * arm.racket_thickness
-        _, f_min = _segment_min(pa, pb, rad, half_t)
+        f_low = _distance_lower_bound(pa, pb, rad, half_t)
         w = motion.max_speed.sum(-1)
         dw = motion.max_accel.sum(-1) + w * w
         v_rel = vmax + motion.max_speed @ self.levers.to(w)
         bend = (a_rel + 2.0 * w * v_rel + (dw + w * w) * 0.5) * dt * dt / 8.0
         crow = ri[pi]
-        keep = f_min <= model.radius + bend[crow] + 1e-4
+        keep = f_low <= model.radius + bend[crow] + 1e-4
         crow, ck = crow[keep], ks[pi[keep], jj[keep]]
         if crow.numel() == 0:
             return t_hit, none
@@ -611,6 +611,35 @@ def _line_distance(
         return torch.hypot(dx.clamp_min(0.0), dz.clamp_min(0.0)) + inside
 
     return f
+
+
+def _distance_lower_bound(
+    a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float, iters: int = 12
+) -> torch.Tensor:
+    """A lower bound ``[E]`` on the distance from the segments ``a + s (b - a)`` (``[E, 3]``,
+    racket frame) to the disc, for a conservative filter: ``iters`` golden-section steps
+    leave the minimiser in ``[lo, hi]``, and the distance is ``|b - a|``-Lipschitz in s, so
+    ``max(f(x1), f(x2)) - |b - a| (hi - lo)`` cannot exceed the minimum (within ~0.3 mm of
+    it after 12 steps here, at a third of the full search's cost)."""
+    f = _line_distance(a, b, radius, half_t)
+    lo = torch.zeros(a.shape[0], dtype=a.dtype, device=a.device)
+    hi = torch.ones_like(lo)
+    x1, x2 = hi - _GOLDEN, lo + _GOLDEN
+    f1, f2 = f(x1), f(x2)
+    for _ in range(iters):
+        left = f1 <= f2
+        hi = torch.where(left, x2, hi)
+        lo = torch.where(left, lo, x1)
+        w = (hi - lo).mul_(_GOLDEN)
+        x_new = torch.where(left, hi - w, lo + w)
+        f_new = f(x_new)
+        x1, x2, f1, f2 = (
+            torch.where(left, x_new, x2),
+            torch.where(left, x1, x_new),
+            torch.where(left, f_new, f2),
+            torch.where(left, f1, f_new),
+        )
+    return torch.maximum(f1, f2) - (b - a).norm(dim=-1) * (hi - lo)
 
 
 def _segment_min(
