@@ -392,7 +392,6 @@ _GEOMETRY_DTYPE = torch.float32
 _GEOMETRY_SLACK = 1e-4
 # Samples per chunk of the swept checks' evaluation.
 _CHUNK = 8192
-_K0_SMALL = 64
 
 
 _GEOMETRY: weakref.WeakKeyDictionary[Arm, tuple[torch.Tensor, ...]] = weakref.WeakKeyDictionary()
@@ -518,10 +517,9 @@ def _swept_checks(
 
     rows = active.nonzero().squeeze(-1)
     n_rows = rows.numel()
-    # Intervals per phase at the coarsest level: a few plans are bound by the per-level op
-    # overhead, so they start fine enough to finish in one or two levels; large batches
-    # start coarse, since most of their intervals resolve there.
-    k0 = _K0_SMALL if n_rows <= 16 else 16
+    # Intervals per phase at the coarsest level; the same for every batch size, so a row's
+    # decision does not depend on the rows planned with it.
+    k0 = 16
     centre = (torch.arange(k0, dtype=_DTYPE, device=dev) + 0.5) / k0
     row = rows.repeat_interleave(2 * k0)
     phase = torch.arange(2, device=dev).repeat_interleave(k0).repeat(n_rows)
