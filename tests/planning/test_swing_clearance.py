@@ -127,3 +127,20 @@ def test_float32_geometry_error_is_far_below_the_slack(n: int) -> None:
     p32 = torch.einsum("pk,kcm->pcm", weights.float(), ARM.link_coords(q.float()))
     err = float((p32.double() - p64).abs().max())
     assert err < 0.1 * _GEOMETRY_SLACK, err
+
+
+def test_a_rows_plan_does_not_depend_on_its_batch(near_misses) -> None:
+    """Planned alone, each of the near misses gets the decision it got in the batch."""
+    act, q0, plan = near_misses
+    for i in range(0, N, 5):
+        one = plan_swing(
+            ARM,
+            q0[i : i + 1],
+            HitAction(
+                act.pos[i : i + 1], act.rpy[i : i + 1], act.vel[i : i + 1], act.time[i : i + 1]
+            ),
+            CFG,
+        )
+        assert int(one.reason[0]) == int(plan.reason[i]), i
+        torch.testing.assert_close(one.q_hit[0], plan.q_hit[i], atol=1e-9, rtol=0)
+        torch.testing.assert_close(one.sigma[0], plan.sigma[i], atol=1e-12, rtol=1e-12)
