@@ -494,7 +494,13 @@ class Arm:
         q = self._check_q(q, "q")
         batch = q.shape[:-1]
         params, tool, *_ = self._constants(q.dtype, q.device)
-        pos, rot, jac = dh_fk_jacobian(q.reshape(-1, self._n), params, tool)
+        flat = q.reshape(-1, self._n)
+        if flat.shape[0] >= _IK_COORDS_MIN_BATCH:  # the axis-vector kernel (see _lm_solve)
+            coords = dh_coords(self._dh, tool, q.dtype, q.device)
+            p, rc, jt = dh_fk_jacobian_coords(flat.T, coords)
+            pos, rot, jac = p.T, rc.permute(2, 1, 0), jt.permute(2, 1, 0)
+        else:
+            pos, rot, jac = dh_fk_jacobian(flat, params, tool)
         return pos.reshape(*batch, 3), rot.reshape(*batch, 3, 3), jac.reshape(*batch, 6, self._n)
 
     def fk_dh(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
