@@ -450,15 +450,35 @@ class TorchSimulator:
         touch = sure.clone()
         if bool(check.any()):
             ck = check.nonzero().squeeze(-1)
-            _, f_min = _segment_min(p_a[ci[ck], ii[ck]], p_b[ci[ck], ii[ck]], rad, half_t)
-            touch[ck] = f_min <= r
+            a_c, b_c = p_a[ci[ck], ii[ck]], p_b[ci[ck], ii[ck]]
+            # Most are clear by more than the cheap bound's slack; search the rest.
+            near = _distance_lower_bound(a_c, b_c, rad, half_t) <= r
+            if bool(near.any()):
+                nk = near.nonzero().squeeze(-1)
+                _, f_min = _segment_min(a_c[nk], b_c[nk], rad, half_t)
+                touch[ck[nk]] = f_min <= r
         tr = touch.nonzero().squeeze(-1)
         if tr.numel() == 0:
             return None
         first = torch.ones_like(tr, dtype=torch.bool)
         first[1:] = hr[tr[1:]] != hr[tr[:-1]]
         ci, ii = ci[tr[first]], ii[tr[first]]
-        s_touch = _first_touch(p_a[ci, ii], p_b[ci, ii], rad, half_t, r)  # [H] in [0, 1]
+        # The touching instant: 0 where the sub-interval starts within r; where only its end
+        # is, the one crossing of the convex distance by bisection on all of it; otherwise
+        # (a grazing pass) bisection before the minimum (_first_touch).
+        a_t, b_t = p_a[ci, ii], p_b[ci, ii]
+        start_in, end_in = f_a[ci, ii] <= r, f_b[ci, ii] <= r
+        s_touch = torch.zeros_like(f_a[ci, ii])
+        enter = ~start_in & end_in
+        if bool(enter.any()):
+            ek = enter.nonzero().squeeze(-1)
+            s_touch[ek] = _bisect_touch(
+                a_t[ek], b_t[ek], rad, half_t, r, torch.ones_like(s_touch[ek])
+            )
+        graze = ~start_in & ~end_in
+        if bool(graze.any()):
+            gk = graze.nonzero().squeeze(-1)
+            s_touch[gk] = _first_touch(a_t[gk], b_t[gk], rad, half_t, r)  # in [0, 1] or inf
         t_e = tf[ci, ii] + s_touch * self.fine
         # Later entries of a row touch later still: a first touch after the end of play
         # means no contact for that row.
@@ -686,14 +706,22 @@ def _first_touch(
     comes within ``r`` of the disc; ``inf`` where it never does. The distance is convex along
     the segment: after its minimum (:func:`_segment_min`) the touching instant is bisected on
     the decreasing part before it."""
-    f = _line_distance(a, b, radius, half_t)
     s_min, f_min = _segment_min(a, b, radius, half_t)
-    lo = torch.zeros_like(s_min)
-    hi = s_min.clone()
+    s = _bisect_touch(a, b, radius, half_t, r, s_min)
+    return torch.where(f_min <= r, s, torch.full_like(s, math.inf))
+
+
+def _bisect_touch(
+    a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float, r: float, hi: torch.Tensor
+) -> torch.Tensor:
+    """Bisection on ``[0, hi [E]]`` for the instant the segments ``a + s (b - a)`` come within
+    ``r`` of the disc, for segments outside at 0 and within at ``hi`` (one crossing)."""
+    f = _line_distance(a, b, radius, half_t)
+    lo = torch.zeros_like(hi)
+    hi = hi.clone()
     for _ in range(_SEARCH_ITERS):
         mid = 0.5 * (lo + hi)
         inside = f(mid) <= r
         hi = torch.where(inside, mid, hi)
         lo = torch.where(inside, lo, mid)
-    s = torch.where(f(lo) <= r, lo, hi)
-    return torch.where(f_min <= r, s, torch.full_like(s, math.inf))
+    return torch.where(f(lo) <= r, lo, hi)
