@@ -392,6 +392,8 @@ _GEOMETRY_DTYPE = torch.float32
 _GEOMETRY_SLACK = 1e-4
 # Samples per chunk of the swept checks' evaluation.
 _CHUNK = 8192
+# Intervals per phase at the coarsest level (12 was the fastest of 8..20 at B = 1024).
+_K0 = 12
 
 
 _GEOMETRY: weakref.WeakKeyDictionary[Arm, tuple[torch.Tensor, ...]] = weakref.WeakKeyDictionary()
@@ -517,9 +519,9 @@ def _swept_checks(
 
     rows = active.nonzero().squeeze(-1)
     n_rows = rows.numel()
-    # Intervals per phase at the coarsest level; the same for every batch size, so a row's
-    # decision does not depend on the rows planned with it.
-    k0 = 16
+    # The same first level for every batch size: a row's decision must not depend on the
+    # rows planned with it.
+    k0 = _K0
     centre = (torch.arange(k0, dtype=_DTYPE, device=dev) + 0.5) / k0
     row = rows.repeat_interleave(2 * k0)
     phase = torch.arange(2, device=dev).repeat_interleave(k0).repeat(n_rows)
