@@ -20,7 +20,7 @@ from ttrl.planning import PlannerConfig
 # accepted T_h range, so downstream code never sees NaN.
 _NO_HIT_TIME = 0.3
 # Prediction chunk [s]: balls whose candidates are over leave the prediction after each.
-_CHUNK = 0.15
+_CHUNK = 0.1
 
 
 @dataclass(frozen=True)

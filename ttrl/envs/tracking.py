@@ -247,6 +247,12 @@ def _waypoints(
     return out
 
 
+def _peak(x: torch.Tensor) -> torch.Tensor:
+    """``max |x|`` over dim 1 of ``x [B, K, 6]`` -> ``[B, 6]`` (``max(1).values``: about twice
+    as fast as ``amax(1)`` over a middle dim on the CPU)."""
+    return x.abs().max(1).values
+
+
 def _intervals(
     q: torch.Tensor,
     qd: torch.Tensor,
@@ -276,16 +282,16 @@ def _intervals(
         # Vertex of c' (c3 = 0: no vertex, any point of the interval will do).
         s_v = torch.nan_to_num(c2 / (-3.0 * c3), nan=0.0).clamp_(0.0, h)
         v_vertex = torch.addcmul(v0, s_v, torch.addcmul(2.0 * c2, c3, s_v, value=3.0))
-        speed = torch.maximum(qd.abs().amax(1), v_vertex.abs_().amax(1))
+        speed = torch.maximum(_peak(qd), _peak(v_vertex))
         c2x2 = 2.0 * c2
-        accel = torch.maximum(c2x2.abs().amax(1), torch.add(c2x2, c3, alpha=6.0 * h).abs_().amax(1))
+        accel = torch.maximum(_peak(c2x2), _peak(torch.add(c2x2, c3, alpha=6.0 * h)))
         if tau > 0.0:
             u = torch.add(q0 * w[0], v0, alpha=w[1]).add_(c2, alpha=w[2]).add_(c3, alpha=w[3])
     if bool(linear.any()):
         slope = dq / h
         jumps = torch.cat([slope[:, :1], slope[:, 1:] - slope[:, :-1], -slope[:, -1:]], 1).abs()
-        speed_l = slope.abs().amax(1)
-        accel_l = jumps.amax(1) / max(tau, 1e-12)
+        speed_l = _peak(slope)
+        accel_l = jumps.max(1).values / max(tau, 1e-12)
         lin = linear.view(-1, 1)
         speed = speed_l if speed is None else torch.where(lin, speed_l, speed)
         accel = accel_l if accel is None else torch.where(lin, accel_l, accel)
