@@ -196,6 +196,11 @@ def test_invalid_q_init_and_unreachable_pose(arm: Arm) -> None:
     assert int(plan.reason[1]) == PlanStatus.IK_FAILED
     # An infeasible row with an invalid q_init still reports the start it was given.
     assert torch.equal(plan.q_init[0], q0[0])
+    # One with a NaN in it reports the home pose, the whole row (documented in SwingPlan).
+    q0[2, 3] = float("nan")
+    plan = plan_swing(arm, q0, act)
+    assert int(plan.reason[2]) == PlanStatus.NON_FINITE_INPUT
+    assert torch.equal(plan.q_init[2], arm.home.to(torch.float64))
 
 
 def test_table_clearance_refuses_a_racket_low_over_the_table(arm: Arm) -> None:

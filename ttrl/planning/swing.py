@@ -325,7 +325,7 @@ def plan_swing(
     feasible = reason == 0
     # Infeasible rows: a constant polynomial at q_init (stay where you are).
     q_start = q_init.to(_DTYPE)
-    q_start = torch.where(q_start.isfinite(), q_start, home)
+    q_start = torch.where(q_start.isfinite().all(-1, keepdim=True), q_start, home)
     hold = torch.zeros_like(coeffs)
     hold[..., 0] = q_start.unsqueeze(1)
     f4 = feasible[:, None, None, None]
