@@ -124,3 +124,23 @@ def test_rest_start_extrema_against_numpy_roots() -> None:
         eta = torch.linspace(0, 1, 4001, dtype=torch.float64)
         dense = polyval(polyder(c).unsqueeze(-2), eta).abs().amax(-1)
         assert bool((speed >= dense - 1e-12).all())
+
+
+def test_table1_coefficients_meet_the_boundary_conditions() -> None:
+    """Both phases against numpy's solve of the 6 x 6 boundary system in eta."""
+    from ttrl.planning.quintic import table1_coefficients
+
+    g = torch.Generator().manual_seed(5)
+    q_rest, h, v = (torch.randn(40, 6, generator=g, dtype=torch.float64) for _ in range(3))
+    c = table1_coefficients(q_rest, h, v)  # [40, 2, 6, 6]
+    m = np.array(
+        [[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0], [0, 0, 2, 0, 0, 0],
+         [1, 1, 1, 1, 1, 1], [0, 1, 2, 3, 4, 5], [0, 0, 2, 6, 12, 20]], dtype=float,
+    )  # fmt: skip
+    for i in range(40):
+        for j in range(6):
+            a, b, s = float(q_rest[i, j]), float(q_rest[i, j] + h[i, j]), float(v[i, j])
+            fwd = np.linalg.solve(m, [a, 0, 0, b, s, 0])  # rest -> hit
+            bwd = np.linalg.solve(m, [b, s, 0, a, 0, 0])  # hit -> rest
+            np.testing.assert_allclose(c[i, 0, j].numpy(), fwd, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(c[i, 1, j].numpy(), bwd, rtol=1e-12, atol=1e-12)

@@ -191,3 +191,21 @@ def rest_start_extrema(
     pos_min = torch.minimum(pos.amin(-1), torch.minimum(zero, h))
     pos_max = torch.maximum(pos.amax(-1), torch.maximum(zero, h))
     return torch.maximum(speed.abs().amax(-1), v.abs()), pos_min, pos_max, acc.abs().amax(-1)
+
+
+def table1_coefficients(q_rest: torch.Tensor, h: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Both Table I phases as ``[..., 2, n, 6]`` coefficients in eta (phase, joint, power).
+
+    The forward phase runs from rest at ``q_rest`` to ``q_rest + h`` with velocity ``v``
+    (eta units), the backward one back to rest: :func:`quintic_coefficients` with those
+    boundary values, written out (two thirds of the coefficients are 0, 1 or shared).
+
+    Args:
+        q_rest: ``[..., n]`` rest configuration [rad].
+        h: ``[..., n]`` travel to the hit [rad].
+        v: ``[..., n]`` hit velocity times the phase duration [rad].
+    """
+    zero = torch.zeros_like(h)
+    fwd = [q_rest, zero, zero, 10.0 * h - 4.0 * v, -15.0 * h + 7.0 * v, 6.0 * h - 3.0 * v]
+    bwd = [q_rest + h, v, zero, -10.0 * h - 6.0 * v, 15.0 * h + 8.0 * v, -6.0 * h - 3.0 * v]
+    return torch.stack([torch.stack(fwd, -1), torch.stack(bwd, -1)], -3)

@@ -24,8 +24,8 @@ from ttrl.planning.config import PlannerConfig
 from ttrl.planning.quintic import (
     polyder,
     polyval,
-    quintic_coefficients,
     rest_start_extrema,
+    table1_coefficients,
 )
 
 _DTYPE = torch.float64  # planning runs in float64: limits are checked to 1e-9
@@ -297,15 +297,14 @@ def plan_swing(
     # Eq. (6) with Table I: forward q_init -> q_hit, backward q_hit -> q_init, each T_h long.
     zero = torch.zeros_like(q0)
     Tb = T.unsqueeze(-1)
-    c_fwd = quintic_coefficients(q0, zero, zero, q_hit, qd_hit, zero, Tb)
-    c_bwd = quintic_coefficients(q_hit, qd_hit, zero, q0, zero, zero, Tb)
-    coeffs = torch.stack([c_fwd, c_bwd], 1)  # [B, 2, 6, 6]
+    travel = q_hit - q0
+    v_eta = qd_hit * Tb  # hit velocity in phase-time units
+    coeffs = table1_coefficients(q0, travel, v_eta)  # [B, 2, 6, 6]
 
     # Section III-D-2: sigma from the exact largest |qd| of both phases (closed form: the
     # backward phase is the forward shape reflected in time with the hit velocity negated).
-    v_eta = qd_hit * Tb  # hit velocity in phase-time units
     v_phases = torch.stack([v_eta, -v_eta], 1)  # [B, 2, 6]
-    dq_max, f_min, f_max, ddq_max = rest_start_extrema((q_hit - q0).unsqueeze(1), v_phases)
+    dq_max, f_min, f_max, ddq_max = rest_start_extrema(travel.unsqueeze(1), v_phases)
     q_min, q_max = q0.unsqueeze(1) + f_min, q0.unsqueeze(1) + f_max
     speed = dq_max.amax(1) / Tb  # [B, 6] rad/s
     sigma = (speed / vlim).amax(-1).clamp_min(1.0)
@@ -318,7 +317,7 @@ def plan_swing(
     fail(~inside.all(-1), PlanStatus.JOINT_LIMIT)
 
     phase_time = sigma * T
-    code = _swept_checks(arm, q0, q_hit - q0, v_phases, ddq_max, phase_time, cfg, reason == 0)
+    code = _swept_checks(arm, q0, travel, v_phases, ddq_max, phase_time, cfg, reason == 0)
     fail(code == 1, PlanStatus.TABLE_COLLISION)
     fail(code == 2, PlanStatus.BASE_COLLISION)
 
