@@ -396,12 +396,15 @@ class TableTennisEnv(EnvBase):
         plan = plan_swing(self.arm, ep.q_init, HitAction.from_tensor(action), self.planner_config)
         plan_start = ep.obs.t_now + cfg.vision.latency
         # The motion only as far as the simulator reads it (the torch backend: the end of
-        # the incoming play, ~1.1 s instead of the 1.6 s horizon).
+        # the incoming play, ~1.1 s instead of the 1.6 s horizon). No-safety plans may trip
+        # the motor speed limiter, whose choice of interpolation per row looks at the whole
+        # stream: they keep the full horizon, so the cut never changes a motion.
+        until = self.simulator.arm_until(ep.launch) if plan.safe else cfg.sim.horizon
         motion = track(
             plan,
             plan_start,
             cfg.tracking,
-            until=self.simulator.arm_until(ep.launch),
+            until=until,
             velocity_limits=self.arm.velocity_limits,
         )
         run = executed & (plan.feasible | (not cfg.miss_if_infeasible))
