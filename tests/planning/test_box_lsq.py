@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import lsq_linear
 
 from ttrl.planning.box_lsq import solve_box_lsq
@@ -29,8 +31,15 @@ def test_matches_scipy_lsq_linear(seed: int) -> None:
     for i in range(A.shape[0]):
         # Reference: the better of scipy's two methods (bvls can stop at its iteration cap).
         refs = [
-            lsq_linear(A[i].numpy(), b[i].numpy(), bounds=(lo[i].numpy(), hi[i].numpy()),
-                       method=m, tol=1e-15, lsq_solver="exact", max_iter=1000)
+            lsq_linear(
+                A[i].numpy(),
+                b[i].numpy(),
+                bounds=(lo[i].numpy(), hi[i].numpy()),
+                method=m,
+                tol=1e-15,
+                lsq_solver="exact",
+                max_iter=1000,
+            )
             for m in ("bvls", "trf")
         ]
         ref = min(refs, key=lambda r: r.cost)
@@ -68,3 +77,38 @@ def test_bad_shapes_raise() -> None:
         solve_box_lsq(A[0], b, lo, hi)
     with pytest.raises(ValueError, match="lo must be"):
         solve_box_lsq(A, b, hi + 1, lo)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    scale=st.sampled_from([1e-3, 1.0, 1e3]),
+    rank=st.integers(1, 6),
+    width=st.sampled_from([1e-6, 0.05, 1.0, 1e3]),
+)
+def test_solution_satisfies_kkt(seed: int, scale: float, rank: int, width: float) -> None:
+    """The optimality conditions themselves (independent of how x was found): x in the box,
+    the gradient A^T (A x - b) zero on free variables, >= 0 at a lower and <= 0 at an upper
+    bound; over badly scaled, rank-deficient problems and boxes from tight to wide."""
+    g = torch.Generator().manual_seed(seed)
+    B = 16
+    left = torch.randn(B, 6, rank, generator=g, dtype=torch.float64)
+    right = torch.randn(B, rank, 6, generator=g, dtype=torch.float64)
+    A = scale * left @ right  # rank <= `rank`
+    b = scale * 3.0 * torch.randn(B, 6, generator=g, dtype=torch.float64)
+    lo = -width * torch.rand(B, 6, generator=g, dtype=torch.float64)
+    hi = width * torch.rand(B, 6, generator=g, dtype=torch.float64)
+    x, ok = solve_box_lsq(A, b, lo, hi)
+    assert bool(ok.all()) and bool(x.isfinite().all())
+    assert bool(((x >= lo) & (x <= hi)).all())
+    grad = (A.transpose(1, 2) @ (A @ x.unsqueeze(-1) - b.unsqueeze(-1))).squeeze(-1)
+    # Round-off in A^T A (condition numbers up to ~1e12 with the solver's 1e-12 ridge) sets
+    # the tolerance: 1e-6 of the gradient's scale; a wrong active set is off by O(1) of it.
+    a_max = A.abs().amax((1, 2))
+    tol = 1e-6 * 6.0 * a_max * (a_max * (x.abs().amax(-1) + 1.0) + b.abs().amax(-1))
+    tol = tol.unsqueeze(-1)
+    at_lo, at_hi = x <= lo, x >= hi
+    free = ~(at_lo | at_hi)
+    assert bool((grad.abs() <= tol)[free].all())
+    assert bool((grad >= -tol)[at_lo & ~at_hi].all())
+    assert bool((grad <= tol)[at_hi & ~at_lo].all())
