@@ -112,10 +112,10 @@ class RacketPose:
         for i, (d, _, a, ca, sa) in enumerate(self.rows):
             c, s = cos[i], sin[i]
             # Rz(theta): the x and y axes turn about z; then Tz(d) Tx(a); then Rx(alpha).
-            x, y = x * c + y * s, y * c - x * s
-            p = p + z * d if a == 0.0 else p + z * d + x * a
+            x, y = torch.addcmul(x * c, y, s), torch.addcmul(y * c, x, s, value=-1.0)
+            p = p + z * d if a == 0.0 else torch.add(p + z * d, x, alpha=a)
             if sa != 0.0:
-                y, z = y * ca + z * sa, z * ca - y * sa
+                y, z = torch.add(y * ca, z, alpha=sa), torch.add(z * ca, y, alpha=-sa)
         axes = (x, y, z)
         tp, tr = self.tool_pos, self.tool_rot
         p = p + axes[0] * tp[0] + axes[1] * tp[1] + axes[2] * tp[2]

@@ -128,12 +128,13 @@ class ArmMotion:
         v0, v1 = vw.index_select(0, flat), vw.index_select(0, flat + 1)
         rest = self.q_rest[rows]
         # The interval's reference polynomial c (as _hermite, or the linear piece).
-        dq = p1 - p0
-        c1, c2, c3 = v0, (3.0 * dq / h - 2.0 * v0 - v1) / h, (-2.0 * dq / h + v0 + v1) / (h * h)
+        slope = (p1 - p0).div_(h)
+        m = torch.add(v0 + v1, slope, alpha=-2.0)  # c3 h^2
+        c1, c2, c3 = v0, (slope - v0).sub_(m).div_(h), m.div_(h * h)
         zero = torch.zeros_like(p0)
         if bool(self.linear.any()):
             lin = self.linear[rows].unsqueeze(-1)
-            c1 = torch.where(lin, dq / h, c1)
+            c1 = torch.where(lin, slope, c1)
             c2, c3 = torch.where(lin, zero, c2), torch.where(lin, zero, c3)
         # After the last waypoint the reference is q_rest (constant); inside, the cubic.
         c0 = torch.where(after, rest, p0)
@@ -147,16 +148,19 @@ class ArmMotion:
             # P0 + P1 s + P2 s^2 + P3 s^3 (P3 = c3); q = p + (q_0 - p(0)) exp(-s / tau).
             q0 = self.knots.reshape(-1, qw.shape[-1]).index_select(0, rows * (k + 1) + idx)
             pp2 = torch.add(c2, c3, alpha=-3.0 * tau)
-            pp1 = c1 - 2.0 * tau * c2 + 6.0 * tau * tau * c3
-            pp0 = c0 - tau * c1 + 2.0 * tau * tau * c2 - 6.0 * tau**3 * c3
-            e = (q0 - pp0) * torch.exp(-s / tau)
-            q = pp0 + s * (pp1 + s * (pp2 + s * c3)) + e
+            pp1 = torch.add(c1, c2, alpha=-2.0 * tau).add_(c3, alpha=6.0 * tau * tau)
+            pp0 = torch.add(c0, c1, alpha=-tau).add_(c2, alpha=2.0 * tau * tau)
+            pp0 = pp0.add_(c3, alpha=-6.0 * tau**3)
+            e = (q0 - pp0).mul_(torch.exp(s * (-1.0 / tau)))
+            horner = torch.addcmul(pp1, s, torch.addcmul(pp2, s, c3))
+            q = torch.addcmul(pp0, s, horner).add_(e)
             if velocity:
-                qd = pp1 + s * (2.0 * pp2 + s * 3.0 * c3) - e / tau
+                qd = torch.addcmul(pp1, s, torch.addcmul(2.0 * pp2, s, c3, value=3.0))
+                qd = qd.sub_(e, alpha=1.0 / tau)
         else:
-            q = c0 + s * (c1 + s * (c2 + s * c3))
+            q = torch.addcmul(c0, s, torch.addcmul(c1, s, torch.addcmul(c2, s, c3)))
             if velocity:
-                qd = c1 + s * (2.0 * c2 + s * 3.0 * c3)
+                qd = torch.addcmul(c1, s, torch.addcmul(2.0 * c2, s, c3, value=3.0))
         q = torch.where(before, rest, q)
         if qd is not None:
             qd = torch.where(before, zero, qd)
