@@ -55,25 +55,28 @@ def _shoot_x(x, v, hv, g, eye, steps: int, cd: float, xp):
     sv = eye + sx
     hs = hv[None]  # [1, 1, B]
     keep = {"keepdims": True} if xp is np else {"keepdim": True}
+    half_v, half_s, sixth_v, sixth_s = 0.5 * hv, 0.5 * hs, hv / 6.0, hs / 6.0
 
     def deriv(vel_, s_):
         speed = xp.sqrt((vel_ * vel_).sum(0, **keep))  # [1, B]
-        acc = g - cd * (speed * vel_)
-        w = (vel_[:, None] * s_).sum(0, **keep) / xp.maximum(speed, 1e-12)[None]
-        return acc, -cd * (speed[None] * s_ + vel_[:, None] * w)
+        ns = -cd * speed
+        acc = g + ns * vel_
+        # -C_d (v^T S) / |v| in one contraction, scaled on the small [1, 3, B] side.
+        w = xp.einsum("ib,ijb->jb", vel_, s_)[None] * (-cd / xp.maximum(speed, 1e-12))[None]
+        return acc, ns[None] * s_ + vel_[:, None] * w
 
     for _ in range(steps):
         a1, s1 = deriv(v, sv)
-        v2, sv2 = v + (0.5 * hv) * a1, sv + (0.5 * hs) * s1
+        v2, sv2 = v + half_v * a1, sv + half_s * s1
         a2, s2 = deriv(v2, sv2)
-        v3, sv3 = v + (0.5 * hv) * a2, sv + (0.5 * hs) * s2
+        v3, sv3 = v + half_v * a2, sv + half_s * s2
         a3, s3 = deriv(v3, sv3)
         v4, sv4 = v + hv * a3, sv + hs * s3
         a4, s4 = deriv(v4, sv4)
-        x = x + (hv / 6.0) * ((v + v4) + 2.0 * (v2 + v3))
-        sx = sx + (hs / 6.0) * ((sv + sv4) + 2.0 * (sv2 + sv3))
-        v = v + (hv / 6.0) * ((a1 + a4) + 2.0 * (a2 + a3))
-        sv = sv + (hs / 6.0) * ((s1 + s4) + 2.0 * (s2 + s3))
+        x = x + sixth_v * ((v + v4) + 2.0 * (v2 + v3))
+        sx = sx + sixth_s * ((sv + sv4) + 2.0 * (sv2 + sv3))
+        v = v + sixth_v * ((a1 + a4) + 2.0 * (a2 + a3))
+        sv = sv + sixth_s * ((s1 + s4) + 2.0 * (s2 + s3))
     return x, sx
 
 
