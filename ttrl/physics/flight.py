@@ -546,16 +546,12 @@ def _integrate_np(
             i += n_samples
             out_pos[i], out_vel[i] = p, v
     t = torch.arange(n_out, dtype=pos.dtype) * dt
-
-    def batch_major(x: np.ndarray) -> torch.Tensor:
-        flat = np.ascontiguousarray(x.reshape(n_out * 3, b).T)  # one 2-D transpose
-        return torch.from_numpy(flat).reshape(b, n_out, 3)
-
+    # torch's 2-D transpose copy is several times faster than numpy's here.
     return BallTrajectory(
         t=t,
-        pos=batch_major(out_pos),
-        vel=batch_major(out_vel),
-        bounce=torch.from_numpy(np.ascontiguousarray(bounce.T)),
+        pos=_to_batch_major(torch.from_numpy(out_pos)),
+        vel=_to_batch_major(torch.from_numpy(out_vel)),
+        bounce=torch.from_numpy(bounce).T.contiguous(),
     )
 
 
