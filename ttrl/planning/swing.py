@@ -347,7 +347,7 @@ def _box_excess_sq(x, y, z, centre, half_x, half_y, top) -> torch.Tensor:
     floor up); 0 inside. Sizes are floats or tensors broadcasting against ``x``.
 
     Squared, so the checks compare ``excess <= margin^2`` without a square root; in-place
-    ops on fresh tensors (this runs on ~[17, 30k] tensors per planning call).
+    ops on fresh tensors (this runs on [17, <= 8192] chunks, ~30k samples per B = 1024 call).
     """
     ex = (x - centre[0]).abs_().sub_(half_x).clamp_min_(0.0).square_()
     ey = (y - centre[1]).abs_().sub_(half_y).clamp_min_(0.0).square_()
@@ -360,6 +360,14 @@ def _cylinder_excess_sq(x, y, z, radius, top) -> torch.Tensor:
     are floats or tensors broadcasting against ``x``."""
     er = torch.hypot(x, y).sub_(radius).clamp_min_(0.0).square_()
     return er.add_((z - top).clamp_min_(0.0).square_())
+
+
+def _joint_travel_bound(dq: torch.Tensor, acc: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
+    """Largest joint travel ``[M, n]`` within ``half`` ``[M]`` (eta) of a sample: ``|q'(eta0)| h +
+    max|q''| h^2 / 2`` (Taylor with the phase's exact largest ``|q''|``, ``acc [M, n]``), a
+    bound on the path length ``int |q'|`` over the interval, not only on ``|q - q(eta0)|``."""
+    h = half.unsqueeze(-1)
+    return torch.addcmul(dq * h, acc, 0.5 * h * h)
 
 
 def _rest_shape(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -410,14 +418,15 @@ def _make_check_geometry(arm: Arm) -> tuple[torch.Tensor, ...]:
 
     ``arm.link_points(q)`` gives the origins of DH frames 1..n and the racket
     centre; every segment between consecutive ones is sampled every
-    ``_LINK_SPACING`` m. A convex combination of two points of one rigid link moves
-    with the same combination of their velocities, so its speed bound is the same
-    combination of their lever bounds.
+    ``_LINK_SPACING`` m. A fixed convex combination of two points moves with the same
+    combination of their velocities (velocity is linear in the weights), so its speed
+    bound is the same combination of their lever bounds.
 
     Returns:
         ``(weights [P, n + 1], levers [P, n], is_racket [P] bool, near_base [P] bool)``;
         ``near_base`` is False for the shoulder and the upper arm, which hang on the base
-        column by construction and are not checked against it; those points come first.
+        column by construction and are not checked against it; the ``near_base`` False
+        points come first, so the checked ones are one trailing slice.
     """
     q_home = arm.home.to(_DTYPE).unsqueeze(0)
     lp = arm.link_points(q_home)[0]  # [n + 1, 3]
@@ -565,7 +574,7 @@ def _swept_checks(
         ex_base = _cylinder_excess_sq(
             xb[first_near:], yb[first_near:], zb[first_near:], base_r, cfg.base_height
         )  # [P_near, M]
-        travel_j = torch.addcmul(dq * half.unsqueeze(-1), acc, (0.5 * half * half).unsqueeze(-1))
+        travel_j = _joint_travel_bound(dq, acc, half)
         # [P, M] farthest move in the interval, plus the geometry's round-off bound, squared.
         margin_sq = (levers @ travel_j.T.to(geo)).add_(_GEOMETRY_SLACK).square_()
         return (
