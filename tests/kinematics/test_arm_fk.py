@@ -103,6 +103,14 @@ def test_jacobian_matches_finite_differences() -> None:
     np.testing.assert_allclose(jac.numpy(), ref, rtol=0, atol=1e-8)
     _, _, jac2 = ARM.fk_jacobian(q)  # IK kernel agrees with pytorch-kinematics
     np.testing.assert_allclose(jac2.numpy(), jac.numpy(), rtol=0, atol=1e-12)
+    # Below 16 rows fk_jacobian runs the 4x4 chain instead of the axis-vector kernel.
+    for n in (1, 5, 15):
+        pos, rot, jac3 = ARM.fk_jacobian(q[:n])
+        np.testing.assert_allclose(jac3.numpy(), ref[:n], rtol=0, atol=1e-8)
+        np.testing.assert_allclose(jac3.numpy(), jac[:n].numpy(), rtol=0, atol=1e-12)
+        ref_pose = np.stack([racket_pose(qi) for qi in q[:n].numpy()])
+        np.testing.assert_allclose(pos.numpy(), ref_pose[:, :3, 3], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(rot.numpy(), ref_pose[:, :3, :3], rtol=0, atol=1e-12)
 
 
 def test_fk_is_differentiable() -> None:

@@ -207,6 +207,7 @@ def test_ik_world_matches_fk_world_including_pitch_90() -> None:
         ({"max_step": -1.0}, "max_step"),
         ({"damping": "a"}, "damping"),
         ({"restart_iters": -1}, "restart_iters"),
+        ({"stall_after": 0}, "stall_after"),
     ],
 )
 def test_ik_rejects_bad_options(kwargs: dict, match: str) -> None:
@@ -223,6 +224,21 @@ def test_restart_iters_caps_only_the_restarts() -> None:
     _, ok0 = ARM.ik(pos, rpy, seed, max_iters=0, restarts=1, restart_iters=0)
     _, ok50 = ARM.ik(pos, rpy, seed, max_iters=0, restarts=1, restart_iters=50)
     assert not bool(ok0.any()) and bool(ok50.all())
+
+
+def test_stall_after_none_keeps_late_convergers() -> None:
+    """The stall test gives up rows that would converge late; without it they converge,
+    and every row that converges with it converges without it (same iterates until then)."""
+    q_true = random_q(1000, 21)
+    pos, rpy = targets(q_true)
+    g = torch.Generator().manual_seed(22)
+    seed = ARM.clamp(
+        q_true + 3.0 * (2.0 * torch.rand(1000, 6, generator=g, dtype=torch.float64) - 1.0)
+    )
+    _, ok_stall = ARM.ik(pos, rpy, seed)
+    _, ok_full = ARM.ik(pos, rpy, seed, stall_after=None)
+    assert bool((ok_full | ~ok_stall).all())
+    assert int(ok_full.sum()) > int(ok_stall.sum())
 
 
 def test_ik_rejects_bad_shapes() -> None:

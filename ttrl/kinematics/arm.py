@@ -53,11 +53,8 @@ _TWO_PI = 2.0 * math.pi
 _COORDS_MIN_BATCH = 256
 _RESTART_CHUNK = 8  # restart starts solved together per failing row (stop once one converges)
 _IK_COORDS_MIN_BATCH = 16  # IK rows from which the axis-vector FK kernel is cheaper (measured)
-# IK stall test: from iteration _STALL_START on, every _STALL_WINDOW iterations, a row whose
-# best error is not below _STALL_RATIO times its value at the previous test stops (chosen on
-# tests/kinematics and the planner's actions: no row that would converge is lost there;
-# failing rows stop after ~20-25 iterations instead of max_iters).
-_STALL_START = 20
+# IK stall test (Arm.ik's stall_after): every _STALL_WINDOW iterations, a row whose best
+# error is not below _STALL_RATIO times its value at the previous test stops.
 _STALL_WINDOW = 5
 _STALL_RATIO = 0.9
 
@@ -625,14 +622,16 @@ class Arm:
         damping: float = 1e-4,
         max_step: float = 0.5,
         restart_iters: int | None = None,
+        stall_after: int | None = 20,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint angles that put the racket frame at a target pose in the BASE frame (eq. 4).
 
         Batched damped least squares (Levenberg-Marquardt with Sugihara's damping
         ``lambda = E + damping``, ``E = |e|^2 / 2``) on the 6-D error
         ``e = [p* - p; log(R* R^T)]`` (m, rad), warm-started from ``q_seed``; every iterate is
-        projected into the joint limits (full-turn joints wrap); converged rows freeze and
-        the loop stops once all have. Computed in float64 whatever the input dtype.
+        projected into the joint limits (full-turn joints wrap); converged and stalled rows
+        (``stall_after``) freeze and the loop stops once all have. Computed in float64
+        whatever the input dtype.
         Our own loop rather than ``pk.PseudoInverseIK``: that solver has a large fixed cost
         per call (retry bookkeeping, Transform3d goals, several FK passes per iteration);
         ``benchmarks/bench_kinematics.py`` compares the two.
@@ -655,6 +654,12 @@ class Arm:
             restart_iters: LM updates per restart start (None: ``max_iters``); a random start
                 that has not converged after a few updates rarely does, so a planner short of
                 time can cap them (the swing planner uses 15).
+            stall_after: from this update on, every 5 updates, a row whose best error fell by
+                less than 10 % stops with its best iterate (unreachable targets, rows pinned at
+                a limit); None: only ``max_iters`` stops a row. It halves IK time at B = 1024
+                when some targets are unreachable, but gives up a few rows that would have
+                converged late: 6 of 1,000 random reachable targets with seeds +-3 rad away
+                (none of the hitting targets from home; restarts recover most).
 
         Returns:
             ``q [..., n]`` inside the limits and finite (for failed rows the best iterate;
@@ -681,6 +686,7 @@ class Arm:
             damping,
             max_step,
             restart_iters,
+            stall_after,
         )
 
     def ik_world(
@@ -709,6 +715,7 @@ class Arm:
             damping=1e-4,
             max_step=0.5,
             restart_iters=None,
+            stall_after=20,
         )
         unknown = set(kwargs) - set(opts)
         if unknown:
@@ -729,6 +736,7 @@ class Arm:
         damping: float,
         max_step: float,
         restart_iters: int | None = None,
+        stall_after: int | None = 20,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`ik` with the orientation target as rotation matrices ``[..., 3, 3]``."""
         n = self._n
@@ -750,6 +758,10 @@ class Arm:
             or restart_iters < 0
         ):
             raise ValueError(f"restart_iters must be an int >= 0 or None, got {restart_iters!r}")
+        if stall_after is not None and (
+            isinstance(stall_after, bool) or not isinstance(stall_after, int) or stall_after < 1
+        ):
+            raise ValueError(f"stall_after must be an int >= 1 or None, got {stall_after!r}")
         if isinstance(rng_seed, bool) or not isinstance(rng_seed, int):
             raise ValueError(f"rng_seed must be an int, got {rng_seed!r}")
         for field, value in (
@@ -787,7 +799,8 @@ class Arm:
                 q_start = q.T
                 wrap_c = None if wrap is None else wrap.unsqueeze(-1)
                 limits = (lo.unsqueeze(-1), hi.unsqueeze(-1), wrap_c)
-                opts = (max_iters, pos_tol, rot_tol, damping, max_step)
+                stall = math.inf if stall_after is None else stall_after
+                opts = (max_iters, pos_tol, rot_tol, damping, max_step, stall)
                 chain = (params, tool, coords)
                 q, conv = _lm_solve(p_t, r_t, q_start, chain, limits, opts)
                 if restarts > 0:
@@ -891,7 +904,7 @@ def _lm_solve(
 
     Written for few torch ops per iteration (one-ball IK is launch-overhead bound)."""
     lo, hi, wrap = limits
-    max_iters, pos_tol, rot_tol, damping, max_step = opts
+    max_iters, pos_tol, rot_tol, damping, max_step, stall_after = opts
     n, B = q.shape
     q_out = q.clone()
     conv_out = torch.zeros(B, dtype=torch.bool, device=q.device)
@@ -925,9 +938,9 @@ def _lm_solve(
         if k == max_iters:
             break
         done = conv
-        if k % _STALL_WINDOW == 0 and k >= _STALL_START:
+        if k % _STALL_WINDOW == 0 and k >= stall_after:
             # Stalled (local minimum, unreachable target, pinned at a limit): give up. Not
-            # before _STALL_START: from far starts LM can bounce for a while and converge.
+            # before stall_after: from far starts LM can bounce for a while and converge.
             done = conv | (best_e > _STALL_RATIO * ref_e)
             ref_e = best_e
         if bool(done.any()):
