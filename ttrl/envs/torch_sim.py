@@ -633,21 +633,15 @@ def _line_distance(
     return f
 
 
-def _distance_lower_bound(
-    a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float, iters: int = 12
-) -> torch.Tensor:
-    """A lower bound ``[E]`` on the distance from the segments ``a + s (b - a)`` (``[E, 3]``,
-    racket frame) to the disc, for a conservative filter: ``iters`` golden-section steps
-    leave the minimiser in ``[lo, hi]``, and the distance is ``|b - a|``-Lipschitz in s, so
-    ``max(f(x1), f(x2)) - |b - a| (hi - lo)`` cannot exceed the minimum (within ~0.3 mm of
-    it after 12 steps here, at a third of the full search's cost)."""
-    f = _line_distance(a, b, radius, half_t)
-    lo = torch.zeros(a.shape[0], dtype=a.dtype, device=a.device)
+def _golden_section(f, n: int, iters: int, like: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """``iters`` golden-section steps on ``[0, 1]`` for ``n`` convex functions at once
+    (``f(s [n]) -> [n]``): ``(lo, hi, x1, x2, f(x1), f(x2))``, the minimiser in ``[lo, hi]``."""
+    lo = torch.zeros(n, dtype=like.dtype, device=like.device)
     hi = torch.ones_like(lo)
     x1, x2 = hi - _GOLDEN, lo + _GOLDEN
     f1, f2 = f(x1), f(x2)
     for _ in range(iters):
-        left = f1 <= f2
+        left = f1 <= f2  # the minimum lies in [lo, x2]
         hi = torch.where(left, x2, hi)
         lo = torch.where(left, lo, x1)
         w = (hi - lo).mul_(_GOLDEN)
@@ -659,6 +653,19 @@ def _distance_lower_bound(
             torch.where(left, f_new, f2),
             torch.where(left, f1, f_new),
         )
+    return lo, hi, x1, x2, f1, f2
+
+
+def _distance_lower_bound(
+    a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float, iters: int = 12
+) -> torch.Tensor:
+    """A lower bound ``[E]`` on the distance from the segments ``a + s (b - a)`` (``[E, 3]``,
+    racket frame) to the disc, for a conservative filter: ``iters`` golden-section steps
+    leave the minimiser in ``[lo, hi]``, and the distance is ``|b - a|``-Lipschitz in s, so
+    ``max(f(x1), f(x2)) - |b - a| (hi - lo)`` cannot exceed the minimum (within ~0.3 mm of
+    it after 12 steps here, at a third of the full search's cost)."""
+    f = _line_distance(a, b, radius, half_t)
+    lo, hi, _, _, f1, f2 = _golden_section(f, a.shape[0], iters, a)
     return torch.maximum(f1, f2) - (b - a).norm(dim=-1) * (hi - lo)
 
 
@@ -672,23 +679,7 @@ def _segment_min(
     minimum (0.618^40 of the segment).
     """
     f = _line_distance(a, b, radius, half_t)
-    lo = torch.zeros(a.shape[0], dtype=a.dtype, device=a.device)
-    hi = torch.ones_like(lo)
-    x1, x2 = hi - _GOLDEN, lo + _GOLDEN
-    f1, f2 = f(x1), f(x2)
-    for _ in range(_SEARCH_ITERS):
-        left = f1 <= f2  # the minimum lies in [lo, x2]
-        hi = torch.where(left, x2, hi)
-        lo = torch.where(left, lo, x1)
-        w = (hi - lo).mul_(_GOLDEN)
-        x_new = torch.where(left, hi - w, lo + w)
-        f_new = f(x_new)
-        x1, x2, f1, f2 = (
-            torch.where(left, x_new, x2),
-            torch.where(left, x1, x_new),
-            torch.where(left, f_new, f2),
-            torch.where(left, f1, f_new),
-        )
+    lo, _, x1, x2, f1, f2 = _golden_section(f, a.shape[0], _SEARCH_ITERS, a)
     s_min = torch.where(f1 <= f2, x1, x2)
     f_min = torch.minimum(f1, f2)
     # The search brackets interior minima; the ends are checked explicitly.
