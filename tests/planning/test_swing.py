@@ -33,9 +33,7 @@ def _hit_actions(n: int, seed: int = 0, speed: float = 1.5) -> HitAction:
     # Racket normal near +x with its y axis up: rpy (90, 0, 90) deg; perturbed by +-25 deg.
     natural = math.pi / 2 * torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64)
     rpy = natural + 0.88 * (u[:, 3:6] - 0.5)
-    vel = torch.stack(
-        [speed * (0.5 + u[:, 6]), 0.6 * (u[:, 7] - 0.5), 0.6 * (u[:, 8] - 0.5)], -1
-    )
+    vel = torch.stack([speed * (0.5 + u[:, 6]), 0.6 * (u[:, 7] - 0.5), 0.6 * (u[:, 8] - 0.5)], -1)
     time = 0.25 + 0.35 * u[:, 9]
     return HitAction(pos, rpy, vel, time)
 
@@ -74,6 +72,14 @@ def test_table_one_boundary_conditions(arm: Arm) -> None:
     assert torch.equal(q_b, q_a) and torch.equal(qd_b, qd_a) and torch.equal(q_c, q_a)
     with pytest.raises(ValueError, match="derivatives"):
         plan.sample(th.unsqueeze(-1), derivatives=3)
+    # A selection of rows samples like those rows of the whole plan.
+    rows = torch.tensor([1, 0])
+    for a, b in zip(
+        plan.select(rows).sample(t_grid := torch.linspace(0, 1.5, 31)),
+        plan.sample(t_grid),
+        strict=True,
+    ):
+        torch.testing.assert_close(a, b[rows], atol=0, rtol=0)
     np.testing.assert_allclose(q_a[ok, 0], plan.q_hit[ok], atol=1e-9)
     np.testing.assert_allclose(qd_a[ok, 0], (plan.qd_hit / plan.sigma.unsqueeze(-1))[ok], atol=1e-8)
     # The hit pose is the requested one (eq. 4) to the IK tolerance.
@@ -109,8 +115,9 @@ def test_hit_velocity_matches_scipy_lsq_linear(arm: Arm) -> None:
     checked = 0
     for i in np.flatnonzero(plan.feasible.numpy()):
         target = np.concatenate([rot_wb.T @ act.vel[i].numpy(), np.zeros(3)])
-        ref = lsq_linear(w[:, None] * jac[i], w * target, bounds=(-vlim, vlim), method="bvls",
-                         tol=1e-14)
+        ref = lsq_linear(
+            w[:, None] * jac[i], w * target, bounds=(-vlim, vlim), method="bvls", tol=1e-14
+        )
         cost = 0.5 * np.sum((w * (jac[i] @ plan.qd_hit[i].numpy() - target)) ** 2)
         assert cost <= ref.cost + 1e-9 * max(1.0, ref.cost)
         np.testing.assert_allclose(plan.qd_hit[i].numpy(), ref.x, atol=1e-6)
@@ -121,8 +128,9 @@ def test_hit_velocity_matches_scipy_lsq_linear(arm: Arm) -> None:
 def test_sigma_is_the_exact_speed_maximum(arm: Arm) -> None:
     n = 48
     act = _hit_actions(n, seed=3, speed=4.0)  # fast swings: many need scaling
-    act.time[:] = 0.12 + 0.2 * torch.rand(n, generator=torch.Generator().manual_seed(9),
-                                         dtype=torch.float64)
+    act.time[:] = 0.12 + 0.2 * torch.rand(
+        n, generator=torch.Generator().manual_seed(9), dtype=torch.float64
+    )
     plan = plan_swing(arm, _q_init(arm, n), act)
     ok = plan.feasible
     assert int(ok.sum()) >= 10, plan.reason_names()
@@ -137,8 +145,9 @@ def test_sigma_is_the_exact_speed_maximum(arm: Arm) -> None:
         if plan.sigma[i] > 1.0:  # scaled exactly onto the limit: the grid comes within 1e-4
             assert ratio >= 1.0 - 1e-4
         # Unscaled speed: sigma * scaled speed; t_hit = sigma * T_h.
-        np.testing.assert_allclose(float(plan.t_hit[i]), float(plan.sigma[i] * act.time[i]),
-                                   rtol=1e-12)
+        np.testing.assert_allclose(
+            float(plan.t_hit[i]), float(plan.sigma[i] * act.time[i]), rtol=1e-12
+        )
 
 
 def test_no_safety_mode_skips_checks_and_scaling(arm: Arm) -> None:
@@ -165,8 +174,10 @@ def test_no_safety_mode_skips_checks_and_scaling(arm: Arm) -> None:
         (lambda a: a.time.__setitem__(0, -1.0), PlanStatus.BAD_HIT_TIME),
         (lambda a: a.pos.__setitem__((0, 2), TABLE.height + 0.149), PlanStatus.TOO_LOW),
         # 0.96 m straight ahead of the base origin, at a legal height.
-        (lambda a: a.pos[0].copy_(torch.tensor([-1.60 + 0.96, 0.0, 0.76 + 0.2])),
-         PlanStatus.OUT_OF_REACH),
+        (
+            lambda a: a.pos[0].copy_(torch.tensor([-1.60 + 0.96, 0.0, 0.76 + 0.2])),
+            PlanStatus.OUT_OF_REACH,
+        ),
     ],
 )
 def test_refused_rows_have_their_reason_and_do_not_move(arm: Arm, edit, code) -> None:

@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from ttrl.kinematics import Arm
-from ttrl.planning import HitAction, PlannerConfig, PlanStatus, SwingPlan, plan_swing
+from ttrl.planning import HitAction, PlannerConfig, PlanStatus, plan_swing
 
 ARM = Arm.default()
 CFG = PlannerConfig()
@@ -50,7 +50,6 @@ def _inside_base_column(p_base: torch.Tensor, radius: float) -> torch.Tensor:
 
 N = 300
 N_SAMPLES = 4000  # per swing, over its own duration (< 1 ms apart; the racket moves < 8 mm)
-_ROW_FIELDS = ("q_init", "q_hit", "qd_hit", "coeffs", "phase_time", "sigma", "feasible", "reason")
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +63,7 @@ def _dense(plan, rows: torch.Tensor) -> torch.Tensor:
     """Joint angles ``[R, N_SAMPLES, 6]`` of ``rows`` over each one's own swing."""
     frac = torch.linspace(0.0, 1.0, N_SAMPLES, dtype=torch.float64)
     t = plan.duration[rows].unsqueeze(-1) * frac
-    sub = SwingPlan(*(getattr(plan, f)[rows] for f in _ROW_FIELDS), safe=plan.safe)
-    return sub.sample(t, derivatives=0)[0]
+    return plan.select(rows).sample(t, derivatives=0)[0]
 
 
 def test_feasible_swings_stay_clear_when_sampled_densely(near_misses) -> None:

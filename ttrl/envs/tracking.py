@@ -208,49 +208,6 @@ def _rate_limit(
     return qs, torch.minimum(torch.maximum(qd_s, -vlim), vlim), extra
 
 
-def _waypoints(
-    coeffs: torch.Tensor,
-    phase_time: torch.Tensor,
-    feasible: torch.Tensor,
-    q_init: torch.Tensor,
-    t: torch.Tensor,
-    out: tuple[torch.Tensor, torch.Tensor] | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """``SwingPlan.sample(t, derivatives=1)`` of the plan rows with these fields at the
-    waypoint times ``t [K]``: ``(q, qd)`` ``[N, K, 6]`` (written into ``out`` if given).
-
-    The same polynomials evaluated as (power basis) @ (coefficients) batched matrix products
-    per phase instead of gathering every sample's ``[6, 6]`` coefficients and running Horner
-    on them: several times cheaper at K ~ 200 waypoints, equal to round-off (eta in [0, 1]).
-    """
-    c = coeffs.to(torch.float64)  # [N, 2, 6 joints, 6 powers]
-    tp = torch.where(feasible, phase_time, torch.ones_like(phase_time)).to(c)
-    s = t.to(c).unsqueeze(0) / tp.unsqueeze(-1)  # [N, K] in units of one phase
-    second = s >= 1.0
-    eta = torch.where(second, s - 1.0, s).clamp(0.0, 1.0)
-    moving = ((s >= 0.0) & (s <= 2.0) & feasible.unsqueeze(-1)).unsqueeze(-1)
-    e2 = eta * eta
-    e3 = e2 * eta
-    one = torch.ones_like(eta)
-    basis = torch.stack([one, eta, e2, e3, e3 * eta, e3 * e2], -1)  # [N, K, 6]
-    dbasis = torch.stack(
-        [torch.zeros_like(eta), one, 2.0 * eta, 3.0 * e2, 4.0 * e3, 5.0 * e3 * eta], -1
-    ) / tp.view(-1, 1, 1)
-    c0, c1 = c[:, 0].transpose(1, 2), c[:, 1].transpose(1, 2)  # [N, 6 powers, 6 joints]
-    sec = second.unsqueeze(-1)
-    q = torch.bmm(basis, c0)
-    q = torch.where(sec, torch.bmm(basis, c1), q, out=q)
-    qd = torch.bmm(dbasis, c0)
-    qd = torch.where(sec, torch.bmm(dbasis, c1), qd, out=qd)
-    rest = q_init.to(c).unsqueeze(1)
-    zero = qd.new_zeros(())
-    if out is None:
-        return torch.where(moving, q, rest), torch.where(moving, qd, zero)
-    torch.where(moving, q, rest, out=out[0])
-    torch.where(moving, qd, zero, out=out[1])
-    return out
-
-
 def _peak(x: torch.Tensor) -> torch.Tensor:
     """``max |x|`` over dim 1 of ``x [B, K, 6]`` -> ``[B, 6]`` (``max(1).values``: about twice
     as fast as ``amax(1)`` over a middle dim on the CPU)."""
@@ -345,9 +302,7 @@ def track(
     qd = torch.empty_like(q)
     within = True
     for r in blocks:
-        _waypoints(  # q_init after each row's end
-            plan.coeffs[r], plan.phase_time[r], plan.feasible[r], plan.q_init[r], tk, (q[r], qd[r])
-        )
+        q[r], qd[r] = plan.select(r).sample(tk, derivatives=1)  # q_init after each row's end
         if limit and within:
             within = bool(((q[r, 1:] - q[r, :-1]).abs() <= step).all())
     linear = torch.full((n,), cfg.interpolation == "linear", dtype=torch.bool, device=dev)

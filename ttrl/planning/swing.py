@@ -22,8 +22,6 @@ from ttrl.kinematics import Arm
 from ttrl.planning.box_lsq import solve_box_lsq
 from ttrl.planning.config import PlannerConfig
 from ttrl.planning.quintic import (
-    polyder,
-    polyval,
     rest_start_extrema,
     table1_coefficients,
 )
@@ -146,6 +144,13 @@ class SwingPlan:
         """``[B]`` duration of the whole swing, forward plus backward [s] (0 if infeasible)."""
         return 2.0 * self.t_hit
 
+    def select(self, rows: slice | torch.Tensor) -> SwingPlan:
+        """The plan of some rows (a slice, an index tensor or a bool mask over the batch)."""
+        fields_ = ("q_init", "q_hit", "qd_hit", "coeffs", "phase_time", "sigma", "feasible")
+        return SwingPlan(
+            *(getattr(self, f)[rows] for f in fields_), reason=self.reason[rows], safe=self.safe
+        )
+
     def reason_names(self) -> list[str]:
         """Readable :class:`PlanStatus` name of every row."""
         return [PlanStatus.name_of(c) for c in self.reason.tolist()]
@@ -167,21 +172,27 @@ class SwingPlan:
         Tp = torch.where(self.feasible, self.phase_time, torch.ones_like(self.phase_time))
         s = t / Tp.unsqueeze(-1)  # in units of one phase
         backward = (s >= 1.0).unsqueeze(-1)  # [B, N, 1]
-        eta = torch.where(s >= 1.0, s - 1.0, s)
+        eta = torch.where(s >= 1.0, s - 1.0, s).clamp(0.0, 1.0)
         moving = ((s >= 0.0) & (s <= 2.0) & self.feasible.unsqueeze(-1)).unsqueeze(-1)
-        eta = eta.clamp(0.0, 1.0).unsqueeze(-1)  # [B, N, 1]
-        # Both phases are evaluated and one is kept: cheaper than gathering a [B, N, 6, 6]
-        # coefficient tensor per sample.
-        c = self.coeffs.unsqueeze(2)  # [B, 2, 1, 6, 6]: phase, (sample), joint, power
-        fwd, bwd = c[:, 0], c[:, 1]
-        q = torch.where(backward, polyval(bwd, eta), polyval(fwd, eta))
-        out = [torch.where(moving, q, self.q_init.unsqueeze(1).expand_as(q))]
-        scale = torch.ones_like(Tp)[:, None, None]
-        for _ in range(derivatives):
-            fwd, bwd = polyder(fwd), polyder(bwd)
-            scale = scale / Tp[:, None, None]
-            d = torch.where(backward, polyval(bwd, eta), polyval(fwd, eta)) * scale
-            out.append(torch.where(moving, d, torch.zeros_like(d)))
+        # The polynomials as (power basis [B, N, 6]) @ (coefficients [B, 6, 6]) per phase,
+        # one batched product each, and one phase kept per sample: several times cheaper
+        # than Horner on per-sample coefficients at a few hundred samples.
+        powers = [torch.ones_like(eta), eta]
+        for _ in range(4):
+            powers.append(powers[-1] * eta)
+        fwd, bwd = self.coeffs[:, 0].transpose(1, 2), self.coeffs[:, 1].transpose(1, 2)
+        zero = torch.zeros_like(eta)
+        out = []
+        for d in range(derivatives + 1):
+            # d-th derivative of eta^k: k (k-1) ... (k-d+1) eta^(k-d), per phase time^d.
+            basis = torch.stack(
+                [zero] * d + [math.perm(k, d) * powers[k - d] for k in range(d, 6)], -1
+            )
+            if d:
+                basis = basis / Tp.view(-1, 1, 1) ** d
+            val = torch.where(backward, torch.bmm(basis, bwd), torch.bmm(basis, fwd))
+            rest = self.q_init.unsqueeze(1) if d == 0 else val.new_zeros(())
+            out.append(torch.where(moving, val, rest))
         return tuple(out)
 
     def waypoints(self, rate: float = 200.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
