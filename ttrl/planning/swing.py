@@ -483,7 +483,8 @@ def _swept_checks(
     exact largest |q''| of the phase); unclear intervals are split in four until
     they last <= 1 / (2 check_rate) s, and a row is refused when one is still unclear
     there or a sample lies inside a region. So a plan that passes is clear for the
-    whole continuous motion, not only at samples.
+    whole continuous motion, not only at samples. Points and distances are computed in
+    float32 with every margin widened by ``_GEOMETRY_SLACK`` (far above float32's error).
 
     Regions (world frame): the table, a box open below over the footprint and
     ``table_clearance`` (racket centre, footprint grown by the racket radius) or
