@@ -125,3 +125,17 @@ def test_bad_input_raises_value_error_naming_the_argument(kwargs, name) -> None:
     args.update(kwargs)
     with pytest.raises(ValueError, match=rf"^{name}\b"):
         solve_bvp(**args)
+
+
+def test_torch_path_matches_the_numpy_path() -> None:
+    """With a start that requires grad the shooting runs in torch (as on a GPU): the same
+    velocities as the CPU numpy path, and a gradient that flows."""
+    start, target, t = (torch.tensor(x) for x in hit_to_target(16, seed=3))
+    vel_np, ok_np = solve_bvp(start, target, t, MODEL)
+    start_g = start.clone().requires_grad_(True)
+    vel_t, ok_t = solve_bvp(start_g, target, t, MODEL)
+    assert torch.equal(ok_t, ok_np) and bool(ok_t.all())
+    torch.testing.assert_close(vel_t.detach(), vel_np, atol=1e-9, rtol=0)
+    assert vel_t.requires_grad  # the returned iterate carries the start's graph
+    vel_t.sum().backward()
+    assert start_g.grad is not None and bool(start_g.grad.isfinite().all())

@@ -62,7 +62,8 @@ def _shoot_x(x, v, hv, g, eye, steps: int, cd: float, xp):
         ns = -cd * speed
         acc = g + ns * vel_
         # -C_d (v^T S) / |v| in one contraction, scaled on the small [1, 3, B] side.
-        w = xp.einsum("ib,ijb->jb", vel_, s_)[None] * (-cd / xp.maximum(speed, 1e-12))[None]
+        floor = np.maximum(speed, 1e-12) if xp is np else speed.clamp_min(1e-12)
+        w = xp.einsum("ib,ijb->jb", vel_, s_)[None] * (-cd / floor)[None]
         return acc, ns[None] * s_ + vel_[:, None] * w
 
     for _ in range(steps):
