@@ -5,17 +5,19 @@ for all N episodes at once.
   instant), sampled every ``sim.coarse_dt`` in chunks that stop at each ball's last event;
   between samples cubic Hermite interpolation (position and velocity known at both ends;
   1e-9 m at 10 ms); event instants (bounce, net plane, table plane) from the local quadratic.
-- Arm: the executed motion of :mod:`ttrl.envs.tracking`, racket pose by ``arm.fk_world``
-  (closed-form DH).
+- Arm: the executed motion of :mod:`ttrl.envs.tracking`, racket pose by
+  :class:`ttrl.envs.geometry.RacketPose` (closed-form, component-major; the response uses
+  ``arm.fk_world(method="dh")``).
 - Contact: continuous collision of the ball's path relative to the racket with the racket
   disc grown by the ball radius. Broad phase, conservative: the relative chord of each
   40 ms, then 10 ms interval must pass within reach of the racket centre, then of the disc
-  itself in the racket frame, with margins from bounds on the ball's and the racket's
-  accelerations (joint speed and acceleration bounds times lever arms); narrow phase: the
-  surviving intervals are sampled every ``sim.dt`` with the exact flight, and on each
-  sub-interval the (convex) distance from the linear relative path to the disc is minimised
-  and the first touching instant bisected. Rows are processed in time order and stop at
-  their first contact.
+  itself in the racket frame (a conservative golden-section lower bound on the distance),
+  with margins from bounds on the ball's and the racket's accelerations (joint speed and
+  acceleration bounds times lever arms); racket poses are computed only where the ball is
+  within reach. Narrow phase, in two rounds: the surviving intervals are sampled every
+  ``sim.dt`` with the exact flight; a sub-interval that ends inside the disc gets its first
+  touching instant by bisection, the others the (convex) distance minimum of the linear
+  relative path first. Each row keeps its first contact.
 - Response: eq. (2) (``ttrl.physics.racket_bounce``) with ``k_racket`` and the racket's
   velocity at the contact point (``v + w x r`` from the Jacobian); later contacts with the
   racket are ignored (as MPI's pam_mujoco mutes contacts after a hit).
@@ -154,7 +156,8 @@ class TorchSimulator:
     # ------------------------------------------------------------------ observation
     def observe(self, launch: Launch, times: torch.Tensor) -> torch.Tensor:
         """True ball positions ``[N, M, 3]`` at ``times [N, M]`` since launch [m] (from the
-        incoming flight that :meth:`run` uses too)."""
+        incoming flight that :meth:`run` uses too). Valid up to each ball's end of play (the
+        flight is held there), which the default vision frames (the first ~0.13 s) are."""
         traj, _ = self._incoming(launch)
         pos, _ = sample_trajectory(traj, times.to(launch.pos), self.dt, self.model)
         return pos
@@ -170,7 +173,8 @@ class TorchSimulator:
 
     def _incoming(self, launch: Launch) -> tuple[BallTrajectory, torch.Tensor]:
         """The incoming flight of ``launch`` (``sim.coarse_dt`` samples) and its end of play
-        ``[N]`` [s]; kept for the last launch object (reset observes it, step reads it twice)."""
+        ``[N]`` [s]; kept for the last launch object (reset observes it, step reads it twice;
+        keyed by identity, so a launch must not be edited in place)."""
         memo = self._memo
         if memo is not None and memo[0] is launch:
             return memo[1], memo[2]
@@ -633,7 +637,9 @@ def _line_distance(
     return f
 
 
-def _golden_section(f, n: int, iters: int, like: torch.Tensor) -> tuple[torch.Tensor, ...]:
+def _golden_section(
+    f: Callable[[torch.Tensor], torch.Tensor], n: int, iters: int, like: torch.Tensor
+) -> tuple[torch.Tensor, ...]:
     """``iters`` golden-section steps on ``[0, 1]`` for ``n`` convex functions at once
     (``f(s [n]) -> [n]``): ``(lo, hi, x1, x2, f(x1), f(x2))``, the minimiser in ``[lo, hi]``."""
     lo = torch.zeros(n, dtype=like.dtype, device=like.device)
