@@ -73,12 +73,11 @@ def _rk4(
     g: torch.Tensor,
     drag: float,
     k1: torch.Tensor | None = None,
-    out: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One classical RK4 step of eq. (1) on component-major ``pos, vel [3, N]``.
 
     ``h`` is a float or a per-column tensor [1, N]; ``k1`` the acceleration at ``vel`` if
-    known; ``out`` (float ``h``, no autograd) receives the result. The acceleration
+    known. The acceleration
     depends on the velocity only, so the RK4 position average reduces to
     ``x + h v + h^2/6 (k1 + k2 + k3)``.
     """
@@ -90,9 +89,6 @@ def _rk4(
     s = k1 + k2
     s += k3
     k4 = torch.add(k4, s, alpha=2.0).sub_(k1)  # k1 + 2k2 + 2k3 + k4
-    if out is not None:
-        torch.add(pos, vel, alpha=h, out=out[0]).add_(s, alpha=h * h / 6.0)
-        return out[0], torch.add(vel, k4, alpha=h / 6.0, out=out[1])
     return _axpy(_axpy(pos, h, vel), h * h / 6.0, s), _axpy(vel, h / 6.0, k4)
 
 
@@ -109,14 +105,11 @@ def _hermite(
     d1: torch.Tensor,
     h: float,
     s: float,
-    out: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Cubic Hermite interpolant at fraction ``s`` of a step ``h`` from values ``x`` and
-    time derivatives ``d`` at both ends (torch, scalar ``s``: four fused kernels), into
-    ``out`` if given (no autograd)."""
+    time derivatives ``d`` at both ends (torch, scalar ``s``: four fused kernels)."""
     w00, w01, w10, w11 = _hermite_weights(s)
-    res = torch.mul(x0, w00) if out is None else torch.mul(x0, w00, out=out)
-    return res.add_(x1, alpha=w01).add_(d0, alpha=h * w10).add_(d1, alpha=h * w11)
+    return torch.mul(x0, w00).add_(x1, alpha=w01).add_(d0, alpha=h * w10).add_(d1, alpha=h * w11)
 
 
 # The bounce branch below is written with operators and ``xp.<fn>`` calls only, so that one
@@ -276,8 +269,6 @@ def _step_with_table(
     k: torch.Tensor,
     model: BallModel,
     sync_free: bool,
-    out_end: tuple[torch.Tensor, torch.Tensor] | None = None,
-    out_samples: list[tuple[torch.Tensor, torch.Tensor]] | None = None,
 ) -> tuple[
     torch.Tensor, torch.Tensor, torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]], object
 ]:
@@ -291,22 +282,16 @@ def _step_with_table(
     no bounce).
 
     ``sync_free`` (used on accelerators) computes the bounce branch for every column and
-    selects with ``torch.where``: no host synchronisation. Otherwise (CPU) only the
-    crossing columns are gathered and handled, in numpy unless autograd is recording;
-    there the step end and the samples are written straight into ``out_end`` and
-    ``out_samples`` (``[3, B]`` output slots) when given.
+    selects with ``torch.where``: no host synchronisation. Otherwise (CPU with autograd;
+    without autograd :func:`predict` runs :func:`_integrate_np`) only the crossing columns
+    are gathered and handled.
     """
     zc, drag = model.contact_height, model.drag
-    grad = torch.is_grad_enabled() and (p.requires_grad or v.requires_grad)
-    direct = not (sync_free or grad)  # results straight into the output slots
-    new_p, new_v = _rk4(p, v, h, g, drag, k1=a, out=out_end if direct else None)
+    new_p, new_v = _rk4(p, v, h, g, drag, k1=a)
     new_a = _accel(new_v, g, drag)
-    samples = []
-    for j, f in enumerate(fracs):
-        sp, sv = out_samples[j] if direct and out_samples else (None, None)
-        samples.append(
-            (_hermite(p, v, new_p, new_v, h, f, sp), _hermite(v, a, new_v, new_a, h, f, sv))
-        )
+    samples = [
+        (_hermite(p, v, new_p, new_v, h, f), _hermite(v, a, new_v, new_a, h, f)) for f in fracs
+    ]
     if sync_free:
         cand = (p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc)
         bp, bv, ba, tau, flag, bs = _bounce_in_step(p, v, a, h, fracs, g, k, model, torch)
@@ -323,33 +308,18 @@ def _step_with_table(
             samples,
             tau,
         )
-    if grad:
-        cand = (p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc)
-        if not bool(cand.any()):
-            return new_p, new_v, new_a, samples, None
-        idx = cand.nonzero()[:, 0]
-        sub = [x.index_select(1, idx) for x in (p, v, a)]
-        bp, bv, ba, tau, flag, bs = _bounce_in_step(*sub, h, fracs, g, k, model, torch)
-        samples = [
-            (s0.index_copy(1, idx, sp), s1.index_copy(1, idx, sv))
-            for (s0, s1), (sp, sv) in zip(samples, bs, strict=True)
-        ]
-        out = [x.index_copy(1, idx, y) for x, y in ((new_p, bp), (new_v, bv), (new_a, ba))]
-        return *out, samples, (idx[flag], tau[flag])
-    # CPU without autograd: the glue in numpy too (views of the same memory).
-    pn, nn = p.numpy(), new_p.numpy()
-    idx = np.flatnonzero((pn[2] >= zc - _PLANE_SLACK) & (nn[2] < zc))
-    if idx.size == 0:  # the common case
+    cand = (p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc)
+    if not bool(cand.any()):
         return new_p, new_v, new_a, samples, None
-    sub = [x.numpy()[:, idx] for x in (p, v, a)]
-    bp, bv, ba, tau, flag, bs = _bounce_in_step(*sub, h, fracs, g.numpy(), k.numpy(), model, np)
-    # new_* and the samples are fresh tensors of this step: written in place.
-    for x, y in ((new_p, bp), (new_v, bv), (new_a, ba)):
-        x.numpy()[:, idx] = y
-    for (s0, s1), (sp, sv) in zip(samples, bs, strict=True):
-        s0.numpy()[:, idx] = sp
-        s1.numpy()[:, idx] = sv
-    return new_p, new_v, new_a, samples, (idx[flag], tau[flag])
+    idx = cand.nonzero()[:, 0]
+    sub = [x.index_select(1, idx) for x in (p, v, a)]
+    bp, bv, ba, tau, flag, bs = _bounce_in_step(*sub, h, fracs, g, k, model, torch)
+    samples = [
+        (s0.index_copy(1, idx, sp), s1.index_copy(1, idx, sv))
+        for (s0, s1), (sp, sv) in zip(samples, bs, strict=True)
+    ]
+    out = [x.index_copy(1, idx, y) for x, y in ((new_p, bp), (new_v, bv), (new_a, ba))]
+    return *out, samples, (idx[flag], tau[flag])
 
 
 def predict(
@@ -445,24 +415,9 @@ def _integrate(
     times_of: dict[tuple[float, tuple[float, ...]], torch.Tensor] = {}
     for h, fracs, n_samples in schedule:
         end = i + n_samples
-        slots = [(out_pos[j], out_vel[j]) for j in range(i + 1, end)]
-        p, v, a, samples, hits = _step_with_table(
-            p,
-            v,
-            a,
-            h,
-            fracs,
-            g,
-            k,
-            model,
-            sync_free,
-            (out_pos[end], out_vel[end]) if n_samples else None,
-            slots,
-        )
-        for (sp, sv), (op, ov) in zip(samples, slots, strict=True):
-            if sp.data_ptr() != op.data_ptr():  # not written in place
-                op.copy_(sp)
-                ov.copy_(sv)
+        p, v, a, samples, hits = _step_with_table(p, v, a, h, fracs, g, k, model, sync_free)
+        for j, (sp, sv) in enumerate(samples):
+            out_pos[i + 1 + j], out_vel[i + 1 + j] = sp, sv
         if hits is not None:
             # Flag the first sample at or after each bounce: an interior one, the step's
             # last, or (after a substep that ends on no sample) the next one.
@@ -480,8 +435,7 @@ def _integrate(
                 bounce[i + 1 + first, cols] = True
         if n_samples:
             i = end
-            if p.data_ptr() != out_pos[i].data_ptr():
-                out_pos[i], out_vel[i] = p, v
+            out_pos[i], out_vel[i] = p, v
     t = torch.arange(n_out, dtype=pos.dtype, device=pos.device) * dt
     return BallTrajectory(
         t=t,
