@@ -13,7 +13,7 @@ import torch
 
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, predict
-from ttrl.physics.flight import MAX_STEP
+from ttrl.physics.flight import chunk_samples
 from ttrl.planning import PlannerConfig
 
 # Placeholder hitting time of rows without a candidate [s]: finite, inside the planner's
@@ -107,8 +107,7 @@ def select_hit_point(
     # same steps exactly); a ball leaves once no later sample can be a candidate: after its
     # second bounce, or (safe checks) falling below the lowest hitting height after the
     # first (its fall only ends at a second bounce). Most balls need half the horizon.
-    per_step = max(1, math.floor(MAX_STEP / float(dt) + 1e-9)) if dt <= MAX_STEP else 1
-    chunk = per_step * max(1, round(_CHUNK / (per_step * float(dt))))
+    chunk = chunk_samples(float(dt), _CHUNK)
     best_d = torch.full((n,), math.inf, dtype=dtype, device=dev)
     best_i = torch.zeros(n, dtype=torch.long, device=dev)
     best_pos = racket_pos.clone()

@@ -11,6 +11,7 @@ import torch
 
 from ttrl.envs.config import LaunchConfig
 from ttrl.physics import BallModel, predict, solve_bvp
+from ttrl.physics.flight import chunk_samples
 
 # Net-clearance prediction chunk [s]: balls leave it once they have crossed the net plane.
 _CHUNK = 0.2
@@ -57,7 +58,7 @@ def net_clearance(
     n_out = math.floor(horizon / dt + 1e-9) + 1
     # Predicted in chunks of whole RK4 steps (each continues the same steps exactly); a ball
     # leaves once it has crossed, most within the first chunk.
-    chunk = 2 * max(1, round(_CHUNK / (2 * dt)))
+    chunk = chunk_samples(dt, _CHUNK)
     out = torch.full((pos.shape[0],), float("inf"), dtype=pos.dtype, device=pos.device)
     net_top = model.table.height + model.table.net_height
     rows = torch.arange(pos.shape[0], device=pos.device)

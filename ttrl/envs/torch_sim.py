@@ -46,6 +46,7 @@ from ttrl.envs.outcome import Outcome, Termination
 from ttrl.envs.tracking import ArmMotion
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, BallTrajectory, predict, racket_bounce
+from ttrl.physics.flight import chunk_samples
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 _CHUNK = 0.3  # s of flight per predict call; most balls end within two or three
@@ -229,7 +230,7 @@ class TorchSimulator:
         model, dt = self.model, self.dt
         n = pos.shape[0]
         total = max(1, int(round(horizon / dt)))
-        chunk = max(1, int(round(_CHUNK / dt)))
+        chunk = chunk_samples(dt, _CHUNK)
         out_p = pos.new_empty(n, total + 1, 3)
         out_v = pos.new_empty(n, total + 1, 3)
         out_b = torch.zeros(n, total + 1, dtype=torch.bool, device=pos.device)

@@ -374,6 +374,15 @@ def predict(
     return _integrate(pos, vel, n_out, dt, schedule, model, sync_free=pos.device.type != "cpu")
 
 
+def chunk_samples(dt: float, seconds: float) -> int:
+    """Samples of ``dt`` in a prediction chunk of about ``seconds`` that ends on an RK4 step
+    end: predicting chunk after chunk, each from the last chunk's final state, repeats the
+    steps of one long :func:`predict` call exactly (it takes ``floor(MAX_STEP / dt)`` samples
+    per step when ``dt <= MAX_STEP``, one step or more per sample otherwise)."""
+    per_step = max(1, math.floor(MAX_STEP / dt + 1e-9)) if dt <= MAX_STEP else 1
+    return per_step * max(1, round(seconds / (per_step * dt)))
+
+
 def _schedule(
     n_out: int, dt: float, substeps: int | None
 ) -> list[tuple[float, tuple[float, ...], int]]:
