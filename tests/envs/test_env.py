@@ -252,3 +252,34 @@ def test_partial_reset_keeps_the_other_rows() -> None:
     # The env's own episode state agrees: kept rows keep their launch.
     assert torch.equal(env.episode.launch.pos[keep], launch_before[keep])
     assert not torch.equal(env.episode.launch.pos[~keep], launch_before[~keep])
+
+
+def test_motion_cut_at_arm_until_changes_no_outcome() -> None:
+    """The torch backend builds the arm motion only to ``arm_until`` (the end of the
+    incoming play); the same stroke with the motion over the full horizon ends the same."""
+    from ttrl.envs.tracking import track
+
+    e = TableTennisEnv({"target": "random"}, batch_size=64, seed=3)
+    td = e.reset()
+    g = torch.Generator().manual_seed(4)
+    action = scripted_action(td, e.arm, e.ball_model)
+    td["action"] = action + 0.05 * torch.randn(action.shape, generator=g).to(action)
+    e.step(td)
+    rec = e.last_step
+    assert rec.motion is not None and bool(rec.outcome.hit.any())
+    full = track(
+        rec.plan,
+        rec.plan_start,
+        e.config.tracking,
+        until=None,
+        velocity_limits=e.arm.velocity_limits,
+    )
+    assert full.waypoints.shape[1] > rec.motion.waypoints.shape[1]  # the cut did cut
+    again = e.simulator.run(rec.episode.launch, full, rec.executed)
+    again.mark_not_executed(~rec.executed)
+    for name in ("hit", "returned", "termination", "passed_net", "net_hit"):
+        assert torch.equal(getattr(again, name), getattr(rec.outcome, name)), name
+    for name in ("hit_time", "landing_pos", "ball_vel_out", "end_time"):
+        torch.testing.assert_close(
+            getattr(again, name), getattr(rec.outcome, name), atol=1e-9, rtol=0
+        )

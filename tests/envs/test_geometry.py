@@ -80,14 +80,22 @@ def test_lever_arms_bound_the_racket_distance(arm) -> None:
 def test_racket_pose_matches_pytorch_kinematics() -> None:
     """The simulator's closed-form racket pose against ``Arm.fk_world`` (pytorch-kinematics
     chain built from the URDF description), over random configurations."""
+    import copy
+
+    from ttrl.config import load_config
     from ttrl.envs.geometry import RacketPose
     from ttrl.kinematics import Arm
 
-    arm = Arm.default()
-    gen = torch.Generator().manual_seed(3)
-    lim = arm.position_limits
-    q = lim[:, 0] + (lim[:, 1] - lim[:, 0]) * torch.rand(500, 6, generator=gen, dtype=torch.float64)
-    pos, rot = RacketPose(arm)(q)
-    pos_ref, rot_ref = arm.fk_world(q)
-    assert torch.allclose(pos, pos_ref, atol=1e-12, rtol=0.0)
-    assert torch.allclose(rot, rot_ref, atol=1e-12, rtol=0.0)
+    # The paper's arm, and one with a racket offset that translates and a rotated base.
+    cfg = copy.deepcopy(dict(load_config("robot", "paper_arm")))
+    cfg["racket_offset"] = {"position": [0.03, -0.02, 0.05], "rpy_deg": [10.0, -5.0, -90.0]}
+    cfg["base"] = {"position": [-1.55, 0.1, 0.70], "rpy_deg": [3.0, -2.0, 25.0]}
+    for arm in (Arm.default(), Arm.from_config(cfg)):
+        gen = torch.Generator().manual_seed(3)
+        lim = arm.position_limits
+        u = torch.rand(500, 6, generator=gen, dtype=torch.float64)
+        q = lim[:, 0] + (lim[:, 1] - lim[:, 0]) * u
+        pos, rot = RacketPose(arm)(q)
+        pos_ref, rot_ref = arm.fk_world(q)  # pytorch-kinematics
+        assert torch.allclose(pos, pos_ref, atol=1e-12, rtol=0.0)
+        assert torch.allclose(rot, rot_ref, atol=1e-12, rtol=0.0)
