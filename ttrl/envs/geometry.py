@@ -7,6 +7,7 @@ import math
 import torch
 
 from ttrl.kinematics import Arm
+from ttrl.kinematics.dh import dh_axes_coords, dh_coords, dh_tool_pose
 from ttrl.physics import BallModel
 
 
@@ -78,48 +79,29 @@ def first_root(c0: torch.Tensor, c1: torch.Tensor, c2: torch.Tensor, h: float) -
 
 
 class RacketPose:
-    """Racket pose in the WORLD frame for large batches of joint angles: the closed-form
-    standard-DH product of ``arm`` (Table II), base pose and racket offset folded in.
+    """Racket pose in the WORLD frame for large batches of joint angles: the axis-vector DH
+    kernel of :mod:`ttrl.kinematics.dh` started from the base pose.
 
     Why not ``Arm.fk_world``: the simulator's contact search needs ~50k poses per batch of
     1024 episodes; multiplying 4 x 4 matrices per joint (``fk_dh``, pytorch-kinematics)
-    spends most of its time on tiny batched matmuls. Here each joint only mixes two frame
-    axes by ``cos/sin(theta)`` and ``cos/sin(alpha)`` on component-major ``[3, M]`` axes:
-    about 15x cheaper than ``fk_world(method="dh")`` at M = 20k, the same numbers to
-    round-off (``tests/envs/test_geometry.py`` checks against pytorch-kinematics).
+    spends most of its time on tiny batched matmuls, while :func:`dh_axes_coords` mixes two
+    frame axes per joint on component-major ``[3, M]`` rows: about 15x cheaper than
+    ``fk_world(method="dh")`` at M = 20k, the same numbers to round-off
+    (``tests/envs/test_geometry.py`` checks against pytorch-kinematics).
     """
 
     def __init__(self, arm: Arm) -> None:
-        self.rows = [
-            (r.d, r.theta_offset, r.a, math.cos(r.alpha), math.sin(r.alpha)) for r in arm.dh
-        ]
-        base_pos, base_rot = arm.base_pose
-        self.base_pos = base_pos.to(torch.float64).reshape(3, 1)
-        self.base_axes = [base_rot.to(torch.float64)[:, j].reshape(3, 1) for j in range(3)]
-        tool = arm.racket_offset.to(torch.float64)
-        self.tool_rot = tool[:3, :3].tolist()
-        self.tool_pos = tool[:3, 3].tolist()
-        self.offsets = torch.tensor([r[1] for r in self.rows], dtype=torch.float64).view(-1, 1)
+        self.arm = arm
+        base_pos, base_rot = (x.to(torch.float64) for x in arm.base_pose)
+        self.start = (base_pos.reshape(3, 1), *(base_rot[:, j].reshape(3, 1) for j in range(3)))
 
     def __call__(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``q [M, n]`` [rad] -> racket centre ``[M, 3]`` [m] and frame ``[M, 3, 3]``
         (columns: racket axes, column 2 the normal), world frame, dtype of ``q``."""
-        qt = q.T.to(torch.float64) + self.offsets.to(q.device)  # [n, M]
-        cos, sin = torch.cos(qt), torch.sin(qt)
         dev = q.device
-        x, y, z = (a.to(dev) for a in self.base_axes)
-        p = self.base_pos.to(dev)
-        for i, (d, _, a, ca, sa) in enumerate(self.rows):
-            c, s = cos[i], sin[i]
-            # Rz(theta): the x and y axes turn about z; then Tz(d) Tx(a); then Rx(alpha).
-            x, y = torch.addcmul(x * c, y, s), torch.addcmul(y * c, x, s, value=-1.0)
-            p = p + z * d if a == 0.0 else torch.add(p + z * d, x, alpha=a)
-            if sa != 0.0:
-                y, z = torch.add(y * ca, z, alpha=sa), torch.add(z * ca, y, alpha=-sa)
-        axes = (x, y, z)
-        tp, tr = self.tool_pos, self.tool_rot
-        p = p + axes[0] * tp[0] + axes[1] * tp[1] + axes[2] * tp[2]
-        cols = [axes[0] * tr[0][j] + axes[1] * tr[1][j] + axes[2] * tr[2][j] for j in range(3)]
+        consts = dh_coords(self.arm.dh, self.arm.racket_offset, torch.float64, dev)
+        start = tuple(t.to(dev) for t in self.start)
+        origins, _, frame = dh_axes_coords(q.T.to(torch.float64), consts, start)
+        p, rot = dh_tool_pose(origins[-1], frame, consts)  # [3, M], [3 (column), 3, M]
         m = q.shape[0]
-        rot = torch.stack([col.expand(3, m) for col in cols], -1).permute(1, 0, 2)
-        return p.expand(3, m).T.to(q.dtype), rot.to(q.dtype)
+        return p.expand(3, m).T.to(q.dtype), rot.permute(2, 1, 0).to(q.dtype)

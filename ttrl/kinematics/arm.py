@@ -548,7 +548,7 @@ class Arm:
         params, tool, *_ = self._constants(q.dtype, q.device)
         if q.shape[0] < _COORDS_MIN_BATCH:
             return dh_link_points(q, params, tool).permute(1, 2, 0)
-        return dh_link_coords(q, self._dh, tool)
+        return dh_link_coords(q, dh_coords(self._dh, tool, q.dtype, q.device))
 
     def lever_bounds(self) -> torch.Tensor:
         """``[n + 1, n]`` float64 [m]: for each point of :meth:`link_points` (rows) and joint j

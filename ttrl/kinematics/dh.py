@@ -154,48 +154,6 @@ def dh_link_points(q: torch.Tensor, params: DHTensors, tool: torch.Tensor) -> to
     return torch.cat([frames[:, :, :3, 3], tip.unsqueeze(1)], 1)
 
 
-def dh_link_coords(q: torch.Tensor, dh: Sequence[DHRow], tool: torch.Tensor) -> torch.Tensor:
-    """:func:`dh_link_points` in coordinate-major layout, for large batches.
-
-    The frames are propagated as axis vectors, ``x_i = cos(theta) x + sin(theta) y``,
-    ``y' = cos(theta) y - sin(theta) x``, then ``y_i, z_i`` = ``y', z`` turned by alpha about
-    ``x_i``, and ``o_i = o_{i-1} + d_i z_{i-1} + a_i x_i``: about 70 elementwise ops on
-    ``[B]`` rows instead of a chain of ``B`` tiny 4x4 products, which torch's ``bmm`` runs at
-    ~0.4 us per matrix here (6-7x slower at B ~ 30k; slower below B ~ 300, where
-    :func:`dh_link_points` is the better kernel).
-
-    Args:
-        q: ``[B, n]`` joint angles [rad].
-        dh: the n rows.
-        tool: ``[4, 4]`` fixed transform from DH frame n to the tool frame.
-
-    Returns:
-        ``[n + 1, 3, B]`` positions [m] in frame 0 (point, coordinate, row).
-    """
-    B = q.shape[0]
-    offset = q.new_tensor([r.theta_offset for r in dh]).unsqueeze(-1)
-    theta = q.T + offset  # [n, B]: contiguous rows per joint
-    cos, sin = theta.cos(), theta.sin()
-    axes = torch.eye(3, dtype=q.dtype, device=q.device).unsqueeze(-1).expand(3, 3, B)
-    x, y, z = axes.unbind(0)  # frame 0's axes, each [3, B]
-    o = q.new_zeros(3, B)
-    points = []
-    for i, row in enumerate(dh):
-        c, s = cos[i], sin[i]
-        x_new = c * x + s * y
-        y_rot = c * y - s * x
-        if row.d != 0.0:
-            o = o + row.d * z
-        if row.a != 0.0:
-            o = o + row.a * x_new
-        ca, sa = math.cos(row.alpha), math.sin(row.alpha)
-        x, y, z = x_new, ca * y_rot + sa * z, ca * z - sa * y_rot
-        points.append(o)
-    t = tool[:3, 3].tolist()
-    points.append(o + t[0] * x + t[1] * y + t[2] * z)
-    return torch.stack(points, 0)
-
-
 def _exact(x: float) -> float:
     """``x`` with round-off around 0 and +-1 removed (cos 90 deg = 6e-17), so the kernels
     below skip the terms that vanish and the multiplications by one."""
@@ -260,15 +218,79 @@ def dh_coords(
     return _COORDS[key]
 
 
+def dh_axes_coords(
+    q: torch.Tensor,
+    consts: DHCoords,
+    start: tuple[torch.Tensor | None, torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
+) -> tuple[list[torch.Tensor], list[torch.Tensor], tuple[torch.Tensor, ...]]:
+    """DH frames 1..n propagated as axis vectors, coordinate-major (batch last): the one
+    kernel behind :func:`dh_fk_jacobian_coords`, :func:`dh_link_coords` and the simulator's
+    racket pose.
+
+    Per joint, ``x_i = cos(theta) x + sin(theta) y``, ``y' = cos(theta) y - sin(theta) x``,
+    then ``y_i, z_i`` = ``y', z`` turned by alpha about ``x_i``, and
+    ``o_i = o_{i-1} + d_i z_{i-1} + a_i x_i``; terms that vanish for the table (alpha = 0
+    or +-90 deg, a or d = 0) are skipped. About 45 torch ops whose cost hardly depends on B,
+    where the 4x4 ``bmm`` chain costs ~0.2 us per matrix.
+
+    Args:
+        q: ``[n, B]`` joint angles [rad].
+        consts: :func:`dh_coords` in the dtype/device of ``q``.
+        start: frame 0 as ``(origin, x, y, z)``, each ``[3, 1]`` (origin None: zero), in
+            the frame the results are wanted in; default frame 0 itself.
+
+    Returns:
+        ``(origins, z_axes, (x_n, y_n, z_n))``: the origins ``o_1..o_n`` and the axes
+        ``z_1..z_n`` (lists of ``[3, B]``, or ``[3, 1]`` where constant) and frame n's axes.
+    """
+    theta = q + consts.theta_offset
+    cos, sin = theta.cos().unbind(0), theta.sin().unbind(0)
+    if start is None:
+        o, (x, y, z) = None, consts.axes.unbind(0)  # [3, 1]: broadcast against [B] rows
+    else:
+        o, x, y, z = start
+    origins, z_axes = [], []
+    for i, (d, a, ca, sa) in enumerate(consts.rows):
+        c, s = cos[i], sin[i]
+        x_new = torch.addcmul(x * c, y, s)
+        y_rot = torch.addcmul(y * c, x, s, value=-1.0)
+        o = _axpy([(1.0, o), (d, z), (a, x_new)])
+        x, y, z = x_new, _axpy([(ca, y_rot), (sa, z)]), _axpy([(ca, z), (-sa, y_rot)])
+        origins.append(o)
+        z_axes.append(z)
+    return origins, z_axes, (x, y, z)
+
+
+def dh_tool_pose(
+    origin: torch.Tensor, frame: tuple[torch.Tensor, ...], consts: DHCoords
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The tool pose from frame n's ``origin`` and axes ``frame`` (as returned by
+    :func:`dh_axes_coords`): ``pos [3, B]`` and ``rot [3, 3, B]`` with ``rot[k]`` the tool
+    frame's k-th axis."""
+    tp, tr = consts.tool_pos, consts.tool_rot
+    pos = _axpy([(1.0, origin)] + [(tp[k], frame[k]) for k in range(3)])
+    rot = torch.stack([_axpy([(tr[k][j], frame[k]) for k in range(3)]) for j in range(3)])
+    return pos, rot
+
+
+def dh_link_coords(q: torch.Tensor, consts: DHCoords) -> torch.Tensor:
+    """:func:`dh_link_points` in coordinate-major layout, for large batches: ``q [B, n]``
+    [rad] -> ``[n + 1, 3, B]`` [m], the origins of DH frames 1..n and the tool origin in
+    frame 0 (point, coordinate, row), by :func:`dh_axes_coords` (6-7x the 4x4 chain at
+    B ~ 30k; slower below B ~ 300, where :func:`dh_link_points` is the better kernel)."""
+    B = q.shape[0]
+    origins, _, frame = dh_axes_coords(q.T, consts)
+    tip, _ = dh_tool_pose(origins[-1], frame, consts)
+    return torch.stack([p.expand(3, B) for p in (*origins, tip)], 0)
+
+
 def dh_fk_jacobian_coords(
     q: torch.Tensor, consts: DHCoords
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`dh_fk_jacobian` in coordinate-major layout (batch last), for the IK loop.
 
-    The frames are propagated as axis vectors as in :func:`dh_link_coords`, with the terms
-    that vanish for the DH table (alpha = 0 or +-90 deg, a or d = 0) skipped: ~45 torch ops
-    whose cost hardly depends on B (up to a few thousand), where the 4x4 ``bmm`` chain costs
-    ~0.2 us per matrix (~9x slower at B = 1024, about as fast at B = 1).
+    The frames come from :func:`dh_axes_coords` (~9x the 4x4 ``bmm`` chain at B = 1024,
+    about as fast at B = 1).
 
     Args:
         q: ``[n, B]`` joint angles [rad].
@@ -280,28 +302,13 @@ def dh_fk_jacobian_coords(
         row j = joint j's ``[linear; angular]`` column, all in frame 0.
     """
     B = q.shape[1]
-    theta = q + consts.theta_offset
-    cos, sin = theta.cos().unbind(0), theta.sin().unbind(0)
-    x, y, z = consts.axes.unbind(0)  # [3, 1]: broadcast against [B] rows
-    o = None
-    axes, origins = [z.expand(3, B)], [None]
-    n = len(consts.rows)
-    for i, (d, a, ca, sa) in enumerate(consts.rows):
-        c, s = cos[i], sin[i]
-        x_new = torch.addcmul(x * c, y, s)
-        y_rot = torch.addcmul(y * c, x, s, value=-1.0)
-        o = _axpy([(1.0, o), (d, z), (a, x_new)])
-        x, y, z = x_new, _axpy([(ca, y_rot), (sa, z)]), _axpy([(ca, z), (-sa, y_rot)])
-        if i < n - 1:
-            axes.append(z.expand(3, B))
-            origins.append(o.expand(3, B))
-    frame = (x, y, z)
-    tp, tr = consts.tool_pos, consts.tool_rot
-    pos = _axpy([(1.0, o)] + [(tp[k], frame[k]) for k in range(3)]).expand(3, B)
-    rot = torch.stack([_axpy([(tr[k][j], frame[k]) for k in range(3)]) for j in range(3)])
-    origins[0] = torch.zeros_like(pos)
-    zs = torch.stack(axes)  # [n, 3, B]: joint j turns about z_{j-1} through o_{j-1}
-    lin = torch.linalg.cross(zs, pos - torch.stack(origins), dim=1)
+    origins, z_axes, frame = dh_axes_coords(q, consts)
+    pos, rot = dh_tool_pose(origins[-1], frame, consts)
+    pos = pos.expand(3, B)
+    # Joint j turns about z_{j-1} through o_{j-1} (frame 0: z_0 through the origin).
+    zs = torch.stack([z.expand(3, B) for z in (consts.axes[2], *z_axes[:-1])])  # [n, 3, B]
+    o_prev = torch.stack([torch.zeros_like(pos)] + [o.expand(3, B) for o in origins[:-1]])
+    lin = torch.linalg.cross(zs, pos - o_prev, dim=1)
     return pos, rot, torch.cat([lin, zs], 1)
 
 
