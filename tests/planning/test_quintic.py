@@ -65,28 +65,6 @@ def test_degenerate_polynomials() -> None:
     torch.testing.assert_close(lo, torch.tensor([0.0, 2.0], dtype=torch.float64))
 
 
-def test_speed_and_range_against_numpy_roots() -> None:
-    """One-call extrema equal the values at numpy's roots of the derivatives."""
-    from ttrl.planning.quintic import speed_and_range
-
-    g = torch.Generator().manual_seed(3)
-    c = torch.randn(200, 6, generator=g, dtype=torch.float64)
-    c[:20, 5] = 0.0  # degenerate: a quartic
-    c[20:40, 4:] = 0.0  # a cubic
-    speed, lo, hi, acc = speed_and_range(c)
-    P = np.polynomial.Polynomial
-    for i in range(200):
-        p = P(c[i].numpy())
-        refs = []
-        for f in (p.deriv(), p, p.deriv(2)):
-            crit = [r.real for r in f.deriv().roots() if abs(r.imag) < 1e-9 and 0 <= r.real <= 1]
-            refs.append(f(np.array([0.0, 1.0, *crit])))
-        np.testing.assert_allclose(float(speed[i]), np.abs(refs[0]).max(), rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(float(lo[i]), refs[1].min(), rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(float(hi[i]), refs[1].max(), rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(float(acc[i]), np.abs(refs[2]).max(), rtol=1e-9, atol=1e-12)
-
-
 def test_rest_start_extrema_against_numpy_roots() -> None:
     """Closed-form extrema of both Table I phases equal the values at numpy's roots."""
     from ttrl.planning.quintic import rest_start_extrema

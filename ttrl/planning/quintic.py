@@ -106,30 +106,6 @@ def range_on_unit_interval(c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]
     return vals.amin(-1), vals.amax(-1)
 
 
-def speed_and_range(
-    c: torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``(max |p'|, min p, max p, max |p''|)`` over [0, 1] of quintics ``c [..., 6]``.
-
-    The same numbers as :func:`abs_max_on_unit_interval` of ``polyder(c)`` (and of
-    ``polyder(polyder(c))``) and :func:`range_on_unit_interval` of ``c``, from ONE
-    batched eigenvalue call (the planner's hot path: a torch call costs microseconds
-    at B = 1).
-    """
-    dc = polyder(c)  # degree 4
-    ddc = polyder(dc)  # degree 3
-    jerk = polyder(ddc)  # degree 2
-    pad = torch.nn.functional.pad
-    stacked = torch.stack([pad(jerk, (0, 2)), pad(ddc, (0, 1)), dc], -2)  # [..., 3, 5]
-    roots = real_roots_candidates(stacked).clamp(0.0, 1.0)  # [..., 3, 4]
-    ends = torch.tensor([0.0, 1.0], dtype=c.dtype, device=c.device).expand(*c.shape[:-1], 3, 2)
-    pts = torch.cat([roots, ends], -1)  # critical points of p'', p' and p
-    acc = polyval(ddc.unsqueeze(-2), pts[..., 0, :]).abs().amax(-1)
-    speed = polyval(dc.unsqueeze(-2), pts[..., 1, :]).abs().amax(-1)
-    vals = polyval(c.unsqueeze(-2), pts[..., 2, :])
-    return speed, vals.amin(-1), vals.amax(-1), acc
-
-
 def _unit_quadratic_roots(q: torch.Tensor) -> torch.Tensor:
     """Candidate roots ``[..., 2]`` in [0, 1] of ``q0 + q1 x + q2 x^2`` (``q [..., 3]``).
 
@@ -158,7 +134,7 @@ def rest_start_extrema(
     ``F = c3 eta^3 + c4 eta^4 + c5 eta^5``. Its derivatives factor as
     ``F' = eta^2 Q1``, ``F'' = eta Q2`` and ``F''' = Q3`` with quadratics ``Q1..Q3``,
     so every critical point is a quadratic root: no eigenvalue problem (what
-    :func:`speed_and_range` pays for general quintics). The backward phase of
+    :func:`abs_max_on_unit_interval` pays for general quintics). The backward phase of
     Table I (from the hit back to rest) is this shape reflected in time with ``v``
     negated, so it has the same extrema for ``(h, -v)``.
 
