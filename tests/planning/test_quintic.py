@@ -122,3 +122,20 @@ def test_table1_coefficients_meet_the_boundary_conditions() -> None:
             bwd = np.linalg.solve(m, [b, s, 0, a, 0, 0])  # hit -> rest
             np.testing.assert_allclose(c[i, 0, j].numpy(), fwd, rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(c[i, 1, j].numpy(), bwd, rtol=1e-12, atol=1e-12)
+
+
+def test_rest_shape_is_the_table1_basis() -> None:
+    """A and B (and their derivatives) against numpy's solve of the boundary system:
+    A goes from rest at 0 to rest at 1, B from rest to 0 with unit end velocity."""
+    from ttrl.planning.quintic import rest_shape
+
+    m = np.array(
+        [[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0], [0, 0, 2, 0, 0, 0],
+         [1, 1, 1, 1, 1, 1], [0, 1, 2, 3, 4, 5], [0, 0, 2, 6, 12, 20]], dtype=float,
+    )  # fmt: skip
+    P = np.polynomial.Polynomial
+    pa, pb = P(np.linalg.solve(m, [0, 0, 0, 1, 0, 0])), P(np.linalg.solve(m, [0, 0, 0, 0, 1, 0]))
+    s = torch.linspace(0.0, 1.0, 101, dtype=torch.float64)
+    a, b, da, db = rest_shape(s)
+    for got, ref in ((a, pa), (b, pb), (da, pa.deriv()), (db, pb.deriv())):
+        np.testing.assert_allclose(got.numpy(), ref(s.numpy()), rtol=0, atol=1e-12)

@@ -21,8 +21,8 @@ import torch
 from ttrl.config import load_config
 from ttrl.kinematics import Arm
 from ttrl.planning import PlannerConfig
-from ttrl.planning.quintic import rest_start_extrema
-from ttrl.planning.swing import _check_geometry, _rest_shape, _swept_checks
+from ttrl.planning.quintic import rest_shape, rest_start_extrema
+from ttrl.planning.swing import _check_geometry, _swept_checks
 
 N_MOTIONS = 100
 N_DENSE = 3000
@@ -110,7 +110,7 @@ def test_passed_motions_stay_clear_and_refusals_happen(arm: Arm, region: str) ->
     amp = 0.4 if region == "arm" else 1.0  # arm points sit low: smaller motions, some pass
     refused = passed = 0
     eta = torch.linspace(0.0, 1.0, N_DENSE, dtype=torch.float64)
-    a, b, _, _ = (x.unsqueeze(-1) for x in _rest_shape(eta))
+    a, b, _, _ = (x.unsqueeze(-1) for x in rest_shape(eta))
     for _ in range(N_MOTIONS):
         q_rest = _random_rest(arm, g, region)
         cfg = _critical_config(
@@ -157,14 +157,14 @@ def test_travel_bound_covers_the_path_length_in_every_interval() -> None:
             half = torch.full((200,), 0.5 / k, dtype=torch.float64)
             for centre in ((torch.arange(k, dtype=torch.float64) + 0.5) / k)[:: max(1, k // 12)]:
                 s = centre + half[0] * torch.linspace(-1.0, 1.0, 401, dtype=torch.float64)
-                _, _, da, db = _rest_shape(s)
+                _, _, da, db = rest_shape(s)
                 dq = (h.unsqueeze(-1) * da + sign * v.unsqueeze(-1) * db).abs()  # [200, 6, 401]
                 mid = s.numel() // 2  # the sample at the centre
                 length = torch.maximum(
                     torch.trapezoid(dq[..., : mid + 1], s[: mid + 1], dim=-1),
                     torch.trapezoid(dq[..., mid:], s[mid:], dim=-1),
                 )
-                _, _, da0, db0 = _rest_shape(centre.expand(1))
+                _, _, da0, db0 = rest_shape(centre.expand(1))
                 dq0 = (h * da0 + sign * v * db0).abs()
                 bound = _joint_travel_bound(dq0, acc, half)
                 assert bool((bound >= length * (1 - 1e-6)).all()), (k, float(centre))

@@ -185,3 +185,19 @@ def table1_coefficients(q_rest: torch.Tensor, h: torch.Tensor, v: torch.Tensor) 
     fwd = [q_rest, zero, zero, 10.0 * h - 4.0 * v, -15.0 * h + 7.0 * v, 6.0 * h - 3.0 * v]
     bwd = [q_rest + h, v, zero, -10.0 * h - 6.0 * v, 15.0 * h + 8.0 * v, -6.0 * h - 3.0 * v]
     return torch.stack([torch.stack(fwd, -1), torch.stack(bwd, -1)], -3)
+
+
+def rest_shape(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The Table I phase shape ``q_a + h A(s) + v B(s)`` (see
+    :func:`rest_start_extrema`): ``(A, B, A', B')`` at ``s [...]``.
+
+    ``A = 10 s^3 - 15 s^4 + 6 s^5`` (rest to rest over a unit travel) and
+    ``B = -4 s^3 + 7 s^4 - 3 s^5`` (zero travel, unit end velocity).
+    """
+    s2 = s * s
+    s3 = s2 * s
+    a = s3 * (10.0 + s * (-15.0 + 6.0 * s))
+    b = s3 * (-4.0 + s * (7.0 - 3.0 * s))
+    da = 30.0 * s2 * (1.0 - s).square()
+    db = s2 * (-12.0 + s * (28.0 - 15.0 * s))
+    return a, b, da, db

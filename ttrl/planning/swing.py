@@ -22,6 +22,7 @@ from ttrl.kinematics import Arm
 from ttrl.planning.box_lsq import solve_box_lsq
 from ttrl.planning.config import PlannerConfig
 from ttrl.planning.quintic import (
+    rest_shape,
     rest_start_extrema,
     table1_coefficients,
 )
@@ -381,22 +382,6 @@ def _joint_travel_bound(dq: torch.Tensor, acc: torch.Tensor, half: torch.Tensor)
     return torch.addcmul(dq * h, acc, 0.5 * h * h)
 
 
-def _rest_shape(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The Table I phase shape ``q_a + h A(s) + v B(s)`` (see
-    :func:`ttrl.planning.quintic.rest_start_extrema`): ``(A, B, A', B')`` at ``s [...]``.
-
-    ``A = 10 s^3 - 15 s^4 + 6 s^5`` (rest to rest over a unit travel) and
-    ``B = -4 s^3 + 7 s^4 - 3 s^5`` (zero travel, unit end velocity).
-    """
-    s2 = s * s
-    s3 = s2 * s
-    a = s3 * (10.0 + s * (-15.0 + 6.0 * s))
-    b = s3 * (-4.0 + s * (7.0 - 3.0 * s))
-    da = 30.0 * s2 * (1.0 - s).square()
-    db = s2 * (-12.0 + s * (28.0 - 15.0 * s))
-    return a, b, da, db
-
-
 # Spacing of the check points along each link [m]: a point between two checks is
 # at most this far from one, which the clearances (>= 5 cm) must absorb.
 _LINK_SPACING = 0.10
@@ -494,7 +479,7 @@ def _swept_checks(
 
     The phases are the Table I shapes: the forward phase is ``q_rest + h A(eta) + v B(eta)``
     and the backward one is ``q_rest + h A(s) - v B(s)`` at ``s = 1 - eta``
-    (:func:`_rest_shape`), so a sample costs two multiply-adds per joint instead of a
+    (:func:`rest_shape`), so a sample costs two multiply-adds per joint instead of a
     quintic's Horner scheme. Both are checked in their own shape's time (eta for one, s
     for the other): the swept set and the travel bounds do not depend on the direction.
 
@@ -552,7 +537,7 @@ def _swept_checks(
 
     def joint_states(row, phase, eta):
         """``q``, ``|dq/deta|`` and the phase's ``max |d2q/deta2|`` of samples, ``[M, 6]`` each."""
-        a, b, da, db = (x.unsqueeze(-1) for x in _rest_shape(eta))
+        a, b, da, db = (x.unsqueeze(-1) for x in rest_shape(eta))
         h_r, v_r = travel[row], v_eta[row, phase]  # [M, 6]
         q = torch.addcmul(torch.addcmul(q_rest[row], h_r, a), v_r, b)
         dq = torch.addcmul(h_r * da, v_r, db).abs_()
@@ -561,7 +546,7 @@ def _swept_checks(
     def first_level_states(rows):
         """:func:`joint_states` of the regular first level by broadcasting (no gathers):
         ``[R, 2, k0, 6]`` flattened in (row, phase, eta) order."""
-        a, b, da, db = (x.view(1, 1, k0, 1) for x in _rest_shape(centre))
+        a, b, da, db = (x.view(1, 1, k0, 1) for x in rest_shape(centre))
         h_r = travel[rows].view(-1, 1, 1, 6)
         v_r = v_eta[rows].unsqueeze(2)  # [R, 2, 1, 6]
         q = torch.addcmul(torch.addcmul(q_rest[rows].view(-1, 1, 1, 6), h_r, a), v_r, b)
