@@ -8,6 +8,7 @@ The RACKET frame has its origin at the racket centre and z along the racket norm
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -18,6 +19,7 @@ import torch
 
 from ttrl.config import load_config
 from ttrl.frames import rpy_to_matrix
+from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
 from ttrl.kinematics.dh import (
     DHCoords,
     DHRow,
@@ -49,6 +51,7 @@ _CONFIG_KEYS = {
 }
 _ConstKey = tuple[torch.dtype, str]
 _TWO_PI = 2.0 * math.pi
+_TINY = float(np.finfo(np.float64).tiny)  # IK runs in float64 on both backends
 # Batch size from which Arm.link_coords uses the axis-vector kernel (measured crossover ~300).
 _COORDS_MIN_BATCH = 256
 _RESTART_CHUNK = 8  # restart starts solved together per failing row (stop once one converges)
@@ -197,6 +200,7 @@ class Arm:
         self._joint_names = tuple(names)
         self._name = str(name)
         self._wrap = (lim[:, 1] - lim[:, 0]) >= _TWO_PI - 1e-9
+        self._any_wrap = bool(self._wrap.any())
         self._lever_bounds = dh_lever_bounds(dh, float(racket_pos.norm()))
         self._chains: dict[_ConstKey, pk.SerialChain] = {}
         self._consts: dict[_ConstKey, tuple[Any, ...]] = {}
@@ -402,19 +406,27 @@ class Arm:
         return self._chains[key]
 
     def _constants(
-        self, dtype: torch.dtype, device: torch.device | str
+        self, dtype: torch.dtype, device: torch.device | str, xp: Any = TORCH
     ) -> tuple[DHTensors, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(DH tensors, tool [4,4], lower [n], upper [n], home [n], wrap [n] bool), cached."""
-        key = (dtype, str(torch.device(device)))
+        """(DH tensors, tool [4,4], lower [n], upper [n], home [n], wrap [n] bool), cached;
+        numpy float64 arrays for ``xp = NUMPY`` (then ``dtype`` and ``device`` are ignored)."""
+        key = ("numpy", "cpu") if xp.is_numpy else (dtype, str(torch.device(device)))
         if key not in self._consts:
-            self._consts[key] = (
-                dh_params(self._dh, dtype, device),
-                torch.tensor(self._tool, dtype=dtype, device=device),
-                self._position_limits[:, 0].to(dtype=dtype, device=device),
-                self._position_limits[:, 1].to(dtype=dtype, device=device),
-                self._home.to(dtype=dtype, device=device),
-                self._wrap.to(device=device),
-            )
+            # Built outside inference mode: cached tensors must serve autograd callers too.
+            with torch.inference_mode(False):
+                if xp.is_numpy:
+                    consts = self._constants(torch.float64, "cpu")
+                    params = DHTensors(*(_frozen_array(t) for t in consts[0]))
+                    self._consts[key] = (params, *(_frozen_array(t) for t in consts[1:]))
+                else:
+                    self._consts[key] = (
+                        dh_params(self._dh, dtype, device),
+                        torch.tensor(self._tool, dtype=dtype, device=device),
+                        self._position_limits[:, 0].to(dtype=dtype, device=device),
+                        self._position_limits[:, 1].to(dtype=dtype, device=device),
+                        self._home.to(dtype=dtype, device=device),
+                        self._wrap.to(device=device),
+                    )
         return self._consts[key]
 
     # ------------------------------------------------------------------ checks
@@ -490,13 +502,19 @@ class Arm:
         """
         q = self._check_q(q, "q")
         batch = q.shape[:-1]
-        params, tool, *_ = self._constants(q.dtype, q.device)
         flat = q.reshape(-1, self._n)
-        if flat.shape[0] >= _IK_COORDS_MIN_BATCH:  # the axis-vector kernel (see _lm_solve)
+        if use_numpy(flat.shape[0], q):  # few rows on the CPU: numpy (see _ik), float64
+            params, tool, *_ = self._constants(q.dtype, q.device, NUMPY)
+            q_np = flat.detach().numpy().astype(np.float64, copy=False)
+            out = dh_fk_jacobian(q_np, params, tool, NUMPY)
+            pos, rot, jac = (torch.from_numpy(x).to(q.dtype) for x in out)
+        elif flat.shape[0] >= _IK_COORDS_MIN_BATCH:  # the axis-vector kernel (see _lm_solve)
+            params, tool, *_ = self._constants(q.dtype, q.device)
             coords = dh_coords(self._dh, tool, q.dtype, q.device)
             p, rc, jt = dh_fk_jacobian_coords(flat.T, coords)
             pos, rot, jac = p.T, rc.permute(2, 1, 0), jt.permute(2, 1, 0)
         else:
+            params, tool, *_ = self._constants(q.dtype, q.device)
             pos, rot, jac = dh_fk_jacobian(flat, params, tool)
         return pos.reshape(*batch, 3), rot.reshape(*batch, 3, 3), jac.reshape(*batch, 6, self._n)
 
@@ -773,46 +791,58 @@ class Arm:
             _positive(value, field)
         out_dtype, device = pos.dtype, pos.device
         dtype = torch.float64
-        params, tool, lo, hi, home, wrap = self._constants(dtype, device)
-        coords = dh_coords(self._dh, tool, dtype, device)  # cached; built outside inference mode
+        B = math.prod(batch)
+        # Few rows on the CPU: the same loop on numpy arrays (array_ops), ~3x fewer
+        # microseconds per call. IK never carries gradients (the inputs are detached).
+        xp = NUMPY if use_numpy(B, pos, rot, q_seed) else TORCH
+        params, tool, lo, hi, home, wrap = self._constants(dtype, device, xp)
+        coords = None if xp.is_numpy else dh_coords(self._dh, tool, dtype, device)
         # Inference mode: the loop is bound by per-op overhead, ~10 % lower there; the results
-        # are copied out of it below (callers get normal tensors).
-        with torch.inference_mode():
-            p_t = pos.detach().to(dtype).reshape(-1, 3)
-            r_t = rot.detach().to(device=device, dtype=dtype).reshape(-1, 3, 3)
-            B = p_t.shape[0]
+        # are copied out of it below (callers get normal tensors). numpy: no warnings for a
+        # singular solve (such rows fail, as with torch's solve_ex).
+        quiet = np.errstate(all="ignore") if xp.is_numpy else contextlib.nullcontext()
+        with torch.inference_mode(), quiet:
+            p_t = pos.detach().to(dtype).reshape(B, 3)
+            r_t = rot.detach().to(device=device, dtype=dtype).reshape(B, 3, 3)
             q0 = q_seed.detach().to(device=device, dtype=dtype).expand(*batch, n).reshape(B, n)
-            if not bool(torch.isfinite(q0).all()):
-                q0 = torch.where(torch.isfinite(q0).all(-1, keepdim=True), q0, home)
-            wrap = wrap if bool(wrap.any()) else None
-            q0 = _project(q0, lo, hi, wrap)  # a seed outside the limits: the nearest valid one
-            valid = torch.isfinite(p_t).all(-1) & torch.isfinite(r_t).flatten(1).all(-1)
-            rows = None if bool(valid.all()) else valid.nonzero().squeeze(-1)
-            q, ok = q0, valid.clone()
-            if rows is None or rows.numel():
+            if xp.is_numpy:
+                p_t, r_t, q0 = p_t.numpy(), r_t.numpy(), q0.numpy()
+            if not bool(xp.isfinite(q0).all()):
+                q0 = xp.where(xp.isfinite(q0).all(-1)[:, None], q0, home)
+            wrap = wrap if self._any_wrap else None
+            q0 = _project(q0, lo, hi, wrap, xp)  # a seed outside the limits: the nearest valid
+            valid = xp.isfinite(p_t).all(-1) & xp.isfinite(r_t).reshape(B, 9).all(-1)
+            rows = None if bool(valid.all()) else xp.nonzero(valid)
+            q, ok = q0, xp.clone(valid)
+            if rows is None or xp.numel(rows):
                 if rows is not None:
                     p_t, r_t, q = p_t[rows], r_t[rows], q0[rows]
                 # Coordinate-major layout [..., B]: one contiguous row per coordinate, so the
                 # elementwise kernels cost about the same at B = 1 and B = 1024.
-                p_t = p_t.clamp(-1e3, 1e3).T  # km away: unreachable, but |e|^2 must stay finite
-                r_t = r_t.permute(2, 1, 0)  # [3, 3, B]: r_t[k] = column k
+                p_t = xp.clamp(p_t, -1e3, 1e3).T  # km away: unreachable, |e|^2 stays finite
+                r_t = xp.permute(r_t, 2, 1, 0)  # [3, 3, B]: r_t[k] = column k
                 q_start = q.T
-                wrap_c = None if wrap is None else wrap.unsqueeze(-1)
-                limits = (lo.unsqueeze(-1), hi.unsqueeze(-1), wrap_c)
+                wrap_c = None if wrap is None else wrap[:, None]
+                limits = (lo[:, None], hi[:, None], wrap_c)
                 stall = math.inf if stall_after is None else stall_after
                 opts = (max_iters, pos_tol, rot_tol, damping, max_step, stall)
                 chain = (params, tool, coords)
-                q, conv = _lm_solve(p_t, r_t, q_start, chain, limits, opts)
+                q, conv = _lm_solve(p_t, r_t, q_start, chain, limits, opts, xp)
                 if restarts > 0:
                     restart_opts = (restart_iters, *opts[1:])
                     self._restart(
-                        p_t, r_t, q_start, q, conv, restarts, rng_seed, chain, limits, restart_opts
+                        p_t, r_t, q_start, q, conv, restarts, rng_seed, chain, limits,
+                        restart_opts, xp,
                     )
                 if rows is None:
                     q, ok = q.T, conv
                 else:
-                    q = q0.index_copy(0, rows, q.T)
-                    ok = ok.masked_scatter(valid, conv)
+                    q_all = xp.clone(q0)
+                    q_all[rows] = q.T
+                    q = q_all
+                    ok[valid] = conv
+            if xp.is_numpy:
+                q, ok = torch.from_numpy(q), torch.from_numpy(ok)
         q = q.to(out_dtype, copy=True).reshape(*batch, n)
         return q, ok.clone().reshape(batch)
 
@@ -825,116 +855,142 @@ class Arm:
         ok: torch.Tensor,
         restarts: int,
         rng_seed: int,
-        chain: tuple[DHTensors, torch.Tensor, DHCoords],
+        chain: tuple[DHTensors, torch.Tensor, DHCoords | None],
         limits: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
         opts: tuple[Any, ...],
+        xp: Any = TORCH,
     ) -> None:
-        """Retry the failed rows from other starts (tensors of :func:`_lm_solve`, seeds
+        """Retry the failed rows from other starts (arrays of :func:`_lm_solve`, seeds
         ``q0 [n, B]``); updates ``q`` and ``ok`` in place."""
         if bool(ok.all()):  # the common case: nothing to retry
             return
         lo, hi, _ = limits
-        dtype, device = q.dtype, q.device
         n = self._n
         sobol = torch.quasirandom.SobolEngine(n, scramble=True, seed=rng_seed)
-        unit = sobol.draw(restarts, dtype=torch.float64).to(device=device, dtype=dtype)
-        home = self._home.to(device=device, dtype=dtype)
-        starts = torch.cat([home.unsqueeze(0), lo.T + unit * (hi - lo).T], 0)  # [restarts + 1, n]
+        unit = sobol.draw(restarts, dtype=torch.float64)
+        if xp.is_numpy:
+            unit, home = unit.numpy(), self._home.numpy()
+        else:
+            unit = unit.to(device=q.device, dtype=q.dtype)
+            home = self._home.to(device=q.device, dtype=q.dtype)
+        starts = xp.cat([home[None], lo.T + unit * (hi - lo).T], 0)  # [restarts + 1, n]
         # Rows seeded at home skip the home start.
-        skip = ((q0 - home.unsqueeze(-1)).abs() <= 1e-12).all(0).long()  # [B]
+        skip = (abs(q0 - home[:, None]) <= 1e-12).all(0) * 1  # [B] int
         for first in range(0, restarts, _RESTART_CHUNK):
-            rows = (~ok).nonzero().squeeze(-1)
-            if rows.numel() == 0:
+            rows = xp.nonzero(~ok)
+            if xp.numel(rows) == 0:
                 return
             k = min(_RESTART_CHUNK, restarts - first)
-            F = rows.numel()
-            idx = first + torch.arange(k, device=device).unsqueeze(0) + skip[rows].unsqueeze(1)
+            F = xp.numel(rows)
+            idx = first + xp.arange(k, q)[None] + skip[rows][:, None]
             seeds = starts[idx]  # [F, k, n]
             qs, oks = _lm_solve(
-                p_t[:, rows].repeat_interleave(k, -1),
-                r_t[:, :, rows].repeat_interleave(k, -1),
+                xp.repeat_interleave(p_t[:, rows], k, -1),
+                xp.repeat_interleave(r_t[:, :, rows], k, -1),
                 seeds.reshape(F * k, n).T,
                 chain,
                 limits,
                 opts,
+                xp,
             )
-            qs, oks = qs.T.reshape(F, k, n), oks.view(F, k)
-            dist = ((qs - q0[:, rows].T.unsqueeze(1)) ** 2).sum(-1).masked_fill(~oks, math.inf)
-            best = qs[torch.arange(F, device=device), dist.argmin(1)]
+            qs, oks = qs.T.reshape(F, k, n), oks.reshape(F, k)
+            dist = xp.where(oks, ((qs - q0[:, rows].T[:, None]) ** 2).sum(-1), math.inf)
+            best = qs[xp.arange(F, q), xp.argmin(dist, 1)]
             found = oks.any(1)
-            q[:, rows] = torch.where(found.unsqueeze(-1), best, q[:, rows].T).T
+            q[:, rows] = xp.where(found[:, None], best, q[:, rows].T).T
             ok[rows] = found
 
 
+def _frozen_array(t: torch.Tensor) -> np.ndarray:
+    """A read-only numpy copy of a cached tensor (the NUMPY path's constants)."""
+    a = t.detach().cpu().numpy().copy()
+    a.setflags(write=False)
+    return a
+
+
 def _project(
-    q: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, wrap: torch.Tensor | None
+    q: torch.Tensor,
+    lo: torch.Tensor,
+    hi: torch.Tensor,
+    wrap: torch.Tensor | None,
+    xp: Any = TORCH,
 ) -> torch.Tensor:
     """Joint angles into the limits (``lo``, ``hi``, ``wrap`` broadcast against ``q``, either
     layout): full-turn joints (``wrap``; None if there are none) that leave their range wrap
     by 2 pi, the others clamp."""
     if wrap is not None:
         outside = wrap & ((q < lo) | (q > hi))
-        q = torch.where(outside, lo + torch.remainder(q - lo, _TWO_PI), q)
-    return torch.clamp(q, lo, hi)
+        q = xp.where(outside, lo + xp.remainder(q - lo, _TWO_PI), q)
+    return xp.clamp(q, lo, hi)
 
 
 def _fk_jacobian_coords(
-    q: torch.Tensor, chain: tuple[DHTensors, torch.Tensor, DHCoords]
+    q: torch.Tensor, chain: tuple[DHTensors, torch.Tensor, DHCoords | None], xp: Any = TORCH
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Pose and Jacobian in the layout of :func:`dh_fk_jacobian_coords` from ``q [n, B]``, by
     the 4x4 chain for small B (fewer ops) and the axis-vector kernel for large B."""
     params, tool, coords = chain
-    if q.shape[1] >= _IK_COORDS_MIN_BATCH:
+    if not xp.is_numpy and q.shape[1] >= _IK_COORDS_MIN_BATCH:
         return dh_fk_jacobian_coords(q, coords)
-    pos, rot, jac = dh_fk_jacobian(q.T, params, tool)
-    return pos.T, rot.permute(2, 1, 0), jac.permute(2, 1, 0)
+    pos, rot, jac = dh_fk_jacobian(q.T, params, tool, xp)
+    return pos.T, xp.permute(rot, 2, 1, 0), xp.permute(jac, 2, 1, 0)
+
+
+def _rotation_error_near_pi(r_err: Any, xp: Any) -> Any:
+    """:func:`so3_log` of ``r_err [3, 3, B]`` (R* R^T) as ``[3, B]``; the rare near-pi branch
+    of :func:`_lm_solve`, computed in torch for both backends (one implementation)."""
+    if xp.is_numpy:
+        return so3_log(torch.from_numpy(np.ascontiguousarray(r_err.transpose(2, 0, 1)))).numpy().T
+    return so3_log(r_err.permute(2, 0, 1)).T
 
 
 def _lm_solve(
     p_t: torch.Tensor,
     r_t: torch.Tensor,
     q: torch.Tensor,
-    chain: tuple[DHTensors, torch.Tensor, DHCoords],
+    chain: tuple[DHTensors, torch.Tensor, DHCoords | None],
     limits: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
     opts: tuple[Any, ...],
+    xp: Any = TORCH,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Batched LM in coordinate-major layout from ``q [n, B]`` (inside the limits) towards
     ``p_t [3, B]`` and ``r_t [3, 3, B]`` (``r_t[k]`` = column k of the target rotation);
     ``limits`` = (lo, hi, wrap) as ``[n, 1]``. Returns ``(q [n, B], converged [B])``.
+    ``xp``: the array backend of every argument (:mod:`ttrl.kinematics.array_ops`).
 
-    Written for few torch ops per iteration (one-ball IK is launch-overhead bound)."""
+    Written for few array calls per iteration (one-ball IK is call-overhead bound)."""
     lo, hi, wrap = limits
     max_iters, pos_tol, rot_tol, damping, max_step, stall_after = opts
     n, B = q.shape
-    q_out = q.clone()
-    conv_out = torch.zeros(B, dtype=torch.bool, device=q.device)
+    q_out = xp.clone(q)
+    conv_out = xp.zeros_bool(B, q)
     # Rows leave the batch once done (a large batch is otherwise paid for until its slowest,
     # often unreachable, row gives up); idx maps the remaining rows to the output.
-    idx = torch.arange(B, device=q.device)
+    idx = xp.arange(B, q)
     best_q = q
-    best_e = torch.full((B,), math.inf, dtype=q.dtype, device=q.device)
+    best_e = xp.full((B,), math.inf, q)
     ref_e = best_e
-    pos_tol2, tiny = pos_tol**2, torch.finfo(q.dtype).tiny
+    pos_tol2, tiny = pos_tol**2, _TINY
     for k in range(max_iters + 1):
-        p, rc, jt = _fk_jacobian_coords(q, chain)
+        p, rc, jt = _fk_jacobian_coords(q, chain, xp)
         e_p = p_t - p
         sq_p = (e_p * e_p).sum(0)
         # so3_log(R* R^T) without forming it: vee(R* R^T - R R*^T) = sum_k R_k x R*_k over
         # the columns, its norm is 2 sin(angle) and trace(R* R^T) - 1 = 2 cos(angle).
-        vee = torch.linalg.cross(rc, r_t, dim=1).sum(0)
+        vee = xp.cross(rc, r_t, 1).sum(0)
         cos2 = (rc * r_t).sum((0, 1)) - 1.0
-        sin2 = torch.linalg.vector_norm(vee, dim=0)
-        angle = torch.atan2(sin2, cos2)
-        e_r = vee * (angle / sin2.clamp_min(tiny))
+        sin2 = xp.norm0(vee)
+        angle = xp.atan2(sin2, cos2)
+        e_r = vee * (angle / xp.clamp_min(sin2, tiny))
         near = cos2 < -1.8  # angle > ~154 deg: vee is ill-conditioned, so3_log has the axis
         if bool(near.any()):
-            r_err = (r_t.unsqueeze(2) * rc.unsqueeze(1)).sum(0)  # [3, 3, B]: R* R^T
-            e_r = torch.where(near, so3_log(r_err.permute(2, 0, 1)).T, e_r)
+            r_err = (xp.unsqueeze(r_t, 2) * xp.unsqueeze(rc, 1)).sum(0)  # [3, 3, B]: R* R^T
+            e_r = xp.where(near, _rotation_error_near_pi(r_err, xp), e_r)
         conv = (sq_p <= pos_tol2) & (angle <= rot_tol)
-        e2 = 0.5 * torch.addcmul(sq_p, angle, angle)
+        e2 = 0.5 * xp.addcmul(sq_p, angle, angle)
         better = e2 < best_e
-        best_e = torch.where(better, e2, best_e)
-        best_q = torch.where(better, q, best_q)
+        best_e = xp.where(better, e2, best_e)
+        best_q = xp.where(better, q, best_q)
         if k == max_iters:
             break
         done = conv
@@ -945,26 +1001,26 @@ def _lm_solve(
             ref_e = best_e
         if bool(done.any()):
             out = idx[done]
-            q_out[:, out] = torch.where(conv[done], q[:, done], best_q[:, done])
+            q_out[:, out] = xp.where(conv[done], q[:, done], best_q[:, done])
             conv_out[out] = conv[done]
-            keep = (~done).nonzero().squeeze(-1)
-            if keep.numel() == 0:
+            keep = xp.nonzero(~done)
+            if xp.numel(keep) == 0:
                 return q_out, conv_out
-            idx, best_e, ref_e, e2 = (t.index_select(0, keep) for t in (idx, best_e, ref_e, e2))
+            idx, best_e, ref_e, e2 = (xp.take(t, keep, 0) for t in (idx, best_e, ref_e, e2))
             q, best_q, p_t, e_p, e_r, r_t, jt = (
-                t.index_select(-1, keep) for t in (q, best_q, p_t, e_p, e_r, r_t, jt)
+                xp.take(t, keep, -1) for t in (q, best_q, p_t, e_p, e_r, r_t, jt)
             )
         # Damped normal equations [J^T J + lambda I | J^T e], lambda = E + damping (Sugihara).
-        err = torch.cat([e_p, e_r], 0)
-        rhs = torch.cat([jt, err.unsqueeze(0)], 0)  # [n + 1, 6, B]
-        m = (jt.unsqueeze(1) * rhs.unsqueeze(0)).sum(2)  # [n, n + 1, B]
-        m[:, :n].diagonal(0, 0, 1).add_((e2 + damping).unsqueeze(-1))
-        m = m.permute(2, 0, 1)
-        dq = torch.linalg.solve_ex(m[..., :n], m[..., n:])[0][..., 0].T
+        err = xp.cat([e_p, e_r], 0)
+        rhs = xp.cat([jt, xp.unsqueeze(err, 0)], 0)  # [n + 1, 6, B]
+        m = (xp.unsqueeze(jt, 1) * xp.unsqueeze(rhs, 0)).sum(2)  # [n, n + 1, B]
+        xp.add_diag_(m, n, e2 + damping)
+        m = xp.permute(m, 2, 0, 1)
+        dq = xp.solve(m[..., :n], m[..., n:])[..., 0].T
         # Trust region: the largest joint step is at most max_step.
-        scale = max_step / dq.abs().amax(0).clamp_min(max_step)
-        q = _project(torch.addcmul(q, dq, scale), lo, hi, wrap)
+        scale = max_step / xp.clamp_min(xp.amax(abs(dq), 0), max_step)
+        q = _project(xp.addcmul(q, dq, scale), lo, hi, wrap, xp)
     # Rows still here return their best iterate (or the last one if it converged).
-    q_out[:, idx] = torch.where(conv, q, best_q)
+    q_out[:, idx] = xp.where(conv, q, best_q)
     conv_out[idx] = conv
     return q_out, conv_out

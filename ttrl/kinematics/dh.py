@@ -18,9 +18,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
+
+from ttrl.kinematics.array_ops import TORCH
 
 
 @dataclass(frozen=True)
@@ -89,30 +91,32 @@ def row_tail(row: DHRow) -> torch.Tensor:
     )
 
 
-def dh_frames(q: torch.Tensor, params: DHTensors) -> torch.Tensor:
+def dh_frames(q: torch.Tensor, params: DHTensors, xp: Any = TORCH) -> torch.Tensor:
     """Poses of DH frames 1..n in frame 0, batched.
 
     Args:
         q: ``[B, n]`` joint angles [rad].
-        params: :func:`dh_params` in the dtype/device of ``q``.
+        params: :func:`dh_params` in the dtype/device of ``q`` (numpy arrays for
+            ``xp = NUMPY``, see :mod:`ttrl.kinematics.array_ops`).
+        xp: the array backend of ``q`` and ``params``.
 
     Returns:
         ``[B, n, 4, 4]`` homogeneous transforms ``T_1 T_2 ... T_i`` (translations in m).
     """
     B, n = q.shape
     theta = q + params.theta_offset
-    c = torch.cos(theta).view(B, n, 1, 1)
-    s = torch.sin(theta).view(B, n, 1, 1)
-    local = torch.addcmul(torch.addcmul(params.const_part, c, params.cos_part), s, params.sin_part)
-    steps = local.unbind(1)
+    c = xp.cos(theta).reshape(B, n, 1, 1)
+    s = xp.sin(theta).reshape(B, n, 1, 1)
+    local = xp.addcmul(xp.addcmul(params.const_part, c, params.cos_part), s, params.sin_part)
+    steps = xp.unbind(local, 1)
     out = [steps[0]]
     for t in steps[1:]:
-        out.append(torch.bmm(out[-1], t))
-    return torch.stack(out, 1)
+        out.append(xp.bmm(out[-1], t))
+    return xp.stack(out, 1)
 
 
 def dh_fk_jacobian(
-    q: torch.Tensor, params: DHTensors, tool: torch.Tensor
+    q: torch.Tensor, params: DHTensors, tool: torch.Tensor, xp: Any = TORCH
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Tool pose and geometric Jacobian of a standard-DH serial arm, batched.
 
@@ -120,21 +124,22 @@ def dh_fk_jacobian(
         q: ``[B, n]`` joint angles [rad].
         params: :func:`dh_params` in the dtype/device of ``q``.
         tool: ``[4, 4]`` fixed transform from DH frame n to the tool frame.
+        xp: the array backend of ``q``, ``params`` and ``tool`` (:func:`dh_frames`).
 
     Returns:
         ``pos [B, 3]`` [m] and ``rot [B, 3, 3]`` of the tool frame in frame 0, and
         ``jac [B, 6, n]``: geometric Jacobian in frame 0 at the tool origin, linear rows
         first (``[v; w] = jac @ qd``).
     """
-    frames = dh_frames(q, params)
-    end = torch.matmul(frames[:, -1], tool)
+    frames = dh_frames(q, params, xp)
+    end = xp.matmul(frames[:, -1], tool)
     p_end = end[:, :3, 3]
     # Joint i turns about z_{i-1} through o_{i-1}; frame 0 is the identity: (z_0, o_0).
-    head = params.base_axis.expand(q.shape[0], 1, 3, 2)
-    axes = torch.cat([head, frames[:, :-1, :3, 2:]], 1)  # [B, n, 3, 2]: (z_{i-1}, o_{i-1})
-    z, o = axes.unbind(-1)
-    jv = torch.linalg.cross(z, p_end.unsqueeze(1) - o, dim=-1)
-    jac = torch.cat([jv, z], -1).transpose(1, 2)
+    head = xp.expand(params.base_axis, q.shape[0], 1, 3, 2)
+    axes = xp.cat([head, frames[:, :-1, :3, 2:]], 1)  # [B, n, 3, 2]: (z_{i-1}, o_{i-1})
+    z, o = xp.unbind(axes, -1)
+    jv = xp.cross(z, xp.unsqueeze(p_end, 1) - o, -1)
+    jac = xp.permute(xp.cat([jv, z], -1), 0, 2, 1)
     return p_end, end[:, :3, :3], jac
 
 

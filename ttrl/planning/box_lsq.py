@@ -10,11 +10,18 @@ rows at once with masks: it terminates with the exact KKT point (up to
 round-off) in at most a few dozen iterations for 6 variables. Two primal-dual
 active-set steps guess its start; on the planner's problems that cuts the
 time by about a third at B = 1 and a fifth at B = 1024 (same solutions to 1e-12).
+The method is written once against :mod:`ttrl.kinematics.array_ops`: a few rows on the CPU
+without autograd run it on numpy arrays (fewer microseconds per call), the rest on torch.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
 import torch
+
+from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
 
 # Primal-dual active-set steps of the warm start (see solve_box_lsq).
 _PDAS_STEPS = 2
@@ -42,7 +49,9 @@ def solve_box_lsq(
 
     Returns:
         ``(x [B, n], converged [B])``: the minimiser and whether its KKT
-        conditions hold.
+        conditions hold, in the dtype and on the device of ``A``. Up to
+        :data:`ttrl.kinematics.array_ops.NUMPY_MAX_BATCH` rows on the CPU without autograd
+        are solved on numpy (float64), the others on torch; both run the same code.
     """
     if A.ndim != 3 or b.ndim != 2 or A.shape[:2] != b.shape:
         raise ValueError(
@@ -51,60 +60,72 @@ def solve_box_lsq(
     B, _, n = A.shape
     lo = lo.expand(B, n).to(A)
     hi = hi.expand(B, n).to(A)
-    lo_all, hi_all = lo, hi
     if bool((lo > hi).any()):
         raise ValueError("lo must be <= hi elementwise")
-    At = A.transpose(1, 2)
+    if not use_numpy(B, A, b, lo, hi):
+        return _active_set(A, b, lo, hi, max_iter, ridge, TORCH)
+    args = (t.detach().numpy().astype(np.float64, copy=False) for t in (A, b, lo, hi))
+    with np.errstate(all="ignore"):  # 0 / 0 ratios are masked out, as in torch
+        x, ok = _active_set(*args, max_iter, ridge, NUMPY)
+    return torch.from_numpy(x).to(A.dtype), torch.from_numpy(ok)
+
+
+def _active_set(
+    A: Any, b: Any, lo: Any, hi: Any, max_iter: int, ridge: float, xp: Any
+) -> tuple[Any, Any]:
+    """:func:`solve_box_lsq` on arrays of the backend ``xp`` (``lo``, ``hi`` ``[B, n]``)."""
+    B, _, n = A.shape
+    lo_all, hi_all = lo, hi
+    At = xp.permute(A, 0, 2, 1)
     H = At @ A
-    scale = H.diagonal(dim1=1, dim2=2).sum(-1).clamp_min(1.0)
-    H = H + torch.diag_embed((ridge * scale).unsqueeze(-1).expand(B, n))
-    g = (At @ b.unsqueeze(-1)).squeeze(-1)
-    g_scale = g.abs().amax(-1) + 1.0
-    cols = torch.arange(n, device=A.device)
+    scale = xp.clamp_min(H.diagonal(0, 1, 2).sum(-1), 1.0)
+    H = H + xp.unsqueeze(xp.unsqueeze(ridge * scale, -1), -1) * xp.eye(n, H)
+    g = (At @ xp.unsqueeze(b, -1))[..., 0]
+    g_scale = xp.amax(abs(g), -1) + 1.0
+    cols = xp.arange(n, A)
 
     # Warm start: a few primal-dual active-set steps (a semismooth Newton method;
     # Hintermueller, Ito & Kunisch, SIAM J. Optim. 13, 2002) guess the optimal active set,
     # usually exactly, from the unconstrained minimiser; the primal active-set loop below
     # then verifies the guess or finishes from it. A bound is guessed active when the
     # coordinate-wise Newton step x_i - grad_i / H_ii crosses it.
-    x = torch.linalg.solve(H, g.unsqueeze(-1)).squeeze(-1)
-    h_diag = H.diagonal(dim1=1, dim2=2)
+    x = xp.solve(H, xp.unsqueeze(g, -1))[..., 0]
+    h_diag = H.diagonal(0, 1, 2)
     for _ in range(_PDAS_STEPS):
-        grad = torch.baddbmm(g.unsqueeze(-1), H, x.unsqueeze(-1), beta=-1.0).squeeze(-1)
-        guess = x - grad / h_diag
+        guess = x - xp.matvec_sub(H, x, g) / h_diag
         up = guess > hi
         down = (guess < lo) & ~up
         work = up | down
-        x_fix = torch.where(up, hi, torch.where(down, lo, torch.zeros_like(x)))
+        x_fix = xp.where(up, hi, xp.where(down, lo, 0.0 * x))
         free = ~work
-        Hm = torch.where(
-            free.unsqueeze(-1) & free.unsqueeze(-2), H, torch.diag_embed(work.to(H.dtype))
+        Hm = xp.where(
+            xp.unsqueeze(free, -1) & xp.unsqueeze(free, -2), H, xp.diag_embed(xp.as_float(work, H))
         )
-        rhs = torch.where(work, x_fix, g - (H @ x_fix.unsqueeze(-1)).squeeze(-1))
-        x = torch.linalg.solve(Hm, rhs.unsqueeze(-1)).squeeze(-1)
+        rhs = xp.where(work, x_fix, g - (H @ xp.unsqueeze(x_fix, -1))[..., 0])
+        x = xp.solve(Hm, xp.unsqueeze(rhs, -1))[..., 0]
     # A guess inside the bounds minimises the objective over its working set (it solved
     # that system exactly): such rows start stationary. The others start from the clamp.
     stationary = ((x >= lo) & (x <= hi)).all(-1)
-    x = x.clamp(lo, hi)
+    x = xp.clamp(x, lo, hi)
     at_lo = x <= lo
     at_hi = (x >= hi) & ~at_lo
-    x_out = x.clone()
-    done_out = torch.zeros(B, dtype=torch.bool, device=A.device)
+    x_out = xp.clone(x)
+    done_out = xp.zeros_bool(B, A)
     # Only unfinished rows are iterated: rows leave the batch once optimal (most need
-    # 2-4 iterations, a few up to ~10 at B = 1024). Written for few torch ops per
-    # iteration: at B = 1 the solve costs its op count.
-    idx = torch.arange(B, device=A.device)
+    # 2-4 iterations, a few up to ~10 at B = 1024). Written for few array calls per
+    # iteration: at B = 1 the solve costs its call count.
+    idx = xp.arange(B, A)
     # stationary: True once x minimises the objective with the working-set variables fixed.
     inf = float("inf")
     for _ in range(max_iter):
-        grad = torch.baddbmm(g.unsqueeze(-1), H, x.unsqueeze(-1), beta=-1.0).squeeze(-1)
-        tol = 1e-10 * (grad.abs().amax(-1) + g_scale)
+        grad = xp.matvec_sub(H, x, g)
+        tol = 1e-10 * (xp.amax(abs(grad), -1) + g_scale)
         work = at_lo | at_hi
 
         # Stationary rows: optimal if every working-set multiplier is >= 0,
         # else release the bound with the most negative one.
-        lam = torch.where(at_hi, -grad, grad).masked_fill_(~work, inf)
-        lam_min, j_min = lam.min(-1)
+        lam = xp.where(work, xp.where(at_hi, -grad, grad), inf)
+        lam_min, j_min = xp.min_arg(lam, -1)
         done = stationary & (lam_min >= -tol)
         if bool(done.any()):
             x_out[idx[done]] = x[done]
@@ -113,9 +134,9 @@ def solve_box_lsq(
             idx, x, H, g, lo, hi = idx[keep], x[keep], H[keep], g[keep], lo[keep], hi[keep]
             at_lo, at_hi, stationary = at_lo[keep], at_hi[keep], stationary[keep]
             grad, j_min, g_scale = grad[keep], j_min[keep], g_scale[keep]
-            if idx.numel() == 0:
+            if xp.numel(idx) == 0:
                 break
-        rel = (cols == j_min.unsqueeze(-1)) & stationary.unsqueeze(-1)
+        rel = (cols == xp.unsqueeze(j_min, -1)) & xp.unsqueeze(stationary, -1)
         at_lo, at_hi = at_lo & ~rel, at_hi & ~rel
 
         # Newton step in the free variables, H_FF p_F = -grad_F, cut at the first bound
@@ -123,22 +144,22 @@ def solve_box_lsq(
         # rows of the system are the identity with a zero right-hand side.
         work = at_lo | at_hi
         free = ~work
-        Hm = torch.where(
-            free.unsqueeze(-1) & free.unsqueeze(-2), H, torch.diag_embed(work.to(H.dtype))
+        Hm = xp.where(
+            xp.unsqueeze(free, -1) & xp.unsqueeze(free, -2), H, xp.diag_embed(xp.as_float(work, H))
         )
-        p = torch.linalg.solve(Hm, grad.neg().masked_fill_(work, 0.0))
+        p = xp.solve(Hm, xp.unsqueeze(xp.where(work, 0.0, -grad), -1))[..., 0]
         up = p > 0
-        ratio = (torch.where(up, hi, lo) - x) / p
-        ratio = ratio.masked_fill_(work | (p == 0), inf)
-        alpha, j_blk = ratio.clamp_min_(0.0).min(-1)
+        ratio = (xp.where(up, hi, lo) - x) / p
+        ratio = xp.where(work | (p == 0), inf, ratio)
+        alpha, j_blk = xp.min_arg(xp.clamp_min(ratio, 0.0), -1)
         blocked = alpha < 1.0
-        x = torch.addcmul(x, alpha.clamp_max(1.0).unsqueeze(-1), p)
-        blk = (cols == j_blk.unsqueeze(-1)) & blocked.unsqueeze(-1)
+        x = xp.addcmul(x, xp.unsqueeze(xp.clamp_max(alpha, 1.0), -1), p)
+        blk = (cols == xp.unsqueeze(j_blk, -1)) & xp.unsqueeze(blocked, -1)
         hit_hi, hit_lo = blk & up, blk & ~up
-        x = torch.where(hit_hi, hi, torch.where(hit_lo, lo, x))
+        x = xp.where(hit_hi, hi, xp.where(hit_lo, lo, x))
         at_hi, at_lo = at_hi | hit_hi, at_lo | hit_lo
         stationary = ~blocked
     else:
-        if idx.numel():
+        if xp.numel(idx):
             x_out[idx] = x  # not converged: the last (feasible) iterate
-    return x_out.clamp(lo_all, hi_all), done_out
+    return xp.clamp(x_out, lo_all, hi_all), done_out
