@@ -364,46 +364,51 @@ class Arm:
         """
         key = (dtype, str(torch.device(device)))
         if key not in self._chains:
-
-            def offset(m: np.ndarray) -> pk.Transform3d:
-                mat = torch.tensor(m, dtype=dtype, device=device).unsqueeze(0)
-                return pk.Transform3d(matrix=mat, dtype=dtype, device=device)
-
-            origins = joint_origins(self._dh, self._tool)
-            root = pk.Frame(
-                "base_link",
-                link=pk.Link("base_link"),
-                joint=pk.Joint("base_fixed", dtype=dtype, device=device),
-            )
-            frame = root
-            for i, name in enumerate(self._joint_names):
-                lo, hi = self._position_limits[i].tolist()
-                v = float(self._velocity_limits[i])
-                joint = pk.Joint(
-                    name,
-                    offset=offset(origins[i]),
-                    joint_type="revolute",
-                    axis=(0.0, 0.0, 1.0),
-                    dtype=dtype,
-                    device=device,
-                    limits=(lo, hi),
-                    velocity_limits=(-v, v),
-                )
-                child = pk.Frame(f"link_{i + 1}", link=pk.Link(f"link_{i + 1}"), joint=joint)
-                frame.children = [child]
-                frame = child
-            frame.children = [
-                pk.Frame(
-                    "racket",
-                    link=pk.Link("racket"),
-                    joint=pk.Joint(
-                        "racket_joint", offset=offset(origins[-1]), dtype=dtype, device=device
-                    ),
-                )
-            ]
-            chain = pk.Chain(root, dtype=dtype, device=device)
-            self._chains[key] = pk.SerialChain(chain, "racket", dtype=dtype, device=device)
+            with torch.inference_mode(False):  # a cache: must serve autograd callers too
+                self._chains[key] = self._make_chain(dtype, device)
         return self._chains[key]
+
+    def _make_chain(self, dtype: torch.dtype, device: torch.device | str) -> pk.SerialChain:
+        """:meth:`chain`, uncached."""
+
+        def offset(m: np.ndarray) -> pk.Transform3d:
+            mat = torch.tensor(m, dtype=dtype, device=device).unsqueeze(0)
+            return pk.Transform3d(matrix=mat, dtype=dtype, device=device)
+
+        origins = joint_origins(self._dh, self._tool)
+        root = pk.Frame(
+            "base_link",
+            link=pk.Link("base_link"),
+            joint=pk.Joint("base_fixed", dtype=dtype, device=device),
+        )
+        frame = root
+        for i, name in enumerate(self._joint_names):
+            lo, hi = self._position_limits[i].tolist()
+            v = float(self._velocity_limits[i])
+            joint = pk.Joint(
+                name,
+                offset=offset(origins[i]),
+                joint_type="revolute",
+                axis=(0.0, 0.0, 1.0),
+                dtype=dtype,
+                device=device,
+                limits=(lo, hi),
+                velocity_limits=(-v, v),
+            )
+            child = pk.Frame(f"link_{i + 1}", link=pk.Link(f"link_{i + 1}"), joint=joint)
+            frame.children = [child]
+            frame = child
+        frame.children = [
+            pk.Frame(
+                "racket",
+                link=pk.Link("racket"),
+                joint=pk.Joint(
+                    "racket_joint", offset=offset(origins[-1]), dtype=dtype, device=device
+                ),
+            )
+        ]
+        chain = pk.Chain(root, dtype=dtype, device=device)
+        return pk.SerialChain(chain, "racket", dtype=dtype, device=device)
 
     def _constants(
         self, dtype: torch.dtype, device: torch.device | str, xp: Any = TORCH

@@ -209,18 +209,26 @@ def dh_coords(
     t = torch.as_tensor(tool, dtype=torch.float64).tolist()
     key = (tuple(dh), tuple(map(tuple, t)), dtype, str(torch.device(device)))
     if key not in _COORDS:
-        rows = tuple(
-            (_exact(r.d), _exact(r.a), _exact(math.cos(r.alpha)), _exact(math.sin(r.alpha)))
-            for r in dh
-        )
-        _COORDS[key] = DHCoords(
-            rows,
-            tuple(tuple(_exact(v) for v in t[i][:3]) for i in range(3)),
-            tuple(_exact(t[i][3]) for i in range(3)),
-            torch.tensor([[r.theta_offset] for r in dh], dtype=dtype, device=device),
-            torch.eye(3, dtype=dtype, device=device).unsqueeze(-1),
-        )
+        _COORDS[key] = _make_coords(dh, t, dtype, device)
     return _COORDS[key]
+
+
+@torch.inference_mode(False)  # a cache: its tensors must serve autograd callers too
+def _make_coords(
+    dh: Sequence[DHRow], t: list[list[float]], dtype: torch.dtype, device: torch.device | str
+) -> DHCoords:
+    """:func:`dh_coords` uncached, from the tool as nested lists ``t``."""
+    rows = tuple(
+        (_exact(r.d), _exact(r.a), _exact(math.cos(r.alpha)), _exact(math.sin(r.alpha)))
+        for r in dh
+    )
+    return DHCoords(
+        rows,
+        tuple(tuple(_exact(v) for v in t[i][:3]) for i in range(3)),
+        tuple(_exact(t[i][3]) for i in range(3)),
+        torch.tensor([[r.theta_offset] for r in dh], dtype=dtype, device=device),
+        torch.eye(3, dtype=dtype, device=device).unsqueeze(-1),
+    )
 
 
 def dh_axes_coords(
@@ -352,9 +360,10 @@ _LOG_INDICES: dict[torch.device, tuple[torch.Tensor, torch.Tensor, torch.Tensor]
 def _log_indices(device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Flat indices of R_21, R_02, R_10 / R_12, R_20, R_01 / the diagonal, cached per device."""
     if device not in _LOG_INDICES:
-        _LOG_INDICES[device] = tuple(
-            torch.tensor(i, device=device) for i in ([7, 2, 3], [5, 6, 1], [0, 4, 8])
-        )
+        with torch.inference_mode(False):  # a cache: must serve autograd callers too
+            _LOG_INDICES[device] = tuple(
+                torch.tensor(i, device=device) for i in ([7, 2, 3], [5, 6, 1], [0, 4, 8])
+            )
     return _LOG_INDICES[device]
 
 

@@ -14,6 +14,7 @@ import math
 import weakref
 from dataclasses import dataclass, fields
 from enum import IntEnum
+from typing import NamedTuple
 
 import torch
 
@@ -223,6 +224,74 @@ def _check_inputs(arm: Arm, q_init: torch.Tensor, action: HitAction) -> None:
         raise ValueError(f"q_init must be [{B}, {arm.n_joints}], got {tuple(q_init.shape)}")
 
 
+class _ArmTensors(NamedTuple):
+    """Per-arm constants of :func:`plan_swing` on one device, float64 (cached)."""
+
+    lo: torch.Tensor  # [n] lower joint limits [rad]
+    hi: torch.Tensor  # [n] upper joint limits [rad]
+    vlim: torch.Tensor  # [n] joint speed limits [rad/s]
+    home: torch.Tensor  # [n] rest configuration [rad]
+    base_pos: torch.Tensor  # [3] base origin in the world frame [m]
+    base_rot: torch.Tensor  # [3, 3] base orientation in the world frame
+    rotated: bool  # base_rot is not the identity
+
+
+_ARM_TENSORS: weakref.WeakKeyDictionary[Arm, dict[str, _ArmTensors]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _arm_tensors(arm: Arm, dev: torch.device) -> _ArmTensors:
+    """Cached :class:`_ArmTensors` of ``arm`` on ``dev`` (built outside inference mode)."""
+    per_dev = _ARM_TENSORS.setdefault(arm, {})
+    key = str(dev)
+    if key not in per_dev:
+        with torch.inference_mode(False):
+            qlim = arm.position_limits.to(dev, _DTYPE)
+            base_pos, base_rot = (x.to(dev, _DTYPE) for x in arm.base_pose)
+            eye = torch.eye(3, dtype=_DTYPE, device=dev)
+            per_dev[key] = _ArmTensors(
+                qlim[:, 0].clone(),
+                qlim[:, 1].clone(),
+                arm.velocity_limits.to(dev, _DTYPE),
+                arm.home.to(dev, _DTYPE),
+                base_pos,
+                base_rot,
+                not bool((base_rot == eye).all()),
+            )
+    return per_dev[key]
+
+
+class _Reasons:
+    """The failed checks of a batch in the order they ran; the first failed one is a row's
+    reason. Stacked once when asked (each check costs no torch call here: at B = 1 the
+    planner's time is its number of torch calls)."""
+
+    def __init__(self) -> None:
+        self.masks: list[torch.Tensor] = []
+        self.codes: list[int] = []
+
+    def fail(self, mask: torch.Tensor, code: PlanStatus) -> None:
+        """Rows of ``mask [B]`` fail with ``code`` (unless an earlier check failed them)."""
+        self.masks.append(mask)
+        self.codes.append(int(code))
+
+    def ok(self, B: int, dev: torch.device) -> torch.Tensor:
+        """``[B]`` bool: no check failed."""
+        if not self.masks:
+            return torch.ones(B, dtype=torch.bool, device=dev)
+        return ~torch.stack(self.masks).any(0)
+
+    def reason(self, B: int, dev: torch.device) -> torch.Tensor:
+        """``[B]`` int64 :class:`PlanStatus` codes (the first failed check; 0 if none)."""
+        if not self.masks:
+            return torch.zeros(B, dtype=torch.long, device=dev)
+        failed = torch.stack(self.masks)  # [K, B]
+        first = failed.to(torch.uint8).argmax(0)  # argmax returns the first maximum
+        codes = torch.tensor(self.codes, device=dev)[first]
+        return torch.where(failed.any(0), codes, 0)
+
+
 def plan_swing(
     arm: Arm,
     q_init: torch.Tensor,
@@ -247,45 +316,62 @@ def plan_swing(
     """
     cfg = config if config is not None else PlannerConfig()
     _check_inputs(arm, q_init, action)
+    # Inference mode: at B = 1 the planner is bound by per-call overhead, ~10 % lower there.
+    # Every cache filled on the way is built outside it (Arm, dh_coords, _arm_tensors,
+    # _check_geometry, _swept_constants), and the plan's tensors are copied out of it, so
+    # callers get normal tensors.
+    with torch.inference_mode():
+        plan = _plan_swing(arm, q_init, action, cfg)
+    return SwingPlan(
+        q_init=plan.q_init.clone(),
+        q_hit=plan.q_hit.clone(),
+        qd_hit=plan.qd_hit.clone(),
+        coeffs=plan.coeffs.clone(),
+        phase_time=plan.phase_time.clone(),
+        sigma=plan.sigma.clone(),
+        feasible=plan.feasible.clone(),
+        reason=plan.reason.clone(),
+        safe=plan.safe,
+    )
+
+
+def _plan_swing(arm: Arm, q_init: torch.Tensor, action: HitAction, cfg: PlannerConfig) -> SwingPlan:
+    """:func:`plan_swing` after the input checks (run in inference mode)."""
     dev = q_init.device
     B, n = action.batch_size, arm.n_joints
+    k = _arm_tensors(arm, dev)
     q0 = q_init.to(_DTYPE)
     pos, rpy = action.pos.to(dev, _DTYPE), action.rpy.to(dev, _DTYPE)
     vel, T = action.vel.to(dev, _DTYPE), action.time.to(dev, _DTYPE)
-    reason = torch.zeros(B, dtype=torch.long, device=dev)
-
-    def fail(mask: torch.Tensor, code: PlanStatus) -> None:
-        reason.masked_fill_(mask & (reason == 0), int(code))
-
-    qlim = arm.position_limits.to(dev, _DTYPE)
-    vlim = arm.velocity_limits.to(dev, _DTYPE)
+    checks = _Reasons()
+    fail = checks.fail
 
     finite = torch.cat([pos, rpy, vel, T.unsqueeze(-1), q0], -1).isfinite().all(-1)
-    fail(~finite, PlanStatus.NON_FINITE_INPUT)
-    fail(~((T >= cfg.min_hit_time) & (T <= cfg.max_hit_time)), PlanStatus.BAD_HIT_TIME)
-    q_ok = ((q0 >= qlim[:, 0]) & (q0 <= qlim[:, 1])).all(-1)
-    fail(~q_ok, PlanStatus.INVALID_Q_INIT)
-
-    # Rows already rejected get a harmless placeholder so no NaN spreads.
-    bad = reason != 0
-    home = arm.home.to(dev, _DTYPE).expand(B, n)
-    q0 = torch.where(bad.unsqueeze(-1) & ~q_ok.unsqueeze(-1) | ~q0.isfinite(), home, q0)
-    if bool(bad.any()):
+    t_ok = (T >= cfg.min_hit_time) & (T <= cfg.max_hit_time)
+    q_ok = ((q0 >= k.lo) & (q0 <= k.hi)).all(-1)
+    good = finite & t_ok & q_ok
+    if not bool(good.all()):
+        fail(~finite, PlanStatus.NON_FINITE_INPUT)
+        fail(~t_ok, PlanStatus.BAD_HIT_TIME)
+        fail(~q_ok, PlanStatus.INVALID_Q_INIT)
+        # Rows already rejected get a harmless placeholder so no NaN spreads.
+        bad = ~good
+        home = k.home.expand(B, n)
+        q0 = torch.where(bad.unsqueeze(-1) & ~q_ok.unsqueeze(-1) | ~q0.isfinite(), home, q0)
         p_home, r_home = arm.fk_world(q0)
         pos = torch.where(bad.unsqueeze(-1), p_home, pos)
         rpy = torch.where(bad.unsqueeze(-1), matrix_to_rpy(r_home), rpy)
         vel = torch.where(bad.unsqueeze(-1), torch.zeros_like(vel), vel)
         T = torch.where(bad, torch.ones_like(T), T)
 
-    base_pos, _ = arm.base_pose
     if cfg.safe:
         fail(pos[:, 2] < cfg.table.height + cfg.min_hit_height, PlanStatus.TOO_LOW)
-        dist = (pos - base_pos.to(dev, _DTYPE)).norm(dim=-1)
+        dist = torch.linalg.vector_norm(pos - k.base_pos, dim=-1)
         fail(dist > cfg.max_reach, PlanStatus.OUT_OF_REACH)
 
     # Eq. (4): hit pose (world frame) by IK, warm-started from q_init; only for rows not
     # refused yet (an out-of-reach target would otherwise pay for every IK restart).
-    live = reason == 0
+    live = checks.ok(B, dev)
     ik_opts = dict(
         max_iters=cfg.ik_max_iters, restarts=cfg.ik_retries, restart_iters=cfg.ik_restart_iters
     )
@@ -300,14 +386,13 @@ def plan_swing(
 
     # Eq. (5): min 0.5 ||W (J qd - [v_h, 0])||^2 s.t. |qd| <= qd_M.
     _, _, J = arm.fk_jacobian(q_hit)  # closed-form DH: same J as arm.jacobian, fewer ops
-    v_b = vel @ arm.base_pose[1].to(dev, _DTYPE)  # R_wb^T v, row vectors
-    target = torch.cat([v_b, torch.zeros_like(v_b)], -1)
+    v_b = vel @ k.base_rot if k.rotated else vel  # R_wb^T v, row vectors
     w = torch.tensor(cfg.weights, dtype=_DTYPE, device=dev)
-    qd_hit, lsq_ok = solve_box_lsq(w[:, None] * J, w * target, -vlim, vlim)
+    target = torch.cat([v_b * w[:3], torch.zeros_like(v_b)], -1)  # W [v_h, 0]
+    qd_hit, lsq_ok = solve_box_lsq(w[:, None] * J, target, -k.vlim, k.vlim)
     fail(~lsq_ok, PlanStatus.VELOCITY_SOLVE_FAILED)
 
     # Eq. (6) with Table I: forward q_init -> q_hit, backward q_hit -> q_init, each T_h long.
-    zero = torch.zeros_like(q0)
     Tb = T.unsqueeze(-1)
     travel = q_hit - q0
     v_eta = qd_hit * Tb  # hit velocity in phase-time units
@@ -317,36 +402,41 @@ def plan_swing(
     # backward phase is the forward shape reflected in time with the hit velocity negated).
     v_phases = torch.stack([v_eta, -v_eta], 1)  # [B, 2, 6]
     dq_max, f_min, f_max, ddq_max = rest_start_extrema(travel.unsqueeze(1), v_phases)
-    q_min, q_max = q0.unsqueeze(1) + f_min, q0.unsqueeze(1) + f_max
     speed = dq_max.amax(1) / Tb  # [B, 6] rad/s
-    sigma = (speed / vlim).amax(-1).clamp_min(1.0)
+    sigma = (speed / k.vlim).amax(-1).clamp_min(1.0)
     if not cfg.safe:
         sigma = torch.ones_like(sigma)
-    fail(sigma > cfg.max_sigma, PlanStatus.SIGMA_TOO_LARGE)
+    if cfg.max_sigma < math.inf:
+        fail(sigma > cfg.max_sigma, PlanStatus.SIGMA_TOO_LARGE)
 
     # Beyond the paper: joint position limits over the whole motion, exactly.
-    inside = (q_min.amin(1) >= qlim[:, 0]) & (q_max.amax(1) <= qlim[:, 1])
+    inside = (q0 + f_min.amin(1) >= k.lo) & (q0 + f_max.amax(1) <= k.hi)
     fail(~inside.all(-1), PlanStatus.JOINT_LIMIT)
 
     phase_time = sigma * T
-    code = _swept_checks(arm, q0, travel, v_phases, ddq_max, phase_time, cfg, reason == 0)
+    active = checks.ok(B, dev)
+    code = _swept_checks(arm, q0, travel, v_phases, ddq_max, phase_time, cfg, active)
     fail(code == 1, PlanStatus.TABLE_COLLISION)
     fail(code == 2, PlanStatus.BASE_COLLISION)
 
-    feasible = reason == 0
+    feasible = checks.ok(B, dev)
+    reason = checks.reason(B, dev)
+    sigma = torch.where(sigma.isfinite(), sigma, torch.ones_like(sigma))
+    if bool(feasible.all()):  # the common case: no row to hold (and q_init was valid)
+        return SwingPlan(q0, q_hit, qd_hit, coeffs, phase_time, sigma, feasible, reason, cfg.safe)
     # Infeasible rows: a constant polynomial at q_init (stay where you are).
     q_start = q_init.to(_DTYPE)
-    q_start = torch.where(q_start.isfinite().all(-1, keepdim=True), q_start, home)
+    q_start = torch.where(q_start.isfinite().all(-1, keepdim=True), q_start, k.home)
     hold = torch.zeros_like(coeffs)
     hold[..., 0] = q_start.unsqueeze(1)
     f4 = feasible[:, None, None, None]
     return SwingPlan(
         q_init=q_start,
         q_hit=torch.where(feasible.unsqueeze(-1), q_hit, q_start),
-        qd_hit=torch.where(feasible.unsqueeze(-1), qd_hit, zero),
+        qd_hit=torch.where(feasible.unsqueeze(-1), qd_hit, torch.zeros_like(qd_hit)),
         coeffs=torch.where(f4, coeffs, hold),
         phase_time=torch.where(feasible, phase_time, torch.zeros_like(phase_time)),
-        sigma=torch.where(sigma.isfinite(), sigma, torch.ones_like(sigma)),
+        sigma=sigma,
         feasible=feasible,
         reason=reason,
         safe=cfg.safe,
