@@ -538,6 +538,87 @@ def _make_check_geometry(arm: Arm) -> tuple[torch.Tensor, ...]:
     return weights, levers, torch.tensor(racket)[order], torch.tensor(near)[order]
 
 
+class _SweptConstants(NamedTuple):
+    """What :func:`_swept_checks` derives from the arm and the config alone (cached)."""
+
+    weights: torch.Tensor  # [P, n + 1] link-point combinations (geometry dtype)
+    levers: torch.Tensor  # [P, n] their lever bounds [m]
+    n_pts: int
+    first_near: int  # first point checked against the base column
+    half_x: torch.Tensor  # [P, 1] table half length grown per point [m]
+    half_y: torch.Tensor  # [P, 1] table half width grown per point [m]
+    table_top: torch.Tensor  # [P, 1] keep-out top per point, world z [m]
+    table_top_b: torch.Tensor  # [P, 1] the same in the base frame [m]
+    table_centre: list[float]  # table centre (x, y) in the base frame [m]
+    base_r: torch.Tensor  # [P_near, 1] base keep-out radius per point [m]
+    base_pos: torch.Tensor  # [3] base origin, world frame (geometry dtype)
+    base_rot: torch.Tensor  # [3, 3] base orientation, world frame (geometry dtype)
+    rotated: bool
+    offs: torch.Tensor  # [4] children's centres in units of the parent's half-width
+    phase0: torch.Tensor  # [2 k0] phase index of each first-level interval of a row
+    eta0: torch.Tensor  # [2 k0] centre of each first-level interval of a row
+    first_shape: tuple[torch.Tensor, ...]  # rest_shape at the first-level centres, [1,1,k0,1]
+
+
+_SWEPT: weakref.WeakKeyDictionary[Arm, dict[tuple, _SweptConstants]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _swept_constants(arm: Arm, cfg: PlannerConfig, dev: torch.device) -> _SweptConstants:
+    """Cached :class:`_SweptConstants` per arm, device and the config values they use."""
+    tb = cfg.table
+    key = (
+        str(dev), tb.height, tb.length, tb.width, cfg.table_clearance, cfg.link_clearance,
+        cfg.base_radius, cfg.base_height,
+    )
+    per_arm = _SWEPT.setdefault(arm, {})
+    if key not in per_arm:
+        with torch.inference_mode(False):  # a cache: built outside inference mode
+            per_arm[key] = _make_swept_constants(arm, cfg, dev)
+    return per_arm[key]
+
+
+def _make_swept_constants(arm: Arm, cfg: PlannerConfig, dev: torch.device) -> _SweptConstants:
+    """:func:`_swept_constants`, uncached."""
+    geo = _GEOMETRY_DTYPE
+    weights, levers, is_racket, near_base = _check_geometry(arm)
+    weights, levers = weights.to(dev, geo), levers.to(dev, geo)
+    is_racket, near_base = is_racket.to(dev), near_base.to(dev)
+    first_near = int(near_base.long().argmax())
+    table = cfg.table
+    r_rack = arm.racket_radius
+    # Per checked point, as [P, 1] columns against [P, M] coordinates.
+    grow = torch.where(is_racket, r_rack, cfg.link_clearance).to(geo).unsqueeze(-1)
+    clear = torch.where(is_racket, cfg.table_clearance, cfg.link_clearance).to(_DTYPE)
+    table_top = table.height + clear.unsqueeze(-1)
+    base_r = torch.where(is_racket, cfg.base_radius + r_rack, cfg.base_radius).to(geo)
+    base_pos, base_rot = (x.to(dev, _DTYPE) for x in arm.base_pose)
+    rotated = not bool((base_rot == torch.eye(3, dtype=_DTYPE, device=dev)).all())
+    k0 = _K0
+    centre = (torch.arange(k0, dtype=_DTYPE, device=dev) + 0.5) / k0
+    return _SweptConstants(
+        weights=weights,
+        levers=levers,
+        n_pts=weights.shape[0],
+        first_near=first_near,
+        half_x=table.half_length + grow,
+        half_y=table.half_width + grow,
+        table_top=table_top.to(geo),
+        # Without a base rotation the table is checked in the base frame: its centre there.
+        table_top_b=(table_top - base_pos[2]).to(geo),
+        table_centre=(-base_pos).tolist(),
+        base_r=base_r[first_near:].unsqueeze(-1),
+        base_pos=base_pos.to(geo),
+        base_rot=base_rot.to(geo),
+        rotated=rotated,
+        offs=torch.tensor([-0.75, -0.25, 0.25, 0.75], dtype=_DTYPE, device=dev),
+        phase0=torch.arange(2, device=dev).repeat_interleave(k0),
+        eta0=centre.repeat(2),
+        first_shape=tuple(x.view(1, 1, k0, 1) for x in rest_shape(centre)),
+    )
+
+
 def _swept_checks(
     arm: Arm,
     q_rest: torch.Tensor,
@@ -589,41 +670,26 @@ def _swept_checks(
     B = q_rest.shape[0]
     dev = q_rest.device
     code = torch.zeros(B, dtype=torch.long, device=dev)
+    c = _swept_constants(arm, cfg, dev)
+    weights, levers, n_pts, first_near = c.weights, c.levers, c.n_pts, c.first_near
+    half_x, half_y, base_r, rotated = c.half_x, c.half_y, c.base_r, c.rotated
+    table_centre, table_top, table_top_b = c.table_centre, c.table_top, c.table_top_b
+    base_pos_g, base_rot_g, offs = c.base_pos, c.base_rot, c.offs
     geo = _GEOMETRY_DTYPE
-    weights, levers, is_racket, near_base = _check_geometry(arm)
-    weights, levers = weights.to(dev, geo), levers.to(dev, geo)
-    is_racket, near_base = is_racket.to(dev), near_base.to(dev)
-    n_pts = weights.shape[0]
-    first_near = int(near_base.long().argmax())
-    table = cfg.table
-    r_rack = arm.racket_radius
-    # Per checked point, as [P, 1] columns against [P, M] coordinates.
-    grow = torch.where(is_racket, r_rack, cfg.link_clearance).to(geo).unsqueeze(-1)
-    clear = torch.where(is_racket, cfg.table_clearance, cfg.link_clearance).to(_DTYPE)
-    table_top = table.height + clear.unsqueeze(-1)
-    base_r = torch.where(is_racket, cfg.base_radius + r_rack, cfg.base_radius).to(geo)
-    base_r = base_r[first_near:].unsqueeze(-1)
-    half_x, half_y = table.half_length + grow, table.half_width + grow
-    base_pos, base_rot = (x.to(dev, _DTYPE) for x in arm.base_pose)
-    rotated = not bool((base_rot == torch.eye(3, dtype=_DTYPE, device=dev)).all())
-    # Without a base rotation the table is checked in the base frame: its centre there.
-    table_centre = (-base_pos).tolist()
-    table_top_b = (table_top - base_pos[2]).to(geo)
-    table_top = table_top.to(geo)
-    base_pos_g, base_rot_g = base_pos.to(geo), base_rot.to(geo)
 
-    rows = active.nonzero().squeeze(-1)
+    all_rows = bool(active.all())
+    rows = torch.arange(B, device=dev) if all_rows else active.nonzero().squeeze(-1)
     n_rows = rows.numel()
+    if n_rows == 0:
+        return code
     # The same first level for every batch size: a row's decision must not depend on the
     # rows planned with it.
     k0 = _K0
-    centre = (torch.arange(k0, dtype=_DTYPE, device=dev) + 0.5) / k0
     row = rows.repeat_interleave(2 * k0)
-    phase = torch.arange(2, device=dev).repeat_interleave(k0).repeat(n_rows)
-    eta = centre.repeat(2 * n_rows)
+    phase = c.phase0.repeat(n_rows)
+    eta = c.eta0.repeat(n_rows)
     half = torch.full_like(eta, 0.5 / k0)
     finest = 0.5 / cfg.check_rate
-    offs = torch.tensor([-0.75, -0.25, 0.25, 0.75], dtype=_DTYPE, device=dev)
 
     def joint_states(row, phase, eta):
         """``q``, ``|dq/deta|`` and the phase's ``max |d2q/deta2|`` of samples, ``[M, 6]`` each."""
@@ -636,12 +702,13 @@ def _swept_checks(
     def first_level_states(rows):
         """:func:`joint_states` of the regular first level by broadcasting (no gathers):
         ``[R, 2, k0, 6]`` flattened in (row, phase, eta) order."""
-        a, b, da, db = (x.view(1, 1, k0, 1) for x in rest_shape(centre))
-        h_r = travel[rows].view(-1, 1, 1, 6)
-        v_r = v_eta[rows].unsqueeze(2)  # [R, 2, 1, 6]
-        q = torch.addcmul(torch.addcmul(q_rest[rows].view(-1, 1, 1, 6), h_r, a), v_r, b)
+        a, b, da, db = c.first_shape
+        sel = (lambda x: x) if all_rows else (lambda x: x[rows])
+        h_r = sel(travel).view(-1, 1, 1, 6)
+        v_r = sel(v_eta).unsqueeze(2)  # [R, 2, 1, 6]
+        q = torch.addcmul(torch.addcmul(sel(q_rest).view(-1, 1, 1, 6), h_r, a), v_r, b)
         dq = torch.addcmul(h_r * da, v_r, db).abs_()
-        acc = acc_max[rows].unsqueeze(2).expand(-1, 2, k0, 6)
+        acc = sel(acc_max).unsqueeze(2).expand(-1, 2, k0, 6)
         return q.reshape(-1, 6), dq.reshape(-1, 6), acc.reshape(-1, 6)
 
     def classify(q, dq, acc, half):
@@ -688,13 +755,16 @@ def _swept_checks(
             unsure_t, unsure_b, inside_t, inside_b = (
                 torch.cat(x) for x in zip(*parts, strict=True)
             )
+        unsure = unsure_t | unsure_b
+        if not bool(unsure.any()):  # every interval clear: done
+            break
         at_finest = half * phase_time[row] <= finest
         # A sample inside a region, or an unresolved interval at the finest level, refuses the row.
         bad_t = unsure_t & (at_finest | inside_t)
         bad_b = unsure_b & (at_finest | inside_b) & ~bad_t
         code[row[bad_b]] = 2
         code[row[bad_t]] = 1
-        split = (unsure_t | unsure_b) & ~(bad_t | bad_b)
+        split = unsure & ~(bad_t | bad_b)
         split &= code[row] == 0
         row, phase, eta, half = row[split], phase[split], eta[split], half[split]
         # Four children per unresolved interval.
