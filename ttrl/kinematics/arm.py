@@ -505,22 +505,30 @@ class Arm:
         ``q [..., n]`` [rad] -> ``pos [..., 3]`` [m], ``rot [..., 3, 3]``, ``jac [..., 6, n]``
         (base frame, linear rows first).
         """
-        q = self._check_q(q, "q")
+        q = self._check_q(q, "q", finite=False)
         batch = q.shape[:-1]
         flat = q.reshape(-1, self._n)
         if use_numpy(flat.shape[0], q):  # few rows on the CPU: numpy (see _ik), float64
-            params, tool, *_ = self._constants(q.dtype, q.device, NUMPY)
             q_np = flat.detach().numpy().astype(np.float64, copy=False)
+            if not np.isfinite(q_np).all():
+                raise ValueError("q contains NaN or inf")
+            params, tool, *_ = self._constants(q.dtype, q.device, NUMPY)
             out = dh_fk_jacobian(q_np, params, tool, NUMPY)
-            pos, rot, jac = (torch.from_numpy(x).to(q.dtype) for x in out)
-        elif flat.shape[0] >= _IK_COORDS_MIN_BATCH:  # the axis-vector kernel (see _lm_solve)
-            params, tool, *_ = self._constants(q.dtype, q.device)
-            coords = dh_coords(self._dh, tool, q.dtype, q.device)
-            p, rc, jt = dh_fk_jacobian_coords(flat.T, coords)
-            pos, rot, jac = p.T, rc.permute(2, 1, 0), jt.permute(2, 1, 0)
+            pos, rot, jac = (torch.from_numpy(x) for x in out)
+            if q.dtype != torch.float64:
+                pos, rot, jac = pos.to(q.dtype), rot.to(q.dtype), jac.to(q.dtype)
         else:
+            if not bool(torch.isfinite(q).all()):
+                raise ValueError("q contains NaN or inf")
             params, tool, *_ = self._constants(q.dtype, q.device)
-            pos, rot, jac = dh_fk_jacobian(flat, params, tool)
+            if flat.shape[0] >= _IK_COORDS_MIN_BATCH:  # the axis-vector kernel (see _lm_solve)
+                coords = dh_coords(self._dh, tool, q.dtype, q.device)
+                p, rc, jt = dh_fk_jacobian_coords(flat.T, coords)
+                pos, rot, jac = p.T, rc.permute(2, 1, 0), jt.permute(2, 1, 0)
+            else:
+                pos, rot, jac = dh_fk_jacobian(flat, params, tool)
+        if q.ndim == 2:
+            return pos, rot, jac
         return pos.reshape(*batch, 3), rot.reshape(*batch, 3, 3), jac.reshape(*batch, 6, self._n)
 
     def fk_dh(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -807,11 +815,19 @@ class Arm:
         # singular solve (such rows fail, as with torch's solve_ex).
         quiet = np.errstate(all="ignore") if xp.is_numpy else contextlib.nullcontext()
         with torch.inference_mode(), quiet:
-            p_t = pos.detach().to(dtype).reshape(B, 3)
-            r_t = rot.detach().to(device=device, dtype=dtype).reshape(B, 3, 3)
-            q0 = q_seed.detach().to(device=device, dtype=dtype).expand(*batch, n).reshape(B, n)
             if xp.is_numpy:
-                p_t, r_t, q0 = p_t.numpy(), r_t.numpy(), q0.numpy()
+                p_t, r_t, q0 = (
+                    t.detach().numpy().astype(np.float64, copy=False) for t in (pos, rot, q_seed)
+                )
+                p_t, r_t = p_t.reshape(B, 3), r_t.reshape(B, 3, 3)
+                if q0.shape != (*batch, n):
+                    q0 = np.broadcast_to(q0, (*batch, n))
+                q0 = q0.reshape(B, n)
+            else:
+                p_t = pos.detach().to(dtype).reshape(B, 3)
+                r_t = rot.detach().to(device=device, dtype=dtype).reshape(B, 3, 3)
+                q0 = q_seed.detach().to(device=device, dtype=dtype).expand(*batch, n)
+                q0 = q0.reshape(B, n)
             if not bool(xp.isfinite(q0).all()):
                 q0 = xp.where(xp.isfinite(q0).all(-1)[:, None], q0, home)
             wrap = wrap if self._any_wrap else None

@@ -145,28 +145,54 @@ def rest_start_extrema(
     Returns:
         ``(max |F'|, min F, max F, max |F''|)``, each ``[...]``.
     """
-    c3 = 10.0 * h - 4.0 * v
-    c4 = -15.0 * h + 7.0 * v
-    c5 = 6.0 * h - 3.0 * v
-    quads = torch.stack(
-        [
-            torch.stack([3.0 * c3, 4.0 * c4, 5.0 * c5], -1),  # F' / eta^2
-            torch.stack([6.0 * c3, 12.0 * c4, 20.0 * c5], -1),  # F'' / eta
-            torch.stack([6.0 * c3, 24.0 * c4, 60.0 * c5], -1),  # F'''
-        ],
-        -2,
-    )  # [..., 3, 3]
-    x_pos, x_speed, x_acc = _unit_quadratic_roots(quads).unbind(-2)  # [..., 2] each
-    c3, c4, c5 = c3.unsqueeze(-1), c4.unsqueeze(-1), c5.unsqueeze(-1)
-    # F at the roots of F', F' at those of F'', F'' at those of F''' (factored Horner);
-    # the end points are known: F = 0, h; F' = 0, v; F'' = 0, 0 (Table I).
-    pos = x_pos**3 * (c3 + x_pos * (c4 + x_pos * c5))
-    speed = x_speed**2 * (3.0 * c3 + x_speed * (4.0 * c4 + x_speed * (5.0 * c5)))
-    acc = x_acc * (6.0 * c3 + x_acc * (12.0 * c4 + x_acc * (20.0 * c5)))
-    zero = torch.zeros_like(h)
-    pos_min = torch.minimum(pos.amin(-1), torch.minimum(zero, h))
-    pos_max = torch.maximum(pos.amax(-1), torch.maximum(zero, h))
+    # One product with a constant matrix gives (c3, c4, c5) and the three quadratics
+    # F' / eta^2 = (3 c3, 4 c4, 5 c5), F'' / eta = (6 c3, 12 c4, 20 c5) and F(3) = (6 c3,
+    # 24 c4, 60 c5): at one plan the cost is the number of torch calls, not the arithmetic.
+    hv = torch.stack(torch.broadcast_tensors(h, v), -1)  # [..., 2]
+    polys = (hv @ _constant(_EXTREMA_ROWS, hv)).unflatten(-1, (4, 3))  # [..., 4, 3]
+    x = _unit_quadratic_roots(polys[..., 1:, :])  # [..., 3, 2]: roots of F', F'', F(3)
+    # F at the roots of F', F' at those of F'', F'' at those of F(3) (factored Horner):
+    # x^3 (c3 + x (c4 + x c5)), x^2 Q1(x), x Q2(x); the end points are known: F = 0, h;
+    # F' = 0, v; F'' = 0, 0 (Table I).
+    a = polys[..., :3, :]
+    inner = torch.addcmul(a[..., 1:2], x, a[..., 2:3])
+    vals = torch.addcmul(a[..., 0:1], x, inner) * x.pow(_constant(_POWERS, x))
+    pos, speed, acc = vals.unbind(-2)
+    h = h.expand_as(pos[..., 0])
+    pos_min = torch.minimum(pos.amin(-1), h.clamp_max(0.0))
+    pos_max = torch.maximum(pos.amax(-1), h.clamp_min(0.0))
     return torch.maximum(speed.abs().amax(-1), v.abs()), pos_min, pos_max, acc.abs().amax(-1)
+
+
+# Rows h and v of the Table I shape's coefficients: (c3, c4, c5), then the quadratics
+# F' / eta^2, F'' / eta and F(3) (see rest_start_extrema).
+_C345 = ((10.0, -15.0, 6.0), (-4.0, 7.0, -3.0))
+_EXTREMA_ROWS = tuple(
+    tuple(
+        c * f
+        for scale in ((1, 1, 1), (3, 4, 5), (6, 12, 20), (6, 24, 60))
+        for c, f in zip(row, scale, strict=True)
+    )
+    for row in _C345
+)
+_POWERS = ((3.0,), (2.0,), (1.0,))  # x^3 F/eta^3, x^2 F'/eta^2, x F''/eta
+# (q_rest, h, v) -> both Table I phases' coefficients (phase, power), see table1_coefficients.
+_TABLE1_ROWS = (
+    (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    (0.0, 0.0, 0.0, 10.0, -15.0, 6.0, 1.0, 0.0, 0.0, -10.0, 15.0, -6.0),
+    (0.0, 0.0, 0.0, -4.0, 7.0, -3.0, 0.0, 1.0, 0.0, -6.0, 8.0, -3.0),
+)
+_CONSTANTS: dict[tuple, torch.Tensor] = {}
+
+
+def _constant(rows: tuple[tuple[float, ...], ...], like: torch.Tensor) -> torch.Tensor:
+    """``rows`` as a tensor in the dtype/device of ``like``, cached (built outside inference
+    mode, so it serves autograd callers too)."""
+    key = (rows, like.dtype, like.device)
+    if key not in _CONSTANTS:
+        with torch.inference_mode(False):
+            _CONSTANTS[key] = torch.tensor(rows, dtype=like.dtype, device=like.device)
+    return _CONSTANTS[key]
 
 
 def table1_coefficients(q_rest: torch.Tensor, h: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -181,10 +207,11 @@ def table1_coefficients(q_rest: torch.Tensor, h: torch.Tensor, v: torch.Tensor) 
         h: ``[..., n]`` travel to the hit [rad].
         v: ``[..., n]`` hit velocity times the phase duration [rad].
     """
-    zero = torch.zeros_like(h)
-    fwd = [q_rest, zero, zero, 10.0 * h - 4.0 * v, -15.0 * h + 7.0 * v, 6.0 * h - 3.0 * v]
-    bwd = [q_rest + h, v, zero, -10.0 * h - 6.0 * v, 15.0 * h + 8.0 * v, -6.0 * h - 3.0 * v]
-    return torch.stack([torch.stack(fwd, -1), torch.stack(bwd, -1)], -3)
+    # One product with a constant matrix (few torch calls); the coefficients are sums of
+    # Table I's integer multiples of q_rest, h and v.
+    qhv = torch.stack(torch.broadcast_tensors(q_rest, h, v), -1)  # [..., n, 3]
+    c = (qhv @ _constant(_TABLE1_ROWS, qhv)).unflatten(-1, (2, 6))  # [..., n, 2, 6]
+    return c.transpose(-3, -2).contiguous()
 
 
 def rest_shape(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
