@@ -1004,7 +1004,7 @@ def _lm_solve(
         angle = xp.atan2(sin2, cos2)
         e_r = vee * (angle / xp.clamp_min(sin2, tiny))
         near = cos2 < -1.8  # angle > ~154 deg: vee is ill-conditioned, so3_log has the axis
-        if bool(near.any()):
+        if xp.any(near):
             r_err = (xp.unsqueeze(r_t, 2) * xp.unsqueeze(rc, 1)).sum(0)  # [3, 3, B]: R* R^T
             e_r = xp.where(near, _rotation_error_near_pi(r_err, xp), e_r)
         conv = (sq_p <= pos_tol2) & (angle <= rot_tol)
@@ -1020,7 +1020,7 @@ def _lm_solve(
             # before stall_after: from far starts LM can bounce for a while and converge.
             done = conv | (best_e > _STALL_RATIO * ref_e)
             ref_e = best_e
-        if bool(done.any()):
+        if xp.any(done):
             out = idx[done]
             q_out[:, out] = xp.where(conv[done], q[:, done], best_q[:, done])
             conv_out[out] = conv[done]

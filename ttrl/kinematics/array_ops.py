@@ -150,6 +150,10 @@ class _Torch:
     def numel(x: torch.Tensor) -> int:
         return x.numel()
 
+    @staticmethod
+    def any(x: torch.Tensor) -> bool:
+        return bool(x.any())
+
 
 def _at(dim: int, i: Any) -> tuple[Any, ...]:
     """The index tuple that picks ``i`` along ``dim`` (``i`` None: a new axis there)."""
@@ -307,6 +311,10 @@ class _Numpy:
     @staticmethod
     def numel(x: np.ndarray) -> int:
         return x.size
+
+    @staticmethod
+    def any(x: np.ndarray) -> bool:
+        return bool(np.count_nonzero(x))  # a C call: ndarray.any goes through Python
 
 
 TORCH = _Torch()

@@ -58,16 +58,20 @@ def solve_box_lsq(
             f"A must be [B,m,n] and b [B,m]; got A {tuple(A.shape)}, b {tuple(b.shape)}"
         )
     B, _, n = A.shape
-    lo = lo.expand(B, n).to(A)
-    hi = hi.expand(B, n).to(A)
-    if bool((lo > hi).any()):
-        raise ValueError("lo must be <= hi elementwise")
     if not use_numpy(B, A, b, lo, hi):
+        lo = lo.expand(B, n).to(A)
+        hi = hi.expand(B, n).to(A)
+        if bool((lo > hi).any()):
+            raise ValueError("lo must be <= hi elementwise")
         return _active_set(A, b, lo, hi, max_iter, ridge, TORCH)
-    args = (t.detach().numpy().astype(np.float64, copy=False) for t in (A, b, lo, hi))
+    A_, b_, lo_, hi_ = (t.detach().numpy().astype(np.float64, copy=False) for t in (A, b, lo, hi))
+    lo_, hi_ = np.broadcast_to(lo_, (B, n)), np.broadcast_to(hi_, (B, n))
+    if np.count_nonzero(lo_ > hi_):
+        raise ValueError("lo must be <= hi elementwise")
     with np.errstate(all="ignore"):  # 0 / 0 ratios are masked out, as in torch
-        x, ok = _active_set(*args, max_iter, ridge, NUMPY)
-    return torch.from_numpy(x).to(A.dtype), torch.from_numpy(ok)
+        x, ok = _active_set(A_, b_, lo_, hi_, max_iter, ridge, NUMPY)
+    x = torch.from_numpy(x)
+    return (x if A.dtype == torch.float64 else x.to(A.dtype)), torch.from_numpy(ok)
 
 
 def _active_set(
@@ -127,7 +131,7 @@ def _active_set(
         lam = xp.where(work, xp.where(at_hi, -grad, grad), inf)
         lam_min, j_min = xp.min_arg(lam, -1)
         done = stationary & (lam_min >= -tol)
-        if bool(done.any()):
+        if xp.any(done):
             x_out[idx[done]] = x[done]
             done_out[idx[done]] = True
             keep = ~done

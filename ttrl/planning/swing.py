@@ -234,6 +234,20 @@ class _ArmTensors(NamedTuple):
     base_pos: torch.Tensor  # [3] base origin in the world frame [m]
     base_rot: torch.Tensor  # [3, 3] base orientation in the world frame
     rotated: bool  # base_rot is not the identity
+    neg_vlim: torch.Tensor  # [n] -vlim
+
+
+_WEIGHTS: dict[tuple, torch.Tensor] = {}
+
+
+def _weights(weights: tuple[float, ...], dev: torch.device) -> torch.Tensor:
+    """Eq. (5)'s diagonal W as a cached ``[6, 1]`` float64 column (built outside inference
+    mode)."""
+    key = (tuple(weights), str(dev))
+    if key not in _WEIGHTS:
+        with torch.inference_mode(False):
+            _WEIGHTS[key] = torch.tensor(weights, dtype=_DTYPE, device=dev).unsqueeze(-1)
+    return _WEIGHTS[key]
 
 
 _ARM_TENSORS: weakref.WeakKeyDictionary[Arm, dict[str, _ArmTensors]] = (
@@ -258,6 +272,7 @@ def _arm_tensors(arm: Arm, dev: torch.device) -> _ArmTensors:
                 base_pos,
                 base_rot,
                 not bool((base_rot == eye).all()),
+                -arm.velocity_limits.to(dev, _DTYPE),
             )
     return per_dev[key]
 
@@ -387,9 +402,9 @@ def _plan_swing(arm: Arm, q_init: torch.Tensor, action: HitAction, cfg: PlannerC
     # Eq. (5): min 0.5 ||W (J qd - [v_h, 0])||^2 s.t. |qd| <= qd_M.
     _, _, J = arm.fk_jacobian(q_hit)  # closed-form DH: same J as arm.jacobian, fewer ops
     v_b = vel @ k.base_rot if k.rotated else vel  # R_wb^T v, row vectors
-    w = torch.tensor(cfg.weights, dtype=_DTYPE, device=dev)
-    target = torch.cat([v_b * w[:3], torch.zeros_like(v_b)], -1)  # W [v_h, 0]
-    qd_hit, lsq_ok = solve_box_lsq(w[:, None] * J, target, -k.vlim, k.vlim)
+    w = _weights(cfg.weights, dev)  # [6, 1]
+    target = torch.cat([v_b * w[:3, 0], torch.zeros_like(v_b)], -1)  # W [v_h, 0]
+    qd_hit, lsq_ok = solve_box_lsq(w * J, target, k.neg_vlim, k.vlim)
     fail(~lsq_ok, PlanStatus.VELOCITY_SOLVE_FAILED)
 
     # Eq. (6) with Table I: forward q_init -> q_hit, backward q_hit -> q_init, each T_h long.
@@ -420,10 +435,11 @@ def _plan_swing(arm: Arm, q_init: torch.Tensor, action: HitAction, cfg: PlannerC
     fail(code == 2, PlanStatus.BASE_COLLISION)
 
     feasible = checks.ok(B, dev)
-    reason = checks.reason(B, dev)
     sigma = torch.where(sigma.isfinite(), sigma, torch.ones_like(sigma))
     if bool(feasible.all()):  # the common case: no row to hold (and q_init was valid)
+        reason = torch.zeros(B, dtype=torch.long, device=dev)
         return SwingPlan(q0, q_hit, qd_hit, coeffs, phase_time, sigma, feasible, reason, cfg.safe)
+    reason = checks.reason(B, dev)
     # Infeasible rows: a constant polynomial at q_init (stay where you are).
     q_start = q_init.to(_DTYPE)
     q_start = torch.where(q_start.isfinite().all(-1, keepdim=True), q_start, k.home)
@@ -743,12 +759,13 @@ def _swept_checks(
         q, dq, acc = first_level_states(rows) if first else joint_states(row, phase, eta)
         first = False
         # In chunks that keep the [P, chunk] temporaries in cache (~25 % faster at B = 1024).
+        M = row.numel()
         parts = [
             classify(
                 q[i : i + _CHUNK], dq[i : i + _CHUNK], acc[i : i + _CHUNK], half[i : i + _CHUNK]
             )
-            for i in range(0, row.numel(), _CHUNK)
-        ]
+            for i in range(0, M, _CHUNK)
+        ] if M > _CHUNK else [classify(q, dq, acc, half)]
         if len(parts) == 1:
             unsure_t, unsure_b, inside_t, inside_b = parts[0]
         else:
