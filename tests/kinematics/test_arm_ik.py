@@ -57,7 +57,7 @@ def check_solution(q: torch.Tensor, ok: torch.Tensor, pos: torch.Tensor, rpy: to
     assert (e_p <= POS_TOL * (1 + 1e-9)).all() and (e_r <= ROT_TOL * (1 + 1e-9)).all()
 
 
-def test_round_trip_from_perturbed_seed() -> None:
+def test_round_trip_from_perturbed_seed(backend: str) -> None:
     q_true = random_q(400, 0)
     pos, rpy = targets(q_true)
     g = torch.Generator().manual_seed(1)
@@ -67,7 +67,7 @@ def test_round_trip_from_perturbed_seed() -> None:
     check_solution(q, ok, pos, rpy)
 
 
-def test_round_trip_from_home() -> None:
+def test_round_trip_from_home(backend: str) -> None:
     q_true = random_q(400, 2)
     pos, rpy = targets(q_true)
     q, ok = ARM.ik(pos, rpy, ARM.home.expand(400, 6), restarts=32)
@@ -75,7 +75,7 @@ def test_round_trip_from_home() -> None:
     check_solution(q, ok, pos, rpy)
 
 
-def test_warm_start_is_used() -> None:
+def test_warm_start_is_used(backend: str) -> None:
     q_true = random_q(50, 3)
     pos, rpy = targets(q_true)
     q, ok = ARM.ik(pos, rpy, q_true, max_iters=0)  # already at the solution: no iteration
@@ -92,7 +92,7 @@ def test_warm_start_is_used() -> None:
     assert not ok0.any()
 
 
-def test_float32_inputs_and_batch_shapes() -> None:
+def test_float32_inputs_and_batch_shapes(backend: str) -> None:
     q_true = random_q(12, 5)
     pos, rpy = targets(q_true)
     g = torch.Generator().manual_seed(6)
@@ -107,7 +107,7 @@ def test_float32_inputs_and_batch_shapes() -> None:
     assert q1.shape == (12, 6) and ok1.float().mean() >= 0.9
 
 
-def test_nan_inf_and_unreachable_targets_fail_cleanly() -> None:
+def test_nan_inf_and_unreachable_targets_fail_cleanly(backend: str) -> None:
     q_true = random_q(4, 7)
     pos, rpy = targets(q_true)
     pos = torch.cat(
@@ -140,7 +140,7 @@ def test_nan_inf_and_unreachable_targets_fail_cleanly() -> None:
     torch.testing.assert_close(q[4:6], ARM.home.expand(2, 6))  # invalid rows keep their seed
 
 
-def test_nan_seed_row_starts_from_home() -> None:
+def test_nan_seed_row_starts_from_home(backend: str) -> None:
     pos, rpy = targets(ARM.home.unsqueeze(0) + 0.2)
     seed = torch.full((1, 6), math.nan, dtype=torch.float64)
     q, ok = ARM.ik(pos, rpy, seed)
@@ -165,7 +165,7 @@ def test_ik_never_raises_and_stays_in_limits(target: list[float], seed: list[flo
         check_solution(q, ok, pos, rpy)
 
 
-def test_full_turn_flange_wraps() -> None:
+def test_full_turn_flange_wraps(backend: str) -> None:
     # Joint 6 spans [-180, 180] deg: a target at q6 = 178 deg is reached from q6 = -178 deg
     # by wrapping through +-180 (4 deg), not by turning 356 deg back.
     q_true = ARM.home.clone()
@@ -216,7 +216,7 @@ def test_ik_rejects_bad_options(kwargs: dict, match: str) -> None:
         ARM.ik(pos, rpy, ARM.home.unsqueeze(0), **kwargs)
 
 
-def test_restart_iters_caps_only_the_restarts() -> None:
+def test_restart_iters_caps_only_the_restarts(backend: str) -> None:
     """With no updates from the seed, the answer comes from the restarts alone: none if they
     get no updates either, the home start's if they get enough."""
     pos, rpy = targets(ARM.home.unsqueeze(0) + 0.3)
@@ -226,7 +226,7 @@ def test_restart_iters_caps_only_the_restarts() -> None:
     assert not bool(ok0.any()) and bool(ok50.all())
 
 
-def test_stall_after_none_keeps_late_convergers() -> None:
+def test_stall_after_none_keeps_late_convergers(backend: str) -> None:
     """The stall test gives up rows that would converge late; without it they converge,
     and every row that converges with it converges without it (same iterates until then)."""
     q_true = random_q(1000, 21)
@@ -277,7 +277,7 @@ def test_coordinate_major_kernel_matches_reference() -> None:
             np.testing.assert_allclose(jac[j, 3:, b].numpy(), ang, atol=1e-7)
 
 
-def test_target_turned_near_pi_converges() -> None:
+def test_target_turned_near_pi_converges(backend: str) -> None:
     # Orientation error ~179 deg at the seed (the flange roll turned away): the rotation
     # error's near-pi branch must still point the step the right way.
     q_true = ARM.home.clone()
@@ -289,7 +289,7 @@ def test_target_turned_near_pi_converges() -> None:
     check_solution(q, ok, pos, rpy)
 
 
-def test_unreachable_rows_do_not_hold_back_the_batch() -> None:
+def test_unreachable_rows_do_not_hold_back_the_batch(backend: str) -> None:
     # Stalled rows stop early; reachable rows in the same batch still converge and the
     # unreachable one returns its best iterate, in the limits.
     q_true = random_q(6, 11)

@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 import torch
 
-# Rows up to which a CPU call without autograd takes the numpy path (measured with
-# benchmarks/bench_kinematics.py: numpy IK is ~3x faster at 1 row, ~1.5x at 8, and the
-# torch axis-vector kernel overtakes it from ~16 rows).
-NUMPY_MAX_BATCH = 8
+# Rows up to which a CPU call without autograd takes the numpy path. Measured on plan_swing
+# end to end (hitting actions from home, one torch thread, 2 shared cores), torch vs numpy
+# in ms: B = 8: 12.8 vs 8.3; 64: 40 vs 24; 256: 59 vs 41; 512: 69 vs 61; 1024: 96 vs 101.
+NUMPY_MAX_BATCH = 512
 
 
 def use_numpy(batch: int, *tensors: torch.Tensor) -> bool:

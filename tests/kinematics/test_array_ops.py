@@ -1,0 +1,126 @@
+"""The torch/numpy array-ops shim and the two backends of IK and fk_jacobian.
+
+Each backend is checked against independent references (numpy's own cross and solve,
+pytorch-kinematics FK and Jacobian, the hand-written Table II product of
+``_dh_reference``), and the two backends against each other on the same inputs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from _dh_reference import racket_pose
+from test_arm_ik import check_solution, random_q, targets
+
+from ttrl.kinematics import Arm, array_ops, dh
+from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
+
+ARM = Arm.default()
+
+
+def test_numpy_ops_match_numpy_and_torch() -> None:
+    g = np.random.default_rng(0)
+    a, b = g.normal(size=(6, 3, 4)), g.normal(size=(6, 3, 4))
+    for dim in (1, -2):
+        np.testing.assert_allclose(NUMPY.cross(a, b, dim), np.cross(a, b, axis=dim), atol=1e-15)
+    m = g.normal(size=(5, 6, 6)) + 6 * np.eye(6)
+    rhs = g.normal(size=(5, 6, 1))
+    ref = np.stack([np.linalg.solve(m[i], rhs[i]) for i in range(5)])
+    np.testing.assert_allclose(NUMPY.solve(m, rhs), ref, rtol=1e-12, atol=1e-14)
+    ta, tb = torch.from_numpy(a), torch.from_numpy(b)
+    np.testing.assert_allclose(TORCH.cross(ta, tb, 1).numpy(), np.cross(a, b, axis=1), atol=1e-15)
+    for dim in (0, 1, 2, -1):
+        for x, y in zip(NUMPY.unbind(a, dim), TORCH.unbind(ta, dim), strict=True):
+            np.testing.assert_array_equal(x, y.numpy())
+        np.testing.assert_array_equal(NUMPY.stack([a, b], dim), TORCH.stack([ta, tb], dim))
+        assert NUMPY.unsqueeze(a, dim).shape == tuple(TORCH.unsqueeze(ta, dim).shape)
+    assert NUMPY.expand(a[:1], 6, 3, 4).shape == (6, 3, 4)
+    assert NUMPY.expand(a[0], 1, 3, 4).shape == (1, 3, 4)
+    vals, idx = NUMPY.min_arg(a, -1)
+    np.testing.assert_array_equal(vals, a.min(-1))
+    np.testing.assert_array_equal(idx, a.argmin(-1))
+    m2 = np.zeros((3, 4, 2))
+    NUMPY.add_diag_(m2, 3, np.array([1.0, 2.0]))
+    t2 = torch.zeros(3, 4, 2, dtype=torch.float64)
+    TORCH.add_diag_(t2, 3, torch.tensor([1.0, 2.0], dtype=torch.float64))
+    np.testing.assert_array_equal(m2, t2.numpy())
+    assert NUMPY.any(np.array([False, True])) and not NUMPY.any(np.zeros(3, dtype=bool))
+
+
+def test_singular_solve_does_not_raise() -> None:
+    # Like torch's solve_ex: a singular row gives non-finite values, no exception mid-batch.
+    m = np.stack([np.eye(2), np.zeros((2, 2))])
+    with np.errstate(all="ignore"):
+        x = NUMPY.solve(m, np.ones((2, 2, 1)))
+    np.testing.assert_array_equal(x[0], np.ones((2, 1)))
+    assert not np.isfinite(x[1]).all()
+
+
+def test_use_numpy_only_for_small_cpu_batches_without_autograd() -> None:
+    q = torch.zeros(2, 6, dtype=torch.float64)
+    assert use_numpy(1, q) and use_numpy(array_ops.NUMPY_MAX_BATCH, q)
+    assert not use_numpy(array_ops.NUMPY_MAX_BATCH + 1, q)
+    g = q.clone().requires_grad_()
+    assert not use_numpy(1, g)
+    with torch.no_grad():
+        assert use_numpy(1, g)
+
+
+@pytest.mark.parametrize("n", [1, 3, 40])
+def test_fk_jacobian_backends_match_pytorch_kinematics(backend: str, n: int) -> None:
+    q = random_q(n, 20 + n)
+    pos, rot, jac = ARM.fk_jacobian(q)
+    assert pos.dtype == rot.dtype == jac.dtype == torch.float64
+    np.testing.assert_allclose(jac.numpy(), ARM.jacobian(q).numpy(), rtol=0, atol=1e-12)
+    ref = np.stack([racket_pose(qi) for qi in q.numpy()])
+    np.testing.assert_allclose(pos.numpy(), ref[:, :3, 3], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rot.numpy(), ref[:, :3, :3], rtol=0, atol=1e-12)
+    p32, _, j32 = ARM.fk_jacobian(q.float().reshape(n, 1, 6))
+    assert p32.dtype == torch.float32 and j32.shape == (n, 1, 6, 6)
+    with pytest.raises(ValueError, match="NaN"):
+        ARM.fk_jacobian(torch.full((1, 6), float("nan"), dtype=torch.float64))
+
+
+def test_fk_jacobian_keeps_autograd_on_small_batches() -> None:
+    q = ARM.home.unsqueeze(0).clone().requires_grad_()
+    pos, _, _ = ARM.fk_jacobian(q)  # torch path: numpy cannot carry the gradient
+    pos.sum().backward()
+    jac = ARM.jacobian(q.detach())
+    torch.testing.assert_close(q.grad[0], jac[0, :3].sum(0), atol=1e-12, rtol=0)
+
+
+def test_ik_backends_agree_on_the_same_inputs(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Perturbed seeds (some rows need restarts), a NaN target and an unreachable one.
+    q_true = random_q(60, 21)
+    pos, rpy = targets(q_true)
+    pos[7] = float("nan")
+    pos[8] = torch.tensor([0.0, 0.0, 1.6], dtype=torch.float64)
+    g = torch.Generator().manual_seed(22)
+    seed = ARM.clamp(q_true + 0.6 * torch.randn(q_true.shape, generator=g, dtype=torch.float64))
+    out = {}
+    for name, limit in (("torch", -1), ("numpy", 10**9)):
+        monkeypatch.setattr(array_ops, "NUMPY_MAX_BATCH", limit)
+        out[name] = ARM.ik(pos, rpy, seed, restarts=8, restart_iters=15)
+        check_solution(*out[name], pos, rpy)  # each one: reference FK reaches the target
+    (q_t, ok_t), (q_n, ok_n) = out["torch"], out["numpy"]
+    assert torch.equal(ok_t, ok_n) and 50 <= int(ok_t.sum()) <= 58
+    # Same iterates up to round-off (the two FK kernels differ in the last bits).
+    torch.testing.assert_close(q_n, q_t, atol=1e-9, rtol=0)
+
+
+def test_caches_built_in_inference_mode_serve_autograd(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(array_ops, "NUMPY_MAX_BATCH", -1)  # the torch kernels and their caches
+    arm = Arm.default()
+    monkeypatch.setattr(dh, "_COORDS", {})
+    with torch.inference_mode():
+        arm.ik(*targets(arm.home.unsqueeze(0) + 0.2), arm.home.unsqueeze(0))
+        arm.fk(arm.home.unsqueeze(0))  # the pytorch-kinematics chain, cached
+        q = arm.home.expand(20, 6).clone()
+        arm.fk_jacobian(q)  # dh_coords (axis-vector kernel), cached
+    q = arm.home.expand(20, 6).clone().requires_grad_()
+    pos, _, _ = arm.fk_jacobian(q)
+    p2, _ = arm.fk(q)
+    (pos.sum() + p2.sum()).backward()
+    assert q.grad is not None and bool(q.grad.isfinite().all())
+    assert dh._COORDS and not any(c.theta_offset.is_inference() for c in dh._COORDS.values())
