@@ -23,7 +23,7 @@ def _problems(B: int, seed: int, cond_scale: float = 3.0):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_matches_scipy_lsq_linear(seed: int) -> None:
+def test_matches_scipy_lsq_linear(seed: int, backend: str) -> None:
     A, b, lo, hi = _problems(200, seed)
     x, ok = solve_box_lsq(A, b, lo, hi)
     assert bool(ok.all())
@@ -54,7 +54,7 @@ def test_matches_scipy_lsq_linear(seed: int) -> None:
     assert bool(((x >= lo) & (x <= hi)).all())
 
 
-def test_interior_solution_is_plain_least_squares() -> None:
+def test_interior_solution_is_plain_least_squares(backend: str) -> None:
     A, b, _, _ = _problems(50, 3)
     big = torch.full((6,), 1e6, dtype=torch.float64)
     x, ok = solve_box_lsq(A, b, -big, big)
@@ -63,7 +63,7 @@ def test_interior_solution_is_plain_least_squares() -> None:
     torch.testing.assert_close(x, ref, atol=1e-6, rtol=1e-6)
 
 
-def test_rank_deficient_rows_stay_bounded() -> None:
+def test_rank_deficient_rows_stay_bounded(backend: str) -> None:
     A, b, lo, hi = _problems(20, 4)
     A[:, :, 5] = A[:, :, 4]  # two identical columns: a singular arm
     x, ok = solve_box_lsq(A, b, lo, hi)
@@ -71,7 +71,7 @@ def test_rank_deficient_rows_stay_bounded() -> None:
     assert bool(((x >= lo) & (x <= hi)).all())
 
 
-def test_bad_shapes_raise() -> None:
+def test_bad_shapes_raise(backend: str) -> None:
     A, b, lo, hi = _problems(2, 0)
     with pytest.raises(ValueError, match="A must be"):
         solve_box_lsq(A[0], b, lo, hi)
@@ -112,3 +112,18 @@ def test_solution_satisfies_kkt(seed: int, scale: float, rank: int, width: float
     assert bool((grad.abs() <= tol)[free].all())
     assert bool((grad >= -tol)[at_lo & ~at_hi].all())
     assert bool((grad <= tol)[at_hi & ~at_lo].all())
+
+
+@pytest.mark.parametrize("B", [1, 7, 300])
+def test_backends_agree_on_the_same_problems(B: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    from ttrl.kinematics import array_ops
+
+    A, b, lo, hi = _problems(B, 5 + B)
+    out = {}
+    for name, limit in (("torch", -1), ("numpy", 10**9)):
+        monkeypatch.setattr(array_ops, "NUMPY_MAX_BATCH", limit)
+        out[name] = solve_box_lsq(A, b, lo, hi)
+        assert out[name][0].dtype == torch.float64 and bool(out[name][1].all())
+    torch.testing.assert_close(out["numpy"][0], out["torch"][0], atol=1e-10, rtol=1e-10)
+    x32, _ = solve_box_lsq(A.float(), b.float(), lo.float(), hi.float())
+    assert x32.dtype == torch.float32

@@ -42,7 +42,7 @@ def _q_init(arm: Arm, n: int) -> torch.Tensor:
     return arm.home.unsqueeze(0).expand(n, -1).clone()
 
 
-def test_table_one_boundary_conditions(arm: Arm) -> None:
+def test_table_one_boundary_conditions(arm: Arm, backend: str) -> None:
     n = 64
     act = _hit_actions(n, seed=1)
     q0 = _q_init(arm, n)
@@ -103,7 +103,7 @@ def _rot(rpy: torch.Tensor) -> torch.Tensor:
     )
 
 
-def test_hit_velocity_matches_scipy_lsq_linear(arm: Arm) -> None:
+def test_hit_velocity_matches_scipy_lsq_linear(arm: Arm, backend: str) -> None:
     n = 40
     act = _hit_actions(n, seed=2, speed=3.0)
     plan = plan_swing(arm, _q_init(arm, n), act)
@@ -273,3 +273,29 @@ def test_float32_actions_plan_like_float64(arm: Arm) -> None:
     assert p32.q_hit.dtype == torch.float64
     assert torch.equal(p32.feasible, p64.feasible)
     np.testing.assert_allclose(p32.q_hit, p64.q_hit, atol=1e-3)
+
+
+def test_backends_plan_alike_and_plans_hold_normal_tensors(
+    arm: Arm, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The numpy path (IK, eq. 5) and the torch path give the same plans on the same inputs;
+    every safety check runs in torch on either path's q_hit / qd_hit."""
+    from ttrl.kinematics import array_ops
+
+    act = _hit_actions(48, seed=11, speed=3.0)
+    act.pos[3] = torch.tensor([-0.2, 0.0, 1.0], dtype=torch.float64)  # out of reach
+    act.time[4] = float("nan")
+    plans = {}
+    for name, limit in (("torch", -1), ("numpy", 10**9)):
+        monkeypatch.setattr(array_ops, "NUMPY_MAX_BATCH", limit)
+        plans[name] = plan_swing(arm, _q_init(arm, 48), act)
+    a, b = plans["torch"], plans["numpy"]
+    assert torch.equal(a.reason, b.reason) and int(a.feasible.sum()) >= 24
+    for f in ("q_hit", "qd_hit", "coeffs", "phase_time", "sigma"):
+        torch.testing.assert_close(getattr(b, f), getattr(a, f), atol=1e-9, rtol=1e-9)
+    # Planned in inference mode, returned as normal tensors: usable under autograd.
+    for f in ("q_init", "q_hit", "qd_hit", "coeffs", "phase_time", "sigma", "feasible", "reason"):
+        assert not getattr(b, f).is_inference(), f
+    scale = torch.ones((), dtype=torch.float64, requires_grad=True)
+    (b.coeffs * scale).sum().backward()
+    b.q_hit.add_(0.0)  # in-place use outside inference mode

@@ -3,7 +3,8 @@
 For every plan: no exception; a feasible plan sampled at 1 kHz keeps every joint
 within its velocity limit (1e-9) and position limits, and the racket centre (from
 pytorch-kinematics FK, not the planner's own points) above the table clearance while
-over the footprint; an infeasible plan has a reason and never moves.
+over the footprint; an infeasible plan has a reason and never moves. Each test runs on both
+backends of IK and eq. (5) (``backend``: numpy, which small CPU batches use, and torch).
 """
 
 from __future__ import annotations
@@ -87,22 +88,30 @@ def _check(plan, q0: torch.Tensor) -> None:
             assert torch.equal(plan.q_init[i], q0[i])
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=60,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(rows=st.lists(_row, min_size=1, max_size=6), q_choice=_q_choice)
-def test_any_action_gives_a_safe_plan_or_a_reason(rows, q_choice) -> None:
+def test_any_action_gives_a_safe_plan_or_a_reason(rows, q_choice, backend) -> None:
     a = torch.tensor(rows, dtype=torch.float64)
     q0 = _q_init(q_choice).expand(a.shape[0], -1).clone()
     plan = plan_swing(ARM, q0, HitAction.from_tensor(a))
     _check(plan, q0)
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=30,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(
     seed=st.integers(0, 2**31 - 1),
     speed=st.floats(0.5, 8.0),
     t_h=st.floats(0.05, 0.6),
 )
-def test_plausible_hits_respect_limits(seed, speed, t_h) -> None:
+def test_plausible_hits_respect_limits(seed, speed, t_h, backend) -> None:
     """Hits an agent would ask for (over the robot's half, facing +x), fast and slow."""
     g = torch.Generator().manual_seed(seed)
     u = torch.rand(4, 10, generator=g, dtype=torch.float64)
