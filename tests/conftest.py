@@ -1,11 +1,24 @@
-"""Suite-wide test settings: torch runs single-threaded.
+"""Suite-wide test settings and fixtures.
 
-The tests use small batches, and on a loaded 2-core CI machine intra-op threading makes
-them several times slower, not faster.
+torch runs single-threaded: the tests use small batches, and on a loaded 2-core CI machine
+intra-op threading makes them several times slower, not faster.
 """
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 torch.set_num_threads(1)
+
+
+@pytest.fixture(params=["torch", "numpy"])
+def backend(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Run the test once on each array backend of ``ttrl.kinematics.array_ops`` (the IK
+    and eq. (5) solvers), whatever its batch sizes (by default a CPU batch of up to
+    NUMPY_MAX_BATCH rows runs on numpy)."""
+    from ttrl.kinematics import array_ops
+
+    limit = -1 if request.param == "torch" else 10**9
+    monkeypatch.setattr(array_ops, "NUMPY_MAX_BATCH", limit)
+    return request.param
