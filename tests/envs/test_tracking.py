@@ -140,3 +140,68 @@ def test_motor_speed_saturation() -> None:
     a = track(safe, start, cfg, velocity_limits=vlim)
     b = track(safe, start, cfg)
     assert torch.equal(a.knots, b.knots) and torch.equal(a.coeffs, b.coeffs)
+
+
+def test_joint_major_sampling_matches_plan_sample(plan) -> None:
+    """The tracker's own sampler of the quintic plan (both phases, rest before and after)
+    against ``SwingPlan.sample``, including times past the end and an infeasible row."""
+    from ttrl.envs.tracking import _sample_joint_major
+
+    tk = torch.arange(0, 260, dtype=torch.float64) / 200.0  # past both plans' ends
+    sel = plan.select(torch.tensor([0, 1, 0]))
+    feasible = sel.feasible.clone()
+    feasible[2] = False
+    sel = type(sel)(
+        sel.q_init, sel.q_hit, sel.qd_hit, sel.coeffs, sel.phase_time, sel.sigma,
+        feasible, sel.reason, sel.safe,
+    )
+    q_ref, qd_ref = sel.sample(tk, derivatives=1)
+    out = _sample_joint_major(sel, tk)
+    assert torch.allclose(out[:, :6].transpose(1, 2), q_ref, rtol=0, atol=1e-13)
+    assert torch.allclose(out[:, 6:].transpose(1, 2), qd_ref, rtol=0, atol=1e-11)
+    assert torch.equal(out[2, :6], sel.q_init[2].unsqueeze(-1).expand(6, 260))
+
+
+@pytest.mark.parametrize("a", [0.0, 1e-250, math.exp(-1.0), math.exp(-0.02), 0.999])
+def test_lag_knots_match_the_sequential_recurrence(a: float) -> None:
+    """The vectorised lag recurrence against the plain loop q_{j+1} = a q_j + u_j (e^-1:
+    three chunks of 500 intervals; 1e-250: the loop fallback)."""
+    from ttrl.envs.tracking import lag_knots
+
+    gen = torch.Generator().manual_seed(3)
+    u = torch.randn(4, 6, 1500, generator=gen, dtype=torch.float64)
+    q0 = torch.randn(4, 6, generator=gen, dtype=torch.float64)
+    ref = [q0]
+    for j in range(u.shape[-1]):
+        ref.append(a * ref[-1] + u[..., j])
+    ref = torch.stack(ref, -1)
+    got = lag_knots(u, q0, a)
+    scale = ref.abs().amax() + 1.0
+    assert torch.allclose(got, ref, rtol=0, atol=1e-12 * scale)
+
+
+def test_cubic_path_matches_the_general_path(plan) -> None:
+    """The blockwise cubic tracker against the general one (``plan.sample`` + the exact
+    per-interval extrema), on the same plan: identical motion, bounds at least as large."""
+    from ttrl.envs.tracking import _track_cubic, _track_general
+
+    cfg = TrackingConfig(time_constant=0.007)
+    h = 1.0 / cfg.waypoint_rate
+    tau = cfg.time_constant
+    a = math.exp(-h / tau)
+    w = (
+        1.0 - a,
+        h - tau + a * tau,
+        h * h - 2.0 * tau * h + 2.0 * tau**2 * (1.0 - a),
+        h**3 - 3.0 * tau * h * h + 6.0 * tau**2 * h - 6.0 * tau**3 * (1.0 - a),
+    )
+    tk = torch.arange(0, 230, dtype=torch.float64) * h
+    fast = _track_cubic(plan, tk, h, tau, w, None)
+    assert fast is not None
+    slow = _track_general(plan, tk, h, tau, w, "cubic", None)
+    for x, y in zip(fast[:3], slow[:3], strict=True):
+        assert torch.allclose(x, y, rtol=0, atol=1e-12)
+    # The speed bound may be looser than the exact vertex (by 0.75 |m| per interval), the
+    # acceleration bound is the exact peak of the linear c''.
+    assert bool((fast[3] >= slow[3] - 1e-12).all()) and bool((fast[3] <= slow[3] * 1.05).all())
+    assert torch.allclose(fast[4], slow[4], rtol=1e-9, atol=1e-9)

@@ -22,6 +22,8 @@ from ttrl.planning import SwingPlan
 # Rows per block of the per-waypoint arithmetic: a block's [rows, K, 6] float64 arrays stay
 # in the CPU cache, several times faster than whole-batch passes over them at K ~ 200.
 _BLOCK = 64
+# Rows per block of the cubic path (joint-major [rows, 12, K] arrays): measured best at 128.
+_CUBIC_BLOCK = 128
 
 
 @dataclass(frozen=True)
@@ -33,13 +35,14 @@ class ArmMotion:
     Attributes:
         start: ``[N]`` time the first waypoint is executed (plan start + delay) [s].
         h: waypoint period [s].
-        waypoints: ``[N, K + 1, 6]`` executed waypoint stream (after the motor speed
-            saturation): the reference's joint positions at the interval starts [rad].
-        waypoint_vel: ``[N, K + 1, 6]`` its joint velocities [rad/s] (the cubic reference's).
+        waypoints: ``[N, 6, K + 1]`` executed waypoint stream (after the motor speed
+            saturation), joint-major (each joint's stream contiguous): the reference's joint
+            positions at the interval starts [rad].
+        waypoint_vel: ``[N, 6, K + 1]`` its joint velocities [rad/s] (the cubic reference's).
         linear: ``[N]`` bool, rows whose reference interpolates the waypoints linearly
             (``interpolation: linear``, or saturated by the speed limiter); cubic Hermite
             on positions and velocities otherwise.
-        knots: ``[N, K + 1, 6]`` joint positions at the interval starts (after the lag) [rad].
+        knots: ``[N, 6, K + 1]`` joint positions at the interval starts (after the lag) [rad].
         tau: lag time constant [s] (0: q = r).
         q_rest: ``[N, 6]`` rest configuration before and after the swing [rad].
         end: ``[N]`` time after which the joints are within 1e-9 rad of ``q_rest`` [s].
@@ -68,7 +71,7 @@ class ArmMotion:
     def coeffs(self) -> torch.Tensor:
         """``[N, K, 6, 4]`` reference polynomial of each waypoint interval in the local time
         ``s`` [s], powers 0..3 (built on demand; :meth:`state_of` needs only its rows)."""
-        q, qd, h = self.waypoints, self.waypoint_vel, self.h
+        q, qd, h = self.waypoints.transpose(1, 2), self.waypoint_vel.transpose(1, 2), self.h
         cubic = _hermite(q[:, :-1], qd[:, :-1], q[:, 1:], qd[:, 1:], h)
         slope = (q[:, 1:] - q[:, :-1]) / h
         zero = torch.zeros_like(slope)
@@ -112,7 +115,8 @@ class ArmMotion:
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Joint states ``(q, qd)`` ``[M, 6]`` of swings ``rows [M]`` (int64) at times ``t [M]``
         (``qd`` None with ``velocity=False``)."""
-        k = self.knots.shape[1] - 1
+        nj, k1 = self.knots.shape[1:]
+        k = k1 - 1
         h = self.h
         t = t.to(self.knots)
         s_all = t - self.start[rows]  # since the first waypoint
@@ -120,12 +124,14 @@ class ArmMotion:
         s = (s_all - idx.to(s_all) * h).unsqueeze(-1)
         before = (s_all < 0).unsqueeze(-1)
         after = (idx >= k).unsqueeze(-1)
-        # Flat row-major indices: one index_select per quantity.
-        flat = rows * (k + 1) + idx.clamp(max=k - 1)
-        qw = self.waypoints.reshape(-1, self.waypoints.shape[-1])
-        vw = self.waypoint_vel.reshape(-1, qw.shape[-1])
-        p0, p1 = qw.index_select(0, flat), qw.index_select(0, flat + 1)
-        v0, v1 = vw.index_select(0, flat), vw.index_select(0, flat + 1)
+        # Flat indices into the joint-major streams [N, 6, K + 1]: one take per quantity.
+        joint = torch.arange(nj, device=rows.device) * k1
+        flat = (rows * (nj * k1)).unsqueeze(-1) + joint  # [M, 6]
+        at = flat + idx.unsqueeze(-1)
+        flat = flat + idx.clamp(max=k - 1).unsqueeze(-1)
+        qw, vw = self.waypoints, self.waypoint_vel
+        p0, p1 = qw.take(flat), qw.take(flat + 1)
+        v0, v1 = vw.take(flat), vw.take(flat + 1)
         rest = self.q_rest[rows]
         # The interval's reference polynomial c (as _hermite, or the linear piece).
         slope = (p1 - p0).div_(h)
@@ -146,7 +152,7 @@ class ArmMotion:
             tau = self.tau
             # The particular solution p = c - tau c' + tau^2 c'' - tau^3 c''' is the cubic
             # P0 + P1 s + P2 s^2 + P3 s^3 (P3 = c3); q = p + (q_0 - p(0)) exp(-s / tau).
-            q0 = self.knots.reshape(-1, qw.shape[-1]).index_select(0, rows * (k + 1) + idx)
+            q0 = self.knots.take(at)
             pp2 = torch.add(c2, c3, alpha=-3.0 * tau)
             pp1 = torch.add(c1, c2, alpha=-2.0 * tau).add_(c3, alpha=6.0 * tau * tau)
             pp0 = torch.add(c0, c1, alpha=-tau).add_(c2, alpha=2.0 * tau * tau)
@@ -263,6 +269,167 @@ def _intervals(
     return speed, accel, None if u is None else u.transpose(0, 1).contiguous()
 
 
+def _sample_joint_major(plan: SwingPlan, tk: torch.Tensor) -> torch.Tensor:
+    """``plan.sample(tk, derivatives=1)`` joint-major: ``[B, 12, T]``, rows 0-5 the joint
+    positions [rad], 6-11 the velocities [rad/s] at the times ``tk [T]`` since plan start.
+
+    One batched product of the coefficients ``[B, 12, 13]`` (both phases and the rest pose)
+    with phase-masked powers of the phase time ``[B, 13, T]``: the powers are [B, T] rows
+    instead of [B, T, 6] stacks, about twice as fast as ``plan.sample`` here (same values
+    to round-off; tests/envs/test_tracking.py compares them).
+    """
+    b, t = plan.q_init.shape[0], tk.shape[0]
+    c = plan.coeffs.to(torch.float64)  # [B, 2, 6 joints, 6 powers]
+    feasible = plan.feasible
+    tp = torch.where(feasible, plan.phase_time, torch.ones_like(plan.phase_time)).to(c)
+    s = tk.unsqueeze(0) / tp.unsqueeze(-1)  # [B, T], in units of one phase
+    moving = (s <= 2.0) & feasible.unsqueeze(-1)  # tk >= 0
+    back = s >= 1.0
+    basis = s.new_empty(b, 13, t)
+    basis[:, 0] = (moving & ~back).to(s)
+    basis[:, 6] = (moving & back).to(s)
+    basis[:, 12] = (~moving).to(s)
+    e_f, e_b = s.clamp(0.0, 1.0), (s - 1.0).clamp(0.0, 1.0)
+    for p in range(1, 6):
+        torch.mul(basis[:, p - 1], e_f, out=basis[:, p])
+        torch.mul(basis[:, 5 + p], e_b, out=basis[:, 6 + p])
+    coef = c.new_zeros(b, 12, 13)
+    coef[:, :6, :6], coef[:, :6, 6:12] = c[:, 0], c[:, 1]
+    coef[:, :6, 12] = plan.q_init.to(c)
+    # d/dt of eta^p is p eta^(p - 1) / T_p: the velocity rows use the same powers.
+    dc = c[..., 1:] * torch.arange(1, 6, dtype=c.dtype, device=c.device) / tp.view(-1, 1, 1, 1)
+    coef[:, 6:, :5], coef[:, 6:, 6:11] = dc[:, 0], dc[:, 1]
+    return torch.bmm(coef, basis)
+
+
+def lag_knots(u: torch.Tensor, q0: torch.Tensor, a: float) -> torch.Tensor:
+    """The linear recurrence ``q_{j+1} = a q_j + u_j`` of the lag across the waypoint
+    intervals, vectorised: ``u [..., K]``, ``q0 [...]``, ``0 <= a < 1`` -> ``q [..., K + 1]``.
+
+    ``q_j = a^j (q_0 + sum_{i<j} a^-(i+1) u_i)``: one cumulative sum per chunk of intervals
+    short enough that ``a^-len`` stays far from overflow (the terms grow geometrically, so
+    the sum's rounding stays relative to its last terms: round-off as the loop's). Where
+    even one interval would overflow (``a < e^-500``), the plain loop.
+    """
+    k = u.shape[-1]
+    out = u.new_empty(*u.shape[:-1], k + 1)
+    out[..., 0] = q0
+    lam = -math.log(a) if a > 0.0 else math.inf
+    if lam > 500.0:
+        for j in range(k):
+            out[..., j + 1] = torch.add(u[..., j], out[..., j], alpha=a)
+        return out
+    chunk = max(1, min(k, int(500.0 / lam)))
+    ramp = torch.arange(1, chunk + 1, dtype=u.dtype, device=u.device) * lam
+    grow, decay = torch.exp(ramp), torch.exp(-ramp)
+    for j0 in range(0, k, chunk):
+        m = min(chunk, k - j0)
+        acc = torch.cumsum(u[..., j0 : j0 + m] * grow[:m], -1)
+        acc += out[..., j0 : j0 + 1]
+        out[..., j0 + 1 : j0 + m + 1] = acc * decay[:m]
+    return out
+
+
+def _track_cubic(
+    plan: SwingPlan,
+    tk: torch.Tensor,
+    h: float,
+    tau: float,
+    w: tuple[float, float, float, float],
+    step: torch.Tensor | None,
+) -> tuple[torch.Tensor, ...] | None:
+    """:func:`track` for the cubic reference, blockwise: ``(waypoints, waypoint_vel,
+    knots [N, 6, K + 1], max_speed, max_accel [N, 6])``; None when a waypoint
+    step exceeds ``step [6]`` (the rate limiter must act: :func:`_track_general`).
+
+    Bounds per interval of the cubic ``c`` (``m = v0 + v1 - 2 dq / h = c3 h^2``): ``c'`` is
+    a quadratic from v0 to v1 bent by ``c''' = 6 c3``, so ``|c'| <= max(|v0|, |v1|) + 0.75
+    |m|``; ``c''`` is linear, its peak exactly ``(|v1 - v0| + 3 |m|) / h``.
+    """
+    n, k1 = plan.q_init.shape[0], tk.shape[0]
+    dev, dtype = tk.device, torch.float64
+    q = torch.empty(n, 6, k1, dtype=dtype, device=dev)
+    qd = torch.empty_like(q)
+    knots = torch.empty_like(q)
+    speed = torch.empty(n, 6, dtype=dtype, device=dev)
+    accel = torch.empty_like(speed)
+    a = 1.0 - w[0]
+    # u = w0 q0 + w1 v0 + w2 c2 + w3 c3 with c2 = (3 dq / h - 2 v0 - v1) / h, c3 = m / h^2,
+    # written on the interval ends.
+    g_q1 = 3.0 * w[2] / h**2 - 2.0 * w[3] / h**3
+    g_q0 = w[0] - g_q1
+    g_v0 = w[1] - 2.0 * w[2] / h + w[3] / h**2
+    g_v1 = -w[2] / h + w[3] / h**2
+    lim = None if step is None else step.to(dtype)
+    for i in range(0, n, _CUBIC_BLOCK):
+        r = slice(i, min(i + _CUBIC_BLOCK, n))
+        qv = _sample_joint_major(plan.select(r), tk)  # [b, 12, K + 1]
+        qj, vj = qv[:, :6], qv[:, 6:]
+        dq = qj[..., 1:] - qj[..., :-1]
+        if lim is not None and not bool((dq.abs().amax(-1) <= lim).all()):
+            return None
+        v0, v1 = vj[..., :-1], vj[..., 1:]
+        m_abs = torch.add(v0 + v1, dq, alpha=-2.0 / h).abs_()
+        speed[r] = vj.abs().amax(-1).add_(m_abs.amax(-1), alpha=0.75)
+        accel[r] = (v1 - v0).abs_().add_(m_abs, alpha=3.0).amax(-1).div_(h)
+        q[r], qd[r] = qj, vj
+        rest = plan.q_init[r].to(dtype)
+        if tau > 0.0:
+            u = (qj[..., :-1] * g_q0).add_(qj[..., 1:], alpha=g_q1)
+            u = u.add_(v0, alpha=g_v0).add_(v1, alpha=g_v1)
+            knots[r] = lag_knots(u, rest, a)
+        else:
+            knots[r, :, 0], knots[r, :, 1:] = rest, qj[..., 1:]
+    return q, qd, knots, speed, accel
+
+
+def _track_general(
+    plan: SwingPlan,
+    tk: torch.Tensor,
+    h: float,
+    tau: float,
+    w: tuple[float, float, float, float],
+    interpolation: str,
+    vlim: torch.Tensor | None,
+) -> tuple[torch.Tensor, ...]:
+    """:func:`track` with the linear reference or the motor speed limiter: ``(waypoints,
+    waypoint_vel, knots [N, 6, K + 1], max_speed, max_accel, linear, extra waypoints)``."""
+    q_rest = plan.q_init.to(torch.float64)
+    n, dev, dtype = q_rest.shape[0], tk.device, torch.float64
+    k = tk.shape[0] - 1
+    blocks = [slice(i, min(i + _BLOCK, n)) for i in range(0, n, _BLOCK)]
+    q = torch.empty(n, k + 1, 6, dtype=dtype, device=dev)
+    qd = torch.empty_like(q)
+    for r in blocks:
+        q[r], qd[r] = plan.select(r).sample(tk, derivatives=1)  # q_init after each row's end
+    linear = torch.full((n,), interpolation == "linear", dtype=torch.bool, device=dev)
+    extra = 0
+    if vlim is not None:
+        q_lim, qd, extra = _rate_limit(q, qd, vlim, h)
+        k += extra
+        # Rows the limiter changed are interpolated linearly: a cubic through clipped
+        # velocities could overshoot the speed limit between waypoints.
+        if extra:
+            saturated = (q_lim[:, : q.shape[1]] - q).abs().flatten(1).amax(-1) > 1e-12
+            saturated |= (q_lim[:, q.shape[1] :] - q[:, -1:]).abs().flatten(1).amax(-1) > 1e-12
+            linear |= saturated
+        q = q_lim
+    speed = torch.empty(n, 6, dtype=dtype, device=dev)
+    accel = torch.empty_like(speed)
+    u = torch.empty(k, n, 6, dtype=dtype, device=dev) if tau > 0.0 else None
+    for r in blocks:
+        speed[r], accel[r], ub = _intervals(q[r], qd[r], linear[r], h, tau, w)
+        if u is not None:
+            u[:, r] = ub
+    q, qd = q.transpose(1, 2).contiguous(), qd.transpose(1, 2).contiguous()  # joint-major
+    if u is not None:
+        # Exact propagation across the waypoint intervals, q_{j+1} = u_j + a q_j.
+        knots = lag_knots(u.permute(1, 2, 0), q_rest, 1.0 - w[0])
+    else:
+        knots = torch.cat([q_rest.unsqueeze(-1), q[..., 1:]], -1)
+    return q, qd, knots, speed, accel, linear, extra
+
+
 def track(
     plan: SwingPlan,
     start: torch.Tensor,
@@ -297,26 +464,6 @@ def track(
     limit = velocity_limits is not None and cfg.saturate_speed
     vlim = velocity_limits.to(device=dev, dtype=dtype) if velocity_limits is not None else None
     step = vlim * h * (1.0 + 1e-9) if vlim is not None else None
-    blocks = [slice(i, min(i + _BLOCK, n)) for i in range(0, n, _BLOCK)]
-    q = torch.empty(n, k + 1, 6, dtype=dtype, device=dev)
-    qd = torch.empty_like(q)
-    within = True
-    for r in blocks:
-        q[r], qd[r] = plan.select(r).sample(tk, derivatives=1)  # q_init after each row's end
-        if limit and within:
-            within = bool(((q[r, 1:] - q[r, :-1]).abs() <= step).all())
-    linear = torch.full((n,), cfg.interpolation == "linear", dtype=torch.bool, device=dev)
-    extra = 0
-    if limit and not within:
-        q_lim, qd, extra = _rate_limit(q, qd, vlim, h)
-        k += extra
-        # Rows the limiter changed are interpolated linearly: a cubic through clipped
-        # velocities could overshoot the speed limit between waypoints.
-        if extra:
-            saturated = (q_lim[:, : q.shape[1]] - q).abs().flatten(1).amax(-1) > 1e-12
-            saturated |= (q_lim[:, q.shape[1] :] - q[:, -1:]).abs().flatten(1).amax(-1) > 1e-12
-            linear |= saturated
-        q = q_lim
     tau = cfg.time_constant
     a = math.exp(-h / tau) if tau > 0.0 else 0.0
     # The lag's u = p_end - a p_start per interval, p_start = p(0), p_end = p(h) of the
@@ -327,28 +474,25 @@ def track(
         h * h - 2.0 * tau * h + 2.0 * tau**2 * (1.0 - a),
         h**3 - 3.0 * tau * h * h + 6.0 * tau**2 * h - 6.0 * tau**3 * (1.0 - a),
     )
-    speed = torch.empty(n, 6, dtype=dtype, device=dev)
-    accel = torch.empty_like(speed)
-    u = torch.empty(k, n, 6, dtype=dtype, device=dev) if tau > 0.0 else None
-    for r in blocks:
-        speed[r], accel[r], ub = _intervals(q[r], qd[r], linear[r], h, tau, w)
-        if u is not None:
-            u[:, r] = ub
-    if u is not None:
-        # Exact propagation across the waypoint intervals, q_{j+1} = u_j + a q_j.
-        out = [q_rest]
-        cur = q_rest
-        for j in range(k):
-            cur = torch.add(u[j], cur, alpha=a)
-            out.append(cur)
-        knots = torch.stack(out, 1)
+    fast = None
+    if cfg.interpolation == "cubic":
+        fast = _track_cubic(plan, tk, h, tau, w, step if limit else None)
+    extra = 0
+    if fast is not None:
+        q, qd, knots, speed, accel = fast
+        linear = torch.zeros(n, dtype=torch.bool, device=dev)
+    else:
+        q, qd, knots, speed, accel, linear, extra = _track_general(
+            plan, tk, h, tau, w, cfg.interpolation, vlim if limit else None
+        )
+        k += extra
+    if tau > 0.0:
         # The lag leaves q_rest + e exp(-t / tau) after the last waypoint: 1e-9 rad at the end.
-        dev_end = (knots[:, -1] - q_rest).abs().amax(-1).clamp_min(1e-300)
+        dev_end = (knots[..., -1] - q_rest).abs().amax(-1).clamp_min(1e-300)
         settle = torch.where(
             dev_end > 1e-9, tau * torch.log(dev_end / 1e-9), torch.zeros_like(dev_end)
         )
     else:
-        knots = torch.cat([q_rest.unsqueeze(1), q[:, 1:]], 1)
         settle = torch.zeros(n, dtype=dtype, device=dev)
     end = torch.where(plan.feasible, t0 + plan.duration.to(dtype) + extra * h + settle, t0)
     if until is not None:
