@@ -274,7 +274,7 @@ def test_motion_cut_at_arm_until_changes_no_outcome() -> None:
         until=None,
         velocity_limits=e.arm.velocity_limits,
     )
-    assert full.waypoints.shape[-1] > rec.motion.waypoints.shape[-1]  # the cut did cut
+    assert full.waypoints.shape[1] > rec.motion.waypoints.shape[1]  # the cut did cut
     again = e.simulator.run(rec.episode.launch, full, rec.executed)
     again.mark_not_executed(~rec.executed)
     for name in ("hit", "returned", "termination", "passed_net", "net_hit"):

@@ -35,43 +35,63 @@ class ArmMotion:
     Attributes:
         start: ``[N]`` time the first waypoint is executed (plan start + delay) [s].
         h: waypoint period [s].
-        waypoints: ``[N, 6, K + 1]`` executed waypoint stream (after the motor speed
-            saturation), joint-major (each joint's stream contiguous): the reference's joint
-            positions at the interval starts [rad].
-        waypoint_vel: ``[N, 6, K + 1]`` its joint velocities [rad/s] (the cubic reference's).
+        table: ``[N0, K + 1, 18]`` per waypoint, packed so that :meth:`state_of` reads one
+            contiguous record per waypoint: the executed waypoint stream (after the motor
+            speed saturation), i.e. the reference's joint positions at the interval starts
+            [rad] (0:6), its joint velocities [rad/s] (6:12, the cubic reference's), and the
+            joint positions after the lag at the interval starts [rad] (12:18). Rows of
+            swings ``table_rows`` (all N0 swings when None).
         linear: ``[N]`` bool, rows whose reference interpolates the waypoints linearly
             (``interpolation: linear``, or saturated by the speed limiter); cubic Hermite
             on positions and velocities otherwise.
-        knots: ``[N, 6, K + 1]`` joint positions at the interval starts (after the lag) [rad].
         tau: lag time constant [s] (0: q = r).
         q_rest: ``[N, 6]`` rest configuration before and after the swing [rad].
         end: ``[N]`` time after which the joints are within 1e-9 rad of ``q_rest`` [s].
         max_speed: ``[N, 6]`` upper bound on ``|qd|`` over the motion (up to ``track``'s
             ``until``) [rad/s] (the lag never exceeds its reference's peak speed).
         max_accel: ``[N, 6]`` upper bound on ``|qdd|`` over the motion [rad/s^2].
+        table_rows: ``[N]`` int64 row of ``table`` of each swing, or None (row i is swing i):
+            :meth:`index` shares the table instead of copying it.
     """
 
     start: torch.Tensor
     h: float
-    waypoints: torch.Tensor
-    waypoint_vel: torch.Tensor
+    table: torch.Tensor
     linear: torch.Tensor
-    knots: torch.Tensor
     tau: float
     q_rest: torch.Tensor
     end: torch.Tensor
     max_speed: torch.Tensor
     max_accel: torch.Tensor
+    table_rows: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
         return self.q_rest.shape[0]
 
+    def _rows_table(self) -> torch.Tensor:
+        return self.table if self.table_rows is None else self.table[self.table_rows]
+
+    @property
+    def waypoints(self) -> torch.Tensor:
+        """``[N, K + 1, 6]`` executed waypoint stream: reference joint positions [rad]."""
+        return self._rows_table()[..., 0:6]
+
+    @property
+    def waypoint_vel(self) -> torch.Tensor:
+        """``[N, K + 1, 6]`` the waypoints' joint velocities [rad/s]."""
+        return self._rows_table()[..., 6:12]
+
+    @property
+    def knots(self) -> torch.Tensor:
+        """``[N, K + 1, 6]`` joint positions at the interval starts after the lag [rad]."""
+        return self._rows_table()[..., 12:18]
+
     @property
     def coeffs(self) -> torch.Tensor:
         """``[N, K, 6, 4]`` reference polynomial of each waypoint interval in the local time
         ``s`` [s], powers 0..3 (built on demand; :meth:`state_of` needs only its rows)."""
-        q, qd, h = self.waypoints.transpose(1, 2), self.waypoint_vel.transpose(1, 2), self.h
+        q, qd, h = self.waypoints, self.waypoint_vel, self.h
         cubic = _hermite(q[:, :-1], qd[:, :-1], q[:, 1:], qd[:, 1:], h)
         slope = (q[:, 1:] - q[:, :-1]) / h
         zero = torch.zeros_like(slope)
@@ -79,19 +99,21 @@ class ArmMotion:
         return torch.where(self.linear.view(-1, 1, 1, 1), lin, cubic)
 
     def index(self, rows: torch.Tensor) -> ArmMotion:
-        """The motions of ``rows`` (index tensor or bool mask)."""
+        """The motions of ``rows`` (index tensor or bool mask); the waypoint table is shared."""
+        if rows.dtype == torch.bool:
+            rows = rows.nonzero().squeeze(-1)
+        table_rows = rows if self.table_rows is None else self.table_rows[rows]
         return ArmMotion(
             start=self.start[rows],
             h=self.h,
-            waypoints=self.waypoints[rows],
-            waypoint_vel=self.waypoint_vel[rows],
+            table=self.table,
             linear=self.linear[rows],
-            knots=self.knots[rows],
             tau=self.tau,
             q_rest=self.q_rest[rows],
             end=self.end[rows],
             max_speed=self.max_speed[rows],
             max_accel=self.max_accel[rows],
+            table_rows=table_rows,
         )
 
     def state(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -115,23 +137,20 @@ class ArmMotion:
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Joint states ``(q, qd)`` ``[M, 6]`` of swings ``rows [M]`` (int64) at times ``t [M]``
         (``qd`` None with ``velocity=False``)."""
-        nj, k1 = self.knots.shape[1:]
-        k = k1 - 1
+        k = self.table.shape[1] - 1
         h = self.h
-        t = t.to(self.knots)
+        t = t.to(self.table)
         s_all = t - self.start[rows]  # since the first waypoint
         idx = torch.floor(s_all / h).clamp(0, k).long()  # k: after the last waypoint
         s = (s_all - idx.to(s_all) * h).unsqueeze(-1)
         before = (s_all < 0).unsqueeze(-1)
         after = (idx >= k).unsqueeze(-1)
-        # Flat indices into the joint-major streams [N, 6, K + 1]: one take per quantity.
-        joint = torch.arange(nj, device=rows.device) * k1
-        flat = (rows * (nj * k1)).unsqueeze(-1) + joint  # [M, 6]
-        at = flat + idx.unsqueeze(-1)
-        flat = flat + idx.clamp(max=k - 1).unsqueeze(-1)
-        qw, vw = self.waypoints, self.waypoint_vel
-        p0, p1 = qw.take(flat), qw.take(flat + 1)
-        v0, v1 = vw.take(flat), vw.take(flat + 1)
+        # Flat indices of the interval's two waypoint records: one index_select each.
+        t_rows = rows if self.table_rows is None else self.table_rows[rows]
+        flat = t_rows * (k + 1) + idx.clamp(max=k - 1)
+        tab = self.table.view(-1, self.table.shape[-1])
+        rec0, rec1 = tab.index_select(0, flat), tab.index_select(0, flat + 1)
+        p0, v0, p1, v1 = rec0[:, 0:6], rec0[:, 6:12], rec1[:, 0:6], rec1[:, 6:12]
         rest = self.q_rest[rows]
         # The interval's reference polynomial c (as _hermite, or the linear piece).
         slope = (p1 - p0).div_(h)
@@ -152,7 +171,7 @@ class ArmMotion:
             tau = self.tau
             # The particular solution p = c - tau c' + tau^2 c'' - tau^3 c''' is the cubic
             # P0 + P1 s + P2 s^2 + P3 s^3 (P3 = c3); q = p + (q_0 - p(0)) exp(-s / tau).
-            q0 = self.knots.take(at)
+            q0 = torch.where(after, rec1[:, 12:18], rec0[:, 12:18])  # the knot at idx
             pp2 = torch.add(c2, c3, alpha=-3.0 * tau)
             pp1 = torch.add(c1, c2, alpha=-2.0 * tau).add_(c3, alpha=6.0 * tau * tau)
             pp0 = torch.add(c0, c1, alpha=-tau).add_(c2, alpha=2.0 * tau * tau)
@@ -338,8 +357,8 @@ def _track_cubic(
     w: tuple[float, float, float, float],
     step: torch.Tensor | None,
 ) -> tuple[torch.Tensor, ...] | None:
-    """:func:`track` for the cubic reference, blockwise: ``(waypoints, waypoint_vel,
-    knots [N, 6, K + 1], max_speed, max_accel [N, 6])``; None when a waypoint
+    """:func:`track` for the cubic reference, blockwise: ``(table [N, K + 1, 18] as
+    ``ArmMotion.table``, max_speed, max_accel [N, 6])``; None when a waypoint
     step exceeds ``step [6]`` (the rate limiter must act: :func:`_track_general`).
 
     Bounds per interval of the cubic ``c`` (``m = v0 + v1 - 2 dq / h = c3 h^2``): ``c'`` is
@@ -348,9 +367,7 @@ def _track_cubic(
     """
     n, k1 = plan.q_init.shape[0], tk.shape[0]
     dev, dtype = tk.device, torch.float64
-    q = torch.empty(n, 6, k1, dtype=dtype, device=dev)
-    qd = torch.empty_like(q)
-    knots = torch.empty_like(q)
+    table = torch.empty(n, k1, 18, dtype=dtype, device=dev)
     speed = torch.empty(n, 6, dtype=dtype, device=dev)
     accel = torch.empty_like(speed)
     a = 1.0 - w[0]
@@ -372,15 +389,15 @@ def _track_cubic(
         m_abs = torch.add(v0 + v1, dq, alpha=-2.0 / h).abs_()
         speed[r] = vj.abs().amax(-1).add_(m_abs.amax(-1), alpha=0.75)
         accel[r] = (v1 - v0).abs_().add_(m_abs, alpha=3.0).amax(-1).div_(h)
-        q[r], qd[r] = qj, vj
         rest = plan.q_init[r].to(dtype)
         if tau > 0.0:
             u = (qj[..., :-1] * g_q0).add_(qj[..., 1:], alpha=g_q1)
             u = u.add_(v0, alpha=g_v0).add_(v1, alpha=g_v1)
-            knots[r] = lag_knots(u, rest, a)
+            knots = lag_knots(u, rest, a)
         else:
-            knots[r, :, 0], knots[r, :, 1:] = rest, qj[..., 1:]
-    return q, qd, knots, speed, accel
+            knots = torch.cat([rest.unsqueeze(-1), qj[..., 1:]], -1)
+        table[r] = torch.cat([qv, knots], 1).transpose(1, 2)
+    return table, speed, accel
 
 
 def _track_general(
@@ -392,8 +409,8 @@ def _track_general(
     interpolation: str,
     vlim: torch.Tensor | None,
 ) -> tuple[torch.Tensor, ...]:
-    """:func:`track` with the linear reference or the motor speed limiter: ``(waypoints,
-    waypoint_vel, knots [N, 6, K + 1], max_speed, max_accel, linear, extra waypoints)``."""
+    """:func:`track` with the linear reference or the motor speed limiter: ``(table (as
+    ``ArmMotion.table``), max_speed, max_accel, linear, extra waypoints)``."""
     q_rest = plan.q_init.to(torch.float64)
     n, dev, dtype = q_rest.shape[0], tk.device, torch.float64
     k = tk.shape[0] - 1
@@ -421,13 +438,12 @@ def _track_general(
         speed[r], accel[r], ub = _intervals(q[r], qd[r], linear[r], h, tau, w)
         if u is not None:
             u[:, r] = ub
-    q, qd = q.transpose(1, 2).contiguous(), qd.transpose(1, 2).contiguous()  # joint-major
     if u is not None:
         # Exact propagation across the waypoint intervals, q_{j+1} = u_j + a q_j.
-        knots = lag_knots(u.permute(1, 2, 0), q_rest, 1.0 - w[0])
+        knots = lag_knots(u.permute(1, 2, 0), q_rest, 1.0 - w[0]).transpose(1, 2)
     else:
-        knots = torch.cat([q_rest.unsqueeze(-1), q[..., 1:]], -1)
-    return q, qd, knots, speed, accel, linear, extra
+        knots = torch.cat([q_rest.unsqueeze(1), q[:, 1:]], 1)
+    return torch.cat([q, qd, knots], -1), speed, accel, linear, extra
 
 
 def track(
@@ -479,16 +495,16 @@ def track(
         fast = _track_cubic(plan, tk, h, tau, w, step if limit else None)
     extra = 0
     if fast is not None:
-        q, qd, knots, speed, accel = fast
+        table, speed, accel = fast
         linear = torch.zeros(n, dtype=torch.bool, device=dev)
     else:
-        q, qd, knots, speed, accel, linear, extra = _track_general(
+        table, speed, accel, linear, extra = _track_general(
             plan, tk, h, tau, w, cfg.interpolation, vlim if limit else None
         )
         k += extra
     if tau > 0.0:
         # The lag leaves q_rest + e exp(-t / tau) after the last waypoint: 1e-9 rad at the end.
-        dev_end = (knots[..., -1] - q_rest).abs().amax(-1).clamp_min(1e-300)
+        dev_end = (table[:, -1, 12:18] - q_rest).abs().amax(-1).clamp_min(1e-300)
         settle = torch.where(
             dev_end > 1e-9, tau * torch.log(dev_end / 1e-9), torch.zeros_like(dev_end)
         )
@@ -501,10 +517,8 @@ def track(
     return ArmMotion(
         start=t0,
         h=h,
-        waypoints=q,
-        waypoint_vel=qd,
+        table=table,
         linear=linear,
-        knots=knots,
         tau=tau,
         q_rest=q_rest,
         end=end,
