@@ -94,9 +94,9 @@ def solve_bvp(
     """phi_bvp (III-B): launch velocity taking the ball from ``start`` to ``target`` in free flight.
 
     Batched Newton shooting on eq. (1) (no bounce), started from the drag-free ballistic
-    solution, Jacobian by forward sensitivity (exact for the RK4 map, so convergence is
-    quadratic), with a per-row backtracking line search (a row whose trial step does not
-    reduce the miss halves its step instead of diverging).
+    solution with a first-order drag correction, Jacobian by forward sensitivity (exact for
+    the RK4 map, so convergence is quadratic), with a per-row backtracking line search (a
+    row whose trial step does not reduce the miss halves its step instead of diverging).
 
     Args:
         start: launch positions ``b_h`` [B, 3] [m], world frame.
@@ -135,6 +135,11 @@ def solve_bvp(
     g = model.gravity_vector(start)
     ft = flight_time.unsqueeze(-1)
     vel = (target - start) / ft - 0.5 * g * ft  # exact without drag
+    # First-order drag correction of the guess: drag takes about C_d |v| v t of velocity by
+    # time t; 0.4 T of it (measured on the launch ranges) halves the guess's miss, and the
+    # quadratic convergence then needs one shooting evaluation less for a 1e-6 m tolerance.
+    corrected = vel + (0.4 * model.drag) * vel.norm(dim=-1, keepdim=True) * vel * ft
+    vel = torch.where(torch.isfinite(corrected), corrected, vel)
     eye = torch.eye(3, dtype=start.dtype, device=start.device)
     inf = torch.full_like(flight_time, float("inf"))
     best_vel, best_err = vel, inf

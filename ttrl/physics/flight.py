@@ -198,6 +198,24 @@ def _hops(p, v, r, k, model: BallModel, xp):
     return xp.concatenate([xy, z]), new_v
 
 
+def _surely_off(p0, v0, p1, h: float, model: BallModel, xp):
+    """Columns ``[n]`` of a step from ``p0`` (velocity ``v0``) to ``p1`` ``[3, n]`` whose
+    whole path lies off the table's footprint in x or y: a plane crossing there cannot be a
+    bounce. The path leaves the chord by at most ``|a| h^2 / 8``; ``|a|`` is bounded by
+    ``g + C_d (|v0| + g h)^2`` (drag only slows the ball, gravity adds at most ``g h``),
+    taken four times over as slack."""
+    g = model.gravity
+    speed = xp.sqrt((v0 * v0).sum(0)) + g * h
+    margin = (g + model.drag * speed * speed) * (0.5 * h * h) + 1e-6
+    half = (model.table.half_length, model.table.half_width)
+    off = None
+    for c in (0, 1):
+        lo, hi = xp.minimum(p0[c], p1[c]), xp.maximum(p0[c], p1[c])
+        out = (lo > half[c] + margin) | (hi < -half[c] - margin)
+        off = out if off is None else off | out
+    return off
+
+
 def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model, xp):
     """Columns ``p0, v0 [3, n]`` (acceleration ``a0``) that cross the contact plane
     downwards within a step of ``h`` s.
@@ -312,6 +330,11 @@ def _step_with_table(
     if not bool(cand.any()):
         return new_p, new_v, new_a, samples, None
     idx = cand.nonzero()[:, 0]
+    # Crossings whose whole step lies off the footprint keep the plain step (see
+    # _integrate_np); the rest get the exact in-step bounce.
+    idx = idx[~_surely_off(p[:, idx], v[:, idx], new_p[:, idx], h, model, torch)]
+    if idx.numel() == 0:
+        return new_p, new_v, new_a, samples, None
     sub = [x.index_select(1, idx) for x in (p, v, a)]
     bp, bv, ba, tau, flag, bs = _bounce_in_step(*sub, h, fracs, g, k, model, torch)
     samples = [
@@ -489,6 +512,12 @@ def _integrate_np(
                 (_hermite_x(p, v, new_p, new_v, h, w), _hermite_x(v, a, new_v, new_a, h, w))
             )
         idx = np.flatnonzero((p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc))
+        if idx.size:
+            # A crossing whose whole step lies off the footprint is no bounce: it keeps the
+            # plain step instead of the free flight split at the crossing (the same path to
+            # RK4's ~1e-12 m here), which skips the bounce branch for the balls leaving past
+            # the table's end, most plane crossings in the simulators.
+            idx = idx[~_surely_off(p[:, idx], v[:, idx], new_p[:, idx], h, model, np)]
         if idx.size:
             bp, bv, ba, tau, flag, bs = _bounce_in_step(
                 p[:, idx], v[:, idx], a[:, idx], h, fracs, g, k, model, np
