@@ -124,6 +124,28 @@ def test_bounce_flags_at_first_sample_after_each_bounce() -> None:
     assert traj.bounce.dtype == torch.bool and traj.bounce.shape == traj.pos.shape[:2]
 
 
+@pytest.mark.parametrize("dt", [DT, 0.01])
+def test_unresolved_bounces_are_flagged_as_the_reference_bounces(dt: float) -> None:
+    """``resolve``: the first ``resolve`` bounces are applied, the next one is flagged at
+    the scipy reference's instant, the states before it match the reference, and nothing
+    is flagged after it."""
+    pos0, vel0 = launch_states(10, seed=1)
+    resolve = torch.tensor([0, 1, 2] * 4)[: len(pos0)]
+    traj = predict(torch.tensor(pos0), torch.tensor(vel0), HORIZON, dt, MODEL, resolve=resolve)
+    t = traj.t.numpy()
+    for i in range(len(pos0)):
+        rp, _, tb = reference_trajectory(MODEL, pos0[i], vel0[i], t)
+        r = int(resolve[i])
+        expected = torch.zeros(t.shape[0], dtype=torch.bool)
+        for te in tb[: r + 1]:
+            expected[math.ceil(te / dt - 1e-9)] = True
+        assert torch.equal(traj.bounce[i], expected), (i, tb, traj.bounce[i].nonzero())
+        if len(tb) > r:  # states up to the unresolved bounce are the reference's
+            before = t < tb[r]
+            err = np.abs(traj.pos[i].numpy()[before] - rp[before]).max()
+            assert err < 1e-6, (i, err)
+
+
 def test_bounce_instant_found_inside_a_long_step() -> None:
     """One 20 ms RK4 step per sample: late detection would cost energy; the in-step root
     finding keeps the post-bounce trajectory on the reference."""
@@ -222,14 +244,17 @@ GOOD_P, GOOD_V = torch.zeros(2, 3, dtype=torch.float64) + 1.0, torch.ones(2, 3, 
         (dict(dt=float("nan")), "dt"),
         (dict(model="default"), "model"),
         (dict(substeps=0), "substeps"),
+        (dict(resolve=-1), "resolve"),
+        (dict(resolve=torch.zeros(3, dtype=torch.int64)), "resolve"),
     ],
 )
 def test_bad_input_raises_value_error_naming_the_argument(kwargs, name) -> None:
     args = dict(pos=GOOD_P, vel=GOOD_V, horizon=0.5, dt=0.01, model=MODEL)
     substeps = kwargs.pop("substeps", None)
+    resolve = kwargs.pop("resolve", None)
     args.update(kwargs)
     with pytest.raises(ValueError, match=rf"^{name}\b"):
-        predict(**args, substeps=substeps)
+        predict(**args, substeps=substeps, resolve=resolve)
 
 
 def test_autograd_path_matches_finite_differences_and_reference() -> None:

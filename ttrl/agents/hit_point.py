@@ -117,7 +117,9 @@ def select_hit_point(
     done = 0
     while rows.numel() and done < n_out - 1:
         k = min(chunk, n_out - 1 - done)
-        traj = predict(p[rows], v[rows], k * float(dt), float(dt), model)
+        # The second bounce ends a ball's candidates: flagged, not resolved.
+        left = (1 - count[rows]).clamp_min(0)
+        traj = predict(p[rows], v[rows], k * float(dt), float(dt), model, resolve=left)
         j0 = 0 if done == 0 else 1  # a chunk's first sample is the previous one's last
         pos, vel = traj.pos[:, j0:], traj.vel[:, j0:]
         n_bounce = count[rows].unsqueeze(-1) + traj.bounce[:, j0:].long().cumsum(-1)

@@ -241,7 +241,12 @@ class TorchSimulator:
         done, zc = 0, model.contact_height
         while rows.numel() and done < total:
             k = min(chunk, total - done)
-            tr = predict(out_p[rows, done], out_v[rows, done], k * dt, dt, model, substeps=1)
+            # A row's bounce past `bounces` ends it: flagged, not resolved (its later states
+            # are replaced by the hold below).
+            left = bounces - count.index_select(0, rows)
+            tr = predict(
+                out_p[rows, done], out_v[rows, done], k * dt, dt, model, substeps=1, resolve=left
+            )
             out_p[rows, done + 1 : done + k + 1] = tr.pos[:, 1:]
             out_v[rows, done + 1 : done + k + 1] = tr.vel[:, 1:]
             out_b[rows, done + 1 : done + k + 1] = tr.bounce[:, 1:]

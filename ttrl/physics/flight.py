@@ -216,6 +216,18 @@ def _surely_off(p0, v0, p1, h: float, model: BallModel, xp):
     return off
 
 
+def _crossing_flag(p0, v0, a0, h: float, model: BallModel):
+    """Numpy: the instant ``tau [n]`` at which columns ``p0, v0, a0 [3, n]`` cross the contact
+    plane downwards within a step of ``h`` s, from the local quadratic at the step start
+    (~1e-9 s off the exact root here), and whether that is a bounce ``[n]`` (inside the
+    footprint, moving down): the bounce test of :func:`_bounce_in_step` without the bounce."""
+    c = p0[2:3] - model.contact_height
+    tau = np.minimum(np.maximum(_down_crossing(c, v0[2:3], a0[2:3], np), 0.0), h)
+    pc = p0 + v0 * tau + (0.5 * tau * tau) * a0
+    on = (np.abs(pc[0]) <= model.table.half_length) & (np.abs(pc[1]) <= model.table.half_width)
+    return tau[0], on & (v0[2] + a0[2] * tau[0] < -_REST_SPEED)
+
+
 def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model, xp):
     """Columns ``p0, v0 [3, n]`` (acceleration ``a0``) that cross the contact plane
     downwards within a step of ``h`` s.
@@ -353,6 +365,7 @@ def predict(
     model: BallModel,
     *,
     substeps: int | None = None,
+    resolve: torch.Tensor | int | None = None,
 ) -> BallTrajectory:
     """phi_ivp of section II-B-1: predict ball states with eq. (1) and table bounces by eq. (2).
 
@@ -367,6 +380,12 @@ def predict(
             ``MAX_STEP`` (10 ms) spanning ``floor(MAX_STEP / dt)`` samples, those inside it
             from the step's cubic Hermite dense output, or ``ceil(dt / MAX_STEP)`` steps
             per sample when ``dt > MAX_STEP``.
+        resolve: None (default: every bounce), or the number of table bounces to apply per
+            ball (an int or ``[B]`` int64, >= 0), for callers that stop reading a ball at a
+            later bounce. Such a bounce is still flagged in ``bounce`` (its instant from the
+            local quadratic of the step, ~1e-9 s off the exact one), but the ball's states
+            from that step on are unspecified (on the CPU it passes through the table, and
+            no further bounce is flagged; elsewhere it may be resolved as usual).
 
     Returns:
         :class:`BallTrajectory` with ``T = floor(horizon / dt) + 1`` samples, dtype and
@@ -392,8 +411,15 @@ def predict(
     n_out = math.floor(horizon / dt + 1e-9) + 1
     schedule = _schedule(n_out, dt, substeps)
     grad = torch.is_grad_enabled() and (pos.requires_grad or vel.requires_grad)
+    if resolve is not None:
+        resolve = torch.as_tensor(resolve).to(device="cpu", dtype=torch.int64)
+        if resolve.ndim > 1 or (resolve.ndim == 1 and resolve.shape[0] != pos.shape[0]):
+            raise ValueError(f"resolve: expected an int or [{pos.shape[0]}], got {resolve.shape}")
+        if bool((resolve < 0).any()):
+            raise ValueError("resolve: must be >= 0")
+        resolve = resolve.expand(pos.shape[0])
     if pos.device.type == "cpu" and not grad:
-        return _integrate_np(pos, vel, n_out, dt, schedule, model)
+        return _integrate_np(pos, vel, n_out, dt, schedule, model, resolve)
     return _integrate(pos, vel, n_out, dt, schedule, model, sync_free=pos.device.type != "cpu")
 
 
@@ -484,11 +510,14 @@ def _integrate_np(
     dt: float,
     schedule: list[tuple[float, tuple[float, ...], int]],
     model: BallModel,
+    resolve: torch.Tensor | None = None,
 ) -> BallTrajectory:
     """:func:`_integrate` on the CPU without autograd, in numpy: the same steps with the
     same operators (:func:`_rk4_x`, :func:`_hermite_x`, :func:`_bounce_in_step`); numpy's
     per-op overhead on these [3, B] arrays is about a third of torch's, and the loop is
-    nothing but small ops (``benchmarks/bench_physics.py``)."""
+    nothing but small ops (``benchmarks/bench_physics.py``). ``resolve``: see
+    :func:`predict` (bounces past it cost a few ops instead of the bounce branch's ~130)."""
+    left = None if resolve is None else resolve.numpy().astype(np.int64, copy=True)
     g = model.gravity_vector(pos).unsqueeze(-1).numpy()  # [3, 1]
     k = model.k_table_tensor(pos).unsqueeze(-1).numpy()
     drag, zc = model.drag, model.contact_height
@@ -515,9 +544,22 @@ def _integrate_np(
         if idx.size:
             # A crossing whose whole step lies off the footprint is no bounce: it keeps the
             # plain step instead of the free flight split at the crossing (the same path to
-            # RK4's ~1e-12 m here), which skips the bounce branch for the balls leaving past
-            # the table's end, most plane crossings in the simulators.
+            # RK4's ~1e-12 m here), which skips the bounce branch for balls leaving past the
+            # table's edges.
             idx = idx[~_surely_off(p[:, idx], v[:, idx], new_p[:, idx], h, model, np)]
+        key = (h, fracs)
+        if idx.size and key not in times_of:
+            times_of[key] = np.array([f * h for f in fracs], dtype=dtype)
+        if idx.size and left is not None:
+            lazy = left[idx] <= 0
+            if lazy.any():
+                # Past their resolved bounces: flag the bounce, leave the state unspecified.
+                li = idx[lazy]
+                idx = idx[~lazy]
+                li = li[left[li] == 0]  # after an unresolved bounce nothing more is flagged
+                tau, flag = _crossing_flag(p[:, li], v[:, li], a[:, li], h, model)
+                bounce[i + 1 + np.searchsorted(times_of[key], tau[flag]), li[flag]] = True
+                left[li[flag]] = -1
         if idx.size:
             bp, bv, ba, tau, flag, bs = _bounce_in_step(
                 p[:, idx], v[:, idx], a[:, idx], h, fracs, g, k, model, np
@@ -526,11 +568,10 @@ def _integrate_np(
             for (s0, s1), (sp, sv) in zip(samples, bs, strict=True):
                 s0[:, idx], s1[:, idx] = sp, sv
             # Flag the first sample at or after each bounce (see _integrate).
-            key = (h, fracs)
-            if key not in times_of:
-                times_of[key] = np.array([f * h for f in fracs], dtype=dtype)
             first = np.searchsorted(times_of[key], tau[flag])
             bounce[i + 1 + first, idx[flag]] = True
+            if left is not None:
+                left[idx[flag]] -= 1
         for j, (sp, sv) in enumerate(samples):
             out_pos[i + 1 + j], out_vel[i + 1 + j] = sp, sv
         p, v, a = new_p, new_v, new_a
