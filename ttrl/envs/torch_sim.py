@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numpy as np
 import torch
 
 from ttrl.envs.config import EnvConfig
@@ -623,47 +624,72 @@ class TorchSimulator:
         return out
 
 
-def _line_distance(
-    a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float
-) -> Callable[[torch.Tensor], torch.Tensor]:
-    """``f(s) [E]``: :func:`disc_distance` of the points ``a + s (b - a)`` (``a, b [E, 3]``,
-    racket frame) for ``s [E]``, on component-major copies: the searches below call it 80
-    times, and contiguous [E] kernels are several times cheaper than ones over a trailing
-    dim of 3 (the same numbers to round-off)."""
-    ac = a.T.contiguous()
-    dc = (b - a).T.contiguous()
+def _to_xp(*xs: torch.Tensor) -> tuple[object, tuple]:
+    """``(xp, arrays)``: numpy views of CPU tensors, else the tensors with torch. The searches
+    below are loops of ~500 elementwise ops on a few hundred entries, all per-op overhead,
+    which numpy has about five times less of than torch on the CPU (the same operators)."""
+    if all(x.device.type == "cpu" and not x.requires_grad for x in xs):
+        return np, tuple(x.numpy() for x in xs)
+    return torch, xs
 
-    def f(s: torch.Tensor) -> torch.Tensor:
-        p = torch.addcmul(ac, s.unsqueeze(0), dc)
-        dx = torch.hypot(p[0], p[1]) - radius
-        dz = p[2].abs() - half_t
-        inside = torch.maximum(dx, dz).clamp_max(0.0)
-        return torch.hypot(dx.clamp_min(0.0), dz.clamp_min(0.0)) + inside
+
+def _from_xp(x) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(x)) if isinstance(x, np.ndarray) else x
+
+
+def _lo(x, lo: float, xp):
+    """``max(x, lo)`` elementwise for ``xp`` = numpy or torch."""
+    return xp.maximum(x, lo) if xp is np else x.clamp_min(lo)
+
+
+def _hi(x, hi: float, xp):
+    """``min(x, hi)`` elementwise for ``xp`` = numpy or torch."""
+    return xp.minimum(x, hi) if xp is np else x.clamp_max(hi)
+
+
+def _zeros(n: int, like, xp):
+    return np.zeros(n, dtype=like.dtype) if xp is np else like.new_zeros(n)
+
+
+def _line_distance(a, b, radius: float, half_t: float, xp) -> Callable:
+    """``f(s) [E]``: :func:`disc_distance` of the points ``a + s (b - a)`` (``a, b [E, 3]``,
+    racket frame, arrays of ``xp``) for ``s [E]``, on component-major copies: the searches
+    below call it 80 times, and contiguous [E] kernels are several times cheaper than ones
+    over a trailing dim of 3 (the same numbers to round-off)."""
+    if xp is np:
+        ac, dc = np.ascontiguousarray(a.T), np.ascontiguousarray((b - a).T)
+    else:
+        ac, dc = a.T.contiguous(), (b - a).T.contiguous()
+
+    def f(s):
+        p = ac + s[None] * dc
+        dx = xp.hypot(p[0], p[1]) - radius
+        dz = xp.abs(p[2]) - half_t
+        inside = _hi(xp.maximum(dx, dz), 0.0, xp)
+        return xp.hypot(_lo(dx, 0.0, xp), _lo(dz, 0.0, xp)) + inside
 
     return f
 
 
-def _golden_section(
-    f: Callable[[torch.Tensor], torch.Tensor], n: int, iters: int, like: torch.Tensor
-) -> tuple[torch.Tensor, ...]:
+def _golden_section(f: Callable, n: int, iters: int, like, xp) -> tuple:
     """``iters`` golden-section steps on ``[0, 1]`` for ``n`` convex functions at once
     (``f(s [n]) -> [n]``): ``(lo, hi, x1, x2, f(x1), f(x2))``, the minimiser in ``[lo, hi]``."""
-    lo = torch.zeros(n, dtype=like.dtype, device=like.device)
-    hi = torch.ones_like(lo)
+    lo = _zeros(n, like, xp)
+    hi = lo + 1.0
     x1, x2 = hi - _GOLDEN, lo + _GOLDEN
     f1, f2 = f(x1), f(x2)
     for _ in range(iters):
         left = f1 <= f2  # the minimum lies in [lo, x2]
-        hi = torch.where(left, x2, hi)
-        lo = torch.where(left, lo, x1)
-        w = (hi - lo).mul_(_GOLDEN)
-        x_new = torch.where(left, hi - w, lo + w)
+        hi = xp.where(left, x2, hi)
+        lo = xp.where(left, lo, x1)
+        w = (hi - lo) * _GOLDEN
+        x_new = xp.where(left, hi - w, lo + w)
         f_new = f(x_new)
         x1, x2, f1, f2 = (
-            torch.where(left, x_new, x2),
-            torch.where(left, x1, x_new),
-            torch.where(left, f_new, f2),
-            torch.where(left, f1, f_new),
+            xp.where(left, x_new, x2),
+            xp.where(left, x1, x_new),
+            xp.where(left, f_new, f2),
+            xp.where(left, f1, f_new),
         )
     return lo, hi, x1, x2, f1, f2
 
@@ -676,9 +702,23 @@ def _distance_lower_bound(
     leave the minimiser in ``[lo, hi]``, and the distance is ``|b - a|``-Lipschitz in s, so
     ``max(f(x1), f(x2)) - |b - a| (hi - lo)`` cannot exceed the minimum (within ~0.3 mm of
     it after 12 steps here, at a third of the full search's cost)."""
-    f = _line_distance(a, b, radius, half_t)
-    lo, hi, _, _, f1, f2 = _golden_section(f, a.shape[0], iters, a)
-    return torch.maximum(f1, f2) - (b - a).norm(dim=-1) * (hi - lo)
+    xp, (a, b) = _to_xp(a, b)
+    f = _line_distance(a, b, radius, half_t, xp)
+    lo, hi, _, _, f1, f2 = _golden_section(f, a.shape[0], iters, a, xp)
+    return _from_xp(xp.maximum(f1, f2) - (((b - a) ** 2).sum(-1) ** 0.5) * (hi - lo))
+
+
+def _segment_min_x(a, b, radius: float, half_t: float, xp) -> tuple:
+    f = _line_distance(a, b, radius, half_t, xp)
+    lo, _, x1, x2, f1, f2 = _golden_section(f, a.shape[0], _SEARCH_ITERS, a, xp)
+    s_min = xp.where(f1 <= f2, x1, x2)
+    f_min = xp.minimum(f1, f2)
+    # The search brackets interior minima; the ends are checked explicitly.
+    f_a, f_b = f(lo * 0.0), f(lo * 0.0 + 1.0)
+    s_min = xp.where(f_a <= f_min, 0.0 * s_min, s_min)
+    f_min = xp.minimum(f_min, f_a)
+    s_min = xp.where(f_b < f_min, 0.0 * s_min + 1.0, s_min)
+    return s_min, xp.minimum(f_min, f_b)
 
 
 def _segment_min(
@@ -690,16 +730,9 @@ def _segment_min(
     The distance to a convex body is convex along a line, so golden-section search finds the
     minimum (0.618^40 of the segment).
     """
-    f = _line_distance(a, b, radius, half_t)
-    lo, _, x1, x2, f1, f2 = _golden_section(f, a.shape[0], _SEARCH_ITERS, a)
-    s_min = torch.where(f1 <= f2, x1, x2)
-    f_min = torch.minimum(f1, f2)
-    # The search brackets interior minima; the ends are checked explicitly.
-    f_a, f_b = f(torch.zeros_like(lo)), f(torch.ones_like(lo))
-    s_min = torch.where(f_a <= f_min, torch.zeros_like(s_min), s_min)
-    f_min = torch.minimum(f_min, f_a)
-    s_min = torch.where(f_b < f_min, torch.ones_like(s_min), s_min)
-    return s_min, torch.minimum(f_min, f_b)
+    xp, (a, b) = _to_xp(a, b)
+    s_min, f_min = _segment_min_x(a, b, radius, half_t, xp)
+    return _from_xp(s_min), _from_xp(f_min)
 
 
 def _first_touch(
@@ -709,9 +742,21 @@ def _first_touch(
     comes within ``r`` of the disc; ``inf`` where it never does. The distance is convex along
     the segment: after its minimum (:func:`_segment_min`) the touching instant is bisected on
     the decreasing part before it."""
-    s_min, f_min = _segment_min(a, b, radius, half_t)
-    s = _bisect_touch(a, b, radius, half_t, r, s_min)
-    return torch.where(f_min <= r, s, torch.full_like(s, math.inf))
+    xp, (a, b) = _to_xp(a, b)
+    s_min, f_min = _segment_min_x(a, b, radius, half_t, xp)
+    s = _bisect_touch_x(a, b, radius, half_t, r, s_min, xp)
+    return _from_xp(xp.where(f_min <= r, s, math.inf))
+
+
+def _bisect_touch_x(a, b, radius: float, half_t: float, r: float, hi, xp):
+    f = _line_distance(a, b, radius, half_t, xp)
+    lo = hi * 0.0
+    for _ in range(_SEARCH_ITERS):
+        mid = 0.5 * (lo + hi)
+        inside = f(mid) <= r
+        hi = xp.where(inside, mid, hi)
+        lo = xp.where(inside, lo, mid)
+    return xp.where(f(lo) <= r, lo, hi)
 
 
 def _bisect_touch(
@@ -719,12 +764,5 @@ def _bisect_touch(
 ) -> torch.Tensor:
     """Bisection on ``[0, hi [E]]`` for the instant the segments ``a + s (b - a)`` come within
     ``r`` of the disc, for segments outside at 0 and within at ``hi`` (one crossing)."""
-    f = _line_distance(a, b, radius, half_t)
-    lo = torch.zeros_like(hi)
-    hi = hi.clone()
-    for _ in range(_SEARCH_ITERS):
-        mid = 0.5 * (lo + hi)
-        inside = f(mid) <= r
-        hi = torch.where(inside, mid, hi)
-        lo = torch.where(inside, lo, mid)
-    return torch.where(f(lo) <= r, lo, hi)
+    xp, (a, b, hi) = _to_xp(a, b, hi)
+    return _from_xp(_bisect_touch_x(a, b, radius, half_t, r, hi, xp))
