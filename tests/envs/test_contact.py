@@ -136,3 +136,45 @@ def test_engine_mode_restitution(arm, resting) -> None:
     v_before = (path[k - 2, 1] - path[k - 3, 1]) / (t[k - 2] - t[k - 3])
     v_after = (path[k + 4, 1] - path[k + 3, 1]) / (t[k + 4] - t[k + 3])
     assert v_after / v_before == pytest.approx(MODEL.k_racket[2], abs=0.03)
+
+
+@pytest.mark.parametrize("xp_name", ["numpy", "torch"])
+def test_segment_searches_match_dense_sampling(xp_name: str) -> None:
+    """The contact searches (segment minimum, lower bound, first touching instant) on random
+    segments near the racket disc against the distance sampled every 1e-5 of the segment,
+    on both the numpy (CPU) and the torch implementation."""
+    from ttrl.envs import torch_sim as ts
+    from ttrl.envs.geometry import disc_distance
+
+    radius, half_t, r = 0.08, 0.005, 0.02
+    gen = torch.Generator().manual_seed(5)
+    a = (torch.rand(300, 3, generator=gen, dtype=torch.float64) - 0.5) * 0.4
+    b = (torch.rand(300, 3, generator=gen, dtype=torch.float64) - 0.5) * 0.4
+    s = torch.linspace(0.0, 1.0, 100_001, dtype=torch.float64)
+    d = disc_distance(a[:, None] + s[None, :, None] * (b - a)[:, None], radius, half_t)
+    d_min = d.amin(1)
+    inside = d <= r
+    s_first = torch.where(inside.any(1), s[inside.long().argmax(1)], torch.tensor(math.inf))
+    if xp_name == "numpy":
+        s_min, f_min = ts._segment_min(a, b, radius, half_t)
+        low = ts._distance_lower_bound(a, b, radius, half_t)
+        first = ts._first_touch(a, b, radius, half_t, r)
+    else:  # the torch implementation, as on an accelerator
+        s_min, f_min = ts._segment_min_x(a, b, radius, half_t, torch)
+        f = ts._line_distance(a, b, radius, half_t, torch)
+        lo, hi, _, _, f1, f2 = ts._golden_section(f, a.shape[0], 12, a, torch)
+        low = torch.maximum(f1, f2) - (b - a).norm(dim=-1) * (hi - lo)
+        s_m, f_m = ts._segment_min_x(a, b, radius, half_t, torch)
+        first = torch.where(
+            f_m <= r, ts._bisect_touch_x(a, b, radius, half_t, r, s_m, torch), math.inf
+        )
+    seg = (b - a).norm(dim=-1)
+    assert torch.allclose(f_min, d_min, atol=1e-9 + 1e-5 * float(seg.max()))
+    # A lower bound, loose by at most the bracket left after 12 steps times the Lipschitz
+    # constant |b - a|.
+    slack = seg * ((math.sqrt(5.0) - 1.0) / 2.0) ** 12
+    assert bool((low <= d_min + 1e-12).all()) and bool((low >= d_min - slack - 1e-12).all())
+    assert torch.equal(torch.isfinite(first), torch.isfinite(s_first))
+    fin = torch.isfinite(first)
+    assert bool(fin.sum() > 20) and bool((~fin).sum() > 20)
+    assert torch.allclose(first[fin], s_first[fin], atol=2e-5)
