@@ -146,6 +146,29 @@ def test_unresolved_bounces_are_flagged_as_the_reference_bounces(dt: float) -> N
             assert err < 1e-6, (i, err)
 
 
+@pytest.mark.parametrize("dt", [DT, 0.01])
+def test_coarse_step_matches_reference_within_its_slack(dt: float) -> None:
+    """``max_step=COARSE_STEP`` (the simulators' 20 ms RK4 steps): within 1e-6 m and 1e-5 m/s
+    of scipy over 1.5 s, the same bounce flags, and chunked prediction repeats one call."""
+    pos0, vel0 = launch_states(10, seed=0)
+    p, v = torch.tensor(pos0), torch.tensor(vel0)
+    step = flight_mod.COARSE_STEP
+    traj = predict(p, v, HORIZON, dt, MODEL, max_step=step)
+    err_p, err_v, bounces = compare_with_reference(traj, pos0, vel0)
+    assert err_p < 1e-6 and err_v < 1e-5, (err_p, err_v)
+    for i, tb in enumerate(bounces):
+        expected = torch.zeros(traj.t.shape[0], dtype=torch.bool)
+        for te in tb:
+            expected[math.ceil(te / dt - 1e-9)] = True
+        assert torch.equal(traj.bounce[i], expected)
+    k = flight_mod.chunk_samples(dt, 0.1, step)
+    first = predict(p, v, k * dt, dt, MODEL, max_step=step)
+    rest = predict(first.pos[:, -1], first.vel[:, -1], HORIZON - k * dt, dt, MODEL, max_step=step)
+    n = rest.pos.shape[1]
+    assert torch.equal(rest.pos, traj.pos[:, k : k + n])
+    assert torch.equal(rest.vel, traj.vel[:, k : k + n])
+
+
 def test_bounce_instant_found_inside_a_long_step() -> None:
     """One 20 ms RK4 step per sample: late detection would cost energy; the in-step root
     finding keeps the post-bounce trajectory on the reference."""
@@ -244,6 +267,7 @@ GOOD_P, GOOD_V = torch.zeros(2, 3, dtype=torch.float64) + 1.0, torch.ones(2, 3, 
         (dict(dt=float("nan")), "dt"),
         (dict(model="default"), "model"),
         (dict(substeps=0), "substeps"),
+        (dict(max_step=0.0), "max_step"),
         (dict(resolve=-1), "resolve"),
         (dict(resolve=torch.zeros(3, dtype=torch.int64)), "resolve"),
     ],
@@ -252,9 +276,10 @@ def test_bad_input_raises_value_error_naming_the_argument(kwargs, name) -> None:
     args = dict(pos=GOOD_P, vel=GOOD_V, horizon=0.5, dt=0.01, model=MODEL)
     substeps = kwargs.pop("substeps", None)
     resolve = kwargs.pop("resolve", None)
+    extra = {"max_step": kwargs.pop("max_step")} if "max_step" in kwargs else {}
     args.update(kwargs)
     with pytest.raises(ValueError, match=rf"^{name}\b"):
-        predict(**args, substeps=substeps, resolve=resolve)
+        predict(**args, substeps=substeps, resolve=resolve, **extra)
 
 
 def test_autograd_path_matches_finite_differences_and_reference() -> None:

@@ -13,7 +13,7 @@ import torch
 
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, predict
-from ttrl.physics.flight import chunk_samples
+from ttrl.physics.flight import COARSE_STEP, chunk_samples
 from ttrl.planning import PlannerConfig
 
 # Placeholder hitting time of rows without a candidate [s]: finite, inside the planner's
@@ -107,7 +107,7 @@ def select_hit_point(
     # same steps exactly); a ball leaves once no later sample can be a candidate: after its
     # second bounce, or (safe checks) falling below the lowest hitting height after the
     # first (its fall only ends at a second bounce). Most balls need half the horizon.
-    chunk = chunk_samples(float(dt), _CHUNK)
+    chunk = chunk_samples(float(dt), _CHUNK, COARSE_STEP)
     best_d = torch.full((n,), math.inf, dtype=dtype, device=dev)
     best_i = torch.zeros(n, dtype=torch.long, device=dev)
     best_pos = racket_pos.clone()
@@ -119,7 +119,9 @@ def select_hit_point(
         k = min(chunk, n_out - 1 - done)
         # The second bounce ends a ball's candidates: flagged, not resolved.
         left = (1 - count[rows]).clamp_min(0)
-        traj = predict(p[rows], v[rows], k * float(dt), float(dt), model, resolve=left)
+        traj = predict(
+            p[rows], v[rows], k * float(dt), float(dt), model, resolve=left, max_step=COARSE_STEP
+        )
         j0 = 0 if done == 0 else 1  # a chunk's first sample is the previous one's last
         pos, vel = traj.pos[:, j0:], traj.vel[:, j0:]
         n_bounce = count[rows].unsqueeze(-1) + traj.bounce[:, j0:].long().cumsum(-1)

@@ -11,7 +11,7 @@ import torch
 
 from ttrl.envs.config import LaunchConfig
 from ttrl.physics import BallModel, predict, solve_bvp
-from ttrl.physics.flight import chunk_samples
+from ttrl.physics.flight import COARSE_STEP, chunk_samples
 
 # Net-clearance prediction chunk [s]: balls leave it once they have crossed the net plane.
 _CHUNK = 0.2
@@ -58,7 +58,7 @@ def net_clearance(
     n_out = math.floor(horizon / dt + 1e-9) + 1
     # Predicted in chunks of whole RK4 steps (each continues the same steps exactly); a ball
     # leaves once it has crossed, most within the first chunk.
-    chunk = chunk_samples(dt, _CHUNK)
+    chunk = chunk_samples(dt, _CHUNK, COARSE_STEP)
     out = torch.full((pos.shape[0],), float("inf"), dtype=pos.dtype, device=pos.device)
     net_top = model.table.height + model.table.net_height
     rows = torch.arange(pos.shape[0], device=pos.device)
@@ -66,7 +66,7 @@ def net_clearance(
     done = 0
     while rows.numel() and done < n_out - 1:
         k = min(chunk, n_out - 1 - done)
-        traj = predict(p, v, k * dt, dt, model)
+        traj = predict(p, v, k * dt, dt, model, max_step=COARSE_STEP)
         x, z = traj.pos[..., 0], traj.pos[..., 2]
         crossed = (x[:, :-1] > 0) & (x[:, 1:] <= 0)
         has = crossed.any(-1)

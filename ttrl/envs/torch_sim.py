@@ -47,7 +47,7 @@ from ttrl.envs.outcome import Outcome, Termination
 from ttrl.envs.tracking import ArmMotion
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, BallTrajectory, predict, racket_bounce
-from ttrl.physics.flight import chunk_samples
+from ttrl.physics.flight import COARSE_STEP, chunk_samples
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 _CHUNK = 0.3  # s of flight per predict call; most balls end within two or three
@@ -226,12 +226,12 @@ class TorchSimulator:
         """``predict`` every ``sim.coarse_dt`` up to ``horizon``, in chunks: a row stops once
         it has bounced more than ``bounces`` times or left through the table plane outside
         the footprint; its later samples hold the last position at zero velocity (no events).
-        One RK4 step per sample (10 ms: ~1e-8 m over the flight, eq. 1's time scale is
-        1 / (C_d |v|) > 1 s)."""
+        RK4 steps of ``COARSE_STEP`` (20 ms, two samples each: ~3e-7 m over the flight;
+        eq. 1's time scale is 1 / (C_d |v|) > 1 s)."""
         model, dt = self.model, self.dt
         n = pos.shape[0]
         total = max(1, int(round(horizon / dt)))
-        chunk = chunk_samples(dt, _CHUNK)
+        chunk = chunk_samples(dt, _CHUNK, COARSE_STEP)
         out_p = pos.new_empty(n, total + 1, 3)
         out_v = pos.new_empty(n, total + 1, 3)
         out_b = torch.zeros(n, total + 1, dtype=torch.bool, device=pos.device)
@@ -246,7 +246,13 @@ class TorchSimulator:
             # are replaced by the hold below).
             left = bounces - count.index_select(0, rows)
             tr = predict(
-                out_p[rows, done], out_v[rows, done], k * dt, dt, model, substeps=1, resolve=left
+                out_p[rows, done],
+                out_v[rows, done],
+                k * dt,
+                dt,
+                model,
+                resolve=left,
+                max_step=COARSE_STEP,
             )
             out_p[rows, done + 1 : done + k + 1] = tr.pos[:, 1:]
             out_v[rows, done + 1 : done + k + 1] = tr.vel[:, 1:]

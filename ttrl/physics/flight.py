@@ -23,10 +23,16 @@ from ttrl.physics._checks import (
 )
 from ttrl.physics.model import BallModel
 
-# Default largest internal RK4 step [s]: over 1.5 s at 10 ms RK4 is ~1e-9 m off (float64).
-# Output samples inside a step come from the cubic Hermite dense output of the step
-# (O(h^4), ~1e-11 m here), as in scipy's solvers; at dt = 5 ms that halves the work.
+# Default largest internal RK4 step [s]: over 1.5 s at 10 ms RK4 is ~2e-8 m off (float64,
+# tests/physics/test_ball_flight.py). Output samples inside a step come from the cubic
+# Hermite dense output of the step (O(h^4)), as in scipy's solvers; at dt = 5 ms that halves
+# the work.
 MAX_STEP = 0.01
+# The simulators' and the hit-point predictor's step (``max_step=COARSE_STEP``): 20 ms is
+# ~3e-7 m and ~4e-6 m/s off the exact flight over 1.5 s (the test bounds: 1e-6 m, 1e-5 m/s),
+# far below the mm the environment resolves, at about 60 % of the 10 ms steps' cost (the
+# loop is per-step overhead) and half as many bounce branches.
+COARSE_STEP = 0.02
 # A ball whose centre starts a step up to this far [m] below the contact plane still counts
 # as on it: float32 rounding after a bounce must not let a slow ball sink through the table.
 _PLANE_SLACK = 1e-6
@@ -366,6 +372,7 @@ def predict(
     *,
     substeps: int | None = None,
     resolve: torch.Tensor | int | None = None,
+    max_step: float = MAX_STEP,
 ) -> BallTrajectory:
     """phi_ivp of section II-B-1: predict ball states with eq. (1) and table bounces by eq. (2).
 
@@ -377,9 +384,11 @@ def predict(
         dt: output sample period [s]; samples at t = 0, dt, ..., <= horizon.
         model: the ball model.
         substeps: RK4 steps per output sample. Default: one RK4 step of at most
-            ``MAX_STEP`` (10 ms) spanning ``floor(MAX_STEP / dt)`` samples, those inside it
-            from the step's cubic Hermite dense output, or ``ceil(dt / MAX_STEP)`` steps
-            per sample when ``dt > MAX_STEP``.
+            ``max_step`` spanning ``floor(max_step / dt)`` samples, those inside it from
+            the step's cubic Hermite dense output, or ``ceil(dt / max_step)`` steps per
+            sample when ``dt > max_step``.
+        max_step: largest RK4 step [s] (default ``MAX_STEP``, 10 ms; ``COARSE_STEP``, 20 ms,
+            for the simulators).
         resolve: None (default: every bounce), or the number of table bounces to apply per
             ball (an int or ``[B]`` int64, >= 0), for callers that stop reading a ball at a
             later bounce. Such a bounce is still flagged in ``bounce`` (its instant from the
@@ -408,8 +417,9 @@ def predict(
     model = check_model(model)
     if substeps is not None:
         substeps = check_positive_int("substeps", substeps)
+    max_step = check_positive("max_step", max_step)
     n_out = math.floor(horizon / dt + 1e-9) + 1
-    schedule = _schedule(n_out, dt, substeps)
+    schedule = _schedule(n_out, dt, substeps, max_step)
     grad = torch.is_grad_enabled() and (pos.requires_grad or vel.requires_grad)
     if resolve is not None:
         resolve = torch.as_tensor(resolve).to(device="cpu", dtype=torch.int64)
@@ -423,29 +433,30 @@ def predict(
     return _integrate(pos, vel, n_out, dt, schedule, model, sync_free=pos.device.type != "cpu")
 
 
-def chunk_samples(dt: float, seconds: float) -> int:
+def chunk_samples(dt: float, seconds: float, max_step: float = MAX_STEP) -> int:
     """Samples of ``dt`` in a prediction chunk of about ``seconds`` that ends on an RK4 step
     end: predicting chunk after chunk, each from the last chunk's final state, repeats the
-    steps of one long :func:`predict` call exactly (it takes ``floor(MAX_STEP / dt)`` samples
-    per step when ``dt <= MAX_STEP``, one step or more per sample otherwise)."""
-    per_step = max(1, math.floor(MAX_STEP / dt + 1e-9)) if dt <= MAX_STEP else 1
+    steps of one long :func:`predict` call (same ``max_step``) exactly (it takes
+    ``floor(max_step / dt)`` samples per step when ``dt <= max_step``, one step or more per
+    sample otherwise)."""
+    per_step = max(1, math.floor(max_step / dt + 1e-9)) if dt <= max_step else 1
     return per_step * max(1, round(seconds / (per_step * dt)))
 
 
 def _schedule(
-    n_out: int, dt: float, substeps: int | None
+    n_out: int, dt: float, substeps: int | None, max_step: float = MAX_STEP
 ) -> list[tuple[float, tuple[float, ...], int]]:
     """RK4 steps as ``(h, interior sample fractions, samples ending here)``: each step ends
     on an output sample (``samples`` of them passed, 0 for a substep)."""
-    if substeps is None and dt <= MAX_STEP:
-        m = max(1, math.floor(MAX_STEP / dt + 1e-9))  # samples per step
+    if substeps is None and dt <= max_step:
+        m = max(1, math.floor(max_step / dt + 1e-9))  # samples per step
         steps, left = [], n_out - 1
         while left > 0:
             r = min(m, left)
             steps.append((r * dt, tuple(j / r for j in range(1, r)), r))
             left -= r
         return steps
-    n_sub = substeps if substeps is not None else math.ceil(dt / MAX_STEP - 1e-9)
+    n_sub = substeps if substeps is not None else math.ceil(dt / max_step - 1e-9)
     one = [(dt / n_sub, (), 0)] * (n_sub - 1) + [(dt / n_sub, (), 1)]
     return one * (n_out - 1)
 
