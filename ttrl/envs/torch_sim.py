@@ -362,8 +362,10 @@ class TorchSimulator:
             coarse = torch.cat([coarse, torch.tensor([n_t - 1], device=dev)])
         r0, c0 = (~far[:, coarse]).nonzero(as_tuple=True)
         centre = torch.full((n, coarse.numel(), 3), math.inf, dtype=dtype, device=dev)
+        frame = torch.empty(n, coarse.numel(), 3, 3, dtype=dtype, device=dev)
         if r0.numel():
-            centre[r0, c0] = self._pose(motion, r0, t[coarse[c0]])[0]
+            # The frames are kept for broad phase 2, whose intervals end on these samples.
+            centre[r0, c0], frame[r0, c0] = self._pose(motion, r0, t[coarse[c0]])
         d = traj.pos[:, coarse] - centre
         hit0 = self._chord_near(d[:, :-1], d[:, 1:], lv * dt, a_rel)
         hit0 &= t[coarse[:-1]].unsqueeze(0) < t_end.unsqueeze(-1)  # [N, I]
@@ -377,8 +379,16 @@ class TorchSimulator:
         ks = torch.minimum(ks, k_hi)
         n_p = ks.shape[0]
         rows_s = ri.unsqueeze(-1).expand_as(ks)
-        c, rot = self._pose(motion, rows_s.reshape(-1), t[ks.reshape(-1)])
-        c, rot = c.view(n_p, lv + 1, 3), rot.view(n_p, lv + 1, 3, 3)
+        # Poses at the interior samples; the interval ends are broad phase 1's (both ends of
+        # a surviving interval are near, so computed there).
+        inner = ks[:, 1:-1]
+        c_in, rot_in = self._pose(motion, rows_s[:, 1:-1].reshape(-1), t[inner.reshape(-1)])
+        c = torch.cat(
+            [centre[ri, ii, None], c_in.view(n_p, lv - 1, 3), centre[ri, ii + 1, None]], 1
+        )
+        rot = torch.cat(
+            [frame[ri, ii, None], rot_in.view(n_p, lv - 1, 3, 3), frame[ri, ii + 1, None]], 1
+        )
         rel = traj.pos[rows_s, ks] - c  # [P, lv + 1, 3]
         cand = self._chord_near(rel[:, :-1], rel[:, 1:], dt, a_rel[ri]) & valid
         cand &= t[ks[:, :-1]] < t_end[ri].unsqueeze(-1)
