@@ -88,3 +88,38 @@ def test_same_seed_same_launch_and_inconsistent_ranges_raise() -> None:
     )
     with pytest.raises(ValueError, match="launch"):
         sample_launch(4, low, model, torch.Generator().manual_seed(0))
+
+
+@pytest.mark.parametrize("horizon", [0.6, 0.43])
+def test_net_clearance_matches_the_dense_prediction(horizon: float) -> None:
+    """net_clearance (coarse steps, the crossing step again at 5 ms) against the plain
+    reading of a 5 ms prediction (linear z at the first x = 0 crossing), on launches with
+    perturbed speeds: some clip the net, some bounce before it, some never reach it."""
+    import math
+
+    from ttrl.envs.launch import net_clearance
+    from ttrl.physics import predict
+    from ttrl.physics.flight import COARSE_STEP
+
+    model = BallModel()
+    launch = sample_launch(400, LaunchConfig(), model, torch.Generator().manual_seed(4))
+    gen = torch.Generator().manual_seed(5)
+    vel = launch.vel * (0.7 + 0.6 * torch.rand(400, 1, generator=gen, dtype=torch.float64))
+    got = net_clearance(launch.pos, vel, horizon, model)
+    dt = 0.005
+    n = math.floor(horizon / dt + 1e-9)
+    traj = predict(launch.pos, vel, n * dt, dt, model, max_step=COARSE_STEP)
+    x, z = traj.pos[..., 0].numpy(), traj.pos[..., 2].numpy()
+    net_top = model.table.height + model.table.net_height
+    ref = np.full(400, np.inf)
+    for i in range(400):
+        hits = np.flatnonzero((x[i, :-1] > 0) & (x[i, 1:] <= 0))
+        if hits.size:
+            j = hits[0]
+            frac = x[i, j] / max(x[i, j] - x[i, j + 1], 1e-12)
+            ref[i] = z[i, j] + frac * (z[i, j + 1] - z[i, j]) - model.radius - net_top
+    assert np.array_equal(np.isfinite(ref), torch.isfinite(got).numpy())
+    fin = np.isfinite(ref)
+    assert fin.sum() > 100 and (~fin).sum() > 0
+    np.testing.assert_allclose(got.numpy()[fin], ref[fin], rtol=0, atol=1e-12)
+    assert bool(traj.bounce.any(1).sum() > 0)  # some bounce within the horizon

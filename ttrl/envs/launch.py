@@ -11,7 +11,7 @@ import torch
 
 from ttrl.envs.config import LaunchConfig
 from ttrl.physics import BallModel, predict, solve_bvp
-from ttrl.physics.flight import COARSE_STEP, chunk_samples
+from ttrl.physics.flight import COARSE_STEP
 
 # Net-clearance prediction chunk [s]: balls leave it once they have crossed the net plane.
 _CHUNK = 0.2
@@ -52,33 +52,63 @@ def net_clearance(
     pos: torch.Tensor, vel: torch.Tensor, horizon: float, model: BallModel
 ) -> torch.Tensor:
     """Height of the ball's bottom over the net top where the flight from ``pos [N, 3]``,
-    ``vel [N, 3]`` (eq. 1 with table bounces, ``ttrl.physics.predict``) first crosses x = 0
-    within ``horizon`` [s]; ``[N]`` [m], +inf for balls that never cross."""
+    ``vel [N, 3]`` (eq. 1 with table bounces, ``ttrl.physics.predict`` with ``COARSE_STEP``)
+    first crosses x = 0 within ``horizon`` [s], z interpolated linearly between the 5 ms
+    samples around the crossing; ``[N]`` [m], +inf for balls that never cross.
+
+    The flight is predicted one sample per RK4 step; only the crossing step is predicted
+    again at 5 ms (the same numbers ``predict`` at 5 ms gives there). A flight that
+    crosses x = 0 and back within one 20 ms step is not seen (a launch never does).
+    """
     dt = 0.005
+    per = max(1, math.floor(COARSE_STEP / dt + 1e-9))  # 5 ms samples per RK4 step
+    h = per * dt
     n_out = math.floor(horizon / dt + 1e-9) + 1
-    # Predicted in chunks of whole RK4 steps (each continues the same steps exactly); a ball
-    # leaves once it has crossed, most within the first chunk.
-    chunk = chunk_samples(dt, _CHUNK, COARSE_STEP)
+    full, rem = divmod(n_out - 1, per)
+    chunk = max(1, round(_CHUNK / h))  # steps per prediction chunk
     out = torch.full((pos.shape[0],), float("inf"), dtype=pos.dtype, device=pos.device)
     net_top = model.table.height + model.table.net_height
     rows = torch.arange(pos.shape[0], device=pos.device)
     p, v = pos, vel
-    done = 0
-    while rows.numel() and done < n_out - 1:
-        k = min(chunk, n_out - 1 - done)
-        traj = predict(p, v, k * dt, dt, model, max_step=COARSE_STEP)
-        x, z = traj.pos[..., 0], traj.pos[..., 2]
+
+    def record(x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Clearance at the first crossing of the samples ``x, z [R, S]``; returns ``has``."""
         crossed = (x[:, :-1] > 0) & (x[:, 1:] <= 0)
         has = crossed.any(-1)
         j = crossed.long().argmax(-1)  # first crossing interval
-        sub = torch.arange(rows.numel(), device=pos.device)
+        sub = torch.arange(x.shape[0], device=x.device)
         x0, x1 = x[sub, j], x[sub, j + 1]
         frac = x0 / (x0 - x1).clamp_min(1e-12)
         z_at = z[sub, j] + frac * (z[sub, j + 1] - z[sub, j])
         out[rows[has]] = (z_at - model.radius - net_top)[has]
+        return has
+
+    done = 0
+    # Chunks of whole RK4 steps (each continues the same steps exactly); a ball leaves once
+    # it has crossed, most within the first chunk.
+    while rows.numel() and done < full:
+        k = min(chunk, full - done)
+        traj = predict(p, v, k * h, h, model, max_step=COARSE_STEP)
+        x = traj.pos[..., 0]
+        step_x = (x[:, :-1] > 0) & (x[:, 1:] <= 0)
+        has = step_x.any(-1)
+        if bool(has.any()):
+            hr = has.nonzero().squeeze(-1)
+            js = step_x[hr].long().argmax(-1)
+            # The crossing step again at 5 ms: the same step from the same state, so the
+            # same samples as predicting everything at 5 ms (a bounce inside it included).
+            fine = predict(traj.pos[hr, js], traj.vel[hr, js], h, dt, model, max_step=COARSE_STEP)
+            fine = fine.pos  # [H, per + 1, 3]
+            keep_rows = rows
+            rows = rows[hr]
+            record(fine[..., 0], fine[..., 2])
+            rows = keep_rows
         keep = ~has
         rows, p, v = rows[keep], traj.pos[keep, -1], traj.vel[keep, -1]
         done += k
+    if rows.numel() and rem:
+        traj = predict(p, v, rem * dt, dt, model, max_step=COARSE_STEP)
+        record(traj.pos[..., 0], traj.pos[..., 2])
     return out
 
 
