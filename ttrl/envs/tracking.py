@@ -396,7 +396,8 @@ def _track_cubic(
             knots = lag_knots(u, rest, a)
         else:
             knots = torch.cat([rest.unsqueeze(-1), qj[..., 1:]], -1)
-        table[r] = torch.cat([qv, knots], 1).transpose(1, 2)
+        table[r, :, :12] = qv.transpose(1, 2)
+        table[r, :, 12:] = knots.transpose(1, 2)
     return table, speed, accel
 
 
