@@ -179,6 +179,21 @@ def test_bounce_instant_found_inside_a_long_step() -> None:
     assert err_p < 1e-4 and err_v < 1e-3, (err_p, err_v)
 
 
+@pytest.mark.parametrize("dt, max_step", [(DT, 0.02), (0.001, 0.01), (0.01, 0.02)])
+def test_numpy_and_torch_paths_agree(dt: float, max_step: float) -> None:
+    """The CPU numpy loop (interior samples stacked per step) against the torch loop (one
+    Hermite sample at a time), slow hopping balls included: the same trajectory."""
+    pos0, vel0 = launch_states(10, seed=3)
+    p, v = torch.tensor(pos0), torch.tensor(vel0)
+    fast = predict(p, v, HORIZON, dt, MODEL, max_step=max_step)
+    n_out = fast.t.shape[0]
+    schedule = flight_mod._schedule(n_out, dt, None, max_step)
+    ref = flight_mod._integrate(p, v, n_out, dt, schedule, MODEL, sync_free=False)
+    assert torch.equal(fast.bounce, ref.bounce)
+    assert torch.allclose(fast.pos, ref.pos, rtol=0, atol=1e-12)
+    assert torch.allclose(fast.vel, ref.vel, rtol=0, atol=1e-11)
+
+
 @pytest.mark.parametrize(
     "pos0, vel0",
     [

@@ -174,9 +174,9 @@ def _down_crossing(c, vz, az, xp):
 
 
 def _hops(p, v, r, k, model: BallModel, xp):
-    """State after ``r [1, n]`` s of the hops that follow a bounce so slow that the ball
-    meets the table again within the same step (it is coming to rest; eq. 2 applied
-    infinitely often converges in finite, Zeno, time).
+    """State after ``r [1, n]`` (or ``[F, 1, n]``) s of the hops that follow a bounce so
+    slow that the ball meets the table again within the same step (it is coming to rest;
+    eq. 2 applied infinitely often converges in finite, Zeno, time).
 
     ``p [3, n]`` is at the contact height, ``v [3, n]`` just after the bounce. Closed form
     of eq. (1) without drag (the ball moves at most a few cm/s vertically, so drag is far
@@ -200,8 +200,9 @@ def _hops(p, v, r, k, model: BallModel, xp):
     z = zc + vz_n * s - 0.5 * gm * s * s
     xy = xp.where(rest, p[:2] + vt * period / (1.0 - kq), xy)
     z = xp.where(rest, 0.0 * z + zc, z)
-    new_v = xp.where(rest, 0.0 * v, xp.concatenate([vt * kt**n, vz_n - gm * s]))
-    return xp.concatenate([xy, z]), new_v
+    # axis -2: r may carry a leading dim of sample times ([F, 1, n] -> [F, 3, n]).
+    new_v = xp.where(rest, 0.0 * v, xp.concatenate([vt * kt**n, vz_n - gm * s], axis=-2))
+    return xp.concatenate([xy, z], axis=-2), new_v
 
 
 def _surely_off(p0, v0, p1, h: float, model: BallModel, xp):
@@ -279,19 +280,23 @@ def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model,
         a_in = _acc_x(v_in, g, drag, xp)
         t_pre = _lo(tau, 1e-30, xp)
         t_post = _lo(rest_h, 1e-30, xp)
-        for f in fracs:
-            t = f * h
-            w = _hermite_w(_hi(t / t_pre, 1.0, xp))
-            pre = (_hermite_x(p0, v0, p, v_in, tau, w), _hermite_x(v0, a0, v_in, a_in, tau, w))
-            w = _hermite_w(_lo((t - tau) / t_post, 0.0, xp))
-            post_p = _hermite_x(p, v_out, p_end, v_end, rest_h, w)
-            post_v = _hermite_x(v_out, a_out, v_end, a_end, rest_h, w)
-            if hopping:
-                p_hop, v_hop = _hops(p_c, v_out, _lo(t - tau, 0.0, xp), k, model, xp)
-                post_p = xp.where(again, p_hop, post_p)
-                post_v = xp.where(again, v_hop, post_v)
-            before = t < tau
-            samples.append((xp.where(before, pre[0], post_p), xp.where(before, pre[1], post_v)))
+        # All interior samples at once: times [F, 1, 1] broadcast to [F, 3, n] samples.
+        if xp is np:
+            t = (np.asarray(fracs, dtype=p0.dtype) * h).reshape(-1, 1, 1)
+        else:
+            t = torch.tensor(fracs, dtype=p0.dtype, device=p0.device).mul(h).view(-1, 1, 1)
+        w = _hermite_w(_hi(t / t_pre, 1.0, xp))
+        pre = (_hermite_x(p0, v0, p, v_in, tau, w), _hermite_x(v0, a0, v_in, a_in, tau, w))
+        w = _hermite_w(_lo((t - tau) / t_post, 0.0, xp))
+        post_p = _hermite_x(p, v_out, p_end, v_end, rest_h, w)
+        post_v = _hermite_x(v_out, a_out, v_end, a_end, rest_h, w)
+        if hopping:
+            p_hop, v_hop = _hops(p_c, v_out, _lo(t - tau, 0.0, xp), k, model, xp)
+            post_p = xp.where(again, p_hop, post_p)
+            post_v = xp.where(again, v_hop, post_v)
+        before = t < tau
+        sp, sv = xp.where(before, pre[0], post_p), xp.where(before, pre[1], post_v)
+        samples = [(sp[j], sv[j]) for j in range(len(fracs))]
     return p_end, v_end, a_end, tau[0], flag, samples
 
 
@@ -542,15 +547,20 @@ def _integrate_np(
     out_pos[0], out_vel[0] = p, v
     i = 0  # last sample written
     times_of: dict[tuple[float, tuple[float, ...]], np.ndarray] = {}
+    weights_of: dict[tuple[float, ...], list[np.ndarray]] = {}
     for h, fracs, n_samples in schedule:
         new_p, new_v = _rk4_x(p, v, h, g, drag, np, k1=a)
         new_a = _acc_x(new_v, g, drag, np)
-        samples = []
-        for f in fracs:
-            w = _hermite_weights(f)
-            samples.append(
-                (_hermite_x(p, v, new_p, new_v, h, w), _hermite_x(v, a, new_v, new_a, h, w))
-            )
+        if fracs:
+            # All interior samples of the step at once ([F, 3, B], the Hermite weights as
+            # [F, 1, 1] columns): _hermite_x's operations, a third as many numpy calls.
+            if fracs not in weights_of:
+                w = np.array([_hermite_weights(f) for f in fracs], dtype=dtype)
+                weights_of[fracs] = [w[:, c].reshape(-1, 1, 1) for c in range(4)]
+            w = weights_of[fracs]
+            inner = slice(i + 1, i + 1 + len(fracs))
+            out_pos[inner] = _hermite_x(p, v, new_p, new_v, h, w)
+            out_vel[inner] = _hermite_x(v, a, new_v, new_a, h, w)
         idx = np.flatnonzero((p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc))
         if idx.size:
             # A crossing whose whole step lies off the footprint is no bounce: it keeps the
@@ -576,15 +586,13 @@ def _integrate_np(
                 p[:, idx], v[:, idx], a[:, idx], h, fracs, g, k, model, np
             )
             new_p[:, idx], new_v[:, idx], new_a[:, idx] = bp, bv, ba
-            for (s0, s1), (sp, sv) in zip(samples, bs, strict=True):
-                s0[:, idx], s1[:, idx] = sp, sv
+            for j, (sp, sv) in enumerate(bs):
+                out_pos[i + 1 + j][:, idx], out_vel[i + 1 + j][:, idx] = sp, sv
             # Flag the first sample at or after each bounce (see _integrate).
             first = np.searchsorted(times_of[key], tau[flag])
             bounce[i + 1 + first, idx[flag]] = True
             if left is not None:
                 left[idx[flag]] -= 1
-        for j, (sp, sv) in enumerate(samples):
-            out_pos[i + 1 + j], out_vel[i + 1 + j] = sp, sv
         p, v, a = new_p, new_v, new_a
         if n_samples:
             i += n_samples
