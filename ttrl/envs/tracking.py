@@ -35,12 +35,14 @@ class ArmMotion:
     Attributes:
         start: ``[N]`` time the first waypoint is executed (plan start + delay) [s].
         h: waypoint period [s].
-        table: ``[N0, K + 1, 18]`` per waypoint, packed so that :meth:`state_of` reads one
+        table: ``[N0, K + 3, 18]`` per waypoint, packed so that :meth:`state_of` reads one
             contiguous record per waypoint: the executed waypoint stream (after the motor
             speed saturation), i.e. the reference's joint positions at the interval starts
             [rad] (0:6), its joint velocities [rad/s] (6:12, the cubic reference's), and the
-            joint positions after the lag at the interval starts [rad] (12:18). Rows of
-            swings ``table_rows`` (all N0 swings when None).
+            joint positions after the lag at the interval starts [rad] (12:18); then two
+            rest records ``(q_rest, 0, knot K)``: the interval read after the last waypoint
+            (a constant reference q_rest, no branch needed). Rows of swings ``table_rows``
+            (all N0 swings when None).
         linear: ``[N]`` bool, rows whose reference interpolates the waypoints linearly
             (``interpolation: linear``, or saturated by the speed limiter); cubic Hermite
             on positions and velocities otherwise.
@@ -75,17 +77,17 @@ class ArmMotion:
     @property
     def waypoints(self) -> torch.Tensor:
         """``[N, K + 1, 6]`` executed waypoint stream: reference joint positions [rad]."""
-        return self._rows_table()[..., 0:6]
+        return self._rows_table()[:, :-2, 0:6]
 
     @property
     def waypoint_vel(self) -> torch.Tensor:
         """``[N, K + 1, 6]`` the waypoints' joint velocities [rad/s]."""
-        return self._rows_table()[..., 6:12]
+        return self._rows_table()[:, :-2, 6:12]
 
     @property
     def knots(self) -> torch.Tensor:
         """``[N, K + 1, 6]`` joint positions at the interval starts after the lag [rad]."""
-        return self._rows_table()[..., 12:18]
+        return self._rows_table()[:, :-2, 12:18]
 
     @property
     def coeffs(self) -> torch.Tensor:
@@ -137,17 +139,17 @@ class ArmMotion:
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Joint states ``(q, qd)`` ``[M, 6]`` of swings ``rows [M]`` (int64) at times ``t [M]``
         (``qd`` None with ``velocity=False``)."""
-        k = self.table.shape[1] - 1
+        k = self.table.shape[1] - 3  # intervals; records k + 1, k + 2 are the rest records
         h = self.h
         t = t.to(self.table)
         s_all = t - self.start[rows]  # since the first waypoint
         idx = torch.floor(s_all / h).clamp(0, k).long()  # k: after the last waypoint
         s = (s_all - idx.to(s_all) * h).unsqueeze(-1)
         before = (s_all < 0).unsqueeze(-1)
-        after = (idx >= k).unsqueeze(-1)
-        # Flat indices of the interval's two waypoint records: one index_select each.
+        # Flat indices of the interval's two waypoint records: one index_select each; after
+        # the last waypoint, the two rest records.
         t_rows = rows if self.table_rows is None else self.table_rows[rows]
-        flat = t_rows * (k + 1) + idx.clamp(max=k - 1)
+        flat = t_rows * (k + 3) + idx + (idx >= k).long()
         tab = self.table.view(-1, self.table.shape[-1])
         rec0, rec1 = tab.index_select(0, flat), tab.index_select(0, flat + 1)
         p0, v0, p1, v1 = rec0[:, 0:6], rec0[:, 6:12], rec1[:, 0:6], rec1[:, 6:12]
@@ -161,17 +163,13 @@ class ArmMotion:
             lin = self.linear[rows].unsqueeze(-1)
             c1 = torch.where(lin, slope, c1)
             c2, c3 = torch.where(lin, zero, c2), torch.where(lin, zero, c3)
-        # After the last waypoint the reference is q_rest (constant); inside, the cubic.
-        c0 = torch.where(after, rest, p0)
-        c1 = torch.where(after, zero, c1)
-        c2 = torch.where(after, zero, c2)
-        c3 = torch.where(after, zero, c3)
+        c0 = p0  # after the last waypoint: q_rest, c1 = c2 = c3 = 0 from the rest records
         qd = None
         if self.tau > 0.0:
             tau = self.tau
             # The particular solution p = c - tau c' + tau^2 c'' - tau^3 c''' is the cubic
             # P0 + P1 s + P2 s^2 + P3 s^3 (P3 = c3); q = p + (q_0 - p(0)) exp(-s / tau).
-            q0 = torch.where(after, rec1[:, 12:18], rec0[:, 12:18])  # the knot at idx
+            q0 = rec0[:, 12:18]  # the knot at idx (the rest record holds knot k)
             pp2 = torch.add(c2, c3, alpha=-3.0 * tau)
             pp1 = torch.add(c1, c2, alpha=-2.0 * tau).add_(c3, alpha=6.0 * tau * tau)
             pp0 = torch.add(c0, c1, alpha=-tau).add_(c2, alpha=2.0 * tau * tau)
@@ -357,7 +355,7 @@ def _track_cubic(
     w: tuple[float, float, float, float],
     step: torch.Tensor | None,
 ) -> tuple[torch.Tensor, ...] | None:
-    """:func:`track` for the cubic reference, blockwise: ``(table [N, K + 1, 18] as
+    """:func:`track` for the cubic reference, blockwise: ``(table [N, K + 3, 18] as
     ``ArmMotion.table``, max_speed, max_accel [N, 6])``; None when a waypoint
     step exceeds ``step [6]`` (the rate limiter must act: :func:`_track_general`).
 
@@ -367,7 +365,7 @@ def _track_cubic(
     """
     n, k1 = plan.q_init.shape[0], tk.shape[0]
     dev, dtype = tk.device, torch.float64
-    table = torch.empty(n, k1, 18, dtype=dtype, device=dev)
+    table = torch.empty(n, k1 + 2, 18, dtype=dtype, device=dev)
     speed = torch.empty(n, 6, dtype=dtype, device=dev)
     accel = torch.empty_like(speed)
     a = 1.0 - w[0]
@@ -396,8 +394,9 @@ def _track_cubic(
             knots = lag_knots(u, rest, a)
         else:
             knots = torch.cat([rest.unsqueeze(-1), qj[..., 1:]], -1)
-        table[r, :, :12] = qv.transpose(1, 2)
-        table[r, :, 12:] = knots.transpose(1, 2)
+        table[r, :k1, :12] = qv.transpose(1, 2)
+        table[r, :k1, 12:] = knots.transpose(1, 2)
+    _rest_records(table, plan.q_init.to(dtype))
     return table, speed, accel
 
 
@@ -444,7 +443,17 @@ def _track_general(
         knots = lag_knots(u.permute(1, 2, 0), q_rest, 1.0 - w[0]).transpose(1, 2)
     else:
         knots = torch.cat([q_rest.unsqueeze(1), q[:, 1:]], 1)
-    return torch.cat([q, qd, knots], -1), speed, accel, linear, extra
+    table = torch.cat([q, qd, knots], -1)
+    table = torch.cat([table, table[:, -1:].expand(-1, 2, -1)], 1)
+    _rest_records(table, q_rest)
+    return table, speed, accel, linear, extra
+
+
+def _rest_records(table: torch.Tensor, q_rest: torch.Tensor) -> None:
+    """Fills the two last records of ``table [N, K + 3, 18]`` with ``(q_rest, 0, knot K)``."""
+    table[:, -2:, 0:6] = q_rest.unsqueeze(1)
+    table[:, -2:, 6:12] = 0.0
+    table[:, -2:, 12:18] = table[:, -3:-2, 12:18]
 
 
 def track(
@@ -505,7 +514,7 @@ def track(
         k += extra
     if tau > 0.0:
         # The lag leaves q_rest + e exp(-t / tau) after the last waypoint: 1e-9 rad at the end.
-        dev_end = (table[:, -1, 12:18] - q_rest).abs().amax(-1).clamp_min(1e-300)
+        dev_end = (table[:, -3, 12:18] - q_rest).abs().amax(-1).clamp_min(1e-300)
         settle = torch.where(
             dev_end > 1e-9, tau * torch.log(dev_end / 1e-9), torch.zeros_like(dev_end)
         )
