@@ -139,3 +139,30 @@ def test_torch_path_matches_the_numpy_path() -> None:
     assert vel_t.requires_grad  # the returned iterate carries the start's graph
     vel_t.sum().backward()
     assert start_g.grad is not None and bool(start_g.grad.isfinite().all())
+
+
+def test_strong_drag_long_flights_still_converge() -> None:
+    """Four times the drag and up to 2 s of flight: the chord steps contract slowly there,
+    so rows refresh their sensitivities; all converge, and scipy's free flight from the
+    returned velocities lands on the targets."""
+    model = BallModel(drag=4 * MODEL.drag)
+    start, target, t = hit_to_target(32, seed=8)
+    t = np.linspace(0.3, 2.0, 32)
+    args = (torch.tensor(start), torch.tensor(target), torch.tensor(t), model)
+    vel, ok = solve_bvp(*args, steps=400)  # 5 ms steps: the discrete flight is scipy's
+    assert bool(ok.all())
+    for i in range(32):
+        end = free_flight_end(model, start[i], vel[i].numpy(), t[i])
+        np.testing.assert_allclose(end, target[i], atol=1e-5)
+
+
+def test_flight_without_sensitivities_is_the_same_flight() -> None:
+    from ttrl.physics.bvp import _shoot
+
+    start, target, t = (torch.tensor(x) for x in hit_to_target(16, seed=9))
+    vel = (target - start) / t[:, None]
+    h = (t / 40).unsqueeze(-1)
+    x_s, sx = _shoot(start, vel, h, 40, MODEL)
+    x_p, none = _shoot(start, vel, h, 40, MODEL, sensitivities=False)
+    assert none is None and sx.shape == (16, 3, 3)
+    assert torch.equal(x_s, x_p)

@@ -22,9 +22,15 @@ _MIN_SCALE = 1.0 / 256
 
 
 def _shoot(
-    start: torch.Tensor, vel: torch.Tensor, h: torch.Tensor, steps: int, model: BallModel
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """RK4 of eq. (1) with forward sensitivities; returns (x(T) [B, 3], dx(T)/dv0 [B, 3, 3]).
+    start: torch.Tensor,
+    vel: torch.Tensor,
+    h: torch.Tensor,
+    steps: int,
+    model: BallModel,
+    sensitivities: bool = True,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """RK4 of eq. (1) with forward sensitivities; returns (x(T) [B, 3], dx(T)/dv0 [B, 3, 3]),
+    or ``(x(T), None)`` without ``sensitivities`` (the same x(T), a third of the work).
 
     RK4 applied to the variational equations is the exact derivative of the RK4 map, so
     Newton converges quadratically to the discrete solution. The sensitivity ``S`` moves
@@ -40,12 +46,38 @@ def _shoot(
     g = model.gravity_vector(start).unsqueeze(-1)  # [3, 1]
     eye = torch.eye(3, dtype=start.dtype, device=start.device).unsqueeze(-1)
     grad = torch.is_grad_enabled() and (start.requires_grad or vel.requires_grad)
+    if not sensitivities:
+        if start.device.type == "cpu" and not grad:
+            xs = _fly_x(*(t.numpy() for t in (x, v, hv, g)), steps, model.drag, np)
+            return torch.from_numpy(xs.T.copy()), None
+        return _fly_x(x, v, hv, g, steps, model.drag, torch).T, None
     if start.device.type == "cpu" and not grad:
         arrays = (t.numpy() for t in (x, v, hv, g, eye))
         xs, sxs = _shoot_x(*arrays, steps, model.drag, np)
         return torch.from_numpy(xs.T.copy()), torch.from_numpy(sxs.transpose(2, 0, 1).copy())
     xs, sxs = _shoot_x(x, v, hv, g, eye, steps, model.drag, torch)
     return xs.T, sxs.permute(2, 0, 1)
+
+
+def _fly_x(x, v, hv, g, steps: int, cd: float, xp):
+    """:func:`_shoot_x` without the sensitivities (the same operators on ``x, v``)."""
+    keep = {"keepdims": True} if xp is np else {"keepdim": True}
+    half_v, sixth_v = 0.5 * hv, hv / 6.0
+
+    def acc(vel_):
+        return g + (-cd * xp.sqrt((vel_ * vel_).sum(0, **keep))) * vel_
+
+    for _ in range(steps):
+        a1 = acc(v)
+        v2 = v + half_v * a1
+        a2 = acc(v2)
+        v3 = v + half_v * a2
+        a3 = acc(v3)
+        v4 = v + hv * a3
+        a4 = acc(v4)
+        x = x + sixth_v * ((v + v4) + 2.0 * (v2 + v3))
+        v = v + sixth_v * ((a1 + a4) + 2.0 * (a2 + a3))
+    return x
 
 
 def _shoot_x(x, v, hv, g, eye, steps: int, cd: float, xp):
@@ -95,8 +127,10 @@ def solve_bvp(
 
     Batched Newton shooting on eq. (1) (no bounce), started from the drag-free ballistic
     solution with a first-order drag correction, Jacobian by forward sensitivity (exact for
-    the RK4 map, so convergence is quadratic), with a per-row backtracking line search (a
-    row whose trial step does not reduce the miss halves its step instead of diverging).
+    the RK4 map), with a per-row backtracking line search (a row whose trial step does not
+    reduce the miss halves its step instead of diverging). A row keeps its last Jacobian
+    while that contracts the miss at least tenfold per step (chord steps: shots without
+    sensitivities cost a third); a slower or failed step gets a fresh one.
 
     Args:
         start: launch positions ``b_h`` [B, 3] [m], world frame.
@@ -104,7 +138,8 @@ def solve_bvp(
         flight_time: ``T_tgt`` [B] [s], > 0.
         model: the ball model (gravity, drag).
         steps: RK4 steps per flight (each row's time split evenly).
-        max_iter: shooting evaluations after the initial guess, at most.
+        max_iter: shooting evaluations after the initial guess, at most (re-evaluations of
+            a best iterate for fresh sensitivities not counted).
         tol: a row is converged when its end point is within ``tol`` [m] of the target;
             default 1e-6 m in float64, 1e-4 m in float32.
 
@@ -136,8 +171,7 @@ def solve_bvp(
     ft = flight_time.unsqueeze(-1)
     vel = (target - start) / ft - 0.5 * g * ft  # exact without drag
     # First-order drag correction of the guess: drag takes about C_d |v| v t of velocity by
-    # time t; 0.4 T of it (measured on the launch ranges) halves the guess's miss, and the
-    # quadratic convergence then needs one shooting evaluation less for a 1e-6 m tolerance.
+    # time t; 0.4 T of it (measured on the launch ranges) halves the guess's miss.
     corrected = vel + (0.4 * model.drag) * vel.norm(dim=-1, keepdim=True) * vel * ft
     vel = torch.where(torch.isfinite(corrected), corrected, vel)
     eye = torch.eye(3, dtype=start.dtype, device=start.device)
@@ -148,31 +182,65 @@ def solve_bvp(
     # Only rows whose trial changed are shot again: a row left at its best iterate would
     # reproduce its best miss (no improvement), so its update is known without the flight.
     shoot = torch.ones_like(flight_time, dtype=torch.bool)
-    for _ in range(max_iter + 1):
+    # Per row: the Jacobian of its last shot with sensitivities at a best iterate, and
+    # whether the next shot needs fresh ones.
+    jac_best = eye.expand(start.shape[0], 3, 3).clone()
+    fresh = torch.ones_like(shoot)
+    regrab = torch.zeros_like(shoot)
+    newton = torch.ones_like(shoot)  # the current direction is Newton's at the best iterate
+    tries = torch.zeros(start.shape[0], dtype=torch.long, device=start.device)
+    for _ in range(2 * max_iter + 2):  # re-shots of a best iterate do not count as tries
         idx = shoot.nonzero().squeeze(-1)
-        x, sx = _shoot(start[idx], vel[idx], h[idx], steps, model)
+        sens = fresh[idx]
+        x = start.new_empty(idx.shape[0], 3)
+        i_s, i_p = idx[sens], idx[~sens]
+        sx = None
+        if i_s.numel():
+            x[sens], sx = _shoot(start[i_s], vel[i_s], h[i_s], steps, model)
+        if i_p.numel():
+            x[~sens] = _shoot(start[i_p], vel[i_p], h[i_p], steps, model, False)[0]
         resid = x - target[idx]
         err_i = resid.norm(dim=-1)
         ok = torch.isfinite(err_i) & (vel[idx].norm(dim=-1) <= _MAX_SPEED)
         err = best_err.index_copy(0, idx, torch.where(ok, err_i, inf[idx]))
         better = err < best_err
+        b_i = better[idx]
+        again_i = regrab[idx]  # a shot of the best iterate itself, for its sensitivities
+        tries = tries.index_add(0, idx, (~again_i).long())
+        # Newton's step needs the Jacobian at the best iterate: a new best shot with
+        # sensitivities has it; a new best from a chord step keeps the old one (chord step
+        # next) and asks for fresh sensitivities at its next shot when the miss shrank less
+        # than tenfold; a failed chord step goes back to the best iterate for them (from
+        # there on it is Newton's line search, as if no chord step had been tried).
+        slow = b_i & ~sens & (err_i > 0.1 * best_err[idx])
+        failed = ~b_i & ~again_i & ~newton[idx]
         best_err = torch.where(better, err, best_err)
         best_vel = torch.where(better.unsqueeze(-1), vel, best_vel)
-        # Newton direction at a new best iterate; otherwise retry the old one, halved.
-        b_i = better[idx]
-        jac = torch.where(b_i[:, None, None], sx.nan_to_num(), eye)
+        at_best = b_i | again_i
+        if sx is not None:
+            upd = at_best[sens]
+            jac_best[i_s[upd]] = sx[upd].nan_to_num()
+        newton = newton.index_copy(0, idx, torch.where(at_best, sens, newton[idx]))
+        fresh = fresh.index_copy(0, idx, failed | slow)
+        # Newton (or chord) direction at a new best iterate; otherwise retry the old one,
+        # halved.
+        jac = torch.where(at_best[:, None, None], jac_best[idx], eye)
         step, info = torch.linalg.solve_ex(jac, resid.nan_to_num().unsqueeze(-1))
         step = step.squeeze(-1)
-        good_i = b_i & (info == 0) & torch.isfinite(step).all(-1)
+        good_i = at_best & (info == 0) & torch.isfinite(step).all(-1)
         good_step = torch.zeros_like(better).index_copy(0, idx, good_i)
         direction = direction.index_copy(
             0, idx, torch.where(good_i.unsqueeze(-1), step, direction[idx])
         )
-        scale = torch.where(better, torch.ones_like(scale), 0.5 * scale)
-        active = (best_err > tol) & (scale >= _MIN_SCALE) & ~(better & ~good_step)
+        fail = torch.zeros_like(better).index_copy(0, idx, failed)
+        new_dir = torch.zeros_like(better).index_copy(0, idx, at_best)
+        scale = torch.where(new_dir, torch.ones_like(scale), 0.5 * scale)
+        active = (best_err > tol) & ((scale >= _MIN_SCALE) | fail) & ~(new_dir & ~good_step)
+        active &= tries <= max_iter
         if not bool(active.any()):
             break
         trial = best_vel - scale.unsqueeze(-1) * direction
-        vel = torch.where(active.unsqueeze(-1), trial, best_vel)
+        vel = torch.where((active & ~fail).unsqueeze(-1), trial, best_vel)
+        regrab = fail
         shoot = active
     return best_vel, best_err <= tol
