@@ -126,23 +126,25 @@ def select_hit_point(
         pos, vel = traj.pos[:, j0:], traj.vel[:, j0:]
         n_bounce = count[rows].unsqueeze(-1) + traj.bounce[:, j0:].long().cumsum(-1)
         cand = n_bounce == 1
-        if cfg.safe:
-            cand &= pos[..., 2] >= z_min
-            cand &= (pos - base).norm(dim=-1) <= cfg.max_reach
-        cand &= pos[..., 0] < 0.0
-        t = t_all[done + j0 : done + k + 1].unsqueeze(0)
-        cand &= (t >= cfg.min_hit_time) & (t <= cfg.max_hit_time)
-        cand &= finite[rows].unsqueeze(-1)
-        dist = (pos - racket_pos[rows].unsqueeze(1)).norm(dim=-1)
-        dist = dist.masked_fill(~cand, math.inf)
-        j = dist.argmin(-1)
-        d = dist.gather(1, j.unsqueeze(-1)).squeeze(-1)
-        better = d < best_d[rows]  # strict: the earliest of equal distances wins, as argmin
-        br = rows[better]
-        best_d[br] = d[better]
-        best_i[br] = done + j0 + j[better]
-        best_pos[br] = pos[better, j[better]]
-        best_vel[br] = vel[better, j[better]]
+        # Before any ball's first bounce (the first chunks) there is nothing to compare.
+        if bool(cand.any()):
+            if cfg.safe:
+                cand &= pos[..., 2] >= z_min
+                cand &= (pos - base).norm(dim=-1) <= cfg.max_reach
+            cand &= pos[..., 0] < 0.0
+            t = t_all[done + j0 : done + k + 1].unsqueeze(0)
+            cand &= (t >= cfg.min_hit_time) & (t <= cfg.max_hit_time)
+            cand &= finite[rows].unsqueeze(-1)
+            dist = (pos - racket_pos[rows].unsqueeze(1)).norm(dim=-1)
+            dist = dist.masked_fill(~cand, math.inf)
+            j = dist.argmin(-1)
+            d = dist.gather(1, j.unsqueeze(-1)).squeeze(-1)
+            better = d < best_d[rows]  # strict: the earliest of equal distances wins
+            br = rows[better]
+            best_d[br] = d[better]
+            best_i[br] = done + j0 + j[better]
+            best_pos[br] = pos[better, j[better]]
+            best_vel[br] = vel[better, j[better]]
         nb_end = n_bounce[:, -1]
         count[rows] = nb_end
         end_p, end_v = traj.pos[:, -1], traj.vel[:, -1]
