@@ -272,9 +272,10 @@ class TorchSimulator:
         # Rows that stopped hold their last state (at rest) afterwards.
         idx = torch.arange(total + 1, device=pos.device).unsqueeze(0)
         after = idx > last.unsqueeze(-1)
-        hold = torch.gather(out_p, 1, last.view(n, 1, 1).expand(n, 1, 3))
-        out_p = torch.where(after.unsqueeze(-1), hold, out_p)
-        out_v = torch.where(after.unsqueeze(-1), torch.zeros_like(out_v), out_v)
+        # Each sample's source: itself up to `last`, `last` after it (one gather).
+        src = torch.minimum(idx, last.unsqueeze(-1)).unsqueeze(-1).expand(n, total + 1, 3)
+        out_p = torch.gather(out_p, 1, src)
+        out_v = out_v.masked_fill_(after.unsqueeze(-1), 0.0)
         out_b &= ~after
         t = torch.arange(total + 1, dtype=pos.dtype, device=pos.device) * dt
         return BallTrajectory(t=t, pos=out_p, vel=out_v, bounce=out_b)
