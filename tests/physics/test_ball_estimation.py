@@ -136,3 +136,20 @@ P7 = torch.zeros(2, 7, 3, dtype=torch.float64)
 def test_bad_input_raises_value_error_naming_the_argument(t, pos, kw, name) -> None:
     with pytest.raises(ValueError, match=rf"^{name}\b"):
         estimate_state(t, pos, **kw)
+
+
+def test_matches_numpy_least_squares_per_row() -> None:
+    """Noisy samples with irregular times (dropped frames): the fitted value and slope at
+    the last sample against numpy's lstsq on the unscaled times, row by row."""
+    rng = np.random.default_rng(11)
+    b, m = 64, 7
+    t = np.sort(rng.uniform(0.0, 0.2, (b, m)), axis=1) + np.arange(m) * 1e-3
+    pos = rng.normal(0.0, 1.0, (b, m, 3))
+    p, v = estimate_state(torch.tensor(t), torch.tensor(pos), order=(1, 2, 3))
+    for i in range(b):
+        dt = t[i] - t[i, -1]
+        for axis, o in enumerate((1, 2, 3)):
+            a = np.stack([dt**k for k in range(o + 1)], 1)
+            c = np.linalg.lstsq(a, pos[i, :, axis], rcond=None)[0]
+            np.testing.assert_allclose(p[i, axis].item(), c[0], rtol=0, atol=1e-9)
+            np.testing.assert_allclose(v[i, axis].item(), c[1], rtol=1e-9, atol=1e-7)

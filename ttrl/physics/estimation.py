@@ -66,9 +66,20 @@ def estimate_state(
 
     span = (t[:, -1] - t[:, 0]).unsqueeze(-1)  # [B, 1]
     s = (t - t[:, -1:]) / span  # in [-1, 0], 0 at the evaluation time
-    out_pos, out_vel = [], []
-    for axis, o in enumerate(orders):
-        coef = torch.linalg.lstsq(fit_design(s, o), pos[:, :, axis : axis + 1]).solution
-        out_pos.append(coef[:, 0, 0])
-        out_vel.append(coef[:, 1, 0] / span[:, 0])
+    out_pos: list[torch.Tensor | None] = [None] * 3
+    out_vel: list[torch.Tensor | None] = [None] * 3
+    # Axes of one order share the design matrix: one solve for all of them.
+    for o in sorted(set(orders)):
+        axes = [i for i in range(3) if orders[i] == o]
+        a_mat, y = fit_design(s, o), pos[:, :, axes]
+        if t.dtype == torch.float64:
+            # Normal equations: ~10x cheaper than batched lstsq on [B, M, o + 1] here, and
+            # on the scaled times the Gram matrix is well conditioned (1e-14 m off lstsq).
+            a_t = a_mat.transpose(1, 2)
+            coef = torch.linalg.solve(a_t @ a_mat, a_t @ y)
+        else:  # float32: lstsq (QR), the squared condition number would cost digits
+            coef = torch.linalg.lstsq(a_mat, y).solution
+        for j, axis in enumerate(axes):
+            out_pos[axis] = coef[:, 0, j]
+            out_vel[axis] = coef[:, 1, j] / span[:, 0]
     return torch.stack(out_pos, -1), torch.stack(out_vel, -1)
