@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from ttrl.kinematics import Arm
@@ -21,6 +22,8 @@ from ttrl.planning import PlannerConfig
 _NO_HIT_TIME = 0.3
 # Prediction chunk [s]: balls whose candidates are over leave the prediction after each.
 _CHUNK = 0.1
+# Tests set this to run the torch loop (as on an accelerator) on the CPU.
+_FORCE_TORCH = False
 
 
 @dataclass(frozen=True)
@@ -108,6 +111,13 @@ def select_hit_point(
     # second bounce, or (safe checks) falling below the lowest hitting height after the
     # first (its fall only ends at a second bounce). Most balls need half the horizon.
     chunk = chunk_samples(float(dt), _CHUNK, COARSE_STEP)
+    if dev.type == "cpu" and not _FORCE_TORCH:
+        checks = (cfg.safe, z_min, cfg.max_reach, cfg.min_hit_time, cfg.max_hit_time)
+        best = _select_np(p, v, finite, racket_pos, base, t_all, chunk, float(dt), model, checks)
+        best_d, best_i, best_pos, best_vel = (torch.from_numpy(x) for x in best)
+        valid = torch.isfinite(best_d)
+        hit_time = torch.where(valid, t_all[best_i], torch.full_like(best_d, _NO_HIT_TIME))
+        return HitPoint(pos=best_pos, time=hit_time, ball_vel=best_vel, valid=valid)
     best_d = torch.full((n,), math.inf, dtype=dtype, device=dev)
     best_i = torch.zeros(n, dtype=torch.long, device=dev)
     best_pos = racket_pos.clone()
@@ -157,6 +167,83 @@ def select_hit_point(
     valid = torch.isfinite(best_d)
     hit_time = torch.where(valid, t_all[best_i], torch.full_like(best_d, _NO_HIT_TIME))
     return HitPoint(pos=best_pos, time=hit_time, ball_vel=best_vel, valid=valid)
+
+
+def _select_np(
+    p: torch.Tensor,
+    v: torch.Tensor,
+    finite: torch.Tensor,
+    racket_pos: torch.Tensor,
+    base: torch.Tensor,
+    t_all: torch.Tensor,
+    chunk: int,
+    dt: float,
+    model: BallModel,
+    checks: tuple[bool, float, float, float, float],
+) -> tuple[np.ndarray, ...]:
+    """The chunk loop of :func:`select_hit_point` on the CPU with numpy bookkeeping (the
+    same tests and the same earliest-minimum rule): ``(best distance [N], best sample index
+    [N], position [N, 3], velocity [N, 3])``. The per-chunk candidate arithmetic is ~40
+    small array operations, a third of the prediction's cost in torch and a fifth in numpy."""
+    safe, z_min, max_reach, t_lo, t_hi = checks
+    n, n_out = p.shape[0], t_all.shape[0]
+    pn, vn = p.detach().numpy().copy(), v.detach().numpy().copy()
+    rp, fin, b0, tn = racket_pos.detach().numpy(), finite.numpy(), base.numpy(), t_all.numpy()
+    best_d = np.full(n, np.inf, dtype=pn.dtype)
+    best_i = np.zeros(n, dtype=np.int64)
+    best_pos = rp.copy()
+    best_vel = np.zeros_like(vn)
+    count = np.zeros(n, dtype=np.int64)
+    rows = np.arange(n)
+    done = 0
+    while rows.size and done < n_out - 1:
+        k = min(chunk, n_out - 1 - done)
+        # The second bounce ends a ball's candidates: flagged, not resolved.
+        left = torch.from_numpy(np.maximum(1 - count[rows], 0))
+        traj = predict(
+            torch.from_numpy(pn[rows]),
+            torch.from_numpy(vn[rows]),
+            k * dt,
+            dt,
+            model,
+            resolve=left,
+            max_step=COARSE_STEP,
+        )
+        tp, tv, tb = traj.pos.numpy(), traj.vel.numpy(), traj.bounce.numpy()
+        j0 = 0 if done == 0 else 1  # a chunk's first sample is the previous one's last
+        pos, vel = tp[:, j0:], tv[:, j0:]
+        n_bounce = count[rows][:, None] + np.cumsum(tb[:, j0:], axis=-1)
+        cand = n_bounce == 1
+        # Before any ball's first bounce (the first chunks) there is nothing to compare.
+        if cand.any():
+            if safe:
+                cand &= pos[..., 2] >= z_min
+                d = pos - b0
+                cand &= np.sqrt(np.einsum("rtk,rtk->rt", d, d)) <= max_reach
+            cand &= pos[..., 0] < 0.0
+            t = tn[done + j0 : done + k + 1][None]
+            cand &= (t >= t_lo) & (t <= t_hi)
+            cand &= fin[rows][:, None]
+            e = pos - rp[rows][:, None]
+            dist = np.where(cand, np.sqrt(np.einsum("rtk,rtk->rt", e, e)), np.inf)
+            j = dist.argmin(-1)
+            dj = dist[np.arange(rows.size), j]
+            better = dj < best_d[rows]  # strict: the earliest of equal distances wins
+            br = rows[better]
+            best_d[br] = dj[better]
+            best_i[br] = done + j0 + j[better]
+            best_pos[br] = pos[better, j[better]]
+            best_vel[br] = vel[better, j[better]]
+        nb_end = n_bounce[:, -1]
+        count[rows] = nb_end
+        end_p, end_v = tp[:, -1], tv[:, -1]
+        stop = nb_end >= 2
+        if safe:
+            stop |= (nb_end >= 1) & (end_v[:, 2] < 0.0) & (end_p[:, 2] < z_min)
+        pn[rows], vn[rows] = end_p, end_v
+        rows = rows[~stop]
+        done += k
+    return best_d, best_i, best_pos, best_vel
 
 
 def _check_inputs(
