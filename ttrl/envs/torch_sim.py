@@ -53,6 +53,10 @@ _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 _CHUNK = 0.3  # s of flight per predict call; most balls end within two or three
 _LEVEL = 4  # coarse samples per broad-phase interval (4 x 10 ms)
 _SEARCH_ITERS = 40  # golden section and bisection: 0.618^40 ~ 4e-9 of a fine step
+# Candidate intervals per row in the narrow phase's first round: with 1, only half of the
+# touching rows touch there and the second round takes all the others' intervals; 2 measured
+# fastest (the same contacts either way).
+_FIRST_ROUND = 2
 
 
 def hermite(
@@ -412,10 +416,14 @@ class TorchSimulator:
         crow, ck = crow[keep], ks[pi[keep], jj[keep]]
         if crow.numel() == 0:
             return t_hit, none
-        # Narrow phase in time order: each row's first surviving interval (most rows touch
-        # there), then all the others of the rows without a contact yet.
-        head = torch.ones_like(crow, dtype=torch.bool)
-        head[1:] = crow[1:] != crow[:-1]
+        # Narrow phase in time order: each row's first `_FIRST_ROUND` surviving intervals
+        # (the broad phase's margins let an interval or two before the contact through, so
+        # most rows touch in these), then all the others of the rows without a contact yet.
+        start = torch.ones_like(crow, dtype=torch.bool)
+        start[1:] = crow[1:] != crow[:-1]
+        pos_ = torch.arange(crow.numel(), device=dev)
+        rank = pos_ - torch.cummax(torch.where(start, pos_, 0), 0).values  # within the row
+        head = rank < _FIRST_ROUND
         info = {k: v.new_zeros(n, *v.shape[1:]) for k, v in none.items()}
         for first_round in (True, False):
             sel = head if first_round else ~head & ~torch.isfinite(t_hit[crow])
