@@ -557,6 +557,8 @@ def _integrate_np(
             if fracs not in weights_of:
                 w = np.array([_hermite_weights(f) for f in fracs], dtype=dtype)
                 weights_of[fracs] = [w[:, c].reshape(-1, 1, 1) for c in range(4)]
+                if len(fracs) == 1:  # python floats: broadcasting a [1, 1, 1] costs more
+                    weights_of[fracs] = list(_hermite_weights(fracs[0]))
             w = weights_of[fracs]
             inner = slice(i + 1, i + 1 + len(fracs))
             out_pos[inner] = _hermite_x(p, v, new_p, new_v, h, w)
