@@ -124,6 +124,51 @@ def test_bounce_flags_at_first_sample_after_each_bounce() -> None:
     assert traj.bounce.dtype == torch.bool and traj.bounce.shape == traj.pos.shape[:2]
 
 
+@pytest.mark.parametrize("dt", [DT, 0.01])
+def test_unresolved_bounces_are_flagged_as_the_reference_bounces(dt: float) -> None:
+    """``resolve``: the first ``resolve`` bounces are applied, the next one is flagged at
+    the scipy reference's instant, the states before it match the reference, and nothing
+    is flagged after it."""
+    pos0, vel0 = launch_states(10, seed=1)
+    resolve = torch.tensor([0, 1, 2] * 4)[: len(pos0)]
+    traj = predict(torch.tensor(pos0), torch.tensor(vel0), HORIZON, dt, MODEL, resolve=resolve)
+    t = traj.t.numpy()
+    for i in range(len(pos0)):
+        rp, _, tb = reference_trajectory(MODEL, pos0[i], vel0[i], t)
+        r = int(resolve[i])
+        expected = torch.zeros(t.shape[0], dtype=torch.bool)
+        for te in tb[: r + 1]:
+            expected[math.ceil(te / dt - 1e-9)] = True
+        assert torch.equal(traj.bounce[i], expected), (i, tb, traj.bounce[i].nonzero())
+        if len(tb) > r:  # states up to the unresolved bounce are the reference's
+            before = t < tb[r]
+            err = np.abs(traj.pos[i].numpy()[before] - rp[before]).max()
+            assert err < 1e-6, (i, err)
+
+
+@pytest.mark.parametrize("dt", [DT, 0.01])
+def test_coarse_step_matches_reference_within_its_slack(dt: float) -> None:
+    """``max_step=COARSE_STEP`` (the simulators' 20 ms RK4 steps): within 1e-6 m and 1e-5 m/s
+    of scipy over 1.5 s, the same bounce flags, and chunked prediction repeats one call."""
+    pos0, vel0 = launch_states(10, seed=0)
+    p, v = torch.tensor(pos0), torch.tensor(vel0)
+    step = flight_mod.COARSE_STEP
+    traj = predict(p, v, HORIZON, dt, MODEL, max_step=step)
+    err_p, err_v, bounces = compare_with_reference(traj, pos0, vel0)
+    assert err_p < 1e-6 and err_v < 1e-5, (err_p, err_v)
+    for i, tb in enumerate(bounces):
+        expected = torch.zeros(traj.t.shape[0], dtype=torch.bool)
+        for te in tb:
+            expected[math.ceil(te / dt - 1e-9)] = True
+        assert torch.equal(traj.bounce[i], expected)
+    k = flight_mod.chunk_samples(dt, 0.1, step)
+    first = predict(p, v, k * dt, dt, MODEL, max_step=step)
+    rest = predict(first.pos[:, -1], first.vel[:, -1], HORIZON - k * dt, dt, MODEL, max_step=step)
+    n = rest.pos.shape[1]
+    assert torch.equal(rest.pos, traj.pos[:, k : k + n])
+    assert torch.equal(rest.vel, traj.vel[:, k : k + n])
+
+
 def test_bounce_instant_found_inside_a_long_step() -> None:
     """One 20 ms RK4 step per sample: late detection would cost energy; the in-step root
     finding keeps the post-bounce trajectory on the reference."""
@@ -132,6 +177,21 @@ def test_bounce_instant_found_inside_a_long_step() -> None:
     traj = predict(torch.tensor(pos0), torch.tensor(vel0), HORIZON, dt, MODEL, substeps=1)
     err_p, err_v, _ = compare_with_reference(traj, pos0, vel0)
     assert err_p < 1e-4 and err_v < 1e-3, (err_p, err_v)
+
+
+@pytest.mark.parametrize("dt, max_step", [(DT, 0.02), (0.001, 0.01), (0.01, 0.02)])
+def test_numpy_and_torch_paths_agree(dt: float, max_step: float) -> None:
+    """The CPU numpy loop (interior samples stacked per step) against the torch loop (one
+    Hermite sample at a time), slow hopping balls included: the same trajectory."""
+    pos0, vel0 = launch_states(10, seed=3)
+    p, v = torch.tensor(pos0), torch.tensor(vel0)
+    fast = predict(p, v, HORIZON, dt, MODEL, max_step=max_step)
+    n_out = fast.t.shape[0]
+    schedule = flight_mod._schedule(n_out, dt, None, max_step)
+    ref = flight_mod._integrate(p, v, n_out, dt, schedule, MODEL, sync_free=False)
+    assert torch.equal(fast.bounce, ref.bounce)
+    assert torch.allclose(fast.pos, ref.pos, rtol=0, atol=1e-12)
+    assert torch.allclose(fast.vel, ref.vel, rtol=0, atol=1e-11)
 
 
 @pytest.mark.parametrize(
@@ -222,14 +282,19 @@ GOOD_P, GOOD_V = torch.zeros(2, 3, dtype=torch.float64) + 1.0, torch.ones(2, 3, 
         (dict(dt=float("nan")), "dt"),
         (dict(model="default"), "model"),
         (dict(substeps=0), "substeps"),
+        (dict(max_step=0.0), "max_step"),
+        (dict(resolve=-1), "resolve"),
+        (dict(resolve=torch.zeros(3, dtype=torch.int64)), "resolve"),
     ],
 )
 def test_bad_input_raises_value_error_naming_the_argument(kwargs, name) -> None:
     args = dict(pos=GOOD_P, vel=GOOD_V, horizon=0.5, dt=0.01, model=MODEL)
     substeps = kwargs.pop("substeps", None)
+    resolve = kwargs.pop("resolve", None)
+    extra = {"max_step": kwargs.pop("max_step")} if "max_step" in kwargs else {}
     args.update(kwargs)
     with pytest.raises(ValueError, match=rf"^{name}\b"):
-        predict(**args, substeps=substeps)
+        predict(**args, substeps=substeps, resolve=resolve, **extra)
 
 
 def test_autograd_path_matches_finite_differences_and_reference() -> None:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numpy as np
 import torch
 
 from ttrl.envs.config import EnvConfig
@@ -46,12 +47,16 @@ from ttrl.envs.outcome import Outcome, Termination
 from ttrl.envs.tracking import ArmMotion
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, BallTrajectory, predict, racket_bounce
-from ttrl.physics.flight import chunk_samples
+from ttrl.physics.flight import COARSE_STEP, chunk_samples
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 _CHUNK = 0.3  # s of flight per predict call; most balls end within two or three
 _LEVEL = 4  # coarse samples per broad-phase interval (4 x 10 ms)
 _SEARCH_ITERS = 40  # golden section and bisection: 0.618^40 ~ 4e-9 of a fine step
+# Candidate intervals per row in the narrow phase's first round: with 1, only half of the
+# touching rows touch there and the second round takes all the others' intervals; 2 measured
+# fastest (the same contacts either way).
+_FIRST_ROUND = 2
 
 
 def hermite(
@@ -225,12 +230,12 @@ class TorchSimulator:
         """``predict`` every ``sim.coarse_dt`` up to ``horizon``, in chunks: a row stops once
         it has bounced more than ``bounces`` times or left through the table plane outside
         the footprint; its later samples hold the last position at zero velocity (no events).
-        One RK4 step per sample (10 ms: ~1e-8 m over the flight, eq. 1's time scale is
-        1 / (C_d |v|) > 1 s)."""
+        RK4 steps of ``COARSE_STEP`` (20 ms, two samples each: ~3e-7 m over the flight;
+        eq. 1's time scale is 1 / (C_d |v|) > 1 s)."""
         model, dt = self.model, self.dt
         n = pos.shape[0]
         total = max(1, int(round(horizon / dt)))
-        chunk = chunk_samples(dt, _CHUNK)
+        chunk = chunk_samples(dt, _CHUNK, COARSE_STEP)
         out_p = pos.new_empty(n, total + 1, 3)
         out_v = pos.new_empty(n, total + 1, 3)
         out_b = torch.zeros(n, total + 1, dtype=torch.bool, device=pos.device)
@@ -241,7 +246,18 @@ class TorchSimulator:
         done, zc = 0, model.contact_height
         while rows.numel() and done < total:
             k = min(chunk, total - done)
-            tr = predict(out_p[rows, done], out_v[rows, done], k * dt, dt, model, substeps=1)
+            # A row's bounce past `bounces` ends it: flagged, not resolved (its later states
+            # are replaced by the hold below).
+            left = bounces - count.index_select(0, rows)
+            tr = predict(
+                out_p[rows, done],
+                out_v[rows, done],
+                k * dt,
+                dt,
+                model,
+                resolve=left,
+                max_step=COARSE_STEP,
+            )
             out_p[rows, done + 1 : done + k + 1] = tr.pos[:, 1:]
             out_v[rows, done + 1 : done + k + 1] = tr.vel[:, 1:]
             out_b[rows, done + 1 : done + k + 1] = tr.bounce[:, 1:]
@@ -260,9 +276,10 @@ class TorchSimulator:
         # Rows that stopped hold their last state (at rest) afterwards.
         idx = torch.arange(total + 1, device=pos.device).unsqueeze(0)
         after = idx > last.unsqueeze(-1)
-        hold = torch.gather(out_p, 1, last.view(n, 1, 1).expand(n, 1, 3))
-        out_p = torch.where(after.unsqueeze(-1), hold, out_p)
-        out_v = torch.where(after.unsqueeze(-1), torch.zeros_like(out_v), out_v)
+        # Each sample's source: itself up to `last`, `last` after it (one gather).
+        src = torch.minimum(idx, last.unsqueeze(-1)).unsqueeze(-1).expand(n, total + 1, 3)
+        out_p = torch.gather(out_p, 1, src)
+        out_v = out_v.masked_fill_(after.unsqueeze(-1), 0.0)
         out_b &= ~after
         t = torch.arange(total + 1, dtype=pos.dtype, device=pos.device) * dt
         return BallTrajectory(t=t, pos=out_p, vel=out_v, bounce=out_b)
@@ -350,8 +367,10 @@ class TorchSimulator:
             coarse = torch.cat([coarse, torch.tensor([n_t - 1], device=dev)])
         r0, c0 = (~far[:, coarse]).nonzero(as_tuple=True)
         centre = torch.full((n, coarse.numel(), 3), math.inf, dtype=dtype, device=dev)
+        frame = torch.empty(n, coarse.numel(), 3, 3, dtype=dtype, device=dev)
         if r0.numel():
-            centre[r0, c0] = self._pose(motion, r0, t[coarse[c0]])[0]
+            # The frames are kept for broad phase 2, whose intervals end on these samples.
+            centre[r0, c0], frame[r0, c0] = self._pose(motion, r0, t[coarse[c0]])
         d = traj.pos[:, coarse] - centre
         hit0 = self._chord_near(d[:, :-1], d[:, 1:], lv * dt, a_rel)
         hit0 &= t[coarse[:-1]].unsqueeze(0) < t_end.unsqueeze(-1)  # [N, I]
@@ -365,8 +384,16 @@ class TorchSimulator:
         ks = torch.minimum(ks, k_hi)
         n_p = ks.shape[0]
         rows_s = ri.unsqueeze(-1).expand_as(ks)
-        c, rot = self._pose(motion, rows_s.reshape(-1), t[ks.reshape(-1)])
-        c, rot = c.view(n_p, lv + 1, 3), rot.view(n_p, lv + 1, 3, 3)
+        # Poses at the interior samples; the interval ends are broad phase 1's (both ends of
+        # a surviving interval are near, so computed there).
+        inner = ks[:, 1:-1]
+        c_in, rot_in = self._pose(motion, rows_s[:, 1:-1].reshape(-1), t[inner.reshape(-1)])
+        c = torch.cat(
+            [centre[ri, ii, None], c_in.view(n_p, lv - 1, 3), centre[ri, ii + 1, None]], 1
+        )
+        rot = torch.cat(
+            [frame[ri, ii, None], rot_in.view(n_p, lv - 1, 3, 3), frame[ri, ii + 1, None]], 1
+        )
         rel = traj.pos[rows_s, ks] - c  # [P, lv + 1, 3]
         cand = self._chord_near(rel[:, :-1], rel[:, 1:], dt, a_rel[ri]) & valid
         cand &= t[ks[:, :-1]] < t_end[ri].unsqueeze(-1)
@@ -389,10 +416,14 @@ class TorchSimulator:
         crow, ck = crow[keep], ks[pi[keep], jj[keep]]
         if crow.numel() == 0:
             return t_hit, none
-        # Narrow phase in time order: each row's first surviving interval (most rows touch
-        # there), then all the others of the rows without a contact yet.
-        head = torch.ones_like(crow, dtype=torch.bool)
-        head[1:] = crow[1:] != crow[:-1]
+        # Narrow phase in time order: each row's first `_FIRST_ROUND` surviving intervals
+        # (the broad phase's margins let an interval or two before the contact through, so
+        # most rows touch in these), then all the others of the rows without a contact yet.
+        start = torch.ones_like(crow, dtype=torch.bool)
+        start[1:] = crow[1:] != crow[:-1]
+        pos_ = torch.arange(crow.numel(), device=dev)
+        rank = pos_ - torch.cummax(torch.where(start, pos_, 0), 0).values  # within the row
+        head = rank < _FIRST_ROUND
         info = {k: v.new_zeros(n, *v.shape[1:]) for k, v in none.items()}
         for first_round in (True, False):
             sel = head if first_round else ~head & ~torch.isfinite(t_hit[crow])
@@ -618,47 +649,72 @@ class TorchSimulator:
         return out
 
 
-def _line_distance(
-    a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float
-) -> Callable[[torch.Tensor], torch.Tensor]:
-    """``f(s) [E]``: :func:`disc_distance` of the points ``a + s (b - a)`` (``a, b [E, 3]``,
-    racket frame) for ``s [E]``, on component-major copies: the searches below call it 80
-    times, and contiguous [E] kernels are several times cheaper than ones over a trailing
-    dim of 3 (the same numbers to round-off)."""
-    ac = a.T.contiguous()
-    dc = (b - a).T.contiguous()
+def _to_xp(*xs: torch.Tensor) -> tuple[object, tuple]:
+    """``(xp, arrays)``: numpy views of CPU tensors, else the tensors with torch. The searches
+    below are loops of ~500 elementwise ops on a few hundred entries, all per-op overhead,
+    which numpy has about five times less of than torch on the CPU (the same operators)."""
+    if all(x.device.type == "cpu" and not x.requires_grad for x in xs):
+        return np, tuple(x.numpy() for x in xs)
+    return torch, xs
 
-    def f(s: torch.Tensor) -> torch.Tensor:
-        p = torch.addcmul(ac, s.unsqueeze(0), dc)
-        dx = torch.hypot(p[0], p[1]) - radius
-        dz = p[2].abs() - half_t
-        inside = torch.maximum(dx, dz).clamp_max(0.0)
-        return torch.hypot(dx.clamp_min(0.0), dz.clamp_min(0.0)) + inside
+
+def _from_xp(x) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(x)) if isinstance(x, np.ndarray) else x
+
+
+def _lo(x, lo: float, xp):
+    """``max(x, lo)`` elementwise for ``xp`` = numpy or torch."""
+    return xp.maximum(x, lo) if xp is np else x.clamp_min(lo)
+
+
+def _hi(x, hi: float, xp):
+    """``min(x, hi)`` elementwise for ``xp`` = numpy or torch."""
+    return xp.minimum(x, hi) if xp is np else x.clamp_max(hi)
+
+
+def _zeros(n: int, like, xp):
+    return np.zeros(n, dtype=like.dtype) if xp is np else like.new_zeros(n)
+
+
+def _line_distance(a, b, radius: float, half_t: float, xp) -> Callable:
+    """``f(s) [E]``: :func:`disc_distance` of the points ``a + s (b - a)`` (``a, b [E, 3]``,
+    racket frame, arrays of ``xp``) for ``s [E]``, on component-major copies: the searches
+    below call it 80 times, and contiguous [E] kernels are several times cheaper than ones
+    over a trailing dim of 3 (the same numbers to round-off)."""
+    if xp is np:
+        ac, dc = np.ascontiguousarray(a.T), np.ascontiguousarray((b - a).T)
+    else:
+        ac, dc = a.T.contiguous(), (b - a).T.contiguous()
+
+    def f(s):
+        p = ac + s[None] * dc
+        dx = xp.hypot(p[0], p[1]) - radius
+        dz = xp.abs(p[2]) - half_t
+        inside = _hi(xp.maximum(dx, dz), 0.0, xp)
+        return xp.hypot(_lo(dx, 0.0, xp), _lo(dz, 0.0, xp)) + inside
 
     return f
 
 
-def _golden_section(
-    f: Callable[[torch.Tensor], torch.Tensor], n: int, iters: int, like: torch.Tensor
-) -> tuple[torch.Tensor, ...]:
+def _golden_section(f: Callable, n: int, iters: int, like, xp) -> tuple:
     """``iters`` golden-section steps on ``[0, 1]`` for ``n`` convex functions at once
     (``f(s [n]) -> [n]``): ``(lo, hi, x1, x2, f(x1), f(x2))``, the minimiser in ``[lo, hi]``."""
-    lo = torch.zeros(n, dtype=like.dtype, device=like.device)
-    hi = torch.ones_like(lo)
+    lo = _zeros(n, like, xp)
+    hi = lo + 1.0
     x1, x2 = hi - _GOLDEN, lo + _GOLDEN
     f1, f2 = f(x1), f(x2)
     for _ in range(iters):
         left = f1 <= f2  # the minimum lies in [lo, x2]
-        hi = torch.where(left, x2, hi)
-        lo = torch.where(left, lo, x1)
-        w = (hi - lo).mul_(_GOLDEN)
-        x_new = torch.where(left, hi - w, lo + w)
+        hi = xp.where(left, x2, hi)
+        lo = xp.where(left, lo, x1)
+        w = (hi - lo) * _GOLDEN
+        x_new = xp.where(left, hi - w, lo + w)
         f_new = f(x_new)
         x1, x2, f1, f2 = (
-            torch.where(left, x_new, x2),
-            torch.where(left, x1, x_new),
-            torch.where(left, f_new, f2),
-            torch.where(left, f1, f_new),
+            xp.where(left, x_new, x2),
+            xp.where(left, x1, x_new),
+            xp.where(left, f_new, f2),
+            xp.where(left, f1, f_new),
         )
     return lo, hi, x1, x2, f1, f2
 
@@ -671,9 +727,23 @@ def _distance_lower_bound(
     leave the minimiser in ``[lo, hi]``, and the distance is ``|b - a|``-Lipschitz in s, so
     ``max(f(x1), f(x2)) - |b - a| (hi - lo)`` cannot exceed the minimum (within ~0.3 mm of
     it after 12 steps here, at a third of the full search's cost)."""
-    f = _line_distance(a, b, radius, half_t)
-    lo, hi, _, _, f1, f2 = _golden_section(f, a.shape[0], iters, a)
-    return torch.maximum(f1, f2) - (b - a).norm(dim=-1) * (hi - lo)
+    xp, (a, b) = _to_xp(a, b)
+    f = _line_distance(a, b, radius, half_t, xp)
+    lo, hi, _, _, f1, f2 = _golden_section(f, a.shape[0], iters, a, xp)
+    return _from_xp(xp.maximum(f1, f2) - (((b - a) ** 2).sum(-1) ** 0.5) * (hi - lo))
+
+
+def _segment_min_x(a, b, radius: float, half_t: float, xp) -> tuple:
+    f = _line_distance(a, b, radius, half_t, xp)
+    lo, _, x1, x2, f1, f2 = _golden_section(f, a.shape[0], _SEARCH_ITERS, a, xp)
+    s_min = xp.where(f1 <= f2, x1, x2)
+    f_min = xp.minimum(f1, f2)
+    # The search brackets interior minima; the ends are checked explicitly.
+    f_a, f_b = f(lo * 0.0), f(lo * 0.0 + 1.0)
+    s_min = xp.where(f_a <= f_min, 0.0 * s_min, s_min)
+    f_min = xp.minimum(f_min, f_a)
+    s_min = xp.where(f_b < f_min, 0.0 * s_min + 1.0, s_min)
+    return s_min, xp.minimum(f_min, f_b)
 
 
 def _segment_min(
@@ -685,16 +755,9 @@ def _segment_min(
     The distance to a convex body is convex along a line, so golden-section search finds the
     minimum (0.618^40 of the segment).
     """
-    f = _line_distance(a, b, radius, half_t)
-    lo, _, x1, x2, f1, f2 = _golden_section(f, a.shape[0], _SEARCH_ITERS, a)
-    s_min = torch.where(f1 <= f2, x1, x2)
-    f_min = torch.minimum(f1, f2)
-    # The search brackets interior minima; the ends are checked explicitly.
-    f_a, f_b = f(torch.zeros_like(lo)), f(torch.ones_like(lo))
-    s_min = torch.where(f_a <= f_min, torch.zeros_like(s_min), s_min)
-    f_min = torch.minimum(f_min, f_a)
-    s_min = torch.where(f_b < f_min, torch.ones_like(s_min), s_min)
-    return s_min, torch.minimum(f_min, f_b)
+    xp, (a, b) = _to_xp(a, b)
+    s_min, f_min = _segment_min_x(a, b, radius, half_t, xp)
+    return _from_xp(s_min), _from_xp(f_min)
 
 
 def _first_touch(
@@ -704,9 +767,21 @@ def _first_touch(
     comes within ``r`` of the disc; ``inf`` where it never does. The distance is convex along
     the segment: after its minimum (:func:`_segment_min`) the touching instant is bisected on
     the decreasing part before it."""
-    s_min, f_min = _segment_min(a, b, radius, half_t)
-    s = _bisect_touch(a, b, radius, half_t, r, s_min)
-    return torch.where(f_min <= r, s, torch.full_like(s, math.inf))
+    xp, (a, b) = _to_xp(a, b)
+    s_min, f_min = _segment_min_x(a, b, radius, half_t, xp)
+    s = _bisect_touch_x(a, b, radius, half_t, r, s_min, xp)
+    return _from_xp(xp.where(f_min <= r, s, math.inf))
+
+
+def _bisect_touch_x(a, b, radius: float, half_t: float, r: float, hi, xp):
+    f = _line_distance(a, b, radius, half_t, xp)
+    lo = hi * 0.0
+    for _ in range(_SEARCH_ITERS):
+        mid = 0.5 * (lo + hi)
+        inside = f(mid) <= r
+        hi = xp.where(inside, mid, hi)
+        lo = xp.where(inside, lo, mid)
+    return xp.where(f(lo) <= r, lo, hi)
 
 
 def _bisect_touch(
@@ -714,12 +789,5 @@ def _bisect_touch(
 ) -> torch.Tensor:
     """Bisection on ``[0, hi [E]]`` for the instant the segments ``a + s (b - a)`` come within
     ``r`` of the disc, for segments outside at 0 and within at ``hi`` (one crossing)."""
-    f = _line_distance(a, b, radius, half_t)
-    lo = torch.zeros_like(hi)
-    hi = hi.clone()
-    for _ in range(_SEARCH_ITERS):
-        mid = 0.5 * (lo + hi)
-        inside = f(mid) <= r
-        hi = torch.where(inside, mid, hi)
-        lo = torch.where(inside, lo, mid)
-    return torch.where(f(lo) <= r, lo, hi)
+    xp, (a, b, hi) = _to_xp(a, b, hi)
+    return _from_xp(_bisect_touch_x(a, b, radius, half_t, r, hi, xp))

@@ -23,10 +23,16 @@ from ttrl.physics._checks import (
 )
 from ttrl.physics.model import BallModel
 
-# Default largest internal RK4 step [s]: over 1.5 s at 10 ms RK4 is ~1e-9 m off (float64).
-# Output samples inside a step come from the cubic Hermite dense output of the step
-# (O(h^4), ~1e-11 m here), as in scipy's solvers; at dt = 5 ms that halves the work.
+# Default largest internal RK4 step [s]: over 1.5 s at 10 ms RK4 is ~2e-8 m off (float64,
+# tests/physics/test_ball_flight.py). Output samples inside a step come from the cubic
+# Hermite dense output of the step (O(h^4)), as in scipy's solvers; at dt = 5 ms that halves
+# the work.
 MAX_STEP = 0.01
+# The simulators' and the hit-point predictor's step (``max_step=COARSE_STEP``): 20 ms is
+# ~3e-7 m and ~4e-6 m/s off the exact flight over 1.5 s (the test bounds: 1e-6 m, 1e-5 m/s),
+# far below the mm the environment resolves, at about 60 % of the 10 ms steps' cost (the
+# loop is per-step overhead) and half as many bounce branches.
+COARSE_STEP = 0.02
 # A ball whose centre starts a step up to this far [m] below the contact plane still counts
 # as on it: float32 rounding after a bounce must not let a slow ball sink through the table.
 _PLANE_SLACK = 1e-6
@@ -168,9 +174,9 @@ def _down_crossing(c, vz, az, xp):
 
 
 def _hops(p, v, r, k, model: BallModel, xp):
-    """State after ``r [1, n]`` s of the hops that follow a bounce so slow that the ball
-    meets the table again within the same step (it is coming to rest; eq. 2 applied
-    infinitely often converges in finite, Zeno, time).
+    """State after ``r [1, n]`` (or ``[F, 1, n]``) s of the hops that follow a bounce so
+    slow that the ball meets the table again within the same step (it is coming to rest;
+    eq. 2 applied infinitely often converges in finite, Zeno, time).
 
     ``p [3, n]`` is at the contact height, ``v [3, n]`` just after the bounce. Closed form
     of eq. (1) without drag (the ball moves at most a few cm/s vertically, so drag is far
@@ -194,8 +200,39 @@ def _hops(p, v, r, k, model: BallModel, xp):
     z = zc + vz_n * s - 0.5 * gm * s * s
     xy = xp.where(rest, p[:2] + vt * period / (1.0 - kq), xy)
     z = xp.where(rest, 0.0 * z + zc, z)
-    new_v = xp.where(rest, 0.0 * v, xp.concatenate([vt * kt**n, vz_n - gm * s]))
-    return xp.concatenate([xy, z]), new_v
+    # axis -2: r may carry a leading dim of sample times ([F, 1, n] -> [F, 3, n]).
+    new_v = xp.where(rest, 0.0 * v, xp.concatenate([vt * kt**n, vz_n - gm * s], axis=-2))
+    return xp.concatenate([xy, z], axis=-2), new_v
+
+
+def _surely_off(p0, v0, p1, h: float, model: BallModel, xp):
+    """Columns ``[n]`` of a step from ``p0`` (velocity ``v0``) to ``p1`` ``[3, n]`` whose
+    whole path lies off the table's footprint in x or y: a plane crossing there cannot be a
+    bounce. The path leaves the chord by at most ``|a| h^2 / 8``; ``|a|`` is bounded by
+    ``g + C_d (|v0| + g h)^2`` (drag only slows the ball, gravity adds at most ``g h``),
+    taken four times over as slack."""
+    g = model.gravity
+    speed = xp.sqrt((v0 * v0).sum(0)) + g * h
+    margin = (g + model.drag * speed * speed) * (0.5 * h * h) + 1e-6
+    half = (model.table.half_length, model.table.half_width)
+    off = None
+    for c in (0, 1):
+        lo, hi = xp.minimum(p0[c], p1[c]), xp.maximum(p0[c], p1[c])
+        out = (lo > half[c] + margin) | (hi < -half[c] - margin)
+        off = out if off is None else off | out
+    return off
+
+
+def _crossing_flag(p0, v0, a0, h: float, model: BallModel):
+    """Numpy: the instant ``tau [n]`` at which columns ``p0, v0, a0 [3, n]`` cross the contact
+    plane downwards within a step of ``h`` s, from the local quadratic at the step start
+    (~1e-9 s off the exact root here), and whether that is a bounce ``[n]`` (inside the
+    footprint, moving down): the bounce test of :func:`_bounce_in_step` without the bounce."""
+    c = p0[2:3] - model.contact_height
+    tau = np.minimum(np.maximum(_down_crossing(c, v0[2:3], a0[2:3], np), 0.0), h)
+    pc = p0 + v0 * tau + (0.5 * tau * tau) * a0
+    on = (np.abs(pc[0]) <= model.table.half_length) & (np.abs(pc[1]) <= model.table.half_width)
+    return tau[0], on & (v0[2] + a0[2] * tau[0] < -_REST_SPEED)
 
 
 def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model, xp):
@@ -243,19 +280,23 @@ def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model,
         a_in = _acc_x(v_in, g, drag, xp)
         t_pre = _lo(tau, 1e-30, xp)
         t_post = _lo(rest_h, 1e-30, xp)
-        for f in fracs:
-            t = f * h
-            w = _hermite_w(_hi(t / t_pre, 1.0, xp))
-            pre = (_hermite_x(p0, v0, p, v_in, tau, w), _hermite_x(v0, a0, v_in, a_in, tau, w))
-            w = _hermite_w(_lo((t - tau) / t_post, 0.0, xp))
-            post_p = _hermite_x(p, v_out, p_end, v_end, rest_h, w)
-            post_v = _hermite_x(v_out, a_out, v_end, a_end, rest_h, w)
-            if hopping:
-                p_hop, v_hop = _hops(p_c, v_out, _lo(t - tau, 0.0, xp), k, model, xp)
-                post_p = xp.where(again, p_hop, post_p)
-                post_v = xp.where(again, v_hop, post_v)
-            before = t < tau
-            samples.append((xp.where(before, pre[0], post_p), xp.where(before, pre[1], post_v)))
+        # All interior samples at once: times [F, 1, 1] broadcast to [F, 3, n] samples.
+        if xp is np:
+            t = (np.asarray(fracs, dtype=p0.dtype) * h).reshape(-1, 1, 1)
+        else:
+            t = torch.tensor(fracs, dtype=p0.dtype, device=p0.device).mul(h).view(-1, 1, 1)
+        w = _hermite_w(_hi(t / t_pre, 1.0, xp))
+        pre = (_hermite_x(p0, v0, p, v_in, tau, w), _hermite_x(v0, a0, v_in, a_in, tau, w))
+        w = _hermite_w(_lo((t - tau) / t_post, 0.0, xp))
+        post_p = _hermite_x(p, v_out, p_end, v_end, rest_h, w)
+        post_v = _hermite_x(v_out, a_out, v_end, a_end, rest_h, w)
+        if hopping:
+            p_hop, v_hop = _hops(p_c, v_out, _lo(t - tau, 0.0, xp), k, model, xp)
+            post_p = xp.where(again, p_hop, post_p)
+            post_v = xp.where(again, v_hop, post_v)
+        before = t < tau
+        sp, sv = xp.where(before, pre[0], post_p), xp.where(before, pre[1], post_v)
+        samples = [(sp[j], sv[j]) for j in range(len(fracs))]
     return p_end, v_end, a_end, tau[0], flag, samples
 
 
@@ -312,6 +353,11 @@ def _step_with_table(
     if not bool(cand.any()):
         return new_p, new_v, new_a, samples, None
     idx = cand.nonzero()[:, 0]
+    # Crossings whose whole step lies off the footprint keep the plain step (see
+    # _integrate_np); the rest get the exact in-step bounce.
+    idx = idx[~_surely_off(p[:, idx], v[:, idx], new_p[:, idx], h, model, torch)]
+    if idx.numel() == 0:
+        return new_p, new_v, new_a, samples, None
     sub = [x.index_select(1, idx) for x in (p, v, a)]
     bp, bv, ba, tau, flag, bs = _bounce_in_step(*sub, h, fracs, g, k, model, torch)
     samples = [
@@ -330,6 +376,8 @@ def predict(
     model: BallModel,
     *,
     substeps: int | None = None,
+    resolve: torch.Tensor | int | None = None,
+    max_step: float = MAX_STEP,
 ) -> BallTrajectory:
     """phi_ivp of section II-B-1: predict ball states with eq. (1) and table bounces by eq. (2).
 
@@ -341,9 +389,17 @@ def predict(
         dt: output sample period [s]; samples at t = 0, dt, ..., <= horizon.
         model: the ball model.
         substeps: RK4 steps per output sample. Default: one RK4 step of at most
-            ``MAX_STEP`` (10 ms) spanning ``floor(MAX_STEP / dt)`` samples, those inside it
-            from the step's cubic Hermite dense output, or ``ceil(dt / MAX_STEP)`` steps
-            per sample when ``dt > MAX_STEP``.
+            ``max_step`` spanning ``floor(max_step / dt)`` samples, those inside it from
+            the step's cubic Hermite dense output, or ``ceil(dt / max_step)`` steps per
+            sample when ``dt > max_step``.
+        max_step: largest RK4 step [s] (default ``MAX_STEP``, 10 ms; ``COARSE_STEP``, 20 ms,
+            for the simulators).
+        resolve: None (default: every bounce), or the number of table bounces to apply per
+            ball (an int or ``[B]`` int64, >= 0), for callers that stop reading a ball at a
+            later bounce. Such a bounce is still flagged in ``bounce`` (its instant from the
+            local quadratic of the step, ~1e-9 s off the exact one), but the ball's states
+            from that step on are unspecified (on the CPU it passes through the table, and
+            no further bounce is flagged; elsewhere it may be resolved as usual).
 
     Returns:
         :class:`BallTrajectory` with ``T = floor(horizon / dt) + 1`` samples, dtype and
@@ -366,37 +422,46 @@ def predict(
     model = check_model(model)
     if substeps is not None:
         substeps = check_positive_int("substeps", substeps)
+    max_step = check_positive("max_step", max_step)
     n_out = math.floor(horizon / dt + 1e-9) + 1
-    schedule = _schedule(n_out, dt, substeps)
+    schedule = _schedule(n_out, dt, substeps, max_step)
     grad = torch.is_grad_enabled() and (pos.requires_grad or vel.requires_grad)
+    if resolve is not None:
+        resolve = torch.as_tensor(resolve).to(device="cpu", dtype=torch.int64)
+        if resolve.ndim > 1 or (resolve.ndim == 1 and resolve.shape[0] != pos.shape[0]):
+            raise ValueError(f"resolve: expected an int or [{pos.shape[0]}], got {resolve.shape}")
+        if bool((resolve < 0).any()):
+            raise ValueError("resolve: must be >= 0")
+        resolve = resolve.expand(pos.shape[0])
     if pos.device.type == "cpu" and not grad:
-        return _integrate_np(pos, vel, n_out, dt, schedule, model)
+        return _integrate_np(pos, vel, n_out, dt, schedule, model, resolve)
     return _integrate(pos, vel, n_out, dt, schedule, model, sync_free=pos.device.type != "cpu")
 
 
-def chunk_samples(dt: float, seconds: float) -> int:
+def chunk_samples(dt: float, seconds: float, max_step: float = MAX_STEP) -> int:
     """Samples of ``dt`` in a prediction chunk of about ``seconds`` that ends on an RK4 step
     end: predicting chunk after chunk, each from the last chunk's final state, repeats the
-    steps of one long :func:`predict` call exactly (it takes ``floor(MAX_STEP / dt)`` samples
-    per step when ``dt <= MAX_STEP``, one step or more per sample otherwise)."""
-    per_step = max(1, math.floor(MAX_STEP / dt + 1e-9)) if dt <= MAX_STEP else 1
+    steps of one long :func:`predict` call (same ``max_step``) exactly (it takes
+    ``floor(max_step / dt)`` samples per step when ``dt <= max_step``, one step or more per
+    sample otherwise)."""
+    per_step = max(1, math.floor(max_step / dt + 1e-9)) if dt <= max_step else 1
     return per_step * max(1, round(seconds / (per_step * dt)))
 
 
 def _schedule(
-    n_out: int, dt: float, substeps: int | None
+    n_out: int, dt: float, substeps: int | None, max_step: float = MAX_STEP
 ) -> list[tuple[float, tuple[float, ...], int]]:
     """RK4 steps as ``(h, interior sample fractions, samples ending here)``: each step ends
     on an output sample (``samples`` of them passed, 0 for a substep)."""
-    if substeps is None and dt <= MAX_STEP:
-        m = max(1, math.floor(MAX_STEP / dt + 1e-9))  # samples per step
+    if substeps is None and dt <= max_step:
+        m = max(1, math.floor(max_step / dt + 1e-9))  # samples per step
         steps, left = [], n_out - 1
         while left > 0:
             r = min(m, left)
             steps.append((r * dt, tuple(j / r for j in range(1, r)), r))
             left -= r
         return steps
-    n_sub = substeps if substeps is not None else math.ceil(dt / MAX_STEP - 1e-9)
+    n_sub = substeps if substeps is not None else math.ceil(dt / max_step - 1e-9)
     one = [(dt / n_sub, (), 0)] * (n_sub - 1) + [(dt / n_sub, (), 1)]
     return one * (n_out - 1)
 
@@ -461,11 +526,14 @@ def _integrate_np(
     dt: float,
     schedule: list[tuple[float, tuple[float, ...], int]],
     model: BallModel,
+    resolve: torch.Tensor | None = None,
 ) -> BallTrajectory:
     """:func:`_integrate` on the CPU without autograd, in numpy: the same steps with the
     same operators (:func:`_rk4_x`, :func:`_hermite_x`, :func:`_bounce_in_step`); numpy's
     per-op overhead on these [3, B] arrays is about a third of torch's, and the loop is
-    nothing but small ops (``benchmarks/bench_physics.py``)."""
+    nothing but small ops (``benchmarks/bench_physics.py``). ``resolve``: see
+    :func:`predict` (bounces past it cost a few ops instead of the bounce branch's ~130)."""
+    left = None if resolve is None else resolve.numpy().astype(np.int64, copy=True)
     g = model.gravity_vector(pos).unsqueeze(-1).numpy()  # [3, 1]
     k = model.k_table_tensor(pos).unsqueeze(-1).numpy()
     drag, zc = model.drag, model.contact_height
@@ -479,31 +547,54 @@ def _integrate_np(
     out_pos[0], out_vel[0] = p, v
     i = 0  # last sample written
     times_of: dict[tuple[float, tuple[float, ...]], np.ndarray] = {}
+    weights_of: dict[tuple[float, ...], list[np.ndarray]] = {}
     for h, fracs, n_samples in schedule:
         new_p, new_v = _rk4_x(p, v, h, g, drag, np, k1=a)
         new_a = _acc_x(new_v, g, drag, np)
-        samples = []
-        for f in fracs:
-            w = _hermite_weights(f)
-            samples.append(
-                (_hermite_x(p, v, new_p, new_v, h, w), _hermite_x(v, a, new_v, new_a, h, w))
-            )
+        if fracs:
+            # All interior samples of the step at once ([F, 3, B], the Hermite weights as
+            # [F, 1, 1] columns): _hermite_x's operations, a third as many numpy calls.
+            if fracs not in weights_of:
+                w = np.array([_hermite_weights(f) for f in fracs], dtype=dtype)
+                weights_of[fracs] = [w[:, c].reshape(-1, 1, 1) for c in range(4)]
+                if len(fracs) == 1:  # python floats: broadcasting a [1, 1, 1] costs more
+                    weights_of[fracs] = list(_hermite_weights(fracs[0]))
+            w = weights_of[fracs]
+            inner = slice(i + 1, i + 1 + len(fracs))
+            out_pos[inner] = _hermite_x(p, v, new_p, new_v, h, w)
+            out_vel[inner] = _hermite_x(v, a, new_v, new_a, h, w)
         idx = np.flatnonzero((p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc))
+        if idx.size:
+            # A crossing whose whole step lies off the footprint is no bounce: it keeps the
+            # plain step instead of the free flight split at the crossing (the same path to
+            # RK4's ~1e-12 m here), which skips the bounce branch for balls leaving past the
+            # table's edges.
+            idx = idx[~_surely_off(p[:, idx], v[:, idx], new_p[:, idx], h, model, np)]
+        key = (h, fracs)
+        if idx.size and key not in times_of:
+            times_of[key] = np.array([f * h for f in fracs], dtype=dtype)
+        if idx.size and left is not None:
+            lazy = left[idx] <= 0
+            if lazy.any():
+                # Past their resolved bounces: flag the bounce, leave the state unspecified.
+                li = idx[lazy]
+                idx = idx[~lazy]
+                li = li[left[li] == 0]  # after an unresolved bounce nothing more is flagged
+                tau, flag = _crossing_flag(p[:, li], v[:, li], a[:, li], h, model)
+                bounce[i + 1 + np.searchsorted(times_of[key], tau[flag]), li[flag]] = True
+                left[li[flag]] = -1
         if idx.size:
             bp, bv, ba, tau, flag, bs = _bounce_in_step(
                 p[:, idx], v[:, idx], a[:, idx], h, fracs, g, k, model, np
             )
             new_p[:, idx], new_v[:, idx], new_a[:, idx] = bp, bv, ba
-            for (s0, s1), (sp, sv) in zip(samples, bs, strict=True):
-                s0[:, idx], s1[:, idx] = sp, sv
+            for j, (sp, sv) in enumerate(bs):
+                out_pos[i + 1 + j][:, idx], out_vel[i + 1 + j][:, idx] = sp, sv
             # Flag the first sample at or after each bounce (see _integrate).
-            key = (h, fracs)
-            if key not in times_of:
-                times_of[key] = np.array([f * h for f in fracs], dtype=dtype)
             first = np.searchsorted(times_of[key], tau[flag])
             bounce[i + 1 + first, idx[flag]] = True
-        for j, (sp, sv) in enumerate(samples):
-            out_pos[i + 1 + j], out_vel[i + 1 + j] = sp, sv
+            if left is not None:
+                left[idx[flag]] -= 1
         p, v, a = new_p, new_v, new_a
         if n_samples:
             i += n_samples
