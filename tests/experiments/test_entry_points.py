@@ -115,6 +115,7 @@ def test_bad_commands_exit_with_one_line(tmp_path: Path) -> None:
     assert "train.episodes" in _one_error_line(
         run_entry("train", ["train.episodes=45", "train.env_batch=10"], tmp_path)
     )
+    assert "threads" in _one_error_line(run_entry("evaluate", ["threads=0"], tmp_path))
     assert list(tmp_path.iterdir()) == []  # nothing half-written, not even Hydra's run dir
 
 

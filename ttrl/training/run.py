@@ -228,6 +228,7 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
             include_target=state.get("include_target"),
         )
         actor = load_actor(state, problem)
+        threads = cfg.get("threads") or state["config"].get("train", {}).get("threads")
         meta = {
             "checkpoint": str(checkpoint_path(ckpt)),
             "train_episodes": state["episodes"],
@@ -246,6 +247,15 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
         if problem.learning:
             raise CheckpointError(f"agent {problem.name} needs checkpoint=<run dir or .pt file>")
         actor = None
+        threads = cfg.get("threads")
+    if threads is not None and (
+        isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+    ):
+        raise ValueError(f"threads must be an int >= 1 or null, got {threads!r}")
+    if threads:
+        # The thread count changes float round-off in torch's reductions (a last-bit change
+        # in a landing distance): the training run's count reproduces its evaluation.
+        torch.set_num_threads(threads)
     episodes, seed, batch = int(cfg["episodes"]), int(cfg["seed"]), int(cfg["batch"])
     if episodes < 1 or batch < 1:
         raise ValueError(f"episodes and batch must be >= 1, got {episodes} / {batch}")
