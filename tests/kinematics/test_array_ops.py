@@ -123,4 +123,5 @@ def test_caches_built_in_inference_mode_serve_autograd(monkeypatch: pytest.Monke
     p2, _ = arm.fk(q)
     (pos.sum() + p2.sum()).backward()
     assert q.grad is not None and bool(q.grad.isfinite().all())
-    assert dh._COORDS and not any(c.theta_offset.is_inference() for c in dh._COORDS.values())
+    tensors = [c.theta_offset for c in dh._COORDS.values() if torch.is_tensor(c.theta_offset)]
+    assert tensors and not any(t.is_inference() for t in tensors)

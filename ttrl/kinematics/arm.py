@@ -56,6 +56,11 @@ _TINY = float(np.finfo(np.float64).tiny)  # IK runs in float64 on both backends
 _COORDS_MIN_BATCH = 256
 _RESTART_CHUNK = 8  # restart starts solved together per failing row (stop once one converges)
 _IK_COORDS_MIN_BATCH = 16  # IK rows from which the axis-vector FK kernel is cheaper (measured)
+_NP_COORDS_MIN_BATCH = 100  # the same crossover on numpy (measured)
+# A CPU IK loop that started on torch (a large batch) goes on on numpy once at most this many
+# rows are left (rows leave as they converge or stall): below it numpy costs fewer
+# microseconds per iteration (measured on the LM loop).
+_NUMPY_TAIL_ROWS = 256
 # IK stall test (Arm.ik's stall_after): every _STALL_WINDOW iterations, a row whose best
 # error is not below _STALL_RATIO times its value at the previous test stops.
 _STALL_WINDOW = 5
@@ -204,6 +209,7 @@ class Arm:
         self._lever_bounds = dh_lever_bounds(dh, float(racket_pos.norm()))
         self._chains: dict[_ConstKey, pk.SerialChain] = {}
         self._consts: dict[_ConstKey, tuple[Any, ...]] = {}
+        self._coords_cache: dict[tuple[Any, ...], DHCoords] = {}
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -433,6 +439,15 @@ class Arm:
                         self._wrap.to(device=device),
                     )
         return self._consts[key]
+
+    def _coords(self, dtype: torch.dtype, device: torch.device | str, xp: Any = TORCH) -> DHCoords:
+        """:func:`dh_coords` of the arm (racket as the tool), cached like :meth:`_constants`."""
+        key = ("numpy",) if xp.is_numpy else (dtype, str(torch.device(device)))
+        if key not in self._coords_cache:
+            with torch.inference_mode(False):
+                tool = self._constants(dtype, device)[1]
+                self._coords_cache[key] = dh_coords(self._dh, tool, dtype, device, xp)
+        return self._coords_cache[key]
 
     # ------------------------------------------------------------------ checks
     def _check_q(self, q: Any, name: str, finite: bool = True) -> torch.Tensor:
@@ -809,11 +824,20 @@ class Arm:
         # microseconds per call. IK never carries gradients (the inputs are detached).
         xp = NUMPY if use_numpy(B, pos, rot, q_seed) else TORCH
         params, tool, lo, hi, home, wrap = self._constants(dtype, device, xp)
-        coords = None if xp.is_numpy else dh_coords(self._dh, tool, dtype, device)
+        coords = self._coords(dtype, device, xp)
+        wrap = wrap if self._any_wrap else None
+        tail = None
+        if not xp.is_numpy and device.type == "cpu":  # the numpy tail of a large CPU batch
+            params_np, tool_np, lo_np, hi_np, _, wrap_np = self._constants(dtype, device, NUMPY)
+            tail = (
+                _NUMPY_TAIL_ROWS,
+                (params_np, tool_np, self._coords(dtype, device, NUMPY)),
+                (lo_np[:, None], hi_np[:, None], None if wrap is None else wrap_np[:, None]),
+            )
         # Inference mode: the loop is bound by per-op overhead, ~10 % lower there; the results
         # are copied out of it below (callers get normal tensors). numpy: no warnings for a
         # singular solve (such rows fail, as with torch's solve_ex).
-        quiet = np.errstate(all="ignore") if xp.is_numpy else contextlib.nullcontext()
+        quiet = np.errstate(all="ignore") if device.type == "cpu" else contextlib.nullcontext()
         with torch.inference_mode(), quiet:
             if xp.is_numpy:
                 p_t, r_t, q0 = (
@@ -830,7 +854,6 @@ class Arm:
                 q0 = q0.reshape(B, n)
             if not bool(xp.isfinite(q0).all()):
                 q0 = xp.where(xp.isfinite(q0).all(-1)[:, None], q0, home)
-            wrap = wrap if self._any_wrap else None
             q0 = _project(q0, lo, hi, wrap, xp)  # a seed outside the limits: the nearest valid
             valid = xp.isfinite(p_t).all(-1) & xp.isfinite(r_t).reshape(B, 9).all(-1)
             rows = None if bool(valid.all()) else xp.nonzero(valid)
@@ -848,12 +871,12 @@ class Arm:
                 stall = math.inf if stall_after is None else stall_after
                 opts = (max_iters, pos_tol, rot_tol, damping, max_step, stall)
                 chain = (params, tool, coords)
-                q, conv = _lm_solve(p_t, r_t, q_start, chain, limits, opts, xp)
+                q, conv = _lm_solve(p_t, r_t, q_start, chain, limits, opts, xp, tail)
                 if restarts > 0:
                     restart_opts = (restart_iters, *opts[1:])
                     self._restart(
                         p_t, r_t, q_start, q, conv, restarts, rng_seed, chain, limits,
-                        restart_opts, xp,
+                        restart_opts, xp, tail,
                     )
                 if rows is None:
                     q, ok = q.T, conv
@@ -880,9 +903,10 @@ class Arm:
         limits: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
         opts: tuple[Any, ...],
         xp: Any = TORCH,
+        tail: tuple[int, tuple[Any, ...], tuple[Any, ...]] | None = None,
     ) -> None:
         """Retry the failed rows from other starts (arrays of :func:`_lm_solve`, seeds
-        ``q0 [n, B]``); updates ``q`` and ``ok`` in place."""
+        ``q0 [n, B]``; ``tail`` as there); updates ``q`` and ``ok`` in place."""
         if bool(ok.all()):  # the common case: nothing to retry
             return
         lo, hi, _ = limits
@@ -913,6 +937,7 @@ class Arm:
                 limits,
                 opts,
                 xp,
+                tail,
             )
             qs, oks = qs.T.reshape(F, k, n), oks.reshape(F, k)
             dist = xp.where(oks, ((qs - q0[:, rows].T[:, None]) ** 2).sum(-1), math.inf)
@@ -951,8 +976,8 @@ def _fk_jacobian_coords(
     """Pose and Jacobian in the layout of :func:`dh_fk_jacobian_coords` from ``q [n, B]``, by
     the 4x4 chain for small B (fewer ops) and the axis-vector kernel for large B."""
     params, tool, coords = chain
-    if not xp.is_numpy and q.shape[1] >= _IK_COORDS_MIN_BATCH:
-        return dh_fk_jacobian_coords(q, coords)
+    if q.shape[1] >= (_NP_COORDS_MIN_BATCH if xp.is_numpy else _IK_COORDS_MIN_BATCH):
+        return dh_fk_jacobian_coords(q, coords, xp)
     pos, rot, jac = dh_fk_jacobian(q.T, params, tool, xp)
     return pos.T, xp.permute(rot, 2, 1, 0), xp.permute(jac, 2, 1, 0)
 
@@ -973,11 +998,15 @@ def _lm_solve(
     limits: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
     opts: tuple[Any, ...],
     xp: Any = TORCH,
+    tail: tuple[int, tuple[Any, ...], tuple[Any, ...]] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Batched LM in coordinate-major layout from ``q [n, B]`` (inside the limits) towards
     ``p_t [3, B]`` and ``r_t [3, 3, B]`` (``r_t[k]`` = column k of the target rotation);
     ``limits`` = (lo, hi, wrap) as ``[n, 1]``. Returns ``(q [n, B], converged [B])``.
     ``xp``: the array backend of every argument (:mod:`ttrl.kinematics.array_ops`).
+    ``tail``: for CPU torch arrays, ``(rows, numpy chain, numpy limits)``: once at most
+    ``rows`` rows are left the loop goes on on numpy views of its arrays (the same
+    iteration; results still torch). Call inside ``np.errstate(all="ignore")``.
 
     Written for few array calls per iteration (one-ball IK is call-overhead bound)."""
     lo, hi, wrap = limits
@@ -985,6 +1014,7 @@ def _lm_solve(
     n, B = q.shape
     q_out = xp.clone(q)
     conv_out = xp.zeros_bool(B, q)
+    result = q_out, conv_out
     # Rows leave the batch once done (a large batch is otherwise paid for until its slowest,
     # often unreachable, row gives up); idx maps the remaining rows to the output.
     idx = xp.arange(B, q)
@@ -993,6 +1023,13 @@ def _lm_solve(
     ref_e = best_e
     pos_tol2, tiny = pos_tol**2, _TINY
     for k in range(max_iters + 1):
+        if tail is not None and xp.numel(idx) <= tail[0]:
+            # numpy views share the torch arrays' memory: q_out and conv_out fill in place.
+            q, best_q, best_e, ref_e, idx, p_t, r_t, q_out, conv_out = (
+                t.numpy() for t in (q, best_q, best_e, ref_e, idx, p_t, r_t, q_out, conv_out)
+            )
+            _, chain, (lo, hi, wrap) = tail
+            xp, tail = NUMPY, None
         p, rc, jt = _fk_jacobian_coords(q, chain, xp)
         e_p = p_t - p
         sq_p = (e_p * e_p).sum(0)
@@ -1026,7 +1063,7 @@ def _lm_solve(
             conv_out[out] = conv[done]
             keep = xp.nonzero(~done)
             if xp.numel(keep) == 0:
-                return q_out, conv_out
+                return result
             idx, best_e, ref_e, e2 = (xp.take(t, keep, 0) for t in (idx, best_e, ref_e, e2))
             q, best_q, p_t, e_p, e_r, r_t, jt = (
                 xp.take(t, keep, -1) for t in (q, best_q, p_t, e_p, e_r, r_t, jt)
@@ -1044,4 +1081,4 @@ def _lm_solve(
     # Rows still here return their best iterate (or the last one if it converged).
     q_out[:, idx] = xp.where(conv, q, best_q)
     conv_out[idx] = conv
-    return q_out, conv_out
+    return result

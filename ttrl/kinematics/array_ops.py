@@ -86,8 +86,9 @@ class _Torch:
 
     @staticmethod
     def norm0(x: torch.Tensor) -> torch.Tensor:
-        """Euclidean norm over dim 0."""
-        return torch.linalg.vector_norm(x, dim=0)
+        """Euclidean norm over dim 0 (sqrt of the sum of squares: ``vector_norm`` over a
+        leading dim of a ``[3, 1024]`` tensor costs ~190 us here, this ~16 us)."""
+        return (x * x).sum(0).sqrt_()
 
     @staticmethod
     def cross(a: torch.Tensor, b: torch.Tensor, dim: int) -> torch.Tensor:

@@ -168,8 +168,8 @@ def _exact(x: float) -> float:
     return x
 
 
-def _axpy(terms: Sequence[tuple[float, torch.Tensor | None]]) -> torch.Tensor:
-    """``sum coef * t`` over ``(coef, t)`` with Python-float coefficients, in as few torch ops
+def _axpy(terms: Sequence[tuple[float, torch.Tensor | None]], xp: Any = TORCH) -> torch.Tensor:
+    """``sum coef * t`` over ``(coef, t)`` with Python-float coefficients, in as few array ops
     as the zero and unit coefficients allow (``t`` None stands for a zero vector)."""
     out = None
     for coef, t in terms:
@@ -177,6 +177,8 @@ def _axpy(terms: Sequence[tuple[float, torch.Tensor | None]]) -> torch.Tensor:
             continue
         if out is None:
             out = t if coef == 1.0 else (-t if coef == -1.0 else coef * t)
+        elif xp.is_numpy:
+            out = out + t if coef == 1.0 else out + coef * t
         else:
             out = out.add(t, alpha=coef)
     if out is None:
@@ -203,14 +205,34 @@ _COORDS: dict[tuple, DHCoords] = {}
 
 
 def dh_coords(
-    dh: Sequence[DHRow], tool: torch.Tensor, dtype: torch.dtype, device: torch.device | str
+    dh: Sequence[DHRow],
+    tool: torch.Tensor,
+    dtype: torch.dtype,
+    device: torch.device | str,
+    xp: Any = TORCH,
 ) -> DHCoords:
-    """The :class:`DHCoords` of ``dh`` and ``tool [4, 4]`` in one dtype/device, cached."""
+    """The :class:`DHCoords` of ``dh`` and ``tool [4, 4]`` in one dtype/device, cached; for
+    ``xp = NUMPY`` its arrays are read-only float64 numpy arrays (``dtype``, ``device``
+    ignored)."""
     t = torch.as_tensor(tool, dtype=torch.float64).tolist()
-    key = (tuple(dh), tuple(map(tuple, t)), dtype, str(torch.device(device)))
+    if xp.is_numpy:
+        dtype, device = torch.float64, "cpu"
+    key = (tuple(dh), tuple(map(tuple, t)), dtype, str(torch.device(device)), xp.is_numpy)
     if key not in _COORDS:
-        _COORDS[key] = _make_coords(dh, t, dtype, device)
+        consts = _make_coords(dh, t, dtype, device)
+        if xp.is_numpy:
+            consts = consts._replace(
+                theta_offset=_frozen(consts.theta_offset), axes=_frozen(consts.axes)
+            )
+        _COORDS[key] = consts
     return _COORDS[key]
+
+
+def _frozen(t: torch.Tensor) -> Any:
+    """A read-only numpy copy of a cached tensor."""
+    a = t.detach().cpu().numpy().copy()
+    a.setflags(write=False)
+    return a
 
 
 @torch.inference_mode(False)  # a cache: its tensors must serve autograd callers too
@@ -235,6 +257,7 @@ def dh_axes_coords(
     q: torch.Tensor,
     consts: DHCoords,
     start: tuple[torch.Tensor | None, torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
+    xp: Any = TORCH,
 ) -> tuple[list[torch.Tensor], list[torch.Tensor], tuple[torch.Tensor, ...]]:
     """DH frames 1..n propagated as axis vectors, coordinate-major (batch last): the one
     kernel behind :func:`dh_fk_jacobian_coords`, :func:`dh_link_coords` and the simulator's
@@ -243,46 +266,48 @@ def dh_axes_coords(
     Per joint, ``x_i = cos(theta) x + sin(theta) y``, ``y' = cos(theta) y - sin(theta) x``,
     then ``y_i, z_i`` = ``y', z`` turned by alpha about ``x_i``, and
     ``o_i = o_{i-1} + d_i z_{i-1} + a_i x_i``; terms that vanish for the table (alpha = 0
-    or +-90 deg, a or d = 0) are skipped. About 45 torch ops whose cost hardly depends on B,
+    or +-90 deg, a or d = 0) are skipped. About 45 array ops whose cost hardly depends on B,
     where the 4x4 ``bmm`` chain costs ~0.2 us per matrix.
 
     Args:
         q: ``[n, B]`` joint angles [rad].
-        consts: :func:`dh_coords` in the dtype/device of ``q``.
+        consts: :func:`dh_coords` in the dtype/device of ``q`` (of ``xp``).
         start: frame 0 as ``(origin, x, y, z)``, each ``[3, 1]`` (origin None: zero), in
             the frame the results are wanted in; default frame 0 itself.
+        xp: the array backend of ``q`` and ``consts``
+            (:mod:`ttrl.kinematics.array_ops`).
 
     Returns:
         ``(origins, z_axes, (x_n, y_n, z_n))``: the origins ``o_1..o_n`` and the axes
         ``z_1..z_n`` (lists of ``[3, B]``, or ``[3, 1]`` where constant) and frame n's axes.
     """
     theta = q + consts.theta_offset
-    cos, sin = theta.cos().unbind(0), theta.sin().unbind(0)
+    cos, sin = xp.unbind(xp.cos(theta), 0), xp.unbind(xp.sin(theta), 0)
     if start is None:
-        o, (x, y, z) = None, consts.axes.unbind(0)  # [3, 1]: broadcast against [B] rows
+        o, (x, y, z) = None, xp.unbind(consts.axes, 0)  # [3, 1]: broadcast against [B] rows
     else:
         o, x, y, z = start
     origins, z_axes = [], []
     for i, (d, a, ca, sa) in enumerate(consts.rows):
         c, s = cos[i], sin[i]
-        x_new = torch.addcmul(x * c, y, s)
-        y_rot = torch.addcmul(y * c, x, s, value=-1.0)
-        o = _axpy([(1.0, o), (d, z), (a, x_new)])
-        x, y, z = x_new, _axpy([(ca, y_rot), (sa, z)]), _axpy([(ca, z), (-sa, y_rot)])
+        x_new = xp.addcmul(x * c, y, s)
+        y_rot = xp.addcmul(y * c, x, s, value=-1.0)
+        o = _axpy([(1.0, o), (d, z), (a, x_new)], xp)
+        x, y, z = x_new, _axpy([(ca, y_rot), (sa, z)], xp), _axpy([(ca, z), (-sa, y_rot)], xp)
         origins.append(o)
         z_axes.append(z)
     return origins, z_axes, (x, y, z)
 
 
 def dh_tool_pose(
-    origin: torch.Tensor, frame: tuple[torch.Tensor, ...], consts: DHCoords
+    origin: torch.Tensor, frame: tuple[torch.Tensor, ...], consts: DHCoords, xp: Any = TORCH
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The tool pose from frame n's ``origin`` and axes ``frame`` (as returned by
     :func:`dh_axes_coords`): ``pos [3, B]`` and ``rot [3, 3, B]`` with ``rot[k]`` the tool
     frame's k-th axis."""
     tp, tr = consts.tool_pos, consts.tool_rot
-    pos = _axpy([(1.0, origin)] + [(tp[k], frame[k]) for k in range(3)])
-    rot = torch.stack([_axpy([(tr[k][j], frame[k]) for k in range(3)]) for j in range(3)])
+    pos = _axpy([(1.0, origin)] + [(tp[k], frame[k]) for k in range(3)], xp)
+    rot = xp.stack([_axpy([(tr[k][j], frame[k]) for k in range(3)], xp) for j in range(3)], 0)
     return pos, rot
 
 
@@ -298,7 +323,7 @@ def dh_link_coords(q: torch.Tensor, consts: DHCoords) -> torch.Tensor:
 
 
 def dh_fk_jacobian_coords(
-    q: torch.Tensor, consts: DHCoords
+    q: torch.Tensor, consts: DHCoords, xp: Any = TORCH
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`dh_fk_jacobian` in coordinate-major layout (batch last), for the IK loop.
 
@@ -307,7 +332,8 @@ def dh_fk_jacobian_coords(
 
     Args:
         q: ``[n, B]`` joint angles [rad].
-        consts: :func:`dh_coords` in the dtype/device of ``q``.
+        consts: :func:`dh_coords` in the dtype/device of ``q`` (of ``xp``).
+        xp: the array backend of ``q`` and ``consts``.
 
     Returns:
         ``pos [3, B]`` [m]; ``rot [3, 3, B]`` with ``rot[k]`` the tool frame's k-th axis
@@ -315,14 +341,14 @@ def dh_fk_jacobian_coords(
         row j = joint j's ``[linear; angular]`` column, all in frame 0.
     """
     B = q.shape[1]
-    origins, z_axes, frame = dh_axes_coords(q, consts)
-    pos, rot = dh_tool_pose(origins[-1], frame, consts)
-    pos = pos.expand(3, B)
+    origins, z_axes, frame = dh_axes_coords(q, consts, xp=xp)
+    pos, rot = dh_tool_pose(origins[-1], frame, consts, xp)
+    pos = xp.expand(pos, 3, B)
     # Joint j turns about z_{j-1} through o_{j-1} (frame 0: z_0 through the origin).
-    zs = torch.stack([z.expand(3, B) for z in (consts.axes[2], *z_axes[:-1])])  # [n, 3, B]
-    o_prev = torch.stack([torch.zeros_like(pos)] + [o.expand(3, B) for o in origins[:-1]])
-    lin = torch.linalg.cross(zs, pos - o_prev, dim=1)
-    return pos, rot, torch.cat([lin, zs], 1)
+    zs = xp.stack([xp.expand(z, 3, B) for z in (consts.axes[2], *z_axes[:-1])], 0)  # [n, 3, B]
+    o_prev = xp.stack([xp.full((3, B), 0.0, pos)] + [xp.expand(o, 3, B) for o in origins[:-1]], 0)
+    lin = xp.cross(zs, xp.unsqueeze(pos, 0) - o_prev, 1)
+    return pos, rot, xp.cat([lin, zs], 1)
 
 
 def dh_lever_bounds(dh: Sequence[DHRow], tool_offset: float) -> torch.Tensor:

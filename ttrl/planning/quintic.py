@@ -116,11 +116,16 @@ def _unit_quadratic_roots(q: torch.Tensor) -> torch.Tensor:
     ``qq = -(q1 + sign(q1) sqrt(disc)) / 2``, which avoids cancellation and covers the
     linear case ``q2 = 0``.
     """
-    a, b, c = q.unbind(-1)
-    disc = (b * b - 4.0 * a * c).clamp_min(0.0)
-    qq = -0.5 * (b + torch.copysign(disc.sqrt(), b))
-    roots = torch.stack([qq / c, a / qq], -1)
-    return torch.nan_to_num(roots, nan=0.0, posinf=0.0, neginf=0.0).clamp(0.0, 1.0)
+    return _unit_roots(*q.unbind(-1), dim=-1)
+
+
+def _unit_roots(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor, dim: int) -> torch.Tensor:
+    """:func:`_unit_quadratic_roots` of ``a + b x + c x^2`` given as three tensors of one
+    shape; the root pair is stacked at ``dim``."""
+    disc = (b * b - 4.0 * a * c).clamp_min_(0.0)
+    qq = (b + torch.copysign(disc.sqrt_(), b)).mul_(-0.5)
+    roots = torch.stack([qq / c, a / qq], dim)
+    return torch.nan_to_num_(roots, nan=0.0, posinf=0.0, neginf=0.0).clamp_(0.0, 1.0)
 
 
 def rest_start_extrema(
@@ -148,20 +153,26 @@ def rest_start_extrema(
     # One product with a constant matrix gives (c3, c4, c5) and the three quadratics
     # F' / eta^2 = (3 c3, 4 c4, 5 c5), F'' / eta = (6 c3, 12 c4, 20 c5) and F(3) = (6 c3,
     # 24 c4, 60 c5): at one plan the cost is the number of torch calls, not the arithmetic.
-    hv = torch.stack(torch.broadcast_tensors(h, v), -1)  # [..., 2]
-    polys = (hv @ _constant(_EXTREMA_ROWS, hv)).unflatten(-1, (4, 3))  # [..., 4, 3]
-    x = _unit_quadratic_roots(polys[..., 1:, :])  # [..., 3, 2]: roots of F', F'', F(3)
+    # Coefficient-major ([polynomial, coefficient, element]), so every operand below is a
+    # contiguous block, and x^3, x^2, x by products, not pow: ~3x faster at B = 1024.
+    h, v = torch.broadcast_tensors(h, v)
+    shape = h.shape
+    h, v = h.reshape(-1), v.reshape(-1)
+    polys = (_constant(_EXTREMA_ROWS, h).T @ torch.stack([h, v])).view(4, 3, -1)
+    x = _unit_roots(*polys[1:].unbind(1), dim=1)  # [3, 2, N]: roots of F', F'', F(3)
     # F at the roots of F', F' at those of F'', F'' at those of F(3) (factored Horner):
     # x^3 (c3 + x (c4 + x c5)), x^2 Q1(x), x Q2(x); the end points are known: F = 0, h;
     # F' = 0, v; F'' = 0, 0 (Table I).
-    a = polys[..., :3, :]
-    inner = torch.addcmul(a[..., 1:2], x, a[..., 2:3])
-    vals = torch.addcmul(a[..., 0:1], x, inner) * x.pow(_constant(_POWERS, x))
-    pos, speed, acc = vals.unbind(-2)
-    h = h.expand_as(pos[..., 0])
-    pos_min = torch.minimum(pos.amin(-1), h.clamp_max(0.0))
-    pos_max = torch.maximum(pos.amax(-1), h.clamp_min(0.0))
-    return torch.maximum(speed.abs().amax(-1), v.abs()), pos_min, pos_max, acc.abs().amax(-1)
+    a0, a1, a2 = (t.unsqueeze(1) for t in polys[:3].unbind(1))  # [3, 1, N]
+    vals = torch.addcmul(a0, x, torch.addcmul(a1, x, a2)).mul_(x)
+    vals[:2].mul_(x[:2])
+    vals[0].mul_(x[0])
+    pos, speed, acc = vals.unbind(0)  # [2, N] each
+    pos_min = torch.minimum(pos.amin(0), h.clamp_max(0.0))
+    pos_max = torch.maximum(pos.amax(0), h.clamp_min(0.0))
+    speed_max = torch.maximum(speed.abs().amax(0), v.abs())
+    acc_max = acc.abs().amax(0)
+    return speed_max.view(shape), pos_min.view(shape), pos_max.view(shape), acc_max.view(shape)
 
 
 # Rows h and v of the Table I shape's coefficients: (c3, c4, c5), then the quadratics
@@ -175,7 +186,6 @@ _EXTREMA_ROWS = tuple(
     )
     for row in _C345
 )
-_POWERS = ((3.0,), (2.0,), (1.0,))  # x^3 F/eta^3, x^2 F'/eta^2, x F''/eta
 # (q_rest, h, v) -> both Table I phases' coefficients (phase, power), see table1_coefficients.
 _TABLE1_ROWS = (
     (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0),
