@@ -19,6 +19,7 @@ import torch
 
 from ttrl.config import load_config
 from ttrl.frames import rpy_to_matrix
+from ttrl.kinematics import array_ops
 from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
 from ttrl.kinematics.dh import (
     DHCoords,
@@ -57,10 +58,6 @@ _COORDS_MIN_BATCH = 256
 _RESTART_CHUNK = 8  # restart starts solved together per failing row (stop once one converges)
 _IK_COORDS_MIN_BATCH = 16  # IK rows from which the axis-vector FK kernel is cheaper (measured)
 _NP_COORDS_MIN_BATCH = 100  # the same crossover on numpy (measured)
-# A CPU IK loop that started on torch (a large batch) goes on on numpy once at most this many
-# rows are left (rows leave as they converge or stall): below it numpy costs fewer
-# microseconds per iteration (measured on the LM loop).
-_NUMPY_TAIL_ROWS = 256
 # IK stall test (Arm.ik's stall_after): every _STALL_WINDOW iterations, a row whose best
 # error is not below _STALL_RATIO times its value at the previous test stops.
 _STALL_WINDOW = 5
@@ -827,10 +824,12 @@ class Arm:
         coords = self._coords(dtype, device, xp)
         wrap = wrap if self._any_wrap else None
         tail = None
-        if not xp.is_numpy and device.type == "cpu":  # the numpy tail of a large CPU batch
+        if not xp.is_numpy and device.type == "cpu":
+            # A large CPU batch starts on torch and goes on on numpy once rows have left (they
+            # converge or stall) down to the numpy batch size: B = 1024 plans, IK 51 -> 41 ms.
             params_np, tool_np, lo_np, hi_np, _, wrap_np = self._constants(dtype, device, NUMPY)
             tail = (
-                _NUMPY_TAIL_ROWS,
+                array_ops.NUMPY_MAX_BATCH,
                 (params_np, tool_np, self._coords(dtype, device, NUMPY)),
                 (lo_np[:, None], hi_np[:, None], None if wrap is None else wrap_np[:, None]),
             )
