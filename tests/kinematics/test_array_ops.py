@@ -14,6 +14,7 @@ from _dh_reference import racket_pose
 from test_arm_ik import check_solution, random_q, targets
 
 from ttrl.kinematics import Arm, array_ops, dh
+from ttrl.kinematics import arm as arm_module
 from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
 
 ARM = Arm.default()
@@ -46,6 +47,9 @@ def test_numpy_ops_match_numpy_and_torch() -> None:
     TORCH.add_diag_(t2, 3, torch.tensor([1.0, 2.0], dtype=torch.float64))
     np.testing.assert_array_equal(m2, t2.numpy())
     assert NUMPY.any(np.array([False, True])) and not NUMPY.any(np.zeros(3, dtype=bool))
+    ref = np.linalg.norm(a, axis=0)
+    np.testing.assert_allclose(NUMPY.norm0(a), ref, rtol=1e-15)
+    np.testing.assert_allclose(TORCH.norm0(ta).numpy(), ref, rtol=1e-15)
 
 
 def test_singular_solve_does_not_raise() -> None:
@@ -125,3 +129,59 @@ def test_caches_built_in_inference_mode_serve_autograd(monkeypatch: pytest.Monke
     assert q.grad is not None and bool(q.grad.isfinite().all())
     tensors = [c.theta_offset for c in dh._COORDS.values() if torch.is_tensor(c.theta_offset)]
     assert tensors and not any(t.is_inference() for t in tensors)
+
+
+@pytest.mark.parametrize("n", [5, 150])
+def test_numpy_axis_vector_kernel_matches_reference(n: int) -> None:
+    # The coordinate-major kernel on numpy arrays (the numpy IK from 100 rows): pose by the
+    # hand-written Table II product, Jacobian against pytorch-kinematics, and the same
+    # numbers as the torch kernel.
+    q = random_q(n, 40 + n)
+    tool = ARM.racket_offset
+    coords = dh.dh_coords(ARM.dh, tool.numpy(), torch.float64, "cpu", NUMPY)
+    assert isinstance(coords.theta_offset, np.ndarray) and not coords.axes.flags.writeable
+    pos, rot, jac = dh.dh_fk_jacobian_coords(q.T.numpy().copy(), coords, NUMPY)
+    ref = np.stack([racket_pose(qi) for qi in q.numpy()])
+    np.testing.assert_allclose(pos.T, ref[:, :3, 3], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rot.transpose(2, 1, 0), ref[:, :3, :3], rtol=0, atol=1e-12)
+    pk_jac = ARM.jacobian(q).numpy()  # [n, 6, 6]
+    np.testing.assert_allclose(jac.transpose(2, 1, 0), pk_jac, rtol=0, atol=1e-12)
+    t_coords = dh.dh_coords(ARM.dh, tool, torch.float64, "cpu")
+    t_out = dh.dh_fk_jacobian_coords(q.T.contiguous(), t_coords)
+    for a, b in zip(t_out, (pos, rot, jac), strict=True):
+        np.testing.assert_allclose(a.numpy(), b, rtol=0, atol=1e-14)
+
+
+def test_ik_numpy_tail_agrees_with_each_backend(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A CPU batch above NUMPY_MAX_BATCH starts on torch and goes on on numpy once few rows are
+    # left: 150 rows with the limit at 130 (the numpy part also runs the axis-vector kernel,
+    # from 100 rows). Perturbed seeds (restarts), a NaN target and an unreachable one.
+    q_true = random_q(150, 41)
+    pos, rpy = targets(q_true)
+    pos[7] = float("nan")
+    pos[8] = torch.tensor([0.0, 0.0, 1.6], dtype=torch.float64)
+    g = torch.Generator().manual_seed(42)
+    seed = ARM.clamp(q_true + 0.6 * torch.randn(q_true.shape, generator=g, dtype=torch.float64))
+    calls: list[tuple[bool, int]] = []
+    fk = arm_module._fk_jacobian_coords
+
+    def spy(q, chain, xp=TORCH):  # noqa: ANN001, ANN202 (a test double)
+        calls.append((xp.is_numpy, q.shape[1]))
+        return fk(q, chain, xp)
+
+    monkeypatch.setattr(arm_module, "_fk_jacobian_coords", spy)
+    out = {}
+    for name, limit in (("torch", -1), ("numpy", 10**9), ("mixed", 130)):
+        monkeypatch.setattr(array_ops, "NUMPY_MAX_BATCH", limit)
+        calls.clear()
+        out[name] = ARM.ik(pos, rpy, seed, restarts=8, restart_iters=15)
+        if name == "mixed":  # both backends ran, numpy only on at most 130 rows
+            assert any(n > 130 and not is_np for is_np, n in calls)
+            assert any(is_np and n >= 100 for is_np, n in calls)
+            assert all(n <= 130 for is_np, n in calls if is_np)
+    (q_t, ok_t), (q_n, ok_n), (q_m, ok_m) = out["torch"], out["numpy"], out["mixed"]
+    check_solution(q_m, ok_m, pos, rpy)
+    assert not ok_m[7] and not ok_m[8] and int(ok_m.sum()) >= 140
+    assert torch.equal(ok_m, ok_t) and torch.equal(ok_m, ok_n)
+    torch.testing.assert_close(q_m, q_t, atol=1e-9, rtol=0)
+    torch.testing.assert_close(q_m, q_n, atol=1e-9, rtol=0)

@@ -81,8 +81,16 @@ def test_rest_start_extrema_against_numpy_roots() -> None:
     fwd = quintic_coefficients(zero, zero, zero, h, v, zero, one)  # rest -> (h, v)
     bwd = quintic_coefficients(h, v, zero, zero, zero, zero, one)  # (h, v) -> rest
     P = np.polynomial.Polynomial
+    # The planner's call: one travel per joint against both phases' velocities, broadcast.
+    both = rest_start_extrema(
+        h.view(30, 1, 10), torch.stack([v, -v]).view(2, 30, 10).transpose(0, 1)
+    )
     for c, sign in ((fwd, 1.0), (bwd, -1.0)):
         speed, lo, hi, acc = rest_start_extrema(h, sign * v)
+        k = 0 if sign > 0 else 1
+        for x, y in zip(both, (speed, lo, hi, acc), strict=True):
+            assert x.shape == (30, 2, 10)
+            torch.testing.assert_close(x[:, k].reshape(-1), y, rtol=0, atol=0)
         for i in range(300):
             p = P(c[i].numpy())
             refs = []
