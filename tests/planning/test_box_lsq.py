@@ -127,3 +127,32 @@ def test_backends_agree_on_the_same_problems(B: int, monkeypatch: pytest.MonkeyP
     torch.testing.assert_close(out["numpy"][0], out["torch"][0], atol=1e-10, rtol=1e-10)
     x32, _ = solve_box_lsq(A.float(), b.float(), lo.float(), hi.float())
     assert x32.dtype == torch.float32
+
+
+def test_numpy_tail_agrees_with_both_backends(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Above NUMPY_MAX_BATCH a CPU solve starts on torch and finishes its last iterations on
+    # numpy once few rows are unfinished: 300 rows with the limit at 100.
+    from ttrl.kinematics import array_ops
+
+    A, b, lo, hi = _problems(300, 17)
+    calls: list[tuple[bool, int]] = []
+    for xp in (array_ops.TORCH, array_ops.NUMPY):
+        mv = type(xp).matvec_sub
+
+        def spy(m, x, g, xp=xp, mv=mv):  # noqa: ANN001, ANN202 (a test double)
+            calls.append((xp.is_numpy, m.shape[0]))
+            return mv(m, x, g)
+
+        monkeypatch.setattr(xp, "matvec_sub", spy)
+    out = {}
+    for name, limit in (("torch", -1), ("numpy", 10**9), ("mixed", 100)):
+        monkeypatch.setattr(array_ops, "NUMPY_MAX_BATCH", limit)
+        calls.clear()
+        out[name] = solve_box_lsq(A, b, lo, hi)
+        assert out[name][0].dtype == torch.float64 and bool(out[name][1].all())
+    assert any(n > 100 and not is_np for is_np, n in calls)  # the mixed run used both
+    assert any(is_np for is_np, _ in calls) and all(n <= 100 for is_np, n in calls if is_np)
+    for ref in ("torch", "numpy"):
+        torch.testing.assert_close(out["mixed"][0], out[ref][0], atol=1e-10, rtol=1e-10)
+    with pytest.raises(ValueError, match="lo"):
+        solve_box_lsq(A, b, hi, lo)

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ttrl.kinematics import array_ops
 from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
 
 # Primal-dual active-set steps of the warm start (see solve_box_lsq).
@@ -63,7 +64,10 @@ def solve_box_lsq(
         hi = hi.expand(B, n).to(A)
         if bool((lo > hi).any()):
             raise ValueError("lo must be <= hi elementwise")
-        return _active_set(A, b, lo, hi, max_iter, ridge, TORCH)
+        # On the CPU without autograd the iterations go on on numpy once few rows are left.
+        tail = array_ops.NUMPY_MAX_BATCH if use_numpy(0, A, b, lo, hi) else None
+        with np.errstate(all="ignore"):
+            return _active_set(A, b, lo, hi, max_iter, ridge, TORCH, tail)
     A_, b_, lo_, hi_ = (t.detach().numpy().astype(np.float64, copy=False) for t in (A, b, lo, hi))
     lo_, hi_ = np.broadcast_to(lo_, (B, n)), np.broadcast_to(hi_, (B, n))
     if np.count_nonzero(lo_ > hi_):
@@ -75,9 +79,12 @@ def solve_box_lsq(
 
 
 def _active_set(
-    A: Any, b: Any, lo: Any, hi: Any, max_iter: int, ridge: float, xp: Any
+    A: Any, b: Any, lo: Any, hi: Any, max_iter: int, ridge: float, xp: Any, tail: int | None = None
 ) -> tuple[Any, Any]:
-    """:func:`solve_box_lsq` on arrays of the backend ``xp`` (``lo``, ``hi`` ``[B, n]``)."""
+    """:func:`solve_box_lsq` on arrays of the backend ``xp`` (``lo``, ``hi`` ``[B, n]``).
+    ``tail``: for CPU torch arrays without autograd, the number of unfinished rows from which
+    the iterations go on on numpy views of the same arrays (the same steps, results still
+    torch: B = 1024 plans, ~2 ms less); None: never. Call inside ``np.errstate``."""
     B, _, n = A.shape
     lo_all, hi_all = lo, hi
     At = xp.permute(A, 0, 2, 1)
@@ -115,6 +122,7 @@ def _active_set(
     at_hi = (x >= hi) & ~at_lo
     x_out = xp.clone(x)
     done_out = xp.zeros_bool(B, A)
+    result_out, xp_out = (x_out, done_out), xp
     # Only unfinished rows are iterated: rows leave the batch once optimal (most need
     # 2-4 iterations, a few up to ~10 at B = 1024). Written for few array calls per
     # iteration: at B = 1 the solve costs its call count.
@@ -122,6 +130,15 @@ def _active_set(
     # stationary: True once x minimises the objective with the working-set variables fixed.
     inf = float("inf")
     for _ in range(max_iter):
+        if tail is not None and xp.numel(idx) <= tail:
+            # numpy views share the torch arrays' memory: x_out and done_out fill in place.
+            idx, x, H, g, lo, hi, at_lo, at_hi, stationary, g_scale, cols, x_out, done_out = (
+                t.numpy()
+                for t in (
+                    idx, x, H, g, lo, hi, at_lo, at_hi, stationary, g_scale, cols, x_out, done_out
+                )
+            )
+            xp, tail = NUMPY, None
         grad = xp.matvec_sub(H, x, g)
         tol = 1e-10 * (xp.amax(abs(grad), -1) + g_scale)
         work = at_lo | at_hi
@@ -166,4 +183,5 @@ def _active_set(
     else:
         if xp.numel(idx):
             x_out[idx] = x  # not converged: the last (feasible) iterate
-    return xp.clamp(x_out, lo_all, hi_all), done_out
+    x_out, done_out = result_out  # the arrays of the backend the call started on
+    return xp_out.clamp(x_out, lo_all, hi_all), done_out
