@@ -15,14 +15,17 @@ import copy
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ttrl.config import load_config
 from ttrl.kinematics import Arm
 from ttrl.planning import PlannerConfig
 from ttrl.planning.quintic import rest_shape, rest_start_extrema
-from ttrl.planning.swing import _check_geometry, _swept_checks
+from ttrl.planning.swing import _any0, _check_geometry, _swept_checks
 
 N_MOTIONS = 100
 N_DENSE = 3000
@@ -168,3 +171,23 @@ def test_travel_bound_covers_the_path_length_in_every_interval() -> None:
                 dq0 = (h * da0 + sign * v * db0).abs()
                 bound = _joint_travel_bound(dq0, acc, half)
                 assert bool((bound >= length * (1 - 1e-6)).all()), (k, float(centre))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(1, 20).flatmap(
+        lambda p: st.lists(st.lists(st.booleans(), min_size=p, max_size=p), min_size=1, max_size=40)
+    ),
+    st.booleans(),
+)
+def test_any0_is_any_over_the_points(cols: list[list[bool]], transposed: bool) -> None:
+    # The swept checks' "some point of this sample is unclear" reduction against numpy's any,
+    # on contiguous and transposed (strided) masks, all-False and all-True columns included.
+    ref = np.array(cols, dtype=bool).T  # [P, M]
+    mask = torch.from_numpy(ref.copy())
+    if transposed:
+        mask = torch.from_numpy(ref.T.copy()).T
+    out = _any0(mask)
+    assert out.dtype == torch.bool and out.shape == (ref.shape[1],)
+    np.testing.assert_array_equal(out.numpy(), ref.any(0))
+    np.testing.assert_array_equal(_any0(torch.zeros(3, 5, dtype=torch.bool)).numpy(), [False] * 5)

@@ -480,6 +480,13 @@ def _cylinder_excess_sq(x, y, z, radius, top) -> torch.Tensor:
     return er.add_((z - top).clamp_min_(0.0).square_())
 
 
+def _any0(mask: torch.Tensor) -> torch.Tensor:
+    """``mask.any(0)`` for a bool ``[P, M]`` mask, as the largest byte over dim 0: the same
+    result, ~40x faster on the swept checks' ``[17, 8192]`` masks than ``any`` (a slow
+    reduction over a leading dim here)."""
+    return mask.view(torch.uint8).amax(0).view(torch.bool)
+
+
 def _joint_travel_bound(dq: torch.Tensor, acc: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
     """Largest joint travel ``[M, n]`` within ``half`` ``[M]`` (eta) of a sample: ``|q'(eta0)| h +
     max|q''| h^2 / 2`` (Taylor with the phase's exact largest ``|q''|``, ``acc [M, n]``), a
@@ -748,10 +755,10 @@ def _swept_checks(
         # [P, M] farthest move in the interval, plus the geometry's round-off bound, squared.
         margin_sq = (levers @ travel_j.T.to(geo)).add_(_GEOMETRY_SLACK).square_()
         return (
-            (ex_table <= margin_sq).any(0),
-            (ex_base <= margin_sq[first_near:]).any(0),
-            (ex_table == 0).any(0),
-            (ex_base == 0).any(0),
+            _any0(ex_table <= margin_sq),
+            _any0(ex_base <= margin_sq[first_near:]),
+            _any0(ex_table == 0),
+            _any0(ex_base == 0),
         )
 
     first = True
