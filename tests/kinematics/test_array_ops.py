@@ -52,13 +52,20 @@ def test_numpy_ops_match_numpy_and_torch() -> None:
     np.testing.assert_allclose(TORCH.norm0(ta).numpy(), ref, rtol=1e-15)
 
 
-def test_singular_solve_does_not_raise() -> None:
+@pytest.mark.parametrize("B", [3, 200])  # numpy's solve, and torch's on the same memory
+def test_singular_solve_does_not_raise(B: int) -> None:
     # Like torch's solve_ex: a singular row gives non-finite values, no exception mid-batch.
-    m = np.stack([np.eye(2), np.zeros((2, 2))])
+    assert (B >= array_ops._TORCH_SOLVE_MIN_BATCH) == (B == 200)
+    g = np.random.default_rng(B)
+    m = g.normal(size=(B, 6, 6)) + 6 * np.eye(6)
+    m[1] = 0.0
+    rhs = g.normal(size=(B, 6, 1))
     with np.errstate(all="ignore"):
-        x = NUMPY.solve(m, np.ones((2, 2, 1)))
-    np.testing.assert_array_equal(x[0], np.ones((2, 1)))
-    assert not np.isfinite(x[1]).all()
+        x = NUMPY.solve(m.transpose(0, 2, 1), rhs)  # a strided view, as the IK passes
+    ok = np.arange(B) != 1
+    ref = np.stack([np.linalg.solve(m[i].T, rhs[i]) for i in np.flatnonzero(ok)])
+    np.testing.assert_allclose(x[ok], ref, rtol=1e-12, atol=1e-14)
+    assert x.dtype == np.float64 and not np.isfinite(x[1]).all()
 
 
 def test_use_numpy_only_for_small_cpu_batches_without_autograd() -> None:

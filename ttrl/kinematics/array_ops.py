@@ -183,9 +183,21 @@ def _np_stack(xs: list[np.ndarray], dim: int) -> np.ndarray:
 _SOLVE_UFUNC = getattr(getattr(np.linalg, "_umath_linalg", None), "solve", None)
 
 
+# Batch from which torch's batched solve, on the same memory, beats numpy's (measured on
+# [B, 6, 6] float64 systems: 128 rows 93 vs 103 us, 304 rows 140 vs 225 us).
+_TORCH_SOLVE_MIN_BATCH = 128
+
+
 def _np_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a^-1 b`` batched; a singular row gives NaN or garbage instead of raising, as torch's
     ``solve_ex`` (callers treat such rows as not converged). Call inside ``np.errstate``."""
+    if (
+        a.ndim == 3
+        and a.shape[0] >= _TORCH_SOLVE_MIN_BATCH
+        and a.shape[:1] == b.shape[:1]
+        and a.dtype == b.dtype == np.float64
+    ):
+        return torch.linalg.solve_ex(torch.from_numpy(a), torch.from_numpy(b))[0].numpy()
     if _SOLVE_UFUNC is not None:
         return _SOLVE_UFUNC(a, b, signature="dd->d")
     try:
