@@ -191,3 +191,4 @@ def test_any0_is_any_over_the_points(cols: list[list[bool]], transposed: bool) -
     assert out.dtype == torch.bool and out.shape == (ref.shape[1],)
     np.testing.assert_array_equal(out.numpy(), ref.any(0))
     np.testing.assert_array_equal(_any0(torch.zeros(3, 5, dtype=torch.bool)).numpy(), [False] * 5)
+    np.testing.assert_array_equal(_any0(torch.ones(0, 4, dtype=torch.bool)).numpy(), [False] * 4)

@@ -484,6 +484,8 @@ def _any0(mask: torch.Tensor) -> torch.Tensor:
     """``mask.any(0)`` for a bool ``[P, M]`` mask, as the largest byte over dim 0: the same
     result, ~40x faster on the swept checks' ``[17, 8192]`` masks than ``any`` (a slow
     reduction over a leading dim here)."""
+    if mask.shape[0] == 0:  # amax needs a non-empty dim
+        return mask.any(0)
     return mask.view(torch.uint8).amax(0).view(torch.bool)
 
 
