@@ -78,7 +78,7 @@ def test_use_numpy_only_for_small_cpu_batches_without_autograd() -> None:
         assert use_numpy(1, g)
 
 
-@pytest.mark.parametrize("n", [1, 3, 40])
+@pytest.mark.parametrize("n", [1, 3, 40, 150])  # 150: the axis-vector kernel on both backends
 def test_fk_jacobian_backends_match_pytorch_kinematics(backend: str, n: int) -> None:
     q = random_q(n, 20 + n)
     pos, rot, jac = ARM.fk_jacobian(q)

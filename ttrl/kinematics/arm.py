@@ -525,7 +525,12 @@ class Arm:
             if not np.isfinite(q_np).all():
                 raise ValueError("q contains NaN or inf")
             params, tool, *_ = self._constants(q.dtype, q.device, NUMPY)
-            out = dh_fk_jacobian(q_np, params, tool, NUMPY)
+            if flat.shape[0] >= _NP_COORDS_MIN_BATCH:  # the axis-vector kernel (see _lm_solve)
+                coords = self._coords(q.dtype, q.device, NUMPY)
+                p, rc, jt = dh_fk_jacobian_coords(q_np.T, coords, NUMPY)
+                out = p.T, rc.transpose(2, 1, 0), jt.transpose(2, 1, 0)
+            else:
+                out = dh_fk_jacobian(q_np, params, tool, NUMPY)
             pos, rot, jac = (torch.from_numpy(x) for x in out)
             if q.dtype != torch.float64:
                 pos, rot, jac = pos.to(q.dtype), rot.to(q.dtype), jac.to(q.dtype)

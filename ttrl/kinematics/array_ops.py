@@ -18,10 +18,13 @@ from typing import Any
 import numpy as np
 import torch
 
-# Rows up to which a CPU call without autograd takes the numpy path. Measured on plan_swing
-# end to end (hitting actions from home, one torch thread, 2 shared cores), torch vs numpy
-# in ms: B = 8: 12.8 vs 8.3; 64: 40 vs 24; 256: 59 vs 41; 512: 69 vs 61; 1024: 96 vs 101.
-NUMPY_MAX_BATCH = 512
+# Rows up to which a CPU call without autograd takes the numpy path (a larger CPU IK or eq. 5
+# starts on torch and goes on on numpy from this many rows). Measured on plan_swing end to
+# end (hitting actions from home, one torch thread, 2 shared cores), torch vs numpy in ms:
+# B = 8: 12.8 vs 8.3; 64: 40 vs 24; 256: 59 vs 41; 512: 69 vs 61; 1024: 96 vs 101; with the
+# numpy axis-vector FK and torch's solve for large numpy batches (best / median of 5):
+# B = 768: 63 / 65 vs 60 / 64; 1024: 77 / 78 vs 73 / 77 (torch then numpy from 512 rows).
+NUMPY_MAX_BATCH = 1024
 
 
 def use_numpy(batch: int, *tensors: torch.Tensor) -> bool:
