@@ -831,7 +831,8 @@ class Arm:
         tail = None
         if not xp.is_numpy and device.type == "cpu":
             # A large CPU batch starts on torch and goes on on numpy once rows have left (they
-            # converge or stall) down to the numpy batch size: B = 1024 plans, IK 56 -> 42 ms.
+            # converge or stall) down to the numpy batch size: B = 1024 plans, IK 56 -> 42 ms
+            # with the limit at 512 (measured before it became 1024).
             params_np, tool_np, lo_np, hi_np, _, wrap_np = self._constants(dtype, device, NUMPY)
             tail = (
                 array_ops.NUMPY_MAX_BATCH,
