@@ -84,7 +84,8 @@ def _active_set(
     """:func:`solve_box_lsq` on arrays of the backend ``xp`` (``lo``, ``hi`` ``[B, n]``).
     ``tail``: for CPU torch arrays without autograd, the number of unfinished rows from which
     the iterations go on on numpy views of the same arrays (the same steps, results still
-    torch: B = 1024 plans ~2 ms less, with the limit at 512); None: never. Call inside ``np.errstate``."""
+    torch: B = 1024 plans ~2 ms less, with the limit at 512); None: never. Call inside
+    ``np.errstate``."""
     B, _, n = A.shape
     lo_all, hi_all = lo, hi
     At = xp.permute(A, 0, 2, 1)
