@@ -18,10 +18,13 @@ from typing import Any
 import numpy as np
 import torch
 
-# Rows up to which a CPU call without autograd takes the numpy path. Measured on plan_swing
-# end to end (hitting actions from home, one torch thread, 2 shared cores), torch vs numpy
-# in ms: B = 8: 12.8 vs 8.3; 64: 40 vs 24; 256: 59 vs 41; 512: 69 vs 61; 1024: 96 vs 101.
-NUMPY_MAX_BATCH = 512
+# Rows up to which a CPU call without autograd takes the numpy path (a larger CPU IK or eq. 5
+# starts on torch and goes on on numpy from this many rows). Measured on plan_swing end to
+# end (hitting actions from home, one torch thread, 2 shared cores), torch vs numpy in ms:
+# B = 8: 12.8 vs 8.3; 64: 40 vs 24; 256: 59 vs 41; 512: 69 vs 61; 1024: 96 vs 101; with the
+# numpy axis-vector FK and torch's solve for large numpy batches (best / median of 5):
+# B = 768: 63 / 65 vs 60 / 64; 1024: 77 / 78 vs 73 / 77 (torch then numpy from 512 rows).
+NUMPY_MAX_BATCH = 1024
 
 
 def use_numpy(batch: int, *tensors: torch.Tensor) -> bool:
@@ -86,8 +89,9 @@ class _Torch:
 
     @staticmethod
     def norm0(x: torch.Tensor) -> torch.Tensor:
-        """Euclidean norm over dim 0."""
-        return torch.linalg.vector_norm(x, dim=0)
+        """Euclidean norm over dim 0 (sqrt of the sum of squares: ``vector_norm`` over a
+        leading dim of a ``[3, 1024]`` tensor costs ~190 us here, this ~16 us)."""
+        return (x * x).sum(0).sqrt_()
 
     @staticmethod
     def cross(a: torch.Tensor, b: torch.Tensor, dim: int) -> torch.Tensor:
@@ -182,9 +186,21 @@ def _np_stack(xs: list[np.ndarray], dim: int) -> np.ndarray:
 _SOLVE_UFUNC = getattr(getattr(np.linalg, "_umath_linalg", None), "solve", None)
 
 
+# Batch from which torch's batched solve, on the same memory, beats numpy's (measured on
+# [B, 6, 6] float64 systems: 128 rows 93 vs 103 us, 304 rows 140 vs 225 us).
+_TORCH_SOLVE_MIN_BATCH = 128
+
+
 def _np_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a^-1 b`` batched; a singular row gives NaN or garbage instead of raising, as torch's
     ``solve_ex`` (callers treat such rows as not converged). Call inside ``np.errstate``."""
+    if (
+        a.ndim == 3
+        and a.shape[0] >= _TORCH_SOLVE_MIN_BATCH
+        and a.shape[:1] == b.shape[:1]
+        and a.dtype == b.dtype == np.float64
+    ):
+        return torch.linalg.solve_ex(torch.from_numpy(a), torch.from_numpy(b))[0].numpy()
     if _SOLVE_UFUNC is not None:
         return _SOLVE_UFUNC(a, b, signature="dd->d")
     try:
