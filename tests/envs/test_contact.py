@@ -9,6 +9,8 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from ttrl.envs.config import EnvConfig
@@ -161,20 +163,47 @@ def test_segment_searches_match_dense_sampling(xp_name: str) -> None:
         first = ts._first_touch(a, b, radius, half_t, r)
     else:  # the torch implementation, as on an accelerator
         s_min, f_min = ts._segment_min_x(a, b, radius, half_t, torch)
-        f = ts._line_distance(a, b, radius, half_t, torch)
-        lo, hi, _, _, f1, f2 = ts._golden_section(f, a.shape[0], 12, a, torch)
-        low = torch.maximum(f1, f2) - (b - a).norm(dim=-1) * (hi - lo)
+        # Inputs that need grad take the torch branch.
+        low = ts._distance_lower_bound(a.requires_grad_(), b.requires_grad_(), radius, half_t)
+        a, b, low = a.detach(), b.detach(), low.detach()
         s_m, f_m = ts._segment_min_x(a, b, radius, half_t, torch)
         first = torch.where(
             f_m <= r, ts._bisect_touch_x(a, b, radius, half_t, r, s_m, torch), math.inf
         )
     seg = (b - a).norm(dim=-1)
     assert torch.allclose(f_min, d_min, atol=1e-9 + 1e-5 * float(seg.max()))
-    # A lower bound, loose by at most the bracket left after 12 steps times the Lipschitz
-    # constant |b - a|.
-    slack = seg * ((math.sqrt(5.0) - 1.0) / 2.0) ** 12
-    assert bool((low <= d_min + 1e-12).all()) and bool((low >= d_min - slack - 1e-12).all())
+    # A lower bound on max(0, distance), equal to the hypot of the radial and axial excesses
+    # each minimised over the dense samples on its own.
+    assert bool((low <= d_min.clamp_min(0.0) + 1e-12).all())
+    p = a[:, None] + s[None, :, None] * (b - a)[:, None]
+    rho_min = p[..., :2].norm(dim=-1).amin(1)
+    z_min = p[..., 2].abs().amin(1)
+    ref = torch.hypot((rho_min - radius).clamp_min(0.0), (z_min - half_t).clamp_min(0.0))
+    assert torch.allclose(low, ref, atol=1e-9 + 1e-5 * float(seg.max()))
+    assert bool((low > r).sum() > 20) and bool((low == 0.0).sum() > 5)
     assert torch.equal(torch.isfinite(first), torch.isfinite(s_first))
     fin = torch.isfinite(first)
     assert bool(fin.sum() > 20) and bool((~fin).sum() > 20)
     assert torch.allclose(first[fin], s_first[fin], atol=2e-5)
+
+
+_coord = st.floats(-0.3, 0.3, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(_coord, min_size=6, max_size=6), st.sampled_from([0.0, 1.0]))
+@example([0.05, 0.0, 0.01, 0.05, 0.0, 0.01], 1.0)  # degenerate: a point segment
+@example([0.2, 0.0, 0.0, -0.2, 0.0, 0.0], 1.0)  # through the disc along its plane
+def test_distance_lower_bound_never_exceeds_the_distance(xyz: list[float], move: float) -> None:
+    """The broad phase's filter: the bound on max(0, distance) from a segment to the disc
+    never exceeds the distance sampled densely along it (else a contact could be missed)."""
+    from ttrl.envs import torch_sim as ts
+    from ttrl.envs.geometry import disc_distance
+
+    radius, half_t = 0.08, 0.005
+    a = torch.tensor([xyz[:3]], dtype=torch.float64)
+    b = a + move * (torch.tensor([xyz[3:]], dtype=torch.float64) - a)
+    s = torch.linspace(0.0, 1.0, 20_001, dtype=torch.float64)
+    d = disc_distance(a[:, None] + s[None, :, None] * (b - a)[:, None], radius, half_t)
+    low = ts._distance_lower_bound(a, b, radius, half_t)
+    assert float(low[0]) <= max(float(d.amin()), 0.0) + 1e-12

@@ -11,7 +11,7 @@ for all N episodes at once.
 - Contact: continuous collision of the ball's path relative to the racket with the racket
   disc grown by the ball radius. Broad phase, conservative: the relative chord of each
   40 ms, then 10 ms interval must pass within reach of the racket centre, then of the disc
-  itself in the racket frame (a conservative golden-section lower bound on the distance),
+  itself in the racket frame (a conservative closed-form lower bound on the distance),
   with margins from bounds on the ball's and the racket's accelerations (joint speed and
   acceleration bounds times lever arms); racket poses are computed only where the ball is
   within reach. Narrow phase, in two rounds: the surviving intervals are sampled every
@@ -720,17 +720,26 @@ def _golden_section(f: Callable, n: int, iters: int, like, xp) -> tuple:
 
 
 def _distance_lower_bound(
-    a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float, iters: int = 12
+    a: torch.Tensor, b: torch.Tensor, radius: float, half_t: float
 ) -> torch.Tensor:
-    """A lower bound ``[E]`` on the distance from the segments ``a + s (b - a)`` (``[E, 3]``,
-    racket frame) to the disc, for a conservative filter: ``iters`` golden-section steps
-    leave the minimiser in ``[lo, hi]``, and the distance is ``|b - a|``-Lipschitz in s, so
-    ``max(f(x1), f(x2)) - |b - a| (hi - lo)`` cannot exceed the minimum (within ~0.3 mm of
-    it after 12 steps here, at a third of the full search's cost)."""
+    """A lower bound ``[E]`` on ``max(0, distance)`` from the segments ``a + s (b - a)``
+    (``[E, 3]``, racket frame) to the disc, for a conservative filter (an entry above a
+    positive threshold is clear of it all along). In closed form: along the segment the
+    radial excess ``rho(s) - radius`` and the axial one ``|z(s)| - half_t`` are each at
+    least their own minimum over the segment (``rho`` is the distance to the disc's axis,
+    minimal at the clamped projection of the axis; ``|z|`` is piecewise linear), and the
+    distance ``hypot(max(dx, 0), max(dz, 0))`` is increasing in both. Own code: ~20
+    array operations instead of a golden-section bound's ~150, and as tight here (within a
+    few per cent of the same surviving intervals)."""
     xp, (a, b) = _to_xp(a, b)
-    f = _line_distance(a, b, radius, half_t, xp)
-    lo, hi, _, _, f1, f2 = _golden_section(f, a.shape[0], iters, a, xp)
-    return _from_xp(xp.maximum(f1, f2) - (((b - a) ** 2).sum(-1) ** 0.5) * (hi - lo))
+    d = b - a
+    az, bz = a[:, 2], b[:, 2]
+    z_min = xp.where(az * bz <= 0.0, 0.0 * az, xp.minimum(xp.abs(az), xp.abs(bz)))
+    ax, ay, dx, dy = a[:, 0], a[:, 1], d[:, 0], d[:, 1]
+    s = -(ax * dx + ay * dy) / _lo(dx * dx + dy * dy, 1e-300, xp)
+    s = _hi(_lo(s, 0.0, xp), 1.0, xp)
+    rho_min = xp.hypot(ax + s * dx, ay + s * dy)
+    return _from_xp(xp.hypot(_lo(rho_min - radius, 0.0, xp), _lo(z_min - half_t, 0.0, xp)))
 
 
 def _segment_min_x(a, b, radius: float, half_t: float, xp) -> tuple:
