@@ -199,8 +199,9 @@ def test_cubic_path_matches_the_general_path(plan) -> None:
     fast = _track_cubic(plan, tk, h, tau, w, None)
     assert fast is not None
     slow = _track_general(plan, tk, h, tau, w, "cubic", None)
-    assert torch.allclose(fast[0], slow[0], rtol=0, atol=1e-12)  # waypoints, velocities, knots
+    assert torch.allclose(fast[0], slow[0], rtol=0, atol=1e-12)  # waypoints, velocities
+    assert torch.allclose(fast[1], slow[1], rtol=0, atol=1e-12)  # knots
     # The speed bound may be looser than the exact vertex (by 0.75 |m| per interval), the
     # acceleration bound is the exact peak of the linear c''.
-    assert bool((fast[1] >= slow[1] - 1e-12).all()) and bool((fast[1] <= slow[1] * 1.05).all())
-    assert torch.allclose(fast[2], slow[2], rtol=1e-9, atol=1e-9)
+    assert bool((fast[2] >= slow[2] - 1e-12).all()) and bool((fast[2] <= slow[2] * 1.05).all())
+    assert torch.allclose(fast[3], slow[3], rtol=1e-9, atol=1e-9)

@@ -35,14 +35,18 @@ class ArmMotion:
     Attributes:
         start: ``[N]`` time the first waypoint is executed (plan start + delay) [s].
         h: waypoint period [s].
-        table: ``[N0, K + 3, 18]`` per waypoint, packed so that :meth:`state_of` reads one
+        table: ``[N0, K + 3, 12]`` per waypoint, packed so that :meth:`state_of` reads one
             contiguous record per waypoint: the executed waypoint stream (after the motor
             speed saturation), i.e. the reference's joint positions at the interval starts
-            [rad] (0:6), its joint velocities [rad/s] (6:12, the cubic reference's), and the
-            joint positions after the lag at the interval starts [rad] (12:18); then two
-            rest records ``(q_rest, 0, knot K)``: the interval read after the last waypoint
-            (a constant reference q_rest, no branch needed). Rows of swings ``table_rows``
-            (all N0 swings when None).
+            [rad] (0:6) and its joint velocities [rad/s] (6:12, the cubic reference's); then
+            two rest records ``(q_rest, 0)``: the interval read after the last waypoint (a
+            constant reference q_rest, no branch needed). Rows of swings ``table_rows`` (all
+            N0 swings when None).
+        lag: ``[N0, K + 3, 6]`` the joint positions after the lag at the interval starts
+            [rad], rows as ``table`` (the two rest records hold knot K). Apart from
+            ``table`` so that neither exceeds glibc's 32 MiB mmap threshold at N = 1024:
+            a larger block is mapped fresh on every allocation, and its first write then
+            pays a page fault per 4 KiB.
         linear: ``[N]`` bool, rows whose reference interpolates the waypoints linearly
             (``interpolation: linear``, or saturated by the speed limiter); cubic Hermite
             on positions and velocities otherwise.
@@ -59,6 +63,7 @@ class ArmMotion:
     start: torch.Tensor
     h: float
     table: torch.Tensor
+    lag: torch.Tensor
     linear: torch.Tensor
     tau: float
     q_rest: torch.Tensor
@@ -87,7 +92,8 @@ class ArmMotion:
     @property
     def knots(self) -> torch.Tensor:
         """``[N, K + 1, 6]`` joint positions at the interval starts after the lag [rad]."""
-        return self._rows_table()[:, :-2, 12:18]
+        lag = self.lag if self.table_rows is None else self.lag[self.table_rows]
+        return lag[:, :-2]
 
     @property
     def coeffs(self) -> torch.Tensor:
@@ -109,6 +115,7 @@ class ArmMotion:
             start=self.start[rows],
             h=self.h,
             table=self.table,
+            lag=self.lag,
             linear=self.linear[rows],
             tau=self.tau,
             q_rest=self.q_rest[rows],
@@ -169,7 +176,8 @@ class ArmMotion:
             tau = self.tau
             # The particular solution p = c - tau c' + tau^2 c'' - tau^3 c''' is the cubic
             # P0 + P1 s + P2 s^2 + P3 s^3 (P3 = c3); q = p + (q_0 - p(0)) exp(-s / tau).
-            q0 = rec0[:, 12:18]  # the knot at idx (the rest record holds knot k)
+            # The knot at idx (the rest record holds knot k).
+            q0 = self.lag.view(-1, 6).index_select(0, flat)
             pp2 = torch.add(c2, c3, alpha=-3.0 * tau)
             pp1 = torch.add(c1, c2, alpha=-2.0 * tau).add_(c3, alpha=6.0 * tau * tau)
             pp0 = torch.add(c0, c1, alpha=-tau).add_(c2, alpha=2.0 * tau * tau)
@@ -355,8 +363,8 @@ def _track_cubic(
     w: tuple[float, float, float, float],
     step: torch.Tensor | None,
 ) -> tuple[torch.Tensor, ...] | None:
-    """:func:`track` for the cubic reference, blockwise: ``(table [N, K + 3, 18] as
-    ``ArmMotion.table``, max_speed, max_accel [N, 6])``; None when a waypoint
+    """:func:`track` for the cubic reference, blockwise: ``(table [N, K + 3, 12], lag
+    [N, K + 3, 6] as ``ArmMotion``'s, max_speed, max_accel [N, 6])``; None when a waypoint
     step exceeds ``step [6]`` (the rate limiter must act: :func:`_track_general`).
 
     Bounds per interval of the cubic ``c`` (``m = v0 + v1 - 2 dq / h = c3 h^2``): ``c'`` is
@@ -365,7 +373,8 @@ def _track_cubic(
     """
     n, k1 = plan.q_init.shape[0], tk.shape[0]
     dev, dtype = tk.device, torch.float64
-    table = torch.empty(n, k1 + 2, 18, dtype=dtype, device=dev)
+    table = torch.empty(n, k1 + 2, 12, dtype=dtype, device=dev)
+    lag = torch.empty(n, k1 + 2, 6, dtype=dtype, device=dev)
     speed = torch.empty(n, 6, dtype=dtype, device=dev)
     accel = torch.empty_like(speed)
     a = 1.0 - w[0]
@@ -394,10 +403,10 @@ def _track_cubic(
             knots = lag_knots(u, rest, a)
         else:
             knots = torch.cat([rest.unsqueeze(-1), qj[..., 1:]], -1)
-        table[r, :k1, :12] = qv.transpose(1, 2)
-        table[r, :k1, 12:] = knots.transpose(1, 2)
-    _rest_records(table, plan.q_init.to(dtype))
-    return table, speed, accel
+        table[r, :k1] = qv.transpose(1, 2)
+        lag[r, :k1] = knots.transpose(1, 2)
+    _rest_records(table, lag, plan.q_init.to(dtype))
+    return table, lag, speed, accel
 
 
 def _track_general(
@@ -409,8 +418,8 @@ def _track_general(
     interpolation: str,
     vlim: torch.Tensor | None,
 ) -> tuple[torch.Tensor, ...]:
-    """:func:`track` with the linear reference or the motor speed limiter: ``(table (as
-    ``ArmMotion.table``), max_speed, max_accel, linear, extra waypoints)``."""
+    """:func:`track` with the linear reference or the motor speed limiter: ``(table, lag (as
+    ``ArmMotion``'s), max_speed, max_accel, linear, extra waypoints)``."""
     q_rest = plan.q_init.to(torch.float64)
     n, dev, dtype = q_rest.shape[0], tk.device, torch.float64
     k = tk.shape[0] - 1
@@ -443,17 +452,19 @@ def _track_general(
         knots = lag_knots(u.permute(1, 2, 0), q_rest, 1.0 - w[0]).transpose(1, 2)
     else:
         knots = torch.cat([q_rest.unsqueeze(1), q[:, 1:]], 1)
-    table = torch.cat([q, qd, knots], -1)
+    table = torch.cat([q, qd], -1)
     table = torch.cat([table, table[:, -1:].expand(-1, 2, -1)], 1)
-    _rest_records(table, q_rest)
-    return table, speed, accel, linear, extra
+    lag = torch.cat([knots, knots[:, -1:].expand(-1, 2, -1)], 1)
+    _rest_records(table, lag, q_rest)
+    return table, lag, speed, accel, linear, extra
 
 
-def _rest_records(table: torch.Tensor, q_rest: torch.Tensor) -> None:
-    """Fills the two last records of ``table [N, K + 3, 18]`` with ``(q_rest, 0, knot K)``."""
+def _rest_records(table: torch.Tensor, lag: torch.Tensor, q_rest: torch.Tensor) -> None:
+    """Fills the two last records of ``table [N, K + 3, 12]`` with ``(q_rest, 0)`` and those
+    of ``lag [N, K + 3, 6]`` with knot K."""
     table[:, -2:, 0:6] = q_rest.unsqueeze(1)
     table[:, -2:, 6:12] = 0.0
-    table[:, -2:, 12:18] = table[:, -3:-2, 12:18]
+    lag[:, -2:] = lag[:, -3:-2]
 
 
 def track(
@@ -505,16 +516,16 @@ def track(
         fast = _track_cubic(plan, tk, h, tau, w, step if limit else None)
     extra = 0
     if fast is not None:
-        table, speed, accel = fast
+        table, lag, speed, accel = fast
         linear = torch.zeros(n, dtype=torch.bool, device=dev)
     else:
-        table, speed, accel, linear, extra = _track_general(
+        table, lag, speed, accel, linear, extra = _track_general(
             plan, tk, h, tau, w, cfg.interpolation, vlim if limit else None
         )
         k += extra
     if tau > 0.0:
         # The lag leaves q_rest + e exp(-t / tau) after the last waypoint: 1e-9 rad at the end.
-        dev_end = (table[:, -3, 12:18] - q_rest).abs().amax(-1).clamp_min(1e-300)
+        dev_end = (lag[:, -3] - q_rest).abs().amax(-1).clamp_min(1e-300)
         settle = torch.where(
             dev_end > 1e-9, tau * torch.log(dev_end / 1e-9), torch.zeros_like(dev_end)
         )
@@ -528,6 +539,7 @@ def track(
         start=t0,
         h=h,
         table=table,
+        lag=lag,
         linear=linear,
         tau=tau,
         q_rest=q_rest,
