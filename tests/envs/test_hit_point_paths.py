@@ -1,5 +1,6 @@
-"""select_hit_point's CPU loop (numpy bookkeeping) against its torch loop (the accelerator
-path, forced on the CPU): the same hitting points, bit for bit, for the env's balls."""
+"""select_hit_point's chunk loop on numpy (the CPU path) against the same loop on torch (the
+accelerator path, forced on the CPU): the same hitting points, bit for bit, for the env's
+balls."""
 
 from __future__ import annotations
 

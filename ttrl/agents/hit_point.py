@@ -9,10 +9,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from ttrl.kinematics import Arm
+from ttrl.kinematics.array_ops import NUMPY, TORCH
 from ttrl.physics import BallModel, predict
 from ttrl.physics.flight import COARSE_STEP, chunk_samples
 from ttrl.planning import PlannerConfig
@@ -94,7 +94,6 @@ def select_hit_point(
         raise ValueError(f"horizon must be a number > 0, got {horizon!r}")
     if not (isinstance(dt, int | float) and 0 < dt <= horizon):
         raise ValueError(f"dt must be a number in (0, horizon], got {dt!r}")
-    n = ball_pos.shape[0]
     dtype, dev = ball_pos.dtype, ball_pos.device
 
     racket_pos, _ = arm.fk_world(q_init.to(dtype), method="dh")  # [N, 3]
@@ -111,123 +110,69 @@ def select_hit_point(
     # second bounce, or (safe checks) falling below the lowest hitting height after the
     # first (its fall only ends at a second bounce). Most balls need half the horizon.
     chunk = chunk_samples(float(dt), _CHUNK, COARSE_STEP)
+    checks = (cfg.safe, z_min, cfg.max_reach, cfg.min_hit_time, cfg.max_hit_time)
     if dev.type == "cpu" and not _FORCE_TORCH:
-        checks = (cfg.safe, z_min, cfg.max_reach, cfg.min_hit_time, cfg.max_hit_time)
-        best = _select_np(p, v, finite, racket_pos, base, t_all, chunk, float(dt), model, checks)
-        best_d, best_i, best_pos, best_vel = (torch.from_numpy(x) for x in best)
-        valid = torch.isfinite(best_d)
-        hit_time = torch.where(valid, t_all[best_i], torch.full_like(best_d, _NO_HIT_TIME))
-        return HitPoint(pos=best_pos, time=hit_time, ball_vel=best_vel, valid=valid)
-    best_d = torch.full((n,), math.inf, dtype=dtype, device=dev)
-    best_i = torch.zeros(n, dtype=torch.long, device=dev)
-    best_pos = racket_pos.clone()
-    best_vel = torch.zeros_like(ball_vel)
-    count = torch.zeros(n, dtype=torch.long, device=dev)
-    rows = torch.arange(n, device=dev)
-    done = 0
-    while rows.numel() and done < n_out - 1:
-        k = min(chunk, n_out - 1 - done)
-        # The second bounce ends a ball's candidates: flagged, not resolved.
-        left = (1 - count[rows]).clamp_min(0)
-        traj = predict(
-            p[rows], v[rows], k * float(dt), float(dt), model, resolve=left, max_step=COARSE_STEP
+        arrays = (x.detach().numpy() for x in (p, v, finite, racket_pos, base, t_all))
+        best = _select_chunks(*arrays, chunk, float(dt), model, checks, NUMPY)
+        best = tuple(torch.from_numpy(x) for x in best)
+    else:
+        best = _select_chunks(
+            p, v, finite, racket_pos, base, t_all, chunk, float(dt), model, checks, TORCH
         )
-        j0 = 0 if done == 0 else 1  # a chunk's first sample is the previous one's last
-        pos, vel = traj.pos[:, j0:], traj.vel[:, j0:]
-        n_bounce = count[rows].unsqueeze(-1) + traj.bounce[:, j0:].long().cumsum(-1)
-        cand = n_bounce == 1
-        # Before any ball's first bounce (the first chunks) there is nothing to compare.
-        if bool(cand.any()):
-            if cfg.safe:
-                cand &= pos[..., 2] >= z_min
-                cand &= (pos - base).norm(dim=-1) <= cfg.max_reach
-            cand &= pos[..., 0] < 0.0
-            t = t_all[done + j0 : done + k + 1].unsqueeze(0)
-            cand &= (t >= cfg.min_hit_time) & (t <= cfg.max_hit_time)
-            cand &= finite[rows].unsqueeze(-1)
-            dist = (pos - racket_pos[rows].unsqueeze(1)).norm(dim=-1)
-            dist = dist.masked_fill(~cand, math.inf)
-            j = dist.argmin(-1)
-            d = dist.gather(1, j.unsqueeze(-1)).squeeze(-1)
-            better = d < best_d[rows]  # strict: the earliest of equal distances wins
-            br = rows[better]
-            best_d[br] = d[better]
-            best_i[br] = done + j0 + j[better]
-            best_pos[br] = pos[better, j[better]]
-            best_vel[br] = vel[better, j[better]]
-        nb_end = n_bounce[:, -1]
-        count[rows] = nb_end
-        end_p, end_v = traj.pos[:, -1], traj.vel[:, -1]
-        stop = nb_end >= 2
-        if cfg.safe:
-            stop |= (nb_end >= 1) & (end_v[:, 2] < 0.0) & (end_p[:, 2] < z_min)
-        p[rows], v[rows] = end_p, end_v
-        rows = rows[~stop]
-        done += k
+    best_d, best_i, best_pos, best_vel = best
     valid = torch.isfinite(best_d)
     hit_time = torch.where(valid, t_all[best_i], torch.full_like(best_d, _NO_HIT_TIME))
     return HitPoint(pos=best_pos, time=hit_time, ball_vel=best_vel, valid=valid)
 
 
-def _select_np(
-    p: torch.Tensor,
-    v: torch.Tensor,
-    finite: torch.Tensor,
-    racket_pos: torch.Tensor,
-    base: torch.Tensor,
-    t_all: torch.Tensor,
-    chunk: int,
-    dt: float,
-    model: BallModel,
-    checks: tuple[bool, float, float, float, float],
-) -> tuple[np.ndarray, ...]:
-    """The chunk loop of :func:`select_hit_point` on the CPU with numpy bookkeeping (the
-    same tests and the same earliest-minimum rule): ``(best distance [N], best sample index
-    [N], position [N, 3], velocity [N, 3])``. The per-chunk candidate arithmetic is ~40
-    small array operations, a third of the prediction's cost in torch and a fifth in numpy."""
+def _select_chunks(p, v, finite, racket_pos, base, t_all, chunk: int, dt: float, model, checks, xp):
+    """The chunk loop of :func:`select_hit_point` on torch tensors or numpy arrays (``xp`` =
+    :data:`TORCH` or :data:`NUMPY`): ``(best distance [N], best sample index [N], position
+    [N, 3], velocity [N, 3])``. The per-chunk candidate arithmetic is ~40 small array
+    operations, a third of the prediction's cost in torch and a fifth in numpy, so the CPU
+    runs it on numpy."""
     safe, z_min, max_reach, t_lo, t_hi = checks
     n, n_out = p.shape[0], t_all.shape[0]
-    pn, vn = p.detach().numpy().copy(), v.detach().numpy().copy()
-    rp, fin, b0, tn = racket_pos.detach().numpy(), finite.numpy(), base.numpy(), t_all.numpy()
-    best_d = np.full(n, np.inf, dtype=pn.dtype)
-    best_i = np.zeros(n, dtype=np.int64)
-    best_pos = rp.copy()
-    best_vel = np.zeros_like(vn)
-    count = np.zeros(n, dtype=np.int64)
-    rows = np.arange(n)
+    to_torch = torch.from_numpy if xp.is_numpy else (lambda x: x)
+    p, v = xp.clone(p), xp.clone(v)
+    best_d = xp.full((n,), math.inf, p)
+    rows = xp.arange(n, p)
+    best_i, count = rows * 0, rows * 0
+    best_pos = xp.clone(racket_pos)
+    best_vel = v * 0.0
     done = 0
-    while rows.size and done < n_out - 1:
+    while xp.numel(rows) and done < n_out - 1:
         k = min(chunk, n_out - 1 - done)
         # The second bounce ends a ball's candidates: flagged, not resolved.
-        left = torch.from_numpy(np.maximum(1 - count[rows], 0))
+        left = xp.clamp_min(1 - count[rows], 0)
         traj = predict(
-            torch.from_numpy(pn[rows]),
-            torch.from_numpy(vn[rows]),
+            to_torch(p[rows]),
+            to_torch(v[rows]),
             k * dt,
             dt,
             model,
-            resolve=left,
+            resolve=to_torch(left),
             max_step=COARSE_STEP,
         )
-        tp, tv, tb = traj.pos.numpy(), traj.vel.numpy(), traj.bounce.numpy()
+        tp, tv, tb = traj.pos, traj.vel, traj.bounce
+        if xp.is_numpy:
+            tp, tv, tb = tp.numpy(), tv.numpy(), tb.numpy()
         j0 = 0 if done == 0 else 1  # a chunk's first sample is the previous one's last
         pos, vel = tp[:, j0:], tv[:, j0:]
-        n_bounce = count[rows][:, None] + np.cumsum(tb[:, j0:], axis=-1)
+        n_bounce = count[rows][:, None] + tb[:, j0:].cumsum(-1)
         cand = n_bounce == 1
         # Before any ball's first bounce (the first chunks) there is nothing to compare.
-        if cand.any():
+        if xp.any(cand):
             if safe:
                 cand &= pos[..., 2] >= z_min
-                d = pos - b0
-                cand &= np.sqrt(np.einsum("rtk,rtk->rt", d, d)) <= max_reach
+                cand &= xp.norm_last(pos - base) <= max_reach
             cand &= pos[..., 0] < 0.0
-            t = tn[done + j0 : done + k + 1][None]
+            t = t_all[done + j0 : done + k + 1][None]
             cand &= (t >= t_lo) & (t <= t_hi)
-            cand &= fin[rows][:, None]
-            e = pos - rp[rows][:, None]
-            dist = np.where(cand, np.sqrt(np.einsum("rtk,rtk->rt", e, e)), np.inf)
-            j = dist.argmin(-1)
-            dj = dist[np.arange(rows.size), j]
+            cand &= finite[rows][:, None]
+            dist = xp.where(cand, xp.norm_last(pos - racket_pos[rows][:, None]), math.inf)
+            j = xp.argmin(dist, -1)
+            dj = dist[xp.arange(xp.numel(rows), p), j]
             better = dj < best_d[rows]  # strict: the earliest of equal distances wins
             br = rows[better]
             best_d[br] = dj[better]
@@ -240,7 +185,7 @@ def _select_np(
         stop = nb_end >= 2
         if safe:
             stop |= (nb_end >= 1) & (end_v[:, 2] < 0.0) & (end_p[:, 2] < z_min)
-        pn[rows], vn[rows] = end_p, end_v
+        p[rows], v[rows] = end_p, end_v
         rows = rows[~stop]
         done += k
     return best_d, best_i, best_pos, best_vel

@@ -94,6 +94,11 @@ class _Torch:
         return (x * x).sum(0).sqrt_()
 
     @staticmethod
+    def norm_last(x: torch.Tensor) -> torch.Tensor:
+        """Euclidean norm over the last dim."""
+        return x.norm(dim=-1)
+
+    @staticmethod
     def cross(a: torch.Tensor, b: torch.Tensor, dim: int) -> torch.Tensor:
         return torch.linalg.cross(a, b, dim=dim)
 
@@ -283,6 +288,10 @@ class _Numpy:
     @staticmethod
     def norm0(x: np.ndarray) -> np.ndarray:
         return np.sqrt((x * x).sum(0))
+
+    @staticmethod
+    def norm_last(x: np.ndarray) -> np.ndarray:
+        return np.sqrt(np.einsum("...k,...k->...", x, x))  # einsum: no temporary of squares
 
     @staticmethod
     def take(x: np.ndarray, idx: np.ndarray, dim: int) -> np.ndarray:
