@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numba
+import numpy as np
 import torch
 
 from ttrl.kinematics import Arm
@@ -94,10 +96,29 @@ class RacketPose:
         self.arm = arm
         base_pos, base_rot = (x.to(torch.float64) for x in arm.base_pose)
         self.start = (base_pos.reshape(3, 1), *(base_rot[:, j].reshape(3, 1) for j in range(3)))
+        # The same constants as numpy arrays for the CPU kernel: DH rows (d, a, cos alpha,
+        # sin alpha, theta offset) as dh_coords rounds them, the tool and frame 0.
+        consts = dh_coords(arm.dh, arm.racket_offset, torch.float64, "cpu")
+        self._rows = np.array(consts.rows)
+        self._offset = consts.theta_offset[:, 0].clone()
+        self._tool = np.array([list(consts.tool_rot[k]) + [consts.tool_pos[k]] for k in range(3)])
+        self._start = np.stack([t.reshape(3).numpy() for t in self.start])  # o, x, y, z
 
     def __call__(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``q [M, n]`` [rad] -> racket centre ``[M, 3]`` [m] and frame ``[M, 3, 3]``
         (columns: racket axes, column 2 the normal), world frame, dtype of ``q``."""
+        if q.device.type == "cpu" and not q.requires_grad:
+            m = q.shape[0]
+            # torch's vectorised cos and sin: about twice as fast as the kernel's libm calls.
+            theta = q.detach().to(torch.float64) + self._offset
+            cos, sin = torch.cos(theta).numpy(), torch.sin(theta).numpy()
+            pos, rot = np.empty((m, 3)), np.empty((m, 3, 3))
+            _racket_kernel(cos, sin, self._rows, self._tool, self._start, pos, rot)
+            return torch.from_numpy(pos).to(q.dtype), torch.from_numpy(rot).to(q.dtype)
+        return self.torch_pose(q)
+
+    def torch_pose(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`__call__` in torch ops (any device, autograd)."""
         dev = q.device
         consts = dh_coords(self.arm.dh, self.arm.racket_offset, torch.float64, dev)
         start = tuple(t.to(dev) for t in self.start)
@@ -105,3 +126,39 @@ class RacketPose:
         p, rot = dh_tool_pose(origins[-1], frame, consts)  # [3, M], [3 (column), 3, M]
         m = q.shape[0]
         return p.expand(3, m).T.to(q.dtype), rot.permute(2, 1, 0).to(q.dtype)
+
+
+@numba.njit(cache=True)
+def _racket_kernel(cos, sin, rows, tool, start, pos, rot):
+    """:class:`RacketPose` per sample: :func:`dh_axes_coords`'s axis-vector recursion and
+    :func:`dh_tool_pose` (the same terms; the zero and unit constants of the DH table make
+    its skipped terms exact), one pass instead of ~45 array ops. ``cos, sin [M, n]`` of the
+    DH angles -> ``pos [M, 3]``, ``rot [M, 3, 3]`` (column k: racket axis k). ``rows
+    [n, 4]``: d, a, cos alpha, sin alpha; ``tool [3, 4]``: row k the tool's coordinates
+    along frame n's axis k (rotation, then position); ``start [4, 3]``: frame 0's origin
+    and axes."""
+    n = rows.shape[0]
+    o = np.empty(3)
+    x = np.empty(3)
+    y = np.empty(3)
+    z = np.empty(3)
+    yr = np.empty(3)
+    for i in range(cos.shape[0]):
+        for c in range(3):
+            o[c], x[c], y[c], z[c] = start[0, c], start[1, c], start[2, c], start[3, c]
+        for j in range(n):
+            d, a, ca, sa = rows[j, 0], rows[j, 1], rows[j, 2], rows[j, 3]
+            cj, sj = cos[i, j], sin[i, j]
+            for c in range(3):
+                xn = x[c] * cj + y[c] * sj
+                yr[c] = y[c] * cj - x[c] * sj
+                o[c] = o[c] + d * z[c] + a * xn
+                x[c] = xn
+            for c in range(3):
+                y_c = ca * yr[c] + sa * z[c]
+                z[c] = ca * z[c] - sa * yr[c]
+                y[c] = y_c
+        for c in range(3):
+            pos[i, c] = o[c] + tool[0, 3] * x[c] + tool[1, 3] * y[c] + tool[2, 3] * z[c]
+            for k in range(3):
+                rot[i, c, k] = tool[0, k] * x[c] + tool[1, k] * y[c] + tool[2, k] * z[c]

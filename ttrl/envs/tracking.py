@@ -14,6 +14,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
+import numpy as np
 import torch
 
 from ttrl.envs.config import TrackingConfig
@@ -146,6 +148,14 @@ class ArmMotion:
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Joint states ``(q, qd)`` ``[M, 6]`` of swings ``rows [M]`` (int64) at times ``t [M]``
         (``qd`` None with ``velocity=False``)."""
+        if self.table.device.type == "cpu" and not self.table.requires_grad:
+            return self._state_of_cpu(rows, t, velocity)
+        return self._state_of_torch(rows, t, velocity)
+
+    def _state_of_torch(
+        self, rows: torch.Tensor, t: torch.Tensor, velocity: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """:meth:`state_of` in torch ops (any device)."""
         k = self.table.shape[1] - 3  # intervals; records k + 1, k + 2 are the rest records
         h = self.h
         t = t.to(self.table)
@@ -196,6 +206,92 @@ class ArmMotion:
         if qd is not None:
             qd = torch.where(before, zero, qd)
         return q, qd
+
+    def _state_of_cpu(
+        self, rows: torch.Tensor, t: torch.Tensor, velocity: bool
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """:meth:`state_of` on the CPU by :func:`_state_kernel` (the same formulas per sample,
+        one pass instead of ~40 whole-array torch ops: ~4x faster at M ~ 50k)."""
+        m = rows.shape[0]
+        t_rows = rows if self.table_rows is None else self.table_rows[rows]
+        q = np.empty((m, 6))
+        qd = np.empty((m, 6)) if velocity else np.empty((0, 6))
+        _state_kernel(
+            _np(self.table),
+            _np(self.lag),
+            _np(self.start),
+            _np(self.q_rest),
+            _np(self.linear),
+            _np(rows),
+            _np(t_rows),
+            _np(t.to(self.table)),
+            self.h,
+            _lag_weights(self.tau),
+            velocity,
+            q,
+            qd,
+        )
+        return torch.from_numpy(q), torch.from_numpy(qd) if velocity else None
+
+
+def _lag_weights(tau: float) -> np.ndarray:
+    """The scalars of :meth:`ArmMotion.state_of`'s particular solution, computed as there:
+    ``(tau, -3 tau, -2 tau, 6 tau^2, -tau, 2 tau^2, -6 tau^3, -1 / tau, 1 / tau)``."""
+    if tau <= 0.0:
+        return np.zeros(9)
+    return np.array(
+        [tau, -3.0 * tau, -2.0 * tau, 6.0 * tau * tau, -tau, 2.0 * tau * tau, -6.0 * tau**3,
+         -1.0 / tau, 1.0 / tau]
+    )  # fmt: skip
+
+
+def _np(x: torch.Tensor) -> np.ndarray:
+    """A contiguous numpy view (or copy) of the CPU tensor ``x``, for the kernels below."""
+    return np.ascontiguousarray(x.detach().numpy())
+
+
+@numba.njit(cache=True)
+def _state_kernel(table, lag, start, q_rest, linear, rows, t_rows, t, h, w, velocity, q, qd):
+    """:meth:`ArmMotion.state_of`'s torch formulas per sample, in the same operation order
+    (``w``: :func:`_lag_weights`), into ``q, qd [M, 6]``."""
+    k = table.shape[1] - 3
+    tau = w[0]
+    for i in range(rows.shape[0]):
+        r, tr = rows[i], t_rows[i]
+        s_all = t[i] - start[r]
+        if s_all < 0.0:
+            for j in range(6):
+                q[i, j] = q_rest[r, j]
+                if velocity:
+                    qd[i, j] = 0.0
+            continue
+        fi = math.floor(s_all / h)
+        idx = int(min(max(fi, 0.0), float(k))) if fi == fi else 0
+        s = s_all - idx * h
+        rec = idx + (1 if idx >= k else 0)
+        lin = linear[r]
+        ex = math.exp(s * w[7]) if tau > 0.0 else 0.0
+        for j in range(6):
+            p0, v0 = table[tr, rec, j], table[tr, rec, 6 + j]
+            p1, v1 = table[tr, rec + 1, j], table[tr, rec + 1, 6 + j]
+            slope = (p1 - p0) / h
+            mm = (v0 + v1) + (-2.0) * slope
+            c1, c2, c3 = v0, ((slope - v0) - mm) / h, mm / (h * h)
+            if lin:
+                c1, c2, c3 = slope, 0.0, 0.0
+            c0 = p0
+            if tau > 0.0:
+                pp2 = c2 + w[1] * c3
+                pp1 = c1 + w[2] * c2 + w[3] * c3
+                pp0 = c0 + w[4] * c1 + w[5] * c2 + w[6] * c3
+                e = (lag[tr, rec, j] - pp0) * ex
+                q[i, j] = pp0 + s * (pp1 + s * (pp2 + s * c3)) + e
+                if velocity:
+                    qd[i, j] = (pp1 + s * (2.0 * pp2 + (3.0 * s) * c3)) - w[8] * e
+            else:
+                q[i, j] = c0 + s * (c1 + s * (c2 + s * c3))
+                if velocity:
+                    qd[i, j] = c1 + s * (2.0 * c2 + (3.0 * s) * c3)
 
 
 def _hermite(
@@ -373,6 +469,8 @@ def _track_cubic(
     """
     n, k1 = plan.q_init.shape[0], tk.shape[0]
     dev, dtype = tk.device, torch.float64
+    if dev.type == "cpu" and not plan.coeffs.requires_grad:
+        return _track_cubic_cpu(plan, tk, h, tau, w, step)
     table = torch.empty(n, k1 + 2, 12, dtype=dtype, device=dev)
     lag = torch.empty(n, k1 + 2, 6, dtype=dtype, device=dev)
     speed = torch.empty(n, 6, dtype=dtype, device=dev)
@@ -407,6 +505,114 @@ def _track_cubic(
         lag[r, :k1] = knots.transpose(1, 2)
     _rest_records(table, lag, plan.q_init.to(dtype))
     return table, lag, speed, accel
+
+
+def _track_cubic_cpu(
+    plan: SwingPlan,
+    tk: torch.Tensor,
+    h: float,
+    tau: float,
+    w: tuple[float, float, float, float],
+    step: torch.Tensor | None,
+) -> tuple[torch.Tensor, ...] | None:
+    """:func:`_track_cubic` on the CPU by :func:`_cubic_kernel`: one pass per row instead of
+    ~60 torch ops per block of rows (several times faster at N = 1024, K ~ 220)."""
+    n, k1 = plan.q_init.shape[0], tk.shape[0]
+    dtype = torch.float64
+    table = torch.empty(n, k1 + 2, 12, dtype=dtype)
+    lag = torch.empty(n, k1 + 2, 6, dtype=dtype)
+    speed = torch.empty(n, 6, dtype=dtype)
+    accel = torch.empty_like(speed)
+    a = 1.0 - w[0]
+    g_q1 = 3.0 * w[2] / h**2 - 2.0 * w[3] / h**3
+    g = np.array([w[0] - g_q1, g_q1, w[1] - 2.0 * w[2] / h + w[3] / h**2, -w[2] / h + w[3] / h**2])
+    coef = plan.coeffs.detach().to(dtype)
+    tp = torch.where(plan.feasible, plan.phase_time, torch.ones_like(plan.phase_time)).to(dtype)
+    # d/dt of eta^p is p eta^(p - 1) / T_p, as _sample_joint_major's coefficients.
+    powers = torch.arange(1, 6, dtype=dtype)
+    dcoef = coef[..., 1:] * powers / tp.view(-1, 1, 1, 1)
+    lim = np.full(6, np.inf) if step is None else _np(step.to(dtype))
+    ok = _cubic_kernel(
+        _np(coef),
+        _np(dcoef),
+        _np(tp),
+        _np(plan.feasible),
+        _np(plan.q_init.to(dtype)),
+        _np(tk),
+        h,
+        g,
+        a,
+        tau > 0.0,
+        lim,
+        table.numpy(),
+        lag.numpy(),
+        speed.numpy(),
+        accel.numpy(),
+    )
+    if not ok:
+        return None
+    return table, lag, speed, accel
+
+
+@numba.njit(cache=True)
+def _cubic_kernel(
+    coef, dcoef, tp, feasible, q_init, tk, h, g, a, lagged, lim, table, lag, speed, accel
+):
+    """:func:`_track_cubic`'s formulas per row (the same operation order as its torch ops up
+    to the summation order of the quintic's terms): waypoints ``table [N, K + 3, 12]`` from
+    the quintic ``coef [N, 2, 6, 6]`` (``dcoef [N, 2, 6, 5]``: its derivative's, per s),
+    phase time ``tp [N]`` (1 where infeasible), the speed and acceleration bounds and the
+    lag knots ``lag [N, K + 3, 6]`` (``q_{j+1} = a q_j + u_j`` as :func:`lag_knots`' loop;
+    ``g``: the weights of ``u`` on ``q0, q1, v0, v1``). False (the outputs then partly
+    written) as soon as a waypoint step exceeds ``lim [6]``."""
+    n, k1 = coef.shape[0], tk.shape[0]
+    for i in range(n):
+        for j in range(k1):
+            sv = tk[j] / tp[i]
+            if not (sv <= 2.0 and feasible[i]):
+                for jj in range(6):
+                    table[i, j, jj] = q_init[i, jj]
+                    table[i, j, 6 + jj] = 0.0
+                continue
+            ph = 1 if sv >= 1.0 else 0
+            e = min(max(sv - ph, 0.0), 1.0)
+            for jj in range(6):
+                pw = 1.0
+                pos = coef[i, ph, jj, 0]
+                vel = 0.0
+                for p in range(1, 6):
+                    vel += dcoef[i, ph, jj, p - 1] * pw
+                    pw = pw * e
+                    pos += coef[i, ph, jj, p] * pw
+                table[i, j, jj] = pos
+                table[i, j, 6 + jj] = vel
+        for jj in range(6):
+            lag[i, 0, jj] = q_init[i, jj]
+            vmax = abs(table[i, 0, 6 + jj])
+            mmax = 0.0
+            amax = 0.0
+            for j in range(k1 - 1):
+                q0, q1 = table[i, j, jj], table[i, j + 1, jj]
+                v0, v1 = table[i, j, 6 + jj], table[i, j + 1, 6 + jj]
+                dq = q1 - q0
+                if not (abs(dq) <= lim[jj]):
+                    return False
+                m_abs = abs((v0 + v1) + (-2.0 / h) * dq)
+                vmax = max(vmax, abs(v1))
+                mmax = max(mmax, m_abs)
+                amax = max(amax, abs(v1 - v0) + 3.0 * m_abs)
+                if lagged:
+                    u = q0 * g[0] + g[1] * q1 + g[2] * v0 + g[3] * v1
+                    lag[i, j + 1, jj] = a * lag[i, j, jj] + u
+                else:
+                    lag[i, j + 1, jj] = q1
+            speed[i, jj] = vmax + 0.75 * mmax
+            accel[i, jj] = amax / h
+            for j in range(k1, k1 + 2):
+                table[i, j, jj] = q_init[i, jj]
+                table[i, j, 6 + jj] = 0.0
+                lag[i, j, jj] = lag[i, k1 - 1, jj]
+    return True
 
 
 def _track_general(
