@@ -128,7 +128,7 @@ class RacketPose:
         return p.expand(3, m).T.to(q.dtype), rot.permute(2, 1, 0).to(q.dtype)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _racket_kernel(cos, sin, rows, tool, start, pos, rot):
     """:class:`RacketPose` per sample: :func:`dh_axes_coords`'s axis-vector recursion and
     :func:`dh_tool_pose` (the same terms; the zero and unit constants of the DH table make

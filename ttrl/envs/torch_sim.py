@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numba
 import numpy as np
 import torch
 
@@ -330,6 +331,8 @@ class TorchSimulator:
         racket centre, ``h`` long) passes within reach of the racket centre. The true relative
         path stays within a_rel h^2 / 8 of its chord (``a_rel [...]``: the ball's eq. 1 plus
         the racket's bound)."""
+        if d0.device.type == "cpu" and d0.dtype == torch.float64:
+            return _chord_near_cpu(d0, d1, self.touch + (a_rel * h * h / 8.0 + 1e-4))
         seg = d1 - d0
         u = (-(d0 * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
         chord = (d0 + torch.nan_to_num(u, nan=0.0).unsqueeze(-1) * seg).norm(dim=-1)
@@ -358,14 +361,14 @@ class TorchSimulator:
         # Broad phase 1: samples where the ball may be within reach of the racket at all,
         # looked at every `_LEVEL` samples (one pose per 40 ms); chord test per interval.
         lv = _LEVEL
-        far = (traj.pos - base).norm(dim=-1) > (
-            self.reach + model.radius + 1.1 * speed * lv * dt + 0.01
-        )
-        far |= t.unsqueeze(0) > (t_end + lv * dt).unsqueeze(-1)
         coarse = torch.arange(0, n_t, lv, device=dev)
         if int(coarse[-1]) != n_t - 1:
             coarse = torch.cat([coarse, torch.tensor([n_t - 1], device=dev)])
-        r0, c0 = (~far[:, coarse]).nonzero(as_tuple=True)
+        far = (traj.pos[:, coarse] - base).norm(dim=-1) > (
+            self.reach + model.radius + 1.1 * speed[:, coarse] * lv * dt + 0.01
+        )
+        far |= t[coarse].unsqueeze(0) > (t_end + lv * dt).unsqueeze(-1)
+        r0, c0 = (~far).nonzero(as_tuple=True)
         centre = torch.full((n, coarse.numel(), 3), math.inf, dtype=dtype, device=dev)
         frame = torch.empty(n, coarse.numel(), 3, 3, dtype=dtype, device=dev)
         if r0.numel():
@@ -649,6 +652,40 @@ class TorchSimulator:
         return out
 
 
+def _chord_near_cpu(d0: torch.Tensor, d1: torch.Tensor, limit: torch.Tensor) -> torch.Tensor:
+    """:meth:`TorchSimulator._chord_near` on the CPU by :func:`_chord_kernel` (one pass
+    instead of ~20 torch ops over ``[..., I, 3]``): ``d0, d1 [..., I, 3]``, ``limit [...]``
+    the distance threshold -> ``[..., I]`` bool."""
+    shape = d0.shape[:-1]
+    a = d0.reshape(-1, shape[-1], 3).numpy()
+    b = d1.reshape(-1, shape[-1], 3).numpy()
+    lim = np.ascontiguousarray(limit.reshape(-1).numpy())
+    out = np.empty(a.shape[:2], dtype=np.bool_)
+    _chord_kernel(a, b, lim, out)
+    return torch.from_numpy(out).reshape(shape)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _chord_kernel(d0, d1, limit, out):
+    """Whether the chord from ``d0`` to ``d1`` (``[R, I, 3]``, any strides) passes within
+    ``limit [R]`` of the origin, False where an end is not finite; into ``out [R, I]``."""
+    for r in range(d0.shape[0]):
+        for i in range(d0.shape[1]):
+            a0, a1, a2 = d0[r, i, 0], d0[r, i, 1], d0[r, i, 2]
+            b0, b1, b2 = d1[r, i, 0], d1[r, i, 1], d1[r, i, 2]
+            if not (
+                math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2)
+                and math.isfinite(b0) and math.isfinite(b1) and math.isfinite(b2)
+            ):  # fmt: skip
+                out[r, i] = False
+                continue
+            s0, s1, s2 = b0 - a0, b1 - a1, b2 - a2
+            u = -(a0 * s0 + a1 * s1 + a2 * s2) / max(s0 * s0 + s1 * s1 + s2 * s2, 1e-18)
+            u = min(max(u, 0.0), 1.0)
+            c0, c1, c2 = a0 + u * s0, a1 + u * s1, a2 + u * s2
+            out[r, i] = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2) <= limit[r]
+
+
 def _to_xp(*xs: torch.Tensor) -> tuple[object, tuple]:
     """``(xp, arrays)``: numpy views of CPU tensors, else the tensors with torch. The searches
     below are loops of ~500 elementwise ops on a few hundred entries, all per-op overhead,
@@ -765,7 +802,11 @@ def _segment_min(
     minimum (0.618^40 of the segment).
     """
     xp, (a, b) = _to_xp(a, b)
-    s_min, f_min = _segment_min_x(a, b, radius, half_t, xp)
+    if xp is np:
+        s_min, f_min = np.empty(a.shape[0]), np.empty(a.shape[0])
+        _segment_min_kernel(_c(a), _c(b), radius, half_t, s_min, f_min)
+    else:
+        s_min, f_min = _segment_min_x(a, b, radius, half_t, xp)
     return _from_xp(s_min), _from_xp(f_min)
 
 
@@ -777,8 +818,15 @@ def _first_touch(
     the segment: after its minimum (:func:`_segment_min`) the touching instant is bisected on
     the decreasing part before it."""
     xp, (a, b) = _to_xp(a, b)
-    s_min, f_min = _segment_min_x(a, b, radius, half_t, xp)
-    s = _bisect_touch_x(a, b, radius, half_t, r, s_min, xp)
+    if xp is np:
+        a, b = _c(a), _c(b)
+        s_min, f_min = np.empty(a.shape[0]), np.empty(a.shape[0])
+        _segment_min_kernel(a, b, radius, half_t, s_min, f_min)
+        s = np.empty(a.shape[0])
+        _bisect_kernel(a, b, radius, half_t, r, s_min, s)
+    else:
+        s_min, f_min = _segment_min_x(a, b, radius, half_t, xp)
+        s = _bisect_touch_x(a, b, radius, half_t, r, s_min, xp)
     return _from_xp(xp.where(f_min <= r, s, math.inf))
 
 
@@ -799,4 +847,76 @@ def _bisect_touch(
     """Bisection on ``[0, hi [E]]`` for the instant the segments ``a + s (b - a)`` come within
     ``r`` of the disc, for segments outside at 0 and within at ``hi`` (one crossing)."""
     xp, (a, b, hi) = _to_xp(a, b, hi)
+    if xp is np:
+        s = np.empty(a.shape[0])
+        _bisect_kernel(_c(a), _c(b), radius, half_t, r, _c(hi), s)
+        return _from_xp(s)
     return _from_xp(_bisect_touch_x(a, b, radius, half_t, r, hi, xp))
+
+
+# The searches on the CPU: numba kernels of the numpy code above, one scalar loop per entry
+# (the same operations in the same order: the same numbers), instead of ~500 array ops.
+def _c(x: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=np.float64)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _point_distance(a, d, s, radius, half_t):
+    """:func:`_line_distance`'s ``f`` at ``a + s d`` (``a, d``: one entry's ``[3]``)."""
+    dx = math.hypot(a[0] + s * d[0], a[1] + s * d[1]) - radius
+    dz = abs(a[2] + s * d[2]) - half_t
+    inside = min(max(dx, dz), 0.0)
+    return math.hypot(max(dx, 0.0), max(dz, 0.0)) + inside
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _segment_min_kernel(a, b, radius, half_t, s_min, f_min):
+    """:func:`_segment_min_x` per entry of ``a, b [E, 3]`` into ``s_min, f_min [E]``."""
+    d = np.empty(3)
+    for e in range(a.shape[0]):
+        for c in range(3):
+            d[c] = b[e, c] - a[e, c]
+        ae = a[e]
+        lo, hi = 0.0, 1.0
+        x1, x2 = hi - _GOLDEN, lo + _GOLDEN
+        f1 = _point_distance(ae, d, x1, radius, half_t)
+        f2 = _point_distance(ae, d, x2, radius, half_t)
+        for _ in range(_SEARCH_ITERS):
+            if f1 <= f2:  # the minimum lies in [lo, x2]
+                hi = x2
+                x_new = hi - (hi - lo) * _GOLDEN
+                f_new = _point_distance(ae, d, x_new, radius, half_t)
+                x1, x2, f1, f2 = x_new, x1, f_new, f1
+            else:
+                lo = x1
+                x_new = lo + (hi - lo) * _GOLDEN
+                f_new = _point_distance(ae, d, x_new, radius, half_t)
+                x1, x2, f1, f2 = x2, x_new, f2, f_new
+        sm = x1 if f1 <= f2 else x2
+        fm = min(f1, f2)
+        f_a = _point_distance(ae, d, 0.0, radius, half_t)
+        f_b = _point_distance(ae, d, 1.0, radius, half_t)
+        if f_a <= fm:
+            sm = 0.0
+        fm = min(fm, f_a)
+        if f_b < fm:
+            sm = 1.0
+        s_min[e], f_min[e] = sm, min(fm, f_b)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _bisect_kernel(a, b, radius, half_t, r, hi_in, s):
+    """:func:`_bisect_touch_x` per entry of ``a, b [E, 3]``, ``hi_in [E]`` into ``s [E]``."""
+    d = np.empty(3)
+    for e in range(a.shape[0]):
+        for c in range(3):
+            d[c] = b[e, c] - a[e, c]
+        ae = a[e]
+        lo, hi = 0.0, hi_in[e]
+        for _ in range(_SEARCH_ITERS):
+            mid = 0.5 * (lo + hi)
+            if _point_distance(ae, d, mid, radius, half_t) <= r:
+                hi = mid
+            else:
+                lo = mid
+        s[e] = lo if _point_distance(ae, d, lo, radius, half_t) <= r else hi

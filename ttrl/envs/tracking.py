@@ -250,7 +250,7 @@ def _np(x: torch.Tensor) -> np.ndarray:
     return np.ascontiguousarray(x.detach().numpy())
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _state_kernel(table, lag, start, q_rest, linear, rows, t_rows, t, h, w, velocity, q, qd):
     """:meth:`ArmMotion.state_of`'s torch formulas per sample, in the same operation order
     (``w``: :func:`_lag_weights`), into ``q, qd [M, 6]``."""
@@ -554,7 +554,7 @@ def _track_cubic_cpu(
     return table, lag, speed, accel
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _cubic_kernel(
     coef, dcoef, tp, feasible, q_init, tk, h, g, a, lagged, lim, table, lag, speed, accel
 ):
@@ -566,6 +566,8 @@ def _cubic_kernel(
     ``g``: the weights of ``u`` on ``q0, q1, v0, v1``). False (the outputs then partly
     written) as soon as a waypoint step exceeds ``lim [6]``."""
     n, k1 = coef.shape[0], tk.shape[0]
+    pw = np.empty(6)
+    vmax, mmax, amax = np.empty(6), np.empty(6), np.empty(6)
     for i in range(n):
         for j in range(k1):
             sv = tk[j] / tp[i]
@@ -576,38 +578,42 @@ def _cubic_kernel(
                 continue
             ph = 1 if sv >= 1.0 else 0
             e = min(max(sv - ph, 0.0), 1.0)
+            pw[0] = 1.0
+            for p in range(1, 6):
+                pw[p] = pw[p - 1] * e
             for jj in range(6):
-                pw = 1.0
-                pos = coef[i, ph, jj, 0]
-                vel = 0.0
-                for p in range(1, 6):
-                    vel += dcoef[i, ph, jj, p - 1] * pw
-                    pw = pw * e
-                    pos += coef[i, ph, jj, p] * pw
-                table[i, j, jj] = pos
-                table[i, j, 6 + jj] = vel
+                c, dc = coef[i, ph, jj], dcoef[i, ph, jj]
+                table[i, j, jj] = (
+                    c[0] + c[1] * pw[1] + c[2] * pw[2] + c[3] * pw[3] + c[4] * pw[4] + c[5] * pw[5]
+                )
+                table[i, j, 6 + jj] = (
+                    dc[0] + dc[1] * pw[1] + dc[2] * pw[2] + dc[3] * pw[3] + dc[4] * pw[4]
+                )
+        # Joints innermost: six independent recurrences and maxima side by side.
         for jj in range(6):
             lag[i, 0, jj] = q_init[i, jj]
-            vmax = abs(table[i, 0, 6 + jj])
-            mmax = 0.0
-            amax = 0.0
-            for j in range(k1 - 1):
+            vmax[jj] = abs(table[i, 0, 6 + jj])
+            mmax[jj] = 0.0
+            amax[jj] = 0.0
+        for j in range(k1 - 1):
+            for jj in range(6):
                 q0, q1 = table[i, j, jj], table[i, j + 1, jj]
                 v0, v1 = table[i, j, 6 + jj], table[i, j + 1, 6 + jj]
                 dq = q1 - q0
                 if not (abs(dq) <= lim[jj]):
                     return False
                 m_abs = abs((v0 + v1) + (-2.0 / h) * dq)
-                vmax = max(vmax, abs(v1))
-                mmax = max(mmax, m_abs)
-                amax = max(amax, abs(v1 - v0) + 3.0 * m_abs)
+                vmax[jj] = max(vmax[jj], abs(v1))
+                mmax[jj] = max(mmax[jj], m_abs)
+                amax[jj] = max(amax[jj], abs(v1 - v0) + 3.0 * m_abs)
                 if lagged:
                     u = q0 * g[0] + g[1] * q1 + g[2] * v0 + g[3] * v1
                     lag[i, j + 1, jj] = a * lag[i, j, jj] + u
                 else:
                     lag[i, j + 1, jj] = q1
-            speed[i, jj] = vmax + 0.75 * mmax
-            accel[i, jj] = amax / h
+        for jj in range(6):
+            speed[i, jj] = vmax[jj] + 0.75 * mmax[jj]
+            accel[i, jj] = amax[jj] / h
             for j in range(k1, k1 + 2):
                 table[i, j, jj] = q_init[i, jj]
                 table[i, j, 6 + jj] = 0.0
