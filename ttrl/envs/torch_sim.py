@@ -6,8 +6,7 @@ for all N episodes at once.
   between samples cubic Hermite interpolation (position and velocity known at both ends;
   1e-9 m at 10 ms); event instants (bounce, net plane, table plane) from the local quadratic.
 - Arm: the executed motion of :mod:`ttrl.envs.tracking`, racket pose by
-  :class:`ttrl.envs.geometry.RacketPose` (closed-form, component-major; the response uses
-  ``arm.fk_world(method="dh")``).
+  :class:`ttrl.envs.geometry.RacketPose` (closed-form; a numba kernel on the CPU).
 - Contact: continuous collision of the ball's path relative to the racket with the racket
   disc grown by the ball radius. Broad phase, conservative: the relative chord of each
   40 ms, then 10 ms interval must pass within reach of the racket centre, then of the disc
@@ -461,14 +460,19 @@ class TorchSimulator:
         )
         c_pos = c_pos.reshape(-1, m + 1, 3)
         c_rot = c_rot.reshape(-1, m + 1, 3, 3)
-        rel = torch.einsum("cmji,cmj->cmi", c_rot, fine.pos - c_pos)  # ball in racket frame
-        p_a, p_b = rel[:, :-1], rel[:, 1:]  # sub-interval ends [C, m, 3]
         rad, half_t, r = self.arm.racket_radius, 0.5 * self.arm.racket_thickness, model.radius
-        f_a = disc_distance(p_a, rad, half_t)
-        f_b = disc_distance(p_b, rad, half_t)
-        seg = (p_b - p_a).norm(dim=-1)
-        # The distance is 1-Lipschitz: a sub-interval farther than r + seg/2 at both ends is clear.
-        maybe = torch.minimum(f_a, f_b) - 0.5 * seg <= r
+        if c_pos.device.type == "cpu" and c_pos.dtype == torch.float64:
+            rel, f, maybe = _narrow_geometry_cpu(fine.pos, c_pos, c_rot, rad, half_t, r)
+            f_a, f_b = f[:, :-1], f[:, 1:]
+        else:
+            rel = torch.einsum("cmji,cmj->cmi", c_rot, fine.pos - c_pos)  # ball, racket frame
+            f_a = disc_distance(rel[:, :-1], rad, half_t)
+            f_b = disc_distance(rel[:, 1:], rad, half_t)
+            seg = (rel[:, 1:] - rel[:, :-1]).norm(dim=-1)
+            # The distance is 1-Lipschitz: a sub-interval farther than r + seg/2 at both
+            # ends is clear.
+            maybe = torch.minimum(f_a, f_b) - 0.5 * seg <= r
+        p_a, p_b = rel[:, :-1], rel[:, 1:]  # sub-interval ends [C, m, 3]
         maybe &= tf[:, :-1] < t_end[rows].unsqueeze(-1)
         ci, ii = maybe.nonzero(as_tuple=True)  # sorted by (row, time)
         if ci.numel() == 0:
@@ -557,7 +561,7 @@ class TorchSimulator:
         )
         q, qd = motion.state_of(hrows, t_hit)
         _, _, jac = arm.fk_jacobian(q)  # base frame, linear rows first
-        c, rot = arm.fk_world(q, method="dh")
+        c, rot = self.racket(q)  # fk_world's pose to round-off, ~10x cheaper
         twist = (jac @ qd.unsqueeze(-1)).squeeze(-1)
         base_rot = arm.base_pose[1].to(twist)
         v_c, w = twist[:, :3] @ base_rot.T, twist[:, 3:] @ base_rot.T
@@ -684,6 +688,55 @@ def _chord_kernel(d0, d1, limit, out):
             u = min(max(u, 0.0), 1.0)
             c0, c1, c2 = a0 + u * s0, a1 + u * s1, a2 + u * s2
             out[r, i] = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2) <= limit[r]
+
+
+def _narrow_geometry_cpu(
+    pos: torch.Tensor, c_pos: torch.Tensor, c_rot: torch.Tensor, radius: float, half_t: float,
+    r: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
+    """The narrow phase's geometry on the CPU in one pass (:func:`_narrow_kernel`): the ball
+    positions ``pos [C, m + 1, 3]`` in the racket frames (``c_pos [C, m + 1, 3]``, ``c_rot
+    [C, m + 1, 3, 3]``), their :func:`disc_distance` ``[C, m + 1]`` and the sub-intervals
+    that may come within ``r`` of the disc ``[C, m]`` (bool)."""
+    c, m1 = pos.shape[:2]
+    rel, f = np.empty((c, m1, 3)), np.empty((c, m1))
+    maybe = np.empty((c, m1 - 1), dtype=np.bool_)
+    _narrow_kernel(
+        np.ascontiguousarray(pos.numpy()), c_pos.numpy(), c_rot.numpy(), radius, half_t, r,
+        rel, f, maybe,
+    )  # fmt: skip
+    return torch.from_numpy(rel), torch.from_numpy(f), torch.from_numpy(maybe)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _disc_distance1(p0, p1, p2, radius, half_t):
+    """:func:`disc_distance` of one point."""
+    dx = math.sqrt(p0 * p0 + p1 * p1) - radius
+    dz = abs(p2) - half_t
+    ox, oz = max(dx, 0.0), max(dz, 0.0)
+    return math.sqrt(ox * ox + oz * oz) + min(max(dx, dz), 0.0)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _narrow_kernel(pos, c_pos, c_rot, radius, half_t, r, rel, f, maybe):
+    """See :func:`_narrow_geometry_cpu`: ``rel = rot^T (pos - c)``, ``f``, and ``maybe``: the
+    distance is 1-Lipschitz, so a sub-interval farther than ``r + seg / 2`` at both ends is
+    clear."""
+    for c in range(pos.shape[0]):
+        for k in range(pos.shape[1]):
+            d0 = pos[c, k, 0] - c_pos[c, k, 0]
+            d1 = pos[c, k, 1] - c_pos[c, k, 1]
+            d2 = pos[c, k, 2] - c_pos[c, k, 2]
+            rot = c_rot[c, k]
+            for i in range(3):
+                rel[c, k, i] = rot[0, i] * d0 + rot[1, i] * d1 + rot[2, i] * d2
+            f[c, k] = _disc_distance1(rel[c, k, 0], rel[c, k, 1], rel[c, k, 2], radius, half_t)
+            if k:
+                s0 = rel[c, k, 0] - rel[c, k - 1, 0]
+                s1 = rel[c, k, 1] - rel[c, k - 1, 1]
+                s2 = rel[c, k, 2] - rel[c, k - 1, 2]
+                seg = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+                maybe[c, k - 1] = min(f[c, k - 1], f[c, k]) - 0.5 * seg <= r
 
 
 def _to_xp(*xs: torch.Tensor) -> tuple[object, tuple]:

@@ -271,9 +271,9 @@ def _state_kernel(table, lag, start, q_rest, linear, rows, t_rows, t, h, w, velo
         rec = idx + (1 if idx >= k else 0)
         lin = linear[r]
         ex = math.exp(s * w[7]) if tau > 0.0 else 0.0
+        r0, r1, knot = table[tr, rec], table[tr, rec + 1], lag[tr, rec]  # views: cheaper
         for j in range(6):
-            p0, v0 = table[tr, rec, j], table[tr, rec, 6 + j]
-            p1, v1 = table[tr, rec + 1, j], table[tr, rec + 1, 6 + j]
+            p0, v0, p1, v1 = r0[j], r0[6 + j], r1[j], r1[6 + j]
             slope = (p1 - p0) / h
             mm = (v0 + v1) + (-2.0) * slope
             c1, c2, c3 = v0, ((slope - v0) - mm) / h, mm / (h * h)
@@ -284,7 +284,7 @@ def _state_kernel(table, lag, start, q_rest, linear, rows, t_rows, t, h, w, velo
                 pp2 = c2 + w[1] * c3
                 pp1 = c1 + w[2] * c2 + w[3] * c3
                 pp0 = c0 + w[4] * c1 + w[5] * c2 + w[6] * c3
-                e = (lag[tr, rec, j] - pp0) * ex
+                e = (knot[j] - pp0) * ex
                 q[i, j] = pp0 + s * (pp1 + s * (pp2 + s * c3)) + e
                 if velocity:
                     qd[i, j] = (pp1 + s * (2.0 * pp2 + (3.0 * s) * c3)) - w[8] * e
