@@ -138,27 +138,26 @@ def _racket_kernel(cos, sin, rows, tool, start, pos, rot):
     along frame n's axis k (rotation, then position); ``start [4, 3]``: frame 0's origin
     and axes."""
     n = rows.shape[0]
-    o = np.empty(3)
-    x = np.empty(3)
-    y = np.empty(3)
-    z = np.empty(3)
-    yr = np.empty(3)
+    # Scalars, not [3] arrays: LLVM keeps them in registers.
     for i in range(cos.shape[0]):
-        for c in range(3):
-            o[c], x[c], y[c], z[c] = start[0, c], start[1, c], start[2, c], start[3, c]
+        o0, o1, o2 = start[0, 0], start[0, 1], start[0, 2]
+        x0, x1, x2 = start[1, 0], start[1, 1], start[1, 2]
+        y0, y1, y2 = start[2, 0], start[2, 1], start[2, 2]
+        z0, z1, z2 = start[3, 0], start[3, 1], start[3, 2]
         for j in range(n):
             d, a, ca, sa = rows[j, 0], rows[j, 1], rows[j, 2], rows[j, 3]
             cj, sj = cos[i, j], sin[i, j]
-            for c in range(3):
-                xn = x[c] * cj + y[c] * sj
-                yr[c] = y[c] * cj - x[c] * sj
-                o[c] = o[c] + d * z[c] + a * xn
-                x[c] = xn
-            for c in range(3):
-                y_c = ca * yr[c] + sa * z[c]
-                z[c] = ca * z[c] - sa * yr[c]
-                y[c] = y_c
-        for c in range(3):
-            pos[i, c] = o[c] + tool[0, 3] * x[c] + tool[1, 3] * y[c] + tool[2, 3] * z[c]
-            for k in range(3):
-                rot[i, c, k] = tool[0, k] * x[c] + tool[1, k] * y[c] + tool[2, k] * z[c]
+            xn0, xn1, xn2 = x0 * cj + y0 * sj, x1 * cj + y1 * sj, x2 * cj + y2 * sj
+            yr0, yr1, yr2 = y0 * cj - x0 * sj, y1 * cj - x1 * sj, y2 * cj - x2 * sj
+            o0, o1, o2 = o0 + d * z0 + a * xn0, o1 + d * z1 + a * xn1, o2 + d * z2 + a * xn2
+            x0, x1, x2 = xn0, xn1, xn2
+            y0, y1, y2 = ca * yr0 + sa * z0, ca * yr1 + sa * z1, ca * yr2 + sa * z2
+            z0, z1, z2 = ca * z0 - sa * yr0, ca * z1 - sa * yr1, ca * z2 - sa * yr2
+        t = tool
+        pos[i, 0] = o0 + t[0, 3] * x0 + t[1, 3] * y0 + t[2, 3] * z0
+        pos[i, 1] = o1 + t[0, 3] * x1 + t[1, 3] * y1 + t[2, 3] * z1
+        pos[i, 2] = o2 + t[0, 3] * x2 + t[1, 3] * y2 + t[2, 3] * z2
+        for k in range(3):
+            rot[i, 0, k] = t[0, k] * x0 + t[1, k] * y0 + t[2, k] * z0
+            rot[i, 1, k] = t[0, k] * x1 + t[1, k] * y1 + t[2, k] * z1
+            rot[i, 2, k] = t[0, k] * x2 + t[1, k] * y2 + t[2, k] * z2
