@@ -144,7 +144,7 @@ def test_engine_mode_restitution(arm, resting) -> None:
 def test_segment_searches_match_dense_sampling(xp_name: str) -> None:
     """The contact searches (segment minimum, lower bound, first touching instant) on random
     segments near the racket disc against the distance sampled every 1e-5 of the segment,
-    on both the numpy (CPU) and the torch implementation."""
+    on both the CPU (numba kernels, numpy) and the torch implementation."""
     from ttrl.envs import torch_sim as ts
     from ttrl.envs.geometry import disc_distance
 
@@ -207,3 +207,41 @@ def test_distance_lower_bound_never_exceeds_the_distance(xyz: list[float], move:
     d = disc_distance(a[:, None] + s[None, :, None] * (b - a)[:, None], radius, half_t)
     low = ts._distance_lower_bound(a, b, radius, half_t)
     assert float(low[0]) <= max(float(d.amin()), 0.0) + 1e-12
+
+
+def test_chord_and_narrow_kernels_match_hand_formulas() -> None:
+    """The CPU kernels of the broad phase's chord test and of the narrow phase's geometry
+    against the formulas written out in numpy (and torch's disc_distance), with non-finite
+    chord ends (poses not computed) rejected."""
+    from ttrl.envs import torch_sim as ts
+    from ttrl.envs.geometry import disc_distance
+
+    rng = np.random.default_rng(11)
+    d0, d1 = rng.normal(0.0, 0.4, (50, 7, 3)), rng.normal(0.0, 0.4, (50, 7, 3))
+    d1[:, 3] = d0[:, 3]  # point chords
+    d0[4, 2, 1], d1[5, 6, 0] = np.inf, np.nan
+    limit = rng.uniform(0.05, 0.5, 50)
+    seg = d1 - d0
+    with np.errstate(invalid="ignore"):
+        u = -(d0 * seg).sum(-1) / np.maximum((seg * seg).sum(-1), 1e-18)
+        u = np.nan_to_num(np.clip(u, 0.0, 1.0), nan=0.0)
+        dist = np.linalg.norm(d0 + u[..., None] * seg, axis=-1)
+    ref = (dist <= limit[:, None]) & np.isfinite(d0).all(-1) & np.isfinite(d1).all(-1)
+    got = ts._chord_near_cpu(torch.from_numpy(d0), torch.from_numpy(d1), torch.from_numpy(limit))
+    assert np.array_equal(got.numpy(), ref)
+    assert 0 < ref.sum() < ref.size
+
+    # Narrow phase: ball positions in the racket frames, distances, the Lipschitz filter.
+    pos = torch.from_numpy(rng.normal(0.0, 0.1, (40, 11, 3)))
+    c_pos = torch.from_numpy(rng.normal(0.0, 0.1, (40, 11, 3)))
+    rot = torch.from_numpy(np.linalg.qr(rng.normal(size=(40, 11, 3, 3)))[0])
+    radius, half_t, r = 0.075, 0.005, 0.02
+    rel, f, maybe = ts._narrow_geometry_cpu(pos, c_pos, rot, radius, half_t, r)
+    rel_ref = np.einsum("cmji,cmj->cmi", rot.numpy(), (pos - c_pos).numpy())
+    assert np.allclose(rel.numpy(), rel_ref, rtol=0.0, atol=1e-15)
+    f_ref = disc_distance(torch.from_numpy(rel_ref), radius, half_t).numpy()
+    assert np.allclose(f.numpy(), f_ref, rtol=0.0, atol=1e-15)
+    seg_len = np.linalg.norm(np.diff(rel_ref, axis=1), axis=-1)
+    maybe_ref = np.minimum(f_ref[:, :-1], f_ref[:, 1:]) - 0.5 * seg_len <= r
+    assert np.array_equal(maybe.numpy(), maybe_ref)
+    assert 0 < maybe_ref.sum() < maybe_ref.size

@@ -95,7 +95,9 @@ def test_racket_pose_matches_pytorch_kinematics() -> None:
         lim = arm.position_limits
         u = torch.rand(500, 6, generator=gen, dtype=torch.float64)
         q = lim[:, 0] + (lim[:, 1] - lim[:, 0]) * u
-        pos, rot = RacketPose(arm)(q)
         pos_ref, rot_ref = arm.fk_world(q)  # pytorch-kinematics
-        assert torch.allclose(pos, pos_ref, atol=1e-12, rtol=0.0)
-        assert torch.allclose(rot, rot_ref, atol=1e-12, rtol=0.0)
+        racket = RacketPose(arm)
+        # The numba kernel (CPU) and the torch ops (other devices, autograd).
+        for pos, rot in (racket(q), racket.torch_pose(q)):
+            assert torch.allclose(pos, pos_ref, atol=1e-12, rtol=0.0)
+            assert torch.allclose(rot, rot_ref, atol=1e-12, rtol=0.0)

@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicHermiteSpline
 
@@ -205,3 +207,113 @@ def test_cubic_path_matches_the_general_path(plan) -> None:
     # acceleration bound is the exact peak of the linear c''.
     assert bool((fast[2] >= slow[2] - 1e-12).all()) and bool((fast[2] <= slow[2] * 1.05).all())
     assert torch.allclose(fast[3], slow[3], rtol=1e-9, atol=1e-9)
+
+
+def _weights(h: float, tau: float) -> tuple[float, float, float, float]:
+    a = math.exp(-h / tau) if tau > 0.0 else 0.0
+    return (
+        1.0 - a,
+        h - tau + a * tau,
+        h * h - 2.0 * tau * h + 2.0 * tau**2 * (1.0 - a),
+        h**3 - 3.0 * tau * h * h + 6.0 * tau**2 * h - 6.0 * tau**3 * (1.0 - a),
+    )
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.007])
+def test_cpu_kernels_match_the_torch_paths(plan, tau: float) -> None:
+    """The numba kernels of the CPU (cubic tracker, ArmMotion.state_of) against the torch
+    implementations that other devices run, on the same plan: waypoints, knots, bounds,
+    states (cubic and linear rows, before, during and after the swing, indexed motions)."""
+    from ttrl.envs.tracking import _track_cubic_cpu, _track_cubic_torch
+
+    h = 1.0 / 200.0
+    tk = torch.arange(0, 230, dtype=torch.float64) * h
+    w = _weights(h, tau)
+    cpu = _track_cubic_cpu(plan, tk, h, tau, w, None)
+    ref = _track_cubic_torch(plan, tk, h, tau, w, None)
+    assert cpu is not None and ref is not None
+    for got, want in zip(cpu[:2], ref[:2], strict=True):  # waypoints, knots
+        assert torch.allclose(got, want, rtol=0.0, atol=1e-12)
+    # The bounds take waypoint differences over h: round-off times 1 / h.
+    for got, want in zip(cpu[2:], ref[2:], strict=True):
+        assert torch.allclose(got, want, rtol=1e-10, atol=0.0)
+    # A step limit below the plan's largest step: both hand over to the general path.
+    tiny = torch.full((6,), 1e-4, dtype=torch.float64)
+    assert _track_cubic_cpu(plan, tk, h, tau, w, tiny) is None
+    assert _track_cubic_torch(plan, tk, h, tau, w, tiny) is None
+
+    start = torch.tensor([0.2, 0.3], dtype=torch.float64)
+    t = start.repeat(400) + torch.linspace(-0.05, 1.3, 800, dtype=torch.float64)
+    rows = torch.arange(2).repeat(400)
+    for interp in ("cubic", "linear"):
+        m = track(plan, start, TrackingConfig(time_constant=tau, interpolation=interp))
+        for motion, rr in ((m, rows), (m.index(torch.tensor([1])), rows * 0)):
+            q, qd = motion.state_of(rr, t)
+            q_ref, qd_ref = motion._state_of_torch(rr, t)
+            assert torch.allclose(q, q_ref, rtol=0.0, atol=1e-12)
+            assert torch.allclose(qd, qd_ref, rtol=0.0, atol=1e-9)
+            q0, none = motion.state_of(rr, t, velocity=False)
+            assert none is None and torch.equal(q0, q)
+
+
+def _quintic(p0, v0, p1, v1) -> np.ndarray:
+    """Coefficients (powers 0..5 in eta in [0, 1]) of the quintic through ``(p0, v0, 0)`` at
+    0 and ``(p1, v1, 0)`` at 1 (position, velocity, acceleration per eta), by solving the
+    6 x 6 system."""
+    system = np.array(
+        [
+            [1, 0, 0, 0, 0, 0],
+            [0, 1, 0, 0, 0, 0],
+            [0, 0, 2, 0, 0, 0],
+            [1, 1, 1, 1, 1, 1],
+            [0, 1, 2, 3, 4, 5],
+            [0, 0, 2, 6, 12, 20],
+        ],
+        dtype=float,
+    )
+    return np.linalg.solve(system, np.array([p0, v0, 0.0, p1, v1, 0.0]))
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.lists(st.floats(-1.5, 1.5), min_size=6, max_size=6),
+    st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6),
+    st.lists(st.floats(-6.0, 6.0), min_size=6, max_size=6),
+    st.floats(0.08, 0.5),
+    st.sampled_from([0.0, 0.003, 0.012]),
+)
+def test_bounds_hold_for_random_swings(
+    q_init: list[float], dq_hit: list[float], qd_hit: list[float], t_phase: float, tau: float
+) -> None:
+    """Safety: the cubic tracker's speed and acceleration bounds (the numba kernel on the
+    CPU) hold for the executed motion of random rest-to-rest swings through a hitting state
+    (quintic phases built here by solving their boundary conditions), sampled every 0.25 ms
+    with and without the lag."""
+    from ttrl.planning import SwingPlan
+
+    qi, qh = np.array(q_init), np.array(q_init) + np.array(dq_hit)
+    vh = np.array(qd_hit) * t_phase  # per unit of eta
+    coeffs = np.stack(
+        [
+            np.stack([_quintic(qi[j], 0.0, qh[j], vh[j]) for j in range(6)]),
+            np.stack([_quintic(qh[j], vh[j], qi[j], 0.0) for j in range(6)]),
+        ]
+    )[None]
+    f64 = torch.float64
+    plan = SwingPlan(
+        q_init=torch.tensor(qi[None], dtype=f64),
+        q_hit=torch.tensor(qh[None], dtype=f64),
+        qd_hit=torch.tensor(np.array(qd_hit)[None], dtype=f64),
+        coeffs=torch.tensor(coeffs, dtype=f64),
+        phase_time=torch.tensor([t_phase], dtype=f64),
+        sigma=torch.ones(1, dtype=f64),
+        feasible=torch.ones(1, dtype=torch.bool),
+        reason=torch.zeros(1, dtype=torch.long),
+    )
+    m = track(plan, torch.zeros(1, dtype=f64), TrackingConfig(time_constant=tau))
+    dt = 2.5e-4
+    t = torch.arange(0.0, 2.0 * t_phase + 0.1, dt, dtype=f64).unsqueeze(0)
+    _, qd = m.state(t)
+    assert bool((qd.abs().amax(1) <= m.max_speed + 1e-9).all())
+    acc = qd.diff(dim=1) / dt  # the mean acceleration over each sample step
+    assert bool((acc.abs().amax(1) <= m.max_accel * (1.0 + 1e-9) + 1e-6).all())

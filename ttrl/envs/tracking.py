@@ -467,10 +467,22 @@ def _track_cubic(
     a quadratic from v0 to v1 bent by ``c''' = 6 c3``, so ``|c'| <= max(|v0|, |v1|) + 0.75
     |m|``; ``c''`` is linear, its peak exactly ``(|v1 - v0| + 3 |m|) / h``.
     """
+    if tk.device.type == "cpu" and not plan.coeffs.requires_grad:
+        return _track_cubic_cpu(plan, tk, h, tau, w, step)
+    return _track_cubic_torch(plan, tk, h, tau, w, step)
+
+
+def _track_cubic_torch(
+    plan: SwingPlan,
+    tk: torch.Tensor,
+    h: float,
+    tau: float,
+    w: tuple[float, float, float, float],
+    step: torch.Tensor | None,
+) -> tuple[torch.Tensor, ...] | None:
+    """:func:`_track_cubic` in torch ops (any device)."""
     n, k1 = plan.q_init.shape[0], tk.shape[0]
     dev, dtype = tk.device, torch.float64
-    if dev.type == "cpu" and not plan.coeffs.requires_grad:
-        return _track_cubic_cpu(plan, tk, h, tau, w, step)
     table = torch.empty(n, k1 + 2, 12, dtype=dtype, device=dev)
     lag = torch.empty(n, k1 + 2, 6, dtype=dtype, device=dev)
     speed = torch.empty(n, 6, dtype=dtype, device=dev)
