@@ -274,13 +274,17 @@ class TorchSimulator:
             rows = rows[~stop]
             done += k
         # Rows that stopped hold their last state (at rest) afterwards.
-        idx = torch.arange(total + 1, device=pos.device).unsqueeze(0)
-        after = idx > last.unsqueeze(-1)
-        # Each sample's source: itself up to `last`, `last` after it (one gather).
-        src = torch.minimum(idx, last.unsqueeze(-1)).unsqueeze(-1).expand(n, total + 1, 3)
-        out_p = torch.gather(out_p, 1, src)
-        out_v = out_v.masked_fill_(after.unsqueeze(-1), 0.0)
-        out_b &= ~after
+        if pos.device.type == "cpu" and pos.dtype == torch.float64:
+            # In place, only the held tails (the gather below rewrites every sample).
+            _hold_kernel(out_p.numpy(), out_v.numpy(), out_b.numpy(), last.numpy())
+        else:
+            idx = torch.arange(total + 1, device=pos.device).unsqueeze(0)
+            after = idx > last.unsqueeze(-1)
+            # Each sample's source: itself up to `last`, `last` after it (one gather).
+            src = torch.minimum(idx, last.unsqueeze(-1)).unsqueeze(-1).expand(n, total + 1, 3)
+            out_p = torch.gather(out_p, 1, src)
+            out_v = out_v.masked_fill_(after.unsqueeze(-1), 0.0)
+            out_b &= ~after
         t = torch.arange(total + 1, dtype=pos.dtype, device=pos.device) * dt
         return BallTrajectory(t=t, pos=out_p, vel=out_v, bounce=out_b)
 
@@ -654,6 +658,19 @@ class TorchSimulator:
         t_end = torch.where(has_e, t_ev, traj.t[-1].expand_as(t_ev))
         out.end_time = t_hit + torch.where(net_hit, t_net, t_end)
         return out
+
+
+@numba.njit(cache=True)
+def _hold_kernel(pos, vel, bounce, last):
+    """Samples after ``last [N]`` of ``pos, vel [N, T, 3]``, ``bounce [N, T]``: the position
+    at ``last``, zero velocity, no bounce (in place)."""
+    for r in range(pos.shape[0]):
+        k0 = last[r]
+        for k in range(k0 + 1, pos.shape[1]):
+            for c in range(3):
+                pos[r, k, c] = pos[r, k0, c]
+                vel[r, k, c] = 0.0
+            bounce[r, k] = False
 
 
 def _chord_near_cpu(d0: torch.Tensor, d1: torch.Tensor, limit: torch.Tensor) -> torch.Tensor:
