@@ -578,58 +578,58 @@ def _cubic_kernel(
     ``g``: the weights of ``u`` on ``q0, q1, v0, v1``). False (the outputs then partly
     written) as soon as a waypoint step exceeds ``lim [6]``."""
     n, k1 = coef.shape[0], tk.shape[0]
-    pw = np.empty(6)
-    vmax, mmax, amax = np.empty(6), np.empty(6), np.empty(6)
     for i in range(n):
         for j in range(k1):
             sv = tk[j] / tp[i]
+            row = table[i, j]  # views and scalar powers: about 1.4x faster than arrays
             if not (sv <= 2.0 and feasible[i]):
                 for jj in range(6):
-                    table[i, j, jj] = q_init[i, jj]
-                    table[i, j, 6 + jj] = 0.0
+                    row[jj] = q_init[i, jj]
+                    row[6 + jj] = 0.0
                 continue
             ph = 1 if sv >= 1.0 else 0
             e = min(max(sv - ph, 0.0), 1.0)
-            pw[0] = 1.0
-            for p in range(1, 6):
-                pw[p] = pw[p - 1] * e
+            e2 = e * e
+            e3 = e2 * e
+            e4 = e3 * e
+            e5 = e4 * e
+            c, dc = coef[i, ph], dcoef[i, ph]
             for jj in range(6):
-                c, dc = coef[i, ph, jj], dcoef[i, ph, jj]
-                table[i, j, jj] = (
-                    c[0] + c[1] * pw[1] + c[2] * pw[2] + c[3] * pw[3] + c[4] * pw[4] + c[5] * pw[5]
-                )
-                table[i, j, 6 + jj] = (
-                    dc[0] + dc[1] * pw[1] + dc[2] * pw[2] + dc[3] * pw[3] + dc[4] * pw[4]
-                )
-        # Joints innermost: six independent recurrences and maxima side by side.
+                cj, dj = c[jj], dc[jj]
+                row[jj] = cj[0] + cj[1] * e + cj[2] * e2 + cj[3] * e3 + cj[4] * e4 + cj[5] * e5
+                row[6 + jj] = dj[0] + dj[1] * e + dj[2] * e2 + dj[3] * e3 + dj[4] * e4
+        tab, knots = table[i], lag[i]
+        # The bounds joint by joint (scalar maxima), then the lag with the joints innermost
+        # (six independent recurrences side by side).
         for jj in range(6):
-            lag[i, 0, jj] = q_init[i, jj]
-            vmax[jj] = abs(table[i, 0, 6 + jj])
-            mmax[jj] = 0.0
-            amax[jj] = 0.0
-        for j in range(k1 - 1):
-            for jj in range(6):
-                q0, q1 = table[i, j, jj], table[i, j + 1, jj]
-                v0, v1 = table[i, j, 6 + jj], table[i, j + 1, 6 + jj]
-                dq = q1 - q0
+            vmax = abs(tab[0, 6 + jj])
+            mmax = 0.0
+            amax = 0.0
+            for j in range(k1 - 1):
+                dq = tab[j + 1, jj] - tab[j, jj]
                 if not (abs(dq) <= lim[jj]):
                     return False
+                v0, v1 = tab[j, 6 + jj], tab[j + 1, 6 + jj]
                 m_abs = abs((v0 + v1) + (-2.0 / h) * dq)
-                vmax[jj] = max(vmax[jj], abs(v1))
-                mmax[jj] = max(mmax[jj], m_abs)
-                amax[jj] = max(amax[jj], abs(v1 - v0) + 3.0 * m_abs)
+                vmax = max(vmax, abs(v1))
+                mmax = max(mmax, m_abs)
+                amax = max(amax, abs(v1 - v0) + 3.0 * m_abs)
+            speed[i, jj] = vmax + 0.75 * mmax
+            accel[i, jj] = amax / h
+            knots[0, jj] = q_init[i, jj]
+        for j in range(k1 - 1):
+            r0, r1 = tab[j], tab[j + 1]
+            for jj in range(6):
                 if lagged:
-                    u = q0 * g[0] + g[1] * q1 + g[2] * v0 + g[3] * v1
-                    lag[i, j + 1, jj] = a * lag[i, j, jj] + u
+                    u = r0[jj] * g[0] + g[1] * r1[jj] + g[2] * r0[6 + jj] + g[3] * r1[6 + jj]
+                    knots[j + 1, jj] = a * knots[j, jj] + u
                 else:
-                    lag[i, j + 1, jj] = q1
-        for jj in range(6):
-            speed[i, jj] = vmax[jj] + 0.75 * mmax[jj]
-            accel[i, jj] = amax[jj] / h
-            for j in range(k1, k1 + 2):
-                table[i, j, jj] = q_init[i, jj]
-                table[i, j, 6 + jj] = 0.0
-                lag[i, j, jj] = lag[i, k1 - 1, jj]
+                    knots[j + 1, jj] = r1[jj]
+        for j in range(k1, k1 + 2):
+            for jj in range(6):
+                tab[j, jj] = q_init[i, jj]
+                tab[j, 6 + jj] = 0.0
+                knots[j, jj] = knots[k1 - 1, jj]
     return True
 
 
