@@ -283,3 +283,39 @@ def test_motion_cut_at_arm_until_changes_no_outcome() -> None:
         torch.testing.assert_close(
             getattr(again, name), getattr(rec.outcome, name), atol=1e-9, rtol=0
         )
+
+
+def test_cpu_kernels_and_torch_ops_give_the_same_episodes(monkeypatch) -> None:
+    """The torch backend's numba CPU kernels (tracking, racket poses, contact search, flight
+    hold) against the torch ops that other devices run, end to end: the same strokes give
+    the same motions and outcomes (to round-off) with the kernels switched off."""
+    import ttrl.envs.geometry as geometry
+    from ttrl.envs.tracking import track
+
+    e = TableTennisEnv({"target": "random"}, batch_size=256, seed=5)
+    td = e.reset()
+    g = torch.Generator().manual_seed(6)
+    action = scripted_action(td, e.arm, e.ball_model)
+    td["action"] = action + 0.05 * torch.randn(action.shape, generator=g).to(action)
+    e.step(td)
+    rec = e.last_step
+    assert rec.motion is not None and bool(rec.outcome.hit.sum() > 100)
+    until = e.simulator.arm_until(rec.episode.launch)
+    runs = {}
+    for kernels in (True, False):
+        monkeypatch.setattr(geometry, "CPU_KERNELS", kernels)
+        motion = track(
+            rec.plan, rec.plan_start, e.config.tracking, until=until,
+            velocity_limits=e.arm.velocity_limits,
+        )  # fmt: skip
+        e.simulator._memo = None  # the incoming flight again, too
+        runs[kernels] = (motion, e.simulator.run(rec.episode.launch, motion, rec.executed))
+    (m_k, out_k), (m_t, out_t) = runs[True], runs[False]
+    torch.testing.assert_close(m_k.table, m_t.table, atol=1e-12, rtol=0)
+    torch.testing.assert_close(m_k.lag, m_t.lag, atol=1e-12, rtol=0)
+    torch.testing.assert_close(m_k.max_speed, m_t.max_speed, atol=0, rtol=1e-10)
+    torch.testing.assert_close(m_k.max_accel, m_t.max_accel, atol=0, rtol=1e-10)
+    for name in ("hit", "returned", "termination", "passed_net", "net_hit"):
+        assert torch.equal(getattr(out_k, name), getattr(out_t, name)), name
+    for name in ("hit_time", "hit_pos", "landing_pos", "ball_vel_out", "racket_vel", "end_time"):
+        torch.testing.assert_close(getattr(out_k, name), getattr(out_t, name), atol=1e-9, rtol=0)

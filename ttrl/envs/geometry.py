@@ -12,6 +12,24 @@ from ttrl.kinematics import Arm
 from ttrl.kinematics.dh import dh_axes_coords, dh_coords, dh_tool_pose
 from ttrl.physics import BallModel
 
+# The numba kernels below and in tracking / torch_sim run for CPU float64 tensors without
+# autograd; False sends everything down the torch ops that other devices run (tests compare
+# the two end to end).
+CPU_KERNELS = True
+
+
+def use_kernels(*tensors: torch.Tensor) -> bool:
+    """Whether a call on ``tensors`` takes the CPU kernels: all on the CPU, float64 (or
+    integer / bool), none requiring grad, and :data:`CPU_KERNELS` on."""
+    if not CPU_KERNELS:
+        return False
+    for t in tensors:
+        if t.device.type != "cpu" or t.requires_grad:
+            return False
+        if t.is_floating_point() and t.dtype != torch.float64:
+            return False
+    return True
+
 
 def disc_distance(p: torch.Tensor, radius: float, half_thickness: float) -> torch.Tensor:
     """Distance ``[...]`` from points ``p [..., 3]`` given in the racket frame to the solid
@@ -107,14 +125,14 @@ class RacketPose:
     def __call__(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``q [M, n]`` [rad] -> racket centre ``[M, 3]`` [m] and frame ``[M, 3, 3]``
         (columns: racket axes, column 2 the normal), world frame, dtype of ``q``."""
-        if q.device.type == "cpu" and not q.requires_grad:
+        if use_kernels(q):
             m = q.shape[0]
             # torch's vectorised cos and sin: about twice as fast as the kernel's libm calls.
-            theta = q.detach().to(torch.float64) + self._offset
+            theta = q + self._offset
             cos, sin = torch.cos(theta).numpy(), torch.sin(theta).numpy()
             pos, rot = np.empty((m, 3)), np.empty((m, 3, 3))
             _racket_kernel(cos, sin, self._rows, self._tool, self._start, pos, rot)
-            return torch.from_numpy(pos).to(q.dtype), torch.from_numpy(rot).to(q.dtype)
+            return torch.from_numpy(pos), torch.from_numpy(rot)
         return self.torch_pose(q)
 
     def torch_pose(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -41,6 +41,7 @@ from ttrl.envs.geometry import (
     first_root,
     lever_arms,
     reach,
+    use_kernels,
 )
 from ttrl.envs.launch import Launch
 from ttrl.envs.outcome import Outcome, Termination
@@ -274,7 +275,7 @@ class TorchSimulator:
             rows = rows[~stop]
             done += k
         # Rows that stopped hold their last state (at rest) afterwards.
-        if pos.device.type == "cpu" and pos.dtype == torch.float64:
+        if use_kernels(pos):
             # In place, only the held tails (the gather below rewrites every sample).
             _hold_kernel(out_p.numpy(), out_v.numpy(), out_b.numpy(), last.numpy())
         else:
@@ -334,7 +335,7 @@ class TorchSimulator:
         racket centre, ``h`` long) passes within reach of the racket centre. The true relative
         path stays within a_rel h^2 / 8 of its chord (``a_rel [...]``: the ball's eq. 1 plus
         the racket's bound)."""
-        if d0.device.type == "cpu" and d0.dtype == torch.float64:
+        if use_kernels(d0, d1, a_rel):
             return _chord_near_cpu(d0, d1, self.touch + (a_rel * h * h / 8.0 + 1e-4))
         seg = d1 - d0
         u = (-(d0 * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
@@ -465,7 +466,7 @@ class TorchSimulator:
         c_pos = c_pos.reshape(-1, m + 1, 3)
         c_rot = c_rot.reshape(-1, m + 1, 3, 3)
         rad, half_t, r = self.arm.racket_radius, 0.5 * self.arm.racket_thickness, model.radius
-        if c_pos.device.type == "cpu" and c_pos.dtype == torch.float64:
+        if use_kernels(fine.pos, c_pos, c_rot):
             rel, f, maybe = _narrow_geometry_cpu(fine.pos, c_pos, c_rot, rad, half_t, r)
             f_a, f_b = f[:, :-1], f[:, 1:]
         else:
@@ -759,8 +760,9 @@ def _narrow_kernel(pos, c_pos, c_rot, radius, half_t, r, rel, f, maybe):
 def _to_xp(*xs: torch.Tensor) -> tuple[object, tuple]:
     """``(xp, arrays)``: numpy views of CPU tensors, else the tensors with torch. The searches
     below are loops of ~500 elementwise ops on a few hundred entries, all per-op overhead,
-    which numpy has about five times less of than torch on the CPU (the same operators)."""
-    if all(x.device.type == "cpu" and not x.requires_grad for x in xs):
+    which numpy has about five times less of than torch on the CPU (the same operators);
+    with numpy, the searches run as numba kernels."""
+    if use_kernels(*xs):
         return np, tuple(x.numpy() for x in xs)
     return torch, xs
 

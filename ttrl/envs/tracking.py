@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from ttrl.envs.config import TrackingConfig
+from ttrl.envs.geometry import use_kernels
 from ttrl.planning import SwingPlan
 
 # Rows per block of the per-waypoint arithmetic: a block's [rows, K, 6] float64 arrays stay
@@ -148,7 +149,7 @@ class ArmMotion:
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Joint states ``(q, qd)`` ``[M, 6]`` of swings ``rows [M]`` (int64) at times ``t [M]``
         (``qd`` None with ``velocity=False``)."""
-        if self.table.device.type == "cpu" and not self.table.requires_grad:
+        if use_kernels(self.table, t):
             return self._state_of_cpu(rows, t, velocity)
         return self._state_of_torch(rows, t, velocity)
 
@@ -467,7 +468,7 @@ def _track_cubic(
     a quadratic from v0 to v1 bent by ``c''' = 6 c3``, so ``|c'| <= max(|v0|, |v1|) + 0.75
     |m|``; ``c''`` is linear, its peak exactly ``(|v1 - v0| + 3 |m|) / h``.
     """
-    if tk.device.type == "cpu" and not plan.coeffs.requires_grad:
+    if use_kernels(tk, plan.coeffs):
         return _track_cubic_cpu(plan, tk, h, tau, w, step)
     return _track_cubic_torch(plan, tk, h, tau, w, step)
 
