@@ -212,7 +212,7 @@ class ArmMotion:
         self, rows: torch.Tensor, t: torch.Tensor, velocity: bool
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """:meth:`state_of` on the CPU by :func:`_state_kernel` (the same formulas per sample,
-        one pass instead of ~40 whole-array torch ops: ~4x faster at M ~ 50k)."""
+        one pass instead of ~40 whole-array torch ops: ~2.5x faster at M ~ 50k)."""
         m = rows.shape[0]
         t_rows = rows if self.table_rows is None else self.table_rows[rows]
         q = np.empty((m, 6))
@@ -253,8 +253,9 @@ def _np(x: torch.Tensor) -> np.ndarray:
 
 @numba.njit(cache=True, error_model="numpy")
 def _state_kernel(table, lag, start, q_rest, linear, rows, t_rows, t, h, w, velocity, q, qd):
-    """:meth:`ArmMotion.state_of`'s torch formulas per sample, in the same operation order
-    (``w``: :func:`_lag_weights`), into ``q, qd [M, 6]``."""
+    """:meth:`ArmMotion.state_of`'s torch formulas per sample, in the same order (to
+    round-off: torch's vectorised kernels may fuse multiply-adds; ``w``:
+    :func:`_lag_weights`), into ``q, qd [M, 6]``."""
     k = table.shape[1] - 3
     tau = w[0]
     for i in range(rows.shape[0]):
@@ -544,7 +545,7 @@ def _track_cubic_cpu(
     # d/dt of eta^p is p eta^(p - 1) / T_p, as _sample_joint_major's coefficients.
     powers = torch.arange(1, 6, dtype=dtype)
     dcoef = coef[..., 1:] * powers / tp.view(-1, 1, 1, 1)
-    lim = np.full(6, np.inf) if step is None else _np(step.to(dtype))
+    lim = np.zeros(0) if step is None else _np(step.to(dtype))  # empty: no step check
     ok = _cubic_kernel(
         _np(coef),
         _np(dcoef),
@@ -577,7 +578,7 @@ def _cubic_kernel(
     phase time ``tp [N]`` (1 where infeasible), the speed and acceleration bounds and the
     lag knots ``lag [N, K + 3, 6]`` (``q_{j+1} = a q_j + u_j`` as :func:`lag_knots`' loop;
     ``g``: the weights of ``u`` on ``q0, q1, v0, v1``). False (the outputs then partly
-    written) as soon as a waypoint step exceeds ``lim [6]``."""
+    written) as soon as a waypoint step exceeds ``lim [6]`` (no check for an empty ``lim``)."""
     n, k1 = coef.shape[0], tk.shape[0]
     for i in range(n):
         for j in range(k1):
@@ -608,7 +609,7 @@ def _cubic_kernel(
             amax = 0.0
             for j in range(k1 - 1):
                 dq = tab[j + 1, jj] - tab[j, jj]
-                if not (abs(dq) <= lim[jj]):
+                if lim.shape[0] and not (abs(dq) <= lim[jj]):
                     return False
                 v0, v1 = tab[j, 6 + jj], tab[j + 1, 6 + jj]
                 m_abs = abs((v0 + v1) + (-2.0 / h) * dq)
