@@ -592,20 +592,26 @@ class TorchSimulator:
         p, v = traj.pos, traj.vel
         rows = torch.arange(n, device=pos.device)
         zc = model.contact_height
-        # First net-plane crossing towards the opponent.
-        xing = (p[:, :-1, 0] < 0) & (p[:, 1:, 0] >= 0)
-        has_x = xing.any(-1)
-        kx = xing.long().argmax(-1)
+        # The first net-plane crossing towards the opponent (interval kx) and the first bounce
+        # or exit through the table plane (interval ke); 0 where none (has_x, has_e False).
+        if use_kernels(p):
+            ks = np.empty((4, n), dtype=np.int64)
+            _events_kernel(p.numpy(), traj.bounce.numpy(), zc, ks)
+            has_x, has_e = torch.from_numpy(ks[0] > 0), torch.from_numpy(ks[2] > 0)
+            kx, ke = torch.from_numpy(ks[1]), torch.from_numpy(ks[3])
+        else:
+            xing = (p[:, :-1, 0] < 0) & (p[:, 1:, 0] >= 0)
+            has_x = xing.any(-1)
+            kx = xing.long().argmax(-1)
+            exit_ = (p[:, :-1, 2] >= zc) & (p[:, 1:, 2] < zc) & ~traj.bounce[:, 1:]
+            ev = traj.bounce[:, 1:] | exit_
+            has_e = ev.any(-1)
+            ke = ev.long().argmax(-1)
         p0, v0x = p[rows, kx], v[rows, kx]
         a0x = ball_acc(v0x, model)
         sx = first_root(p0[:, 0], v0x[:, 0], a0x[:, 0], dt)
         at_net = p0 + v0x * sx.unsqueeze(-1) + 0.5 * a0x * (sx * sx).unsqueeze(-1)
         t_net = traj.t[kx] + sx
-        # First bounce or exit through the table plane.
-        exit_ = (p[:, :-1, 2] >= zc) & (p[:, 1:, 2] < zc) & ~traj.bounce[:, 1:]
-        ev = traj.bounce[:, 1:] | exit_
-        has_e = ev.any(-1)
-        ke = ev.long().argmax(-1)
         p0, v0 = p[rows, ke], v[rows, ke]
         a0 = ball_acc(v0, model)
         se = first_root(p0[:, 2] - zc, v0[:, 2], a0[:, 2], dt)
@@ -659,6 +665,24 @@ class TorchSimulator:
         t_end = torch.where(has_e, t_ev, traj.t[-1].expand_as(t_ev))
         out.end_time = t_hit + torch.where(net_hit, t_net, t_end)
         return out
+
+
+@numba.njit(cache=True)
+def _events_kernel(pos, bounce, zc, out):
+    """Per row of ``pos [N, T, 3]``, ``bounce [N, T]``: ``out [4, N]`` = (whether an interval
+    crosses x = 0 upwards, the first such, whether one ends in a bounce or leaves through
+    the table plane ``z = zc`` downwards without one, the first such); 0 for none."""
+    for r in range(pos.shape[0]):
+        out[0, r] = out[1, r] = out[2, r] = out[3, r] = 0
+        for k in range(pos.shape[1] - 1):
+            if out[0, r] == 0 and pos[r, k, 0] < 0.0 and pos[r, k + 1, 0] >= 0.0:
+                out[0, r], out[1, r] = 1, k
+            if out[2, r] == 0 and (
+                bounce[r, k + 1] or (pos[r, k, 2] >= zc and pos[r, k + 1, 2] < zc)
+            ):
+                out[2, r], out[3, r] = 1, k
+            if out[0, r] and out[2, r]:
+                break
 
 
 @numba.njit(cache=True)
