@@ -6,8 +6,7 @@ for all N episodes at once.
   between samples cubic Hermite interpolation (position and velocity known at both ends;
   1e-9 m at 10 ms); event instants (bounce, net plane, table plane) from the local quadratic.
 - Arm: the executed motion of :mod:`ttrl.envs.tracking`, racket pose by
-  :class:`ttrl.envs.geometry.RacketPose` (closed-form, component-major; the response uses
-  ``arm.fk_world(method="dh")``).
+  :class:`ttrl.envs.geometry.RacketPose` (closed-form; a numba kernel on the CPU).
 - Contact: continuous collision of the ball's path relative to the racket with the racket
   disc grown by the ball radius. Broad phase, conservative: the relative chord of each
   40 ms, then 10 ms interval must pass within reach of the racket centre, then of the disc
@@ -30,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numba
 import numpy as np
 import torch
 
@@ -41,6 +41,7 @@ from ttrl.envs.geometry import (
     first_root,
     lever_arms,
     reach,
+    use_kernels,
 )
 from ttrl.envs.launch import Launch
 from ttrl.envs.outcome import Outcome, Termination
@@ -274,13 +275,17 @@ class TorchSimulator:
             rows = rows[~stop]
             done += k
         # Rows that stopped hold their last state (at rest) afterwards.
-        idx = torch.arange(total + 1, device=pos.device).unsqueeze(0)
-        after = idx > last.unsqueeze(-1)
-        # Each sample's source: itself up to `last`, `last` after it (one gather).
-        src = torch.minimum(idx, last.unsqueeze(-1)).unsqueeze(-1).expand(n, total + 1, 3)
-        out_p = torch.gather(out_p, 1, src)
-        out_v = out_v.masked_fill_(after.unsqueeze(-1), 0.0)
-        out_b &= ~after
+        if use_kernels(pos):
+            # In place, only the held tails (the gather below rewrites every sample).
+            _hold_kernel(out_p.numpy(), out_v.numpy(), out_b.numpy(), last.numpy())
+        else:
+            idx = torch.arange(total + 1, device=pos.device).unsqueeze(0)
+            after = idx > last.unsqueeze(-1)
+            # Each sample's source: itself up to `last`, `last` after it (one gather).
+            src = torch.minimum(idx, last.unsqueeze(-1)).unsqueeze(-1).expand(n, total + 1, 3)
+            out_p = torch.gather(out_p, 1, src)
+            out_v = out_v.masked_fill_(after.unsqueeze(-1), 0.0)
+            out_b &= ~after
         t = torch.arange(total + 1, dtype=pos.dtype, device=pos.device) * dt
         return BallTrajectory(t=t, pos=out_p, vel=out_v, bounce=out_b)
 
@@ -330,6 +335,8 @@ class TorchSimulator:
         racket centre, ``h`` long) passes within reach of the racket centre. The true relative
         path stays within a_rel h^2 / 8 of its chord (``a_rel [...]``: the ball's eq. 1 plus
         the racket's bound)."""
+        if use_kernels(d0, d1, a_rel):
+            return _chord_near_cpu(d0, d1, self.touch + (a_rel * h * h / 8.0 + 1e-4))
         seg = d1 - d0
         u = (-(d0 * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
         chord = (d0 + torch.nan_to_num(u, nan=0.0).unsqueeze(-1) * seg).norm(dim=-1)
@@ -358,14 +365,14 @@ class TorchSimulator:
         # Broad phase 1: samples where the ball may be within reach of the racket at all,
         # looked at every `_LEVEL` samples (one pose per 40 ms); chord test per interval.
         lv = _LEVEL
-        far = (traj.pos - base).norm(dim=-1) > (
-            self.reach + model.radius + 1.1 * speed * lv * dt + 0.01
-        )
-        far |= t.unsqueeze(0) > (t_end + lv * dt).unsqueeze(-1)
         coarse = torch.arange(0, n_t, lv, device=dev)
         if int(coarse[-1]) != n_t - 1:
             coarse = torch.cat([coarse, torch.tensor([n_t - 1], device=dev)])
-        r0, c0 = (~far[:, coarse]).nonzero(as_tuple=True)
+        far = (traj.pos[:, coarse] - base).norm(dim=-1) > (
+            self.reach + model.radius + 1.1 * speed[:, coarse] * lv * dt + 0.01
+        )
+        far |= t[coarse].unsqueeze(0) > (t_end + lv * dt).unsqueeze(-1)
+        r0, c0 = (~far).nonzero(as_tuple=True)
         centre = torch.full((n, coarse.numel(), 3), math.inf, dtype=dtype, device=dev)
         frame = torch.empty(n, coarse.numel(), 3, 3, dtype=dtype, device=dev)
         if r0.numel():
@@ -458,14 +465,19 @@ class TorchSimulator:
         )
         c_pos = c_pos.reshape(-1, m + 1, 3)
         c_rot = c_rot.reshape(-1, m + 1, 3, 3)
-        rel = torch.einsum("cmji,cmj->cmi", c_rot, fine.pos - c_pos)  # ball in racket frame
-        p_a, p_b = rel[:, :-1], rel[:, 1:]  # sub-interval ends [C, m, 3]
         rad, half_t, r = self.arm.racket_radius, 0.5 * self.arm.racket_thickness, model.radius
-        f_a = disc_distance(p_a, rad, half_t)
-        f_b = disc_distance(p_b, rad, half_t)
-        seg = (p_b - p_a).norm(dim=-1)
-        # The distance is 1-Lipschitz: a sub-interval farther than r + seg/2 at both ends is clear.
-        maybe = torch.minimum(f_a, f_b) - 0.5 * seg <= r
+        if use_kernels(fine.pos, c_pos, c_rot):
+            rel, f, maybe = _narrow_geometry_cpu(fine.pos, c_pos, c_rot, rad, half_t, r)
+            f_a, f_b = f[:, :-1], f[:, 1:]
+        else:
+            rel = torch.einsum("cmji,cmj->cmi", c_rot, fine.pos - c_pos)  # ball, racket frame
+            f_a = disc_distance(rel[:, :-1], rad, half_t)
+            f_b = disc_distance(rel[:, 1:], rad, half_t)
+            seg = (rel[:, 1:] - rel[:, :-1]).norm(dim=-1)
+            # The distance is 1-Lipschitz: a sub-interval farther than r + seg/2 at both
+            # ends is clear.
+            maybe = torch.minimum(f_a, f_b) - 0.5 * seg <= r
+        p_a, p_b = rel[:, :-1], rel[:, 1:]  # sub-interval ends [C, m, 3]
         maybe &= tf[:, :-1] < t_end[rows].unsqueeze(-1)
         ci, ii = maybe.nonzero(as_tuple=True)  # sorted by (row, time)
         if ci.numel() == 0:
@@ -554,7 +566,7 @@ class TorchSimulator:
         )
         q, qd = motion.state_of(hrows, t_hit)
         _, _, jac = arm.fk_jacobian(q)  # base frame, linear rows first
-        c, rot = arm.fk_world(q, method="dh")
+        c, rot = self.racket(q)  # fk_world's pose to round-off, ~10x cheaper
         twist = (jac @ qd.unsqueeze(-1)).squeeze(-1)
         base_rot = arm.base_pose[1].to(twist)
         v_c, w = twist[:, :3] @ base_rot.T, twist[:, 3:] @ base_rot.T
@@ -580,20 +592,26 @@ class TorchSimulator:
         p, v = traj.pos, traj.vel
         rows = torch.arange(n, device=pos.device)
         zc = model.contact_height
-        # First net-plane crossing towards the opponent.
-        xing = (p[:, :-1, 0] < 0) & (p[:, 1:, 0] >= 0)
-        has_x = xing.any(-1)
-        kx = xing.long().argmax(-1)
+        # The first net-plane crossing towards the opponent (interval kx) and the first bounce
+        # or exit through the table plane (interval ke); 0 where none (has_x, has_e False).
+        if use_kernels(p):
+            ks = np.empty((4, n), dtype=np.int64)
+            _events_kernel(p.numpy(), traj.bounce.numpy(), zc, ks)
+            has_x, has_e = torch.from_numpy(ks[0] > 0), torch.from_numpy(ks[2] > 0)
+            kx, ke = torch.from_numpy(ks[1]), torch.from_numpy(ks[3])
+        else:
+            xing = (p[:, :-1, 0] < 0) & (p[:, 1:, 0] >= 0)
+            has_x = xing.any(-1)
+            kx = xing.long().argmax(-1)
+            exit_ = (p[:, :-1, 2] >= zc) & (p[:, 1:, 2] < zc) & ~traj.bounce[:, 1:]
+            ev = traj.bounce[:, 1:] | exit_
+            has_e = ev.any(-1)
+            ke = ev.long().argmax(-1)
         p0, v0x = p[rows, kx], v[rows, kx]
         a0x = ball_acc(v0x, model)
         sx = first_root(p0[:, 0], v0x[:, 0], a0x[:, 0], dt)
         at_net = p0 + v0x * sx.unsqueeze(-1) + 0.5 * a0x * (sx * sx).unsqueeze(-1)
         t_net = traj.t[kx] + sx
-        # First bounce or exit through the table plane.
-        exit_ = (p[:, :-1, 2] >= zc) & (p[:, 1:, 2] < zc) & ~traj.bounce[:, 1:]
-        ev = traj.bounce[:, 1:] | exit_
-        has_e = ev.any(-1)
-        ke = ev.long().argmax(-1)
         p0, v0 = p[rows, ke], v[rows, ke]
         a0 = ball_acc(v0, model)
         se = first_root(p0[:, 2] - zc, v0[:, 2], a0[:, 2], dt)
@@ -649,11 +667,126 @@ class TorchSimulator:
         return out
 
 
+@numba.njit(cache=True)
+def _events_kernel(pos, bounce, zc, out):
+    """Per row of ``pos [N, T, 3]``, ``bounce [N, T]``: ``out [4, N]`` = (whether an interval
+    crosses x = 0 upwards, the first such, whether one ends in a bounce or leaves through
+    the table plane ``z = zc`` downwards without one, the first such); 0 for none."""
+    for r in range(pos.shape[0]):
+        out[0, r] = out[1, r] = out[2, r] = out[3, r] = 0
+        for k in range(pos.shape[1] - 1):
+            if out[0, r] == 0 and pos[r, k, 0] < 0.0 and pos[r, k + 1, 0] >= 0.0:
+                out[0, r], out[1, r] = 1, k
+            if out[2, r] == 0 and (
+                bounce[r, k + 1] or (pos[r, k, 2] >= zc and pos[r, k + 1, 2] < zc)
+            ):
+                out[2, r], out[3, r] = 1, k
+            if out[0, r] and out[2, r]:
+                break
+
+
+@numba.njit(cache=True)
+def _hold_kernel(pos, vel, bounce, last):
+    """Samples after ``last [N]`` of ``pos, vel [N, T, 3]``, ``bounce [N, T]``: the position
+    at ``last``, zero velocity, no bounce (in place)."""
+    for r in range(pos.shape[0]):
+        k0 = last[r]
+        for k in range(k0 + 1, pos.shape[1]):
+            for c in range(3):
+                pos[r, k, c] = pos[r, k0, c]
+                vel[r, k, c] = 0.0
+            bounce[r, k] = False
+
+
+def _chord_near_cpu(d0: torch.Tensor, d1: torch.Tensor, limit: torch.Tensor) -> torch.Tensor:
+    """:meth:`TorchSimulator._chord_near` on the CPU by :func:`_chord_kernel` (one pass
+    instead of ~20 torch ops over ``[..., I, 3]``): ``d0, d1 [..., I, 3]``, ``limit [...]``
+    the distance threshold -> ``[..., I]`` bool."""
+    shape = d0.shape[:-1]
+    a = d0.reshape(-1, shape[-1], 3).numpy()
+    b = d1.reshape(-1, shape[-1], 3).numpy()
+    lim = np.ascontiguousarray(limit.reshape(-1).numpy())
+    out = np.empty(a.shape[:2], dtype=np.bool_)
+    _chord_kernel(a, b, lim, out)
+    return torch.from_numpy(out).reshape(shape)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _chord_kernel(d0, d1, limit, out):
+    """Whether the chord from ``d0`` to ``d1`` (``[R, I, 3]``, any strides) passes within
+    ``limit [R]`` of the origin, False where an end is not finite; into ``out [R, I]``."""
+    for r in range(d0.shape[0]):
+        for i in range(d0.shape[1]):
+            a0, a1, a2 = d0[r, i, 0], d0[r, i, 1], d0[r, i, 2]
+            b0, b1, b2 = d1[r, i, 0], d1[r, i, 1], d1[r, i, 2]
+            if not (
+                math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2)
+                and math.isfinite(b0) and math.isfinite(b1) and math.isfinite(b2)
+            ):  # fmt: skip
+                out[r, i] = False
+                continue
+            s0, s1, s2 = b0 - a0, b1 - a1, b2 - a2
+            u = -(a0 * s0 + a1 * s1 + a2 * s2) / max(s0 * s0 + s1 * s1 + s2 * s2, 1e-18)
+            u = min(max(u, 0.0), 1.0)
+            c0, c1, c2 = a0 + u * s0, a1 + u * s1, a2 + u * s2
+            out[r, i] = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2) <= limit[r]
+
+
+def _narrow_geometry_cpu(
+    pos: torch.Tensor, c_pos: torch.Tensor, c_rot: torch.Tensor, radius: float, half_t: float,
+    r: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
+    """The narrow phase's geometry on the CPU in one pass (:func:`_narrow_kernel`): the ball
+    positions ``pos [C, m + 1, 3]`` in the racket frames (``c_pos [C, m + 1, 3]``, ``c_rot
+    [C, m + 1, 3, 3]``), their :func:`disc_distance` ``[C, m + 1]`` and the sub-intervals
+    that may come within ``r`` of the disc ``[C, m]`` (bool)."""
+    c, m1 = pos.shape[:2]
+    rel, f = np.empty((c, m1, 3)), np.empty((c, m1))
+    maybe = np.empty((c, m1 - 1), dtype=np.bool_)
+    _narrow_kernel(
+        np.ascontiguousarray(pos.numpy()), c_pos.numpy(), c_rot.numpy(), radius, half_t, r,
+        rel, f, maybe,
+    )  # fmt: skip
+    return torch.from_numpy(rel), torch.from_numpy(f), torch.from_numpy(maybe)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _disc_distance1(p0, p1, p2, radius, half_t):
+    """:func:`disc_distance` of one point."""
+    dx = math.sqrt(p0 * p0 + p1 * p1) - radius
+    dz = abs(p2) - half_t
+    ox, oz = max(dx, 0.0), max(dz, 0.0)
+    return math.sqrt(ox * ox + oz * oz) + min(max(dx, dz), 0.0)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _narrow_kernel(pos, c_pos, c_rot, radius, half_t, r, rel, f, maybe):
+    """See :func:`_narrow_geometry_cpu`: ``rel = rot^T (pos - c)``, ``f``, and ``maybe``: the
+    distance is 1-Lipschitz, so a sub-interval farther than ``r + seg / 2`` at both ends is
+    clear."""
+    for c in range(pos.shape[0]):
+        for k in range(pos.shape[1]):
+            d0 = pos[c, k, 0] - c_pos[c, k, 0]
+            d1 = pos[c, k, 1] - c_pos[c, k, 1]
+            d2 = pos[c, k, 2] - c_pos[c, k, 2]
+            rot = c_rot[c, k]
+            for i in range(3):
+                rel[c, k, i] = rot[0, i] * d0 + rot[1, i] * d1 + rot[2, i] * d2
+            f[c, k] = _disc_distance1(rel[c, k, 0], rel[c, k, 1], rel[c, k, 2], radius, half_t)
+            if k:
+                s0 = rel[c, k, 0] - rel[c, k - 1, 0]
+                s1 = rel[c, k, 1] - rel[c, k - 1, 1]
+                s2 = rel[c, k, 2] - rel[c, k - 1, 2]
+                seg = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+                maybe[c, k - 1] = min(f[c, k - 1], f[c, k]) - 0.5 * seg <= r
+
+
 def _to_xp(*xs: torch.Tensor) -> tuple[object, tuple]:
     """``(xp, arrays)``: numpy views of CPU tensors, else the tensors with torch. The searches
     below are loops of ~500 elementwise ops on a few hundred entries, all per-op overhead,
-    which numpy has about five times less of than torch on the CPU (the same operators)."""
-    if all(x.device.type == "cpu" and not x.requires_grad for x in xs):
+    which numpy has about five times less of than torch on the CPU (the same operators);
+    with numpy, the searches run as numba kernels."""
+    if use_kernels(*xs):
         return np, tuple(x.numpy() for x in xs)
     return torch, xs
 
@@ -765,7 +898,11 @@ def _segment_min(
     minimum (0.618^40 of the segment).
     """
     xp, (a, b) = _to_xp(a, b)
-    s_min, f_min = _segment_min_x(a, b, radius, half_t, xp)
+    if xp is np:
+        s_min, f_min = np.empty(a.shape[0]), np.empty(a.shape[0])
+        _segment_min_kernel(_c(a), _c(b), radius, half_t, s_min, f_min)
+    else:
+        s_min, f_min = _segment_min_x(a, b, radius, half_t, xp)
     return _from_xp(s_min), _from_xp(f_min)
 
 
@@ -777,8 +914,15 @@ def _first_touch(
     the segment: after its minimum (:func:`_segment_min`) the touching instant is bisected on
     the decreasing part before it."""
     xp, (a, b) = _to_xp(a, b)
-    s_min, f_min = _segment_min_x(a, b, radius, half_t, xp)
-    s = _bisect_touch_x(a, b, radius, half_t, r, s_min, xp)
+    if xp is np:
+        a, b = _c(a), _c(b)
+        s_min, f_min = np.empty(a.shape[0]), np.empty(a.shape[0])
+        _segment_min_kernel(a, b, radius, half_t, s_min, f_min)
+        s = np.empty(a.shape[0])
+        _bisect_kernel(a, b, radius, half_t, r, s_min, s)
+    else:
+        s_min, f_min = _segment_min_x(a, b, radius, half_t, xp)
+        s = _bisect_touch_x(a, b, radius, half_t, r, s_min, xp)
     return _from_xp(xp.where(f_min <= r, s, math.inf))
 
 
@@ -799,4 +943,76 @@ def _bisect_touch(
     """Bisection on ``[0, hi [E]]`` for the instant the segments ``a + s (b - a)`` come within
     ``r`` of the disc, for segments outside at 0 and within at ``hi`` (one crossing)."""
     xp, (a, b, hi) = _to_xp(a, b, hi)
+    if xp is np:
+        s = np.empty(a.shape[0])
+        _bisect_kernel(_c(a), _c(b), radius, half_t, r, _c(hi), s)
+        return _from_xp(s)
     return _from_xp(_bisect_touch_x(a, b, radius, half_t, r, hi, xp))
+
+
+# The searches on the CPU: numba kernels of the numpy code above, one scalar loop per entry
+# (the same operations in the same order: the same numbers), instead of ~500 array ops.
+def _c(x: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=np.float64)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _point_distance(a, d, s, radius, half_t):
+    """:func:`_line_distance`'s ``f`` at ``a + s d`` (``a, d``: one entry's ``[3]``)."""
+    dx = math.hypot(a[0] + s * d[0], a[1] + s * d[1]) - radius
+    dz = abs(a[2] + s * d[2]) - half_t
+    inside = min(max(dx, dz), 0.0)
+    return math.hypot(max(dx, 0.0), max(dz, 0.0)) + inside
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _segment_min_kernel(a, b, radius, half_t, s_min, f_min):
+    """:func:`_segment_min_x` per entry of ``a, b [E, 3]`` into ``s_min, f_min [E]``."""
+    d = np.empty(3)
+    for e in range(a.shape[0]):
+        for c in range(3):
+            d[c] = b[e, c] - a[e, c]
+        ae = a[e]
+        lo, hi = 0.0, 1.0
+        x1, x2 = hi - _GOLDEN, lo + _GOLDEN
+        f1 = _point_distance(ae, d, x1, radius, half_t)
+        f2 = _point_distance(ae, d, x2, radius, half_t)
+        for _ in range(_SEARCH_ITERS):
+            if f1 <= f2:  # the minimum lies in [lo, x2]
+                hi = x2
+                x_new = hi - (hi - lo) * _GOLDEN
+                f_new = _point_distance(ae, d, x_new, radius, half_t)
+                x1, x2, f1, f2 = x_new, x1, f_new, f1
+            else:
+                lo = x1
+                x_new = lo + (hi - lo) * _GOLDEN
+                f_new = _point_distance(ae, d, x_new, radius, half_t)
+                x1, x2, f1, f2 = x2, x_new, f2, f_new
+        sm = x1 if f1 <= f2 else x2
+        fm = min(f1, f2)
+        f_a = _point_distance(ae, d, 0.0, radius, half_t)
+        f_b = _point_distance(ae, d, 1.0, radius, half_t)
+        if f_a <= fm:
+            sm = 0.0
+        fm = min(fm, f_a)
+        if f_b < fm:
+            sm = 1.0
+        s_min[e], f_min[e] = sm, min(fm, f_b)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _bisect_kernel(a, b, radius, half_t, r, hi_in, s):
+    """:func:`_bisect_touch_x` per entry of ``a, b [E, 3]``, ``hi_in [E]`` into ``s [E]``."""
+    d = np.empty(3)
+    for e in range(a.shape[0]):
+        for c in range(3):
+            d[c] = b[e, c] - a[e, c]
+        ae = a[e]
+        lo, hi = 0.0, hi_in[e]
+        for _ in range(_SEARCH_ITERS):
+            mid = 0.5 * (lo + hi)
+            if _point_distance(ae, d, mid, radius, half_t) <= r:
+                hi = mid
+            else:
+                lo = mid
+        s[e] = lo if _point_distance(ae, d, lo, radius, half_t) <= r else hi

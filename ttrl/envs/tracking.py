@@ -14,9 +14,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
+import numpy as np
 import torch
 
 from ttrl.envs.config import TrackingConfig
+from ttrl.envs.geometry import use_kernels
 from ttrl.planning import SwingPlan
 
 # Rows per block of the per-waypoint arithmetic: a block's [rows, K, 6] float64 arrays stay
@@ -146,6 +149,14 @@ class ArmMotion:
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Joint states ``(q, qd)`` ``[M, 6]`` of swings ``rows [M]`` (int64) at times ``t [M]``
         (``qd`` None with ``velocity=False``)."""
+        if use_kernels(self.table, t):
+            return self._state_of_cpu(rows, t, velocity)
+        return self._state_of_torch(rows, t, velocity)
+
+    def _state_of_torch(
+        self, rows: torch.Tensor, t: torch.Tensor, velocity: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """:meth:`state_of` in torch ops (any device)."""
         k = self.table.shape[1] - 3  # intervals; records k + 1, k + 2 are the rest records
         h = self.h
         t = t.to(self.table)
@@ -196,6 +207,93 @@ class ArmMotion:
         if qd is not None:
             qd = torch.where(before, zero, qd)
         return q, qd
+
+    def _state_of_cpu(
+        self, rows: torch.Tensor, t: torch.Tensor, velocity: bool
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """:meth:`state_of` on the CPU by :func:`_state_kernel` (the same formulas per sample,
+        one pass instead of ~40 whole-array torch ops: ~2.5x faster at M ~ 50k)."""
+        m = rows.shape[0]
+        t_rows = rows if self.table_rows is None else self.table_rows[rows]
+        q = np.empty((m, 6))
+        qd = np.empty((m, 6)) if velocity else np.empty((0, 6))
+        _state_kernel(
+            _np(self.table),
+            _np(self.lag),
+            _np(self.start),
+            _np(self.q_rest),
+            _np(self.linear),
+            _np(rows),
+            _np(t_rows),
+            _np(t.to(self.table)),
+            self.h,
+            _lag_weights(self.tau),
+            velocity,
+            q,
+            qd,
+        )
+        return torch.from_numpy(q), torch.from_numpy(qd) if velocity else None
+
+
+def _lag_weights(tau: float) -> np.ndarray:
+    """The scalars of :meth:`ArmMotion.state_of`'s particular solution, computed as there:
+    ``(tau, -3 tau, -2 tau, 6 tau^2, -tau, 2 tau^2, -6 tau^3, -1 / tau, 1 / tau)``."""
+    if tau <= 0.0:
+        return np.zeros(9)
+    return np.array(
+        [tau, -3.0 * tau, -2.0 * tau, 6.0 * tau * tau, -tau, 2.0 * tau * tau, -6.0 * tau**3,
+         -1.0 / tau, 1.0 / tau]
+    )  # fmt: skip
+
+
+def _np(x: torch.Tensor) -> np.ndarray:
+    """A contiguous numpy view (or copy) of the CPU tensor ``x``, for the kernels below."""
+    return np.ascontiguousarray(x.detach().numpy())
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _state_kernel(table, lag, start, q_rest, linear, rows, t_rows, t, h, w, velocity, q, qd):
+    """:meth:`ArmMotion.state_of`'s torch formulas per sample, in the same order (to
+    round-off: torch's vectorised kernels may fuse multiply-adds; ``w``:
+    :func:`_lag_weights`), into ``q, qd [M, 6]``."""
+    k = table.shape[1] - 3
+    tau = w[0]
+    for i in range(rows.shape[0]):
+        r, tr = rows[i], t_rows[i]
+        s_all = t[i] - start[r]
+        if s_all < 0.0:
+            for j in range(6):
+                q[i, j] = q_rest[r, j]
+                if velocity:
+                    qd[i, j] = 0.0
+            continue
+        fi = math.floor(s_all / h)
+        idx = int(min(max(fi, 0.0), float(k))) if fi == fi else 0
+        s = s_all - idx * h
+        rec = idx + (1 if idx >= k else 0)
+        lin = linear[r]
+        ex = math.exp(s * w[7]) if tau > 0.0 else 0.0
+        r0, r1, knot = table[tr, rec], table[tr, rec + 1], lag[tr, rec]  # views: cheaper
+        for j in range(6):
+            p0, v0, p1, v1 = r0[j], r0[6 + j], r1[j], r1[6 + j]
+            slope = (p1 - p0) / h
+            mm = (v0 + v1) + (-2.0) * slope
+            c1, c2, c3 = v0, ((slope - v0) - mm) / h, mm / (h * h)
+            if lin:
+                c1, c2, c3 = slope, 0.0, 0.0
+            c0 = p0
+            if tau > 0.0:
+                pp2 = c2 + w[1] * c3
+                pp1 = c1 + w[2] * c2 + w[3] * c3
+                pp0 = c0 + w[4] * c1 + w[5] * c2 + w[6] * c3
+                e = (knot[j] - pp0) * ex
+                q[i, j] = pp0 + s * (pp1 + s * (pp2 + s * c3)) + e
+                if velocity:
+                    qd[i, j] = (pp1 + s * (2.0 * pp2 + (3.0 * s) * c3)) - w[8] * e
+            else:
+                q[i, j] = c0 + s * (c1 + s * (c2 + s * c3))
+                if velocity:
+                    qd[i, j] = c1 + s * (2.0 * c2 + (3.0 * s) * c3)
 
 
 def _hermite(
@@ -371,6 +469,20 @@ def _track_cubic(
     a quadratic from v0 to v1 bent by ``c''' = 6 c3``, so ``|c'| <= max(|v0|, |v1|) + 0.75
     |m|``; ``c''`` is linear, its peak exactly ``(|v1 - v0| + 3 |m|) / h``.
     """
+    if use_kernels(tk, plan.coeffs):
+        return _track_cubic_cpu(plan, tk, h, tau, w, step)
+    return _track_cubic_torch(plan, tk, h, tau, w, step)
+
+
+def _track_cubic_torch(
+    plan: SwingPlan,
+    tk: torch.Tensor,
+    h: float,
+    tau: float,
+    w: tuple[float, float, float, float],
+    step: torch.Tensor | None,
+) -> tuple[torch.Tensor, ...] | None:
+    """:func:`_track_cubic` in torch ops (any device)."""
     n, k1 = plan.q_init.shape[0], tk.shape[0]
     dev, dtype = tk.device, torch.float64
     table = torch.empty(n, k1 + 2, 12, dtype=dtype, device=dev)
@@ -407,6 +519,120 @@ def _track_cubic(
         lag[r, :k1] = knots.transpose(1, 2)
     _rest_records(table, lag, plan.q_init.to(dtype))
     return table, lag, speed, accel
+
+
+def _track_cubic_cpu(
+    plan: SwingPlan,
+    tk: torch.Tensor,
+    h: float,
+    tau: float,
+    w: tuple[float, float, float, float],
+    step: torch.Tensor | None,
+) -> tuple[torch.Tensor, ...] | None:
+    """:func:`_track_cubic` on the CPU by :func:`_cubic_kernel`: one pass per row instead of
+    ~60 torch ops per block of rows (several times faster at N = 1024, K ~ 220)."""
+    n, k1 = plan.q_init.shape[0], tk.shape[0]
+    dtype = torch.float64
+    table = torch.empty(n, k1 + 2, 12, dtype=dtype)
+    lag = torch.empty(n, k1 + 2, 6, dtype=dtype)
+    speed = torch.empty(n, 6, dtype=dtype)
+    accel = torch.empty_like(speed)
+    a = 1.0 - w[0]
+    g_q1 = 3.0 * w[2] / h**2 - 2.0 * w[3] / h**3
+    g = np.array([w[0] - g_q1, g_q1, w[1] - 2.0 * w[2] / h + w[3] / h**2, -w[2] / h + w[3] / h**2])
+    coef = plan.coeffs.detach().to(dtype)
+    tp = torch.where(plan.feasible, plan.phase_time, torch.ones_like(plan.phase_time)).to(dtype)
+    # d/dt of eta^p is p eta^(p - 1) / T_p, as _sample_joint_major's coefficients.
+    powers = torch.arange(1, 6, dtype=dtype)
+    dcoef = coef[..., 1:] * powers / tp.view(-1, 1, 1, 1)
+    lim = np.zeros(0) if step is None else _np(step.to(dtype))  # empty: no step check
+    ok = _cubic_kernel(
+        _np(coef),
+        _np(dcoef),
+        _np(tp),
+        _np(plan.feasible),
+        _np(plan.q_init.to(dtype)),
+        _np(tk),
+        h,
+        g,
+        a,
+        tau > 0.0,
+        lim,
+        table.numpy(),
+        lag.numpy(),
+        speed.numpy(),
+        accel.numpy(),
+    )
+    if not ok:
+        return None
+    return table, lag, speed, accel
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _cubic_kernel(
+    coef, dcoef, tp, feasible, q_init, tk, h, g, a, lagged, lim, table, lag, speed, accel
+):
+    """:func:`_track_cubic`'s formulas per row (the same operation order as its torch ops up
+    to the summation order of the quintic's terms): waypoints ``table [N, K + 3, 12]`` from
+    the quintic ``coef [N, 2, 6, 6]`` (``dcoef [N, 2, 6, 5]``: its derivative's, per s),
+    phase time ``tp [N]`` (1 where infeasible), the speed and acceleration bounds and the
+    lag knots ``lag [N, K + 3, 6]`` (``q_{j+1} = a q_j + u_j`` as :func:`lag_knots`' loop;
+    ``g``: the weights of ``u`` on ``q0, q1, v0, v1``). False (the outputs then partly
+    written) as soon as a waypoint step exceeds ``lim [6]`` (no check for an empty ``lim``)."""
+    n, k1 = coef.shape[0], tk.shape[0]
+    for i in range(n):
+        for j in range(k1):
+            sv = tk[j] / tp[i]
+            row = table[i, j]  # views and scalar powers: about 1.4x faster than arrays
+            if not (sv <= 2.0 and feasible[i]):
+                for jj in range(6):
+                    row[jj] = q_init[i, jj]
+                    row[6 + jj] = 0.0
+                continue
+            ph = 1 if sv >= 1.0 else 0
+            e = min(max(sv - ph, 0.0), 1.0)
+            e2 = e * e
+            e3 = e2 * e
+            e4 = e3 * e
+            e5 = e4 * e
+            c, dc = coef[i, ph], dcoef[i, ph]
+            for jj in range(6):
+                cj, dj = c[jj], dc[jj]
+                row[jj] = cj[0] + cj[1] * e + cj[2] * e2 + cj[3] * e3 + cj[4] * e4 + cj[5] * e5
+                row[6 + jj] = dj[0] + dj[1] * e + dj[2] * e2 + dj[3] * e3 + dj[4] * e4
+        tab, knots = table[i], lag[i]
+        # The bounds joint by joint (scalar maxima), then the lag with the joints innermost
+        # (six independent recurrences side by side).
+        for jj in range(6):
+            vmax = abs(tab[0, 6 + jj])
+            mmax = 0.0
+            amax = 0.0
+            for j in range(k1 - 1):
+                dq = tab[j + 1, jj] - tab[j, jj]
+                if lim.shape[0] and not (abs(dq) <= lim[jj]):
+                    return False
+                v0, v1 = tab[j, 6 + jj], tab[j + 1, 6 + jj]
+                m_abs = abs((v0 + v1) + (-2.0 / h) * dq)
+                vmax = max(vmax, abs(v1))
+                mmax = max(mmax, m_abs)
+                amax = max(amax, abs(v1 - v0) + 3.0 * m_abs)
+            speed[i, jj] = vmax + 0.75 * mmax
+            accel[i, jj] = amax / h
+            knots[0, jj] = q_init[i, jj]
+        for j in range(k1 - 1):
+            r0, r1 = tab[j], tab[j + 1]
+            for jj in range(6):
+                if lagged:
+                    u = r0[jj] * g[0] + g[1] * r1[jj] + g[2] * r0[6 + jj] + g[3] * r1[6 + jj]
+                    knots[j + 1, jj] = a * knots[j, jj] + u
+                else:
+                    knots[j + 1, jj] = r1[jj]
+        for j in range(k1, k1 + 2):
+            for jj in range(6):
+                tab[j, jj] = q_init[i, jj]
+                tab[j, 6 + jj] = 0.0
+                knots[j, jj] = knots[k1 - 1, jj]
+    return True
 
 
 def _track_general(
