@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ttrl.physics import _bvp_kernels
 from ttrl.physics._checks import (
     check_batch,
     check_like,
@@ -17,6 +18,8 @@ from ttrl.physics.model import BallModel
 
 # Launch speeds above this [m/s] mean Newton diverged (a table-tennis ball never gets near).
 _MAX_SPEED = 1e3
+# dtypes of the compiled CPU kernels (others run the torch loop).
+_KERNEL_DTYPES = (torch.float32, torch.float64)
 # Smallest line-search step fraction before a row gives up.
 _MIN_SCALE = 1.0 / 256
 
@@ -37,26 +40,41 @@ def _shoot(
     by ``d(acc)/d(vel) S = -C_d (|v| S + v (v^T S) / |v|)``, formed without the 3 x 3
     Jacobian; component-major ``[3, B]`` / ``[3, 3, B]`` layout keeps every op one
     contiguous elementwise kernel (a trailing dim of 3 is several times slower on CPU).
-    On the CPU without autograd the loop runs in numpy (the same operators), whose per-op
-    overhead on these small arrays is about half of torch's.
+    On the CPU without autograd (float32/float64) the loop runs in the compiled per-row
+    kernels of :mod:`ttrl.physics._bvp_kernels`: the numpy operators of :func:`_shoot_x` in
+    the same order on scalars (the same x(T) and S bit for bit), without the ~2 us per
+    array operation that dominates at these sizes.
     """
+    grad = torch.is_grad_enabled() and (start.requires_grad or vel.requires_grad)
+    if start.device.type == "cpu" and not grad and start.dtype in _KERNEL_DTYPES:
+        args = (
+            start.contiguous().numpy(),
+            vel.contiguous().numpy(),
+            h.reshape(-1).contiguous().numpy(),
+            model.gravity_vector(start).numpy(),
+            _kernel_constants(model, start.dtype),
+            steps,
+        )
+        if not sensitivities:
+            return torch.from_numpy(_bvp_kernels.fly(*args)), None
+        xs, sxs = _bvp_kernels.shoot(*args)
+        return torch.from_numpy(xs), torch.from_numpy(sxs)
     b = start.shape[0]
     x, v = start.T.contiguous(), vel.T.contiguous()  # [3, B]
     hv = h.reshape(1, b)  # [1, B]
     g = model.gravity_vector(start).unsqueeze(-1)  # [3, 1]
-    eye = torch.eye(3, dtype=start.dtype, device=start.device).unsqueeze(-1)
-    grad = torch.is_grad_enabled() and (start.requires_grad or vel.requires_grad)
     if not sensitivities:
-        if start.device.type == "cpu" and not grad:
-            xs = _fly_x(*(t.numpy() for t in (x, v, hv, g)), steps, model.drag, np)
-            return torch.from_numpy(xs.T.copy()), None
         return _fly_x(x, v, hv, g, steps, model.drag, torch).T, None
-    if start.device.type == "cpu" and not grad:
-        arrays = (t.numpy() for t in (x, v, hv, g, eye))
-        xs, sxs = _shoot_x(*arrays, steps, model.drag, np)
-        return torch.from_numpy(xs.T.copy()), torch.from_numpy(sxs.transpose(2, 0, 1).copy())
+    eye = torch.eye(3, dtype=start.dtype, device=start.device).unsqueeze(-1)
     xs, sxs = _shoot_x(x, v, hv, g, eye, steps, model.drag, torch)
     return xs.T, sxs.permute(2, 0, 1)
+
+
+def _kernel_constants(model: BallModel, dtype: torch.dtype) -> np.ndarray:
+    """The constants of :mod:`ttrl.physics._bvp_kernels` [7] in ``dtype``."""
+    np_dtype = np.float64 if dtype == torch.float64 else np.float32
+    big = np.finfo(np_dtype).max
+    return np.array([-model.drag, 0.5, 6.0, 2.0, 1e-12, 0.1, big], dtype=np_dtype)
 
 
 def _fly_x(x, v, hv, g, steps: int, cd: float, xp):
@@ -174,14 +192,62 @@ def solve_bvp(
     # time t; 0.4 T of it (measured on the launch ranges) halves the guess's miss.
     corrected = vel + (0.4 * model.drag) * vel.norm(dim=-1, keepdim=True) * vel * ft
     vel = torch.where(torch.isfinite(corrected), corrected, vel)
+    grad = torch.is_grad_enabled() and any(t.requires_grad for t in (start, target, h))
+    if start.device.type == "cpu" and not grad and start.dtype in _KERNEL_DTYPES:
+        return _newton_kernel(start, target, h, vel, model, steps, max_iter, tol)
+    return _newton_torch(start, target, h, vel, model, steps, max_iter, tol)
+
+
+def _newton_kernel(
+    start: torch.Tensor,
+    target: torch.Tensor,
+    h: torch.Tensor,
+    vel: torch.Tensor,
+    model: BallModel,
+    steps: int,
+    max_iter: int,
+    tol: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`_newton_torch` in one compiled CPU kernel (float32/float64, no autograd):
+    ~20 iterations of a few dozen small torch ops cost more than the shots themselves."""
+    dtype = start.numpy().dtype
+    best_vel, best_err = _bvp_kernels.solve(
+        start.contiguous().numpy(),
+        target.contiguous().numpy(),
+        h.reshape(-1).contiguous().numpy(),
+        vel.contiguous().numpy(),
+        model.gravity_vector(start).numpy(),
+        _kernel_constants(model, start.dtype),
+        steps,
+        max_iter,
+        dtype.type(tol),
+        dtype.type(_MAX_SPEED),
+        dtype.type(_MIN_SCALE),
+    )
+    return torch.from_numpy(best_vel), torch.from_numpy(best_err <= dtype.type(tol))
+
+
+def _newton_torch(
+    start: torch.Tensor,
+    target: torch.Tensor,
+    h: torch.Tensor,
+    vel: torch.Tensor,
+    model: BallModel,
+    steps: int,
+    max_iter: int,
+    tol: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The batched shooting loop of :func:`solve_bvp` from the guess ``vel`` [B, 3] with
+    steps ``h`` [B, 1]: ``(best_vel [B, 3], converged [B])``."""
+    like = h.squeeze(-1)  # [B]: the per-row state's shape, dtype and device
     eye = torch.eye(3, dtype=start.dtype, device=start.device)
-    inf = torch.full_like(flight_time, float("inf"))
+    inf = torch.full_like(like, float("inf"))
     best_vel, best_err = vel, inf
     direction = torch.zeros_like(vel)
-    scale = torch.ones_like(flight_time)
+    scale = torch.ones_like(like)
     # Only rows whose trial changed are shot again: a row left at its best iterate would
     # reproduce its best miss (no improvement), so its update is known without the flight.
-    shoot = torch.ones_like(flight_time, dtype=torch.bool)
+    shoot = torch.ones_like(like, dtype=torch.bool)
     # Per row: the Jacobian of its last shot with sensitivities at a best iterate, and
     # whether the next shot needs fresh ones.
     jac_best = eye.expand(start.shape[0], 3, 3).clone()

@@ -1,0 +1,277 @@
+"""Compiled CPU kernels of :mod:`ttrl.physics.bvp` (numba): the shots, and the whole solve.
+
+Each kernel runs plain scalar loops per row with the operations of the array code in
+``bvp.py`` in the same order (no fastmath: IEEE arithmetic, no fused multiply-adds), so
+the shots give the numpy path's ``x(T)`` and ``S`` bit for bit. Numbers come in as
+arrays of the working dtype (``c`` below) because a Python float literal would promote
+float32 arithmetic to float64 in numba.
+
+Constants ``c`` [7], the working dtype: ``(-C_d, 0.5, 6.0, 2.0, 1e-12, 0.1, largest finite)``.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_NCD, _HALF, _SIX, _TWO, _EPS, _TENTH, _BIG = range(7)
+
+
+@numba.njit(cache=True)
+def _fly_row(p, v, h, g, c, steps, out):  # noqa: ANN001, ANN202
+    """x(T) [3] into ``out`` of one row: ``_fly_x`` of bvp.py on scalars."""
+    ncd, two = c[_NCD], c[_TWO]
+    half_v, sixth_v = c[_HALF] * h, h / c[_SIX]
+    g0, g1, g2 = g[0], g[1], g[2]
+    x0, x1, x2 = p[0], p[1], p[2]
+    v0, v1, v2 = v[0], v[1], v[2]
+    for _ in range(steps):
+        ns = ncd * np.sqrt((v0 * v0 + v1 * v1) + v2 * v2)
+        a10, a11, a12 = g0 + ns * v0, g1 + ns * v1, g2 + ns * v2
+        u0, u1, u2 = v0 + half_v * a10, v1 + half_v * a11, v2 + half_v * a12
+        ns = ncd * np.sqrt((u0 * u0 + u1 * u1) + u2 * u2)
+        a20, a21, a22 = g0 + ns * u0, g1 + ns * u1, g2 + ns * u2
+        w0, w1, w2 = v0 + half_v * a20, v1 + half_v * a21, v2 + half_v * a22
+        ns = ncd * np.sqrt((w0 * w0 + w1 * w1) + w2 * w2)
+        a30, a31, a32 = g0 + ns * w0, g1 + ns * w1, g2 + ns * w2
+        z0, z1, z2 = v0 + h * a30, v1 + h * a31, v2 + h * a32
+        ns = ncd * np.sqrt((z0 * z0 + z1 * z1) + z2 * z2)
+        a40, a41, a42 = g0 + ns * z0, g1 + ns * z1, g2 + ns * z2
+        x0 = x0 + sixth_v * ((v0 + z0) + two * (u0 + w0))
+        x1 = x1 + sixth_v * ((v1 + z1) + two * (u1 + w1))
+        x2 = x2 + sixth_v * ((v2 + z2) + two * (u2 + w2))
+        v0 = v0 + sixth_v * ((a10 + a40) + two * (a20 + a30))
+        v1 = v1 + sixth_v * ((a11 + a41) + two * (a21 + a31))
+        v2 = v2 + sixth_v * ((a12 + a42) + two * (a22 + a32))
+    out[0], out[1], out[2] = x0, x1, x2
+
+
+@numba.njit(cache=True)
+def _deriv(v0, v1, v2, s, ds, g, c):  # noqa: ANN001, ANN202
+    """Eq. (1)'s acceleration at ``v`` (returned) and ``dS/dt`` [9] of ``S`` [9] into ``ds``
+    (row-major ``S[i, j] = dv_i/dv0_j``): ``deriv`` of ``_shoot_x`` on scalars."""
+    ncd, eps = c[_NCD], c[_EPS]
+    speed = np.sqrt((v0 * v0 + v1 * v1) + v2 * v2)
+    ns = ncd * speed
+    floor = eps if speed < eps else speed  # np.maximum: NaN stays NaN
+    k = ncd / floor
+    for j in range(3):
+        w = ((v0 * s[j] + v1 * s[3 + j]) + v2 * s[6 + j]) * k
+        ds[j] = ns * s[j] + v0 * w
+        ds[3 + j] = ns * s[3 + j] + v1 * w
+        ds[6 + j] = ns * s[6 + j] + v2 * w
+    return g[0] + ns * v0, g[1] + ns * v1, g[2] + ns * v2
+
+
+@numba.njit(cache=True)
+def _shoot_row(p, v, h, g, c, steps, out_x, out_s, work):  # noqa: ANN001, ANN202
+    """x(T) [3] and S = dx(T)/dv0 [3, 3] of one row into ``out_x, out_s``: ``_shoot_x`` of
+    bvp.py on scalars; ``work`` [8, 9] scratch."""
+    two = c[_TWO]
+    half_v, sixth_v = c[_HALF] * h, h / c[_SIX]
+    sv, sv2, sv3, sv4 = work[0], work[1], work[2], work[3]
+    s1, s2, s3, s4 = work[4], work[5], work[6], work[7]
+    sx = out_s.reshape(9)
+    for k in range(9):
+        sx[k] = 0.0
+        sv[k] = 1.0 if k % 4 == 0 else 0.0
+    x0, x1, x2 = p[0], p[1], p[2]
+    v0, v1, v2 = v[0], v[1], v[2]
+    for _ in range(steps):
+        a10, a11, a12 = _deriv(v0, v1, v2, sv, s1, g, c)
+        u0, u1, u2 = v0 + half_v * a10, v1 + half_v * a11, v2 + half_v * a12
+        for k in range(9):
+            sv2[k] = sv[k] + half_v * s1[k]
+        a20, a21, a22 = _deriv(u0, u1, u2, sv2, s2, g, c)
+        w0, w1, w2 = v0 + half_v * a20, v1 + half_v * a21, v2 + half_v * a22
+        for k in range(9):
+            sv3[k] = sv[k] + half_v * s2[k]
+        a30, a31, a32 = _deriv(w0, w1, w2, sv3, s3, g, c)
+        z0, z1, z2 = v0 + h * a30, v1 + h * a31, v2 + h * a32
+        for k in range(9):
+            sv4[k] = sv[k] + h * s3[k]
+        a40, a41, a42 = _deriv(z0, z1, z2, sv4, s4, g, c)
+        x0 = x0 + sixth_v * ((v0 + z0) + two * (u0 + w0))
+        x1 = x1 + sixth_v * ((v1 + z1) + two * (u1 + w1))
+        x2 = x2 + sixth_v * ((v2 + z2) + two * (u2 + w2))
+        for k in range(9):
+            sx[k] = sx[k] + sixth_v * ((sv[k] + sv4[k]) + two * (sv2[k] + sv3[k]))
+        v0 = v0 + sixth_v * ((a10 + a40) + two * (a20 + a30))
+        v1 = v1 + sixth_v * ((a11 + a41) + two * (a21 + a31))
+        v2 = v2 + sixth_v * ((a12 + a42) + two * (a22 + a32))
+        for k in range(9):
+            sv[k] = sv[k] + sixth_v * ((s1[k] + s4[k]) + two * (s2[k] + s3[k]))
+    out_x[0], out_x[1], out_x[2] = x0, x1, x2
+
+
+@numba.njit(cache=True)
+def fly(start, vel, h, g, c, steps):  # noqa: ANN001, ANN201
+    """x(T) [B, 3] from ``start, vel`` [B, 3], steps ``h`` [B], ``g`` [3] (no sensitivities)."""
+    out = np.empty_like(start)
+    for b in range(start.shape[0]):
+        _fly_row(start[b], vel[b], h[b], g, c, steps, out[b])
+    return out
+
+
+@numba.njit(cache=True)
+def shoot(start, vel, h, g, c, steps):  # noqa: ANN001, ANN201
+    """x(T) [B, 3] and S = dx(T)/dv0 [B, 3, 3] from ``start, vel`` [B, 3], ``h`` [B], ``g`` [3]."""
+    n = start.shape[0]
+    out_x = np.empty_like(start)
+    out_s = np.empty((n, 3, 3), start.dtype)
+    work = np.empty((8, 9), start.dtype)
+    for b in range(n):
+        _shoot_row(start[b], vel[b], h[b], g, c, steps, out_x[b], out_s[b], work)
+    return out_x, out_s
+
+
+@numba.njit(cache=True)
+def _norm3(a0, a1, a2):  # noqa: ANN001, ANN202
+    """|a| of a 3-vector (no rescaling: overflow gives inf, as torch's norm)."""
+    return np.sqrt((a0 * a0 + a1 * a1) + a2 * a2)
+
+
+@numba.njit(cache=True)
+def _clean(a, big):  # noqa: ANN001, ANN202
+    """``torch.nan_to_num`` of a scalar: NaN -> 0, +-inf -> +-largest finite."""
+    if np.isnan(a):
+        return big - big
+    if a > big:
+        return big
+    if a < -big:
+        return -big
+    return a
+
+
+@numba.njit(cache=True)
+def _solve3(a, r, out):  # noqa: ANN001, ANN202
+    """Solves ``a x = r`` (``a`` [3, 3], overwritten by its LU factors; ``r`` [3]) into
+    ``out`` [3] by Gaussian elimination with partial pivoting in LAPACK getrf/getrs order;
+    False (as getrf's info > 0) when a pivot is exactly zero."""
+    for i in range(3):
+        out[i] = r[i]
+    for k in range(3):
+        p = k
+        m = abs(a[k, k])
+        for i in range(k + 1, 3):
+            if abs(a[i, k]) > m:  # the first largest, as idamax
+                m = abs(a[i, k])
+                p = i
+        if a[p, k] == 0.0:
+            return False
+        if p != k:
+            for j in range(3):
+                a[k, j], a[p, j] = a[p, j], a[k, j]
+            out[k], out[p] = out[p], out[k]
+        for i in range(k + 1, 3):
+            a[i, k] = a[i, k] / a[k, k]
+            for j in range(k + 1, 3):
+                a[i, j] = a[i, j] - a[i, k] * a[k, j]
+            out[i] = out[i] - a[i, k] * out[k]
+    for i in range(2, -1, -1):
+        for j in range(i + 1, 3):
+            out[i] = out[i] - a[i, j] * out[j]
+        out[i] = out[i] / a[i, i]
+    return True
+
+
+@numba.njit(cache=True)
+def solve(start, target, h, vel, g, c, steps, max_iter, tol, max_speed, min_scale):  # noqa: ANN001, ANN201
+    """``solve_bvp``'s Newton/chord/line-search state machine, every row in one kernel.
+
+    The rows advance in lockstep, iteration by iteration, so each one takes the batched
+    loop's decisions (that loop stops for all rows once none is active, which a row
+    waiting for a usable step notices). Shots are :func:`_shoot_row` / :func:`_fly_row`,
+    the 3 x 3 steps :func:`_solve3` (round-off apart from LAPACK's). Returns
+    ``(best_vel [B, 3], best_err [B])``; ``vel`` [B, 3] is the initial guess.
+    """
+    n = start.shape[0]
+    big, tenth, half = c[_BIG], c[_TENTH], c[_HALF]
+    inf = big * c[_TWO]  # overflows to inf of the working dtype
+    one = half + half
+    best_vel = vel.copy()
+    vel = vel.copy()
+    best_err = np.full(n, inf, start.dtype)
+    direction = np.zeros_like(vel)
+    scale = np.ones(n, start.dtype)
+    shoot = np.ones(n, np.bool_)
+    fresh = np.ones(n, np.bool_)
+    regrab = np.zeros(n, np.bool_)
+    newton = np.ones(n, np.bool_)
+    active = np.zeros(n, np.bool_)
+    fail = np.zeros(n, np.bool_)
+    tries = np.zeros(n, np.int64)
+    jac_best = np.zeros((n, 3, 3), start.dtype)
+    for b in range(n):
+        for i in range(3):
+            jac_best[b, i, i] = one
+    x = np.empty(3, start.dtype)
+    sx = np.empty((3, 3), start.dtype)
+    work = np.empty((8, 9), start.dtype)
+    jac = np.empty((3, 3), start.dtype)
+    resid = np.empty(3, start.dtype)
+    step = np.empty(3, start.dtype)
+    for _ in range(2 * max_iter + 2):  # re-shots of a best iterate do not count as tries
+        any_active = False
+        for b in range(n):
+            new_dir = good = False
+            fail[b] = False
+            if shoot[b]:
+                sens = fresh[b]
+                if sens:
+                    _shoot_row(start[b], vel[b], h[b], g, c, steps, x, sx, work)
+                else:
+                    _fly_row(start[b], vel[b], h[b], g, c, steps, x)
+                for i in range(3):
+                    resid[i] = x[i] - target[b, i]
+                err_i = _norm3(resid[0], resid[1], resid[2])
+                speed = _norm3(vel[b, 0], vel[b, 1], vel[b, 2])
+                err = err_i if np.isfinite(err_i) and speed <= max_speed else inf
+                better = err < best_err[b]
+                again = regrab[b]
+                if not again:
+                    tries[b] += 1
+                slow = better and not sens and err_i > tenth * best_err[b]
+                failed = not better and not again and not newton[b]
+                if better:
+                    best_err[b] = err
+                    for i in range(3):
+                        best_vel[b, i] = vel[b, i]
+                at_best = better or again
+                if sens and at_best:
+                    for i in range(3):
+                        for j in range(3):
+                            jac_best[b, i, j] = _clean(sx[i, j], big)
+                if at_best:
+                    newton[b] = sens
+                fresh[b] = failed or slow
+                if at_best:
+                    for i in range(3):
+                        resid[i] = _clean(resid[i], big)
+                        for j in range(3):
+                            jac[i, j] = jac_best[b, i, j]
+                    good = _solve3(jac, resid, step)
+                    good = good and np.isfinite(step[0]) and np.isfinite(step[1])
+                    good = good and np.isfinite(step[2])
+                    if good:
+                        for i in range(3):
+                            direction[b, i] = step[i]
+                fail[b] = failed
+                new_dir = at_best
+            scale[b] = one if new_dir else half * scale[b]
+            act = best_err[b] > tol and (scale[b] >= min_scale or fail[b])
+            act = act and not (new_dir and not good) and tries[b] <= max_iter
+            active[b] = act
+            any_active = any_active or act
+        if not any_active:
+            break
+        for b in range(n):
+            move = active[b] and not fail[b]
+            for i in range(3):
+                if move:
+                    vel[b, i] = best_vel[b, i] - scale[b] * direction[b, i]
+                else:
+                    vel[b, i] = best_vel[b, i]
+            regrab[b] = fail[b]
+            shoot[b] = active[b]
+    return best_vel, best_err
