@@ -110,6 +110,7 @@ OK3 = torch.zeros(2, 3, dtype=torch.float64)
         (dict(flight_time=torch.tensor([0.5, float("inf")], dtype=torch.float64)), "flight_time"),
         (dict(flight_time=torch.tensor([0.5, 0.5])), "flight_time"),  # float32 vs float64
         (dict(flight_time=torch.ones(2, 1, dtype=torch.float64)), "flight_time"),
+        (dict(start=OK3.half(), target=OK3.half() + 1, flight_time=torch.ones(2).half()), "start"),
         (dict(model=None), "model"),
         (dict(tol=-1.0), "tol"),
         (dict(steps=0), "steps"),

@@ -18,7 +18,7 @@ from ttrl.physics.model import BallModel
 
 # Launch speeds above this [m/s] mean Newton diverged (a table-tennis ball never gets near).
 _MAX_SPEED = 1e3
-# dtypes of the compiled CPU kernels (others run the torch loop).
+# The dtypes solve_bvp takes (and its compiled CPU kernels run).
 _KERNEL_DTYPES = (torch.float32, torch.float64)
 # Smallest line-search step fraction before a row gives up.
 _MIN_SCALE = 1.0 / 256
@@ -167,7 +167,8 @@ def solve_bvp(
         raised for them (only for bad input).
 
     Raises:
-        ValueError: naming the argument, for wrong shapes/dtypes, NaN/inf, ``flight_time <= 0``.
+        ValueError: naming the argument, for wrong shapes/dtypes (float32 and float64 only),
+            NaN/inf, ``flight_time <= 0``.
     """
     start = check_tensor("start", start, (None, 3))
     target = check_tensor("target", target, (None, 3))
@@ -175,6 +176,8 @@ def solve_bvp(
     names = ("start", "target", "flight_time")
     check_like(names, (start, target, flight_time))
     check_batch(names, (start, target, flight_time))
+    if start.dtype not in _KERNEL_DTYPES:  # no LU in half precision on either device
+        raise ValueError(f"start: expected float32 or float64, got {start.dtype}")
     if not bool((flight_time > 0).all()):
         raise ValueError("flight_time: must be > 0")
     model = check_model(model)
@@ -193,7 +196,7 @@ def solve_bvp(
     corrected = vel + (0.4 * model.drag) * vel.norm(dim=-1, keepdim=True) * vel * ft
     vel = torch.where(torch.isfinite(corrected), corrected, vel)
     grad = torch.is_grad_enabled() and any(t.requires_grad for t in (start, target, h))
-    if start.device.type == "cpu" and not grad and start.dtype in _KERNEL_DTYPES:
+    if start.device.type == "cpu" and not grad:
         return _newton_kernel(start, target, h, vel, model, steps, max_iter, tol)
     return _newton_torch(start, target, h, vel, model, steps, max_iter, tol)
 
