@@ -18,32 +18,37 @@ _NCD, _HALF, _SIX, _TWO, _EPS, _TENTH, _BIG = range(7)
 
 
 @numba.njit(cache=True)
-def _fly_row(p, v, h, g, c, steps, out):  # noqa: ANN001, ANN202
-    """x(T) [3] into ``out`` of one row: ``_fly_x`` of bvp.py on scalars."""
-    ncd, two = c[_NCD], c[_TWO]
-    half_v, sixth_v = c[_HALF] * h, h / c[_SIX]
+def _fly_cols(x0, x1, x2, v0, v1, v2, hv, m, g, c, steps):  # noqa: ANN001, ANN202
+    """x(T) of the first ``m`` rows held component by component (``x0 .. v2``, ``hv``: 1-D
+    arrays, the state updated in place): ``_fly_x`` of bvp.py on scalars.
+
+    The row loop is inside the step loop and every component is its own contiguous array,
+    so LLVM vectorises the rows (about 4x faster than finishing one row before the next).
+    """
+    ncd, two, half, six = c[_NCD], c[_TWO], c[_HALF], c[_SIX]
     g0, g1, g2 = g[0], g[1], g[2]
-    x0, x1, x2 = p[0], p[1], p[2]
-    v0, v1, v2 = v[0], v[1], v[2]
     for _ in range(steps):
-        ns = ncd * np.sqrt((v0 * v0 + v1 * v1) + v2 * v2)
-        a10, a11, a12 = g0 + ns * v0, g1 + ns * v1, g2 + ns * v2
-        u0, u1, u2 = v0 + half_v * a10, v1 + half_v * a11, v2 + half_v * a12
-        ns = ncd * np.sqrt((u0 * u0 + u1 * u1) + u2 * u2)
-        a20, a21, a22 = g0 + ns * u0, g1 + ns * u1, g2 + ns * u2
-        w0, w1, w2 = v0 + half_v * a20, v1 + half_v * a21, v2 + half_v * a22
-        ns = ncd * np.sqrt((w0 * w0 + w1 * w1) + w2 * w2)
-        a30, a31, a32 = g0 + ns * w0, g1 + ns * w1, g2 + ns * w2
-        z0, z1, z2 = v0 + h * a30, v1 + h * a31, v2 + h * a32
-        ns = ncd * np.sqrt((z0 * z0 + z1 * z1) + z2 * z2)
-        a40, a41, a42 = g0 + ns * z0, g1 + ns * z1, g2 + ns * z2
-        x0 = x0 + sixth_v * ((v0 + z0) + two * (u0 + w0))
-        x1 = x1 + sixth_v * ((v1 + z1) + two * (u1 + w1))
-        x2 = x2 + sixth_v * ((v2 + z2) + two * (u2 + w2))
-        v0 = v0 + sixth_v * ((a10 + a40) + two * (a20 + a30))
-        v1 = v1 + sixth_v * ((a11 + a41) + two * (a21 + a31))
-        v2 = v2 + sixth_v * ((a12 + a42) + two * (a22 + a32))
-    out[0], out[1], out[2] = x0, x1, x2
+        for b in range(m):
+            h = hv[b]
+            half_v, sixth_v = half * h, h / six
+            p0, p1, p2 = v0[b], v1[b], v2[b]
+            ns = ncd * np.sqrt((p0 * p0 + p1 * p1) + p2 * p2)
+            a10, a11, a12 = g0 + ns * p0, g1 + ns * p1, g2 + ns * p2
+            u0, u1, u2 = p0 + half_v * a10, p1 + half_v * a11, p2 + half_v * a12
+            ns = ncd * np.sqrt((u0 * u0 + u1 * u1) + u2 * u2)
+            a20, a21, a22 = g0 + ns * u0, g1 + ns * u1, g2 + ns * u2
+            w0, w1, w2 = p0 + half_v * a20, p1 + half_v * a21, p2 + half_v * a22
+            ns = ncd * np.sqrt((w0 * w0 + w1 * w1) + w2 * w2)
+            a30, a31, a32 = g0 + ns * w0, g1 + ns * w1, g2 + ns * w2
+            z0, z1, z2 = p0 + h * a30, p1 + h * a31, p2 + h * a32
+            ns = ncd * np.sqrt((z0 * z0 + z1 * z1) + z2 * z2)
+            a40, a41, a42 = g0 + ns * z0, g1 + ns * z1, g2 + ns * z2
+            x0[b] = x0[b] + sixth_v * ((p0 + z0) + two * (u0 + w0))
+            x1[b] = x1[b] + sixth_v * ((p1 + z1) + two * (u1 + w1))
+            x2[b] = x2[b] + sixth_v * ((p2 + z2) + two * (u2 + w2))
+            v0[b] = p0 + sixth_v * ((a10 + a40) + two * (a20 + a30))
+            v1[b] = p1 + sixth_v * ((a11 + a41) + two * (a21 + a31))
+            v2[b] = p2 + sixth_v * ((a12 + a42) + two * (a22 + a32))
 
 
 @numba.njit(cache=True)
@@ -107,10 +112,13 @@ def _shoot_row(p, v, h, g, c, steps, out_x, out_s, work):  # noqa: ANN001, ANN20
 @numba.njit(cache=True)
 def fly(start, vel, h, g, c, steps):  # noqa: ANN001, ANN201
     """x(T) [B, 3] from ``start, vel`` [B, 3], steps ``h`` [B], ``g`` [3] (no sensitivities)."""
-    out = np.empty_like(start)
-    for b in range(start.shape[0]):
-        _fly_row(start[b], vel[b], h[b], g, c, steps, out[b])
-    return out
+    n = start.shape[0]
+    cols = np.empty((6, n), start.dtype)
+    for i in range(3):
+        cols[i] = start[:, i]
+        cols[3 + i] = vel[:, i]
+    _fly_cols(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], h, n, g, c, steps)
+    return np.ascontiguousarray(cols[:3].T)
 
 
 @numba.njit(cache=True)
@@ -181,7 +189,7 @@ def solve(start, target, h, vel, g, c, steps, max_iter, tol, max_speed, min_scal
 
     The rows advance in lockstep, iteration by iteration, so each one takes the batched
     loop's decisions (that loop stops for all rows once none is active, which a row
-    waiting for a usable step notices). Shots are :func:`_shoot_row` / :func:`_fly_row`,
+    waiting for a usable step notices). Shots are :func:`_shoot_row` / :func:`_fly_cols`,
     the 3 x 3 steps :func:`_solve3` (round-off apart from LAPACK's). Returns
     ``(best_vel [B, 3], best_err [B])``; ``vel`` [B, 3] is the initial guess.
     """
@@ -205,23 +213,37 @@ def solve(start, target, h, vel, g, c, steps, max_iter, tol, max_speed, min_scal
     for b in range(n):
         for i in range(3):
             jac_best[b, i, i] = one
-    x = np.empty(3, start.dtype)
-    sx = np.empty((3, 3), start.dtype)
+    xs = np.empty((n, 3), start.dtype)  # this iteration's shots
+    ss = np.empty((n, 3, 3), start.dtype)
+    cols = np.empty((7, n), start.dtype)  # the shots without S, component by component
+    rows = np.empty(n, np.int64)
     work = np.empty((8, 9), start.dtype)
     jac = np.empty((3, 3), start.dtype)
     resid = np.empty(3, start.dtype)
     step = np.empty(3, start.dtype)
     for _ in range(2 * max_iter + 2):  # re-shots of a best iterate do not count as tries
+        m = 0
+        for b in range(n):
+            if shoot[b] and fresh[b]:
+                _shoot_row(start[b], vel[b], h[b], g, c, steps, xs[b], ss[b], work)
+            elif shoot[b]:
+                rows[m] = b
+                for i in range(3):
+                    cols[i, m] = start[b, i]
+                    cols[3 + i, m] = vel[b, i]
+                cols[6, m] = h[b]
+                m += 1
+        _fly_cols(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6], m, g, c, steps)
+        for k in range(m):
+            for i in range(3):
+                xs[rows[k], i] = cols[i, k]
         any_active = False
         for b in range(n):
             new_dir = good = False
             fail[b] = False
             if shoot[b]:
                 sens = fresh[b]
-                if sens:
-                    _shoot_row(start[b], vel[b], h[b], g, c, steps, x, sx, work)
-                else:
-                    _fly_row(start[b], vel[b], h[b], g, c, steps, x)
+                x, sx = xs[b], ss[b]
                 for i in range(3):
                     resid[i] = x[i] - target[b, i]
                 err_i = _norm3(resid[0], resid[1], resid[2])
