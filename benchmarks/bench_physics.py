@@ -8,7 +8,12 @@ three tolerances: scipy's default (about 6 mm off, so outside the issue's 1 mm),
 to predict's ~1e-9 m). It is measured in the same run on a subset of the balls and
 reported per ball. Everything runs on one CPU thread.
 
-    python benchmarks/bench_physics.py [--repeats 5] [--scipy-balls 64]
+Then ``solve_bvp`` on the environment's launches (``--part bvp`` runs only this part):
+the compiled CPU kernel against the batched torch loop that GPUs and autograd callers run
+(measured here on the CPU with autograd on) and against scipy (``root`` on a ``solve_ivp``
+shot, per ball).
+
+    python benchmarks/bench_physics.py [--repeats 5] [--scipy-balls 64] [--part all|predict|bvp]
 """
 
 from __future__ import annotations
@@ -19,8 +24,10 @@ import time
 import numpy as np
 import torch
 from scipy.integrate import solve_ivp
+from scipy.optimize import root
 
-from ttrl.physics import BallModel, predict
+from ttrl.envs.config import LaunchConfig
+from ttrl.physics import BallModel, predict, solve_bvp
 
 HORIZON, DT = 1.5, 1.0 / 200
 
@@ -97,8 +104,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--scipy-balls", type=int, default=64)
+    parser.add_argument("--part", choices=("all", "predict", "bvp"), default="all")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.part != "predict":
+        bvp_benchmark(args.repeats, min(args.scipy_balls, 16))
+        if args.part == "bvp":
+            return
+        print()
     model = BallModel()
     pos, vel = launches(4096)
     t_eval = np.arange(int(HORIZON / DT + 1e-9) + 1) * DT
@@ -150,6 +163,82 @@ def main() -> None:
         "Errors against solve_ivp (DOP853, rtol 1e-11) with the same events, over the "
         f"first min(B, {n_ref}) balls. Speed-ups are per ball: scipy per-ball time / "
         "(predict time / B)."
+    )
+
+
+BVP_STEPS = 25  # sample_launch's RK4 steps over <= 0.6 s
+
+
+def bvp_problems(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The environment's launches (V-A-1): start, first-bounce point, bounce time."""
+    cfg, model = LaunchConfig(), BallModel()
+    rng = np.random.default_rng(seed)
+
+    def u(r):
+        return rng.uniform(r[0], r[1], n)
+
+    start = np.stack([u(cfg.start_x), u(cfg.start_y), model.table.height + u(cfg.start_height)], 1)
+    bounce = np.stack([u(cfg.bounce_x), u(cfg.bounce_y), np.full(n, model.contact_height)], 1)
+    return start, bounce, u(cfg.bounce_time)
+
+
+def scipy_bvp(model: BallModel, start, target, t) -> np.ndarray:
+    """Launch velocity by scipy: ``root`` (hybr) on a ``solve_ivp`` (RK45, rtol 1e-10) shot."""
+    g = np.array([0.0, 0.0, -model.gravity])
+
+    def f(_t, y):
+        v = y[3:]
+        return np.concatenate([v, g - model.drag * np.sqrt(v @ v) * v])
+
+    def miss(v):
+        y = solve_ivp(f, (0.0, t), np.concatenate([start, v]), rtol=1e-10, atol=1e-12).y
+        return y[:3, -1] - target
+
+    return root(miss, (target - start) / t - 0.5 * g * t).x
+
+
+def bvp_benchmark(repeats: int, n_ref: int) -> None:
+    model = BallModel()
+    start, target, t = bvp_problems(1024)
+    ref_t = time.perf_counter()
+    ref = [scipy_bvp(model, start[i], target[i], t[i]) for i in range(n_ref)]
+    scipy_per = (time.perf_counter() - ref_t) / n_ref
+
+    print(
+        f"solve_bvp on the environment's launches ({BVP_STEPS} RK4 steps, tolerance default), "
+        f"1 CPU thread; scipy measured on {n_ref} balls in this run"
+    )
+    print()
+    print(
+        "| B | dtype | kernel (CPU path) [ms] | torch loop, autograd [ms] | speed-up "
+        "| per ball [us] | speed-up vs scipy | converged | max dv vs scipy [m/s] |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for b, dtype in ((1, torch.float64), (1024, torch.float64), (1024, torch.float32)):
+        args = [torch.tensor(a[:b], dtype=dtype) for a in (start, target, t)]
+        grad_start = args[0].clone().requires_grad_(True)
+
+        def kernel(args=args):
+            return solve_bvp(*args, model, steps=BVP_STEPS)
+
+        def torch_loop(args=args, grad_start=grad_start):
+            return solve_bvp(grad_start, *args[1:], model, steps=BVP_STEPS)
+
+        wall_k = timed(kernel, repeats)
+        wall_t = timed(torch_loop, max(1, repeats // 2))
+        vel, ok = kernel()
+        m = min(b, n_ref)
+        dv = max(np.abs(vel[i].double().numpy() - ref[i]).max() for i in range(m))
+        print(
+            f"| {b} | {str(dtype).split('.')[1]} | {wall_k * 1e3:.2f} | {wall_t * 1e3:.1f} "
+            f"| {wall_t / wall_k:.1f}x | {wall_k / b * 1e6:.1f} | {scipy_per * b / wall_k:.0f}x "
+            f"| {float(ok.double().mean()):.3f} | {dv:.1e} |"
+        )
+    print()
+    print(
+        f"scipy: {scipy_per * 1e6:.0f} us per ball. dv: the kernel's velocities against "
+        f"scipy's over the first min(B, {n_ref}) balls ({BVP_STEPS} RK4 steps: discretisation "
+        "error, not the solver's)."
     )
 
 

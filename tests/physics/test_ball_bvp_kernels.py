@@ -265,3 +265,17 @@ def test_empty_batch() -> None:
     empty = torch.zeros(0, 3, dtype=torch.float64)
     vel, ok = solve_bvp(empty, empty, torch.zeros(0, dtype=torch.float64), MODEL)
     assert vel.shape == (0, 3) and ok.shape == (0,)
+
+
+def test_inputs_that_require_grad_under_no_grad_take_the_kernel() -> None:
+    """Under ``torch.no_grad`` there is no graph to keep: the kernel runs (no numpy error
+    on tensors that require grad) and gives the torch loop's solution."""
+    start, target = table_rows(8, np.random.default_rng(7))
+    args = [torch.tensor(a) for a in (start, target, np.full(8, 0.5))]
+    grad_start = args[0].clone().requires_grad_(True)
+    with torch.no_grad():
+        vel, ok = solve_bvp(grad_start, *args[1:], MODEL)
+    assert not vel.requires_grad
+    vel_ref, ok_ref = solve_bvp(grad_start, *args[1:], MODEL)  # the torch loop
+    assert vel_ref.requires_grad
+    assert_same_solution(vel, ok, vel_ref.detach(), ok_ref, torch.float64)

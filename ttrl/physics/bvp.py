@@ -40,17 +40,15 @@ def _shoot(
     by ``d(acc)/d(vel) S = -C_d (|v| S + v (v^T S) / |v|)``, formed without the 3 x 3
     Jacobian; component-major ``[3, B]`` / ``[3, 3, B]`` layout keeps every op one
     contiguous elementwise kernel (a trailing dim of 3 is several times slower on CPU).
-    On the CPU without autograd (float32/float64) the loop runs in the compiled per-row
-    kernels of :mod:`ttrl.physics._bvp_kernels`: the numpy operators of :func:`_shoot_x` in
-    the same order on scalars (the same x(T) and S bit for bit), without the ~2 us per
-    array operation that dominates at these sizes.
+    On the CPU without autograd the loop runs in the compiled kernels of
+    :mod:`ttrl.physics._bvp_kernels`: the numpy operators of :func:`_shoot_x` in the same
+    order on scalars (the same x(T) and S bit for bit), without the ~2 us per array
+    operation that dominates at these sizes.
     """
     grad = torch.is_grad_enabled() and (start.requires_grad or vel.requires_grad)
     if start.device.type == "cpu" and not grad and start.dtype in _KERNEL_DTYPES:
         args = (
-            start.contiguous().numpy(),
-            vel.contiguous().numpy(),
-            h.reshape(-1).contiguous().numpy(),
+            *(t.detach().contiguous().numpy() for t in (start, vel, h.reshape(-1))),
             model.gravity_vector(start).numpy(),
             _kernel_constants(model, start.dtype),
             steps,
@@ -148,7 +146,11 @@ def solve_bvp(
     the RK4 map), with a per-row backtracking line search (a row whose trial step does not
     reduce the miss halves its step instead of diverging). A row keeps its last Jacobian
     while that contracts the miss at least tenfold per step (chord steps: shots without
-    sensitivities cost a third); a slower or failed step gets a fresh one.
+    sensitivities cost a third); a slower or failed step gets a fresh one. On the CPU
+    without autograd the whole loop runs in one compiled kernel
+    (``ttrl.physics._bvp_kernels.solve``: the same decisions row by row; its 3 x 3 solves
+    differ from LAPACK's in the last bits); GPUs and autograd callers run it as batched
+    torch operations.
 
     Args:
         start: launch positions ``b_h`` [B, 3] [m], world frame.
@@ -213,12 +215,10 @@ def _newton_kernel(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`_newton_torch` in one compiled CPU kernel (float32/float64, no autograd):
     ~20 iterations of a few dozen small torch ops cost more than the shots themselves."""
-    dtype = start.numpy().dtype
+    arrays = [t.detach().contiguous().numpy() for t in (start, target, h.reshape(-1), vel)]
+    dtype = arrays[0].dtype
     best_vel, best_err = _bvp_kernels.solve(
-        start.contiguous().numpy(),
-        target.contiguous().numpy(),
-        h.reshape(-1).contiguous().numpy(),
-        vel.contiguous().numpy(),
+        *arrays,
         model.gravity_vector(start).numpy(),
         _kernel_constants(model, start.dtype),
         steps,
