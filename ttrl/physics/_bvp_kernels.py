@@ -2,7 +2,9 @@
 
 Each kernel runs plain scalar loops per row with the operations of the array code in
 ``bvp.py`` in the same order (no fastmath: IEEE arithmetic, no fused multiply-adds), so
-the shots give the numpy path's ``x(T)`` and ``S`` bit for bit. Numbers come in as
+the shots give the numpy path's ``x(T)`` and ``S`` bit for bit; ``error_model="numpy"``
+gives IEEE results where Python would raise (no exception can stop a batch midway; none
+of the divisions here can meet a zero divisor anyway). Numbers come in as
 arrays of the working dtype (``c`` below) because a Python float literal would promote
 float32 arithmetic to float64 in numba.
 
@@ -17,7 +19,7 @@ import numpy as np
 _NCD, _HALF, _SIX, _TWO, _EPS, _TENTH, _BIG = range(7)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _fly_cols(x0, x1, x2, v0, v1, v2, hv, m, g, c, steps):  # noqa: ANN001, ANN202
     """x(T) of the first ``m`` rows held component by component (``x0 .. v2``, ``hv``: 1-D
     arrays, the state updated in place): ``_fly_x`` of bvp.py on scalars.
@@ -51,7 +53,7 @@ def _fly_cols(x0, x1, x2, v0, v1, v2, hv, m, g, c, steps):  # noqa: ANN001, ANN2
             v2[b] = p2 + sixth_v * ((a12 + a42) + two * (a22 + a32))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _deriv(v0, v1, v2, s, ds, g, c):  # noqa: ANN001, ANN202
     """Eq. (1)'s acceleration at ``v`` (returned) and ``dS/dt`` [9] of ``S`` [9] into ``ds``
     (row-major ``S[i, j] = dv_i/dv0_j``): ``deriv`` of ``_shoot_x`` on scalars."""
@@ -68,7 +70,7 @@ def _deriv(v0, v1, v2, s, ds, g, c):  # noqa: ANN001, ANN202
     return g[0] + ns * v0, g[1] + ns * v1, g[2] + ns * v2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _shoot_row(p, v, h, g, c, steps, out_x, out_s, work):  # noqa: ANN001, ANN202
     """x(T) [3] and S = dx(T)/dv0 [3, 3] of one row into ``out_x, out_s``: ``_shoot_x`` of
     bvp.py on scalars; ``work`` [8, 9] scratch."""
@@ -109,7 +111,7 @@ def _shoot_row(p, v, h, g, c, steps, out_x, out_s, work):  # noqa: ANN001, ANN20
     out_x[0], out_x[1], out_x[2] = x0, x1, x2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def fly(start, vel, h, g, c, steps):  # noqa: ANN001, ANN201
     """x(T) [B, 3] from ``start, vel`` [B, 3], steps ``h`` [B], ``g`` [3] (no sensitivities)."""
     n = start.shape[0]
@@ -121,7 +123,7 @@ def fly(start, vel, h, g, c, steps):  # noqa: ANN001, ANN201
     return np.ascontiguousarray(cols[:3].T)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def shoot(start, vel, h, g, c, steps):  # noqa: ANN001, ANN201
     """x(T) [B, 3] and S = dx(T)/dv0 [B, 3, 3] from ``start, vel`` [B, 3], ``h`` [B], ``g`` [3]."""
     n = start.shape[0]
@@ -133,13 +135,13 @@ def shoot(start, vel, h, g, c, steps):  # noqa: ANN001, ANN201
     return out_x, out_s
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _norm3(a0, a1, a2):  # noqa: ANN001, ANN202
     """|a| of a 3-vector (no rescaling: overflow gives inf, as torch's norm)."""
     return np.sqrt((a0 * a0 + a1 * a1) + a2 * a2)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _clean(a, big):  # noqa: ANN001, ANN202
     """``torch.nan_to_num`` of a scalar: NaN -> 0, +-inf -> +-largest finite."""
     if np.isnan(a):
@@ -151,7 +153,7 @@ def _clean(a, big):  # noqa: ANN001, ANN202
     return a
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _solve3(a, r, out):  # noqa: ANN001, ANN202
     """Solves ``a x = r`` (``a`` [3, 3], overwritten by its LU factors; ``r`` [3]) into
     ``out`` [3] by Gaussian elimination with partial pivoting in LAPACK getrf/getrs order;
@@ -183,7 +185,7 @@ def _solve3(a, r, out):  # noqa: ANN001, ANN202
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def solve(start, target, h, vel, g, c, steps, max_iter, tol, max_speed, min_scale):  # noqa: ANN001, ANN201
     """``solve_bvp``'s Newton/chord/line-search state machine, every row in one kernel.
 
