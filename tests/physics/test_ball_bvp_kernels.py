@@ -2,9 +2,10 @@
 
 The shots are compared with the array code they transcribe (numpy, bit for bit), with
 finite differences (the sensitivities) and with scipy's solve_ivp (the flight); the
-whole-solve kernel with the batched torch state machine it replaces on the CPU (the same
-converged flags, the same velocities to round-off) on ordinary and adversarial rows, and
-with scipy's root finder on scipy's flight.
+whole-solve kernel with the batched torch state machine it replaces on the CPU (with the
+same shots: the same velocities and converged flags bit for bit) on ordinary and
+adversarial rows and hypothesis batches, with the torch loop on torch shots (autograd:
+round-off apart), and with scipy's root finder on scipy's flight.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import root
 
-from ttrl.physics import BallModel, solve_bvp
+from ttrl.physics import BallModel, bvp, solve_bvp
 from ttrl.physics import _bvp_kernels as kernels
 from ttrl.physics.bvp import _fly_x, _kernel_constants, _newton_torch, _shoot_x
 
@@ -126,6 +127,30 @@ def test_solve3_matches_numpy_and_pivots() -> None:
     np.testing.assert_allclose(x, [1.0, 1.0, 3.0], rtol=1e-12)
 
 
+def test_torch_solve3_is_the_kernel_solve3_bit_for_bit() -> None:
+    """The torch loop's elimination (GPUs, autograd) repeats the kernel's operations."""
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(500, 3, 3)) * 10 ** rng.uniform(-8, 8, (500, 1, 1))
+    a[:50, 0, 0] = 0.0  # pivoting needed
+    a[50:60] = 0.0  # singular
+    a[60:70, 2] = a[60:70, 0]  # rank 2
+    r = rng.normal(size=(500, 3))
+    for dtype, np_dtype in DTYPES.items():
+        x, solved = bvp._solve3(torch.tensor(a, dtype=dtype), torch.tensor(r, dtype=dtype))
+        for i in range(500):
+            out = np.empty(3, np_dtype)
+            ok = kernels._solve3(a[i].astype(np_dtype), r[i].astype(np_dtype), out)
+            assert bool(solved[i]) == ok, i
+            if ok:
+                np.testing.assert_array_equal(x[i].numpy(), out)
+        assert not bool(solved[50:60].any())
+        # A backward-stable solve: residual within a few eps of |a| |x| (float64 residuals).
+        xs, a64 = x[100:].double().numpy(), a[100:].astype(np_dtype).astype(np.float64)
+        resid = np.abs(np.einsum("nij,nj->ni", a64, xs) - r[100:].astype(np_dtype)).max(-1)
+        bound = np.abs(a64).max((1, 2)) * np.abs(xs).max(-1) * np.finfo(np_dtype).eps
+        assert (resid <= 16 * bound).all()
+
+
 def test_solve3_flags_exactly_singular_matrices() -> None:
     for a in (
         np.zeros((3, 3)),
@@ -139,7 +164,7 @@ def test_solve3_flags_exactly_singular_matrices() -> None:
 
 def torch_loop(start, target, t, model, steps=100, max_iter=20, tol=None):
     """solve_bvp with its batched torch state machine (what GPUs and autograd run), from the
-    same guess as solve_bvp's."""
+    same guess as solve_bvp's; on the CPU without autograd its shots are the kernel's."""
     if tol is None:
         tol = 1e-4 if start.dtype == torch.float32 else 1e-6
     h, ft, g = (t / steps).unsqueeze(-1), t.unsqueeze(-1), model.gravity_vector(start)
@@ -189,18 +214,18 @@ CASES = [
 ]
 
 
-def assert_same_solution(vel, ok, vel_ref, ok_ref, dtype) -> None:
-    """The same converged flags; velocities equal to round-off (float32 Newton on
-    ill-conditioned rows amplifies the last bits of the 3 x 3 solves more)."""
+def assert_same_solution(vel, ok, vel_ref, ok_ref) -> None:
+    """Bit for bit: the same converged flags and the same velocities."""
     assert torch.equal(ok, ok_ref)
     assert bool(torch.isfinite(vel).all())
+    assert torch.equal(vel, vel_ref), float((vel - vel_ref).abs().max())
+
+
+def assert_close_solution(vel, ok, vel_ref, ok_ref) -> None:
+    """Float64 round-off apart (torch's shots differ from the kernel's in the last bits)."""
+    assert torch.equal(ok, ok_ref)
     scale = vel_ref.abs().amax(-1, keepdim=True).clamp_min(1.0)
-    rel = ((vel - vel_ref).abs() / scale).amax(-1)
-    if dtype == torch.float64:
-        assert float(rel.max()) < 1e-11
-    else:
-        assert float(torch.where(ok, rel, 0.0).max()) < 1e-4
-        assert float(rel.max()) < 1e-3
+    assert float(((vel - vel_ref).abs() / scale).max()) < 1e-11
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
@@ -212,7 +237,7 @@ def test_kernel_solve_matches_the_torch_loop(dtype, case, steps, max_iter) -> No
     vel, ok = solve_bvp(*args, model, steps=steps, max_iter=max_iter)
     vel_ref, ok_ref = torch_loop(*args, model, steps, max_iter)
     assert vel.dtype == dtype and ok.dtype == torch.bool
-    assert_same_solution(vel, ok, vel_ref, ok_ref, dtype)
+    assert_same_solution(vel, ok, vel_ref, ok_ref)
     if case == "ordinary" and max_iter == 20:
         assert bool(ok.all())
     if case in ("tiny flight times", "unreachable targets"):
@@ -240,7 +265,7 @@ def test_kernel_solve_matches_the_torch_loop_on_random_batches(
     args = [torch.tensor(a, dtype=dtype) for a in (start, target, t)]
     vel, ok = solve_bvp(*args, model, steps=20, max_iter=max_iter)
     vel_ref, ok_ref = torch_loop(*args, model, 20, max_iter)
-    assert_same_solution(vel, ok, vel_ref, ok_ref, dtype)
+    assert_same_solution(vel, ok, vel_ref, ok_ref)
 
 
 def test_kernel_solve_matches_scipy_root_on_scipy_flights() -> None:
@@ -278,4 +303,4 @@ def test_inputs_that_require_grad_under_no_grad_take_the_kernel() -> None:
     assert not vel.requires_grad
     vel_ref, ok_ref = solve_bvp(grad_start, *args[1:], MODEL)  # the torch loop
     assert vel_ref.requires_grad
-    assert_same_solution(vel, ok, vel_ref.detach(), ok_ref, torch.float64)
+    assert_close_solution(vel, ok, vel_ref.detach(), ok_ref)

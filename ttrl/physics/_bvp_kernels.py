@@ -8,7 +8,8 @@ of the divisions here can meet a zero divisor anyway). Numbers come in as
 arrays of the working dtype (``c`` below) because a Python float literal would promote
 float32 arithmetic to float64 in numba.
 
-Constants ``c`` [7], the working dtype: ``(-C_d, 0.5, 6.0, 2.0, 1e-12, 0.1, largest finite)``.
+Constants ``c`` [7], the working dtype: ``(-C_d, 0.5, 6.0, 2.0, 1e-12, 0.01, largest finite)``
+(0.01: the squared chord-step contraction of ``bvp._SLOW``).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-_NCD, _HALF, _SIX, _TWO, _EPS, _TENTH, _BIG = range(7)
+_NCD, _HALF, _SIX, _TWO, _EPS, _SLOW2, _BIG = range(7)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -136,9 +137,9 @@ def shoot(start, vel, h, g, c, steps):  # noqa: ANN001, ANN201
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _norm3(a0, a1, a2):  # noqa: ANN001, ANN202
-    """|a| of a 3-vector (no rescaling: overflow gives inf, as torch's norm)."""
-    return np.sqrt((a0 * a0 + a1 * a1) + a2 * a2)
+def _sq_norm3(a0, a1, a2):  # noqa: ANN001, ANN202
+    """|a|^2 of a 3-vector, as ``bvp._sq_norm3``."""
+    return (a0 * a0 + a1 * a1) + a2 * a2
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -186,17 +187,19 @@ def _solve3(a, r, out):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, error_model="numpy")
-def solve(start, target, h, vel, g, c, steps, max_iter, tol, max_speed, min_scale):  # noqa: ANN001, ANN201
+def solve(start, target, h, vel, g, c, steps, max_iter, tol2, max_speed2, min_scale):  # noqa: ANN001, ANN201
     """``solve_bvp``'s Newton/chord/line-search state machine, every row in one kernel.
 
     The rows advance in lockstep, iteration by iteration, so each one takes the batched
     loop's decisions (that loop stops for all rows once none is active, which a row
     waiting for a usable step notices). Shots are :func:`_shoot_row` / :func:`_fly_cols`,
-    the 3 x 3 steps :func:`_solve3` (round-off apart from LAPACK's). Returns
-    ``(best_vel [B, 3], best_err [B])``; ``vel`` [B, 3] is the initial guess.
+    the 3 x 3 steps :func:`_solve3` (``bvp._solve3`` in the same order). Misses are
+    compared squared (``tol2``, ``max_speed2``: the squared tolerance [m^2] and speed
+    bound). Returns ``(best_vel [B, 3], best squared miss [B])``; ``vel`` [B, 3] is the
+    initial guess.
     """
     n = start.shape[0]
-    big, tenth, half = c[_BIG], c[_TENTH], c[_HALF]
+    big, slow2, half = c[_BIG], c[_SLOW2], c[_HALF]
     inf = big * c[_TWO]  # overflows to inf of the working dtype
     one = half + half
     best_vel = vel.copy()
@@ -248,14 +251,14 @@ def solve(start, target, h, vel, g, c, steps, max_iter, tol, max_speed, min_scal
                 x, sx = xs[b], ss[b]
                 for i in range(3):
                     resid[i] = x[i] - target[b, i]
-                err_i = _norm3(resid[0], resid[1], resid[2])
-                speed = _norm3(vel[b, 0], vel[b, 1], vel[b, 2])
-                err = err_i if np.isfinite(err_i) and speed <= max_speed else inf
+                err_i = _sq_norm3(resid[0], resid[1], resid[2])  # squared, as best_err
+                speed2 = _sq_norm3(vel[b, 0], vel[b, 1], vel[b, 2])
+                err = err_i if np.isfinite(err_i) and speed2 <= max_speed2 else inf
                 better = err < best_err[b]
                 again = regrab[b]
                 if not again:
                     tries[b] += 1
-                slow = better and not sens and err_i > tenth * best_err[b]
+                slow = better and not sens and err_i > slow2 * best_err[b]
                 failed = not better and not again and not newton[b]
                 if better:
                     best_err[b] = err
@@ -283,7 +286,7 @@ def solve(start, target, h, vel, g, c, steps, max_iter, tol, max_speed, min_scal
                 fail[b] = failed
                 new_dir = at_best
             scale[b] = one if new_dir else half * scale[b]
-            act = best_err[b] > tol and (scale[b] >= min_scale or fail[b])
+            act = best_err[b] > tol2 and (scale[b] >= min_scale or fail[b])
             act = act and not (new_dir and not good) and tries[b] <= max_iter
             active[b] = act
             any_active = any_active or act

@@ -20,6 +20,8 @@ from ttrl.physics.model import BallModel
 _MAX_SPEED = 1e3
 # The dtypes solve_bvp takes (and its compiled CPU kernels run).
 _KERNEL_DTYPES = (torch.float32, torch.float64)
+# A chord step that shrinks the miss less than this factor asks for fresh sensitivities.
+_SLOW = 0.1
 # Smallest line-search step fraction before a row gives up.
 _MIN_SCALE = 1.0 / 256
 
@@ -72,7 +74,7 @@ def _kernel_constants(model: BallModel, dtype: torch.dtype) -> np.ndarray:
     """The constants of :mod:`ttrl.physics._bvp_kernels` [7] in ``dtype``."""
     np_dtype = np.float64 if dtype == torch.float64 else np.float32
     big = np.finfo(np_dtype).max
-    return np.array([-model.drag, 0.5, 6.0, 2.0, 1e-12, 0.1, big], dtype=np_dtype)
+    return np.array([-model.drag, 0.5, 6.0, 2.0, 1e-12, _SLOW**2, big], dtype=np_dtype)
 
 
 def _fly_x(x, v, hv, g, steps: int, cd: float, xp):
@@ -148,9 +150,9 @@ def solve_bvp(
     while that contracts the miss at least tenfold per step (chord steps: shots without
     sensitivities cost a third); a slower or failed step gets a fresh one. On the CPU
     without autograd the whole loop runs in one compiled kernel
-    (``ttrl.physics._bvp_kernels.solve``: the same decisions row by row; its 3 x 3 solves
-    differ from LAPACK's in the last bits); GPUs and autograd callers run it as batched
-    torch operations.
+    (``ttrl.physics._bvp_kernels.solve``: the same operations row by row, the same result
+    as the batched torch loop bit for bit on the CPU); GPUs and autograd callers run the
+    torch loop.
 
     Args:
         start: launch positions ``b_h`` [B, 3] [m], world frame.
@@ -223,11 +225,57 @@ def _newton_kernel(
         _kernel_constants(model, start.dtype),
         steps,
         max_iter,
-        dtype.type(tol),
-        dtype.type(_MAX_SPEED),
+        dtype.type(tol * tol),
+        dtype.type(_MAX_SPEED**2),
         dtype.type(_MIN_SCALE),
     )
-    return torch.from_numpy(best_vel), torch.from_numpy(best_err <= dtype.type(tol))
+    return torch.from_numpy(best_vel), torch.from_numpy(best_err <= dtype.type(tol * tol))
+
+
+def _sq_norm3(a: torch.Tensor) -> torch.Tensor:
+    """|a|^2 [N] of ``a`` [N, 3] in the CPU kernel's order of operations. The loops compare
+    squared misses: torch's norm fuses multiply-adds and its float32 square root is not
+    always correctly rounded, either of which would let the two loops decide differently."""
+    return (a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1]) + a[:, 2] * a[:, 2]
+
+
+def _solve3(a: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Solves ``a x = r`` for ``a`` [N, 3, 3], ``r`` [N, 3]: ``(x [N, 3], solved [N])``,
+    ``solved`` False where a pivot is exactly zero (LAPACK getrf's ``info > 0``).
+
+    Gaussian elimination with partial pivoting, elementwise and in the order of the CPU
+    kernel's ``_solve3`` (ttrl.physics._bvp_kernels) rather than ``torch.linalg.solve``:
+    the two loops then take the same steps bit for bit on the CPU, where LAPACK's last
+    bits would steer float32 rows near the tolerance to different converged flags.
+    """
+    rows = [a[:, i] for i in range(3)]  # [N, 3] each
+    rhs = [r[:, i] for i in range(3)]  # [N] each
+    solved = torch.ones_like(r[:, 0], dtype=torch.bool)
+    for k in range(3):
+        pivot, best = torch.zeros_like(solved, dtype=torch.long) + k, rows[k][:, k].abs()
+        for i in range(k + 1, 3):  # the first largest |a_ik|, as idamax (NaN never wins)
+            cand = rows[i][:, k].abs()
+            wins = cand > best
+            pivot, best = torch.where(wins, i, pivot), torch.where(wins, cand, best)
+        for i in range(k + 1, 3):
+            swap = pivot == i
+            rows[k], rows[i] = (
+                torch.where(swap[:, None], rows[i], rows[k]),
+                torch.where(swap[:, None], rows[k], rows[i]),
+            )
+            rhs[k], rhs[i] = torch.where(swap, rhs[i], rhs[k]), torch.where(swap, rhs[k], rhs[i])
+        solved = solved & (rows[k][:, k] != 0)
+        for i in range(k + 1, 3):
+            factor = rows[i][:, k] / rows[k][:, k]
+            rows[i] = rows[i] - factor[:, None] * rows[k]  # columns <= k are not read again
+            rhs[i] = rhs[i] - factor * rhs[k]
+    x: list[torch.Tensor] = [rhs[0]] * 3
+    for i in range(2, -1, -1):
+        xi = rhs[i]
+        for j in range(i + 1, 3):
+            xi = xi - rows[i][:, j] * x[j]
+        x[i] = xi / rows[i][:, i]
+    return torch.stack(x, -1), solved
 
 
 def _newton_torch(
@@ -243,6 +291,7 @@ def _newton_torch(
     """The batched shooting loop of :func:`solve_bvp` from the guess ``vel`` [B, 3] with
     steps ``h`` [B, 1]: ``(best_vel [B, 3], converged [B])``."""
     like = h.squeeze(-1)  # [B]: the per-row state's shape, dtype and device
+    tol2 = tol * tol
     eye = torch.eye(3, dtype=start.dtype, device=start.device)
     inf = torch.full_like(like, float("inf"))
     best_vel, best_err = vel, inf
@@ -269,8 +318,8 @@ def _newton_torch(
         if i_p.numel():
             x[~sens] = _shoot(start[i_p], vel[i_p], h[i_p], steps, model, False)[0]
         resid = x - target[idx]
-        err_i = resid.norm(dim=-1)
-        ok = torch.isfinite(err_i) & (vel[idx].norm(dim=-1) <= _MAX_SPEED)
+        err_i = _sq_norm3(resid)  # squared misses [m^2], as best_err
+        ok = torch.isfinite(err_i) & (_sq_norm3(vel[idx]) <= _MAX_SPEED**2)
         err = best_err.index_copy(0, idx, torch.where(ok, err_i, inf[idx]))
         better = err < best_err
         b_i = better[idx]
@@ -281,7 +330,7 @@ def _newton_torch(
         # next) and asks for fresh sensitivities at its next shot when the miss shrank less
         # than tenfold; a failed chord step goes back to the best iterate for them (from
         # there on it is Newton's line search, as if no chord step had been tried).
-        slow = b_i & ~sens & (err_i > 0.1 * best_err[idx])
+        slow = b_i & ~sens & (err_i > _SLOW**2 * best_err[idx])
         failed = ~b_i & ~again_i & ~newton[idx]
         best_err = torch.where(better, err, best_err)
         best_vel = torch.where(better.unsqueeze(-1), vel, best_vel)
@@ -294,9 +343,8 @@ def _newton_torch(
         # Newton (or chord) direction at a new best iterate; otherwise retry the old one,
         # halved.
         jac = torch.where(at_best[:, None, None], jac_best[idx], eye)
-        step, info = torch.linalg.solve_ex(jac, resid.nan_to_num().unsqueeze(-1))
-        step = step.squeeze(-1)
-        good_i = at_best & (info == 0) & torch.isfinite(step).all(-1)
+        step, solved = _solve3(jac, resid.nan_to_num())
+        good_i = at_best & solved & torch.isfinite(step).all(-1)
         good_step = torch.zeros_like(better).index_copy(0, idx, good_i)
         direction = direction.index_copy(
             0, idx, torch.where(good_i.unsqueeze(-1), step, direction[idx])
@@ -304,7 +352,7 @@ def _newton_torch(
         fail = torch.zeros_like(better).index_copy(0, idx, failed)
         new_dir = torch.zeros_like(better).index_copy(0, idx, at_best)
         scale = torch.where(new_dir, torch.ones_like(scale), 0.5 * scale)
-        active = (best_err > tol) & ((scale >= _MIN_SCALE) | fail) & ~(new_dir & ~good_step)
+        active = (best_err > tol2) & ((scale >= _MIN_SCALE) | fail) & ~(new_dir & ~good_step)
         active &= tries <= max_iter
         if not bool(active.any()):
             break
@@ -312,4 +360,4 @@ def _newton_torch(
         vel = torch.where((active & ~fail).unsqueeze(-1), trial, best_vel)
         regrab = fail
         shoot = active
-    return best_vel, best_err <= tol
+    return best_vel, best_err <= tol2
