@@ -157,8 +157,9 @@ def _clean(a, big):  # noqa: ANN001, ANN202
 @numba.njit(cache=True, error_model="numpy")
 def _solve3(a, r, out):  # noqa: ANN001, ANN202
     """Solves ``a x = r`` (``a`` [3, 3], overwritten by its LU factors; ``r`` [3]) into
-    ``out`` [3] by Gaussian elimination with partial pivoting in LAPACK getrf/getrs order;
-    False (as getrf's info > 0) when a pivot is exactly zero."""
+    ``out`` [3] by Gaussian elimination with partial pivoting (LAPACK getrf's pivot choice,
+    division by the pivot rather than its reciprocal); False (as getrf's info > 0) when a
+    pivot is exactly zero. ``bvp._solve3`` repeats these operations on torch tensors."""
     for i in range(3):
         out[i] = r[i]
     for k in range(3):
