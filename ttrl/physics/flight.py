@@ -1,18 +1,22 @@
 """Ball trajectory prediction phi_ivp: free flight (eq. 1) plus table bounces (eq. 2).
 
-The integrator is our own fixed-step RK4 in torch rather than scipy's ``solve_ivp``:
-it is batched over balls and runs on the GPU inside the simulator and the agents
-(``benchmarks/bench_physics.py`` measures it against a loop of ``solve_ivp`` calls).
+The integrator is our own fixed-step RK4 rather than scipy's ``solve_ivp``: it is batched
+over balls and runs on the GPU inside the simulator and the agents
+(``benchmarks/bench_physics.py`` measures it against a loop of ``solve_ivp`` calls). On the
+CPU without autograd the same algorithm runs as a compiled numba kernel, one ball at a time
+(:mod:`ttrl.physics._flight_kernels`); elsewhere it is the torch loop below.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from ttrl.physics import _flight_kernels as kernels
 from ttrl.physics._checks import (
     check_batch,
     check_like,
@@ -119,9 +123,8 @@ def _hermite(
 
 
 # The bounce branch below is written with operators and ``xp.<fn>`` calls only, so that one
-# implementation runs on torch tensors (accelerators, autograd) and on numpy arrays: on CPU
-# the few balls that meet the table in a step are handled in numpy, whose per-op overhead on
-# tiny arrays is several times below torch's (benchmarks/bench_physics.py).
+# implementation runs on torch tensors and on numpy arrays. The CPU kernel
+# (ttrl/physics/_flight_kernels.py) repeats these operations in the same order per ball.
 
 
 def _lo(x, lo: float, xp):
@@ -223,18 +226,6 @@ def _surely_off(p0, v0, p1, h: float, model: BallModel, xp):
     return off
 
 
-def _crossing_flag(p0, v0, a0, h: float, model: BallModel):
-    """Numpy: the instant ``tau [n]`` at which columns ``p0, v0, a0 [3, n]`` cross the contact
-    plane downwards within a step of ``h`` s, from the local quadratic at the step start
-    (~1e-9 s off the exact root here), and whether that is a bounce ``[n]`` (inside the
-    footprint, moving down): the bounce test of :func:`_bounce_in_step` without the bounce."""
-    c = p0[2:3] - model.contact_height
-    tau = np.minimum(np.maximum(_down_crossing(c, v0[2:3], a0[2:3], np), 0.0), h)
-    pc = p0 + v0 * tau + (0.5 * tau * tau) * a0
-    on = (np.abs(pc[0]) <= model.table.half_length) & (np.abs(pc[1]) <= model.table.half_width)
-    return tau[0], on & (v0[2] + a0[2] * tau[0] < -_REST_SPEED)
-
-
 def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model, xp):
     """Columns ``p0, v0 [3, n]`` (acceleration ``a0``) that cross the contact plane
     downwards within a step of ``h`` s.
@@ -324,7 +315,7 @@ def _step_with_table(
 
     ``sync_free`` (used on accelerators) computes the bounce branch for every column and
     selects with ``torch.where``: no host synchronisation. Otherwise (CPU with autograd;
-    without autograd :func:`predict` runs :func:`_integrate_np`) only the crossing columns
+    without autograd :func:`predict` runs the compiled kernel) only the crossing columns
     are gathered and handled.
     """
     zc, drag = model.contact_height, model.drag
@@ -353,8 +344,9 @@ def _step_with_table(
     if not bool(cand.any()):
         return new_p, new_v, new_a, samples, None
     idx = cand.nonzero()[:, 0]
-    # Crossings whose whole step lies off the footprint keep the plain step (see
-    # _integrate_np); the rest get the exact in-step bounce.
+    # Crossings whose whole step lies off the footprint keep the plain step (a crossing
+    # there is no bounce, and the same path to RK4's ~1e-12 m as the free flight split at
+    # the crossing); the rest get the exact in-step bounce.
     idx = idx[~_surely_off(p[:, idx], v[:, idx], new_p[:, idx], h, model, torch)]
     if idx.numel() == 0:
         return new_p, new_v, new_a, samples, None
@@ -424,7 +416,6 @@ def predict(
         substeps = check_positive_int("substeps", substeps)
     max_step = check_positive("max_step", max_step)
     n_out = math.floor(horizon / dt + 1e-9) + 1
-    schedule = _schedule(n_out, dt, substeps, max_step)
     grad = torch.is_grad_enabled() and (pos.requires_grad or vel.requires_grad)
     if resolve is not None:
         resolve = torch.as_tensor(resolve).to(device="cpu", dtype=torch.int64)
@@ -434,7 +425,8 @@ def predict(
             raise ValueError("resolve: must be >= 0")
         resolve = resolve.expand(pos.shape[0])
     if pos.device.type == "cpu" and not grad:
-        return _integrate_np(pos, vel, n_out, dt, schedule, model, resolve)
+        return _integrate_cpu(pos, vel, n_out, dt, substeps, max_step, model, resolve)
+    schedule = _schedule(n_out, dt, substeps, max_step)
     return _integrate(pos, vel, n_out, dt, schedule, model, sync_free=pos.device.type != "cpu")
 
 
@@ -519,94 +511,105 @@ def _integrate(
     )
 
 
-def _integrate_np(
+@functools.lru_cache(maxsize=64)
+def _kernel_constants(model: BallModel, dtype: np.dtype) -> np.ndarray:
+    """The constants vector ``c`` of the CPU kernel (``_flight_kernels``' indices), in
+    ``dtype``: computed in float64 like the Python floats of the array code, then rounded."""
+    zc, gm, tab = model.contact_height, model.gravity, model.table
+    values = {
+        kernels.ZERO: 0.0,
+        kernels.HALF: 0.5,
+        kernels.ONE: 1.0,
+        kernels.TWO: 2.0,
+        kernels.THREE: 3.0,
+        kernels.SIX: 6.0,
+        kernels.TINY: 1e-30,
+        kernels.DRAG: model.drag,
+        kernels.GRAV: gm,
+        kernels.GZ: -gm,
+        kernels.ZC: zc,
+        kernels.PLANE: zc - _PLANE_SLACK,
+        kernels.HL: tab.half_length,
+        kernels.HW: tab.half_width,
+        kernels.NEG_REST: -_REST_SPEED,
+        kernels.KX: model.k_table[0],
+        kernels.KY: model.k_table[1],
+        kernels.KZ: model.k_table[2],
+        kernels.BELOW_ONE: 1.0 - 1e-6,
+        kernels.HALF_G: 0.5 * gm,
+        kernels.MARGIN: 1e-6,
+    }
+    c = np.empty(kernels.N_CONSTANTS, dtype=dtype)
+    for i, x in values.items():
+        c[i] = x
+    c.flags.writeable = False  # shared by every call (cached)
+    return c
+
+
+@functools.lru_cache(maxsize=64)
+def _kernel_plan(
+    n_out: int, dt: float, substeps: int | None, max_step: float, gravity: float, dtype: np.dtype
+) -> tuple[np.ndarray, ...]:
+    """:func:`_schedule` as the CPU kernel's tables: the distinct step kinds ``(h, fracs)``
+    with their constants and interior-sample tables, and per step its kind and the samples it
+    ends on (see ``_flight_kernels.integrate``)."""
+    kinds: dict[tuple[float, tuple[float, ...]], int] = {}
+    steps, n_samples = [], []
+    for h, fracs, n in _schedule(n_out, dt, substeps, max_step):
+        steps.append(kinds.setdefault((h, fracs), len(kinds)))
+        n_samples.append(n)
+    kind_f = np.empty((len(kinds), 6), dtype=dtype)
+    kind_f0 = np.empty(len(kinds), dtype=np.int64)
+    kind_nf = np.empty(len(kinds), dtype=np.int64)
+    weights, t_flag, t_in = [], [], []
+    for (h, fracs), j in kinds.items():
+        kind_f[j] = (h, 0.5 * h, h * h / 6.0, h / 6.0, gravity * h, 0.5 * h * h)
+        kind_f0[j], kind_nf[j] = len(t_flag), len(fracs)
+        weights += [_hermite_weights(f) for f in fracs]
+        t_flag += [f * h for f in fracs]  # rounded from float64, as the flags' times were
+        # The bounce branch's sample times: fractions and h rounded first, then multiplied.
+        t_in += list(np.asarray(fracs, dtype=dtype) * dtype.type(h))
+    tables = (
+        kind_f,
+        kind_f0,
+        kind_nf,
+        np.asarray(weights, dtype=dtype).reshape(-1, 4),
+        np.asarray(t_flag, dtype=dtype),
+        np.asarray(t_in, dtype=dtype),
+        np.asarray(steps, dtype=np.int64),
+        np.asarray(n_samples, dtype=np.int64),
+    )
+    for x in tables:
+        x.flags.writeable = False  # shared by every call (cached)
+    return tables
+
+
+def _integrate_cpu(
     pos: torch.Tensor,
     vel: torch.Tensor,
     n_out: int,
     dt: float,
-    schedule: list[tuple[float, tuple[float, ...], int]],
+    substeps: int | None,
+    max_step: float,
     model: BallModel,
     resolve: torch.Tensor | None = None,
 ) -> BallTrajectory:
-    """:func:`_integrate` on the CPU without autograd, in numpy: the same steps with the
-    same operators (:func:`_rk4_x`, :func:`_hermite_x`, :func:`_bounce_in_step`); numpy's
-    per-op overhead on these [3, B] arrays is about a third of torch's, and the loop is
-    nothing but small ops (``benchmarks/bench_physics.py``). ``resolve``: see
-    :func:`predict` (bounces past it cost a few ops instead of the bounce branch's ~130)."""
-    left = None if resolve is None else resolve.numpy().astype(np.int64, copy=True)
-    g = model.gravity_vector(pos).unsqueeze(-1).numpy()  # [3, 1]
-    k = model.k_table_tensor(pos).unsqueeze(-1).numpy()
-    drag, zc = model.drag, model.contact_height
+    """:func:`_integrate` on the CPU without autograd, by the compiled kernel
+    (``_flight_kernels.integrate``, the same steps and operations one ball at a time, written
+    straight into the batch-major outputs). ``resolve``: see :func:`predict`."""
     b = pos.shape[0]
-    dtype = pos.numpy().dtype
-    out_pos = np.empty((n_out, 3, b), dtype=dtype)
-    out_vel = np.empty((n_out, 3, b), dtype=dtype)
-    bounce = np.zeros((n_out, b), dtype=bool)
-    p, v = np.ascontiguousarray(pos.numpy().T), np.ascontiguousarray(vel.numpy().T)
-    a = _acc_x(v, g, drag, np)
-    out_pos[0], out_vel[0] = p, v
-    i = 0  # last sample written
-    times_of: dict[tuple[float, tuple[float, ...]], np.ndarray] = {}
-    weights_of: dict[tuple[float, ...], list[np.ndarray]] = {}
-    for h, fracs, n_samples in schedule:
-        new_p, new_v = _rk4_x(p, v, h, g, drag, np, k1=a)
-        new_a = _acc_x(new_v, g, drag, np)
-        if fracs:
-            # All interior samples of the step at once ([F, 3, B], the Hermite weights as
-            # [F, 1, 1] columns): _hermite_x's operations, a third as many numpy calls.
-            if fracs not in weights_of:
-                w = np.array([_hermite_weights(f) for f in fracs], dtype=dtype)
-                weights_of[fracs] = [w[:, c].reshape(-1, 1, 1) for c in range(4)]
-                if len(fracs) == 1:  # python floats: broadcasting a [1, 1, 1] costs more
-                    weights_of[fracs] = list(_hermite_weights(fracs[0]))
-            w = weights_of[fracs]
-            inner = slice(i + 1, i + 1 + len(fracs))
-            out_pos[inner] = _hermite_x(p, v, new_p, new_v, h, w)
-            out_vel[inner] = _hermite_x(v, a, new_v, new_a, h, w)
-        idx = np.flatnonzero((p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc))
-        if idx.size:
-            # A crossing whose whole step lies off the footprint is no bounce: it keeps the
-            # plain step instead of the free flight split at the crossing (the same path to
-            # RK4's ~1e-12 m here), which skips the bounce branch for balls leaving past the
-            # table's edges.
-            idx = idx[~_surely_off(p[:, idx], v[:, idx], new_p[:, idx], h, model, np)]
-        key = (h, fracs)
-        if idx.size and key not in times_of:
-            times_of[key] = np.array([f * h for f in fracs], dtype=dtype)
-        if idx.size and left is not None:
-            lazy = left[idx] <= 0
-            if lazy.any():
-                # Past their resolved bounces: flag the bounce, leave the state unspecified.
-                li = idx[lazy]
-                idx = idx[~lazy]
-                li = li[left[li] == 0]  # after an unresolved bounce nothing more is flagged
-                tau, flag = _crossing_flag(p[:, li], v[:, li], a[:, li], h, model)
-                bounce[i + 1 + np.searchsorted(times_of[key], tau[flag]), li[flag]] = True
-                left[li[flag]] = -1
-        if idx.size:
-            bp, bv, ba, tau, flag, bs = _bounce_in_step(
-                p[:, idx], v[:, idx], a[:, idx], h, fracs, g, k, model, np
-            )
-            new_p[:, idx], new_v[:, idx], new_a[:, idx] = bp, bv, ba
-            for j, (sp, sv) in enumerate(bs):
-                out_pos[i + 1 + j][:, idx], out_vel[i + 1 + j][:, idx] = sp, sv
-            # Flag the first sample at or after each bounce (see _integrate).
-            first = np.searchsorted(times_of[key], tau[flag])
-            bounce[i + 1 + first, idx[flag]] = True
-            if left is not None:
-                left[idx[flag]] -= 1
-        p, v, a = new_p, new_v, new_a
-        if n_samples:
-            i += n_samples
-            out_pos[i], out_vel[i] = p, v
+    p = np.ascontiguousarray(pos.detach().numpy())
+    v = np.ascontiguousarray(vel.detach().numpy())
+    c = _kernel_constants(model, p.dtype)
+    plan = _kernel_plan(n_out, dt, substeps, max_step, model.gravity, p.dtype)
+    lazy = resolve is not None
+    left = np.ascontiguousarray(resolve.numpy()) if lazy else np.zeros(0, dtype=np.int64)
+    out_pos = torch.empty(b, n_out, 3, dtype=pos.dtype)
+    out_vel = torch.empty(b, n_out, 3, dtype=pos.dtype)
+    bounce = torch.zeros(b, n_out, dtype=torch.bool)
+    kernels.integrate(p, v, c, *plan, left, lazy, out_pos.numpy(), out_vel.numpy(), bounce.numpy())
     t = torch.arange(n_out, dtype=pos.dtype) * dt
-    # torch's 2-D transpose copy is several times faster than numpy's here.
-    return BallTrajectory(
-        t=t,
-        pos=_to_batch_major(torch.from_numpy(out_pos)),
-        vel=_to_batch_major(torch.from_numpy(out_vel)),
-        bounce=torch.from_numpy(bounce).T.contiguous(),
-    )
+    return BallTrajectory(t=t, pos=out_pos, vel=out_vel, bounce=bounce)
 
 
 def _to_batch_major(x: torch.Tensor) -> torch.Tensor:

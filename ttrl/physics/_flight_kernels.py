@@ -1,0 +1,294 @@
+"""Compiled CPU kernel of :func:`ttrl.physics.predict` (numba): one ball at a time, scalar code.
+
+It implements the algorithm of :mod:`ttrl.physics.flight`'s torch loop (RK4 of eq. 1, Hermite
+dense output, the exact in-step table bounce of eq. 2, the hops of a ball coming to rest,
+lazy ``resolve`` bounces) with the operations in the same order, so that it matches the
+vectorised numpy implementation it replaced bit for bit (float64; float32 to ~1 ulp where
+libm's ``log``/``pow`` differ) and the torch loop to round-off. Our own code rather than a
+library's: it is that algorithm, and the loop over balls and steps in compiled scalar code
+costs a fraction of the per-operation overhead of any array library on ``[3, B]`` arrays.
+
+Every floating constant comes in the input's dtype through the vector ``c`` (indices below)
+or the per-step-kind tables: numba would promote ``float32 * 0.5`` to float64, where numpy
+and torch keep float32 (a Python float is cast to the array's dtype first). Constants that
+the array code computed from Python floats (``h * h / 6``, ``zc - slack``, ...) are computed
+in float64 by the caller and then rounded, as the array code did.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+# Indices into the constants vector ``c`` (see :func:`ttrl.physics.flight._kernel_constants`).
+ZERO, HALF, ONE, TWO, THREE, SIX = 0, 1, 2, 3, 4, 5
+TINY = 6  # 1e-30: floor of denominators
+DRAG, GRAV, GZ, ZC, PLANE = 7, 8, 9, 10, 11  # C_d, g, -g, contact height, zc - plane slack
+HL, HW, NEG_REST = 12, 13, 14  # footprint half length / width, -_REST_SPEED
+KX, KY, KZ = 15, 16, 17  # k_table
+BELOW_ONE, HALF_G, MARGIN = 18, 19, 20  # 1 - 1e-6, 0.5 g, _surely_off's 1e-6 m
+N_CONSTANTS = 21
+
+# Per step kind (columns of ``kind_f``): h, 0.5 h, h^2 / 6, h / 6, g h, 0.5 h^2.
+K_H, K_HALF, K_H2_6, K_H_6, K_GH, K_HH2 = 0, 1, 2, 3, 4, 5
+
+
+@numba.njit(cache=True)
+def _lo(x: float, lo: float) -> float:
+    """``np.maximum(x, lo)`` for finite scalars."""
+    return x if x >= lo else lo
+
+
+@numba.njit(cache=True)
+def _hi(x: float, hi: float) -> float:
+    """``np.minimum(x, hi)`` for finite scalars."""
+    return x if x <= hi else hi
+
+
+@numba.njit(cache=True)
+def _acc(vx: float, vy: float, vz: float, c: np.ndarray) -> tuple[float, float, float]:
+    """Eq. (1): ``g - C_d |v| v``."""
+    s = c[DRAG] * np.sqrt(vx * vx + vy * vy + vz * vz)
+    return c[ZERO] - s * vx, c[ZERO] - s * vy, c[GZ] - s * vz
+
+
+@numba.njit(cache=True)
+def _rk4(px, py, pz, vx, vy, vz, ax, ay, az, h, half, h2_6, h_6, c):  # floats, c: np.ndarray
+    """One RK4 step of ``h`` (``half = h / 2``, ``h2_6 = h^2 / 6``, ``h_6 = h / 6``) from the
+    acceleration ``a`` at ``v``; the position average reduces to ``h v + h^2/6 (k1+k2+k3)``."""
+    bx, by, bz = _acc(vx + half * ax, vy + half * ay, vz + half * az, c)
+    cx, cy, cz = _acc(vx + half * bx, vy + half * by, vz + half * bz, c)
+    dx, dy, dz = _acc(vx + h * cx, vy + h * cy, vz + h * cz, c)
+    two = c[TWO]
+    return (
+        px + h * vx + h2_6 * (ax + bx + cx),
+        py + h * vy + h2_6 * (ay + by + cy),
+        pz + h * vz + h2_6 * (az + bz + cz),
+        vx + h_6 * (ax + two * (bx + cx) + dx),
+        vy + h_6 * (ay + two * (by + cy) + dy),
+        vz + h_6 * (az + two * (bz + cz) + dz),
+    )
+
+
+@numba.njit(cache=True)
+def _rk4_var(px, py, pz, vx, vy, vz, ax, ay, az, h, c):  # floats, c: np.ndarray
+    """:func:`_rk4` for a step ``h`` computed in the kernel (its fractions in the dtype)."""
+    return _rk4(px, py, pz, vx, vy, vz, ax, ay, az, h, c[HALF] * h, h * h / c[SIX], h / c[SIX], c)
+
+
+@numba.njit(cache=True)
+def _hermite_w(s: float, c: np.ndarray) -> tuple[float, float, float, float]:
+    """Cubic Hermite basis (h00, h01, h10, h11) at ``s`` in [0, 1]."""
+    s2 = s * s
+    s3 = s2 * s
+    two, three = c[TWO], c[THREE]
+    return two * s3 - three * s2 + c[ONE], three * s2 - two * s3, s3 - two * s2 + s, s3 - s2
+
+
+@numba.njit(cache=True)
+def _herm(x0, d0, x1, d1, h, w0, w1, w2, w3):  # floats -> float
+    """Cubic Hermite interpolant of one component from values ``x`` and derivatives ``d``."""
+    return w0 * x0 + w1 * x1 + h * (w2 * d0 + w3 * d1)
+
+
+@numba.njit(cache=True)
+def _down_crossing(cc: float, vz: float, az: float, c: np.ndarray) -> float:
+    """Time at which ``cc + vz t + az t^2 / 2`` falls through 0 (the later root when rising
+    first, else the first), without cancellation."""
+    sq = np.sqrt(_lo(vz * vz - c[TWO] * az * cc, c[ZERO]))
+    if vz > 0:
+        return (vz + sq) / _lo(-az, c[TINY])
+    return c[TWO] * cc / _lo(sq - vz, c[TINY])
+
+
+@numba.njit(cache=True)
+def _hops(px, py, vx, vy, vz0, r, c):  # floats, c: np.ndarray -> 6 floats
+    """State ``r`` s after a bounce at ``(px, py, zc)`` left the ball at ``v`` too slow to
+    leave the table within the step: the closed-form drag-free hops of
+    ``ttrl.physics.flight._hops`` (rest on the table after the last one)."""
+    zc, gm = c[ZC], c[GRAV]
+    q = _hi(-c[KZ], c[BELOW_ONE])
+    kx, ky = c[KX], c[KY]
+    kqx, kqy = _hi(kx * q, c[BELOW_ONE]), _hi(ky * q, c[BELOW_ONE])
+    vz = _lo(vz0, c[ZERO])
+    period = c[TWO] * vz / gm  # the first hop
+    one_q = c[ONE] - q
+    if r >= period / one_q:  # all hops done: at rest
+        zero = c[ZERO]
+        return (
+            px + vx * period / (c[ONE] - kqx),
+            py + vy * period / (c[ONE] - kqy),
+            zc,
+            zero * vx,
+            zero * vy,
+            zero * vz0,
+        )
+    ratio = _hi(_lo(c[ONE] - r * one_q / _lo(period, c[TINY]), c[TINY]), c[ONE])
+    n = np.floor(np.log(ratio) / np.log(q))  # whole hops in r
+    qn = q**n
+    s = _lo(r - period * (c[ONE] - qn) / one_q, c[ZERO])  # time into the current hop
+    ktx, kty = kx**n, ky**n
+    x = px + vx * period * (c[ONE] - kqx**n) / (c[ONE] - kqx) + vx * ktx * s
+    y = py + vy * period * (c[ONE] - kqy**n) / (c[ONE] - kqy) + vy * kty * s
+    vz_n = vz * qn
+    z = zc + vz_n * s - c[HALF_G] * s * s
+    return x, y, z, vx * ktx, vy * kty, vz_n - gm * s
+
+
+@numba.njit(cache=True)
+def _surely_off(p0x, p0y, vx, vy, vz, p1x, p1y, gh, hh2, c):  # floats, c -> bool
+    """The step from ``p0`` (velocity ``v``) to ``p1`` lies off the footprint in x or y
+    (its path leaves the chord by at most ``|a| h^2 / 8``, bounded with slack)."""
+    speed = np.sqrt(vx * vx + vy * vy + vz * vz) + gh
+    margin = (c[GRAV] + c[DRAG] * speed * speed) * hh2 + c[MARGIN]
+    lo, hi = min(p0x, p1x), max(p0x, p1x)
+    if lo > c[HL] + margin or hi < -c[HL] - margin:
+        return True
+    lo, hi = min(p0y, p1y), max(p0y, p1y)
+    return lo > c[HW] + margin or hi < -c[HW] - margin
+
+
+@numba.njit(cache=True)
+def _first_sample(times: np.ndarray, f0: int, nf: int, tau: float) -> int:
+    """``np.searchsorted(times[f0:f0 + nf], tau, 'left')``: interior sample times before ``tau``."""
+    j = 0
+    while j < nf and times[f0 + j] < tau:
+        j += 1
+    return j
+
+
+@numba.njit(cache=True)
+def _crossing(p0x, p0y, p0z, v0x, v0y, v0z, a0x, a0y, a0z, h, c):  # -> (tau, bool)
+    """Instant ``tau`` of the downward plane crossing within ``h`` from the local quadratic
+    at the step start, and whether it is a bounce (in the footprint, moving down)."""
+    tau = _hi(_lo(_down_crossing(p0z - c[ZC], v0z, a0z, c), c[ZERO]), h)
+    half_tt = c[HALF] * tau * tau
+    on = abs(p0x + v0x * tau + half_tt * a0x) <= c[HL]
+    on = on and abs(p0y + v0y * tau + half_tt * a0y) <= c[HW]
+    return tau, on and v0z + a0z * tau < c[NEG_REST]
+
+
+@numba.njit(cache=True)
+def _bounce(p0x, p0y, p0z, v0x, v0y, v0z, a0x, a0y, a0z, h, t_in, f0, nf, c, op, ov, b, i):
+    """A step of ``h`` that crosses the contact plane: RK4 to the crossing (the root of the
+    local quadratic, refined once the same way, then a Taylor move onto it), eq. (2) there if
+    the contact point lies in the footprint, RK4 (or the hops) over the rest of the step.
+    Writes the interior samples at times ``t_in[f0:f0 + nf]`` into ``op, ov [b, i + 1 + j]``
+    (cubic Hermite on their side of the bounce). Returns the state and acceleration at the
+    step end, ``tau`` and whether it is a bounce to flag."""
+    zc = c[ZC]
+    tau0 = _hi(_lo(_down_crossing(p0z - zc, v0z, a0z, c), c[ZERO]), h)
+    px, py, pz, vx, vy, vz = _rk4_var(p0x, p0y, p0z, v0x, v0y, v0z, a0x, a0y, a0z, tau0, c)
+    ax, ay, az = _acc(vx, vy, vz, c)
+    tau = _hi(_lo(tau0 + _down_crossing(pz - zc, vz, az, c), c[ZERO]), h)
+    d = tau - tau0
+    dd = c[HALF] * d * d
+    px, py, pz = px + vx * d + dd * ax, py + vy * d + dd * ay, pz + vz * d + dd * az
+    ix, iy, iz = vx + ax * d, vy + ay * d, vz + az * d  # v_in
+    on = abs(px) <= c[HL] and abs(py) <= c[HW]
+    flag = on and iz < c[NEG_REST]
+    if on:
+        ux, uy, uz = ix * c[KX], iy * c[KY], iz * c[KZ]  # v_out, eq. (2)
+    else:
+        ux, uy, uz = ix, iy, iz
+    bx, by, bz = _acc(ux, uy, uz, c)  # a_out
+    rest_h = h - tau
+    ex, ey, ez, wx, wy, wz = _rk4_var(px, py, pz, ux, uy, uz, bx, by, bz, rest_h, c)
+    again = on and ez < zc
+    if again:
+        ex, ey, ez, wx, wy, wz = _hops(px, py, ux, uy, uz, rest_h, c)
+    fx, fy, fz = _acc(wx, wy, wz, c)  # a_end
+    if nf:
+        jx, jy, jz = _acc(ix, iy, iz, c)  # a_in
+        t_pre = _lo(tau, c[TINY])
+        t_post = _lo(rest_h, c[TINY])
+        for j in range(nf):
+            t = t_in[f0 + j]
+            k = i + 1 + j
+            if t < tau:
+                w0, w1, w2, w3 = _hermite_w(_hi(t / t_pre, c[ONE]), c)
+                op[b, k, 0] = _herm(p0x, v0x, px, ix, tau, w0, w1, w2, w3)
+                op[b, k, 1] = _herm(p0y, v0y, py, iy, tau, w0, w1, w2, w3)
+                op[b, k, 2] = _herm(p0z, v0z, pz, iz, tau, w0, w1, w2, w3)
+                ov[b, k, 0] = _herm(v0x, a0x, ix, jx, tau, w0, w1, w2, w3)
+                ov[b, k, 1] = _herm(v0y, a0y, iy, jy, tau, w0, w1, w2, w3)
+                ov[b, k, 2] = _herm(v0z, a0z, iz, jz, tau, w0, w1, w2, w3)
+            elif again:
+                sx, sy, sz, qx, qy, qz = _hops(px, py, ux, uy, uz, _lo(t - tau, c[ZERO]), c)
+                op[b, k, 0], op[b, k, 1], op[b, k, 2] = sx, sy, sz
+                ov[b, k, 0], ov[b, k, 1], ov[b, k, 2] = qx, qy, qz
+            else:
+                w0, w1, w2, w3 = _hermite_w(_lo((t - tau) / t_post, c[ZERO]), c)
+                op[b, k, 0] = _herm(px, ux, ex, wx, rest_h, w0, w1, w2, w3)
+                op[b, k, 1] = _herm(py, uy, ey, wy, rest_h, w0, w1, w2, w3)
+                op[b, k, 2] = _herm(pz, uz, ez, wz, rest_h, w0, w1, w2, w3)
+                ov[b, k, 0] = _herm(ux, bx, wx, fx, rest_h, w0, w1, w2, w3)
+                ov[b, k, 1] = _herm(uy, by, wy, fy, rest_h, w0, w1, w2, w3)
+                ov[b, k, 2] = _herm(uz, bz, wz, fz, rest_h, w0, w1, w2, w3)
+    return ex, ey, ez, wx, wy, wz, fx, fy, fz, tau, flag
+
+
+@numba.njit(cache=True)
+def integrate(
+    pos, vel, c, kind_f, kind_f0, kind_nf, weights, t_flag, t_in, steps, n_samples, left, lazy,
+    out_pos, out_vel, bounce,
+):  # fmt: skip
+    """Predict every ball of ``pos, vel [B, 3]`` over the steps of ``steps`` (step kind
+    indices) into ``out_pos, out_vel [B, T, 3]`` and ``bounce [B, T]`` (zeroed by the caller).
+
+    Step kind ``s``: constants ``kind_f[s]`` (``K_*`` columns), interior samples
+    ``f0 = kind_f0[s]`` to ``f0 + kind_nf[s]`` of the tables ``weights [F, 4]`` (Hermite
+    basis), ``t_flag [F]`` (times for the bounce flags) and ``t_in [F]`` (times for the
+    samples of the bounce branch). ``n_samples [S]``: output samples each step ends on.
+    ``lazy``: ``left [B]`` counts the bounces still to resolve per ball; past them a bounce
+    is flagged (the next one only) and the ball passes the plane.
+    """
+    zc, plane = c[ZC], c[PLANE]
+    for b in range(pos.shape[0]):
+        px, py, pz = pos[b, 0], pos[b, 1], pos[b, 2]
+        vx, vy, vz = vel[b, 0], vel[b, 1], vel[b, 2]
+        ax, ay, az = _acc(vx, vy, vz, c)
+        out_pos[b, 0, 0], out_pos[b, 0, 1], out_pos[b, 0, 2] = px, py, pz
+        out_vel[b, 0, 0], out_vel[b, 0, 1], out_vel[b, 0, 2] = vx, vy, vz
+        todo = left[b] if lazy else 0
+        i = 0  # last sample written
+        for s in range(steps.shape[0]):
+            kd = steps[s]
+            h = kind_f[kd, K_H]
+            nx, ny, nz, ux, uy, uz = _rk4(
+                px, py, pz, vx, vy, vz, ax, ay, az,
+                h, kind_f[kd, K_HALF], kind_f[kd, K_H2_6], kind_f[kd, K_H_6], c,
+            )  # fmt: skip
+            bx, by, bz = _acc(ux, uy, uz, c)
+            f0, nf = kind_f0[kd], kind_nf[kd]
+            for j in range(nf):
+                w0, w1, w2, w3 = weights[f0 + j, 0], weights[f0 + j, 1], weights[f0 + j, 2], weights[f0 + j, 3]  # fmt: skip  # noqa: E501
+                k = i + 1 + j
+                out_pos[b, k, 0] = _herm(px, vx, nx, ux, h, w0, w1, w2, w3)
+                out_pos[b, k, 1] = _herm(py, vy, ny, uy, h, w0, w1, w2, w3)
+                out_pos[b, k, 2] = _herm(pz, vz, nz, uz, h, w0, w1, w2, w3)
+                out_vel[b, k, 0] = _herm(vx, ax, ux, bx, h, w0, w1, w2, w3)
+                out_vel[b, k, 1] = _herm(vy, ay, uy, by, h, w0, w1, w2, w3)
+                out_vel[b, k, 2] = _herm(vz, az, uz, bz, h, w0, w1, w2, w3)
+            # A crossing whose whole step lies off the footprint is no bounce: the plain step.
+            gh, hh2 = kind_f[kd, K_GH], kind_f[kd, K_HH2]
+            if pz >= plane and nz < zc and not _surely_off(px, py, vx, vy, vz, nx, ny, gh, hh2, c):
+                if lazy and todo <= 0:
+                    if todo == 0:  # after an unresolved bounce nothing more is flagged
+                        tau, flag = _crossing(px, py, pz, vx, vy, vz, ax, ay, az, h, c)
+                        if flag:
+                            bounce[b, i + 1 + _first_sample(t_flag, f0, nf, tau)] = True
+                            todo = -1
+                else:
+                    nx, ny, nz, ux, uy, uz, bx, by, bz, tau, flag = _bounce(
+                        px, py, pz, vx, vy, vz, ax, ay, az,
+                        h, t_in, f0, nf, c, out_pos, out_vel, b, i,
+                    )  # fmt: skip
+                    if flag:
+                        bounce[b, i + 1 + _first_sample(t_flag, f0, nf, tau)] = True
+                        todo -= 1
+            px, py, pz, vx, vy, vz, ax, ay, az = nx, ny, nz, ux, uy, uz, bx, by, bz
+            if n_samples[s]:
+                i += n_samples[s]
+                out_pos[b, i, 0], out_pos[b, i, 1], out_pos[b, i, 2] = px, py, pz
+                out_vel[b, i, 0], out_vel[b, i, 1], out_vel[b, i, 2] = vx, vy, vz
