@@ -181,7 +181,7 @@ def test_bounce_instant_found_inside_a_long_step() -> None:
 
 @pytest.mark.parametrize("dt, max_step", [(DT, 0.02), (0.001, 0.01), (0.01, 0.02)])
 def test_cpu_kernel_and_torch_paths_agree(dt: float, max_step: float) -> None:
-    """The compiled CPU kernel (one ball at a time) against the torch loop (one Hermite
+    """The compiled CPU kernel (per ball, scalar code) against the torch loop (one Hermite
     sample at a time over the batch), slow hopping balls included: the same trajectory
     (more in test_ball_flight_kernel.py)."""
     pos0, vel0 = launch_states(10, seed=3)

@@ -2,9 +2,9 @@
 
 The torch loop (``flight._integrate``, the accelerator and autograd path) is an independent
 implementation of the same algorithm: vectorised over balls, torch's fused operators, a
-gather/scatter of the crossing columns. The kernel runs one ball at a time in scalar code.
-Both are also checked against scipy's ``solve_ivp`` in test_ball_flight.py (predict on the
-CPU without autograd is the kernel).
+gather/scatter of the crossing columns. The kernel runs per-ball scalar code (its plain
+steps vectorised over blocks of balls). Both are also checked against scipy's
+``solve_ivp`` in test_ball_flight.py (predict on the CPU without autograd is the kernel).
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def torch_path(p, v, horizon, dt, substeps=None, max_step=flight_mod.MAX_STEP):
     return flight_mod._integrate(p, v, n_out, dt, schedule, MODEL, sync_free=False)
 
 
-P_MIXED, V_MIXED = mixed_states(160, seed=11)
+P_MIXED, V_MIXED = mixed_states(170, seed=11)  # not a multiple of the kernel's block
 
 
 def test_mixed_batch_covers_every_branch() -> None:

@@ -1,12 +1,15 @@
-"""Compiled CPU kernel of :func:`ttrl.physics.predict` (numba): one ball at a time, scalar code.
+"""Compiled CPU kernel of :func:`ttrl.physics.predict` (numba): per-ball scalar code.
 
 It implements the algorithm of :mod:`ttrl.physics.flight`'s torch loop (RK4 of eq. 1, Hermite
 dense output, the exact in-step table bounce of eq. 2, the hops of a ball coming to rest,
 lazy ``resolve`` bounces) with the operations in the same order, so that it matches the
 vectorised numpy implementation it replaced bit for bit (float64; float32 to ~1 ulp where
 libm's ``log``/``pow`` differ) and the torch loop to round-off. Our own code rather than a
-library's: it is that algorithm, and the loop over balls and steps in compiled scalar code
-costs a fraction of the per-operation overhead of any array library on ``[3, B]`` arrays.
+library's: it is that algorithm, and the loop over balls and steps in compiled code costs a
+fraction of the per-operation overhead of any array library on ``[3, B]`` arrays. Balls go
+in blocks of ``BLOCK``, step by step: the plain RK4 steps of a block are one branch-free
+loop that LLVM vectorises (the same IEEE operations per ball), and the few balls that cross
+the table plane in a step are handled one by one.
 
 Every floating constant comes in the input's dtype through the vector ``c`` (indices below)
 or the per-step-kind tables: numba would promote ``float32 * 0.5`` to float64, where numpy
@@ -29,6 +32,9 @@ KX, KY, KZ = 15, 16, 17  # k_table
 BELOW_ONE, HALF_G, MARGIN = 18, 19, 20  # 1 - 1e-6, 0.5 g, _surely_off's 1e-6 m
 N_CONSTANTS = 21
 
+# Balls integrated together, step by step (see integrate).
+BLOCK = 32
+
 # Per step kind (columns of ``kind_f``): h, 0.5 h, h^2 / 6, h / 6, g h, 0.5 h^2.
 K_H, K_HALF, K_H2_6, K_H_6, K_GH, K_HH2 = 0, 1, 2, 3, 4, 5
 
@@ -46,10 +52,36 @@ def _hi(x: float, hi: float) -> float:
 
 
 @numba.njit(cache=True)
+def _acc3(vx, vy, vz, drag, zero, gz):  # floats -> 3 floats
+    """Eq. (1): ``g - C_d |v| v`` with ``g = (zero, zero, gz)``."""
+    s = drag * np.sqrt(vx * vx + vy * vy + vz * vz)
+    return zero - s * vx, zero - s * vy, gz - s * vz
+
+
+@numba.njit(cache=True)
 def _acc(vx: float, vy: float, vz: float, c: np.ndarray) -> tuple[float, float, float]:
     """Eq. (1): ``g - C_d |v| v``."""
-    s = c[DRAG] * np.sqrt(vx * vx + vy * vy + vz * vz)
-    return c[ZERO] - s * vx, c[ZERO] - s * vy, c[GZ] - s * vz
+    return _acc3(vx, vy, vz, c[DRAG], c[ZERO], c[GZ])
+
+
+@numba.njit(cache=True)
+def _plain_steps(st, nxt, nb, h, half, h2_6, h_6, drag, zero, gz, two):
+    """:func:`_rk4` and the acceleration at its end for columns ``[:nb]`` of the block state
+    ``st [9, BLOCK]`` (p, v, a) into ``nxt``: branch-free, so LLVM vectorises it."""
+    for r in range(nb):
+        px, py, pz, vx, vy, vz = st[0, r], st[1, r], st[2, r], st[3, r], st[4, r], st[5, r]
+        ax, ay, az = st[6, r], st[7, r], st[8, r]
+        bx, by, bz = _acc3(vx + half * ax, vy + half * ay, vz + half * az, drag, zero, gz)
+        cx, cy, cz = _acc3(vx + half * bx, vy + half * by, vz + half * bz, drag, zero, gz)
+        dx, dy, dz = _acc3(vx + h * cx, vy + h * cy, vz + h * cz, drag, zero, gz)
+        ux = vx + h_6 * (ax + two * (bx + cx) + dx)
+        uy = vy + h_6 * (ay + two * (by + cy) + dy)
+        uz = vz + h_6 * (az + two * (bz + cz) + dz)
+        nxt[0, r] = px + h * vx + h2_6 * (ax + bx + cx)
+        nxt[1, r] = py + h * vy + h2_6 * (ay + by + cy)
+        nxt[2, r] = pz + h * vz + h2_6 * (az + bz + cz)
+        nxt[3, r], nxt[4, r], nxt[5, r] = ux, uy, uz
+        nxt[6, r], nxt[7, r], nxt[8, r] = _acc3(ux, uy, uz, drag, zero, gz)
 
 
 @numba.njit(cache=True)
@@ -244,51 +276,77 @@ def integrate(
     is flagged (the next one only) and the ball passes the plane.
     """
     zc, plane = c[ZC], c[PLANE]
-    for b in range(pos.shape[0]):
-        px, py, pz = pos[b, 0], pos[b, 1], pos[b, 2]
-        vx, vy, vz = vel[b, 0], vel[b, 1], vel[b, 2]
-        ax, ay, az = _acc(vx, vy, vz, c)
-        out_pos[b, 0, 0], out_pos[b, 0, 1], out_pos[b, 0, 2] = px, py, pz
-        out_vel[b, 0, 0], out_vel[b, 0, 1], out_vel[b, 0, 2] = vx, vy, vz
-        todo = left[b] if lazy else 0
+    drag, zero, gz, two = c[DRAG], c[ZERO], c[GZ], c[TWO]
+    n_balls = pos.shape[0]
+    st = np.empty((9, BLOCK), dtype=pos.dtype)  # p, v, a of the block's balls
+    nxt = np.empty((9, BLOCK), dtype=pos.dtype)  # the same one step later
+    todo = np.zeros(BLOCK, dtype=np.int64)
+    # Balls in blocks, each block step by step: the plain RK4 steps of a block vectorise;
+    # the (rare) crossings are then handled ball by ball.
+    for b0 in range(0, n_balls, BLOCK):
+        nb = min(BLOCK, n_balls - b0)
+        for r in range(nb):
+            b = b0 + r
+            px, py, pz = pos[b, 0], pos[b, 1], pos[b, 2]
+            vx, vy, vz = vel[b, 0], vel[b, 1], vel[b, 2]
+            st[0, r], st[1, r], st[2, r], st[3, r], st[4, r], st[5, r] = px, py, pz, vx, vy, vz
+            st[6, r], st[7, r], st[8, r] = _acc(vx, vy, vz, c)
+            out_pos[b, 0, 0], out_pos[b, 0, 1], out_pos[b, 0, 2] = px, py, pz
+            out_vel[b, 0, 0], out_vel[b, 0, 1], out_vel[b, 0, 2] = vx, vy, vz
+            todo[r] = left[b] if lazy else 0
         i = 0  # last sample written
         for s in range(steps.shape[0]):
             kd = steps[s]
             h = kind_f[kd, K_H]
-            nx, ny, nz, ux, uy, uz = _rk4(
-                px, py, pz, vx, vy, vz, ax, ay, az,
-                h, kind_f[kd, K_HALF], kind_f[kd, K_H2_6], kind_f[kd, K_H_6], c,
-            )  # fmt: skip
-            bx, by, bz = _acc(ux, uy, uz, c)
-            f0, nf = kind_f0[kd], kind_nf[kd]
-            for j in range(nf):
-                w0, w1, w2, w3 = weights[f0 + j, 0], weights[f0 + j, 1], weights[f0 + j, 2], weights[f0 + j, 3]  # fmt: skip  # noqa: E501
-                k = i + 1 + j
-                out_pos[b, k, 0] = _herm(px, vx, nx, ux, h, w0, w1, w2, w3)
-                out_pos[b, k, 1] = _herm(py, vy, ny, uy, h, w0, w1, w2, w3)
-                out_pos[b, k, 2] = _herm(pz, vz, nz, uz, h, w0, w1, w2, w3)
-                out_vel[b, k, 0] = _herm(vx, ax, ux, bx, h, w0, w1, w2, w3)
-                out_vel[b, k, 1] = _herm(vy, ay, uy, by, h, w0, w1, w2, w3)
-                out_vel[b, k, 2] = _herm(vz, az, uz, bz, h, w0, w1, w2, w3)
-            # A crossing whose whole step lies off the footprint is no bounce: the plain step.
             gh, hh2 = kind_f[kd, K_GH], kind_f[kd, K_HH2]
-            if pz >= plane and nz < zc and not _surely_off(px, py, vx, vy, vz, nx, ny, gh, hh2, c):
-                if lazy and todo <= 0:
-                    if todo == 0:  # after an unresolved bounce nothing more is flagged
-                        tau, flag = _crossing(px, py, pz, vx, vy, vz, ax, ay, az, h, c)
+            f0, nf = kind_f0[kd], kind_nf[kd]
+            ns = n_samples[s]
+            _plain_steps(
+                st, nxt, nb, h, kind_f[kd, K_HALF], kind_f[kd, K_H2_6], kind_f[kd, K_H_6],
+                drag, zero, gz, two,
+            )  # fmt: skip
+            for r in range(nb):
+                b = b0 + r
+                px, py, pz, vx, vy, vz = st[0, r], st[1, r], st[2, r], st[3, r], st[4, r], st[5, r]
+                ax, ay, az = st[6, r], st[7, r], st[8, r]
+                nx, ny, nz, ux, uy, uz = nxt[0, r], nxt[1, r], nxt[2, r], nxt[3, r], nxt[4, r], nxt[5, r]  # fmt: skip  # noqa: E501
+                bx, by, bz = nxt[6, r], nxt[7, r], nxt[8, r]
+                for j in range(nf):
+                    w0, w1, w2, w3 = weights[f0 + j, 0], weights[f0 + j, 1], weights[f0 + j, 2], weights[f0 + j, 3]  # fmt: skip  # noqa: E501
+                    k = i + 1 + j
+                    out_pos[b, k, 0] = _herm(px, vx, nx, ux, h, w0, w1, w2, w3)
+                    out_pos[b, k, 1] = _herm(py, vy, ny, uy, h, w0, w1, w2, w3)
+                    out_pos[b, k, 2] = _herm(pz, vz, nz, uz, h, w0, w1, w2, w3)
+                    out_vel[b, k, 0] = _herm(vx, ax, ux, bx, h, w0, w1, w2, w3)
+                    out_vel[b, k, 1] = _herm(vy, ay, uy, by, h, w0, w1, w2, w3)
+                    out_vel[b, k, 2] = _herm(vz, az, uz, bz, h, w0, w1, w2, w3)
+                # A crossing whose whole step lies off the footprint is no bounce: the plain
+                # step.
+                if (
+                    pz >= plane
+                    and nz < zc
+                    and not _surely_off(px, py, vx, vy, vz, nx, ny, gh, hh2, c)
+                ):
+                    if lazy and todo[r] <= 0:
+                        if todo[r] == 0:  # after an unresolved bounce nothing more is flagged
+                            tau, flag = _crossing(px, py, pz, vx, vy, vz, ax, ay, az, h, c)
+                            if flag:
+                                bounce[b, i + 1 + _first_sample(t_flag, f0, nf, tau)] = True
+                                todo[r] = -1
+                    else:
+                        nx, ny, nz, ux, uy, uz, bx, by, bz, tau, flag = _bounce(
+                            px, py, pz, vx, vy, vz, ax, ay, az,
+                            h, t_in, f0, nf, c, out_pos, out_vel, b, i,
+                        )  # fmt: skip
                         if flag:
                             bounce[b, i + 1 + _first_sample(t_flag, f0, nf, tau)] = True
-                            todo = -1
-                else:
-                    nx, ny, nz, ux, uy, uz, bx, by, bz, tau, flag = _bounce(
-                        px, py, pz, vx, vy, vz, ax, ay, az,
-                        h, t_in, f0, nf, c, out_pos, out_vel, b, i,
-                    )  # fmt: skip
-                    if flag:
-                        bounce[b, i + 1 + _first_sample(t_flag, f0, nf, tau)] = True
-                        todo -= 1
-            px, py, pz, vx, vy, vz, ax, ay, az = nx, ny, nz, ux, uy, uz, bx, by, bz
-            if n_samples[s]:
-                i += n_samples[s]
-                out_pos[b, i, 0], out_pos[b, i, 1], out_pos[b, i, 2] = px, py, pz
-                out_vel[b, i, 0], out_vel[b, i, 1], out_vel[b, i, 2] = vx, vy, vz
+                            todo[r] -= 1
+                        nxt[0, r], nxt[1, r], nxt[2, r] = nx, ny, nz
+                        nxt[3, r], nxt[4, r], nxt[5, r] = ux, uy, uz
+                        nxt[6, r], nxt[7, r], nxt[8, r] = bx, by, bz
+                if ns:
+                    k = i + ns
+                    out_pos[b, k, 0], out_pos[b, k, 1], out_pos[b, k, 2] = nx, ny, nz
+                    out_vel[b, k, 0], out_vel[b, k, 1], out_vel[b, k, 2] = ux, uy, uz
+            st, nxt = nxt, st
+            i += ns

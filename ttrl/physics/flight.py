@@ -3,8 +3,8 @@
 The integrator is our own fixed-step RK4 rather than scipy's ``solve_ivp``: it is batched
 over balls and runs on the GPU inside the simulator and the agents
 (``benchmarks/bench_physics.py`` measures it against a loop of ``solve_ivp`` calls). On the
-CPU without autograd the same algorithm runs as a compiled numba kernel, one ball at a time
-(:mod:`ttrl.physics._flight_kernels`); elsewhere it is the torch loop below.
+CPU without autograd the same algorithm runs as a compiled numba kernel, per ball in scalar
+code (:mod:`ttrl.physics._flight_kernels`); elsewhere it is the torch loop below.
 """
 
 from __future__ import annotations
@@ -546,7 +546,7 @@ def _kernel_constants(model: BallModel, dtype: np.dtype) -> np.ndarray:
     return c
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=256)
 def _kernel_plan(
     n_out: int, dt: float, substeps: int | None, max_step: float, gravity: float, dtype: np.dtype
 ) -> tuple[np.ndarray, ...]:
@@ -595,8 +595,8 @@ def _integrate_cpu(
     resolve: torch.Tensor | None = None,
 ) -> BallTrajectory:
     """:func:`_integrate` on the CPU without autograd, by the compiled kernel
-    (``_flight_kernels.integrate``, the same steps and operations one ball at a time, written
-    straight into the batch-major outputs). ``resolve``: see :func:`predict`."""
+    (``_flight_kernels.integrate``: the same steps and operations per ball in scalar code,
+    written straight into the batch-major outputs). ``resolve``: see :func:`predict`."""
     b = pos.shape[0]
     p = np.ascontiguousarray(pos.detach().numpy())
     v = np.ascontiguousarray(vel.detach().numpy())
