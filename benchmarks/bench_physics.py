@@ -6,7 +6,10 @@ bounce as a terminal event, eq. (2) applied at the event and integration restart
 three tolerances: scipy's default (about 6 mm off, so outside the issue's 1 mm), rtol 1e-6
 (the cheapest under 1 mm: the speed-up target is against this one) and rtol 1e-8 (closer
 to predict's ~1e-9 m). It is measured in the same run on a subset of the balls and
-reported per ball. Everything runs on one CPU thread.
+reported per ball. Everything runs on one CPU thread. On the CPU ``predict`` is a compiled
+numba kernel: the first call of a process loads it from numba's cache (or compiles it,
+seconds, after a source change), reported separately; the rows time later calls. The rows
+with ``max_step`` 20 ms are the simulators' setting (``COARSE_STEP``).
 
     python benchmarks/bench_physics.py [--repeats 5] [--scipy-balls 64]
 """
@@ -21,6 +24,7 @@ import torch
 from scipy.integrate import solve_ivp
 
 from ttrl.physics import BallModel, predict
+from ttrl.physics.flight import COARSE_STEP, MAX_STEP
 
 HORIZON, DT = 1.5, 1.0 / 200
 
@@ -115,15 +119,24 @@ def main() -> None:
     base = scipy_rows[BASELINE][1]
     matched = scipy_rows[2][1]
 
+    first = {}
+    for dtype in (torch.float64, torch.float32):
+        p, v = torch.tensor(pos[:1], dtype=dtype), torch.tensor(vel[:1], dtype=dtype)
+        t = time.perf_counter()
+        predict(p, v, HORIZON, DT, model)
+        first[str(dtype).split(".")[1]] = time.perf_counter() - t
+
     rows = []
-    for b in (1, 4096):
+    cases = [(1, MAX_STEP), (4096, MAX_STEP), (1024, COARSE_STEP), (4096, COARSE_STEP)]
+    for b, step in cases:
         for dtype in (torch.float64, torch.float32):
             p, v = torch.tensor(pos[:b], dtype=dtype), torch.tensor(vel[:b], dtype=dtype)
-            wall = timed(lambda p=p, v=v: predict(p, v, HORIZON, DT, model), args.repeats)
-            traj = predict(p, v, HORIZON, DT, model)
+            run = lambda p=p, v=v, s=step: predict(p, v, HORIZON, DT, model, max_step=s)  # noqa: E731
+            wall = timed(run, args.repeats)
+            traj = run()
             m = min(b, n_ref)
             err = max(np.abs(traj.pos[i].double().numpy() - tight[i]).max() for i in range(m))
-            rows.append((b, str(dtype).split(".")[1], wall, wall / b, err))
+            rows.append((b, step, str(dtype).split(".")[1], wall, wall / b, err))
 
     print(
         f"predict over {HORIZON} s, dt = {DT * 1e3:.0f} ms ({len(t_eval)} samples), 1 CPU "
@@ -131,15 +144,20 @@ def main() -> None:
     )
     print()
     print(
-        "| B | dtype | predict total [ms] | per ball [us] | speed-up vs scipy rtol 1e-6 "
-        "| speed-up vs scipy rtol 1e-8 | max pos. error [m] |"
+        "| B | max_step [ms] | dtype | predict total [ms] | per ball [us] "
+        "| speed-up vs scipy rtol 1e-6 | speed-up vs scipy rtol 1e-8 | max pos. error [m] |"
     )
-    print("|---|---|---|---|---|---|---|")
-    for b, dt_name, wall, per, err in rows:
+    print("|---|---|---|---|---|---|---|---|")
+    for b, step, dt_name, wall, per, err in rows:
         print(
-            f"| {b} | {dt_name} | {wall * 1e3:.1f} | {per * 1e6:.1f} | {base / per:.1f}x "
-            f"| {matched / per:.1f}x | {err:.1e} |"
+            f"| {b} | {step * 1e3:.0f} | {dt_name} | {wall * 1e3:.2f} | {per * 1e6:.1f} "
+            f"| {base / per:.1f}x | {matched / per:.1f}x | {err:.1e} |"
         )
+    print()
+    print(
+        "First call in this process (kernel load from numba's cache, or compile): "
+        + ", ".join(f"{k} {v:.2f} s" for k, v in first.items())
+    )
     print()
     print("| scipy solve_ivp loop (RK45, events) | per ball [us] | max pos. error [m] |")
     print("|---|---|---|")

@@ -405,8 +405,8 @@ def predict(
         ValueError: naming the argument, for wrong shapes, dtypes, NaN/inf or non-positive
             ``horizon``/``dt``/``substeps``.
     """
-    pos = check_tensor("pos", pos, (None, 3))
-    vel = check_tensor("vel", vel, (None, 3))
+    pos = _check_finite("pos", check_tensor("pos", pos, (None, 3), finite=False))
+    vel = _check_finite("vel", check_tensor("vel", vel, (None, 3), finite=False))
     check_like(("pos", "vel"), (pos, vel))
     check_batch(("pos", "vel"), (pos, vel))
     horizon = check_positive("horizon", horizon)
@@ -417,17 +417,33 @@ def predict(
     max_step = check_positive("max_step", max_step)
     n_out = math.floor(horizon / dt + 1e-9) + 1
     grad = torch.is_grad_enabled() and (pos.requires_grad or vel.requires_grad)
-    if resolve is not None:
-        resolve = torch.as_tensor(resolve).to(device="cpu", dtype=torch.int64)
+    if resolve is not None:  # numpy: a few microseconds where torch's ops cost ~20
+        if isinstance(resolve, torch.Tensor):
+            resolve = resolve.detach().cpu().numpy()
+        resolve = np.asarray(resolve).astype(np.int64)
         if resolve.ndim > 1 or (resolve.ndim == 1 and resolve.shape[0] != pos.shape[0]):
-            raise ValueError(f"resolve: expected an int or [{pos.shape[0]}], got {resolve.shape}")
+            raise ValueError(
+                f"resolve: expected an int or [{pos.shape[0]}], got shape {list(resolve.shape)}"
+            )
         if bool((resolve < 0).any()):
             raise ValueError("resolve: must be >= 0")
-        resolve = resolve.expand(pos.shape[0])
+        resolve = np.ascontiguousarray(np.broadcast_to(resolve, pos.shape[:1]))
     if pos.device.type == "cpu" and not grad:
         return _integrate_cpu(pos, vel, n_out, dt, substeps, max_step, model, resolve)
     schedule = _schedule(n_out, dt, substeps, max_step)
     return _integrate(pos, vel, n_out, dt, schedule, model, sync_free=pos.device.type != "cpu")
+
+
+def _check_finite(name: str, x: torch.Tensor) -> torch.Tensor:
+    """``x`` if it has no NaN/inf, else ValueError naming ``name``; numpy's test on the CPU
+    costs a fraction of torch's two kernels on these small tensors."""
+    if x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64):
+        ok = np.isfinite(x.detach().numpy()).all()
+    else:
+        ok = torch.isfinite(x).all()
+    if not bool(ok):
+        raise ValueError(f"{name}: contains NaN or inf")
+    return x
 
 
 def chunk_samples(dt: float, seconds: float, max_step: float = MAX_STEP) -> int:
@@ -592,7 +608,7 @@ def _integrate_cpu(
     substeps: int | None,
     max_step: float,
     model: BallModel,
-    resolve: torch.Tensor | None = None,
+    resolve: np.ndarray | None = None,
 ) -> BallTrajectory:
     """:func:`_integrate` on the CPU without autograd, by the compiled kernel
     (``_flight_kernels.integrate``: the same steps and operations per ball in scalar code,
@@ -603,13 +619,19 @@ def _integrate_cpu(
     c = _kernel_constants(model, p.dtype)
     plan = _kernel_plan(n_out, dt, substeps, max_step, model.gravity, p.dtype)
     lazy = resolve is not None
-    left = np.ascontiguousarray(resolve.numpy()) if lazy else np.zeros(0, dtype=np.int64)
-    out_pos = torch.empty(b, n_out, 3, dtype=pos.dtype)
-    out_vel = torch.empty(b, n_out, 3, dtype=pos.dtype)
-    bounce = torch.zeros(b, n_out, dtype=torch.bool)
-    kernels.integrate(p, v, c, *plan, left, lazy, out_pos.numpy(), out_vel.numpy(), bounce.numpy())
-    t = torch.arange(n_out, dtype=pos.dtype) * dt
-    return BallTrajectory(t=t, pos=out_pos, vel=out_vel, bounce=bounce)
+    left = resolve if lazy else np.zeros(0, dtype=np.int64)
+    # numpy allocations (wrapped without copies): a few microseconds less per call than torch's.
+    out_pos = np.empty((b, n_out, 3), dtype=p.dtype)
+    out_vel = np.empty((b, n_out, 3), dtype=p.dtype)
+    bounce = np.zeros((b, n_out), dtype=np.bool_)
+    kernels.integrate(p, v, c, *plan, left, lazy, out_pos, out_vel, bounce)
+    t = np.arange(n_out, dtype=p.dtype) * dt  # as torch.arange(n_out) * dt: dt rounded first
+    return BallTrajectory(
+        t=torch.from_numpy(t),
+        pos=torch.from_numpy(out_pos),
+        vel=torch.from_numpy(out_vel),
+        bounce=torch.from_numpy(bounce),
+    )
 
 
 def _to_batch_major(x: torch.Tensor) -> torch.Tensor:
