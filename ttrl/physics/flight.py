@@ -122,32 +122,32 @@ def _hermite(
     return torch.mul(x0, w00).add_(x1, alpha=w01).add_(d0, alpha=h * w10).add_(d1, alpha=h * w11)
 
 
-# The bounce branch below is written with operators and ``xp.<fn>`` calls only, so that one
-# implementation runs on torch tensors and on numpy arrays. The CPU kernel
-# (ttrl/physics/_flight_kernels.py) repeats these operations in the same order per ball.
+# The bounce branch below (the torch loop's, for accelerators and autograd) is written with
+# plain operators in a fixed order: the CPU kernel (ttrl/physics/_flight_kernels.py) repeats
+# these operations in the same order per ball, and its tests compare the two.
 
 
-def _lo(x, lo: float, xp):
-    """``max(x, lo)`` elementwise (a numpy ufunc: ``np.clip`` has a slow Python wrapper)."""
-    return xp.maximum(x, lo) if xp is np else x.clamp_min(lo)
+def _lo(x: torch.Tensor, lo: float) -> torch.Tensor:
+    """``max(x, lo)`` elementwise."""
+    return x.clamp_min(lo)
 
 
-def _hi(x, hi: float, xp):
+def _hi(x: torch.Tensor, hi: float) -> torch.Tensor:
     """``min(x, hi)`` elementwise."""
-    return xp.minimum(x, hi) if xp is np else x.clamp_max(hi)
+    return x.clamp_max(hi)
 
 
-def _acc_x(v, g, drag: float, xp):
-    """Eq. (1) for ``xp`` = torch or numpy, ``v [3, n]``."""
-    return g - (drag * xp.sqrt((v * v).sum(0))) * v
+def _acc_x(v, g, drag: float):
+    """Eq. (1) for component-major ``v [3, n]``, as plain operators (the kernel's order)."""
+    return g - (drag * torch.sqrt((v * v).sum(0))) * v
 
 
-def _rk4_x(pos, vel, h, g, drag: float, xp, k1=None):
-    """:func:`_rk4` for ``xp`` = torch or numpy; ``h`` a float or [1, n]."""
-    k1 = _acc_x(vel, g, drag, xp) if k1 is None else k1
-    k2 = _acc_x(vel + (0.5 * h) * k1, g, drag, xp)
-    k3 = _acc_x(vel + (0.5 * h) * k2, g, drag, xp)
-    k4 = _acc_x(vel + h * k3, g, drag, xp)
+def _rk4_x(pos, vel, h, g, drag: float, k1=None):
+    """:func:`_rk4` as plain operators (the kernel's order); ``h`` a float or [1, n]."""
+    k1 = _acc_x(vel, g, drag) if k1 is None else k1
+    k2 = _acc_x(vel + (0.5 * h) * k1, g, drag)
+    k3 = _acc_x(vel + (0.5 * h) * k2, g, drag)
+    k4 = _acc_x(vel + h * k3, g, drag)
     new_pos = pos + h * vel + (h * h / 6.0) * (k1 + k2 + k3)
     new_vel = vel + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
     return new_pos, new_vel
@@ -165,18 +165,18 @@ def _hermite_x(x0, d0, x1, d1, h, w):
     return w[0] * x0 + w[1] * x1 + h * (w[2] * d0 + w[3] * d1)
 
 
-def _down_crossing(c, vz, az, xp):
+def _down_crossing(c, vz, az):
     """Time [1, n] at which ``c + vz t + az t^2 / 2`` (height over the contact plane) falls
     through 0: the later root when rising first (``vz > 0``, so ``az < 0``), else the first;
     written without cancellation. Not meaningful for columns that do not cross.
     """
-    sq = xp.sqrt(_lo(vz * vz - 2.0 * az * c, 0.0, xp))
-    falling_t = 2.0 * c / _lo(sq - vz, 1e-30, xp)
-    rising_t = (vz + sq) / _lo(-az, 1e-30, xp)
-    return xp.where(vz > 0, rising_t, falling_t)
+    sq = torch.sqrt(_lo(vz * vz - 2.0 * az * c, 0.0))
+    falling_t = 2.0 * c / _lo(sq - vz, 1e-30)
+    rising_t = (vz + sq) / _lo(-az, 1e-30)
+    return torch.where(vz > 0, rising_t, falling_t)
 
 
-def _hops(p, v, r, k, model: BallModel, xp):
+def _hops(p, v, r, k, model: BallModel):
     """State after ``r [1, n]`` (or ``[F, 1, n]``) s of the hops that follow a bounce so
     slow that the ball meets the table again within the same step (it is coming to rest;
     eq. 2 applied infinitely often converges in finite, Zeno, time).
@@ -187,46 +187,46 @@ def _hops(p, v, r, k, model: BallModel, xp):
     velocity ``v_t k_t^j``; after the last hop the ball rests on the table (v = 0).
     """
     zc, gm = model.contact_height, model.gravity
-    q = _hi(-k[2:3], 1.0 - 1e-6, xp)  # [1, 1]
+    q = _hi(-k[2:3], 1.0 - 1e-6)  # [1, 1]
     kt = k[:2]
-    kq = _hi(kt * q, 1.0 - 1e-6, xp)  # [2, 1]
-    vz = _lo(v[2:3], 0.0, xp)
+    kq = _hi(kt * q, 1.0 - 1e-6)  # [2, 1]
+    vz = _lo(v[2:3], 0.0)
     period = 2.0 * vz / gm  # first hop [1, n]
     rest = r >= period / (1.0 - q)  # all hops done
-    ratio = _hi(_lo(1.0 - r * (1.0 - q) / _lo(period, 1e-30, xp), 1e-30, xp), 1.0, xp)
-    n = xp.where(rest, 0.0 * r, xp.floor(xp.log(ratio) / xp.log(q)))  # whole hops in r
+    ratio = _hi(_lo(1.0 - r * (1.0 - q) / _lo(period, 1e-30), 1e-30), 1.0)
+    n = torch.where(rest, 0.0 * r, torch.floor(torch.log(ratio) / torch.log(q)))  # whole hops in r
     qn = q**n
-    s = _lo(r - period * (1.0 - qn) / (1.0 - q), 0.0, xp)  # time into the current hop
+    s = _lo(r - period * (1.0 - qn) / (1.0 - q), 0.0)  # time into the current hop
     vt = v[:2]
     xy = p[:2] + vt * period * (1.0 - kq**n) / (1.0 - kq) + vt * kt**n * s
     vz_n = vz * qn
     z = zc + vz_n * s - 0.5 * gm * s * s
-    xy = xp.where(rest, p[:2] + vt * period / (1.0 - kq), xy)
-    z = xp.where(rest, 0.0 * z + zc, z)
+    xy = torch.where(rest, p[:2] + vt * period / (1.0 - kq), xy)
+    z = torch.where(rest, 0.0 * z + zc, z)
     # axis -2: r may carry a leading dim of sample times ([F, 1, n] -> [F, 3, n]).
-    new_v = xp.where(rest, 0.0 * v, xp.concatenate([vt * kt**n, vz_n - gm * s], axis=-2))
-    return xp.concatenate([xy, z], axis=-2), new_v
+    new_v = torch.where(rest, 0.0 * v, torch.concatenate([vt * kt**n, vz_n - gm * s], axis=-2))
+    return torch.concatenate([xy, z], axis=-2), new_v
 
 
-def _surely_off(p0, v0, p1, h: float, model: BallModel, xp):
+def _surely_off(p0, v0, p1, h: float, model: BallModel):
     """Columns ``[n]`` of a step from ``p0`` (velocity ``v0``) to ``p1`` ``[3, n]`` whose
     whole path lies off the table's footprint in x or y: a plane crossing there cannot be a
     bounce. The path leaves the chord by at most ``|a| h^2 / 8``; ``|a|`` is bounded by
     ``g + C_d (|v0| + g h)^2`` (drag only slows the ball, gravity adds at most ``g h``),
     taken four times over as slack."""
     g = model.gravity
-    speed = xp.sqrt((v0 * v0).sum(0)) + g * h
+    speed = torch.sqrt((v0 * v0).sum(0)) + g * h
     margin = (g + model.drag * speed * speed) * (0.5 * h * h) + 1e-6
     half = (model.table.half_length, model.table.half_width)
     off = None
     for c in (0, 1):
-        lo, hi = xp.minimum(p0[c], p1[c]), xp.maximum(p0[c], p1[c])
+        lo, hi = torch.minimum(p0[c], p1[c]), torch.maximum(p0[c], p1[c])
         out = (lo > half[c] + margin) | (hi < -half[c] - margin)
         off = out if off is None else off | out
     return off
 
 
-def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model, xp):
+def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model):
     """Columns ``p0, v0 [3, n]`` (acceleration ``a0``) that cross the contact plane
     downwards within a step of ``h`` s.
 
@@ -244,49 +244,46 @@ def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model,
     on the side of ``tau`` they fall on).
     """
     zc, drag = model.contact_height, model.drag
-    tau0 = _hi(_lo(_down_crossing(p0[2:3] - zc, v0[2:3], a0[2:3], xp), 0.0, xp), h, xp)
-    p, v = _rk4_x(p0, v0, tau0, g, drag, xp, k1=a0)
-    a = _acc_x(v, g, drag, xp)
-    tau = _hi(_lo(tau0 + _down_crossing(p[2:3] - zc, v[2:3], a[2:3], xp), 0.0, xp), h, xp)
+    tau0 = _hi(_lo(_down_crossing(p0[2:3] - zc, v0[2:3], a0[2:3]), 0.0), h)
+    p, v = _rk4_x(p0, v0, tau0, g, drag, k1=a0)
+    a = _acc_x(v, g, drag)
+    tau = _hi(_lo(tau0 + _down_crossing(p[2:3] - zc, v[2:3], a[2:3]), 0.0), h)
     d = tau - tau0
     p = p + v * d + (0.5 * d * d) * a
     v_in = v + a * d
-    on = (xp.abs(p[0]) <= model.table.half_length) & (xp.abs(p[1]) <= model.table.half_width)
+    on = (torch.abs(p[0]) <= model.table.half_length) & (torch.abs(p[1]) <= model.table.half_width)
     flag = on & (v_in[2] < -_REST_SPEED)
-    v_out = xp.where(on, v_in * k, v_in)
-    a_out = _acc_x(v_out, g, drag, xp)
+    v_out = torch.where(on, v_in * k, v_in)
+    a_out = _acc_x(v_out, g, drag)
     rest_h = h - tau
-    p_end, v_end = _rk4_x(p, v_out, rest_h, g, drag, xp, k1=a_out)
+    p_end, v_end = _rk4_x(p, v_out, rest_h, g, drag, k1=a_out)
     again = on & (p_end[2] < zc)
     # Skip the (rare) hop branch when nothing needs it, except on accelerators (no sync).
-    hopping = (xp is torch and p.device.type != "cpu") or bool(again.any())
+    hopping = p.device.type != "cpu" or bool(again.any())
     if hopping:
-        p_c = xp.concatenate([p[:2], 0.0 * p[2:3] + zc])
-        p_hop, v_hop = _hops(p_c, v_out, rest_h, k, model, xp)
-        p_end = xp.where(again, p_hop, p_end)
-        v_end = xp.where(again, v_hop, v_end)
-    a_end = _acc_x(v_end, g, drag, xp)
+        p_c = torch.concatenate([p[:2], 0.0 * p[2:3] + zc])
+        p_hop, v_hop = _hops(p_c, v_out, rest_h, k, model)
+        p_end = torch.where(again, p_hop, p_end)
+        v_end = torch.where(again, v_hop, v_end)
+    a_end = _acc_x(v_end, g, drag)
     samples = []
     if fracs:
-        a_in = _acc_x(v_in, g, drag, xp)
-        t_pre = _lo(tau, 1e-30, xp)
-        t_post = _lo(rest_h, 1e-30, xp)
+        a_in = _acc_x(v_in, g, drag)
+        t_pre = _lo(tau, 1e-30)
+        t_post = _lo(rest_h, 1e-30)
         # All interior samples at once: times [F, 1, 1] broadcast to [F, 3, n] samples.
-        if xp is np:
-            t = (np.asarray(fracs, dtype=p0.dtype) * h).reshape(-1, 1, 1)
-        else:
-            t = torch.tensor(fracs, dtype=p0.dtype, device=p0.device).mul(h).view(-1, 1, 1)
-        w = _hermite_w(_hi(t / t_pre, 1.0, xp))
+        t = torch.tensor(fracs, dtype=p0.dtype, device=p0.device).mul(h).view(-1, 1, 1)
+        w = _hermite_w(_hi(t / t_pre, 1.0))
         pre = (_hermite_x(p0, v0, p, v_in, tau, w), _hermite_x(v0, a0, v_in, a_in, tau, w))
-        w = _hermite_w(_lo((t - tau) / t_post, 0.0, xp))
+        w = _hermite_w(_lo((t - tau) / t_post, 0.0))
         post_p = _hermite_x(p, v_out, p_end, v_end, rest_h, w)
         post_v = _hermite_x(v_out, a_out, v_end, a_end, rest_h, w)
         if hopping:
-            p_hop, v_hop = _hops(p_c, v_out, _lo(t - tau, 0.0, xp), k, model, xp)
-            post_p = xp.where(again, p_hop, post_p)
-            post_v = xp.where(again, v_hop, post_v)
+            p_hop, v_hop = _hops(p_c, v_out, _lo(t - tau, 0.0), k, model)
+            post_p = torch.where(again, p_hop, post_p)
+            post_v = torch.where(again, v_hop, post_v)
         before = t < tau
-        sp, sv = xp.where(before, pre[0], post_p), xp.where(before, pre[1], post_v)
+        sp, sv = torch.where(before, pre[0], post_p), torch.where(before, pre[1], post_v)
         samples = [(sp[j], sv[j]) for j in range(len(fracs))]
     return p_end, v_end, a_end, tau[0], flag, samples
 
@@ -326,7 +323,7 @@ def _step_with_table(
     ]
     if sync_free:
         cand = (p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc)
-        bp, bv, ba, tau, flag, bs = _bounce_in_step(p, v, a, h, fracs, g, k, model, torch)
+        bp, bv, ba, tau, flag, bs = _bounce_in_step(p, v, a, h, fracs, g, k, model)
         sel = cand  # off-footprint crossings came back as free flight split at tau: as good
         samples = [
             (torch.where(sel, sp, s0), torch.where(sel, sv, s1))
@@ -347,11 +344,11 @@ def _step_with_table(
     # Crossings whose whole step lies off the footprint keep the plain step (a crossing
     # there is no bounce, and the same path to RK4's ~1e-12 m as the free flight split at
     # the crossing); the rest get the exact in-step bounce.
-    idx = idx[~_surely_off(p[:, idx], v[:, idx], new_p[:, idx], h, model, torch)]
+    idx = idx[~_surely_off(p[:, idx], v[:, idx], new_p[:, idx], h, model)]
     if idx.numel() == 0:
         return new_p, new_v, new_a, samples, None
     sub = [x.index_select(1, idx) for x in (p, v, a)]
-    bp, bv, ba, tau, flag, bs = _bounce_in_step(*sub, h, fracs, g, k, model, torch)
+    bp, bv, ba, tau, flag, bs = _bounce_in_step(*sub, h, fracs, g, k, model)
     samples = [
         (s0.index_copy(1, idx, sp), s1.index_copy(1, idx, sv))
         for (s0, s1), (sp, sv) in zip(samples, bs, strict=True)
