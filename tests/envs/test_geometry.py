@@ -41,6 +41,8 @@ def test_disc_distance_matches_brute_force(x: float, y: float, z: float) -> None
 # Found by hypothesis in CI: just past the level and moving away, the next crossing is
 # the later root, not s = 0.
 @example(-1.2038653047855692e-76, -0.00390625, 1.0)
+# Found by hypothesis: the discriminant of such tiny coefficients underflowed to 0.
+@example(-2.2125954368750077e-259, 2.2250738585e-313, 7.087094272697396e-150)
 def test_first_root_is_the_first_sign_change(c0: float, c1: float, c2: float) -> None:
     h = 0.01
     s = float(

@@ -76,6 +76,16 @@ def first_root(c0: torch.Tensor, c1: torch.Tensor, c2: torch.Tensor, h: float) -
     at 10 ms): that is how event instants (bounce, net, leaving the table plane) are placed
     between samples. Shapes broadcast; float64.
     """
+    # Scaled by a power of two so that max |c| is in [0.5, 1): the roots are unchanged bit
+    # for bit (every operation below commutes exactly with such a scale), and the
+    # discriminant of tiny coefficients no longer underflows to 0.
+    c0, c1, c2 = torch.broadcast_tensors(c0, c1, c2)
+    big = torch.maximum(torch.maximum(c0.abs(), c1.abs()), c2.abs())
+    k = torch.where(torch.isfinite(big), -torch.frexp(big).exponent, 0)
+    one = torch.ones_like(big)
+    # In two factors: 2^k alone overflows for subnormal coefficients (k up to 1074).
+    s1, s2 = torch.ldexp(one, k // 2), torch.ldexp(one, k - k // 2)
+    c0, c1, c2 = c0 * s1 * s2, c1 * s1 * s2, c2 * s1 * s2
     a = 0.5 * c2
     disc = c1 * c1 - 4.0 * a * c0
     sq = disc.clamp_min(0.0).sqrt()
