@@ -317,3 +317,69 @@ def test_autograd_path_matches_finite_differences_and_reference() -> None:
             dn = predict(torch.tensor(pos0), torch.tensor(vel0 - d), 1.0, DT, MODEL).pos[:, -1]
         fd[:, j] = ((up - dn).sum(-1) / (2 * eps)).numpy()
     np.testing.assert_allclose(v.grad.numpy(), fd, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        # A NaN with another bad argument: the first argument in predict's order is named,
+        # as by the full checks (the fast path only tests finiteness after the rest).
+        (dict(pos=torch.tensor([[1.0, 1.0, 1.0], [1.0, float("nan"), 1.0]]), dt=-0.01), "pos"),
+        (dict(vel=torch.tensor([[1.0, 1.0, 1.0], [1.0, 1.0, float("-inf")]]), dt=-0.01), "vel"),
+        (dict(pos=torch.tensor([[1.0, 1.0, 1.0], [1.0, float("nan"), 1.0]])), "pos"),
+        (dict(vel=torch.tensor([[1.0, 1.0, 1.0], [1.0, 1.0, float("inf")]])), "vel"),
+        (dict(pos=torch.ones(2, 3, dtype=torch.float16)), "vel"),  # not the kernel's dtype
+        (dict(horizon=float("nan")), "horizon"),
+        (dict(horizon=True), "horizon"),
+        (dict(dt=np.float64(-0.01)), "dt"),
+        (dict(max_step=float("inf")), "max_step"),
+        (dict(substeps=True), "substeps"),
+        (dict(substeps=-2), "substeps"),
+    ],
+)
+def test_bad_input_raises_the_full_checks_error(kwargs, name) -> None:
+    """Bad input that the fast path's cheap tests pass on to the full checks (float32
+    batches, with the bad value in the last row)."""
+    args = dict(pos=GOOD_P.float(), vel=GOOD_V.float(), horizon=0.5, dt=0.01, model=MODEL)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=rf"^{name}\b"):
+        predict(**args)
+
+
+def test_inputs_outside_the_fast_path_give_the_same_trajectory() -> None:
+    """Arguments that the full checks accept but the fast path does not (ints and numpy
+    scalars, 0-d tensors, a non-contiguous batch, inputs requiring grad under no_grad) give
+    the same trajectory as plain floats, which matches solve_ivp."""
+    pos0, vel0 = launch_states(3, seed=11)
+    p, v = torch.tensor(pos0), torch.tensor(vel0)
+    plain = predict(p, v, 1.0, 0.01, MODEL, max_step=0.02)
+    err_p, err_v, _ = compare_with_reference(plain, pos0, vel0)
+    assert err_p < 1e-6 and err_v < 1e-5, (err_p, err_v)
+    strided = torch.tensor(np.concatenate([pos0, vel0], 1)).T.contiguous().T  # column-major
+    step = torch.tensor(0.02, dtype=torch.float64)  # a 0-d tensor
+    with torch.no_grad():
+        others = [
+            predict(p, v, 1, np.float64(0.01), MODEL, max_step=step),
+            predict(strided[:, :3], strided[:, 3:], 1.0, 0.01, MODEL, max_step=0.02),
+            predict(p.requires_grad_(), v, 1.0, 0.01, MODEL, max_step=0.02),
+        ]
+    assert not strided[:, :3].is_contiguous()
+    for traj in others:
+        for a, b in zip(
+            (traj.t, traj.pos, traj.vel, traj.bounce),
+            (plain.t, plain.pos, plain.vel, plain.bounce),
+            strict=True,
+        ):
+            assert torch.equal(a, b)
+
+
+def test_outputs_are_not_shared_between_calls() -> None:
+    """The per-setting cache (sample times, kernel tables) never leaks into a caller's
+    tensors: writing into one trajectory leaves the next call's unchanged."""
+    p, v = GOOD_P.clone(), GOOD_V.clone()
+    first = predict(p, v, 0.5, 0.01, MODEL)
+    first.t.add_(1.0)
+    first.pos.zero_()
+    second = predict(p, v, 0.5, 0.01, MODEL)
+    np.testing.assert_allclose(second.t.numpy(), np.arange(51) * 0.01, rtol=0, atol=1e-15)
+    assert torch.equal(second.pos[:, 0], p)

@@ -350,3 +350,14 @@ def integrate(
                     out_vel[b, k, 0], out_vel[b, k, 1], out_vel[b, k, 2] = ux, uy, uz
             st, nxt = nxt, st
             i += ns
+
+
+@numba.njit(cache=True)
+def all_finite(pos: np.ndarray, vel: np.ndarray) -> bool:
+    """True if ``pos, vel [B, 3]`` hold no NaN or inf: predict's fast path tests its input
+    here (a fraction of a microsecond where numpy's test costs several per array)."""
+    for b in range(pos.shape[0]):
+        for j in range(3):
+            if not (np.isfinite(pos[b, j]) and np.isfinite(vel[b, j])):
+                return False
+    return True

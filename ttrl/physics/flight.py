@@ -402,33 +402,85 @@ def predict(
         ValueError: naming the argument, for wrong shapes, dtypes, NaN/inf or non-positive
             ``horizon``/``dt``/``substeps``.
     """
-    pos = _check_finite("pos", check_tensor("pos", pos, (None, 3), finite=False))
-    vel = _check_finite("vel", check_tensor("vel", vel, (None, 3), finite=False))
-    check_like(("pos", "vel"), (pos, vel))
-    check_batch(("pos", "vel"), (pos, vel))
-    horizon = check_positive("horizon", horizon)
-    dt = check_positive("dt", dt)
-    model = check_model(model)
-    if substeps is not None:
-        substeps = check_positive_int("substeps", substeps)
-    max_step = check_positive("max_step", max_step)
+    plain = _plain_cpu_input(pos, vel, horizon, dt, model, substeps, max_step)
+    if plain is None:  # anything but the common case, bad input included: the full checks
+        pos = _check_finite("pos", check_tensor("pos", pos, (None, 3), finite=False))
+        vel = _check_finite("vel", check_tensor("vel", vel, (None, 3), finite=False))
+        check_like(("pos", "vel"), (pos, vel))
+        check_batch(("pos", "vel"), (pos, vel))
+        horizon = check_positive("horizon", horizon)
+        dt = check_positive("dt", dt)
+        model = check_model(model)
+        if substeps is not None:
+            substeps = check_positive_int("substeps", substeps)
+        max_step = check_positive("max_step", max_step)
     n_out = math.floor(horizon / dt + 1e-9) + 1
+    if resolve is not None:
+        resolve = _check_resolve(resolve, pos.shape[0])
+    if plain is not None:
+        return _integrate_cpu(*plain, n_out, dt, substeps, max_step, model, resolve)
     grad = torch.is_grad_enabled() and (pos.requires_grad or vel.requires_grad)
-    if resolve is not None:  # numpy: a few microseconds where torch's ops cost ~20
-        if isinstance(resolve, torch.Tensor):
-            resolve = resolve.detach().cpu().numpy()
-        resolve = np.asarray(resolve).astype(np.int64)
-        if resolve.ndim > 1 or (resolve.ndim == 1 and resolve.shape[0] != pos.shape[0]):
-            raise ValueError(
-                f"resolve: expected an int or [{pos.shape[0]}], got shape {list(resolve.shape)}"
-            )
-        if bool((resolve < 0).any()):
-            raise ValueError("resolve: must be >= 0")
-        resolve = np.ascontiguousarray(np.broadcast_to(resolve, pos.shape[:1]))
     if pos.device.type == "cpu" and not grad:
-        return _integrate_cpu(pos, vel, n_out, dt, substeps, max_step, model, resolve)
+        p, v = (np.ascontiguousarray(x.detach().numpy()) for x in (pos, vel))
+        return _integrate_cpu(p, v, n_out, dt, substeps, max_step, model, resolve)
     schedule = _schedule(n_out, dt, substeps, max_step)
     return _integrate(pos, vel, n_out, dt, schedule, model, sync_free=pos.device.type != "cpu")
+
+
+def _plain_cpu_input(
+    pos: object,
+    vel: object,
+    horizon: object,
+    dt: object,
+    model: object,
+    substeps: object,
+    max_step: object,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``pos, vel`` as contiguous numpy arrays if :func:`predict`'s arguments are the common
+    valid case for the CPU kernel (CPU float tensors [B, 3] alike, finite, no autograd;
+    Python floats > 0; a BallModel), else None: then the full checks run (and raise their
+    errors). Tests of the exact types only: a few microseconds where the full checks cost
+    ~40 us, most of predict's time at B = 1."""
+    if not (
+        type(pos) is torch.Tensor
+        and type(vel) is torch.Tensor
+        and pos.is_cpu
+        and vel.is_cpu
+        and pos.dtype in _KERNEL_DTYPES
+        and vel.dtype is pos.dtype
+        and not pos.requires_grad
+        and not vel.requires_grad
+        and pos.ndim == 2
+        and pos.shape[1] == 3
+        and vel.shape == pos.shape
+        and type(horizon) is float
+        and type(dt) is float
+        and type(max_step) is float
+        and 0.0 < horizon < math.inf  # False for NaN
+        and 0.0 < dt < math.inf
+        and 0.0 < max_step < math.inf
+        and type(model) is BallModel
+        and (substeps is None or (type(substeps) is int and substeps >= 1))
+    ):
+        return None
+    p, v = np.ascontiguousarray(pos.numpy()), np.ascontiguousarray(vel.numpy())
+    return (p, v) if kernels.all_finite(p, v) else None
+
+
+_KERNEL_DTYPES = (torch.float32, torch.float64)
+
+
+def _check_resolve(resolve: object, b: int) -> np.ndarray:
+    """:func:`predict`'s ``resolve`` (an int or [B] ints >= 0) as contiguous int64 [B];
+    numpy: a few microseconds where torch's ops cost ~20."""
+    if isinstance(resolve, torch.Tensor):
+        resolve = resolve.detach().cpu().numpy()
+    resolve = np.asarray(resolve).astype(np.int64)
+    if resolve.ndim > 1 or (resolve.ndim == 1 and resolve.shape[0] != b):
+        raise ValueError(f"resolve: expected an int or [{b}], got shape {list(resolve.shape)}")
+    if bool((resolve < 0).any()):
+        raise ValueError("resolve: must be >= 0")
+    return np.ascontiguousarray(np.broadcast_to(resolve, (b,)))
 
 
 def _check_finite(name: str, x: torch.Tensor) -> torch.Tensor:
@@ -598,8 +650,8 @@ def _kernel_plan(
 
 
 def _integrate_cpu(
-    pos: torch.Tensor,
-    vel: torch.Tensor,
+    p: np.ndarray,
+    v: np.ndarray,
     n_out: int,
     dt: float,
     substeps: int | None,
@@ -609,26 +661,44 @@ def _integrate_cpu(
 ) -> BallTrajectory:
     """:func:`_integrate` on the CPU without autograd, by the compiled kernel
     (``_flight_kernels.integrate``: the same steps and operations per ball in scalar code,
-    written straight into the batch-major outputs). ``resolve``: see :func:`predict`."""
-    b = pos.shape[0]
-    p = np.ascontiguousarray(pos.detach().numpy())
-    v = np.ascontiguousarray(vel.detach().numpy())
-    c = _kernel_constants(model, p.dtype)
-    plan = _kernel_plan(n_out, dt, substeps, max_step, model.gravity, p.dtype)
+    written straight into the batch-major outputs) on contiguous ``p, v [B, 3]``.
+    ``resolve``: see :func:`predict`."""
+    b = p.shape[0]
+    tables, t, no_left = _kernel_inputs(model, n_out, dt, substeps, max_step, p.dtype)
     lazy = resolve is not None
-    left = resolve if lazy else np.zeros(0, dtype=np.int64)
     # numpy allocations (wrapped without copies): a few microseconds less per call than torch's.
     out_pos = np.empty((b, n_out, 3), dtype=p.dtype)
     out_vel = np.empty((b, n_out, 3), dtype=p.dtype)
     bounce = np.zeros((b, n_out), dtype=np.bool_)
-    kernels.integrate(p, v, c, *plan, left, lazy, out_pos, out_vel, bounce)
-    t = np.arange(n_out, dtype=p.dtype) * dt  # as torch.arange(n_out) * dt: dt rounded first
+    kernels.integrate(
+        p, v, *tables, resolve if lazy else no_left, lazy, out_pos, out_vel, bounce
+    )  # fmt: skip
     return BallTrajectory(
-        t=torch.from_numpy(t),
+        t=torch.from_numpy(t.copy()),  # a copy: the caller may write into it
         pos=torch.from_numpy(out_pos),
         vel=torch.from_numpy(out_vel),
         bounce=torch.from_numpy(bounce),
     )
+
+
+@functools.lru_cache(maxsize=256)
+def _kernel_inputs(
+    model: BallModel,
+    n_out: int,
+    dt: float,
+    substeps: int | None,
+    max_step: float,
+    dtype: np.dtype,
+) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
+    """What a CPU kernel call takes that does not depend on the balls, per setting (one
+    cache look-up per call; BallModel and its Table are frozen, so no entry goes stale):
+    the kernel's constants and tables (its argument order), the sample times ``t [T]`` and
+    an empty ``left`` for calls without ``resolve`` (the kernel does not write it)."""
+    c = _kernel_constants(model, dtype)
+    plan = _kernel_plan(n_out, dt, substeps, max_step, model.gravity, dtype)
+    t = np.arange(n_out, dtype=dtype) * dt  # as torch.arange(n_out) * dt: dt rounded first
+    t.flags.writeable = False  # shared by every call (cached; copied out)
+    return (c, *plan), t, np.zeros(0, dtype=np.int64)
 
 
 def _to_batch_major(x: torch.Tensor) -> torch.Tensor:
