@@ -15,7 +15,8 @@ Every floating constant comes in the input's dtype through the vector ``c`` (ind
 or the per-step-kind tables: numba would promote ``float32 * 0.5`` to float64, where numpy
 and torch keep float32 (a Python float is cast to the array's dtype first). Constants that
 the array code computed from Python floats (``h * h / 6``, ``zc - slack``, ...) are computed
-in float64 by the caller and then rounded, as the array code did.
+in float64 by the caller and then rounded, as the array code did. ``error_model="numpy"``:
+a division by zero gives inf/nan as in torch, never a ZeroDivisionError mid-batch.
 """
 
 from __future__ import annotations
@@ -39,32 +40,32 @@ BLOCK = 32
 K_H, K_HALF, K_H2_6, K_H_6, K_GH, K_HH2 = 0, 1, 2, 3, 4, 5
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _lo(x: float, lo: float) -> float:
     """``np.maximum(x, lo)`` for finite scalars."""
     return x if x >= lo else lo
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _hi(x: float, hi: float) -> float:
     """``np.minimum(x, hi)`` for finite scalars."""
     return x if x <= hi else hi
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _acc3(vx, vy, vz, drag, zero, gz):  # floats -> 3 floats
     """Eq. (1): ``g - C_d |v| v`` with ``g = (zero, zero, gz)``."""
     s = drag * np.sqrt(vx * vx + vy * vy + vz * vz)
     return zero - s * vx, zero - s * vy, gz - s * vz
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _acc(vx: float, vy: float, vz: float, c: np.ndarray) -> tuple[float, float, float]:
     """Eq. (1): ``g - C_d |v| v``."""
     return _acc3(vx, vy, vz, c[DRAG], c[ZERO], c[GZ])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _plain_steps(st, nxt, nb, h, half, h2_6, h_6, drag, zero, gz, two):
     """:func:`_rk4` and the acceleration at its end for columns ``[:nb]`` of the block state
     ``st [9, BLOCK]`` (p, v, a) into ``nxt``: branch-free, so LLVM vectorises it."""
@@ -84,7 +85,7 @@ def _plain_steps(st, nxt, nb, h, half, h2_6, h_6, drag, zero, gz, two):
         nxt[6, r], nxt[7, r], nxt[8, r] = _acc3(ux, uy, uz, drag, zero, gz)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _rk4(px, py, pz, vx, vy, vz, ax, ay, az, h, half, h2_6, h_6, c):  # floats, c: np.ndarray
     """One RK4 step of ``h`` (``half = h / 2``, ``h2_6 = h^2 / 6``, ``h_6 = h / 6``) from the
     acceleration ``a`` at ``v``; the position average reduces to ``h v + h^2/6 (k1+k2+k3)``."""
@@ -102,13 +103,13 @@ def _rk4(px, py, pz, vx, vy, vz, ax, ay, az, h, half, h2_6, h_6, c):  # floats, 
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _rk4_var(px, py, pz, vx, vy, vz, ax, ay, az, h, c):  # floats, c: np.ndarray
     """:func:`_rk4` for a step ``h`` computed in the kernel (its fractions in the dtype)."""
     return _rk4(px, py, pz, vx, vy, vz, ax, ay, az, h, c[HALF] * h, h * h / c[SIX], h / c[SIX], c)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _hermite_w(s: float, c: np.ndarray) -> tuple[float, float, float, float]:
     """Cubic Hermite basis (h00, h01, h10, h11) at ``s`` in [0, 1]."""
     s2 = s * s
@@ -117,13 +118,13 @@ def _hermite_w(s: float, c: np.ndarray) -> tuple[float, float, float, float]:
     return two * s3 - three * s2 + c[ONE], three * s2 - two * s3, s3 - two * s2 + s, s3 - s2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _herm(x0, d0, x1, d1, h, w0, w1, w2, w3):  # floats -> float
     """Cubic Hermite interpolant of one component from values ``x`` and derivatives ``d``."""
     return w0 * x0 + w1 * x1 + h * (w2 * d0 + w3 * d1)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _down_crossing(cc: float, vz: float, az: float, c: np.ndarray) -> float:
     """Time at which ``cc + vz t + az t^2 / 2`` falls through 0 (the later root when rising
     first, else the first), without cancellation."""
@@ -133,7 +134,7 @@ def _down_crossing(cc: float, vz: float, az: float, c: np.ndarray) -> float:
     return c[TWO] * cc / _lo(sq - vz, c[TINY])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _hops(px, py, vx, vy, vz0, r, c):  # floats, c: np.ndarray -> 6 floats
     """State ``r`` s after a bounce at ``(px, py, zc)`` left the ball at ``v`` too slow to
     leave the table within the step: the closed-form drag-free hops of
@@ -167,7 +168,7 @@ def _hops(px, py, vx, vy, vz0, r, c):  # floats, c: np.ndarray -> 6 floats
     return x, y, z, vx * ktx, vy * kty, vz_n - gm * s
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _surely_off(p0x, p0y, vx, vy, vz, p1x, p1y, gh, hh2, c):  # floats, c -> bool
     """The step from ``p0`` (velocity ``v``) to ``p1`` lies off the footprint in x or y
     (its path leaves the chord by at most ``|a| h^2 / 8``, bounded with slack)."""
@@ -180,7 +181,7 @@ def _surely_off(p0x, p0y, vx, vy, vz, p1x, p1y, gh, hh2, c):  # floats, c -> boo
     return lo > c[HW] + margin or hi < -c[HW] - margin
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _first_sample(times: np.ndarray, f0: int, nf: int, tau: float) -> int:
     """``np.searchsorted(times[f0:f0 + nf], tau, 'left')``: interior sample times before ``tau``."""
     j = 0
@@ -189,7 +190,7 @@ def _first_sample(times: np.ndarray, f0: int, nf: int, tau: float) -> int:
     return j
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _crossing(p0x, p0y, p0z, v0x, v0y, v0z, a0x, a0y, a0z, h, c):  # -> (tau, bool)
     """Instant ``tau`` of the downward plane crossing within ``h`` from the local quadratic
     at the step start, and whether it is a bounce (in the footprint, moving down)."""
@@ -200,7 +201,7 @@ def _crossing(p0x, p0y, p0z, v0x, v0y, v0z, a0x, a0y, a0z, h, c):  # -> (tau, bo
     return tau, on and v0z + a0z * tau < c[NEG_REST]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _bounce(p0x, p0y, p0z, v0x, v0y, v0z, a0x, a0y, a0z, h, t_in, f0, nf, c, op, ov, b, i):
     """A step of ``h`` that crosses the contact plane: RK4 to the crossing (the root of the
     local quadratic, refined once the same way, then a Taylor move onto it), eq. (2) there if
@@ -260,7 +261,7 @@ def _bounce(p0x, p0y, p0z, v0x, v0y, v0z, a0x, a0y, a0z, h, t_in, f0, nf, c, op,
     return ex, ey, ez, wx, wy, wz, fx, fy, fz, tau, flag
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def integrate(
     pos, vel, c, kind_f, kind_f0, kind_nf, weights, t_flag, t_in, steps, n_samples, left, lazy,
     out_pos, out_vel, bounce,
@@ -352,7 +353,7 @@ def integrate(
             i += ns
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def all_finite(pos: np.ndarray, vel: np.ndarray) -> bool:
     """True if ``pos, vel [B, 3]`` hold no NaN or inf: predict's fast path tests its input
     here (a fraction of a microsecond where numpy's test costs several per array)."""
