@@ -101,14 +101,21 @@ def test_fk_jacobian_keeps_autograd_on_small_batches() -> None:
     torch.testing.assert_close(q.grad[0], jac[0, :3].sum(0), atol=1e-12, rtol=0)
 
 
-def test_ik_backends_agree_on_the_same_inputs(monkeypatch: pytest.MonkeyPatch) -> None:
-    # Perturbed seeds (some rows need restarts), a NaN target and an unreachable one.
-    q_true = random_q(60, 21)
+def _hard_ik_batch(n: int, seed: int) -> tuple[torch.Tensor, ...]:
+    """``(q_true, pos, rpy, q_seed)`` for ``n`` IK rows: targets of random joint angles, row 7
+    NaN, row 8 out of reach, and seeds perturbed enough that some rows need restarts."""
+    q_true = random_q(n, seed)
     pos, rpy = targets(q_true)
     pos[7] = float("nan")
     pos[8] = torch.tensor([0.0, 0.0, 1.6], dtype=torch.float64)
-    g = torch.Generator().manual_seed(22)
-    seed = ARM.clamp(q_true + 0.6 * torch.randn(q_true.shape, generator=g, dtype=torch.float64))
+    g = torch.Generator().manual_seed(seed + 1)
+    q_seed = ARM.clamp(q_true + 0.6 * torch.randn(q_true.shape, generator=g, dtype=torch.float64))
+    return q_true, pos, rpy, q_seed
+
+
+def test_ik_backends_agree_on_the_same_inputs(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Perturbed seeds (some rows need restarts), a NaN target and an unreachable one.
+    q_true, pos, rpy, seed = _hard_ik_batch(60, 21)
     out = {}
     for name, limit in (("torch", -1), ("numpy", 10**9)):
         monkeypatch.setattr(array_ops, "NUMPY_MAX_BATCH", limit)
@@ -163,12 +170,7 @@ def test_ik_numpy_tail_agrees_with_each_backend(monkeypatch: pytest.MonkeyPatch)
     # A CPU batch above NUMPY_MAX_BATCH starts on torch and goes on on numpy once few rows are
     # left: 150 rows with the limit at 130 (the numpy part also runs the axis-vector kernel,
     # from 100 rows). Perturbed seeds (restarts), a NaN target and an unreachable one.
-    q_true = random_q(150, 41)
-    pos, rpy = targets(q_true)
-    pos[7] = float("nan")
-    pos[8] = torch.tensor([0.0, 0.0, 1.6], dtype=torch.float64)
-    g = torch.Generator().manual_seed(42)
-    seed = ARM.clamp(q_true + 0.6 * torch.randn(q_true.shape, generator=g, dtype=torch.float64))
+    q_true, pos, rpy, seed = _hard_ik_batch(150, 41)
     calls: list[tuple[bool, int]] = []
     fk = arm_module._fk_jacobian_coords
 
