@@ -9,6 +9,7 @@ defaults:
   - env: default
   - train: default
   - _self_
+  - override hydra/job_logging: ttrl   # stdout + <run dir>/train.log
 
 seed: 0          # network init, exploration, training balls (CPU runs are reproducible)
 device: cpu      # env and policy device
@@ -18,7 +19,7 @@ hydra:
   run:
     dir: outputs/train/${agent.name}/${now:%Y-%m-%d_%H-%M-%S}_seed${seed}
   sweep:
-    dir: multirun/train/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}   # under outputs/ as single runs: one --logdir
     subdir: ${hydra.job.num}_${agent.name}_seed${seed}
   job:
     chdir: false

@@ -17,7 +17,7 @@ episodes: 1000
 batch: 250         # episodes per env step
 seed: 2024         # evaluation balls; equal to train.eval_seed so numbers compare
 device: cpu
-threads: null     # torch CPU threads (null: the checkpoint's train.threads, else torch's default)
+threads: null      # torch CPU threads (null: the checkpoint's train.threads, else 1)
 progress: true
 out: null          # JSON path (default: next to the checkpoint)
 

@@ -6,7 +6,9 @@
     python experiments/train.py resume=outputs/train/hybrid_rl/<run>  # continue exactly
     python experiments/train.py train=smoke                       # a few seconds
 
-Writes into the Hydra run directory: checkpoint.pt, tensorboard/, eval_*.json.
+Writes into the Hydra run directory: checkpoint.pt, tensorboard/, eval_*.json (+ the
+printed table as eval_*.txt), train.log. SIGTERM/SIGINT (Ctrl-C) write a checkpoint and
+stop; ``resume=<run dir>`` continues.
 """
 
 from __future__ import annotations
@@ -24,10 +26,14 @@ from ttrl.training.cli import prepare_argv, user_errors
 @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="config")
 def main(cfg: DictConfig) -> None:
     from ttrl.training.run import run_training
+    from ttrl.training.trainer import TrainingInterrupted
 
     with user_errors():
         hc = HydraConfig.get()
-        run_training(cfg, hc.runtime.output_dir, hc.overrides.task)
+        try:
+            run_training(cfg, hc.runtime.output_dir, hc.overrides.task)
+        except TrainingInterrupted as stop:
+            raise SystemExit(stop.exit_code) from None
 
 
 if __name__ == "__main__":

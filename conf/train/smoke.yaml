@@ -1,4 +1,8 @@
 # A tiny budget for CI smoke runs and tests: python experiments/train.py train=smoke
+# (threads and anything not set here come from default.yaml)
+defaults:
+  - default
+  - _self_
 episodes: 40
 env_batch: 10
 checkpoint_every: 20
@@ -7,5 +11,4 @@ log_every: 20
 eval_episodes: 20
 eval_batch: 10
 eval_seed: 2024
-threads: 1
 progress: false

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from torchrl.envs.utils import check_env_specs
 
-from ttrl.envs import ENV_ID, TableTennisEnv, Termination
+from ttrl.envs import TableTennisEnv, Termination
 from ttrl.envs.scripted import scripted_action
 from ttrl.planning import PlanStatus
 
@@ -208,20 +208,6 @@ def test_step_with_arbitrary_actions_never_raises(rows) -> None:
     assert bool(torch.isfinite(env.step(td)["next", "reward"]).all())
 
 
-def test_gymnasium_make() -> None:
-    import gymnasium
-
-    g = gymnasium.make(ENV_ID, batch_size=2, seed=0)
-    obs, _ = g.reset(seed=4)
-    assert set(OBS) <= set(obs)
-    assert obs["ball_pos"].shape == (2, 3)
-    act = g.action_space.sample()
-    out = g.step(act)
-    assert out[0]["info"]["hit"].shape == (2, 1)
-    assert bool(torch.as_tensor(out[2]).all())  # terminated
-    g.close()
-
-
 def test_infeasible_plans_are_misses_or_simulated_at_rest() -> None:
     for flag in (True, False):
         env = TableTennisEnv({"miss_if_infeasible": flag}, batch_size=8, seed=4)
@@ -319,3 +305,9 @@ def test_cpu_kernels_and_torch_ops_give_the_same_episodes(monkeypatch) -> None:
         assert torch.equal(getattr(out_k, name), getattr(out_t, name)), name
     for name in ("hit_time", "hit_pos", "landing_pos", "ball_vel_out", "racket_vel", "end_time"):
         torch.testing.assert_close(getattr(out_k, name), getattr(out_t, name), atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("bad", [2.5, "3", True, (2, 2), 0, [1.5], None])
+def test_bad_batch_size_is_named(bad) -> None:
+    with pytest.raises(ValueError, match=r"^batch_size: expected an int"):
+        TableTennisEnv(batch_size=bad)

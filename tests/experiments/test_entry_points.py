@@ -30,16 +30,50 @@ def _one_error_line(proc) -> str:
     return errors[0]
 
 
+def _hparams_plugin_data(events: Path) -> dict[str, object]:
+    """The HParams plugin's protos in one event file, parsed by tensorboard itself."""
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+    from tensorboard.plugins.hparams.plugin_data_pb2 import HParamsPluginData
+
+    found: dict[str, object] = {}
+    for event in EventFileLoader(str(events)).Load():
+        for v in event.summary.value:
+            if v.tag.startswith("_hparams_/"):
+                found[v.tag] = HParamsPluginData.FromString(v.metadata.plugin_data.content)
+    return found
+
+
 def test_train_writes_checkpoint_logs_and_results(trained_run: Path) -> None:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     assert (trained_run / "checkpoint.pt").is_file()
     (result_file,) = trained_run.glob("eval_torch_20ep_seed2024.json")
     res = json.loads(result_file.read_text())
+    assert res["schema"] == "ttrl-results/1"
     assert res["episodes"] == 20 and 0 <= res["hits"] <= 20
     assert res["hit_ci"] == pytest.approx(list(wilson_interval(res["hits"], 20)))
+    meta = dict(res["meta"])
+    ckpt = Path(meta.pop("checkpoint"))
+    assert ckpt.resolve() == (trained_run / "checkpoint.pt").resolve()
+    assert meta == {
+        "source": "train",
+        "agent": "hybrid_rl",
+        "backend": "torch",
+        "contact": "analytic",
+        "eval_seed": 2024,
+        "train_seed": 0,
+        "train_episodes": 40,
+        "threads": 1,
+    }
+    # The printed table is kept beside the JSON and in train.log.
+    table = result_file.with_suffix(".txt").read_text()
+    assert f"hit rate       {100 * res['hit_rate']:5.1f} %" in table
+    log = (trained_run / "train.log").read_text()
+    assert table.splitlines()[1] in log and "training hybrid_rl: episode 0 of 40" in log
+    # One TensorBoard run per job: one event file, no time-stamped hparams sub-run.
+    assert [p.name for p in (trained_run / "tensorboard").iterdir() if p.is_dir()] == []
     (events,) = (trained_run / "tensorboard").glob("events.out.tfevents.*")
-    acc = EventAccumulator(str(events), size_guidance={"scalars": 0, "histograms": 0})
+    acc = EventAccumulator(str(events), size_guidance={"scalars": 0, "histograms": 0, "images": 0})
     acc.Reload()
     tags = set(acc.Tags()["scalars"])
     for tag in (
@@ -55,18 +89,32 @@ def test_train_writes_checkpoint_logs_and_results(trained_run: Path) -> None:
         "train/loss_actor",
         "train/sigma",
         "eval/hit_rate",
+        "eval/return_rate",
     ):
         assert tag in tags, tag
-    assert "train/sigma_hist" in acc.Tags()["histograms"]
+    assert {"train/sigma_hist", "eval/sigma_hist"} <= set(acc.Tags()["histograms"])
+    (hist,) = acc.Histograms("eval/sigma_hist")
+    assert hist.step == 40 and hist.histogram_value.num == 20  # every evaluation episode
+    (image,) = acc.Images("eval/episode")  # the Fig. 5 picture of an evaluation episode
+    assert image.step == 40 and image.width > 300 and image.encoded_image_string[:4] == b"\x89PNG"
     assert [e.step for e in acc.Scalars("train/hit_rate")] == [20, 40]
-    hparams = list((trained_run / "tensorboard").glob("*/events.out.tfevents.*"))
-    assert hparams  # add_hparams writes its own sub-run
+    (final,) = acc.Scalars("eval/hit_rate")
+    assert (final.step, final.value) == (40, pytest.approx(res["hit_rate"]))
+    # HParams: the config with the final results as its metrics, in the same run.
+    hp = _hparams_plugin_data(events)
+    metrics = {m.name.tag for m in hp["_hparams_/experiment"].experiment.metric_infos}
+    assert {"eval/hit_rate", "eval/return_rate"} <= metrics
+    assert metrics <= {"eval/hit_rate", "eval/return_rate", "eval/distance"}
+    start = hp["_hparams_/session_start_info"].session_start_info.hparams
+    assert start["seed"].number_value == 0 and start["agent.name"].string_value == "hybrid_rl"
+    assert start["train.threads"].number_value == 1
 
 
-def test_evaluate_checkpoint_json_next_to_it(trained_run: Path, tmp_path: Path) -> None:
+def test_evaluate_checkpoint_writes_beside_the_training_results(
+    trained_run: Path, tmp_path: Path
+) -> None:
     result_file = trained_run / "eval_torch_20ep_seed2024.json"
     at_training = json.loads(result_file.read_text())
-    result_file.unlink()
     proc = run_entry(
         "evaluate",
         [f"checkpoint={trained_run}", "episodes=20", "batch=10", "progress=false"],
@@ -74,9 +122,16 @@ def test_evaluate_checkpoint_json_next_to_it(trained_run: Path, tmp_path: Path) 
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "hit rate" in proc.stdout and "return rate" in proc.stdout
-    res = json.loads(result_file.read_text())
+    res = json.loads((trained_run / "evaluate_torch_20ep_seed2024.json").read_text())
+    assert json.loads(result_file.read_text()) == at_training  # the training's file is kept
+    assert (trained_run / "evaluate_torch_20ep_seed2024.txt").is_file()
     assert res["meta"]["checkpoint"].endswith("checkpoint.pt")
     assert list(tmp_path.iterdir()) == []  # evaluate writes only next to the checkpoint
+    # One schema: the same keys, top level and meta; only the writer differs.
+    assert res.keys() == at_training.keys() and res["meta"].keys() == at_training["meta"].keys()
+    assert (res["meta"]["source"], at_training["meta"]["source"]) == ("evaluate", "train")
+    for key in ("agent", "train_seed", "train_episodes", "eval_seed", "threads"):
+        assert res["meta"][key] == at_training["meta"][key], key
     # Same seed and batch: the same balls and numbers as the evaluation at the end of training.
     for key in ("hits", "returns", "distance_mean", "rewards"):
         assert res[key] == at_training[key], key
@@ -164,3 +219,24 @@ def test_same_seed_same_numbers(tmp_path: Path) -> None:
     c = torch.load(tmp_path / "r2" / "checkpoint.pt", weights_only=True)
     assert not all(torch.equal(a["actor"][k], c["actor"][k]) for k in a["actor"])
     assert math.isfinite(other["rewards"]["reward"])
+
+
+def test_same_numbers_whatever_the_machine_default_thread_count(tmp_path: Path) -> None:
+    """The default config fixes torch's thread count (train.threads = 1): a machine whose
+    torch default is 2 or 3 threads gives the same run bit for bit."""
+    cfg = _compose("config", [*SMOKE, "train.episodes=20", "train.eval_episodes=10"])
+    assert cfg.train.threads == 1  # from conf/train/default.yaml, not set by the smoke config
+    outs, actors = [], []
+    try:
+        for default in (2, 3):
+            torch.set_num_threads(default)  # what torch would use on that machine
+            outs.append(run_training(cfg, tmp_path / f"t{default}"))
+            assert torch.get_num_threads() == 1
+            actors.append(torch.load(tmp_path / f"t{default}" / "checkpoint.pt")["actor"])
+    finally:
+        torch.set_num_threads(1)
+    assert outs[0]["meta"]["threads"] == outs[1]["meta"]["threads"] == 1
+    for key in ("hits", "returns", "distance_mean", "sigma_mean", "rewards"):
+        assert outs[0][key] == outs[1][key], key
+    for k in actors[0]:
+        assert torch.equal(actors[0][k], actors[1][k]), k

@@ -1,4 +1,4 @@
-"""experiments/train.py killed mid-run and resumed reproduces the uninterrupted run."""
+"""experiments/train.py stopped mid-run by SIGTERM and resumed reproduces the uninterrupted run."""
 
 from __future__ import annotations
 
@@ -15,10 +15,21 @@ from _entry import EXPERIMENTS, SMOKE, run_entry
 
 from ttrl.training.checkpoint import load_checkpoint
 
-ARGS = [*SMOKE, "train.episodes=100", "train.checkpoint_every=20", "train.eval_episodes=0"]
+# No checkpoint by episodes before the end (checkpoint_every = episodes) nor by time: a
+# stop before the end is caught only by the SIGTERM handler.
+ARGS = [
+    *SMOKE,
+    "train.episodes=100",
+    "train.checkpoint_every=100",
+    "train.checkpoint_minutes=null",
+    "train.log_every=10",
+    "train.eval_episodes=0",
+]
 
 
-def test_kill_and_resume_matches_uninterrupted(tmp_path: Path) -> None:
+def test_sigterm_checkpoints_and_resume_matches_uninterrupted(tmp_path: Path) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
     full = run_entry("train", [*ARGS, "hydra.run.dir=full"], tmp_path)
     assert full.returncode == 0, full.stderr[-2000:]
 
@@ -27,19 +38,25 @@ def test_kill_and_resume_matches_uninterrupted(tmp_path: Path) -> None:
         [sys.executable, str(EXPERIMENTS / "train.py"), *ARGS, "hydra.run.dir=killed"],
         cwd=tmp_path,
         env=env,
-        stdout=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
+        text=True,
     )
-    ckpt = tmp_path / "killed" / "checkpoint.pt"
+    log = tmp_path / "killed" / "train.log"
     deadline = time.time() + 240
-    while not ckpt.exists() and proc.poll() is None and time.time() < deadline:
+    while proc.poll() is None and time.time() < deadline:
+        if log.exists() and "training hybrid_rl: episode 0 of 100" in log.read_text():
+            break
         time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    state = load_checkpoint(ckpt)  # the atomic write never leaves a broken file
-    if state["episodes"] >= 100:
-        pytest.fail("the run finished before it could be killed; make it longer")
+    proc.send_signal(signal.SIGTERM)  # early: long before the first checkpoint by episodes
+    out, _ = proc.communicate(timeout=240)
+    assert proc.returncode == 128 + signal.SIGTERM, out[-2000:]
+    state = load_checkpoint(tmp_path / "killed")
     killed_at = state["episodes"]
+    if killed_at >= 100:
+        pytest.fail("the run finished before it could be stopped; make it longer")
+    assert killed_at > 0 and f"SIGTERM: stopped at episode {killed_at}" in out
+    assert "resume=" in out
 
     resumed = run_entry("train", ["resume=killed", "train.episodes=100"], tmp_path)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
@@ -58,6 +75,11 @@ def test_kill_and_resume_matches_uninterrupted(tmp_path: Path) -> None:
         assert torch.equal(flat_a[k][:100], flat_b[k][:100]), k
     for k in a["actor"]:
         assert torch.equal(a["actor"][k], b["actor"][k]), k
+    # TensorBoard: both processes' event files together hold each point once.
+    acc = EventAccumulator(str(tmp_path / "killed" / "tensorboard"))
+    acc.Reload()
+    steps = [e.step for e in acc.Scalars("train/hit_rate")]
+    assert steps == list(range(10, 101, 10))
 
 
 def _flatten(d, prefix=""):

@@ -86,3 +86,53 @@ def test_configs_are_validated() -> None:
         TrainSettings(episodes=105, env_batch=10)
     with pytest.raises(ValueError, match="episodes"):
         TrainSettings.from_mapping({"episodes": -5})
+
+
+def test_checkpoints_by_time(tmp_path: Path) -> None:
+    """checkpoint_minutes writes a checkpoint after every batch once that much time has
+    passed (here: any time at all), however far the next checkpoint by episodes is."""
+    td3 = dataclasses.replace(TD3, hidden=(16, 16), batch_size=16, init_random_episodes=16)
+    for minutes, expected in ((1e-9, [16, 32, 48]), (None, [])):
+        s = dataclasses.replace(
+            SETTINGS,
+            episodes=64,
+            checkpoint_every=64,
+            keep_checkpoints=True,
+            checkpoint_minutes=minutes,
+        )
+        run = tmp_path / str(minutes)
+        TD3Trainer(BanditProblem(td3), s, seed=1, run_dir=run).train()
+        kept = sorted(int(p.stem[2:]) for p in (run / "checkpoints").glob("ep*.pt"))
+        assert kept == expected
+        assert load_checkpoint(run)["episodes"] == 64  # the final one
+
+
+def test_resumed_tensorboard_has_each_point_once(tmp_path: Path) -> None:
+    """A run resumed from an earlier checkpoint than its last logged point: the resumed
+    writer's purge step hides the killed process's points after the checkpoint."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from ttrl.training.run import make_logger
+
+    td3 = dataclasses.replace(TD3, hidden=(16, 16), batch_size=16, init_random_episodes=16)
+    s = dataclasses.replace(
+        SETTINGS,
+        episodes=128,
+        checkpoint_every=64,
+        log_every=16,
+        keep_checkpoints=True,
+        checkpoint_minutes=None,
+    )
+    first = make_logger(tmp_path)
+    TD3Trainer(BanditProblem(td3), s, seed=2, run_dir=tmp_path, logger=first).train()
+    first.flush()
+    state = load_checkpoint(tmp_path / "checkpoints" / "ep0000064.pt")
+    again = make_logger(tmp_path, purge_step=state["episodes"] + 1)
+    resumed = TD3Trainer(BanditProblem(td3), s, seed=2, run_dir=tmp_path, logger=again)
+    resumed.load_state_dict(state)
+    resumed.train()
+    again.flush()
+    assert len(list((tmp_path / "tensorboard").glob("events.out.tfevents.*"))) == 2
+    acc = EventAccumulator(str(tmp_path / "tensorboard"))
+    acc.Reload()
+    assert [e.step for e in acc.Scalars("train/reward")] == list(range(16, 129, 16))

@@ -203,11 +203,14 @@ class TableTennisEnv(EnvBase):
         device: torch.device | str = "cpu",
         seed: int | None = None,
     ) -> None:
-        if isinstance(batch_size, int):
+        if isinstance(batch_size, int) and not isinstance(batch_size, bool):
             n = batch_size
         else:
-            size = torch.Size(batch_size)
-            if len(size) != 1:
+            try:
+                size = torch.Size(batch_size)
+            except TypeError:
+                size = None
+            if size is None or len(size) != 1:
                 raise ValueError(f"batch_size: expected an int or a 1-d size, got {batch_size!r}")
             n = size[0]
         if not isinstance(n, int) or n < 1:

@@ -2,16 +2,19 @@
 user errors into one line on stderr with exit code 2.
 
 Hydra makes its run directory (and ``.hydra/``) before the task runs; checking the agent
-name, the checkpoint and the whole composed config first means a bad command writes
-nothing.
+name, the checkpoint, the whole composed config of every job (all jobs of a ``-m`` sweep)
+and that the output folder can be written first means a bad command writes nothing.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
+import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 from ttrl.config import conf_dir
 
@@ -66,12 +69,13 @@ def _compose(config_name: str, overrides: Sequence[str]):
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    task = [o for o in overrides if not o.lstrip("+~").startswith("hydra.")]
+    task = [o for o in overrides if not o.lstrip("+~").startswith(("hydra.", "hydra/"))]
     try:
         with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
             return compose(config_name=config_name, overrides=task)
     except (HydraException, OmegaConfBaseException, ValueError) as err:
-        fail(str(err))
+        msg = str(err).strip()
+        raise UsageError(msg.splitlines()[0] if msg else "bad config") from err
 
 
 def _check_exists(name: str, value: str) -> None:
@@ -82,9 +86,122 @@ def _check_exists(name: str, value: str) -> None:
         fail(f"{'resume: ' if name == 'resume' else ''}checkpoint not found: {where}")
 
 
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _groups() -> set[str]:
+    return {p.name for p in conf_dir().iterdir() if p.is_dir()}
+
+
+def _sweep_jobs(config_name: str, overrides: Sequence[str]) -> list[list[str]]:
+    """The override list of every job of a ``-m`` sweep, as Hydra's basic sweeper makes them
+    (``hydra.sweeper.params`` of the config first, the command line after it)."""
+    from hydra import compose, initialize_config_dir
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+            parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
+            parsed = parser.parse_overrides(list(overrides))
+            fixed = [o for o in parsed if not o.is_sweep_override()]
+            base = compose(
+                config_name=config_name,
+                overrides=[o.input_line for o in fixed if o.input_line is not None],
+                return_hydra_config=True,
+            )
+            sweeper = OmegaConf.select(base, "hydra.sweeper")
+            if sweeper is not None and "BasicSweeper" not in str(sweeper.get("_target_", "")):
+                return [list(overrides)]  # another sweeper chooses its jobs as it goes
+            params = OmegaConf.select(base, "hydra.sweeper.params") or {}
+            args = [f"{k}={v}" for k, v in params.items()] + list(overrides)
+            (jobs,) = BasicSweeper.split_arguments(parser.parse_overrides(args), None)
+    except (HydraException, OmegaConfBaseException, ValueError) as err:
+        fail(str(err))
+    return [list(j) for j in jobs]
+
+
+def _check_writable(path: str | Path, what: str) -> None:
+    """Fail unless ``path`` (a folder, made if missing) can be written: probe its nearest
+    existing ancestor with a temporary file, before any work is done."""
+    p = Path(path).absolute()
+    probe = p
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        fail(f"{what} {path}: {probe} is not a folder")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".ttrl_write_probe_", dir=probe)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as err:
+        fail(f"{what} {path} is not writable ({err.strerror or err})")
+
+
+def _literal_dir(value: Any) -> str:
+    """A Hydra directory pattern cut before its first interpolation (the part that exists)."""
+    s = str(value)
+    cut = s.split("${", 1)[0]
+    return cut if cut == s else (str(Path(cut).parent) if not cut.endswith("/") else cut)
+
+
+def _output_dir(config_name: str, overrides: Sequence[str], multirun: bool) -> str:
+    """Where Hydra will write for this command (run or sweep directory, interpolations of
+    the job left out)."""
+    key = "hydra.sweep.dir" if multirun else "hydra.run.dir"
+    given = _value(overrides, key)
+    if given is not None:
+        return _literal_dir(given)
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name=config_name, return_hydra_config=True)
+    try:
+        return str(OmegaConf.select(cfg, key, throw_on_resolution_failure=True))
+    except Exception:  # job-time interpolations (hydra.job.num, ...): the literal prefix
+        return _literal_dir(OmegaConf.select(cfg, key, throw_on_resolution_failure=False) or ".")
+
+
+def _check_job(kind: str, overrides: Sequence[str]) -> Any:
+    """Compose one job's config and validate it; returns the composed config."""
+    name = "config" if kind == "train" else kind
+    cfg = _compose(name, overrides)
+    groups = _groups()
+    base = _compose(name, [o for o in overrides if o.lstrip("+~").partition("=")[0] in groups])
+    unknown = sorted(set(cfg) - set(base))
+    if unknown:
+        known = ", ".join(sorted(map(str, base)))
+        raise UsageError(f"unknown config key {unknown[0]!r}; known: {known}")
+    int_keys = ("seed",) if kind == "train" else ("seed", "episodes", "batch")
+    for key in int_keys:
+        v = cfg.get(key)
+        if not _is_int(v):
+            raise UsageError(f"{key}: expected an int, got {v!r}")
+    if kind == "evaluate":
+        for key in ("episodes", "batch"):
+            if cfg[key] < 1:
+                raise UsageError(f"{key}: expected an int >= 1, got {cfg[key]!r}")
+        t = cfg.get("threads")
+        if t is not None and (not _is_int(t) or t < 1):
+            raise UsageError(f"threads: expected null or an int >= 1, got {t!r}")
+    if not isinstance(cfg.get("device", "cpu"), str):
+        raise UsageError(f"device: expected a string such as cpu or cuda, got {cfg.device!r}")
+    return cfg
+
+
 def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
     """Validate ``sys.argv`` for ``experiments/<kind>.py`` and return it (possibly with the
-    run directory of a resumed run added); exits with one error line on bad input."""
+    run directory of a resumed run added); exits with one error line on bad input.
+
+    Every job of a ``-m`` sweep is composed and checked before the first one runs, and the
+    output folder is checked for writing: a bad command writes nothing.
+    """
     if kind not in ("train", "evaluate"):
         raise ValueError(f"kind must be train or evaluate, got {kind!r}")
     argv = list(sys.argv if argv is None else argv)
@@ -96,8 +213,8 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
     if path not in (None, "", "null"):
         _check_exists(key, path)
 
-    from ttrl.training.checkpoint import CheckpointError, load_checkpoint
-    from ttrl.training.problem import TableTennisProblem
+    from ttrl.training.checkpoint import CheckpointError, checkpoint_path, load_checkpoint
+    from ttrl.training.problem import TableTennisProblem, plain
     from ttrl.training.run import RESUME_OVERRIDES
     from ttrl.training.trainer import TrainSettings
 
@@ -119,9 +236,8 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
                     f"resume: the run's config comes from its checkpoint; cannot override "
                     f"{', '.join(bad)} (allowed: {', '.join(RESUME_OVERRIDES)})"
                 )
-            from ttrl.training.checkpoint import checkpoint_path
-
-            run_dir = str(checkpoint_path(resume).parent)
+            run_dir = checkpoint_path(resume).parent
+            _check_writable(run_dir, "resume: run folder")
             argv += [f"hydra.run.dir={run_dir}", "hydra.output_subdir=.hydra_resume"]
             return argv
     if kind == "evaluate":
@@ -134,13 +250,41 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
             agent = _value(overrides, "agent")
             if agent is not None and agent != state["agent"]:
                 fail(f"checkpoint was trained with agent {state['agent']}, not {agent}")
-    if multirun:
-        return argv
-    cfg = _compose("config" if kind == "train" else kind, overrides)
-    with user_errors():
-        problem = TableTennisProblem(cfg.agent, cfg.env, device=cfg.get("device", "cpu"))
-        if kind == "train":
-            TrainSettings.from_mapping(cfg.train)
-        elif problem.learning and cfg.get("checkpoint") in (None, ""):
-            raise ValueError(f"agent {problem.name} needs checkpoint=<run dir or .pt file>")
+    name = "config" if kind == "train" else kind
+    jobs = _sweep_jobs(name, overrides) if multirun else [overrides]
+    problems: dict[str, Any] = {}
+    for i, job in enumerate(jobs):
+        where = f"sweep job {i} of {len(jobs)} ({' '.join(job)}): " if multirun else ""
+        try:
+            cfg = _check_job(kind, job)
+            ident = repr(plain(cfg.agent)) + repr(plain(cfg.env))
+            try:
+                if ident not in problems:
+                    problems[ident] = TableTennisProblem(
+                        cfg.agent, cfg.env, device=cfg.get("device", "cpu")
+                    )
+                problem = problems[ident]
+                if kind == "train":
+                    TrainSettings.from_mapping(cfg.train)
+                elif problem.learning and cfg.get("checkpoint") in (None, ""):
+                    raise UsageError(f"agent {problem.name} needs checkpoint=<run dir or .pt file>")
+            except KeyError as err:
+                raise UsageError(f"missing config entry {err.args[0]!r}") from err
+            except (ValueError, FileNotFoundError) as err:
+                raise UsageError(str(err)) from err
+        except UsageError as err:
+            fail(where + str(err))
+    # Where this command writes, checked before any work.
+    if kind == "train":
+        _check_writable(_output_dir(name, overrides, multirun), "output folder")
+    else:
+        out = _value(overrides, "out")
+        ckpt = _value(overrides, "checkpoint")
+        if out not in (None, "", "null"):
+            target = Path(out).parent
+        elif ckpt not in (None, "", "null"):
+            target = checkpoint_path(ckpt).parent
+        else:
+            target = Path("outputs") / "evaluate"
+        _check_writable(target, "output folder")
     return argv

@@ -1,23 +1,36 @@
 """What the Hydra entry points run: ``experiments/train.py`` -> :func:`run_training`,
-``experiments/evaluate.py`` -> :func:`run_evaluation`. Configs: ``conf/train.yaml``,
-``conf/evaluate.yaml``."""
+``experiments/evaluate.py`` -> :func:`run_evaluation`. Configs: ``conf/config.yaml``,
+``conf/evaluate.yaml``.
+
+Both write their results with one schema (:data:`RESULTS_SCHEMA`, see :func:`results_meta`):
+the training run as ``<run>/eval_<backend>_<N>ep_seed<S>.json``, ``evaluate.py`` as
+``evaluate_<backend>_<N>ep_seed<S>.json`` (next to the checkpoint: the two never overwrite
+each other), each with the printed table beside it (``.txt``).
+"""
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from ttrl.training.checkpoint import CheckpointError, checkpoint_path, load_checkpoint
 from ttrl.training.evaluation import EvalResult, rollout_batches, summarise
+from ttrl.training.logger import RunLogger
 from ttrl.training.problem import TableTennisProblem, plain
 from ttrl.training.td3 import make_actor
-from ttrl.training.trainer import TD3Trainer, TrainSettings
+from ttrl.training.trainer import TD3Trainer, TrainingInterrupted, TrainSettings
+
+log = logging.getLogger("ttrl")
+
+RESULTS_SCHEMA = "ttrl-results/1"
 
 # Overrides a resumed run accepts; everything else comes from its checkpoint.
 RESUME_OVERRIDES = (
@@ -26,11 +39,19 @@ RESUME_OVERRIDES = (
     "train.progress",
     "train.log_every",
     "train.checkpoint_every",
+    "train.checkpoint_minutes",
     "train.keep_checkpoints",
     "train.eval_episodes",
     "train.eval_batch",
     "train.eval_seed",
     "train.threads",
+)
+
+# The final metrics of a run: HParams metrics (the table ranks runs by them) and scalars.
+RESULT_METRICS = (
+    ("eval/hit_rate", "hit_rate"),
+    ("eval/return_rate", "return_rate"),
+    ("eval/distance", "distance_mean"),
 )
 
 
@@ -63,15 +84,68 @@ def write_json(path: Path, data: Mapping[str, Any]) -> Path:
     return path
 
 
-def make_logger(run_dir: Path) -> Any:
-    """TorchRL's TensorBoard logger writing to ``run_dir/tensorboard``."""
-    from torchrl.record.loggers import TensorboardLogger
-
-    return TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir))
+def make_logger(run_dir: Path, purge_step: int | None = None) -> RunLogger:
+    """The run's TensorBoard logger writing to ``run_dir/tensorboard`` (one run per job)."""
+    return RunLogger("tensorboard", str(run_dir), purge_step=purge_step)
 
 
-def _eval_filename(backend: str, episodes: int, seed: int) -> str:
-    return f"eval_{backend}_{episodes}ep_seed{seed}.json"
+def results_filename(source: str, backend: str, episodes: int, seed: int) -> str:
+    """``eval_...json`` for a training run's evaluation, ``evaluate_...json`` for
+    ``experiments/evaluate.py``."""
+    prefix = {"train": "eval", "evaluate": "evaluate"}[source]
+    return f"{prefix}_{backend}_{episodes}ep_seed{seed}.json"
+
+
+def results_meta(
+    source: str,
+    problem: TableTennisProblem,
+    eval_seed: int,
+    train_seed: int | None,
+    train_episodes: int | None,
+    checkpoint: str | Path | None,
+) -> dict[str, Any]:
+    """The ``meta`` block of the results JSON, the same keys from both entry points."""
+    return {
+        "source": source,
+        "agent": problem.name,
+        "backend": problem.env_config.backend,
+        "contact": problem.env_config.contact,
+        "eval_seed": int(eval_seed),
+        "train_seed": None if train_seed is None else int(train_seed),
+        "train_episodes": None if train_episodes is None else int(train_episodes),
+        "checkpoint": None if checkpoint is None else str(checkpoint),
+        "threads": torch.get_num_threads(),
+    }
+
+
+def write_results(path: Path, result: EvalResult, title: str) -> dict[str, Any]:
+    """The results JSON at ``path`` and the printed table beside it (``.txt``); logs the
+    table. Returns the JSON's dict."""
+    data = {"schema": RESULTS_SCHEMA, **result.to_dict()}
+    table = result.table(title)
+    log.info(table)
+    write_json(path, data)
+    path.with_suffix(".txt").write_text(table + "\n")
+    log.info(f"results: {path}")
+    return data
+
+
+def _log_evaluation(logger: RunLogger, step: int) -> Callable[[Any, dict[str, np.ndarray]], None]:
+    """After the evaluation: the first episode of its last batch as a picture (Fig. 5) and
+    the histogram of the time-scaling factor sigma over all evaluation episodes."""
+
+    def hook(env: Any, arrays: dict[str, np.ndarray]) -> None:
+        from ttrl.envs.render import plot_episode
+
+        if "sigma" in arrays:
+            logger.log_histogram(
+                "eval/sigma_hist", torch.as_tensor(arrays["sigma"]), step=step, bins="auto"
+            )
+        base = getattr(env, "base_env", env)
+        if getattr(base, "last_step", None) is not None:
+            logger.log_figure("eval/episode", plot_episode(base, 0), step=step)
+
+    return hook
 
 
 def run_training(
@@ -82,7 +156,10 @@ def run_training(
     ``cfg`` is the composed ``conf/config.yaml``; ``overrides`` the command line's
     ``key=value`` overrides (a resumed run takes its config from the checkpoint and applies
     only those of :data:`RESUME_OVERRIDES`). The model-based agent has nothing to train: it
-    is evaluated only. Returns the evaluation dict (empty without evaluation).
+    is evaluated only. Returns the results dict (empty without evaluation).
+
+    Raises:
+        TrainingInterrupted: SIGTERM/SIGINT during training, after writing a checkpoint.
     """
     cfg = plain(cfg)
     run_dir = Path(run_dir)
@@ -113,8 +190,11 @@ def run_training(
         include_target=None if state is None else state.get("include_target"),
     )
     seed = int(cfg["seed"])
+    name = results_filename(
+        "train", problem.env_config.backend, settings.eval_episodes, settings.eval_seed
+    )
     if not problem.learning:
-        print(f"{problem.name}: nothing to train; evaluating it")
+        log.info(f"{problem.name}: nothing to train; evaluating it")
         result = evaluate_problem(
             problem,
             None,
@@ -122,47 +202,48 @@ def run_training(
             settings.eval_seed,
             settings.eval_batch,
             settings.progress,
+            meta=results_meta("train", problem, settings.eval_seed, None, None, None),
         )
-        print(result.table(problem.name))
-        write_json(
-            run_dir
-            / _eval_filename(problem.env_config.backend, result.episodes, settings.eval_seed),
-            result.to_dict(),
-        )
-        return result.to_dict()
+        return write_results(run_dir / name, result, problem.name)
     stored = {k: v for k, v in cfg.items() if k != "resume"}
-    logger = make_logger(run_dir)
+    logger = make_logger(run_dir, purge_step=None if state is None else state["episodes"] + 1)
     trainer = TD3Trainer(problem, settings, seed, run_dir, config=stored, logger=logger)
     if state is not None:
         trainer.load_state_dict(state)
-        print(f"resuming {run_dir} at episode {trainer.episodes} of {settings.episodes}")
-    else:
-        logger.log_hparams(flatten(stored))
-    trainer.train()
+        log.info(f"resuming {run_dir} at episode {trainer.episodes} of {settings.episodes}")
+    log.info(f"run {run_dir}: {problem.name}, seed {seed}, {settings.episodes} episodes")
+    try:
+        trainer.train()
+    except TrainingInterrupted as stop:
+        logger.flush()
+        log.info(f"{stop}; continue with: experiments/train.py resume={run_dir}")
+        raise
     out: dict[str, Any] = {}
     if settings.eval_episodes > 0:
-        result = trainer.evaluate(
+        result = evaluate_problem(
+            problem,
+            trainer.actor,
             settings.eval_episodes,
             settings.eval_seed,
             settings.eval_batch,
-            progress=settings.progress,
+            settings.progress,
+            meta=results_meta(
+                "train",
+                problem,
+                settings.eval_seed,
+                seed,
+                trainer.episodes,
+                run_dir / "checkpoint.pt",
+            ),
+            on_done=_log_evaluation(logger, trainer.episodes),
         )
-        print(result.table(f"{problem.name} after {trainer.episodes} episodes"))
-        for k, v in (
-            ("eval/hit_rate", result.hit_rate),
-            ("eval/return_rate", result.return_rate),
-            ("eval/distance", result.distance_mean),
-        ):
-            if v == v:  # not NaN
-                logger.log_scalar(k, v, step=trainer.episodes)
-        out = result.to_dict()
-        write_json(
-            run_dir
-            / _eval_filename(problem.env_config.backend, result.episodes, settings.eval_seed),
-            out,
+        out = write_results(
+            run_dir / name, result, f"{problem.name} after {trainer.episodes} episodes"
         )
-    logger.experiment.flush()
-    print(f"checkpoint: {run_dir / 'checkpoint.pt'}")
+        metrics = {k: float(out[f]) for k, f in RESULT_METRICS if out[f] is not None}
+        logger.log_results(flatten(stored), metrics, step=trainer.episodes)
+    logger.flush()
+    log.info(f"checkpoint: {run_dir / 'checkpoint.pt'}")
     return out
 
 
@@ -194,13 +275,19 @@ def evaluate_problem(
     batch: int,
     progress: bool,
     meta: Mapping[str, Any] | None = None,
+    on_done: Callable[[Any, dict[str, np.ndarray]], None] | None = None,
 ) -> EvalResult:
-    """The evaluation protocol of V-A-2 for a learned actor or the model-based agent."""
+    """The evaluation protocol of V-A-2 for a learned actor or the model-based agent.
+
+    ``on_done(env, arrays)`` is called after the last batch, before the env is closed (the
+    env still holds that batch's step, e.g. for pictures)."""
     env = problem.make_env(min(batch, episodes), seed, evaluation=True)
     policy = actor if actor is not None else problem.make_model_based(env)
     arrays = rollout_batches(
         env, policy, episodes, seed, progress=progress, desc=f"evaluate {problem.name}"
     )
+    if on_done is not None:
+        on_done(env, arrays)
     env.close()
     info = {
         "agent": problem.name,
@@ -214,10 +301,18 @@ def evaluate_problem(
 
 def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
     """Evaluate a checkpoint (or the model-based agent) by the paper's protocol; print the
-    table and write the JSON next to the checkpoint (or to ``out``)."""
+    table and write the results (JSON + table) next to the checkpoint (or to ``out``)."""
     cfg = plain(cfg)
     ckpt = cfg.get("checkpoint")
-    meta: dict[str, Any] = {}
+    episodes, seed, batch = cfg["episodes"], cfg["seed"], cfg["batch"]
+    for key, v in (("episodes", episodes), ("batch", batch), ("seed", seed)):
+        if isinstance(v, bool) or not isinstance(v, int) or (key != "seed" and v < 1):
+            raise ValueError(f"{key}: expected an int{' >= 1' if key != 'seed' else ''}, got {v!r}")
+    threads = cfg.get("threads")
+    if threads is not None and (
+        isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+    ):
+        raise ValueError(f"threads: expected null or an int >= 1, got {threads!r}")
     if ckpt:
         state = load_checkpoint(ckpt)
         agent_cfg = state["config"]["agent"]
@@ -228,12 +323,10 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
             include_target=state.get("include_target"),
         )
         actor = load_actor(state, problem)
-        threads = cfg.get("threads") or state["config"].get("train", {}).get("threads")
-        meta = {
-            "checkpoint": str(checkpoint_path(ckpt)),
-            "train_episodes": state["episodes"],
-            "train_seed": state.get("seed"),
-        }
+        # The thread count changes float round-off in torch's reductions (a last-bit change
+        # in a landing distance): the training run's count reproduces its evaluation.
+        threads = threads or state["config"].get("train", {}).get("threads") or 1
+        train_seed, train_episodes = state.get("seed"), state["episodes"]
         train_env = state["config"].get("env", {})
         diff = sorted(
             k
@@ -241,35 +334,31 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
             if k != "target" and train_env.get(k) != cfg["env"].get(k)
         )
         if diff:
-            print(f"note: evaluation env differs from the training env in: {', '.join(diff)}")
+            log.info(f"note: evaluation env differs from the training env in: {', '.join(diff)}")
     else:
         problem = TableTennisProblem(cfg["agent"], cfg["env"], device=cfg.get("device", "cpu"))
         if problem.learning:
             raise CheckpointError(f"agent {problem.name} needs checkpoint=<run dir or .pt file>")
         actor = None
-        threads = cfg.get("threads")
-    if threads is not None and (
-        isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
-    ):
-        raise ValueError(f"threads must be an int >= 1 or null, got {threads!r}")
-    if threads:
-        # The thread count changes float round-off in torch's reductions (a last-bit change
-        # in a landing distance): the training run's count reproduces its evaluation.
-        torch.set_num_threads(threads)
-    episodes, seed, batch = int(cfg["episodes"]), int(cfg["seed"]), int(cfg["batch"])
-    if episodes < 1 or batch < 1:
-        raise ValueError(f"episodes and batch must be >= 1, got {episodes} / {batch}")
-    result = evaluate_problem(
-        problem, actor, episodes, seed, batch, bool(cfg.get("progress", True)), meta
-    )
-    print(result.table(problem.name))
-    name = _eval_filename(problem.env_config.backend, episodes, seed)
+        threads = threads or 1
+        train_seed = train_episodes = None
+    torch.set_num_threads(threads)
+    name = results_filename("evaluate", problem.env_config.backend, episodes, seed)
     if cfg.get("out"):
         out = Path(cfg["out"])
     elif ckpt:
         out = checkpoint_path(ckpt).parent / name
     else:
         out = Path("outputs") / "evaluate" / f"{problem.name}_{name}"
-    write_json(out, result.to_dict())
-    print(f"results: {out}")
-    return result.to_dict()
+    meta = results_meta(
+        "evaluate",
+        problem,
+        seed,
+        train_seed,
+        train_episodes,
+        checkpoint_path(ckpt) if ckpt else None,
+    )
+    result = evaluate_problem(
+        problem, actor, episodes, seed, batch, bool(cfg.get("progress", True)), meta
+    )
+    return write_results(out, result, problem.name)

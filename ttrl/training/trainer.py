@@ -10,7 +10,9 @@ never stopped.
 
 from __future__ import annotations
 
+import logging
 import math
+import signal
 import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
@@ -52,6 +54,8 @@ from ttrl.training.td3 import (
     td3_update,
 )
 
+log = logging.getLogger("ttrl")
+
 
 @dataclass(frozen=True)
 class TrainSettings:
@@ -62,24 +66,30 @@ class TrainSettings:
         env_batch: episodes per env step (TorchRL batch size of the training env).
         checkpoint_every: episodes between checkpoints (a multiple of ``env_batch``); the
             final checkpoint is always written.
+        checkpoint_minutes: also write a checkpoint when this many minutes have passed since
+            the last one (None: by episodes only). SIGTERM and SIGINT always write one before
+            the run stops (:class:`TrainingInterrupted`).
         keep_checkpoints: also keep every periodic checkpoint as ``checkpoints/ep<N>.pt``.
         log_every: episodes between TensorBoard points (a multiple of ``env_batch``).
         eval_episodes: evaluation episodes after training (0: none).
         eval_batch: episodes per evaluation env step.
         eval_seed: seed of the evaluation balls (the same for every run: comparable numbers).
-        threads: torch CPU threads (None: torch's default).
+        threads: torch CPU threads (default 1: the thread count changes float round-off in
+            torch's reductions, so the same seed gives the same numbers only at the same
+            count; None: torch's default, which depends on the machine).
         progress: tqdm progress bars.
     """
 
     episodes: int = 1500
     env_batch: int = 10
     checkpoint_every: int = 500
+    checkpoint_minutes: float | None = 5.0
     keep_checkpoints: bool = False
     log_every: int = 100
     eval_episodes: int = 1000
     eval_batch: int = 250
     eval_seed: int = 2024
-    threads: int | None = None
+    threads: int | None = 1
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -97,6 +107,9 @@ class TrainSettings:
                     f"train.{name} ({getattr(self, name)}) must be a multiple of "
                     f"train.env_batch ({self.env_batch})"
                 )
+        m = self.checkpoint_minutes
+        if m is not None and (isinstance(m, bool) or not isinstance(m, int | float) or not m > 0):
+            raise ValueError(f"train.checkpoint_minutes: expected null or a number > 0, got {m!r}")
         if self.threads is not None and not (isinstance(self.threads, int) and self.threads >= 1):
             raise ValueError(f"train.threads: expected null or an int >= 1, got {self.threads!r}")
 
@@ -104,6 +117,20 @@ class TrainSettings:
     def from_mapping(cls, cfg: Mapping[str, Any]) -> TrainSettings:
         check_keys("train", cfg, set(cls.__dataclass_fields__))
         return cls(**dict(cfg))
+
+
+class TrainingInterrupted(RuntimeError):
+    """SIGTERM or SIGINT stopped training; a checkpoint of the last full batch was written."""
+
+    def __init__(self, signum: int, episodes: int, path: Path) -> None:
+        self.signum, self.episodes, self.path = signum, episodes, path
+        name = signal.Signals(signum).name
+        super().__init__(f"{name}: stopped at episode {episodes}, checkpoint written to {path}")
+
+    @property
+    def exit_code(self) -> int:
+        """The shell's convention for a process ended by a signal: 128 + its number."""
+        return 128 + self.signum
 
 
 class ReseedOnReset(Transform):
@@ -253,7 +280,25 @@ class TD3Trainer:
 
     # ------------------------------------------------------------------ training
     def train(self) -> None:
-        """Collect and learn until ``settings.episodes``; checkpoints on the way and at the end."""
+        """Collect and learn until ``settings.episodes``; checkpoints on the way and at the end.
+
+        Raises:
+            TrainingInterrupted: SIGTERM/SIGINT arrived; the batch in progress was finished
+                and checkpointed first.
+        """
+        stop: list[int] = []
+        previous = _catch_stop_signals(stop)
+        try:
+            log.info(
+                f"training {self.problem.name}: episode {self.episodes} of "
+                f"{self.settings.episodes} ({torch.get_num_threads()} torch threads; "
+                "SIGTERM/Ctrl-C checkpoints and stops)"
+            )
+            self._train(stop)
+        finally:
+            _restore_signals(previous)
+
+    def _train(self, stop: list[int]) -> None:
         from tqdm import tqdm
 
         s, cfg = self.settings, self.cfg
@@ -275,6 +320,7 @@ class TD3Trainer:
             disable=not s.progress,
         )
         t0 = time.time()
+        last_save = time.monotonic()
         for data in collector:
             data = data.reshape(-1)
             n = data.numel()
@@ -307,8 +353,17 @@ class TD3Trainer:
             bar.update(n)
             if self.episodes % s.log_every == 0:
                 self._log(time.time() - t0)
-            if self.episodes % s.checkpoint_every == 0 and self.episodes < s.episodes:
+            if stop:
+                collector.shutdown()
+                bar.close()
+                raise TrainingInterrupted(stop[0], self.episodes, self.save())
+            due = self.episodes % s.checkpoint_every == 0 or (
+                s.checkpoint_minutes is not None
+                and time.monotonic() - last_save >= 60.0 * s.checkpoint_minutes
+            )
+            if due and self.episodes < s.episodes:
                 self.save()
+                last_save = time.monotonic()
         collector.shutdown()
         bar.close()
         self.save(final=True)
@@ -360,7 +415,27 @@ class TD3Trainer:
             meta={
                 "agent": self.problem.name,
                 "train_episodes": self.episodes,
-                "seed": self.seed,
+                "train_seed": self.seed,
                 "eval_seed": seed,
             },
         )
+
+
+def _catch_stop_signals(stop: list[int]) -> dict[int, Any]:
+    """Record SIGTERM/SIGINT in ``stop`` instead of dying (the loop checkpoints and stops
+    after the batch in progress); returns the previous handlers. Only the main thread can
+    set handlers: elsewhere nothing changes."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+
+    def handler(signum: int, frame: Any) -> None:
+        stop.append(signum)
+
+    return {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+
+
+def _restore_signals(previous: dict[int, Any]) -> None:
+    for sig, h in previous.items():
+        signal.signal(sig, h)
