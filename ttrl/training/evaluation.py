@@ -13,34 +13,11 @@ from typing import Any
 
 import numpy as np
 import torch
-from scipy import stats
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-Z95 = 1.959963984540054  # two-sided 95 % normal quantile
-
-
-def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion; ``(nan, nan)`` for ``n = 0``."""
-    if n <= 0:
-        return math.nan, math.nan
-    p = successes / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
-def t_interval(values: np.ndarray, level: float = 0.95) -> tuple[float, float]:
-    """Student-t interval of the mean; ``(nan, nan)`` with fewer than 2 values."""
-    n = len(values)
-    if n < 2:
-        return math.nan, math.nan
-    mean = float(np.mean(values))
-    sem = float(np.std(values, ddof=1)) / math.sqrt(n)
-    q = float(stats.t.ppf(0.5 + level / 2, n - 1))
-    return mean - q * sem, mean + q * sem
+from ttrl.training.stats import t_interval, wilson_interval
 
 
 @dataclass
@@ -164,9 +141,11 @@ def rollout_batches(
     seed: int,
     progress: bool = False,
     desc: str = "evaluate",
+    stream: str = "eval",
 ) -> dict[str, np.ndarray]:
     """Run ``episodes`` single-step episodes in batches of ``env.batch_size``, deterministic
-    policy; batch i uses env seed ``seed_sequence(seed, i)``. Returns concatenated arrays."""
+    policy; batch i uses env seed ``batch_seed(seed, i, stream)`` (evaluation balls by
+    default; ``"validation"`` for a validation set). Returns concatenated arrays."""
     from tqdm import tqdm
 
     n = env.batch_size.numel()
@@ -176,7 +155,7 @@ def rollout_batches(
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         i = 0
         while done < episodes:
-            env.set_seed(batch_seed(seed, i))
+            env.set_seed(batch_seed(seed, i, stream))
             td = env.step(policy(env.reset()))
             arr = episode_arrays(td)
             take = min(n, episodes - done)
@@ -189,9 +168,24 @@ def rollout_batches(
     return {k: np.concatenate([c[k] for c in chunks]) for k in keys}
 
 
-def batch_seed(seed: int, index: int) -> int:
-    """Independent 62-bit seed for batch ``index`` of a run seeded with ``seed``."""
-    return int(
-        np.random.SeedSequence([int(seed) % 2**63, int(index)]).generate_state(1, np.uint64)[0]
-        >> np.uint64(2)
-    )
+# Ball streams: the two lowest bits of every env seed (see :func:`batch_seed`).
+STREAMS = {"train": 0, "eval": 1, "validation": 2}
+
+
+def batch_seed(seed: int, index: int, stream: str = "train") -> int:
+    """Env seed of batch ``index`` of ``stream`` in a run seeded with ``seed`` (62 bits).
+
+    torch's CPU generator keeps only the low 32 bits of a seed (``manual_seed(s)`` and
+    ``manual_seed(s + 2**32)`` draw the same numbers), so the stream is written into the two
+    lowest bits: a training batch, an evaluation batch and a validation batch never start
+    from the same generator state, whatever the seeds and indices (a run trained with
+    ``seed`` = ``eval_seed`` still never sees an evaluation ball). The other bits hash
+    ``(seed, index, stream)`` (numpy's ``SeedSequence``), so batches are independent.
+    """
+    if stream not in STREAMS:
+        raise ValueError(f"stream: expected one of {sorted(STREAMS)}, got {stream!r}")
+    code = STREAMS[stream]
+    h = np.random.SeedSequence([int(seed) % 2**63, int(index), code]).generate_state(
+        1, np.uint64
+    )[0] >> np.uint64(2)
+    return int(h) & ~3 | code

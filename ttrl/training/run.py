@@ -70,6 +70,17 @@ def make_logger(run_dir: Path) -> Any:
     return TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir))
 
 
+def _log_eval(logger: Any, result: EvalResult, step: int) -> None:
+    """The evaluation's rates and distance as TensorBoard scalars ``eval/*``."""
+    for k, v in (
+        ("eval/hit_rate", result.hit_rate),
+        ("eval/return_rate", result.return_rate),
+        ("eval/distance", result.distance_mean),
+    ):
+        if v == v:  # not NaN
+            logger.log_scalar(k, v, step=step)
+
+
 def _eval_filename(backend: str, episodes: int, seed: int) -> str:
     return f"eval_{backend}_{episodes}ep_seed{seed}.json"
 
@@ -124,6 +135,9 @@ def run_training(
             settings.progress,
         )
         print(result.table(problem.name))
+        logger = make_logger(run_dir)  # its own TensorBoard run, beside the learning ones
+        _log_eval(logger, result, 0)
+        logger.experiment.flush()
         write_json(
             run_dir
             / _eval_filename(problem.env_config.backend, result.episodes, settings.eval_seed),
@@ -148,13 +162,7 @@ def run_training(
             progress=settings.progress,
         )
         print(result.table(f"{problem.name} after {trainer.episodes} episodes"))
-        for k, v in (
-            ("eval/hit_rate", result.hit_rate),
-            ("eval/return_rate", result.return_rate),
-            ("eval/distance", result.distance_mean),
-        ):
-            if v == v:  # not NaN
-                logger.log_scalar(k, v, step=trainer.episodes)
+        _log_eval(logger, result, trainer.episodes)
         out = result.to_dict()
         write_json(
             run_dir

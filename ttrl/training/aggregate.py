@@ -1,0 +1,406 @@
+"""From a sweep directory to a results table: the one place that reads run folders.
+
+A run folder is what ``experiments/train.py`` (or ``experiments/reproduce.py``) writes for
+one Hydra job: ``.hydra/config.yaml`` (seed, agent), ``.hydra/hydra.yaml`` (the experiment
+chosen) and the results JSON ``eval_*.json``. :func:`read_result` is the only function that
+knows the JSON's keys. :func:`aggregate` groups the runs of a sweep by row (the experiment
+of ``+experiment@_global_=<row>``), takes the mean over seeds of each run's hit rate, return
+rate and mean landing distance with a 95 % Student-t interval across seeds, and sets the
+paper's numbers beside them; :func:`write_tables` writes ``<name>.md`` and ``<name>.csv``.
+The table's rows, the paper's numbers and the targets come from the experiment config's
+``table`` node (``conf/experiment/table3.yaml``).
+
+    python experiments/aggregate.py multirun/table3/<date>             # table3.md / .csv
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import operator
+import re
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import OmegaConf
+
+from ttrl.config import conf_dir
+from ttrl.training.stats import t_interval
+
+METRICS = ("hit", "return", "distance")  # percent, percent, cm
+UNITS = {"hit": "%", "return": "%", "distance": "cm"}
+ERROR_FILE = "error.txt"  # written by experiments/reproduce.py when a run fails
+TIMING_FILE = "timing.json"  # {"wall_s": ...} of a run / of the sweep (TableCallback)
+_OPS: dict[str, Callable[[float, float], bool]] = {
+    "<=": operator.le,
+    ">=": operator.ge,
+    "<": operator.lt,
+    ">": operator.gt,
+}
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """One run of a sweep: its row, seed and evaluation (percent and cm; NaN if absent).
+
+    ``error`` is None for a run with a results JSON, else why there is none."""
+
+    path: Path
+    row: str
+    seed: int
+    episodes: int = 0
+    hit: float = math.nan
+    ret: float = math.nan
+    distance: float = math.nan
+    eval_seed: int | None = None
+    wall_s: float = math.nan
+    error: str | None = None
+
+    def metric(self, name: str) -> float:
+        return {"hit": self.hit, "return": self.ret, "distance": self.distance}[name]
+
+
+@dataclass(frozen=True)
+class Stat:
+    """Mean over seeds with its 95 % Student-t interval (NaN with fewer than 2 values)."""
+
+    mean: float
+    lo: float
+    hi: float
+    n: int
+
+    @classmethod
+    def of(cls, values: Sequence[float]) -> Stat:
+        v = np.asarray([x for x in values if math.isfinite(x)], dtype=float)
+        if v.size == 0:
+            return cls(math.nan, math.nan, math.nan, 0)
+        lo, hi = t_interval(v)
+        return cls(float(v.mean()), lo, hi, int(v.size))
+
+    def text(self, digits: int = 1) -> str:
+        if not math.isfinite(self.mean):
+            return "n/a"
+        if not math.isfinite(self.lo):
+            return f"{self.mean:.{digits}f}"
+        return f"{self.mean:.{digits}f} [{self.lo:.{digits}f}, {self.hi:.{digits}f}]"
+
+
+@dataclass
+class RowSummary:
+    """A table row: the runs of one experiment over seeds."""
+
+    row: str
+    label: str
+    episodes: str
+    paper: dict[str, float]
+    runs: list[RunResult]
+    stats: dict[str, Stat] = field(default_factory=dict)
+
+    @property
+    def seeds(self) -> list[int]:
+        return [r.seed for r in self.runs]
+
+
+@dataclass(frozen=True)
+class Target:
+    """A claim on the table's means, e.g. ``model_based.return >= 71.8``."""
+
+    expr: str
+    lhs: float
+    rhs: float
+    met: bool | None  # None: a side is missing (row not run or no value)
+
+
+@dataclass
+class Table:
+    name: str
+    title: str
+    source: str
+    rows: list[RowSummary]
+    targets: list[Target]
+    failed: list[RunResult]
+    extra: list[RunResult]  # runs of rows the table does not list
+    wall_s: float = math.nan
+
+
+# ---------------------------------------------------------------------- reading run folders
+def read_result(run_dir: str | Path) -> RunResult:
+    """The row, seed and evaluation of one run folder (the only reader of the results JSON).
+
+    Reads ``eval_*.json`` (keys ``episodes``, ``hit_rate``, ``return_rate``,
+    ``distance_mean`` [m], ``meta.eval_seed``), ``.hydra/config.yaml`` (``seed``,
+    ``agent.name``, ``train.episodes``) and ``.hydra/hydra.yaml`` (the experiment chosen).
+    A run without results gets ``error`` (from ``error.txt`` if the run wrote one).
+    """
+    run_dir = Path(run_dir)
+    hydra_dir = run_dir / ".hydra"
+    cfg = OmegaConf.load(hydra_dir / "config.yaml")
+    seed = int(cfg.get("seed", 0))
+    row = _row_name(run_dir, cfg)
+    timing = run_dir / TIMING_FILE
+    wall = float(json.loads(timing.read_text())["wall_s"]) if timing.is_file() else math.nan
+    files = sorted(run_dir.glob("eval_*.json"))
+    if not files:
+        err = run_dir / ERROR_FILE
+        reason = err.read_text().strip() if err.is_file() else "no results JSON (not finished?)"
+        return RunResult(run_dir, row, seed, wall_s=wall, error=reason)
+    if len(files) > 1:
+        raise ValueError(f"{run_dir}: several results files {[f.name for f in files]}")
+    res = json.loads(files[0].read_text())
+
+    def num(key: str, scale: float) -> float:
+        v = res.get(key)
+        return math.nan if v is None else scale * float(v)
+
+    return RunResult(
+        path=run_dir,
+        row=row,
+        seed=seed,
+        episodes=int(res["episodes"]),
+        hit=num("hit_rate", 100.0),
+        ret=num("return_rate", 100.0),
+        distance=num("distance_mean", 100.0),
+        eval_seed=(res.get("meta") or {}).get("eval_seed"),
+        wall_s=wall,
+    )
+
+
+def _row_name(run_dir: Path, cfg: Any) -> str:
+    """The experiment a run belongs to: ``+experiment@_global_=<row>`` (a table sweep),
+    else ``+experiment=<row>``, else ``<agent>_<train.episodes>``."""
+    hydra_file = run_dir / ".hydra" / "hydra.yaml"
+    if hydra_file.is_file():
+        choices = OmegaConf.load(hydra_file).hydra.runtime.choices
+        for key in ("experiment@_global_", "experiment"):
+            if choices.get(key):
+                return str(choices[key])
+    agent = cfg.get("agent", {}).get("name", "agent")
+    return f"{agent}_{cfg.get('train', {}).get('episodes', '?')}"
+
+
+def find_runs(sweep_dir: str | Path) -> list[RunResult]:
+    """Every run folder (one with ``.hydra/config.yaml``) below ``sweep_dir``."""
+    sweep_dir = Path(sweep_dir)
+    if not sweep_dir.is_dir():
+        raise FileNotFoundError(f"sweep directory not found: {sweep_dir}")
+    dirs = sorted(p.parent.parent for p in sweep_dir.rglob(".hydra/config.yaml"))
+    return [read_result(d) for d in dirs]
+
+
+# ---------------------------------------------------------------------- the table
+def table_spec(name: str) -> dict[str, Any]:
+    """The ``table`` node of ``conf/experiment/<name>.yaml`` (rows, paper numbers, targets)."""
+    path = conf_dir() / "experiment" / f"{name}.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"no experiment config {path.name} with a table")
+    node = OmegaConf.load(path).get("table")
+    if node is None:
+        raise ValueError(f"experiment {name} has no 'table' node")
+    spec = OmegaConf.to_container(node, resolve=True)
+    assert isinstance(spec, dict)
+    return spec
+
+
+def aggregate(
+    runs: Sequence[RunResult], spec: Mapping[str, Any], wall_s: float = math.nan
+) -> Table:
+    """Group ``runs`` into the rows of ``spec`` (a ``table`` node) with per-row statistics
+    over seeds and the targets checked on the means."""
+    rows: list[RowSummary] = []
+    spec_rows: Mapping[str, Any] = spec.get("rows") or {}
+    ok = [r for r in runs if r.error is None]
+    for key, info in spec_rows.items():
+        mine = sorted((r for r in ok if r.row == key), key=lambda r: r.seed)
+        seeds = [r.seed for r in mine]
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"row {key}: several runs of one seed ({seeds}); one sweep per table")
+        summary = RowSummary(
+            row=key,
+            label=str(info.get("label", key)),
+            episodes=str(info.get("episodes", "")),
+            paper={k: float(v) for k, v in (info.get("paper") or {}).items()},
+            runs=mine,
+        )
+        summary.stats = {m: Stat.of([r.metric(m) for r in mine]) for m in METRICS}
+        rows.append(summary)
+    means = {r.row: {m: r.stats[m].mean for m in METRICS} for r in rows}
+    targets = [check_target(t, means) for t in spec.get("targets") or []]
+    return Table(
+        name=str(spec.get("name", "table")),
+        title=str(spec.get("title", "")),
+        source=str(spec.get("source", "")),
+        rows=rows,
+        targets=targets,
+        failed=[r for r in runs if r.error is not None],
+        extra=[r for r in ok if r.row not in spec_rows],
+        wall_s=wall_s,
+    )
+
+
+_TARGET = re.compile(r"^\s*(\S+)\s*(<=|>=|<|>)\s*(\S+)\s*$")
+
+
+def check_target(expr: str, means: Mapping[str, Mapping[str, float]]) -> Target:
+    """Evaluate ``"<row>.<metric> <op> <row>.<metric> | <number>"`` on the row means."""
+    m = _TARGET.match(expr)
+    if m is None:
+        raise ValueError(f"target {expr!r}: expected '<row>.<metric> <op> <value>'")
+
+    def side(text: str) -> float:
+        try:
+            return float(text)
+        except ValueError:
+            pass
+        row, _, metric = text.rpartition(".")
+        if metric not in METRICS or not row:
+            raise ValueError(f"target {expr!r}: {text!r} is not <row>.<{'|'.join(METRICS)}>")
+        return means.get(row, {}).get(metric, math.nan)
+
+    lhs, rhs = side(m.group(1)), side(m.group(3))
+    met = _OPS[m.group(2)](lhs, rhs) if math.isfinite(lhs) and math.isfinite(rhs) else None
+    return Target(expr.strip(), lhs, rhs, met)
+
+
+# ---------------------------------------------------------------------- writing
+def _num(x: float, digits: int = 2) -> str:
+    return "" if not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def write_tables(table: Table, out_dir: str | Path) -> tuple[Path, Path]:
+    """Write ``<name>.md`` (summary, per-seed values, targets) and ``<name>.csv`` (one line
+    per row: means, interval bounds, per-seed values, paper numbers)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    md, csv_path = out_dir / f"{table.name}.md", out_dir / f"{table.name}.csv"
+    md.write_text(markdown(table))
+    with csv_path.open("w", newline="") as f:
+        w = csv.writer(f)
+        head = ["row", "label", "train_episodes", "n_seeds", "seeds"]
+        for m in METRICS:
+            head += [f"{m}_mean", f"{m}_ci95_lo", f"{m}_ci95_hi", f"{m}_per_seed"]
+        head += [f"paper_{m}" for m in METRICS]
+        w.writerow(head)
+        for r in table.rows:
+            line: list[Any] = [r.row, r.label, r.episodes, len(r.runs), ";".join(map(str, r.seeds))]
+            for m in METRICS:
+                s = r.stats[m]
+                line += [
+                    _num(s.mean, 3),
+                    _num(s.lo, 3),
+                    _num(s.hi, 3),
+                    ";".join(_num(x.metric(m), 3) for x in r.runs),
+                ]
+            line += [_num(r.paper.get(m, math.nan), 1) for m in METRICS]
+            w.writerow(line)
+    return md, csv_path
+
+
+def _eval_seeds(table: Table) -> str:
+    seeds = sorted({str(x.eval_seed) for r in table.rows for x in r.runs})
+    return ", ".join(seeds) or "n/a"
+
+
+def markdown(table: Table) -> str:
+    """The table as Markdown: summary with the paper beside it, per-seed values, targets."""
+    out = [f"# {table.title or table.name}", ""]
+    if table.source:
+        out += [f"Paper numbers: {table.source}.", ""]
+    out += [
+        "Mean over seeds [95 % Student-t interval across seeds]; every run is evaluated on "
+        "the same evaluation balls (the evaluation stream of eval seed "
+        f"{_eval_seeds(table)}, never used in training; balls per run in the per-seed "
+        "table), target at the centre. Distance: mean landing distance to the target of "
+        "returned balls.",
+        "",
+        "| agent | training episodes | seeds | hit % | return % | distance [cm] "
+        "| paper hit / return / cm |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in table.rows:
+        paper = " / ".join(f"{r.paper[m]:g}" if m in r.paper else "?" for m in METRICS)
+        cells = " | ".join(r.stats[m].text() for m in METRICS)
+        out.append(f"| {r.label} | {r.episodes} | {len(r.runs)} | {cells} | {paper} |")
+    out += ["", "Per seed (hit % / return % / distance cm; evaluation balls; wall time):", ""]
+    out += ["| row | seed | hit % | return % | distance [cm] | eval balls | wall [s] |"]
+    out += ["|---|---|---|---|---|---|---|"]
+    for r in table.rows:
+        for x in r.runs:
+            out.append(
+                f"| {r.row} | {x.seed} | {_num(x.hit, 1)} | {_num(x.ret, 1)} "
+                f"| {_num(x.distance, 1) or 'n/a'} | {x.episodes} | {_num(x.wall_s, 0)} |"
+            )
+    if table.targets:
+        out += ["", "Targets (on the means above):", ""]
+        out += ["| target | left | right | met |", "|---|---|---|---|"]
+        for t in table.targets:
+            met = "n/a (missing row)" if t.met is None else ("yes" if t.met else "**no**")
+            out.append(f"| `{t.expr}` | {_num(t.lhs, 1)} | {_num(t.rhs, 1)} | {met} |")
+    if table.failed:
+        out += ["", "Runs without results:", ""]
+        out += [f"- {x.row} seed {x.seed} ({x.path.name}): {x.error}" for x in table.failed]
+    if table.extra:
+        out += ["", f"Runs not in the table: {', '.join(sorted({x.row for x in table.extra}))}"]
+    if math.isfinite(table.wall_s):
+        out += ["", f"Wall time of the sweep: {table.wall_s:.0f} s ({table.wall_s / 60:.1f} min)."]
+    return "\n".join(out) + "\n"
+
+
+def aggregate_sweep(
+    sweep_dir: str | Path,
+    spec: Mapping[str, Any],
+    out_dir: str | Path | None = None,
+    wall_s: float = math.nan,
+) -> Table:
+    """Read every run of ``sweep_dir``, aggregate and write the tables (into ``sweep_dir``
+    unless ``out_dir``)."""
+    timing = Path(sweep_dir) / TIMING_FILE
+    if not math.isfinite(wall_s) and timing.is_file():
+        wall_s = float(json.loads(timing.read_text())["wall_s"])
+    table = aggregate(find_runs(sweep_dir), spec, wall_s=wall_s)
+    md, csv_path = write_tables(table, out_dir or sweep_dir)
+    print(md.read_text())
+    print(f"tables: {md} {csv_path}")
+    return table
+
+
+# ---------------------------------------------------------------------- Hydra callback
+try:
+    from hydra.experimental.callback import Callback
+except ImportError:  # pragma: no cover - hydra-core is a dependency
+    Callback = object  # type: ignore[assignment,misc]
+
+
+class TableCallback(Callback):  # type: ignore[misc]
+    """Hydra callback (``hydra.callbacks``): times the sweep and each job, and aggregates
+    the sweep directory into the experiment's ``table`` once every job has finished."""
+
+    last: Table | None = None  # the table of the latest sweep (experiments/reproduce.py)
+
+    def __init__(self) -> None:
+        self._t0 = math.nan
+        self._job_t0 = math.nan
+
+    def on_multirun_start(self, config: Any, **kwargs: Any) -> None:
+        self._t0 = time.time()
+
+    def on_job_start(self, config: Any, **kwargs: Any) -> None:
+        self._job_t0 = time.time()
+
+    def on_job_end(self, config: Any, job_return: Any, **kwargs: Any) -> None:
+        out = Path(config.hydra.runtime.output_dir)
+        if out.is_dir() and math.isfinite(self._job_t0):
+            (out / TIMING_FILE).write_text(json.dumps({"wall_s": time.time() - self._job_t0}))
+
+    def on_multirun_end(self, config: Any, **kwargs: Any) -> None:
+        spec = OmegaConf.to_container(config.table, resolve=True)
+        assert isinstance(spec, dict)
+        sweep = Path(config.hydra.sweep.dir)
+        if math.isfinite(self._t0):
+            wall = time.time() - self._t0
+            (sweep / TIMING_FILE).write_text(json.dumps({"wall_s": wall}))
+        TableCallback.last = aggregate_sweep(sweep, spec)
