@@ -145,7 +145,7 @@ def test_segment_searches_match_dense_sampling(xp_name: str) -> None:
     """The contact searches (segment minimum, lower bound, first touching instant) on random
     segments near the racket disc against the distance sampled every 1e-5 of the segment,
     on both the CPU (numba kernels, numpy) and the torch implementation."""
-    from ttrl.envs import torch_sim as ts
+    from ttrl.envs import contact as ts
     from ttrl.envs.geometry import disc_distance
 
     radius, half_t, r = 0.08, 0.005, 0.02
@@ -197,7 +197,7 @@ _coord = st.floats(-0.3, 0.3, allow_nan=False)
 def test_distance_lower_bound_never_exceeds_the_distance(xyz: list[float], move: float) -> None:
     """The broad phase's filter: the bound on max(0, distance) from a segment to the disc
     never exceeds the distance sampled densely along it (else a contact could be missed)."""
-    from ttrl.envs import torch_sim as ts
+    from ttrl.envs import contact as ts
     from ttrl.envs.geometry import disc_distance
 
     radius, half_t = 0.08, 0.005
@@ -213,7 +213,7 @@ def test_chord_and_narrow_kernels_match_hand_formulas() -> None:
     """The CPU kernels of the broad phase's chord test and of the narrow phase's geometry
     against the formulas written out in numpy (and torch's disc_distance), with non-finite
     chord ends (poses not computed) rejected."""
-    from ttrl.envs import torch_sim as ts
+    from ttrl.envs import contact as ts
     from ttrl.envs.geometry import disc_distance
 
     rng = np.random.default_rng(11)
