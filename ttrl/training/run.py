@@ -195,6 +195,7 @@ def run_training(
     )
     if not problem.learning:
         log.info(f"{problem.name}: nothing to train; evaluating it")
+        logger = make_logger(run_dir)  # its own TensorBoard run, beside the learning ones
         result = evaluate_problem(
             problem,
             None,
@@ -203,8 +204,13 @@ def run_training(
             settings.eval_batch,
             settings.progress,
             meta=results_meta("train", problem, settings.eval_seed, None, None, None),
+            on_done=_log_evaluation(logger, 0),
         )
-        return write_results(run_dir / name, result, problem.name)
+        data = write_results(run_dir / name, result, problem.name)
+        metrics = {k: float(data[f]) for k, f in RESULT_METRICS if data[f] is not None}
+        logger.log_results(flatten(cfg), metrics, step=0)
+        logger.flush()
+        return data
     stored = {k: v for k, v in cfg.items() if k != "resume"}
     logger = make_logger(run_dir, purge_step=None if state is None else state["episodes"] + 1)
     trainer = TD3Trainer(problem, settings, seed, run_dir, config=stored, logger=logger)
