@@ -1,5 +1,5 @@
 """Wall time of the issue-5 workloads: train the hybrid agent for 1,500 episodes and evaluate
-it on 1,000, per backend, on a fixed number of CPU threads (default 2).
+it on 1,000, per backend, on a fixed number of CPU threads (default 1).
 
     python benchmarks/bench_agents.py                      # torch backend
     python benchmarks/bench_agents.py --backend torch pybullet
@@ -90,7 +90,7 @@ def main() -> None:
     ap.add_argument("--eval", type=int, default=1000)
     ap.add_argument("--env-batch", type=int, default=50)
     ap.add_argument("--eval-batch", type=int, default=250)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)

@@ -39,6 +39,14 @@ def test_paths_start_and_end_where_the_episode_does(env) -> None:
     d = np.linalg.norm(c["ball"] - rec.outcome.hit_pos[i].numpy(), axis=-1)
     assert d.min() < 1e-9
     assert np.allclose(c["estimated"][0], rec.episode.obs.est_pos[i].numpy())
+    # Times since the launch: from 0 to the episode's end, in order; the contact at the hit.
+    t = c["ball_t"]
+    assert t.shape == (len(c["ball"]),) and t[0] == 0.0 and bool((np.diff(t) >= 0).all())
+    assert t[-1] == pytest.approx(float(rec.outcome.end_time[i]), abs=0.006)
+    assert t[int(np.argmin(d))] == pytest.approx(float(rec.outcome.hit_time[i]), abs=1e-12)
+    # The landing point ends the flight after the hit, on the table plane.
+    assert c["landing"].shape == (1, 3) and c["landing"][0, 2] == env.ball_model.table.height
+    assert np.linalg.norm(c["ball"][-1, :2] - c["landing"][0, :2]) < 0.05
 
 
 def test_plot_episode_draws_fig5(env, tmp_path) -> None:
@@ -52,6 +60,15 @@ def test_plot_episode_draws_fig5(env, tmp_path) -> None:
         "racket (planned)",
         "predicted hit point",
     } <= labels
+    for ax in fig.axes[:2]:  # both panels: a legend with the landing point and time marks
+        legend = {t.get_text() for t in ax.get_legend().get_texts()}
+        assert {"ball (simulated)", "landing point", "ball every 0.1 s"} <= legend
+    (marks,) = [ln for ln in fig.axes[0].get_lines() if ln.get_label() == "ball every 0.1 s"]
+    c = episode_paths(env, i)
+    want = np.arange(0.1, c["ball_t"][-1], 0.1)
+    k = np.searchsorted(c["ball_t"], want)  # the path's samples are 5 ms apart
+    assert len(marks.get_xdata()) == len(want)
+    assert np.abs(np.asarray(marks.get_xdata()) - c["ball"][k, 0]).max() < 0.05
     with pytest.raises(ValueError, match="index"):
         plot_episode(env, 99)
 

@@ -45,7 +45,9 @@ def episode_paths(env: TableTennisEnv, index: int = 0) -> dict[str, np.ndarray]:
     ``ttrl.physics.predict`` with the true model), ``observed`` (the noisy frames),
     ``estimated`` (the prediction from the estimated state over ``hit_point.horizon``),
     ``racket`` (the planned racket-centre path, FK of ``plan.sample``), ``hit_point``
-    ([1, 3] predicted p_h) and ``target`` ([1, 3] on the table).
+    ([1, 3] predicted p_h), ``target`` ([1, 3] on the table), ``ball_t`` ([K] times of the
+    ``ball`` points since the launch [s]) and, if the ball was hit, ``landing`` ([1, 3]: where
+    its flight after the hit ended, on the table plane; else [0, 3]).
     """
     rec = _record(env)
     i = _check_index(rec, index)
@@ -56,8 +58,11 @@ def episode_paths(env: TableTennisEnv, index: int = 0) -> dict[str, np.ndarray]:
     t_in = max(t_in, dt)
     inc = predict(ep.launch.pos[i : i + 1], ep.launch.vel[i : i + 1], t_in, dt, model)
     ball = [inc.pos[0]]
+    times = [inc.t.to(torch.float64)]
     if bool(out.hit[i]):
         ball[0] = torch.cat([ball[0], out.hit_pos[i : i + 1].to(ball[0])], 0)
+        t_hit = float(out.hit_time[i])
+        times[0] = torch.cat([times[0], torch.tensor([t_hit], dtype=torch.float64)])
         t_out = max(float(out.end_time[i] - out.hit_time[i]), dt)
         post = predict(
             out.hit_pos[i : i + 1].to(ball[0]),
@@ -67,6 +72,7 @@ def episode_paths(env: TableTennisEnv, index: int = 0) -> dict[str, np.ndarray]:
             model,
         )
         ball.append(post.pos[0])
+        times.append(t_hit + post.t.to(torch.float64))
     hp = env.config.hit_point
     est = predict(
         ep.obs.est_pos[i : i + 1], ep.obs.est_vel[i : i + 1], hp["horizon"], dt, env.predictor_model
@@ -78,8 +84,13 @@ def episode_paths(env: TableTennisEnv, index: int = 0) -> dict[str, np.ndarray]:
     racket, _ = arm.fk_world(q[i])
     z_tab = model.table.height
     target = torch.tensor([[*ep.target[i].tolist(), z_tab]], dtype=torch.float64)
+    landing = (
+        np.array([[*out.landing_pos[i].tolist(), z_tab]]) if bool(out.hit[i]) else np.zeros((0, 3))
+    )
     return {
         "ball": torch.cat(ball, 0).cpu().numpy(),
+        "ball_t": torch.cat(times).cpu().numpy(),
+        "landing": landing,
         "observed": ep.obs.pos[i].cpu().numpy(),
         "estimated": est.pos[0].cpu().numpy(),
         "racket": racket.cpu().numpy(),
@@ -90,8 +101,10 @@ def episode_paths(env: TableTennisEnv, index: int = 0) -> dict[str, np.ndarray]:
 
 def plot_episode(env: TableTennisEnv, index: int = 0, path: str | Path | None = None) -> Any:
     """Fig. 5 of the paper for episode ``index`` of the last step: side (x-z) and top (x-y)
-    views with the table, the net, the actual ball path (green), the estimated path
-    (yellow), the predicted hitting point (black cross) and the planned racket path (red).
+    views with the table, the net, the actual ball path (green, a tick every 0.1 s since the
+    launch, labelled every 0.2 s), the estimated path (yellow), the predicted hitting point
+    (black cross), the planned racket path (red) and, for a hit ball, its landing point
+    (orange triangle); a legend on each panel.
 
     Returns the matplotlib Figure; saved to ``path`` when given (format from the suffix).
     """
@@ -121,9 +134,20 @@ def plot_episode(env: TableTennisEnv, index: int = 0, path: str | Path | None = 
         side.plot(c[:, 0], c[:, 2], **style)
         top.plot(c[:, 0], c[:, 1], **style)
     obs = curves["observed"]
+    ball, ball_t = curves["ball"], curves["ball_t"]
+    # Time marks every 0.1 s since the launch along the simulated ball path.
+    marks = [int(np.argmin(np.abs(ball_t - t))) for t in np.arange(0.1, ball_t[-1], 0.1)]
     for ax, j in ((side, 2), (top, 1)):
         ax.plot(obs[:, 0], obs[:, j], "o", ms=3, color="darkgreen", label="observations")
         ax.plot(*curves["hit_point"][0, [0, j]], "kx", ms=10, mew=2, label="predicted hit point")
+        ax.plot(ball[marks, 0], ball[marks, j], "|", ms=8, mew=1.5, color="green",
+                label="ball every 0.1 s")
+        for k in marks[1::2]:  # every 0.2 s a label, to stay readable
+            ax.annotate(f"{ball_t[k]:.1f}s", (ball[k, 0], ball[k, j]), textcoords="offset points",
+                        xytext=(0, 6), ha="center", fontsize=6, color="green")
+        if len(curves["landing"]):
+            ax.plot(*curves["landing"][0, [0, j]], "v", ms=9, color="darkorange",
+                    label="landing point")
     top.plot(*curves["target"][0, :2], "*", ms=12, color="purple", label="target")
     i = index
     out = rec.outcome
@@ -141,6 +165,7 @@ def plot_episode(env: TableTennisEnv, index: int = 0, path: str | Path | None = 
         ax.grid(alpha=0.3)
     side.set_ylim(zt - 0.1, zt + 0.9)
     top.set_aspect("equal")
+    side.legend(loc="upper right", fontsize=7, ncol=3)
     top.legend(loc="upper right", fontsize=7, ncol=2)
     fig.tight_layout()
     if path is not None:

@@ -120,6 +120,17 @@ class SwingPlan:
         feasible: ``[B]`` bool.
         reason: ``[B]`` int64 :class:`PlanStatus` codes.
         safe: False if planned with ``PlannerConfig(safe=False)``: not for hardware.
+        time_requested: ``[B]`` the action's hitting time T_h [s]; the swing reaches the
+            hit at :attr:`t_hit` = sigma * T_h instead.
+        vel_requested: ``[B, 3]`` the action's racket velocity v_h, world frame [m/s].
+        hit_vel: ``[B, 3]`` racket-centre velocity the plan executes at the hit, world frame
+            [m/s]: J(q_hit) qd_hit / sigma (eq. 5's least-squares fit of v_h inside the
+            joint speed box, slowed by sigma); zeros if infeasible.
+
+    A plan is "feasible" also when sigma is large: the paper's planner slows the whole swing
+    down rather than refuse it, so the racket arrives late and slow (compare :attr:`t_hit`
+    with :attr:`time_requested`, :attr:`hit_vel` with :attr:`vel_requested`);
+    ``PlannerConfig.max_sigma`` refuses such plans (``PlanStatus.SIGMA_TOO_LARGE``).
     """
 
     q_init: torch.Tensor
@@ -131,6 +142,9 @@ class SwingPlan:
     feasible: torch.Tensor
     reason: torch.Tensor
     safe: bool = True
+    time_requested: torch.Tensor | None = None
+    vel_requested: torch.Tensor | None = None
+    hit_vel: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -149,8 +163,12 @@ class SwingPlan:
     def select(self, rows: slice | torch.Tensor) -> SwingPlan:
         """The plan of some rows (a slice, an index tensor or a bool mask over the batch)."""
         fields_ = ("q_init", "q_hit", "qd_hit", "coeffs", "phase_time", "sigma", "feasible")
+        extra = ("time_requested", "vel_requested", "hit_vel")
         return SwingPlan(
-            *(getattr(self, f)[rows] for f in fields_), reason=self.reason[rows], safe=self.safe
+            *(getattr(self, f)[rows] for f in fields_),
+            reason=self.reason[rows],
+            safe=self.safe,
+            **{f: None if getattr(self, f) is None else getattr(self, f)[rows] for f in extra},
         )
 
     def reason_names(self) -> list[str]:
@@ -347,6 +365,9 @@ def plan_swing(
         feasible=plan.feasible.clone(),
         reason=plan.reason.clone(),
         safe=plan.safe,
+        time_requested=action.time.to(plan.sigma).clone(),
+        vel_requested=action.vel.to(plan.sigma).clone(),
+        hit_vel=None if plan.hit_vel is None else plan.hit_vel.clone(),
     )
 
 
@@ -436,9 +457,13 @@ def _plan_swing(arm: Arm, q_init: torch.Tensor, action: HitAction, cfg: PlannerC
 
     feasible = checks.ok(B, dev)
     sigma = torch.where(sigma.isfinite(), sigma, torch.ones_like(sigma))
+    # The executed racket velocity at the hit: J qd_hit (base frame) slowed by sigma.
+    lin = (J[:, :3, :] @ qd_hit.unsqueeze(-1)).squeeze(-1) / sigma.unsqueeze(-1)
+    hit_vel = lin @ k.base_rot.transpose(-1, -2) if k.rotated else lin  # R_wb v, row vectors
     if bool(feasible.all()):  # the common case: no row to hold (and q_init was valid)
         reason = torch.zeros(B, dtype=torch.long, device=dev)
-        return SwingPlan(q0, q_hit, qd_hit, coeffs, phase_time, sigma, feasible, reason, cfg.safe)
+        args = (q0, q_hit, qd_hit, coeffs, phase_time, sigma, feasible, reason, cfg.safe)
+        return SwingPlan(*args, hit_vel=hit_vel)
     reason = checks.reason(B, dev)
     # Infeasible rows: a constant polynomial at q_init (stay where you are).
     q_start = q_init.to(_DTYPE)
@@ -456,6 +481,7 @@ def _plan_swing(arm: Arm, q_init: torch.Tensor, action: HitAction, cfg: PlannerC
         feasible=feasible,
         reason=reason,
         safe=cfg.safe,
+        hit_vel=torch.where(feasible.unsqueeze(-1), hit_vel, torch.zeros_like(hit_vel)),
     )
 
 

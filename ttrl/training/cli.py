@@ -178,18 +178,27 @@ def _check_job(kind: str, overrides: Sequence[str]) -> Any:
     if unknown:
         known = ", ".join(sorted(map(str, base)))
         raise UsageError(f"unknown config key {unknown[0]!r}; known: {known}")
-    int_keys = ("seed",) if kind == "train" else ("seed", "episodes", "batch")
+    int_keys = {"train": ("seed",), "evaluate": ("seed", "episodes", "batch")}.get(
+        kind, ("seed", "batch", "index")
+    )
     for key in int_keys:
         v = cfg.get(key)
         if not _is_int(v):
             raise UsageError(f"{key}: expected an int, got {v!r}")
-    if kind == "evaluate":
+    if kind != "train":
         for key in ("episodes", "batch"):
-            if cfg[key] < 1:
+            if key in cfg and cfg[key] < 1:
                 raise UsageError(f"{key}: expected an int >= 1, got {cfg[key]!r}")
         t = cfg.get("threads")
         if t is not None and (not _is_int(t) or t < 1):
             raise UsageError(f"threads: expected null or an int >= 1, got {t!r}")
+    if kind == "render":
+        from ttrl.training.run import RENDER_SUFFIXES
+
+        if Path(str(cfg.out)).suffix not in RENDER_SUFFIXES:
+            raise UsageError(f"out: expected a {'/'.join(RENDER_SUFFIXES)} file, got {cfg.out!r}")
+        if not 0 <= cfg.index < cfg.batch:
+            raise UsageError(f"index: expected an int in [0, batch = {cfg.batch}), got {cfg.index}")
     if not isinstance(cfg.get("device", "cpu"), str):
         raise UsageError(f"device: expected a string such as cpu or cuda, got {cfg.device!r}")
     return cfg
@@ -202,8 +211,8 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
     Every job of a ``-m`` sweep is composed and checked before the first one runs, and the
     output folder is checked for writing: a bad command writes nothing.
     """
-    if kind not in ("train", "evaluate"):
-        raise ValueError(f"kind must be train or evaluate, got {kind!r}")
+    if kind not in ("train", "evaluate", "render"):
+        raise ValueError(f"kind must be train, evaluate or render, got {kind!r}")
     argv = list(sys.argv if argv is None else argv)
     overrides = _overrides(argv[1:])
     multirun = any(a in ("-m", "--multirun") for a in argv[1:])
@@ -240,7 +249,7 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
             _check_writable(run_dir, "resume: run folder")
             argv += [f"hydra.run.dir={run_dir}", "hydra.output_subdir=.hydra_resume"]
             return argv
-    if kind == "evaluate":
+    if kind != "train":
         ckpt = _value(overrides, "checkpoint")
         if ckpt not in (None, "", "null"):
             try:
@@ -282,6 +291,8 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
         ckpt = _value(overrides, "checkpoint")
         if out not in (None, "", "null"):
             target = Path(out).parent
+        elif kind == "render":
+            target = Path(".")  # episode.png in the working directory
         elif ckpt not in (None, "", "null"):
             target = checkpoint_path(ckpt).parent
         else:

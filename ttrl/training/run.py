@@ -305,25 +305,21 @@ def evaluate_problem(
     return summarise(arrays, meta=info)
 
 
-def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
-    """Evaluate a checkpoint (or the model-based agent) by the paper's protocol; print the
-    table and write the results (JSON + table) next to the checkpoint (or to ``out``)."""
-    cfg = plain(cfg)
+def _agent_from(cfg: Mapping[str, Any]) -> tuple[TableTennisProblem, Any, dict[str, Any]]:
+    """The problem and actor of ``evaluate.py`` / ``render.py``: a checkpoint's (its agent,
+    the given env) or the model-based agent's (actor None); sets torch's thread count.
+    Returns ``(problem, actor, training)`` with the checkpoint's seed / episodes / path."""
     ckpt = cfg.get("checkpoint")
-    episodes, seed, batch = cfg["episodes"], cfg["seed"], cfg["batch"]
-    for key, v in (("episodes", episodes), ("batch", batch), ("seed", seed)):
-        if isinstance(v, bool) or not isinstance(v, int) or (key != "seed" and v < 1):
-            raise ValueError(f"{key}: expected an int{' >= 1' if key != 'seed' else ''}, got {v!r}")
     threads = cfg.get("threads")
     if threads is not None and (
         isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
     ):
         raise ValueError(f"threads: expected null or an int >= 1, got {threads!r}")
+    training: dict[str, Any] = {"seed": None, "episodes": None, "checkpoint": None}
     if ckpt:
         state = load_checkpoint(ckpt)
-        agent_cfg = state["config"]["agent"]
         problem = TableTennisProblem(
-            agent_cfg,
+            state["config"]["agent"],
             cfg["env"],
             device=cfg.get("device", "cpu"),
             include_target=state.get("include_target"),
@@ -332,7 +328,11 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
         # The thread count changes float round-off in torch's reductions (a last-bit change
         # in a landing distance): the training run's count reproduces its evaluation.
         threads = threads or state["config"].get("train", {}).get("threads") or 1
-        train_seed, train_episodes = state.get("seed"), state["episodes"]
+        training = {
+            "seed": state.get("seed"),
+            "episodes": state["episodes"],
+            "checkpoint": checkpoint_path(ckpt),
+        }
         train_env = state["config"].get("env", {})
         diff = sorted(
             k
@@ -347,24 +347,76 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
             raise CheckpointError(f"agent {problem.name} needs checkpoint=<run dir or .pt file>")
         actor = None
         threads = threads or 1
-        train_seed = train_episodes = None
     torch.set_num_threads(threads)
+    return problem, actor, training
+
+
+def _positive_ints(cfg: Mapping[str, Any], keys: Sequence[str]) -> None:
+    for key in keys:
+        v = cfg[key]
+        low = 0 if key in ("seed", "index") else 1
+        if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            raise ValueError(f"{key}: expected an int >= {low}, got {v!r}")
+
+
+def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """Evaluate a checkpoint (or the model-based agent) by the paper's protocol; print the
+    table and write the results (JSON + table) next to the checkpoint (or to ``out``)."""
+    cfg = plain(cfg)
+    _positive_ints(cfg, ("episodes", "batch", "seed"))
+    episodes, seed, batch = cfg["episodes"], cfg["seed"], cfg["batch"]
+    problem, actor, training = _agent_from(cfg)
+    ckpt = training["checkpoint"]
     name = results_filename("evaluate", problem.env_config.backend, episodes, seed)
     if cfg.get("out"):
         out = Path(cfg["out"])
     elif ckpt:
-        out = checkpoint_path(ckpt).parent / name
+        out = ckpt.parent / name
     else:
         out = Path("outputs") / "evaluate" / f"{problem.name}_{name}"
     meta = results_meta(
-        "evaluate",
-        problem,
-        seed,
-        train_seed,
-        train_episodes,
-        checkpoint_path(ckpt) if ckpt else None,
+        "evaluate", problem, seed, training["seed"], training["episodes"], ckpt
     )
     result = evaluate_problem(
         problem, actor, episodes, seed, batch, bool(cfg.get("progress", True)), meta
     )
     return write_results(out, result, problem.name)
+
+
+RENDER_SUFFIXES = (".png", ".pdf", ".svg", ".mp4")
+
+
+def run_render(cfg: Mapping[str, Any]) -> Path:
+    """One episode of the first evaluation batch as a Fig. 5 picture or an mp4
+    (``conf/render.yaml``); returns the file written."""
+    from ttrl.envs.render import plot_episode, record_video
+
+    cfg = plain(cfg)
+    _positive_ints(cfg, ("batch", "seed", "index"))
+    out = Path(cfg["out"])
+    if out.suffix not in RENDER_SUFFIXES:
+        raise ValueError(f"out: expected a {'/'.join(RENDER_SUFFIXES)} file, got {str(out)!r}")
+    batch, index, seed = cfg["batch"], cfg["index"], cfg["seed"]
+    if index >= batch:
+        raise ValueError(f"index: expected < batch ({batch}), got {index}")
+    problem, actor, _ = _agent_from(cfg)
+    env = problem.make_env(batch, seed, evaluation=True)
+    policy = actor if actor is not None else problem.make_model_based(env)
+    arrays = rollout_batches(env, policy, batch, seed)  # the evaluation's first batch
+    base = getattr(env, "base_env", env)
+    if out.suffix == ".mp4":
+        frames = record_video(base, out, index)
+        what = f"{frames} frames"
+    else:
+        import matplotlib.pyplot as plt
+
+        plt.close(plot_episode(base, index, out))
+        what = "Fig. 5"
+    env.close()
+    row = {k: float(v[index]) for k, v in arrays.items()}
+    log.info(
+        f"{out}: {what}, {problem.name} episode {index} of seed {seed}: "
+        f"hit={bool(row.get('hit'))} returned={bool(row.get('returned'))} "
+        f"sigma={row.get('sigma', float('nan')):.2f}"
+    )
+    return out
