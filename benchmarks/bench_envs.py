@@ -2,7 +2,7 @@
 
 1. Throughput: episodes per second of the PyBullet backend (one process, one thread) and of
    the torch backend (N = 1024), each a full ``reset`` + ``step`` (the action, a fixed
-   heuristic stroke from ``ttrl.envs.scripted``, is computed outside the timing); the
+   heuristic stroke from ``ttrl.agents.scripted``, is computed outside the timing); the
    simulator's own share (observation + stroke execution) is timed separately, since launch,
    estimation, hit-point prediction and planning are the same batched torch code in both.
    Then the torch backend's time per batch by stage (where the rest of the time goes).
@@ -22,12 +22,15 @@ import time
 from collections import defaultdict
 
 import torch
+from torchrl.envs import TransformedEnv
 
+import ttrl.agents.transforms as transforms_module
 import ttrl.envs.env as env_module
+from ttrl.agents.scripted import scripted_action
+from ttrl.agents.transforms import HitPointTransform
 from ttrl.envs import TableTennisEnv
 from ttrl.envs.config import EnvConfig
 from ttrl.envs.launch import sample_launch
-from ttrl.envs.scripted import scripted_action
 
 
 class _Timed:
@@ -54,11 +57,18 @@ class _Timed:
             self.seconds += time.perf_counter() - t
 
 
+def predicting(cfg: dict, n: int, seed: int) -> TransformedEnv:
+    """The env with the model-based hitting point (``pred_*``) that the scripted stroke reads
+    (computed by the env itself before it became an agent-side transform: the same work)."""
+    base = TableTennisEnv(cfg, batch_size=n, seed=seed)
+    return TransformedEnv(base, HitPointTransform.from_env(base))
+
+
 def throughput(backend: str, n: int, repeats: int) -> dict[str, float]:
     """Episodes per second of a full reset + step, and of the simulator part alone."""
-    env = TableTennisEnv({"backend": backend, "target": "random"}, batch_size=n, seed=0)
-    timed = _Timed(env.simulator)
-    env.simulator = timed
+    env = predicting({"backend": backend, "target": "random"}, n, 0)
+    timed = _Timed(env.base_env.simulator)
+    env.base_env.simulator = timed
     td = env.reset()  # warm-up
     td["action"] = scripted_action(td, env.arm, env.ball_model)
     env.step(td)
@@ -84,18 +94,18 @@ def throughput(backend: str, n: int, repeats: int) -> dict[str, float]:
     }
 
 
-# The stages of one reset + step, by the names env.py calls them under.
+# The stages of one reset + step, by the module and name they are called under.
 _STAGES = {
-    "sample_launch": "launch (BVP, net clearance)",
-    "observe": "observation noise + state estimate",
-    "select_hit_point": "hit-point prediction",
-    "plan_swing": "planning (plan_swing)",
-    "track": "tracking (executed arm motion)",
+    (env_module, "sample_launch"): "launch (BVP, net clearance)",
+    (env_module, "observe"): "observation noise + state estimate",
+    (transforms_module, "select_hit_point"): "hit-point prediction",
+    (env_module, "plan_swing"): "planning (plan_swing)",
+    (env_module, "track"): "tracking (executed arm motion)",
 }
 
 
 @contextlib.contextmanager
-def _timed_stages(env: TableTennisEnv, seconds: dict[str, float]):
+def _timed_stages(env: TransformedEnv, seconds: dict[str, float]):
     """Accumulates the wall time of each stage of ``env``'s reset/step into ``seconds``."""
 
     def timed(label, fn):
@@ -108,24 +118,24 @@ def _timed_stages(env: TableTennisEnv, seconds: dict[str, float]):
 
         return call
 
-    saved = {name: getattr(env_module, name) for name in _STAGES}
-    sim = env.simulator
+    saved = {key: getattr(*key) for key in _STAGES}
+    sim = env.base_env.simulator
     saved_sim = {name: getattr(sim, name) for name in ("observe", "run")}
     try:
-        for name, label in _STAGES.items():
-            setattr(env_module, name, timed(label, saved[name]))
+        for (module, name), label in _STAGES.items():
+            setattr(module, name, timed(label, saved[module, name]))
         sim.observe = timed("simulator: true ball flight (reset)", saved_sim["observe"])
         sim.run = timed("simulator: stroke execution (step)", saved_sim["run"])
         yield
     finally:
-        for name, fn in saved.items():
-            setattr(env_module, name, fn)
+        for (module, name), fn in saved.items():
+            setattr(module, name, fn)
         del sim.observe, sim.run
 
 
 def stages(n: int, repeats: int) -> tuple[dict[str, float], float]:
     """Torch backend: seconds per batch of ``n`` by stage, and the whole reset + step."""
-    env = TableTennisEnv({"backend": "torch", "target": "random"}, batch_size=n, seed=1)
+    env = predicting({"backend": "torch", "target": "random"}, n, 1)
     td = env.reset()  # warm-up
     td["action"] = scripted_action(td, env.arm, env.ball_model)
     env.step(td)
@@ -147,8 +157,7 @@ def stages(n: int, repeats: int) -> tuple[dict[str, float], float]:
 def agreement(n: int, seed: int) -> dict[str, float]:
     """Torch vs PyBullet (analytic contact) on the same launches and actions."""
     envs = {
-        b: TableTennisEnv({"backend": b, "target": "center"}, batch_size=n, seed=seed)
-        for b in ("torch", "pybullet")
+        b: predicting({"backend": b, "target": "center"}, n, seed) for b in ("torch", "pybullet")
     }
     tds = {b: e.reset() for b, e in envs.items()}
     action = scripted_action(tds["torch"], envs["torch"].arm, envs["torch"].ball_model)

@@ -7,6 +7,7 @@
 defaults:
   - agent: hybrid_rl
   - env: default
+  - robot: paper_arm     # conf/robot/; robot.velocity_scale=0.8 etc.
   - train: default
   - _self_
 

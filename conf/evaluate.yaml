@@ -8,6 +8,7 @@
 defaults:
   - agent: model_based   # with a checkpoint the agent comes from the checkpoint
   - env: default         # the evaluation env; its target is forced to the centre
+  - robot: paper_arm     # conf/robot/; robot.velocity_scale=0.8 etc.
   - _self_
   - override hydra/job_logging: stdout
   - override hydra/hydra_logging: disabled

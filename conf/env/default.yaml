@@ -5,7 +5,6 @@
 backend: torch          # torch (batched, beyond the paper) | pybullet (reference simulator)
 contact: analytic       # analytic: eq. (2) at the contact event | engine: PyBullet's response (pybullet only)
 target: random          # random (training, V-A-1) | center (evaluation, V-A-2)
-robot: paper_arm        # conf/robot/<name>.yaml
 miss_if_infeasible: true  # an infeasible plan leaves the arm at rest: recorded as a miss
 
 ball: {}                # BallModel overrides for the simulated ball (gravity, drag, k_table, k_racket, radius, mass)

@@ -1,4 +1,5 @@
-# The paper's custom-built 6-DoF arm (Sec. IV-B, Fig. 3, Table II), read by
+# The paper's custom-built 6-DoF arm (Sec. IV-B, Fig. 3, Table II): the `robot` config group
+# of conf/config.yaml and conf/evaluate.yaml (override keys as robot.<key>=...), and
 # ttrl.kinematics.Arm.default(). Lengths in m, angles in deg, speeds in deg/s.
 name: paper_arm
 
@@ -14,6 +15,9 @@ dh:
 
 # Motor speed limits, Sec. IV-B (Eyoubot motors), symmetric +-.
 velocity_limits_deg_s: [180.0, 180.0, 220.0, 220.0, 200.0, 200.0]
+# Multiplier on every velocity limit above (> 0; 1 = the paper's motors). A study knob, not
+# hardware: `python experiments/train.py robot.velocity_scale=0.8` (the Fig. 6 sweep).
+velocity_scale: 1.0
 
 # Joint position limits [lower, upper] (deg). The paper gives none; these are our choice
 # for an arm of this build (hand-made aluminium links, cables through the joints) that

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import pytest
 import torch
+from _predicting import predicting
 
-from ttrl.envs import TableTennisEnv
+from ttrl.agents.scripted import scripted_action
 from ttrl.envs.launch import Launch
-from ttrl.envs.scripted import scripted_action
 
 N = 100
 LANDING_TOL = 0.01  # m, stated tolerance on landing points of balls both backends return
@@ -21,7 +21,7 @@ LANDING_TOL = 0.01  # m, stated tolerance on landing points of balls both backen
 @pytest.fixture(scope="module")
 def played():
     envs = {
-        b: TableTennisEnv({"backend": b, "target": "center"}, batch_size=N, seed=21)
+        b: predicting({"backend": b, "target": "center"}, batch_size=N, seed=21)
         for b in ("torch", "pybullet")
     }
     tds = {b: e.reset() for b, e in envs.items()}

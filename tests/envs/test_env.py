@@ -6,12 +6,13 @@ import math
 
 import pytest
 import torch
+from _predicting import predicting
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from torchrl.envs.utils import check_env_specs
 
+from ttrl.agents.scripted import scripted_action
 from ttrl.envs import ENV_ID, TableTennisEnv, Termination
-from ttrl.envs.scripted import scripted_action
 from ttrl.planning import PlanStatus
 
 OBS = {
@@ -19,13 +20,13 @@ OBS = {
     "ball_obs_t": (7,),
     "ball_pos": (3,),
     "ball_vel": (3,),
+    "ball_state": (6,),
     "target": (2,),
-    "pred_hit_pos": (3,),
-    "pred_hit_time": (1,),
-    "pred_ball_vel": (3,),
-    "pred_valid": (1,),
     "q_init": (6,),
 }
+# Added by the agents' HitPointTransform (not the env's own observation).
+PRED = {"pred_hit_pos": (3,), "pred_hit_time": (1,), "pred_ball_vel": (3,), "pred_valid": (1,)}
+FLOAT64 = {"ball_state", "q_init"}
 INFO = {
     "hit": (1,),
     "returned": (1,),
@@ -52,23 +53,26 @@ INT = {"plan_reason", "termination"}
 
 
 @pytest.fixture(scope="module")
-def env() -> TableTennisEnv:
-    return TableTennisEnv({"target": "center"}, batch_size=16, seed=0)
+def env():
+    return predicting({"target": "center"}, batch_size=16, seed=0)
 
 
 @pytest.mark.parametrize("backend", ["torch", "pybullet"])
 def test_check_env_specs(backend: str) -> None:
-    e = TableTennisEnv({"backend": backend}, batch_size=2 if backend == "pybullet" else 3, seed=1)
+    n = 2 if backend == "pybullet" else 3
+    e = TableTennisEnv({"backend": backend}, batch_size=n, seed=1)
     try:
         check_env_specs(e, seed=3)
+        assert not set(PRED) & set(e.observation_spec.keys())  # the env predicts nothing
+        check_env_specs(predicting({"backend": backend}, batch_size=n, seed=1), seed=3)
     finally:
         e.close()
 
 
-def test_keys_shapes_dtypes(env: TableTennisEnv) -> None:
+def test_keys_shapes_dtypes(env) -> None:
     td = env.reset()
-    for key, shape in OBS.items():
-        dtype = torch.bool if key in BOOL else torch.float32
+    for key, shape in {**OBS, **PRED}.items():
+        dtype = torch.bool if key in BOOL else torch.float64 if key in FLOAT64 else torch.float32
         assert td[key].shape == (16, *shape) and td[key].dtype == dtype, key
     assert torch.allclose(td["ball_obs_t"][:, -1], torch.zeros(16))
     assert bool((td["ball_obs_t"].diff(dim=-1) > 0).all())
@@ -80,7 +84,7 @@ def test_keys_shapes_dtypes(env: TableTennisEnv) -> None:
         assert out["info", key].shape == (16, *shape) and out["info", key].dtype == dtype, key
     assert bool(out["done"].all() and out["terminated"].all())
     assert out["reward"].shape == (16, 1)
-    for key in OBS:  # the observation again, unchanged
+    for key in {**OBS, **PRED}:  # the observation again, unchanged
         assert torch.equal(out[key], td[key])
     info = out["info"]
     terms = sum(info[k] for k in ("r_hit", "r_net", "r_height", "r_land", "r_distance"))
@@ -93,7 +97,7 @@ def test_keys_shapes_dtypes(env: TableTennisEnv) -> None:
 
 def test_seeding_is_reproducible() -> None:
     def run(seed: int):
-        e = TableTennisEnv(batch_size=8, seed=seed)
+        e = predicting(batch_size=8, seed=seed)
         td = e.reset()
         td["action"] = scripted_action(td, e.arm, e.ball_model)
         return td, e.step(td)["next"]
@@ -129,7 +133,7 @@ def _bad_batch(td, env):
 @pytest.mark.parametrize("mode", ["reject", "clip"])
 def test_bad_actions_never_crash_and_are_misses(mode: str) -> None:
     cfg = {"action": {"out_of_spec": mode}, "target": "center"}
-    env = TableTennisEnv(cfg, batch_size=6, seed=9)
+    env = predicting(cfg, batch_size=6, seed=9)
     td = env.reset()
     act = _bad_batch(td, env)
     td["action"] = act
@@ -147,7 +151,7 @@ def test_bad_actions_never_crash_and_are_misses(mode: str) -> None:
             assert int(info["termination"][i]) == int(Termination.NOT_EXECUTED)
             assert not bool(info["hit"][i])
     # Valid rows are unaffected by the bad ones: same seed, all-valid batch.
-    ref = TableTennisEnv(cfg, batch_size=6, seed=9)
+    ref = predicting(cfg, batch_size=6, seed=9)
     td_ref = ref.reset()
     good = scripted_action(td_ref, ref.arm, ref.ball_model)
     if mode == "clip":
@@ -160,7 +164,7 @@ def test_bad_actions_never_crash_and_are_misses(mode: str) -> None:
         assert torch.equal(info[key][rows], info_ref[key][rows]), key
 
 
-def test_wrong_action_shape_raises(env: TableTennisEnv) -> None:
+def test_wrong_action_shape_raises(env) -> None:
     td = env.reset()
     with pytest.raises(ValueError, match="action"):
         env._check_action(torch.zeros(16, 9))
@@ -177,7 +181,7 @@ value = st.one_of(finite, st.sampled_from([math.nan, math.inf, -math.inf, 1e30, 
     st.lists(st.lists(value, min_size=10, max_size=10), min_size=16, max_size=16),
     st.sampled_from(["reject", "clip"]),
 )
-def test_action_check_property(env: TableTennisEnv, rows, mode: str) -> None:
+def test_action_check_property(env, rows, mode: str) -> None:
     a = torch.tensor(rows, dtype=torch.float32)
     env.config.action.out_of_spec = mode
     try:
@@ -224,7 +228,7 @@ def test_gymnasium_make() -> None:
 
 def test_infeasible_plans_are_misses_or_simulated_at_rest() -> None:
     for flag in (True, False):
-        env = TableTennisEnv({"miss_if_infeasible": flag}, batch_size=8, seed=4)
+        env = predicting({"miss_if_infeasible": flag}, batch_size=8, seed=4)
         td = env.reset()
         act = scripted_action(td, env.arm, env.ball_model)
         act[:, 2] = 0.77  # 1 cm above the table top: refused (TOO_LOW), the arm stays at rest
@@ -259,7 +263,7 @@ def test_motion_cut_at_arm_until_changes_no_outcome() -> None:
     incoming play); the same stroke with the motion over the full horizon ends the same."""
     from ttrl.envs.tracking import track
 
-    e = TableTennisEnv({"target": "random"}, batch_size=64, seed=3)
+    e = predicting({"target": "random"}, batch_size=64, seed=3)
     td = e.reset()
     g = torch.Generator().manual_seed(4)
     action = scripted_action(td, e.arm, e.ball_model)
@@ -292,7 +296,7 @@ def test_cpu_kernels_and_torch_ops_give_the_same_episodes(monkeypatch) -> None:
     import ttrl.envs.geometry as geometry
     from ttrl.envs.tracking import track
 
-    e = TableTennisEnv({"target": "random"}, batch_size=256, seed=5)
+    e = predicting({"target": "random"}, batch_size=256, seed=5)
     td = e.reset()
     g = torch.Generator().manual_seed(6)
     action = scripted_action(td, e.arm, e.ball_model)

@@ -5,16 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from _predicting import predicting
 
-from ttrl.envs import TableTennisEnv
+from ttrl.agents.scripted import scripted_action
 from ttrl.envs.render import episode_paths, plot_episode, record_video
-from ttrl.envs.scripted import scripted_action
 
 
 @pytest.fixture(scope="module")
 def env():
     cfg = {"target": "center", "pybullet": {"camera": {"width": 160, "height": 120, "fps": 50}}}
-    e = TableTennisEnv(cfg, batch_size=6, seed=3)
+    e = predicting(cfg, batch_size=6, seed=3)
     td = e.reset()
     td["action"] = scripted_action(td, e.arm, e.ball_model)
     e.step(td)
@@ -50,7 +50,7 @@ def test_plot_episode_draws_fig5(env, tmp_path) -> None:
         "ball (simulated)",
         "ball (estimated)",
         "racket (planned)",
-        "predicted hit point",
+        "hitting point",
     } <= labels
     with pytest.raises(ValueError, match="index"):
         plot_episode(env, 99)

@@ -1,7 +1,7 @@
 """Hitting-point selection of the model-based pipeline (section III-B, "Trajectory prediction").
 
-Shared by the model-based agent, the hybrid agent's observation (its ``pred_*`` inputs) and
-the environment, which computes the prediction once per ball at reset.
+Shared by the model-based agent and the hybrid agent's observation (its ``pred_*`` inputs),
+both through :class:`ttrl.agents.transforms.HitPointTransform`, once per ball at reset.
 """
 
 from __future__ import annotations

@@ -373,7 +373,6 @@ class EnvConfig:
         contact: ``analytic`` (eq. 2 at the contact event, both backends) or ``engine``
             (PyBullet's own contact response; pybullet backend only).
         target: ``random`` (training) or ``center`` (evaluation) landing target.
-        robot: name of the ``conf/robot`` arm.
         miss_if_infeasible: an infeasible plan leaves the arm at rest and the episode is
             recorded as a miss (no credit for a ball that bounces off the resting racket).
         ball: overrides of :class:`ttrl.physics.BallModel` for the simulated (true) ball.
@@ -386,7 +385,6 @@ class EnvConfig:
     backend: str = "torch"
     contact: str = "analytic"
     target: str = "random"
-    robot: str = "paper_arm"
     miss_if_infeasible: bool = True
     ball: dict[str, Any] = field(default_factory=dict)
     predictor_ball: dict[str, Any] | None = None

@@ -1,7 +1,9 @@
 """``TableTennisEnv``: the single-step, batched TorchRL environment of section V-A.
 
-``reset()`` launches N balls, observes them and returns what every agent needs (pure RL
-state b_init, bdot_init, b_tgt; the hybrid agent's predicted p_h, T_h, bdot_h); one
+``reset()`` launches N balls, observes them and returns the observation (the noisy ball
+frames, the state estimate b_init, bdot_init, the target b_tgt, the arm's start
+configuration); what an agent computes from it (the model-based hitting point of the
+model-based and hybrid agents) is an agent-side transform (``ttrl.agents.transforms``). One
 ``step(action)`` plans the swing (``ttrl.planning.plan_swing``), executes it in the
 simulator chosen by ``backend`` and returns reward, ``done`` and the episode's ``info``.
 Keys, shapes and units: :class:`TableTennisEnv`.
@@ -18,8 +20,6 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from ttrl.agents.model_based import HitPoint, select_hit_point
-from ttrl.config import load_config
 from ttrl.envs.config import EnvConfig
 from ttrl.envs.launch import Launch, sample_launch
 from ttrl.envs.outcome import Outcome, Termination
@@ -35,11 +35,8 @@ OBS_KEYS = (
     "ball_obs_t",
     "ball_pos",
     "ball_vel",
+    "ball_state",
     "target",
-    "pred_hit_pos",
-    "pred_hit_time",
-    "pred_ball_vel",
-    "pred_valid",
     "q_init",
 )
 INFO_KEYS = (
@@ -95,14 +92,12 @@ class Episode:
         obs: the observations and the state estimate.
         target: ``[N, 2]`` landing target [m].
         q_init: ``[N, 6]`` arm configuration at stroke start [rad].
-        hit_point: ``select_hit_point`` on the estimate (times from the last frame).
     """
 
     launch: Launch
     obs: Observation
     target: torch.Tensor
     q_init: torch.Tensor
-    hit_point: HitPoint
 
     def merge(self, other: Episode, rows: torch.Tensor) -> Episode:
         """This episode batch with ``rows`` (bool ``[N]``) taken from ``other``."""
@@ -126,12 +121,6 @@ class Episode:
             ),
             target=pick(self.target, other.target),
             q_init=pick(self.q_init, other.q_init),
-            hit_point=HitPoint(
-                *(
-                    pick(getattr(self.hit_point, f), getattr(other.hit_point, f))
-                    for f in ("pos", "time", "ball_vel", "valid")
-                )
-            ),
         )
 
 
@@ -167,11 +156,11 @@ class TableTennisEnv(EnvBase):
     Observation (reset and step), float32 unless stated, world frame, SI units:
         ``ball_obs [N, 7, 3]`` noisy observed positions; ``ball_obs_t [N, 7]`` their times
         (latest = 0, earlier negative) [s]; ``ball_pos [N, 3]``, ``ball_vel [N, 3]`` the
-        state estimated from them at the latest frame (b_init, bdot_init); ``target [N, 2]``
-        landing target b_tgt; ``pred_hit_pos [N, 3]``, ``pred_hit_time [N, 1]`` (s from the
-        latest frame), ``pred_ball_vel [N, 3]``, ``pred_valid [N, 1]`` bool: the model-based
-        hitting point (``select_hit_point``); ``q_init [N, 6]`` [rad]; ``info`` (below; zeros
-        after ``reset``).
+        state estimated from them at the latest frame (b_init, bdot_init); ``ball_state [N, 6]``
+        float64, the same estimate unrounded (position then velocity, for model-based
+        consumers such as ``ttrl.agents.transforms.HitPointTransform``); ``target [N, 2]``
+        landing target b_tgt; ``q_init [N, 6]`` float64 arm configuration at stroke start
+        [rad]; ``info`` (below; zeros after ``reset``).
 
     Action ``action [N, 10]`` = ``[p_h (3), phi_h rpy (3), v_h (3), T_h (1)]`` (HitAction
     layout, world frame, T_h in s from the plan start = latest frame + vision latency),
@@ -192,6 +181,8 @@ class TableTennisEnv(EnvBase):
         batch_size: N, episodes per step.
         device: device of the TensorDicts (and of the torch backend's computation).
         seed: seed of the env's generator; None draws it from torch's global generator.
+        arm: the robot (e.g. ``Arm.from_config(cfg.robot)``); None: :meth:`Arm.default`,
+            the paper's arm.
     """
 
     batch_locked = True
@@ -202,6 +193,7 @@ class TableTennisEnv(EnvBase):
         batch_size: int | Any = 1,
         device: torch.device | str = "cpu",
         seed: int | None = None,
+        arm: Arm | None = None,
     ) -> None:
         if isinstance(batch_size, int):
             n = batch_size
@@ -215,7 +207,11 @@ class TableTennisEnv(EnvBase):
         self.config = EnvConfig.default() if cfg is None else EnvConfig.from_mapping(cfg)
         super().__init__(device=device, batch_size=torch.Size([n]))
         cfg_ = self.config
-        self.arm = Arm.from_config(load_config("robot", cfg_.robot))
+        if arm is not None and not isinstance(arm, Arm):
+            raise ValueError(
+                f"arm: expected a ttrl.kinematics.Arm or None, got {type(arm).__name__}"
+            )
+        self.arm = Arm.default() if arm is None else arm
         self.ball_model = cfg_.ball_model()
         self.predictor_model = cfg_.predictor_model()
         self.planner_config = cfg_.planner_config()
@@ -271,12 +267,9 @@ class TableTennisEnv(EnvBase):
             ball_obs_t=real(m),
             ball_pos=real(3),
             ball_vel=real(3),
+            ball_state=Unbounded(shape=(*b, 6), dtype=torch.float64, device=self.device),
             target=real(2),
-            pred_hit_pos=real(3),
-            pred_hit_time=real(1),
-            pred_ball_vel=real(3),
-            pred_valid=flag(),
-            q_init=real(6),
+            q_init=Unbounded(shape=(*b, 6), dtype=torch.float64, device=self.device),
             info=info,
             shape=b,
             device=self.device,
@@ -314,36 +307,19 @@ class TableTennisEnv(EnvBase):
         true_pos = self.simulator.observe(launch, times.to(dev))
         obs = observe(true_pos, times.to(dev), cfg.vision, gen)
         q_init = self.arm.home.to(dev).expand(n, -1).clone()
-        hp = cfg.hit_point
-        hit_point = select_hit_point(
-            obs.est_pos,
-            obs.est_vel,
-            self.arm,
-            q_init,
-            self.predictor_model,
-            self.planner_config,
-            horizon=hp["horizon"],
-            dt=hp["dt"],
-        )
-        return Episode(
-            launch=launch, obs=obs, target=target.to(dev), q_init=q_init, hit_point=hit_point
-        )
+        return Episode(launch=launch, obs=obs, target=target.to(dev), q_init=q_init)
 
     def _observation(self, ep: Episode) -> TensorDict:
         f32 = torch.float32
-        hp = ep.hit_point
         return TensorDict(
             {
                 "ball_obs": ep.obs.pos.to(f32),
                 "ball_obs_t": ep.obs.relative_times.to(f32),
                 "ball_pos": ep.obs.est_pos.to(f32),
                 "ball_vel": ep.obs.est_vel.to(f32),
+                "ball_state": torch.cat([ep.obs.est_pos, ep.obs.est_vel], -1).double(),
                 "target": ep.target.to(f32),
-                "pred_hit_pos": hp.pos.to(f32),
-                "pred_hit_time": hp.time.to(f32).unsqueeze(-1),
-                "pred_ball_vel": hp.ball_vel.to(f32),
-                "pred_valid": hp.valid.unsqueeze(-1),
-                "q_init": ep.q_init.to(f32),
+                "q_init": ep.q_init.double(),
             },
             batch_size=self.batch_size,
             device=self.device,
@@ -467,6 +443,7 @@ def make_env(
     batch_size: int = 1,
     device: torch.device | str = "cpu",
     seed: int | None = None,
+    arm: Arm | None = None,
 ) -> TableTennisEnv:
-    """A :class:`TableTennisEnv` from a config dict (e.g. Hydra's ``cfg.env``)."""
-    return TableTennisEnv(cfg, batch_size=batch_size, device=device, seed=seed)
+    """A :class:`TableTennisEnv` from a config dict (e.g. Hydra's ``cfg.env``) and an arm."""
+    return TableTennisEnv(cfg, batch_size=batch_size, device=device, seed=seed, arm=arm)

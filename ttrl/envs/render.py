@@ -45,7 +45,8 @@ def episode_paths(env: TableTennisEnv, index: int = 0) -> dict[str, np.ndarray]:
     ``ttrl.physics.predict`` with the true model), ``observed`` (the noisy frames),
     ``estimated`` (the prediction from the estimated state over ``hit_point.horizon``),
     ``racket`` (the planned racket-centre path, FK of ``plan.sample``), ``hit_point``
-    ([1, 3] predicted p_h) and ``target`` ([1, 3] on the table).
+    ([1, 3] the action's hitting position p_h: the model-based agent's predicted hitting
+    point) and ``target`` ([1, 3] on the table).
     """
     rec = _record(env)
     i = _check_index(rec, index)
@@ -83,7 +84,7 @@ def episode_paths(env: TableTennisEnv, index: int = 0) -> dict[str, np.ndarray]:
         "observed": ep.obs.pos[i].cpu().numpy(),
         "estimated": est.pos[0].cpu().numpy(),
         "racket": racket.cpu().numpy(),
-        "hit_point": ep.hit_point.pos[i : i + 1].cpu().numpy(),
+        "hit_point": rec.action[i : i + 1, :3].cpu().numpy(),
         "target": target.numpy(),
     }
 
@@ -91,7 +92,7 @@ def episode_paths(env: TableTennisEnv, index: int = 0) -> dict[str, np.ndarray]:
 def plot_episode(env: TableTennisEnv, index: int = 0, path: str | Path | None = None) -> Any:
     """Fig. 5 of the paper for episode ``index`` of the last step: side (x-z) and top (x-y)
     views with the table, the net, the actual ball path (green), the estimated path
-    (yellow), the predicted hitting point (black cross) and the planned racket path (red).
+    (yellow), the action's hitting point (black cross) and the planned racket path (red).
 
     Returns the matplotlib Figure; saved to ``path`` when given (format from the suffix).
     """
@@ -123,7 +124,7 @@ def plot_episode(env: TableTennisEnv, index: int = 0, path: str | Path | None = 
     obs = curves["observed"]
     for ax, j in ((side, 2), (top, 1)):
         ax.plot(obs[:, 0], obs[:, j], "o", ms=3, color="darkgreen", label="observations")
-        ax.plot(*curves["hit_point"][0, [0, j]], "kx", ms=10, mew=2, label="predicted hit point")
+        ax.plot(*curves["hit_point"][0, [0, j]], "kx", ms=10, mew=2, label="hitting point")
     top.plot(*curves["target"][0, :2], "*", ms=12, color="purple", label="target")
     i = index
     out = rec.outcome

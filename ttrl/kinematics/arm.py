@@ -42,6 +42,7 @@ _CONFIG_KEYS = {
     "dh",
     "position_limits_deg",
     "velocity_limits_deg_s",
+    "velocity_scale",
     "home_deg",
     "base",
     "racket_offset",
@@ -215,9 +216,11 @@ class Arm:
 
         Required: ``dh`` (rows ``[d m, theta_offset deg, a m, alpha deg]``),
         ``position_limits_deg`` (``[n, 2]``), ``velocity_limits_deg_s`` (``[n]``), ``home_deg``.
-        Optional: ``base``/``racket_offset`` (``{position, rpy_deg}``), ``racket``
-        (``{radius, thickness}``), ``link_radius``, ``joint_names``, ``name``, ``workspace``
-        (the hitting workspace the limits are chosen for; documentation, not used here).
+        Optional: ``velocity_scale`` (> 0, default 1: multiplies every joint velocity
+        limit, e.g. a slower arm for Fig. 6's sweep), ``base``/``racket_offset``
+        (``{position, rpy_deg}``), ``racket`` (``{radius, thickness}``), ``link_radius``,
+        ``joint_names``, ``name``, ``workspace`` (the hitting workspace the limits are
+        chosen for; documentation, not used here).
         Errors are ``ValueError`` naming the config field.
         """
         if not isinstance(cfg, Mapping):
@@ -253,6 +256,8 @@ class Arm:
             raise ValueError(
                 f"config field 'velocity_limits_deg_s' must be positive, got {vel_deg}"
             )
+        scale = _positive(cfg.get("velocity_scale", 1.0), "config field 'velocity_scale'")
+        vel_deg = [v * scale for v in vel_deg]
         home = [math.radians(v) for v in _floats(cfg["home_deg"], "home_deg", n)]
         if not all(lo <= h <= hi for h, (lo, hi) in zip(home, limits, strict=True)):
             raise ValueError("config field 'home_deg' lies outside 'position_limits_deg'")

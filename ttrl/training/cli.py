@@ -138,7 +138,9 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
         return argv
     cfg = _compose("config" if kind == "train" else kind, overrides)
     with user_errors():
-        problem = TableTennisProblem(cfg.agent, cfg.env, device=cfg.get("device", "cpu"))
+        problem = TableTennisProblem(
+            cfg.agent, cfg.env, cfg.get("robot"), device=cfg.get("device", "cpu")
+        )
         if kind == "train":
             TrainSettings.from_mapping(cfg.train)
         elif problem.learning and cfg.get("checkpoint") in (None, ""):

@@ -1,8 +1,10 @@
-"""From configs to environments and agents: the one place that knows the agent kinds.
+"""From configs to environments and agents (the agent kinds: :mod:`ttrl.agents.registry`).
 
 ``TableTennisProblem(agent_cfg, env_cfg)`` builds the env every agent of section III plays
-in (``TableTennisEnv``, wrapped in the learning agents' observation/action transforms) and
-the model-based policy; ``BanditProblem`` stands in for it in tests of the TD3 machinery.
+in (``TableTennisEnv``, wrapped in the agent's transforms: the model-based hitting point for
+the agents that read it, the learning agents' observation/action mappings) and the
+model-based policy.
+``BanditProblem`` stands in for it in tests of the TD3 machinery.
 """
 
 from __future__ import annotations
@@ -17,22 +19,18 @@ from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from ttrl.agents import (
     ActionMapping,
-    HybridRLConfig,
     HybridRLMapping,
     ModelBasedAgent,
     ModelBasedConfig,
     ObservationMapping,
-    PureRLConfig,
     PureRLMapping,
 )
-from ttrl.config import load_config
+from ttrl.agents.registry import agent_kind
+from ttrl.agents.transforms import HitPointTransform
 from ttrl.frames import matrix_to_rpy
 from ttrl.kinematics import Arm
 from ttrl.training.bandit import ContextualBanditEnv
 from ttrl.training.td3 import TD3Config
-
-AGENT_KINDS = ("model_based", "pure_rl", "hybrid_rl")
-LEARNING_KINDS = ("pure_rl", "hybrid_rl")
 
 
 def plain(cfg: Any) -> Any:
@@ -59,6 +57,8 @@ class TableTennisProblem:
         agent_cfg: ``conf/agent/<name>.yaml`` (``kind``: model_based | pure_rl | hybrid_rl);
             its ``env_overrides`` are merged into the env config (e.g. the no-safety planner).
         env_cfg: ``conf/env/default.yaml`` (with overrides).
+        robot_cfg: the ``robot`` config (``conf/robot/<name>.yaml`` with overrides, e.g.
+            ``velocity_scale``); None: :meth:`Arm.default`, the paper's arm.
         device: env and policy device.
         include_target: hybrid agent only; None decides from the env (random targets: yes).
             A checkpoint passes its training value so the observation size matches.
@@ -68,40 +68,41 @@ class TableTennisProblem:
         self,
         agent_cfg: Mapping[str, Any],
         env_cfg: Mapping[str, Any],
+        robot_cfg: Mapping[str, Any] | None = None,
         device: str | torch.device = "cpu",
         include_target: bool | None = None,
     ) -> None:
         from ttrl.envs import EnvConfig
 
         self.agent_cfg = plain(agent_cfg)
-        kind = self.agent_cfg.get("kind")
-        if kind not in AGENT_KINDS:
-            raise ValueError(f"agent.kind: expected one of {list(AGENT_KINDS)}, got {kind!r}")
+        self.agent = agent_kind(self.agent_cfg.get("kind"))
+        kind = self.agent.name
         self.kind: str = kind
         self.name: str = str(self.agent_cfg.get("name", kind))
         self.device = torch.device(device)
         overrides = self.agent_cfg.get("env_overrides") or {}
         self.env_cfg: dict[str, Any] = merge(plain(env_cfg) or {}, overrides)
+        # Configs written before the robot config group named the arm in env.robot.
+        if self.env_cfg.pop("robot", "paper_arm") != "paper_arm":
+            raise ValueError("env.robot: the arm is the `robot` config group now (robot=<name>)")
         self.env_config = EnvConfig.from_mapping(self.env_cfg)  # validates, names bad keys
-        self.arm = Arm.from_config(load_config("robot", self.env_config.robot))
+        self.robot_cfg = plain(robot_cfg)
+        self.arm = Arm.default() if robot_cfg is None else Arm.from_config(self.robot_cfg)
         _, rot = self.arm.fk_world(self.arm.home.unsqueeze(0))
         home_rpy = tuple(float(v) for v in matrix_to_rpy(rot)[0])
+        inc = self.env_config.target == "random" if include_target is None else include_target
+        built = self.agent.build(self.agent_cfg, home_rpy, inc)
         self.mapping: PureRLMapping | HybridRLMapping | None = None
         self.model_based_config: ModelBasedConfig | None = None
-        if kind == "model_based":
-            self.model_based_config = ModelBasedConfig.from_mapping(self.agent_cfg, home_rpy)
-        elif kind == "pure_rl":
-            self.mapping = PureRLMapping(PureRLConfig.from_mapping(self.agent_cfg, home_rpy))
+        if self.agent.learning:
+            self.mapping = built
         else:
-            inc = self.env_config.target == "random" if include_target is None else include_target
-            self.mapping = HybridRLMapping(
-                HybridRLConfig.from_mapping(self.agent_cfg, inc, home_rpy)
-            )
+            self.model_based_config = built
         self.td3 = TD3Config.from_mapping(self.agent_cfg.get("td3", {})) if self.learning else None
 
     @property
     def learning(self) -> bool:
-        return self.kind in LEARNING_KINDS
+        return self.agent.learning
 
     @property
     def obs_dim(self) -> int:
@@ -124,17 +125,25 @@ class TableTennisProblem:
         return cfg
 
     def make_env(self, batch_size: int, seed: int, evaluation: bool = False) -> EnvBase:
-        """``TableTennisEnv`` (N = batch_size), wrapped in the agent's transforms if it learns."""
+        """``TableTennisEnv`` (N = batch_size) in the agent's transforms: the hitting point
+        for the kinds that read it, then the learning agents' observation/action mappings."""
         from ttrl.envs import TableTennisEnv
 
         base = TableTennisEnv(
-            self.env_settings(evaluation), batch_size=batch_size, device=self.device, seed=seed
+            self.env_settings(evaluation),
+            batch_size=batch_size,
+            device=self.device,
+            seed=seed,
+            arm=self.arm,
         )
-        if self.mapping is None:
+        transforms: list[Any] = []
+        if self.agent.hit_point:
+            transforms.append(HitPointTransform.from_env(base))
+        if self.mapping is not None:
+            transforms += [ObservationMapping(self.mapping), ActionMapping(self.mapping)]
+        if not transforms:
             return base
-        return TransformedEnv(
-            base, Compose(ObservationMapping(self.mapping), ActionMapping(self.mapping))
-        )
+        return TransformedEnv(base, Compose(*transforms))
 
     def make_model_based(self, env: EnvBase) -> ModelBasedAgent:
         """The model-based policy, with the env's predictor ball model and arm."""

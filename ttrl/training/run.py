@@ -109,6 +109,7 @@ def run_training(
     problem = TableTennisProblem(
         cfg["agent"],
         cfg["env"],
+        cfg.get("robot"),
         device=cfg.get("device", "cpu"),
         include_target=None if state is None else state.get("include_target"),
     )
@@ -224,6 +225,7 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
         problem = TableTennisProblem(
             agent_cfg,
             cfg["env"],
+            cfg.get("robot"),
             device=cfg.get("device", "cpu"),
             include_target=state.get("include_target"),
         )
@@ -243,7 +245,9 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
         if diff:
             print(f"note: evaluation env differs from the training env in: {', '.join(diff)}")
     else:
-        problem = TableTennisProblem(cfg["agent"], cfg["env"], device=cfg.get("device", "cpu"))
+        problem = TableTennisProblem(
+            cfg["agent"], cfg["env"], cfg.get("robot"), device=cfg.get("device", "cpu")
+        )
         if problem.learning:
             raise CheckpointError(f"agent {problem.name} needs checkpoint=<run dir or .pt file>")
         actor = None

@@ -1,7 +1,7 @@
 """A fixed heuristic stroke for demos, tests and benchmarks of the environment.
 
-Not an agent of the paper (those live in ``ttrl.agents``): it reads the env's own
-``pred_*`` observation (the model-based hitting point), aims at the target with a fixed
+Not an agent of the paper: it reads the model-based hitting point (the ``pred_*`` keys of
+:class:`ttrl.agents.transforms.HitPointTransform`), aims at the target with a fixed
 flight time by ``solve_bvp`` and inverts eq. (2) in closed form for ``K_r = diag(1, 1, k)``:
 the racket normal is along ``b_out - b_in`` and its normal speed follows; the speed is capped
 so most swings stay within the joint limits. The racket keeps its rest roll about the normal.
@@ -41,7 +41,8 @@ def scripted_action(
     """``[N, 10]`` float32 actions for the observation ``td`` of a ``TableTennisEnv``.
 
     Args:
-        td: reset observation (``pred_hit_pos``, ``pred_ball_vel``, ``pred_hit_time``, ``target``).
+        td: reset observation with the hitting point (``pred_hit_pos``, ``pred_ball_vel``,
+            ``pred_hit_time``; :class:`~ttrl.agents.transforms.HitPointTransform`) and ``target``.
         arm: the robot (its rest racket orientation fixes the roll about the normal).
         model: ball model of the BVP and of eq. (2).
         flight_time: time from the hit to the landing on the target [s].
