@@ -142,3 +142,25 @@ def test_a_rows_plan_does_not_depend_on_its_batch(near_misses) -> None:
         assert int(one.reason[0]) == int(plan.reason[i]), i
         torch.testing.assert_close(one.q_hit[0], plan.q_hit[i], atol=1e-9, rtol=0)
         torch.testing.assert_close(one.sigma[0], plan.sigma[i], atol=1e-12, rtol=1e-12)
+
+
+def test_no_safety_planner_passes_table_collisions_on_to_the_arm(near_misses) -> None:
+    """The paper's "no safety" planner has no clearance or joint-limit checks: swings the
+    safe planner refuses for the table reach the arm unchanged (quintics of Table I at
+    sigma 1), and sampled densely some really go below the table top (the simulators'
+    execution model then ends them as crashes)."""
+    act, q0, plan = near_misses
+    refused = plan.reason == PlanStatus.TABLE_COLLISION
+    unsafe = plan_swing(ARM, q0, act, PlannerConfig(safe=False))
+    assert unsafe.safe is False
+    assert not bool((unsafe.reason == PlanStatus.TABLE_COLLISION).any())
+    assert not bool((unsafe.reason == PlanStatus.JOINT_LIMIT).any())
+    rows = (refused & unsafe.feasible).nonzero().squeeze(-1)
+    assert rows.numel() >= 10
+    assert bool((unsafe.sigma[rows] == 1.0).all())
+    torch.testing.assert_close(unsafe.t_hit[rows], act.time[rows], rtol=1e-12, atol=0.0)
+    q = _dense(unsafe, rows)
+    racket, _ = ARM.fk_world(q.reshape(-1, 6))
+    # Hand check: the racket centre over the table footprint below the top plus its radius.
+    excess = _excess_over_table(racket, ARM.racket_radius, ARM.racket_radius)
+    assert int((excess.view(rows.numel(), -1).amin(-1) < 0).sum()) >= 1

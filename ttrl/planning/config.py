@@ -45,8 +45,10 @@ class PlannerConfig:
             rows as 50 at three quarters of the IK time (``benchmarks/bench_planning.py``).
         table: the table the clearance checks use (world frame).
         safe: False gives the paper's "Model-based (no safety)" planner: no
-            hit-position checks and no velocity time scaling. NEVER use it on
-            hardware; ``robot/`` refuses such plans.
+            hit-position checks, no velocity time scaling, and none of the checks beyond
+            the paper (joint position limits over the motion, table and base clearance):
+            the plan is executed as it is. NEVER use it on hardware; ``robot/`` refuses
+            such plans.
     """
 
     min_hit_height: float = 0.15

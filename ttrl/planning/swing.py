@@ -424,15 +424,18 @@ def _plan_swing(arm: Arm, q_init: torch.Tensor, action: HitAction, cfg: PlannerC
     if cfg.max_sigma < math.inf:
         fail(sigma > cfg.max_sigma, PlanStatus.SIGMA_TOO_LARGE)
 
-    # Beyond the paper: joint position limits over the whole motion, exactly.
-    inside = (q0 + f_min.amin(1) >= k.lo) & (q0 + f_max.amax(1) <= k.hi)
-    fail(~inside.all(-1), PlanStatus.JOINT_LIMIT)
-
     phase_time = sigma * T
-    active = checks.ok(B, dev)
-    code = _swept_checks(arm, q0, travel, v_phases, ddq_max, phase_time, cfg, active)
-    fail(code == 1, PlanStatus.TABLE_COLLISION)
-    fail(code == 2, PlanStatus.BASE_COLLISION)
+    # Beyond the paper: joint position limits over the whole motion (exactly) and the
+    # swept clearance checks. The "no safety" planner skips them too: its plans go to the
+    # arm as they are, where a joint stops at its limit and a racket or link that reaches
+    # the table crashes (the simulators' execution model), as on the paper's real arm.
+    if cfg.safe:
+        inside = (q0 + f_min.amin(1) >= k.lo) & (q0 + f_max.amax(1) <= k.hi)
+        fail(~inside.all(-1), PlanStatus.JOINT_LIMIT)
+        active = checks.ok(B, dev)
+        code = _swept_checks(arm, q0, travel, v_phases, ddq_max, phase_time, cfg, active)
+        fail(code == 1, PlanStatus.TABLE_COLLISION)
+        fail(code == 2, PlanStatus.BASE_COLLISION)
 
     feasible = checks.ok(B, dev)
     sigma = torch.where(sigma.isfinite(), sigma, torch.ones_like(sigma))
