@@ -14,10 +14,10 @@ torch.set_num_threads(1)
 
 @pytest.fixture(params=["torch", "numpy"])
 def backend(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
-    """Run the test once on each array backend of ``ttrl.kinematics.array_ops`` (the IK
+    """Run the test once on each array backend of ``ttrl.numerics.xp`` (the IK
     and eq. (5) solvers), whatever its batch sizes (by default a CPU batch of up to
     NUMPY_MAX_BATCH rows runs on numpy)."""
-    from ttrl.kinematics import array_ops
+    from ttrl.numerics import xp as array_ops
 
     limit = -1 if request.param == "torch" else 10**9
     monkeypatch.setattr(array_ops, "NUMPY_MAX_BATCH", limit)

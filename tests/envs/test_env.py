@@ -289,8 +289,8 @@ def test_cpu_kernels_and_torch_ops_give_the_same_episodes(monkeypatch) -> None:
     """The torch backend's numba CPU kernels (tracking, racket poses, contact search, flight
     hold) against the torch ops that other devices run, end to end: the same strokes give
     the same motions and outcomes (to round-off) with the kernels switched off."""
-    import ttrl.envs.geometry as geometry
     from ttrl.envs.tracking import track
+    from ttrl.numerics import set_fast_paths
 
     e = TableTennisEnv({"target": "random"}, batch_size=256, seed=5)
     td = e.reset()
@@ -303,13 +303,14 @@ def test_cpu_kernels_and_torch_ops_give_the_same_episodes(monkeypatch) -> None:
     until = e.simulator.arm_until(rec.episode.launch)
     runs = {}
     for kernels in (True, False):
-        monkeypatch.setattr(geometry, "CPU_KERNELS", kernels)
+        set_fast_paths(kernels)
         motion = track(
             rec.plan, rec.plan_start, e.config.tracking, until=until,
             velocity_limits=e.arm.velocity_limits,
         )  # fmt: skip
         e.simulator._memo = None  # the incoming flight again, too
         runs[kernels] = (motion, e.simulator.run(rec.episode.launch, motion, rec.executed))
+    set_fast_paths(True)
     (m_k, out_k), (m_t, out_t) = runs[True], runs[False]
     torch.testing.assert_close(m_k.table, m_t.table, atol=1e-12, rtol=0)
     torch.testing.assert_close(m_k.lag, m_t.lag, atol=1e-12, rtol=0)

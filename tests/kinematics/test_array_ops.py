@@ -13,9 +13,10 @@ import torch
 from _dh_reference import racket_pose
 from test_arm_ik import check_solution, random_q, targets
 
-from ttrl.kinematics import Arm, array_ops, dh
+from ttrl.kinematics import Arm, dh
 from ttrl.kinematics import arm as arm_module
-from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
+from ttrl.numerics import xp as array_ops
+from ttrl.numerics.xp import NUMPY, TORCH, use_numpy
 
 ARM = Arm.default()
 

@@ -1,6 +1,6 @@
-"""solve_bvp's compiled CPU kernels (ttrl.physics._bvp_kernels) against independent references.
+"""solve_bvp's compiled CPU kernels (ttrl.physics._fast.bvp) against independent references.
 
-The shots are compared with the array code they transcribe (numpy, bit for bit), with
+The shots are compared with the torch shots of bvp.py (to round-off), with
 finite differences (the sensitivities) and with scipy's solve_ivp (the flight); the
 whole-solve kernel with the batched torch state machine it replaces on the CPU (with the
 same shots: the same velocities and converged flags bit for bit) on ordinary and
@@ -19,8 +19,9 @@ from hypothesis import strategies as st
 from scipy.optimize import root
 
 from ttrl.physics import BallModel, bvp, solve_bvp
-from ttrl.physics import _bvp_kernels as kernels
-from ttrl.physics.bvp import _fly_x, _kernel_constants, _newton_torch, _shoot_x
+from ttrl.numerics import reference_path
+from ttrl.physics._fast import bvp as kernels
+from ttrl.physics.bvp import _fly_x, _newton_torch, _shoot_x
 
 MODEL = BallModel()
 DTYPES = {torch.float64: np.float64, torch.float32: np.float32}
@@ -28,19 +29,17 @@ DTYPES = {torch.float64: np.float64, torch.float32: np.float32}
 
 def kernel_args(p, v, h, model, dtype):
     np_dtype = DTYPES[dtype]
-    g = np.array([0.0, 0.0, -model.gravity], np_dtype)
     arrays = (np.ascontiguousarray(a, np_dtype) for a in (p, v, h))
-    return (*arrays, g, _kernel_constants(model, dtype))
+    return (*arrays, kernels.constants(model, dtype, bvp._SLOW))
 
 
-def array_shot(p, v, h, steps, model, np_dtype):
-    """The numpy array code of bvp.py on component-major arrays: (x [B, 3], S [B, 3, 3])."""
-    x, v, hv = (np.ascontiguousarray(a.T, np_dtype) for a in (p, v, h[:, None]))
-    g = np.array([[0.0], [0.0], [-model.gravity]], np_dtype)
-    eye = np.eye(3, dtype=np_dtype)[:, :, None]
-    xs, sxs = _shoot_x(x, v, hv, g, eye, steps, model.drag, np)
-    xf = _fly_x(x, v, hv, g, steps, model.drag, np)
-    return xs.T, sxs.transpose(2, 0, 1), xf.T
+def torch_shot(p, v, h, steps, model, dtype):
+    """The torch shots of bvp.py on component-major tensors: (x [B, 3], S [B, 3, 3], x)."""
+    x, v, hv = (torch.tensor(np.ascontiguousarray(a.T), dtype=dtype) for a in (p, v, h[:, None]))
+    eye = torch.eye(3, dtype=dtype)[:, :, None]
+    xs, sxs = _shoot_x(x, v, hv, eye, steps, model)
+    xf = _fly_x(x, v, hv, steps, model)
+    return xs.T.numpy(), sxs.permute(2, 0, 1).numpy(), xf.T.numpy()
 
 
 def shot_rows(n: int, seed: int):
@@ -60,18 +59,22 @@ def shot_rows(n: int, seed: int):
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("steps", [1, 25])
-def test_kernel_shots_match_the_array_code_bit_for_bit(dtype, steps) -> None:
+def test_kernel_shots_match_the_torch_shots(dtype, steps) -> None:
+    """The kernel's shots against the torch loop's (the reference path) to round-off, NaN
+    and inf rows alike."""
     p, v, h = shot_rows(300, seed=0)
     args = kernel_args(p, v, h, MODEL, dtype)
     x, s = kernels.shoot(*args, steps)
     xf = kernels.fly(*args, steps)
-    with np.errstate(all="ignore"):
-        x_ref, s_ref, xf_ref = array_shot(*args[:3], steps, MODEL, DTYPES[dtype])
+    x_ref, s_ref, xf_ref = torch_shot(*args[:3], steps, MODEL, dtype)
     assert x.dtype == s.dtype == DTYPES[dtype] and s.shape == (300, 3, 3)
-    np.testing.assert_array_equal(x, x_ref)
-    np.testing.assert_array_equal(s, s_ref)
-    np.testing.assert_array_equal(xf, xf_ref)
-    np.testing.assert_array_equal(xf, x)  # the same flight with or without S
+    tol = {"rtol": 1e-12, "atol": 1e-12} if dtype == torch.float64 else {"rtol": 1e-5, "atol": 1e-5}
+    finite = np.isfinite(x_ref).all(-1)
+    np.testing.assert_allclose(x[finite], x_ref[finite], **tol)
+    np.testing.assert_allclose(s[finite], s_ref[finite], **tol)
+    np.testing.assert_allclose(xf[finite], xf_ref[finite], **tol)
+    assert (np.isfinite(x).all(-1) == finite).all()
+    np.testing.assert_allclose(xf, x, **tol)  # the same flight with or without S
     assert not np.isfinite(x[2:4]).any() and np.isfinite(x[4:7]).all()
 
 
@@ -164,7 +167,9 @@ def test_solve3_flags_exactly_singular_matrices() -> None:
 
 def torch_loop(start, target, t, model, steps=100, max_iter=20, tol=None):
     """solve_bvp with its batched torch state machine (what GPUs and autograd run), from the
-    same guess as solve_bvp's; on the CPU without autograd its shots are the kernel's."""
+    same guess as solve_bvp's; on the CPU without autograd its shots are the kernel's (so
+    the two state machines see the same shots; :func:`test_reference_path_solves_alike`
+    runs the torch shots too)."""
     if tol is None:
         tol = 1e-4 if start.dtype == torch.float32 else 1e-6
     h, ft, g = (t / steps).unsqueeze(-1), t.unsqueeze(-1), model.gravity_vector(start)
@@ -266,6 +271,19 @@ def test_kernel_solve_matches_the_torch_loop_on_random_batches(
     vel, ok = solve_bvp(*args, model, steps=20, max_iter=max_iter)
     vel_ref, ok_ref = torch_loop(*args, model, 20, max_iter)
     assert_same_solution(vel, ok, vel_ref, ok_ref)
+
+
+@pytest.mark.parametrize("case", ["ordinary", "huge drag", "no drag"])
+def test_reference_path_solves_alike(case) -> None:
+    """solve_bvp on the reference path (torch shots and loop) against the kernel: the same
+    converged rows, velocities to round-off."""
+    start, target, t, model = adversarial_case(case)
+    args = [torch.tensor(a) for a in (start, target, t)]
+    vel, ok = solve_bvp(*args, model, steps=25)
+    with reference_path():
+        vel_ref, ok_ref = solve_bvp(*args, model, steps=25)
+    assert int(ok.sum()) > (len(ok) // 2 if case == "ordinary" else 0)
+    assert_close_solution(vel, ok, vel_ref, ok_ref)
 
 
 def test_kernel_solve_matches_scipy_root_on_scipy_flights() -> None:

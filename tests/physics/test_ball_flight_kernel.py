@@ -1,4 +1,4 @@
-"""predict's compiled CPU kernel (ttrl/physics/_flight_kernels.py) against the torch loop.
+"""predict's compiled CPU kernel (ttrl/physics/_fast/flight.py) against the torch loop.
 
 The torch loop (``flight._integrate``, the accelerator and autograd path) is an independent
 implementation of the same algorithm: vectorised over balls, torch's fused operators, a
@@ -203,8 +203,8 @@ def test_cpu_predict_runs_the_kernel(monkeypatch: pytest.MonkeyPatch) -> None:
     comparisons test it), also for inputs that require grad under ``no_grad`` and for
     non-contiguous inputs; with autograd it is the torch loop."""
     calls = []
-    kernel = flight_mod.kernels.integrate
-    monkeypatch.setattr(flight_mod.kernels, "integrate", lambda *a: calls.append(1) or kernel(*a))
+    kernel = flight_mod.fast.integrate
+    monkeypatch.setattr(flight_mod.fast, "integrate", lambda *a: calls.append(1) or kernel(*a))
     p = torch.tensor(P_MIXED[:8])
     v = torch.tensor(V_MIXED[:8]).T.contiguous().T  # column-major
     ref = predict(p, v, 0.5, 0.01, MODEL)

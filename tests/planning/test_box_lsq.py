@@ -116,7 +116,7 @@ def test_solution_satisfies_kkt(seed: int, scale: float, rank: int, width: float
 
 @pytest.mark.parametrize("B", [1, 7, 300])
 def test_backends_agree_on_the_same_problems(B: int, monkeypatch: pytest.MonkeyPatch) -> None:
-    from ttrl.kinematics import array_ops
+    from ttrl.numerics import xp as array_ops
 
     A, b, lo, hi = _problems(B, 5 + B)
     out = {}
@@ -132,7 +132,7 @@ def test_backends_agree_on_the_same_problems(B: int, monkeypatch: pytest.MonkeyP
 def test_numpy_tail_agrees_with_both_backends(monkeypatch: pytest.MonkeyPatch) -> None:
     # Above NUMPY_MAX_BATCH a CPU solve starts on torch and finishes its last iterations on
     # numpy once few rows are unfinished: 300 rows with the limit at 100.
-    from ttrl.kinematics import array_ops
+    from ttrl.numerics import xp as array_ops
 
     A, b, lo, hi = _problems(300, 17)
     calls: list[tuple[bool, int]] = []

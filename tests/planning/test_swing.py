@@ -280,7 +280,7 @@ def test_backends_plan_alike_and_plans_hold_normal_tensors(
 ) -> None:
     """The numpy path (IK, eq. 5) and the torch path give the same plans on the same inputs;
     every safety check runs in torch on either path's q_hit / qd_hit."""
-    from ttrl.kinematics import array_ops
+    from ttrl.numerics import xp as array_ops
 
     act = _hit_actions(48, seed=11, speed=3.0)
     act.pos[3] = torch.tensor([-0.2, 0.0, 1.0], dtype=torch.float64)  # out of reach

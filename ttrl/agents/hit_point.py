@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 
 from ttrl.kinematics import Arm
-from ttrl.kinematics.array_ops import NUMPY, TORCH
+from ttrl.numerics.xp import NUMPY, TORCH
 from ttrl.physics import BallModel, predict
 from ttrl.physics.flight import COARSE_STEP, chunk_samples
 from ttrl.planning import PlannerConfig

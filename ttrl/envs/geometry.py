@@ -10,25 +10,13 @@ import torch
 
 from ttrl.kinematics import Arm
 from ttrl.kinematics.dh import dh_axes_coords, dh_coords, dh_tool_pose
-from ttrl.physics import BallModel
-
-# The numba kernels below and in tracking / torch_sim run for CPU float64 tensors without
-# autograd; False sends everything down the torch ops that other devices run (tests compare
-# the two end to end).
-CPU_KERNELS = True
+from ttrl.numerics import use_fast
 
 
 def use_kernels(*tensors: torch.Tensor) -> bool:
-    """Whether a call on ``tensors`` takes the CPU kernels: all on the CPU, float64 (or
-    integer / bool), none requiring grad, and :data:`CPU_KERNELS` on."""
-    if not CPU_KERNELS:
-        return False
-    for t in tensors:
-        if t.device.type != "cpu" or t.requires_grad:
-            return False
-        if t.is_floating_point() and t.dtype != torch.float64:
-            return False
-    return True
+    """Whether a call on ``tensors`` takes the simulators' CPU kernels (float64 only): the
+    dispatch rule :func:`ttrl.numerics.use_fast`."""
+    return use_fast(*tensors, dtypes=(torch.float64,))
 
 
 def disc_distance(p: torch.Tensor, radius: float, half_thickness: float) -> torch.Tensor:
@@ -61,12 +49,6 @@ def lever_arms(arm: Arm) -> torch.Tensor:
 def reach(arm: Arm) -> float:
     """Upper bound on the distance from the base origin to any racket point [m]."""
     return float(lever_arms(arm)[0])
-
-
-def ball_acc(vel: torch.Tensor, model: BallModel) -> torch.Tensor:
-    """Eq. (1) acceleration ``g - C_d |v| v`` for ``vel [..., 3]`` [m/s^2]."""
-    g = model.gravity_vector(vel)
-    return g - model.drag * vel.norm(dim=-1, keepdim=True) * vel
 
 
 def first_root(c0: torch.Tensor, c1: torch.Tensor, c2: torch.Tensor, h: float) -> torch.Tensor:

@@ -41,7 +41,7 @@ from ttrl.envs.launch import Launch
 from ttrl.envs.outcome import Outcome, Termination
 from ttrl.envs.tracking import ArmMotion
 from ttrl.kinematics import Arm
-from ttrl.physics import BallModel, racket_bounce
+from ttrl.physics import BallModel, dynamics, racket_bounce
 
 _TABLE_THICKNESS = 0.04  # m, collision box of the table top
 _CENTRE_PERIOD = 0.005  # s, racket centres kept for the proximity test
@@ -332,8 +332,7 @@ class PyBulletSimulator:
 
     def _acc(self, v: tuple[float, float, float]) -> tuple[float, float, float]:
         """Eq. (1) acceleration at velocity ``v`` [m/s^2]."""
-        k = -self.model.drag * math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-        return k * v[0], k * v[1], k * v[2] - self.model.gravity
+        return dynamics.acceleration(v[0], v[1], v[2], self.model.gravity, self.model.drag)
 
     def _reset_ball(self, pos, vel) -> None:
         """Put the ball at state (pos, vel) of the current time.
@@ -525,7 +524,7 @@ class PyBulletSimulator:
         net_top = table.height + table.net_height
         net_reach = 0.5 * sim.net_thickness + r
         kx, ky, kz = m.k_table
-        drag_k = -m.mass * m.drag
+        mass, drag = m.mass, m.drag
         grid = None
         rest_centre = self.arm.fk_world(torch.as_tensor(q_rest).unsqueeze(0))[0][0].tolist()
         if motion_row is not None:
@@ -558,8 +557,9 @@ class PyBulletSimulator:
             if engine_arm:
                 self._arm_at(grid, t - dt, q_rest)  # the solver sees the arm's velocities
             speed = math.sqrt(vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
-            f = drag_k * speed  # eq. (1) drag, at the centre of mass
-            self._force((f * vel[0], f * vel[1], f * vel[2]), pos, pb.WORLD_FRAME)
+            # Eq. (1) without gravity (PyBullet's own), at the centre of mass.
+            fx, fy, fz = dynamics.force_acceleration(vel[0], vel[1], vel[2], drag)
+            self._force((mass * fx, mass * fy, mass * fz), pos, pb.WORLD_FRAME)
             self._step()
             pos, vel = self._ball_state()
             x, y, z = pos
@@ -579,7 +579,7 @@ class PyBulletSimulator:
                         if n_bounce >= 2:  # the incoming ball bounced twice: out of play
                             res.end_time = t_c
                             break
-                        vel = (kx * v_c[0], ky * v_c[1], kz * v_c[2])
+                        vel = dynamics.table_bounce(v_c[0], v_c[1], v_c[2], kx, ky, kz)
                         rest = (1.0 - frac) * dt
                         pos = (
                             p_c[0] + rest * vel[0],

@@ -36,7 +36,6 @@ import torch
 from ttrl.envs.config import EnvConfig
 from ttrl.envs.geometry import (
     RacketPose,
-    ball_acc,
     disc_distance,
     first_root,
     lever_arms,
@@ -47,7 +46,9 @@ from ttrl.envs.launch import Launch
 from ttrl.envs.outcome import Outcome, Termination
 from ttrl.envs.tracking import ArmMotion
 from ttrl.kinematics import Arm
+from ttrl.numerics import hermite, hermite_rate, hermite_rate_weights, hermite_weights
 from ttrl.physics import BallModel, BallTrajectory, predict, racket_bounce
+from ttrl.physics.dynamics import acceleration_bound, ball_acceleration
 from ttrl.physics.flight import COARSE_STEP, chunk_samples
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
@@ -60,7 +61,7 @@ _SEARCH_ITERS = 40  # golden section and bisection: 0.618^40 ~ 4e-9 of a fine st
 _FIRST_ROUND = 2
 
 
-def hermite(
+def hermite_state(
     p0: torch.Tensor,
     v0: torch.Tensor,
     p1: torch.Tensor,
@@ -68,22 +69,11 @@ def hermite(
     s: torch.Tensor,
     h: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Cubic Hermite position and velocity at local times ``s [...]`` in ``[0, h]`` between
-    states ``(p0, v0)`` and ``(p1, v1)`` ``[..., 3]``."""
+    """Cubic Hermite position and velocity (:mod:`ttrl.numerics.hermite`) at local times
+    ``s [...]`` in ``[0, h]`` between states ``(p0, v0)`` and ``(p1, v1)`` ``[..., 3]``."""
     u = (s / h).unsqueeze(-1)
-    u2, u3 = u * u, u * u * u
-    pos = (
-        (2 * u3 - 3 * u2 + 1) * p0
-        + (u3 - 2 * u2 + u) * h * v0
-        + (3 * u2 - 2 * u3) * p1
-        + (u3 - u2) * h * v1
-    )
-    vel = (
-        (6 * u2 - 6 * u) / h * p0
-        + (3 * u2 - 4 * u + 1) * v0
-        + (6 * u - 6 * u2) / h * p1
-        + (3 * u2 - 2 * u) * v1
-    )
+    pos = hermite(p0, v0, p1, v1, h, hermite_weights(u))
+    vel = hermite_rate(p0, v0, p1, v1, h, hermite_rate_weights(u))
     return pos, vel
 
 
@@ -102,9 +92,9 @@ def ball_between(
     Hermite interpolation when no table bounce lies inside (``bounced`` False); otherwise a
     quadratic from the sample on the same side of the bounce instant.
     """
-    pos, vel = hermite(p0, v0, p1, v1, s, h)
+    pos, vel = hermite_state(p0, v0, p1, v1, s, h)
     if bool(bounced.any()):
-        a0, a1 = ball_acc(v0, model), ball_acc(v1, model)
+        a0, a1 = ball_acceleration(v0, model), ball_acceleration(v1, model)
         sb = first_root(p0[..., 2] - model.contact_height, v0[..., 2], a0[..., 2], h)
         early = (s <= sb).unsqueeze(-1)
         ss = s.unsqueeze(-1)
@@ -275,17 +265,13 @@ class TorchSimulator:
             rows = rows[~stop]
             done += k
         # Rows that stopped hold their last state (at rest) afterwards.
-        if use_kernels(pos):
-            # In place, only the held tails (the gather below rewrites every sample).
-            _hold_kernel(out_p.numpy(), out_v.numpy(), out_b.numpy(), last.numpy())
-        else:
-            idx = torch.arange(total + 1, device=pos.device).unsqueeze(0)
-            after = idx > last.unsqueeze(-1)
-            # Each sample's source: itself up to `last`, `last` after it (one gather).
-            src = torch.minimum(idx, last.unsqueeze(-1)).unsqueeze(-1).expand(n, total + 1, 3)
-            out_p = torch.gather(out_p, 1, src)
-            out_v = out_v.masked_fill_(after.unsqueeze(-1), 0.0)
-            out_b &= ~after
+        idx = torch.arange(total + 1, device=pos.device).unsqueeze(0)
+        after = idx > last.unsqueeze(-1)
+        # Each sample's source: itself up to `last`, `last` after it (one gather).
+        src = torch.minimum(idx, last.unsqueeze(-1)).unsqueeze(-1).expand(n, total + 1, 3)
+        out_p = torch.gather(out_p, 1, src)
+        out_v = out_v.masked_fill_(after.unsqueeze(-1), 0.0)
+        out_b &= ~after
         t = torch.arange(total + 1, dtype=pos.dtype, device=pos.device) * dt
         return BallTrajectory(t=t, pos=out_p, vel=out_v, bounce=out_b)
 
@@ -303,7 +289,7 @@ class TorchSimulator:
         k = ev.long().argmax(-1)
         rows = torch.arange(z.shape[0], device=z.device)
         p0, v0 = traj.pos[rows, k], traj.vel[rows, k]
-        a0 = ball_acc(v0, model)
+        a0 = ball_acceleration(v0, model)
         s = first_root(p0[:, 2] - zc, v0[:, 2], a0[:, 2], dt)
         t = traj.t[k] + s
         horizon = traj.t[-1]
@@ -355,7 +341,7 @@ class TorchSimulator:
         speed = traj.vel.norm(dim=-1)  # [N, T]
         base = arm.base_pose[0].to(dtype=dtype, device=dev)
         vmax = speed.amax(-1)
-        a_ball = model.gravity + model.drag * vmax * vmax
+        a_ball = acceleration_bound(vmax, model)
         a_rel = a_ball + self._racket_accel_bound(motion)
         t_hit = torch.full((n,), math.inf, dtype=dtype, device=dev)
         none = {k: torch.zeros(0, 3, dtype=dtype, device=dev) for k in ("p0", "v0", "p1", "v1")}
@@ -594,26 +580,20 @@ class TorchSimulator:
         zc = model.contact_height
         # The first net-plane crossing towards the opponent (interval kx) and the first bounce
         # or exit through the table plane (interval ke); 0 where none (has_x, has_e False).
-        if use_kernels(p):
-            ks = np.empty((4, n), dtype=np.int64)
-            _events_kernel(p.numpy(), traj.bounce.numpy(), zc, ks)
-            has_x, has_e = torch.from_numpy(ks[0] > 0), torch.from_numpy(ks[2] > 0)
-            kx, ke = torch.from_numpy(ks[1]), torch.from_numpy(ks[3])
-        else:
-            xing = (p[:, :-1, 0] < 0) & (p[:, 1:, 0] >= 0)
-            has_x = xing.any(-1)
-            kx = xing.long().argmax(-1)
-            exit_ = (p[:, :-1, 2] >= zc) & (p[:, 1:, 2] < zc) & ~traj.bounce[:, 1:]
-            ev = traj.bounce[:, 1:] | exit_
-            has_e = ev.any(-1)
-            ke = ev.long().argmax(-1)
+        xing = (p[:, :-1, 0] < 0) & (p[:, 1:, 0] >= 0)
+        has_x = xing.any(-1)
+        kx = xing.long().argmax(-1)
+        exit_ = (p[:, :-1, 2] >= zc) & (p[:, 1:, 2] < zc) & ~traj.bounce[:, 1:]
+        ev = traj.bounce[:, 1:] | exit_
+        has_e = ev.any(-1)
+        ke = ev.long().argmax(-1)
         p0, v0x = p[rows, kx], v[rows, kx]
-        a0x = ball_acc(v0x, model)
+        a0x = ball_acceleration(v0x, model)
         sx = first_root(p0[:, 0], v0x[:, 0], a0x[:, 0], dt)
         at_net = p0 + v0x * sx.unsqueeze(-1) + 0.5 * a0x * (sx * sx).unsqueeze(-1)
         t_net = traj.t[kx] + sx
         p0, v0 = p[rows, ke], v[rows, ke]
-        a0 = ball_acc(v0, model)
+        a0 = ball_acceleration(v0, model)
         se = first_root(p0[:, 2] - zc, v0[:, 2], a0[:, 2], dt)
         land = p0 + v0 * se.unsqueeze(-1) + 0.5 * a0 * (se * se).unsqueeze(-1)
         t_ev = torch.where(has_e, traj.t[ke] + se, torch.full_like(se, math.inf))
@@ -665,37 +645,6 @@ class TorchSimulator:
         t_end = torch.where(has_e, t_ev, traj.t[-1].expand_as(t_ev))
         out.end_time = t_hit + torch.where(net_hit, t_net, t_end)
         return out
-
-
-@numba.njit(cache=True)
-def _events_kernel(pos, bounce, zc, out):
-    """Per row of ``pos [N, T, 3]``, ``bounce [N, T]``: ``out [4, N]`` = (whether an interval
-    crosses x = 0 upwards, the first such, whether one ends in a bounce or leaves through
-    the table plane ``z = zc`` downwards without one, the first such); 0 for none."""
-    for r in range(pos.shape[0]):
-        out[0, r] = out[1, r] = out[2, r] = out[3, r] = 0
-        for k in range(pos.shape[1] - 1):
-            if out[0, r] == 0 and pos[r, k, 0] < 0.0 and pos[r, k + 1, 0] >= 0.0:
-                out[0, r], out[1, r] = 1, k
-            if out[2, r] == 0 and (
-                bounce[r, k + 1] or (pos[r, k, 2] >= zc and pos[r, k + 1, 2] < zc)
-            ):
-                out[2, r], out[3, r] = 1, k
-            if out[0, r] and out[2, r]:
-                break
-
-
-@numba.njit(cache=True)
-def _hold_kernel(pos, vel, bounce, last):
-    """Samples after ``last [N]`` of ``pos, vel [N, T, 3]``, ``bounce [N, T]``: the position
-    at ``last``, zero velocity, no bounce (in place)."""
-    for r in range(pos.shape[0]):
-        k0 = last[r]
-        for k in range(k0 + 1, pos.shape[1]):
-            for c in range(3):
-                pos[r, k, c] = pos[r, k0, c]
-                vel[r, k, c] = 0.0
-            bounce[r, k] = False
 
 
 def _chord_near_cpu(d0: torch.Tensor, d1: torch.Tensor, limit: torch.Tensor) -> torch.Tensor:

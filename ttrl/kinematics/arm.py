@@ -19,8 +19,6 @@ import torch
 
 from ttrl.config import load_config
 from ttrl.frames import rpy_to_matrix
-from ttrl.kinematics import array_ops
-from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
 from ttrl.kinematics.dh import (
     DHCoords,
     DHRow,
@@ -36,6 +34,8 @@ from ttrl.kinematics.dh import (
     so3_log,
 )
 from ttrl.kinematics.urdf import build_urdf, joint_origins
+from ttrl.numerics import xp as array_ops
+from ttrl.numerics.xp import NUMPY, TORCH, use_numpy
 
 _CONFIG_KEYS = {
     "name",
@@ -1008,7 +1008,7 @@ def _lm_solve(
     """Batched LM in coordinate-major layout from ``q [n, B]`` (inside the limits) towards
     ``p_t [3, B]`` and ``r_t [3, 3, B]`` (``r_t[k]`` = column k of the target rotation);
     ``limits`` = (lo, hi, wrap) as ``[n, 1]``. Returns ``(q [n, B], converged [B])``.
-    ``xp``: the array backend of every argument (:mod:`ttrl.kinematics.array_ops`).
+    ``xp``: the array backend of every argument (:mod:`ttrl.numerics.xp`).
     ``tail``: for CPU torch arrays, ``(rows, numpy chain, numpy limits)``: once at most
     ``rows`` rows are left the loop goes on on numpy views of its arrays (the same
     iteration; results still torch). Call inside ``np.errstate(all="ignore")``.

@@ -22,7 +22,7 @@ from typing import Any, NamedTuple
 
 import torch
 
-from ttrl.kinematics.array_ops import TORCH
+from ttrl.numerics.xp import TORCH
 
 
 @dataclass(frozen=True)
@@ -97,7 +97,7 @@ def dh_frames(q: torch.Tensor, params: DHTensors, xp: Any = TORCH) -> torch.Tens
     Args:
         q: ``[B, n]`` joint angles [rad].
         params: :func:`dh_params` in the dtype/device of ``q`` (numpy arrays for
-            ``xp = NUMPY``, see :mod:`ttrl.kinematics.array_ops`).
+            ``xp = NUMPY``, see :mod:`ttrl.numerics.xp`).
         xp: the array backend of ``q`` and ``params``.
 
     Returns:
@@ -275,7 +275,7 @@ def dh_axes_coords(
         start: frame 0 as ``(origin, x, y, z)``, each ``[3, 1]`` (origin None: zero), in
             the frame the results are wanted in; default frame 0 itself.
         xp: the array backend of ``q`` and ``consts``
-            (:mod:`ttrl.kinematics.array_ops`).
+            (:mod:`ttrl.numerics.xp`).
 
     Returns:
         ``(origins, z_axes, (x_n, y_n, z_n))``: the origins ``o_1..o_n`` and the axes

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
-from ttrl.physics import _bvp_kernels
+from ttrl.numerics import KERNEL_DTYPES, use_fast
+from ttrl.physics import dynamics
 from ttrl.physics._checks import (
     check_batch,
     check_like,
@@ -14,12 +14,11 @@ from ttrl.physics._checks import (
     check_positive_int,
     check_tensor,
 )
+from ttrl.physics._fast import bvp as fast
 from ttrl.physics.model import BallModel
 
 # Launch speeds above this [m/s] mean Newton diverged (a table-tennis ball never gets near).
 _MAX_SPEED = 1e3
-# The dtypes solve_bvp takes (and its compiled CPU kernels run).
-_KERNEL_DTYPES = (torch.float32, torch.float64)
 # A chord step that shrinks the miss less than this factor asks for fresh sensitivities.
 _SLOW = 0.1
 # Smallest line-search step fraction before a row gives up.
@@ -38,83 +37,65 @@ def _shoot(
     or ``(x(T), None)`` without ``sensitivities`` (the same x(T), a third of the work).
 
     RK4 applied to the variational equations is the exact derivative of the RK4 map, so
-    Newton converges quadratically to the discrete solution. The sensitivity ``S`` moves
-    by ``d(acc)/d(vel) S = -C_d (|v| S + v (v^T S) / |v|)``, formed without the 3 x 3
-    Jacobian; component-major ``[3, B]`` / ``[3, 3, B]`` layout keeps every op one
-    contiguous elementwise kernel (a trailing dim of 3 is several times slower on CPU).
-    On the CPU without autograd the loop runs in the compiled kernels of
-    :mod:`ttrl.physics._bvp_kernels`: the numpy operators of :func:`_shoot_x` in the same
-    order on scalars (the same x(T) and S bit for bit), without the ~2 us per array
-    operation that dominates at these sizes.
+    Newton converges quadratically to the discrete solution. The sensitivity ``S`` moves by
+    ``J S`` (:func:`ttrl.physics.dynamics.force_acceleration_tangent`, column by column);
+    component-major ``[3, B]`` / ``[3, 3, B]`` layout keeps every op one contiguous
+    elementwise kernel (a trailing dim of 3 is several times slower on CPU). Where
+    :func:`ttrl.numerics.use_fast` allows, the compiled kernels of
+    :mod:`ttrl.physics._fast.bvp` run the same loop per row.
     """
-    grad = torch.is_grad_enabled() and (start.requires_grad or vel.requires_grad)
-    if start.device.type == "cpu" and not grad and start.dtype in _KERNEL_DTYPES:
-        args = (
-            *(t.detach().contiguous().numpy() for t in (start, vel, h.reshape(-1))),
-            model.gravity_vector(start).numpy(),
-            _kernel_constants(model, start.dtype),
-            steps,
-        )
-        if not sensitivities:
-            return torch.from_numpy(_bvp_kernels.fly(*args)), None
-        xs, sxs = _bvp_kernels.shoot(*args)
-        return torch.from_numpy(xs), torch.from_numpy(sxs)
+    if use_fast(start, vel, h):
+        return fast.shots(start, vel, h, model, steps, sensitivities, _SLOW)
     b = start.shape[0]
     x, v = start.T.contiguous(), vel.T.contiguous()  # [3, B]
     hv = h.reshape(1, b)  # [1, B]
-    g = model.gravity_vector(start).unsqueeze(-1)  # [3, 1]
     if not sensitivities:
-        return _fly_x(x, v, hv, g, steps, model.drag, torch).T, None
+        return _fly_x(x, v, hv, steps, model).T, None
     eye = torch.eye(3, dtype=start.dtype, device=start.device).unsqueeze(-1)
-    xs, sxs = _shoot_x(x, v, hv, g, eye, steps, model.drag, torch)
+    xs, sxs = _shoot_x(x, v, hv, eye, steps, model)
     return xs.T, sxs.permute(2, 0, 1)
 
 
-def _kernel_constants(model: BallModel, dtype: torch.dtype) -> np.ndarray:
-    """The constants of :mod:`ttrl.physics._bvp_kernels` [7] in ``dtype``."""
-    np_dtype = np.float64 if dtype == torch.float64 else np.float32
-    big = np.finfo(np_dtype).max
-    return np.array([-model.drag, 0.5, 6.0, 2.0, 1e-12, _SLOW**2, big], dtype=np_dtype)
+def _acc(v: torch.Tensor, model: BallModel) -> torch.Tensor:
+    """Eq. (1) on component-major ``v [3, B]``."""
+    return torch.stack(dynamics.acceleration(v[0], v[1], v[2], model.gravity, model.drag))
 
 
-def _fly_x(x, v, hv, g, steps: int, cd: float, xp):
+def _acc_tangent(v: torch.Tensor, s: torch.Tensor, model: BallModel) -> torch.Tensor:
+    """``J S`` for ``v [3, B]`` and ``S [3, 3, B]`` (``S[i, j] = dv_i / dv0_j``)."""
+    cols = [
+        torch.stack(dynamics.force_acceleration_tangent(v[0], v[1], v[2], *s[:, j], model.drag))
+        for j in range(3)
+    ]
+    return torch.stack(cols, 1)
+
+
+def _fly_x(x, v, hv, steps: int, model: BallModel):
     """:func:`_shoot_x` without the sensitivities (the same operators on ``x, v``)."""
-    keep = {"keepdims": True} if xp is np else {"keepdim": True}
     half_v, sixth_v = 0.5 * hv, hv / 6.0
-
-    def acc(vel_):
-        return g + (-cd * xp.sqrt((vel_ * vel_).sum(0, **keep))) * vel_
-
     for _ in range(steps):
-        a1 = acc(v)
+        a1 = _acc(v, model)
         v2 = v + half_v * a1
-        a2 = acc(v2)
+        a2 = _acc(v2, model)
         v3 = v + half_v * a2
-        a3 = acc(v3)
+        a3 = _acc(v3, model)
         v4 = v + hv * a3
-        a4 = acc(v4)
+        a4 = _acc(v4, model)
         x = x + sixth_v * ((v + v4) + 2.0 * (v2 + v3))
         v = v + sixth_v * ((a1 + a4) + 2.0 * (a2 + a3))
     return x
 
 
-def _shoot_x(x, v, hv, g, eye, steps: int, cd: float, xp):
+def _shoot_x(x, v, hv, eye, steps: int, model: BallModel):
     """The loop of :func:`_shoot` on component-major ``x, v [3, B]`` (``hv [1, B]``,
-    ``g [3, 1]``, ``eye [3, 3, 1]``) for ``xp`` = torch or numpy; ``(x [3, B], S [3, 3, B])``."""
+    ``eye [3, 3, 1]``): ``(x [3, B], S [3, 3, B])``."""
     sx = 0.0 * eye * v[None]  # [3, 3, B] zeros
     sv = eye + sx
     hs = hv[None]  # [1, 1, B]
-    keep = {"keepdims": True} if xp is np else {"keepdim": True}
     half_v, half_s, sixth_v, sixth_s = 0.5 * hv, 0.5 * hs, hv / 6.0, hs / 6.0
 
     def deriv(vel_, s_):
-        speed = xp.sqrt((vel_ * vel_).sum(0, **keep))  # [1, B]
-        ns = -cd * speed
-        acc = g + ns * vel_
-        # -C_d (v^T S) / |v| in one contraction, scaled on the small [1, 3, B] side.
-        floor = np.maximum(speed, 1e-12) if xp is np else speed.clamp_min(1e-12)
-        w = xp.einsum("ib,ijb->jb", vel_, s_)[None] * (-cd / floor)[None]
-        return acc, ns[None] * s_ + vel_[:, None] * w
+        return _acc(vel_, model), _acc_tangent(vel_, s_, model)
 
     for _ in range(steps):
         a1, s1 = deriv(v, sv)
@@ -148,11 +129,10 @@ def solve_bvp(
     the RK4 map), with a per-row backtracking line search (a row whose trial step does not
     reduce the miss halves its step instead of diverging). A row keeps its last Jacobian
     while that contracts the miss at least tenfold per step (chord steps: shots without
-    sensitivities cost a third); a slower or failed step gets a fresh one. On the CPU
-    without autograd the whole loop runs in one compiled kernel
-    (``ttrl.physics._bvp_kernels.solve``: the same operations row by row, the same result
-    as the batched torch loop bit for bit on the CPU); GPUs and autograd callers run the
-    torch loop.
+    sensitivities cost a third); a slower or failed step gets a fresh one. Where
+    :func:`ttrl.numerics.use_fast` allows (CPU, no autograd) the whole loop runs in one
+    compiled kernel (:mod:`ttrl.physics._fast.bvp`: the same operations row by row, the
+    torch loop's result to round-off); elsewhere the batched torch loop runs.
 
     Args:
         start: launch positions ``b_h`` [B, 3] [m], world frame.
@@ -180,7 +160,7 @@ def solve_bvp(
     names = ("start", "target", "flight_time")
     check_like(names, (start, target, flight_time))
     check_batch(names, (start, target, flight_time))
-    if start.dtype not in _KERNEL_DTYPES:  # no LU in half precision on either device
+    if start.dtype not in KERNEL_DTYPES:  # no LU in half precision on either device
         raise ValueError(f"start: expected float32 or float64, got {start.dtype}")
     if not bool((flight_time > 0).all()):
         raise ValueError("flight_time: must be > 0")
@@ -199,43 +179,16 @@ def solve_bvp(
     # time t; 0.4 T of it (measured on the launch ranges) halves the guess's miss.
     corrected = vel + (0.4 * model.drag) * vel.norm(dim=-1, keepdim=True) * vel * ft
     vel = torch.where(torch.isfinite(corrected), corrected, vel)
-    grad = torch.is_grad_enabled() and any(t.requires_grad for t in (start, target, h))
-    if start.device.type == "cpu" and not grad:
-        return _newton_kernel(start, target, h, vel, model, steps, max_iter, tol)
+    if use_fast(start, target, h):
+        return fast.newton(
+            start, target, h, vel, model, steps, max_iter, tol, _MAX_SPEED, _MIN_SCALE, _SLOW
+        )
     return _newton_torch(start, target, h, vel, model, steps, max_iter, tol)
 
 
-def _newton_kernel(
-    start: torch.Tensor,
-    target: torch.Tensor,
-    h: torch.Tensor,
-    vel: torch.Tensor,
-    model: BallModel,
-    steps: int,
-    max_iter: int,
-    tol: float,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`_newton_torch` in one compiled CPU kernel (float32/float64, no autograd):
-    ~20 iterations of a few dozen small torch ops cost more than the shots themselves."""
-    arrays = [t.detach().contiguous().numpy() for t in (start, target, h.reshape(-1), vel)]
-    dtype = arrays[0].dtype
-    best_vel, best_err = _bvp_kernels.solve(
-        *arrays,
-        model.gravity_vector(start).numpy(),
-        _kernel_constants(model, start.dtype),
-        steps,
-        max_iter,
-        dtype.type(tol * tol),
-        dtype.type(_MAX_SPEED**2),
-        dtype.type(_MIN_SCALE),
-    )
-    return torch.from_numpy(best_vel), torch.from_numpy(best_err <= dtype.type(tol * tol))
-
-
 def _sq_norm3(a: torch.Tensor) -> torch.Tensor:
-    """|a|^2 [N] of ``a`` [N, 3] in the CPU kernel's order of operations. The loops compare
-    squared misses: torch's norm fuses multiply-adds and its float32 square root is not
-    always correctly rounded, either of which would let the two loops decide differently."""
+    """|a|^2 [N] of ``a`` [N, 3] in the CPU kernel's order of operations (the loops compare
+    squared misses, so that they decide alike on rows near the tolerance)."""
     return (a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1]) + a[:, 2] * a[:, 2]
 
 
@@ -244,9 +197,9 @@ def _solve3(a: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tenso
     ``solved`` False where a pivot is exactly zero (LAPACK getrf's ``info > 0``).
 
     Gaussian elimination with partial pivoting, elementwise and in the order of the CPU
-    kernel's ``_solve3`` (ttrl.physics._bvp_kernels) rather than ``torch.linalg.solve``:
-    the two loops then take the same steps bit for bit on the CPU, where LAPACK's last
-    bits would steer float32 rows near the tolerance to different converged flags.
+    kernel's ``_solve3`` (:mod:`ttrl.physics._fast.bvp`) rather than ``torch.linalg.solve``,
+    whose last bits would steer float32 rows near the tolerance to different converged
+    flags than the kernel's.
     """
     rows = [a[:, i] for i in range(3)]  # [N, 3] each
     rhs = [r[:, i] for i in range(3)]  # [N] each

@@ -2,21 +2,22 @@
 
 The integrator is our own fixed-step RK4 rather than scipy's ``solve_ivp``: it is batched
 over balls and runs on the GPU inside the simulator and the agents
-(``benchmarks/bench_physics.py`` measures it against a loop of ``solve_ivp`` calls). On the
-CPU without autograd the same algorithm runs as a compiled numba kernel, per ball in scalar
-code (:mod:`ttrl.physics._flight_kernels`); elsewhere it is the torch loop below.
+(``benchmarks/bench_physics.py`` measures it against a loop of ``solve_ivp`` calls). Eq. (1)
+and eq. (2) come from :mod:`ttrl.physics.dynamics`. Where :func:`ttrl.numerics.use_fast`
+allows (CPU, no autograd) the same algorithm runs as a compiled numba kernel per ball
+(:mod:`ttrl.physics._fast.flight`); elsewhere it is the torch loop below.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from ttrl.physics import _flight_kernels as kernels
+from ttrl.numerics import hermite, hermite_weights, use_fast
+from ttrl.physics import dynamics
 from ttrl.physics._checks import (
     check_batch,
     check_like,
@@ -25,6 +26,7 @@ from ttrl.physics._checks import (
     check_positive_int,
     check_tensor,
 )
+from ttrl.physics._fast import flight as fast
 from ttrl.physics.model import BallModel
 
 # Default largest internal RK4 step [s]: over 1.5 s at 10 ms RK4 is ~2e-8 m off (float64,
@@ -62,69 +64,32 @@ class BallTrajectory:
     bounce: torch.Tensor
 
 
-def _accel(vel: torch.Tensor, g: torch.Tensor, drag: float) -> torch.Tensor:
-    """Eq. (1): ``g - C_d |v| v`` for component-major ``vel [3, N]`` and ``g [3, 1]``.
+def _accel(vel: torch.Tensor, gravity: float, drag: float) -> torch.Tensor:
+    """Eq. (1) (:func:`ttrl.physics.dynamics.acceleration`) for component-major ``vel [3, N]``.
 
     Component-major layout keeps every op a contiguous elementwise kernel (a norm over a
     trailing dim of size 3 is several times slower on CPU).
     """
-    return torch.addcmul(g, (vel * vel).sum(0).sqrt(), vel, value=-drag)
+    return torch.stack(dynamics.acceleration(vel[0], vel[1], vel[2], gravity, drag))
 
 
-def _axpy(x: torch.Tensor, h: float | torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """``x + h * y`` in one kernel; ``h`` a float or a per-column tensor [1, N]."""
-    return torch.add(x, y, alpha=h) if isinstance(h, float) else torch.addcmul(x, h, y)
+def _table_bounce(vel: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    """Eq. (2) for the table on component-major ``vel [3, N]``, ``k = k_table [3, 1]``."""
+    return torch.stack(dynamics.table_bounce(vel[0], vel[1], vel[2], k[0], k[1], k[2]))
 
 
-def _rk4(
-    pos: torch.Tensor,
-    vel: torch.Tensor,
-    h: float | torch.Tensor,
-    g: torch.Tensor,
-    drag: float,
-    k1: torch.Tensor | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """One classical RK4 step of eq. (1) on component-major ``pos, vel [3, N]``.
-
-    ``h`` is a float or a per-column tensor [1, N]; ``k1`` the acceleration at ``vel`` if
-    known. The acceleration
-    depends on the velocity only, so the RK4 position average reduces to
-    ``x + h v + h^2/6 (k1 + k2 + k3)``.
-    """
-    half = 0.5 * h
-    k1 = _accel(vel, g, drag) if k1 is None else k1
-    k2 = _accel(_axpy(vel, half, k1), g, drag)
-    k3 = _accel(_axpy(vel, half, k2), g, drag)
-    k4 = _accel(_axpy(vel, h, k3), g, drag)
-    s = k1 + k2
-    s += k3
-    k4 = torch.add(k4, s, alpha=2.0).sub_(k1)  # k1 + 2k2 + 2k3 + k4
-    return _axpy(_axpy(pos, h, vel), h * h / 6.0, s), _axpy(vel, h / 6.0, k4)
-
-
-def _hermite_weights(s: float) -> tuple[float, float, float, float]:
-    """Cubic Hermite basis (h00, h01, h10, h11) at ``s`` in [0, 1]."""
-    s2, s3 = s * s, s * s * s
-    return 2 * s3 - 3 * s2 + 1, 3 * s2 - 2 * s3, s3 - 2 * s2 + s, s3 - s2
-
-
-def _hermite(
-    x0: torch.Tensor,
-    d0: torch.Tensor,
-    x1: torch.Tensor,
-    d1: torch.Tensor,
-    h: float,
-    s: float,
-) -> torch.Tensor:
-    """Cubic Hermite interpolant at fraction ``s`` of a step ``h`` from values ``x`` and
-    time derivatives ``d`` at both ends (torch, scalar ``s``: four fused kernels)."""
-    w00, w01, w10, w11 = _hermite_weights(s)
-    return torch.mul(x0, w00).add_(x1, alpha=w01).add_(d0, alpha=h * w10).add_(d1, alpha=h * w11)
-
-
-# The bounce branch below (the torch loop's, for accelerators and autograd) is written with
-# plain operators in a fixed order: the CPU kernel (ttrl/physics/_flight_kernels.py) repeats
-# these operations in the same order per ball, and its tests compare the two.
+def _rk4(pos, vel, h, gravity: float, drag: float, k1=None):
+    """One classical RK4 step of eq. (1) on component-major ``pos, vel [3, N]``; ``h`` a
+    float or a per-column tensor [1, N], ``k1`` the acceleration at ``vel`` if known. The
+    acceleration depends on the velocity only, so the RK4 position average reduces to
+    ``x + h v + h^2/6 (k1 + k2 + k3)``."""
+    k1 = _accel(vel, gravity, drag) if k1 is None else k1
+    k2 = _accel(vel + (0.5 * h) * k1, gravity, drag)
+    k3 = _accel(vel + (0.5 * h) * k2, gravity, drag)
+    k4 = _accel(vel + h * k3, gravity, drag)
+    new_pos = pos + h * vel + (h * h / 6.0) * (k1 + k2 + k3)
+    new_vel = vel + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    return new_pos, new_vel
 
 
 def _lo(x: torch.Tensor, lo: float) -> torch.Tensor:
@@ -135,34 +100,6 @@ def _lo(x: torch.Tensor, lo: float) -> torch.Tensor:
 def _hi(x: torch.Tensor, hi: float) -> torch.Tensor:
     """``min(x, hi)`` elementwise."""
     return x.clamp_max(hi)
-
-
-def _acc_x(v, g, drag: float):
-    """Eq. (1) for component-major ``v [3, n]``, as plain operators (the kernel's order)."""
-    return g - (drag * torch.sqrt((v * v).sum(0))) * v
-
-
-def _rk4_x(pos, vel, h, g, drag: float, k1=None):
-    """:func:`_rk4` as plain operators (the kernel's order); ``h`` a float or [1, n]."""
-    k1 = _acc_x(vel, g, drag) if k1 is None else k1
-    k2 = _acc_x(vel + (0.5 * h) * k1, g, drag)
-    k3 = _acc_x(vel + (0.5 * h) * k2, g, drag)
-    k4 = _acc_x(vel + h * k3, g, drag)
-    new_pos = pos + h * vel + (h * h / 6.0) * (k1 + k2 + k3)
-    new_vel = vel + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-    return new_pos, new_vel
-
-
-def _hermite_w(s):
-    """Cubic Hermite basis (h00, h01, h10, h11) at array fractions ``s`` (operators only)."""
-    s2 = s * s
-    s3 = s2 * s
-    return 2 * s3 - 3 * s2 + 1, 3 * s2 - 2 * s3, s3 - 2 * s2 + s, s3 - s2
-
-
-def _hermite_x(x0, d0, x1, d1, h, w):
-    """:func:`_hermite` with array step ``h [1, n]`` and weights ``w`` of :func:`_hermite_w`."""
-    return w[0] * x0 + w[1] * x1 + h * (w[2] * d0 + w[3] * d1)
 
 
 def _down_crossing(c, vz, az):
@@ -212,11 +149,10 @@ def _surely_off(p0, v0, p1, h: float, model: BallModel):
     """Columns ``[n]`` of a step from ``p0`` (velocity ``v0``) to ``p1`` ``[3, n]`` whose
     whole path lies off the table's footprint in x or y: a plane crossing there cannot be a
     bounce. The path leaves the chord by at most ``|a| h^2 / 8``; ``|a|`` is bounded by
-    ``g + C_d (|v0| + g h)^2`` (drag only slows the ball, gravity adds at most ``g h``),
-    taken four times over as slack."""
-    g = model.gravity
-    speed = torch.sqrt((v0 * v0).sum(0)) + g * h
-    margin = (g + model.drag * speed * speed) * (0.5 * h * h) + 1e-6
+    :func:`ttrl.physics.dynamics.acceleration_bound` at ``|v0| + g h`` (the forces only
+    slow the ball, gravity adds at most ``g h``), taken four times over as slack."""
+    speed = torch.sqrt((v0 * v0).sum(0)) + model.gravity * h
+    margin = dynamics.acceleration_bound(speed, model) * (0.5 * h * h) + 1e-6
     half = (model.table.half_length, model.table.half_width)
     off = None
     for c in (0, 1):
@@ -245,18 +181,18 @@ def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model)
     """
     zc, drag = model.contact_height, model.drag
     tau0 = _hi(_lo(_down_crossing(p0[2:3] - zc, v0[2:3], a0[2:3]), 0.0), h)
-    p, v = _rk4_x(p0, v0, tau0, g, drag, k1=a0)
-    a = _acc_x(v, g, drag)
+    p, v = _rk4(p0, v0, tau0, g, drag, k1=a0)
+    a = _accel(v, g, drag)
     tau = _hi(_lo(tau0 + _down_crossing(p[2:3] - zc, v[2:3], a[2:3]), 0.0), h)
     d = tau - tau0
     p = p + v * d + (0.5 * d * d) * a
     v_in = v + a * d
     on = (torch.abs(p[0]) <= model.table.half_length) & (torch.abs(p[1]) <= model.table.half_width)
     flag = on & (v_in[2] < -_REST_SPEED)
-    v_out = torch.where(on, v_in * k, v_in)
-    a_out = _acc_x(v_out, g, drag)
+    v_out = torch.where(on, _table_bounce(v_in, k), v_in)
+    a_out = _accel(v_out, g, drag)
     rest_h = h - tau
-    p_end, v_end = _rk4_x(p, v_out, rest_h, g, drag, k1=a_out)
+    p_end, v_end = _rk4(p, v_out, rest_h, g, drag, k1=a_out)
     again = on & (p_end[2] < zc)
     # Skip the (rare) hop branch when nothing needs it, except on accelerators (no sync).
     hopping = p.device.type != "cpu" or bool(again.any())
@@ -265,19 +201,19 @@ def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model)
         p_hop, v_hop = _hops(p_c, v_out, rest_h, k, model)
         p_end = torch.where(again, p_hop, p_end)
         v_end = torch.where(again, v_hop, v_end)
-    a_end = _acc_x(v_end, g, drag)
+    a_end = _accel(v_end, g, drag)
     samples = []
     if fracs:
-        a_in = _acc_x(v_in, g, drag)
+        a_in = _accel(v_in, g, drag)
         t_pre = _lo(tau, 1e-30)
         t_post = _lo(rest_h, 1e-30)
         # All interior samples at once: times [F, 1, 1] broadcast to [F, 3, n] samples.
         t = torch.tensor(fracs, dtype=p0.dtype, device=p0.device).mul(h).view(-1, 1, 1)
-        w = _hermite_w(_hi(t / t_pre, 1.0))
-        pre = (_hermite_x(p0, v0, p, v_in, tau, w), _hermite_x(v0, a0, v_in, a_in, tau, w))
-        w = _hermite_w(_lo((t - tau) / t_post, 0.0))
-        post_p = _hermite_x(p, v_out, p_end, v_end, rest_h, w)
-        post_v = _hermite_x(v_out, a_out, v_end, a_end, rest_h, w)
+        w = hermite_weights(_hi(t / t_pre, 1.0))
+        pre = (hermite(p0, v0, p, v_in, tau, w), hermite(v0, a0, v_in, a_in, tau, w))
+        w = hermite_weights(_lo((t - tau) / t_post, 0.0))
+        post_p = hermite(p, v_out, p_end, v_end, rest_h, w)
+        post_v = hermite(v_out, a_out, v_end, a_end, rest_h, w)
         if hopping:
             p_hop, v_hop = _hops(p_c, v_out, _lo(t - tau, 0.0), k, model)
             post_p = torch.where(again, p_hop, post_p)
@@ -294,7 +230,7 @@ def _step_with_table(
     a: torch.Tensor,
     h: float,
     fracs: tuple[float, ...],
-    g: torch.Tensor,
+    g: float,
     k: torch.Tensor,
     model: BallModel,
     sync_free: bool,
@@ -319,7 +255,8 @@ def _step_with_table(
     new_p, new_v = _rk4(p, v, h, g, drag, k1=a)
     new_a = _accel(new_v, g, drag)
     samples = [
-        (_hermite(p, v, new_p, new_v, h, f), _hermite(v, a, new_v, new_a, h, f)) for f in fracs
+        (hermite(p, v, new_p, new_v, h, w), hermite(v, a, new_v, new_a, h, w))
+        for w in map(hermite_weights, fracs)
     ]
     if sync_free:
         cand = (p[2] >= zc - _PLANE_SLACK) & (new_p[2] < zc)
@@ -402,7 +339,9 @@ def predict(
         ValueError: naming the argument, for wrong shapes, dtypes, NaN/inf or non-positive
             ``horizon``/``dt``/``substeps``.
     """
-    plain = _plain_cpu_input(pos, vel, horizon, dt, model, substeps, max_step)
+    plain = (
+        fast.plain_input(pos, vel, horizon, dt, model, substeps, max_step) if use_fast() else None
+    )
     if plain is None:  # anything but the common case, bad input included: the full checks
         pos = _check_finite("pos", check_tensor("pos", pos, (None, 3), finite=False))
         vel = _check_finite("vel", check_tensor("vel", vel, (None, 3), finite=False))
@@ -416,71 +355,14 @@ def predict(
         max_step = check_positive("max_step", max_step)
     n_out = math.floor(horizon / dt + 1e-9) + 1
     if resolve is not None:
-        resolve = _check_resolve(resolve, pos.shape[0])
+        resolve = fast.check_resolve(resolve, pos.shape[0])
+    if plain is None and use_fast(pos, vel):
+        plain = tuple(np.ascontiguousarray(x.detach().numpy()) for x in (pos, vel))
     if plain is not None:
-        return _integrate_cpu(*plain, n_out, dt, substeps, max_step, model, resolve)
-    grad = torch.is_grad_enabled() and (pos.requires_grad or vel.requires_grad)
-    if pos.device.type == "cpu" and not grad:
-        p, v = (np.ascontiguousarray(x.detach().numpy()) for x in (pos, vel))
-        return _integrate_cpu(p, v, n_out, dt, substeps, max_step, model, resolve)
+        out = fast.integrate_cpu(*plain, n_out, dt, substeps, max_step, model, resolve)
+        return BallTrajectory(*out)
     schedule = _schedule(n_out, dt, substeps, max_step)
     return _integrate(pos, vel, n_out, dt, schedule, model, sync_free=pos.device.type != "cpu")
-
-
-def _plain_cpu_input(
-    pos: object,
-    vel: object,
-    horizon: object,
-    dt: object,
-    model: object,
-    substeps: object,
-    max_step: object,
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """``pos, vel`` as contiguous numpy arrays if :func:`predict`'s arguments are the common
-    valid case for the CPU kernel (CPU float tensors [B, 3] alike, finite, no autograd;
-    Python floats > 0; a BallModel), else None: then the full checks run (and raise their
-    errors). Tests of the exact types only: a few microseconds where the full checks cost
-    ~40 us, most of predict's time at B = 1."""
-    if not (
-        type(pos) is torch.Tensor
-        and type(vel) is torch.Tensor
-        and pos.is_cpu
-        and vel.is_cpu
-        and pos.dtype in _KERNEL_DTYPES
-        and vel.dtype is pos.dtype
-        and not pos.requires_grad
-        and not vel.requires_grad
-        and pos.ndim == 2
-        and pos.shape[1] == 3
-        and vel.shape == pos.shape
-        and type(horizon) is float
-        and type(dt) is float
-        and type(max_step) is float
-        and 0.0 < horizon < math.inf  # False for NaN
-        and 0.0 < dt < math.inf
-        and 0.0 < max_step < math.inf
-        and type(model) is BallModel
-        and (substeps is None or (type(substeps) is int and substeps >= 1))
-    ):
-        return None
-    p, v = np.ascontiguousarray(pos.numpy()), np.ascontiguousarray(vel.numpy())
-    return (p, v) if kernels.all_finite(p, v) else None
-
-
-_KERNEL_DTYPES = (torch.float32, torch.float64)
-
-
-def _check_resolve(resolve: object, b: int) -> np.ndarray:
-    """:func:`predict`'s ``resolve`` (an int or [B] ints >= 0) as contiguous int64 [B];
-    numpy: a few microseconds where torch's ops cost ~20."""
-    if isinstance(resolve, torch.Tensor):
-        resolve = resolve.detach().cpu().numpy()
-    resolve = np.asarray(resolve).astype(np.int64)
-    if resolve.ndim > 1 or (resolve.ndim == 1 and resolve.shape[0] != b):
-        raise ValueError(f"resolve: expected an int or [{b}], got shape {list(resolve.shape)}")
-    if bool((resolve < 0).any()):
-        raise ValueError("resolve: must be >= 0")
-    return np.ascontiguousarray(np.broadcast_to(resolve, (b,)))
 
 
 def _check_finite(name: str, x: torch.Tensor) -> torch.Tensor:
@@ -533,7 +415,7 @@ def _integrate(
     sync_free: bool,
 ) -> BallTrajectory:
     """The loop of :func:`predict` on checked input; ``sync_free`` picks the accelerator path."""
-    g = model.gravity_vector(pos).unsqueeze(-1)  # [3, 1]
+    g = model.gravity
     k = model.k_table_tensor(pos).unsqueeze(-1)
     b = pos.shape[0]
     out_pos = pos.new_empty(n_out, 3, b)  # component-major inside, [B, T, 3] outside
@@ -576,131 +458,6 @@ def _integrate(
     )
 
 
-@functools.lru_cache(maxsize=64)
-def _kernel_constants(model: BallModel, dtype: np.dtype) -> np.ndarray:
-    """The constants vector ``c`` of the CPU kernel (``_flight_kernels``' indices), in
-    ``dtype``: computed in float64 like the Python floats of the array code, then rounded."""
-    zc, gm, tab = model.contact_height, model.gravity, model.table
-    values = {
-        kernels.ZERO: 0.0,
-        kernels.HALF: 0.5,
-        kernels.ONE: 1.0,
-        kernels.TWO: 2.0,
-        kernels.THREE: 3.0,
-        kernels.SIX: 6.0,
-        kernels.TINY: 1e-30,
-        kernels.DRAG: model.drag,
-        kernels.GRAV: gm,
-        kernels.GZ: -gm,
-        kernels.ZC: zc,
-        kernels.PLANE: zc - _PLANE_SLACK,
-        kernels.HL: tab.half_length,
-        kernels.HW: tab.half_width,
-        kernels.NEG_REST: -_REST_SPEED,
-        kernels.KX: model.k_table[0],
-        kernels.KY: model.k_table[1],
-        kernels.KZ: model.k_table[2],
-        kernels.BELOW_ONE: 1.0 - 1e-6,
-        kernels.HALF_G: 0.5 * gm,
-        kernels.MARGIN: 1e-6,
-    }
-    c = np.empty(kernels.N_CONSTANTS, dtype=dtype)
-    for i, x in values.items():
-        c[i] = x
-    c.flags.writeable = False  # shared by every call (cached)
-    return c
-
-
-@functools.lru_cache(maxsize=256)
-def _kernel_plan(
-    n_out: int, dt: float, substeps: int | None, max_step: float, gravity: float, dtype: np.dtype
-) -> tuple[np.ndarray, ...]:
-    """:func:`_schedule` as the CPU kernel's tables: the distinct step kinds ``(h, fracs)``
-    with their constants and interior-sample tables, and per step its kind and the samples it
-    ends on (see ``_flight_kernels.integrate``)."""
-    kinds: dict[tuple[float, tuple[float, ...]], int] = {}
-    steps, n_samples = [], []
-    for h, fracs, n in _schedule(n_out, dt, substeps, max_step):
-        steps.append(kinds.setdefault((h, fracs), len(kinds)))
-        n_samples.append(n)
-    kind_f = np.empty((len(kinds), 6), dtype=dtype)
-    kind_f0 = np.empty(len(kinds), dtype=np.int64)
-    kind_nf = np.empty(len(kinds), dtype=np.int64)
-    weights, t_flag, t_in = [], [], []
-    for (h, fracs), j in kinds.items():
-        kind_f[j] = (h, 0.5 * h, h * h / 6.0, h / 6.0, gravity * h, 0.5 * h * h)
-        kind_f0[j], kind_nf[j] = len(t_flag), len(fracs)
-        weights += [_hermite_weights(f) for f in fracs]
-        t_flag += [f * h for f in fracs]  # rounded from float64, as the flags' times were
-        # The bounce branch's sample times: fractions and h rounded first, then multiplied.
-        t_in += list(np.asarray(fracs, dtype=dtype) * dtype.type(h))
-    tables = (
-        kind_f,
-        kind_f0,
-        kind_nf,
-        np.asarray(weights, dtype=dtype).reshape(-1, 4),
-        np.asarray(t_flag, dtype=dtype),
-        np.asarray(t_in, dtype=dtype),
-        np.asarray(steps, dtype=np.int64),
-        np.asarray(n_samples, dtype=np.int64),
-    )
-    for x in tables:
-        x.flags.writeable = False  # shared by every call (cached)
-    return tables
-
-
-def _integrate_cpu(
-    p: np.ndarray,
-    v: np.ndarray,
-    n_out: int,
-    dt: float,
-    substeps: int | None,
-    max_step: float,
-    model: BallModel,
-    resolve: np.ndarray | None = None,
-) -> BallTrajectory:
-    """:func:`_integrate` on the CPU without autograd, by the compiled kernel
-    (``_flight_kernels.integrate``: the same steps and operations per ball in scalar code,
-    written straight into the batch-major outputs) on contiguous ``p, v [B, 3]``.
-    ``resolve``: see :func:`predict`."""
-    b = p.shape[0]
-    tables, t, no_left = _kernel_inputs(model, n_out, dt, substeps, max_step, p.dtype)
-    lazy = resolve is not None
-    # numpy allocations (wrapped without copies): a few microseconds less per call than torch's.
-    out_pos = np.empty((b, n_out, 3), dtype=p.dtype)
-    out_vel = np.empty((b, n_out, 3), dtype=p.dtype)
-    bounce = np.zeros((b, n_out), dtype=np.bool_)
-    kernels.integrate(
-        p, v, *tables, resolve if lazy else no_left, lazy, out_pos, out_vel, bounce
-    )  # fmt: skip
-    return BallTrajectory(
-        t=torch.from_numpy(t.copy()),  # a copy: the caller may write into it
-        pos=torch.from_numpy(out_pos),
-        vel=torch.from_numpy(out_vel),
-        bounce=torch.from_numpy(bounce),
-    )
-
-
-@functools.lru_cache(maxsize=256)
-def _kernel_inputs(
-    model: BallModel,
-    n_out: int,
-    dt: float,
-    substeps: int | None,
-    max_step: float,
-    dtype: np.dtype,
-) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
-    """What a CPU kernel call takes that does not depend on the balls, per setting (one
-    cache look-up per call; BallModel and its Table are frozen, so no entry goes stale):
-    the kernel's constants and tables (its argument order), the sample times ``t [T]`` and
-    an empty ``left`` for calls without ``resolve`` (the kernel does not write it)."""
-    c = _kernel_constants(model, dtype)
-    plan = _kernel_plan(n_out, dt, substeps, max_step, model.gravity, dtype)
-    t = np.arange(n_out, dtype=dtype) * dt  # as torch.arange(n_out) * dt: dt rounded first
-    t.flags.writeable = False  # shared by every call (cached; copied out)
-    return (c, *plan), t, np.zeros(0, dtype=np.int64)
-
-
 def _to_batch_major(x: torch.Tensor) -> torch.Tensor:
     """[T, 3, B] -> contiguous [B, T, 3]; as one 2-D transpose it is ~3x faster on CPU than
     the equivalent 3-D permute copy."""
@@ -722,7 +479,7 @@ def _free_flight_at(
     next samples [s] (0 pads shorter rows: a zero step is the identity). Returns the
     positions [S, K + 1, 3]. Used offline by :func:`ttrl.physics.fit_parameters`.
     """
-    g = model.gravity_vector(pos).unsqueeze(-1)
+    g = model.gravity
     cd = model.drag if drag is None else drag
     p, v = pos.T.contiguous(), vel.T.contiguous()
     steps = (steps / substeps).T.contiguous()  # [K, S]

@@ -10,7 +10,7 @@ rows at once with masks: it terminates with the exact KKT point (up to
 round-off) in at most a few dozen iterations for 6 variables. Two primal-dual
 active-set steps guess its start; on the planner's problems that cuts the
 time by about a third at B = 1 and a fifth at B = 1024 (same solutions to 1e-12).
-The method is written once against :mod:`ttrl.kinematics.array_ops`: a few rows on the CPU
+The method is written once against :mod:`ttrl.numerics.xp`: a few rows on the CPU
 without autograd run it on numpy arrays (fewer microseconds per call), the rest on torch.
 """
 
@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from ttrl.kinematics import array_ops
-from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
+from ttrl.numerics import xp as array_ops
+from ttrl.numerics.xp import NUMPY, TORCH, use_numpy
 
 # Primal-dual active-set steps of the warm start (see solve_box_lsq).
 _PDAS_STEPS = 2
@@ -51,7 +51,7 @@ def solve_box_lsq(
     Returns:
         ``(x [B, n], converged [B])``: the minimiser and whether its KKT
         conditions hold, in the dtype and on the device of ``A``. Up to
-        :data:`ttrl.kinematics.array_ops.NUMPY_MAX_BATCH` rows on the CPU without autograd
+        :data:`ttrl.numerics.xp.NUMPY_MAX_BATCH` rows on the CPU without autograd
         are solved on numpy (float64), the others on torch; both run the same code.
     """
     if A.ndim != 3 or b.ndim != 2 or A.shape[:2] != b.shape:

@@ -1,14 +1,14 @@
-"""Compiled CPU kernels of :mod:`ttrl.physics.bvp` (numba): the shots, and the whole solve.
+"""Compiled CPU kernels of :func:`ttrl.physics.solve_bvp` (numba): the shots, and the whole solve.
 
-Each kernel runs plain scalar loops per row with the operations of the array code in
-``bvp.py`` in the same order (no fastmath: IEEE arithmetic, no fused multiply-adds), so
-the shots give the numpy path's ``x(T)`` and ``S`` bit for bit; ``error_model="numpy"``
-gives IEEE results where Python would raise (no exception can stop a batch midway; none
-of the divisions here can meet a zero divisor anyway). Numbers come in as
+Each kernel runs plain scalar loops per row with the algorithm of ``bvp.py``'s torch loop and
+the maths of :mod:`ttrl.physics.dynamics` compiled in (the acceleration of eq. 1 and its
+velocity derivative for the forward sensitivities); tested against the torch loop to a
+tolerance (``tests/physics/test_ball_bvp_kernels.py``). ``error_model="numpy"`` gives IEEE
+results where Python would raise (no exception can stop a batch midway). Numbers come in as
 arrays of the working dtype (``c`` below) because a Python float literal would promote
 float32 arithmetic to float64 in numba.
 
-Constants ``c`` [7], the working dtype: ``(-C_d, 0.5, 6.0, 2.0, 1e-12, 0.01, largest finite)``
+Constants ``c`` [7], the working dtype: ``(C_d, 0.5, 6.0, 2.0, 0.01, largest finite, gravity)``
 (0.01: the squared chord-step contraction of ``bvp._SLOW``).
 """
 
@@ -16,36 +16,36 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+import torch
 
-_NCD, _HALF, _SIX, _TWO, _EPS, _SLOW2, _BIG = range(7)
+from ttrl.numerics.dispatch import refresh_kernel_caches
+from ttrl.physics.dynamics import acceleration, force_acceleration_tangent
+from ttrl.physics.model import BallModel
+
+_DRAG, _HALF, _SIX, _TWO, _SLOW2, _BIG, _GRAV = range(7)
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _fly_cols(x0, x1, x2, v0, v1, v2, hv, m, g, c, steps):  # noqa: ANN001, ANN202
+def _fly_cols(x0, x1, x2, v0, v1, v2, hv, m, c, steps):  # noqa: ANN001, ANN202
     """x(T) of the first ``m`` rows held component by component (``x0 .. v2``, ``hv``: 1-D
     arrays, the state updated in place): ``_fly_x`` of bvp.py on scalars.
 
     The row loop is inside the step loop and every component is its own contiguous array,
     so LLVM vectorises the rows (about 4x faster than finishing one row before the next).
     """
-    ncd, two, half, six = c[_NCD], c[_TWO], c[_HALF], c[_SIX]
-    g0, g1, g2 = g[0], g[1], g[2]
+    drag, grav, two, half, six = c[_DRAG], c[_GRAV], c[_TWO], c[_HALF], c[_SIX]
     for _ in range(steps):
         for b in range(m):
             h = hv[b]
             half_v, sixth_v = half * h, h / six
             p0, p1, p2 = v0[b], v1[b], v2[b]
-            ns = ncd * np.sqrt((p0 * p0 + p1 * p1) + p2 * p2)
-            a10, a11, a12 = g0 + ns * p0, g1 + ns * p1, g2 + ns * p2
+            a10, a11, a12 = acceleration(p0, p1, p2, grav, drag)
             u0, u1, u2 = p0 + half_v * a10, p1 + half_v * a11, p2 + half_v * a12
-            ns = ncd * np.sqrt((u0 * u0 + u1 * u1) + u2 * u2)
-            a20, a21, a22 = g0 + ns * u0, g1 + ns * u1, g2 + ns * u2
+            a20, a21, a22 = acceleration(u0, u1, u2, grav, drag)
             w0, w1, w2 = p0 + half_v * a20, p1 + half_v * a21, p2 + half_v * a22
-            ns = ncd * np.sqrt((w0 * w0 + w1 * w1) + w2 * w2)
-            a30, a31, a32 = g0 + ns * w0, g1 + ns * w1, g2 + ns * w2
+            a30, a31, a32 = acceleration(w0, w1, w2, grav, drag)
             z0, z1, z2 = p0 + h * a30, p1 + h * a31, p2 + h * a32
-            ns = ncd * np.sqrt((z0 * z0 + z1 * z1) + z2 * z2)
-            a40, a41, a42 = g0 + ns * z0, g1 + ns * z1, g2 + ns * z2
+            a40, a41, a42 = acceleration(z0, z1, z2, grav, drag)
             x0[b] = x0[b] + sixth_v * ((p0 + z0) + two * (u0 + w0))
             x1[b] = x1[b] + sixth_v * ((p1 + z1) + two * (u1 + w1))
             x2[b] = x2[b] + sixth_v * ((p2 + z2) + two * (u2 + w2))
@@ -55,24 +55,20 @@ def _fly_cols(x0, x1, x2, v0, v1, v2, hv, m, g, c, steps):  # noqa: ANN001, ANN2
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _deriv(v0, v1, v2, s, ds, g, c):  # noqa: ANN001, ANN202
-    """Eq. (1)'s acceleration at ``v`` (returned) and ``dS/dt`` [9] of ``S`` [9] into ``ds``
-    (row-major ``S[i, j] = dv_i/dv0_j``): ``deriv`` of ``_shoot_x`` on scalars."""
-    ncd, eps = c[_NCD], c[_EPS]
-    speed = np.sqrt((v0 * v0 + v1 * v1) + v2 * v2)
-    ns = ncd * speed
-    floor = eps if speed < eps else speed  # np.maximum: NaN stays NaN
-    k = ncd / floor
+def _deriv(v0, v1, v2, s, ds, c):  # noqa: ANN001, ANN202
+    """Eq. (1)'s acceleration at ``v`` (returned) and ``dS/dt = J S`` [9] of ``S`` [9] into
+    ``ds`` (row-major ``S[i, j] = dv_i/dv0_j``, ``J`` the acceleration's velocity derivative,
+    gravity's being 0)."""
+    drag = c[_DRAG]
     for j in range(3):
-        w = ((v0 * s[j] + v1 * s[3 + j]) + v2 * s[6 + j]) * k
-        ds[j] = ns * s[j] + v0 * w
-        ds[3 + j] = ns * s[3 + j] + v1 * w
-        ds[6 + j] = ns * s[6 + j] + v2 * w
-    return g[0] + ns * v0, g[1] + ns * v1, g[2] + ns * v2
+        ds[j], ds[3 + j], ds[6 + j] = force_acceleration_tangent(
+            v0, v1, v2, s[j], s[3 + j], s[6 + j], drag
+        )
+    return acceleration(v0, v1, v2, c[_GRAV], drag)
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _shoot_row(p, v, h, g, c, steps, out_x, out_s, work):  # noqa: ANN001, ANN202
+def _shoot_row(p, v, h, c, steps, out_x, out_s, work):  # noqa: ANN001, ANN202
     """x(T) [3] and S = dx(T)/dv0 [3, 3] of one row into ``out_x, out_s``: ``_shoot_x`` of
     bvp.py on scalars; ``work`` [8, 9] scratch."""
     two = c[_TWO]
@@ -86,19 +82,19 @@ def _shoot_row(p, v, h, g, c, steps, out_x, out_s, work):  # noqa: ANN001, ANN20
     x0, x1, x2 = p[0], p[1], p[2]
     v0, v1, v2 = v[0], v[1], v[2]
     for _ in range(steps):
-        a10, a11, a12 = _deriv(v0, v1, v2, sv, s1, g, c)
+        a10, a11, a12 = _deriv(v0, v1, v2, sv, s1, c)
         u0, u1, u2 = v0 + half_v * a10, v1 + half_v * a11, v2 + half_v * a12
         for k in range(9):
             sv2[k] = sv[k] + half_v * s1[k]
-        a20, a21, a22 = _deriv(u0, u1, u2, sv2, s2, g, c)
+        a20, a21, a22 = _deriv(u0, u1, u2, sv2, s2, c)
         w0, w1, w2 = v0 + half_v * a20, v1 + half_v * a21, v2 + half_v * a22
         for k in range(9):
             sv3[k] = sv[k] + half_v * s2[k]
-        a30, a31, a32 = _deriv(w0, w1, w2, sv3, s3, g, c)
+        a30, a31, a32 = _deriv(w0, w1, w2, sv3, s3, c)
         z0, z1, z2 = v0 + h * a30, v1 + h * a31, v2 + h * a32
         for k in range(9):
             sv4[k] = sv[k] + h * s3[k]
-        a40, a41, a42 = _deriv(z0, z1, z2, sv4, s4, g, c)
+        a40, a41, a42 = _deriv(z0, z1, z2, sv4, s4, c)
         x0 = x0 + sixth_v * ((v0 + z0) + two * (u0 + w0))
         x1 = x1 + sixth_v * ((v1 + z1) + two * (u1 + w1))
         x2 = x2 + sixth_v * ((v2 + z2) + two * (u2 + w2))
@@ -113,26 +109,26 @@ def _shoot_row(p, v, h, g, c, steps, out_x, out_s, work):  # noqa: ANN001, ANN20
 
 
 @numba.njit(cache=True, error_model="numpy")
-def fly(start, vel, h, g, c, steps):  # noqa: ANN001, ANN201
-    """x(T) [B, 3] from ``start, vel`` [B, 3], steps ``h`` [B], ``g`` [3] (no sensitivities)."""
+def fly(start, vel, h, c, steps):  # noqa: ANN001, ANN201
+    """x(T) [B, 3] from ``start, vel`` [B, 3], steps ``h`` [B] (no sensitivities)."""
     n = start.shape[0]
     cols = np.empty((6, n), start.dtype)
     for i in range(3):
         cols[i] = start[:, i]
         cols[3 + i] = vel[:, i]
-    _fly_cols(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], h, n, g, c, steps)
+    _fly_cols(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], h, n, c, steps)
     return np.ascontiguousarray(cols[:3].T)
 
 
 @numba.njit(cache=True, error_model="numpy")
-def shoot(start, vel, h, g, c, steps):  # noqa: ANN001, ANN201
-    """x(T) [B, 3] and S = dx(T)/dv0 [B, 3, 3] from ``start, vel`` [B, 3], ``h`` [B], ``g`` [3]."""
+def shoot(start, vel, h, c, steps):  # noqa: ANN001, ANN201
+    """x(T) [B, 3] and S = dx(T)/dv0 [B, 3, 3] from ``start, vel`` [B, 3], ``h`` [B]."""
     n = start.shape[0]
     out_x = np.empty_like(start)
     out_s = np.empty((n, 3, 3), start.dtype)
     work = np.empty((8, 9), start.dtype)
     for b in range(n):
-        _shoot_row(start[b], vel[b], h[b], g, c, steps, out_x[b], out_s[b], work)
+        _shoot_row(start[b], vel[b], h[b], c, steps, out_x[b], out_s[b], work)
     return out_x, out_s
 
 
@@ -188,7 +184,7 @@ def _solve3(a, r, out):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, error_model="numpy")
-def solve(start, target, h, vel, g, c, steps, max_iter, tol2, max_speed2, min_scale):  # noqa: ANN001, ANN201
+def solve(start, target, h, vel, c, steps, max_iter, tol2, max_speed2, min_scale):  # noqa: ANN001, ANN201
     """``solve_bvp``'s Newton/chord/line-search state machine, every row in one kernel.
 
     The rows advance in lockstep, iteration by iteration, so each one takes the batched
@@ -231,7 +227,7 @@ def solve(start, target, h, vel, g, c, steps, max_iter, tol2, max_speed2, min_sc
         m = 0
         for b in range(n):
             if shoot[b] and fresh[b]:
-                _shoot_row(start[b], vel[b], h[b], g, c, steps, xs[b], ss[b], work)
+                _shoot_row(start[b], vel[b], h[b], c, steps, xs[b], ss[b], work)
             elif shoot[b]:
                 rows[m] = b
                 for i in range(3):
@@ -239,7 +235,7 @@ def solve(start, target, h, vel, g, c, steps, max_iter, tol2, max_speed2, min_sc
                     cols[3 + i, m] = vel[b, i]
                 cols[6, m] = h[b]
                 m += 1
-        _fly_cols(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6], m, g, c, steps)
+        _fly_cols(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6], m, c, steps)
         for k in range(m):
             for i in range(3):
                 xs[rows[k], i] = cols[i, k]
@@ -303,3 +299,64 @@ def solve(start, target, h, vel, g, c, steps, max_iter, tol2, max_speed2, min_sc
             regrab[b] = fail[b]
             shoot[b] = active[b]
     return best_vel, best_err
+
+
+# ---------------------------------------------------------------- plumbing (solve_bvp's)
+def constants(model: BallModel, dtype: torch.dtype, slow: float) -> np.ndarray:
+    """The constants ``c`` [7] in ``dtype`` (``slow``: ``bvp._SLOW``)."""
+    np_dtype = np.float64 if dtype == torch.float64 else np.float32
+    big = np.finfo(np_dtype).max
+    return np.array([model.drag, 0.5, 6.0, 2.0, slow**2, big, model.gravity], dtype=np_dtype)
+
+
+def shots(
+    start: torch.Tensor,
+    vel: torch.Tensor,
+    h: torch.Tensor,
+    model: BallModel,
+    steps: int,
+    sensitivities: bool,
+    slow: float,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``bvp._shoot`` by :func:`shoot` / :func:`fly` (CPU tensors without autograd)."""
+    args = (
+        *(t.detach().contiguous().numpy() for t in (start, vel, h.reshape(-1))),
+        constants(model, start.dtype, slow),
+        steps,
+    )
+    if not sensitivities:
+        return torch.from_numpy(fly(*args)), None
+    xs, sxs = shoot(*args)
+    return torch.from_numpy(xs), torch.from_numpy(sxs)
+
+
+def newton(
+    start: torch.Tensor,
+    target: torch.Tensor,
+    h: torch.Tensor,
+    vel: torch.Tensor,
+    model: BallModel,
+    steps: int,
+    max_iter: int,
+    tol: float,
+    max_speed: float,
+    min_scale: float,
+    slow: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``bvp._newton_torch`` by :func:`solve` (CPU tensors without autograd): ~20
+    iterations of a few dozen small torch ops cost more than the shots themselves."""
+    arrays = [t.detach().contiguous().numpy() for t in (start, target, h.reshape(-1), vel)]
+    dtype = arrays[0].dtype
+    best_vel, best_err = solve(
+        *arrays,
+        constants(model, start.dtype, slow),
+        steps,
+        max_iter,
+        dtype.type(tol * tol),
+        dtype.type(max_speed**2),
+        dtype.type(min_scale),
+    )
+    return torch.from_numpy(best_vel), torch.from_numpy(best_err <= dtype.type(tol * tol))
+
+
+refresh_kernel_caches(globals())

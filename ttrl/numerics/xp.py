@@ -1,4 +1,4 @@
-"""The few array operations the IK loop and the eq. (5) solver need, for torch and numpy.
+"""The array namespaces: the few array operations that differ between torch and numpy.
 
 Why two backends: at one or a few rows those solvers are bound by per-call overhead, about
 3 us per torch call on small tensors here against about 1 us per numpy call, not by
@@ -6,7 +6,7 @@ arithmetic. So each is written ONCE against an ``xp`` namespace (:data:`TORCH` o
 :data:`NUMPY`): arithmetic operators, comparisons, indexing, ``.T``, ``.sum`` and
 ``.reshape`` are shared by both array types, and only what differs in name or signature is
 here. torch runs large batches, accelerators and autograd; numpy runs small CPU batches
-(:func:`use_numpy`). The same idea as the bounce branch of :mod:`ttrl.physics.flight`.
+(:func:`use_numpy`, the dispatch rule of :mod:`ttrl.numerics` with a batch cut-off).
 
 Every function keeps torch's argument order; ``dim`` is numpy's ``axis``.
 """
@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from ttrl.numerics.dispatch import use_fast
 
 # Rows up to which a CPU call without autograd takes the numpy path (a larger CPU IK or eq. 5
 # starts on torch and goes on on numpy from this many rows). Measured on plan_swing end to
@@ -29,13 +31,9 @@ NUMPY_MAX_BATCH = 1024
 
 def use_numpy(batch: int, *tensors: torch.Tensor) -> bool:
     """Whether a call on ``tensors`` with ``batch`` rows should run on :data:`NUMPY`: small,
-    on the CPU and without autograd (numpy cannot carry gradients)."""
-    if batch > NUMPY_MAX_BATCH:
-        return False
-    for t in tensors:
-        if t.device.type != "cpu" or (t.requires_grad and torch.is_grad_enabled()):
-            return False
-    return True
+    on the CPU and without autograd (numpy cannot carry gradients); the dispatch rule
+    :func:`ttrl.numerics.use_fast` with the cut-off :data:`NUMPY_MAX_BATCH`."""
+    return batch <= NUMPY_MAX_BATCH and use_fast(*tensors, dtypes=None)
 
 
 class _Torch:
