@@ -18,8 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import root
 
-from ttrl.physics import BallModel, bvp, solve_bvp
 from ttrl.numerics import reference_path
+from ttrl.physics import BallModel, bvp, solve_bvp
 from ttrl.physics._fast import bvp as kernels
 from ttrl.physics.bvp import _fly_x, _newton_torch, _shoot_x
 
