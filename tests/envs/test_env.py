@@ -286,9 +286,9 @@ def test_motion_cut_at_arm_until_changes_no_outcome() -> None:
 
 
 def test_cpu_kernels_and_torch_ops_give_the_same_episodes(monkeypatch) -> None:
-    """The torch backend's numba CPU kernels (tracking, racket poses, contact search, flight
-    hold) against the torch ops that other devices run, end to end: the same strokes give
-    the same motions and outcomes (to round-off) with the kernels switched off."""
+    """The torch backend's numba CPU kernels (tracking, racket poses, contact search, ball
+    flight) against the torch ops that other devices run, end to end: the same strokes give
+    the same motions and outcomes (to round-off) with the fast paths switched off."""
     from ttrl.envs.tracking import track
     from ttrl.numerics import set_fast_paths
 
@@ -318,5 +318,7 @@ def test_cpu_kernels_and_torch_ops_give_the_same_episodes(monkeypatch) -> None:
     torch.testing.assert_close(m_k.max_accel, m_t.max_accel, atol=0, rtol=1e-10)
     for name in ("hit", "returned", "termination", "passed_net", "net_hit"):
         assert torch.equal(getattr(out_k, name), getattr(out_t, name)), name
+    # The ball flights switch too (predict's kernel and torch loop, ~1e-15 m apart); the
+    # contact searches resolve such a difference to their own tolerance.
     for name in ("hit_time", "hit_pos", "landing_pos", "ball_vel_out", "racket_vel", "end_time"):
-        torch.testing.assert_close(getattr(out_k, name), getattr(out_t, name), atol=1e-9, rtol=0)
+        torch.testing.assert_close(getattr(out_k, name), getattr(out_t, name), atol=1e-7, rtol=0)
