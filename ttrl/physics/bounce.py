@@ -1,4 +1,5 @@
-"""Racket bounce, eq. (2) with the racket's pose and velocity."""
+"""Racket bounce, eq. (2) with the racket's pose and velocity: input checks around
+:func:`ttrl.physics.dynamics.racket_bounce_velocity`."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from collections.abc import Sequence
 import torch
 
 from ttrl.physics._checks import check_batch, check_like, check_tensor
+from ttrl.physics.dynamics import racket_bounce_velocity
 
 # Tolerance on ||R^T R - I|| (max entry): loose enough for float32 compositions.
 _ORTHO_TOL = 1e-3
@@ -58,5 +60,4 @@ def racket_bounce(
     k = check_tensor("k", k.to(dtype=ball_vel.dtype, device=ball_vel.device))
     if k.shape not in ((3,), (b, 3)):
         raise ValueError(f"k: expected shape [3] or [{b}, 3], got {list(k.shape)}")
-    rel_local = torch.einsum("bji,bj->bi", racket_rot, ball_vel - racket_vel)  # R^T (b_i - v)
-    return racket_vel + torch.einsum("bij,bj->bi", racket_rot, k * rel_local)
+    return racket_bounce_velocity(ball_vel, racket_vel, racket_rot, k)
