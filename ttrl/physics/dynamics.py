@@ -60,7 +60,7 @@ def force_acceleration_tangent(
     """``J s``: the derivative of :func:`force_acceleration` with respect to the velocity
     along ``s`` (``J = d a / d v``). For the drag, ``-C_d (|v| s + v (v . s) / |v|)``."""
     speed = (vx * vx + vy * vy + vz * vz) ** 0.5
-    w = -drag * (vx * sx + vy * sy + vz * sz) / (speed + _SPEED_FLOOR)
+    w = (-drag / (speed + _SPEED_FLOOR)) * (vx * sx + vy * sy + vz * sz)
     ns = -drag * speed
     return ns * sx + vx * w, ns * sy + vy * w, ns * sz + vz * w
 
