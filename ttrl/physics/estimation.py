@@ -73,7 +73,7 @@ def estimate_state(
         axes = [i for i in range(3) if orders[i] == o]
         a_mat, y = fit_design(s, o), pos[:, :, axes]
         if t.dtype == torch.float64:
-            # Normal equations: ~10x cheaper than batched lstsq on [B, M, o + 1] here, and
+            # Normal equations: much cheaper than batched lstsq on [B, M, o + 1] here, and
             # on the scaled times the Gram matrix is well conditioned (1e-14 m off lstsq).
             a_t = a_mat.transpose(1, 2)
             coef = torch.linalg.solve(a_t @ a_mat, a_t @ y)

@@ -36,7 +36,7 @@ from ttrl.physics.model import BallModel
 MAX_STEP = 0.01
 # The simulators' and the hit-point predictor's step (``max_step=COARSE_STEP``): 20 ms is
 # ~3e-7 m and ~4e-6 m/s off the exact flight over 1.5 s (the test bounds: 1e-6 m, 1e-5 m/s),
-# far below the mm the environment resolves, at about 60 % of the 10 ms steps' cost (the
+# far below the mm the environment resolves, at a fraction of the 10 ms steps' cost (the
 # loop is per-step overhead) and half as many bounce branches.
 COARSE_STEP = 0.02
 # A ball whose centre starts a step up to this far [m] below the contact plane still counts
@@ -459,8 +459,8 @@ def _integrate(
 
 
 def _to_batch_major(x: torch.Tensor) -> torch.Tensor:
-    """[T, 3, B] -> contiguous [B, T, 3]; as one 2-D transpose it is ~3x faster on CPU than
-    the equivalent 3-D permute copy."""
+    """[T, 3, B] -> contiguous [B, T, 3]; one 2-D transpose (faster on CPU than the
+    equivalent 3-D permute copy)."""
     t, _, b = x.shape
     return x.view(t * 3, b).t().contiguous().view(b, t, 3)
 

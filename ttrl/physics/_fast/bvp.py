@@ -31,7 +31,7 @@ def _fly_cols(x0, x1, x2, v0, v1, v2, hv, m, c, steps):  # noqa: ANN001, ANN202
     arrays, the state updated in place): ``_fly_x`` of bvp.py on scalars.
 
     The row loop is inside the step loop and every component is its own contiguous array,
-    so LLVM vectorises the rows (about 4x faster than finishing one row before the next).
+    so LLVM vectorises the rows (faster than finishing one row before the next).
     """
     drag, grav, two, half, six = c[_DRAG], c[_GRAV], c[_TWO], c[_HALF], c[_SIX]
     for _ in range(steps):
@@ -344,7 +344,7 @@ def newton(
     slow: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``bvp._newton_torch`` by :func:`solve` (CPU tensors without autograd): ~20
-    iterations of a few dozen small torch ops cost more than the shots themselves."""
+    iterations of a few dozen small torch ops would cost more than the shots."""
     arrays = [t.detach().contiguous().numpy() for t in (start, target, h.reshape(-1), vel)]
     dtype = arrays[0].dtype
     best_vel, best_err = solve(

@@ -356,8 +356,8 @@ def plain_input(
     """``pos, vel`` as contiguous numpy arrays if ``predict``'s arguments are the common
     valid case for the CPU kernel (CPU float tensors [B, 3] alike, finite, no autograd;
     Python floats > 0; a BallModel), else None: then the full checks run (and raise their
-    errors). Tests of the exact types only: a few microseconds where the full checks cost
-    ~40 us, most of predict's time at B = 1."""
+    errors). Tests of the exact types only: the full checks would be most of predict's
+    time at B = 1 (benchmarks/README.md)."""
     if not (
         type(pos) is torch.Tensor
         and type(vel) is torch.Tensor
@@ -389,7 +389,7 @@ _KERNEL_DTYPES = (torch.float32, torch.float64)
 
 def check_resolve(resolve: object, b: int) -> np.ndarray:
     """``predict``'s ``resolve`` (an int or [B] ints >= 0) as contiguous int64 [B];
-    numpy: a few microseconds where torch's ops cost ~20."""
+    numpy (cheaper than torch's ops on a few entries)."""
     if isinstance(resolve, torch.Tensor):
         resolve = resolve.detach().cpu().numpy()
     resolve = np.asarray(resolve).astype(np.int64)
@@ -494,7 +494,7 @@ def integrate_cpu(
     b = p.shape[0]
     tables, t, no_left = _kernel_inputs(model, n_out, dt, substeps, max_step, p.dtype)
     lazy = resolve is not None
-    # numpy allocations (wrapped without copies): a few microseconds less per call than torch's.
+    # numpy allocations (wrapped without copies): cheaper per call than torch's.
     out_pos = np.empty((b, n_out, 3), dtype=p.dtype)
     out_vel = np.empty((b, n_out, 3), dtype=p.dtype)
     bounce = np.zeros((b, n_out), dtype=np.bool_)
@@ -532,7 +532,7 @@ def _kernel_inputs(
 @numba.njit(cache=True, error_model="numpy")
 def all_finite(pos: np.ndarray, vel: np.ndarray) -> bool:
     """True if ``pos, vel [B, 3]`` hold no NaN or inf: predict's fast path tests its input
-    here (a fraction of a microsecond where numpy's test costs several per array)."""
+    here (cheaper than numpy's test per array)."""
     for b in range(pos.shape[0]):
         for j in range(3):
             if not (np.isfinite(pos[b, j]) and np.isfinite(vel[b, j])):
