@@ -3,8 +3,9 @@
     python experiments/aggregate.py multirun/table3/<date>               # table3.md / .csv there
     python experiments/aggregate.py multirun/table3/<date> --out results/
 
-The rows, the paper's numbers and the targets come from the sweep's own ``multirun.yaml``
-(the config it ran with) or, with ``--table NAME``, from ``conf/experiment/NAME.yaml``.
+The rows, the paper's numbers, the targets and the learning curves (``table`` and
+``curves`` nodes) come from the sweep's own ``multirun.yaml`` (the config it ran with) or,
+with ``--table NAME``, from ``+experiment=NAME`` (``conf/experiment/NAME.yaml``).
 ``experiments/reproduce.py`` runs this step itself at the end of its sweep.
 """
 
@@ -16,14 +17,14 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from ttrl.training.aggregate import aggregate_sweep, table_spec
+from ttrl.training.aggregate import aggregate_sweep, experiment_node, node
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("sweep_dir", type=Path, help="a Hydra sweep directory")
     parser.add_argument(
-        "--table", help="experiment whose 'table' node to use (default: the sweep's)"
+        "--table", help="experiment whose table and curves to use (default: the sweep's)"
     )
     parser.add_argument("--out", type=Path, help="where to write the tables (default: sweep_dir)")
     args = parser.parse_args(argv)
@@ -32,16 +33,19 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     multirun = args.sweep_dir / "multirun.yaml"
     if args.table:
-        spec = table_spec(args.table)
-    elif multirun.is_file() and OmegaConf.load(multirun).get("table") is not None:
-        spec = OmegaConf.to_container(OmegaConf.load(multirun).table, resolve=True)
+        table, curves = (experiment_node(args.table, k) for k in ("table", "curves"))
+    elif multirun.is_file():
+        cfg = OmegaConf.load(multirun)
+        table, curves = (node(cfg, k) for k in ("table", "curves"))
     else:
+        table = curves = None
+    if table is None and curves is None:
         print(
             f"error: {args.sweep_dir} has no multirun.yaml with a table; pass --table table3",
             file=sys.stderr,
         )
         return 2
-    table = aggregate_sweep(args.sweep_dir, spec, out_dir=args.out)
+    table = aggregate_sweep(args.sweep_dir, table or {"name": "runs"}, args.out, curves=curves)
     return 1 if table.failed else 0
 
 

@@ -17,6 +17,8 @@ train:
   progress: false
   eval_episodes: 1000 # the paper's 1,000 evaluation balls per run
   eval_seed: 2024     # the evaluation stream (ttrl.training.evaluation.batch_seed)
+  val_every: 100      # learning curves on the validation balls (Fig. 4, the `curves` node)
+  val_episodes: 200
 
 hydra:
   mode: MULTIRUN
@@ -58,3 +60,13 @@ table:
     - pure_rl_8k.return >= 93.1
     - hybrid_rl_300.return > pure_rl_4k.return
     - hybrid_rl_1500.return > pure_rl_8k.return
+
+# Fig. 4 from the same runs: validation curves (train.val_every) of these rows, mean and
+# 95 % band over seeds -> fig4.png / fig4.csv (paper: Fig. 4, "Training performance over 5
+# runs for the Hybrid RL agent and the Pure RL agent in simulation").
+curves:
+  name: fig4
+  title: "Fig. 4: validation performance during training (mean and 95 % band over seeds)"
+  rows:
+    hybrid_rl_1500: Hybrid RL
+    pure_rl_8k: Pure RL

@@ -8,5 +8,8 @@ log_every: 100         # episodes between TensorBoard points
 eval_episodes: 1000    # evaluation after training (Table III protocol); 0 to skip
 eval_batch: 250        # balls per evaluation env step
 eval_seed: 2024        # evaluation balls (equal to evaluate.yaml's seed)
+val_every: 0           # episodes between validations (learning curves, Fig. 4); 0: none
+val_episodes: 200      # validation balls per validation (a fixed set, its own stream)
+val_seed: 7            # validation balls: never training or evaluation balls
 threads: null          # torch CPU threads (null: torch default)
 progress: true         # tqdm bars

@@ -7,5 +7,8 @@ log_every: 20
 eval_episodes: 20
 eval_batch: 10
 eval_seed: 2024
+val_every: 0
+val_episodes: 20
+val_seed: 7
 threads: 1
 progress: false

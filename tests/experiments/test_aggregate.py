@@ -233,3 +233,42 @@ def test_training_with_the_eval_seed_never_sees_evaluation_balls() -> None:
         assert not same.any(), seed
     with pytest.raises(ValueError, match="stream"):
         batch_seed(0, 0, "test")
+
+
+def test_learning_curves_against_hand_computed_bands(tmp_path: Path) -> None:
+    from ttrl.training.aggregate import curve_stats, write_curves
+
+    curves = {  # seed -> (episodes, hit, return, distance) as trainer.py writes them
+        0: ([100, 200, 300], [0.5, 0.6, 0.7], [0.2, 0.3, 0.5], [0.4, 0.3, 0.2]),
+        1: ([100, 200, 300], [0.4, 0.7, 0.9], [0.1, 0.4, 0.6], [None, 0.35, 0.25]),
+        2: ([100, 200], [0.45, 0.65], [0.15, 0.35], [0.5, 0.32]),  # a shorter run
+    }
+    for seed, (eps, hit, ret, dist) in curves.items():
+        d = _run_folder(tmp_path, f"h_seed{seed}", "hybrid_rl_1500", seed, 0.9, 0.8, 0.2)
+        points = [
+            {"episodes": e, "hit_rate": h, "return_rate": r, "distance_mean": x}
+            for e, h, r, x in zip(eps, hit, ret, dist, strict=True)
+        ]
+        (d / "validation.json").write_text(json.dumps({"points": points}))
+    _run_folder(tmp_path, "p_seed0", "pure_rl_8k", 0, 0.5, 0.4, 0.3)  # no curve
+    runs = find_runs(tmp_path)
+    spec = {"name": "fig4", "rows": {"hybrid_rl_1500": "Hybrid RL", "pure_rl_8k": "Pure RL"}}
+    st = curve_stats(runs, spec)
+    assert list(st) == ["hybrid_rl_1500"]  # the row without curves is left out
+    c = st["hybrid_rl_1500"]
+    assert c["episodes"].tolist() == [100, 200]  # where every seed has a point
+    mean, lo, hi = _hand_t([60.0, 70.0, 65.0])
+    assert c["hit_mean"][1] == pytest.approx(mean)
+    assert (c["hit_lo"][1], c["hit_hi"][1]) == pytest.approx((lo, hi))
+    mean, lo, hi = _hand_t([40.0, 50.0])  # seed 1 returned no ball at 100
+    assert c["distance_n"][0] == 2 and c["distance_mean"][0] == pytest.approx(mean)
+    assert c["distance_hi"][0] == pytest.approx(hi)
+    png, csv_path = write_curves(runs, spec, tmp_path)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with csv_path.open() as f:
+        lines = list(csv.DictReader(f))
+    assert [(r["row"], r["episodes"]) for r in lines] == [
+        ("hybrid_rl_1500", "100"),
+        ("hybrid_rl_1500", "200"),
+    ]
+    assert float(lines[0]["return_mean"]) == pytest.approx(15.0)

@@ -20,6 +20,8 @@ TINY = [
     "train.checkpoint_every=20",
     "train.eval_episodes=20",
     "train.eval_batch=10",
+    "train.val_every=10",
+    "train.val_episodes=10",
     "hydra.sweep.dir=sweep",
 ]
 ROWS = [
@@ -66,6 +68,13 @@ def test_table3_pipeline_tiny(tmp_path: Path) -> None:
     assert table["model_based"]["paper_return"] == "71.8"
     md = (sweep / "table3.md").read_text()
     assert "Wall time of the sweep" in md and "| Hybrid RL | 1,500 | 2 |" in md
+    # Fig. 4 from the same runs: validation points at 10 and 20 episodes, both seeds.
+    with (sweep / "fig4.csv").open() as f:
+        curve = [(r["row"], r["episodes"], r["hit_n"]) for r in csv.DictReader(f)]
+    assert curve == [
+        (row, e, "2") for row in ("hybrid_rl_1500", "pure_rl_8k") for e in ("10", "20")
+    ]
+    assert (sweep / "fig4.png").stat().st_size > 10_000
     # The aggregation script, from the folders alone, writes the same table.
     out = tmp_path / "again"
     proc = run_entry("aggregate", [str(sweep), "--out", str(out)], tmp_path)
@@ -107,3 +116,9 @@ def test_slurm_launcher_config_composes() -> None:
     assert launcher._target_.endswith("SlurmLauncher") and launcher.cpus_per_task == 1
     assert cfg.train.threads == 1 and cfg.train.eval_episodes == 1000
     assert cfg.hydra.sweeper.params["seed"] == "range(5)"
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        fig = compose(
+            config_name="config", overrides=["+experiment=fig4"], return_hydra_config=True
+        )
+    assert fig.table is None and fig.curves.name == "fig4" and fig.train.val_every == 100
+    assert fig.hydra.sweeper.params["+experiment@_global_"] == "hybrid_rl_1500,pure_rl_8k"

@@ -170,6 +170,28 @@ def read_result(run_dir: str | Path) -> RunResult:
     )
 
 
+VALIDATION_FILE = "validation.json"  # ttrl.training.trainer's learning curve of a run
+
+
+def read_curve(run_dir: str | Path) -> dict[str, np.ndarray] | None:
+    """A run's learning curve (``validation.json``): ``episodes`` and the validation ``hit``,
+    ``return`` [%] and ``distance`` [cm] (NaN where no ball was returned); None without one."""
+    path = Path(run_dir) / VALIDATION_FILE
+    if not path.is_file():
+        return None
+    points = json.loads(path.read_text())["points"]
+
+    def col(key: str, scale: float) -> np.ndarray:
+        return np.array([math.nan if q[key] is None else scale * q[key] for q in points])
+
+    return {
+        "episodes": np.array([int(q["episodes"]) for q in points]),
+        "hit": col("hit_rate", 100.0),
+        "return": col("return_rate", 100.0),
+        "distance": col("distance_mean", 100.0),
+    }
+
+
 def _row_name(run_dir: Path, cfg: Any) -> str:
     """The experiment a run belongs to: ``+experiment@_global_=<row>`` (a table sweep),
     else ``+experiment=<row>``, else ``<agent>_<train.episodes>``."""
@@ -193,16 +215,23 @@ def find_runs(sweep_dir: str | Path) -> list[RunResult]:
 
 
 # ---------------------------------------------------------------------- the table
+def experiment_node(name: str, key: str) -> dict[str, Any] | None:
+    """Node ``key`` (``table`` or ``curves``) of experiment ``name`` as composed by Hydra
+    (``+experiment=<name>``, its defaults included); None if it has none."""
+    from hydra import compose, initialize_config_dir
+
+    if not (conf_dir() / "experiment" / f"{name}.yaml").is_file():
+        raise FileNotFoundError(f"no experiment config conf/experiment/{name}.yaml")
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=[f"+experiment={name}"])
+    return node(cfg, key)
+
+
 def table_spec(name: str) -> dict[str, Any]:
     """The ``table`` node of ``conf/experiment/<name>.yaml`` (rows, paper numbers, targets)."""
-    path = conf_dir() / "experiment" / f"{name}.yaml"
-    if not path.is_file():
-        raise FileNotFoundError(f"no experiment config {path.name} with a table")
-    node = OmegaConf.load(path).get("table")
-    if node is None:
+    spec = experiment_node(name, "table")
+    if spec is None:
         raise ValueError(f"experiment {name} has no 'table' node")
-    spec = OmegaConf.to_container(node, resolve=True)
-    assert isinstance(spec, dict)
     return spec
 
 
@@ -355,17 +384,106 @@ def aggregate_sweep(
     spec: Mapping[str, Any],
     out_dir: str | Path | None = None,
     wall_s: float = math.nan,
+    curves: Mapping[str, Any] | None = None,
 ) -> Table:
     """Read every run of ``sweep_dir``, aggregate and write the tables (into ``sweep_dir``
-    unless ``out_dir``)."""
+    unless ``out_dir``); with ``curves`` (a ``curves`` node) also the learning curves."""
     timing = Path(sweep_dir) / TIMING_FILE
     if not math.isfinite(wall_s) and timing.is_file():
         wall_s = float(json.loads(timing.read_text())["wall_s"])
-    table = aggregate(find_runs(sweep_dir), spec, wall_s=wall_s)
-    md, csv_path = write_tables(table, out_dir or sweep_dir)
-    print(md.read_text())
-    print(f"tables: {md} {csv_path}")
+    runs = find_runs(sweep_dir)
+    table = aggregate(runs, spec, wall_s=wall_s)
+    out = Path(out_dir or sweep_dir)
+    if spec.get("rows"):
+        md, csv_path = write_tables(table, out)
+        print(md.read_text())
+        print(f"tables: {md} {csv_path}")
+    if curves:
+        written = write_curves(runs, curves, out)
+        print(f"curves: {' '.join(map(str, written))}" if written else "curves: no run has one")
     return table
+
+
+# ---------------------------------------------------------------------- learning curves
+def curve_stats(
+    runs: Sequence[RunResult], spec: Mapping[str, Any]
+) -> dict[str, dict[str, np.ndarray]]:
+    """Per row of ``spec["rows"]``: ``episodes`` and, per metric, ``<m>_mean``, ``<m>_lo``,
+    ``<m>_hi`` (95 % Student-t across seeds) and ``<m>_n`` at the episodes every seed of the
+    row validated at."""
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for row in spec.get("rows") or {}:
+        curves = [c for r in runs if r.row == row and (c := read_curve(r.path)) is not None]
+        if not curves:
+            continue
+        common = sorted(set.intersection(*(set(c["episodes"].tolist()) for c in curves)))
+        res: dict[str, np.ndarray] = {"episodes": np.array(common, dtype=int)}
+        for m in METRICS:
+            at = [dict(zip(c["episodes"].tolist(), c[m].tolist(), strict=True)) for c in curves]
+            st = [Stat.of([a[e] for a in at]) for e in common]
+            res[f"{m}_mean"] = np.array([x.mean for x in st])
+            res[f"{m}_lo"] = np.array([x.lo for x in st])
+            res[f"{m}_hi"] = np.array([x.hi for x in st])
+            res[f"{m}_n"] = np.array([x.n for x in st])
+        out[row] = res
+    return out
+
+
+def write_curves(
+    runs: Sequence[RunResult], spec: Mapping[str, Any], out_dir: str | Path
+) -> tuple[Path, Path] | None:
+    """``<name>.png`` (hit rate, return rate, distance against training episodes; mean line,
+    95 % band across seeds) and ``<name>.csv``; None if no run of the rows has a curve."""
+    stats_ = curve_stats(runs, spec)
+    if not stats_:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    name = str(spec.get("name", "curves"))
+    labels: Mapping[str, str] = spec.get("rows") or {}
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    titles = {"hit": "hit rate [%]", "return": "return rate [%]", "distance": "distance [cm]"}
+    for row, c in stats_.items():
+        n = int(c["hit_n"].max())
+        for ax, m in zip(axes, METRICS, strict=True):
+            (line,) = ax.plot(c["episodes"], c[f"{m}_mean"], label=f"{labels[row]} ({n} seeds)")
+            ax.fill_between(
+                c["episodes"], c[f"{m}_lo"], c[f"{m}_hi"], color=line.get_color(), alpha=0.25
+            )
+    for ax, m in zip(axes, METRICS, strict=True):
+        ax.set_xlabel("training episodes [balls]")
+        ax.set_ylabel(titles[m])
+        ax.grid(alpha=0.3)
+        if m != "distance":
+            ax.set_ylim(0, 100)
+    axes[0].legend()
+    fig.suptitle(str(spec.get("title", name)), fontsize=10)
+    fig.tight_layout()
+    png, csv_path = out_dir / f"{name}.png", out_dir / f"{name}.csv"
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+    with csv_path.open("w", newline="") as f:
+        w = csv.writer(f)
+        cols = [f"{m}_{k}" for m in METRICS for k in ("mean", "lo", "hi", "n")]
+        w.writerow(["row", "episodes", *cols])
+        for row, c in stats_.items():
+            for i, e in enumerate(c["episodes"]):
+                vals = [c[k][i] for k in cols]
+                w.writerow(
+                    [
+                        row,
+                        int(e),
+                        *(
+                            v if k.endswith("_n") else _num(v, 3)
+                            for k, v in zip(cols, vals, strict=True)
+                        ),
+                    ]
+                )
+    return png, csv_path
 
 
 # ---------------------------------------------------------------------- Hydra callback
@@ -397,10 +515,20 @@ class TableCallback(Callback):  # type: ignore[misc]
             (out / TIMING_FILE).write_text(json.dumps({"wall_s": time.time() - self._job_t0}))
 
     def on_multirun_end(self, config: Any, **kwargs: Any) -> None:
-        spec = OmegaConf.to_container(config.table, resolve=True)
-        assert isinstance(spec, dict)
         sweep = Path(config.hydra.sweep.dir)
         if math.isfinite(self._t0):
             wall = time.time() - self._t0
             (sweep / TIMING_FILE).write_text(json.dumps({"wall_s": wall}))
-        TableCallback.last = aggregate_sweep(sweep, spec)
+        TableCallback.last = aggregate_sweep(
+            sweep, node(config, "table") or {"name": "runs"}, curves=node(config, "curves")
+        )
+
+
+def node(config: Any, key: str) -> dict[str, Any] | None:
+    """``config[key]`` (a ``table`` or ``curves`` node) as a plain dict; None if absent."""
+    value = config.get(key)
+    if value is None:
+        return None
+    spec = OmegaConf.to_container(value, resolve=True)
+    assert isinstance(spec, dict)
+    return spec

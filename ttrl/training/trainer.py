@@ -67,6 +67,11 @@ class TrainSettings:
         eval_episodes: evaluation episodes after training (0: none).
         eval_batch: episodes per evaluation env step.
         eval_seed: seed of the evaluation balls (the same for every run: comparable numbers).
+        val_every: episodes between validations of the deterministic actor (0: none; a
+            multiple of ``env_batch``): learning curves (Fig. 4) on a fixed validation set.
+        val_episodes: validation balls per validation (``eval_batch`` per env step).
+        val_seed: seed of the validation balls (their own stream: never training or
+            evaluation balls, see :func:`~ttrl.training.evaluation.batch_seed`).
         threads: torch CPU threads (None: torch's default).
         progress: tqdm progress bars.
     """
@@ -79,6 +84,9 @@ class TrainSettings:
     eval_episodes: int = 1000
     eval_batch: int = 250
     eval_seed: int = 2024
+    val_every: int = 0
+    val_episodes: int = 200
+    val_seed: int = 7
     threads: int | None = None
     progress: bool = True
 
@@ -87,6 +95,15 @@ class TrainSettings:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ValueError(f"train.{name}: expected an int >= 1, got {v!r}")
+        for name in ("val_every", "val_episodes"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+                raise ValueError(f"train.{name}: expected an int >= 0, got {v!r}")
+        if self.val_every % self.env_batch:
+            raise ValueError(
+                f"train.val_every ({self.val_every}) must be a multiple of "
+                f"train.env_batch ({self.env_batch})"
+            )
         if not (isinstance(self.eval_episodes, int) and self.eval_episodes >= 0):
             raise ValueError(
                 f"train.eval_episodes: expected an int >= 0, got {self.eval_episodes!r}"
@@ -104,6 +121,24 @@ class TrainSettings:
     def from_mapping(cls, cfg: Mapping[str, Any]) -> TrainSettings:
         check_keys("train", cfg, set(cls.__dataclass_fields__))
         return cls(**dict(cfg))
+
+
+VALIDATION_FILE = "validation.json"  # the learning curve of a run (read by training.aggregate)
+
+
+def write_validation(path: Path, points: list[dict[str, Any]], settings: TrainSettings) -> None:
+    """The learning curve as JSON: validation balls, their seed, one point per validation."""
+    import json
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = {
+        "val_episodes": settings.val_episodes,
+        "val_seed": settings.val_seed,
+        "points": points,
+    }
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    tmp.replace(path)
 
 
 class ReseedOnReset(Transform):
@@ -186,6 +221,8 @@ class TD3Trainer:
         self._pending_rng: dict[str, Any] | None = None
         self._window: list[dict[str, np.ndarray]] = []
         self._losses: list[dict[str, float]] = []
+        self.validation: list[dict[str, float]] = []  # learning curve (Fig. 4), checkpointed
+        self._val_env: EnvBase | None = None
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
@@ -209,6 +246,7 @@ class TD3Trainer:
             "critic_opt": self.critic_opt.state_dict(),
             "replay": self.replay.state_dict(),
             "rng": rng_state(),
+            "validation": list(self.validation),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -240,6 +278,7 @@ class TD3Trainer:
         self.batches = int(state["batches"])
         self.updates = int(state["updates"])
         self.update_credit = float(state["update_credit"])
+        self.validation = [dict(v) for v in state.get("validation", [])]
         # Applied once the collector exists (building it draws random numbers).
         self._pending_rng = state["rng"]
 
@@ -307,11 +346,48 @@ class TD3Trainer:
             bar.update(n)
             if self.episodes % s.log_every == 0:
                 self._log(time.time() - t0)
+            if s.val_every and self.episodes % s.val_every == 0:
+                self._validate()
             if self.episodes % s.checkpoint_every == 0 and self.episodes < s.episodes:
                 self.save()
         collector.shutdown()
         bar.close()
+        if self._val_env is not None:
+            self._val_env.close()
+            self._val_env = None
         self.save(final=True)
+
+    def _validate(self) -> None:
+        """The deterministic actor on the validation balls (same balls every time): one point
+        of the learning curve, logged as ``val/*`` and written to ``validation.json``. The
+        global RNG is restored afterwards, so validating does not change the training."""
+        s = self.settings
+        if s.val_episodes < 1:
+            return
+        state = rng_state()
+        if self._val_env is None:
+            self._val_env = self.problem.make_env(
+                min(s.eval_batch, s.val_episodes), s.val_seed, evaluation=True
+            )
+        arrays = rollout_batches(
+            self._val_env, self.actor, s.val_episodes, s.val_seed, stream="validation"
+        )
+        set_rng_state(state)
+        r = summarise(arrays)
+        point = {
+            "episodes": self.episodes,
+            "hit_rate": r.hit_rate,
+            "return_rate": r.return_rate,
+            "distance_mean": r.distance_mean if math.isfinite(r.distance_mean) else None,
+        }
+        self.validation.append(point)
+        write_validation(self.run_dir / VALIDATION_FILE, self.validation, s)
+        if self.logger is not None:
+            for key in ("hit_rate", "return_rate", "distance_mean"):
+                v = point[key]
+                if v is not None and math.isfinite(v):
+                    name = "distance" if key == "distance_mean" else key
+                    self.logger.log_scalar(f"val/{name}", v, step=self.episodes)
 
     def _log(self, elapsed: float) -> None:
         window = {k: np.concatenate([w[k] for w in self._window]) for k in self._window[0]}
