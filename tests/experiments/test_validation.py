@@ -39,7 +39,7 @@ def test_validation_curve_and_unchanged_training(tmp_path: Path) -> None:
     assert a["validation"] == curve["points"]
     assert not (tmp_path / "plain" / "validation.json").exists()
     # The last point is the final actor on 15 balls of the validation stream, evaluated apart.
-    problem = TableTennisProblem(a["config"]["agent"], a["config"]["env"])
+    problem = TableTennisProblem(a["config"]["agent"], a["config"]["env"], a["config"].get("robot"))
     env = problem.make_env(10, 5, evaluation=True)
     arrays = rollout_batches(env, load_actor(a, problem), 15, 5, stream="validation")
     last = curve["points"][-1]
