@@ -10,6 +10,9 @@ log_every: 100         # episodes between TensorBoard points
 eval_episodes: 1000    # evaluation after training (Table III protocol); 0 to skip
 eval_batch: 250        # balls per evaluation env step
 eval_seed: 2024        # evaluation balls (equal to evaluate.yaml's seed)
+val_every: 0           # episodes between validations (learning curves, Fig. 4); 0: none
+val_episodes: 200      # validation balls per validation (a fixed set, its own stream)
+val_seed: 7            # validation balls: never training or evaluation balls
 threads: 1             # torch CPU threads: fixed, so a seed gives the same numbers on every
                        # machine (null: torch's default, which depends on the machine)
 progress: true         # tqdm bars

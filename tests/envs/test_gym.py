@@ -9,10 +9,11 @@ import sys
 import gymnasium
 import numpy as np
 import torch
+from _predicting import predicting
 from gymnasium.utils.env_checker import check_env
 
-from ttrl.envs import TableTennisEnv, Termination
-from ttrl.envs.scripted import scripted_action
+from ttrl.agents.scripted import scripted_action
+from ttrl.envs import Termination
 
 
 def test_import_ttrl_registers_the_id_without_loading_torch() -> None:
@@ -36,9 +37,10 @@ def test_numpy_observations_and_outcome_in_info() -> None:
     assert info == {}
     assert all(isinstance(v, np.ndarray) for v in obs.values())
     assert obs["ball_pos"].shape == (3,) and obs["q_init"].shape == (6,)
+    assert obs["ball_state"].dtype == np.float64  # the estimate keeps its precision
     assert env.observation_space.contains(obs)
     # The same ball in the batched TorchRL env (gymnasium seeds it from its np_random).
-    ref = TableTennisEnv({"target": "center"}, batch_size=1)
+    ref = predicting({"target": "center"}, batch_size=1)  # + the agents' hitting point
     ref.set_seed(int(np.random.default_rng(6).integers(0, 2**62)))
     td = ref.reset()
     np.testing.assert_array_equal(td["ball_pos"][0].numpy(), obs["ball_pos"])

@@ -31,6 +31,7 @@ from ttrl.envs.geometry import (
 from ttrl.envs.tracking import ArmMotion
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, BallTrajectory, predict
+from ttrl.physics.dynamics import acceleration_bound
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 _LEVEL = 4  # coarse samples per broad-phase interval (4 x 10 ms)
@@ -114,7 +115,7 @@ class ContactSearch:
         speed = traj.vel.norm(dim=-1)  # [N, T]
         base = arm.base_pose[0].to(dtype=dtype, device=dev)
         vmax = speed.amax(-1)
-        a_ball = model.gravity + model.drag * vmax * vmax
+        a_ball = acceleration_bound(vmax, model)
         a_rel = a_ball + self._racket_accel_bound(motion)
         t_hit = torch.full((n,), math.inf, dtype=dtype, device=dev)
         none = {k: torch.zeros(0, 3, dtype=dtype, device=dev) for k in ("p0", "v0", "p1", "v1")}

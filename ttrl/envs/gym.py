@@ -30,12 +30,14 @@ _REAL_INFO = ("distance", "net_height", "hit_time", "sigma", "launch_speed")
 
 
 def _space(spec: Any) -> spaces.Space[Any]:
+    import torch
     from torchrl.data import Binary
 
     shape = tuple(spec.shape[1:])  # the batch dimension of the batch-1 env dropped
     if isinstance(spec, Binary):
         return spaces.MultiBinary(shape)
-    return spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
+    dtype = np.float64 if spec.dtype == torch.float64 else np.float32
+    return spaces.Box(-np.inf, np.inf, shape=shape, dtype=dtype)
 
 
 class TableTennisGymEnv(gymnasium.Env[dict[str, np.ndarray], np.ndarray]):

@@ -45,9 +45,10 @@ def episode_paths(env: TableTennisEnv, index: int = 0) -> dict[str, np.ndarray]:
     ``ttrl.physics.predict`` with the true model), ``observed`` (the noisy frames),
     ``estimated`` (the prediction from the estimated state over ``hit_point.horizon``),
     ``racket`` (the planned racket-centre path, FK of ``plan.sample``), ``hit_point``
-    ([1, 3] predicted p_h), ``target`` ([1, 3] on the table), ``ball_t`` ([K] times of the
-    ``ball`` points since the launch [s]) and, if the ball was hit, ``landing`` ([1, 3]: where
-    its flight after the hit ended, on the table plane; else [0, 3]).
+    ([1, 3] the action's hitting position p_h: the model-based agent's predicted hitting
+    point), ``target`` ([1, 3] on the table), ``ball_t`` ([K] times of the ``ball`` points
+    since the launch [s]) and, if the ball was hit, ``landing`` ([1, 3]: where its flight
+    after the hit ended, on the table plane; else [0, 3]).
     """
     rec = _record(env)
     i = _check_index(rec, index)
@@ -94,7 +95,7 @@ def episode_paths(env: TableTennisEnv, index: int = 0) -> dict[str, np.ndarray]:
         "observed": ep.obs.pos[i].cpu().numpy(),
         "estimated": est.pos[0].cpu().numpy(),
         "racket": racket.cpu().numpy(),
-        "hit_point": ep.hit_point.pos[i : i + 1].cpu().numpy(),
+        "hit_point": rec.action[i : i + 1, :3].cpu().numpy(),
         "target": target.numpy(),
     }
 
@@ -102,7 +103,7 @@ def episode_paths(env: TableTennisEnv, index: int = 0) -> dict[str, np.ndarray]:
 def plot_episode(env: TableTennisEnv, index: int = 0, path: str | Path | None = None) -> Any:
     """Fig. 5 of the paper for episode ``index`` of the last step: side (x-z) and top (x-y)
     views with the table, the net, the actual ball path (green, a tick every 0.1 s since the
-    launch, labelled every 0.2 s), the estimated path (yellow), the predicted hitting point
+    launch, labelled every 0.2 s), the estimated path (yellow), the action's hitting point
     (black cross), the planned racket path (red) and, for a hit ball, its landing point
     (orange triangle); a legend on each panel.
 
@@ -139,7 +140,7 @@ def plot_episode(env: TableTennisEnv, index: int = 0, path: str | Path | None = 
     marks = [int(np.argmin(np.abs(ball_t - t))) for t in np.arange(0.1, ball_t[-1], 0.1)]
     for ax, j in ((side, 2), (top, 1)):
         ax.plot(obs[:, 0], obs[:, j], "o", ms=3, color="darkgreen", label="observations")
-        ax.plot(*curves["hit_point"][0, [0, j]], "kx", ms=10, mew=2, label="predicted hit point")
+        ax.plot(*curves["hit_point"][0, [0, j]], "kx", ms=10, mew=2, label="hitting point")
         ax.plot(ball[marks, 0], ball[marks, j], "|", ms=8, mew=1.5, color="green",
                 label="ball every 0.1 s")
         for k in marks[1::2]:  # every 0.2 s a label, to stay readable

@@ -19,8 +19,6 @@ import torch
 
 from ttrl.config import load_config
 from ttrl.frames import rpy_to_matrix
-from ttrl.kinematics import array_ops
-from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
 from ttrl.kinematics.dh import (
     DHCoords,
     DHRow,
@@ -36,12 +34,15 @@ from ttrl.kinematics.dh import (
     so3_log,
 )
 from ttrl.kinematics.urdf import build_urdf, joint_origins
+from ttrl.numerics import xp as array_ops
+from ttrl.numerics.xp import NUMPY, TORCH, use_numpy
 
 _CONFIG_KEYS = {
     "name",
     "dh",
     "position_limits_deg",
     "velocity_limits_deg_s",
+    "velocity_scale",
     "home_deg",
     "base",
     "racket_offset",
@@ -215,9 +216,11 @@ class Arm:
 
         Required: ``dh`` (rows ``[d m, theta_offset deg, a m, alpha deg]``),
         ``position_limits_deg`` (``[n, 2]``), ``velocity_limits_deg_s`` (``[n]``), ``home_deg``.
-        Optional: ``base``/``racket_offset`` (``{position, rpy_deg}``), ``racket``
-        (``{radius, thickness}``), ``link_radius``, ``joint_names``, ``name``, ``workspace``
-        (the hitting workspace the limits are chosen for; documentation, not used here).
+        Optional: ``velocity_scale`` (> 0, default 1: multiplies every joint velocity
+        limit, e.g. a slower arm for Fig. 6's sweep), ``base``/``racket_offset``
+        (``{position, rpy_deg}``), ``racket`` (``{radius, thickness}``), ``link_radius``,
+        ``joint_names``, ``name``, ``workspace`` (the hitting workspace the limits are
+        chosen for; documentation, not used here).
         Errors are ``ValueError`` naming the config field.
         """
         if not isinstance(cfg, Mapping):
@@ -253,6 +256,8 @@ class Arm:
             raise ValueError(
                 f"config field 'velocity_limits_deg_s' must be positive, got {vel_deg}"
             )
+        scale = _positive(cfg.get("velocity_scale", 1.0), "config field 'velocity_scale'")
+        vel_deg = [v * scale for v in vel_deg]
         home = [math.radians(v) for v in _floats(cfg["home_deg"], "home_deg", n)]
         if not all(lo <= h <= hi for h, (lo, hi) in zip(home, limits, strict=True)):
             raise ValueError("config field 'home_deg' lies outside 'position_limits_deg'")
@@ -1008,7 +1013,7 @@ def _lm_solve(
     """Batched LM in coordinate-major layout from ``q [n, B]`` (inside the limits) towards
     ``p_t [3, B]`` and ``r_t [3, 3, B]`` (``r_t[k]`` = column k of the target rotation);
     ``limits`` = (lo, hi, wrap) as ``[n, 1]``. Returns ``(q [n, B], converged [B])``.
-    ``xp``: the array backend of every argument (:mod:`ttrl.kinematics.array_ops`).
+    ``xp``: the array backend of every argument (:mod:`ttrl.numerics.xp`).
     ``tail``: for CPU torch arrays, ``(rows, numpy chain, numpy limits)``: once at most
     ``rows`` rows are left the loop goes on on numpy views of its arrays (the same
     iteration; results still torch). Call inside ``np.errstate(all="ignore")``.

@@ -266,11 +266,11 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
         where = f"sweep job {i} of {len(jobs)} ({' '.join(job)}): " if multirun else ""
         try:
             cfg = _check_job(kind, job)
-            ident = repr(plain(cfg.agent)) + repr(plain(cfg.env))
+            ident = repr(plain(cfg.agent)) + repr(plain(cfg.env)) + repr(plain(cfg.get("robot")))
             try:
                 if ident not in problems:
                     problems[ident] = TableTennisProblem(
-                        cfg.agent, cfg.env, device=cfg.get("device", "cpu")
+                        cfg.agent, cfg.env, cfg.get("robot"), device=cfg.get("device", "cpu")
                     )
                 problem = problems[ident]
                 if kind == "train":

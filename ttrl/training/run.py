@@ -186,6 +186,7 @@ def run_training(
     problem = TableTennisProblem(
         cfg["agent"],
         cfg["env"],
+        cfg.get("robot"),
         device=cfg.get("device", "cpu"),
         include_target=None if state is None else state.get("include_target"),
     )
@@ -321,6 +322,7 @@ def _agent_from(cfg: Mapping[str, Any]) -> tuple[TableTennisProblem, Any, dict[s
         problem = TableTennisProblem(
             state["config"]["agent"],
             cfg["env"],
+            cfg.get("robot"),
             device=cfg.get("device", "cpu"),
             include_target=state.get("include_target"),
         )
@@ -342,7 +344,9 @@ def _agent_from(cfg: Mapping[str, Any]) -> tuple[TableTennisProblem, Any, dict[s
         if diff:
             log.info(f"note: evaluation env differs from the training env in: {', '.join(diff)}")
     else:
-        problem = TableTennisProblem(cfg["agent"], cfg["env"], device=cfg.get("device", "cpu"))
+        problem = TableTennisProblem(
+            cfg["agent"], cfg["env"], cfg.get("robot"), device=cfg.get("device", "cpu")
+        )
         if problem.learning:
             raise CheckpointError(f"agent {problem.name} needs checkpoint=<run dir or .pt file>")
         actor = None
