@@ -7,6 +7,7 @@
 defaults:
   - agent: model_based   # with a checkpoint the agent comes from the checkpoint
   - env: default         # its target is forced to the centre (the evaluation protocol)
+  - robot: paper_arm     # conf/robot/
   - _self_
   - override hydra/job_logging: stdout
   - override hydra/hydra_logging: disabled
