@@ -21,12 +21,13 @@ from gymnasium import spaces
 
 from ttrl import GYM_ENV_ID as ENV_ID
 from ttrl import register_gym
+from ttrl.envs.outcome import Termination
+from ttrl.planning import PlanStatus
 
 __all__ = ["ENV_ID", "TableTennisGymEnv", "register_gym"]
 
-# Outcome entries of ``TableTennisEnv``'s info that go into gymnasium's ``info``.
-_BOOL_INFO = ("hit", "returned", "passed_net", "net_hit", "feasible", "invalid_action")
-_REAL_INFO = ("distance", "net_height", "hit_time", "sigma", "launch_speed")
+# Codes in ``TableTennisEnv``'s info that gymnasium's ``info`` gives by name.
+_NAMED: dict[str, Any] = {"plan_reason": PlanStatus, "termination": Termination}
 
 
 def _space(spec: Any) -> spaces.Space[Any]:
@@ -101,9 +102,6 @@ class TableTennisGymEnv(gymnasium.Env[dict[str, np.ndarray], np.ndarray]):
         reward, ``terminated=True``, ``truncated=False`` and the outcome as ``info``."""
         import torch
 
-        from ttrl.envs.outcome import Termination
-        from ttrl.planning import PlanStatus
-
         if self._td is None:
             raise RuntimeError("step() before reset()")
         a = np.asarray(action, dtype=np.float32)
@@ -113,14 +111,21 @@ class TableTennisGymEnv(gymnasium.Env[dict[str, np.ndarray], np.ndarray]):
         td.set("action", torch.as_tensor(a, device=self.env.device).unsqueeze(0))
         nxt = self.env.step(td).get("next")
         raw = nxt.get("info")
-        info: dict[str, Any] = {k: bool(raw.get(k)[0, 0]) for k in _BOOL_INFO}
-        info.update({k: float(raw.get(k)[0, 0]) for k in _REAL_INFO})
-        info["landing_pos"] = raw.get("landing_pos")[0].cpu().numpy().astype(np.float64)
-        info["plan_reason"] = PlanStatus(int(raw.get("plan_reason")[0, 0])).name
-        info["termination"] = Termination(int(raw.get("termination")[0, 0])).name
-        info["reward_terms"] = {
-            k: float(raw.get(k)[0, 0]) for k in raw.keys() if str(k).startswith("r_")
-        }
+        info: dict[str, Any] = {}
+        terms: dict[str, float] = {}
+        for k in raw.keys():
+            v = raw.get(k)[0].detach().cpu()
+            if k in _NAMED:
+                info[k] = _NAMED[k](int(v.reshape(-1)[0])).name
+            elif v.numel() != 1:
+                info[k] = v.numpy().astype(np.float64)
+            elif v.dtype == torch.bool:
+                info[k] = bool(v)
+            elif str(k).startswith("r_"):
+                terms[k] = float(v)
+            else:
+                info[k] = float(v)
+        info["reward_terms"] = terms
         reward = float(nxt.get("reward")[0, 0])
         return self._obs(nxt), reward, True, False, info
 
