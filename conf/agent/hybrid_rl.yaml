@@ -27,25 +27,7 @@ action:
     magnitude_high_deg: [40.0, 30.0, 45.0]
     signs: [positive, target_y, -target_y]  # III-C-1: signs forced to face the target
 
-td3:   # ttrl.training.td3.TD3Config
-  hidden: [256, 256]
-  activation: relu
-  actor_lr: 1.0e-3
-  critic_lr: 1.0e-3
-  weight_decay: 0.0
-  batch_size: 256
-  buffer_size: 20000        # transitions; >= the longest run (8,000 episodes), so nothing is dropped
-  memmap_dir: null          # a folder: keep the replay buffer on disk (LazyMemmapStorage)
-  gamma: 0.99               # no effect: every episode is one terminal step (Q = reward)
-  tau: 0.005
-  policy_delay: 2
-  policy_noise: 0.2
-  noise_clip: 0.5
-  loss_function: l2
-  updates_per_episode: 1.0
-  init_random_episodes: 100
-  explore_std: 0.35          # normalised units; 0.2 and 0.5 learned less in 1,500 episodes
-  explore_sigma_init: 1.0
-  explore_sigma_end: 0.5
-  explore_anneal_episodes: 1500
+td3: {}   # ttrl.training.td3.TD3Config holds every default (chosen for this agent on validation
+          # runs, experiments/tune_rl.py); list here only what this agent overrides. Keys not
+          # listed are set from the command line with ++agent.td3.<key>=<value>.
 env_overrides: {}

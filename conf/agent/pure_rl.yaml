@@ -22,25 +22,6 @@ action:
     magnitude_high_deg: [40.0, 30.0, 45.0]
     signs: [positive, target_y, -target_y]  # III-C-1: signs forced to face the target
 
-td3:   # ttrl.training.td3.TD3Config
-  hidden: [256, 256]
-  activation: relu
-  actor_lr: 1.0e-3
-  critic_lr: 1.0e-3
-  weight_decay: 0.0
-  batch_size: 256
-  buffer_size: 20000        # transitions; >= the longest run (8,000 episodes), so nothing is dropped
-  memmap_dir: null
-  gamma: 0.99
-  tau: 0.005
-  policy_delay: 2
-  policy_noise: 0.2
-  noise_clip: 0.5
-  loss_function: l2
-  updates_per_episode: 1.0
-  init_random_episodes: 200
-  explore_std: 0.35          # as the hybrid agent (conf/agent/hybrid_rl.yaml)
-  explore_sigma_init: 1.0
-  explore_sigma_end: 0.5
-  explore_anneal_episodes: 4000
+td3:   # overrides of ttrl.training.td3.TD3Config (the defaults); others: ++agent.td3.<key>=<value>
+  explore_anneal_episodes: 4000   # noise scale 1.0 -> 0.5 over the Pure RL 4k budget
 env_overrides: {}

@@ -11,12 +11,12 @@ ROOT = Path(__file__).resolve().parents[2]
 EXPERIMENTS = ROOT / "experiments"
 
 # A tiny but real training run: 40 balls on the torch backend (conf/train/smoke.yaml) with a
-# small TD3 so the updates start within the budget.
+# small TD3 (20 uniformly random warm-up balls, then updates every batch).
 SMOKE = [
     "train=smoke",
-    "agent.td3.batch_size=16",
-    "agent.td3.init_random_episodes=20",
-    "agent.td3.hidden=[32,32]",
+    "++agent.td3.batch_size=16",
+    "++agent.td3.init_random_episodes=20",
+    "++agent.td3.hidden=[32,32]",
 ]
 
 

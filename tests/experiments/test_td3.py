@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 from ttrl.training.bandit import ContextualBanditEnv
 from ttrl.training.checkpoint import CheckpointError, load_checkpoint
@@ -86,3 +87,142 @@ def test_configs_are_validated() -> None:
         TrainSettings(episodes=105, env_batch=10)
     with pytest.raises(ValueError, match="episodes"):
         TrainSettings.from_mapping({"episodes": -5})
+
+
+def _td3_sections() -> list[tuple[str, dict]]:
+    """``(file, td3 section)`` of every agent and experiment YAML that has one."""
+    from omegaconf import OmegaConf
+
+    from ttrl.config import conf_dir
+
+    out = []
+    for path in sorted((conf_dir() / "agent").glob("*.yaml")):
+        td3 = OmegaConf.to_container(OmegaConf.load(path)).get("td3")
+        if td3 is not None:
+            out.append((f"agent/{path.name}", td3))
+    for path in sorted((conf_dir() / "experiment").glob("*.yaml")):
+        td3 = (OmegaConf.to_container(OmegaConf.load(path)).get("agent") or {}).get("td3")
+        if td3 is not None:
+            out.append((f"experiment/{path.name}", td3))
+    return out
+
+
+def test_yaml_td3_sections_only_override_dataclass_fields() -> None:
+    """Every td3 key in conf/ names a TD3Config field, and none restates its default (the
+    dataclass is the one source of defaults; the YAML holds deliberate overrides)."""
+    fields = {f.name: f.default for f in dataclasses.fields(TD3Config)}
+    sections = _td3_sections()
+    assert {"agent/hybrid_rl.yaml", "agent/pure_rl.yaml"} <= {name for name, _ in sections}
+    for name, td3 in sections:
+        assert set(td3) <= set(fields), (name, sorted(set(td3) - set(fields)))
+        for key, value in td3.items():
+            default = fields[key]
+            same = list(value) == list(default) if isinstance(default, tuple) else value == default
+            assert not same, f"{name}: td3.{key} = {value!r} restates the default"
+
+
+@pytest.mark.parametrize("agent", ["hybrid_rl", "pure_rl"])
+def test_composed_td3_is_dataclass_defaults_plus_yaml(agent: str) -> None:
+    """Composing conf/config.yaml with the agent gives, field by field, the YAML's value
+    where the agent overrides it and the dataclass default everywhere else."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from ttrl.config import conf_dir
+    from ttrl.training.problem import TableTennisProblem, plain
+
+    yaml_td3 = OmegaConf.to_container(OmegaConf.load(conf_dir() / "agent" / f"{agent}.yaml"))["td3"]
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = plain(compose("config", overrides=[f"agent={agent}"]))
+    td3 = TableTennisProblem(cfg["agent"], cfg["env"]).td3
+    assert td3 is not None
+    for f in dataclasses.fields(TD3Config):
+        got = getattr(td3, f.name)
+        want = yaml_td3.get(f.name, f.default)
+        if isinstance(got, tuple):
+            got, want = list(got), list(want)
+        assert got == want, (agent, f.name, got, want)
+    # A command-line override reaches the dataclass (++: the key need not be in the YAML).
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = plain(compose("config", overrides=[f"agent={agent}", "++agent.td3.actor_reg=0.25"]))
+    td3 = TableTennisProblem(cfg["agent"], cfg["env"]).td3
+    assert td3 is not None and td3.actor_reg == 0.25
+
+
+def test_actor_final_init_puts_the_untrained_policy_at_the_box_centre() -> None:
+    from torch import nn
+
+    from ttrl.training.td3 import make_actor
+
+    obs = TensorDict({"observation": torch.randn(64, 9) * 3}, [64])
+    zero = make_actor(9, 10, TD3Config(actor_final_init=0.0))
+    assert torch.equal(zero(obs.clone())["action"], torch.zeros(64, 10))
+    small = make_actor(9, 10, TD3Config(actor_final_init=3e-3))
+    last = [m for m in small.modules() if isinstance(m, nn.Linear)][-1]
+    assert float(last.weight.detach().abs().max()) <= 3e-3 and not last.bias.any()
+    hidden = obs["observation"]
+    for layer in list(small[0].module)[:-1]:  # up to the last hidden layer's output
+        hidden = layer(hidden)
+    # |tanh(W h)| <= |W h| <= 3e-3 * sum|h| per row (triangle inequality).
+    bound = 3e-3 * hidden.abs().sum(-1, keepdim=True)
+    assert (small(obs.clone())["action"].abs() <= bound + 1e-7).all()
+    torch_default = make_actor(9, 10, TD3Config(actor_final_init=None))
+    last = [m for m in torch_default.modules() if isinstance(m, nn.Linear)][-1]
+    assert float(last.weight.detach().abs().max()) > 3e-3  # kaiming-uniform bound 1/sqrt(256)
+
+
+def test_actor_reg_pulls_the_pre_tanh_output_to_zero() -> None:
+    """With a flat critic (output layer zero, frozen) only the regulariser moves the actor:
+    ``actor_reg`` reports mean(param^2) of the batch, which falls; with 0 the actor stays."""
+    from torch import nn
+
+    from ttrl.training.td3 import init_lazy, make_actor, make_critic, make_loss, td3_update
+
+    def run(reg: float) -> tuple[list[float], torch.Tensor, torch.Tensor]:
+        torch.manual_seed(0)
+        cfg = TD3Config(hidden=(32, 32), actor_final_init=None, actor_reg=reg)
+        n = 128
+        batch = TensorDict(
+            {
+                "observation": torch.randn(n, 4),
+                "action": torch.rand(n, 3) * 2 - 1,
+                "next": {
+                    "observation": torch.randn(n, 4),
+                    "reward": torch.randn(n, 1),
+                    "done": torch.ones(n, 1, dtype=torch.bool),
+                    "terminated": torch.ones(n, 1, dtype=torch.bool),
+                },
+            },
+            [n],
+        )
+        actor, critic = make_actor(4, 3, cfg), make_critic(4, 3, cfg)
+        init_lazy([actor, critic], batch)
+        last = [m for m in critic.modules() if isinstance(m, nn.Linear)][-1]
+        with torch.no_grad():
+            last.weight.zero_()
+        loss, target = make_loss(actor, critic, 3, cfg)
+        actor_opt = torch.optim.Adam(list(loss.actor_network_params.flatten_keys().values()))
+        frozen = torch.optim.SGD(list(loss.qvalue_network_params.flatten_keys().values()), lr=0)
+        before = actor(batch.select("observation").clone())["param"].detach()
+        regs = []
+        for _ in range(20):
+            out = td3_update(batch.clone(), loss, actor_opt, frozen, target, True, reg)
+            regs.append(out.get("actor_reg", float("nan")))
+        after = actor(batch.select("observation").clone())["param"].detach()
+        return regs, before, after
+
+    regs, before, after = run(1.0)
+    assert regs[0] == pytest.approx(float(before.pow(2).mean()), rel=1e-5)
+    assert float(after.pow(2).mean()) < 0.5 * float(before.pow(2).mean())
+    assert regs[-1] < regs[0]
+    _, before0, after0 = run(0.0)
+    assert torch.allclose(before0, after0)
+
+
+def test_learning_starts_delays_the_updates(tmp_path: Path) -> None:
+    td3 = dataclasses.replace(TD3, hidden=(16, 16), init_random_episodes=16, learning_starts=96)
+    s = dataclasses.replace(SETTINGS, episodes=128, checkpoint_every=128)
+    trainer = TD3Trainer(BanditProblem(td3), s, seed=0, run_dir=tmp_path)
+    trainer.train()
+    # Updates from the batch that reaches 96 episodes on: (128 - 96 + 16) * 0.5 (16 a batch).
+    assert trainer.updates == (128 - 96 + 16) // 2

@@ -45,7 +45,10 @@ REPLAY_KEYS = (
 
 @dataclass(frozen=True)
 class TD3Config:
-    """TD3 hyper-parameters (``td3:`` of ``conf/agent/{pure_rl,hybrid_rl}.yaml``).
+    """TD3 hyper-parameters: the one source of their defaults. The ``td3:`` section of
+    ``conf/agent/{pure_rl,hybrid_rl}.yaml`` lists only what an agent overrides; set any other
+    field from the command line with ``++agent.td3.<field>=<value>``. The defaults were chosen
+    on validation runs (training seeds 100-102, validation balls; ``experiments/tune_rl.py``).
 
     Attributes:
         hidden: hidden layer sizes of actor and critics (MLP).
@@ -63,6 +66,16 @@ class TD3Config:
         loss_function: l2 | l1 | smooth_l1 (critic regression).
         updates_per_episode: gradient steps per collected episode (UTD ratio).
         init_random_episodes: episodes with uniformly random actions before learning.
+        learning_starts: episodes collected before the first gradient step (and at least
+            ``init_random_episodes``); replay samples with replacement, so a batch may be
+            larger than the buffer.
+        actor_final_init: half-width of the uniform initialisation of the actor's output
+            layer weights, its bias zero (DDPG's 3e-3, Lillicrap et al. 2016): the untrained
+            policy outputs ~0, the centre of the action box (for the hybrid agent: the
+            model-based hit point and time). None keeps torch's default initialisation.
+        actor_reg: weight of the mean squared pre-tanh actor output added to the actor loss,
+            a pull towards the box centre that keeps the actor out of the tanh corners,
+            where the critic extrapolates from few balls and the gradient vanishes.
         explore_std: exploration noise std (normalised units) at sigma = 1.
         explore_sigma_init, explore_sigma_end, explore_anneal_episodes: linear annealing of
             the noise scale by ``AdditiveGaussianModule``.
@@ -70,8 +83,8 @@ class TD3Config:
 
     hidden: tuple[int, ...] = (256, 256)
     activation: str = "relu"
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
     weight_decay: float = 0.0
     batch_size: int = 256
     buffer_size: int = 20_000
@@ -83,8 +96,11 @@ class TD3Config:
     noise_clip: float = 0.5
     loss_function: str = "l2"
     updates_per_episode: float = 1.0
-    init_random_episodes: int = 100
-    explore_std: float = 0.2
+    init_random_episodes: int = 0
+    learning_starts: int = 0
+    actor_final_init: float | None = 3e-3
+    actor_reg: float = 1.0
+    explore_std: float = 0.35
     explore_sigma_init: float = 1.0
     explore_sigma_end: float = 0.5
     explore_anneal_episodes: int = 1500
@@ -106,10 +122,19 @@ class TD3Config:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"td3.{name}: expected an int >= 1, got {v!r}")
-        if not (isinstance(self.init_random_episodes, int) and self.init_random_episodes >= 0):
+        for name in ("init_random_episodes", "learning_starts"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+                raise ValueError(f"td3.{name}: expected an int >= 0, got {v!r}")
+        if self.actor_final_init is not None and not (
+            math.isfinite(self.actor_final_init) and self.actor_final_init >= 0
+        ):
             raise ValueError(
-                f"td3.init_random_episodes: expected an int >= 0, got {self.init_random_episodes!r}"
+                f"td3.actor_final_init: expected null or a number >= 0, "
+                f"got {self.actor_final_init!r}"
             )
+        if not (math.isfinite(self.actor_reg) and self.actor_reg >= 0):
+            raise ValueError(f"td3.actor_reg: expected a number >= 0, got {self.actor_reg!r}")
         if not self.tau <= 1:
             raise ValueError(f"td3.tau: expected <= 1, got {self.tau}")
 
@@ -131,9 +156,12 @@ class TD3Config:
             "explore_std",
             "explore_sigma_init",
             "explore_sigma_end",
+            "actor_reg",
         ):
             if name in kw:
                 kw[name] = float(kw[name])
+        if kw.get("actor_final_init") is not None:
+            kw["actor_final_init"] = float(kw["actor_final_init"])
         return cls(**kw)
 
 
@@ -145,7 +173,8 @@ def unit_action_spec(act_dim: int, device: torch.device | str = "cpu") -> Bounde
 def make_actor(
     obs_dim: int, act_dim: int, cfg: TD3Config, device: torch.device | str = "cpu"
 ) -> TensorDictSequential:
-    """Deterministic actor: ``observation -> MLP -> tanh -> action`` in [-1, 1]."""
+    """Deterministic actor: ``observation -> MLP -> tanh -> action`` in [-1, 1] (the
+    pre-tanh output is kept as ``param``); ``cfg.actor_final_init`` sets its output layer."""
     net = MLP(
         in_features=obs_dim,
         out_features=act_dim,
@@ -153,6 +182,11 @@ def make_actor(
         activation_class=_ACTIVATIONS[cfg.activation],
         device=device,
     )
+    if cfg.actor_final_init is not None:
+        last = [m for m in net.modules() if isinstance(m, nn.Linear)][-1]
+        with torch.no_grad():
+            last.weight.uniform_(-cfg.actor_final_init, cfg.actor_final_init)
+            last.bias.zero_()
     return TensorDictSequential(
         TensorDictModule(net, in_keys=["observation"], out_keys=["param"]),
         TanhModule(in_keys=["param"], out_keys=["action"], spec=unit_action_spec(act_dim, device)),
@@ -258,8 +292,10 @@ def td3_update(
     critic_opt: torch.optim.Optimizer,
     target_update: SoftUpdate,
     update_actor: bool,
+    actor_reg: float = 0.0,
 ) -> dict[str, float]:
-    """One TD3 step: critic regression, and every ``policy_delay`` steps the actor and targets."""
+    """One TD3 step: critic regression, and every ``policy_delay`` steps the actor and targets
+    (the actor loss plus ``actor_reg`` times the mean squared pre-tanh output)."""
     q_loss, q_info = loss.value_loss(batch)
     critic_opt.zero_grad(set_to_none=True)
     q_loss.backward()
@@ -270,6 +306,13 @@ def td3_update(
             out[key] = float(q_info[key].detach().float().mean())
     if update_actor:
         a_loss, _ = loss.actor_loss(batch)
+        if actor_reg > 0:
+            actor = loss.actor_network
+            obs = batch.select(*actor.in_keys, strict=False)
+            with loss.actor_network_params.to_module(actor):
+                param = actor(obs).get("param")
+            out["actor_reg"] = float(param.detach().pow(2).mean())
+            a_loss = a_loss + actor_reg * param.pow(2).mean()
         actor_opt.zero_grad(set_to_none=True)
         a_loss.backward()
         actor_opt.step()

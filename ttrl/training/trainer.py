@@ -283,10 +283,7 @@ class TD3Trainer:
             self.explore[1].step(n)
             self.episodes += n
             self.batches += 1
-            # Learning starts once the buffer holds a full batch: updates on a handful of balls
-            # drive the actor into the tanh corners (hybrid, 1,500 episodes: 79/61 % hit/return
-            # when starting after 100 balls, 90/78 % after 256).
-            ready = self.episodes >= cfg.init_random_episodes and len(self.replay) >= cfg.batch_size
+            ready = self.episodes >= max(cfg.init_random_episodes, cfg.learning_starts)
             if ready:
                 self.update_credit += n * cfg.updates_per_episode
                 k = int(math.floor(self.update_credit + 1e-9))
@@ -302,6 +299,7 @@ class TD3Trainer:
                             self.critic_opt,
                             self.target_update,
                             self.updates % cfg.policy_delay == 0,
+                            cfg.actor_reg,
                         )
                     )
             bar.update(n)
@@ -342,7 +340,7 @@ class TD3Trainer:
                 self.logger.log_histogram(
                     "train/sigma_hist", torch.as_tensor(window["sigma"]), step=step, bins="auto"
                 )
-        for key in ("loss_qvalue", "loss_actor", "pred_value", "target_value"):
+        for key in ("loss_qvalue", "loss_actor", "actor_reg", "pred_value", "target_value"):
             vals = [d[key] for d in losses if key in d]
             if vals:
                 m[f"train/{key}"] = float(np.mean(vals))

@@ -1,0 +1,102 @@
+"""Validation runs for choosing the learning agents' TD3 settings (issue 11's protocol).
+
+Trains an agent on training seeds (default 100-102, never the Table III seeds 0-4) and
+evaluates each run's deterministic actor on validation balls drawn with ``--val-seed``
+(default 7, never the evaluation seed 2024), target fixed at the centre as in V-A-2. Prints
+one JSON line per run and the mean over seeds; ``--out`` appends them to a JSONL file.
+
+    python experiments/tune_rl.py +experiment=hybrid_rl_300
+    python experiments/tune_rl.py +experiment=pure_rl_4k agent.td3.updates_per_episode=2 \
+        --seeds 100 101 102 --val-episodes 1000 --out tune.jsonl
+
+Everything after the options is a Hydra override of ``conf/config.yaml``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from hydra import compose, initialize_config_dir
+
+from ttrl.config import conf_dir
+from ttrl.training.problem import TableTennisProblem, plain
+from ttrl.training.trainer import TD3Trainer, TrainSettings
+
+EVAL_SEED = 2024  # Table III's evaluation balls: never used here
+
+
+def run(overrides: list[str], seed: int, val_seed: int, val_episodes: int) -> dict:
+    """Train one run and evaluate it on the validation balls."""
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = plain(compose("config", overrides=[*overrides, f"seed={seed}"]))
+    cfg["train"].update(threads=1, progress=False, eval_episodes=0)
+    torch.set_num_threads(1)
+    settings = TrainSettings.from_mapping(cfg["train"])
+    problem = TableTennisProblem(cfg["agent"], cfg["env"])
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = TD3Trainer(problem, settings, seed, tmp)
+        trainer.train()
+        t_train = time.perf_counter() - t0
+        res = trainer.evaluate(val_episodes, val_seed, settings.eval_batch)
+        env = problem.make_env(settings.eval_batch, val_seed, evaluation=True)
+        with torch.no_grad():
+            a = trainer.actor(env.reset()).get("action")
+        env.close()
+    return {
+        "overrides": overrides,
+        "seed": seed,
+        "val_seed": val_seed,
+        "episodes": settings.episodes,
+        "hit": round(100 * res.hit_rate, 1),
+        "ret": round(100 * res.return_rate, 1),
+        "dist_cm": round(100 * res.distance_mean, 1) if res.returns else None,
+        "sigma": round(res.sigma_mean, 3),
+        "act_abs": round(float(a.abs().mean()), 2),  # mean |a| of the actor (0 = box centre)
+        "act_sat": round(float((a.abs() > 0.9).float().mean()), 2),  # share of |a| > 0.9
+        "train_s": round(t_train, 1),
+        "total_s": round(time.perf_counter() - t0, 1),
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[100, 101, 102])
+    p.add_argument("--val-seed", type=int, default=7)
+    p.add_argument("--val-episodes", type=int, default=1000)
+    p.add_argument("--out", type=Path, default=None, help="JSONL file to append to")
+    args, overrides = p.parse_known_args()
+    if args.val_seed == EVAL_SEED:
+        p.error(f"--val-seed {EVAL_SEED} is the evaluation set; choose another")
+    rows = []
+    for seed in args.seeds:
+        row = run(overrides, seed, args.val_seed, args.val_episodes)
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+        if args.out:
+            with args.out.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+    summary = {
+        "overrides": overrides,
+        "seeds": args.seeds,
+        **{
+            k: round(float(np.mean([r[k] for r in rows if r[k] is not None])), 1)
+            for k in ("hit", "ret", "dist_cm", "train_s", "total_s")
+            if any(r[k] is not None for r in rows)
+        },
+        "ret_per_seed": [r["ret"] for r in rows],
+    }
+    print("MEAN " + json.dumps(summary), flush=True)
+    if args.out:
+        with args.out.open("a") as f:
+            f.write("MEAN " + json.dumps(summary) + "\n")
+
+
+if __name__ == "__main__":
+    main()
