@@ -1,12 +1,13 @@
 """Validation runs for choosing the learning agents' TD3 settings (issue 11's protocol).
 
 Trains an agent on training seeds (default 100-102, never the Table III seeds 0-4) and
-evaluates each run's deterministic actor on validation balls drawn with ``--val-seed``
-(default 7, never the evaluation seed 2024), target fixed at the centre as in V-A-2. Prints
-one JSON line per run and the mean over seeds; ``--out`` appends them to a JSONL file.
+evaluates each run's deterministic actor on validation balls (the ``validation`` ball stream
+of :func:`ttrl.training.evaluation.batch_seed`, seed ``--val-seed``: disjoint from every
+training and evaluation ball), target fixed at the centre as in V-A-2. Prints one JSON line
+per run and the mean over seeds; ``--out`` appends them to a JSONL file.
 
     python experiments/tune_rl.py +experiment=hybrid_rl_300
-    python experiments/tune_rl.py +experiment=pure_rl_4k agent.td3.updates_per_episode=2 \
+    python experiments/tune_rl.py +experiment=pure_rl_4k ++agent.td3.updates_per_episode=2 \
         --seeds 100 101 102 --val-episodes 1000 --out tune.jsonl
 
 Everything after the options is a Hydra override of ``conf/config.yaml``.
@@ -25,10 +26,9 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from ttrl.config import conf_dir
+from ttrl.training.evaluation import rollout_batches, summarise
 from ttrl.training.problem import TableTennisProblem, plain
 from ttrl.training.trainer import TD3Trainer, TrainSettings
-
-EVAL_SEED = 2024  # Table III's evaluation balls: never used here
 
 
 def run(overrides: list[str], seed: int, val_seed: int, val_episodes: int) -> dict:
@@ -44,8 +44,9 @@ def run(overrides: list[str], seed: int, val_seed: int, val_episodes: int) -> di
         trainer = TD3Trainer(problem, settings, seed, tmp)
         trainer.train()
         t_train = time.perf_counter() - t0
-        res = trainer.evaluate(val_episodes, val_seed, settings.eval_batch)
         env = problem.make_env(settings.eval_batch, val_seed, evaluation=True)
+        arrays = rollout_batches(env, trainer.actor, val_episodes, val_seed, stream="validation")
+        res = summarise(arrays)
         with torch.no_grad():
             a = trainer.actor(env.reset()).get("action")
         env.close()
@@ -72,8 +73,6 @@ def main() -> None:
     p.add_argument("--val-episodes", type=int, default=1000)
     p.add_argument("--out", type=Path, default=None, help="JSONL file to append to")
     args, overrides = p.parse_known_args()
-    if args.val_seed == EVAL_SEED:
-        p.error(f"--val-seed {EVAL_SEED} is the evaluation set; choose another")
     rows = []
     for seed in args.seeds:
         row = run(overrides, seed, args.val_seed, args.val_episodes)

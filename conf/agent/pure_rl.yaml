@@ -23,5 +23,12 @@ action:
     signs: [positive, target_y, -target_y]  # III-C-1: signs forced to face the target
 
 td3:   # overrides of ttrl.training.td3.TD3Config (the defaults); others: ++agent.td3.<key>=<value>
+  # Pure RL keeps its earlier settings: the box centre is no prior here (a = 0 returns 7 %),
+  # and the defaults chosen for the hybrid agent measured worse on validation balls (4k,
+  # seed 100: 31.4 % return; README "Training the learning agents").
+  actor_final_init: null          # torch's default initialisation of the output layer
+  actor_reg: 0.0
+  init_random_episodes: 200       # uniformly random warm-up balls
+  learning_starts: 256            # first update once the buffer holds one batch
   explore_anneal_episodes: 4000   # noise scale 1.0 -> 0.5 over the Pure RL 4k budget
 env_overrides: {}
