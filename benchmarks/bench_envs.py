@@ -24,6 +24,7 @@ from collections import defaultdict
 import torch
 
 import ttrl.envs.env as env_module
+from ttrl.config import load_config
 from ttrl.envs import TableTennisEnv
 from ttrl.envs.config import EnvConfig
 from ttrl.envs.launch import sample_launch
@@ -54,9 +55,12 @@ class _Timed:
             self.seconds += time.perf_counter() - t
 
 
-def throughput(backend: str, n: int, repeats: int) -> dict[str, float]:
-    """Episodes per second of a full reset + step, and of the simulator part alone."""
-    env = TableTennisEnv({"backend": backend, "target": "random"}, batch_size=n, seed=0)
+def throughput(backend: str, n: int, repeats: int, world: str = "default") -> dict[str, float]:
+    """Episodes per second of a full reset + step, and of the simulator part alone, in the
+    ``conf/env/<world>.yaml`` world (``default``: the motor model, crashes and latency;
+    ``ideal``: the closed-form execution)."""
+    cfg = {**load_config("env", world), "backend": backend, "target": "random"}
+    env = TableTennisEnv(cfg, batch_size=n, seed=0)
     timed = _Timed(env.simulator)
     env.simulator = timed
     td = env.reset()  # warm-up
@@ -90,7 +94,7 @@ _STAGES = {
     "observe": "observation noise + state estimate",
     "select_hit_point": "hit-point prediction",
     "plan_swing": "planning (plan_swing)",
-    "track": "tracking (executed arm motion)",
+    "track": "tracking (executed arm motion: the motor model)",
 }
 
 
@@ -116,11 +120,16 @@ def _timed_stages(env: TableTennisEnv, seconds: dict[str, float]):
             setattr(env_module, name, timed(label, saved[name]))
         sim.observe = timed("simulator: true ball flight (reset)", saved_sim["observe"])
         sim.run = timed("simulator: stroke execution (step)", saved_sim["run"])
+        crash = env.crash_check
+        if crash is not None:
+            crash.first_crash = timed("crash check (executed motion vs table)", crash.first_crash)
         yield
     finally:
         for name, fn in saved.items():
             setattr(env_module, name, fn)
         del sim.observe, sim.run
+        if env.crash_check is not None:
+            del env.crash_check.first_crash
 
 
 def stages(n: int, repeats: int) -> tuple[dict[str, float], float]:
@@ -233,45 +242,24 @@ def main() -> None:
     n_t, r_t = (256, 1) if args.quick else (1024, 3)
     n_agree = 100 if args.quick else 1000
 
-    pb = throughput("pybullet", n_pb, r_pb)
-    tt = throughput("torch", n_t, r_t)
     print(f"## Throughput (torch threads: {args.threads}; the heuristic stroke is not timed)\n")
+    print("World `default` (the motor model, crashes, latency) and `ideal` (`conf/env/ideal.yaml`:")
+    print("the closed-form execution before issue 11), both measured in this run.\n")
+    rows = []
+    for world in ("ideal", "default"):
+        pb = throughput("pybullet", n_pb, r_pb, world)
+        tt = throughput("torch", n_t, r_t, world)
+        for name, n, r in (("pybullet (1 process)", n_pb, pb), ("torch", n_t, tt)):
+            rows.append([world, name, str(n), str(r["episodes"]), f"{r['eps']:.1f}",
+                         f"{r['sim_eps']:.1f}", f"{r['hit']:.3f}"])  # fmt: skip
+        ratio, sim_ratio = tt["eps"] / pb["eps"], tt["sim_eps"] / pb["sim_eps"]
+        rows.append([world, "**ratio torch / pybullet**", "", "", f"**{ratio:.1f}x**",
+                     f"**{sim_ratio:.1f}x**", ""])  # fmt: skip
     _table(
-        [
-            "backend",
-            "batch",
-            "episodes",
-            "episodes/s (reset + step)",
-            "simulator-only episodes/s",
-            "hit rate",
-        ],
-        [
-            [
-                "pybullet (1 process)",
-                str(n_pb),
-                str(pb["episodes"]),
-                f"{pb['eps']:.1f}",
-                f"{pb['sim_eps']:.1f}",
-                f"{pb['hit']:.3f}",
-            ],
-            [
-                "torch",
-                str(n_t),
-                str(tt["episodes"]),
-                f"{tt['eps']:.1f}",
-                f"{tt['sim_eps']:.1f}",
-                f"{tt['hit']:.3f}",
-            ],
-            [
-                "**ratio torch / pybullet**",
-                "",
-                "",
-                f"**{tt['eps'] / pb['eps']:.1f}x**",
-                f"**{tt['sim_eps'] / pb['sim_eps']:.1f}x**",
-                "",
-            ],
-        ],
-    )
+        ["world", "backend", "batch", "episodes", "episodes/s (reset + step)",
+         "simulator-only episodes/s", "hit rate"],
+        rows,
+    )  # fmt: skip
 
     per, whole = stages(n_t, r_t)
     print(f"\n## Torch backend: time per batch of {n_t} by stage\n")

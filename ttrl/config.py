@@ -11,7 +11,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf
 
 
 def conf_dir() -> Path:
@@ -32,7 +32,26 @@ def load_config(group: str, name: str) -> dict[str, Any]:
     if not path.is_file():
         choices = sorted(p.stem for p in (conf_dir() / group).glob("*.yaml"))
         raise FileNotFoundError(f"no config {group}/{name}.yaml; choices: {choices}")
-    cfg = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    raw = OmegaConf.load(path)
+    # A defaults list of configs of the same group (as Hydra composes it): each merged in
+    # order, this file's own keys at ``_self_`` (last when absent).
+    defaults = raw.pop("defaults", None) if isinstance(raw, DictConfig) else None
+    if defaults is not None:
+        parts, own = [], False
+        for entry in defaults:
+            if entry == "_self_":
+                parts.append(raw)
+                own = True
+            elif isinstance(entry, str):
+                parts.append(OmegaConf.create(load_config(group, entry)))
+            else:
+                raise ValueError(
+                    f"{group}/{name}.yaml: defaults entries must be config names, got {entry!r}"
+                )
+        if not own:
+            parts.append(raw)
+        raw = OmegaConf.merge(*parts)
+    cfg = OmegaConf.to_container(raw, resolve=True)
     assert isinstance(cfg, dict)
     return cfg
 

@@ -29,7 +29,12 @@ vision:                 # IV-A, II-B-2
   rate: 63.0            # Hz
   n_obs: 7
   noise_std: 0.002      # m, Gaussian, per coordinate
-  latency: 0.0          # s, last frame -> stroke start (the real pipeline: ~0.0155)
+  # s, last frame -> stroke start, measured, not assumed: the camera pipeline after the
+  # frame's mid-exposure (IV-A: half the 6.5 ms exposure + 12 ms grab + 3.5 ms detection =
+  # 18.75 ms) plus one ball's decision time (7 positions -> estimate, hit point, action,
+  # plan_swing at B = 1), p50 19.6 ms CPU on one core (p99 27.5 ms;
+  # benchmarks/bench_decision.py, 300 balls): 38.35 ms. conf/env/ideal.yaml: 0.
+  latency: 0.03835
   dropout: 0.0          # probability a frame is lost
   first_frame: [0.0, 0.015873015873015872]  # s after launch (camera phase, one period)
   order: [1, 1, 2]      # estimate_state polynomial orders x, y, z
@@ -39,7 +44,26 @@ tracking:               # IV-B: 200 Hz interpolation mode
   interpolation: cubic  # cubic (Hermite, positions + velocities) | linear
   delay: 0.0            # s, dead time before the first waypoint
   time_constant: 0.005  # s, first-order lag of the joints (0: exact tracking)
-  saturate_speed: true  # joints never exceed the robot's velocity limits (no-safety plans lag)
+  saturate_speed: true  # closed-form model only (actuator off): a speed limiter on the stream
+
+actuator:               # the motors' limits on the executed motion (ttrl/envs/actuator.py)
+  enabled: true         # false: the closed-form lag above (conf/env/ideal.yaml)
+  rate: 1000.0          # Hz, integration of each joint (5 substeps of the 200 Hz stream)
+  # s from rest to the speed limit at full acceleration: A_i = V_i / accel_time (V_i: the
+  # robot's velocity_limits_deg_s, IV-B). The paper gives no torques or accelerations for its
+  # motors. Assumption: 50 ms, i.e. A = 63-77 rad/s^2. Reasoning: the paper's safe planner
+  # scales its swings for joint speed only and they ran on the real arm, so the motors must
+  # deliver the accelerations of speed-limited swings; the safe model-based swings here need
+  # at most 9.1 V/s (p50 6.8; 110 ms to full speed), so 50 ms leaves them a factor ~2, the
+  # usual margin of a servo sized for its load. Not tuned to any table: the sweep over
+  # 25 / 50 / 100 / 200 ms (and the ideal world) is in the README (Execution section).
+  accel_time: 0.05
+  stop_at_limits: true  # brake at the acceleration limit to stop on the position limits
+
+crash:                  # a stroke touching the table ends the episode as CRASH (ttrl/envs/crash.py)
+  enabled: true
+  link_radius: null     # m, links' radius around their centre lines (null: the robot's link_radius)
+  check_rate: 1000.0    # Hz, finest samples near the table (coarser where no point can reach it)
 
 reward:                 # III-C-3; weights are ours (the paper gives none)
   w_hit: 1.0

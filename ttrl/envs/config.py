@@ -105,8 +105,10 @@ class VisionConfig:
         rate: ball positions per second (63 Hz: 12 ms grab + 3.5 ms detection) [Hz].
         n_obs: positions fed to ``estimate_state`` (the paper's 7).
         noise_std: Gaussian noise on each coordinate of each position [m].
-        latency: time from the last frame to the start of the stroke (processing and
-            communication) [s]; the model-based prediction does not know about it.
+        latency: time from the last frame to the start of the stroke [s]: the camera
+            pipeline after the exposure and the decision (estimate, hit point, plan); the
+            value and its measurement are in ``conf/env/default.yaml``. ``pred_hit_time``
+            and the action's ``T_h`` count from the stroke start (last frame + latency).
         dropout: probability that a frame has no detection; the first ``n_obs`` detected
             frames are used, so the window gets longer.
         first_frame: time of the first frame after the launch, drawn uniformly [s]
@@ -117,7 +119,7 @@ class VisionConfig:
     rate: float = 63.0
     n_obs: int = 7
     noise_std: float = 0.002
-    latency: float = 0.0
+    latency: float = 0.03835
     dropout: float = 0.0
     first_frame: Range = (0.0, 1.0 / 63.0)
     order: tuple[int, int, int] = (1, 1, 2)
@@ -177,6 +179,73 @@ class TrackingConfig:
             raise ValueError(
                 f"tracking.saturate_speed: expected true or false, got {self.saturate_speed!r}"
             )
+
+
+@dataclass
+class ActuatorConfig:
+    """The motors' limits on the executed motion (:mod:`ttrl.envs.actuator`): what a real
+    joint does with a command it cannot follow. Off (``enabled: false``, the idealised world
+    of ``conf/env/ideal.yaml``), the joints follow the 200 Hz reference through the exact
+    first-order lag of :class:`TrackingConfig` (and its speed limiter).
+
+    On, each joint is integrated at ``rate`` with piecewise-constant acceleration: the
+    first-order lag's velocity command (``tracking.time_constant``) clipped to the joint's
+    speed limit (the robot's ``velocity_limits_deg_s``, IV-B), reached at most at the joint's
+    acceleration limit ``A_i = V_i / accel_time``, and braked so that the joint stops on its
+    position limit instead of passing it. A lagging joint catches up only as fast as these
+    limits allow.
+
+    Attributes:
+        enabled: apply the motor model (False: the closed-form lag of ``tracking``).
+        rate: integration rate [Hz], a multiple of ``tracking.waypoint_rate``.
+        accel_time: time a joint takes from rest to its speed limit at full acceleration
+            [s]; the acceleration limits are ``V_i / accel_time``. The paper gives no motor
+            torques or accelerations; the assumption and its sensitivity sweep are in
+            ``conf/env/default.yaml`` and the README.
+        stop_at_limits: brake (at the acceleration limit) so that no joint passes its
+            position limit; False: position limits are not enforced by the motor model.
+    """
+
+    enabled: bool = True
+    rate: float = 1000.0
+    accel_time: float = 0.05
+    stop_at_limits: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("enabled", "stop_at_limits"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(
+                    f"actuator.{name}: expected true or false, got {getattr(self, name)!r}"
+                )
+        self.rate = _positive("actuator.rate", self.rate)
+        self.accel_time = _positive("actuator.accel_time", self.accel_time)
+
+
+@dataclass
+class CrashConfig:
+    """A stroke that touches the table crashes (:mod:`ttrl.envs.crash`): the episode ends as
+    ``Termination.CRASH``, never a hit.
+
+    Attributes:
+        enabled: check the executed motion against the table (False: the arm passes through).
+        link_radius: radius of the arm's links around their centre lines [m]; null: the
+            robot's ``link_radius`` (its URDF cylinders). A link point over the table
+            footprint closer than this to the table top touches it. The racket touches when
+            its disc's lowest point is below the top over the footprint.
+        check_rate: rate of the finest crash samples [Hz] (1 kHz: the PyBullet step),
+            where a point may be within reach of the table (coarser elsewhere).
+    """
+
+    enabled: bool = True
+    link_radius: float | None = None
+    check_rate: float = 1000.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise ValueError(f"crash.enabled: expected true or false, got {self.enabled!r}")
+        if self.link_radius is not None:
+            self.link_radius = _positive("crash.link_radius", self.link_radius, allow_zero=True)
+        self.check_rate = _positive("crash.check_rate", self.check_rate)
 
 
 @dataclass
@@ -395,6 +464,8 @@ class EnvConfig:
     launch: LaunchConfig = field(default_factory=LaunchConfig)
     vision: VisionConfig = field(default_factory=VisionConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
+    crash: CrashConfig = field(default_factory=CrashConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     target_region: TargetConfig = field(default_factory=TargetConfig)
     action: ActionConfig = field(default_factory=ActionConfig)
@@ -417,6 +488,24 @@ class EnvConfig:
             "dt": 0.005,
             **{k: float(v) for k, v in self.hit_point.items()},
         }
+        if self.actuator.enabled:
+            sub = self.actuator.rate / self.tracking.waypoint_rate
+            if sub < 1 or abs(sub - round(sub)) > 1e-6:
+                raise ValueError(
+                    "actuator.rate: expected an integer multiple of tracking.waypoint_rate "
+                    f"({self.tracking.waypoint_rate} Hz), got {self.actuator.rate}"
+                )
+            if self.tracking.time_constant < 1.0 / self.actuator.rate:
+                raise ValueError(
+                    "tracking.time_constant: the motor model (actuator.enabled) integrates the "
+                    f"lag at actuator.rate and needs it >= 1 / rate = {1.0 / self.actuator.rate} s,"
+                    f" got {self.tracking.time_constant}"
+                )
+            if self.actuator.accel_time < 2.0 / self.actuator.rate:
+                raise ValueError(
+                    "actuator.accel_time: expected >= 2 / actuator.rate (a joint may not reach "
+                    f"full speed within one step), got {self.actuator.accel_time}"
+                )
         # Build the models once here so a bad override fails at construction, by name.
         self.ball_model()
         self.predictor_model()
@@ -484,6 +573,8 @@ _SECTIONS = {
     "launch": LaunchConfig,
     "vision": VisionConfig,
     "tracking": TrackingConfig,
+    "actuator": ActuatorConfig,
+    "crash": CrashConfig,
     "reward": RewardConfig,
     "target_region": TargetConfig,
     "action": ActionConfig,

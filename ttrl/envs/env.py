@@ -9,6 +9,7 @@ Keys, shapes and units: :class:`TableTennisEnv`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -20,7 +21,9 @@ from torchrl.envs import EnvBase
 
 from ttrl.agents.model_based import HitPoint, select_hit_point
 from ttrl.config import load_config
+from ttrl.envs.actuator import Motor
 from ttrl.envs.config import EnvConfig
+from ttrl.envs.crash import CrashCheck
 from ttrl.envs.launch import Launch, sample_launch
 from ttrl.envs.outcome import Outcome, Termination
 from ttrl.envs.reward import TERMS, reward_terms
@@ -57,6 +60,10 @@ INFO_KEYS = (
     "invalid_action",
     "termination",
     "launch_speed",
+    "crashed",
+    "exec_error",
+    "speed_excess",
+    "accel_excess",
     *TERMS,
 )
 
@@ -222,6 +229,16 @@ class TableTennisEnv(EnvBase):
         self._gen = torch.Generator()
         self._gen.manual_seed(int(torch.randint(0, 2**62, (1,))) if seed is None else int(seed))
         self.simulator = make_simulator(cfg_, self.arm, self.ball_model)
+        self.motor = (
+            Motor.from_config(self.arm, cfg_.actuator, cfg_.tracking.time_constant)
+            if cfg_.actuator.enabled
+            else None
+        )
+        self.crash_check = (
+            CrashCheck(self.arm, cfg_.crash, self.planner_config.table)
+            if cfg_.crash.enabled
+            else None
+        )
         self._episode: Episode | None = None
         self.last_step: StepRecord | None = None
         self._make_specs()
@@ -256,6 +273,10 @@ class TableTennisEnv(EnvBase):
             hit_time=real(1),
             sigma=real(1),
             launch_speed=real(1),
+            crashed=flag(),
+            exec_error=real(1),
+            speed_excess=real(1),
+            accel_excess=real(1),
             plan_reason=Categorical(
                 n=len(PlanStatus), shape=(*b, 1), dtype=torch.int64, device=self.device
             ),
@@ -340,7 +361,8 @@ class TableTennisEnv(EnvBase):
                 "ball_vel": ep.obs.est_vel.to(f32),
                 "target": ep.target.to(f32),
                 "pred_hit_pos": hp.pos.to(f32),
-                "pred_hit_time": hp.time.to(f32).unsqueeze(-1),
+                # From the stroke start (last frame + latency), the clock of the action's T_h.
+                "pred_hit_time": (hp.time - self.config.vision.latency).to(f32).unsqueeze(-1),
                 "pred_ball_vel": hp.ball_vel.to(f32),
                 "pred_valid": hp.valid.unsqueeze(-1),
                 "q_init": ep.q_init.to(f32),
@@ -396,20 +418,33 @@ class TableTennisEnv(EnvBase):
         plan = plan_swing(self.arm, ep.q_init, HitAction.from_tensor(action), self.planner_config)
         plan_start = ep.obs.t_now + cfg.vision.latency
         # The motion only as far as the simulator reads it (the torch backend: the end of
-        # the incoming play, ~1.1 s instead of the 1.6 s horizon). No-safety plans may trip
-        # the motor speed limiter, whose choice of interpolation per row looks at the whole
-        # stream: they keep the full horizon, so the cut never changes a motion.
-        until = self.simulator.arm_until(ep.launch) if plan.safe else cfg.sim.horizon
+        # the incoming play, ~1.1 s instead of the 1.6 s horizon). Without the motor model,
+        # no-safety plans may trip the speed limiter, whose choice of interpolation per row
+        # looks at the whole stream: they keep the full horizon, so the cut never changes a
+        # motion (the motor model is causal: a cut never changes what comes before it).
+        arm_until = self.simulator.arm_until(ep.launch)
+        until = arm_until if (plan.safe or self.motor is not None) else cfg.sim.horizon
         motion = track(
             plan,
             plan_start,
             cfg.tracking,
             until=until,
             velocity_limits=self.arm.velocity_limits,
+            motor=self.motor,
         )
         run = executed & (plan.feasible | (not cfg.miss_if_infeasible))
         outcome = self.simulator.run(ep.launch, motion, run)
         outcome.mark_not_executed(~run)
+        crashed = torch.zeros_like(run)
+        if self.crash_check is not None and bool(run.any()):
+            rows = run.nonzero().squeeze(-1)
+            t_stop = torch.full((rows.numel(),), arm_until, dtype=torch.float64)
+            t_crash = torch.full_like(plan_start, math.inf, dtype=torch.float64)
+            t_crash[rows] = self.crash_check.first_crash(motion.index(rows), t_stop)
+            crashed = torch.isfinite(t_crash)
+            outcome.mark_crashed(crashed, t_crash)
+        self._exec_stats = _execution_stats(plan, plan_start, motion, run, self.arm, self.motor)
+        self._crashed = crashed
         self.last_step = StepRecord(ep, action, run, plan, plan_start, motion, outcome)
         return self._step_output(ep, outcome, plan, invalid)
 
@@ -439,6 +474,10 @@ class TableTennisEnv(EnvBase):
                 "invalid_action": invalid.unsqueeze(-1),
                 "termination": outcome.termination.unsqueeze(-1),
                 "launch_speed": col(ep.launch.speed),
+                "crashed": self._crashed.unsqueeze(-1),
+                "exec_error": col(self._exec_stats[0]),
+                "speed_excess": col(self._exec_stats[1]),
+                "accel_excess": col(self._exec_stats[2]),
                 **{k: col(v) for k, v in terms.items()},
             },
             batch_size=self.batch_size,
@@ -460,6 +499,43 @@ class TableTennisEnv(EnvBase):
             super().close(raise_if_closed=raise_if_closed)
         except TypeError:  # pragma: no cover - older signature
             super().close()
+
+
+def _execution_stats(
+    plan: SwingPlan,
+    plan_start: torch.Tensor,
+    motion: ArmMotion,
+    run: torch.Tensor,
+    arm: Arm,
+    motor: Motor | None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(exec_error, speed_excess, accel_excess)`` ``[N]`` of executed rows (0 elsewhere):
+    the largest joint deviation of the executed motion from the plan at the planned hit
+    time [rad], and the plan's largest joint speed and acceleration over the whole swing
+    over the motors' limits (> 1: beyond them; accel 0 without the motor model), sampled
+    every 5 ms."""
+    n = plan.batch_size
+    dt = torch.float64
+    zero = torch.zeros(n, dtype=dt, device=plan_start.device)
+    rows = run.nonzero().squeeze(-1)
+    if rows.numel() == 0:
+        return zero, zero.clone(), zero.clone()
+    sub = plan.select(rows)
+    t_hit = sub.t_hit.to(dt)
+    q_exec, _ = motion.state_of(rows, plan_start[rows].to(dt) + t_hit, velocity=False)
+    err = (q_exec - sub.q_hit.to(q_exec)).abs().amax(-1)
+    dur = sub.duration.to(dt)
+    k = max(2, int(math.ceil(float(dur.max()) / 0.005)) + 1)
+    ts = torch.linspace(0.0, 1.0, k, dtype=dt, device=dur.device).unsqueeze(0) * dur.unsqueeze(-1)
+    _, qd, qdd = sub.sample(ts, derivatives=2)
+    vel = arm.velocity_limits.to(qd)
+    acc = motor.accel.to(qd) if motor is not None else None
+    speed_x = (qd.abs() / vel).flatten(1).amax(-1)
+    accel_x = (qdd.abs() / acc).flatten(1).amax(-1) if acc is not None else torch.zeros_like(err)
+    out = (zero.clone(), zero.clone(), zero.clone())
+    for o, v in zip(out, (err, speed_x, accel_x), strict=True):
+        o[rows] = v.to(o)
+    return out
 
 
 def make_env(

@@ -19,6 +19,7 @@ class Termination(IntEnum):
     OUT = 4  # hit, then left the table plane outside the footprint without a bounce
     TIMEOUT = 5  # hit, and nothing happened within the post-hit horizon
     NOT_EXECUTED = 6  # invalid action or infeasible plan with miss_if_infeasible: no stroke
+    CRASH = 7  # the racket or arm touched the table during the executed stroke (never a hit)
 
     @classmethod
     def name_of(cls, code: int) -> str:
@@ -99,6 +100,18 @@ class Outcome:
             v = getattr(self, f.name)
             if f.name == "termination":
                 v[rows] = int(Termination.NOT_EXECUTED)
+            else:
+                v[rows] = 0
+
+    def mark_crashed(self, rows: torch.Tensor, times: torch.Tensor) -> None:
+        """Episodes ``rows`` (bool mask) end in a crash at ``times [N]`` since launch [s]:
+        whatever the ball did, no hit, no return (the stroke hit the table)."""
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "termination":
+                v[rows] = int(Termination.CRASH)
+            elif f.name == "end_time":
+                v[rows] = times[rows].to(v)
             else:
                 v[rows] = 0
 

@@ -12,7 +12,8 @@ solution ``q(s) = p(s) + (q_0 - p(0)) exp(-s / tau)`` with the particular soluti
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
@@ -21,6 +22,9 @@ import torch
 from ttrl.envs.config import TrackingConfig
 from ttrl.envs.geometry import use_kernels
 from ttrl.planning import SwingPlan
+
+if TYPE_CHECKING:
+    from ttrl.envs.actuator import Motor
 
 # Rows per block of the per-waypoint arithmetic: a block's [rows, K, 6] float64 arrays stay
 # in the CPU cache, several times faster than whole-batch passes over them at K ~ 200.
@@ -46,10 +50,11 @@ class ArmMotion:
             constant reference q_rest, no branch needed). Rows of swings ``table_rows`` (all
             N0 swings when None).
         lag: ``[N0, K + 3, 6]`` the joint positions after the lag at the interval starts
-            [rad], rows as ``table`` (the two rest records hold knot K). Apart from
-            ``table`` so that neither exceeds glibc's 32 MiB mmap threshold at N = 1024:
-            a larger block is mapped fresh on every allocation, and its first write then
-            pays a page fault per 4 KiB.
+            [rad], rows as ``table`` (the two rest records hold knot K); unread and may be
+            empty (``[N0, 0, 6]``) without a lag (``tau`` 0, e.g. the motor model's
+            motion). Apart from ``table`` so that neither exceeds glibc's 32 MiB mmap
+            threshold at N = 1024: a larger block is mapped fresh on every allocation, and
+            its first write then pays a page fault per 4 KiB.
         linear: ``[N]`` bool, rows whose reference interpolates the waypoints linearly
             (``interpolation: linear``, or saturated by the speed limiter); cubic Hermite
             on positions and velocities otherwise.
@@ -95,6 +100,8 @@ class ArmMotion:
     @property
     def knots(self) -> torch.Tensor:
         """``[N, K + 1, 6]`` joint positions at the interval starts after the lag [rad]."""
+        if self.tau == 0.0 and self.lag.shape[1] == 0:
+            return self.waypoints
         lag = self.lag if self.table_rows is None else self.lag[self.table_rows]
         return lag[:, :-2]
 
@@ -273,7 +280,8 @@ def _state_kernel(table, lag, start, q_rest, linear, rows, t_rows, t, h, w, velo
         rec = idx + (1 if idx >= k else 0)
         lin = linear[r]
         ex = math.exp(s * w[7]) if tau > 0.0 else 0.0
-        r0, r1, knot = table[tr, rec], table[tr, rec + 1], lag[tr, rec]  # views: cheaper
+        r0, r1 = table[tr, rec], table[tr, rec + 1]  # views: cheaper
+        knot = lag[tr, rec] if tau > 0.0 else r0  # no lag: ``lag`` may be empty
         for j in range(6):
             p0, v0, p1, v1 = r0[j], r0[6 + j], r1[j], r1[6 + j]
             slope = (p1 - p0) / h
@@ -699,6 +707,7 @@ def track(
     cfg: TrackingConfig,
     until: float | None = None,
     velocity_limits: torch.Tensor | None = None,
+    motor: Motor | None = None,
 ) -> ArmMotion:
     """The executed motion of ``plan`` whose time 0 is at ``start [N]`` (since launch) [s].
 
@@ -712,7 +721,15 @@ def track(
 
     ``velocity_limits [6]`` (rad/s), when given and ``cfg.saturate_speed``, rate-limits the
     stream to them (:func:`_rate_limit`).
+
+    ``motor`` (``actuator.enabled``): the joints are integrated through the motors' speed,
+    acceleration and position limits instead (:meth:`ttrl.envs.actuator.Motor.execute`),
+    with the lag ``motor.tau``, towards this reference without lag or speed limiter; the
+    motion has the motor's step as ``h`` and no lag of its own.
     """
+    if motor is not None:
+        ref_cfg = replace(cfg, time_constant=0.0, saturate_speed=False)
+        return motor.execute(track(plan, start, ref_cfg, until=until), until=until)
     h = 1.0 / cfg.waypoint_rate
     dtype = torch.float64
     q_rest = plan.q_init.to(dtype)

@@ -315,6 +315,11 @@ class Arm:
         return self._racket_thickness
 
     @property
+    def link_radius(self) -> float:
+        """Radius of the links around their centre lines (the URDF's cylinders) [m]."""
+        return self._link_radius
+
+    @property
     def position_limits(self) -> torch.Tensor:
         """``[n, 2]`` float64 lower/upper joint limits [rad]."""
         return self._position_limits.clone()
