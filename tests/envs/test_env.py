@@ -41,13 +41,20 @@ INFO = {
     "invalid_action": (1,),
     "termination": (1,),
     "launch_speed": (1,),
+    "crashed": (1,),
+    "exec_error": (1,),
+    "speed_excess": (1,),
+    "accel_excess": (1,),
     "r_hit": (1,),
     "r_net": (1,),
     "r_height": (1,),
     "r_land": (1,),
     "r_distance": (1,),
 }
-BOOL = {"pred_valid", "hit", "returned", "passed_net", "net_hit", "feasible", "invalid_action"}
+BOOL = {
+    "pred_valid", "hit", "returned", "passed_net", "net_hit", "feasible", "invalid_action",
+    "crashed",
+}  # fmt: skip
 INT = {"plan_reason", "termination"}
 
 
@@ -273,6 +280,7 @@ def test_motion_cut_at_arm_until_changes_no_outcome() -> None:
         e.config.tracking,
         until=None,
         velocity_limits=e.arm.velocity_limits,
+        motor=e.motor,
     )
     assert full.waypoints.shape[1] > rec.motion.waypoints.shape[1]  # the cut did cut
     again = e.simulator.run(rec.episode.launch, full, rec.executed)
@@ -306,7 +314,7 @@ def test_cpu_kernels_and_torch_ops_give_the_same_episodes(monkeypatch) -> None:
         monkeypatch.setattr(geometry, "CPU_KERNELS", kernels)
         motion = track(
             rec.plan, rec.plan_start, e.config.tracking, until=until,
-            velocity_limits=e.arm.velocity_limits,
+            velocity_limits=e.arm.velocity_limits, motor=e.motor,
         )  # fmt: skip
         e.simulator._memo = None  # the incoming flight again, too
         runs[kernels] = (motion, e.simulator.run(rec.episode.launch, motion, rec.executed))
@@ -319,3 +327,21 @@ def test_cpu_kernels_and_torch_ops_give_the_same_episodes(monkeypatch) -> None:
         assert torch.equal(getattr(out_k, name), getattr(out_t, name)), name
     for name in ("hit_time", "hit_pos", "landing_pos", "ball_vel_out", "racket_vel", "end_time"):
         torch.testing.assert_close(getattr(out_k, name), getattr(out_t, name), atol=1e-9, rtol=0)
+
+
+def test_stroke_starts_after_the_latency() -> None:
+    """``vision.latency`` after the last frame the stroke starts; ``pred_hit_time`` counts
+    from that start (the action's clock), the arm rests until then."""
+    lat = 0.04
+    e = TableTennisEnv({"vision": {"latency": lat}, "target": "center"}, batch_size=16, seed=0)
+    td = e.reset()
+    ep = e.episode
+    assert ep is not None
+    expected = (ep.hit_point.time - lat).to(torch.float32)
+    torch.testing.assert_close(td["pred_hit_time"].squeeze(-1), expected)
+    td["action"] = scripted_action(td, e.arm, e.ball_model)
+    e.step(td)
+    rec = e.last_step
+    torch.testing.assert_close(rec.plan_start, ep.obs.t_now + lat, atol=1e-12, rtol=0)
+    q, _ = rec.motion.state(rec.plan_start - 1e-6)
+    torch.testing.assert_close(q, ep.q_init, atol=0, rtol=0)

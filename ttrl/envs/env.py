@@ -176,7 +176,8 @@ class TableTennisEnv(EnvBase):
         (latest = 0, earlier negative) [s]; ``ball_pos [N, 3]``, ``ball_vel [N, 3]`` the
         state estimated from them at the latest frame (b_init, bdot_init); ``target [N, 2]``
         landing target b_tgt; ``pred_hit_pos [N, 3]``, ``pred_hit_time [N, 1]`` (s from the
-        latest frame), ``pred_ball_vel [N, 3]``, ``pred_valid [N, 1]`` bool: the model-based
+        stroke start = latest frame + ``vision.latency``, the action's clock),
+        ``pred_ball_vel [N, 3]``, ``pred_valid [N, 1]`` bool: the model-based
         hitting point (``select_hit_point``); ``q_init [N, 6]`` [rad]; ``info`` (below; zeros
         after ``reset``).
 
@@ -190,7 +191,11 @@ class TableTennisEnv(EnvBase):
     to target [m] (0 unless returned); ``net_height`` [N, 1] ball-centre clearance over the
     net top at x = 0 [m]; ``hit_time`` [N, 1] contact time from the latest frame [s] (0
     without a hit); ``sigma`` [N, 1]; ``plan_reason`` [N, 1] int64 (``PlanStatus``);
-    ``termination`` [N, 1] int64 (``Termination``); ``launch_speed`` [N, 1] [m/s]; the
+    ``termination`` [N, 1] int64 (``Termination``; ``CRASH``: the executed stroke touched
+    the table); ``launch_speed`` [N, 1] [m/s]; ``crashed`` bool [N, 1]; ``exec_error`` [N, 1]
+    largest joint deviation of the executed motion from the plan at its hit time [rad];
+    ``speed_excess``, ``accel_excess`` [N, 1] the plan's largest joint speed / acceleration
+    over the motors' limits (> 1: beyond them; accel 0 without ``actuator``); the
     reward terms ``r_hit``, ``r_net``, ``r_height``, ``r_land``, ``r_distance`` [N, 1].
 
     Args:
