@@ -1,16 +1,12 @@
-"""Decision time of one ball on one CPU core (issue 11: the stroke's start latency).
+"""One ball's decision latency: 7 noisy samples to a planned swing, one ball at a time.
 
-From the 7 observed positions of one ball to a planned swing, as the real system would run
-it at B = 1: ``estimate_state`` (II-B-2), ``select_hit_point`` (III-B), the model-based
-agent's action (eq. 3) and ``plan_swing`` (III-D), on the balls of the evaluation protocol
-(``conf/env/default.yaml``'s launches and vision, target at the centre). Reported: p50, p90,
-p99 and max over the balls, after a warm-up, in wall time and in the thread's CPU time (on
-a busy machine the wall time includes waiting for a core; the CPU time is what one free core
-needs). ``conf/env/default.yaml``'s ``vision.latency`` adds the CPU p50 to the camera
-pipeline's latency.
+The model-based pipeline per ball, as the robot would run it: ``estimate_state`` on the
+seven observed positions, ``select_hit_point`` (prediction over 1.5 s), the agent's
+``act`` (phi_bvp by ``solve_bvp`` and eq. 3), ``plan_swing``. Balls from the environment's
+launch distribution and vision model; one torch thread. Prints p50 / p90 / p99 and the
+stages' medians [ms]; the target is p99 <= 20 ms (issue 12).
 
-    python benchmarks/bench_decision.py            # 300 balls
-    python benchmarks/bench_decision.py --balls 1000
+    python benchmarks/bench_decision.py [--balls 300]
 """
 
 from __future__ import annotations
@@ -21,46 +17,70 @@ import time
 import numpy as np
 import torch
 
-from ttrl.agents.model_based import ModelBasedAgent, select_hit_point
+from ttrl.agents.hit_point import select_hit_point
+from ttrl.agents.model_based import ModelBasedAgent
 from ttrl.envs import TableTennisEnv
+from ttrl.envs.launch import sample_launch
+from ttrl.envs.vision_model import frame_times, observe
 from ttrl.physics import estimate_state
 from ttrl.planning import plan_swing
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--balls", type=int, default=300)
-    parser.add_argument("--warmup", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=2024)
-    args = parser.parse_args()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--balls", type=int, default=300)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
     torch.set_num_threads(1)
-    env = TableTennisEnv({"target": "center"}, batch_size=args.balls + args.warmup, seed=args.seed)
-    ep = env.sample_episode()
+    env = TableTennisEnv({"target": "random"}, batch_size=args.balls, seed=args.seed)
     cfg = env.config
+    gen = torch.Generator().manual_seed(args.seed)
+    n = args.balls
+    launch = sample_launch(n, cfg.launch, env.ball_model, gen)
+    times = frame_times(n, cfg.vision, gen)
+    obs = observe(env.simulator.observe(launch, times), times, cfg.vision, gen)
+    rel = obs.times - obs.times[:, -1:]
+    target = torch.zeros(n, 2, dtype=torch.float64)
+    target[:, 0] = 0.9
     agent = ModelBasedAgent(model=env.predictor_model, arm=env.arm)
-    times, cpu = [], []
-    with torch.inference_mode():
-        for i in range(args.balls + args.warmup):
-            t_obs, pos = ep.obs.times[i : i + 1], ep.obs.pos[i : i + 1]
-            q0, target = ep.q_init[i : i + 1], ep.target[i : i + 1]
-            start, start_cpu = time.perf_counter(), time.thread_time()
-            b_pos, b_vel = estimate_state(t_obs, pos, cfg.vision.order)
-            hp = select_hit_point(
-                b_pos, b_vel, env.arm, q0, env.predictor_model, env.planner_config,
-                horizon=cfg.hit_point["horizon"], dt=cfg.hit_point["dt"],
-            )  # fmt: skip
-            action, _, _ = agent.act(hp, target, q0)
-            plan_swing(env.arm, q0, action, env.planner_config)
-            if i >= args.warmup:
-                times.append(time.perf_counter() - start)
-                cpu.append(time.thread_time() - start_cpu)
-    for name, values in (("wall", times), ("CPU (this thread)", cpu)):
-        ms = np.array(values) * 1e3
-        p50, p90, p99 = np.percentile(ms, [50, 90, 99])
-        print(
-            f"decision time, {name}, {len(ms)} balls, B = 1, 1 thread: p50 {p50:.1f} ms, "
-            f"p90 {p90:.1f} ms, p99 {p99:.1f} ms, max {ms.max():.1f} ms"
-        )
+    q_init = env.arm.home.unsqueeze(0)
+    hp = cfg.hit_point
+    stages = np.zeros((n, 4))
+    total = np.zeros(n)
+    cpu = np.zeros(n)  # the thread's CPU time: what one free core needs on a busy machine
+
+    def one(i: int) -> None:
+        c0 = time.thread_time()
+        t0 = time.perf_counter()
+        p, v = estimate_state(rel[i : i + 1], obs.pos[i : i + 1], order=cfg.vision.order)
+        t1 = time.perf_counter()
+        hit = select_hit_point(
+            p, v, env.arm, q_init, env.predictor_model, env.planner_config,
+            horizon=hp["horizon"], dt=hp["dt"],
+        )  # fmt: skip
+        t2 = time.perf_counter()
+        action, _, _ = agent.act(hit, target[i : i + 1], q_init)
+        t3 = time.perf_counter()
+        plan_swing(env.arm, q_init, action, env.planner_config)
+        t4 = time.perf_counter()
+        stages[i] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
+        total[i] = t4 - t0
+        cpu[i] = time.thread_time() - c0
+
+    for i in range(min(20, n)):  # warm-up: caches, kernels loaded
+        one(i)
+    for i in range(n):
+        one(i)
+    ms = total * 1e3
+    p50, p90, p99 = np.percentile(ms, [50, 90, 99])
+    med = np.median(stages, 0) * 1e3
+    print(f"decision, {n} balls, one thread: p50 {p50:.2f} ms, p90 {p90:.2f}, p99 {p99:.2f}")
+    c50, c90, c99 = np.percentile(cpu * 1e3, [50, 90, 99])
+    print(f"decision CPU time (this thread): p50 {c50:.2f} ms, p90 {c90:.2f}, p99 {c99:.2f}")
+    print(
+        f"stage medians [ms]: estimate {med[0]:.2f}, hit point {med[1]:.2f}, "
+        f"act (BVP + eq. 3 + spin) {med[2]:.2f}, plan_swing {med[3]:.2f}"
+    )
 
 
 if __name__ == "__main__":

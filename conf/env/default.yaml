@@ -5,7 +5,6 @@
 backend: torch          # torch (batched, beyond the paper) | pybullet (reference simulator)
 contact: analytic       # analytic: eq. (2) at the contact event | engine: PyBullet's response (pybullet only)
 target: random          # random (training, V-A-1) | center (evaluation, V-A-2)
-robot: paper_arm        # conf/robot/<name>.yaml
 miss_if_infeasible: true  # an infeasible plan leaves the arm at rest: recorded as a miss
 
 ball: {}                # BallModel overrides for the simulated ball (gravity, drag, k_table, k_racket, radius, mass)
@@ -32,9 +31,9 @@ vision:                 # IV-A, II-B-2
   # s, last frame -> stroke start, measured, not assumed: the camera pipeline after the
   # frame's mid-exposure (IV-A: half the 6.5 ms exposure + 12 ms grab + 3.5 ms detection =
   # 18.75 ms) plus one ball's decision time (7 positions -> estimate, hit point, action,
-  # plan_swing at B = 1), p50 19.6 ms CPU on one core (p99 27.5 ms;
-  # benchmarks/bench_decision.py, 300 balls): 38.35 ms. conf/env/ideal.yaml: 0.
-  latency: 0.03835
+  # plan_swing at B = 1), p50 19.35 ms CPU time on one core (p99 30.3 ms;
+  # benchmarks/bench_decision.py, 300 balls): 38.1 ms. conf/env/ideal.yaml: 0.
+  latency: 0.0381
   dropout: 0.0          # probability a frame is lost
   first_frame: [0.0, 0.015873015873015872]  # s after launch (camera phase, one period)
   order: [1, 1, 2]      # estimate_state polynomial orders x, y, z

@@ -119,7 +119,7 @@ class VisionConfig:
     rate: float = 63.0
     n_obs: int = 7
     noise_std: float = 0.002
-    latency: float = 0.03835
+    latency: float = 0.0381
     dropout: float = 0.0
     first_frame: Range = (0.0, 1.0 / 63.0)
     order: tuple[int, int, int] = (1, 1, 2)
@@ -442,7 +442,6 @@ class EnvConfig:
         contact: ``analytic`` (eq. 2 at the contact event, both backends) or ``engine``
             (PyBullet's own contact response; pybullet backend only).
         target: ``random`` (training) or ``center`` (evaluation) landing target.
-        robot: name of the ``conf/robot`` arm.
         miss_if_infeasible: an infeasible plan leaves the arm at rest and the episode is
             recorded as a miss (no credit for a ball that bounces off the resting racket).
         ball: overrides of :class:`ttrl.physics.BallModel` for the simulated (true) ball.
@@ -455,7 +454,6 @@ class EnvConfig:
     backend: str = "torch"
     contact: str = "analytic"
     target: str = "random"
-    robot: str = "paper_arm"
     miss_if_infeasible: bool = True
     ball: dict[str, Any] = field(default_factory=dict)
     predictor_ball: dict[str, Any] | None = None
