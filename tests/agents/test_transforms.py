@@ -26,7 +26,7 @@ def _old_prediction(env: TableTennisEnv) -> dict[str, torch.Tensor]:
     f32 = torch.float32
     return {
         "pred_hit_pos": hit.pos.to(f32),
-        "pred_hit_time": hit.time.to(f32).unsqueeze(-1),
+        "pred_hit_time": (hit.time - env.config.vision.latency).to(f32).unsqueeze(-1),
         "pred_ball_vel": hit.ball_vel.to(f32),
         "pred_valid": hit.valid.unsqueeze(-1),
     }

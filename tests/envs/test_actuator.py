@@ -11,11 +11,11 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ttrl.envs import geometry
 from ttrl.envs.actuator import Motor
 from ttrl.envs.config import ActuatorConfig, TrackingConfig
 from ttrl.envs.tracking import ArmMotion, track
 from ttrl.kinematics import Arm
+from ttrl.numerics import reference_path
 
 F64 = torch.float64
 ARM = Arm.default()
@@ -108,12 +108,11 @@ def adversarial(kind: str, amp: float, freq: float, seed: int, n: int = 3, k: in
 def test_limits_hold_on_adversarial_commands(kind, amp, freq, seed, accel_time, kernels) -> None:
     q, qd = adversarial(kind, amp, freq, seed)
     m = motor(accel_time)
-    old = geometry.CPU_KERNELS
-    geometry.CPU_KERNELS = kernels
-    try:
+    if kernels:
         ex = m.execute(reference(q, qd))
-    finally:
-        geometry.CPU_KERNELS = old
+    else:
+        with reference_path():
+            ex = m.execute(reference(q, qd))
     check_limits(m, ex)
 
 
@@ -123,14 +122,9 @@ def test_kernel_and_torch_ops_agree() -> None:
     alone above)."""
     q, qd = adversarial("random_walk", 2.0, 1.0, 7, n=4)
     m = motor(0.025, stop=False)
-    old = geometry.CPU_KERNELS
-    try:
-        geometry.CPU_KERNELS = True
-        a = m.execute(reference(q, qd), until=0.9)
-        geometry.CPU_KERNELS = False
+    a = m.execute(reference(q, qd), until=0.9)
+    with reference_path():
         b = m.execute(reference(q, qd), until=0.9)
-    finally:
-        geometry.CPU_KERNELS = old
     torch.testing.assert_close(a.table, b.table, atol=1e-12, rtol=0)
 
 

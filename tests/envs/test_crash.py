@@ -10,12 +10,13 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ttrl.envs import TableTennisEnv, geometry
+from ttrl.envs import TableTennisEnv
 from ttrl.envs.config import CrashConfig
 from ttrl.envs.crash import CrashCheck
 from ttrl.envs.outcome import Termination
 from ttrl.frames import Table
 from ttrl.kinematics import Arm
+from ttrl.numerics import reference_path
 
 F64 = torch.float64
 ARM = Arm.default()
@@ -79,12 +80,8 @@ def test_kernel_and_torch_clearance_agree() -> None:
 
 def test_kernels_off_finds_the_same_crashes() -> None:
     env = _env("torch")
-    old = geometry.CPU_KERNELS
-    try:
-        geometry.CPU_KERNELS = False
+    with reference_path():
         info_t = _into_table(env)
-    finally:
-        geometry.CPU_KERNELS = old
     assert info_t["crashed"].squeeze(-1).tolist() == [True, False]
 
 

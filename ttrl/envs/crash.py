@@ -33,8 +33,10 @@ from ttrl.envs.tracking import ArmMotion
 from ttrl.frames import Table
 from ttrl.kinematics import Arm
 
-# Largest spacing of the checked points along a link [m].
-_LINK_SPACING = 0.05
+# Largest spacing of the checked points along a link [m]: the clearance changes at most as
+# fast as the point moves along the link, so a touch between two points is missed only if it
+# is shallower than half the spacing (5 mm).
+_LINK_SPACING = 0.01
 # Each interval is resampled this many times finer where a point may reach the table, from
 # _FINE**_LEVELS check periods down to one.
 _FINE = 5
