@@ -28,6 +28,7 @@ import ttrl.agents.transforms as transforms_module
 import ttrl.envs.env as env_module
 from ttrl.agents.scripted import scripted_action
 from ttrl.agents.transforms import HitPointTransform
+from ttrl.config import load_config
 from ttrl.envs import TableTennisEnv
 from ttrl.envs.config import EnvConfig
 from ttrl.envs.launch import sample_launch
@@ -64,9 +65,12 @@ def predicting(cfg: dict, n: int, seed: int) -> TransformedEnv:
     return TransformedEnv(base, HitPointTransform.from_env(base))
 
 
-def throughput(backend: str, n: int, repeats: int) -> dict[str, float]:
-    """Episodes per second of a full reset + step, and of the simulator part alone."""
-    env = predicting({"backend": backend, "target": "random"}, n, 0)
+def throughput(backend: str, n: int, repeats: int, world: str = "default") -> dict[str, float]:
+    """Episodes per second of a full reset + step, and of the simulator part alone, in the
+    ``conf/env/<world>.yaml`` world (``default``: the motor model, crashes and latency;
+    ``ideal``: the closed-form execution)."""
+    cfg = {**load_config("env", world), "backend": backend, "target": "random"}
+    env = predicting(cfg, n, 0)
     timed = _Timed(env.base_env.simulator)
     env.base_env.simulator = timed
     td = env.reset()  # warm-up
@@ -100,7 +104,7 @@ _STAGES = {
     (env_module, "observe"): "observation noise + state estimate",
     (transforms_module, "select_hit_point"): "hit-point prediction",
     (env_module, "plan_swing"): "planning (plan_swing)",
-    (env_module, "track"): "tracking (executed arm motion)",
+    (env_module, "track"): "tracking (executed arm motion: the motor model)",
 }
 
 
@@ -126,11 +130,16 @@ def _timed_stages(env: TransformedEnv, seconds: dict[str, float]):
             setattr(module, name, timed(label, saved[module, name]))
         sim.observe = timed("simulator: true ball flight (reset)", saved_sim["observe"])
         sim.run = timed("simulator: stroke execution (step)", saved_sim["run"])
+        crash = env.base_env.crash_check
+        if crash is not None:
+            crash.first_crash = timed("crash check (executed motion vs table)", crash.first_crash)
         yield
     finally:
         for (module, name), fn in saved.items():
             setattr(module, name, fn)
         del sim.observe, sim.run
+        if env.base_env.crash_check is not None:
+            del env.base_env.crash_check.first_crash
 
 
 def stages(n: int, repeats: int) -> tuple[dict[str, float], float]:
@@ -242,45 +251,24 @@ def main() -> None:
     n_t, r_t = (256, 1) if args.quick else (1024, 3)
     n_agree = 100 if args.quick else 1000
 
-    pb = throughput("pybullet", n_pb, r_pb)
-    tt = throughput("torch", n_t, r_t)
     print(f"## Throughput (torch threads: {args.threads}; the heuristic stroke is not timed)\n")
+    print("World `default` (the motor model, crashes, latency) and `ideal` (`conf/env/ideal.yaml`:")
+    print("the closed-form execution before issue 11), both measured in this run.\n")
+    rows = []
+    for world in ("ideal", "default"):
+        pb = throughput("pybullet", n_pb, r_pb, world)
+        tt = throughput("torch", n_t, r_t, world)
+        for name, n, r in (("pybullet (1 process)", n_pb, pb), ("torch", n_t, tt)):
+            rows.append([world, name, str(n), str(r["episodes"]), f"{r['eps']:.1f}",
+                         f"{r['sim_eps']:.1f}", f"{r['hit']:.3f}"])  # fmt: skip
+        ratio, sim_ratio = tt["eps"] / pb["eps"], tt["sim_eps"] / pb["sim_eps"]
+        rows.append([world, "**ratio torch / pybullet**", "", "", f"**{ratio:.1f}x**",
+                     f"**{sim_ratio:.1f}x**", ""])  # fmt: skip
     _table(
-        [
-            "backend",
-            "batch",
-            "episodes",
-            "episodes/s (reset + step)",
-            "simulator-only episodes/s",
-            "hit rate",
-        ],
-        [
-            [
-                "pybullet (1 process)",
-                str(n_pb),
-                str(pb["episodes"]),
-                f"{pb['eps']:.1f}",
-                f"{pb['sim_eps']:.1f}",
-                f"{pb['hit']:.3f}",
-            ],
-            [
-                "torch",
-                str(n_t),
-                str(tt["episodes"]),
-                f"{tt['eps']:.1f}",
-                f"{tt['sim_eps']:.1f}",
-                f"{tt['hit']:.3f}",
-            ],
-            [
-                "**ratio torch / pybullet**",
-                "",
-                "",
-                f"**{tt['eps'] / pb['eps']:.1f}x**",
-                f"**{tt['sim_eps'] / pb['sim_eps']:.1f}x**",
-                "",
-            ],
-        ],
-    )
+        ["world", "backend", "batch", "episodes", "episodes/s (reset + step)",
+         "simulator-only episodes/s", "hit rate"],
+        rows,
+    )  # fmt: skip
 
     per, whole = stages(n_t, r_t)
     print(f"\n## Torch backend: time per batch of {n_t} by stage\n")

@@ -31,7 +31,8 @@ class HitPointTransform(Transform):
     """Writes the model-based hitting point of each ball on reset and step (section III-B).
 
     Output keys (float32 unless stated, world frame, SI): ``pred_hit_pos [N, 3]`` (p_h),
-    ``pred_hit_time [N, 1]`` (T_h from the latest frame) [s], ``pred_ball_vel [N, 3]``
+    ``pred_hit_time [N, 1]`` (T_h from the stroke start: the latest frame + ``latency``, the
+    action's clock) [s], ``pred_ball_vel [N, 3]``
     (bdot_h), ``pred_valid [N, 1]`` bool (False: no candidate; see :class:`HitPoint`).
     A single-step env returns the reset observation again with the step: the last result
     is kept and reused while ``ball_state`` and ``q_init`` are unchanged.
@@ -42,6 +43,8 @@ class HitPointTransform(Transform):
         planner_cfg: the planner whose hitting-position checks a candidate must pass.
         horizon: prediction horizon T_pred [s].
         dt: prediction sample period [s].
+        latency: time from the latest frame to the stroke start [s] (the env's
+            ``vision.latency``: the system knows its own pipeline delay).
     """
 
     def __init__(
@@ -51,6 +54,7 @@ class HitPointTransform(Transform):
         planner_cfg: PlannerConfig | None = None,
         horizon: float = 1.5,
         dt: float = 0.005,
+        latency: float = 0.0,
     ) -> None:
         super().__init__(in_keys=[STATE_KEY, Q_INIT_KEY], out_keys=list(PRED_KEYS))
         self.arm = arm
@@ -58,16 +62,23 @@ class HitPointTransform(Transform):
         self.planner_cfg = planner_cfg
         self.horizon = float(horizon)
         self.dt = float(dt)
+        self.latency = float(latency)
         self._last: tuple[torch.Tensor, torch.Tensor, HitPoint] | None = None
 
     @classmethod
     def from_env(cls, env: Any) -> HitPointTransform:
         """The transform with the settings of a ``TableTennisEnv`` (duck-typed: its ``arm``,
-        ``predictor_model``, ``planner_config`` and ``config.hit_point``), the prediction the
-        env computed itself before this transform existed."""
+        ``predictor_model``, ``planner_config``, ``config.hit_point`` and
+        ``config.vision.latency``), the prediction the env computed itself before this
+        transform existed."""
         hp = env.config.hit_point
         return cls(
-            env.arm, env.predictor_model, env.planner_config, horizon=hp["horizon"], dt=hp["dt"]
+            env.arm,
+            env.predictor_model,
+            env.planner_config,
+            horizon=hp["horizon"],
+            dt=hp["dt"],
+            latency=env.config.vision.latency,
         )
 
     def hit_point(self, state: torch.Tensor, q_init: torch.Tensor) -> HitPoint:
@@ -98,7 +109,7 @@ class HitPointTransform(Transform):
         hp = self.hit_point(td.get(STATE_KEY), td.get(Q_INIT_KEY))
         f32 = torch.float32
         td.set("pred_hit_pos", hp.pos.to(f32))
-        td.set("pred_hit_time", hp.time.to(f32).unsqueeze(-1))
+        td.set("pred_hit_time", (hp.time - self.latency).to(f32).unsqueeze(-1))
         td.set("pred_ball_vel", hp.ball_vel.to(f32))
         td.set("pred_valid", hp.valid.unsqueeze(-1))
         return td
