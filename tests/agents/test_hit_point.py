@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from ttrl.agents.hit_point import hit_candidates
 from ttrl.agents.model_based import select_hit_point
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel
@@ -148,3 +149,44 @@ def test_bad_shapes_raise(arm: Arm) -> None:
         select_hit_point(
             torch.zeros(1, 3), torch.zeros(1, 3), arm, arm.home.float(), model, horizon=0.0
         )
+
+
+@pytest.mark.parametrize("safe", [True, False])
+def test_candidates_match_hand_computation(arm: Arm, safe: bool) -> None:
+    """Every sample of hit_candidates against the closed-form parabolas and the hand rules;
+    its closest candidate is select_hit_point's hitting point."""
+    model = _model()
+    cfg = PlannerConfig(safe=safe)
+    horizon, dt = 1.5, 0.005
+    p = torch.tensor([b[0] for b in BALLS], dtype=torch.float64)
+    v = torch.tensor([b[1] for b in BALLS], dtype=torch.float64)
+    q = arm.home.to(torch.float64)
+    hc = hit_candidates(p, v, arm, q, model, cfg, horizon=horizon, dt=dt)
+    racket = arm.fk_world(q)[0].numpy()
+    base = arm.base_pose[0].numpy()
+    t = np.arange(math.floor(horizon / dt + 1e-9) + 1) * dt
+    np.testing.assert_allclose(hc.time.numpy(), t, atol=1e-12)
+    n_ok = 0
+    for i in range(len(BALLS)):
+        pos, vel, nb = _hand_states(p[i].numpy(), v[i].numpy(), t, model)
+        ok = (nb == 1) & (pos[:, 0] < 0) & (t >= cfg.min_hit_time) & (t <= cfg.max_hit_time)
+        if safe:
+            ok &= pos[:, 2] >= cfg.table.height + cfg.min_hit_height
+            ok &= np.linalg.norm(pos - base, axis=-1) <= cfg.max_reach
+        # Samples within 1e-6 m of a rule's boundary may fall either way (integration error).
+        edge = np.abs(pos[:, 2] - (cfg.table.height + cfg.min_hit_height)) < 1e-6
+        got = hc.ok[i].numpy()
+        assert (got == ok)[~edge].all()
+        n_ok += int(ok.sum())
+        sel = got & ok
+        np.testing.assert_allclose(hc.pos[i].numpy()[sel], pos[sel], atol=1e-6)
+        np.testing.assert_allclose(hc.ball_vel[i].numpy()[sel], vel[sel], atol=1e-6)
+        d = np.where(got, np.linalg.norm(hc.pos[i].numpy() - racket, axis=-1), np.inf)
+        np.testing.assert_allclose(hc.dist[i].numpy(), d, atol=1e-9)
+    assert n_ok >= 20
+    hp = select_hit_point(p, v, arm, q, model, cfg, horizon=horizon, dt=dt)
+    at = hc.at(hc.closest)
+    assert at.valid.tolist() == hp.valid.tolist()
+    torch.testing.assert_close(at.pos, hp.pos, atol=0, rtol=0)
+    torch.testing.assert_close(at.time, hp.time, atol=0, rtol=0)
+    torch.testing.assert_close(at.ball_vel, hp.ball_vel, atol=0, rtol=0)

@@ -84,6 +84,19 @@ def test_config_from_yaml() -> None:
         ModelBasedConfig.from_mapping({"kind": "model_based", "T_tgt": 1})
     with pytest.raises(ValueError, match="home"):
         ModelBasedConfig.from_mapping(load_config("agent", "model_based"))
+    assert cfg.timing.aware and cfg.timing.flight_times[0] == pytest.approx(0.6)
+    assert cfg.timing.aim_offsets[0] == (0.0, 0.0)
+    base = {"kind": "model_based"}
+    for bad, match in (
+        ({"timing": {"wndow": [0, 1]}}, "wndow"),
+        ({"timing": {"window": [0.1, 0.5]}}, "window"),
+        ({"timing": {"candidates": 0}}, "candidates"),
+        ({"timing": {"flight_times": [0.6, -1.0]}}, "flight_times"),
+        ({"timing": {"aim_offsets": [[0.0, 0.3]]}}, "aim_offsets"),
+        ({"prediction": {"dt": 0.0}}, "dt"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            ModelBasedConfig.from_mapping({**base, **bad})
 
 
 def test_returns_balls_in_the_simulator_on_noiseless_observations() -> None:

@@ -130,7 +130,7 @@ def test_every_agent_runs(tmp_path: Path) -> None:
     out = run_training(cfg, tmp_path / "pure")
     assert out["episodes"] == 10 and (tmp_path / "pure" / "checkpoint.pt").is_file()
     res = {}
-    for agent in ("model_based", "model_based_no_safety"):
+    for agent in ("model_based", "model_based_paper", "model_based_no_safety"):
         cfg = _compose(
             "evaluate",
             [
@@ -146,7 +146,7 @@ def test_every_agent_runs(tmp_path: Path) -> None:
         assert json.loads((tmp_path / f"{agent}.json").read_text())["hits"] == res[agent]["hits"]
     assert res["model_based"]["hit_rate"] >= 0.4
     assert res["model_based_no_safety"]["sigma_mean"] == 1.0  # no time scaling without safety
-    assert res["model_based"]["sigma_mean"] > 1.0
+    assert res["model_based_paper"]["sigma_mean"] > 1.0  # the paper's agent: scaled swings
 
 
 def test_same_seed_same_numbers(tmp_path: Path) -> None:

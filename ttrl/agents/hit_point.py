@@ -125,6 +125,119 @@ def select_hit_point(
     return HitPoint(pos=best_pos, time=hit_time, ball_vel=best_vel, valid=valid)
 
 
+@dataclass(frozen=True)
+class HitCandidates:
+    """Every sample of the predicted trajectory that may be hit (section III-B), batched.
+
+    Attributes:
+        time: ``[T]`` sample times from now (the time of ``ball_pos``) [s].
+        pos: ``[N, T, 3]`` predicted ball centre, world frame [m].
+        ball_vel: ``[N, T, 3]`` predicted ball velocity [m/s] (before any racket contact).
+        ok: ``[N, T]`` bool, the samples passing :func:`select_hit_point`'s rules.
+        dist: ``[N, T]`` distance to the racket centre at ``q_init`` [m]; ``inf`` where not ok.
+        racket_pos: ``[N, 3]`` racket centre at ``q_init`` [m] (the placeholder hit).
+    """
+
+    time: torch.Tensor
+    pos: torch.Tensor
+    ball_vel: torch.Tensor
+    ok: torch.Tensor
+    dist: torch.Tensor
+    racket_pos: torch.Tensor
+
+    @property
+    def closest(self) -> torch.Tensor:
+        """``[N]`` int64 index of the paper's hitting point (the closest candidate, the
+        earliest of equal ones; 0 for rows without a candidate)."""
+        return self.dist.argmin(-1)
+
+    def select(self, rows: torch.Tensor) -> HitCandidates:
+        """The candidates of some balls (an index tensor or a bool mask over the batch)."""
+        return HitCandidates(
+            time=self.time,
+            pos=self.pos[rows],
+            ball_vel=self.ball_vel[rows],
+            ok=self.ok[rows],
+            dist=self.dist[rows],
+            racket_pos=self.racket_pos[rows],
+        )
+
+    def at(self, index: torch.Tensor) -> HitPoint:
+        """The :class:`HitPoint` of sample ``index [N]`` (or ``[N, K]``, flattened row-major to
+        ``N * K`` hits) of every row; a sample that is not a candidate gets ``valid = False``
+        and :func:`select_hit_point`'s placeholder (racket position, 0.3 s, no velocity)."""
+        n = self.pos.shape[0]
+        idx = index.reshape(n, -1)
+        rows = torch.arange(n, device=idx.device).unsqueeze(-1).expand_as(idx)
+        valid = self.ok[rows, idx].reshape(-1)
+        v3 = valid.unsqueeze(-1)
+        k = idx.shape[1]
+        return HitPoint(
+            pos=torch.where(
+                v3, self.pos[rows, idx].reshape(-1, 3), self.racket_pos.repeat_interleave(k, 0)
+            ),
+            time=torch.where(
+                valid,
+                self.time[idx].reshape(-1),
+                torch.full_like(valid, _NO_HIT_TIME, dtype=self.time.dtype),
+            ),
+            ball_vel=torch.where(v3, self.ball_vel[rows, idx].reshape(-1, 3), 0.0),
+            valid=valid,
+        )
+
+
+def hit_candidates(
+    ball_pos: torch.Tensor,
+    ball_vel: torch.Tensor,
+    arm: Arm,
+    q_init: torch.Tensor,
+    model: BallModel,
+    planner_cfg: PlannerConfig | None = None,
+    horizon: float = 1.5,
+    dt: float = 1.0 / 200.0,
+) -> HitCandidates:
+    """All the hitting-point candidates of :func:`select_hit_point`, not only the closest.
+
+    One prediction over ``horizon`` with the same steps as :func:`select_hit_point` (the
+    second table bounce flagged, not resolved), so ``closest`` picks its hitting point; an
+    agent that knows its swing will be time scaled chooses a later one (``ModelBasedAgent``).
+    Arguments as :func:`select_hit_point`; rows with non-finite inputs have no candidate.
+
+    Returns:
+        :class:`HitCandidates` with the dtype and device of ``ball_pos``.
+    """
+    cfg = planner_cfg if planner_cfg is not None else PlannerConfig()
+    ball_pos, ball_vel, q_init = _check_inputs(ball_pos, ball_vel, arm, q_init)
+    if not (isinstance(horizon, int | float) and horizon > 0):
+        raise ValueError(f"horizon must be a number > 0, got {horizon!r}")
+    if not (isinstance(dt, int | float) and 0 < dt <= horizon):
+        raise ValueError(f"dt must be a number in (0, horizon], got {dt!r}")
+    dtype, dev = ball_pos.dtype, ball_pos.device
+    racket_pos, _ = arm.fk_world(q_init.to(dtype), method="dh")
+    finite = torch.isfinite(ball_pos).all(-1) & torch.isfinite(ball_vel).all(-1)
+    p = torch.where(finite.unsqueeze(-1), ball_pos, racket_pos)
+    v = torch.where(finite.unsqueeze(-1), ball_vel, torch.zeros_like(ball_vel))
+    n = p.shape[0]
+    resolve = torch.ones(n, dtype=torch.int64, device=dev)
+    traj = predict(p, v, float(horizon), float(dt), model, resolve=resolve, max_step=COARSE_STEP)
+    t = torch.arange(traj.pos.shape[1], dtype=dtype, device=dev) * float(dt)
+    base = arm.base_pose[0].to(dtype=dtype, device=dev)
+    checks = (
+        cfg.safe,
+        cfg.table.height + cfg.min_hit_height,
+        cfg.max_reach,
+        cfg.min_hit_time,
+        cfg.max_hit_time,
+    )
+    n_bounce = traj.bounce.to(torch.int64).cumsum(-1)
+    ok = _candidate_rule(traj.pos, n_bounce, t[None], finite[:, None], base, checks, TORCH)
+    dist = torch.linalg.vector_norm(traj.pos - racket_pos[:, None], dim=-1)
+    dist = torch.where(ok, dist, torch.full_like(dist, math.inf))
+    return HitCandidates(
+        time=t, pos=traj.pos, ball_vel=traj.vel, ok=ok, dist=dist, racket_pos=racket_pos
+    )
+
+
 def _select_chunks(p, v, finite, racket_pos, base, t_all, chunk: int, dt: float, model, checks, xp):
     """The chunk loop of :func:`select_hit_point` on torch tensors or numpy arrays (``xp`` =
     :data:`TORCH` or :data:`NUMPY`): ``(best distance [N], best sample index [N], position
@@ -160,16 +273,10 @@ def _select_chunks(p, v, finite, racket_pos, base, t_all, chunk: int, dt: float,
         j0 = 0 if done == 0 else 1  # a chunk's first sample is the previous one's last
         pos, vel = tp[:, j0:], tv[:, j0:]
         n_bounce = count[rows][:, None] + tb[:, j0:].cumsum(-1)
-        cand = n_bounce == 1
         # Before any ball's first bounce (the first chunks) there is nothing to compare.
-        if xp.any(cand):
-            if safe:
-                cand &= pos[..., 2] >= z_min
-                cand &= xp.norm_last(pos - base) <= max_reach
-            cand &= pos[..., 0] < 0.0
+        if xp.any(n_bounce == 1):
             t = t_all[done + j0 : done + k + 1][None]
-            cand &= (t >= t_lo) & (t <= t_hi)
-            cand &= finite[rows][:, None]
+            cand = _candidate_rule(pos, n_bounce, t, finite[rows][:, None], base, checks, xp)
             dist = xp.where(cand, xp.norm_last(pos - racket_pos[rows][:, None]), math.inf)
             j = xp.argmin(dist, -1)
             dj = dist[xp.arange(xp.numel(rows), p), j]
@@ -189,6 +296,20 @@ def _select_chunks(p, v, finite, racket_pos, base, t_all, chunk: int, dt: float,
         rows = rows[~stop]
         done += k
     return best_d, best_i, best_pos, best_vel
+
+
+def _candidate_rule(pos, n_bounce, t, finite, base, checks, xp):
+    """``[N, T]`` bool: the samples ``pos [N, T, 3]`` at times ``t [1, T]`` (from now) with
+    ``n_bounce [N, T]`` table bounces so far that may be hit (:func:`select_hit_point`'s
+    rules; ``finite [N, 1]`` masks rows with a non-finite estimate)."""
+    safe, z_min, max_reach, t_lo, t_hi = checks
+    cand = n_bounce == 1
+    if safe:
+        cand &= pos[..., 2] >= z_min
+        cand &= xp.norm_last(pos - base) <= max_reach
+    cand &= pos[..., 0] < 0.0
+    cand &= (t >= t_lo) & (t <= t_hi)
+    return cand & finite
 
 
 def _check_inputs(

@@ -137,10 +137,17 @@ class TableTennisProblem:
         )
 
     def make_model_based(self, env: EnvBase) -> ModelBasedAgent:
-        """The model-based policy, with the env's predictor ball model and arm."""
+        """The model-based policy, with the env's predictor ball model, arm, planner settings
+        and stroke latency (the time from the latest frame to the swing's start)."""
         assert self.model_based_config is not None
         base = env.base_env if isinstance(env, TransformedEnv) else env
-        return ModelBasedAgent(self.model_based_config, base.predictor_model, base.arm)
+        return ModelBasedAgent(
+            self.model_based_config,
+            base.predictor_model,
+            base.arm,
+            planner=base.planner_config,
+            start_delay=float(base.config.vision.latency),
+        )
 
 
 class BanditProblem:
