@@ -70,6 +70,17 @@ def make_logger(run_dir: Path) -> Any:
     return TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir))
 
 
+def _log_eval(logger: Any, result: EvalResult, step: int) -> None:
+    """The evaluation's rates and distance as TensorBoard scalars ``eval/*``."""
+    for k, v in (
+        ("eval/hit_rate", result.hit_rate),
+        ("eval/return_rate", result.return_rate),
+        ("eval/distance", result.distance_mean),
+    ):
+        if v == v:  # not NaN
+            logger.log_scalar(k, v, step=step)
+
+
 def _eval_filename(backend: str, episodes: int, seed: int) -> str:
     return f"eval_{backend}_{episodes}ep_seed{seed}.json"
 
@@ -109,6 +120,7 @@ def run_training(
     problem = TableTennisProblem(
         cfg["agent"],
         cfg["env"],
+        cfg.get("robot"),
         device=cfg.get("device", "cpu"),
         include_target=None if state is None else state.get("include_target"),
     )
@@ -124,6 +136,9 @@ def run_training(
             settings.progress,
         )
         print(result.table(problem.name))
+        logger = make_logger(run_dir)  # its own TensorBoard run, beside the learning ones
+        _log_eval(logger, result, 0)
+        logger.experiment.flush()
         write_json(
             run_dir
             / _eval_filename(problem.env_config.backend, result.episodes, settings.eval_seed),
@@ -148,13 +163,7 @@ def run_training(
             progress=settings.progress,
         )
         print(result.table(f"{problem.name} after {trainer.episodes} episodes"))
-        for k, v in (
-            ("eval/hit_rate", result.hit_rate),
-            ("eval/return_rate", result.return_rate),
-            ("eval/distance", result.distance_mean),
-        ):
-            if v == v:  # not NaN
-                logger.log_scalar(k, v, step=trainer.episodes)
+        _log_eval(logger, result, trainer.episodes)
         out = result.to_dict()
         write_json(
             run_dir
@@ -224,6 +233,7 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
         problem = TableTennisProblem(
             agent_cfg,
             cfg["env"],
+            cfg.get("robot"),
             device=cfg.get("device", "cpu"),
             include_target=state.get("include_target"),
         )
@@ -243,7 +253,9 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
         if diff:
             print(f"note: evaluation env differs from the training env in: {', '.join(diff)}")
     else:
-        problem = TableTennisProblem(cfg["agent"], cfg["env"], device=cfg.get("device", "cpu"))
+        problem = TableTennisProblem(
+            cfg["agent"], cfg["env"], cfg.get("robot"), device=cfg.get("device", "cpu")
+        )
         if problem.learning:
             raise CheckpointError(f"agent {problem.name} needs checkpoint=<run dir or .pt file>")
         actor = None
