@@ -60,7 +60,8 @@ def test_registry_names_the_kinds_and_rejects_others() -> None:
 
     assert agent_kinds() == ("model_based", "pure_rl", "hybrid_rl")
     assert agent_kind("hybrid_rl").hit_point and agent_kind("hybrid_rl").learning
-    assert agent_kind("model_based").hit_point and not agent_kind("model_based").learning
+    # The model-based agent predicts the ball itself from the state estimate.
+    assert not agent_kind("model_based").hit_point and not agent_kind("model_based").learning
     assert not agent_kind("pure_rl").hit_point
     with pytest.raises(ValueError, match="agent.kind"):
         agent_kind("sac")

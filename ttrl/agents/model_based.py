@@ -319,8 +319,9 @@ class Decision(NamedTuple):
 class ModelBasedAgent(TensorDictModuleBase):
     """Model-based agent of section III-B as a TorchRL policy module.
 
-    Reads the env keys ``ball_pos [N, 3]``, ``ball_vel [N, 3]`` (the state estimate at the
-    latest frame), ``target [N, 2]`` and ``q_init [N, 6]`` (``TableTennisEnv``), predicts the
+    Reads the env keys ``ball_state [N, 6]`` (the state estimate at the latest frame; else
+    ``ball_pos [N, 3]`` and ``ball_vel [N, 3]``), ``target [N, 2]`` and ``q_init [N, 6]``
+    (``TableTennisEnv``), predicts the
     ball with its own model, chooses the hitting point (:meth:`decide`) and writes
     ``action [N, 10]`` (HitAction layout, world frame, SI) plus diagnostics
     ``mb_residual [N, 1]`` (eq. 3 residual, m/s), ``mb_converged [N, 1]`` (phi_bvp
@@ -399,7 +400,8 @@ class ModelBasedAgent(TensorDictModuleBase):
         cand = self.candidates(pos, vel, q0)
         first = cand.closest
         timing = self.config.timing
-        if not timing.aware:
+        # The unsafe planner never stretches a swing: nothing to be aware of, the paper's option.
+        if not timing.aware or not self.planner.safe:
             action, residual, converged = self.act(self._delayed(cand.at(first)), target, q0)
             return Decision(action, residual, converged, torch.full_like(first, -1))
         arm = self.arm
@@ -599,9 +601,11 @@ class ModelBasedAgent(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         q_init = tensordict.get("q_init")
-        ball_pos = tensordict.get("ball_pos")
-        out = self.decide(ball_pos, tensordict.get("ball_vel"), tensordict.get("target"), q_init)
-        dtype = ball_pos.dtype
+        dtype = tensordict.get("ball_pos").dtype
+        state = tensordict.get("ball_state", None)  # the unrounded float64 estimate
+        if state is None:
+            state = torch.cat([tensordict.get("ball_pos"), tensordict.get("ball_vel")], -1)
+        out = self.decide(state[:, :3], state[:, 3:], tensordict.get("target"), q_init)
         tensordict.set("action", out.action.to_tensor().to(dtype))
         tensordict.set("mb_residual", out.residual.to(dtype).unsqueeze(-1))
         tensordict.set("mb_converged", out.converged.unsqueeze(-1))

@@ -64,7 +64,7 @@ register_agent(
     AgentKind(
         "model_based",
         learning=False,
-        hit_point=True,
+        hit_point=False,  # it predicts the ball itself, from the state estimate
         build=lambda cfg, home_rpy, _: ModelBasedConfig.from_mapping(cfg, home_rpy),
     )
 )
