@@ -47,8 +47,10 @@ def main() -> None:
     hp = cfg.hit_point
     stages = np.zeros((n, 4))
     total = np.zeros(n)
+    cpu = np.zeros(n)  # the thread's CPU time: what one free core needs on a busy machine
 
     def one(i: int) -> None:
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         p, v = estimate_state(rel[i : i + 1], obs.pos[i : i + 1], order=cfg.vision.order)
         t1 = time.perf_counter()
@@ -63,6 +65,7 @@ def main() -> None:
         t4 = time.perf_counter()
         stages[i] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
         total[i] = t4 - t0
+        cpu[i] = time.thread_time() - c0
 
     for i in range(min(20, n)):  # warm-up: caches, kernels loaded
         one(i)
@@ -72,6 +75,8 @@ def main() -> None:
     p50, p90, p99 = np.percentile(ms, [50, 90, 99])
     med = np.median(stages, 0) * 1e3
     print(f"decision, {n} balls, one thread: p50 {p50:.2f} ms, p90 {p90:.2f}, p99 {p99:.2f}")
+    c50, c90, c99 = np.percentile(cpu * 1e3, [50, 90, 99])
+    print(f"decision CPU time (this thread): p50 {c50:.2f} ms, p90 {c90:.2f}, p99 {c99:.2f}")
     print(
         f"stage medians [ms]: estimate {med[0]:.2f}, hit point {med[1]:.2f}, "
         f"act (BVP + eq. 3 + spin) {med[2]:.2f}, plan_swing {med[3]:.2f}"
