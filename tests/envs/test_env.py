@@ -322,12 +322,12 @@ def test_cpu_kernels_and_torch_ops_give_the_same_episodes(monkeypatch) -> None:
         torch.testing.assert_close(getattr(out_k, name), getattr(out_t, name), atol=1e-7, rtol=0)
 
 
-<<<<<<< HEAD
 @pytest.mark.parametrize("bad", [2.5, "3", True, (2, 2), 0, [1.5], None])
 def test_bad_batch_size_is_named(bad) -> None:
     with pytest.raises(ValueError, match=r"^batch_size: expected an int"):
         TableTennisEnv(batch_size=bad)
-=======
+
+
 def test_stroke_starts_after_the_latency() -> None:
     """``vision.latency`` after the last frame the stroke starts; ``pred_hit_time`` counts
     from that start (the action's clock), the arm rests until then."""
@@ -345,4 +345,3 @@ def test_stroke_starts_after_the_latency() -> None:
     torch.testing.assert_close(rec.plan_start, ep.obs.t_now + lat, atol=1e-12, rtol=0)
     q, _ = rec.motion.state(rec.plan_start - 1e-6)
     torch.testing.assert_close(q, ep.q_init, atol=0, rtol=0)
->>>>>>> main
