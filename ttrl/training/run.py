@@ -118,6 +118,15 @@ def results_meta(
     }
 
 
+def shown(path: str | Path) -> str:
+    """``path`` relative to the working directory when inside it (what a user typed)."""
+    p = Path(path).absolute()
+    try:
+        return str(p.relative_to(Path.cwd()))
+    except ValueError:
+        return str(path)
+
+
 def write_results(path: Path, result: EvalResult, title: str) -> dict[str, Any]:
     """The results JSON at ``path`` and the printed table beside it (``.txt``); logs the
     table. Returns the JSON's dict."""
@@ -126,7 +135,7 @@ def write_results(path: Path, result: EvalResult, title: str) -> dict[str, Any]:
     log.info(table)
     write_json(path, data)
     path.with_suffix(".txt").write_text(table + "\n")
-    log.info(f"results: {path}")
+    log.info(f"results: {shown(path)}")
     return data
 
 
@@ -217,13 +226,13 @@ def run_training(
     trainer = TD3Trainer(problem, settings, seed, run_dir, config=stored, logger=logger)
     if state is not None:
         trainer.load_state_dict(state)
-        log.info(f"resuming {run_dir} at episode {trainer.episodes} of {settings.episodes}")
-    log.info(f"run {run_dir}: {problem.name}, seed {seed}, {settings.episodes} episodes")
+        log.info(f"resuming {shown(run_dir)} at episode {trainer.episodes} of {settings.episodes}")
+    log.info(f"run {shown(run_dir)}: {problem.name}, seed {seed}, {settings.episodes} episodes")
     try:
         trainer.train()
     except TrainingInterrupted as stop:
         logger.flush()
-        log.info(f"{stop}; continue with: experiments/train.py resume={run_dir}")
+        log.info(f"{stop}; continue with: experiments/train.py resume={shown(run_dir)}")
         raise
     out: dict[str, Any] = {}
     if settings.eval_episodes > 0:
@@ -250,7 +259,7 @@ def run_training(
         metrics = {k: float(out[f]) for k, f in RESULT_METRICS if out[f] is not None}
         logger.log_results(flatten(stored), metrics, step=trainer.episodes)
     logger.flush()
-    log.info(f"checkpoint: {run_dir / 'checkpoint.pt'}")
+    log.info(f"checkpoint: {shown(run_dir / 'checkpoint.pt')}")
     return out
 
 

@@ -330,7 +330,7 @@ class TD3Trainer:
         try:
             log.info(
                 f"training {self.problem.name}: episode {self.episodes} of "
-                f"{self.settings.episodes} ({torch.get_num_threads()} torch threads; "
+                f"{self.settings.episodes} (torch threads: {torch.get_num_threads()}; "
                 "SIGTERM/Ctrl-C checkpoints and stops)"
             )
             self._train(stop)

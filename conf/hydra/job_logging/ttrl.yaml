@@ -19,3 +19,6 @@ root:
   level: INFO
   handlers: [console, file]
 disable_existing_loggers: false
+loggers:
+  torchrl:   # its storage/collector notes are not the run's messages
+    level: WARNING
