@@ -17,14 +17,19 @@ target_flight_time: 0.6   # s, T_tgt of phi_bvp (the paper gives none): 0.55-0.6
 # Blade spins about the normal tried after eq. (3) (beyond the paper): eq. (3) cannot see the
 # spin of a frictionless racket, the agent keeps the one needing the shortest swing.
 spin_candidates_deg: [-90, -75, -60, -45, -30, -15, 0, 15, 30, 45, 60, 75, 90]
-ball_model: null          # BallModel overrides for prediction, phi_bvp and K_r; null: the env's predictor
+# The agent's internal ball model (prediction, phi_bvp, K_r): identified from observed
+# simulated balls by experiments/identify.py (conf/world_model/identified.yaml: C_d, K_table
+# from noisy vision samples, K_r from simulated hits, standard gravity), not the simulator's
+# constants; null: the env's predictor (the simulator's own ball, an idealised agent).
+world_model: identified
+ball_model: null          # BallModel overrides on top of the world model
 prediction:               # the agent's hitting-point search (III-B)
   horizon: 1.5            # s, T_pred
   dt: 0.005               # s, sample period: the resolution of T_h
 timing:                   # ttrl.agents.model_based.TimingConfig (chosen on validation balls, seed 7)
   aware: true             # false: the paper's agent (closest point whatever the time scaling)
-  candidates: 3           # hitting times planned per ball ...
-  window: [0.0, 0.6]      # ... from 1.0 to 1.6 times the paper's T_h
+  candidates: 1           # hitting times planned per ball (more: no gain on validation) ...
+  window: [0.0, 0.0]      # ... over this range of the paper's T_h (fraction)
   flight_times: [0.6, 0.5, 0.4]  # s, T_tgt tried per hitting time, the preferred first
   aim_offsets: [[0.0, 0.0], [0.0, 0.3], [0.0, -0.3]]  # m, landing points tried (target first)
   tangential_speed: 2.0   # m/s, largest racket velocity along the face added to eq. (3)'s

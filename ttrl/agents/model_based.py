@@ -56,6 +56,11 @@ __all__ = [
 # found, the planner stretches it); -1: the paper's agent, which does not check.
 OUTCOMES = {-1: "unchecked", 0: "full_speed", 1: "slowed", 2: "slowed_eq3", 3: "late"}
 
+# A racket whose tangential restitutions are within this of 1 is taken as frictionless: a
+# velocity dv along its face changes the ball's outgoing velocity by (1 - k_t) dv, at most
+# 1 % of it (an identified K_r is 1 only up to its fit's noise).
+_FRICTIONLESS_TOL = 0.01
+
 # The env keys the agent reads (contract of ttrl.envs.TableTennisEnv): the state estimate
 # b_init, bdot_init at the latest frame, the landing target and the arm's start configuration.
 IN_KEYS = ("ball_pos", "ball_vel", "target", "q_init")
@@ -201,6 +206,7 @@ class ModelBasedConfig:
             "spin_candidates_deg",
             "prediction",
             "timing",
+            "world_model",  # resolved into ball_model by ttrl.training.problem
         }
         unknown = set(cfg) - known
         if unknown:
@@ -409,7 +415,6 @@ class ModelBasedAgent(TensorDictModuleBase):
         flights = torch.tensor(timing.flight_times, dtype=pos.dtype, device=pos.device)
         aims = torch.tensor(timing.aim_offsets, dtype=pos.dtype, device=pos.device)
         n, kt, ka, kf = pos.shape[0], timing.candidates, aims.shape[0], flights.shape[0]
-        k = kt * ka * kf
         # Candidates per ball: hitting times x landing offsets x flight times (fastest); the
         # first is the paper's (its hitting point, the target, the first flight time).
         opts = _Options(
@@ -418,21 +423,8 @@ class ModelBasedAgent(TensorDictModuleBase):
             aim=aims.repeat_interleave(kf, 0).repeat(kt, 1),  # [K, 2]
             rank=torch.arange(ka, device=pos.device).repeat_interleave(kf).repeat(kt),  # [K]
         )
-        target, out_keys = target.double(), ("pos", "rpy", "vel", "time")
-        # Stage 1, the paper's option alone: when its swing arrives on time at full speed it is
-        # also what the full search would choose (the closest point, the target, the first
-        # flight time), so the other options are planned only for the remaining balls.
-        one = self._search(cand, torch.arange(n, device=pos.device), opts.take(1), target, q0)
-        late = one.outcome != 0
-        if k == 1 or not bool(late.any()):
-            return one
-        balls = late.nonzero().squeeze(-1)
-        two = self._search(cand, balls, opts.rows(balls), target, q0)
-        for f in out_keys:
-            getattr(one.action, f)[balls] = getattr(two.action, f)
-        for i in range(1, 4):
-            one[i][balls] = two[i]
-        return one
+        target = target.double()
+        return self._search(cand, torch.arange(n, device=pos.device), opts, target, q0)
 
     def _search(
         self,
@@ -461,7 +453,8 @@ class ModelBasedAgent(TensorDictModuleBase):
         # A frictionless racket (equal tangential restitutions of 1) returns the ball the same
         # whatever its velocity along the face: the agent adds the tangential velocity that
         # lets the swing arrive soonest at the speed limits.
-        if self.model.k_racket[0] == self.model.k_racket[1] == 1.0:
+        k_r = self.model.k_racket
+        if max(abs(k_r[0] - 1.0), abs(k_r[1] - 1.0)) <= _FRICTIONLESS_TOL:
             dv, qd = _tangential_search(arm, plan.q_hit, plan.qd_hit, travel, action, vlim, timing)
         else:
             dv, qd = torch.zeros_like(action.vel), plan.qd_hit
@@ -566,7 +559,7 @@ class ModelBasedAgent(TensorDictModuleBase):
             b_out, b_h, model.k_racket, cfg.bounds, cfg.face_rpy, max_iter=cfg.max_iter
         )
         k = model.k_racket
-        if self.arm is not None and cfg.spin_candidates and k[0] == k[1]:
+        if self.arm is not None and cfg.spin_candidates and abs(k[0] - k[1]) <= _FRICTIONLESS_TOL:
             angles = self._choose_spin(p_h, angles, q_init)
         rpy = facing_to_rpy(angles, face_matrix(cfg.face_rpy, angles))
         valid = hit.valid.to(p_h.device)

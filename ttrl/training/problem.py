@@ -27,6 +27,7 @@ from ttrl.agents import (
 )
 from ttrl.agents.registry import agent_kind
 from ttrl.agents.transforms import HitPointTransform
+from ttrl.config import load_config
 from ttrl.frames import matrix_to_rpy
 from ttrl.kinematics import Arm
 from ttrl.training.bandit import ContextualBanditEnv
@@ -75,6 +76,12 @@ class TableTennisProblem:
         from ttrl.envs import EnvConfig
 
         self.agent_cfg = plain(agent_cfg)
+        # An agent's identified world model (conf/world_model/<name>.yaml, written by
+        # experiments/identify.py) becomes its ball_model; its own ball_model keys win.
+        world = self.agent_cfg.get("world_model")
+        if world:
+            ball = dict(load_config("world_model", str(world)).get("ball") or {})
+            self.agent_cfg["ball_model"] = {**ball, **(self.agent_cfg.get("ball_model") or {})}
         self.agent = agent_kind(self.agent_cfg.get("kind"))
         kind = self.agent.name
         self.kind: str = kind
