@@ -62,12 +62,9 @@ def _acc(v: torch.Tensor, model: BallModel) -> torch.Tensor:
 
 
 def _acc_tangent(v: torch.Tensor, s: torch.Tensor, model: BallModel) -> torch.Tensor:
-    """``J S`` for ``v [3, B]`` and ``S [3, 3, B]`` (``S[i, j] = dv_i / dv0_j``)."""
-    cols = [
-        torch.stack(dynamics.force_acceleration_tangent(v[0], v[1], v[2], *s[:, j], model.drag))
-        for j in range(3)
-    ]
-    return torch.stack(cols, 1)
+    """``J S`` for ``v [3, B]`` and ``S [3, 3, B]`` (``S[i, j] = dv_i / dv0_j``): the three
+    columns at once, ``v`` broadcast over them."""
+    return torch.stack(dynamics.force_acceleration_tangent(*v[:, None], *s, model.drag))
 
 
 def _fly_x(x, v, hv, steps: int, model: BallModel):
