@@ -26,7 +26,7 @@ def _old_prediction(env: TableTennisEnv) -> dict[str, torch.Tensor]:
     f32 = torch.float32
     return {
         "pred_hit_pos": hit.pos.to(f32),
-        "pred_hit_time": hit.time.to(f32).unsqueeze(-1),
+        "pred_hit_time": (hit.time - env.config.vision.latency).to(f32).unsqueeze(-1),
         "pred_ball_vel": hit.ball_vel.to(f32),
         "pred_valid": hit.valid.unsqueeze(-1),
     }
@@ -60,7 +60,8 @@ def test_registry_names_the_kinds_and_rejects_others() -> None:
 
     assert agent_kinds() == ("model_based", "pure_rl", "hybrid_rl")
     assert agent_kind("hybrid_rl").hit_point and agent_kind("hybrid_rl").learning
-    assert agent_kind("model_based").hit_point and not agent_kind("model_based").learning
+    # The model-based agent predicts the ball itself from the state estimate.
+    assert not agent_kind("model_based").hit_point and not agent_kind("model_based").learning
     assert not agent_kind("pure_rl").hit_point
     with pytest.raises(ValueError, match="agent.kind"):
         agent_kind("sac")
