@@ -21,6 +21,7 @@ import torch
 
 from ttrl.envs.config import TrackingConfig
 from ttrl.envs.geometry import use_kernels
+from ttrl.numerics import hermite_coefficients
 from ttrl.planning import SwingPlan
 
 if TYPE_CHECKING:
@@ -308,11 +309,8 @@ def _hermite(
     q0: torch.Tensor, v0: torch.Tensor, q1: torch.Tensor, v1: torch.Tensor, h: float
 ) -> torch.Tensor:
     """Cubic Hermite coefficients ``[..., 4]`` (powers 0..3 in local time [s]) through
-    ``(q0, v0)`` at 0 and ``(q1, v1)`` at ``h``."""
-    dq = q1 - q0
-    c2 = (3.0 * dq / h - 2.0 * v0 - v1) / h
-    c3 = (-2.0 * dq / h + v0 + v1) / (h * h)
-    return torch.stack([q0, v0, c2, c3], -1)
+    ``(q0, v0)`` at 0 and ``(q1, v1)`` at ``h`` (:func:`ttrl.numerics.hermite_coefficients`)."""
+    return torch.stack(hermite_coefficients(q0, v0, q1, v1, h), -1)
 
 
 def _rate_limit(
