@@ -20,12 +20,13 @@ import math
 import statistics
 import time
 from collections.abc import Callable
+from typing import Any
 
 import pytorch_kinematics as pk
 import torch
 
 from ttrl.frames import Table, matrix_to_rpy
-from ttrl.kinematics import Arm
+from ttrl.kinematics import Arm, reference_path
 
 POS_TOL, ROT_TOL = 1e-4, 1e-3
 
@@ -156,6 +157,12 @@ def bench_ik(arm: Arm, quick: bool) -> list[tuple[str, ...]]:
     return rows
 
 
+def _ref(fn: Callable, q: torch.Tensor) -> Any:
+    """``fn(q)`` on the reference path (pytorch-kinematics)."""
+    with reference_path():
+        return fn(q)
+
+
 def bench_fk(arm: Arm, quick: bool) -> list[tuple[str, ...]]:
     urdf_chain = pk.build_serial_chain_from_urdf(arm.urdf(), "racket").to(dtype=torch.float64)
     rep = 20 if quick else 200
@@ -169,10 +176,11 @@ def bench_fk(arm: Arm, quick: bool) -> list[tuple[str, ...]]:
             "pk FK, chain parsed from the URDF (baseline)": lambda q=q: (
                 urdf_chain.forward_kinematics(q)
             ),
-            "Arm.fk (pk, hand-built float64 chain)": lambda q=q: arm.fk(q),
-            "Arm.jacobian (pk)": lambda q=q: arm.jacobian(q),
-            "Arm.fk_jacobian (closed-form DH, pose + Jacobian)": lambda q=q: arm.fk_jacobian(q),
-            "Arm.link_points": lambda q=q: arm.link_points(q),
+            "Arm.fk, reference path (pk, hand-built float64 chain)": lambda q=q: _ref(arm.fk, q),
+            "Arm.jacobian, reference path (pk)": lambda q=q: _ref(arm.jacobian, q),
+            "Arm.fk (fast kernel)": lambda q=q: arm.fk(q),
+            "Arm.fk_jacobian (fast kernel, pose + Jacobian)": lambda q=q: arm.fk_jacobian(q),
+            "Arm.link_points (fast kernel)": lambda q=q: arm.link_points(q),
         }
         for name, fn in cases.items():
             t = base if "baseline" in name else timeit(fn, rep)

@@ -7,7 +7,7 @@ import torch
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from ttrl.envs.geometry import disc_distance, first_root, lever_arms, reach
+from ttrl.envs.geometry import disc_distance, first_root
 
 R, HT = 0.075, 0.005
 
@@ -67,39 +67,3 @@ def test_first_root_is_the_first_sign_change(c0: float, c1: float, c2: float) ->
         assert abs(poly(s)) < 1e-9 * (1 + abs(c1) + abs(c2))
     else:
         assert s == h or abs(poly(s)) < 1e-12
-
-
-def test_lever_arms_bound_the_racket_distance(arm) -> None:
-    lev = lever_arms(arm)
-    assert lev.shape == (6,) and bool((lev[:-1] >= lev[1:]).all())
-    q = arm.position_limits[:, 0] + torch.rand(2000, 6, dtype=torch.float64) * (
-        arm.position_limits[:, 1] - arm.position_limits[:, 0]
-    )
-    pos, _ = arm.fk(q)
-    assert float(pos.norm(dim=-1).max()) <= reach(arm) - arm.racket_radius + 1e-9
-
-
-def test_racket_pose_matches_pytorch_kinematics() -> None:
-    """The simulator's closed-form racket pose against ``Arm.fk_world`` (pytorch-kinematics
-    chain built from the URDF description), over random configurations."""
-    import copy
-
-    from ttrl.config import load_config
-    from ttrl.envs.geometry import RacketPose
-    from ttrl.kinematics import Arm
-
-    # The paper's arm, and one with a racket offset that translates and a rotated base.
-    cfg = copy.deepcopy(dict(load_config("robot", "paper_arm")))
-    cfg["racket_offset"] = {"position": [0.03, -0.02, 0.05], "rpy_deg": [10.0, -5.0, -90.0]}
-    cfg["base"] = {"position": [-1.55, 0.1, 0.70], "rpy_deg": [3.0, -2.0, 25.0]}
-    for arm in (Arm.default(), Arm.from_config(cfg)):
-        gen = torch.Generator().manual_seed(3)
-        lim = arm.position_limits
-        u = torch.rand(500, 6, generator=gen, dtype=torch.float64)
-        q = lim[:, 0] + (lim[:, 1] - lim[:, 0]) * u
-        pos_ref, rot_ref = arm.fk_world(q)  # pytorch-kinematics
-        racket = RacketPose(arm)
-        # The numba kernel (CPU) and the torch ops (other devices, autograd).
-        for pos, rot in (racket(q), racket.torch_pose(q)):
-            assert torch.allclose(pos, pos_ref, atol=1e-12, rtol=0.0)
-            assert torch.allclose(rot, rot_ref, atol=1e-12, rtol=0.0)

@@ -16,3 +16,15 @@ def _single_thread() -> Iterator[None]:
     yield
     torch.set_num_threads(threads)
 
+
+@pytest.fixture(params=["fast", "reference"])
+def path(request: pytest.FixtureRequest) -> Iterator[str]:
+    """Run the test on each FK path of :class:`ttrl.kinematics.Arm`: the fast kernel and the
+    pytorch-kinematics reference (:func:`ttrl.kinematics.reference_path`)."""
+    from ttrl.kinematics import reference_path
+
+    if request.param == "fast":
+        yield "fast"
+    else:
+        with reference_path():
+            yield "reference"

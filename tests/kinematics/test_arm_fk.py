@@ -1,4 +1,6 @@
-"""Arm.fk / jacobian / link_points / lever_bounds against an independent Table II reference."""
+"""Arm.fk / jacobian / link_points / lever_bounds against an independent Table II reference,
+on both FK paths (the fast kernel and the pytorch-kinematics reference: ``path`` fixture),
+and the two paths against each other at the stated tolerance (1e-12 m, 1e-12)."""
 
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ttrl.frames import Table
-from ttrl.kinematics import Arm
+from ttrl.kinematics import Arm, reference_path
 
 ARM = Arm.default()
 LIM = ARM.position_limits
@@ -25,22 +27,33 @@ def random_q(n: int, seed: int, margin: float = 0.0) -> torch.Tensor:
     return lo + u * (hi - lo)
 
 
-def test_fk_matches_hand_written_dh_product() -> None:
+def test_fk_matches_hand_written_dh_product(path: str) -> None:
     q = random_q(200, 0)
     pos, rot = ARM.fk(q)
     ref = np.stack([racket_pose(qi) for qi in q.numpy()])
     np.testing.assert_allclose(pos.numpy(), ref[:, :3, 3], rtol=0, atol=1e-12)  # issue: 1e-9 m
     np.testing.assert_allclose(rot.numpy(), ref[:, :3, :3], rtol=0, atol=1e-12)
-    pos2, rot2, _ = ARM.fk_jacobian(q)  # the IK kernel
-    np.testing.assert_allclose(pos2.numpy(), ref[:, :3, 3], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(rot2.numpy(), ref[:, :3, :3], rtol=0, atol=1e-12)
-    pos3, rot3 = ARM.fk_dh(q.reshape(4, 50, 6))  # the pose-only closed form, batch dims kept
-    np.testing.assert_allclose(pos3.reshape(-1, 3).numpy(), ref[:, :3, 3], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(rot3.reshape(-1, 3, 3).numpy(), ref[:, :3, :3], rtol=0, atol=1e-12)
-    pos_w, rot_w = ARM.fk_world(q, method="dh")
+    pos2, rot2, _ = ARM.fk_jacobian(q.reshape(4, 50, 6))  # batch dims kept
+    np.testing.assert_allclose(pos2.reshape(-1, 3).numpy(), ref[:, :3, 3], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rot2.reshape(-1, 3, 3).numpy(), ref[:, :3, :3], rtol=0, atol=1e-12)
+    pos_w, rot_w = ARM.fk_world(q)
     np.testing.assert_allclose(pos_w.numpy(), ref[:, :3, 3] + BASE_IN_WORLD, rtol=0, atol=1e-12)
-    with pytest.raises(ValueError, match="method"):
-        ARM.fk_world(q, method="fast")
+    np.testing.assert_allclose(rot_w.numpy(), ref[:, :3, :3], rtol=0, atol=1e-12)
+
+
+def test_fast_path_agrees_with_pytorch_kinematics() -> None:
+    """The stated tolerance between the two paths (1e-12), also far outside the limits and for
+    a rotated base (world frame), pose, Jacobian and link points."""
+    g = torch.Generator().manual_seed(11)
+    q = torch.cat([random_q(300, 12), 40.0 * torch.randn(100, 6, generator=g, dtype=torch.float64)])
+    arm = Arm(ARM.dh, base_position=(1.0, -2.0, 0.5), base_rpy=(0.3, -0.7, 2.5),
+              racket_position=(0.01, -0.02, 0.03), racket_rpy=(0.2, 0.1, -1.0))  # fmt: skip
+    for a in (ARM, arm):
+        fast = (*a.fk_jacobian(q), *a.fk_world(q), a.link_points(q))
+        with reference_path():
+            ref = (*a.fk_jacobian(q), *a.fk_world(q), a.link_points(q))
+        for x, y in zip(fast, ref, strict=True):
+            torch.testing.assert_close(x, y, atol=1e-12, rtol=0)
 
 
 def test_fk_known_configuration() -> None:
@@ -95,19 +108,15 @@ def _fd_jacobian(q: np.ndarray, h: float = 1e-6) -> np.ndarray:
     return jac
 
 
-def test_jacobian_matches_finite_differences() -> None:
+def test_jacobian_matches_finite_differences(path: str) -> None:
     q = random_q(30, 3)
     jac = ARM.jacobian(q)
     assert jac.shape == (30, 6, 6)
     ref = np.stack([_fd_jacobian(qi) for qi in q.numpy()])
     np.testing.assert_allclose(jac.numpy(), ref, rtol=0, atol=1e-8)
-    _, _, jac2 = ARM.fk_jacobian(q)  # IK kernel agrees with pytorch-kinematics
-    np.testing.assert_allclose(jac2.numpy(), jac.numpy(), rtol=0, atol=1e-12)
-    # Below 16 rows fk_jacobian runs the 4x4 chain instead of the axis-vector kernel.
-    for n in (1, 5, 15):
+    for n in (1, 5):
         pos, rot, jac3 = ARM.fk_jacobian(q[:n])
         np.testing.assert_allclose(jac3.numpy(), ref[:n], rtol=0, atol=1e-8)
-        np.testing.assert_allclose(jac3.numpy(), jac[:n].numpy(), rtol=0, atol=1e-12)
         ref_pose = np.stack([racket_pose(qi) for qi in q[:n].numpy()])
         np.testing.assert_allclose(pos.numpy(), ref_pose[:, :3, 3], rtol=0, atol=1e-12)
         np.testing.assert_allclose(rot.numpy(), ref_pose[:, :3, :3], rtol=0, atol=1e-12)
@@ -120,7 +129,7 @@ def test_fk_is_differentiable() -> None:
     np.testing.assert_allclose(grad[0].numpy(), _fd_jacobian(q.detach()[0].numpy())[0], atol=1e-8)
 
 
-def test_link_points_match_reference_frames() -> None:
+def test_link_points_match_reference_frames(path: str) -> None:
     q = random_q(100, 5)
     pts = ARM.link_points(q)
     assert pts.shape == (100, 7, 3)
@@ -130,8 +139,8 @@ def test_link_points_match_reference_frames() -> None:
     assert ARM.link_points(q.reshape(4, 25, 6)).shape == (4, 25, 7, 3)
 
 
-@pytest.mark.parametrize("n", [3, 600])  # both kernels: the 4x4 chain and the axis vectors
-def test_link_coords_match_reference_frames(n: int) -> None:
+@pytest.mark.parametrize("n", [3, 600])
+def test_link_coords_match_reference_frames(n: int, path: str) -> None:
     q = random_q(n, 6)
     coords = ARM.link_coords(q)
     assert coords.shape == (7, 3, n)
@@ -205,8 +214,31 @@ def test_home_pose_is_a_ready_position() -> None:
     ],
 )
 def test_fk_rejects_bad_input(q: object, match: str) -> None:
-    for fn in (ARM.fk, ARM.jacobian, ARM.link_points, ARM.fk_jacobian, ARM.fk_dh):
+    for fn in (ARM.fk, ARM.jacobian, ARM.link_points, ARM.fk_jacobian, ARM.fk_world):
         with pytest.raises(ValueError, match=match):
             fn(q)  # type: ignore[arg-type]
         with pytest.raises(ValueError, match="q"):
             fn(q)  # type: ignore[arg-type]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(-math.pi, math.pi, allow_nan=False), min_size=6, max_size=6))
+def test_racket_levers_and_reach_bound_every_racket_point(q: list[float]) -> None:
+    """The travel bound used by the simulators: a racket-disc point moves at most
+    ``sum_j |qd_j| racket_levers_j`` and lies within ``reach()`` of the base origin (the
+    reference's Jacobian at rim points, numerically)."""
+    qa = np.array(q)
+    levers, reach = ARM.racket_levers().numpy(), ARM.reach()
+    t = racket_pose(qa)
+    rim = [t[:3, 3] + ARM.racket_radius * (np.cos(a) * t[:3, 0] + np.sin(a) * t[:3, 1])
+           for a in np.linspace(0.0, 2 * np.pi, 8, endpoint=False)]  # fmt: skip
+    h = 1e-6
+    for k, p in enumerate(rim):
+        assert np.linalg.norm(p) <= reach + 1e-9
+        local = np.linalg.solve(t[:3, :3], p - t[:3, 3])  # the rim point in the racket frame
+        for j in range(6):
+            dq = np.zeros(6)
+            dq[j] = h
+            tp, tm = racket_pose(qa + dq), racket_pose(qa - dq)
+            v = (tp[:3, :3] @ local + tp[:3, 3] - tm[:3, :3] @ local - tm[:3, 3]) / (2 * h)
+            assert np.linalg.norm(v) <= levers[j] + 1e-6, (k, j)

@@ -16,8 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ttrl.frames import matrix_to_rpy
-from ttrl.kinematics import Arm
-from ttrl.kinematics.dh import dh_coords, dh_fk_jacobian_coords
+from ttrl.kinematics import Arm, _fast
 
 ARM = Arm.default()
 LIM = ARM.position_limits
@@ -259,9 +258,12 @@ def test_coordinate_major_kernel_matches_reference() -> None:
     # The IK's batch-last kernel: pose by the reference DH product, Jacobian by central
     # differences of it (angular rows from the rotation log of the perturbed pose).
     q = random_q(5, 10)
-    coords = dh_coords(ARM.dh, torch.from_numpy(RACKET_IN_6), torch.float64, "cpu")
-    assert len(coords.rows) == len(TABLE_II)
-    pos, rot, jac = dh_fk_jacobian_coords(q.T.contiguous(), coords)
+    consts = ARM._chain_constants("base")
+    assert len(consts.rows) == len(TABLE_II)
+    np.testing.assert_allclose(ARM.racket_offset.numpy(), RACKET_IN_6, atol=1e-15)
+    pos, rot, jac, links = _fast.chain(q.T.numpy().copy(), consts, jacobian=True, links=True)
+    pos, rot, jac = torch.from_numpy(pos), torch.from_numpy(rot), torch.from_numpy(jac)
+    np.testing.assert_array_equal(links[-1], pos.numpy())
     h = 1e-6
     for b, qb in enumerate(q.numpy()):
         t = racket_pose(qb)

@@ -13,8 +13,8 @@ import torch
 from _dh_reference import racket_pose
 from test_arm_ik import check_solution, random_q, targets
 
-from ttrl.kinematics import Arm, array_ops, dh
-from ttrl.kinematics import arm as arm_module
+import ttrl.kinematics.ik as ik_module
+from ttrl.kinematics import Arm, array_ops
 from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
 
 ARM = Arm.default()
@@ -78,8 +78,8 @@ def test_use_numpy_only_for_small_cpu_batches_without_autograd() -> None:
         assert use_numpy(1, g)
 
 
-@pytest.mark.parametrize("n", [1, 3, 40, 150])  # 150: the axis-vector kernel on both backends
-def test_fk_jacobian_backends_match_pytorch_kinematics(backend: str, n: int) -> None:
+@pytest.mark.parametrize("n", [1, 3, 40, 150])
+def test_fk_jacobian_matches_pytorch_kinematics(n: int) -> None:
     q = random_q(n, 20 + n)
     pos, rot, jac = ARM.fk_jacobian(q)
     assert pos.dtype == rot.dtype == jac.dtype == torch.float64
@@ -128,57 +128,39 @@ def test_ik_backends_agree_on_the_same_inputs(monkeypatch: pytest.MonkeyPatch) -
 
 
 def test_caches_built_in_inference_mode_serve_autograd(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(array_ops, "NUMPY_MAX_BATCH", -1)  # the torch kernels and their caches
+    monkeypatch.setattr(array_ops, "NUMPY_MAX_BATCH", -1)  # the torch IK loop and its caches
     arm = Arm.default()
-    monkeypatch.setattr(dh, "_COORDS", {})
     with torch.inference_mode():
         arm.ik(*targets(arm.home.unsqueeze(0) + 0.2), arm.home.unsqueeze(0))
-        arm.fk(arm.home.unsqueeze(0))  # the pytorch-kinematics chain, cached
-        q = arm.home.expand(20, 6).clone()
-        arm.fk_jacobian(q)  # dh_coords (axis-vector kernel), cached
+        arm.within_limits(arm.home.unsqueeze(0))  # the limit tensors, cached
+        arm.chain(torch.float64, "cpu")  # the pytorch-kinematics chain, cached
     q = arm.home.expand(20, 6).clone().requires_grad_()
-    pos, _, _ = arm.fk_jacobian(q)
+    pos, _, _ = arm.fk_jacobian(q)  # autograd: the reference path
     p2, _ = arm.fk(q)
     (pos.sum() + p2.sum()).backward()
     assert q.grad is not None and bool(q.grad.isfinite().all())
-    tensors = [c.theta_offset for c in dh._COORDS.values() if torch.is_tensor(c.theta_offset)]
-    assert tensors and not any(t.is_inference() for t in tensors)
-
-
-@pytest.mark.parametrize("n", [5, 150])
-def test_numpy_axis_vector_kernel_matches_reference(n: int) -> None:
-    # The coordinate-major kernel on numpy arrays (the numpy IK from 100 rows): pose by the
-    # hand-written Table II product, Jacobian against pytorch-kinematics, and the same
-    # numbers as the torch kernel.
-    q = random_q(n, 40 + n)
-    tool = ARM.racket_offset
-    coords = dh.dh_coords(ARM.dh, tool.numpy(), torch.float64, "cpu", NUMPY)
-    assert isinstance(coords.theta_offset, np.ndarray) and not coords.axes.flags.writeable
-    pos, rot, jac = dh.dh_fk_jacobian_coords(q.T.numpy().copy(), coords, NUMPY)
-    ref = np.stack([racket_pose(qi) for qi in q.numpy()])
-    np.testing.assert_allclose(pos.T, ref[:, :3, 3], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(rot.transpose(2, 1, 0), ref[:, :3, :3], rtol=0, atol=1e-12)
-    pk_jac = ARM.jacobian(q).numpy()  # [n, 6, 6]
-    np.testing.assert_allclose(jac.transpose(2, 1, 0), pk_jac, rtol=0, atol=1e-12)
-    t_coords = dh.dh_coords(ARM.dh, tool, torch.float64, "cpu")
-    t_out = dh.dh_fk_jacobian_coords(q.T.contiguous(), t_coords)
-    for a, b in zip(t_out, (pos, rot, jac), strict=True):
-        np.testing.assert_allclose(a.numpy(), b, rtol=0, atol=1e-14)
+    cached = [t for c in arm._limits.values() for t in c if torch.is_tensor(t)]
+    assert cached and not any(t.is_inference() for t in cached)
 
 
 def test_ik_numpy_tail_agrees_with_each_backend(monkeypatch: pytest.MonkeyPatch) -> None:
     # A CPU batch above NUMPY_MAX_BATCH starts on torch and goes on on numpy once few rows are
-    # left: 150 rows with the limit at 130 (the numpy part also runs the axis-vector kernel,
-    # from 100 rows). Perturbed seeds (restarts), a NaN target and an unreachable one.
+    # left: 150 rows with the limit at 130. Perturbed seeds (restarts), a NaN target and an
+    # unreachable one.
     q_true, pos, rpy, seed = _hard_ik_batch(150, 41)
     calls: list[tuple[bool, int]] = []
-    fk = arm_module._fk_jacobian_coords
+    make = ik_module._pose_and_jacobian
 
-    def spy(q, chain, xp=TORCH):  # noqa: ANN001, ANN202 (a test double)
-        calls.append((xp.is_numpy, q.shape[1]))
-        return fk(q, chain, xp)
+    def spy(arm, device):  # noqa: ANN001, ANN202 (a test double)
+        chain = make(arm, device)
 
-    monkeypatch.setattr(arm_module, "_fk_jacobian_coords", spy)
+        def recorded(q, xp):  # noqa: ANN001, ANN202
+            calls.append((xp.is_numpy, q.shape[1]))
+            return chain(q, xp)
+
+        return recorded
+
+    monkeypatch.setattr(ik_module, "_pose_and_jacobian", spy)
     out = {}
     for name, limit in (("torch", -1), ("numpy", 10**9), ("mixed", 130)):
         monkeypatch.setattr(array_ops, "NUMPY_MAX_BATCH", limit)

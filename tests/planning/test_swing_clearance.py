@@ -103,7 +103,7 @@ def test_refused_near_misses_do_dip_when_planned_without_the_check(near_misses) 
     rows = (refused & loose.feasible).nonzero().squeeze(-1)
     assert rows.numel() >= 10
     q = _dense(loose, rows)
-    racket, _ = ARM.fk_world(q.reshape(-1, 6), method="dh")  # the 4x4 DH chain
+    racket, _ = ARM.fk_world(q.reshape(-1, 6))
     excess = _excess_over_table(racket, ARM.racket_radius, CFG.table_clearance)
     closest = excess.view(rows.numel(), -1).amin(-1)
     # Most refused swings really violate the clearance (the rest are within the check's

@@ -96,7 +96,7 @@ def select_hit_point(
         raise ValueError(f"dt must be a number in (0, horizon], got {dt!r}")
     dtype, dev = ball_pos.dtype, ball_pos.device
 
-    racket_pos, _ = arm.fk_world(q_init.to(dtype), method="dh")  # [N, 3]
+    racket_pos, _ = arm.fk_world(q_init.to(dtype))  # [N, 3]
     finite = torch.isfinite(ball_pos).all(-1) & torch.isfinite(ball_vel).all(-1)
     # Non-finite rows are predicted from a harmless state and masked out below.
     p = torch.where(finite.unsqueeze(-1), ball_pos, racket_pos)

@@ -21,13 +21,7 @@ import numba
 import numpy as np
 import torch
 
-from ttrl.envs.geometry import (
-    RacketPose,
-    disc_distance,
-    lever_arms,
-    reach,
-    use_kernels,
-)
+from ttrl.envs.geometry import disc_distance, use_kernels
 from ttrl.envs.tracking import ArmMotion
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, BallTrajectory, predict
@@ -57,9 +51,9 @@ class ContactSearch:
         self.dt = dt
         self.fine = fine
         self.n_fine = int(round(dt / fine))
-        self.levers = lever_arms(arm)
-        self.reach = reach(arm)
-        self.racket = RacketPose(arm)
+        self.levers = arm.racket_levers()
+        self.reach = arm.reach()
+        self.racket = arm.fk_world  # racket centre [M, 3] and frame [M, 3, 3], world frame
         self.touch = arm.racket_radius + 0.5 * arm.racket_thickness + model.radius
 
     @property

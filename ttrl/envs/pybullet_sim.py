@@ -36,7 +36,6 @@ import torch
 from pybullet_utils.bullet_client import BulletClient
 
 from ttrl.envs.config import EnvConfig
-from ttrl.envs.geometry import lever_arms, reach
 from ttrl.envs.launch import Launch
 from ttrl.envs.outcome import Outcome, Termination
 from ttrl.envs.tracking import ArmMotion
@@ -98,7 +97,7 @@ class PyBulletSimulator:
         self.kin: BulletClient | None = None
         self.visual_robot: int | None = None
         self._scenery = False
-        self._reach = reach(arm)
+        self._reach = arm.reach()
         self._touch = arm.racket_radius + 0.5 * arm.racket_thickness + model.radius
         self._build()
         self._bind()
@@ -467,7 +466,7 @@ class PyBulletSimulator:
         q, qd = motion.state_of(torch.full((k,), row, dtype=torch.long, device=dev), t)
         stride = max(1, int(round(_CENTRE_PERIOD / dt)))
         centres, _ = self.arm.fk_world(q[::stride])
-        lev = lever_arms(self.arm).to(motion.max_speed)
+        lev = self.arm.racket_levers().to(motion.max_speed)
         v_racket = float(motion.max_speed[row] @ lev)
         return _ArmGrid(
             t0, q.cpu().numpy(), qd.cpu().numpy(), stride, centres.cpu().numpy().tolist(), v_racket

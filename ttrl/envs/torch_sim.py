@@ -6,7 +6,7 @@ for all N episodes at once.
   between samples cubic Hermite interpolation (position and velocity known at both ends;
   1e-9 m at 10 ms); event instants (bounce, net plane, table plane) from the local quadratic.
 - Arm: the executed motion of :mod:`ttrl.envs.tracking`, racket pose by
-  :class:`ttrl.envs.geometry.RacketPose` (closed-form; a numba kernel on the CPU).
+  :meth:`ttrl.kinematics.Arm.fk_world`.
 - Contact: continuous collision of the ball's path relative to the racket with the racket
   disc grown by the ball radius (:class:`ttrl.envs.contact.ContactSearch`).
 - Response: eq. (2) (``ttrl.physics.racket_bounce``) with ``k_racket`` and the racket's
@@ -128,7 +128,6 @@ class TorchSimulator:
         self.dt = cfg.sim.coarse_dt
         self.fine = cfg.sim.dt
         self.contact = ContactSearch(arm, model, self.dt, self.fine)
-        self.racket = self.contact.racket
         self._memo: tuple[Launch, BallTrajectory, torch.Tensor] | None = None
 
     def close(self) -> None:
@@ -304,7 +303,7 @@ class TorchSimulator:
         )
         q, qd = motion.state_of(hrows, t_hit)
         _, _, jac = arm.fk_jacobian(q)  # base frame, linear rows first
-        c, rot = self.racket(q)  # fk_world's pose to round-off, ~10x cheaper
+        c, rot = arm.fk_world(q)
         twist = (jac @ qd.unsqueeze(-1)).squeeze(-1)
         base_rot = arm.base_pose[1].to(twist)
         v_c, w = twist[:, :3] @ base_rot.T, twist[:, 3:] @ base_rot.T

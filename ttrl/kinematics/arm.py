@@ -1,16 +1,19 @@
-"""The robot arm: one DH table -> URDF, float64 pytorch-kinematics chain, FK, Jacobian, IK.
+"""The robot arm: one DH table -> URDF, float64 pytorch-kinematics chain, FK, Jacobian.
 
 Frames: the arm's BASE frame is DH frame 0 (origin at the base, z along joint 1's
 axis); :attr:`Arm.base_pose` places it in the world frame of :mod:`ttrl.frames`.
 The RACKET frame has its origin at the racket centre and z along the racket normal
 (DH frame n times ``racket_offset``). Angles in rad, lengths in m, in code.
+
+FK and Jacobian have one reference (pytorch-kinematics) and one fast path (the numba kernel
+of :mod:`ttrl.kinematics._fast`, CPU without autograd); IK is :mod:`ttrl.kinematics.ik`.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -19,22 +22,9 @@ import torch
 
 from ttrl.config import load_config
 from ttrl.frames import rpy_to_matrix
-from ttrl.kinematics import array_ops
-from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
-from ttrl.kinematics.dh import (
-    DHCoords,
-    DHRow,
-    DHTensors,
-    dh_coords,
-    dh_fk_jacobian,
-    dh_fk_jacobian_coords,
-    dh_frames,
-    dh_lever_bounds,
-    dh_link_coords,
-    dh_link_points,
-    dh_params,
-    so3_log,
-)
+from ttrl.kinematics import _fast
+from ttrl.kinematics.array_ops import TORCH
+from ttrl.kinematics.dh import DHRow, dh_lever_bounds, row_tail
 from ttrl.kinematics.urdf import build_urdf, joint_origins
 
 _CONFIG_KEYS = {
@@ -53,16 +43,18 @@ _CONFIG_KEYS = {
 }
 _ConstKey = tuple[torch.dtype, str]
 _TWO_PI = 2.0 * math.pi
-_TINY = float(np.finfo(np.float64).tiny)  # IK runs in float64 on both backends
-# Batch size from which Arm.link_coords uses the axis-vector kernel (measured crossover ~300).
-_COORDS_MIN_BATCH = 256
-_RESTART_CHUNK = 8  # restart starts solved together per failing row (stop once one converges)
-_IK_COORDS_MIN_BATCH = 16  # IK rows from which the axis-vector FK kernel is cheaper (measured)
-_NP_COORDS_MIN_BATCH = 100  # the same crossover on numpy (measured)
-# IK stall test (Arm.ik's stall_after): every _STALL_WINDOW iterations, a row whose best
-# error is not below _STALL_RATIO times its value at the previous test stops.
-_STALL_WINDOW = 5
-_STALL_RATIO = 0.9
+_FAST = [True]  # the fast-path switch (reference_path turns it off)
+
+
+@contextlib.contextmanager
+def reference_path() -> Iterator[None]:
+    """Run the enclosed code with FK and Jacobians on the reference path (pytorch-kinematics)."""
+    before = _FAST[0]
+    _FAST[0] = False
+    try:
+        yield
+    finally:
+        _FAST[0] = before
 
 
 def _pose_fields(cfg: Any, field: str) -> tuple[list[float], list[float]]:
@@ -205,9 +197,16 @@ class Arm:
         self._wrap = (lim[:, 1] - lim[:, 0]) >= _TWO_PI - 1e-9
         self._any_wrap = bool(self._wrap.any())
         self._lever_bounds = dh_lever_bounds(dh, float(racket_pos.norm()))
+        self._last_tail = row_tail(dh[-1])
         self._chains: dict[_ConstKey, pk.SerialChain] = {}
-        self._consts: dict[_ConstKey, tuple[Any, ...]] = {}
-        self._coords_cache: dict[tuple[Any, ...], DHCoords] = {}
+        self._limits: dict[tuple[Any, ...], tuple[Any, ...]] = {}
+        eye = np.eye(3)
+        self._fast_consts = {
+            "base": _fast.chain_constants(dh, self._tool, np.zeros(3), eye),
+            "world": _fast.chain_constants(
+                dh, self._tool, self._base_position.numpy(), self._base_rotation.numpy()
+            ),
+        }
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -418,38 +417,30 @@ class Arm:
         chain = pk.Chain(root, dtype=dtype, device=device)
         return pk.SerialChain(chain, "racket", dtype=dtype, device=device)
 
-    def _constants(
+    def _chain_constants(self, frame: str) -> _fast.ChainConstants:
+        """The fast path's constants with frame 0 placed in the ``"base"`` or ``"world"``
+        frame."""
+        return self._fast_consts[frame]
+
+    def _limit_tensors(
         self, dtype: torch.dtype, device: torch.device | str, xp: Any = TORCH
-    ) -> tuple[DHTensors, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(DH tensors, tool [4,4], lower [n], upper [n], home [n], wrap [n] bool), cached;
-        numpy float64 arrays for ``xp = NUMPY`` (then ``dtype`` and ``device`` are ignored)."""
+    ) -> tuple[Any, Any, Any, Any]:
+        """(lower [n], upper [n], home [n], wrap [n] bool), cached; read-only float64 numpy
+        arrays for ``xp = NUMPY`` (then ``dtype`` and ``device`` are ignored)."""
         key = ("numpy", "cpu") if xp.is_numpy else (dtype, str(torch.device(device)))
-        if key not in self._consts:
+        if key not in self._limits:
             # Built outside inference mode: cached tensors must serve autograd callers too.
             with torch.inference_mode(False):
+                consts = (
+                    self._position_limits[:, 0].to(dtype=dtype, device=device),
+                    self._position_limits[:, 1].to(dtype=dtype, device=device),
+                    self._home.to(dtype=dtype, device=device),
+                    self._wrap.to(device=device),
+                )
                 if xp.is_numpy:
-                    consts = self._constants(torch.float64, "cpu")
-                    params = DHTensors(*(_frozen_array(t) for t in consts[0]))
-                    self._consts[key] = (params, *(_frozen_array(t) for t in consts[1:]))
-                else:
-                    self._consts[key] = (
-                        dh_params(self._dh, dtype, device),
-                        torch.tensor(self._tool, dtype=dtype, device=device),
-                        self._position_limits[:, 0].to(dtype=dtype, device=device),
-                        self._position_limits[:, 1].to(dtype=dtype, device=device),
-                        self._home.to(dtype=dtype, device=device),
-                        self._wrap.to(device=device),
-                    )
-        return self._consts[key]
-
-    def _coords(self, dtype: torch.dtype, device: torch.device | str, xp: Any = TORCH) -> DHCoords:
-        """:func:`dh_coords` of the arm (racket as the tool), cached like :meth:`_constants`."""
-        key = ("numpy",) if xp.is_numpy else (dtype, str(torch.device(device)))
-        if key not in self._coords_cache:
-            with torch.inference_mode(False):
-                tool = self._constants(dtype, device)[1]
-                self._coords_cache[key] = dh_coords(self._dh, tool, dtype, device, xp)
-        return self._coords_cache[key]
+                    consts = tuple(_frozen_array(t) for t in consts)
+                self._limits[key] = consts
+        return self._limits[key]
 
     # ------------------------------------------------------------------ checks
     def _check_q(self, q: Any, name: str, finite: bool = True) -> torch.Tensor:
@@ -477,18 +468,52 @@ class Arm:
         """``q [..., n]`` -> bool ``[...]``: every joint inside its position limits (+- atol
         rad)."""
         q = self._check_vec(q, "q", self._n)
-        _, _, lo, hi, _, _ = self._constants(q.dtype, q.device)
+        lo, hi, _, _ = self._limit_tensors(q.dtype, q.device)
         return ((q >= lo - atol) & (q <= hi + atol)).all(-1)
 
     def clamp(self, q: torch.Tensor) -> torch.Tensor:
         """``q [..., n]`` clamped into the position limits [rad]."""
         q = self._check_vec(q, "q", self._n)
-        _, _, lo, hi, _, _ = self._constants(q.dtype, q.device)
+        lo, hi, _, _ = self._limit_tensors(q.dtype, q.device)
         return torch.clamp(q, lo, hi)
 
     # ------------------------------------------------------------------ kinematics
+    # Every FK/Jacobian below takes one of two paths: the fast kernel (:mod:`._fast`) for CPU
+    # tensors without autograd, the reference (pytorch-kinematics, float64-exact chain)
+    # otherwise or inside :func:`reference_path`. Tests hold the two together at 1e-12.
+    @staticmethod
+    def fast_path_enabled() -> bool:
+        """Whether the fast FK kernel may be used at all (not inside :func:`reference_path`)."""
+        return _FAST[0]
+
+    def _use_fast(self, q: torch.Tensor) -> bool:
+        return (
+            _FAST[0]
+            and q.device.type == "cpu"
+            and not (q.requires_grad and torch.is_grad_enabled())
+        )
+
+    def _fast(
+        self, q: torch.Tensor, frame: str, jacobian: bool = False, links: bool = False
+    ) -> tuple[Any, ...]:
+        """:func:`_fast.chain` of ``q [B, n]`` (CPU, no autograd) as coordinate-major torch
+        tensors in ``q``'s dtype."""
+        q_np = q.detach().numpy().astype(np.float64, copy=False).T
+        out = _fast.chain(q_np, self._fast_consts[frame], jacobian, links)
+        return tuple(None if a is None else torch.from_numpy(a).to(q.dtype) for a in out)
+
+    def reference_fk(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Racket pose in the BASE frame by pytorch-kinematics (the reference path):
+        ``q [B, n]`` -> ``pos [B, 3]``, ``rot [B, 3, 3]``."""
+        mat = self.chain(q.dtype, q.device).forward_kinematics(q).get_matrix()
+        return mat[:, :3, 3], mat[:, :3, :3]
+
+    def reference_jacobian(self, q: torch.Tensor) -> torch.Tensor:
+        """Geometric Jacobian ``[B, 6, n]`` by pytorch-kinematics (the reference path)."""
+        return self.chain(q.dtype, q.device).jacobian(q)
+
     def fk(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Racket pose in the BASE frame (pytorch-kinematics, float64-exact chain).
+        """Racket pose in the BASE frame.
 
         Args:
             q: ``[..., n]`` joint angles [rad], finite; dtype/device of the outputs follow it.
@@ -497,74 +522,43 @@ class Arm:
             ``pos [..., 3]`` racket centre [m] and ``rot [..., 3, 3]`` racket frame
             (column 2 = racket normal), both in the base frame.
         """
+        return self._pose(q, "base")
+
+    def _pose(self, q: torch.Tensor, frame: str) -> tuple[torch.Tensor, torch.Tensor]:
         q = self._check_q(q, "q")
         batch = q.shape[:-1]
         if q.numel() == 0:
             return q.new_zeros(*batch, 3), q.new_zeros(*batch, 3, 3)
-        mat = self.chain(q.dtype, q.device).forward_kinematics(q.reshape(-1, self._n)).get_matrix()
-        return mat[:, :3, 3].reshape(*batch, 3), mat[:, :3, :3].reshape(*batch, 3, 3)
+        flat = q.reshape(-1, self._n)
+        if self._use_fast(q):
+            p, r, _, _ = self._fast(flat, frame)
+            pos, rot = p.T, r.permute(2, 1, 0)
+        else:
+            pos, rot = self.reference_fk(flat)
+            if frame == "world":
+                pos, rot = self.base_to_world(pos), self.rot_base_to_world(rot)
+        return pos.reshape(*batch, 3), rot.reshape(*batch, 3, 3)
 
     def jacobian(self, q: torch.Tensor) -> torch.Tensor:
-        """Geometric Jacobian ``[..., 6, n]`` at the racket centre, base frame, linear rows first
-        (pytorch-kinematics): ``[v; w] = J qd`` with v [m/s], w [rad/s] in the base frame.
-        ``q [..., n]`` [rad], finite."""
-        q = self._check_q(q, "q")
-        batch = q.shape[:-1]
-        if q.numel() == 0:
-            return q.new_zeros(*batch, 6, self._n)
-        jac = self.chain(q.dtype, q.device).jacobian(q.reshape(-1, self._n))
-        return jac.reshape(*batch, 6, self._n)
+        """Geometric Jacobian ``[..., 6, n]`` at the racket centre, base frame, linear rows first:
+        ``[v; w] = J qd`` with v [m/s], w [rad/s] in the base frame. ``q [..., n]`` [rad],
+        finite."""
+        return self.fk_jacobian(q)[2]
 
     def fk_jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Racket pose and Jacobian in one pass of the closed-form DH product (what :meth:`ik`
-        iterates on; the same numbers as :meth:`fk` / :meth:`jacobian`, several times cheaper).
-
-        ``q [..., n]`` [rad] -> ``pos [..., 3]`` [m], ``rot [..., 3, 3]``, ``jac [..., 6, n]``
-        (base frame, linear rows first).
-        """
-        q = self._check_q(q, "q", finite=False)
-        batch = q.shape[:-1]
-        flat = q.reshape(-1, self._n)
-        if use_numpy(flat.shape[0], q):  # few rows on the CPU: numpy (see _ik), float64
-            q_np = flat.detach().numpy().astype(np.float64, copy=False)
-            if not np.isfinite(q_np).all():
-                raise ValueError("q contains NaN or inf")
-            params, tool, *_ = self._constants(q.dtype, q.device, NUMPY)
-            if flat.shape[0] >= _NP_COORDS_MIN_BATCH:  # the axis-vector kernel (see _lm_solve)
-                coords = self._coords(q.dtype, q.device, NUMPY)
-                p, rc, jt = dh_fk_jacobian_coords(q_np.T, coords, NUMPY)
-                out = p.T, rc.transpose(2, 1, 0), jt.transpose(2, 1, 0)
-            else:
-                out = dh_fk_jacobian(q_np, params, tool, NUMPY)
-            pos, rot, jac = (torch.from_numpy(x) for x in out)
-            if q.dtype != torch.float64:
-                pos, rot, jac = pos.to(q.dtype), rot.to(q.dtype), jac.to(q.dtype)
-        else:
-            if not bool(torch.isfinite(q).all()):
-                raise ValueError("q contains NaN or inf")
-            params, tool, *_ = self._constants(q.dtype, q.device)
-            if flat.shape[0] >= _IK_COORDS_MIN_BATCH:  # the axis-vector kernel (see _lm_solve)
-                coords = dh_coords(self._dh, tool, q.dtype, q.device)
-                p, rc, jt = dh_fk_jacobian_coords(flat.T, coords)
-                pos, rot, jac = p.T, rc.permute(2, 1, 0), jt.permute(2, 1, 0)
-            else:
-                pos, rot, jac = dh_fk_jacobian(flat, params, tool)
-        if q.ndim == 2:
-            return pos, rot, jac
-        return pos.reshape(*batch, 3), rot.reshape(*batch, 3, 3), jac.reshape(*batch, 6, self._n)
-
-    def fk_dh(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Racket pose in the BASE frame by the closed-form DH product: the numbers of
-        :meth:`fk` (to round-off) for a fraction of the cost, for hot loops such as the
-        batched simulator. ``q [..., n]`` [rad] -> ``pos [..., 3]`` [m], ``rot [..., 3, 3]``.
-        """
+        """Racket pose and Jacobian in one pass: ``q [..., n]`` [rad] -> ``pos [..., 3]`` [m],
+        ``rot [..., 3, 3]``, ``jac [..., 6, n]`` (base frame, linear rows first)."""
         q = self._check_q(q, "q")
-        batch = q.shape[:-1]
+        batch, n = q.shape[:-1], self._n
         if q.numel() == 0:
-            return q.new_zeros(*batch, 3), q.new_zeros(*batch, 3, 3)
-        params, tool, *_ = self._constants(q.dtype, q.device)
-        end = torch.matmul(dh_frames(q.reshape(-1, self._n), params)[:, -1], tool)
-        return end[:, :3, 3].reshape(*batch, 3), end[:, :3, :3].reshape(*batch, 3, 3)
+            return q.new_zeros(*batch, 3), q.new_zeros(*batch, 3, 3), q.new_zeros(*batch, 6, n)
+        flat = q.reshape(-1, n)
+        if self._use_fast(q):
+            p, r, j, _ = self._fast(flat, "base", jacobian=True)
+            pos, rot, jac = p.T, r.permute(2, 1, 0), j.permute(2, 1, 0)
+        else:
+            (pos, rot), jac = self.reference_fk(flat), self.reference_jacobian(flat)
+        return pos.reshape(*batch, 3), rot.reshape(*batch, 3, 3), jac.reshape(*batch, 6, n)
 
     def link_points(self, q: torch.Tensor) -> torch.Tensor:
         """Points along the arm for swept-volume checks, in the BASE frame.
@@ -580,9 +574,8 @@ class Arm:
         """
         q = self._check_q(q, "q")
         batch = q.shape[:-1]
-        params, tool, *_ = self._constants(q.dtype, q.device)
-        pts = dh_link_points(q.reshape(-1, self._n), params, tool)
-        return pts.reshape(*batch, self._n + 1, 3)
+        flat = q.reshape(-1, self._n)
+        return self._link_coords(flat).permute(2, 0, 1).reshape(*batch, self._n + 1, 3)
 
     def link_coords(self, q: torch.Tensor) -> torch.Tensor:
         """:meth:`link_points` of a batch in coordinate-major layout, the swept checks' input.
@@ -592,22 +585,32 @@ class Arm:
 
         Returns:
             ``[n + 1, 3, B]`` [m], base frame: ``link_coords(q)[k, :, b] ==
-            link_points(q)[b, k]``. Large batches use the axis-vector kernel
-            :func:`ttrl.kinematics.dh_link_coords`, small ones the 4x4 chain (fewer ops).
+            link_points(q)[b, k]``.
         """
         q = self._check_q(q, "q")
         if q.ndim != 2:
             raise ValueError(f"q must have shape [B, {self._n}], got {list(q.shape)}")
-        params, tool, *_ = self._constants(q.dtype, q.device)
-        if q.shape[0] < _COORDS_MIN_BATCH:
-            return dh_link_points(q, params, tool).permute(1, 2, 0)
-        return dh_link_coords(q, dh_coords(self._dh, tool, q.dtype, q.device))
+        return self._link_coords(q)
+
+    def _link_coords(self, q: torch.Tensor) -> torch.Tensor:
+        if q.shape[0] == 0:
+            return q.new_zeros(self._n + 1, 3, 0)
+        if self._use_fast(q):
+            return self._fast(q, "base", links=True)[3]
+        # Reference: link_{i+1}'s frame has DH frame i's origin; frame n's origin is link_n's
+        # frame times the last row's Tz(d) Tx(a) Rx(alpha).
+        frames = self.chain(q.dtype, q.device).forward_kinematics(q, end_only=False)
+        mats = [frames[f"link_{i + 1}"].get_matrix() for i in range(1, self._n)]
+        tail = self._last_tail.to(dtype=q.dtype, device=q.device)
+        mats.append(frames[f"link_{self._n}"].get_matrix() @ tail)
+        mats.append(frames["racket"].get_matrix())
+        return torch.stack([m[:, :3, 3] for m in mats], 0).permute(0, 2, 1)
 
     def lever_bounds(self) -> torch.Tensor:
         """``[n + 1, n]`` float64 [m]: for each point of :meth:`link_points` (rows) and joint j
         (columns), an upper bound, valid for every q, on the distance from the point to joint
         j's axis; 0 where joint j does not move the point. Hence, for any motion,
-        ``|d point / dt| <= sum_j lever[p, j] |qd_j|`` [m/s].
+        ``|d point / dt| <= sum_j lever[p, j] |qd_j|`` [m/s]: the arm's one travel bound.
 
         The bound is the length of the DH chain from joint j's axis to the point, summed in
         orthogonal pairs ``hypot(a_i, d_{i+1})`` (see :func:`ttrl.kinematics.dh_lever_bounds`),
@@ -615,6 +618,17 @@ class Arm:
         most entries and at most ~30 % above the true maximum.
         """
         return self._lever_bounds.clone()
+
+    def racket_levers(self) -> torch.Tensor:
+        """``[n]`` float64 [m]: for each joint, an upper bound on the distance from its axis to
+        any point of the racket disc (the racket centre's :meth:`lever_bounds` plus the disc
+        radius). A racket point moves at most ``sum_j |qd_j| racket_levers()_j`` [m/s]."""
+        return self._lever_bounds[-1] + self._racket_radius
+
+    def reach(self) -> float:
+        """Upper bound on the distance from the base origin to any racket point [m]: joint 1's
+        offset ``|d_1|`` along its axis, then :meth:`racket_levers` of joint 1."""
+        return abs(self._dh[0].d) + float(self.racket_levers()[0])
 
     # ------------------------------------------------------------------ frames
     def _base(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -649,312 +663,27 @@ class Arm:
         _, r = self._base(rot)
         return r @ rot
 
-    def fk_world(self, q: torch.Tensor, method: str = "pk") -> tuple[torch.Tensor, torch.Tensor]:
+    def fk_world(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Racket pose in the WORLD frame: ``q [..., n]`` -> ``pos [..., 3]`` [m],
-        ``rot [..., 3, 3]``; ``method`` "pk" (:meth:`fk`, pytorch-kinematics) or "dh"
-        (:meth:`fk_dh`, the same numbers, cheaper)."""
-        if method == "pk":
-            pos, rot = self.fk(q)
-        elif method == "dh":
-            pos, rot = self.fk_dh(q)
-        else:
-            raise ValueError(f"method must be 'pk' or 'dh', got {method!r}")
-        return self.base_to_world(pos), self.rot_base_to_world(rot)
+        ``rot [..., 3, 3]`` (the fast path starts the chain at the base pose directly)."""
+        return self._pose(q, "world")
 
     # ------------------------------------------------------------------ inverse kinematics
     def ik(
-        self,
-        pos: torch.Tensor,
-        rpy: torch.Tensor,
-        q_seed: torch.Tensor,
-        max_iters: int = 50,
-        pos_tol: float = 1e-4,
-        rot_tol: float = 1e-3,
-        restarts: int = 0,
-        rng_seed: int = 0,
-        damping: float = 1e-4,
-        max_step: float = 0.5,
-        restart_iters: int | None = None,
-        stall_after: int | None = 20,
+        self, pos: torch.Tensor, rpy: torch.Tensor, q_seed: torch.Tensor, **kwargs: Any
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Joint angles that put the racket frame at a target pose in the BASE frame (eq. 4).
+        """:func:`ttrl.kinematics.ik.ik` of this arm (racket target in the BASE frame)."""
+        from ttrl.kinematics.ik import ik
 
-        Batched damped least squares (Levenberg-Marquardt with Sugihara's damping
-        ``lambda = E + damping``, ``E = |e|^2 / 2``) on the 6-D error
-        ``e = [p* - p; log(R* R^T)]`` (m, rad), warm-started from ``q_seed``; every iterate is
-        projected into the joint limits (full-turn joints wrap); converged and stalled rows
-        (``stall_after``) freeze and the loop stops once all have. Computed in float64
-        whatever the input dtype.
-        Our own loop rather than ``pk.PseudoInverseIK``: that solver has a large fixed cost
-        per call (retry bookkeeping, Transform3d goals, several FK passes per iteration);
-        ``benchmarks/bench_kinematics.py`` compares the two.
-
-        Args:
-            pos: ``[..., 3]`` racket-centre target in the base frame [m].
-            rpy: ``[..., 3]`` racket orientation target, R = Rz(yaw) Ry(pitch) Rx(roll) [rad].
-            q_seed: ``[..., n]`` (or ``[n]``, broadcast) warm start [rad]; projected into the
-                limits; rows with NaN/inf start from ``home``.
-            max_iters: LM updates per start.
-            pos_tol: convergence threshold on ``|p* - p|`` [m].
-            rot_tol: convergence threshold on the rotation angle of ``R* R^T`` [rad].
-            restarts: extra starts for rows that fail from ``q_seed``: ``home`` (unless the
-                seed is home) then scrambled-Sobol configurations spread over the limits,
-                tried in chunks of 8 until one converges; among the converged starts of a
-                chunk the one closest to ``q_seed`` wins.
-            rng_seed: scrambling seed of the Sobol starts (reproducible).
-            damping: constant part of the LM damping [error units squared].
-            max_step: largest joint change per iteration [rad] (trust region).
-            restart_iters: LM updates per restart start (None: ``max_iters``); a random start
-                that has not converged after a few updates rarely does, so a planner short of
-                time can cap them (the swing planner uses 15).
-            stall_after: from this update on, every 5 updates, a row whose best error fell by
-                less than 10 % stops with its best iterate (unreachable targets, rows pinned at
-                a limit); None: only ``max_iters`` stops a row. It halves IK time at B = 1024
-                when some targets are unreachable, but gives up a few rows that would have
-                converged late: 6 of 1,000 random reachable targets with seeds +-3 rad away
-                (none of the hitting targets from home; restarts recover most).
-
-        Returns:
-            ``q [..., n]`` inside the limits and finite (for failed rows the best iterate;
-            for rows with a NaN/inf target the projected seed) and ``converged [...]`` bool.
-            Dtype/device of ``q`` follow ``pos``. Never raises for unreachable or NaN
-            targets; raises ``ValueError`` for wrong shapes/dtypes or bad options.
-        """
-        pos = self._check_vec(pos, "pos", 3)
-        rpy = self._check_vec(rpy, "rpy", 3)
-        if rpy.shape != pos.shape:
-            raise ValueError(
-                f"rpy must have the shape of pos {list(pos.shape)}, got {list(rpy.shape)}"
-            )
-        rot = rpy_to_matrix(rpy.to(device=pos.device, dtype=torch.float64))
-        return self._ik(
-            pos,
-            rot,
-            q_seed,
-            max_iters,
-            pos_tol,
-            rot_tol,
-            restarts,
-            rng_seed,
-            damping,
-            max_step,
-            restart_iters,
-            stall_after,
-        )
+        return ik(self, pos, rpy, q_seed, **kwargs)
 
     def ik_world(
         self, pos: torch.Tensor, rpy: torch.Tensor, q_seed: torch.Tensor, **kwargs: Any
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`ik` for a racket target in the WORLD frame (``pos [..., 3]`` m, ``rpy [..., 3]``
-        rad); keyword arguments as :meth:`ik`. Returns ``(q [..., n], converged [...])``."""
-        pos = self._check_vec(pos, "pos", 3)
-        rpy = self._check_vec(rpy, "rpy", 3)
-        if rpy.shape != pos.shape:
-            raise ValueError(
-                f"rpy must have the shape of pos {list(pos.shape)}, got {list(rpy.shape)}"
-            )
-        # Compose rotations as matrices: going through rpy again would lose the yaw/roll split
-        # at pitch = +-pi/2 (a racket frame whose x axis is vertical).
-        rot_b = self.rot_world_to_base(
-            rpy_to_matrix(rpy.to(device=pos.device, dtype=torch.float64))
-        )
-        pos_b = self.world_to_base(pos)
-        opts = dict(
-            max_iters=50,
-            pos_tol=1e-4,
-            rot_tol=1e-3,
-            restarts=0,
-            rng_seed=0,
-            damping=1e-4,
-            max_step=0.5,
-            restart_iters=None,
-            stall_after=20,
-        )
-        unknown = set(kwargs) - set(opts)
-        if unknown:
-            raise ValueError(f"unknown ik_world arguments {sorted(unknown)}; known: {sorted(opts)}")
-        opts.update(kwargs)
-        return self._ik(pos_b, rot_b, q_seed, **opts)
+        """:func:`ttrl.kinematics.ik.ik_world` of this arm (racket target in the WORLD frame)."""
+        from ttrl.kinematics.ik import ik_world
 
-    def _ik(
-        self,
-        pos: torch.Tensor,
-        rot: torch.Tensor,
-        q_seed: Any,
-        max_iters: int,
-        pos_tol: float,
-        rot_tol: float,
-        restarts: int,
-        rng_seed: int,
-        damping: float,
-        max_step: float,
-        restart_iters: int | None = None,
-        stall_after: int | None = 20,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`ik` with the orientation target as rotation matrices ``[..., 3, 3]``."""
-        n = self._n
-        q_seed = self._check_q(q_seed, "q_seed", finite=False)
-        batch = pos.shape[:-1]
-        if q_seed.shape[:-1] != batch and q_seed.ndim != 1:
-            raise ValueError(
-                f"q_seed must have shape {[*batch, n]} or [{n}], got {list(q_seed.shape)}"
-            )
-        if isinstance(max_iters, bool) or not isinstance(max_iters, int) or max_iters < 0:
-            raise ValueError(f"max_iters must be an int >= 0, got {max_iters!r}")
-        if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
-            raise ValueError(f"restarts must be an int >= 0, got {restarts!r}")
-        if restart_iters is None:
-            restart_iters = max_iters
-        if (
-            isinstance(restart_iters, bool)
-            or not isinstance(restart_iters, int)
-            or restart_iters < 0
-        ):
-            raise ValueError(f"restart_iters must be an int >= 0 or None, got {restart_iters!r}")
-        if stall_after is not None and (
-            isinstance(stall_after, bool) or not isinstance(stall_after, int) or stall_after < 1
-        ):
-            raise ValueError(f"stall_after must be an int >= 1 or None, got {stall_after!r}")
-        if isinstance(rng_seed, bool) or not isinstance(rng_seed, int):
-            raise ValueError(f"rng_seed must be an int, got {rng_seed!r}")
-        for field, value in (
-            ("pos_tol", pos_tol),
-            ("rot_tol", rot_tol),
-            ("damping", damping),
-            ("max_step", max_step),
-        ):
-            _positive(value, field)
-        out_dtype, device = pos.dtype, pos.device
-        dtype = torch.float64
-        B = math.prod(batch)
-        # Few rows on the CPU: the same loop on numpy arrays (array_ops), ~3x fewer
-        # microseconds per call. IK never carries gradients (the inputs are detached).
-        xp = NUMPY if use_numpy(B, pos, rot, q_seed) else TORCH
-        params, tool, lo, hi, home, wrap = self._constants(dtype, device, xp)
-        coords = self._coords(dtype, device, xp)
-        wrap = wrap if self._any_wrap else None
-        tail = None
-        if not xp.is_numpy and device.type == "cpu":
-            # A large CPU batch starts on torch and goes on on numpy once rows have left (they
-            # converge or stall) down to the numpy batch size: B = 1024 plans, IK 56 -> 42 ms
-            # with the limit at 512 (measured before it became 1024).
-            params_np, tool_np, lo_np, hi_np, _, wrap_np = self._constants(dtype, device, NUMPY)
-            tail = (
-                array_ops.NUMPY_MAX_BATCH,
-                (params_np, tool_np, self._coords(dtype, device, NUMPY)),
-                (lo_np[:, None], hi_np[:, None], None if wrap is None else wrap_np[:, None]),
-            )
-        # Inference mode: the loop is bound by per-op overhead, ~10 % lower there; the results
-        # are copied out of it below (callers get normal tensors). numpy: no warnings for a
-        # singular solve (such rows fail, as with torch's solve_ex).
-        quiet = np.errstate(all="ignore") if device.type == "cpu" else contextlib.nullcontext()
-        with torch.inference_mode(), quiet:
-            if xp.is_numpy:
-                p_t, r_t, q0 = (
-                    t.detach().numpy().astype(np.float64, copy=False) for t in (pos, rot, q_seed)
-                )
-                p_t, r_t = p_t.reshape(B, 3), r_t.reshape(B, 3, 3)
-                if q0.shape != (*batch, n):
-                    q0 = np.broadcast_to(q0, (*batch, n))
-                q0 = q0.reshape(B, n)
-            else:
-                p_t = pos.detach().to(dtype).reshape(B, 3)
-                r_t = rot.detach().to(device=device, dtype=dtype).reshape(B, 3, 3)
-                q0 = q_seed.detach().to(device=device, dtype=dtype).expand(*batch, n)
-                q0 = q0.reshape(B, n)
-            if not bool(xp.isfinite(q0).all()):
-                q0 = xp.where(xp.isfinite(q0).all(-1)[:, None], q0, home)
-            q0 = _project(q0, lo, hi, wrap, xp)  # a seed outside the limits: the nearest valid
-            valid = xp.isfinite(p_t).all(-1) & xp.isfinite(r_t).reshape(B, 9).all(-1)
-            rows = None if bool(valid.all()) else xp.nonzero(valid)
-            q, ok = q0, xp.clone(valid)
-            if rows is None or xp.numel(rows):
-                if rows is not None:
-                    p_t, r_t, q = p_t[rows], r_t[rows], q0[rows]
-                # Coordinate-major layout [..., B]: one contiguous row per coordinate, so the
-                # elementwise kernels cost about the same at B = 1 and B = 1024.
-                p_t = xp.clamp(p_t, -1e3, 1e3).T  # km away: unreachable, |e|^2 stays finite
-                r_t = xp.permute(r_t, 2, 1, 0)  # [3, 3, B]: r_t[k] = column k
-                q_start = q.T
-                wrap_c = None if wrap is None else wrap[:, None]
-                limits = (lo[:, None], hi[:, None], wrap_c)
-                stall = math.inf if stall_after is None else stall_after
-                opts = (max_iters, pos_tol, rot_tol, damping, max_step, stall)
-                chain = (params, tool, coords)
-                q, conv = _lm_solve(p_t, r_t, q_start, chain, limits, opts, xp, tail)
-                if restarts > 0:
-                    restart_opts = (restart_iters, *opts[1:])
-                    self._restart(
-                        p_t, r_t, q_start, q, conv, restarts, rng_seed, chain, limits,
-                        restart_opts, xp, tail,
-                    )
-                if rows is None:
-                    q, ok = q.T, conv
-                else:
-                    q_all = xp.clone(q0)
-                    q_all[rows] = q.T
-                    q = q_all
-                    ok[valid] = conv
-            if xp.is_numpy:
-                q, ok = torch.from_numpy(q), torch.from_numpy(ok)
-        q = q.to(out_dtype, copy=True).reshape(*batch, n)
-        return q, ok.clone().reshape(batch)
-
-    def _restart(
-        self,
-        p_t: torch.Tensor,
-        r_t: torch.Tensor,
-        q0: torch.Tensor,
-        q: torch.Tensor,
-        ok: torch.Tensor,
-        restarts: int,
-        rng_seed: int,
-        chain: tuple[DHTensors, torch.Tensor, DHCoords | None],
-        limits: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
-        opts: tuple[Any, ...],
-        xp: Any = TORCH,
-        tail: tuple[int, tuple[Any, ...], tuple[Any, ...]] | None = None,
-    ) -> None:
-        """Retry the failed rows from other starts (arrays of :func:`_lm_solve`, seeds
-        ``q0 [n, B]``; ``tail`` as there); updates ``q`` and ``ok`` in place."""
-        if bool(ok.all()):  # the common case: nothing to retry
-            return
-        lo, hi, _ = limits
-        n = self._n
-        sobol = torch.quasirandom.SobolEngine(n, scramble=True, seed=rng_seed)
-        unit = sobol.draw(restarts, dtype=torch.float64)
-        if xp.is_numpy:
-            unit, home = unit.numpy(), self._home.numpy()
-        else:
-            unit = unit.to(device=q.device, dtype=q.dtype)
-            home = self._home.to(device=q.device, dtype=q.dtype)
-        starts = xp.cat([home[None], lo.T + unit * (hi - lo).T], 0)  # [restarts + 1, n]
-        # Rows seeded at home skip the home start.
-        skip = (abs(q0 - home[:, None]) <= 1e-12).all(0) * 1  # [B] int
-        for first in range(0, restarts, _RESTART_CHUNK):
-            rows = xp.nonzero(~ok)
-            if xp.numel(rows) == 0:
-                return
-            k = min(_RESTART_CHUNK, restarts - first)
-            F = xp.numel(rows)
-            idx = first + xp.arange(k, q)[None] + skip[rows][:, None]
-            seeds = starts[idx]  # [F, k, n]
-            qs, oks = _lm_solve(
-                xp.repeat_interleave(p_t[:, rows], k, -1),
-                xp.repeat_interleave(r_t[:, :, rows], k, -1),
-                seeds.reshape(F * k, n).T,
-                chain,
-                limits,
-                opts,
-                xp,
-                tail,
-            )
-            qs, oks = qs.T.reshape(F, k, n), oks.reshape(F, k)
-            dist = xp.where(oks, ((qs - q0[:, rows].T[:, None]) ** 2).sum(-1), math.inf)
-            best = qs[xp.arange(F, q), xp.argmin(dist, 1)]
-            found = oks.any(1)
-            q[:, rows] = xp.where(found[:, None], best, q[:, rows].T).T
-            ok[rows] = found
+        return ik_world(self, pos, rpy, q_seed, **kwargs)
 
 
 def _frozen_array(t: torch.Tensor) -> np.ndarray:
@@ -962,133 +691,3 @@ def _frozen_array(t: torch.Tensor) -> np.ndarray:
     a = t.detach().cpu().numpy().copy()
     a.setflags(write=False)
     return a
-
-
-def _project(
-    q: torch.Tensor,
-    lo: torch.Tensor,
-    hi: torch.Tensor,
-    wrap: torch.Tensor | None,
-    xp: Any = TORCH,
-) -> torch.Tensor:
-    """Joint angles into the limits (``lo``, ``hi``, ``wrap`` broadcast against ``q``, either
-    layout): full-turn joints (``wrap``; None if there are none) that leave their range wrap
-    by 2 pi, the others clamp."""
-    if wrap is not None:
-        outside = wrap & ((q < lo) | (q > hi))
-        q = xp.where(outside, lo + xp.remainder(q - lo, _TWO_PI), q)
-    return xp.clamp(q, lo, hi)
-
-
-def _fk_jacobian_coords(
-    q: torch.Tensor, chain: tuple[DHTensors, torch.Tensor, DHCoords | None], xp: Any = TORCH
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Pose and Jacobian in the layout of :func:`dh_fk_jacobian_coords` from ``q [n, B]``, by
-    the 4x4 chain for small B (fewer ops) and the axis-vector kernel for large B."""
-    params, tool, coords = chain
-    if q.shape[1] >= (_NP_COORDS_MIN_BATCH if xp.is_numpy else _IK_COORDS_MIN_BATCH):
-        return dh_fk_jacobian_coords(q, coords, xp)
-    pos, rot, jac = dh_fk_jacobian(q.T, params, tool, xp)
-    return pos.T, xp.permute(rot, 2, 1, 0), xp.permute(jac, 2, 1, 0)
-
-
-def _rotation_error_near_pi(r_err: Any, xp: Any) -> Any:
-    """:func:`so3_log` of ``r_err [3, 3, B]`` (R* R^T) as ``[3, B]``; the rare near-pi branch
-    of :func:`_lm_solve`, computed in torch for both backends (one implementation)."""
-    if xp.is_numpy:
-        return so3_log(torch.from_numpy(np.ascontiguousarray(r_err.transpose(2, 0, 1)))).numpy().T
-    return so3_log(r_err.permute(2, 0, 1)).T
-
-
-def _lm_solve(
-    p_t: torch.Tensor,
-    r_t: torch.Tensor,
-    q: torch.Tensor,
-    chain: tuple[DHTensors, torch.Tensor, DHCoords | None],
-    limits: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
-    opts: tuple[Any, ...],
-    xp: Any = TORCH,
-    tail: tuple[int, tuple[Any, ...], tuple[Any, ...]] | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Batched LM in coordinate-major layout from ``q [n, B]`` (inside the limits) towards
-    ``p_t [3, B]`` and ``r_t [3, 3, B]`` (``r_t[k]`` = column k of the target rotation);
-    ``limits`` = (lo, hi, wrap) as ``[n, 1]``. Returns ``(q [n, B], converged [B])``.
-    ``xp``: the array backend of every argument (:mod:`ttrl.kinematics.array_ops`).
-    ``tail``: for CPU torch arrays, ``(rows, numpy chain, numpy limits)``: once at most
-    ``rows`` rows are left the loop goes on on numpy views of its arrays (the same
-    iteration; results still torch). Call inside ``np.errstate(all="ignore")``.
-
-    Written for few array calls per iteration (one-ball IK is call-overhead bound)."""
-    lo, hi, wrap = limits
-    max_iters, pos_tol, rot_tol, damping, max_step, stall_after = opts
-    n, B = q.shape
-    q_out = xp.clone(q)
-    conv_out = xp.zeros_bool(B, q)
-    result = q_out, conv_out
-    # Rows leave the batch once done (a large batch is otherwise paid for until its slowest,
-    # often unreachable, row gives up); idx maps the remaining rows to the output.
-    idx = xp.arange(B, q)
-    best_q = q
-    best_e = xp.full((B,), math.inf, q)
-    ref_e = best_e
-    pos_tol2, tiny = pos_tol**2, _TINY
-    for k in range(max_iters + 1):
-        if tail is not None and xp.numel(idx) <= tail[0]:
-            # numpy views share the torch arrays' memory: q_out and conv_out fill in place.
-            q, best_q, best_e, ref_e, idx, p_t, r_t, q_out, conv_out = (
-                t.numpy() for t in (q, best_q, best_e, ref_e, idx, p_t, r_t, q_out, conv_out)
-            )
-            _, chain, (lo, hi, wrap) = tail
-            xp, tail = NUMPY, None
-        p, rc, jt = _fk_jacobian_coords(q, chain, xp)
-        e_p = p_t - p
-        sq_p = (e_p * e_p).sum(0)
-        # so3_log(R* R^T) without forming it: vee(R* R^T - R R*^T) = sum_k R_k x R*_k over
-        # the columns, its norm is 2 sin(angle) and trace(R* R^T) - 1 = 2 cos(angle).
-        vee = xp.cross(rc, r_t, 1).sum(0)
-        cos2 = (rc * r_t).sum((0, 1)) - 1.0
-        sin2 = xp.norm0(vee)
-        angle = xp.atan2(sin2, cos2)
-        e_r = vee * (angle / xp.clamp_min(sin2, tiny))
-        near = cos2 < -1.8  # angle > ~154 deg: vee is ill-conditioned, so3_log has the axis
-        if xp.any(near):
-            r_err = (xp.unsqueeze(r_t, 2) * xp.unsqueeze(rc, 1)).sum(0)  # [3, 3, B]: R* R^T
-            e_r = xp.where(near, _rotation_error_near_pi(r_err, xp), e_r)
-        conv = (sq_p <= pos_tol2) & (angle <= rot_tol)
-        e2 = 0.5 * xp.addcmul(sq_p, angle, angle)
-        better = e2 < best_e
-        best_e = xp.where(better, e2, best_e)
-        best_q = xp.where(better, q, best_q)
-        if k == max_iters:
-            break
-        done = conv
-        if k % _STALL_WINDOW == 0 and k >= stall_after:
-            # Stalled (local minimum, unreachable target, pinned at a limit): give up. Not
-            # before stall_after: from far starts LM can bounce for a while and converge.
-            done = conv | (best_e > _STALL_RATIO * ref_e)
-            ref_e = best_e
-        if xp.any(done):
-            out = idx[done]
-            q_out[:, out] = xp.where(conv[done], q[:, done], best_q[:, done])
-            conv_out[out] = conv[done]
-            keep = xp.nonzero(~done)
-            if xp.numel(keep) == 0:
-                return result
-            idx, best_e, ref_e, e2 = (xp.take(t, keep, 0) for t in (idx, best_e, ref_e, e2))
-            q, best_q, p_t, e_p, e_r, r_t, jt = (
-                xp.take(t, keep, -1) for t in (q, best_q, p_t, e_p, e_r, r_t, jt)
-            )
-        # Damped normal equations [J^T J + lambda I | J^T e], lambda = E + damping (Sugihara).
-        err = xp.cat([e_p, e_r], 0)
-        rhs = xp.cat([jt, xp.unsqueeze(err, 0)], 0)  # [n + 1, 6, B]
-        m = (xp.unsqueeze(jt, 1) * xp.unsqueeze(rhs, 0)).sum(2)  # [n, n + 1, B]
-        xp.add_diag_(m, n, e2 + damping)
-        m = xp.permute(m, 2, 0, 1)
-        dq = xp.solve(m[..., :n], m[..., n:])[..., 0].T
-        # Trust region: the largest joint step is at most max_step.
-        scale = max_step / xp.clamp_min(xp.amax(abs(dq), 0), max_step)
-        q = _project(xp.addcmul(q, dq, scale), lo, hi, wrap, xp)
-    # Rows still here return their best iterate (or the last one if it converged).
-    q_out[:, idx] = xp.where(conv, q, best_q)
-    conv_out[idx] = conv
-    return result
