@@ -14,8 +14,9 @@ from _dh_reference import racket_pose
 from test_arm_ik import check_solution, random_q, targets
 
 import ttrl.kinematics.ik as ik_module
-from ttrl.kinematics import Arm, array_ops
-from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
+from ttrl.kinematics import Arm
+from ttrl.numerics import xp as array_ops
+from ttrl.numerics.xp import NUMPY, TORCH, use_numpy
 
 ARM = Arm.default()
 

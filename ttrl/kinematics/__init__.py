@@ -8,7 +8,8 @@ centre with z along the racket normal.
 
 from __future__ import annotations
 
-from ttrl.kinematics.arm import Arm, reference_path
+from ttrl.kinematics.arm import Arm
 from ttrl.kinematics.dh import DHRow, dh_lever_bounds, so3_log
+from ttrl.numerics import reference_path
 
 __all__ = ["Arm", "DHRow", "dh_lever_bounds", "reference_path", "so3_log"]

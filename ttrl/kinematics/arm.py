@@ -11,9 +11,8 @@ of :mod:`ttrl.kinematics._fast`, CPU without autograd); IK is :mod:`ttrl.kinemat
 
 from __future__ import annotations
 
-import contextlib
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -23,9 +22,10 @@ import torch
 from ttrl.config import load_config
 from ttrl.frames import rpy_to_matrix
 from ttrl.kinematics import _fast
-from ttrl.kinematics.array_ops import TORCH
 from ttrl.kinematics.dh import DHRow, dh_lever_bounds, row_tail
 from ttrl.kinematics.urdf import build_urdf, joint_origins
+from ttrl.numerics import fast_paths_enabled, use_fast
+from ttrl.numerics.xp import TORCH
 
 _CONFIG_KEYS = {
     "name",
@@ -43,18 +43,6 @@ _CONFIG_KEYS = {
 }
 _ConstKey = tuple[torch.dtype, str]
 _TWO_PI = 2.0 * math.pi
-_FAST = [True]  # the fast-path switch (reference_path turns it off)
-
-
-@contextlib.contextmanager
-def reference_path() -> Iterator[None]:
-    """Run the enclosed code with FK and Jacobians on the reference path (pytorch-kinematics)."""
-    before = _FAST[0]
-    _FAST[0] = False
-    try:
-        yield
-    finally:
-        _FAST[0] = before
 
 
 def _pose_fields(cfg: Any, field: str) -> tuple[list[float], list[float]]:
@@ -479,19 +467,16 @@ class Arm:
 
     # ------------------------------------------------------------------ kinematics
     # Every FK/Jacobian below takes one of two paths: the fast kernel (:mod:`._fast`) for CPU
-    # tensors without autograd, the reference (pytorch-kinematics, float64-exact chain)
-    # otherwise or inside :func:`reference_path`. Tests hold the two together at 1e-12.
+    # tensors without autograd (the dispatch rule :func:`ttrl.numerics.use_fast`), the
+    # reference (pytorch-kinematics, float64-exact chain) otherwise or inside
+    # :func:`ttrl.numerics.reference_path`. Tests hold the two together at 1e-12.
     @staticmethod
     def fast_path_enabled() -> bool:
-        """Whether the fast FK kernel may be used at all (not inside :func:`reference_path`)."""
-        return _FAST[0]
+        """Whether the fast FK kernel may be used at all (the switch of :mod:`ttrl.numerics`)."""
+        return fast_paths_enabled()
 
     def _use_fast(self, q: torch.Tensor) -> bool:
-        return (
-            _FAST[0]
-            and q.device.type == "cpu"
-            and not (q.requires_grad and torch.is_grad_enabled())
-        )
+        return use_fast(q, dtypes=None)
 
     def _fast(
         self, q: torch.Tensor, frame: str, jacobian: bool = False, links: bool = False

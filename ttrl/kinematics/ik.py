@@ -6,7 +6,7 @@ Our own loop rather than ``pk.PseudoInverseIK``: that solver has a large fixed c
 ``benchmarks/bench_kinematics.py`` compares the two. Pose and Jacobian per iteration come
 from the arm's one fast path on the CPU (:mod:`ttrl.kinematics._fast`) and from its
 reference (pytorch-kinematics) elsewhere. The loop is written once against an array
-namespace (:mod:`ttrl.kinematics.array_ops`): numpy for small CPU batches, torch otherwise.
+namespace (:mod:`ttrl.numerics.xp`): numpy for small CPU batches, torch otherwise.
 """
 
 from __future__ import annotations
@@ -20,9 +20,10 @@ import numpy as np
 import torch
 
 from ttrl.frames import rpy_to_matrix
-from ttrl.kinematics import _fast, array_ops
-from ttrl.kinematics.array_ops import NUMPY, TORCH, use_numpy
+from ttrl.kinematics import _fast
 from ttrl.kinematics.dh import so3_log
+from ttrl.numerics import xp as array_ops
+from ttrl.numerics.xp import NUMPY, TORCH, use_numpy
 
 if TYPE_CHECKING:
     from ttrl.kinematics.arm import Arm
@@ -402,7 +403,7 @@ def _lm_solve(
     ``p_t [3, B]`` and ``r_t [3, 3, B]`` (``r_t[k]`` = column k of the target rotation);
     ``limits`` = (lo, hi, wrap) as ``[n, 1]``. Returns ``(q [n, B], converged [B])``.
     ``chain``: pose and Jacobian of ``q [n, B]`` (:func:`_pose_and_jacobian`).
-    ``xp``: the array backend of every argument (:mod:`ttrl.kinematics.array_ops`).
+    ``xp``: the array backend of every argument (:mod:`ttrl.numerics.xp`).
     ``tail``: for CPU torch arrays, ``(rows, numpy limits)``: once at most
     ``rows`` rows are left the loop goes on on numpy views of its arrays (the same
     iteration; results still torch). Call inside ``np.errstate(all="ignore")``.
