@@ -14,7 +14,7 @@ Each point's clearance is ``max(horizontal distance outside the footprint (Cheby
 height above the keep-out top)``: positive outside, <= 0 touching, and it changes at most as
 fast as the point moves. Samples every 25 check periods; an interval around a sample whose
 clearance is below the farthest any point can move in half an interval (``sum_j |qd_j|
-lever_j``, ``ttrl.envs.geometry.lever_arms``, plus the rim's ``r sum_j |qd_j|``) is resampled
+lever_j``, ``Arm.racket_levers``, plus the rim's ``r sum_j |qd_j|``) is resampled
 five times finer, down to the check period ``1 / check_rate``: a touch shorter than it can
 be missed, one longer is not.
 """
@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from ttrl.envs.config import CrashConfig
-from ttrl.envs.geometry import RacketPose, lever_arms, use_kernels
+from ttrl.envs.geometry import use_kernels
 from ttrl.envs.tracking import ArmMotion
 from ttrl.frames import Table
 from ttrl.kinematics import Arm
@@ -57,7 +57,7 @@ class CrashCheck:
     def __init__(self, arm: Arm, cfg: CrashConfig, table: Table | None = None) -> None:
         self.arm, self.cfg = arm, cfg
         self.table = table if table is not None else Table()
-        self.racket = RacketPose(arm)
+        self.racket = arm.fk_world  # racket centre [M, 3], frame [M, 3, 3], world frame
         self.link_radius = arm.link_radius if cfg.link_radius is None else cfg.link_radius
         lp = arm.link_points(arm.home.to(torch.float64).unsqueeze(0))[0]  # [n + 1, 3]
         # Convex combinations of consecutive link points: the arm's checked points (the
@@ -82,7 +82,7 @@ class CrashCheck:
         seg = (self.weights > 0).to(torch.int64).argmax(-1)  # first non-zero weight
         self._seg = seg.numpy().astype(np.int64)
         self._lam = self.weights.gather(1, (seg + 1).unsqueeze(-1)).squeeze(-1).numpy().copy()
-        self.speed_levers = lever_arms(arm) + arm.racket_radius  # rim: r per rad/s too
+        self.speed_levers = arm.racket_levers() + arm.racket_radius  # rim: r per rad/s too
 
     def clearance(self, q: torch.Tensor) -> torch.Tensor:
         """``[M]`` smallest clearance of the arm and racket from the table at joint angles

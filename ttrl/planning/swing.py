@@ -332,7 +332,7 @@ def plan_swing(
     cfg = config if config is not None else PlannerConfig()
     _check_inputs(arm, q_init, action)
     # Inference mode: at B = 1 the planner is bound by per-call overhead, ~10 % lower there.
-    # Every cache filled on the way is built outside it (Arm, dh_coords, _arm_tensors,
+    # Every cache filled on the way is built outside it (Arm, the FK kernel constants, _arm_tensors,
     # _check_geometry, _swept_constants), and the plan's tensors are copied out of it, so
     # callers get normal tensors.
     with torch.inference_mode():
