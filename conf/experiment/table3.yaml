@@ -23,9 +23,9 @@ train:
 hydra:
   mode: MULTIRUN
   sweeper:
-    params:
-      +experiment@_global_: model_based,model_based_no_safety,pure_rl_4k,pure_rl_8k,hybrid_rl_300,hybrid_rl_1500
+    params:  # seed-major: a sweep stopped early has whole rows for its first seeds
       seed: range(5)
+      +experiment@_global_: model_based,model_based_no_safety,pure_rl_4k,pure_rl_8k,hybrid_rl_300,hybrid_rl_1500
   sweep:
     dir: multirun/table3/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra:runtime.choices.experiment@_global_}_seed${seed}
