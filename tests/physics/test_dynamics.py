@@ -188,3 +188,27 @@ def test_a_force_term_moves_the_fit_and_the_hit_point(monkeypatch: pytest.Monkey
     assert abs(after_fit.drag - before_fit.drag) > 0.02
     assert bool(before_hit.valid.all()) and bool(after_hit.valid.all())
     assert float((after_hit.pos - before_hit.pos).norm(dim=-1).min()) > 1e-3
+
+
+def test_kernel_caches_are_dropped_when_a_source_module_changes(monkeypatch) -> None:
+    """numba keys a cached kernel on its own bytecode only: refresh_kernel_caches flushes
+    the kernels of a module whose kernel-source modules (here dynamics.py) changed."""
+    import os
+
+    from ttrl.numerics import dispatch
+    from ttrl.physics._fast import flight as fast_flight
+
+    kernel = fast_flight.integrate
+    flushed: list[int] = []
+    monkeypatch.setattr(kernel._cache, "flush", lambda: flushed.append(1))
+    ns = {"__name__": "phys_test_refresh", "integrate": kernel, "f": dynamics.acceleration}
+    stamp = os.path.join(kernel._cache.cache_path, "phys_test_refresh.sources")
+    with open(stamp, "w") as f:
+        f.write("an older dynamics.py")
+    try:
+        dispatch.refresh_kernel_caches(ns)
+        assert flushed == [1]
+        dispatch.refresh_kernel_caches(ns)  # the stamp now matches: nothing more
+        assert flushed == [1]
+    finally:
+        os.remove(stamp)
