@@ -213,7 +213,7 @@ def hit_candidates(
     if not (isinstance(dt, int | float) and 0 < dt <= horizon):
         raise ValueError(f"dt must be a number in (0, horizon], got {dt!r}")
     dtype, dev = ball_pos.dtype, ball_pos.device
-    racket_pos, _ = arm.fk_world(q_init.to(dtype), method="dh")
+    racket_pos, _ = arm.fk_world(q_init.to(dtype))
     finite = torch.isfinite(ball_pos).all(-1) & torch.isfinite(ball_vel).all(-1)
     p = torch.where(finite.unsqueeze(-1), ball_pos, racket_pos)
     v = torch.where(finite.unsqueeze(-1), ball_vel, torch.zeros_like(ball_vel))
