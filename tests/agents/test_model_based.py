@@ -85,6 +85,9 @@ def test_config_from_yaml() -> None:
     with pytest.raises(ValueError, match="home"):
         ModelBasedConfig.from_mapping(load_config("agent", "model_based"))
     assert cfg.timing.aware and cfg.timing.flight_times[0] == pytest.approx(0.6)
+    # One source of defaults: the dataclasses and the YAML agree.
+    assert cfg.timing == ModelBasedConfig().timing
+    assert cfg.target_flight_time == ModelBasedConfig().target_flight_time
     assert cfg.timing.aim_offsets[0] == (0.0, 0.0)
     base = {"kind": "model_based"}
     for bad, match in (

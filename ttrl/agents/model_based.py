@@ -99,14 +99,15 @@ class TimingConfig:
             at full speed (a ball returned off the target beats one not returned).
     """
 
+    # The defaults are conf/agent/model_based.yaml's (tests/agents/test_model_based.py).
     aware: bool = True
-    candidates: int = 16
-    window: tuple[float, float] = (-0.2, 0.4)
+    candidates: int = 1
+    window: tuple[float, float] = (0.0, 0.0)
     bisect_steps: int = 14
     tangential_speed: float = 2.0
     tangential_levels: int = 4
-    flight_times: tuple[float, ...] = (0.6,)
-    aim_offsets: tuple[tuple[float, float], ...] = ((0.0, 0.0),)
+    flight_times: tuple[float, ...] = (0.6, 0.5, 0.4)
+    aim_offsets: tuple[tuple[float, float], ...] = ((0.0, 0.0), (0.0, 0.3), (0.0, -0.3))
 
     def __post_init__(self) -> None:
         if not (isinstance(self.candidates, int) and self.candidates >= 1):
@@ -164,7 +165,7 @@ class ModelBasedConfig:
         timing: how the hitting time is chosen (:class:`TimingConfig`).
     """
 
-    target_flight_time: float = 0.5
+    target_flight_time: float = 0.6
     bounds: RacketStateBounds = RacketStateBounds(
         vel_low=(-1.0, -1.5, -1.0),
         vel_high=(3.0, 1.5, 2.0),
