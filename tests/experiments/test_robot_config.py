@@ -44,7 +44,7 @@ def test_velocity_scale_reaches_the_planner(tmp_path: Path) -> None:
         cfg = _compose(
             "evaluate",
             [
-                "agent=model_based",
+                "agent=model_based_paper",  # the paper's agent: swings as eq. 6 scales them
                 "episodes=20",
                 "batch=20",
                 "progress=false",
