@@ -215,3 +215,76 @@ def test_transforms_expose_the_agent_spaces() -> None:
     assert out["next", "observation"].shape == (3, 9)
     world = env.base_env.last_step.action  # what the env executed
     torch.testing.assert_close(world[:, 0:3].float(), td["pred_hit_pos"], atol=1e-6, rtol=0)
+
+
+def _hybrid_mb_config() -> HybridRLConfig:
+    """conf/agent/hybrid_rl_mb.yaml: hybrid_rl's config with its ``action.prior``."""
+    raw = load_config("agent", "hybrid_rl")
+    prior = load_config("agent", "hybrid_rl_mb")["action"]["prior"]
+    return HybridRLConfig.from_mapping(
+        {**raw, "action": {**raw["action"], "prior": prior}}, True, HOME_RPY
+    )
+
+
+def test_hybrid_model_based_prior_offsets_every_part() -> None:
+    """prior: model_based: each action part is the prior's plus its half-width times a
+    (T_h: the dtime window's affine map), so a = 0 plays the prior (window centred on 0)."""
+    cfg = _hybrid_mb_config()
+    prior = load_config("agent", "hybrid_rl_mb")["action"]["prior"]
+    assert cfg.prior == "model_based"
+    m = HybridRLMapping(cfg)
+    td = _td(6)
+    g = torch.Generator().manual_seed(3)
+    td["prior_action"] = torch.randn(6, 10, generator=g)
+    a = torch.rand(6, 10, generator=g) * 2 - 1
+    out = m.action(a, td)
+    p = td["prior_action"]
+    half = torch.tensor(
+        list(cfg.dpos_limit)
+        + [math.radians(v) for v in prior["rpy_offset_deg"]]
+        + list(prior["vel_offset"])
+    )
+    torch.testing.assert_close(out[:, :9], p[:, :9] + half * a[:, :9])
+    t0, t1 = cfg.dtime_range
+    torch.testing.assert_close(out[:, 9], p[:, 9] + t0 + (a[:, 9] + 1) / 2 * (t1 - t0))
+    assert t0 == -t1  # the default window is centred: a = 0 is the prior itself
+    torch.testing.assert_close(m.action(torch.zeros(6, 10), td), p)
+    raw = load_config("agent", "hybrid_rl")
+    bad = {**raw, "action": {**raw["action"], "prior": {"kind": "oracle"}}}
+    with pytest.raises(ValueError, match="prior.kind"):
+        HybridRLConfig.from_mapping(bad, True, HOME_RPY)
+    bad = {
+        **raw,
+        "action": {**raw["action"], "prior": {"kind": "model_based", "vel_offset": [-1, 0, 0]}},
+    }
+    with pytest.raises(ValueError, match="prior"):
+        HybridRLConfig.from_mapping(bad, True, HOME_RPY)
+
+
+def test_model_based_prior_transform_writes_the_model_based_action() -> None:
+    """agent=hybrid_rl_mb: the env's reset carries ``prior_action`` = the model-based agent's
+    action for the same balls (conf/agent/model_based.yaml in this env), and a = 0 steps it."""
+    from hydra import compose, initialize_config_dir
+
+    from ttrl.agents import ModelBasedAgent, ModelBasedConfig
+    from ttrl.config import conf_dir
+    from ttrl.training.problem import TableTennisProblem, plain
+
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = plain(compose("config", overrides=["agent=hybrid_rl_mb"]))
+    problem = TableTennisProblem(cfg["agent"], cfg["env"], cfg.get("robot"))
+    env = problem.make_env(4, seed=5, evaluation=True)
+    td = env.reset()
+    base = env.base_env
+    agent = ModelBasedAgent(
+        ModelBasedConfig.from_mapping(load_config("agent", "model_based"), problem.home_rpy),
+        base.predictor_model,
+        base.arm,
+        planner=base.planner_config,
+        start_delay=float(base.config.vision.latency),
+    )
+    want = agent(td.select("ball_pos", "ball_vel", "ball_state", "target", "q_init").clone())
+    torch.testing.assert_close(td["prior_action"], want["action"].float())
+    td["action"] = torch.zeros(4, 10)
+    out = env.step(td)
+    assert out["next", "reward"].shape == (4, 1)

@@ -1,19 +1,30 @@
 """The Hybrid RL agent (section III-C-2): the model-based prediction as state, learned offsets
-on its hitting position and time, racket velocity and orientation learned from scratch."""
+on its hitting position and time, racket velocity and orientation learned from scratch.
+
+Beyond the paper, ``action.prior: model_based`` (``conf/agent/hybrid_rl_mb.yaml``) learns
+offsets on the whole model-based action instead: velocity and orientation too are offsets in
+boxes centred on what the model-based agent (``conf/agent/model_based.yaml``, written into
+the observation by :class:`ModelBasedPrior`) would play, so the untrained policy plays it.
+"""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import Transform
 
 from ttrl.agents.mapping import LearnedOrientation, Normaliser, affine, box, floats
 from ttrl.config import check_keys
 
 PRED_KEYS = ("pred_hit_pos", "pred_hit_time", "pred_ball_vel")
+PRIOR_KEY = "prior_action"  # [N, 10] the model-based HitAction (ModelBasedPrior)
+PRIORS = ("box", "model_based")
 
 
 @dataclass(frozen=True)
@@ -29,6 +40,12 @@ class HybridRLConfig:
             targets); without it the state is (p_h, T_h, bdot_h) in R^7.
         obs_center, obs_scale: normalisation of (p_h, T_h, bdot_h[, b_tgt]), 9 entries (the
             last two used only with the target).
+        prior: ``box`` (the paper: v_h and the orientation magnitudes affine on their boxes)
+            or ``model_based`` (every part an offset on the model-based action
+            ``prior_action``: p_h +- dpos_limit, T_h + dtime_range, v_h +- prior_vel_offset,
+            world rpy +- prior_rpy_offset).
+        prior_vel_offset: ``[3]`` half-widths of the v_h offset [m/s] (model_based prior).
+        prior_rpy_offset: ``[3]`` half-widths of the roll-pitch-yaw offset [rad] (model_based).
     """
 
     dpos_limit: tuple[float, ...]
@@ -39,6 +56,9 @@ class HybridRLConfig:
     include_target: bool
     obs_center: tuple[float, ...]
     obs_scale: tuple[float, ...]
+    prior: str = "box"
+    prior_vel_offset: tuple[float, ...] = (0.0, 0.0, 0.0)
+    prior_rpy_offset: tuple[float, ...] = (0.0, 0.0, 0.0)
 
     @classmethod
     def from_mapping(
@@ -51,8 +71,19 @@ class HybridRLConfig:
         targets), ``home_rpy`` resolves ``face_rpy_deg: home`` [rad]."""
         a = cfg["action"]
         check_keys(
-            "agent.action", a, {"dpos_limit", "dtime_range", "orientation", "vel_low", "vel_high"}
+            "agent.action",
+            a,
+            {"dpos_limit", "dtime_range", "orientation", "vel_low", "vel_high", "prior"},
         )
+        prior_cfg = a.get("prior") or {"kind": "box"}
+        check_keys("agent.action.prior", prior_cfg, {"kind", "vel_offset", "rpy_offset_deg"})
+        prior = prior_cfg.get("kind", "box")
+        if prior not in PRIORS:
+            raise ValueError(f"agent.action.prior.kind: expected one of {PRIORS}, got {prior!r}")
+        vel_off = floats("prior.vel_offset", prior_cfg.get("vel_offset", (0.0, 0.0, 0.0)), 3)
+        rpy_off = floats("prior.rpy_offset_deg", prior_cfg.get("rpy_offset_deg", (0, 0, 0)), 3)
+        if min(vel_off) < 0 or min(rpy_off) < 0:
+            raise ValueError(f"agent.action.prior: offsets must be >= 0, got {prior_cfg}")
         dpos = floats("dpos_limit", a["dpos_limit"], 3)
         if min(dpos) < 0:
             raise ValueError(f"dpos_limit: expected >= 0, got {dpos}")
@@ -71,6 +102,9 @@ class HybridRLConfig:
             include_target=bool(include_target),
             obs_center=floats("observation.center", o["center"], 9),
             obs_scale=floats("observation.scale", o["scale"], 9),
+            prior=prior,
+            prior_vel_offset=vel_off,
+            prior_rpy_offset=tuple(math.radians(v) for v in rpy_off),
         )
 
 
@@ -79,6 +113,9 @@ class HybridRLMapping:
 
     Action layout of the policy (all in [-1, 1]): ``[Delta p_h (3), |phi_h| (3), v_h (3),
     Delta T_h (1)]``; world action ``[p_hat + Delta p_h, phi_h, v_h, T_hat + Delta T_h]``.
+    With the model-based prior: ``[Delta p_h (3), Delta rpy (3), Delta v_h (3), Delta T_h (1)]``
+    on the prior action ``[p, rpy, v, T]``: ``[p + Delta p_h, rpy + Delta rpy, v + Delta v_h,
+    T + Delta T_h]``.
     """
 
     act_dim = 10
@@ -100,9 +137,66 @@ class HybridRLMapping:
         c = self.config
         t = lambda v: torch.tensor(v, dtype=a.dtype, device=a.device)  # noqa: E731
         a = a.clamp(-1.0, 1.0)
+        dtime = affine(a[:, 9:10], t(c.dtime_range[0]), t(c.dtime_range[1]))
+        if c.prior == "model_based":
+            prior = td.get(PRIOR_KEY).to(a.dtype)
+            return torch.cat(
+                [
+                    prior[:, 0:3] + t(c.dpos_limit) * a[:, 0:3],
+                    prior[:, 3:6] + t(c.prior_rpy_offset) * a[:, 3:6],
+                    prior[:, 6:9] + t(c.prior_vel_offset) * a[:, 6:9],
+                    prior[:, 9:10] + dtime,
+                ],
+                -1,
+            )
         pos = td.get("pred_hit_pos").to(a.dtype) + t(c.dpos_limit) * a[:, 0:3]
         rpy = c.orientation.rpy(a[:, 3:6], pos[:, 1], td.get("target")[:, 1].to(a.dtype))
         vel = affine(a[:, 6:9], t(c.vel_low), t(c.vel_high))
-        dtime = affine(a[:, 9:10], t(c.dtime_range[0]), t(c.dtime_range[1]))
         time = td.get("pred_hit_time").to(a.dtype) + dtime
         return torch.cat([pos, rpy, vel, time], -1)
+
+
+class ModelBasedPrior(Transform):
+    """Writes the model-based agent's action ``prior_action [N, 10]`` (float32 HitAction
+    ``[p_h, rpy, v_h, T_h]``) on reset, the centre of the hybrid agent's offsets with
+    ``action.prior: model_based``. A single-step env returns the reset observation with the
+    step; the prior is kept from the reset.
+
+    Args:
+        agent: the model-based policy (``TableTennisProblem.make_model_based``'s settings:
+            the env's predictor model, arm, planner and stroke latency).
+    """
+
+    def __init__(self, agent: Any) -> None:
+        super().__init__(in_keys=list(agent.in_keys), out_keys=[PRIOR_KEY])
+        self.agent = agent
+        self._last: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def _add_prior(self, td: TensorDictBase) -> TensorDictBase:
+        keys = [k for k in (*self.agent.in_keys, "ball_state") if k in td.keys()]
+        inputs = td.select(*keys)
+        state = torch.cat([inputs.get(k).reshape(td.batch_size[0], -1).double() for k in keys], -1)
+        last = self._last
+        if last is None or last[0].shape != state.shape or not torch.equal(last[0], state):
+            action = self.agent(inputs.clone()).get("action").to(torch.float32)
+            self._last = last = (state, action)
+        td.set(PRIOR_KEY, last[1].clone())
+        return td
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._add_prior(next_tensordict)
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        return self._add_prior(tensordict_reset)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self._add_prior(tensordict)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        shape = observation_spec.shape
+        observation_spec[PRIOR_KEY] = Unbounded(
+            shape=(*shape, 10), dtype=torch.float32, device=observation_spec.device
+        )
+        return observation_spec

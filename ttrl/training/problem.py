@@ -25,8 +25,10 @@ from ttrl.agents import (
     ObservationMapping,
     PureRLMapping,
 )
+from ttrl.agents.hybrid_rl import ModelBasedPrior
 from ttrl.agents.registry import agent_kind
 from ttrl.agents.transforms import HitPointTransform
+from ttrl.config import load_config
 from ttrl.frames import matrix_to_rpy
 from ttrl.kinematics import Arm
 from ttrl.training.bandit import ContextualBanditEnv
@@ -90,6 +92,7 @@ class TableTennisProblem:
         self.arm = Arm.default() if robot_cfg is None else Arm.from_config(self.robot_cfg)
         _, rot = self.arm.fk_world(self.arm.home.unsqueeze(0))
         home_rpy = tuple(float(v) for v in matrix_to_rpy(rot)[0])
+        self.home_rpy = home_rpy
         inc = self.env_config.target == "random" if include_target is None else include_target
         built = self.agent.build(self.agent_cfg, home_rpy, inc)
         self.mapping: PureRLMapping | HybridRLMapping | None = None
@@ -139,6 +142,10 @@ class TableTennisProblem:
         transforms: list[Any] = []
         if self.agent.hit_point:
             transforms.append(HitPointTransform.from_env(base))
+        if isinstance(self.mapping, HybridRLMapping) and self.mapping.config.prior == "model_based":
+            # The hybrid's model-based prior: conf/agent/model_based.yaml in this env.
+            cfg = ModelBasedConfig.from_mapping(load_config("agent", "model_based"), self.home_rpy)
+            transforms.append(ModelBasedPrior(self._model_based_agent(base, cfg)))
         if self.mapping is not None:
             transforms += [ObservationMapping(self.mapping), ActionMapping(self.mapping)]
         if not transforms:
@@ -150,8 +157,12 @@ class TableTennisProblem:
         and stroke latency (the time from the latest frame to the swing's start)."""
         assert self.model_based_config is not None
         base = env.base_env if isinstance(env, TransformedEnv) else env
+        return self._model_based_agent(base, self.model_based_config)
+
+    @staticmethod
+    def _model_based_agent(base: Any, config: ModelBasedConfig) -> ModelBasedAgent:
         return ModelBasedAgent(
-            self.model_based_config,
+            config,
             base.predictor_model,
             base.arm,
             planner=base.planner_config,
