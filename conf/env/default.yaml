@@ -47,7 +47,9 @@ tracking:               # IV-B: 200 Hz interpolation mode
 
 actuator:               # the motors' limits on the executed motion (ttrl/envs/actuator.py)
   enabled: true         # false: the closed-form lag above (conf/env/ideal.yaml)
-  rate: 1000.0          # Hz, integration of each joint (5 substeps of the 200 Hz stream)
+  # Hz, integration of each joint: 2 substeps of the 200 Hz stream (within the limits the
+  # joints follow the exact lag to 3e-6 rad at 400 Hz, 5e-7 at 1 kHz, 1.4e-5 at 200 Hz)
+  rate: 400.0
   # s from rest to the speed limit at full acceleration: A_i = V_i / accel_time (V_i: the
   # robot's velocity_limits_deg_s, IV-B). The paper gives no torques or accelerations for its
   # motors. Assumption: 50 ms, i.e. A = 63-77 rad/s^2. Reasoning: the paper's safe planner

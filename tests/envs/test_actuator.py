@@ -117,15 +117,18 @@ def test_limits_hold_on_adversarial_commands(kind, amp, freq, seed, accel_time, 
 
 
 def test_kernel_and_torch_ops_agree() -> None:
-    """The CPU kernel is the torch ops' formulas: the same motion to round-off (off the
-    position limits, where the brake's dither amplifies round-off: tested for the limits
-    alone above)."""
+    """The CPU kernel is the torch ops' formulas: the same motion to round-off (the kernel
+    takes the reference at the step's offset in its waypoint interval, the torch path from
+    the absolute time; off the position limits, where the brake's dither amplifies
+    round-off: tested for the limits alone above), the same bounds."""
     q, qd = adversarial("random_walk", 2.0, 1.0, 7, n=4)
     m = motor(0.025, stop=False)
     a = m.execute(reference(q, qd), until=0.9)
     with reference_path():
         b = m.execute(reference(q, qd), until=0.9)
-    torch.testing.assert_close(a.table, b.table, atol=1e-12, rtol=0)
+    torch.testing.assert_close(a.table, b.table, atol=1e-9, rtol=0)
+    for name in ("end", "max_speed", "max_accel", "planned_speed", "planned_accel"):
+        torch.testing.assert_close(getattr(a, name), getattr(b, name), atol=1e-7, rtol=0)
 
 
 def test_far_command_is_the_acceleration_limited_ramp() -> None:

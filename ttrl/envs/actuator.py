@@ -4,7 +4,7 @@ The closed-form tracking of :mod:`ttrl.envs.tracking` follows any reference thro
 first-order lag; a plan beyond the motors' speed would then only lag and catch up for free.
 A real joint cannot: it turns at most at its speed limit, changes speed at most at its
 acceleration (torque) limit and stops on its position limit. :class:`Motor` integrates that
-per joint at ``actuator.rate`` (1 kHz: five substeps of the 200 Hz stream), batched over the
+per joint at ``actuator.rate`` (400 Hz: two substeps of the 200 Hz stream), batched over the
 swings, and returns the executed motion as an :class:`~ttrl.envs.tracking.ArmMotion` (the
 states at the steps, interpolated exactly in between), which both backends read.
 
@@ -13,7 +13,7 @@ end (the 200 Hz stream, cubic, delayed as in ``tracking``):
 
 1. Velocity command of the lag ``tau qd = r - q`` by the trapezoidal rule (second order,
    stable for any ``dt``): ``v_c = (r - q - v dt / 2) / (tau + dt / 2)``. Within the limits
-   the joints follow the closed-form lag to ~1e-5 rad (``tests/envs/test_actuator.py``).
+   the joints follow the lag to 3e-6 rad at 400 Hz (``tests/envs/test_actuator.py``).
 2. Speed: ``|v_c| <= V``.
 3. Position limits (``stop_at_limits``): the joint must be able to stop on the limit at the
    acceleration limit ``A``. With ``q' = q + (v + v') dt / 2`` and braking distance
@@ -26,7 +26,7 @@ end (the 200 Hz stream, cubic, delayed as in ``tracking``):
    ``q`` is quadratic there and the step's cubic Hermite (``ArmMotion``'s) is exact:
    ``|qd| <= V``, ``|qdd| <= A`` and ``lower <= q <= upper`` hold at every time, not only at
    the steps. Pinned on a limit by a command beyond it, the discrete brake dithers within
-   ``A dt^2`` (~1e-4 rad) of the limit at up to ``A dt`` (~0.07 rad/s) in speed.
+   ``A dt^2`` (~4e-4 rad at 400 Hz) of the limit at up to ``A dt`` (~0.2 rad/s) in speed.
 """
 
 from __future__ import annotations
@@ -124,6 +124,15 @@ class Motor:
         ref_end = float(reference.end.max()) if n else 0.0
         stop = ref_end + 10.0 if until is None else until  # at rest long before without until
         m_max = max(1, int(math.ceil((stop - float(t0.min())) / dt - 1e-9))) if n else 1
+        steps_per_wp = reference.h / dt
+        if (
+            until is not None
+            and n
+            and reference.tau == 0.0
+            and abs(steps_per_wp - round(steps_per_wp)) < 1e-9
+            and use_kernels(q_rest, t0, reference.table)
+        ):
+            return self._execute_cpu(reference, m_max, int(round(steps_per_wp)), until)
         # The executed states in ArmMotion's table layout: (q, v) per step, then two rest
         # records after the last step written.
         table = torch.empty(n, m_max + 3, 12, dtype=dtype, device=dev)
@@ -177,6 +186,44 @@ class Motor:
             end=end,
             max_speed=speed,
             max_accel=accel,
+            **_planned(reference),
+        )
+
+    def _execute_cpu(
+        self, reference: ArmMotion, m_max: int, steps_per_wp: int, until: float
+    ) -> ArmMotion:
+        """:meth:`execute` on the CPU in one pass per joint (:func:`_execute_kernel`): the
+        reference's cubic pieces evaluated at the steps, the motor steps and the bounds
+        together (no reference samples, no passes over the result)."""
+        n, dt = reference.batch_size, self.dt
+        t0, q_rest = reference.start, reference.q_rest.to(torch.float64)
+        table = torch.empty(n, m_max + 3, 12, dtype=torch.float64)
+        speed = torch.empty(n, 6, dtype=torch.float64)
+        accel = torch.empty_like(speed)
+        last = torch.empty(n, dtype=torch.int64)
+        p_speed, p_dv = torch.empty_like(speed), torch.empty_like(speed)
+        t_rows = reference.table_rows if reference.table_rows is not None else torch.arange(n)
+        _execute_kernel(
+            _np(reference.table), _np(t_rows), _np(reference.linear), _np(q_rest),
+            steps_per_wp, reference.table.shape[1] - 3, reference.h, m_max, dt, self.tau,
+            *self._kernel_limits(), table.numpy(), speed.numpy(), accel.numpy(), last.numpy(),
+            p_speed.numpy(), p_dv.numpy(),
+        )  # fmt: skip
+        end = t0 + (last + (last > 0).long()).to(torch.float64) * dt
+        end = torch.maximum(end.clamp(max=max(until, 0.0)), t0)
+        return ArmMotion(
+            start=t0,
+            h=dt,
+            table=table,
+            lag=table.new_empty(n, 0, 6),
+            linear=torch.zeros(n, dtype=torch.bool),
+            tau=0.0,
+            q_rest=q_rest,
+            end=end,
+            max_speed=speed,
+            max_accel=accel / dt,
+            planned_speed=p_speed,
+            planned_accel=p_dv / reference.h,
         )
 
     def _kernel_limits(self) -> tuple[np.ndarray, ...]:
@@ -186,6 +233,13 @@ class Motor:
         v, a = self.velocity.to(torch.float64), self.accel.to(torch.float64)
         skip = v * v / (2.0 * a) + v * (0.5 * self.dt)
         return tuple(_np(x) for x in (v, a, self.lower.double(), self.upper.double(), skip))
+
+
+def _planned(reference: ArmMotion) -> dict[str, torch.Tensor]:
+    """``planned_speed``, ``planned_accel`` of :class:`ArmMotion` from the reference stream."""
+    v = reference.waypoint_vel
+    acc = (v[:, 1:] - v[:, :-1]).abs().amax(1) / reference.h if v.shape[1] > 1 else v[:, 0] * 0
+    return {"planned_speed": v.abs().amax(1), "planned_accel": acc}
 
 
 def _np(x: torch.Tensor) -> np.ndarray:
@@ -234,3 +288,91 @@ def _motor_kernel(r, table, done, vmax, amax, lo, hi, skip, dt, tau):
                 v = v1
                 table[i, done + j + 1, jj] = q
                 table[i, done + j + 1, 6 + jj] = v
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _execute_kernel(
+    ref, t_rows, linear, q_rest, sub, k, h, m_max, dt, tau, vmax, amax, lo, hi, skip,
+    table, speed, dv_max, last, p_speed, p_dv,
+):  # fmt: skip
+    """:meth:`Motor.execute` per row and joint: the reference ``ref [N0, K + 3, 12]``
+    (``ArmMotion``'s waypoint records, no lag; ``sub`` steps per waypoint interval) at the
+    end of each step by ``ArmMotion.state_of``'s cubic (q_rest after the last interval),
+    :func:`_motor_kernel`'s step, into ``table [N, m_max + 3, 12]`` with the rest records;
+    ``speed``, ``dv_max [N, 6]`` the largest ``|v|`` and ``|v' - v|``; ``last [N]`` the last
+    step at which any joint is away from rest (``_SETTLED``); ``p_speed``, ``p_dv [N, 6]``
+    the reference's largest waypoint speed and velocity change over an interval (the
+    intervals the steps reach: :func:`_planned`'s)."""
+    n = q_rest.shape[0]
+    half = 0.5 * dt
+    inv = tau + half
+    tol = 1e-9
+    for i in range(n):
+        tr = t_rows[i]
+        lin = linear[i]
+        lm = 0
+        for jj in range(6):
+            rest = q_rest[i, jj]
+            q, v = rest, 0.0
+            table[i, 0, jj] = rest
+            table[i, 0, 6 + jj] = 0.0
+            vm, am, qlo, qhi, sk = vmax[jj], amax[jj], lo[jj], hi[jj], skip[jj]
+            smax, dmax = 0.0, 0.0
+            cur = -1
+            p0, c1, c2, c3 = rest, 0.0, 0.0, 0.0
+            ps, pd = 0.0, 0.0
+            for j in range(1, m_max + 1):
+                idx = j // sub
+                if idx != cur:  # the interval's cubic, once per interval
+                    cur = idx
+                    if idx >= k:
+                        p0, c1, c2, c3 = rest, 0.0, 0.0, 0.0
+                    else:
+                        p0, v0 = ref[tr, idx, jj], ref[tr, idx, 6 + jj]
+                        p1, v1 = ref[tr, idx + 1, jj], ref[tr, idx + 1, 6 + jj]
+                        ps = max(ps, abs(v0), abs(v1))
+                        pd = max(pd, abs(v1 - v0))
+                        slope = (p1 - p0) / h
+                        mm = (v0 + v1) + (-2.0) * slope
+                        c1, c2, c3 = v0, ((slope - v0) - mm) / h, mm / (h * h)
+                        if lin:
+                            c1, c2, c3 = slope, 0.0, 0.0
+                s = (j - idx * sub) * dt
+                r = p0 + s * (c1 + s * (c2 + s * c3))
+                vc = (r - q - v * half) / inv
+                d_up = max(qhi - q, 0.0)
+                big_d = d_up - v * half
+                if big_d >= sk:
+                    upper = vm
+                elif big_d >= 0.0:
+                    upper = am * (math.sqrt(max(half * half + 2.0 * big_d / am, 0.0)) - half)
+                else:
+                    upper = v - v * v * half / max(d_up, 1e-300)
+                d_lo = max(q - qlo, 0.0)
+                big_d = d_lo + v * half
+                if big_d >= sk:
+                    lower = -vm
+                elif big_d >= 0.0:
+                    lower = -am * (math.sqrt(max(half * half + 2.0 * big_d / am, 0.0)) - half)
+                else:
+                    lower = v + v * v * half / max(d_lo, 1e-300)
+                lo_v, hi_v = max(lower, -vm), min(upper, vm)
+                v1_ = min(max(vc, lo_v), hi_v) if lo_v <= hi_v else hi_v
+                a_lo, a_hi = v - am * dt, v + am * dt
+                v1_ = min(max(v1_, a_lo), a_hi) if a_lo <= a_hi else a_hi
+                q = q + (v + v1_) * half
+                dmax = max(dmax, abs(v1_ - v))
+                v = v1_
+                smax = max(smax, abs(v))
+                table[i, j, jj] = q
+                table[i, j, 6 + jj] = v
+                if j > lm and (abs(q - rest) > tol or abs(v) > tol):
+                    lm = j
+            for j in range(m_max + 1, m_max + 3):
+                table[i, j, jj] = rest
+                table[i, j, 6 + jj] = 0.0
+            speed[i, jj] = smax
+            dv_max[i, jj] = dmax
+            p_speed[i, jj] = ps
+            p_dv[i, jj] = pd
+        last[i] = lm

@@ -207,7 +207,7 @@ class ActuatorConfig:
     """
 
     enabled: bool = True
-    rate: float = 1000.0
+    rate: float = 400.0
     accel_time: float = 0.05
     stop_at_limits: bool = True
 

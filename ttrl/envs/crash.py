@@ -13,8 +13,9 @@ Geometry (world frame, the table a box of the footprint below its top):
 Each point's clearance is ``max(horizontal distance outside the footprint (Chebyshev),
 height above the keep-out top)``: positive outside, <= 0 touching, and it changes at most as
 fast as the point moves. Samples every 25 check periods; an interval around a sample whose
-clearance is below the farthest any point can move in half an interval (``sum_j |qd_j|
-lever_j``, ``ttrl.envs.geometry.lever_arms``, plus the rim's ``r sum_j |qd_j|``) is resampled
+clearance is below the farthest any point can move in half an interval (``sum_j lever_j
+(|qd_j| h / 2 + max|qdd_j| h^2 / 8)``, the sample's joint speeds and the motion's largest
+accelerations, levers from ``ttrl.envs.geometry.lever_arms`` plus the rim's radius) is resampled
 five times finer, down to the check period ``1 / check_rate``: a touch shorter than it can
 be missed, one longer is not.
 """
@@ -147,19 +148,23 @@ class CrashCheck:
         t = (t0.unsqueeze(-1) + h * torch.arange(k, dtype=dtype, device=dev)).reshape(-1)
         keep = t <= t1[rows] + 0.5 * h
         rows, t = rows[keep], torch.minimum(t[keep], t1[rows[keep]])
-        speed = motion.max_speed.to(dtype) @ self.speed_levers.to(dtype).to(dev)  # [N]
+        levers = self.speed_levers.to(dtype).to(dev)
+        acc = motion.max_accel.to(dtype)
         offs = (torch.arange(_FINE, dtype=dtype, device=dev) - 0.5 * (_FINE - 1)) / _FINE
         hit_rows, hit_t = [], []
         for level in range(_LEVELS + 1):
-            q, _ = motion.state_of(rows, t, velocity=False)
+            q, qd = motion.state_of(rows, t, velocity=level < _LEVELS)
             c = self.clearance(q)
             hit = c <= 0.0
             hit_rows.append(rows[hit])
             hit_t.append(t[hit])
             if level == _LEVELS:
                 break
-            # Intervals of +-h/2 around a sample in which some point may reach the table.
-            near = ~hit & (c <= speed[rows] * (0.5 * h))
+            # Intervals of +-h/2 around a sample in which some point may reach the table: a
+            # joint turns at most |qd| h / 2 + max|qdd| h^2 / 8 within one.
+            assert qd is not None
+            travel = torch.addcmul(qd.abs() * (0.5 * h), acc[rows], torch.tensor(h * h / 8.0))
+            near = ~hit & (c <= travel @ levers)
             rows = rows[near].repeat_interleave(_FINE)
             t = (t[near].unsqueeze(-1) + offs * h).reshape(-1)
             t = torch.minimum(torch.maximum(t, t0[rows]), t1[rows])

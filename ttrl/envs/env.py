@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import torch
@@ -22,7 +22,7 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from ttrl.envs.actuator import Motor
-from ttrl.envs.config import EnvConfig
+from ttrl.envs.config import EnvConfig, TrackingConfig
 from ttrl.envs.crash import CrashCheck
 from ttrl.envs.launch import Launch, sample_launch
 from ttrl.envs.outcome import Outcome, Termination
@@ -422,7 +422,9 @@ class TableTennisEnv(EnvBase):
             t_crash[rows] = self.crash_check.first_crash(motion.index(rows), t_stop)
             crashed = torch.isfinite(t_crash)
             outcome.mark_crashed(crashed, t_crash)
-        self._exec_stats = _execution_stats(plan, plan_start, motion, run, self.arm, self.motor)
+        self._exec_stats = _execution_stats(
+            plan, plan_start, motion, run, self.arm, self.motor, cfg.tracking, until
+        )
         self._crashed = crashed
         self.last_step = StepRecord(ep, action, run, plan, plan_start, motion, outcome)
         return self._step_output(ep, outcome, plan, invalid)
@@ -487,12 +489,14 @@ def _execution_stats(
     run: torch.Tensor,
     arm: Arm,
     motor: Motor | None,
+    tracking: TrackingConfig,
+    until: float,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(exec_error, speed_excess, accel_excess)`` ``[N]`` of executed rows (0 elsewhere):
     the largest joint deviation of the executed motion from the plan at the planned hit
-    time [rad], and the plan's largest joint speed and acceleration over the whole swing
-    over the motors' limits (> 1: beyond them; accel 0 without the motor model), sampled
-    every 5 ms."""
+    time [rad], and the commanded 200 Hz stream's largest joint speed (at its waypoints) and
+    mean acceleration over a waypoint interval over the motors' limits (> 1: beyond them;
+    accel 0 without the motor model)."""
     n = plan.batch_size
     dt = torch.float64
     zero = torch.zeros(n, dtype=dt, device=plan_start.device)
@@ -503,14 +507,18 @@ def _execution_stats(
     t_hit = sub.t_hit.to(dt)
     q_exec, _ = motion.state_of(rows, plan_start[rows].to(dt) + t_hit, velocity=False)
     err = (q_exec - sub.q_hit.to(q_exec)).abs().amax(-1)
-    dur = sub.duration.to(dt)
-    k = max(2, int(math.ceil(float(dur.max()) / 0.005)) + 1)
-    ts = torch.linspace(0.0, 1.0, k, dtype=dt, device=dur.device).unsqueeze(0) * dur.unsqueeze(-1)
-    _, qd, qdd = sub.sample(ts, derivatives=2)
-    vel = arm.velocity_limits.to(qd)
-    acc = motor.accel.to(qd) if motor is not None else None
-    speed_x = (qd.abs() / vel).flatten(1).amax(-1)
-    accel_x = (qdd.abs() / acc).flatten(1).amax(-1) if acc is not None else torch.zeros_like(err)
+    speed, accel = motion.planned_speed, motion.planned_accel
+    if speed is None or accel is None:  # the closed-form model: the stream without it
+        ref_cfg = replace(tracking, time_constant=0.0, saturate_speed=False)
+        ref = track(plan, plan_start, ref_cfg, until=until)
+        v = ref.waypoint_vel
+        speed = v.abs().amax(1)
+        accel = (v[:, 1:] - v[:, :-1]).abs().amax(1) / ref.h
+    speed_x = (speed[rows] / arm.velocity_limits.to(speed)).amax(-1)
+    if motor is not None:
+        accel_x = (accel[rows] / motor.accel.to(accel)).amax(-1)
+    else:
+        accel_x = torch.zeros_like(err)
     out = (zero.clone(), zero.clone(), zero.clone())
     for o, v in zip(out, (err, speed_x, accel_x), strict=True):
         o[rows] = v.to(o)

@@ -66,6 +66,9 @@ class ArmMotion:
         max_accel: ``[N, 6]`` upper bound on ``|qdd|`` over the motion [rad/s^2].
         table_rows: ``[N]`` int64 row of ``table`` of each swing, or None (row i is swing i):
             :meth:`index` shares the table instead of copying it.
+        planned_speed, planned_accel: ``[N, 6]`` the commanded stream's largest joint speed
+            (at its waypoints) and mean acceleration over a waypoint interval [rad/s,
+            rad/s^2], before the motors (the motor model's motions; None otherwise).
     """
 
     start: torch.Tensor
@@ -79,6 +82,8 @@ class ArmMotion:
     max_speed: torch.Tensor
     max_accel: torch.Tensor
     table_rows: torch.Tensor | None = None
+    planned_speed: torch.Tensor | None = None
+    planned_accel: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -133,6 +138,8 @@ class ArmMotion:
             max_speed=self.max_speed[rows],
             max_accel=self.max_accel[rows],
             table_rows=table_rows,
+            planned_speed=None if self.planned_speed is None else self.planned_speed[rows],
+            planned_accel=None if self.planned_accel is None else self.planned_accel[rows],
         )
 
     def state(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
