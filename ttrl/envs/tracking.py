@@ -21,6 +21,7 @@ import torch
 
 from ttrl.envs.config import TrackingConfig
 from ttrl.envs.geometry import use_kernels
+from ttrl.numerics import hermite_coefficients
 from ttrl.planning import SwingPlan
 
 if TYPE_CHECKING:
@@ -66,6 +67,9 @@ class ArmMotion:
         max_accel: ``[N, 6]`` upper bound on ``|qdd|`` over the motion [rad/s^2].
         table_rows: ``[N]`` int64 row of ``table`` of each swing, or None (row i is swing i):
             :meth:`index` shares the table instead of copying it.
+        planned_speed, planned_accel: ``[N, 6]`` the commanded stream's largest joint speed
+            (at its waypoints) and mean acceleration over a waypoint interval [rad/s,
+            rad/s^2], before the motors (the motor model's motions; None otherwise).
     """
 
     start: torch.Tensor
@@ -79,6 +83,8 @@ class ArmMotion:
     max_speed: torch.Tensor
     max_accel: torch.Tensor
     table_rows: torch.Tensor | None = None
+    planned_speed: torch.Tensor | None = None
+    planned_accel: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -133,6 +139,8 @@ class ArmMotion:
             max_speed=self.max_speed[rows],
             max_accel=self.max_accel[rows],
             table_rows=table_rows,
+            planned_speed=None if self.planned_speed is None else self.planned_speed[rows],
+            planned_accel=None if self.planned_accel is None else self.planned_accel[rows],
         )
 
     def state(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -308,11 +316,8 @@ def _hermite(
     q0: torch.Tensor, v0: torch.Tensor, q1: torch.Tensor, v1: torch.Tensor, h: float
 ) -> torch.Tensor:
     """Cubic Hermite coefficients ``[..., 4]`` (powers 0..3 in local time [s]) through
-    ``(q0, v0)`` at 0 and ``(q1, v1)`` at ``h``."""
-    dq = q1 - q0
-    c2 = (3.0 * dq / h - 2.0 * v0 - v1) / h
-    c3 = (-2.0 * dq / h + v0 + v1) / (h * h)
-    return torch.stack([q0, v0, c2, c3], -1)
+    ``(q0, v0)`` at 0 and ``(q1, v1)`` at ``h`` (:func:`ttrl.numerics.hermite_coefficients`)."""
+    return torch.stack(hermite_coefficients(q0, v0, q1, v1, h), -1)
 
 
 def _rate_limit(
