@@ -272,3 +272,30 @@ def test_learning_curves_against_hand_computed_bands(tmp_path: Path) -> None:
         ("hybrid_rl_1500", "200"),
     ]
     assert float(lines[0]["return_mean"]) == pytest.approx(15.0)
+
+
+def test_runs_record_and_table_flags_the_code_they_ran(tmp_path: Path) -> None:
+    import subprocess
+
+    from ttrl.training.aggregate import code_version
+
+    root = Path(__file__).resolve().parents[2]
+    head = subprocess.run(
+        ["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    assert code_version().split("+")[0] == (head or "unknown")
+    for i, code in enumerate(["aaa", "aaa", "bbb"]):
+        d = _run_folder(tmp_path / "mixed", f"a_seed{i}", "a", i, 0.8, 0.7, 0.2)
+        (d / "timing.json").write_text(json.dumps({"wall_s": 5.0, "code": code}))
+    table = aggregate_sweep(tmp_path / "mixed", SPEC)
+    assert [x.code for x in table.rows[0].runs] == ["aaa", "aaa", "bbb"]
+    assert (
+        "**Runs from different code**: `aaa`, `bbb`"
+        in (tmp_path / "mixed" / "table3.md").read_text()
+    )
+    d = _run_folder(tmp_path / "one", "a_seed0", "a", 0, 0.8, 0.7, 0.2)
+    (d / "timing.json").write_text(json.dumps({"wall_s": 5.0, "code": "ccc"}))
+    aggregate_sweep(tmp_path / "one", SPEC)
+    assert "Code: ttrl at commit `ccc` (every run)." in (tmp_path / "one" / "table3.md").read_text()

@@ -11,6 +11,8 @@ from pathlib import Path
 import pytest
 from _entry import run_entry
 
+from ttrl.training.aggregate import code_version
+
 # Few balls everywhere; the rows keep their agents and their experiment files.
 TINY = [
     "+experiment=table3",
@@ -53,7 +55,8 @@ def test_table3_pipeline_tiny(tmp_path: Path) -> None:
         (res_file,) = run.glob("eval_*.json")
         res = json.loads(res_file.read_text())
         assert res["episodes"] == 20 and res["meta"]["eval_seed"] == 2024
-        assert json.loads((run / "timing.json").read_text())["wall_s"] > 0
+        timing = json.loads((run / "timing.json").read_text())
+        assert timing["wall_s"] > 0 and timing["code"] == code_version(), row
         # Every run is its own TensorBoard run with the evaluation in it.
         (events,) = (run / "tensorboard").glob("events.out.tfevents.*")
         acc = EventAccumulator(str(events))

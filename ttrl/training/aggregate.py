@@ -35,7 +35,7 @@ from ttrl.training.stats import t_interval
 METRICS = ("hit", "return", "distance")  # percent, percent, cm
 UNITS = {"hit": "%", "return": "%", "distance": "cm"}
 ERROR_FILE = "error.txt"  # written by experiments/reproduce.py when a run fails
-TIMING_FILE = "timing.json"  # {"wall_s": ...} of a run / of the sweep (TableCallback)
+TIMING_FILE = "timing.json"  # {"wall_s", "code"} of a run / {"wall_s"} of the sweep
 _OPS: dict[str, Callable[[float, float], bool]] = {
     "<=": operator.le,
     ">=": operator.ge,
@@ -59,6 +59,7 @@ class RunResult:
     distance: float = math.nan
     eval_seed: int | None = None
     wall_s: float = math.nan
+    code: str = "unknown"  # the commit of the ttrl that ran it (code_version)
     error: str | None = None
 
     def metric(self, name: str) -> float:
@@ -142,13 +143,15 @@ def read_result(run_dir: str | Path) -> RunResult:
     cfg = OmegaConf.load(hydra_dir / "config.yaml")
     seed = int(cfg.get("seed", 0))
     row = _row_name(run_dir, cfg)
-    timing = run_dir / TIMING_FILE
-    wall = float(json.loads(timing.read_text())["wall_s"]) if timing.is_file() else math.nan
+    timing_file = run_dir / TIMING_FILE
+    timing = json.loads(timing_file.read_text()) if timing_file.is_file() else {}
+    wall = float(timing.get("wall_s", math.nan))
+    code = str(timing.get("code", "unknown"))
     files = sorted(run_dir.glob("eval_*.json"))
     if not files:
         err = run_dir / ERROR_FILE
         reason = err.read_text().strip() if err.is_file() else "no results JSON (not finished?)"
-        return RunResult(run_dir, row, seed, wall_s=wall, error=reason)
+        return RunResult(run_dir, row, seed, wall_s=wall, code=code, error=reason)
     if len(files) > 1:
         raise ValueError(f"{run_dir}: several results files {[f.name for f in files]}")
     res = json.loads(files[0].read_text())
@@ -167,7 +170,36 @@ def read_result(run_dir: str | Path) -> RunResult:
         distance=num("distance_mean", 100.0),
         eval_seed=(res.get("meta") or {}).get("eval_seed"),
         wall_s=wall,
+        code=code,
     )
+
+
+def code_version() -> str:
+    """The git commit of the imported ``ttrl`` (``+dirty`` with uncommitted changes to tracked
+    files; ``unknown`` outside a git checkout): what a run really executed, whatever the
+    working directory it was started from."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    git = ["git", "-C", str(root)]
+    try:
+        head = subprocess.run(
+            [*git, "rev-parse", "--short=12", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=20,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            [*git, "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=20,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return f"{head}+dirty" if dirty else head
 
 
 VALIDATION_FILE = "validation.json"  # ttrl.training.trainer's learning curve of a run
@@ -355,13 +387,14 @@ def markdown(table: Table) -> str:
         cells = " | ".join(r.stats[m].text() for m in METRICS)
         out.append(f"| {r.label} | {r.episodes} | {len(r.runs)} | {cells} | {paper} |")
     out += ["", "Per seed (hit % / return % / distance cm; evaluation balls; wall time):", ""]
-    out += ["| row | seed | hit % | return % | distance [cm] | eval balls | wall [s] |"]
-    out += ["|---|---|---|---|---|---|---|"]
+    out += ["| row | seed | hit % | return % | distance [cm] | eval balls | wall [s] | code |"]
+    out += ["|---|---|---|---|---|---|---|---|"]
     for r in table.rows:
         for x in r.runs:
             out.append(
                 f"| {r.row} | {x.seed} | {_num(x.hit, 1)} | {_num(x.ret, 1)} "
-                f"| {_num(x.distance, 1) or 'n/a'} | {x.episodes} | {_num(x.wall_s, 0)} |"
+                f"| {_num(x.distance, 1) or 'n/a'} | {x.episodes} | {_num(x.wall_s, 0)} "
+                f"| {x.code} |"
             )
     if table.targets:
         out += ["", "Targets (on the means above):", ""]
@@ -374,6 +407,12 @@ def markdown(table: Table) -> str:
         out += [f"- {x.row} seed {x.seed} ({x.path.name}): {x.error}" for x in table.failed]
     if table.extra:
         out += ["", f"Runs not in the table: {', '.join(sorted({x.row for x in table.extra}))}"]
+    codes = sorted({x.code for r in table.rows for x in r.runs})
+    if len(codes) == 1:
+        out += ["", f"Code: ttrl at commit `{codes[0]}` (every run)."]
+    elif codes:
+        listed = ", ".join(f"`{c}`" for c in codes)
+        out += ["", f"**Runs from different code**: {listed} (per run in the per-seed table)."]
     if math.isfinite(table.wall_s):
         out += ["", f"Wall time of the sweep: {table.wall_s:.0f} s ({table.wall_s / 60:.1f} min)."]
     return "\n".join(out) + "\n"
@@ -512,7 +551,8 @@ class TableCallback(Callback):  # type: ignore[misc]
     def on_job_end(self, config: Any, job_return: Any, **kwargs: Any) -> None:
         out = Path(config.hydra.runtime.output_dir)
         if out.is_dir() and math.isfinite(self._job_t0):
-            (out / TIMING_FILE).write_text(json.dumps({"wall_s": time.time() - self._job_t0}))
+            wall = time.time() - self._job_t0
+            (out / TIMING_FILE).write_text(json.dumps({"wall_s": wall, "code": code_version()}))
 
     def on_multirun_end(self, config: Any, **kwargs: Any) -> None:
         sweep = Path(config.hydra.sweep.dir)
