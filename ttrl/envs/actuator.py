@@ -248,6 +248,36 @@ def _np(x: torch.Tensor) -> np.ndarray:
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _joint_step(q, v, r, vm, am, qlo, qhi, sk, dt, inv):
+    """One joint's :meth:`Motor.step` in scalars, shared by both CPU kernels: ``(q', v')``
+    towards the reference ``r`` (``inv = tau + dt / 2``; bound V without the braking
+    formula where the limit is farther than ``sk``)."""
+    half = 0.5 * dt
+    vc = (r - q - v * half) / inv
+    d_up = max(qhi - q, 0.0)
+    big_d = d_up - v * half
+    if big_d >= sk:
+        upper = vm
+    elif big_d >= 0.0:
+        upper = am * (math.sqrt(max(half * half + 2.0 * big_d / am, 0.0)) - half)
+    else:
+        upper = v - v * v * half / max(d_up, 1e-300)
+    d_lo = max(q - qlo, 0.0)
+    big_d = d_lo + v * half
+    if big_d >= sk:
+        lower = -vm
+    elif big_d >= 0.0:
+        lower = -am * (math.sqrt(max(half * half + 2.0 * big_d / am, 0.0)) - half)
+    else:
+        lower = v + v * v * half / max(d_lo, 1e-300)
+    lo_v, hi_v = max(lower, -vm), min(upper, vm)
+    v1 = min(max(vc, lo_v), hi_v) if lo_v <= hi_v else hi_v
+    a_lo, a_hi = v - am * dt, v + am * dt
+    v1 = min(max(v1, a_lo), a_hi) if a_lo <= a_hi else a_hi
+    return q + (v + v1) * half, v1
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _motor_kernel(r, table, done, vmax, amax, lo, hi, skip, dt, tau):
     """:meth:`Motor.step` per joint for the ``c`` steps of the reference chunk ``r [N, c,
     6]``, from the states at step ``done`` of ``table [N, M + 3, 12]`` (q at 0:6, v at 6:12)
@@ -263,29 +293,7 @@ def _motor_kernel(r, table, done, vmax, amax, lo, hi, skip, dt, tau):
             v = table[i, done, 6 + jj]
             vm, am, qlo, qhi, sk = vmax[jj], amax[jj], lo[jj], hi[jj], skip[jj]
             for j in range(c):
-                vc = (r[i, j, jj] - q - v * half) / inv
-                d_up = max(qhi - q, 0.0)
-                big_d = d_up - v * half
-                if big_d >= sk:
-                    upper = vm
-                elif big_d >= 0.0:
-                    upper = am * (math.sqrt(max(half * half + 2.0 * big_d / am, 0.0)) - half)
-                else:
-                    upper = v - v * v * half / max(d_up, 1e-300)
-                d_lo = max(q - qlo, 0.0)
-                big_d = d_lo + v * half
-                if big_d >= sk:
-                    lower = -vm
-                elif big_d >= 0.0:
-                    lower = -am * (math.sqrt(max(half * half + 2.0 * big_d / am, 0.0)) - half)
-                else:
-                    lower = v + v * v * half / max(d_lo, 1e-300)
-                lo_v, hi_v = max(lower, -vm), min(upper, vm)
-                v1 = min(max(vc, lo_v), hi_v) if lo_v <= hi_v else hi_v
-                a_lo, a_hi = v - am * dt, v + am * dt
-                v1 = min(max(v1, a_lo), a_hi) if a_lo <= a_hi else a_hi
-                q = q + (v + v1) * half
-                v = v1
+                q, v = _joint_step(q, v, r[i, j, jj], vm, am, qlo, qhi, sk, dt, inv)
                 table[i, done + j + 1, jj] = q
                 table[i, done + j + 1, 6 + jj] = v
 
@@ -339,30 +347,9 @@ def _execute_kernel(
                             c1, c2, c3 = slope, 0.0, 0.0
                 s = (j - idx * sub) * dt
                 r = p0 + s * (c1 + s * (c2 + s * c3))
-                vc = (r - q - v * half) / inv
-                d_up = max(qhi - q, 0.0)
-                big_d = d_up - v * half
-                if big_d >= sk:
-                    upper = vm
-                elif big_d >= 0.0:
-                    upper = am * (math.sqrt(max(half * half + 2.0 * big_d / am, 0.0)) - half)
-                else:
-                    upper = v - v * v * half / max(d_up, 1e-300)
-                d_lo = max(q - qlo, 0.0)
-                big_d = d_lo + v * half
-                if big_d >= sk:
-                    lower = -vm
-                elif big_d >= 0.0:
-                    lower = -am * (math.sqrt(max(half * half + 2.0 * big_d / am, 0.0)) - half)
-                else:
-                    lower = v + v * v * half / max(d_lo, 1e-300)
-                lo_v, hi_v = max(lower, -vm), min(upper, vm)
-                v1_ = min(max(vc, lo_v), hi_v) if lo_v <= hi_v else hi_v
-                a_lo, a_hi = v - am * dt, v + am * dt
-                v1_ = min(max(v1_, a_lo), a_hi) if a_lo <= a_hi else a_hi
-                q = q + (v + v1_) * half
-                dmax = max(dmax, abs(v1_ - v))
-                v = v1_
+                v_prev = v
+                q, v = _joint_step(q, v, r, vm, am, qlo, qhi, sk, dt, inv)
+                dmax = max(dmax, abs(v - v_prev))
                 smax = max(smax, abs(v))
                 table[i, j, jj] = q
                 table[i, j, 6 + jj] = v
