@@ -5,9 +5,13 @@ conf/config.yaml + an experiment with a ``table`` node, e.g. conf/experiment/tab
     python experiments/reproduce.py +experiment=table3 hydra/launcher=slurm \\
         hydra.launcher.partition=<partition>                            # the same on Slurm
     python experiments/reproduce.py +experiment=table3 seed=0,1 '+experiment@_global_=hybrid_rl_300'
+    python experiments/reproduce.py +experiment=table4_sim nominal.sweep=multirun/table3/<date>
+    python experiments/reproduce.py +experiment=fig6 nominal.sweep=multirun/table3/<date>
 
 Every job trains (if its agent learns) and evaluates one row for one seed in its own folder
-of the sweep directory (checkpoint, TensorBoard run, results JSON); once all have finished,
+of the sweep directory (checkpoint, TensorBoard run, results JSON), or with a ``job`` node
+fine-tunes or evaluates a nominal-trained agent (``ttrl.training.jobs``: Table IV in
+simulation, Fig. 6); once all have finished,
 ``ttrl.training.aggregate`` writes ``table3.md`` and ``table3.csv`` into the sweep
 directory (``python experiments/aggregate.py <sweep dir>`` does it again from the folders).
 A job that fails writes ``error.txt`` and the sweep goes on; the command then exits 1.
@@ -30,13 +34,13 @@ from ttrl.training.aggregate import ERROR_FILE, TableCallback
 
 @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="config")
 def main(cfg: DictConfig) -> None:
-    from ttrl.training.run import run_training
+    from ttrl.training.jobs import run_job
 
     hc = HydraConfig.get()
     out = Path(hc.runtime.output_dir)
-    task = {k: v for k, v in cfg.items() if k != "table"}
+    task = {k: v for k, v in cfg.items() if k not in ("table", "curves", "sigma_bins")}
     try:
-        run_training(task, out, hc.overrides.task)
+        run_job(task, out, hc.overrides.task)
     except Exception as err:  # one run's failure must not lose the others: recorded per run
         (out / ERROR_FILE).write_text(f"{type(err).__name__}: {err}\n")
         traceback.print_exc()

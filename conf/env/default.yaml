@@ -60,6 +60,8 @@ actuator:               # the motors' limits on the executed motion (ttrl/envs/a
   # 25 / 50 / 100 / 200 ms (and the ideal world) is in the README (Execution section).
   accel_time: 0.05
   stop_at_limits: true  # brake at the acceleration limit to stop on the position limits
+  velocity_scale: 1.0   # the motors' real speed / the robot's limits (< 1: derated, unknown
+                        # to the planner; conf/env/perturbed.yaml)
 
 crash:                  # a stroke touching the table ends the episode as CRASH (ttrl/envs/crash.py)
   enabled: true

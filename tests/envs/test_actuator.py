@@ -215,3 +215,25 @@ def test_track_passes_plans_through_the_motor(accel_time) -> None:
     m = motor(accel_time)
     ex = track(plan, torch.zeros(4, dtype=F64), TrackingConfig(), until=1.2, motor=m)
     check_limits(m, ex)
+
+
+def test_derated_motors_ramp_to_the_scaled_limit() -> None:
+    """actuator.velocity_scale = 0.6 (conf/env/perturbed.yaml's derating): from rest towards
+    a far target the joints follow v(t) = min(0.6 A t, 0.6 V), V and A = V / accel_time
+    the robot's rated values (hand formula), and never exceed 0.6 V."""
+    q, qd = adversarial("far", 3.0, 1.0, 3, n=2)
+    cfg = ActuatorConfig(accel_time=0.05, stop_at_limits=False, velocity_scale=0.6)
+    m = Motor.from_config(ARM, cfg, 0.005)
+    rated = ARM.velocity_limits.to(F64)
+    ex = m.execute(reference(q, qd), until=0.2)
+    v = ex.waypoint_vel
+    sign = (q[:, 1] - q[:, 0]).sign()
+    t = torch.arange(v.shape[1], dtype=F64) * m.dt
+    expected = torch.minimum(0.6 * rated / 0.05 * t.view(1, -1, 1), 0.6 * rated)
+    upto = int(0.12 / m.dt)
+    torch.testing.assert_close(
+        v[:, :upto], (expected * sign.unsqueeze(1))[:, :upto], atol=1e-9, rtol=0
+    )
+    assert bool((v.abs() <= 0.6 * rated * (1 + 1e-12)).all())
+    with pytest.raises(ValueError, match="actuator.velocity_scale"):
+        ActuatorConfig(velocity_scale=0.0)

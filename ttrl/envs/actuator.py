@@ -70,9 +70,10 @@ class Motor:
 
     @classmethod
     def from_config(cls, arm: Arm, cfg: ActuatorConfig, time_constant: float) -> Motor:
-        """The motors of ``arm``: ``A_i = V_i / cfg.accel_time``, the arm's position limits
-        (``cfg.stop_at_limits``), step ``1 / cfg.rate``."""
-        vel = arm.velocity_limits.to(torch.float64)
+        """The motors of ``arm``: ``V_i`` its limits times ``cfg.velocity_scale``,
+        ``A_i = V_i / cfg.accel_time``, the arm's position limits (``cfg.stop_at_limits``),
+        step ``1 / cfg.rate``."""
+        vel = arm.velocity_limits.to(torch.float64) * cfg.velocity_scale
         lim = arm.position_limits.to(torch.float64)
         if not cfg.stop_at_limits:
             lim = torch.stack([torch.full_like(vel, -math.inf), torch.full_like(vel, math.inf)], -1)

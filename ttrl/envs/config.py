@@ -204,12 +204,18 @@ class ActuatorConfig:
             ``conf/env/default.yaml`` and the README.
         stop_at_limits: brake (at the acceleration limit) so that no joint passes its
             position limit; False: position limits are not enforced by the motor model.
+        velocity_scale: the speed the motors really reach, as a fraction of the robot's
+            limits (1: as rated). Below 1 the world's motors are slower than the planner
+            believes (a derated arm: a worn or hot motor, a lower supply voltage); the
+            acceleration limits scale with it. ``robot.velocity_scale`` instead changes
+            the limits the planner knows as well.
     """
 
     enabled: bool = True
     rate: float = 400.0
     accel_time: float = 0.05
     stop_at_limits: bool = True
+    velocity_scale: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("enabled", "stop_at_limits"):
@@ -219,6 +225,7 @@ class ActuatorConfig:
                 )
         self.rate = _positive("actuator.rate", self.rate)
         self.accel_time = _positive("actuator.accel_time", self.accel_time)
+        self.velocity_scale = _positive("actuator.velocity_scale", self.velocity_scale)
 
 
 @dataclass

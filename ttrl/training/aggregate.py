@@ -32,8 +32,16 @@ from omegaconf import OmegaConf
 from ttrl.config import conf_dir
 from ttrl.training.stats import t_interval
 
-METRICS = ("hit", "return", "distance")  # percent, percent, cm
-UNITS = {"hit": "%", "return": "%", "distance": "cm"}
+METRICS = ("hit", "return", "distance")  # percent, percent, cm: a table's default columns
+# Every metric a table may list (its ``metrics`` key): Table IV adds the longest rally.
+ALL_METRICS = (*METRICS, "rally")
+UNITS = {"hit": "%", "return": "%", "distance": "cm", "rally": "balls"}
+HEADERS = {
+    "hit": "hit %",
+    "return": "return %",
+    "distance": "distance [cm]",
+    "rally": "longest rally",
+}
 ERROR_FILE = "error.txt"  # written by experiments/reproduce.py when a run fails
 TIMING_FILE = "timing.json"  # {"wall_s", "code"} of a run / {"wall_s"} of the sweep
 _OPS: dict[str, Callable[[float, float], bool]] = {
@@ -58,12 +66,18 @@ class RunResult:
     ret: float = math.nan
     distance: float = math.nan
     eval_seed: int | None = None
+    rally: float = math.nan  # longest run of consecutive returns in the evaluation order
     wall_s: float = math.nan
     code: str = "unknown"  # the commit of the ttrl that ran it (code_version)
     error: str | None = None
 
     def metric(self, name: str) -> float:
-        return {"hit": self.hit, "return": self.ret, "distance": self.distance}[name]
+        return {
+            "hit": self.hit,
+            "return": self.ret,
+            "distance": self.distance,
+            "rally": self.rally,
+        }[name]
 
 
 @dataclass(frozen=True)
@@ -127,6 +141,7 @@ class Table:
     failed: list[RunResult]
     extra: list[RunResult]  # runs of rows the table does not list
     wall_s: float = math.nan
+    metrics: tuple[str, ...] = METRICS  # the columns (spec ``metrics``)
 
 
 # ---------------------------------------------------------------------- reading run folders
@@ -134,7 +149,7 @@ def read_result(run_dir: str | Path) -> RunResult:
     """The row, seed and evaluation of one run folder (the only reader of the results JSON).
 
     Reads ``eval_*.json`` (keys ``episodes``, ``hit_rate``, ``return_rate``,
-    ``distance_mean`` [m], ``meta.eval_seed``), ``.hydra/config.yaml`` (``seed``,
+    ``distance_mean`` [m], ``longest_rally``, ``meta.eval_seed``), ``.hydra/config.yaml`` (``seed``,
     ``agent.name``, ``train.episodes``) and ``.hydra/hydra.yaml`` (the experiment chosen).
     A run without results gets ``error`` (from ``error.txt`` if the run wrote one).
     """
@@ -168,6 +183,7 @@ def read_result(run_dir: str | Path) -> RunResult:
         hit=num("hit_rate", 100.0),
         ret=num("return_rate", 100.0),
         distance=num("distance_mean", 100.0),
+        rally=num("longest_rally", 1.0),
         eval_seed=(res.get("meta") or {}).get("eval_seed"),
         wall_s=wall,
         code=code,
@@ -274,6 +290,10 @@ def aggregate(
     over seeds and the targets checked on the means."""
     rows: list[RowSummary] = []
     spec_rows: Mapping[str, Any] = spec.get("rows") or {}
+    metrics = tuple(spec.get("metrics") or METRICS)
+    bad = [m for m in metrics if m not in ALL_METRICS]
+    if bad:
+        raise ValueError(f"table metrics: unknown {bad}; known: {list(ALL_METRICS)}")
     ok = [r for r in runs if r.error is None]
     for key, info in spec_rows.items():
         mine = sorted((r for r in ok if r.row == key), key=lambda r: r.seed)
@@ -287,9 +307,9 @@ def aggregate(
             paper={k: float(v) for k, v in (info.get("paper") or {}).items()},
             runs=mine,
         )
-        summary.stats = {m: Stat.of([r.metric(m) for r in mine]) for m in METRICS}
+        summary.stats = {m: Stat.of([r.metric(m) for r in mine]) for m in metrics}
         rows.append(summary)
-    means = {r.row: {m: r.stats[m].mean for m in METRICS} for r in rows}
+    means = {r.row: {m: r.stats[m].mean for m in metrics} for r in rows}
     targets = [check_target(t, means) for t in spec.get("targets") or []]
     return Table(
         name=str(spec.get("name", "table")),
@@ -300,6 +320,7 @@ def aggregate(
         failed=[r for r in runs if r.error is not None],
         extra=[r for r in ok if r.row not in spec_rows],
         wall_s=wall_s,
+        metrics=metrics,
     )
 
 
@@ -318,8 +339,8 @@ def check_target(expr: str, means: Mapping[str, Mapping[str, float]]) -> Target:
         except ValueError:
             pass
         row, _, metric = text.rpartition(".")
-        if metric not in METRICS or not row:
-            raise ValueError(f"target {expr!r}: {text!r} is not <row>.<{'|'.join(METRICS)}>")
+        if metric not in ALL_METRICS or not row:
+            raise ValueError(f"target {expr!r}: {text!r} is not <row>.<{'|'.join(ALL_METRICS)}>")
         return means.get(row, {}).get(metric, math.nan)
 
     lhs, rhs = side(m.group(1)), side(m.group(3))
@@ -342,13 +363,13 @@ def write_tables(table: Table, out_dir: str | Path) -> tuple[Path, Path]:
     with csv_path.open("w", newline="") as f:
         w = csv.writer(f)
         head = ["row", "label", "train_episodes", "n_seeds", "seeds"]
-        for m in METRICS:
+        for m in table.metrics:
             head += [f"{m}_mean", f"{m}_ci95_lo", f"{m}_ci95_hi", f"{m}_per_seed"]
-        head += [f"paper_{m}" for m in METRICS]
+        head += [f"paper_{m}" for m in table.metrics]
         w.writerow(head)
         for r in table.rows:
             line: list[Any] = [r.row, r.label, r.episodes, len(r.runs), ";".join(map(str, r.seeds))]
-            for m in METRICS:
+            for m in table.metrics:
                 s = r.stats[m]
                 line += [
                     _num(s.mean, 3),
@@ -356,7 +377,7 @@ def write_tables(table: Table, out_dir: str | Path) -> tuple[Path, Path]:
                     _num(s.hi, 3),
                     ";".join(_num(x.metric(m), 3) for x in r.runs),
                 ]
-            line += [_num(r.paper.get(m, math.nan), 1) for m in METRICS]
+            line += [_num(r.paper.get(m, math.nan), 1) for m in table.metrics]
             w.writerow(line)
     return md, csv_path
 
@@ -366,8 +387,19 @@ def _eval_seeds(table: Table) -> str:
     return ", ".join(seeds) or "n/a"
 
 
+_SHORT = {"hit": "hit", "return": "return", "distance": "cm", "rally": "rally"}
+
+
+def _per_seed(x: RunResult, metric: str) -> str:
+    v = x.metric(metric)
+    if metric == "distance":
+        return _num(v, 1) or "n/a"
+    return _num(v, 0 if metric == "rally" else 1)
+
+
 def markdown(table: Table) -> str:
     """The table as Markdown: summary with the paper beside it, per-seed values, targets."""
+    ms = table.metrics
     out = [f"# {table.title or table.name}", ""]
     if table.source:
         out += [f"Paper numbers: {table.source}.", ""]
@@ -378,23 +410,26 @@ def markdown(table: Table) -> str:
         "table), target at the centre. Distance: mean landing distance to the target of "
         "returned balls.",
         "",
-        "| agent | training episodes | seeds | hit % | return % | distance [cm] "
-        "| paper hit / return / cm |",
-        "|---|---|---|---|---|---|---|",
+        "| agent | training episodes | seeds | "
+        + " | ".join(HEADERS[m] for m in ms)
+        + f" | paper {' / '.join(_SHORT[m] for m in ms)} |",
+        "|---|---|---|" + "---|" * (len(ms) + 1),
     ]
     for r in table.rows:
-        paper = " / ".join(f"{r.paper[m]:g}" if m in r.paper else "?" for m in METRICS)
-        cells = " | ".join(r.stats[m].text() for m in METRICS)
+        paper = " / ".join(f"{r.paper[m]:g}" if m in r.paper else "?" for m in ms)
+        cells = " | ".join(r.stats[m].text() for m in ms)
         out.append(f"| {r.label} | {r.episodes} | {len(r.runs)} | {cells} | {paper} |")
-    out += ["", "Per seed (hit % / return % / distance cm; evaluation balls; wall time):", ""]
-    out += ["| row | seed | hit % | return % | distance [cm] | eval balls | wall [s] | code |"]
-    out += ["|---|---|---|---|---|---|---|---|"]
+    units = " / ".join("distance cm" if m == "distance" else HEADERS[m] for m in ms)
+    out += ["", f"Per seed ({units}; evaluation balls; wall time):", ""]
+    out += [
+        "| row | seed | " + " | ".join(HEADERS[m] for m in ms) + " | eval balls | wall [s] | code |"
+    ]
+    out += ["|---|---|" + "---|" * (len(ms) + 3)]
     for r in table.rows:
         for x in r.runs:
+            cells = " | ".join(_per_seed(x, m) for m in ms)
             out.append(
-                f"| {r.row} | {x.seed} | {_num(x.hit, 1)} | {_num(x.ret, 1)} "
-                f"| {_num(x.distance, 1) or 'n/a'} | {x.episodes} | {_num(x.wall_s, 0)} "
-                f"| {x.code} |"
+                f"| {r.row} | {x.seed} | {cells} | {x.episodes} | {_num(x.wall_s, 0)} | {x.code} |"
             )
     if table.targets:
         out += ["", "Targets (on the means above):", ""]
@@ -424,9 +459,11 @@ def aggregate_sweep(
     out_dir: str | Path | None = None,
     wall_s: float = math.nan,
     curves: Mapping[str, Any] | None = None,
+    sigma_bins: Mapping[str, Any] | None = None,
 ) -> Table:
     """Read every run of ``sweep_dir``, aggregate and write the tables (into ``sweep_dir``
-    unless ``out_dir``); with ``curves`` (a ``curves`` node) also the learning curves."""
+    unless ``out_dir``); with ``curves`` (a ``curves`` node) also the learning curves, with
+    ``sigma_bins`` (a ``sigma_bins`` node) the rates against sigma (Fig. 6)."""
     timing = Path(sweep_dir) / TIMING_FILE
     if not math.isfinite(wall_s) and timing.is_file():
         wall_s = float(json.loads(timing.read_text())["wall_s"])
@@ -440,6 +477,9 @@ def aggregate_sweep(
     if curves:
         written = write_curves(runs, curves, out)
         print(f"curves: {' '.join(map(str, written))}" if written else "curves: no run has one")
+    if sigma_bins:
+        bins = write_sigma_bins(runs, sigma_bins, out)
+        print(f"sigma bins: {' '.join(map(str, bins))}" if bins else "sigma bins: no run has balls")
     return table
 
 
@@ -525,6 +565,143 @@ def write_curves(
     return png, csv_path
 
 
+# ---------------------------------------------------------------------- rates against sigma
+def read_episodes(run_dir: str | Path) -> dict[str, np.ndarray] | None:
+    """A run's evaluation balls in play order (``eval_*.episodes.csv``, written by
+    ``ttrl.training.evaluation.write_episodes``): one array per column; None without one."""
+    files = sorted(Path(run_dir).glob("eval_*.episodes.csv"))
+    if not files:
+        return None
+    if len(files) > 1:
+        raise ValueError(f"{run_dir}: several per-ball files {[f.name for f in files]}")
+    with files[0].open() as f:
+        rows = list(csv.reader(f))
+    head, body = rows[0], rows[1:]
+    return {k: np.array([float(r[i]) for r in body]) for i, k in enumerate(head)}
+
+
+@dataclass(frozen=True)
+class SigmaBin:
+    """The balls of one row whose plan's sigma is in ``[lo, hi)``: counts, rates [%] and
+    their 95 % Wilson intervals."""
+
+    lo: float
+    hi: float
+    balls: int
+    hits: int
+    returns: int
+
+    def rate(self, what: str) -> tuple[float, float, float]:
+        """``(rate, ci_lo, ci_hi)`` in percent of ``hit`` or ``return``; NaN when empty."""
+        from ttrl.training.stats import wilson_interval
+
+        k = self.hits if what == "hit" else self.returns
+        if self.balls == 0:
+            return math.nan, math.nan, math.nan
+        lo, hi = wilson_interval(k, self.balls)
+        return 100.0 * k / self.balls, 100.0 * lo, 100.0 * hi
+
+
+def sigma_bins(runs: Sequence[RunResult], spec: Mapping[str, Any]) -> dict[str, list[SigmaBin]]:
+    """Per row of ``spec["rows"]``: the feasible evaluation balls of all its runs (every
+    seed and setting pooled) binned by sigma at ``spec["edges"]`` (an infeasible plan has
+    no sigma: left out)."""
+    edges = np.asarray(spec["edges"], dtype=float)
+    if edges.ndim != 1 or edges.size < 2 or not bool((np.diff(edges) > 0).all()):
+        raise ValueError(f"sigma_bins.edges: expected increasing numbers, got {spec['edges']}")
+    out: dict[str, list[SigmaBin]] = {}
+    for row in spec.get("rows") or {}:
+        balls = [b for r in runs if r.row == row and (b := read_episodes(r.path)) is not None]
+        if not balls:
+            continue
+        cat = {
+            k: np.concatenate([b[k] for b in balls])
+            for k in ("sigma", "hit", "returned", "feasible")
+        }
+        ok = cat["feasible"] > 0
+        sig, hit, ret = cat["sigma"][ok], cat["hit"][ok] > 0, cat["returned"][ok] > 0
+        bins = []
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            m = (sig >= lo) & (sig < hi)
+            bins.append(
+                SigmaBin(float(lo), float(hi), int(m.sum()), int(hit[m].sum()), int(ret[m].sum()))
+            )
+        out[row] = bins
+    return out
+
+
+def write_sigma_bins(
+    runs: Sequence[RunResult], spec: Mapping[str, Any], out_dir: str | Path
+) -> tuple[Path, Path] | None:
+    """``<name>.png`` (hit and return rate [%] against sigma, one line per row, 95 % Wilson
+    bands; bins with fewer than ``min_balls`` balls drawn hollow) and ``<name>.csv``; None
+    if no run of the rows has per-ball results."""
+    stats_ = sigma_bins(runs, spec)
+    if not stats_:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    name = str(spec.get("name", "sigma_bins"))
+    labels: Mapping[str, str] = spec.get("rows") or {}
+    least = int(spec.get("min_balls", 0))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
+    for row, bins in stats_.items():
+        mid = np.array(
+            [(b.lo + min(b.hi, b.lo + 0.5)) / 2 if b.hi - b.lo > 1e-3 else b.lo for b in bins]
+        )
+        full = np.array([b.balls >= least for b in bins])
+        for ax, what in zip(axes, ("hit", "return"), strict=True):
+            r = np.array([b.rate(what) for b in bins])
+            (line,) = ax.plot(mid, r[:, 0], "-", label=labels[row])
+            ax.fill_between(mid, r[:, 1], r[:, 2], color=line.get_color(), alpha=0.2)
+            ax.plot(mid[full], r[full, 0], "o", color=line.get_color())
+            ax.plot(mid[~full], r[~full, 0], "o", mfc="none", color=line.get_color())
+    for ax, what in zip(axes, ("hit", "return"), strict=True):
+        ax.set_xlabel("time-scaling factor sigma of the plan [-]")
+        ax.set_ylabel(f"{what} rate [%]")
+        ax.set_ylim(0, 100)
+        ax.grid(alpha=0.3)
+    axes[0].legend(title=f"hollow: < {least} balls" if least else None)
+    fig.suptitle(str(spec.get("title", name)), fontsize=10)
+    fig.tight_layout()
+    png, csv_path = out_dir / f"{name}.png", out_dir / f"{name}.csv"
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+    with csv_path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(
+            [
+                "row",
+                "sigma_lo",
+                "sigma_hi",
+                "balls",
+                "hit_rate",
+                "hit_ci95_lo",
+                "hit_ci95_hi",
+                "return_rate",
+                "return_ci95_lo",
+                "return_ci95_hi",
+            ]
+        )
+        for row, bins in stats_.items():
+            for b in bins:
+                w.writerow(
+                    [
+                        row,
+                        _num(b.lo, 6),
+                        _num(b.hi, 6),
+                        b.balls,
+                        *(_num(v, 2) for v in b.rate("hit")),
+                        *(_num(v, 2) for v in b.rate("return")),
+                    ]
+                )
+    return png, csv_path
+
+
 # ---------------------------------------------------------------------- Hydra callback
 try:
     from hydra.experimental.callback import Callback
@@ -560,7 +737,10 @@ class TableCallback(Callback):  # type: ignore[misc]
             wall = time.time() - self._t0
             (sweep / TIMING_FILE).write_text(json.dumps({"wall_s": wall}))
         TableCallback.last = aggregate_sweep(
-            sweep, node(config, "table") or {"name": "runs"}, curves=node(config, "curves")
+            sweep,
+            node(config, "table") or {"name": "runs"},
+            curves=node(config, "curves"),
+            sigma_bins=node(config, "sigma_bins"),
         )
 
 

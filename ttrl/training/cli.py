@@ -178,14 +178,19 @@ def _check_job(kind: str, overrides: Sequence[str]) -> Any:
     if unknown:
         known = ", ".join(sorted(map(str, base)))
         raise UsageError(f"unknown config key {unknown[0]!r}; known: {known}")
-    int_keys = {"train": ("seed",), "evaluate": ("seed", "episodes", "batch")}.get(
-        kind, ("seed", "batch", "index")
-    )
+    int_keys = {
+        "train": ("seed",),
+        "evaluate": ("seed", "episodes", "batch"),
+        "finetune": ("seed", "episodes"),
+    }.get(kind, ("seed", "batch", "index"))
     for key in int_keys:
         v = cfg.get(key)
         if not _is_int(v):
             raise UsageError(f"{key}: expected an int, got {v!r}")
-    if kind != "train":
+    if kind == "finetune":
+        if cfg.episodes < 0:
+            raise UsageError(f"episodes: expected an int >= 0, got {cfg.episodes!r}")
+    elif kind != "train":
         for key in ("episodes", "batch"):
             if key in cfg and cfg[key] < 1:
                 raise UsageError(f"{key}: expected an int >= 1, got {cfg[key]!r}")
@@ -211,12 +216,14 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
     Every job of a ``-m`` sweep is composed and checked before the first one runs, and the
     output folder is checked for writing: a bad command writes nothing.
     """
-    if kind not in ("train", "evaluate", "render"):
-        raise ValueError(f"kind must be train, evaluate or render, got {kind!r}")
+    if kind not in ("train", "evaluate", "render", "finetune"):
+        raise ValueError(f"kind must be train, evaluate, render or finetune, got {kind!r}")
     argv = list(sys.argv if argv is None else argv)
     overrides = _overrides(argv[1:])
     multirun = any(a in ("-m", "--multirun") for a in argv[1:])
     _check_agent(_value(overrides, "agent"))
+    if kind == "finetune":
+        return _prepare_finetune(argv, overrides)
     key = "resume" if kind == "train" else "checkpoint"
     path = _value(overrides, key)
     if path not in (None, "", "null"):
@@ -274,7 +281,11 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
                     )
                 problem = problems[ident]
                 if kind == "train":
-                    TrainSettings.from_mapping(cfg.train)
+                    settings = TrainSettings.from_mapping(cfg.train)
+                    if problem.learning and settings.episodes < 1:
+                        raise UsageError(
+                            f"train.episodes: expected an int >= 1, got {settings.episodes}"
+                        )
                 elif problem.learning and cfg.get("checkpoint") in (None, ""):
                     raise UsageError(f"agent {problem.name} needs checkpoint=<run dir or .pt file>")
             except KeyError as err:
@@ -298,4 +309,60 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
         else:
             target = Path("outputs") / "evaluate"
         _check_writable(target, "output folder")
+    return argv
+
+
+def _prepare_finetune(argv: list[str], overrides: Sequence[str]) -> list[str]:
+    """``experiments/finetune.py``: the parent checkpoint (or the run to resume) exists and
+    loads, the composed config and the parent's agent in the new world are valid, and the
+    output folder can be written."""
+    from ttrl.training.checkpoint import CheckpointError, checkpoint_path, load_checkpoint
+    from ttrl.training.finetune import PARENT_KEY, agent_problem
+    from ttrl.training.run import RESUME_OVERRIDES
+    from ttrl.training.trainer import TrainSettings
+
+    resume = _value(overrides, "resume")
+    if resume not in (None, "", "null"):
+        _check_exists("resume", resume)
+        try:
+            state = load_checkpoint(resume)
+        except CheckpointError as err:
+            fail(f"resume: {err}")
+        if PARENT_KEY not in (state.get("config") or {}):
+            fail(f"resume: {resume} is not a fine-tune run (no parent recorded)")
+        bad = [
+            o.partition("=")[0]
+            for o in overrides
+            if not o.lstrip("+~").startswith("hydra.")
+            and o.lstrip("+~").partition("=")[0] not in RESUME_OVERRIDES
+        ]
+        if bad:
+            fail(
+                f"resume: the run's config comes from its checkpoint; cannot override "
+                f"{', '.join(bad)} (allowed: {', '.join(RESUME_OVERRIDES)})"
+            )
+        run_dir = checkpoint_path(resume).parent
+        _check_writable(run_dir, "resume: run folder")
+        return [*argv, f"hydra.run.dir={run_dir}", "hydra.output_subdir=.hydra_resume"]
+    ckpt = _value(overrides, "checkpoint")
+    if ckpt in (None, "", "null"):
+        fail("checkpoint: name the parent run, checkpoint=<run dir or its checkpoint.pt>")
+    assert ckpt is not None
+    _check_exists("checkpoint", ckpt)
+    try:
+        state = load_checkpoint(ckpt)
+    except CheckpointError as err:
+        fail(str(err))
+    try:
+        cfg = _check_job("finetune", overrides)
+        try:
+            agent_problem(state, cfg.env, cfg.get("robot"), td3=cfg.get("td3") or {})
+            TrainSettings.from_mapping(cfg.train)
+        except KeyError as err:
+            raise UsageError(f"missing config entry {err.args[0]!r}") from err
+        except (ValueError, FileNotFoundError) as err:
+            raise UsageError(str(err)) from err
+    except UsageError as err:
+        fail(str(err))
+    _check_writable(_output_dir("finetune", overrides, False), "output folder")
     return argv

@@ -1,7 +1,8 @@
 """Evaluation protocol (section V-A-2) and its statistics.
 
 Batched deterministic rollouts of single-step episodes; hit rate and return rate with
-Wilson score intervals, mean landing distance of returned balls with a Student-t interval.
+Wilson score intervals, mean landing distance of returned balls with a Student-t interval,
+and the longest rally (Table IV): the most consecutive returns in the evaluation sequence.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,8 +26,9 @@ from ttrl.training.stats import t_interval, wilson_interval
 class EvalResult:
     """Outcome of an evaluation run; rates in [0, 1], distances in m.
 
-    ``distance_*`` are over returned balls only (the paper's d-bar); ``rewards`` holds the
-    mean of each reward term and of the total.
+    ``distance_*`` are over returned balls only (the paper's d-bar); ``longest_rally`` is
+    the most consecutive returned balls in the evaluation order (Table IV's "longest
+    rally"); ``rewards`` holds the mean of each reward term and of the total.
     """
 
     episodes: int
@@ -39,6 +42,7 @@ class EvalResult:
     distance_ci: tuple[float, float]
     sigma_mean: float
     feasible_rate: float
+    longest_rally: int = 0
     rewards: dict[str, float] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
 
@@ -80,8 +84,20 @@ class EvalResult:
             f"  mean distance  {dist}   (returned balls)",
             f"  feasible plans {100 * self.feasible_rate:5.1f} %"
             f"   mean sigma {self.sigma_mean:.3f}",
+            f"  longest rally  {self.longest_rally} consecutive returns",
         ]
         return "\n".join(rows)
+
+
+def longest_run(flags: np.ndarray) -> int:
+    """The most consecutive true entries of the 1-D ``flags`` (0 for none): the longest
+    rally of a sequence of ``returned`` flags in the order the balls were played."""
+    f = np.asarray(flags, dtype=bool).reshape(-1)
+    if not f.any():
+        return 0
+    # The changes of the zero-padded sequence alternate: a run's start, then its end.
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], f.astype(np.int8), [0]))))
+    return int((edges[1::2] - edges[::2]).max())
 
 
 def summarise(info: dict[str, np.ndarray], meta: dict[str, Any] | None = None) -> EvalResult:
@@ -105,9 +121,36 @@ def summarise(info: dict[str, np.ndarray], meta: dict[str, Any] | None = None) -
         distance_ci=t_interval(dist),
         sigma_mean=float(np.mean(info["sigma"])) if "sigma" in info else math.nan,
         feasible_rate=float(np.mean(info["feasible"])) if "feasible" in info else math.nan,
+        longest_rally=longest_run(ret),
         rewards=rewards,
         meta=dict(meta or {}),
     )
+
+
+# Columns of the per-episode file (in this order where present; read by training.aggregate).
+EPISODE_COLUMNS = ("hit", "returned", "feasible", "distance", "sigma", "reward")
+
+
+def write_episodes(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
+    """The evaluation's balls one per line, in the order they were played (``episode``,
+    then :data:`EPISODE_COLUMNS` where present: 0/1 flags, distance [m], sigma, reward),
+    as CSV: what a per-ball study (Fig. 6's sigma bins, the rally) reads back."""
+    import csv
+
+    path = Path(path)
+    cols = [k for k in EPISODE_COLUMNS if k in arrays]
+    n = len(arrays["reward"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["episode", *cols])
+        for i in range(n):
+            row: list[Any] = [i]
+            for k in cols:
+                v = float(arrays[k][i])
+                row.append(int(v) if k in ("hit", "returned", "feasible") else f"{v:.6g}")
+            w.writerow(row)
+    return path
 
 
 def episode_arrays(td: TensorDictBase) -> dict[str, np.ndarray]:

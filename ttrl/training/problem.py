@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -36,9 +36,16 @@ from ttrl.training.td3 import TD3Config
 
 
 def plain(cfg: Any) -> Any:
-    """A plain (resolved) dict/list from an OmegaConf node, or a deep copy of a plain value."""
+    """A plain (resolved) dict/list from an OmegaConf node, or a deep copy of a plain value
+    with every OmegaConf node inside it converted too (a dict of ``DictConfig`` sections,
+    as ``experiments/reproduce.py`` passes, must not reach a checkpoint: ``torch.load``'s
+    weights-only reader refuses OmegaConf objects)."""
     if isinstance(cfg, DictConfig) or OmegaConf.is_config(cfg):
         return OmegaConf.to_container(cfg, resolve=True)
+    if isinstance(cfg, Mapping):
+        return {k: plain(v) for k, v in cfg.items()}
+    if isinstance(cfg, list):
+        return [plain(v) for v in cfg]
     return copy.deepcopy(cfg)
 
 
@@ -50,6 +57,21 @@ def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
             merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
         )
     return out
+
+
+class World(Protocol):
+    """Where an agent's balls are played: ``world(batch_size, seed, evaluation)`` returns a
+    TorchRL env of ``batch_size`` single-step episodes (one ball each) with
+    ``TableTennisEnv``'s interface: the observation keys the agent's transforms read
+    (``ball_state [N, 6]`` float64 estimate, ``q_init [N, 6]`` float64, ``target [N, 2]``,
+    ``ball_pos``/``ball_vel [N, 3]``), the world ``HitAction`` as action ``[N, 10]``,
+    ``reward [N, 1]`` and an ``info`` entry (``hit``, ``returned``, ``distance``, ``sigma``,
+    ``feasible``); and the attributes ``arm``, ``predictor_model``, ``planner_config``,
+    ``config.hit_point``, ``config.vision.latency``. ``evaluation`` fixes the target at the
+    centre (V-A-2). The simulated world is ``TableTennisEnv``; the robot package's real
+    one implements the same (one ball per step, ``set_seed`` may ignore the seed)."""
+
+    def __call__(self, batch_size: int, seed: int, evaluation: bool) -> EnvBase: ...
 
 
 class TableTennisProblem:
@@ -64,6 +86,9 @@ class TableTennisProblem:
         device: env and policy device.
         include_target: hybrid agent only; None decides from the env (random targets: yes).
             A checkpoint passes its training value so the observation size matches.
+        world: where the balls are played (:class:`World`); None: the simulated
+            ``TableTennisEnv`` of ``env_cfg``. Another world (the real robot) gets the same
+            agent transforms (:meth:`wrap`).
     """
 
     def __init__(
@@ -73,15 +98,16 @@ class TableTennisProblem:
         robot_cfg: Mapping[str, Any] | None = None,
         device: str | torch.device = "cpu",
         include_target: bool | None = None,
+        world: World | None = None,
     ) -> None:
         from ttrl.envs import EnvConfig
 
         self.agent_cfg = plain(agent_cfg)
         # An agent's identified world model (conf/world_model/<name>.yaml, written by
         # experiments/identify.py) becomes its ball_model; its own ball_model keys win.
-        world = self.agent_cfg.get("world_model")
-        if world:
-            ball = dict(load_config("world_model", str(world)).get("ball") or {})
+        world_model = self.agent_cfg.get("world_model")
+        if world_model:
+            ball = dict(load_config("world_model", str(world_model)).get("ball") or {})
             self.agent_cfg["ball_model"] = {**ball, **(self.agent_cfg.get("ball_model") or {})}
         self.agent = agent_kind(self.agent_cfg.get("kind"))
         kind = self.agent.name
@@ -108,6 +134,7 @@ class TableTennisProblem:
         else:
             self.model_based_config = built
         self.td3 = TD3Config.from_mapping(self.agent_cfg.get("td3", {})) if self.learning else None
+        self.world = world
 
     @property
     def learning(self) -> bool:
@@ -134,8 +161,10 @@ class TableTennisProblem:
         return cfg
 
     def make_env(self, batch_size: int, seed: int, evaluation: bool = False) -> EnvBase:
-        """``TableTennisEnv`` (N = batch_size) in the agent's transforms: the hitting point
-        for the kinds that read it, then the learning agents' observation/action mappings."""
+        """``TableTennisEnv`` (N = batch_size; or the problem's :class:`World`) in the
+        agent's transforms (:meth:`wrap`)."""
+        if self.world is not None:
+            return self.wrap(self.world(batch_size, seed, evaluation))
         from ttrl.envs import TableTennisEnv
 
         base = TableTennisEnv(
@@ -145,6 +174,13 @@ class TableTennisProblem:
             seed=seed,
             arm=self.arm,
         )
+        return self.wrap(base)
+
+    def wrap(self, base: EnvBase) -> EnvBase:
+        """A world env in the agent's transforms: the hitting point for the kinds that read
+        it, the hybrid's model-based prior, then the learning agents' observation/action
+        mappings. ``base`` is a ``TableTennisEnv`` or anything with its keys and the
+        attributes the transforms read (:class:`World`)."""
         transforms: list[Any] = []
         if self.agent.hit_point:
             transforms.append(HitPointTransform.from_env(base))

@@ -5,7 +5,8 @@
 Both write their results with one schema (:data:`RESULTS_SCHEMA`, see :func:`results_meta`):
 the training run as ``<run>/eval_<backend>_<N>ep_seed<S>.json``, ``evaluate.py`` as
 ``evaluate_<backend>_<N>ep_seed<S>.json`` (next to the checkpoint: the two never overwrite
-each other), each with the printed table beside it (``.txt``).
+each other), each with the printed table beside it (``.txt``) and the evaluation's balls in
+order (``.episodes.csv``, :func:`~ttrl.training.evaluation.write_episodes`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 import torch
 
 from ttrl.training.checkpoint import CheckpointError, checkpoint_path, load_checkpoint
-from ttrl.training.evaluation import EvalResult, rollout_batches, summarise
+from ttrl.training.evaluation import EvalResult, rollout_batches, summarise, write_episodes
 from ttrl.training.logger import RunLogger
 from ttrl.training.problem import TableTennisProblem, plain
 from ttrl.training.td3 import make_actor
@@ -127,6 +128,11 @@ def shown(path: str | Path) -> str:
         return str(path)
 
 
+def episodes_path(results: Path) -> Path:
+    """The per-ball file beside a results JSON: ``<name>.episodes.csv``."""
+    return results.with_suffix(".episodes.csv")
+
+
 def write_results(path: Path, result: EvalResult, title: str) -> dict[str, Any]:
     """The results JSON at ``path`` and the printed table beside it (``.txt``); logs the
     table. Returns the JSON's dict."""
@@ -215,12 +221,15 @@ def run_training(
             settings.progress,
             meta=results_meta("train", problem, settings.eval_seed, None, None, None),
             on_done=_log_evaluation(logger, 0),
+            episodes_file=episodes_path(run_dir / name),
         )
         data = write_results(run_dir / name, result, problem.name)
         metrics = {k: float(data[f]) for k, f in RESULT_METRICS if data[f] is not None}
         logger.log_results(flatten(cfg), metrics, step=0)
         logger.flush()
         return data
+    if settings.episodes < 1:
+        raise ValueError(f"train.episodes: expected an int >= 1, got {settings.episodes}")
     stored = {k: v for k, v in cfg.items() if k != "resume"}
     logger = make_logger(run_dir, purge_step=None if state is None else state["episodes"] + 1)
     trainer = TD3Trainer(problem, settings, seed, run_dir, config=stored, logger=logger)
@@ -252,6 +261,7 @@ def run_training(
                 run_dir / "checkpoint.pt",
             ),
             on_done=_log_evaluation(logger, trainer.episodes),
+            episodes_file=episodes_path(run_dir / name),
         )
         out = write_results(
             run_dir / name, result, f"{problem.name} after {trainer.episodes} episodes"
@@ -292,11 +302,13 @@ def evaluate_problem(
     progress: bool,
     meta: Mapping[str, Any] | None = None,
     on_done: Callable[[Any, dict[str, np.ndarray]], None] | None = None,
+    episodes_file: Path | None = None,
 ) -> EvalResult:
     """The evaluation protocol of V-A-2 for a learned actor or the model-based agent.
 
     ``on_done(env, arrays)`` is called after the last batch, before the env is closed (the
-    env still holds that batch's step, e.g. for pictures)."""
+    env still holds that batch's step, e.g. for pictures); ``episodes_file`` gets the balls
+    one per line (:func:`~ttrl.training.evaluation.write_episodes`)."""
     env = problem.make_env(min(batch, episodes), seed, evaluation=True)
     policy = actor if actor is not None else problem.make_model_based(env)
     arrays = rollout_batches(
@@ -305,6 +317,8 @@ def evaluate_problem(
     if on_done is not None:
         on_done(env, arrays)
     env.close()
+    if episodes_file is not None:
+        write_episodes(episodes_file, arrays)
     info = {
         "agent": problem.name,
         "backend": problem.env_config.backend,
@@ -391,7 +405,14 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
         "evaluate", problem, seed, training["seed"], training["episodes"], ckpt
     )
     result = evaluate_problem(
-        problem, actor, episodes, seed, batch, bool(cfg.get("progress", True)), meta
+        problem,
+        actor,
+        episodes,
+        seed,
+        batch,
+        bool(cfg.get("progress", True)),
+        meta,
+        episodes_file=episodes_path(out),
     )
     return write_results(out, result, problem.name)
 

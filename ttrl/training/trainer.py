@@ -62,7 +62,8 @@ class TrainSettings:
     """Run settings (``conf/train/*.yaml``).
 
     Attributes:
-        episodes: training episodes (balls) in total; a multiple of ``env_batch``.
+        episodes: training episodes (balls) in total; a multiple of ``env_batch`` (0: none,
+            for a fine-tune that evaluates its parent as it is; ``train.py`` needs >= 1).
         env_batch: episodes per env step (TorchRL batch size of the training env).
         checkpoint_every: episodes between checkpoints (a multiple of ``env_batch``); the
             final checkpoint is always written.
@@ -101,11 +102,11 @@ class TrainSettings:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("episodes", "env_batch", "checkpoint_every", "log_every", "eval_batch"):
+        for name in ("env_batch", "checkpoint_every", "log_every", "eval_batch"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ValueError(f"train.{name}: expected an int >= 1, got {v!r}")
-        for name in ("val_every", "val_episodes"):
+        for name in ("episodes", "val_every", "val_episodes"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
                 raise ValueError(f"train.{name}: expected an int >= 0, got {v!r}")
@@ -308,6 +309,48 @@ class TD3Trainer:
         self.validation = [dict(v) for v in state.get("validation", [])]
         # Applied once the collector exists (building it draws random numbers).
         self._pending_rng = state["rng"]
+
+    def init_from(self, state: Mapping[str, Any], replay: bool = False) -> None:
+        """Start from another run's agent (fine-tuning): its actor, critics and their targets,
+        exploration noise scale and both optimisers' state (Adam moments and step counts;
+        the learning rates and weight decay stay this run's), and with ``replay`` its replay
+        buffer. Counters and RNG stay this run's: it counts its own episodes from 0 and
+        draws its own balls. The observation normalisation is the agent config's fixed
+        centre/scale, carried over with the config (there is no running normaliser).
+
+        Raises:
+            CheckpointError: the checkpoint's agent, sizes or networks do not fit this run.
+        """
+        p = self.problem
+        for key, mine in (("agent", p.name), ("obs_dim", p.obs_dim), ("act_dim", p.act_dim)):
+            if state.get(key) != mine:
+                raise CheckpointError(
+                    f"checkpoint {key} = {state.get(key)!r} does not match this run's {mine!r}"
+                )
+        theirs = state.get("td3") or {}
+        for key in ("hidden", "activation"):
+            want = asdict(self.cfg)[key]
+            got = theirs.get(key)
+            if (tuple(got) if isinstance(got, list | tuple) else got) != want:
+                raise CheckpointError(f"checkpoint td3.{key} = {got!r} differs from this run's")
+        groups = [
+            [dict(lr=g["lr"], weight_decay=g["weight_decay"]) for g in o.param_groups]
+            for o in (self.actor_opt, self.critic_opt)
+        ]
+        try:
+            self.actor.load_state_dict(state["actor"])
+            self.loss.load_state_dict(state["loss"])
+            self.explore[1].load_state_dict(state["exploration"])
+            self.actor_opt.load_state_dict(state["actor_opt"])
+            self.critic_opt.load_state_dict(state["critic_opt"])
+            if replay:
+                self.replay.load_state_dict(state["replay"])
+        except (KeyError, RuntimeError, ValueError) as err:
+            msg = str(err).strip().splitlines()[0]
+            raise CheckpointError(f"checkpoint does not fit the networks: {msg}") from err
+        for opt, kept in zip((self.actor_opt, self.critic_opt), groups, strict=True):
+            for g, k in zip(opt.param_groups, kept, strict=True):
+                g.update(k)
 
     def save(self, final: bool = False) -> Path:
         """Write ``run_dir/checkpoint.pt`` (and ``checkpoints/ep<N>.pt`` if kept)."""

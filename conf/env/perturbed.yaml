@@ -1,0 +1,55 @@
+# A second world for Table IV in simulation (+experiment=table4_sim): the nominal world
+# (conf/env/default.yaml) with what a real table, a real camera pair, a real arm and a
+# human opponent change, each value with its source. Agents trained in the nominal world
+# keep their nominal ball model (predictor_ball below; the model-based agent its
+# conf/world_model/identified.yaml), as the paper's simulation-trained agents did on the
+# real robot (V-B). python experiments/finetune.py checkpoint=<run> env=perturbed.
+defaults:
+  - default
+  - _self_
+
+ball:                   # the simulated (true) ball
+  # C_d [1/m]: BALL_DRAG
+  drag: 0.16
+  # K_table: BALL_TABLE
+  k_table: [0.68, 0.72, -0.84]
+predictor_ball:         # the pred_* observation keeps the nominal world's ball (default.yaml)
+  drag: 0.1414
+  k_table: [0.68, 0.72, -0.88]
+
+launch:                 # a human's balls (V-B: "about 4 m/s during training and testing")
+  # Hit from just behind the opponent's end line (x 1.37) rather than a launcher's fixed
+  # spread, bouncing nearer the net and arriving later: launch speed mean 4.2 m/s, p5-p95
+  # 3.8-4.8, range 3.5-5.3 (2,000 launches with this ball; nominal: 5.3, 4.1-7.2).
+  start_x: [0.9, 1.3]
+  bounce_x: [-0.7, -0.3]
+  bounce_time: [0.5, 0.7]
+
+vision:                 # two 1280x800 cameras on the ceiling (IV-A), seen from 2.5 m
+  # m per coordinate. Assumption from the pinhole geometry: the table (3 m) across 1280 px
+  # from ~2.5 m is 2.3 mm per pixel (focal length ~1070 px); a ball moving 5 m/s blurs
+  # over 3.3 cm (14 px) in the 6.5 ms exposure, so its centroid is good to ~1 px, and
+  # triangulating two views with a ~2 m baseline gives Z^2 / (b f) = 2.9 mm per pixel of
+  # disparity along the viewing axis: 5 mm (nominal 2 mm, the lateral figure alone).
+  noise_std: 0.005
+  # Probability a frame has no detection (motion blur, the ball over a white line or in a
+  # hand's shadow); assumption: 1 frame in 20.
+  dropout: 0.05
+  # s, last frame -> stroke start: the camera pipeline (IV-A: 18.75 ms after mid-exposure)
+  # plus the decision's p99 instead of its p50 (30.3 ms, benchmarks/bench_decision.py; the
+  # nominal 38.1 ms uses the median): a real stroke waits for the slow decisions too.
+  latency: 0.049
+
+tracking:               # the arm's PID tracking of the 200 Hz stream (IV-B)
+  # s, dead time: one 200 Hz control period (the waypoint crosses the bus and the motor
+  # driver's cycle before it acts); assumption, nominal 0.
+  delay: 0.005
+  # s, first-order lag with the racket's inertia on the wrist: twice the nominal 5 ms
+  # (assumption; the paper gives no step response).
+  time_constant: 0.010
+
+actuator:
+  # The motors reach 90 % of their rated speeds (IV-B's 180-220 deg/s) without the planner
+  # knowing: a DC servo's speed is proportional to its supply voltage, and a 24 V supply
+  # sagging by 10 % under a swing's current is common on a hobby-grade build; assumption.
+  velocity_scale: 0.9

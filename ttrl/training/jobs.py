@@ -1,0 +1,164 @@
+"""One job of a results sweep (``experiments/reproduce.py``): train and evaluate (Table III,
+:func:`~ttrl.training.run.run_training`) or, with a ``job`` node, fine-tune or evaluate a
+nominal-trained agent in the job's world (Table IV in simulation, Fig. 6;
+:func:`~ttrl.training.finetune.run_finetune`).
+
+A ``job`` node (``conf/experiment/t4_*.yaml``, ``fig6_*.yaml``):
+
+    job:
+      kind: finetune           # train (the default without a job node) | finetune
+      parent: hybrid_rl_1500   # the nominal-trained row (conf/experiment/<parent>.yaml)
+      episodes: 200            # fine-tuning balls (0: evaluate the parent as it is)
+
+The parent of seed k is ``<nominal.sweep>/<parent>_seed<k>/checkpoint.pt`` of a finished
+Table III sweep (``nominal.sweep``, null: none), else it is trained once per seed into
+``<this sweep>/nominal/<parent>_seed<k>/`` in the nominal world (``conf/env/default.yaml``;
+the row's agent and train settings from its experiment file), the jobs of one seed waiting
+for each other on a lock file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import logging
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from omegaconf import OmegaConf
+
+from ttrl.config import conf_dir, load_config
+from ttrl.training.checkpoint import CheckpointError, load_checkpoint
+from ttrl.training.problem import merge, plain
+
+log = logging.getLogger("ttrl")
+
+JOB_KINDS = ("train", "finetune")
+NOMINAL_DIR = "nominal"  # fallback parents, inside the sweep directory
+
+
+def run_job(cfg: Mapping[str, Any], out: str | Path, overrides: Sequence[str] = ()) -> Any:
+    """Run one sweep job: the ``job`` node's kind (:data:`JOB_KINDS`), training without one."""
+    from ttrl.training.finetune import run_finetune
+    from ttrl.training.run import run_training
+
+    cfg = plain(cfg)
+    out = Path(out)
+    job = cfg.get("job") or {"kind": "train"}
+    kind = job.get("kind", "train")
+    if kind not in JOB_KINDS:
+        raise ValueError(f"job.kind: expected one of {list(JOB_KINDS)}, got {kind!r}")
+    task = {k: v for k, v in cfg.items() if k not in ("job", "nominal")}
+    if kind == "train":
+        return run_training(task, out, overrides)
+    episodes = job.get("episodes")
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 0:
+        raise ValueError(f"job.episodes: expected an int >= 0, got {episodes!r}")
+    parent = parent_checkpoint(
+        str(job.get("parent")), int(cfg["seed"]), cfg.get("nominal") or {}, out.parent, cfg
+    )
+    task = {
+        **task,
+        "checkpoint": str(parent),
+        "episodes": episodes,
+        "keep_replay": bool(job.get("keep_replay", False)),
+        "td3": dict(job.get("td3") or {}),
+        "train": {**task["train"], "episodes": episodes},
+    }
+    return run_finetune(task, out, ())
+
+
+def parent_checkpoint(
+    row: str,
+    seed: int,
+    nominal: Mapping[str, Any],
+    sweep_dir: Path,
+    cfg: Mapping[str, Any],
+) -> Path:
+    """The finished checkpoint of nominal row ``row`` and ``seed``: from the Table III sweep
+    ``nominal["sweep"]`` if it holds one, else trained here (once per seed and row) with
+    the row's settings, ``nominal["agent"]`` / ``nominal["train"]`` on top (a smaller
+    budget for a smoke run)."""
+    train = experiment_training(row)
+    train["agent"] = merge(train["agent"], nominal.get("agent") or {})
+    train["train"] = {**train["train"], **(nominal.get("train") or {})}
+    want = int(train["train"]["episodes"])
+    given = nominal.get("sweep")
+    if given:
+        path = Path(given) / f"{row}_seed{seed}" / "checkpoint.pt"
+        if _finished(path, want):
+            log.info(f"parent: {path}")
+            return path
+        log.info(f"parent: no finished {path} ({want} episodes); training it here")
+    run = sweep_dir / NOMINAL_DIR / f"{row}_seed{seed}"
+    path = run / "checkpoint.pt"
+    with _locked(run / ".lock"):
+        if not _finished(path, want):
+            from ttrl.training.run import run_training
+
+            settings = {
+                **cfg["train"],
+                **train["train"],
+                "eval_episodes": 0,
+                "val_every": 0,
+            }
+            parent_cfg = {
+                "agent": train["agent"],
+                "env": load_config("env", str(nominal.get("env", "default"))),
+                # The nominal arm: a sweep over robot.velocity_scale (Fig. 6) evaluates the
+                # agent trained with the rated limits.
+                "robot": load_config(
+                    "robot", str((cfg.get("robot") or {}).get("name", "paper_arm"))
+                ),
+                "train": settings,
+                "seed": seed,
+                "device": cfg.get("device", "cpu"),
+            }
+            log.info(f"parent: training {row} seed {seed} in {run}")
+            run_training(parent_cfg, run)
+    return path
+
+
+def experiment_training(row: str) -> dict[str, Any]:
+    """``agent`` and ``train`` of a Table III row's experiment file (``conf/experiment/
+    <row>.yaml``: ``override /agent: <name>``, its ``agent:`` and ``train:`` overrides) as
+    plain dicts, without Hydra (a sweep job cannot compose another config)."""
+    path = conf_dir() / "experiment" / f"{row}.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"job.parent: no experiment conf/experiment/{row}.yaml")
+    raw = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    assert isinstance(raw, dict)
+    agent_name = None
+    for entry in raw.get("defaults") or []:
+        if isinstance(entry, dict) and "override /agent" in entry:
+            agent_name = entry["override /agent"]
+    if agent_name is None:
+        raise ValueError(f"job.parent: conf/experiment/{row}.yaml selects no agent")
+    agent = merge(load_config("agent", str(agent_name)), raw.get("agent") or {})
+    train = dict(raw.get("train") or {})
+    if "episodes" not in train:
+        raise ValueError(f"job.parent: conf/experiment/{row}.yaml sets no train.episodes")
+    return {"agent": agent, "train": train}
+
+
+def _finished(path: Path, episodes: int) -> bool:
+    """A run's final checkpoint: it exists and has all ``episodes``."""
+    if not path.is_file():
+        return False
+    try:
+        return int(load_checkpoint(path)["episodes"]) >= episodes
+    except CheckpointError:
+        return False
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """An exclusive lock on ``path`` (created), held by one process of the sweep at a time."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
