@@ -109,6 +109,8 @@ def test_aggregate_against_hand_computed_t_intervals(tmp_path: Path) -> None:
         for m, col in (("hit", 0), ("return", 1), ("distance", 2)):
             vals = [100 * x[col] for x in runs if x[col] is not None]
             mean, lo, hi = _hand_t(vals)
+            if m != "distance":  # a rate's interval is clipped to [0, 100]
+                lo, hi = max(lo, 0.0), min(hi, 100.0)
             s = rows[key].stats[m]
             assert s.n == len(vals)
             assert s.mean == pytest.approx(mean, rel=1e-12)
@@ -135,6 +137,19 @@ def test_aggregate_against_hand_computed_t_intervals(tmp_path: Path) -> None:
     md = (tmp_path / "table3.md").read_text()
     assert "| A | N.A. | 3 |" in md and "85.8 / 71.8 / 24" in md
     assert "b seed 9" in md and "boom" in md and "**no**" in md
+
+
+def test_intervals_are_clipped_to_the_metrics_range(tmp_path: Path) -> None:
+    # Two seeds: t(0.975, 1) = 12.706 makes the raw interval of the return [-124.6, 173.9].
+    for i, (h, r, d) in enumerate([(0.658, 0.364, 0.377), (0.691, 0.129, 0.404)]):
+        _run_folder(tmp_path, f"a_seed{i}", "a", i, h, r, d)
+    s = {r.row: r for r in aggregate_sweep(tmp_path, SPEC).rows}["a"].stats
+    mean, lo, hi = _hand_t([36.4, 12.9])
+    assert lo < 0 < 100 < hi  # the unclipped hand interval leaves [0, 100]
+    assert s["return"].mean == pytest.approx(mean) and (s["return"].lo, s["return"].hi) == (0, 100)
+    mean, lo, hi = _hand_t([65.8, 69.1])  # inside [0, 100]: unchanged
+    assert (s["hit"].lo, s["hit"].hi) == pytest.approx((lo, hi))
+    assert s["distance"].lo >= 0.0
 
 
 def test_read_result_and_targets_errors(tmp_path: Path) -> None:

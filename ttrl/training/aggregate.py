@@ -34,6 +34,9 @@ from ttrl.training.stats import t_interval
 
 METRICS = ("hit", "return", "distance")  # percent, percent, cm
 UNITS = {"hit": "%", "return": "%", "distance": "cm"}
+# The range a metric can take: a Student-t interval over few seeds can reach past it (e.g. a
+# return rate of 13 and 36 % gives [-125, 174]); the interval is clipped to it.
+RANGES = {"hit": (0.0, 100.0), "return": (0.0, 100.0), "distance": (0.0, math.inf)}
 ERROR_FILE = "error.txt"  # written by experiments/reproduce.py when a run fails
 TIMING_FILE = "timing.json"  # {"wall_s", "code"} of a run / {"wall_s"} of the sweep
 _OPS: dict[str, Callable[[float, float], bool]] = {
@@ -68,7 +71,8 @@ class RunResult:
 
 @dataclass(frozen=True)
 class Stat:
-    """Mean over seeds with its 95 % Student-t interval (NaN with fewer than 2 values)."""
+    """Mean over seeds with its 95 % Student-t interval (NaN with fewer than 2 values),
+    clipped to the metric's range ``bounds``."""
 
     mean: float
     lo: float
@@ -76,11 +80,15 @@ class Stat:
     n: int
 
     @classmethod
-    def of(cls, values: Sequence[float]) -> Stat:
+    def of(
+        cls, values: Sequence[float], bounds: tuple[float, float] = (-math.inf, math.inf)
+    ) -> Stat:
         v = np.asarray([x for x in values if math.isfinite(x)], dtype=float)
         if v.size == 0:
             return cls(math.nan, math.nan, math.nan, 0)
         lo, hi = t_interval(v)
+        if math.isfinite(lo):
+            lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
         return cls(float(v.mean()), lo, hi, int(v.size))
 
     def text(self, digits: int = 1) -> str:
@@ -287,7 +295,7 @@ def aggregate(
             paper={k: float(v) for k, v in (info.get("paper") or {}).items()},
             runs=mine,
         )
-        summary.stats = {m: Stat.of([r.metric(m) for r in mine]) for m in METRICS}
+        summary.stats = {m: Stat.of([r.metric(m) for r in mine], RANGES[m]) for m in METRICS}
         rows.append(summary)
     means = {r.row: {m: r.stats[m].mean for m in METRICS} for r in rows}
     targets = [check_target(t, means) for t in spec.get("targets") or []]
@@ -459,7 +467,7 @@ def curve_stats(
         res: dict[str, np.ndarray] = {"episodes": np.array(common, dtype=int)}
         for m in METRICS:
             at = [dict(zip(c["episodes"].tolist(), c[m].tolist(), strict=True)) for c in curves]
-            st = [Stat.of([a[e] for a in at]) for e in common]
+            st = [Stat.of([a[e] for a in at], RANGES[m]) for e in common]
             res[f"{m}_mean"] = np.array([x.mean for x in st])
             res[f"{m}_lo"] = np.array([x.lo for x in st])
             res[f"{m}_hi"] = np.array([x.hi for x in st])
