@@ -1,0 +1,63 @@
+"""The config mechanism changes no value: every config a user composes (each experiment row,
+agent, env, train and entry point config) and every object a run builds from it (env, agent,
+TD3 and train settings, the arm) equal what commit 2986575 composed and built, the commit
+of the frozen Table III sweep (written by ``python tests/config/_composed.py``).
+
+Keys added since (a new setting whose default keeps the old behaviour) are allowed; a
+changed or removed value is not.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+from _composed import _cases, built, composed
+
+SNAPSHOT = json.loads((Path(__file__).parent / "composed_2986575.json").read_text())
+
+
+def _differences(want: Any, got: Any, path: str = "") -> list[str]:
+    """Where ``got`` differs from ``want`` (keys only in ``got`` allowed)."""
+    if isinstance(want, dict):
+        if not isinstance(got, dict):
+            return [f"{path}: {got!r} is not a mapping"]
+        out = []
+        for k, v in want.items():
+            if k not in got:
+                out.append(f"{path}.{k}: missing")
+            else:
+                out += _differences(v, got[k], f"{path}.{k}")
+        return out
+    if isinstance(want, list):
+        if not isinstance(got, list | tuple) or len(got) != len(want):
+            return [f"{path}: {got!r} != {want!r}"]
+        return [d for i, (a, b) in enumerate(zip(want, got)) for d in _differences(a, b, f"{path}[{i}]")]
+    if isinstance(want, float) and isinstance(got, int | float) and not isinstance(got, bool):
+        same = (math.isnan(want) and math.isnan(got)) or want == got
+        return [] if same else [f"{path}: {got!r} != {want!r}"]
+    return [] if type(got) is type(want) and got == want else [f"{path}: {got!r} != {want!r}"]
+
+
+def test_the_comparison_sees_a_change() -> None:
+    want = {"a": {"b": [1.0, 2.0]}, "c": "x"}
+    assert _differences(want, {"a": {"b": [1.0, 2.0]}, "c": "x", "new": 1}) == []
+    assert _differences(want, {"a": {"b": [1.0, 2.5]}, "c": "x"}) == [".a.b[1]: 2.5 != 2.0"]
+    assert _differences(want, {"a": {"b": [1.0, 2.0]}}) == [".c: missing"]
+    assert _differences({"t": True}, {"t": 1}) == [".t: 1 != True"]
+
+
+def test_every_snapshot_case_is_still_composed() -> None:
+    assert set(SNAPSHOT) <= set(_cases())
+
+
+@pytest.mark.parametrize("case", sorted(SNAPSHOT))
+def test_composed_and_built_configs_are_unchanged(case: str) -> None:
+    name, overrides = _cases()[case]
+    cfg = composed(name, overrides)
+    got = {"composed": cfg, "built": json.loads(json.dumps(built(cfg)))}
+    diff = _differences(SNAPSHOT[case], got)
+    assert not diff, diff[:20]
