@@ -35,7 +35,8 @@ def _differences(want: Any, got: Any, path: str = "") -> list[str]:
     if isinstance(want, list):
         if not isinstance(got, list | tuple) or len(got) != len(want):
             return [f"{path}: {got!r} != {want!r}"]
-        return [d for i, (a, b) in enumerate(zip(want, got)) for d in _differences(a, b, f"{path}[{i}]")]
+        pairs = enumerate(zip(want, got, strict=True))
+        return [d for i, (a, b) in pairs for d in _differences(a, b, f"{path}[{i}]")]
     if isinstance(want, float) and isinstance(got, int | float) and not isinstance(got, bool):
         same = (math.isnan(want) and math.isnan(got)) or want == got
         return [] if same else [f"{path}: {got!r} != {want!r}"]
