@@ -37,8 +37,10 @@ def _differences(want: Any, got: Any, path: str = "") -> list[str]:
             return [f"{path}: {got!r} != {want!r}"]
         pairs = enumerate(zip(want, got, strict=True))
         return [d for i, (a, b) in pairs for d in _differences(a, b, f"{path}[{i}]")]
-    if isinstance(want, float) and isinstance(got, int | float) and not isinstance(got, bool):
-        same = (math.isnan(want) and math.isnan(got)) or want == got
+    number = int | float
+    if isinstance(want, number) and isinstance(got, number) and bool not in (type(want), type(got)):
+        # 5 and 5.0 are one value (a typed schema field turns an int into a float)
+        same = want == got or (math.isnan(want) and math.isnan(got))
         return [] if same else [f"{path}: {got!r} != {want!r}"]
     return [] if type(got) is type(want) and got == want else [f"{path}: {got!r} != {want!r}"]
 
@@ -49,6 +51,7 @@ def test_the_comparison_sees_a_change() -> None:
     assert _differences(want, {"a": {"b": [1.0, 2.5]}, "c": "x"}) == [".a.b[1]: 2.5 != 2.0"]
     assert _differences(want, {"a": {"b": [1.0, 2.0]}}) == [".c: missing"]
     assert _differences({"t": True}, {"t": 1}) == [".t: 1 != True"]
+    assert _differences({"n": 5}, {"n": 5.0}) == []
 
 
 def test_every_snapshot_case_is_still_composed() -> None:

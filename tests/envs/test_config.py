@@ -1,4 +1,5 @@
-"""EnvConfig: the YAML is the defaults, partial overrides merge, bad settings fail by name."""
+"""EnvConfig: the schema of the env group holds the defaults (conf/env/default.yaml selects it
+unchanged), partial overrides merge, bad settings fail by name."""
 
 from __future__ import annotations
 
@@ -11,11 +12,11 @@ from ttrl.config import load_config
 from ttrl.envs.config import EnvConfig
 
 
-def test_yaml_equals_dataclass_defaults() -> None:
-    assert EnvConfig.default() == EnvConfig()
+def test_the_default_world_is_the_dataclass_defaults() -> None:
+    assert EnvConfig.from_mapping(load_config("env", "default")) == EnvConfig()
 
 
-def test_every_yaml_key_is_a_field() -> None:
+def test_every_composed_key_is_a_field() -> None:
     raw = load_config("env", "default")
     fields = {f.name for f in dataclasses.fields(EnvConfig)}
     assert set(raw) == fields

@@ -1,4 +1,5 @@
-"""Arm.default() reads conf/robot/paper_arm.yaml; bad configs raise ValueError naming the field."""
+"""Arm.default() is the paper's arm (RobotConfig's defaults, which conf/robot/paper_arm.yaml
+selects); a partial config overrides them; bad configs raise ValueError naming the field."""
 
 from __future__ import annotations
 
@@ -53,7 +54,6 @@ _DELETE = object()
 @pytest.mark.parametrize(
     ("path", "value", "field"),
     [
-        (("dh",), _DELETE, "'dh'"),
         (("dh",), [], "'dh'"),
         (("dh", 2), [0.0, 0.0, "x", -90.0], r"dh\[2\]"),
         (("dh", 1), [0.0, -90.0, 0.5], r"dh\[1\]"),
@@ -77,6 +77,18 @@ _DELETE = object()
 def test_bad_config_names_the_field(path: tuple[Any, ...], value: Any, field: str) -> None:
     with pytest.raises(ValueError, match=field):
         Arm.from_config(_with(path, value))
+
+
+def test_a_partial_config_overrides_the_papers_arm() -> None:
+    # Keys left out keep the paper's values; the ones given replace them.
+    arm = Arm.from_config({"velocity_scale": 0.5, "home_deg": [0.0, 0.0, 30.0, 0.0, 45.0, 0.0]})
+    np.testing.assert_allclose(
+        arm.velocity_limits.numpy(), np.radians([90, 90, 110, 110, 100, 100]), rtol=1e-14
+    )
+    np.testing.assert_allclose(arm.home.numpy(), np.radians([0, 0, 30, 0, 45, 0]), rtol=1e-14)
+    assert [r.d for r in arm.dh] == [r[0] for r in TABLE_II]
+    trimmed = {k: v for k, v in CFG.items() if k != "dh"}
+    assert [r.a for r in Arm.from_config(trimmed).dh] == [r[2] for r in TABLE_II]
 
 
 def test_constructor_validation() -> None:

@@ -1,8 +1,10 @@
-"""Settings of the table-tennis environment (section V-A), mirrored by ``conf/env/default.yaml``.
+"""Settings of the table-tennis environment (section V-A): the schema of the ``env`` config
+group (``env/base_env``, which ``conf/env/default.yaml`` selects), holding every default.
 
 Every field is in SI units (m, s, m/s) and radians, except fields whose name ends in
 ``_deg``. :func:`EnvConfig.from_mapping` builds a config from a (possibly partial) dict or
-Hydra ``DictConfig`` on top of the defaults and rejects unknown keys by name.
+Hydra ``DictConfig`` on top of the defaults (:func:`ttrl.config.structured`) and rejects
+unknown keys and bad values by name.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from ttrl.config import load_config
+from ttrl.config import structured
 from ttrl.physics import BallModel
 from ttrl.planning import PlannerConfig
 
@@ -116,9 +118,14 @@ class VisionConfig:
         order: polynomial orders (x, y, z) of the state estimate (II-B-2: 1, 1, 2).
     """
 
-    rate: float = 63.0
+    rate: float = 63.0  # Hz
     n_obs: int = 7
-    noise_std: float = 0.002
+    noise_std: float = 0.002  # m, Gaussian, per coordinate
+    # s, last frame -> stroke start, measured, not assumed: the camera pipeline after the
+    # frame's mid-exposure (IV-A: half the 6.5 ms exposure + 12 ms grab + 3.5 ms detection =
+    # 18.75 ms) plus one ball's decision time (7 positions -> estimate, hit point, action,
+    # plan_swing at B = 1), p50 19.35 ms CPU time on one core (p99 30.3 ms;
+    # benchmarks/bench_decision.py, 300 balls): 38.1 ms. conf/env/ideal.yaml: 0.
     latency: float = 0.0381
     dropout: float = 0.0
     first_frame: Range = (0.0, 1.0 / 63.0)
@@ -207,7 +214,17 @@ class ActuatorConfig:
     """
 
     enabled: bool = True
+    # Hz, integration of each joint: 2 substeps of the 200 Hz stream (within the limits the
+    # joints follow the exact lag to 3e-6 rad at 400 Hz, 5e-7 at 1 kHz, 1.4e-5 at 200 Hz)
     rate: float = 400.0
+    # s from rest to the speed limit at full acceleration: A_i = V_i / accel_time (V_i: the
+    # robot's velocity_limits_deg_s, IV-B). The paper gives no torques or accelerations for its
+    # motors. Assumption: 50 ms, i.e. A = 63-77 rad/s^2. Reasoning: the paper's safe planner
+    # scales its swings for joint speed only and they ran on the real arm, so the motors must
+    # deliver the accelerations of speed-limited swings; the safe model-based swings here need
+    # at most 9.1 V/s (p50 6.8; 110 ms to full speed), so 50 ms leaves them a factor ~2, the
+    # usual margin of a servo sized for its load. Not tuned to any table: the sweep over
+    # 25 / 50 / 100 / 200 ms (and the ideal world) is in the README (Execution section).
     accel_time: float = 0.05
     stop_at_limits: bool = True
 
@@ -542,72 +559,16 @@ class EnvConfig:
         Accepts plain dicts and OmegaConf/Hydra ``DictConfig`` (resolved). Unknown keys
         raise ValueError naming the key.
         """
-        if cfg is None:
-            return cls()
-        if isinstance(cfg, EnvConfig):
-            return cfg
-        try:
-            from omegaconf import DictConfig, OmegaConf
-
-            if isinstance(cfg, DictConfig):
-                cfg = OmegaConf.to_container(cfg, resolve=True)  # type: ignore[assignment]
-        except ImportError:  # pragma: no cover - omegaconf ships with hydra
-            pass
-        if not isinstance(cfg, Mapping):
-            raise ValueError(f"env config must be a mapping, got {type(cfg).__name__}")
-        return _build(cls, dict(cfg), "")
+        return structured(cls, cfg, "env")
 
     @classmethod
     def default(cls) -> EnvConfig:
-        """``conf/env/default.yaml``."""
-        return cls.from_mapping(load_config("env", "default"))
+        """The default world (``conf/env/default.yaml`` selects it unchanged)."""
+        return cls()
 
     def to_dict(self) -> dict[str, Any]:
         """A plain dict (YAML-able) of every field."""
         return dataclasses.asdict(self)
-
-
-_SECTIONS = {
-    "launch": LaunchConfig,
-    "vision": VisionConfig,
-    "tracking": TrackingConfig,
-    "actuator": ActuatorConfig,
-    "crash": CrashConfig,
-    "reward": RewardConfig,
-    "target_region": TargetConfig,
-    "action": ActionConfig,
-    "sim": SimConfig,
-    "pybullet": PyBulletConfig,
-}
-
-
-def _build(cls: type, values: dict[str, Any], prefix: str) -> Any:
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(values) - names
-    if unknown:
-        raise ValueError(
-            f"unknown env config fields {sorted(prefix + k for k in unknown)}; "
-            f"known: {sorted(names)}"
-        )
-    kwargs: dict[str, Any] = {}
-    for key, value in values.items():
-        if cls is EnvConfig and key in _SECTIONS:
-            if value is None:
-                continue
-            if isinstance(value, _SECTIONS[key]):
-                kwargs[key] = value
-                continue
-            if not isinstance(value, Mapping):
-                raise ValueError(f"{key}: expected a mapping, got {type(value).__name__}")
-            kwargs[key] = _build(_SECTIONS[key], dict(value), f"{key}.")
-        elif isinstance(value, list):
-            kwargs[key] = tuple(value)
-        else:
-            kwargs[key] = value
-    try:
-        return cls(**kwargs)
-    except TypeError as err:
-        raise ValueError(f"{prefix or 'env'}: {err}") from err
 
 
 def _ball_model(name: str, overrides: Mapping[str, Any]) -> BallModel:

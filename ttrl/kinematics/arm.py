@@ -11,6 +11,7 @@ of :mod:`ttrl.kinematics._fast`, CPU without autograd); IK is :mod:`ttrl.kinemat
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -19,38 +20,23 @@ import numpy as np
 import pytorch_kinematics as pk
 import torch
 
-from ttrl.config import load_config
+from ttrl.config import structured
 from ttrl.frames import rpy_to_matrix
 from ttrl.kinematics import _fast
+from ttrl.kinematics.config import RobotConfig
 from ttrl.kinematics.dh import DHRow, dh_lever_bounds, row_tail
 from ttrl.kinematics.urdf import build_urdf, joint_origins
 from ttrl.numerics import fast_paths_enabled, use_fast
 from ttrl.numerics.xp import TORCH
 
-_CONFIG_KEYS = {
-    "name",
-    "dh",
-    "position_limits_deg",
-    "velocity_limits_deg_s",
-    "velocity_scale",
-    "home_deg",
-    "base",
-    "racket_offset",
-    "racket",
-    "link_radius",
-    "joint_names",
-    "workspace",
-}
 _ConstKey = tuple[torch.dtype, str]
 _TWO_PI = 2.0 * math.pi
 
 
 def _pose_fields(cfg: Any, field: str) -> tuple[list[float], list[float]]:
-    """``{position: [3], rpy_deg: [3]}`` -> (position [m], rpy [rad])."""
-    if not isinstance(cfg, Mapping) or set(cfg) - {"position", "rpy_deg"}:
-        raise ValueError(f"config field {field!r} must be a mapping with keys position, rpy_deg")
-    pos = _floats(cfg.get("position", [0.0, 0.0, 0.0]), f"{field}.position", 3)
-    rpy = _floats(cfg.get("rpy_deg", [0.0, 0.0, 0.0]), f"{field}.rpy_deg", 3)
+    """``{position: [3], rpy_deg: [3]}`` (a PoseConfig's fields) -> (position [m], rpy [rad])."""
+    pos = _floats(cfg["position"], f"{field}.position", 3)
+    rpy = _floats(cfg["rpy_deg"], f"{field}.rpy_deg", 3)
     return pos, [math.radians(v) for v in rpy]
 
 
@@ -198,28 +184,20 @@ class Arm:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_config(cls, cfg: Mapping[str, Any]) -> Arm:
-        """An arm from a ``conf/robot/*.yaml`` dict (degrees where the key says ``_deg``).
+    def from_config(cls, cfg: RobotConfig | Mapping[str, Any] | None) -> Arm:
+        """An arm from the ``robot`` config (:class:`ttrl.kinematics.config.RobotConfig`, or
+        a partial mapping / ``DictConfig`` of its keys on top of its defaults, the paper's
+        arm; degrees where the key says ``_deg``).
 
-        Required: ``dh`` (rows ``[d m, theta_offset deg, a m, alpha deg]``),
-        ``position_limits_deg`` (``[n, 2]``), ``velocity_limits_deg_s`` (``[n]``), ``home_deg``.
-        Optional: ``velocity_scale`` (> 0, default 1: multiplies every joint velocity
-        limit, e.g. a slower arm for Fig. 6's sweep), ``base``/``racket_offset``
+        ``dh`` rows ``[d m, theta_offset deg, a m, alpha deg]``, ``position_limits_deg``
+        ``[n, 2]``, ``velocity_limits_deg_s`` ``[n]`` times ``velocity_scale`` (> 0, e.g. a
+        slower arm for Fig. 6's sweep), ``home_deg``, ``base``/``racket_offset``
         (``{position, rpy_deg}``), ``racket`` (``{radius, thickness}``), ``link_radius``,
-        ``joint_names``, ``name``, ``workspace`` (the hitting workspace the limits are
-        chosen for; documentation, not used here).
+        ``joint_names``, ``name``; ``workspace`` is documentation, not used here.
         Errors are ``ValueError`` naming the config field.
         """
-        if not isinstance(cfg, Mapping):
-            raise ValueError(f"robot config must be a mapping, got {type(cfg).__name__}")
-        unknown = set(cfg) - _CONFIG_KEYS
-        if unknown:
-            raise ValueError(
-                f"unknown robot config fields {sorted(unknown)}; known: {sorted(_CONFIG_KEYS)}"
-            )
-        for key in ("dh", "position_limits_deg", "velocity_limits_deg_s", "home_deg"):
-            if key not in cfg:
-                raise ValueError(f"robot config is missing field {key!r}")
+        robot = structured(RobotConfig, cfg, "robot")
+        cfg = dataclasses.asdict(robot)
         rows = cfg["dh"]
         if isinstance(rows, str) or not isinstance(rows, Sequence) or not rows:
             raise ValueError("config field 'dh' must be a non-empty list of rows")
@@ -243,19 +221,15 @@ class Arm:
             raise ValueError(
                 f"config field 'velocity_limits_deg_s' must be positive, got {vel_deg}"
             )
-        scale = _positive(cfg.get("velocity_scale", 1.0), "config field 'velocity_scale'")
+        scale = _positive(cfg["velocity_scale"], "config field 'velocity_scale'")
         vel_deg = [v * scale for v in vel_deg]
         home = [math.radians(v) for v in _floats(cfg["home_deg"], "home_deg", n)]
         if not all(lo <= h <= hi for h, (lo, hi) in zip(home, limits, strict=True)):
             raise ValueError("config field 'home_deg' lies outside 'position_limits_deg'")
-        base_pos, base_rpy = _pose_fields(cfg.get("base", {}), "base")
-        rk_pos, rk_rpy = _pose_fields(cfg.get("racket_offset", {}), "racket_offset")
-        racket = cfg.get("racket", {})
-        if not isinstance(racket, Mapping) or set(racket) - {"radius", "thickness"}:
-            raise ValueError("config field 'racket' must be a mapping with keys radius, thickness")
-        names = cfg.get("joint_names")
-        if names is not None and (isinstance(names, str) or not isinstance(names, Sequence)):
-            raise ValueError(f"config field 'joint_names' must be a list of {n} strings")
+        base_pos, base_rpy = _pose_fields(cfg["base"], "base")
+        rk_pos, rk_rpy = _pose_fields(cfg["racket_offset"], "racket_offset")
+        racket = cfg["racket"]
+        names = cfg["joint_names"]
         try:
             return cls(
                 dh,
@@ -266,19 +240,19 @@ class Arm:
                 base_rpy=base_rpy,
                 racket_position=rk_pos,
                 racket_rpy=rk_rpy,
-                racket_radius=racket.get("radius", 0.075),
-                racket_thickness=racket.get("thickness", 0.01),
-                link_radius=cfg.get("link_radius", 0.04),
+                racket_radius=racket["radius"],
+                racket_thickness=racket["thickness"],
+                link_radius=cfg["link_radius"],
                 joint_names=names,
-                name=str(cfg.get("name", "ttrl_arm")),
+                name=cfg["name"],
             )
         except ValueError as err:
             raise ValueError(f"invalid robot config: {err}") from err
 
     @classmethod
     def default(cls) -> Arm:
-        """The paper's arm: ``conf/robot/paper_arm.yaml``."""
-        return cls.from_config(load_config("robot", "paper_arm"))
+        """The paper's arm: :class:`~ttrl.kinematics.config.RobotConfig`'s defaults."""
+        return cls.from_config(RobotConfig())
 
     # ------------------------------------------------------------------ description
     @property

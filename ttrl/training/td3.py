@@ -23,7 +23,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, AdditiveGaussianModule, TanhModule, ValueOperator
 from torchrl.objectives import SoftUpdate, TD3Loss
 
-from ttrl.config import check_keys
+from ttrl.config import structured
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {
     "relu": nn.ReLU,
@@ -106,6 +106,13 @@ class TD3Config:
     explore_anneal_episodes: int = 1500
 
     def __post_init__(self) -> None:
+        try:
+            hidden = tuple(int(h) for h in self.hidden)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"td3.hidden: expected layer widths, got {self.hidden!r}") from err
+        if not hidden or min(hidden) < 1:
+            raise ValueError(f"td3.hidden: expected layer widths >= 1, got {self.hidden!r}")
+        object.__setattr__(self, "hidden", hidden)
         if self.activation not in _ACTIVATIONS:
             raise ValueError(
                 f"td3.activation: expected one of {list(_ACTIVATIONS)}, got {self.activation!r}"
@@ -139,30 +146,9 @@ class TD3Config:
             raise ValueError(f"td3.tau: expected <= 1, got {self.tau}")
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any]) -> TD3Config:
-        check_keys("td3", cfg, set(cls.__dataclass_fields__))
-        kw = dict(cfg)
-        if "hidden" in kw:
-            kw["hidden"] = tuple(int(h) for h in kw["hidden"])
-        for name in (
-            "actor_lr",
-            "critic_lr",
-            "weight_decay",
-            "gamma",
-            "tau",
-            "policy_noise",
-            "noise_clip",
-            "updates_per_episode",
-            "explore_std",
-            "explore_sigma_init",
-            "explore_sigma_end",
-            "actor_reg",
-        ):
-            if name in kw:
-                kw[name] = float(kw[name])
-        if kw.get("actor_final_init") is not None:
-            kw["actor_final_init"] = float(kw["actor_final_init"])
-        return cls(**kw)
+    def from_mapping(cls, cfg: Mapping[str, Any] | None) -> TD3Config:
+        """From ``agent.td3`` (the keys it overrides; :func:`ttrl.config.structured`)."""
+        return structured(cls, cfg, "agent.td3")
 
 
 def unit_action_spec(act_dim: int, device: torch.device | str = "cpu") -> Bounded:

@@ -25,7 +25,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.transforms import Transform
 
-from ttrl.config import check_keys
+from ttrl.config import structured
 from ttrl.training.checkpoint import (
     CheckpointError,
     rng_state,
@@ -59,7 +59,8 @@ log = logging.getLogger("ttrl")
 
 @dataclass(frozen=True)
 class TrainSettings:
-    """Run settings (``conf/train/*.yaml``).
+    """Run settings: the schema of the ``train`` config group (``train/base_train``, which
+    ``conf/train/default.yaml`` selects), holding every default.
 
     Attributes:
         episodes: training episodes (balls) in total; a multiple of ``env_batch``.
@@ -85,8 +86,10 @@ class TrainSettings:
         progress: tqdm progress bars.
     """
 
-    episodes: int = 1500
-    env_batch: int = 10
+    episodes: int = 1500  # the paper's Hybrid RL 1.5k (Table III)
+    # The torch backend is ~4x faster per ball at 50 than at 10, and TD3 still updates
+    # every 50 balls.
+    env_batch: int = 50
     checkpoint_every: int = 500
     checkpoint_minutes: float | None = 5.0
     keep_checkpoints: bool = False
@@ -131,9 +134,9 @@ class TrainSettings:
             raise ValueError(f"train.threads: expected null or an int >= 1, got {self.threads!r}")
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any]) -> TrainSettings:
-        check_keys("train", cfg, set(cls.__dataclass_fields__))
-        return cls(**dict(cfg))
+    def from_mapping(cls, cfg: Mapping[str, Any] | None) -> TrainSettings:
+        """From the ``train`` config (a partial mapping on top of the defaults)."""
+        return structured(cls, cfg, "train")
 
 
 class TrainingInterrupted(RuntimeError):
