@@ -1,0 +1,43 @@
+"""How the ball is seen (section IV-A): per-camera detection, calibration, stereo
+triangulation, tracking, and synthetic frames for the simulator.
+
+The same code runs on live frames (``robot/`` camera backends), recorded video and frames
+rendered by :class:`FrameRenderer`. Images are ``[H, W, 3]`` uint8 BGR (OpenCV's order);
+pixels ``(u, v)``; world frame :mod:`ttrl.frames`; SI units.
+"""
+
+from __future__ import annotations
+
+from ttrl.vision.camera import Camera
+from ttrl.vision.config import (
+    HSV_PRESETS,
+    CameraSpec,
+    DetectorConfig,
+    RenderConfig,
+    StereoConfig,
+    TrackerConfig,
+)
+from ttrl.vision.detect import NO_BALL, BallDetector, Detection
+from ttrl.vision.render import (
+    FrameRenderer,
+    chessboard_corners,
+    render_chessboard,
+    scene_background,
+)
+
+__all__ = [
+    "HSV_PRESETS",
+    "NO_BALL",
+    "BallDetector",
+    "Camera",
+    "CameraSpec",
+    "Detection",
+    "DetectorConfig",
+    "FrameRenderer",
+    "RenderConfig",
+    "StereoConfig",
+    "TrackerConfig",
+    "chessboard_corners",
+    "render_chessboard",
+    "scene_background",
+]

@@ -1,0 +1,335 @@
+"""Settings of the vision pipeline (section IV-A): cameras, detector, renderer, tracker.
+
+Mirrored by the ``stereo`` section of ``conf/env/default.yaml`` (used when
+``env.observation = vision``). Pixel quantities are in px, times in s, lengths in m.
+:func:`StereoConfig.from_mapping` builds a config from a (partial) mapping on top of the
+defaults and rejects unknown keys by name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+# HSV thresholds (OpenCV ranges: H 0-179, S and V 0-255) of the two ITTF ball colours; the
+# paper tuned its thresholds by hand (IV-A). Orange: hue 5-25 (BGR (0, 128, 255) is H 15);
+# white: any hue, low saturation, bright.
+HSV_PRESETS: dict[str, tuple[tuple[int, int, int], tuple[int, int, int]]] = {
+    "orange": ((5, 120, 120), (25, 255, 255)),
+    "white": ((0, 0, 170), (179, 60, 255)),
+}
+# Ball colours of the renderer (BGR), matching the presets.
+BALL_BGR: dict[str, tuple[int, int, int]] = {"orange": (0, 128, 255), "white": (235, 235, 235)}
+BACKGROUNDS = ("static", "mog2", "none")
+
+
+def _num(name: str, value: Any, *, lo: float = -math.inf, strict: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}: expected a number, got {value!r}") from err
+    if not math.isfinite(v) or v < lo or (strict and v == lo):
+        raise ValueError(
+            f"{name}: expected a finite number {'>' if strict else '>='} {lo}, got {value!r}"
+        )
+    return v
+
+
+def _vec(name: str, value: Any, n: int) -> tuple[float, ...]:
+    try:
+        v = tuple(float(x) for x in value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}: expected {n} numbers, got {value!r}") from err
+    if len(v) != n or not all(math.isfinite(x) for x in v):
+        raise ValueError(f"{name}: expected {n} finite numbers, got {value!r}")
+    return v
+
+
+def _int(name: str, value: Any, lo: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+        raise ValueError(f"{name}: expected an int >= {lo}, got {value!r}")
+    return value
+
+
+@dataclass
+class CameraSpec:
+    """One simulated ceiling camera, built by :meth:`ttrl.vision.Camera.look_at`.
+
+    The paper gives the resolution (1280x800) and that the cameras hang from the ceiling
+    covering the whole table (IV-A), not their poses or lenses. Assumed: 3.0 m above the
+    floor, 1.1 m to either side of the table's centre line, aimed at the table centre, and a
+    focal length of 800 px (a 74 x 53 deg field of view) so that the table and the launch
+    region (x up to 1.6 m, 0.5 m above the table) fit the image.
+
+    Attributes:
+        name: identifier.
+        position: optical centre, world frame [m].
+        target: point on the optical axis [m].
+        focal_px: focal length [px].
+        size: (width, height) [px].
+        dist: OpenCV distortion (k1, k2, p1, p2, k3) of the rendered images.
+    """
+
+    name: str = "left"
+    position: tuple[float, float, float] = (0.0, -1.1, 3.0)
+    target: tuple[float, float, float] = (0.0, 0.0, 0.76)
+    focal_px: float = 800.0
+    size: tuple[int, int] = (1280, 800)
+    dist: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        p = f"cameras.{self.name}"
+        self.position = _vec(f"{p}.position", self.position, 3)  # type: ignore[assignment]
+        self.target = _vec(f"{p}.target", self.target, 3)  # type: ignore[assignment]
+        self.focal_px = _num(f"{p}.focal_px", self.focal_px, lo=0.0, strict=True)
+        w, h = _vec(f"{p}.size", self.size, 2)
+        if w < 16 or h < 16 or w != int(w) or h != int(h):
+            raise ValueError(f"{p}.size: expected integer (width, height) >= 16, got {self.size!r}")
+        self.size = (int(w), int(h))
+        self.dist = _vec(f"{p}.dist", self.dist, 5)  # type: ignore[assignment]
+
+
+def _default_cameras() -> list[CameraSpec]:
+    return [CameraSpec("left", (0.0, -1.1, 3.0)), CameraSpec("right", (0.0, 1.1, 3.0))]
+
+
+@dataclass
+class DetectorConfig:
+    """Per-camera ball detection (IV-A): HSV thresholds, background subtraction, contour
+    filters, region of interest.
+
+    Attributes:
+        ball: HSV preset, ``orange`` or ``white`` (:data:`HSV_PRESETS`).
+        hsv_low, hsv_high: thresholds overriding the preset (H 0-179, S, V 0-255).
+        ball_bgr: the ball's colour as imaged (BGR), for the sub-pixel centre's coverage
+            model; default the preset's (:data:`BALL_BGR`); null: estimated per blob (the
+            median of its interior; biased for a blurred ball over a changing background).
+        background: ``static`` (subtract a frame without the ball, :meth:`set_background`),
+            ``mog2`` (``cv2.createBackgroundSubtractorMOG2``, learnt from the frames) or
+            ``none`` (colour only).
+        fg_threshold: grey-level difference from the static background that counts as
+            foreground.
+        mog2_history, mog2_var_threshold: MOG2's ``history`` and ``varThreshold``.
+        min_area, max_area: blob area range [px^2].
+        min_circularity: lowest ``4 pi A / P^2`` (1 for a disc; a ball blurred over three
+            radii is about 0.6).
+        radius: (min, max) ball radius [px].
+        radius_tolerance: relative tolerance on the radius when an expected one is given.
+        roi_half: half size of the square searched around a predicted position [px].
+        max_saturated: fraction of saturated pixels in the searched region above which the
+            frame counts as over-exposed (no ball).
+    """
+
+    ball: str = "orange"
+    hsv_low: tuple[int, int, int] | None = None
+    hsv_high: tuple[int, int, int] | None = None
+    ball_bgr: tuple[int, int, int] | None | str = "preset"
+    background: str = "static"
+    fg_threshold: float = 25.0
+    mog2_history: int = 100
+    mog2_var_threshold: float = 16.0
+    min_area: float = 6.0
+    max_area: float = 5000.0
+    min_circularity: float = 0.4
+    radius: tuple[float, float] = (1.5, 40.0)
+    radius_tolerance: float = 0.6
+    roi_half: int = 56
+    max_saturated: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.ball not in HSV_PRESETS:
+            raise ValueError(
+                f"detector.ball: expected one of {list(HSV_PRESETS)}, got {self.ball!r}"
+            )
+        lo, hi = HSV_PRESETS[self.ball]
+        self.hsv_low = tuple(int(v) for v in _vec("detector.hsv_low", self.hsv_low or lo, 3))  # type: ignore[assignment]
+        self.hsv_high = tuple(int(v) for v in _vec("detector.hsv_high", self.hsv_high or hi, 3))  # type: ignore[assignment]
+        if self.ball_bgr == "preset":
+            self.ball_bgr = BALL_BGR[self.ball]
+        elif self.ball_bgr is not None:
+            self.ball_bgr = tuple(int(v) for v in _vec("detector.ball_bgr", self.ball_bgr, 3))  # type: ignore[assignment]
+        if self.background not in BACKGROUNDS:
+            raise ValueError(
+                f"detector.background: expected one of {list(BACKGROUNDS)}, got {self.background!r}"
+            )
+        self.fg_threshold = _num("detector.fg_threshold", self.fg_threshold, lo=0.0, strict=True)
+        self.mog2_history = _int("detector.mog2_history", self.mog2_history, 1)
+        self.mog2_var_threshold = _num(
+            "detector.mog2_var_threshold", self.mog2_var_threshold, lo=0.0, strict=True
+        )
+        self.min_area = _num("detector.min_area", self.min_area, lo=0.0)
+        self.max_area = _num("detector.max_area", self.max_area, lo=self.min_area, strict=True)
+        self.min_circularity = _num("detector.min_circularity", self.min_circularity, lo=0.0)
+        r0, r1 = _vec("detector.radius", self.radius, 2)
+        if not 0 < r0 < r1:
+            raise ValueError(f"detector.radius: expected 0 < min < max, got {self.radius!r}")
+        self.radius = (r0, r1)
+        self.radius_tolerance = _num(
+            "detector.radius_tolerance", self.radius_tolerance, lo=0.0, strict=True
+        )
+        self.roi_half = _int("detector.roi_half", self.roi_half, 4)
+        self.max_saturated = _num("detector.max_saturated", self.max_saturated, lo=0.0)
+
+
+@dataclass
+class RenderConfig:
+    """Synthetic camera frames (:class:`ttrl.vision.FrameRenderer`).
+
+    Attributes:
+        ball: ball colour, ``orange`` or ``white``.
+        exposure: exposure time [s] (IV-A: 6.5 ms): the ball is blurred along its path over
+            it; 0 for a sharp ball.
+        blur_samples: ball positions averaged over the exposure.
+        noise_std: Gaussian sensor noise [grey levels].
+        gain: exposure brightness factor (> 1 brightens and saturates).
+        clutter: random static shapes on the floor around the table (a cluttered room).
+        seed: seed of the clutter layout and the sensor noise.
+    """
+
+    ball: str = "orange"
+    exposure: float = 0.0065
+    blur_samples: int = 7
+    noise_std: float = 2.0
+    gain: float = 1.0
+    clutter: int = 12
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.ball not in BALL_BGR:
+            raise ValueError(f"render.ball: expected one of {list(BALL_BGR)}, got {self.ball!r}")
+        self.exposure = _num("render.exposure", self.exposure, lo=0.0)
+        self.blur_samples = _int("render.blur_samples", self.blur_samples, 1)
+        self.noise_std = _num("render.noise_std", self.noise_std, lo=0.0)
+        self.gain = _num("render.gain", self.gain, lo=0.0, strict=True)
+        self.clutter = _int("render.clutter", self.clutter, 0)
+        self.seed = _int("render.seed", self.seed, 0)
+
+
+@dataclass
+class TrackerConfig:
+    """The Kalman tracker (:class:`ttrl.vision.BallTracker`).
+
+    Attributes:
+        pixel_std: detection error per image coordinate [px], propagated through the
+            triangulation into the measurement covariance (``experiments/calibrate_vision.py``
+            measures it on rendered frames).
+        accel_std: white-noise acceleration of the process model [m/s^2] (what the drag
+            and gravity model leaves out: spin, model error).
+        gate: Mahalanobis gate (chi-square, 3 dof) on the innovation; 16.27 = 99.9 %.
+        max_coast: frames the tracker predicts without a measurement before it gives up.
+        init_vel_std: prior velocity uncertainty of a new track [m/s].
+    """
+
+    pixel_std: float = 0.3
+    accel_std: float = 3.0
+    gate: float = 16.27
+    max_coast: int = 6
+    init_vel_std: float = 10.0
+
+    def __post_init__(self) -> None:
+        self.pixel_std = _num("tracker.pixel_std", self.pixel_std, lo=0.0, strict=True)
+        self.accel_std = _num("tracker.accel_std", self.accel_std, lo=0.0, strict=True)
+        self.gate = _num("tracker.gate", self.gate, lo=0.0, strict=True)
+        self.max_coast = _int("tracker.max_coast", self.max_coast, 0)
+        self.init_vel_std = _num("tracker.init_vel_std", self.init_vel_std, lo=0.0, strict=True)
+
+
+@dataclass
+class StereoConfig:
+    """The two-camera pipeline of ``env.observation = vision``.
+
+    Attributes:
+        cameras: the two cameras (:class:`CameraSpec`), rendered and triangulated.
+        calibration: a calibration YAML (``experiments/calibrate_cameras.py``) whose
+            cameras the pipeline triangulates with instead of the true ones (null: the true
+            cameras, perfect calibration).
+        phase: range of the right camera's frame offset after the left one's [s]; the
+            cameras are not synchronised, drawn per episode (one period: any phase).
+        max_gap: longest time between two right-camera frames that are interpolated to a
+            left-camera time [s].
+        extra_frames: frames rendered beyond ``vision.n_obs`` to replace lost detections.
+        detector, render, tracker: the stages' settings.
+    """
+
+    cameras: list[CameraSpec] = field(default_factory=_default_cameras)
+    calibration: str | None = None
+    phase: tuple[float, float] = (0.0, 1.0 / 63.0)
+    max_gap: float = 0.035
+    extra_frames: int = 6
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+
+    def __post_init__(self) -> None:
+        if len(self.cameras) != 2:
+            raise ValueError(f"stereo.cameras: expected 2 cameras, got {len(self.cameras)}")
+        lo, hi = _vec("stereo.phase", self.phase, 2)
+        if not 0.0 <= lo <= hi:
+            raise ValueError(f"stereo.phase: expected 0 <= low <= high, got {self.phase!r}")
+        self.phase = (lo, hi)
+        self.max_gap = _num("stereo.max_gap", self.max_gap, lo=0.0, strict=True)
+        self.extra_frames = _int("stereo.extra_frames", self.extra_frames, 0)
+        if self.calibration is not None and not isinstance(self.calibration, str):
+            raise ValueError(
+                f"stereo.calibration: expected a path or null, got {self.calibration!r}"
+            )
+
+    @classmethod
+    def from_mapping(cls, cfg: Mapping[str, Any] | None = None) -> StereoConfig:
+        """A :class:`StereoConfig` from a (partial) mapping; unknown keys raise ValueError."""
+        if cfg is None:
+            return cls()
+        if isinstance(cfg, StereoConfig):
+            return cfg
+        if not isinstance(cfg, Mapping):
+            raise ValueError(f"stereo: expected a mapping, got {type(cfg).__name__}")
+        values = dict(cfg)
+        _known("stereo", values, cls)
+        kwargs: dict[str, Any] = {}
+        for key, value in values.items():
+            if key == "cameras":
+                if not isinstance(value, list | tuple):
+                    raise ValueError("stereo.cameras: expected a list of 2 camera mappings")
+                cams = []
+                for i, c in enumerate(value):
+                    if isinstance(c, CameraSpec):
+                        cams.append(c)
+                        continue
+                    if not isinstance(c, Mapping):
+                        raise ValueError(f"stereo.cameras[{i}]: expected a mapping")
+                    _known(f"stereo.cameras[{i}]", c, CameraSpec)
+                    cams.append(CameraSpec(**{k: _tuple(v) for k, v in c.items()}))
+                kwargs[key] = cams
+            elif key in _SUBS:
+                sub = _SUBS[key]
+                if isinstance(value, sub):
+                    kwargs[key] = value
+                    continue
+                if not isinstance(value, Mapping):
+                    raise ValueError(f"stereo.{key}: expected a mapping")
+                _known(f"stereo.{key}", value, sub)
+                kwargs[key] = sub(**{k: _tuple(v) for k, v in value.items()})
+            else:
+                kwargs[key] = _tuple(value)
+        return cls(**kwargs)
+
+
+_SUBS: dict[str, type] = {
+    "detector": DetectorConfig,
+    "render": RenderConfig,
+    "tracker": TrackerConfig,
+}
+
+
+def _tuple(v: Any) -> Any:
+    return tuple(v) if isinstance(v, list) else v
+
+
+def _known(name: str, values: Mapping[str, Any], cls: type) -> None:
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(values) - known
+    if unknown:
+        raise ValueError(f"{name}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
