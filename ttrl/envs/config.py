@@ -109,7 +109,7 @@ class VisionConfig:
         noise_std: Gaussian noise on each coordinate of each position [m].
         latency: time from the last frame to the start of the stroke [s]: the camera
             pipeline after the exposure and the decision (estimate, hit point, plan); the
-            value and its measurement are in ``conf/env/default.yaml``. ``pred_hit_time``
+            value and its measurement are in the field's comment below. ``pred_hit_time``
             and the action's ``T_h`` count from the stroke start (last frame + latency).
         dropout: probability that a frame has no detection; the first ``n_obs`` detected
             frames are used, so the window gets longer.
@@ -208,7 +208,7 @@ class ActuatorConfig:
         accel_time: time a joint takes from rest to its speed limit at full acceleration
             [s]; the acceleration limits are ``V_i / accel_time``. The paper gives no motor
             torques or accelerations; the assumption and its sensitivity sweep are in
-            ``conf/env/default.yaml`` and the README.
+            the field's comment below and the README.
         stop_at_limits: brake (at the acceleration limit) so that no joint passes its
             position limit; False: position limits are not enforced by the motor model.
     """
