@@ -1,5 +1,6 @@
 # experiments/identify.py: the model-based agent's ball model from observed simulated balls.
 defaults:
+  - agent: model_based_paper   # plays the identification hits (the paper's agent)
   - env: default         # the world observed (backend, contact, vision noise)
   - robot: paper_arm
   - _self_

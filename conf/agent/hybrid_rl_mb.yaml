@@ -6,6 +6,7 @@
 #   python experiments/train.py agent=hybrid_rl_mb train.episodes=300
 defaults:
   - hybrid_rl
+  - /agent@action.prior.agent: model_based   # the prior's settings
   - _self_
 name: hybrid_rl_mb
 description: learned offsets on the whole model-based action (beyond the paper)

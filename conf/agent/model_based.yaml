@@ -8,6 +8,10 @@
 # takes the closest one whose swing needs no time scaling. The paper's agent:
 # agent=model_based_paper.
 # Angles in deg, speeds in m/s, times in s.
+defaults:
+  - /world_model@world_model: identified   # the agent's ball model (below); null: none
+  - _self_
+
 name: model_based
 kind: model_based
 description: physics prediction + BVP + eq. (3) + timing-aware hit choice, no learning
@@ -20,8 +24,8 @@ spin_candidates_deg: [-90, -75, -60, -45, -30, -15, 0, 15, 30, 45, 60, 75, 90]
 # The agent's internal ball model (prediction, phi_bvp, K_r): identified from observed
 # simulated balls by experiments/identify.py (conf/world_model/identified.yaml: C_d, K_table
 # from noisy vision samples, K_r from simulated hits, standard gravity), not the simulator's
-# constants; null: the env's predictor (the simulator's own ball, an idealised agent).
-world_model: identified
+# constants; `world_model: null` (or agent.world_model=null): the env's predictor (the
+# simulator's own ball, an idealised agent). Composed by Hydra from conf/world_model/.
 ball_model: null          # BallModel overrides on top of the world model
 prediction:               # the agent's hitting-point search (III-B)
   horizon: 1.5            # s, T_pred

@@ -4,7 +4,9 @@ TD3 and train settings, the arm) equal what commit 2986575 composed and built, t
 of the frozen Table III sweep (written by ``python tests/config/_composed.py``).
 
 Keys added since (a new setting whose default keeps the old behaviour) are allowed; a
-changed or removed value is not.
+changed or removed value is not, except where a value became what it named: the agent's
+``world_model: identified`` is the composed conf/world_model/identified.yaml now (Hydra
+selects it instead of library code reading it by name).
 """
 
 from __future__ import annotations
@@ -17,7 +19,21 @@ from typing import Any
 import pytest
 from _composed import _cases, built, composed
 
+from ttrl.config import load_config
+
 SNAPSHOT = json.loads((Path(__file__).parent / "composed_2986575.json").read_text())
+
+
+def _named_to_composed(cfg: Any) -> Any:
+    """``cfg`` with each ``world_model: <name>`` replaced by the world model it names."""
+    if isinstance(cfg, dict):
+        return {
+            k: load_config("world_model", v)
+            if k == "world_model" and isinstance(v, str)
+            else _named_to_composed(v)
+            for k, v in cfg.items()
+        }
+    return [_named_to_composed(v) for v in cfg] if isinstance(cfg, list) else cfg
 
 
 def _differences(want: Any, got: Any, path: str = "") -> list[str]:
@@ -63,5 +79,5 @@ def test_composed_and_built_configs_are_unchanged(case: str) -> None:
     name, overrides = _cases()[case]
     cfg = composed(name, overrides)
     got = {"composed": cfg, "built": json.loads(json.dumps(built(cfg)))}
-    diff = _differences(SNAPSHOT[case], got)
+    diff = _differences(_named_to_composed(SNAPSHOT[case]), got)
     assert not diff, diff[:20]

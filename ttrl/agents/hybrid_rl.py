@@ -76,7 +76,10 @@ class HybridRLConfig:
             {"dpos_limit", "dtime_range", "orientation", "vel_low", "vel_high", "prior"},
         )
         prior_cfg = a.get("prior") or {"kind": "box"}
-        check_keys("agent.action.prior", prior_cfg, {"kind", "vel_offset", "rpy_offset_deg"})
+        # agent: the model-based agent's config (ttrl.training.problem builds the prior from it)
+        check_keys(
+            "agent.action.prior", prior_cfg, {"kind", "vel_offset", "rpy_offset_deg", "agent"}
+        )
         prior = prior_cfg.get("kind", "box")
         if prior not in PRIORS:
             raise ValueError(f"agent.action.prior.kind: expected one of {PRIORS}, got {prior!r}")

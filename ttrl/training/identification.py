@@ -159,14 +159,15 @@ def with_racket(model: BallModel, k_racket: tuple[float, float, float]) -> BallM
 def run_identification(cfg: Mapping[str, Any]) -> dict[str, Any]:
     """``experiments/identify.py``: observe, fit, write ``conf/world_model/<name>.yaml``.
 
-    ``cfg``: ``env``, ``robot`` (the world observed), ``balls``, ``after_bounce``,
+    ``cfg``: ``agent`` (the model-based agent that plays the hits), ``env``, ``robot`` (the
+    world observed), ``balls``, ``after_bounce``,
     ``hit_batches``, ``hit_batch``, ``seed``, ``prior`` (BallModel fields: the starting
     point of the fit and the values it keeps), ``name``, ``out`` (a path, or None for
     ``conf/world_model/<name>.yaml``). Returns the fitted values and the report.
     """
     from omegaconf import OmegaConf
 
-    from ttrl.config import conf_dir, load_config
+    from ttrl.config import conf_dir
     from ttrl.training.problem import TableTennisProblem, plain
 
     cfg = plain(cfg)
@@ -174,9 +175,7 @@ def run_identification(cfg: Mapping[str, Any]) -> dict[str, Any]:
     prior = BallModel(
         **{k: tuple(v) if isinstance(v, list) else v for k, v in prior_fields.items()}
     )
-    agent_cfg = load_config("agent", "model_based")
-    agent_cfg["timing"]["aware"] = False  # the paper's agent plays the identification hits
-    problem = TableTennisProblem(agent_cfg, cfg["env"], cfg.get("robot"))
+    problem = TableTennisProblem(cfg["agent"], cfg["env"], cfg.get("robot"))
     env = problem.make_env(int(cfg["hit_batch"]), int(cfg["seed"]), evaluation=False)
     base = env.base_env if hasattr(env, "base_env") else env
     flights = observe_flights(base, int(cfg["balls"]), float(cfg["after_bounce"]), int(cfg["seed"]))

@@ -28,7 +28,6 @@ from ttrl.agents import (
 from ttrl.agents.hybrid_rl import ModelBasedPrior
 from ttrl.agents.registry import agent_kind
 from ttrl.agents.transforms import HitPointTransform
-from ttrl.config import load_config
 from ttrl.frames import matrix_to_rpy
 from ttrl.kinematics import Arm
 from ttrl.training.bandit import ContextualBanditEnv
@@ -50,6 +49,16 @@ def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
             merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
         )
     return out
+
+
+def _world_model(world: Any) -> Mapping[str, Any]:
+    """The composed ``agent.world_model`` (``{ball: BallModel fields, ...}``)."""
+    if not isinstance(world, Mapping):
+        raise ValueError(
+            f"agent.world_model: expected a world model composed by Hydra (the agent config's"
+            f" defaults select conf/world_model/<name>.yaml), got {world!r}"
+        )
+    return world
 
 
 class TableTennisProblem:
@@ -78,10 +87,11 @@ class TableTennisProblem:
 
         self.agent_cfg = plain(agent_cfg)
         # An agent's identified world model (conf/world_model/<name>.yaml, written by
-        # experiments/identify.py) becomes its ball_model; its own ball_model keys win.
+        # experiments/identify.py and composed into the agent config by Hydra) becomes its
+        # ball_model; its own ball_model keys win.
         world = self.agent_cfg.get("world_model")
         if world:
-            ball = dict(load_config("world_model", str(world)).get("ball") or {})
+            ball = dict(_world_model(world).get("ball") or {})
             self.agent_cfg["ball_model"] = {**ball, **(self.agent_cfg.get("ball_model") or {})}
         self.agent = agent_kind(self.agent_cfg.get("kind"))
         kind = self.agent.name
@@ -149,8 +159,16 @@ class TableTennisProblem:
         if self.agent.hit_point:
             transforms.append(HitPointTransform.from_env(base))
         if isinstance(self.mapping, HybridRLMapping) and self.mapping.config.prior == "model_based":
-            # The hybrid's model-based prior: conf/agent/model_based.yaml in this env.
-            cfg = ModelBasedConfig.from_mapping(load_config("agent", "model_based"), self.home_rpy)
+            # The hybrid's model-based prior: its agent config (conf/agent/hybrid_rl_mb.yaml
+            # composes conf/agent/model_based.yaml as action.prior.agent) in this env. Its
+            # world_model is not applied: the prior predicts with the env's predictor model.
+            prior = self.agent_cfg["action"]["prior"].get("agent")
+            if not isinstance(prior, Mapping):
+                raise ValueError(
+                    "agent.action.prior.agent: the model-based prior's agent config is missing"
+                    " (conf/agent/hybrid_rl_mb.yaml composes it)"
+                )
+            cfg = ModelBasedConfig.from_mapping(prior, self.home_rpy)
             transforms.append(ModelBasedPrior(self._model_based_agent(base, cfg)))
         if self.mapping is not None:
             transforms += [ObservationMapping(self.mapping), ActionMapping(self.mapping)]
