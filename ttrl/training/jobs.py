@@ -13,8 +13,8 @@ A ``job`` node (``conf/experiment/t4_*.yaml``, ``fig6_*.yaml``):
 The parent of seed k is ``<nominal.sweep>/<parent>_seed<k>/checkpoint.pt`` of a finished
 Table III sweep (``nominal.sweep``, null: none), else it is trained once per seed into
 ``<this sweep>/nominal/<parent>_seed<k>/`` in the nominal world (``conf/env/default.yaml``;
-the row's agent and train settings from its experiment file), the jobs of one seed waiting
-for each other on a lock file.
+``+experiment=<parent>`` composed by Hydra), the jobs of one seed waiting for each other on
+a lock file.
 """
 
 from __future__ import annotations
@@ -26,9 +26,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from omegaconf import OmegaConf
-
-from ttrl.config import conf_dir, load_config
+from ttrl.config import conf_dir
 from ttrl.training.checkpoint import CheckpointError, load_checkpoint
 from ttrl.training.problem import merge, plain
 
@@ -78,12 +76,9 @@ def parent_checkpoint(
 ) -> Path:
     """The finished checkpoint of nominal row ``row`` and ``seed``: from the Table III sweep
     ``nominal["sweep"]`` if it holds one, else trained here (once per seed and row) with
-    the row's settings, ``nominal["agent"]`` / ``nominal["train"]`` on top (a smaller
-    budget for a smoke run)."""
-    train = experiment_training(row)
-    train["agent"] = merge(train["agent"], nominal.get("agent") or {})
-    train["train"] = {**train["train"], **(nominal.get("train") or {})}
-    want = int(train["train"]["episodes"])
+    :func:`nominal_config`."""
+    parent_cfg = nominal_config(row, seed, nominal, cfg)
+    want = int(parent_cfg["train"]["episodes"])
     given = nominal.get("sweep")
     if given:
         path = Path(given) / f"{row}_seed{seed}" / "checkpoint.pt"
@@ -97,49 +92,50 @@ def parent_checkpoint(
         if not _finished(path, want):
             from ttrl.training.run import run_training
 
-            settings = {
-                **cfg["train"],
-                **train["train"],
-                "eval_episodes": 0,
-                "val_every": 0,
-            }
-            parent_cfg = {
-                "agent": train["agent"],
-                "env": load_config("env", str(nominal.get("env", "default"))),
-                # The nominal arm: a sweep over robot.velocity_scale (Fig. 6) evaluates the
-                # agent trained with the rated limits.
-                "robot": load_config(
-                    "robot", str((cfg.get("robot") or {}).get("name", "paper_arm"))
-                ),
-                "train": settings,
-                "seed": seed,
-                "device": cfg.get("device", "cpu"),
-            }
             log.info(f"parent: training {row} seed {seed} in {run}")
             run_training(parent_cfg, run)
     return path
 
 
-def experiment_training(row: str) -> dict[str, Any]:
-    """``agent`` and ``train`` of a Table III row's experiment file (``conf/experiment/
-    <row>.yaml``: ``override /agent: <name>``, its ``agent:`` and ``train:`` overrides) as
-    plain dicts, without Hydra (a sweep job cannot compose another config)."""
-    path = conf_dir() / "experiment" / f"{row}.yaml"
-    if not path.is_file():
-        raise FileNotFoundError(f"job.parent: no experiment conf/experiment/{row}.yaml")
-    raw = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
-    assert isinstance(raw, dict)
-    agent_name = None
-    for entry in raw.get("defaults") or []:
-        if isinstance(entry, dict) and "override /agent" in entry:
-            agent_name = entry["override /agent"]
-    if agent_name is None:
-        raise ValueError(f"job.parent: conf/experiment/{row}.yaml selects no agent")
-    agent = merge(load_config("agent", str(agent_name)), raw.get("agent") or {})
-    train = dict(raw.get("train") or {})
-    if "episodes" not in train:
-        raise ValueError(f"job.parent: conf/experiment/{row}.yaml sets no train.episodes")
-    return {"agent": agent, "train": train}
+def nominal_config(
+    row: str, seed: int, nominal: Mapping[str, Any], cfg: Mapping[str, Any]
+) -> dict[str, Any]:
+    """The training config of nominal row ``row`` for ``seed``: Hydra's composition of
+    ``+experiment=<row>`` (the running app's Hydra inside a sweep job) in the world
+    ``env=<nominal["env"]>`` on the rated arm (a sweep over ``robot.velocity_scale``, Fig. 6,
+    evaluates the agent trained with the rated limits), with this job's ``threads`` and
+    ``progress``, without evaluation or validation; ``nominal["agent"]`` and
+    ``nominal["train"]`` merged on top (a smaller budget for a smoke run)."""
+    robot = str((cfg.get("robot") or {}).get("name", "paper_arm"))
+    over = [f"+experiment={row}", f"seed={seed}", f"env={nominal.get('env', 'default')}"]
+    composed = plain(_compose("config", [*over, f"robot={robot}"]))
+    job_train = cfg.get("train") or {}
+    train = {
+        **composed["train"],
+        **{k: job_train[k] for k in ("threads", "progress") if k in job_train},
+        "eval_episodes": 0,
+        "val_every": 0,
+    }
+    return {
+        "agent": merge(composed["agent"], nominal.get("agent") or {}),
+        "env": composed["env"],
+        "robot": composed["robot"],
+        "train": {**train, **(nominal.get("train") or {})},
+        "seed": int(seed),
+        "device": cfg.get("device", "cpu"),
+    }
+
+
+def _compose(config_name: str, overrides: list[str]) -> Any:
+    """Hydra's composition of ``config_name``: with the running app's Hydra inside a sweep
+    job (a second initialisation is refused), else with ``conf_dir()``."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        return compose(config_name=config_name, overrides=overrides)
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        return compose(config_name=config_name, overrides=overrides)
 
 
 def _finished(path: Path, episodes: int) -> bool:
