@@ -8,19 +8,27 @@ defaults:
   - default
   - _self_
 
-ball:                   # the simulated (true) ball
-  # C_d [1/m]: BALL_DRAG
-  drag: 0.16
-  # K_table: BALL_TABLE
-  k_table: [0.68, 0.72, -0.84]
+ball:                   # the simulated (true) ball: the real balls' values
+  # Per-trajectory fits (ttrl.physics.fit_parameters, one trajectory at a time) of the 48
+  # no-spin launcher balls of ../shared/data/ball-recordings/no_spin_robot_simple.hdf5 (MPI-IS,
+  # BSD-3; their x mirrored onto ours, X = 1.37 - x, Y = -y, Z = z + 0.02 for their 0.74 m
+  # table top), 43 of which fit (5 have too few samples after the bounce):
+  # C_d [1/m]: median 0.089, p10-p90 0.085-0.094 (nominal 0.1414, Koc et al.; C_D = 0.47
+  # gives 0.131).
+  drag: 0.089
+  # K_table: x median 0.53 (p10-p90 0.44-0.60; nominal 0.68), z median -0.95 (p10-p90 -1.05
+  # to -0.79: single bounces are noisy; MPI's own simulator uses 0.92 for that table, the
+  # other groups 0.85-0.88). y: the balls barely move across the table, so their fits do not
+  # inform it: the nominal 0.72.
+  k_table: [0.53, 0.72, -0.95]
 predictor_ball:         # the pred_* observation keeps the nominal world's ball (default.yaml)
   drag: 0.1414
   k_table: [0.68, 0.72, -0.88]
 
 launch:                 # a human's balls (V-B: "about 4 m/s during training and testing")
   # Hit from just behind the opponent's end line (x 1.37) rather than a launcher's fixed
-  # spread, bouncing nearer the net and arriving later: launch speed mean 4.2 m/s, p5-p95
-  # 3.8-4.8, range 3.5-5.3 (2,000 launches with this ball; nominal: 5.3, 4.1-7.2).
+  # spread, bouncing nearer the net and arriving later: launch speed mean 4.1 m/s, p5-p95
+  # 3.6-4.5, range 3.4-5.0 (2,000 launches with this world's ball; nominal: 5.3, 4.1-7.2).
   start_x: [0.9, 1.3]
   bounce_x: [-0.7, -0.3]
   bounce_time: [0.5, 0.7]

@@ -163,3 +163,20 @@ def test_finetune_command_writes_its_run(trained_run: Path, tmp_path: Path) -> N
     assert bad.returncode == 2 and "not a fine-tune run" in bad.stderr
     bad = run_entry("finetune", ["checkpoint=nowhere", "env=perturbed"], tmp_path)
     assert bad.returncode == 2 and "checkpoint not found: nowhere" in bad.stderr
+
+
+def test_plain_converts_nested_omegaconf_nodes(tmp_path: Path) -> None:
+    """experiments/reproduce.py hands run_training a dict of DictConfig sections; what it
+    stores in a checkpoint must be plain, or torch's weights-only loader refuses it."""
+    from omegaconf import OmegaConf
+
+    from ttrl.training.checkpoint import save_checkpoint
+    from ttrl.training.problem import plain
+
+    cfg = {"agent": OmegaConf.create({"td3": {"hidden": [16, 16]}}), "seed": 3}
+    out = plain(cfg)
+    assert out == {"agent": {"td3": {"hidden": [16, 16]}}, "seed": 3}
+    assert type(out["agent"]) is dict and type(out["agent"]["td3"]["hidden"]) is list
+    state = {k: 0 for k in ("agent", "obs_dim", "act_dim", "episodes", "actor")}
+    save_checkpoint(tmp_path / "c.pt", {**state, "config": out})
+    assert load_checkpoint(tmp_path / "c.pt")["config"] == out

@@ -318,6 +318,7 @@ def _prepare_finetune(argv: list[str], overrides: Sequence[str]) -> list[str]:
     output folder can be written."""
     from ttrl.training.checkpoint import CheckpointError, checkpoint_path, load_checkpoint
     from ttrl.training.finetune import PARENT_KEY, agent_problem
+    from ttrl.training.problem import plain
     from ttrl.training.run import RESUME_OVERRIDES
     from ttrl.training.trainer import TrainSettings
 
@@ -356,8 +357,9 @@ def _prepare_finetune(argv: list[str], overrides: Sequence[str]) -> list[str]:
     try:
         cfg = _check_job("finetune", overrides)
         try:
-            agent_problem(state, cfg.env, cfg.get("robot"), td3=cfg.get("td3") or {})
-            TrainSettings.from_mapping(cfg.train)
+            resolved = plain(cfg)  # train.episodes interpolates the top-level `episodes`
+            agent_problem(state, resolved["env"], resolved.get("robot"), td3=resolved["td3"])
+            TrainSettings.from_mapping(resolved["train"])
         except KeyError as err:
             raise UsageError(f"missing config entry {err.args[0]!r}") from err
         except (ValueError, FileNotFoundError) as err:
