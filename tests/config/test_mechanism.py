@@ -11,6 +11,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from ttrl.agents.registry import agent_kind
 from ttrl.config import conf_dir, structured
 from ttrl.envs.config import EnvConfig
 from ttrl.kinematics import Arm
@@ -34,6 +35,12 @@ def test_every_file_of_a_group_selects_its_schema(group: str) -> None:
         assert OmegaConf.get_type(cfg, group) is SCHEMAS[group], path.name
 
 
+def test_every_agent_file_selects_its_kinds_schema() -> None:
+    for path in sorted((conf_dir() / "agent").glob("*.yaml")):
+        cfg = _compose([f"agent={path.stem}"])
+        assert OmegaConf.get_type(cfg, "agent") is agent_kind(cfg.agent.kind).schema, path.name
+
+
 @pytest.mark.parametrize(
     ("override", "key"),
     [
@@ -42,11 +49,13 @@ def test_every_file_of_a_group_selects_its_schema(group: str) -> None:
         ("robot.velocity_scale=abc", "robot.velocity_scale"),
         ("train.episodes=many", "train.episodes"),
         ("robot.nmae=1", "robot.nmae"),
+        ("agent=model_based agent.timing.aware=maybe", "agent.timing.aware"),
+        ("agent=pure_rl agent.action.time_rnage=[0.3,0.9]", "agent.action.time_rnage"),
     ],
 )
 def test_a_bad_override_fails_at_composition_naming_the_key(override: str, key: str) -> None:
     with pytest.raises(Exception, match=key.replace(".", r"\.")):
-        _compose([override])
+        _compose(override.split())
 
 
 @pytest.mark.parametrize(

@@ -9,6 +9,7 @@ the observation by :class:`ModelBasedPrior`) would play, so the untrained policy
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -20,7 +21,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
 from ttrl.agents.mapping import LearnedOrientation, Normaliser, affine, box, floats
-from ttrl.config import check_keys
+from ttrl.config import structured
 
 PRED_KEYS = ("pred_hit_pos", "pred_hit_time", "pred_ball_vel")
 PRIOR_KEY = "prior_action"  # [N, 10] the model-based HitAction (ModelBasedPrior)
@@ -68,18 +69,16 @@ class HybridRLConfig:
         home_rpy: tuple[float, float, float] | None = None,
     ) -> HybridRLConfig:
         """From the agent config; ``include_target`` comes from the training env (random
-        targets), ``home_rpy`` resolves ``face_rpy_deg: home`` [rad]."""
+        targets), ``home_rpy`` resolves ``face_rpy_deg: home`` [rad]. ``cfg``:
+        :class:`ttrl.agents.config.HybridRLSettings`, or a partial mapping of its keys on top
+        of its defaults."""
+        from ttrl.agents.config import HybridRLSettings
+
+        cfg = dataclasses.asdict(structured(HybridRLSettings, cfg, "agent"))
         a = cfg["action"]
-        check_keys(
-            "agent.action",
-            a,
-            {"dpos_limit", "dtime_range", "orientation", "vel_low", "vel_high", "prior"},
-        )
         prior_cfg = a.get("prior") or {"kind": "box"}
-        # agent: the model-based agent's config (ttrl.training.problem builds the prior from it)
-        check_keys(
-            "agent.action.prior", prior_cfg, {"kind", "vel_offset", "rpy_offset_deg", "agent"}
-        )
+        # prior_cfg["agent"]: the model-based agent's config (ttrl.training.problem builds
+        # the prior from it)
         prior = prior_cfg.get("kind", "box")
         if prior not in PRIORS:
             raise ValueError(f"agent.action.prior.kind: expected one of {PRIORS}, got {prior!r}")
@@ -95,7 +94,6 @@ class HybridRLConfig:
             raise ValueError(f"dtime_range: expected low <= high, got {dt}")
         vel = box("vel", a["vel_low"], a["vel_high"], 3)
         o = cfg["observation"]
-        check_keys("agent.observation", o, {"center", "scale"})
         return cls(
             dpos_limit=dpos,
             dtime_range=dt,

@@ -17,6 +17,7 @@ no time scaling, so the executed swing meets the ball when and where it was plan
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
@@ -34,6 +35,7 @@ from ttrl.agents.racket import (
     facing_to_rpy,
     solve_racket_state,
 )
+from ttrl.config import structured
 from ttrl.frames import rpy_to_matrix
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, solve_bvp
@@ -194,100 +196,53 @@ class ModelBasedConfig:
     def from_mapping(
         cls, cfg: Mapping[str, Any], home_rpy: tuple[float, float, float] | None = None
     ) -> ModelBasedConfig:
-        """From ``conf/agent/model_based.yaml`` (degrees where a key ends in ``_deg``);
+        """From the agent config (:class:`ttrl.agents.config.ModelBasedSettings`, or a partial
+        mapping of its keys on top of its defaults; degrees where a key ends in ``_deg``);
         ``racket.face_rpy_deg: home`` takes ``home_rpy`` [rad], the arm's home racket frame."""
-        known = {
-            "name",
-            "kind",
-            "target_flight_time",
-            "racket",
-            "ball_model",
-            "env_overrides",
-            "description",
-            "spin_candidates_deg",
-            "prediction",
-            "timing",
-            "world_model",  # resolved into ball_model by ttrl.training.problem
-        }
-        unknown = set(cfg) - known
-        if unknown:
-            raise ValueError(f"model-based agent config: unknown keys {sorted(unknown)}")
-        r = dict(cfg.get("racket", {}))
-        rkeys = {
-            "face_rpy_deg",
-            "vel_low",
-            "vel_high",
-            "angle_low_deg",
-            "angle_high_deg",
-            "vel_reg",
-            "spin_reg",
-            "max_iter",
-        }
-        if set(r) - rkeys:
-            raise ValueError(f"agent.racket: unknown keys {sorted(set(r) - rkeys)}")
-        d = cls()
+        from ttrl.agents.config import ModelBasedSettings
+
+        cfg = dataclasses.asdict(structured(ModelBasedSettings, cfg, "agent"))
+        r, pred, tim = cfg["racket"], cfg["prediction"], cfg["timing"]
         rad = lambda name: tuple(math.radians(v) for v in _triple(name, r[name]))  # noqa: E731
         bounds = RacketStateBounds(
-            vel_low=_triple("vel_low", r["vel_low"]) if "vel_low" in r else d.bounds.vel_low,
-            vel_high=_triple("vel_high", r["vel_high"]) if "vel_high" in r else d.bounds.vel_high,
-            angle_low=rad("angle_low_deg") if "angle_low_deg" in r else d.bounds.angle_low,
-            angle_high=rad("angle_high_deg") if "angle_high_deg" in r else d.bounds.angle_high,
-            vel_reg=float(r.get("vel_reg", d.bounds.vel_reg)),
-            spin_reg=float(r.get("spin_reg", d.bounds.spin_reg)),
+            vel_low=_triple("vel_low", r["vel_low"]),
+            vel_high=_triple("vel_high", r["vel_high"]),
+            angle_low=rad("angle_low_deg"),
+            angle_high=rad("angle_high_deg"),
+            vel_reg=float(r["vel_reg"]),
+            spin_reg=float(r["spin_reg"]),
         )
-        ball = cfg.get("ball_model")
-        face = r.get("face_rpy_deg")
+        face = r["face_rpy_deg"]
         if face == "home":
             if home_rpy is None:
                 raise ValueError("racket.face_rpy_deg: 'home' needs the arm's home orientation")
             face_rpy = tuple(float(v) for v in home_rpy)
         else:
-            face_rpy = rad("face_rpy_deg") if face is not None else d.face_rpy
-        spins = cfg.get("spin_candidates_deg")
-        pred = dict(cfg.get("prediction") or {})
-        if set(pred) - {"horizon", "dt"}:
-            bad = sorted(set(pred) - {"horizon", "dt"})
-            raise ValueError(f"agent.prediction: unknown keys {bad}")
-        tim = dict(cfg.get("timing") or {})
-        tkeys = {
-            "aware",
-            "candidates",
-            "window",
-            "bisect_steps",
-            "tangential_speed",
-            "tangential_levels",
-            "flight_times",
-            "aim_offsets",
-        }
-        if set(tim) - tkeys:
-            raise ValueError(f"agent.timing: unknown keys {sorted(set(tim) - tkeys)}")
-        dt_ = d.timing
+            face_rpy = rad("face_rpy_deg") if face is not None else DEFAULT_FACE_RPY
+        try:
+            aims = tuple(tuple(a) for a in tim["aim_offsets"])
+        except TypeError as err:
+            raise ValueError(f"timing.aim_offsets: expected (dx, dy) pairs, got {tim}") from err
         timing = TimingConfig(
-            aware=bool(tim.get("aware", dt_.aware)),
-            candidates=int(tim.get("candidates", dt_.candidates)),
-            window=tuple(tim.get("window", dt_.window)),  # type: ignore[arg-type]
-            bisect_steps=int(tim.get("bisect_steps", dt_.bisect_steps)),
-            tangential_speed=float(tim.get("tangential_speed", dt_.tangential_speed)),
-            tangential_levels=int(tim.get("tangential_levels", dt_.tangential_levels)),
-            flight_times=tuple(
-                tim.get(
-                    "flight_times", (float(cfg.get("target_flight_time", d.target_flight_time)),)
-                )
-            ),
+            aware=tim["aware"],
+            candidates=tim["candidates"],
+            window=tuple(tim["window"]),  # type: ignore[arg-type]
+            bisect_steps=tim["bisect_steps"],
+            tangential_speed=tim["tangential_speed"],
+            tangential_levels=tim["tangential_levels"],
+            flight_times=tuple(tim["flight_times"]),
+            aim_offsets=aims,  # type: ignore[arg-type]
         )
-        if "aim_offsets" in tim:
-            timing = replace(timing, aim_offsets=tuple(tuple(a) for a in tim["aim_offsets"]))
+        ball = cfg["ball_model"]
         return cls(
-            horizon=float(pred.get("horizon", d.horizon)),
-            dt=float(pred.get("dt", d.dt)),
+            horizon=pred["horizon"],
+            dt=pred["dt"],
             timing=timing,
-            spin_candidates=d.spin_candidates
-            if spins is None
-            else tuple(math.radians(float(v)) for v in spins),
-            target_flight_time=float(cfg.get("target_flight_time", d.target_flight_time)),
+            spin_candidates=tuple(math.radians(v) for v in cfg["spin_candidates_deg"]),
+            target_flight_time=cfg["target_flight_time"],
             bounds=bounds,
             face_rpy=face_rpy,  # type: ignore[arg-type]
-            max_iter=int(r.get("max_iter", d.max_iter)),
+            max_iter=r["max_iter"],
             ball_model=dict(ball) if ball else None,
         )
 

@@ -3,6 +3,7 @@ action [p_h, phi_h, v_h, T_h] in R^10 inside config bounds, Euler-angle signs fo
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -11,7 +12,7 @@ import torch
 from tensordict import TensorDictBase
 
 from ttrl.agents.mapping import LearnedOrientation, Normaliser, affine, box, floats
-from ttrl.config import check_keys
+from ttrl.config import structured
 
 OBS_KEYS = ("ball_pos", "ball_vel", "target")
 
@@ -42,20 +43,19 @@ class PureRLConfig:
     def from_mapping(
         cls, cfg: Mapping[str, Any], home_rpy: tuple[float, float, float] | None = None
     ) -> PureRLConfig:
-        """From the agent config; ``home_rpy`` resolves ``face_rpy_deg: home`` [rad]."""
+        """From the agent config (:class:`ttrl.agents.config.PureRLSettings`, or a partial
+        mapping of its keys on top of its defaults); ``home_rpy`` resolves ``face_rpy_deg:
+        home`` [rad]."""
+        from ttrl.agents.config import PureRLSettings
+
+        cfg = dataclasses.asdict(structured(PureRLSettings, cfg, "agent"))
         a = cfg["action"]
-        check_keys(
-            "agent.action",
-            a,
-            {"pos_low", "pos_high", "orientation", "vel_low", "vel_high", "time_range"},
-        )
         pos = box("pos", a["pos_low"], a["pos_high"], 3)
         vel = box("vel", a["vel_low"], a["vel_high"], 3)
         t = floats("time_range", a["time_range"], 2)
         if not 0 < t[0] <= t[1]:
             raise ValueError(f"time_range: expected 0 < low <= high, got {t}")
         o = cfg["observation"]
-        check_keys("agent.observation", o, {"center", "scale"})
         return cls(
             pos_low=pos[0],
             pos_high=pos[1],

@@ -11,6 +11,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from ttrl.agents.config import HybridRLSettings, ModelBasedSettings, PureRLSettings
 from ttrl.agents.hybrid_rl import HybridRLConfig, HybridRLMapping
 from ttrl.agents.model_based import ModelBasedConfig
 from ttrl.agents.pure_rl import PureRLConfig, PureRLMapping
@@ -30,12 +31,16 @@ class AgentKind:
         hit_point: reads the model-based hitting point (``pred_*``, added to the env's
             observation by :class:`ttrl.agents.transforms.HitPointTransform`).
         build: the builder of the kind's settings from its config.
+        schema: the kind's config dataclass (defaults, types), registered in Hydra's
+            ConfigStore as ``agent/base_<name>`` (:mod:`ttrl.config.store`); the kind's YAML
+            files select it.
     """
 
     name: str
     learning: bool
     hit_point: bool
     build: Builder
+    schema: type
 
 
 _KINDS: dict[str, AgentKind] = {}
@@ -66,6 +71,7 @@ register_agent(
         learning=False,
         hit_point=False,  # it predicts the ball itself, from the state estimate
         build=lambda cfg, home_rpy, _: ModelBasedConfig.from_mapping(cfg, home_rpy),
+        schema=ModelBasedSettings,
     )
 )
 register_agent(
@@ -74,6 +80,7 @@ register_agent(
         learning=True,
         hit_point=False,
         build=lambda cfg, home_rpy, _: PureRLMapping(PureRLConfig.from_mapping(cfg, home_rpy)),
+        schema=PureRLSettings,
     )
 )
 register_agent(
@@ -84,5 +91,6 @@ register_agent(
         build=lambda cfg, home_rpy, target: HybridRLMapping(
             HybridRLConfig.from_mapping(cfg, target, home_rpy)
         ),
+        schema=HybridRLSettings,
     )
 )

@@ -13,12 +13,13 @@ import functools
 
 @functools.lru_cache(maxsize=1)
 def register() -> None:
-    """Store every schema as ``<group>/base_<group>`` (idempotent)."""
+    """Store every schema as ``<group>/base_<group>``, each agent kind's as
+    ``agent/base_<kind>`` (idempotent)."""
     from hydra.core.config_store import ConfigStore
 
-    from ttrl.config import _schema
-
     # The schemas live with the code they configure; imported here, above every package.
+    from ttrl.agents.registry import agent_kind, agent_kinds
+    from ttrl.config import _schema
     from ttrl.envs.config import EnvConfig
     from ttrl.kinematics.config import RobotConfig
     from ttrl.training.trainer import TrainSettings
@@ -30,3 +31,5 @@ def register() -> None:
         ("train", TrainSettings),
     ):
         cs.store(group=group, name=f"base_{group}", node=_schema(schema))
+    for kind in agent_kinds():  # one schema per agent kind: agent/base_<kind>
+        cs.store(group="agent", name=f"base_{kind}", node=_schema(agent_kind(kind).schema))
