@@ -2,12 +2,17 @@
 
 The model-based pipeline per ball, as the robot would run it: ``estimate_state`` on the
 seven observed positions, ``select_hit_point`` (prediction over 1.5 s), the agent's
-``act`` (phi_bvp by ``solve_bvp`` and eq. 3), ``plan_swing``: the paper's agent
-(``conf/agent/model_based_paper.yaml``). The second row is the timing-aware agent of
-``conf/agent/model_based.yaml`` (``estimate_state``, its ``decide``, ``plan_swing``), on the
-same balls, alternating with the first ball by ball. Balls from the environment's launch
-distribution and vision model; one torch thread. Prints p50 / p90 / p99 and the stages'
-medians [ms]; the target is p99 <= 20 ms (issue 12).
+``act`` (phi_bvp by ``solve_bvp``, eq. 3 and the spin choice), ``plan_swing``: the paper's
+agent (``conf/agent/model_based_paper.yaml``). Then the timing-aware agent of
+``conf/agent/model_based.yaml`` (``estimate_state``, its ``decide``, ``plan_swing``).
+
+Each pipeline runs twice per ball, alternating on the same balls: ``after`` hands the hit
+pose's IK solution that the spin choice found to ``plan_swing`` (``q_hit``: eq. 4 solved
+once); ``before`` is the same code with every ``plan_swing`` call's ``q_hit`` dropped, so
+each plan solves eq. (4) again (what the tree before this change did). Balls from the
+environment's launch distribution and vision model; one torch thread. Prints p50 / p90 /
+p99 of wall and thread CPU time and the stages' medians [ms]; the target is p99 <= 20 ms
+(issue 12).
 
     python benchmarks/bench_decision.py [--balls 300]
 """
@@ -15,11 +20,15 @@ medians [ms]; the target is p99 <= 20 ms (issue 12).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import numpy as np
 import torch
 
+import ttrl.agents.model_based as model_based
 from ttrl.agents.hit_point import select_hit_point
 from ttrl.agents.model_based import ModelBasedAgent, ModelBasedConfig
 from ttrl.config import load_config
@@ -65,23 +74,13 @@ def main() -> None:
     timed = agents["model_based"]
     q_init = env.arm.home.unsqueeze(0).double()
     hp = cfg.hit_point
-    stages = np.zeros((n, 4))
-    total = np.zeros(n)
-    cpu = np.zeros(n)  # the thread's CPU time: what one free core needs on a busy machine
-    total_t, cpu_t = np.zeros(n), np.zeros(n)
+    # [variant, ball]: wall, CPU (the thread's: what one free core needs on a busy machine)
+    wall: dict[str, np.ndarray] = {}
+    cpu: dict[str, np.ndarray] = {}
+    stages = {v: np.zeros((n, 4)) for v in ("before", "after")}
 
-    def one_timed(i: int) -> None:
-        c0 = time.thread_time()
-        t0 = time.perf_counter()
-        p, v = estimate_state(rel[i : i + 1], obs.pos[i : i + 1], order=cfg.vision.order)
-        out = timed.decide(p, v, target[i : i + 1], q_init)
-        plan_swing(env.arm, q_init, out.action, env.planner_config)
-        total_t[i] = time.perf_counter() - t0
-        cpu_t[i] = time.thread_time() - c0
-
-    def one(i: int) -> None:
-        c0 = time.thread_time()
-        t0 = time.perf_counter()
+    def paper(i: int, variant: str) -> None:
+        c0, t0 = time.thread_time(), time.perf_counter()
         p, v = estimate_state(rel[i : i + 1], obs.pos[i : i + 1], order=cfg.vision.order)
         t1 = time.perf_counter()
         hit = select_hit_point(
@@ -89,34 +88,70 @@ def main() -> None:
             horizon=hp["horizon"], dt=hp["dt"],
         )  # fmt: skip
         t2 = time.perf_counter()
-        action, _, _ = agent.act(hit, target[i : i + 1], q_init)
+        acted = agent.act(hit, target[i : i + 1], q_init)
         t3 = time.perf_counter()
-        plan_swing(env.arm, q_init, action, env.planner_config)
+        q_hit = acted.q_hit if variant == "after" else None
+        plan_swing(env.arm, q_init, acted.action, env.planner_config, q_hit=q_hit)
         t4 = time.perf_counter()
-        stages[i] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
-        total[i] = t4 - t0
-        cpu[i] = time.thread_time() - c0
+        stages[variant][i] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
+        _record(f"paper {variant}", i, t4 - t0, time.thread_time() - c0)
 
+    def timing_aware(i: int, variant: str) -> None:
+        with _without_q_hit() if variant == "before" else contextlib.nullcontext():
+            c0, t0 = time.thread_time(), time.perf_counter()
+            p, v = estimate_state(rel[i : i + 1], obs.pos[i : i + 1], order=cfg.vision.order)
+            out = timed.decide(p, v, target[i : i + 1], q_init)
+            q_hit = out.q_hit if variant == "after" else None
+            plan_swing(env.arm, q_init, out.action, env.planner_config, q_hit=q_hit)
+            _record(f"timing {variant}", i, time.perf_counter() - t0, time.thread_time() - c0)
+
+    def _record(key: str, i: int, w: float, c: float) -> None:
+        wall.setdefault(key, np.zeros(n))[i] = w
+        cpu.setdefault(key, np.zeros(n))[i] = c
+
+    order = ("before", "after")
     for i in range(min(20, n)):  # warm-up: caches, kernels loaded
-        one(i)
-        one_timed(i)
+        for variant in order:
+            paper(i, variant)
+            timing_aware(i, variant)
     for i in range(n):
-        one(i)
-        one_timed(i)
-    ms = total * 1e3
-    p50, p90, p99 = np.percentile(ms, [50, 90, 99])
-    med = np.median(stages, 0) * 1e3
-    print(f"decision, {n} balls, one thread: p50 {p50:.2f} ms, p90 {p90:.2f}, p99 {p99:.2f}")
-    c50, c90, c99 = np.percentile(cpu * 1e3, [50, 90, 99])
-    print(f"decision CPU time (this thread): p50 {c50:.2f} ms, p90 {c90:.2f}, p99 {c99:.2f}")
-    print(
-        f"stage medians [ms]: estimate {med[0]:.2f}, hit point {med[1]:.2f}, "
-        f"act (BVP + eq. 3 + spin) {med[2]:.2f}, plan_swing {med[3]:.2f}"
-    )
-    t50, t90, t99 = np.percentile(total_t * 1e3, [50, 90, 99])
-    print(f"timing-aware decision: p50 {t50:.2f} ms, p90 {t90:.2f}, p99 {t99:.2f}")
-    c50, c90, c99 = np.percentile(cpu_t * 1e3, [50, 90, 99])
-    print(f"timing-aware decision CPU time: p50 {c50:.2f} ms, p90 {c90:.2f}, p99 {c99:.2f}")
+        for variant in order if i % 2 == 0 else order[::-1]:  # alternate who goes first
+            paper(i, variant)
+            timing_aware(i, variant)
+    print(f"decision, {n} balls, one thread [ms]: p50 / p90 / p99 of wall and CPU time")
+    for key in ("paper before", "paper after", "timing before", "timing after"):
+        w = np.percentile(wall[key] * 1e3, [50, 90, 99])
+        c = np.percentile(cpu[key] * 1e3, [50, 90, 99])
+        print(
+            f"  {key:14s} wall {w[0]:6.2f} {w[1]:6.2f} {w[2]:6.2f}   "
+            f"CPU {c[0]:6.2f} {c[1]:6.2f} {c[2]:6.2f}"
+        )
+    for variant in order:
+        med = np.median(stages[variant], 0) * 1e3
+        print(
+            f"  paper {variant} stage medians: estimate {med[0]:.2f}, hit point {med[1]:.2f}, "
+            f"act (BVP + eq. 3 + spin) {med[2]:.2f}, plan_swing {med[3]:.2f}"
+        )
+    for who in ("paper", "timing"):
+        b99 = np.percentile(cpu[f"{who} before"], 99)
+        a99 = np.percentile(cpu[f"{who} after"], 99)
+        print(f"  {who}: CPU p99 after / before = {a99 / b99:.3f}")
+
+
+@contextlib.contextmanager
+def _without_q_hit() -> Iterator[None]:
+    """The timing-aware agent's ``plan_swing`` calls with their ``q_hit`` dropped (each solves
+    eq. 4 again): the tree before the agent handed its IK solutions to the planner."""
+    original: Callable[..., Any] = model_based.plan_swing
+
+    def replan(*args: Any, q_hit: Any = None, **kwargs: Any) -> Any:
+        return original(*args, **kwargs)
+
+    model_based.plan_swing = replan  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        model_based.plan_swing = original  # type: ignore[assignment]
 
 
 if __name__ == "__main__":

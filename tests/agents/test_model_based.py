@@ -12,8 +12,9 @@ import torch
 from ttrl.agents import HitPoint, ModelBasedAgent, ModelBasedConfig
 from ttrl.config import load_config
 from ttrl.frames import rpy_to_matrix
-from ttrl.kinematics import Arm
+from ttrl.kinematics import Arm, reference_path
 from ttrl.physics import BallModel
+from ttrl.planning import plan_swing
 
 G = 9.81
 
@@ -41,7 +42,7 @@ def test_action_sends_the_ball_to_the_target(arm: Arm) -> None:
     cfg = ModelBasedConfig(target_flight_time=0.6)
     agent = ModelBasedAgent(cfg, model, arm)
     hit, target = _hits(32)
-    action, residual, converged = agent.act(hit, target)
+    action, residual, converged, _ = agent.act(hit, target)
     assert converged.all()
     ok = residual < 1e-3  # interior optimum (the racket box can be active for some rows)
     assert ok.float().mean() > 0.8
@@ -58,17 +59,36 @@ def test_action_sends_the_ball_to_the_target(arm: Arm) -> None:
     np.testing.assert_allclose(action.time.numpy(), hit.time.numpy())
 
 
+def test_act_hands_over_the_ik_solution_of_its_hit_pose(arm: Arm) -> None:
+    # The spin choice's IK solution (act's q_hit) puts the racket on the action's pose, by
+    # pytorch-kinematics FK: plan_swing may use it instead of solving eq. (4) again.
+    agent = ModelBasedAgent(ModelBasedConfig(), BallModel(), arm)
+    hit, target = _hits(16, seed=5)
+    q0 = arm.home.expand(16, 6).clone()
+    action, _, _, q_hit = agent.act(hit, target, q0)
+    found = q_hit.isfinite().all(-1)
+    assert int(found.sum()) >= 12
+    with reference_path():
+        pos, rot = arm.fk_world(q_hit[found])
+    assert (pos - action.pos[found]).norm(dim=-1).max() < 1e-4  # the IK's tolerances
+    assert torch.linalg.matrix_norm(rot - rpy_to_matrix(action.rpy[found])).max() < 2e-3
+    plan = plan_swing(arm, q0, action)
+    with_q = plan_swing(arm, q0, action, q_hit=q_hit)
+    torch.testing.assert_close(with_q.q_hit, plan.q_hit, rtol=0, atol=1e-9)
+    assert torch.equal(with_q.feasible, plan.feasible)
+
+
 def test_batch_equals_rows_and_invalid_rows(arm: Arm) -> None:
     agent = ModelBasedAgent(ModelBasedConfig(), BallModel(), arm)
     hit, target = _hits(4, seed=3)
     hit = HitPoint(hit.pos, hit.time, hit.ball_vel, torch.tensor([True, False, True, True]))
-    batch, _, conv = agent.act(hit, target)
+    batch, _, conv, _ = agent.act(hit, target)
     assert not bool(conv[1]) and batch.vel[1].abs().max() == 0
     for i in (0, 2, 3):
         one = HitPoint(
             hit.pos[i : i + 1], hit.time[i : i + 1], hit.ball_vel[i : i + 1], hit.valid[i : i + 1]
         )
-        row, _, _ = agent.act(one, target[i : i + 1])
+        row, _, _, _ = agent.act(one, target[i : i + 1])
         torch.testing.assert_close(row.to_tensor(), batch.to_tensor()[i : i + 1], atol=1e-6, rtol=0)
     with pytest.raises(ValueError, match="target"):
         agent.act(hit, target[:2])

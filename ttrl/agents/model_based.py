@@ -42,6 +42,7 @@ from ttrl.planning.quintic import rest_start_extrema
 
 __all__ = [
     "OUTCOMES",
+    "Acted",
     "Decision",
     "HitPoint",
     "ModelBasedAgent",
@@ -312,15 +313,31 @@ class _Options:
         return replace(self, idx=self.idx[balls])
 
 
+class Acted(NamedTuple):
+    """:meth:`ModelBasedAgent.act` for N hitting points: ``action`` (HitAction of N rows),
+    ``residual [N]`` eq. (3) residual [m/s], ``converged [N]`` phi_bvp converged and
+    ``q_hit [N, 6]`` the IK solution of the hit pose that the spin choice found [rad] (NaN
+    where it has none): :func:`ttrl.planning.plan_swing`'s ``q_hit``, so the swing's
+    planning does not solve eq. (4) again."""
+
+    action: HitAction
+    residual: torch.Tensor
+    converged: torch.Tensor
+    q_hit: torch.Tensor
+
+
 class Decision(NamedTuple):
     """The agent's answer for N balls: ``action`` (HitAction of N rows, float64),
-    ``residual [N]`` eq. (3) residual [m/s], ``converged [N]`` phi_bvp converged and
-    ``outcome [N]`` int64 (:data:`OUTCOMES`): how the swing meets the ball."""
+    ``residual [N]`` eq. (3) residual [m/s], ``converged [N]`` phi_bvp converged,
+    ``outcome [N]`` int64 (:data:`OUTCOMES`): how the swing meets the ball, and ``q_hit
+    [N, 6]`` the hit pose's IK solution found on the way [rad] (NaN where none; pass it to
+    :func:`ttrl.planning.plan_swing`)."""
 
     action: HitAction
     residual: torch.Tensor
     converged: torch.Tensor
     outcome: torch.Tensor
+    q_hit: torch.Tensor
 
 
 class ModelBasedAgent(TensorDictModuleBase):
@@ -409,8 +426,8 @@ class ModelBasedAgent(TensorDictModuleBase):
         timing = self.config.timing
         # The unsafe planner never stretches a swing: nothing to be aware of, the paper's option.
         if not timing.aware or not self.planner.safe:
-            action, residual, converged = self.act(self._delayed(cand.at(first)), target, q0)
-            return Decision(action, residual, converged, torch.full_like(first, -1))
+            action, residual, converged, q_hit = self.act(self._delayed(cand.at(first)), target, q0)
+            return Decision(action, residual, converged, torch.full_like(first, -1), q_hit)
         arm = self.arm
         assert arm is not None
         flights = torch.tensor(timing.flight_times, dtype=pos.dtype, device=pos.device)
@@ -444,10 +461,10 @@ class ModelBasedAgent(TensorDictModuleBase):
         rep = lambda x: x[balls].repeat_interleave(k, 0)  # noqa: E731
         q_rep = rep(q0)
         aim = opts.aim.repeat(m, 1)
-        action, residual, converged = self.act(
+        action, residual, converged, q_act = self.act(
             hits, rep(target) + aim, q_rep, opts.flight.repeat(m)
         )
-        plan = plan_swing(arm, q_rep, action, self.planner)
+        plan = plan_swing(arm, q_rep, action, self.planner, q_hit=q_act)
         t_ball = action.time
         vlim = arm.velocity_limits.to(t_ball)
         travel = plan.q_hit - plan.q_init
@@ -487,7 +504,9 @@ class ModelBasedAgent(TensorDictModuleBase):
         # The planner has the last word (eq. 5's box, the swept checks of the new path): a
         # chosen swing it refuses or stretches past the ball falls back to eq. (3)'s velocity
         # shortened as above, then to the option as planned first (late by its sigma).
-        check = plan_swing(arm, q0[balls], chosen, self.planner)
+        # The chosen rows' hit poses are the options' (plan.q_hit solves them where feasible).
+        q_rows = plan.q_hit[rows]
+        check = plan_swing(arm, q0[balls], chosen, self.planner, q_hit=q_rows)
         on_time = check.feasible & (check.t_hit <= t_row + 1e-6)
         outcome = torch.where(chosen.time >= t_row, 0, 1)
         outcome = torch.where(found & on_time, outcome, 3)
@@ -497,12 +516,12 @@ class ModelBasedAgent(TensorDictModuleBase):
             rb = rows[b]
             t_old, fits = _on_time(travel[rb], plan.qd_hit[rb], t_ball[rb], vlim, timing)
             retry = HitAction(action.pos[rb], action.rpy[rb], action.vel[rb], t_old)
-            again = plan_swing(arm, q0[balls[b]], retry, self.planner)
+            again = plan_swing(arm, q0[balls[b]], retry, self.planner, q_hit=q_rows[b])
             ok = fits & again.feasible & (again.t_hit <= t_ball[rb] + 1e-6)
             chosen.vel[b] = action.vel[rb]
             chosen.time[b] = torch.where(ok, t_old, t_ball[rb])
             outcome[b] = torch.where(ok, 2, 3)
-        return Decision(chosen, residual[rows], converged[rows], outcome)
+        return Decision(chosen, residual[rows], converged[rows], outcome, check.q_hit)
 
     def _candidate_indices(self, cand: HitCandidates, first: torch.Tensor) -> torch.Tensor:
         """``[N, Kt]`` sample indices of the candidate hitting times: even steps in time over
@@ -528,7 +547,7 @@ class ModelBasedAgent(TensorDictModuleBase):
         target: torch.Tensor,
         q_init: torch.Tensor | None = None,
         flight_time: torch.Tensor | None = None,
-    ) -> tuple[HitAction, torch.Tensor, torch.Tensor]:
+    ) -> Acted:
         """The hitting action for predicted hits.
 
         Args:
@@ -540,8 +559,8 @@ class ModelBasedAgent(TensorDictModuleBase):
             flight_time: ``[N]`` T_tgt per row [s]; None: ``config.target_flight_time``.
 
         Returns:
-            ``(action, residual [N] m/s, bvp_converged [N] bool)``; computed in float64,
-            returned in ``hit.pos``'s dtype.
+            :class:`Acted` ``(action, residual [N] m/s, bvp_converged [N] bool, q_hit [N, 6])``;
+            computed in float64, returned in ``hit.pos``'s dtype (``q_hit`` float64).
         """
         cfg, model = self.config, self.model
         dtype = hit.pos.dtype
@@ -560,21 +579,24 @@ class ModelBasedAgent(TensorDictModuleBase):
             b_out, b_h, model.k_racket, cfg.bounds, cfg.face_rpy, max_iter=cfg.max_iter
         )
         k = model.k_racket
+        joints = self.arm.n_joints if self.arm is not None else 6
+        q_hit = torch.full((n, joints), math.nan, dtype=torch.float64, device=p_h.device)
         if self.arm is not None and cfg.spin_candidates and abs(k[0] - k[1]) <= _FRICTIONLESS_TOL:
-            angles = self._choose_spin(p_h, angles, q_init)
+            angles, q_hit = self._choose_spin(p_h, angles, q_init)
         rpy = facing_to_rpy(angles, face_matrix(cfg.face_rpy, angles))
         valid = hit.valid.to(p_h.device)
         vel = torch.where(valid.unsqueeze(-1), vel, torch.zeros_like(vel))
         action = HitAction(
             pos=p_h.to(dtype), rpy=rpy.to(dtype), vel=vel.to(dtype), time=hit.time.to(dtype)
         )
-        return action, residual.to(dtype), converged & valid
+        return Acted(action, residual.to(dtype), converged & valid, q_hit)
 
     def _choose_spin(
         self, pos: torch.Tensor, angles: torch.Tensor, q_init: torch.Tensor | None
-    ) -> torch.Tensor:
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Facing angles [N, 3] with the spin of ``config.spin_candidates`` that needs the
-        shortest swing from ``q_init`` (rows where no candidate's IK converges keep theirs)."""
+        shortest swing from ``q_init`` (rows where no candidate's IK converges keep theirs),
+        and that candidate's IK solution ``[N, n]`` (NaN for those rows)."""
         arm, cfg = self.arm, self.config
         assert arm is not None
         n, c = pos.shape[0], len(cfg.spin_candidates)
@@ -590,8 +612,11 @@ class ModelBasedAgent(TensorDictModuleBase):
         cost = ((q - q0).abs() / vlim).amax(-1).masked_fill(~ok, float("inf")).view(c, n)
         best = cost.argmin(0)
         found = torch.isfinite(cost.min(0).values)
-        chosen = cand.view(c, n, 3)[best, torch.arange(n, device=angles.device)]
-        return torch.where(found.unsqueeze(-1), chosen, angles)
+        rows = torch.arange(n, device=angles.device)
+        chosen = cand.view(c, n, 3)[best, rows]
+        q_best = q.view(c, n, -1)[best, rows].to(torch.float64)
+        q_best = torch.where(found.unsqueeze(-1), q_best, torch.full_like(q_best, math.nan))
+        return torch.where(found.unsqueeze(-1), chosen, angles), q_best
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         q_init = tensordict.get("q_init")

@@ -330,6 +330,7 @@ def plan_swing(
     q_init: torch.Tensor,
     action: HitAction,
     config: PlannerConfig | None = None,
+    q_hit: torch.Tensor | None = None,
 ) -> SwingPlan:
     """Plan a safe swing for every row of ``action`` (section III-D).
 
@@ -339,6 +340,12 @@ def plan_swing(
             and ends there at rest.
         action: the hitting action, world frame (:class:`HitAction`).
         config: planner settings; the paper's values when None.
+        q_hit: ``[B, 6]`` joint solutions of the hit poses (eq. 4) the caller has already
+            solved (the model-based agent's spin choice solves them), NaN where it has none.
+            A row whose ``q_hit`` passes the IK's own convergence test for its pose (the IK
+            run for zero updates from it) skips eq. (4)'s IK; the others are solved from
+            ``q_init`` as without it. A solution from the IK the planner would run returns
+            the same plan.
 
     Returns:
         A :class:`SwingPlan` in float64 on ``q_init``'s device. Rows that fail
@@ -349,12 +356,17 @@ def plan_swing(
     """
     cfg = config if config is not None else PlannerConfig()
     _check_inputs(arm, q_init, action)
+    if q_hit is not None and (
+        not isinstance(q_hit, torch.Tensor) or tuple(q_hit.shape) != tuple(q_init.shape)
+    ):
+        got = tuple(q_hit.shape) if isinstance(q_hit, torch.Tensor) else type(q_hit).__name__
+        raise ValueError(f"q_hit must be a tensor of shape {tuple(q_init.shape)}, got {got}")
     # Inference mode: at B = 1 the planner is bound by per-call overhead, ~10 % lower there.
     # Every cache filled on the way is built outside it (Arm, the FK kernel constants, _arm_tensors,
     # _check_geometry, _swept_constants), and the plan's tensors are copied out of it, so
     # callers get normal tensors.
     with torch.inference_mode():
-        plan = _plan_swing(arm, q_init, action, cfg)
+        plan = _plan_swing(arm, q_init, action, cfg, q_hit)
     return SwingPlan(
         q_init=plan.q_init.clone(),
         q_hit=plan.q_hit.clone(),
@@ -371,7 +383,13 @@ def plan_swing(
     )
 
 
-def _plan_swing(arm: Arm, q_init: torch.Tensor, action: HitAction, cfg: PlannerConfig) -> SwingPlan:
+def _plan_swing(
+    arm: Arm,
+    q_init: torch.Tensor,
+    action: HitAction,
+    cfg: PlannerConfig,
+    q_given: torch.Tensor | None = None,
+) -> SwingPlan:
     """:func:`plan_swing` after the input checks (run in inference mode)."""
     dev = q_init.device
     B, n = action.batch_size, arm.n_joints
@@ -408,16 +426,30 @@ def _plan_swing(arm: Arm, q_init: torch.Tensor, action: HitAction, cfg: PlannerC
     # Eq. (4): hit pose (world frame) by IK, warm-started from q_init; only for rows not
     # refused yet (an out-of-reach target would otherwise pay for every IK restart).
     live = checks.ok(B, dev)
-    ik_opts = dict(
-        max_iters=cfg.ik_max_iters, restarts=cfg.ik_retries, restart_iters=cfg.ik_restart_iters
-    )
-    if bool(live.all()):
-        q_hit, ik_ok = arm.ik_world(pos, rpy, q0, **ik_opts)
-    else:
-        rows = live.nonzero().squeeze(-1)
-        q_live, ok_live = arm.ik_world(pos[rows], rpy[rows], q0[rows], **ik_opts)
-        q_hit = q0.index_copy(0, rows, q_live)  # refused rows: q_init, finite and in limits
-        ik_ok = live.index_copy(0, rows, ok_live)
+    q_hit, ik_ok = q0, live
+    if q_given is not None:
+        # The caller's solutions, accepted by the IK's own test (zero updates from them).
+        given = q_given.to(dev, _DTYPE)
+        has = live & given.isfinite().all(-1)
+        if bool(has.any()):
+            seed = torch.where(has.unsqueeze(-1), given, q0)
+            q_chk, conv = arm.ik_world(pos, rpy, seed, max_iters=0)
+            use = has & conv
+            q_hit = torch.where(use.unsqueeze(-1), q_chk, q0)
+            live = live & ~use
+    if bool(live.any()):
+        ik_opts = dict(
+            max_iters=cfg.ik_max_iters,
+            restarts=cfg.ik_retries,
+            restart_iters=cfg.ik_restart_iters,
+        )
+        if bool(live.all()):
+            q_hit, ik_ok = arm.ik_world(pos, rpy, q0, **ik_opts)
+        else:
+            rows = live.nonzero().squeeze(-1)
+            q_live, ok_live = arm.ik_world(pos[rows], rpy[rows], q0[rows], **ik_opts)
+            q_hit = q_hit.index_copy(0, rows, q_live)  # refused rows: q_init, in limits
+            ik_ok = ik_ok & ~live | torch.zeros_like(live).index_copy(0, rows, ok_live)
     fail(~ik_ok, PlanStatus.IK_FAILED)
 
     # Eq. (5): min 0.5 ||W (J qd - [v_h, 0])||^2 s.t. |qd| <= qd_M.
