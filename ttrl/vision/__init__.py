@@ -11,6 +11,7 @@ from __future__ import annotations
 from ttrl.vision.camera import Camera
 from ttrl.vision.config import (
     HSV_PRESETS,
+    BoardConfig,
     CameraSpec,
     DetectorConfig,
     RenderConfig,
@@ -20,8 +21,8 @@ from ttrl.vision.config import (
 from ttrl.vision.detect import NO_BALL, BallDetector, Detection
 from ttrl.vision.render import (
     FrameRenderer,
-    chessboard_corners,
-    render_chessboard,
+    calibration_views,
+    render_board,
     scene_background,
 )
 
@@ -29,6 +30,7 @@ __all__ = [
     "HSV_PRESETS",
     "NO_BALL",
     "BallDetector",
+    "BoardConfig",
     "Camera",
     "CameraSpec",
     "Detection",
@@ -37,7 +39,7 @@ __all__ = [
     "RenderConfig",
     "StereoConfig",
     "TrackerConfig",
-    "chessboard_corners",
-    "render_chessboard",
+    "calibration_views",
+    "render_board",
     "scene_background",
 ]

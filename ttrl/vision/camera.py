@@ -64,6 +64,21 @@ class Camera:
                 f"{self.name}.size: expected positive (width, height), got {self.size}"
             )
         object.__setattr__(self, "size", (w, h))
+        k = self.K
+        if (
+            k[0, 0] <= 0
+            or k[1, 1] <= 0
+            or not np.allclose(k[[1, 2, 2], [0, 0, 1]], 0)
+            or k[2, 2] != 1
+        ):
+            raise ValueError(
+                f"{self.name}.K: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]], fx, fy > 0"
+            )
+        if not (0 <= k[0, 2] <= w and 0 <= k[1, 2] <= h):
+            raise ValueError(
+                f"{self.name}.K: principal point ({k[0, 2]:.1f}, {k[1, 2]:.1f}) outside the "
+                f"{w}x{h} image"
+            )
 
     @classmethod
     def look_at(
@@ -130,7 +145,11 @@ class Camera:
     def undistort(self, uv: np.ndarray) -> np.ndarray:
         """``[N, 2]`` ideal (distortion-free) pixels of measured pixels ``uv [N, 2]``."""
         p = np.asarray(uv, dtype=np.float64).reshape(-1, 1, 2)
-        return cv2.undistortPoints(p, self.K, self.dist, P=self.K).reshape(-1, 2)
+        if not self.dist.any():
+            return p.reshape(-1, 2).copy()
+        # The iterative inversion to 1e-12 (cv2.undistortPoints' default stops near 1e-4 px).
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+        return cv2.undistortPoints(p, self.K, self.dist, None, None, self.K, crit).reshape(-1, 2)
 
     def in_image(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """bool ``[N]``: pixel ``uv [N, 2]`` lies at least ``margin`` px inside the image."""

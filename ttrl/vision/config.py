@@ -92,6 +92,42 @@ class CameraSpec:
         self.dist = _vec(f"{p}.dist", self.dist, 5)  # type: ignore[assignment]
 
 
+@dataclass
+class BoardConfig:
+    """The ChArUco calibration board (``cv2.aruco.CharucoBoard``): a chessboard whose white
+    squares hold ArUco markers, so every corner is identified even when the board is seen
+    partly or from opposite sides (a plain chessboard's corner order flips between the two
+    facing ceiling cameras). Default: 7 x 5 squares of 12 cm (an 84 x 60 cm print, about
+    40 px a square from 2 m at 800 px focal length). Its printed side is the board frame's
+    -z side (OpenCV's convention): lying face up on the table, the frame's z points down.
+
+    Attributes:
+        squares: (columns, rows) of squares.
+        square: side of a square [m].
+        marker: side of a marker [m].
+        dictionary: ArUco dictionary name (``cv2.aruco.DICT_*``).
+    """
+
+    squares: tuple[int, int] = (7, 5)
+    square: float = 0.12
+    marker: float = 0.09
+    dictionary: str = "DICT_4X4_100"
+
+    def __post_init__(self) -> None:
+        c, r = _vec("board.squares", self.squares, 2)
+        if c < 3 or r < 3 or c != int(c) or r != int(r):
+            raise ValueError(f"board.squares: expected integers >= 3, got {self.squares!r}")
+        self.squares = (int(c), int(r))
+        self.square = _num("board.square", self.square, lo=0.0, strict=True)
+        self.marker = _num("board.marker", self.marker, lo=0.0, strict=True)
+        if self.marker >= self.square:
+            raise ValueError(f"board.marker: must be smaller than board.square, got {self.marker}")
+        if not str(self.dictionary).startswith("DICT_"):
+            raise ValueError(
+                f"board.dictionary: expected a cv2.aruco DICT_* name, got {self.dictionary!r}"
+            )
+
+
 def _default_cameras() -> list[CameraSpec]:
     return [CameraSpec("left", (0.0, -1.1, 3.0)), CameraSpec("right", (0.0, 1.1, 3.0))]
 
@@ -251,6 +287,9 @@ class StereoConfig:
         max_gap: longest time between two right-camera frames that are interpolated to a
             left-camera time [s].
         extra_frames: frames rendered beyond ``vision.n_obs`` to replace lost detections.
+        min_confidence: detections below this confidence are not triangulated.
+        max_reprojection: triangulations whose RMS reprojection error exceeds this are
+            rejected (the two detections are not one ball) [px].
         detector, render, tracker: the stages' settings.
     """
 
@@ -259,6 +298,8 @@ class StereoConfig:
     phase: tuple[float, float] = (0.0, 1.0 / 63.0)
     max_gap: float = 0.035
     extra_frames: int = 6
+    min_confidence: float = 0.2
+    max_reprojection: float = 3.0
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -272,6 +313,10 @@ class StereoConfig:
         self.phase = (lo, hi)
         self.max_gap = _num("stereo.max_gap", self.max_gap, lo=0.0, strict=True)
         self.extra_frames = _int("stereo.extra_frames", self.extra_frames, 0)
+        self.min_confidence = _num("stereo.min_confidence", self.min_confidence, lo=0.0)
+        self.max_reprojection = _num(
+            "stereo.max_reprojection", self.max_reprojection, lo=0.0, strict=True
+        )
         if self.calibration is not None and not isinstance(self.calibration, str):
             raise ValueError(
                 f"stereo.calibration: expected a path or null, got {self.calibration!r}"
