@@ -79,12 +79,11 @@ def _read(path: Path) -> np.ndarray:
 
 def render_set(folder: Path, n_views: int, seed: int) -> None:
     """Write a synthetic calibration set of the default rig into ``folder``."""
-    from ttrl.config import load_config
-    from ttrl.vision import BoardConfig, StereoConfig, calibration_views, render_board
+    from ttrl.envs.config import EnvConfig
+    from ttrl.vision import BoardConfig, calibration_views, render_board
     from ttrl.vision.pipeline import rig_cameras
 
-    stereo = StereoConfig.from_mapping(load_config("env", "default").get("stereo"))
-    cams = rig_cameras(stereo)
+    cams = rig_cameras(EnvConfig.default().stereo)
     board = BoardConfig()
     images, _ = calibration_views(cams, board, n_views, seed=seed)
     pose = {"position": [-0.4, 0.3, 0.76], "rpy_deg": [180.0, 0.0, 0.0]}  # printed side up

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
-from ttrl.envs.config import VisionConfig
+from ttrl.envs import TableTennisEnv
+from ttrl.envs.config import EnvConfig, VisionConfig
 from ttrl.envs.vision_model import frame_times, observe
 
 
@@ -46,3 +48,54 @@ def test_noise_level_and_noise_free_estimate() -> None:
     assert torch.allclose(clean.est_vel, (v0 + g * t_last).expand(3, 3), atol=1e-7)
     assert torch.allclose(clean.relative_times[0, -1], torch.zeros((), dtype=torch.float64))
     assert math.isclose(float(clean.relative_times[0, 0]), -6 / 63)
+
+
+def test_per_axis_noise() -> None:
+    n = 20000
+    t = torch.arange(7, dtype=torch.float64).expand(n, 7) / 63.0
+    true = torch.zeros(n, 7, 3, dtype=torch.float64)
+    cfg = VisionConfig(noise_std_xyz=(0.001, 0.002, 0.004))
+    obs = observe(true, t, cfg, torch.Generator().manual_seed(3))
+    std = obs.pos.reshape(-1, 3).std(0)
+    assert torch.allclose(std, torch.tensor([0.001, 0.002, 0.004], dtype=torch.float64), rtol=0.02)
+    with pytest.raises(ValueError, match="vision.noise_std_xyz"):
+        VisionConfig(noise_std_xyz=(0.001, -1.0, 0.0))
+
+
+def test_observation_vision_renders_and_tracks() -> None:
+    # The default stays the Gaussian noise model (the Table III sweep's observation).
+    assert EnvConfig().observation == "noise"
+    cfg = {"observation": "vision", "backend": "pybullet"}
+    env = TableTennisEnv(cfg, batch_size=3, seed=4)
+    ref = TableTennisEnv({"backend": "pybullet"}, batch_size=3, seed=4)
+    try:
+        td = env.reset()
+        ref.reset()
+        ep = env.episode
+        assert ep is not None and ref.episode is not None
+        # Same launches and targets as the noise model from the same seed.
+        assert torch.equal(ep.launch.pos, ref.episode.launch.pos)
+        assert torch.equal(ep.target, ref.episode.target)
+        truth = env.simulator.observe(ep.launch, ep.obs.times)
+        err = (ep.obs.pos - truth).norm(dim=-1)
+        assert float(err.median()) < 0.002 and float(err.max()) < 0.01
+        gaps = ep.obs.times.diff(dim=-1) * 63.0
+        assert bool((gaps > 0.99).all()) and torch.allclose(gaps, gaps.round(), atol=1e-6)
+        assert bool(torch.isfinite(td["ball_state"]).all())
+        out = env.step(td.set("action", env.action_spec.zero()))
+        assert out["next", "done"].all()
+    finally:
+        env.close()
+        ref.close()
+
+
+def test_unseen_ball_is_nan_not_an_exception() -> None:
+    away = {"target": [0.0, 0.0, 10.0]}  # both cameras look at the ceiling
+    cams = [{"name": "left", **away}, {"name": "right", "position": [0.0, 1.1, 3.0], **away}]
+    env = TableTennisEnv({"observation": "vision", "stereo": {"cameras": cams}}, batch_size=2,
+                         seed=0)  # fmt: skip
+    td = env.reset()
+    assert env.vision is not None and env.vision.stats["unseen"] == 2
+    assert bool(torch.isnan(td["ball_state"]).all())
+    out = env.step(td.set("action", env.action_spec.zero()))
+    assert not out["next", "info", "hit"].any()

@@ -18,6 +18,7 @@ from typing import Any
 from ttrl.config import structured
 from ttrl.physics import BallModel
 from ttrl.planning import PlannerConfig
+from ttrl.vision.config import StereoConfig
 
 Range = tuple[float, float]
 
@@ -26,6 +27,7 @@ CONTACTS = ("analytic", "engine")
 TARGETS = ("random", "center")
 OUT_OF_SPEC = ("reject", "clip")
 INTERPOLATIONS = ("cubic", "linear")
+OBSERVATIONS = ("noise", "vision")
 
 
 def _range(name: str, value: Any, *, lo: float = -math.inf, strict: bool = False) -> Range:
@@ -116,6 +118,9 @@ class VisionConfig:
         first_frame: time of the first frame after the launch, drawn uniformly [s]
             (the camera's phase relative to the launch).
         order: polynomial orders (x, y, z) of the state estimate (II-B-2: 1, 1, 2).
+        noise_std_xyz: per-axis noise (x, y, z) [m] replacing ``noise_std`` when set: the
+            stereo pipeline's errors are larger along the cameras' depth (null: isotropic
+            ``noise_std``; ``conf/env/vision_noise.yaml`` holds the measured values).
     """
 
     rate: float = 63.0  # Hz
@@ -130,9 +135,21 @@ class VisionConfig:
     dropout: float = 0.0
     first_frame: Range = (0.0, 1.0 / 63.0)
     order: tuple[int, int, int] = (1, 1, 2)
+    noise_std_xyz: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         self.rate = _positive("vision.rate", self.rate)
+        if self.noise_std_xyz is not None:
+            try:
+                xyz = tuple(float(v) for v in self.noise_std_xyz)
+            except (TypeError, ValueError) as err:
+                raise ValueError("vision.noise_std_xyz: expected 3 numbers or null") from err
+            if len(xyz) != 3 or not all(math.isfinite(v) and v >= 0 for v in xyz):
+                raise ValueError(
+                    "vision.noise_std_xyz: expected 3 finite numbers >= 0, got "
+                    f"{self.noise_std_xyz!r}"
+                )
+            self.noise_std_xyz = xyz  # type: ignore[assignment]
         if not isinstance(self.n_obs, int) or self.n_obs < 3:
             raise ValueError(f"vision.n_obs: expected an int >= 3, got {self.n_obs!r}")
         self.noise_std = _positive("vision.noise_std", self.noise_std, allow_zero=True)
@@ -466,6 +483,10 @@ class EnvConfig:
             (``None``: the true model; set it to study model mismatch).
         planner: overrides of :class:`ttrl.planning.PlannerConfig`.
         hit_point: ``horizon`` and ``dt`` [s] of ``select_hit_point`` for ``pred_*``.
+        observation: how the ball is observed: ``noise`` (default; Gaussian noise on the true
+            positions, :mod:`ttrl.envs.vision_model`) or ``vision`` (the frames are rendered and
+            go through the stereo pipeline of :mod:`ttrl.vision`: detect, triangulate, track).
+        stereo: the pipeline of ``observation: vision`` (:class:`ttrl.vision.StereoConfig`).
     """
 
     backend: str = "torch"
@@ -486,9 +507,12 @@ class EnvConfig:
     action: ActionConfig = field(default_factory=ActionConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     pybullet: PyBulletConfig = field(default_factory=PyBulletConfig)
+    observation: str = "noise"
+    stereo: StereoConfig = field(default_factory=StereoConfig)
 
     def __post_init__(self) -> None:
         self.backend = _choice("backend", self.backend, BACKENDS)
+        self.observation = _choice("observation", self.observation, OBSERVATIONS)
         self.contact = _choice("contact", self.contact, CONTACTS)
         self.target = _choice("target", self.target, TARGETS)
         if self.contact == "engine" and self.backend != "pybullet":

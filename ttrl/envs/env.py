@@ -28,7 +28,7 @@ from ttrl.envs.launch import Launch, sample_launch
 from ttrl.envs.outcome import Outcome, Termination
 from ttrl.envs.reward import TERMS, reward_terms
 from ttrl.envs.tracking import ArmMotion, track
-from ttrl.envs.vision_model import Observation, frame_times, observe
+from ttrl.envs.vision_model import Observation, VisionObserver, frame_times, observe
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel
 from ttrl.planning import HitAction, PlanStatus, SwingPlan, plan_swing
@@ -232,6 +232,9 @@ class TableTennisEnv(EnvBase):
         self._gen = torch.Generator()
         self._gen.manual_seed(int(torch.randint(0, 2**62, (1,))) if seed is None else int(seed))
         self.simulator = make_simulator(cfg_, self.arm, self.ball_model)
+        self.vision = (
+            VisionObserver(cfg_, self.ball_model) if cfg_.observation == "vision" else None
+        )
         self.motor = (
             Motor.from_config(self.arm, cfg_.actuator, cfg_.tracking.time_constant)
             if cfg_.actuator.enabled
@@ -332,8 +335,11 @@ class TableTennisEnv(EnvBase):
         launch = Launch(
             *(getattr(launch, f).to(dev) for f in ("pos", "vel", "bounce_pos", "bounce_time"))
         )
-        true_pos = self.simulator.observe(launch, times.to(dev))
-        obs = observe(true_pos, times.to(dev), cfg.vision, gen)
+        if self.vision is not None:  # env.observation = vision: rendered frames, ttrl.vision
+            obs = self.vision.observe(self.simulator, launch, gen)
+        else:
+            true_pos = self.simulator.observe(launch, times.to(dev))
+            obs = observe(true_pos, times.to(dev), cfg.vision, gen)
         q_init = self.arm.home.to(dev).expand(n, -1).clone()
         return Episode(launch=launch, obs=obs, target=target.to(dev), q_init=q_init)
 

@@ -1,18 +1,29 @@
 """What the vision system reports (section IV-A) and the state estimate it leads to (II-B-2).
 
-The simulated cameras deliver ball positions at ``vision.rate`` (63 Hz) with Gaussian
-noise; frames drop out at random; the first ``n_obs`` detected frames are fitted by
-``ttrl.physics.estimate_state``. The stroke starts ``vision.latency`` after the last frame.
+``env.observation = noise`` (default): the simulated cameras deliver ball positions at
+``vision.rate`` (63 Hz) with Gaussian noise; frames drop out at random; the first ``n_obs``
+detected frames are fitted by ``ttrl.physics.estimate_state``.
+
+``env.observation = vision`` (:class:`VisionObserver`): the two cameras' frames are rendered
+from the simulator's ball and go through :class:`ttrl.vision.StereoPipeline` (detect,
+match, triangulate, track); its first ``n_obs`` accepted 3D samples are fitted the same way.
+
+Either way the stroke starts ``vision.latency`` after the last frame.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
+from typing import Protocol
 
+import numpy as np
 import torch
 
-from ttrl.envs.config import VisionConfig
-from ttrl.physics import estimate_state
+from ttrl.envs.config import EnvConfig, VisionConfig
+from ttrl.envs.launch import Launch
+from ttrl.physics import BallModel, estimate_state
+from ttrl.vision import StereoPipeline
 
 
 @dataclass(frozen=True)
@@ -76,7 +87,122 @@ def observe(
     ``true_pos``'s device.
     """
     noise = torch.randn(true_pos.shape, generator=generator, dtype=torch.float64)
-    obs = true_pos + cfg.noise_std * noise.to(device=true_pos.device, dtype=true_pos.dtype)
+    std: float | torch.Tensor = cfg.noise_std
+    if cfg.noise_std_xyz is not None:  # per axis (the stereo pipeline's error model)
+        std = torch.tensor(cfg.noise_std_xyz, dtype=true_pos.dtype, device=true_pos.device)
+    obs = true_pos + std * noise.to(device=true_pos.device, dtype=true_pos.dtype)
     t = times.to(device=true_pos.device, dtype=true_pos.dtype)
     est_pos, est_vel = estimate_state(t, obs, order=cfg.order)
     return Observation(times=t, pos=obs, est_pos=est_pos, est_vel=est_vel)
+
+
+class Simulated(Protocol):
+    def observe(self, launch: Launch, times: torch.Tensor) -> torch.Tensor: ...
+
+
+class VisionObserver:
+    """``env.observation = vision``: observations from rendered frames through the stereo
+    pipeline (:class:`ttrl.vision.StereoPipeline`), one ball after the other.
+
+    Camera a's frames come every ``1 / vision.rate`` from the first-frame time drawn as in the
+    noise model; camera b runs at the same rate with a phase drawn from ``stereo.phase`` (the
+    cameras are not synchronised). ``n_obs + stereo.extra_frames`` frames are rendered; the
+    first ``n_obs`` 3D samples the tracker accepts are the observation (lost or rejected
+    frames make the window longer, as ``vision.dropout`` does in the noise model). A ball
+    with fewer samples is observed over three times as many frames; a ball still short is
+    given the tracker's coasted positions at its next frame times (``stats['coasted']``);
+    one never tracked keeps NaN positions and estimate (``stats['unseen']``), which the
+    agents' planners reject as a miss.
+
+    Args:
+        cfg: the env settings (``vision`` and ``stereo``).
+        model: the true ball model (rendered radius, the tracker's prediction).
+    """
+
+    def __init__(self, cfg: EnvConfig, model: BallModel) -> None:
+        self.cfg = cfg
+        self.pipeline = StereoPipeline(cfg.stereo, model)
+        self.stats: Counter[str] = Counter()
+
+    def observe(self, sim: Simulated, launch: Launch, generator: torch.Generator) -> Observation:
+        """The observations of ``launch``'s balls (float64, on ``launch``'s device)."""
+        v, st = self.cfg.vision, self.cfg.stereo
+        n, dev = launch.pos.shape[0], launch.pos.device
+        u = torch.rand(n, 3, generator=generator, dtype=torch.float64).numpy()
+        seeds = torch.randint(0, 2**31 - 1, (n,), generator=generator).tolist()
+        (f0, f1), (p0, p1) = v.first_frame, st.phase
+        first, phase = f0 + (f1 - f0) * u[:, 0], p0 + (p1 - p0) * u[:, 1]
+        times = np.zeros((n, v.n_obs))
+        pos = np.full((n, v.n_obs, 3), np.nan)
+        todo = np.arange(n)
+        for factor in (1, 3):
+            if todo.size == 0:
+                break
+            k = factor * (v.n_obs + st.extra_frames)
+            t_a, t_b, paths_a, paths_b = self._frames(sim, launch, todo, first, phase, k)
+            short = []
+            for j, i in enumerate(todo):
+                self.pipeline.reseed(seeds[i])
+                seq = self.pipeline.run(t_a[j], paths_a[j], t_b[j], paths_b[j], v.n_obs)
+                m = len(seq.times)
+                if m >= v.n_obs or factor == 3:
+                    times[i], pos[i] = self._fill(seq, t_a[j], v.n_obs)
+                else:
+                    short.append(i)
+            todo = np.asarray(short, dtype=int)
+        t = torch.as_tensor(times, dtype=torch.float64)
+        p = torch.as_tensor(pos, dtype=torch.float64)
+        seen = torch.isfinite(p).all(-1).all(-1)
+        est_pos = torch.full((n, 3), float("nan"), dtype=torch.float64)
+        est_vel = est_pos.clone()
+        if bool(seen.any()):
+            est_pos[seen], est_vel[seen] = estimate_state(t[seen], p[seen], order=v.order)
+        # The simulator's stroke continues from the last frame (PyBullet resumes there).
+        sim.observe(launch, t.to(dev))
+        return Observation(times=t.to(dev), pos=p.to(dev), est_pos=est_pos.to(dev),
+                           est_vel=est_vel.to(dev))  # fmt: skip
+
+    def _frames(self, sim: Simulated, launch: Launch, rows: np.ndarray, first, phase, k: int):
+        """Frame times ``[R, k]``, ``[R, k + 1]`` of cameras a and b and the true ball
+        positions over their exposures, for the balls ``rows``."""
+        period = 1.0 / self.cfg.vision.rate
+        t_a = first[rows, None] + period * np.arange(k)
+        t_b = (first[rows] + phase[rows] - period)[:, None] + period * np.arange(k + 1)
+        t_b = np.maximum(t_b, 1e-4)  # a frame before the launch sees the ball at its start
+        e_a, e_b = self.pipeline.exposure_times(t_a), self.pipeline.exposure_times(t_b)
+        query = np.concatenate([e_a.reshape(len(rows), -1), e_b.reshape(len(rows), -1)], 1)
+        order = np.argsort(query, axis=1, kind="stable")
+        sub = Launch(*(getattr(launch, f)[torch.as_tensor(rows, device=launch.pos.device)]
+                       for f in ("pos", "vel", "bounce_pos", "bounce_time")))  # fmt: skip
+        q = torch.as_tensor(np.take_along_axis(query, order, 1), device=launch.pos.device)
+        true_sorted = sim.observe(sub, q).cpu().double().numpy()
+        true = np.empty_like(true_sorted)
+        np.put_along_axis(true, order[..., None], true_sorted, 1)
+        na = e_a.shape[1] * e_a.shape[2]
+        return (
+            t_a,
+            t_b,
+            true[:, :na].reshape(e_a.shape + (3,)),
+            true[:, na:].reshape(e_b.shape + (3,)),
+        )
+
+    def _fill(self, seq, t_a: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """The first ``m`` samples of ``seq``; a short one continued by the tracker's coasted
+        (eq. 1 predicted) positions at the next frames; NaN if it was never tracked."""
+        if len(seq.times) >= m:
+            return seq.times[:m], seq.pos[:m]
+        if len(seq.times) == 0 or not np.isfinite(seq.track_pos).all():
+            self.stats["unseen"] += 1
+            return t_a[:m], np.full((m, 3), np.nan)
+        self.stats["coasted"] += 1
+        from ttrl.physics import predict
+
+        # The next frames after the last processed one (where the tracker's state is).
+        t0, need = float(seq.frame_times[-1]), m - len(seq.times)
+        later = t0 + np.arange(1, need + 1) / self.cfg.vision.rate
+        p0 = torch.tensor(seq.track_pos, dtype=torch.float64)[None]
+        v0 = torch.tensor(seq.track_vel, dtype=torch.float64)[None]
+        tr = predict(p0, v0, float(later[-1] - t0) + 1e-3, 1e-3, self.pipeline.model)
+        tt, pp = tr.t.numpy() + t0, tr.pos[0].numpy()
+        extra = np.stack([np.interp(later, tt, pp[:, d]) for d in range(3)], -1)
+        return np.concatenate([seq.times, later]), np.concatenate([seq.pos, extra])

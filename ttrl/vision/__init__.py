@@ -8,6 +8,7 @@ pixels ``(u, v)``; world frame :mod:`ttrl.frames`; SI units.
 
 from __future__ import annotations
 
+from ttrl.vision.calibration import load_calibration, save_calibration
 from ttrl.vision.camera import Camera
 from ttrl.vision.config import (
     HSV_PRESETS,
@@ -19,17 +20,22 @@ from ttrl.vision.config import (
     TrackerConfig,
 )
 from ttrl.vision.detect import NO_BALL, BallDetector, Detection
+from ttrl.vision.pipeline import BallSequence, StereoPipeline
 from ttrl.vision.render import (
     FrameRenderer,
     calibration_views,
     render_board,
     scene_background,
 )
+from ttrl.vision.stereo import interpolate_track, triangulate, triangulation_covariance
+from ttrl.vision.tracking import BallTracker, TrackStep
 
 __all__ = [
     "HSV_PRESETS",
     "NO_BALL",
     "BallDetector",
+    "BallSequence",
+    "BallTracker",
     "BoardConfig",
     "Camera",
     "CameraSpec",
@@ -38,8 +44,15 @@ __all__ = [
     "FrameRenderer",
     "RenderConfig",
     "StereoConfig",
+    "StereoPipeline",
+    "TrackStep",
     "TrackerConfig",
     "calibration_views",
+    "interpolate_track",
+    "load_calibration",
     "render_board",
+    "save_calibration",
     "scene_background",
+    "triangulate",
+    "triangulation_covariance",
 ]

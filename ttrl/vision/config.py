@@ -1,16 +1,14 @@
 """Settings of the vision pipeline (section IV-A): cameras, detector, renderer, tracker.
 
-Mirrored by the ``stereo`` section of ``conf/env/default.yaml`` (used when
-``env.observation = vision``). Pixel quantities are in px, times in s, lengths in m.
-:func:`StereoConfig.from_mapping` builds a config from a (partial) mapping on top of the
-defaults and rejects unknown keys by name.
+:class:`StereoConfig` is the ``stereo`` section of the env schema (``ttrl.envs.EnvConfig``,
+used when ``env.observation = vision``); alone it is built with
+``ttrl.config.structured(StereoConfig, mapping, "stereo")``. Pixel quantities are in px,
+times in s, lengths in m.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -141,8 +139,9 @@ class DetectorConfig:
         ball: HSV preset, ``orange`` or ``white`` (:data:`HSV_PRESETS`).
         hsv_low, hsv_high: thresholds overriding the preset (H 0-179, S, V 0-255).
         ball_bgr: the ball's colour as imaged (BGR), for the sub-pixel centre's coverage
-            model; default the preset's (:data:`BALL_BGR`); null: estimated per blob (the
-            median of its interior; biased for a blurred ball over a changing background).
+            model; null: the preset's (:data:`BALL_BGR`).
+        estimate_colour: estimate the ball's colour per blob instead (the median of its
+            interior; biased for a blurred ball over a changing background).
         background: ``static`` (subtract a frame without the ball, :meth:`set_background`),
             ``mog2`` (``cv2.createBackgroundSubtractorMOG2``, learnt from the frames) or
             ``none`` (colour only).
@@ -162,7 +161,8 @@ class DetectorConfig:
     ball: str = "orange"
     hsv_low: tuple[int, int, int] | None = None
     hsv_high: tuple[int, int, int] | None = None
-    ball_bgr: tuple[int, int, int] | None | str = "preset"
+    ball_bgr: tuple[int, int, int] | None = None
+    estimate_colour: bool = False
     background: str = "static"
     fg_threshold: float = 25.0
     mog2_history: int = 100
@@ -180,13 +180,10 @@ class DetectorConfig:
             raise ValueError(
                 f"detector.ball: expected one of {list(HSV_PRESETS)}, got {self.ball!r}"
             )
-        lo, hi = HSV_PRESETS[self.ball]
-        self.hsv_low = tuple(int(v) for v in _vec("detector.hsv_low", self.hsv_low or lo, 3))  # type: ignore[assignment]
-        self.hsv_high = tuple(int(v) for v in _vec("detector.hsv_high", self.hsv_high or hi, 3))  # type: ignore[assignment]
-        if self.ball_bgr == "preset":
-            self.ball_bgr = BALL_BGR[self.ball]
-        elif self.ball_bgr is not None:
-            self.ball_bgr = tuple(int(v) for v in _vec("detector.ball_bgr", self.ball_bgr, 3))  # type: ignore[assignment]
+        for name in ("hsv_low", "hsv_high", "ball_bgr"):
+            v = getattr(self, name)
+            if v is not None:
+                setattr(self, name, tuple(int(x) for x in _vec(f"detector.{name}", v, 3)))
         if self.background not in BACKGROUNDS:
             raise ValueError(
                 f"detector.background: expected one of {list(BACKGROUNDS)}, got {self.background!r}"
@@ -208,6 +205,19 @@ class DetectorConfig:
         )
         self.roi_half = _int("detector.roi_half", self.roi_half, 4)
         self.max_saturated = _num("detector.max_saturated", self.max_saturated, lo=0.0)
+
+    @property
+    def hsv_range(self) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+        """(low, high) HSV thresholds: the overrides, else the preset's."""
+        lo, hi = HSV_PRESETS[self.ball]
+        return self.hsv_low or lo, self.hsv_high or hi  # type: ignore[return-value]
+
+    @property
+    def colour(self) -> tuple[int, int, int] | None:
+        """The ball colour (BGR) of the coverage model; None: estimated per blob."""
+        if self.estimate_colour:
+            return None
+        return self.ball_bgr or BALL_BGR[self.ball]  # type: ignore[return-value]
 
 
 @dataclass
@@ -321,60 +331,3 @@ class StereoConfig:
             raise ValueError(
                 f"stereo.calibration: expected a path or null, got {self.calibration!r}"
             )
-
-    @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any] | None = None) -> StereoConfig:
-        """A :class:`StereoConfig` from a (partial) mapping; unknown keys raise ValueError."""
-        if cfg is None:
-            return cls()
-        if isinstance(cfg, StereoConfig):
-            return cfg
-        if not isinstance(cfg, Mapping):
-            raise ValueError(f"stereo: expected a mapping, got {type(cfg).__name__}")
-        values = dict(cfg)
-        _known("stereo", values, cls)
-        kwargs: dict[str, Any] = {}
-        for key, value in values.items():
-            if key == "cameras":
-                if not isinstance(value, list | tuple):
-                    raise ValueError("stereo.cameras: expected a list of 2 camera mappings")
-                cams = []
-                for i, c in enumerate(value):
-                    if isinstance(c, CameraSpec):
-                        cams.append(c)
-                        continue
-                    if not isinstance(c, Mapping):
-                        raise ValueError(f"stereo.cameras[{i}]: expected a mapping")
-                    _known(f"stereo.cameras[{i}]", c, CameraSpec)
-                    cams.append(CameraSpec(**{k: _tuple(v) for k, v in c.items()}))
-                kwargs[key] = cams
-            elif key in _SUBS:
-                sub = _SUBS[key]
-                if isinstance(value, sub):
-                    kwargs[key] = value
-                    continue
-                if not isinstance(value, Mapping):
-                    raise ValueError(f"stereo.{key}: expected a mapping")
-                _known(f"stereo.{key}", value, sub)
-                kwargs[key] = sub(**{k: _tuple(v) for k, v in value.items()})
-            else:
-                kwargs[key] = _tuple(value)
-        return cls(**kwargs)
-
-
-_SUBS: dict[str, type] = {
-    "detector": DetectorConfig,
-    "render": RenderConfig,
-    "tracker": TrackerConfig,
-}
-
-
-def _tuple(v: Any) -> Any:
-    return tuple(v) if isinstance(v, list) else v
-
-
-def _known(name: str, values: Mapping[str, Any], cls: type) -> None:
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(values) - known
-    if unknown:
-        raise ValueError(f"{name}: unknown keys {sorted(unknown)}; known: {sorted(known)}")

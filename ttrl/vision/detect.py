@@ -78,10 +78,10 @@ class BallDetector:
 
     def __init__(self, cfg: DetectorConfig | None = None, background: np.ndarray | None = None):
         self.cfg = DetectorConfig() if cfg is None else cfg
-        self._low = np.array(self.cfg.hsv_low, dtype=np.uint8)
-        self._high = np.array(self.cfg.hsv_high, dtype=np.uint8)
+        lo, hi = self.cfg.hsv_range
+        self._low, self._high = np.array(lo, dtype=np.uint8), np.array(hi, dtype=np.uint8)
         self.background: np.ndarray | None = None
-        c = self.cfg.ball_bgr
+        c = self.cfg.colour
         self._ball = None if c is None else np.array(c, dtype=np.float32)
         self._mog = None
         if self.cfg.background == "mog2":
