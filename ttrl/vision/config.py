@@ -1,16 +1,14 @@
 """Settings of the vision pipeline (section IV-A): cameras, detector, renderer, tracker.
 
-Mirrored by the ``stereo`` section of ``conf/env/default.yaml`` (used when
-``env.observation = vision``). Pixel quantities are in px, times in s, lengths in m.
-:func:`StereoConfig.from_mapping` builds a config from a (partial) mapping on top of the
-defaults and rejects unknown keys by name.
+:class:`StereoConfig` is the ``stereo`` section of the env schema (``ttrl.envs.EnvConfig``,
+used when ``env.observation = vision``); alone it is built with
+``ttrl.config.structured(StereoConfig, mapping, "stereo")``. Pixel quantities are in px,
+times in s, lengths in m.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -92,6 +90,42 @@ class CameraSpec:
         self.dist = _vec(f"{p}.dist", self.dist, 5)  # type: ignore[assignment]
 
 
+@dataclass
+class BoardConfig:
+    """The ChArUco calibration board (``cv2.aruco.CharucoBoard``): a chessboard whose white
+    squares hold ArUco markers, so every corner is identified even when the board is seen
+    partly or from opposite sides (a plain chessboard's corner order flips between the two
+    facing ceiling cameras). Default: 7 x 5 squares of 12 cm (an 84 x 60 cm print, about
+    40 px a square from 2 m at 800 px focal length). Its printed side is the board frame's
+    -z side (OpenCV's convention): lying face up on the table, the frame's z points down.
+
+    Attributes:
+        squares: (columns, rows) of squares.
+        square: side of a square [m].
+        marker: side of a marker [m].
+        dictionary: ArUco dictionary name (``cv2.aruco.DICT_*``).
+    """
+
+    squares: tuple[int, int] = (7, 5)
+    square: float = 0.12
+    marker: float = 0.09
+    dictionary: str = "DICT_4X4_100"
+
+    def __post_init__(self) -> None:
+        c, r = _vec("board.squares", self.squares, 2)
+        if c < 3 or r < 3 or c != int(c) or r != int(r):
+            raise ValueError(f"board.squares: expected integers >= 3, got {self.squares!r}")
+        self.squares = (int(c), int(r))
+        self.square = _num("board.square", self.square, lo=0.0, strict=True)
+        self.marker = _num("board.marker", self.marker, lo=0.0, strict=True)
+        if self.marker >= self.square:
+            raise ValueError(f"board.marker: must be smaller than board.square, got {self.marker}")
+        if not str(self.dictionary).startswith("DICT_"):
+            raise ValueError(
+                f"board.dictionary: expected a cv2.aruco DICT_* name, got {self.dictionary!r}"
+            )
+
+
 def _default_cameras() -> list[CameraSpec]:
     return [CameraSpec("left", (0.0, -1.1, 3.0)), CameraSpec("right", (0.0, 1.1, 3.0))]
 
@@ -105,8 +139,9 @@ class DetectorConfig:
         ball: HSV preset, ``orange`` or ``white`` (:data:`HSV_PRESETS`).
         hsv_low, hsv_high: thresholds overriding the preset (H 0-179, S, V 0-255).
         ball_bgr: the ball's colour as imaged (BGR), for the sub-pixel centre's coverage
-            model; default the preset's (:data:`BALL_BGR`); null: estimated per blob (the
-            median of its interior; biased for a blurred ball over a changing background).
+            model; null: the preset's (:data:`BALL_BGR`).
+        estimate_colour: estimate the ball's colour per blob instead (the median of its
+            interior; biased for a blurred ball over a changing background).
         background: ``static`` (subtract a frame without the ball, :meth:`set_background`),
             ``mog2`` (``cv2.createBackgroundSubtractorMOG2``, learnt from the frames) or
             ``none`` (colour only).
@@ -126,7 +161,8 @@ class DetectorConfig:
     ball: str = "orange"
     hsv_low: tuple[int, int, int] | None = None
     hsv_high: tuple[int, int, int] | None = None
-    ball_bgr: tuple[int, int, int] | None | str = "preset"
+    ball_bgr: tuple[int, int, int] | None = None
+    estimate_colour: bool = False
     background: str = "static"
     fg_threshold: float = 25.0
     mog2_history: int = 100
@@ -144,13 +180,10 @@ class DetectorConfig:
             raise ValueError(
                 f"detector.ball: expected one of {list(HSV_PRESETS)}, got {self.ball!r}"
             )
-        lo, hi = HSV_PRESETS[self.ball]
-        self.hsv_low = tuple(int(v) for v in _vec("detector.hsv_low", self.hsv_low or lo, 3))  # type: ignore[assignment]
-        self.hsv_high = tuple(int(v) for v in _vec("detector.hsv_high", self.hsv_high or hi, 3))  # type: ignore[assignment]
-        if self.ball_bgr == "preset":
-            self.ball_bgr = BALL_BGR[self.ball]
-        elif self.ball_bgr is not None:
-            self.ball_bgr = tuple(int(v) for v in _vec("detector.ball_bgr", self.ball_bgr, 3))  # type: ignore[assignment]
+        for name in ("hsv_low", "hsv_high", "ball_bgr"):
+            v = getattr(self, name)
+            if v is not None:
+                setattr(self, name, tuple(int(x) for x in _vec(f"detector.{name}", v, 3)))
         if self.background not in BACKGROUNDS:
             raise ValueError(
                 f"detector.background: expected one of {list(BACKGROUNDS)}, got {self.background!r}"
@@ -172,6 +205,19 @@ class DetectorConfig:
         )
         self.roi_half = _int("detector.roi_half", self.roi_half, 4)
         self.max_saturated = _num("detector.max_saturated", self.max_saturated, lo=0.0)
+
+    @property
+    def hsv_range(self) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+        """(low, high) HSV thresholds: the overrides, else the preset's."""
+        lo, hi = HSV_PRESETS[self.ball]
+        return self.hsv_low or lo, self.hsv_high or hi  # type: ignore[return-value]
+
+    @property
+    def colour(self) -> tuple[int, int, int] | None:
+        """The ball colour (BGR) of the coverage model; None: estimated per blob."""
+        if self.estimate_colour:
+            return None
+        return self.ball_bgr or BALL_BGR[self.ball]  # type: ignore[return-value]
 
 
 @dataclass
@@ -251,6 +297,9 @@ class StereoConfig:
         max_gap: longest time between two right-camera frames that are interpolated to a
             left-camera time [s].
         extra_frames: frames rendered beyond ``vision.n_obs`` to replace lost detections.
+        min_confidence: detections below this confidence are not triangulated.
+        max_reprojection: triangulations whose RMS reprojection error exceeds this are
+            rejected (the two detections are not one ball) [px].
         detector, render, tracker: the stages' settings.
     """
 
@@ -259,6 +308,8 @@ class StereoConfig:
     phase: tuple[float, float] = (0.0, 1.0 / 63.0)
     max_gap: float = 0.035
     extra_frames: int = 6
+    min_confidence: float = 0.2
+    max_reprojection: float = 3.0
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -272,64 +323,11 @@ class StereoConfig:
         self.phase = (lo, hi)
         self.max_gap = _num("stereo.max_gap", self.max_gap, lo=0.0, strict=True)
         self.extra_frames = _int("stereo.extra_frames", self.extra_frames, 0)
+        self.min_confidence = _num("stereo.min_confidence", self.min_confidence, lo=0.0)
+        self.max_reprojection = _num(
+            "stereo.max_reprojection", self.max_reprojection, lo=0.0, strict=True
+        )
         if self.calibration is not None and not isinstance(self.calibration, str):
             raise ValueError(
                 f"stereo.calibration: expected a path or null, got {self.calibration!r}"
             )
-
-    @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any] | None = None) -> StereoConfig:
-        """A :class:`StereoConfig` from a (partial) mapping; unknown keys raise ValueError."""
-        if cfg is None:
-            return cls()
-        if isinstance(cfg, StereoConfig):
-            return cfg
-        if not isinstance(cfg, Mapping):
-            raise ValueError(f"stereo: expected a mapping, got {type(cfg).__name__}")
-        values = dict(cfg)
-        _known("stereo", values, cls)
-        kwargs: dict[str, Any] = {}
-        for key, value in values.items():
-            if key == "cameras":
-                if not isinstance(value, list | tuple):
-                    raise ValueError("stereo.cameras: expected a list of 2 camera mappings")
-                cams = []
-                for i, c in enumerate(value):
-                    if isinstance(c, CameraSpec):
-                        cams.append(c)
-                        continue
-                    if not isinstance(c, Mapping):
-                        raise ValueError(f"stereo.cameras[{i}]: expected a mapping")
-                    _known(f"stereo.cameras[{i}]", c, CameraSpec)
-                    cams.append(CameraSpec(**{k: _tuple(v) for k, v in c.items()}))
-                kwargs[key] = cams
-            elif key in _SUBS:
-                sub = _SUBS[key]
-                if isinstance(value, sub):
-                    kwargs[key] = value
-                    continue
-                if not isinstance(value, Mapping):
-                    raise ValueError(f"stereo.{key}: expected a mapping")
-                _known(f"stereo.{key}", value, sub)
-                kwargs[key] = sub(**{k: _tuple(v) for k, v in value.items()})
-            else:
-                kwargs[key] = _tuple(value)
-        return cls(**kwargs)
-
-
-_SUBS: dict[str, type] = {
-    "detector": DetectorConfig,
-    "render": RenderConfig,
-    "tracker": TrackerConfig,
-}
-
-
-def _tuple(v: Any) -> Any:
-    return tuple(v) if isinstance(v, list) else v
-
-
-def _known(name: str, values: Mapping[str, Any], cls: type) -> None:
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(values) - known
-    if unknown:
-        raise ValueError(f"{name}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
