@@ -8,9 +8,11 @@ pixels ``(u, v)``; world frame :mod:`ttrl.frames`; SI units.
 
 from __future__ import annotations
 
+from ttrl.vision.calibration import load_calibration, save_calibration
 from ttrl.vision.camera import Camera
 from ttrl.vision.config import (
     HSV_PRESETS,
+    BoardConfig,
     CameraSpec,
     DetectorConfig,
     RenderConfig,
@@ -18,17 +20,23 @@ from ttrl.vision.config import (
     TrackerConfig,
 )
 from ttrl.vision.detect import NO_BALL, BallDetector, Detection
+from ttrl.vision.pipeline import BallSequence, StereoPipeline
 from ttrl.vision.render import (
     FrameRenderer,
-    chessboard_corners,
-    render_chessboard,
+    calibration_views,
+    render_board,
     scene_background,
 )
+from ttrl.vision.stereo import interpolate_track, triangulate, triangulation_covariance
+from ttrl.vision.tracking import BallTracker, TrackStep
 
 __all__ = [
     "HSV_PRESETS",
     "NO_BALL",
     "BallDetector",
+    "BallSequence",
+    "BallTracker",
+    "BoardConfig",
     "Camera",
     "CameraSpec",
     "Detection",
@@ -36,8 +44,15 @@ __all__ = [
     "FrameRenderer",
     "RenderConfig",
     "StereoConfig",
+    "StereoPipeline",
+    "TrackStep",
     "TrackerConfig",
-    "chessboard_corners",
-    "render_chessboard",
+    "calibration_views",
+    "interpolate_track",
+    "load_calibration",
+    "render_board",
+    "save_calibration",
     "scene_background",
+    "triangulate",
+    "triangulation_covariance",
 ]
