@@ -1,9 +1,10 @@
 """ttrl: safe table-tennis swing strokes for a low-cost 6-DoF arm.
 
-The pipeline, one sub-package per stage (imports point down this list only):
-``physics`` (ball) -> ``kinematics`` (arm) -> ``planning`` (safe swing)
--> ``agents`` -> ``envs`` -> ``vision``. ``robot/`` (outside this package)
-deploys the same pipeline on hardware.
+The pipeline, one sub-package per stage (imports point down only): ``frames``, ``config``
+and ``numerics`` on the ground floor; ``physics`` (ball) and ``kinematics`` (arm);
+``planning`` (safe swing) and ``vision`` (how the ball is seen); ``agents`` and ``envs``
+side by side, neither importing the other; ``training`` above both. ``robot/`` (outside
+this package) deploys the same pipeline on hardware.
 
 The world frame used everywhere is documented in :mod:`ttrl.frames`. Importing ``ttrl``
 registers the gymnasium id ``ttrl/TableTennis-v0`` (:mod:`ttrl.envs.gym`).

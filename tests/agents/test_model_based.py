@@ -119,7 +119,7 @@ def test_config_from_yaml() -> None:
         ({"prediction": {"dt": 0.0}}, "dt"),
     ):
         with pytest.raises(ValueError, match=match):
-            ModelBasedConfig.from_mapping({**base, **bad})
+            ModelBasedConfig.from_mapping({**base, **bad}, (math.pi / 2, 0, math.pi / 2))
 
 
 def test_returns_balls_in_the_simulator_on_noiseless_observations() -> None:

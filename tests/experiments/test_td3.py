@@ -162,7 +162,7 @@ def test_yaml_td3_sections_only_override_dataclass_fields() -> None:
     dataclass is the one source of defaults; the YAML holds deliberate overrides)."""
     fields = {f.name: f.default for f in dataclasses.fields(TD3Config)}
     sections = _td3_sections()
-    assert {"agent/hybrid_rl.yaml", "agent/pure_rl.yaml"} <= {name for name, _ in sections}
+    assert "agent/pure_rl.yaml" in {name for name, _ in sections}  # hybrid_rl: no overrides
     for name, td3 in sections:
         assert set(td3) <= set(fields), (name, sorted(set(td3) - set(fields)))
         for key, value in td3.items():
@@ -181,7 +181,8 @@ def test_composed_td3_is_dataclass_defaults_plus_yaml(agent: str) -> None:
     from ttrl.config import conf_dir
     from ttrl.training.problem import TableTennisProblem, plain
 
-    yaml_td3 = OmegaConf.to_container(OmegaConf.load(conf_dir() / "agent" / f"{agent}.yaml"))["td3"]
+    raw = OmegaConf.to_container(OmegaConf.load(conf_dir() / "agent" / f"{agent}.yaml"))
+    yaml_td3 = raw.get("td3", {})  # hybrid_rl overrides nothing (the schema's td3: {})
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = plain(compose("config", overrides=[f"agent={agent}"]))
     td3 = TableTennisProblem(cfg["agent"], cfg["env"]).td3
