@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -91,17 +92,27 @@ BALLS = [
 ]
 
 
+def _case(arm: Arm, safe: bool) -> tuple[Any, ...]:
+    """The hand-computation cases: model, planner settings, horizon, dt, the BALLS states,
+    q = home, the racket centre and base origin (numpy)."""
+    q = arm.home.to(torch.float64)
+    return (
+        _model(),
+        PlannerConfig(safe=safe),
+        1.5,
+        0.005,
+        torch.tensor([b[0] for b in BALLS], dtype=torch.float64),
+        torch.tensor([b[1] for b in BALLS], dtype=torch.float64),
+        q,
+        arm.fk_world(q)[0].numpy(),
+        arm.base_pose[0].numpy(),
+    )
+
+
 @pytest.mark.parametrize("safe", [True, False])
 def test_matches_hand_computation(arm: Arm, safe: bool) -> None:
-    model = _model()
-    cfg = PlannerConfig(safe=safe)
-    horizon, dt = 1.5, 0.005
-    p = torch.tensor([b[0] for b in BALLS], dtype=torch.float64)
-    v = torch.tensor([b[1] for b in BALLS], dtype=torch.float64)
-    q = arm.home.to(torch.float64)
+    model, cfg, horizon, dt, p, v, q, racket, base = _case(arm, safe)
     hp = select_hit_point(p, v, arm, q, model, cfg, horizon=horizon, dt=dt)
-    racket = arm.fk_world(q)[0].numpy()
-    base = arm.base_pose[0].numpy()
     n_valid = 0
     for i in range(len(BALLS)):
         ref = _hand_select(p[i].numpy(), v[i].numpy(), racket, base, cfg, model, horizon, dt)
@@ -155,15 +166,8 @@ def test_bad_shapes_raise(arm: Arm) -> None:
 def test_candidates_match_hand_computation(arm: Arm, safe: bool) -> None:
     """Every sample of hit_candidates against the closed-form parabolas and the hand rules;
     its closest candidate is select_hit_point's hitting point."""
-    model = _model()
-    cfg = PlannerConfig(safe=safe)
-    horizon, dt = 1.5, 0.005
-    p = torch.tensor([b[0] for b in BALLS], dtype=torch.float64)
-    v = torch.tensor([b[1] for b in BALLS], dtype=torch.float64)
-    q = arm.home.to(torch.float64)
+    model, cfg, horizon, dt, p, v, q, racket, base = _case(arm, safe)
     hc = hit_candidates(p, v, arm, q, model, cfg, horizon=horizon, dt=dt)
-    racket = arm.fk_world(q)[0].numpy()
-    base = arm.base_pose[0].numpy()
     t = np.arange(math.floor(horizon / dt + 1e-9) + 1) * dt
     np.testing.assert_allclose(hc.time.numpy(), t, atol=1e-12)
     n_ok = 0

@@ -258,7 +258,7 @@ def test_coordinate_major_kernel_matches_reference() -> None:
     # The IK's batch-last kernel: pose by the reference DH product, Jacobian by central
     # differences of it (angular rows from the rotation log of the perturbed pose).
     q = random_q(5, 10)
-    consts = ARM._chain_constants("base")
+    consts = ARM.chain_constants("base")
     assert len(consts.rows) == len(TABLE_II)
     np.testing.assert_allclose(ARM.racket_offset.numpy(), RACKET_IN_6, atol=1e-15)
     pos, rot, jac, links = _fast.chain(q.T.numpy().copy(), consts, jacobian=True, links=True)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -88,21 +89,10 @@ def select_hit_point(
     Raises:
         ValueError: wrong shapes or types, or non-positive ``horizon``/``dt``.
     """
-    cfg = planner_cfg if planner_cfg is not None else PlannerConfig()
-    ball_pos, ball_vel, q_init = _check_inputs(ball_pos, ball_vel, arm, q_init)
-    if not (isinstance(horizon, int | float) and horizon > 0):
-        raise ValueError(f"horizon must be a number > 0, got {horizon!r}")
-    if not (isinstance(dt, int | float) and 0 < dt <= horizon):
-        raise ValueError(f"dt must be a number in (0, horizon], got {dt!r}")
-    dtype, dev = ball_pos.dtype, ball_pos.device
-
-    racket_pos, _ = arm.fk_world(q_init.to(dtype))  # [N, 3]
-    finite = torch.isfinite(ball_pos).all(-1) & torch.isfinite(ball_vel).all(-1)
-    # Non-finite rows are predicted from a harmless state and masked out below.
-    p = torch.where(finite.unsqueeze(-1), ball_pos, racket_pos)
-    v = torch.where(finite.unsqueeze(-1), ball_vel, torch.zeros_like(ball_vel))
-    base = arm.base_pose[0].to(dtype=dtype, device=dev)
-    z_min = cfg.table.height + cfg.min_hit_height
+    p, v, finite, racket_pos, base, checks = _prepare(
+        ball_pos, ball_vel, arm, q_init, planner_cfg, horizon, dt
+    )
+    dtype, dev = p.dtype, p.device
     n_out = math.floor(float(horizon) / float(dt) + 1e-9) + 1
     t_all = torch.arange(n_out, dtype=dtype, device=dev) * float(dt)
     # The prediction runs in chunks that end on RK4 step ends (so each chunk continues the
@@ -110,7 +100,6 @@ def select_hit_point(
     # second bounce, or (safe checks) falling below the lowest hitting height after the
     # first (its fall only ends at a second bounce). Most balls need half the horizon.
     chunk = chunk_samples(float(dt), _CHUNK, COARSE_STEP)
-    checks = (cfg.safe, z_min, cfg.max_reach, cfg.min_hit_time, cfg.max_hit_time)
     if dev.type == "cpu" and not _FORCE_TORCH:
         arrays = (x.detach().numpy() for x in (p, v, finite, racket_pos, base, t_all))
         best = _select_chunks(*arrays, chunk, float(dt), model, checks, NUMPY)
@@ -206,29 +195,14 @@ def hit_candidates(
     Returns:
         :class:`HitCandidates` with the dtype and device of ``ball_pos``.
     """
-    cfg = planner_cfg if planner_cfg is not None else PlannerConfig()
-    ball_pos, ball_vel, q_init = _check_inputs(ball_pos, ball_vel, arm, q_init)
-    if not (isinstance(horizon, int | float) and horizon > 0):
-        raise ValueError(f"horizon must be a number > 0, got {horizon!r}")
-    if not (isinstance(dt, int | float) and 0 < dt <= horizon):
-        raise ValueError(f"dt must be a number in (0, horizon], got {dt!r}")
-    dtype, dev = ball_pos.dtype, ball_pos.device
-    racket_pos, _ = arm.fk_world(q_init.to(dtype))
-    finite = torch.isfinite(ball_pos).all(-1) & torch.isfinite(ball_vel).all(-1)
-    p = torch.where(finite.unsqueeze(-1), ball_pos, racket_pos)
-    v = torch.where(finite.unsqueeze(-1), ball_vel, torch.zeros_like(ball_vel))
+    p, v, finite, racket_pos, base, checks = _prepare(
+        ball_pos, ball_vel, arm, q_init, planner_cfg, horizon, dt
+    )
+    dtype, dev = p.dtype, p.device
     n = p.shape[0]
     resolve = torch.ones(n, dtype=torch.int64, device=dev)
     traj = predict(p, v, float(horizon), float(dt), model, resolve=resolve, max_step=COARSE_STEP)
     t = torch.arange(traj.pos.shape[1], dtype=dtype, device=dev) * float(dt)
-    base = arm.base_pose[0].to(dtype=dtype, device=dev)
-    checks = (
-        cfg.safe,
-        cfg.table.height + cfg.min_hit_height,
-        cfg.max_reach,
-        cfg.min_hit_time,
-        cfg.max_hit_time,
-    )
     n_bounce = traj.bounce.to(torch.int64).cumsum(-1)
     ok = _candidate_rule(traj.pos, n_bounce, t[None], finite[:, None], base, checks, TORCH)
     dist = torch.linalg.vector_norm(traj.pos - racket_pos[:, None], dim=-1)
@@ -236,6 +210,37 @@ def hit_candidates(
     return HitCandidates(
         time=t, pos=traj.pos, ball_vel=traj.vel, ok=ok, dist=dist, racket_pos=racket_pos
     )
+
+
+def _prepare(
+    ball_pos: torch.Tensor,
+    ball_vel: torch.Tensor,
+    arm: Arm,
+    q_init: torch.Tensor,
+    planner_cfg: PlannerConfig | None,
+    horizon: float,
+    dt: float,
+) -> tuple[Any, ...]:
+    """The checked inputs of :func:`select_hit_point` and :func:`hit_candidates`: the state
+    ``p, v [N, 3]`` to predict (non-finite rows from a harmless state, masked out by
+    ``finite [N]``), the racket centre at ``q_init`` ``[N, 3]``, the base origin ``[3]`` and
+    the planner's hit-position checks ``(safe, lowest z, max_reach, min_hit_time,
+    max_hit_time)``."""
+    cfg = planner_cfg if planner_cfg is not None else PlannerConfig()
+    ball_pos, ball_vel, q_init = _check_inputs(ball_pos, ball_vel, arm, q_init)
+    if not (isinstance(horizon, int | float) and horizon > 0):
+        raise ValueError(f"horizon must be a number > 0, got {horizon!r}")
+    if not (isinstance(dt, int | float) and 0 < dt <= horizon):
+        raise ValueError(f"dt must be a number in (0, horizon], got {dt!r}")
+    dtype, dev = ball_pos.dtype, ball_pos.device
+    racket_pos, _ = arm.fk_world(q_init.to(dtype))  # [N, 3]
+    finite = torch.isfinite(ball_pos).all(-1) & torch.isfinite(ball_vel).all(-1)
+    p = torch.where(finite.unsqueeze(-1), ball_pos, racket_pos)
+    v = torch.where(finite.unsqueeze(-1), ball_vel, torch.zeros_like(ball_vel))
+    base = arm.base_pose[0].to(dtype=dtype, device=dev)
+    z_min = cfg.table.height + cfg.min_hit_height
+    checks = (cfg.safe, z_min, cfg.max_reach, cfg.min_hit_time, cfg.max_hit_time)
+    return p, v, finite, racket_pos, base, checks
 
 
 def _select_chunks(p, v, finite, racket_pos, base, t_all, chunk: int, dt: float, model, checks, xp):

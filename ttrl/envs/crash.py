@@ -33,6 +33,7 @@ from ttrl.envs.geometry import use_kernels
 from ttrl.envs.tracking import ArmMotion
 from ttrl.frames import Table
 from ttrl.kinematics import Arm
+from ttrl.kinematics._fast import joint_frame
 
 # Largest spacing of the checked points along a link [m]: the clearance changes at most as
 # fast as the point moves along the link, so a touch between two points is missed only if it
@@ -72,14 +73,9 @@ class CrashCheck:
                 w[k], w[k + 1] = 1.0 - lam, lam
                 rows.append(w)
         self.weights = torch.stack(rows)  # [P, n + 1]
-        # The CPU kernel's constants: DH rows, base and tool transforms, each point's
-        # segment start and fraction along it.
-        self._dh = np.array([[r.d, r.theta_offset, r.a, r.alpha] for r in arm.dh])
-        base_pos, base_rot = (x.to(torch.float64) for x in arm.base_pose)
-        base = np.eye(4)
-        base[:3, :3], base[:3, 3] = base_rot.numpy(), base_pos.numpy()
-        self._base = base
-        self._tool = arm.racket_offset.numpy().copy()
+        # The CPU kernel's constants: the arm's world-frame chain constants (its FK kernel's),
+        # each point's segment start and fraction along it.
+        self._chain = arm.chain_constants("world")
         seg = (self.weights > 0).to(torch.int64).argmax(-1)  # first non-zero weight
         self._seg = seg.numpy().astype(np.int64)
         self._lam = self.weights.gather(1, (seg + 1).unsqueeze(-1)).squeeze(-1).numpy().copy()
@@ -97,8 +93,9 @@ class CrashCheck:
         tb = self.table
         if use_kernels(q):
             out = np.empty(q.shape[0])
+            k = self._chain
             _clearance_kernel(
-                np.ascontiguousarray(q.numpy()), self._dh, self._base, self._tool, self._seg,
+                np.ascontiguousarray(q.numpy()), k.offset, k.rows, k.tool, k.start, self._seg,
                 self._lam, tb.half_length, tb.half_width, tb.height, self.link_radius,
                 self.arm.racket_radius, 0.5 * self.arm.racket_thickness, out,
             )  # fmt: skip
@@ -178,41 +175,37 @@ class CrashCheck:
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _clearance_kernel(q, dh, base, tool, seg, lam, hl, hw, top, link_r, racket_r, half_t, out):
-    """:meth:`CrashCheck.torch_clearance` per sample ``q [M, n]`` into ``out [M]``: the DH
-    chain from ``base`` (rows ``dh [n, 4]`` = d, theta offset, a, alpha; standard DH
-    ``Rz Tz Tx Rx``), the link points ``seg, lam [P]`` (start of the segment between link
-    points ``seg`` and ``seg + 1``, fraction ``lam`` along it) and the racket disc of
-    ``tool``."""
-    n = dh.shape[0]
+def _clearance_kernel(
+    q, offset, rows, tool, start, seg, lam, hl, hw, top, link_r, racket_r, half_t, out
+):  # pragma: no cover - numba
+    """:meth:`CrashCheck.torch_clearance` per sample ``q [M, n]`` into ``out [M]``: the arm's
+    DH chain (:func:`ttrl.kinematics._fast.joint_frame` with the arm's world-frame
+    ``ChainConstants``: theta ``offset``, ``rows``, ``tool``, ``start``), the link points
+    ``seg, lam [P]`` (start of the segment between link points ``seg`` and ``seg + 1``,
+    fraction ``lam`` along it) and the racket disc. Fused per sample (FK and clearance in one
+    pass): 4-5x the arm's FK kernel followed by array arithmetic on [P, 3, M] points."""
+    n = rows.shape[0]
     pts = np.empty((n + 1, 3))
-    t = np.empty((4, 4))
-    nt = np.empty((4, 4))
     for m in range(q.shape[0]):
-        t[:, :] = base
+        o0, o1, o2 = start[0, 0], start[0, 1], start[0, 2]
+        x0, x1, x2 = start[1, 0], start[1, 1], start[1, 2]
+        y0, y1, y2 = start[2, 0], start[2, 1], start[2, 2]
+        z0, z1, z2 = start[3, 0], start[3, 1], start[3, 2]
         for i in range(n):
-            th = q[m, i] + dh[i, 1]
-            ct, st = math.cos(th), math.sin(th)
-            ca, sa = math.cos(dh[i, 3]), math.sin(dh[i, 3])
-            d, a = dh[i, 0], dh[i, 2]
-            for r in range(3):
-                t0, t1, t2 = t[r, 0], t[r, 1], t[r, 2]
-                nt[r, 0] = t0 * ct + t1 * st
-                nt[r, 1] = -t0 * st * ca + t1 * ct * ca + t2 * sa
-                nt[r, 2] = t0 * st * sa - t1 * ct * sa + t2 * ca
-                nt[r, 3] = t0 * a * ct + t1 * a * st + t2 * d + t[r, 3]
-            t[:3, :] = nt[:3, :]
-            for r in range(3):
-                pts[i, r] = t[r, 3]
-        # Racket frame: t @ tool.
-        c = np.empty(3)
-        nz = 0.0
-        for r in range(3):
-            c[r] = t[r, 0] * tool[0, 3] + t[r, 1] * tool[1, 3] + t[r, 2] * tool[2, 3] + t[r, 3]
-            pts[n, r] = c[r]
-        nz = abs(t[2, 0] * tool[0, 2] + t[2, 1] * tool[1, 2] + t[2, 2] * tool[2, 2])
-        low = c[2] - racket_r * math.sqrt(max(1.0 - nz * nz, 0.0)) - half_t * nz
-        rim_xy = max(abs(c[0]) - hl, abs(c[1]) - hw) - racket_r
+            th = q[m, i] + offset[i]
+            o0, o1, o2, x0, x1, x2, y0, y1, y2, z0, z1, z2 = joint_frame(
+                o0, o1, o2, x0, x1, x2, y0, y1, y2, z0, z1, z2, rows[i], math.cos(th), math.sin(th)
+            )
+            pts[i, 0], pts[i, 1], pts[i, 2] = o0, o1, o2
+        # Racket centre and normal's z: the tool frame (rows of ``tool``: along x, y, z of
+        # DH frame n; columns: the tool's axes and origin).
+        c0 = o0 + tool[0, 3] * x0 + tool[1, 3] * y0 + tool[2, 3] * z0
+        c1 = o1 + tool[0, 3] * x1 + tool[1, 3] * y1 + tool[2, 3] * z1
+        c2 = o2 + tool[0, 3] * x2 + tool[1, 3] * y2 + tool[2, 3] * z2
+        pts[n, 0], pts[n, 1], pts[n, 2] = c0, c1, c2
+        nz = abs(tool[0, 2] * x2 + tool[1, 2] * y2 + tool[2, 2] * z2)
+        low = c2 - racket_r * math.sqrt(max(1.0 - nz * nz, 0.0)) - half_t * nz
+        rim_xy = max(abs(c0) - hl, abs(c1) - hw) - racket_r
         best = max(rim_xy, low - top)
         for p in range(seg.shape[0]):
             k, lm = seg[p], lam[p]

@@ -95,6 +95,22 @@ def chain(
     return pos, rot, (jac if jacobian else None), (pts if links else None)
 
 
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def joint_frame(o0, o1, o2, x0, x1, x2, y0, y1, y2, z0, z1, z2, row, c, s):  # pragma: no cover
+    """The standard DH step of one joint, the arm's one DH recurrence for compiled code:
+    frame i-1 (origin ``o``, axes ``x, y, z`` as scalars, in the output frame) -> frame i
+    through ``Rz(theta) Tz(d) Tx(a) Rx(alpha)``, with ``row = (d, a, cos alpha, sin alpha)``
+    (:class:`ChainConstants`) and ``c, s`` = cos, sin of theta (joint angle + offset). Returns
+    frame i's ``o, x, y, z`` (12 scalars). Numba inlines it: the scalars stay in registers."""
+    d, a, ca, sa = row[0], row[1], row[2], row[3]
+    xn0, xn1, xn2 = x0 * c + y0 * s, x1 * c + y1 * s, x2 * c + y2 * s
+    yr0, yr1, yr2 = y0 * c - x0 * s, y1 * c - x1 * s, y2 * c - x2 * s
+    o0, o1, o2 = o0 + d * z0 + a * xn0, o1 + d * z1 + a * xn1, o2 + d * z2 + a * xn2
+    y0, y1, y2 = ca * yr0 + sa * z0, ca * yr1 + sa * z1, ca * yr2 + sa * z2
+    z0, z1, z2 = ca * z0 - sa * yr0, ca * z1 - sa * yr1, ca * z2 - sa * yr2
+    return o0, o1, o2, xn0, xn1, xn2, y0, y1, y2, z0, z1, z2
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _chain_kernel(cos, sin, rows, tool, start, pos, rot, jac, pts):  # pragma: no cover - numba
     """:func:`chain` per row: ``cos, sin [n, B]`` of the DH angles into ``pos``, ``rot``, and
@@ -113,14 +129,9 @@ def _chain_kernel(cos, sin, rows, tool, start, pos, rot, jac, pts):  # pragma: n
             # Joint j turns about z_{j-1} through o_{j-1}.
             zs[j, 0], zs[j, 1], zs[j, 2] = z0, z1, z2
             os[j, 0], os[j, 1], os[j, 2] = o0, o1, o2
-            d, a, ca, sa = rows[j, 0], rows[j, 1], rows[j, 2], rows[j, 3]
-            c, s = cos[j, b], sin[j, b]
-            xn0, xn1, xn2 = x0 * c + y0 * s, x1 * c + y1 * s, x2 * c + y2 * s
-            yr0, yr1, yr2 = y0 * c - x0 * s, y1 * c - x1 * s, y2 * c - x2 * s
-            o0, o1, o2 = o0 + d * z0 + a * xn0, o1 + d * z1 + a * xn1, o2 + d * z2 + a * xn2
-            x0, x1, x2 = xn0, xn1, xn2
-            y0, y1, y2 = ca * yr0 + sa * z0, ca * yr1 + sa * z1, ca * yr2 + sa * z2
-            z0, z1, z2 = ca * z0 - sa * yr0, ca * z1 - sa * yr1, ca * z2 - sa * yr2
+            o0, o1, o2, x0, x1, x2, y0, y1, y2, z0, z1, z2 = joint_frame(
+                o0, o1, o2, x0, x1, x2, y0, y1, y2, z0, z1, z2, rows[j], cos[j, b], sin[j, b]
+            )
             if want_pts:
                 pts[j, 0, b], pts[j, 1, b], pts[j, 2, b] = o0, o1, o2
         t = tool

@@ -24,7 +24,7 @@ from ttrl.config import structured
 from ttrl.frames import rpy_to_matrix
 from ttrl.kinematics import _fast
 from ttrl.kinematics.config import RobotConfig
-from ttrl.kinematics.dh import DHRow, dh_lever_bounds, row_tail
+from ttrl.kinematics.dh import DHRow, dh_lever_bounds, positive, row_tail
 from ttrl.kinematics.urdf import build_urdf, joint_origins
 from ttrl.numerics import fast_paths_enabled, use_fast
 from ttrl.numerics.xp import TORCH
@@ -54,14 +54,6 @@ def _floats(value: Any, field: str, n: int | None = None) -> list[float]:
     if not all(math.isfinite(v) for v in out):
         raise ValueError(f"config field {field!r} must be finite, got {out}")
     return out
-
-
-def _positive(value: Any, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{field} must be a positive number, got {value!r}")
-    if value <= 0:
-        raise ValueError(f"{field} must be a positive number, got {value!r}")
-    return float(value)
 
 
 def _as_tensor_1d(value: Any, name: str, n: int) -> torch.Tensor:
@@ -156,9 +148,9 @@ class Arm:
         self._base_rotation = rpy_to_matrix(_as_tensor_1d(base_rpy, "base_rpy", 3))
         racket_pos = _as_tensor_1d(racket_position, "racket_position", 3)
         self._tool = _transform(racket_pos, _as_tensor_1d(racket_rpy, "racket_rpy", 3))
-        self._racket_radius = _positive(racket_radius, "racket_radius")
-        self._racket_thickness = _positive(racket_thickness, "racket_thickness")
-        self._link_radius = _positive(link_radius, "link_radius")
+        self._racket_radius = positive(racket_radius, "racket_radius")
+        self._racket_thickness = positive(racket_thickness, "racket_thickness")
+        self._link_radius = positive(link_radius, "link_radius")
         names = [f"joint_{i + 1}" for i in range(n)] if joint_names is None else list(joint_names)
         if (
             len(names) != n
@@ -221,7 +213,7 @@ class Arm:
             raise ValueError(
                 f"config field 'velocity_limits_deg_s' must be positive, got {vel_deg}"
             )
-        scale = _positive(cfg["velocity_scale"], "config field 'velocity_scale'")
+        scale = positive(cfg["velocity_scale"], "config field 'velocity_scale'")
         vel_deg = [v * scale for v in vel_deg]
         home = [math.radians(v) for v in _floats(cfg["home_deg"], "home_deg", n)]
         if not all(lo <= h <= hi for h, (lo, hi) in zip(home, limits, strict=True)):
@@ -384,9 +376,10 @@ class Arm:
         chain = pk.Chain(root, dtype=dtype, device=device)
         return pk.SerialChain(chain, "racket", dtype=dtype, device=device)
 
-    def _chain_constants(self, frame: str) -> _fast.ChainConstants:
-        """The fast path's constants with frame 0 placed in the ``"base"`` or ``"world"``
-        frame."""
+    def chain_constants(self, frame: str) -> _fast.ChainConstants:
+        """The compiled FK kernel's constants with frame 0 placed in the ``"base"`` or
+        ``"world"`` frame (for compiled code that runs the arm's DH chain,
+        :func:`ttrl.kinematics._fast.joint_frame`: the IK loop, the crash check)."""
         return self._fast_consts[frame]
 
     def _limit_tensors(

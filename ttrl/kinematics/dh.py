@@ -12,8 +12,19 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
+
+
+def positive(value: Any, field: str) -> float:
+    """``value`` as a float if it is a finite number > 0 (not a bool), else ``ValueError``
+    naming ``field``: the check of the arm's sizes and the IK's tolerances."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"{field} must be a positive number, got {value!r}")
+    if value <= 0:
+        raise ValueError(f"{field} must be a positive number, got {value!r}")
+    return float(value)
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ import torch
 
 from ttrl.frames import rpy_to_matrix
 from ttrl.kinematics import _fast
-from ttrl.kinematics.dh import so3_log
+from ttrl.kinematics.dh import positive, so3_log
 from ttrl.numerics import xp as array_ops
 from ttrl.numerics.xp import NUMPY, TORCH, use_numpy
 
@@ -39,19 +39,11 @@ _STALL_RATIO = 0.9
 Chain = Callable[[Any, Any], tuple[Any, Any, Any]]
 
 
-def _positive(value: Any, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{field} must be a positive number, got {value!r}")
-    if value <= 0:
-        raise ValueError(f"{field} must be a positive number, got {value!r}")
-    return float(value)
-
-
 def _pose_and_jacobian(arm: Arm, device: torch.device) -> Chain:
     """The IK loop's pose + Jacobian in coordinate-major layout (:func:`_fast.chain`'s): the
     fast kernel for numpy and CPU torch arrays (IK carries no gradients), the reference
     (pytorch-kinematics) on other devices or on the reference path."""
-    consts = arm._chain_constants("base")
+    consts = arm.chain_constants("base")
     fast_cpu = device.type == "cpu" and arm.fast_path_enabled()
 
     def chain(q: Any, xp: Any) -> tuple[Any, Any, Any]:
@@ -221,7 +213,7 @@ def solve(
         ("damping", damping),
         ("max_step", max_step),
     ):
-        _positive(value, field)
+        positive(value, field)
     out_dtype, device = pos.dtype, pos.device
     dtype = torch.float64
     B = math.prod(batch)
