@@ -123,6 +123,8 @@ class VisionObserver:
         self.cfg = cfg
         self.pipeline = StereoPipeline(cfg.stereo, model)
         self.stats: Counter[str] = Counter()
+        # The last call's tracker states (pos [N, 3], vel [N, 3] at times [N]; NaN: lost).
+        self.track: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def observe(self, sim: Simulated, launch: Launch, generator: torch.Generator) -> Observation:
         """The observations of ``launch``'s balls (float64, on ``launch``'s device)."""
@@ -134,6 +136,7 @@ class VisionObserver:
         first, phase = f0 + (f1 - f0) * u[:, 0], p0 + (p1 - p0) * u[:, 1]
         times = np.zeros((n, v.n_obs))
         pos = np.full((n, v.n_obs, 3), np.nan)
+        track = (np.full((n, 3), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan))
         todo = np.arange(n)
         for factor in (1, 3):
             if todo.size == 0:
@@ -147,9 +150,16 @@ class VisionObserver:
                 m = len(seq.times)
                 if m >= v.n_obs or factor == 3:
                     times[i], pos[i] = self._fill(seq, t_a[j], v.n_obs)
+                    # Frames the pipeline looked at and the ones it turned into samples.
+                    self.stats["frames"] += len(seq.status)
+                    self.stats["accepted"] += sum(s in ("init", "updated") for s in seq.status)
+                    if len(seq.frame_times):
+                        track[0][i], track[1][i] = seq.track_pos, seq.track_vel
+                        track[2][i] = seq.frame_times[-1]
                 else:
                     short.append(i)
             todo = np.asarray(short, dtype=int)
+        self.track = track
         t = torch.as_tensor(times, dtype=torch.float64)
         p = torch.as_tensor(pos, dtype=torch.float64)
         seen = torch.isfinite(p).all(-1).all(-1)
@@ -206,3 +216,57 @@ class VisionObserver:
         tt, pp = tr.t.numpy() + t0, tr.pos[0].numpy()
         extra = np.stack([np.interp(later, tt, pp[:, d]) for d in range(3)], -1)
         return np.concatenate([seq.times, later]), np.concatenate([seq.pos, extra])
+
+
+def measure_observations(cfg: EnvConfig, n: int, seed: int) -> dict[str, np.ndarray]:
+    """The vision pipeline's observations of ``n`` launches of ``cfg.launch`` (torch
+    backend's flight as the truth) against the truth, for ``experiments/calibrate_vision.py``.
+
+    Returns arrays: ``err [n, n_obs, 3]`` observed - true positions [m]; ``est_pos_err``,
+    ``est_vel_err [n, 3]`` of the polynomial estimate at the last sample; ``kf_pos_err``,
+    ``kf_vel_err [n, 3]`` of the tracker's state at its last frame; ``frames``,
+    ``accepted`` (counts of processed frames and accepted samples); ``times [n, n_obs]``;
+    ``true [n, n_obs, 3]``.
+    """
+    from dataclasses import replace
+
+    from ttrl.envs.launch import sample_launch
+    from ttrl.envs.torch_sim import TorchSimulator
+    from ttrl.kinematics import Arm
+    from ttrl.physics import predict
+
+    cfg = replace(cfg, observation="vision")
+    model = cfg.ball_model()
+    gen = torch.Generator().manual_seed(seed)
+    launch = sample_launch(n, cfg.launch, model, gen)
+    sim = TorchSimulator(Arm.default(), model, cfg)
+    observer = VisionObserver(cfg, model)
+    obs = observer.observe(sim, launch, gen)
+    true = sim.observe(launch, obs.times)
+    assert observer.track is not None
+    kf_pos, kf_vel, kf_t = observer.track
+    # True states at the last sample and at the tracker's last frame (eq. 1, RK4).
+    horizon = float(max(np.nanmax(kf_t), float(obs.times.max()))) + 0.01
+    traj = predict(launch.pos, launch.vel, horizon, 5e-4, model)
+    tt = traj.t.numpy()
+
+    def state_at(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = np.stack([[np.interp(t[i], tt, traj.pos[i, :, d].numpy()) for d in range(3)]
+                      for i in range(n)])  # fmt: skip
+        v_ = np.stack([[np.interp(t[i], tt, traj.vel[i, :, d].numpy()) for d in range(3)]
+                       for i in range(n)])  # fmt: skip
+        return p, v_
+
+    p_now, v_now = state_at(obs.t_now.numpy())
+    p_kf, v_kf = state_at(np.nan_to_num(kf_t))
+    return {
+        "err": (obs.pos - true).numpy(),
+        "times": obs.times.numpy(),
+        "true": true.numpy(),
+        "est_pos_err": obs.est_pos.numpy() - p_now,
+        "est_vel_err": obs.est_vel.numpy() - v_now,
+        "kf_pos_err": kf_pos - p_kf,
+        "kf_vel_err": kf_vel - v_kf,
+        "frames": np.array(observer.stats["frames"]),
+        "accepted": np.array(observer.stats["accepted"]),
+    }
