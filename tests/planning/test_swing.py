@@ -207,11 +207,16 @@ def test_invalid_q_init_and_unreachable_pose(arm: Arm) -> None:
     assert int(plan.reason[1]) == PlanStatus.IK_FAILED
     # An infeasible row with an invalid q_init still reports the start it was given.
     assert torch.equal(plan.q_init[0], q0[0])
-    # One with a NaN in it reports the home pose, the whole row (documented in SwingPlan).
+    # One with a NaN in it reports NaN, the whole row, never another pose such as home
+    # (documented in SwingPlan): a consumer cannot hold a made-up start.
     q0[2, 3] = float("nan")
     plan = plan_swing(arm, q0, act)
     assert int(plan.reason[2]) == PlanStatus.NON_FINITE_INPUT
-    assert torch.equal(plan.q_init[2], arm.home.to(torch.float64))
+    assert bool(plan.q_init[2].isnan().all()) and bool(plan.q_hit[2].isnan().all())
+    q, qd, _ = plan.sample(torch.tensor([0.0, 0.1, 5.0], dtype=torch.float64))
+    assert bool(q[2].isnan().all())
+    # The other rows are untouched by it.
+    assert bool(q[:2].isfinite().all()) and torch.equal(plan.q_init[0], q0[0])
 
 
 def test_table_clearance_refuses_a_racket_low_over_the_table(arm: Arm) -> None:

@@ -64,11 +64,16 @@ def _check(plan, q0: torch.Tensor) -> None:
     B = plan.batch_size
     assert plan.reason.shape == (B,) and plan.feasible.shape == (B,)
     assert torch.equal(plan.feasible, plan.reason == PlanStatus.OK)
-    assert bool(torch.isfinite(plan.coeffs).all()) and bool(torch.isfinite(plan.sigma).all())
+    # Rows given a non-finite q_init report it (NaN), never a made-up start; all others are
+    # finite.
+    known = q0.isfinite().all(-1)
+    assert bool(torch.isfinite(plan.coeffs[known]).all()) and bool(torch.isfinite(plan.sigma).all())
+    assert bool(plan.q_init[~known].isnan().all()) and not bool(plan.feasible[~known].any())
     end = float(plan.duration.max()) if B else 0.0
     t = torch.arange(0.0, end + 0.002, 0.001, dtype=torch.float64)
     q, qd, _ = plan.sample(t)
-    assert bool(torch.isfinite(q).all()) and bool(torch.isfinite(qd).all())
+    assert bool(torch.isfinite(q[known]).all()) and bool(torch.isfinite(qd).all())
+    assert bool(q[~known].isnan().all())
     feas = plan.feasible
     if bool(feas.any()):
         qf, qdf = q[feas], qd[feas]  # [F, N, 6]
@@ -83,7 +88,8 @@ def _check(plan, q0: torch.Tensor) -> None:
     for i in (~feas).nonzero().squeeze(-1).tolist():
         assert int(plan.reason[i]) != PlanStatus.OK
         PlanStatus.name_of(int(plan.reason[i]))  # a known code
-        assert bool((q[i] == plan.q_init[i]).all()) and bool((qd[i] == 0).all())
+        assert bool((qd[i] == 0).all())
+        assert bool((q[i] == plan.q_init[i]).all()) or bool(q[i].isnan().all())
         if bool(torch.isfinite(q0[i]).all()):
             assert torch.equal(plan.q_init[i], q0[i])
 

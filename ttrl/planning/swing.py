@@ -5,7 +5,8 @@ Pipeline per row, all rows at once:
   -> forward and backward quintics (eq. 6, Table I) -> time scaling sigma
   -> checks on the whole swept trajectory (beyond the paper).
 A row that fails anywhere is infeasible, carries a :class:`PlanStatus` and
-holds ``q_init`` (the arm does not move). Nothing raises inside a batch.
+holds ``q_init`` (the arm does not move; NaN where the given ``q_init`` was not finite).
+Nothing raises inside a batch.
 """
 
 from __future__ import annotations
@@ -107,9 +108,10 @@ class SwingPlan:
     """A planned swing for a batch of arms; times are seconds since plan start.
 
     Attributes:
-        q_init: ``[B, 6]`` start (and end) configuration [rad]. A row whose given
-            q_init was not finite reports ``arm.home`` here (NON_FINITE_INPUT): the arm's
-            true position is unknown, so a controller must refuse that row, not hold it.
+        q_init: ``[B, 6]`` start (and end) configuration [rad], the one given. A row whose
+            given q_init was not finite (NON_FINITE_INPUT) keeps it: its ``q_init``,
+            ``q_hit``, ``coeffs`` and samples are NaN, so no consumer can mistake some other
+            pose for the arm's (unknown) position and hold it; a controller refuses the row.
         q_hit: ``[B, 6]`` configuration at the hit, eq. (4) [rad] (q_init if infeasible).
         qd_hit: ``[B, 6]`` joint velocity at the hit from eq. (5), before time
             scaling [rad/s]; the executed velocity at the hit is ``qd_hit / sigma``.
@@ -468,9 +470,10 @@ def _plan_swing(arm: Arm, q_init: torch.Tensor, action: HitAction, cfg: PlannerC
         args = (q0, q_hit, qd_hit, coeffs, phase_time, sigma, feasible, reason, cfg.safe)
         return SwingPlan(*args, hit_vel=hit_vel)
     reason = checks.reason(B, dev)
-    # Infeasible rows: a constant polynomial at q_init (stay where you are).
+    # Infeasible rows: a constant polynomial at q_init (stay where you are); a row whose
+    # q_init was not finite keeps it (NaN), never a made-up start such as the home pose.
     q_start = q_init.to(_DTYPE)
-    q_start = torch.where(q_start.isfinite().all(-1, keepdim=True), q_start, k.home)
+    q_start = torch.where(q_start.isfinite().all(-1, keepdim=True), q_start, math.nan)
     hold = torch.zeros_like(coeffs)
     hold[..., 0] = q_start.unsqueeze(1)
     f4 = feasible[:, None, None, None]

@@ -1,0 +1,255 @@
+"""Settings of the robot package (``conf/robot/*.yaml``'s ``supervisor``, ``controller``,
+``driver`` and ``camera`` blocks), as dataclasses with the checks of their values.
+
+Units: SI (m, s, rad/s) in code; a key ending in ``_deg`` / ``_deg_s`` is in degrees.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+from ttrl.config import check_keys
+
+T = TypeVar("T")
+
+
+def _finite(name: str, value: Any, lo: float = -math.inf, strict: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}: expected a number, got {value!r}") from err
+    if not math.isfinite(v) or v < lo or (strict and v == lo):
+        op = ">" if strict else ">="
+        raise ValueError(f"{name}: expected a finite number {op} {lo}, got {value!r}")
+    return v
+
+
+def from_mapping(cls: type[T], name: str, cfg: Mapping[str, Any] | None) -> T:
+    """``cls(**cfg)`` after checking the keys (a typo is an error naming ``name``)."""
+    cfg = {} if cfg is None else dict(cfg)
+    check_keys(name, cfg, {f.name for f in dataclasses.fields(cls)})  # type: ignore[arg-type]
+    return cls(**cfg)
+
+
+@dataclass
+class SupervisorConfig:
+    """What :class:`robot.supervisor.SafetySupervisor` lets through to the motors.
+
+    The supervisor is the backstop, not the planner: its limits are those of physical
+    contact and of the motors, a little looser than the planner's comfortable margins
+    (``ttrl.planning.PlannerConfig``: 10 cm racket / 5 cm link table clearance), so a plan the
+    planner accepts passes and a command that would touch something does not.
+
+    Attributes:
+        rate: command rate the step limit refers to [Hz] (the controller's 200 Hz).
+        position_margin_deg: every joint stays this far inside the arm's position limits
+            (``conf/robot/paper_arm.yaml``) [deg]; plans reaching closer are refused before
+            they start, so the margin costs a missed ball, never an e-stop mid-swing.
+        velocity_factor: the velocity feed-forward may reach this fraction of the joint
+            speed limits (1: the motors' rated speeds, which time scaling keeps to).
+        step_factor: largest change of a joint's command between two commands, as a
+            fraction of its speed limit times the command period (1.1: the limit plus 10 %
+            for the waypoints' sampling).
+        max_tracking_error_deg: largest |measured - commanded| joint angle [deg]: a joint
+            that lags or sticks trips it (the motors' 5 ms lag gives < 2 deg at full speed).
+        max_measured_speed_factor: a measured joint speed above this times its limit stops
+            the arm (a runaway joint or a corrupted reading).
+        racket_table_clearance: racket centre above the table top while within the
+            footprint grown by the racket radius [m]; the racket radius (7.5 cm), so the disc's
+            rim cannot reach the table whatever its tilt.
+        link_table_clearance: the same for every point of the links' centre lines [m]
+            (checked every 2.5 cm, each widened by half that).
+        floor_clearance: every checked point above the floor [m].
+        base_radius: keep-out cylinder around joint 1's axis for the racket (plus the racket
+            radius) and the forearm and wrist [m] (the shoulder and upper arm sit on it).
+        base_height: its top above the base origin [m].
+        max_reach: racket centre at most this far from the base origin [m]; the planner's
+            95 cm hit-point limit plus the follow-through after the hit (III-D).
+        vision_timeout: during a stroke, the longest time without a ball sample [s] (50 ms:
+            three frames of the paper's 63 Hz vision).
+        feedback_timeout: the longest time without a joint-state reply while enabled [s].
+        heartbeat_timeout: the longest gap between two supervisor ticks (the control loop
+            is alive) [s]; the motor side has its own watchdog (``driver.watchdog``).
+    """
+
+    rate: float = 200.0
+    position_margin_deg: float = 1.0
+    velocity_factor: float = 1.0
+    step_factor: float = 1.1
+    max_tracking_error_deg: float = 15.0
+    max_measured_speed_factor: float = 1.25
+    racket_table_clearance: float = 0.075
+    link_table_clearance: float = 0.035
+    floor_clearance: float = 0.05
+    base_radius: float = 0.10
+    base_height: float = 0.30
+    max_reach: float = 1.15
+    vision_timeout: float = 0.05
+    feedback_timeout: float = 0.015
+    heartbeat_timeout: float = 0.05
+
+    def __post_init__(self) -> None:
+        _finite("supervisor.rate", self.rate, 0.0, strict=True)
+        for name in (
+            "position_margin_deg", "racket_table_clearance", "link_table_clearance",
+            "floor_clearance", "base_radius", "base_height",
+        ):
+            setattr(self, name, _finite(f"supervisor.{name}", getattr(self, name), 0.0))
+        for name in (
+            "velocity_factor", "step_factor", "max_tracking_error_deg",
+            "max_measured_speed_factor", "max_reach", "vision_timeout", "feedback_timeout",
+            "heartbeat_timeout",
+        ):
+            setattr(self, name, _finite(f"supervisor.{name}", getattr(self, name), 0.0, True))
+
+    @property
+    def period(self) -> float:
+        """Command period [s]."""
+        return 1.0 / self.rate
+
+    @classmethod
+    def from_mapping(cls, cfg: Mapping[str, Any] | None) -> SupervisorConfig:
+        return from_mapping(cls, "supervisor", cfg)
+
+
+@dataclass
+class ControllerConfig:
+    """The 200 Hz waypoint streamer (section IV-B).
+
+    Attributes:
+        rate: control and waypoint rate [Hz] (the paper's 200 Hz interpolation mode).
+        dry_run: plan and check every stroke but never enable the motors.
+        start_tolerance_deg: a plan must start within this of the measured joint angles.
+        overrun_factor: a loop iteration longer than this times the period is an overrun.
+        settle_time: hold the rest pose at least this long after a stroke [s].
+    """
+
+    rate: float = 200.0
+    dry_run: bool = False
+    start_tolerance_deg: float = 2.0
+    overrun_factor: float = 1.5
+    settle_time: float = 0.05
+
+    def __post_init__(self) -> None:
+        _finite("controller.rate", self.rate, 0.0, strict=True)
+        _finite("controller.start_tolerance_deg", self.start_tolerance_deg, 0.0, strict=True)
+        _finite("controller.overrun_factor", self.overrun_factor, 1.0)
+        _finite("controller.settle_time", self.settle_time, 0.0)
+        if not isinstance(self.dry_run, bool):
+            raise ValueError(f"controller.dry_run: expected a bool, got {self.dry_run!r}")
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate
+
+    @classmethod
+    def from_mapping(cls, cfg: Mapping[str, Any] | None) -> ControllerConfig:
+        return from_mapping(cls, "controller", cfg)
+
+
+@dataclass
+class DriverConfig:
+    """The joint-motor bus (``robot.drivers.serial_arm``).
+
+    Attributes:
+        kind: ``serial`` (pyserial, the motors' bus) | ``loopback`` (the simulated bus of
+            the tests) | ``twin`` (the PyBullet twin's bus).
+        port: serial device or pyserial URL (``/dev/ttyUSB0``, ``COM3``, ``rfc2217://...``).
+        baudrate: bits per second.
+        timeout: longest wait for a reply frame [s].
+        watchdog: the motor side stops when no frame arrived for this long [s]
+            (sent to the motors on enable; the host's heartbeat keeps it fed).
+        position_scale: joint angle units per rad on the wire (``protocol.py``).
+        velocity_scale: joint speed units per rad/s on the wire.
+    """
+
+    kind: str = "serial"
+    port: str = "/dev/ttyUSB0"
+    baudrate: int = 1_000_000
+    timeout: float = 0.003
+    watchdog: float = 0.05
+    position_scale: float = 1.0e5
+    velocity_scale: float = 1.0e4
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("serial", "loopback", "twin"):
+            raise ValueError(f"driver.kind: expected serial | loopback | twin, got {self.kind!r}")
+        _finite("driver.timeout", self.timeout, 0.0, strict=True)
+        _finite("driver.watchdog", self.watchdog, 0.0, strict=True)
+        _finite("driver.position_scale", self.position_scale, 0.0, strict=True)
+        _finite("driver.velocity_scale", self.velocity_scale, 0.0, strict=True)
+        baud = self.baudrate
+        if isinstance(baud, bool) or not isinstance(baud, int) or baud <= 0:
+            raise ValueError(f"driver.baudrate: expected a positive int, got {self.baudrate!r}")
+
+    @classmethod
+    def from_mapping(cls, cfg: Mapping[str, Any] | None) -> DriverConfig:
+        return from_mapping(cls, "driver", cfg)
+
+
+@dataclass
+class CameraConfig:
+    """One camera (``robot.drivers.camera``).
+
+    Attributes:
+        kind: ``opencv`` (``cv2.VideoCapture``: USB / V4L2 / a stream URL) | ``genicam``
+            (an industrial camera through ``harvesters``, the optional extra
+            ``pip install -e .[genicam]``) | ``replay`` (a recorded video) | ``twin``.
+        source: device index (opencv), the GenTL producer ``.cti`` file (genicam) or the
+            video file (replay).
+        serial: GenICam camera serial number (empty: the first camera found).
+        width, height: frame size [px] (the paper's 1280 x 800).
+        fps: frame rate [Hz] (the paper's 83); a replay's timestamps without a sidecar file.
+        exposure_us: exposure time [us] (the paper's 6.5 ms); 0 leaves the camera's own.
+    """
+
+    kind: str = "opencv"
+    source: str = "0"
+    serial: str = ""
+    width: int = 1280
+    height: int = 800
+    fps: float = 83.0
+    exposure_us: float = 6500.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("opencv", "genicam", "replay", "twin"):
+            raise ValueError(
+                f"camera.kind: expected opencv | genicam | replay | twin, got {self.kind!r}"
+            )
+        _finite("camera.fps", self.fps, 0.0, strict=True)
+        _finite("camera.exposure_us", self.exposure_us, 0.0)
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+                raise ValueError(f"camera.{name}: expected a positive int, got {v!r}")
+        self.source = str(self.source)
+
+    @classmethod
+    def from_mapping(cls, cfg: Mapping[str, Any] | None) -> CameraConfig:
+        return from_mapping(cls, "camera", cfg)
+
+
+@dataclass
+class RobotConfig:
+    """Everything of the hardware besides the arm's description (``ttrl.kinematics.Arm``)."""
+
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    driver: DriverConfig = field(default_factory=DriverConfig)
+    cameras: list[CameraConfig] = field(default_factory=list)
+
+    @classmethod
+    def from_mapping(cls, cfg: Mapping[str, Any] | None) -> RobotConfig:
+        cfg = {} if cfg is None else dict(cfg)
+        check_keys("robot hardware", cfg, {"supervisor", "controller", "driver", "cameras"})
+        cams = cfg.get("cameras") or []
+        return cls(
+            supervisor=SupervisorConfig.from_mapping(cfg.get("supervisor")),
+            controller=ControllerConfig.from_mapping(cfg.get("controller")),
+            driver=DriverConfig.from_mapping(cfg.get("driver")),
+            cameras=[CameraConfig.from_mapping(c) for c in cams],
+        )
