@@ -153,3 +153,38 @@ def test_matches_numpy_least_squares_per_row() -> None:
             c = np.linalg.lstsq(a, pos[i, :, axis], rcond=None)[0]
             np.testing.assert_allclose(p[i, axis].item(), c[0], rtol=0, atol=1e-9)
             np.testing.assert_allclose(v[i, axis].item(), c[1], rtol=1e-9, atol=1e-7)
+
+
+def test_estimate_ball_recovers_a_spinning_ball_on_uneven_stamps() -> None:
+    """Synthetic topspin balls (known state and spin), 7 samples at uneven stamps (gaps
+    6-30 ms), 1 mm noise: the state at the last sample within 4 stated sigmas, and the
+    stated sigmas match the spread over balls; spin across the flight recovered."""
+    from ttrl.physics import BallModel
+    from ttrl.physics.estimation import estimate_ball
+    from ttrl.physics.flight import predict_at
+
+    model = BallModel(lift=0.003)
+    g = torch.Generator().manual_seed(0)
+    b = 64
+    pos = torch.tensor([1.2, 0.0, 1.05], dtype=torch.float64).repeat(b, 1)
+    vel = torch.tensor([-5.0, 0.0, 0.8], dtype=torch.float64) + 0.3 * torch.randn(
+        b, 3, generator=g, dtype=torch.float64
+    )
+    spin = torch.tensor([0.0, -150.0, 0.0], dtype=torch.float64) + 40 * torch.randn(
+        b, 3, generator=g, dtype=torch.float64
+    )
+    gaps = 0.006 + 0.024 * torch.rand(b, 6, generator=g, dtype=torch.float64)
+    t = torch.cat([torch.zeros(b, 1, dtype=torch.float64), gaps.cumsum(1)], 1)
+    truth = predict_at(pos, vel, t, model, spin=spin)
+    meas = truth.pos + 1e-3 * torch.randn(truth.pos.shape, generator=g, dtype=torch.float64)
+    est = estimate_ball(t, meas, model, spin_mean=(0.0, -150.0, 0.0), spin_std=40.0, noise=1e-3)
+    want = torch.cat([truth.pos[:, -1], truth.vel[:, -1], truth.spin[:, -1]], -1)
+    got = torch.cat([est.pos, est.vel, est.spin], -1)
+    z = (got - want) / est.std
+    assert float(z.abs().max()) < 4.5
+    # The stated sigmas are right on average (a chi-square over balls and entries).
+    assert 0.6 < float(z.pow(2).mean()) < 1.5
+    # 7 samples see the spin across the flight better than the prior's 40 rad/s.
+    assert float(est.std[:, 8].mean()) < 40.0
+    with pytest.raises(ValueError, match=r"^t\b"):
+        estimate_ball(t * 1000, meas, model)

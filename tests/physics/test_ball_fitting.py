@@ -1,4 +1,6 @@
-"""fit_parameters (II-B-3) recovers known C_d and K_table from synthetic 63 Hz flights."""
+"""fit_parameters (II-B-3) recovers known parameters from synthetic flights (spinless and
+spinning, bounces included), reports its uncertainty and counts, and refuses bad input and
+energy-creating bounces."""
 
 from __future__ import annotations
 
@@ -6,7 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from ttrl.physics import BallModel, ObservedTrajectory, fit_parameters, synthetic_trajectories
+from ttrl.physics import (
+    BallModel,
+    ObservedTrajectory,
+    fit_parameters,
+    predict,
+    synthetic_trajectories,
+)
 
 
 def rel_errors(fit: BallModel, true: BallModel) -> np.ndarray:
@@ -20,32 +28,45 @@ def rel_errors(fit: BallModel, true: BallModel) -> np.ndarray:
         (BallModel(drag=0.12, k_table=(0.62, 0.78, -0.84)), 30, 2e-3, 1),
     ],
 )
-def test_recovers_known_parameters_within_5_percent(true, n, noise, seed) -> None:
-    """Start from the default model (C_d 0.1414, K (0.68, 0.72, -0.88)), i.e. 5-30 % off.
-    Over seeds the worst error seen was ~2 % (k_y, from the smallest velocities)."""
+def test_recovers_known_parameters_within_2_percent(true, n, noise, seed) -> None:
+    """Start from the default model (C_d 0.1414, K (0.68, 0.72, -0.88)), i.e. 5-30 % off;
+    the stated 1-sigma covers the error within 4 sigma and the residuals are the noise."""
     data = synthetic_trajectories(n, true, noise=noise, seed=seed)
     fit = fit_parameters(data)
-    err = rel_errors(fit, true)
-    assert err.max() < 0.05, (fit.drag, fit.k_table, err)
+    err = rel_errors(fit.model, true)
+    assert err.max() < 0.02, (fit.values, err)
+    truth = {
+        "drag": true.drag,
+        **{f"k_table_{a}": v for a, v in zip("xyz", true.k_table, strict=True)},
+    }
+    for name, v in truth.items():
+        assert abs(fit.values[name] - v) < 4 * fit.std[name] + 1e-4, (name, fit.values, fit.std)
+    # 3-D distance of isotropic noise: rms = sqrt(3) * noise.
+    assert fit.rms == pytest.approx(np.sqrt(3) * noise, rel=0.1)
+    assert fit.n_flights == n and fit.n_bounces == n
+    assert fit.n_samples == sum(len(d.t) for d in data)
     # Parameters not seen by table bounces are kept from the starting model.
-    assert fit.k_racket == BallModel().k_racket and fit.gravity == BallModel().gravity
+    assert fit.model.k_racket == BallModel().k_racket and fit.model.gravity == BallModel().gravity
 
 
-def test_synthetic_trajectories_are_63_hz_with_the_stated_noise() -> None:
-    true = BallModel(drag=0.15)
-    clean = synthetic_trajectories(12, true, noise=0.0, seed=3)
-    noisy = synthetic_trajectories(12, true, noise=2e-3, seed=3)
-    diffs = []
-    for c, n in zip(clean, noisy, strict=True):
-        np.testing.assert_allclose(np.diff(c.t.numpy()), 1 / 63.0, rtol=1e-9)
-        assert torch.equal(c.t, n.t)
-        diffs.append((n.pos - c.pos).numpy())
-        # Each flight bounces once on the robot's half: the lowest sample is near the table.
-        low = c.pos[int(c.pos[:, 2].argmin())]
-        assert float(low[0]) < 0 and float(low[2]) < true.contact_height + 0.06
-        assert 0.6 < float(c.t[-1]) < 1.05
-    d = np.concatenate(diffs)
-    assert abs(d.std() / 2e-3 - 1) < 0.1 and abs(d.mean()) < 3e-4
+def test_spinning_balls_lift_gravity_friction_and_spins() -> None:
+    """Topspin-like balls (~100 rad/s) with a Magnus lift and a Coulomb-capped bounce: the
+    fit recovers gravity, drag, lift, K_table and each flight's spin from positions."""
+    true = BallModel(drag=0.15, k_table=(0.7, 0.7, -0.9), lift=0.003, table_friction=0.25)
+    g = np.random.default_rng(1)
+    spin = np.stack([g.normal(0, 20, 8), g.normal(-100, 20, 8), g.normal(0, 20, 8)], 1)
+    data = synthetic_trajectories(8, true, noise=5e-4, seed=1, spin=torch.tensor(spin))
+    fit = fit_parameters(
+        data, BallModel(), fit=("gravity", "drag", "lift", "k_table", "table_friction")
+    )
+    m = fit.model
+    assert m.gravity == pytest.approx(true.gravity, rel=0.01)
+    assert m.drag == pytest.approx(true.drag, rel=0.05)
+    assert m.lift == pytest.approx(true.lift, rel=0.1)
+    np.testing.assert_allclose(m.k_table, true.k_table, atol=0.01)
+    # Spin perpendicular to the flight within 10 rad/s (along it only the bounce shows it).
+    assert np.abs(fit.states[:, 6:9] - spin)[:, 1].max() < 10.0
+    assert fit.n_bounces == 8 and fit.rms < 2e-3
 
 
 def test_without_bounces_k_is_kept_and_drag_fitted() -> None:
@@ -54,14 +75,44 @@ def test_without_bounces_k_is_kept_and_drag_fitted() -> None:
     # Only the pre-bounce part of each flight.
     pre = [ObservedTrajectory(d.t[:20], d.pos[:20]) for d in data]
     fit = fit_parameters(pre, BallModel(k_table=(0.7, 0.7, -0.9)))
-    assert fit.k_table == (0.7, 0.7, -0.9)
-    assert abs(fit.drag / 0.2 - 1) < 0.05
+    assert fit.model.k_table == (0.7, 0.7, -0.9) and fit.n_bounces == 0
+    assert np.isnan(fit.std["k_table_x"])
+    assert abs(fit.model.drag / 0.2 - 1) < 0.05
+
+
+def test_a_bounce_with_one_sample_after_it_counts() -> None:
+    """The old fitter needed 6 samples after the lowest one; now one is enough."""
+    true = BallModel(drag=0.15, k_table=(0.75, 0.65, -0.8))
+    data = synthetic_trajectories(12, true, noise=5e-4, seed=7)
+    cut = []
+    for d in data:
+        low = int(d.pos[:, 2].argmin())
+        cut.append(ObservedTrajectory(d.t[: low + 2], d.pos[: low + 2]))
+    fit = fit_parameters(cut, fit=("drag", "k_table_x", "k_table_z"))
+    assert fit.n_bounces == 12
+    assert fit.model.k_table[2] == pytest.approx(-0.8, abs=0.03)
+
+
+def test_an_energy_creating_bounce_is_refused() -> None:
+    """Flights sped up by 1.5x at the bounce (as if hit): K_z would be -1.35."""
+    model = BallModel(drag=0.1)
+    data = synthetic_trajectories(6, model, noise=0.0, seed=2)
+    hit = []
+    for d in data:
+        low = int(d.pos[:, 2].argmin()) + 1
+        t, p = d.t, d.pos
+        v = (p[low + 1] - p[low - 1]) / (t[low + 1] - t[low - 1])
+        after = predict(p[low : low + 1], 1.5 * v[None], float(t[-1] - t[low]), 1 / 63, model)
+        n = len(t) - low
+        hit.append(ObservedTrajectory(t, torch.cat([p[:low], after.pos[0, :n]])))
+    with pytest.raises(ValueError, match=r"^trajectories: the fitted table bounce creates energy"):
+        fit_parameters(hit)
 
 
 def test_accepts_tuples() -> None:
     data = synthetic_trajectories(6, BallModel(), noise=0.0, seed=5)
     fit = fit_parameters([(d.t.numpy(), d.pos.numpy()) for d in data])
-    assert rel_errors(fit, BallModel()).max() < 0.02
+    assert rel_errors(fit.model, BallModel()).max() < 0.01
 
 
 @pytest.mark.parametrize(
@@ -73,6 +124,7 @@ def test_accepts_tuples() -> None:
         ([(torch.arange(3.0).double(), torch.zeros(3, 3).double())], r"trajectories\[0\]"),
         ([(torch.arange(10.0).flip(0), torch.zeros(10, 3))], r"trajectories\[0\]\.t"),
         ([(torch.arange(10.0), torch.full((10, 3), float("nan")))], r"trajectories\[0\]\.pos"),
+        ([(torch.arange(10.0) * 16.0, torch.zeros(10, 3))], r"trajectories\[0\]\.t.*millisec"),
         (["abc"], r"trajectories\[0\]"),
     ],
 )
@@ -83,7 +135,13 @@ def test_bad_input_raises_value_error_naming_the_argument(trajectories, name) ->
 
 def test_bad_options_raise() -> None:
     data = synthetic_trajectories(2, BallModel(), noise=0.0, seed=6)
-    for kw, name in (({"sigma": 0.0}, "sigma"), ({"window": 2}, "window"), ({"model": 1}, "model")):
+    for kw, name in (
+        ({"noise": 0.0}, "noise"),
+        ({"init_window": -1.0}, "init_window"),
+        ({"fit": ("drag", "mass")}, "fit"),
+        ({"fit": "drag"}, "fit"),
+        ({"model": 1}, "model"),
+    ):
         with pytest.raises(ValueError, match=rf"^{name}\b"):
             fit_parameters(data, **kw)
     with pytest.raises(ValueError, match=r"^noise\b"):

@@ -173,7 +173,7 @@ def test_a_force_term_moves_the_fit_and_the_hit_point(monkeypatch: pytest.Monkey
     data = synthetic_trajectories(3, MODEL, noise=0.0, seed=3)
     arm = Arm.default()
     pos, vel = _launch()
-    before_fit = fit_parameters(data, MODEL)
+    before_fit = fit_parameters(data, MODEL).model
     before_hit = select_hit_point(pos, vel, arm, arm.home, MODEL)
     drag_only = dynamics.force_acceleration
 
@@ -182,7 +182,7 @@ def test_a_force_term_moves_the_fit_and_the_hit_point(monkeypatch: pytest.Monkey
         return fx + WIND[0], fy + WIND[1], fz + WIND[2]
 
     monkeypatch.setattr(dynamics, "force_acceleration", with_wind)
-    after_fit = fit_parameters(data, MODEL)
+    after_fit = fit_parameters(data, MODEL).model
     after_hit = select_hit_point(pos, vel, arm, arm.home, MODEL)
     assert abs(before_fit.drag - MODEL.drag) < 0.01  # noise-free data of MODEL
     assert abs(after_fit.drag - before_fit.drag) > 0.02

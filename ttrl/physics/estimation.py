@@ -1,12 +1,18 @@
-"""Initial ball state estimation from a few noisy positions (section II-B-2)."""
+"""Initial ball state estimation from a few noisy positions (section II-B-2).
+
+:func:`estimate_state` is the paper's polynomial fit; :func:`estimate_ball` fits the ball
+model itself (drag, spin, bounces) with the spin's uncertainty, on any time stamps.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 
 from ttrl.physics._checks import check_batch, check_increasing, check_like, check_tensor
+from ttrl.physics.model import BallModel
 
 # The paper estimates from seven measurements (II-B-2).
 N_SAMPLES = 7
@@ -83,3 +89,127 @@ def estimate_state(
             out_pos[axis] = coef[:, 0, j]
             out_vel[axis] = coef[:, 1, j] / span[:, 0]
     return torch.stack(out_pos, -1), torch.stack(out_vel, -1)
+
+
+@dataclass(frozen=True)
+class BallEstimate:
+    """A model-based state estimate at the latest sample (:func:`estimate_ball`).
+
+    Attributes:
+        pos [B, 3] [m], vel [B, 3] [m/s], spin [B, 3] [rad/s]: the state at ``t[:, -1]``.
+        cov: its covariance [B, 9, 9] (pos, vel, spin), from the Gauss-Newton Hessian of
+            the weighted residuals (the spin prior included).
+        rms: root mean square position residual per ball [B] [m].
+    """
+
+    pos: torch.Tensor
+    vel: torch.Tensor
+    spin: torch.Tensor
+    cov: torch.Tensor
+    rms: torch.Tensor
+
+    @property
+    def std(self) -> torch.Tensor:
+        """1-sigma of each state entry [B, 9]."""
+        return torch.diagonal(self.cov, dim1=-2, dim2=-1).clamp_min(0).sqrt()
+
+
+def estimate_ball(
+    t: torch.Tensor,
+    pos: torch.Tensor,
+    model: BallModel,
+    *,
+    spin_mean: torch.Tensor | Sequence[float] | None = None,
+    spin_std: float = 100.0,
+    noise: float = 2e-3,
+    iterations: int = 8,
+) -> BallEstimate:
+    """Ball state with spin at the latest sample from ``M >= 3`` positions at any time
+    stamps, by the model itself: the maximum a posteriori fit of the flight
+    (:func:`ttrl.physics.flight.predict_at`, eq. 1 with drag and Magnus, table bounces
+    included) to the samples, with a Gaussian prior on the spin (a ball's spin bends its
+    flight only by ``lift * w x v``, a few mm over 7 samples, so the prior carries the
+    spin seen before, e.g. the mean spin :func:`ttrl.physics.fit_parameters` found).
+
+    Gauss-Newton from the quadratic-fit state (and ``spin_mean``), each ball's 9 x 9
+    Jacobian by central finite differences in one batched :func:`predict_at` call.
+    With ``model.lift = 0`` the spin is unobservable and stays at its prior.
+
+    Args:
+        t: sample times [B, M] [s], strictly increasing per row (any spacing).
+        pos: measured positions [B, M, 3] [m], world frame, float64 advised.
+        model: the ball model.
+        spin_mean: prior mean spin [3] or [B, 3] [rad/s] (default 0).
+        spin_std: prior std of each spin component [rad/s].
+        noise: measurement noise std [m].
+        iterations: Gauss-Newton steps.
+
+    Returns:
+        :class:`BallEstimate` at ``t[:, -1]``.
+
+    Raises:
+        ValueError: naming the argument, as :func:`estimate_state`, or for a bad option.
+    """
+    from ttrl.physics._checks import check_model, check_positive, check_positive_int
+    from ttrl.physics.flight import MAX_QUERY_TIME, predict_at
+
+    t = check_tensor("t", t, (None, None))
+    pos = check_tensor("pos", pos, (None, t.shape[1], 3))
+    check_like(("t", "pos"), (t, pos))
+    b = check_batch(("t", "pos"), (t, pos))
+    model = check_model(model)
+    spin_std = check_positive("spin_std", spin_std)
+    noise = check_positive("noise", noise)
+    iterations = check_positive_int("iterations", iterations)
+    m = t.shape[1]
+    if m < 3:
+        raise ValueError(f"t: need M >= 3 samples, got M = {m}")
+    check_increasing("t", t)
+    rel = t - t[:, :1]
+    if float(rel[:, -1].max()) > MAX_QUERY_TIME:
+        raise ValueError("t: the samples span more than 10 s (milliseconds instead of seconds?)")
+    mean = (
+        torch.zeros(b, 3, dtype=t.dtype)
+        if spin_mean is None
+        else torch.as_tensor(spin_mean, dtype=t.dtype).expand(b, 3)
+    )
+    mean = check_tensor("spin_mean", mean.clone(), (b, 3))
+    # Start: quadratic fits of every axis at the first sample.
+    span = rel[:, -1:]
+    a_mat = fit_design(rel / span, 2)
+    coef = torch.linalg.lstsq(a_mat, pos).solution  # [B, 3, 3]: rows are powers
+    x = torch.cat((coef[:, 0], coef[:, 1] / span, mean), -1)  # [B, 9]
+    w_pos, w_spin = 1.0 / noise, 1.0 / spin_std
+    eps = torch.tensor([1e-5] * 3 + [1e-4] * 3 + [1e-2] * 3, dtype=t.dtype)
+
+    def residual(xs: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
+        """Weighted residuals [N, 3 M + 3] of states ``xs [N, 9]`` at their rows' times."""
+        out = predict_at(xs[:, :3], xs[:, 3:6], times, model, spin=xs[:, 6:])
+        meas = pos.repeat(xs.shape[0] // b, 1, 1)
+        r_p = ((out.pos - meas) * w_pos).reshape(xs.shape[0], -1)
+        r_w = (xs[:, 6:] - mean.repeat(xs.shape[0] // b, 1)) * w_spin
+        return torch.cat((r_p, r_w), -1)
+
+    times2 = rel.repeat(19, 1)
+    steps = torch.eye(9, dtype=t.dtype)
+    jtj = torch.empty(b, 9, 9, dtype=t.dtype)
+    for _ in range(iterations):
+        xs = torch.cat([x] + [x + eps[j] * steps[j] for j in range(9)]
+                       + [x - eps[j] * steps[j] for j in range(9)])  # fmt: skip
+        r = residual(xs, times2).reshape(19, b, -1)
+        jac = ((r[1:10] - r[10:19]) / (2 * eps).view(9, 1, 1)).permute(1, 2, 0)  # [B, R, 9]
+        jtj = jac.transpose(1, 2) @ jac
+        g = jac.transpose(1, 2) @ r[0].unsqueeze(-1)
+        x = x - torch.linalg.solve(jtj + 1e-9 * torch.eye(9, dtype=t.dtype), g).squeeze(-1)
+    cov0 = torch.linalg.inv(jtj)
+    # Carry the state and its covariance to the latest sample (its 9 x 9 flow Jacobian).
+    last = span.repeat(19, 1)
+    xs = torch.cat([x] + [x + eps[j] * steps[j] for j in range(9)]
+                   + [x - eps[j] * steps[j] for j in range(9)])  # fmt: skip
+    out = predict_at(xs[:, :3], xs[:, 3:6], last, model, spin=xs[:, 6:])
+    s = torch.cat((out.pos[:, 0], out.vel[:, 0], out.spin[:, 0]), -1).reshape(19, b, 9)
+    flow = ((s[1:10] - s[10:19]) / (2 * eps).view(9, 1, 1)).permute(1, 2, 0)  # [B, 9, 9]
+    cov = flow @ cov0 @ flow.transpose(1, 2)
+    r0 = residual(x, rel)[:, : 3 * m].reshape(b, m, 3) / w_pos
+    rms = r0.pow(2).sum(-1).mean(-1).sqrt()
+    return BallEstimate(s[0, :, :3], s[0, :, 3:6], s[0, :, 6:], cov, rms)

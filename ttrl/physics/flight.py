@@ -27,6 +27,7 @@ from ttrl.physics._checks import (
     check_tensor,
 )
 from ttrl.physics._fast import flight as fast
+from ttrl.physics._fast import spin as fast_spin
 from ttrl.physics.model import BallModel
 
 # Default largest internal RK4 step [s]: over 1.5 s at 10 ms RK4 is ~2e-8 m off (float64,
@@ -56,38 +57,66 @@ class BallTrajectory:
         vel: ball velocities [B, T, 3] [m/s].
         bounce: [B, T] bool, True at the first sample after each table bounce (a bounce in
             ``(t[i-1], t[i]]`` flags sample ``i``).
+        spin: ball angular velocities [B, T, 3] [rad/s] when :func:`predict` was given a
+            spin, else None.
     """
 
     t: torch.Tensor
     pos: torch.Tensor
     vel: torch.Tensor
     bounce: torch.Tensor
+    spin: torch.Tensor | None = None
 
 
-def _accel(vel: torch.Tensor, gravity: float, drag: float) -> torch.Tensor:
+def _accel(
+    vel: torch.Tensor, gravity: float, drag: float, lift: float = 0.0, decay: float = 0.0
+) -> torch.Tensor:
     """Eq. (1) (:func:`ttrl.physics.dynamics.acceleration`) for component-major ``vel [3, N]``.
 
+    A spinning ball's state is ``vel [6, N]`` (velocity, then spin): the rate is then
+    :func:`ttrl.physics.dynamics.spin_acceleration` and :func:`~ttrl.physics.dynamics.spin_rate`
+    stacked ``[6, N]``, and everything below that integrates ``vel`` carries the spin along.
     Component-major layout keeps every op a contiguous elementwise kernel (a norm over a
     trailing dim of size 3 is several times slower on CPU).
     """
-    return torch.stack(dynamics.acceleration(vel[0], vel[1], vel[2], gravity, drag))
+    if vel.shape[0] == 3:
+        return torch.stack(dynamics.acceleration(vel[0], vel[1], vel[2], gravity, drag))
+    v, w = vel.unbind(0)[:3], vel.unbind(0)[3:]
+    return torch.stack(
+        (*dynamics.spin_acceleration(*v, *w, gravity, drag, lift), *dynamics.spin_rate(*w, decay))
+    )
 
 
-def _table_bounce(vel: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-    """Eq. (2) for the table on component-major ``vel [3, N]``, ``k = k_table [3, 1]``."""
-    return torch.stack(dynamics.table_bounce(vel[0], vel[1], vel[2], k[0], k[1], k[2]))
+def _table_bounce(vel: torch.Tensor, k: torch.Tensor, model: BallModel) -> torch.Tensor:
+    """Eq. (2) for the table on component-major ``vel [3, N]``, ``k = k_table [3, 1]``; a
+    spinning ``vel [6, N]`` bounces by :func:`ttrl.physics.dynamics.contact_bounce` when the
+    model is spin-aware (``lift > 0``), else by eq. (2) with its spin kept (the paper's
+    spinless model: spin is carried but acts nowhere)."""
+    if vel.shape[0] == 3 or not model.spinning:
+        out = torch.stack(dynamics.table_bounce(vel[0], vel[1], vel[2], k[0], k[1], k[2]))
+        return out if vel.shape[0] == 3 else torch.cat((out, vel[3:]))
+    return torch.stack(
+        dynamics.contact_bounce(
+            *vel.unbind(0), k[0], k[1], k[2], model.friction_inv(), model.radius, model.inertia
+        )
+    )
 
 
-def _rk4(pos, vel, h, gravity: float, drag: float, k1=None):
-    """One classical RK4 step of eq. (1) on component-major ``pos, vel [3, N]``; ``h`` a
-    float or a per-column tensor [1, N], ``k1`` the acceleration at ``vel`` if known. The
-    acceleration depends on the velocity only, so the RK4 position average reduces to
-    ``x + h v + h^2/6 (k1 + k2 + k3)``."""
-    k1 = _accel(vel, gravity, drag) if k1 is None else k1
-    k2 = _accel(vel + (0.5 * h) * k1, gravity, drag)
-    k3 = _accel(vel + (0.5 * h) * k2, gravity, drag)
-    k4 = _accel(vel + h * k3, gravity, drag)
-    new_pos = pos + h * vel + (h * h / 6.0) * (k1 + k2 + k3)
+def _lin(vel: torch.Tensor) -> torch.Tensor:
+    """The linear velocity rows of a (possibly spinning, ``[6, N]``) state ``vel``."""
+    return vel if vel.shape[0] == 3 else vel[:3]
+
+
+def _rk4(pos, vel, h, gravity: float, drag: float, k1=None, lift: float = 0.0, decay=0.0):
+    """One classical RK4 step of eq. (1) on component-major ``pos, vel [3, N]`` (or a
+    spinning ``vel [6, N]``, :func:`_accel`); ``h`` a float or a per-column tensor [1, N],
+    ``k1`` the rate at ``vel`` if known. The rate depends on the velocity (and spin) only,
+    so the RK4 position average reduces to ``x + h v + h^2/6 (k1 + k2 + k3)``."""
+    k1 = _accel(vel, gravity, drag, lift, decay) if k1 is None else k1
+    k2 = _accel(vel + (0.5 * h) * k1, gravity, drag, lift, decay)
+    k3 = _accel(vel + (0.5 * h) * k2, gravity, drag, lift, decay)
+    k4 = _accel(vel + h * k3, gravity, drag, lift, decay)
+    new_pos = pos + h * _lin(vel) + (h * h / 6.0) * _lin(k1 + k2 + k3)
     new_vel = vel + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
     return new_pos, new_vel
 
@@ -132,6 +161,8 @@ def _hops(p, v, r, k, model: BallModel):
     rest = r >= period / (1.0 - q)  # all hops done
     ratio = _hi(_lo(1.0 - r * (1.0 - q) / _lo(period, 1e-30), 1e-30), 1.0)
     n = torch.where(rest, 0.0 * r, torch.floor(torch.log(ratio) / torch.log(q)))  # whole hops in r
+    # A spinning ball's spin rows ride along unchanged through the hops (a ball coming to
+    # rest within a step; its spin no longer moves it measurably).
     qn = q**n
     s = _lo(r - period * (1.0 - qn) / (1.0 - q), 0.0)  # time into the current hop
     vt = v[:2]
@@ -141,7 +172,10 @@ def _hops(p, v, r, k, model: BallModel):
     xy = torch.where(rest, p[:2] + vt * period / (1.0 - kq), xy)
     z = torch.where(rest, 0.0 * z + zc, z)
     # axis -2: r may carry a leading dim of sample times ([F, 1, n] -> [F, 3, n]).
-    new_v = torch.where(rest, 0.0 * v, torch.concatenate([vt * kt**n, vz_n - gm * s], axis=-2))
+    rows = [vt * kt**n, vz_n - gm * s]
+    if v.shape[0] == 6:
+        rows.append(v[3:] + 0.0 * s)
+    new_v = torch.where(rest, 0.0 * v, torch.concatenate(rows, axis=-2))
     return torch.concatenate([xy, z], axis=-2), new_v
 
 
@@ -151,8 +185,12 @@ def _surely_off(p0, v0, p1, h: float, model: BallModel):
     bounce. The path leaves the chord by at most ``|a| h^2 / 8``; ``|a|`` is bounded by
     :func:`ttrl.physics.dynamics.acceleration_bound` at ``|v0| + g h`` (the forces only
     slow the ball, gravity adds at most ``g h``), taken four times over as slack."""
-    speed = torch.sqrt((v0 * v0).sum(0)) + model.gravity * h
-    margin = dynamics.acceleration_bound(speed, model) * (0.5 * h * h) + 1e-6
+    v = _lin(v0)
+    speed = torch.sqrt((v * v).sum(0)) + model.gravity * h
+    bound = dynamics.acceleration_bound(speed, model)
+    if v0.shape[0] == 6:  # + |lift w x v| <= lift |w| |v| (the spin only decays)
+        bound = bound + model.lift * torch.sqrt((v0[3:] * v0[3:]).sum(0)) * speed
+    margin = bound * (0.5 * h * h) + 1e-6
     half = (model.table.half_length, model.table.half_width)
     off = None
     for c in (0, 1):
@@ -179,20 +217,20 @@ def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model)
     samples ``[(pos, vel)]`` at the interior fractions ``fracs`` of the step (cubic Hermite
     on the side of ``tau`` they fall on).
     """
-    zc, drag = model.contact_height, model.drag
+    zc, drag, sp = model.contact_height, model.drag, (model.lift, model.spin_decay)
     tau0 = _hi(_lo(_down_crossing(p0[2:3] - zc, v0[2:3], a0[2:3]), 0.0), h)
-    p, v = _rk4(p0, v0, tau0, g, drag, k1=a0)
-    a = _accel(v, g, drag)
+    p, v = _rk4(p0, v0, tau0, g, drag, a0, *sp)
+    a = _accel(v, g, drag, *sp)
     tau = _hi(_lo(tau0 + _down_crossing(p[2:3] - zc, v[2:3], a[2:3]), 0.0), h)
     d = tau - tau0
-    p = p + v * d + (0.5 * d * d) * a
+    p = p + _lin(v) * d + (0.5 * d * d) * _lin(a)
     v_in = v + a * d
     on = (torch.abs(p[0]) <= model.table.half_length) & (torch.abs(p[1]) <= model.table.half_width)
     flag = on & (v_in[2] < -_REST_SPEED)
-    v_out = torch.where(on, _table_bounce(v_in, k), v_in)
-    a_out = _accel(v_out, g, drag)
+    v_out = torch.where(on, _table_bounce(v_in, k, model), v_in)
+    a_out = _accel(v_out, g, drag, *sp)
     rest_h = h - tau
-    p_end, v_end = _rk4(p, v_out, rest_h, g, drag, k1=a_out)
+    p_end, v_end = _rk4(p, v_out, rest_h, g, drag, a_out, *sp)
     again = on & (p_end[2] < zc)
     # Skip the (rare) hop branch when nothing needs it, except on accelerators (no sync).
     hopping = p.device.type != "cpu" or bool(again.any())
@@ -201,18 +239,21 @@ def _bounce_in_step(p0, v0, a0, h: float, fracs: tuple[float, ...], g, k, model)
         p_hop, v_hop = _hops(p_c, v_out, rest_h, k, model)
         p_end = torch.where(again, p_hop, p_end)
         v_end = torch.where(again, v_hop, v_end)
-    a_end = _accel(v_end, g, drag)
+    a_end = _accel(v_end, g, drag, *sp)
     samples = []
     if fracs:
-        a_in = _accel(v_in, g, drag)
+        a_in = _accel(v_in, g, drag, *sp)
         t_pre = _lo(tau, 1e-30)
         t_post = _lo(rest_h, 1e-30)
         # All interior samples at once: times [F, 1, 1] broadcast to [F, 3, n] samples.
         t = torch.tensor(fracs, dtype=p0.dtype, device=p0.device).mul(h).view(-1, 1, 1)
         w = hermite_weights(_hi(t / t_pre, 1.0))
-        pre = (hermite(p0, v0, p, v_in, tau, w), hermite(v0, a0, v_in, a_in, tau, w))
+        pre = (
+            hermite(p0, _lin(v0), p, _lin(v_in), tau, w),
+            hermite(v0, a0, v_in, a_in, tau, w),
+        )
         w = hermite_weights(_lo((t - tau) / t_post, 0.0))
-        post_p = hermite(p, v_out, p_end, v_end, rest_h, w)
+        post_p = hermite(p, _lin(v_out), p_end, _lin(v_end), rest_h, w)
         post_v = hermite(v_out, a_out, v_end, a_end, rest_h, w)
         if hopping:
             p_hop, v_hop = _hops(p_c, v_out, _lo(t - tau, 0.0), k, model)
@@ -251,11 +292,11 @@ def _step_with_table(
     without autograd :func:`predict` runs the compiled kernel) only the crossing columns
     are gathered and handled.
     """
-    zc, drag = model.contact_height, model.drag
-    new_p, new_v = _rk4(p, v, h, g, drag, k1=a)
-    new_a = _accel(new_v, g, drag)
+    zc, drag, sp = model.contact_height, model.drag, (model.lift, model.spin_decay)
+    new_p, new_v = _rk4(p, v, h, g, drag, a, *sp)
+    new_a = _accel(new_v, g, drag, *sp)
     samples = [
-        (hermite(p, v, new_p, new_v, h, w), hermite(v, a, new_v, new_a, h, w))
+        (hermite(p, _lin(v), new_p, _lin(new_v), h, w), hermite(v, a, new_v, new_a, h, w))
         for w in map(hermite_weights, fracs)
     ]
     if sync_free:
@@ -304,6 +345,7 @@ def predict(
     substeps: int | None = None,
     resolve: torch.Tensor | int | None = None,
     max_step: float = MAX_STEP,
+    spin: torch.Tensor | None = None,
 ) -> BallTrajectory:
     """phi_ivp of section II-B-1: predict ball states with eq. (1) and table bounces by eq. (2).
 
@@ -320,6 +362,12 @@ def predict(
             sample when ``dt > max_step``.
         max_step: largest RK4 step [s] (default ``MAX_STEP``, 10 ms; ``COARSE_STEP``, 20 ms,
             for the simulators).
+        spin: initial angular velocities [B, 3] [rad/s] (None: the spinless model). Given,
+            the state carries the spin: the Magnus force (``model.lift``) and spin decay in
+            flight, the friction contact of the table bounce
+            (:func:`ttrl.physics.dynamics.contact_bounce`), and the trajectory has ``spin``;
+            it runs the torch loop (no compiled kernel). With zero spin and ``lift = 0`` or
+            no bounce it equals the spinless prediction (to round-off).
         resolve: None (default: every bounce), or the number of table bounces to apply per
             ball (an int or ``[B]`` int64, >= 0), for callers that stop reading a ball at a
             later bounce. Such a bounce is still flagged in ``bounce`` (its instant from the
@@ -339,8 +387,12 @@ def predict(
         ValueError: naming the argument, for wrong shapes, dtypes, NaN/inf or non-positive
             ``horizon``/``dt``/``substeps``.
     """
+    if spin is not None:
+        spin = _check_finite("spin", check_tensor("spin", spin, (None, 3), finite=False))
     plain = (
-        fast.plain_input(pos, vel, horizon, dt, model, substeps, max_step) if use_fast() else None
+        fast.plain_input(pos, vel, horizon, dt, model, substeps, max_step)
+        if use_fast() and spin is None
+        else None
     )
     if plain is None:  # anything but the common case, bad input included: the full checks
         pos = _check_finite("pos", check_tensor("pos", pos, (None, 3), finite=False))
@@ -353,16 +405,150 @@ def predict(
         if substeps is not None:
             substeps = check_positive_int("substeps", substeps)
         max_step = check_positive("max_step", max_step)
+        if spin is not None:
+            check_like(("pos", "spin"), (pos, spin))
+            check_batch(("pos", "spin"), (pos, spin))
     n_out = math.floor(horizon / dt + 1e-9) + 1
     if resolve is not None:
         resolve = fast.check_resolve(resolve, pos.shape[0])
-    if plain is None and use_fast(pos, vel):
+    if plain is None and spin is None and use_fast(pos, vel):
         plain = tuple(np.ascontiguousarray(x.detach().numpy()) for x in (pos, vel))
     if plain is not None:
         out = fast.integrate_cpu(*plain, n_out, dt, substeps, max_step, model, resolve)
         return BallTrajectory(*out)
     schedule = _schedule(n_out, dt, substeps, max_step)
-    return _integrate(pos, vel, n_out, dt, schedule, model, sync_free=pos.device.type != "cpu")
+    state = vel if spin is None else torch.cat((vel, spin), 1)
+    return _integrate(pos, state, n_out, dt, schedule, model, sync_free=pos.device.type != "cpu")
+
+
+# Longest query time predict_at takes [s]: a ball flight lasts about a second, so larger
+# times are a unit slip (milliseconds) rather than a request.
+MAX_QUERY_TIME = 10.0
+
+
+@dataclass(frozen=True)
+class BallStates:
+    """Ball states at query times (:func:`predict_at`), world frame.
+
+    Attributes:
+        pos: positions [B, Q, 3] [m]; vel: velocities [B, Q, 3] [m/s].
+        spin: angular velocities [B, Q, 3] [rad/s] when a spin was given, else None.
+    """
+
+    pos: torch.Tensor
+    vel: torch.Tensor
+    spin: torch.Tensor | None = None
+
+
+def predict_at(
+    pos: torch.Tensor,
+    vel: torch.Tensor,
+    times: torch.Tensor,
+    model: BallModel,
+    *,
+    spin: torch.Tensor | None = None,
+    max_step: float = MAX_STEP,
+) -> BallStates:
+    """Ball states at arbitrary times (e.g. a camera's time stamps): :func:`predict` on a
+    ``max_step`` grid, then the cubic Hermite interpolant of each step (O(h^4): ~1e-8 m at
+    10 ms), or, in a step holding a table bounce, the second-order Taylor expansion from the
+    side of the bounce the query falls on (the bounce instant from the step's local
+    quadratic; ~1e-6 m at 10 ms).
+
+    Args:
+        pos, vel: initial states [B, 3] (m, m/s), world frame, at time 0.
+        times: query times [B, Q] or [Q] (shared) [s] after the initial state, in
+            ``[0, MAX_QUERY_TIME]``, any order.
+        model: the ball model; spin: initial spins [B, 3] [rad/s] or None (spinless).
+        max_step: largest RK4 step of the underlying :func:`predict`.
+
+    Returns:
+        :class:`BallStates` [B, Q, 3].
+
+    Raises:
+        ValueError: naming the argument, for bad shapes, NaN/inf, negative times, or times
+            beyond ``MAX_QUERY_TIME`` (milliseconds given for seconds).
+    """
+    pos = check_tensor("pos", pos, (None, 3))
+    times = check_tensor("times", times)
+    if times.dim() == 1:
+        times = times.expand(pos.shape[0], -1)
+    times = check_tensor("times", times, (pos.shape[0], None))
+    check_like(("pos", "times"), (pos, times))
+    if times.numel() and float(times.min()) < 0:
+        raise ValueError("times: must be >= 0 (seconds after the initial state)")
+    if times.numel() and float(times.max()) > MAX_QUERY_TIME:
+        raise ValueError(
+            f"times: up to {MAX_QUERY_TIME} s expected, got {float(times.max()):.4g} "
+            "(milliseconds instead of seconds?)"
+        )
+    max_step = check_positive("max_step", max_step)
+    model = check_model(model)
+    if spin is not None:
+        spin = check_tensor("spin", spin, (pos.shape[0], 3))
+        if use_fast(pos, vel, spin, times):
+            return _spin_states_at(pos, vel, spin, times, model, max_step)
+    dt = max_step
+    horizon = (float(times.max()) if times.numel() else 0.0) + 2 * dt
+    traj = predict(pos, vel, horizon, dt, model, max_step=max_step, spin=spin)
+    n = traj.t.shape[0]
+    idx = torch.clamp(torch.floor(times / dt).long(), 0, n - 2)  # [B, Q]
+    s = times - idx.to(times.dtype) * dt
+    state = traj.vel if traj.spin is None else torch.cat((traj.vel, traj.spin), -1)
+    rows = torch.arange(pos.shape[0], device=pos.device).unsqueeze(1)
+    p0, p1 = traj.pos[rows, idx], traj.pos[rows, idx + 1]  # [B, Q, 3]
+    v0, v1 = state[rows, idx], state[rows, idx + 1]  # [B, Q, 3 or 6]
+    g, drag, sp = model.gravity, model.drag, (model.lift, model.spin_decay)
+
+    def rate(v: torch.Tensor) -> torch.Tensor:
+        flat = v.reshape(-1, v.shape[-1]).T
+        return _accel(flat, g, drag, *sp).T.reshape(v.shape)
+
+    a0, a1 = rate(v0), rate(v1)
+    w = hermite_weights((s / dt).unsqueeze(-1))
+    out_p = hermite(p0, v0[..., :3], p1, v1[..., :3], dt, w)
+    out_v = hermite(v0, a0, v1, a1, dt, w)
+    hit = traj.bounce[rows, idx + 1]
+    if bool(hit.any()):
+        tau = _down_crossing(p0[..., 2] - model.contact_height, v0[..., 2], a0[..., 2])  # [B, Q]
+        before = (s < tau).unsqueeze(-1)
+        r = torch.where(before, s.unsqueeze(-1), (s - dt).unsqueeze(-1))
+        pb, vb, ab = (torch.where(before, x0, x1) for x0, x1 in ((p0, p1), (v0, v1), (a0, a1)))
+        tp = pb + vb[..., :3] * r + 0.5 * ab[..., :3] * r * r
+        tv = vb + ab * r
+        out_p = torch.where(hit.unsqueeze(-1), tp, out_p)
+        out_v = torch.where(hit.unsqueeze(-1), tv, out_v)
+    return BallStates(
+        out_p, out_v[..., :3], None if traj.spin is None else out_v[..., 3:].contiguous()
+    )
+
+
+def _spin_states_at(
+    pos: torch.Tensor,
+    vel: torch.Tensor,
+    spin: torch.Tensor,
+    times: torch.Tensor,
+    model: BallModel,
+    max_step: float,
+) -> BallStates:
+    """:func:`predict_at` with spin by the compiled kernel (:mod:`ttrl.physics._fast.spin`)."""
+    vel = check_tensor("vel", vel, (pos.shape[0], 3))
+    check_like(("pos", "vel", "spin"), (pos, vel, spin))
+    k = model.k_table
+    c = np.array(
+        [
+            model.gravity, model.drag, model.lift, model.spin_decay, model.contact_height,
+            model.table.half_length, model.table.half_width, k[0], k[1], k[2],
+            model.friction_inv(), model.radius, model.inertia, float(model.spinning), max_step,
+        ]
+    )  # fmt: skip
+    state = torch.cat((pos, vel, spin), 1).to(torch.float64).numpy()
+    tq = np.ascontiguousarray(times.to(torch.float64).numpy())
+    order = np.ascontiguousarray(np.argsort(tq, axis=1, kind="stable"))
+    out = np.empty((*tq.shape, 9))
+    fast_spin.states_at(np.ascontiguousarray(state), tq, order, c, out)
+    o = torch.as_tensor(out, dtype=pos.dtype)
+    return BallStates(o[..., :3], o[..., 3:6], o[..., 6:])
 
 
 def _check_finite(name: str, x: torch.Tensor) -> torch.Tensor:
@@ -419,10 +605,10 @@ def _integrate(
     k = model.k_table_tensor(pos).unsqueeze(-1)
     b = pos.shape[0]
     out_pos = pos.new_empty(n_out, 3, b)  # component-major inside, [B, T, 3] outside
-    out_vel = pos.new_empty(n_out, 3, b)
+    out_vel = pos.new_empty(n_out, vel.shape[1], b)  # [T, 6, B] for a spinning state
     bounce = torch.zeros(n_out, b, dtype=torch.bool, device=pos.device)
     p, v = pos.T.contiguous(), vel.T.contiguous()
-    a = _accel(v, g, model.drag)
+    a = _accel(v, g, model.drag, model.lift, model.spin_decay)
     out_pos[0], out_vel[0] = p, v
     i = 0  # last sample written
     times_of: dict[tuple[float, tuple[float, ...]], torch.Tensor] = {}
@@ -450,43 +636,18 @@ def _integrate(
             i = end
             out_pos[i], out_vel[i] = p, v
     t = torch.arange(n_out, dtype=pos.dtype, device=pos.device) * dt
+    vel_all = _to_batch_major(out_vel)
     return BallTrajectory(
         t=t,
         pos=_to_batch_major(out_pos),
-        vel=_to_batch_major(out_vel),
+        vel=vel_all[..., :3] if vel.shape[1] == 6 else vel_all,
         bounce=bounce.T.contiguous(),
+        spin=vel_all[..., 3:] if vel.shape[1] == 6 else None,
     )
 
 
 def _to_batch_major(x: torch.Tensor) -> torch.Tensor:
-    """[T, 3, B] -> contiguous [B, T, 3]; one 2-D transpose (faster on CPU than the
+    """[T, C, B] -> contiguous [B, T, C]; one 2-D transpose (faster on CPU than the
     equivalent 3-D permute copy)."""
-    t, _, b = x.shape
-    return x.view(t * 3, b).t().contiguous().view(b, t, 3)
-
-
-def _free_flight_at(
-    pos: torch.Tensor,
-    vel: torch.Tensor,
-    steps: torch.Tensor,
-    model: BallModel,
-    drag: float | None = None,
-    substeps: int = 4,
-) -> torch.Tensor:
-    """Free-flight (eq. 1, no bounce) positions at irregular per-row sample times.
-
-    ``pos, vel [S, 3]`` at each row's first sample; ``steps [S, K]`` the intervals to the
-    next samples [s] (0 pads shorter rows: a zero step is the identity). Returns the
-    positions [S, K + 1, 3]. Used offline by :func:`ttrl.physics.fit_parameters`.
-    """
-    g = model.gravity
-    cd = model.drag if drag is None else drag
-    p, v = pos.T.contiguous(), vel.T.contiguous()
-    steps = (steps / substeps).T.contiguous()  # [K, S]
-    out = [p]
-    for j in range(steps.shape[0]):
-        h = steps[j : j + 1]
-        for _ in range(substeps):
-            p, v = _rk4(p, v, h, g, cd)
-        out.append(p)
-    return torch.stack(out, 0).permute(2, 0, 1)
+    t, c, b = x.shape
+    return x.view(t * c, b).t().contiguous().view(b, t, c)

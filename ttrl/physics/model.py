@@ -13,6 +13,10 @@ import torch
 
 from ttrl.frames import Table
 
+# Tebbe et al.'s Magnus coefficient K_M = 9.726e-6 kg/m (cogsys-tuebingen/tt3d constants.py)
+# over the ITTF 2.7 g: the lift of a literature spin-aware model [1/rad].
+LIFT_TEBBE = 9.726e-6 / 0.0027
+
 
 def _real(name: str, v: object) -> float:
     """A finite real number (not ``bool``) as a float."""
@@ -56,6 +60,14 @@ class BallModel:
         radius: ball radius [m]; a bounce happens when the ball's bottom meets the table.
         mass: ball mass [kg] (not used by eq. 1/2; kept for simulators).
         table: table geometry (:class:`ttrl.frames.Table`).
+        lift: Magnus coefficient ``K_M / m`` [1/rad] of ``acc += lift * (w x v)``
+            (:func:`ttrl.physics.dynamics.magnus_acceleration`); 0, the paper's model, makes
+            spin irrelevant to the flight.
+        spin_decay: ``dw/dt = -spin_decay * w`` [1/s] in flight.
+        table_friction, racket_friction: Coulomb friction coefficient ``mu`` of the spin
+            contact (:func:`ttrl.physics.dynamics.contact_bounce`); ``inf`` (default) never
+            caps the tangential impulse, so a spinless ball bounces by eq. (2) exactly.
+        inertia: the ball's moment of inertia over ``m r^2`` (2/3: a thin hollow shell).
     """
 
     # Koc et al., RobotLearning/optimpoly include/tabletennis.h (shared/reference/constants.md).
@@ -71,13 +83,26 @@ class BallModel:
     radius: float = 0.02
     mass: float = 0.0027
     table: Table = field(default_factory=Table)
+    # Spinless by default (the paper ignores spin, II-B). A spin-aware model sets lift, e.g.
+    # Tebbe et al.'s K_M = 9.726e-6 kg/m over 2.7 g (LIFT_TEBBE), or fits it.
+    lift: float = 0.0
+    spin_decay: float = 0.0
+    table_friction: float = math.inf
+    racket_friction: float = math.inf
+    # constants.md: hollow shell, I = 2/3 m r^2.
+    inertia: float = 2.0 / 3.0
 
     def __post_init__(self) -> None:
-        for name in ("gravity", "radius", "mass"):
+        for name in ("gravity", "radius", "mass", "inertia"):
             if _real(name, getattr(self, name)) <= 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)!r}")
-        if _real("drag", self.drag) < 0:
-            raise ValueError(f"drag: must be >= 0, got {self.drag!r}")
+        for name in ("drag", "lift", "spin_decay"):
+            if _real(name, getattr(self, name)) < 0:
+                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)!r}")
+        for name in ("table_friction", "racket_friction"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not float(v) > 0:
+                raise ValueError(f"{name}: must be a real number > 0 (inf: no cap), got {v!r}")
         if not isinstance(self.table, Table):
             raise ValueError(
                 f"table: expected a ttrl.frames.Table, got {type(self.table).__name__}"
@@ -85,7 +110,10 @@ class BallModel:
         # Frozen dataclass: normalise the tuples in place once, here.
         object.__setattr__(self, "k_table", _check_k("k_table", self.k_table))
         object.__setattr__(self, "k_racket", _check_k("k_racket", self.k_racket))
-        for name in ("gravity", "drag", "radius", "mass"):
+        for name in (
+            "gravity", "drag", "radius", "mass", "lift", "spin_decay", "table_friction",
+            "racket_friction", "inertia",
+        ):  # fmt: skip
             object.__setattr__(self, name, float(getattr(self, name)))
 
     def gravity_vector(self, like: torch.Tensor) -> torch.Tensor:
@@ -123,6 +151,15 @@ class BallModel:
             if key in kw and not isinstance(kw[key], str | bytes):
                 kw[key] = tuple(kw[key])
         return cls(**kw)
+
+    @property
+    def spinning(self) -> bool:
+        """True when spin changes the flight (``lift > 0``)."""
+        return self.lift > 0.0
+
+    def friction_inv(self, surface: str = "table") -> float:
+        """``1 / mu`` of ``surface`` ("table" or "racket") for the contact kernel (0: no cap)."""
+        return 1.0 / (self.table_friction if surface == "table" else self.racket_friction)
 
     @property
     def contact_height(self) -> float:

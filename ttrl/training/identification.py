@@ -69,7 +69,7 @@ def observe_flights(
 def identify_ball(flights: list[ObservedTrajectory], prior: BallModel) -> BallModel:
     """C_d and K_table of ``prior`` fitted to ``flights`` (``ttrl.physics.fit_parameters``;
     gravity, radius, table and K_r are kept from ``prior``)."""
-    return fit_parameters(flights, prior)
+    return fit_parameters(flights, prior).model
 
 
 @dataclass(frozen=True)
