@@ -6,13 +6,11 @@ Units: SI (m, s, rad/s) in code; a key ending in ``_deg`` / ``_deg_s`` is in deg
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
-from ttrl.config import check_keys
+from ttrl.config import structured
 
 T = TypeVar("T")
 
@@ -28,11 +26,10 @@ def _finite(name: str, value: Any, lo: float = -math.inf, strict: bool = False) 
     return v
 
 
-def from_mapping(cls: type[T], name: str, cfg: Mapping[str, Any] | None) -> T:
-    """``cls(**cfg)`` after checking the keys (a typo is an error naming ``name``)."""
-    cfg = {} if cfg is None else dict(cfg)
-    check_keys(name, cfg, {f.name for f in dataclasses.fields(cls)})  # type: ignore[arg-type]
-    return cls(**cfg)
+def from_mapping(cls: type[T], name: str, cfg: Any) -> T:
+    """``cls`` from a (partial) mapping, merged onto its defaults (``ttrl.config.structured``:
+    a typo or a wrong type is an error naming ``name.key``)."""
+    return structured(cls, cfg, name)
 
 
 @dataclass
@@ -112,7 +109,7 @@ class SupervisorConfig:
         return 1.0 / self.rate
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any] | None) -> SupervisorConfig:
+    def from_mapping(cls, cfg: Any) -> SupervisorConfig:
         return from_mapping(cls, "supervisor", cfg)
 
 
@@ -147,7 +144,7 @@ class ControllerConfig:
         return 1.0 / self.rate
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any] | None) -> ControllerConfig:
+    def from_mapping(cls, cfg: Any) -> ControllerConfig:
         return from_mapping(cls, "controller", cfg)
 
 
@@ -187,7 +184,7 @@ class DriverConfig:
             raise ValueError(f"driver.baudrate: expected a positive int, got {self.baudrate!r}")
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any] | None) -> DriverConfig:
+    def from_mapping(cls, cfg: Any) -> DriverConfig:
         return from_mapping(cls, "driver", cfg)
 
 
@@ -229,27 +226,32 @@ class CameraConfig:
         self.source = str(self.source)
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any] | None) -> CameraConfig:
+    def from_mapping(cls, cfg: Any) -> CameraConfig:
         return from_mapping(cls, "camera", cfg)
 
 
 @dataclass
-class RobotConfig:
-    """Everything of the hardware besides the arm's description (``ttrl.kinematics.Arm``)."""
+class HardwareConfig:
+    """Everything of the hardware besides the arm's description (``conf/robot/*.yaml``,
+    ``ttrl.kinematics``): the ``robot/hardware`` config group (``conf/robot/hardware/``)."""
 
+    name: str = "serial"
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     driver: DriverConfig = field(default_factory=DriverConfig)
     cameras: list[CameraConfig] = field(default_factory=list)
 
     @classmethod
-    def from_mapping(cls, cfg: Mapping[str, Any] | None) -> RobotConfig:
-        cfg = {} if cfg is None else dict(cfg)
-        check_keys("robot hardware", cfg, {"supervisor", "controller", "driver", "cameras"})
-        cams = cfg.get("cameras") or []
-        return cls(
-            supervisor=SupervisorConfig.from_mapping(cfg.get("supervisor")),
-            controller=ControllerConfig.from_mapping(cfg.get("controller")),
-            driver=DriverConfig.from_mapping(cfg.get("driver")),
-            cameras=[CameraConfig.from_mapping(c) for c in cams],
-        )
+    def from_mapping(cls, cfg: Any) -> HardwareConfig:
+        return from_mapping(cls, "hardware", cfg)
+
+
+def register() -> None:
+    """Store :class:`HardwareConfig` as ``robot/hardware/base_hardware`` in Hydra's
+    ConfigStore (the files of ``conf/robot/hardware/`` select it); the robot entry points
+    call it (ttrl's own store never imports robot)."""
+    from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
+
+    node = OmegaConf.structured(HardwareConfig)
+    ConfigStore.instance().store(group="robot/hardware", name="base_hardware", node=node)

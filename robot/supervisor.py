@@ -316,6 +316,8 @@ class SafetySupervisor:
         self.driver = driver
         self.clock = clock
         self.geometry = CommandGeometry(arm, cfg, table if table is not None else Table())
+        self._limits_list = arm.position_limits.to(_DTYPE).tolist()
+        self._speed_list = (self.geometry.v_max * cfg.max_measured_speed_factor).tolist()
         self.stop_log = Path(stop_log) if stop_log is not None else None
         self.dry_run = bool(dry_run)
         self.events: list[StopEvent] = []
@@ -331,6 +333,7 @@ class SafetySupervisor:
         self._last_ball: float = -math.inf
         self._last_feedback: float = -math.inf
         self.sent = 0  # commands that reached the driver
+        self._memo: dict[bytes, tuple[torch.Tensor, torch.Tensor]] = {}
 
     # ------------------------------------------------------------------ state
     @property
@@ -410,9 +413,9 @@ class SafetySupervisor:
         return True
 
     def enable(self) -> bool:
-        """Enable the motors (not in dry run, not while latched); the measured pose becomes
-        the previous command."""
-        if self.latched is not None or self.dry_run:
+        """Enable the motors (not while latched; in dry run the motors stay off and only the
+        checks run); the measured pose becomes the previous command."""
+        if self.latched is not None:
             return False
         state = self.read_feedback()
         if state is None:
@@ -420,6 +423,9 @@ class SafetySupervisor:
             return False
         self._q_prev = torch.tensor(state.q, dtype=_DTYPE)
         self._d_prev = self.geometry.clearances(self._q_prev.unsqueeze(0))[:, 0]
+        self._last_tick = self.clock()
+        if self.dry_run:
+            return True
         self.driver.enable()
         self.enabled = True
         self._last_tick = self.clock()
@@ -442,30 +448,33 @@ class SafetySupervisor:
             return None
         self.state = state
         self._last_feedback = state.t
-        if self.enabled and self.latched is None:
+        if self._estop_request is not None and self.latched is None:
+            # The e-stop's own brake shows in the motors' status: name the e-stop, not that.
+            self.stop(Reason.ESTOP, f"e-stop from {self._estop_request}")
+        elif self.enabled and self.latched is None:
             self._check_measured(state)
         return state
 
     def _check_measured(self, state: JointState) -> None:
-        q = torch.tensor(state.q, dtype=_DTYPE)
-        qd = torch.tensor(state.qd, dtype=_DTYPE)
-        g = self.geometry
-        lim = self.arm.position_limits.to(_DTYPE)
+        # Plain floats: six joints, every period.
+        q, qd = state.q, state.qd
+        lim, vmax = self._limits_list, self._speed_list
         if state.status != 0:
             self.stop(Reason.DRIVER_FAULT, f"motor status 0x{state.status:04x}")
-        elif not (q.isfinite().all() and qd.isfinite().all()):
+        elif not all(math.isfinite(x) for x in (*q, *qd)):
             self.stop(Reason.MEASURED_LIMIT, "non-finite joint state")
-        elif bool(((q < lim[:, 0]) | (q > lim[:, 1])).any()) or bool(
-            (qd.abs() > g.v_max * self.cfg.max_measured_speed_factor).any()
+        elif any(x < lo or x > hi for x, (lo, hi) in zip(q, lim, strict=True)) or any(
+            abs(v) > m for v, m in zip(qd, vmax, strict=True)
         ):
-            self.stop(Reason.MEASURED_LIMIT, f"measured q {q.tolist()} qd {qd.tolist()}")
+            self.stop(Reason.MEASURED_LIMIT, f"measured q {list(q)} qd {list(qd)}")
         elif self._q_prev is not None:
-            err = (q - self._q_prev).abs().max()
-            if float(err) > math.radians(self.cfg.max_tracking_error_deg):
-                joint = int((q - self._q_prev).abs().argmax()) + 1
+            errs = [abs(a - b) for a, b in zip(q, self._q_prev.tolist(), strict=True)]
+            err = max(errs)
+            if err > math.radians(self.cfg.max_tracking_error_deg):
+                joint = errs.index(err) + 1
                 self.stop(
                     Reason.TRACKING_ERROR,
-                    f"joint {joint} is {math.degrees(float(err)):.1f} deg from its command",
+                    f"joint {joint} is {math.degrees(err):.1f} deg from its command",
                 )
 
     def ball_sample(self, t: float) -> None:
@@ -514,7 +523,22 @@ class SafetySupervisor:
         (nothing is sent; the supervisor's state is unchanged)."""
         if self._q_prev is None or self._d_prev is None:
             raise RuntimeError("no previous command: enable() or rearm() first")
-        return self.geometry.check(q, qd, self._q_prev, self._d_prev)
+        if q.shape[0] != 1:
+            return self.geometry.check(q, qd, self._q_prev, self._d_prev)
+        # One command: the check is a pure function of (previous, command, feed-forward), so
+        # a pair already checked (the hold at rest, a plan's waypoints checked by
+        # check_plan) gives its stored verdict; anything else is computed.
+        key = _key(self._q_prev, q[0], qd[0])
+        hit = self._memo.get(key)
+        if hit is None:
+            hit = self.geometry.check(q, qd, self._q_prev, self._d_prev)
+            self._remember(key, hit)
+        return hit
+
+    def _remember(self, key: bytes, verdict: tuple[torch.Tensor, torch.Tensor]) -> None:
+        if len(self._memo) > 8192:
+            self._memo.clear()
+        self._memo[key] = verdict
 
     def send(self, q: torch.Tensor, qd: torch.Tensor) -> int:
         """Check and send the commands ``q, qd [M, 6]`` (or ``[6]``) in order; the first one
@@ -579,13 +603,24 @@ class SafetySupervisor:
         g = self.geometry
         q_m = q_measured.to(_DTYPE)
         d0 = g.clearances(q_m.unsqueeze(0))[:, 0]
-        reason, _ = g.check(q, qd, q_m, d0)
+        reason, d = g.check(q, qd, q_m, d0)
+        prev = torch.cat([q_m.unsqueeze(0), q[:-1].to(_DTYPE)], 0)
+        for k in range(q.shape[0]):  # the stream's verdicts, for send() to find
+            self._remember(
+                _key(prev[k], q[k].to(_DTYPE), qd[k].to(_DTYPE)),
+                (reason[k : k + 1], d[:, k : k + 1]),
+            )
         bad = (reason != 0).nonzero()
         if bad.numel():
             k = int(bad[0, 0])
             r = Reason(int(reason[k]))
             return refuse(r, f"waypoint {k} of {q.shape[0]} fails {r.name}")
         return PlanCheck(True, Reason.OK, name)
+
+
+def _key(q_prev: torch.Tensor, q: torch.Tensor, qd: torch.Tensor) -> bytes:
+    """The exact bytes of a (previous, command, feed-forward) triple, float64."""
+    return b"".join(x.to(_DTYPE).contiguous().numpy().tobytes() for x in (q_prev, q, qd))
 
 
 def _inf_clear(g: CommandGeometry) -> torch.Tensor:

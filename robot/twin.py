@@ -1,0 +1,301 @@
+"""The digital twin: the exact ``robot/`` code path (supervisor, 200 Hz controller, serial
+driver and wire format, episode env, log, fine-tuning) on a simulated world, faster than real
+time, with injectable faults.
+
+- Motors: :class:`robot.drivers.loopback.LoopbackBus` (the simulator's motor model) behind the
+  real :class:`robot.drivers.serial_arm.SerialArmDriver`.
+- Ball and cameras: launches of the simulator (``ttrl.envs.launch``), their flight in the
+  PyBullet world (``ttrl.envs.pybullet_sim``), seen at the vision rate with the vision noise
+  model (``ttrl.envs.vision_model.observe``), delivered after the camera pipeline's delay.
+  During a stroke the samples are the ball's flight without the racket (the outcome comes
+  from the simulator; the samples feed the stale-vision check).
+- Outcome: the executed joint motion (the bus's motor states at every motor step) replayed in
+  the PyBullet world (``PyBulletSimulator.run``: eq. 2 at the racket), so the reward is the
+  simulator's for what the arm really did.
+- Time: :class:`TwinClock` advances the simulated world instead of sleeping.
+- Faults (:meth:`Twin.inject`): camera dropout, latency spike, motor not answering, joint that
+  lags or sticks, corrupted serial frame, e-stop, each at a time after a stroke's start.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from robot.config import HardwareConfig
+from robot.control import Controller, StrokeResult
+from robot.drivers.loopback import LoopbackBus
+from robot.drivers.serial_arm import SerialArmDriver
+from robot.episode_log import EpisodeLog
+from robot.supervisor import SafetySupervisor
+from robot.world import Ball, RobotEnv
+from ttrl.envs.config import EnvConfig
+from ttrl.envs.env import make_simulator
+from ttrl.envs.launch import Launch, sample_launch
+from ttrl.envs.outcome import Outcome
+from ttrl.envs.tracking import ArmMotion
+from ttrl.envs.vision_model import observe
+from ttrl.kinematics import Arm
+
+# Camera pipeline from mid-exposure to a 3D sample (IV-A): half the 6.5 ms exposure + 12 ms
+# grab + 3.5 ms detection.
+PIPELINE_DELAY = 0.5 * 0.0065 + 0.012 + 0.0035
+# Simulated time between one ball's end and the next launch [s].
+BALL_GAP = 0.3
+
+FAULTS = ("camera_dropout", "latency_spike", "motor_mute", "joint_stick", "joint_lag",
+          "corrupt_frame", "estop")
+
+
+class TwinClock:
+    """Simulated time [s]: ``sleep_until`` advances the world (hooks) instead of sleeping."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+        self.hooks: list[Callable[[float], None]] = []
+
+    def now(self) -> float:
+        return self.t
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep_until(self, t: float) -> None:
+        if t > self.t:
+            for hook in self.hooks:
+                hook(t)
+            self.t = t
+
+
+@dataclass
+class Fault:
+    """A fault ``kind`` (:data:`FAULTS`) at ``at`` seconds after the next stroke's start."""
+
+    kind: str
+    at: float
+    joint: int = 0
+    factor: float = 0.2
+    delay: float = 0.08
+    fired_at: float | None = None
+
+
+@dataclass
+class _CurrentBall:
+    launch: Launch
+    t0: float  # twin time of the launch
+    times: np.ndarray  # [K] twin times of the frames
+    pos: np.ndarray  # [K, 3] observed positions
+    served: int = 0  # samples handed out by poll()
+    extra_delay: list[tuple[float, float, float]] = field(default_factory=list)
+
+
+class Twin:
+    """The twin: its clock, bus, driver, supervisor, controller, referee and env.
+
+    Args:
+        env_cfg: the simulated world (``conf/env/*.yaml``; the PyBullet backend is used).
+        hardware: supervisor and controller settings (``conf/robot/hardware/twin.yaml``).
+        arm: the robot.
+        seed: launches, noise.
+        stop_log: the supervisor's stop log file.
+    """
+
+    def __init__(
+        self,
+        env_cfg: Mapping[str, Any] | None = None,
+        hardware: HardwareConfig | None = None,
+        arm: Arm | None = None,
+        seed: int = 0,
+        stop_log: str | Path | None = None,
+    ) -> None:
+        self.arm = Arm.default() if arm is None else arm
+        self.hw = hardware if hardware is not None else HardwareConfig(name="twin")
+        env = copy.deepcopy(dict(env_cfg or {}))
+        env["backend"] = "pybullet"
+        self.env_cfg = env
+        self.cfg = EnvConfig.from_mapping(env)
+        self.model = self.cfg.ball_model()
+        self.sim = make_simulator(self.cfg, self.arm, self.model)
+        self.gen = torch.Generator().manual_seed(int(seed))
+        self.clock = TwinClock()
+        # The motor model at the 200 Hz command rate (1.4e-5 rad from its 400 Hz default,
+        # ttrl/envs/config.py), half the twin's cost per period.
+        actuator = dataclasses.replace(self.cfg.actuator, rate=self.hw.controller.rate)
+        self.bus = LoopbackBus(
+            self.arm, self.hw.driver, self.clock, actuator=actuator,
+            time_constant=self.cfg.tracking.time_constant,
+        )
+        self.driver = SerialArmDriver(self.bus, self.hw.driver, self.clock)
+        self.supervisor = SafetySupervisor(
+            self.arm, self.hw.supervisor, self.driver, self.clock, stop_log=stop_log,
+            dry_run=self.hw.controller.dry_run,
+        )
+        self.controller = Controller(self.hw.controller, self.supervisor, self.clock, balls=self)
+        self.faults: list[Fault] = []
+        self.ball: _CurrentBall | None = None
+        self.trace: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self._stroke_t0: float | None = None
+        self._camera_dead = False
+        self._pending: list[tuple[float, np.ndarray]] = []  # samples since next_ball looked
+        self.clock.hooks.append(self._advance)
+
+    # ------------------------------------------------------------------ world
+    def _advance(self, t: float) -> None:
+        sup = self.supervisor
+        if sup.in_stroke and self._stroke_t0 is None:
+            self._stroke_t0 = self.clock.t
+        for f in self.faults:
+            if f.fired_at is None and self._stroke_t0 is not None and t >= self._stroke_t0 + f.at:
+                self._fire(f, t)
+        dt = self.bus.motor.dt
+        while self.bus._t + dt <= t + 1e-12:
+            self.bus.advance(self.bus._t + dt)
+            self.trace.append((self.bus._t, self.bus.q.numpy().copy(), self.bus.v.numpy().copy()))
+
+    def _fire(self, f: Fault, t: float) -> None:
+        f.fired_at = t
+        faults = self.bus.faults
+        if f.kind == "camera_dropout":
+            self._camera_dead = True
+        elif f.kind == "latency_spike" and self.ball is not None:
+            self.ball.extra_delay.append((t, t + f.delay, f.delay))
+        elif f.kind == "motor_mute":
+            faults.mute = True
+        elif f.kind == "joint_stick":
+            faults.stuck.add(f.joint)
+        elif f.kind == "joint_lag":
+            faults.slow[f.joint] = f.factor
+        elif f.kind == "corrupt_frame":
+            faults.corrupt_next += 1
+        elif f.kind == "estop":
+            self.supervisor.request_estop("e-stop button")
+        else:
+            raise ValueError(f"fault: expected one of {FAULTS}, got {f.kind!r}")
+
+    def inject(self, kind: str, at: float, **kw: Any) -> Fault:
+        """Schedule a fault ``at`` seconds after the next stroke starts."""
+        if kind not in FAULTS:
+            raise ValueError(f"fault: expected one of {FAULTS}, got {kind!r}")
+        fault = Fault(kind, at, **kw)
+        self.faults.append(fault)
+        self._stroke_t0 = None
+        return fault
+
+    def clear_faults(self) -> None:
+        """Repair everything (the bus, the camera); the supervisor stays latched."""
+        self.faults.clear()
+        self.bus.faults = type(self.bus.faults)()
+        self._camera_dead = False
+        self._stroke_t0 = None
+
+    # ------------------------------------------------------------------ vision
+    def poll(self, now: float) -> list[tuple[float, np.ndarray]]:
+        """Samples of the current ball whose pipeline finished by ``now``."""
+        b = self.ball
+        if b is None or self._camera_dead:
+            return []
+        out = []
+        while b.served < len(b.times):
+            t = float(b.times[b.served])
+            ready = t + PIPELINE_DELAY
+            for start, end, delay in b.extra_delay:
+                if start <= ready < end:
+                    ready = max(ready, end) if delay > 0 else ready
+            if ready > now:
+                break
+            out.append((t, b.pos[b.served]))
+            b.served += 1
+        self._pending += out
+        return out
+
+    def _launch(self) -> None:
+        cfg = self.cfg
+        launch = sample_launch(1, cfg.launch, self.model, self.gen)
+        t0 = self.clock.t + BALL_GAP
+        lo, hi = cfg.vision.first_frame
+        first = lo + (hi - lo) * float(torch.rand(1, generator=self.gen, dtype=torch.float64))
+        period = 1.0 / cfg.vision.rate
+        rel = first + period * torch.arange(int(cfg.sim.horizon / period), dtype=torch.float64)
+        u = torch.rand(rel.shape[0], generator=self.gen, dtype=torch.float64)
+        keep = u >= cfg.vision.dropout
+        rel = rel[keep]
+        true = self.sim.observe(launch, rel.unsqueeze(0))
+        seen = observe(true, rel.unsqueeze(0), cfg.vision, self.gen)
+        self.ball = _CurrentBall(launch, t0, (t0 + rel).numpy(), seen.pos[0].numpy())
+        self.trace.clear()
+
+    # ------------------------------------------------------------------ referee
+    def next_ball(self, controller: Controller, n_obs: int) -> Ball | None:
+        self._launch()
+        b = self.ball
+        assert b is not None
+        got: list[tuple[float, np.ndarray]] = []
+        self._pending = []
+        deadline = b.t0 + self.cfg.sim.horizon
+        while len(got) < n_obs and self.clock.t < deadline:
+            controller.hold(controller.cfg.period)
+            got += [s for s in self._pending]
+            self._pending = []
+        if len(got) < n_obs:
+            return None
+        got = got[:n_obs]
+        return Ball(np.array([t for t, _ in got]), np.stack([p for _, p in got]))
+
+    def outcome(self, ball: Ball, stroke: StrokeResult, controller: Controller) -> Outcome:
+        b = self.ball
+        assert b is not None
+        t0 = b.t0
+        tr = [(t, q, v) for t, q, v in self.trace if t >= stroke.t_start - 1e-9]
+        if len(tr) < 2:
+            return Outcome.empty(1)
+        t = np.array([x[0] for x in tr])
+        q = torch.tensor(np.stack([x[1] for x in tr]), dtype=torch.float64)
+        v = torch.tensor(np.stack([x[2] for x in tr]), dtype=torch.float64)
+        rest = q[-1]
+        rest_rec = torch.cat([rest, torch.zeros(6, dtype=torch.float64)]).expand(2, 12)
+        table = torch.cat([torch.cat([q, v], -1), rest_rec])
+        moving = ((q - rest).abs() > 1e-9).any(-1) | (v.abs() > 1e-9).any(-1)
+        last = int(moving.nonzero().max()) if bool(moving.any()) else 0
+        h = float(t[1] - t[0])
+        motion = ArmMotion(
+            start=torch.tensor([t[0] - t0], dtype=torch.float64),
+            h=h,
+            table=table.unsqueeze(0).contiguous(),
+            lag=table.new_empty(1, 0, 6),
+            linear=torch.zeros(1, dtype=torch.bool),
+            tau=0.0,
+            q_rest=rest.unsqueeze(0),
+            end=torch.tensor([t[last] - t0 + h], dtype=torch.float64),
+            max_speed=v.abs().amax(0).unsqueeze(0),
+            max_accel=((v[1:] - v[:-1]).abs().amax(0) / h).unsqueeze(0),
+        )
+        return self.sim.run(b.launch, motion, torch.ones(1, dtype=torch.bool))
+
+    # ------------------------------------------------------------------ envs
+    def env(
+        self, episode_log: EpisodeLog | None = None, evaluation: bool = False,
+        replay: list[dict[str, Any]] | None = None, auto_rearm: bool = True, seed: int = 0,
+    ) -> RobotEnv:
+        """A :class:`RobotEnv` on the twin (``auto_rearm``: a simulated person re-arms after a
+        stop once the faults are cleared)."""
+
+        def rearm(stroke: StrokeResult) -> bool:
+            if not auto_rearm:
+                return False
+            self.clear_faults()
+            self.controller.hold(0.05)
+            return self.supervisor.rearm("twin operator") and self.controller.start()
+
+        cfg = dict(self.env_cfg)
+        cfg["backend"] = "torch"  # RobotEnv's own simulator only gives the specs
+        return RobotEnv(cfg, self.controller, self, episode_log, replay, evaluation, rearm, seed)
+
+    def close(self) -> None:
+        self.sim.close()

@@ -1,0 +1,88 @@
+"""The motor bus's wire format, the serial driver over the loopback bus, the replay camera."""
+
+from __future__ import annotations
+
+import binascii
+import struct
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from _fakes import Clock
+
+from robot.config import CameraConfig, DriverConfig
+from robot.drivers import protocol as wire
+from robot.drivers.camera import ReplayCamera, make_camera
+from robot.drivers.loopback import LoopbackBus
+from robot.drivers.serial_arm import SerialArmDriver
+from robot.supervisor import DriverFault
+
+
+def test_frames_round_trip_and_a_flipped_bit_is_caught() -> None:
+    q = [0.1, -0.2, 0.3, -0.4, 0.5, -0.6]
+    qd = [1.0, -1.5, 2.0, 0.0, 0.25, -3.0]
+    frame = wire.encode(wire.FrameType.WAYPOINT, wire.waypoint_payload(q, qd, 1e5, 1e4), 7)
+    # Layout by hand: sync, type, seq, length, payload, CRC-16/CCITT-FALSE.
+    assert frame[:2] == b"\xa5\x5a" and frame[2] == 0x03 and frame[3] == 7 and frame[4] == 48
+    (first,) = struct.unpack("<i", frame[5:9])
+    assert first == 10000  # 0.1 rad at 1e5 per rad
+    assert struct.unpack("<H", frame[-2:])[0] == binascii.crc_hqx(frame[2:-2], 0xFFFF)
+    parser = wire.FrameParser()
+    frames = parser.feed(b"\x00\x13" + frame[:10]) + parser.feed(frame[10:])  # noise, split
+    (f,) = frames
+    q2, qd2 = wire.parse_waypoint(f.payload, 1e5, 1e4)
+    np.testing.assert_allclose(q2, q, atol=1e-5)
+    np.testing.assert_allclose(qd2, qd, atol=1e-4)
+    # Any flipped bit of type, sequence, payload or checksum is caught (a flipped length
+    # byte makes the parser wait for the bytes it announces instead).
+    for i in [2, 3, *range(5, len(frame))]:
+        for bit in (0x01, 0x80):
+            bad = bytearray(frame)
+            bad[i] ^= bit
+            with pytest.raises(wire.FrameError):
+                wire.FrameParser().feed(bytes(bad))
+
+
+def test_serial_driver_moves_the_loopback_motors(arm) -> None:
+    clock = Clock()
+    cfg = DriverConfig(kind="loopback")
+    bus = LoopbackBus(arm, cfg, clock)
+    drv = SerialArmDriver(bus, cfg, clock)
+    s = drv.read_state()
+    np.testing.assert_allclose(s.q, arm.home.tolist(), atol=1e-5)
+    drv.enable()
+    target = arm.home.double().clone()
+    target[0] += 0.2
+    for k in range(100):  # 0.5 s of holding the target
+        clock.t = (k + 1) * 0.005
+        drv.send_waypoint(target, torch.zeros(6, dtype=torch.float64))
+        bus.advance(clock.t)
+    s = drv.read_state()
+    assert abs(s.q[0] - float(target[0])) < 1e-3 and s.status == 0
+    # The motors' watchdog brakes when the host falls silent; the status says so.
+    bus.advance(clock.t + 0.2)
+    assert drv.read_state().status & wire.Status.WATCHDOG
+    # A corrupted reply is a driver fault, not a silent bad state.
+    bus.faults.corrupt_next = 1
+    with pytest.raises(DriverFault, match="corrupted"):
+        drv.read_state()
+    bus.faults.mute = True
+    assert drv.read_state() is None
+
+
+def test_replay_camera_gives_timestamped_frames(tmp_path) -> None:
+    path = tmp_path / "rec.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 83.0, (64, 48))
+    for k in range(5):
+        w.write(np.full((48, 64, 3), 40 * k, np.uint8))
+    w.release()
+    (tmp_path / "rec.avi.times.txt").write_text("\n".join(str(0.5 + 0.012 * k) for k in range(5)))
+    cam = make_camera(CameraConfig(kind="replay", source=str(path)))
+    assert isinstance(cam, ReplayCamera)
+    frames = [cam.grab() for _ in range(6)]
+    assert frames[-1] is None
+    assert [round(f.t, 6) for f in frames[:5]] == [round(0.5 + 0.012 * k, 6) for k in range(5)]
+    assert frames[3].image.shape == (48, 64, 3) and abs(int(frames[3].image.mean()) - 120) < 8
+    with pytest.raises(RuntimeError, match="genicam"):
+        make_camera(CameraConfig(kind="genicam", source="none.cti"))
