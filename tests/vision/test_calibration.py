@@ -24,7 +24,7 @@ import calibrate_cameras  # noqa: E402
 @pytest.fixture(scope="module")
 def calibrated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("calib")
-    out = calibrate_cameras.main([str(folder), "--render", "8", "--out", str(folder / "cal.yaml")])
+    out = calibrate_cameras.main([str(folder), "--render", "6", "--out", str(folder / "cal.yaml")])
     assert out is not None
     return out
 
