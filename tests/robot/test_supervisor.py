@@ -218,5 +218,5 @@ def test_plans_are_checked_whole_and_refused_rows_never_run(arm: Arm) -> None:
 def test_config_errors_name_the_key() -> None:
     with pytest.raises(ValueError, match="supervisor.vision_timeout"):
         SupervisorConfig(vision_timeout=0.0)
-    with pytest.raises(ValueError, match="supervisor: unknown keys"):
+    with pytest.raises(ValueError, match="supervisor.vision_timout: unknown key"):
         SupervisorConfig.from_mapping({"vision_timout": 0.05})
