@@ -9,6 +9,11 @@ per run and the mean over seeds; ``--out`` appends them to a JSONL file.
     python experiments/tune_rl.py +experiment=hybrid_rl_300
     python experiments/tune_rl.py +experiment=pure_rl_4k ++agent.td3.updates_per_episode=2 \
         --seeds 100 101 102 --val-episodes 1000 --out tune.jsonl
+    python experiments/tune_rl.py +experiment=hybrid_rl_300 --grid grid.txt --out tune.jsonl
+
+``--grid`` runs several settings in one process (the CPU kernels compile once): one line of
+space-separated overrides per setting, added to those of the command line (a line ``.``: the
+command line's alone; ``#`` starts a comment, blank lines are skipped).
 
 Everything after the options is a Hydra override of ``conf/config.yaml``.
 """
@@ -72,7 +77,21 @@ def main() -> None:
     p.add_argument("--val-seed", type=int, default=7)
     p.add_argument("--val-episodes", type=int, default=1000)
     p.add_argument("--out", type=Path, default=None, help="JSONL file to append to")
+    p.add_argument("--grid", type=Path, default=None, help="one line of overrides per setting")
     args, overrides = p.parse_known_args()
+    if args.grid is None:
+        settings = [overrides]
+    else:
+        lines = [ln.split("#")[0].split() for ln in args.grid.read_text().splitlines()]
+        settings = [[*overrides, *(x for x in ln if x != ".")] for ln in lines if ln]
+        if not settings:
+            p.error(f"--grid {args.grid}: no settings in the file")
+    for setting in settings:
+        _run_setting(args, setting)
+
+
+def _run_setting(args: argparse.Namespace, overrides: list[str]) -> None:
+    """Train and validate one setting on every seed; print and append the rows and mean."""
     rows = []
     for seed in args.seeds:
         row = run(overrides, seed, args.val_seed, args.val_episodes)
