@@ -17,6 +17,7 @@ no time scaling, so the executed swing meets the ball when and where it was plan
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
@@ -34,6 +35,7 @@ from ttrl.agents.racket import (
     facing_to_rpy,
     solve_racket_state,
 )
+from ttrl.config import structured
 from ttrl.frames import rpy_to_matrix
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, solve_bvp
@@ -42,6 +44,7 @@ from ttrl.planning.quintic import rest_start_extrema
 
 __all__ = [
     "OUTCOMES",
+    "Acted",
     "Decision",
     "HitPoint",
     "ModelBasedAgent",
@@ -194,100 +197,53 @@ class ModelBasedConfig:
     def from_mapping(
         cls, cfg: Mapping[str, Any], home_rpy: tuple[float, float, float] | None = None
     ) -> ModelBasedConfig:
-        """From ``conf/agent/model_based.yaml`` (degrees where a key ends in ``_deg``);
+        """From the agent config (:class:`ttrl.agents.config.ModelBasedSettings`, or a partial
+        mapping of its keys on top of its defaults; degrees where a key ends in ``_deg``);
         ``racket.face_rpy_deg: home`` takes ``home_rpy`` [rad], the arm's home racket frame."""
-        known = {
-            "name",
-            "kind",
-            "target_flight_time",
-            "racket",
-            "ball_model",
-            "env_overrides",
-            "description",
-            "spin_candidates_deg",
-            "prediction",
-            "timing",
-            "world_model",  # resolved into ball_model by ttrl.training.problem
-        }
-        unknown = set(cfg) - known
-        if unknown:
-            raise ValueError(f"model-based agent config: unknown keys {sorted(unknown)}")
-        r = dict(cfg.get("racket", {}))
-        rkeys = {
-            "face_rpy_deg",
-            "vel_low",
-            "vel_high",
-            "angle_low_deg",
-            "angle_high_deg",
-            "vel_reg",
-            "spin_reg",
-            "max_iter",
-        }
-        if set(r) - rkeys:
-            raise ValueError(f"agent.racket: unknown keys {sorted(set(r) - rkeys)}")
-        d = cls()
+        from ttrl.agents.config import ModelBasedSettings
+
+        cfg = dataclasses.asdict(structured(ModelBasedSettings, cfg, "agent"))
+        r, pred, tim = cfg["racket"], cfg["prediction"], cfg["timing"]
         rad = lambda name: tuple(math.radians(v) for v in _triple(name, r[name]))  # noqa: E731
         bounds = RacketStateBounds(
-            vel_low=_triple("vel_low", r["vel_low"]) if "vel_low" in r else d.bounds.vel_low,
-            vel_high=_triple("vel_high", r["vel_high"]) if "vel_high" in r else d.bounds.vel_high,
-            angle_low=rad("angle_low_deg") if "angle_low_deg" in r else d.bounds.angle_low,
-            angle_high=rad("angle_high_deg") if "angle_high_deg" in r else d.bounds.angle_high,
-            vel_reg=float(r.get("vel_reg", d.bounds.vel_reg)),
-            spin_reg=float(r.get("spin_reg", d.bounds.spin_reg)),
+            vel_low=_triple("vel_low", r["vel_low"]),
+            vel_high=_triple("vel_high", r["vel_high"]),
+            angle_low=rad("angle_low_deg"),
+            angle_high=rad("angle_high_deg"),
+            vel_reg=float(r["vel_reg"]),
+            spin_reg=float(r["spin_reg"]),
         )
-        ball = cfg.get("ball_model")
-        face = r.get("face_rpy_deg")
+        face = r["face_rpy_deg"]
         if face == "home":
             if home_rpy is None:
                 raise ValueError("racket.face_rpy_deg: 'home' needs the arm's home orientation")
             face_rpy = tuple(float(v) for v in home_rpy)
         else:
-            face_rpy = rad("face_rpy_deg") if face is not None else d.face_rpy
-        spins = cfg.get("spin_candidates_deg")
-        pred = dict(cfg.get("prediction") or {})
-        if set(pred) - {"horizon", "dt"}:
-            bad = sorted(set(pred) - {"horizon", "dt"})
-            raise ValueError(f"agent.prediction: unknown keys {bad}")
-        tim = dict(cfg.get("timing") or {})
-        tkeys = {
-            "aware",
-            "candidates",
-            "window",
-            "bisect_steps",
-            "tangential_speed",
-            "tangential_levels",
-            "flight_times",
-            "aim_offsets",
-        }
-        if set(tim) - tkeys:
-            raise ValueError(f"agent.timing: unknown keys {sorted(set(tim) - tkeys)}")
-        dt_ = d.timing
+            face_rpy = rad("face_rpy_deg") if face is not None else DEFAULT_FACE_RPY
+        try:
+            aims = tuple(tuple(a) for a in tim["aim_offsets"])
+        except TypeError as err:
+            raise ValueError(f"timing.aim_offsets: expected (dx, dy) pairs, got {tim}") from err
         timing = TimingConfig(
-            aware=bool(tim.get("aware", dt_.aware)),
-            candidates=int(tim.get("candidates", dt_.candidates)),
-            window=tuple(tim.get("window", dt_.window)),  # type: ignore[arg-type]
-            bisect_steps=int(tim.get("bisect_steps", dt_.bisect_steps)),
-            tangential_speed=float(tim.get("tangential_speed", dt_.tangential_speed)),
-            tangential_levels=int(tim.get("tangential_levels", dt_.tangential_levels)),
-            flight_times=tuple(
-                tim.get(
-                    "flight_times", (float(cfg.get("target_flight_time", d.target_flight_time)),)
-                )
-            ),
+            aware=tim["aware"],
+            candidates=tim["candidates"],
+            window=tuple(tim["window"]),  # type: ignore[arg-type]
+            bisect_steps=tim["bisect_steps"],
+            tangential_speed=tim["tangential_speed"],
+            tangential_levels=tim["tangential_levels"],
+            flight_times=tuple(tim["flight_times"]),
+            aim_offsets=aims,  # type: ignore[arg-type]
         )
-        if "aim_offsets" in tim:
-            timing = replace(timing, aim_offsets=tuple(tuple(a) for a in tim["aim_offsets"]))
+        ball = cfg["ball_model"]
         return cls(
-            horizon=float(pred.get("horizon", d.horizon)),
-            dt=float(pred.get("dt", d.dt)),
+            horizon=pred["horizon"],
+            dt=pred["dt"],
             timing=timing,
-            spin_candidates=d.spin_candidates
-            if spins is None
-            else tuple(math.radians(float(v)) for v in spins),
-            target_flight_time=float(cfg.get("target_flight_time", d.target_flight_time)),
+            spin_candidates=tuple(math.radians(v) for v in cfg["spin_candidates_deg"]),
+            target_flight_time=cfg["target_flight_time"],
             bounds=bounds,
             face_rpy=face_rpy,  # type: ignore[arg-type]
-            max_iter=int(r.get("max_iter", d.max_iter)),
+            max_iter=r["max_iter"],
             ball_model=dict(ball) if ball else None,
         )
 
@@ -312,15 +268,31 @@ class _Options:
         return replace(self, idx=self.idx[balls])
 
 
+class Acted(NamedTuple):
+    """:meth:`ModelBasedAgent.act` for N hitting points: ``action`` (HitAction of N rows),
+    ``residual [N]`` eq. (3) residual [m/s], ``converged [N]`` phi_bvp converged and
+    ``q_hit [N, 6]`` the IK solution of the hit pose that the spin choice found [rad] (NaN
+    where it has none): :func:`ttrl.planning.plan_swing`'s ``q_hit``, so the swing's
+    planning does not solve eq. (4) again."""
+
+    action: HitAction
+    residual: torch.Tensor
+    converged: torch.Tensor
+    q_hit: torch.Tensor
+
+
 class Decision(NamedTuple):
     """The agent's answer for N balls: ``action`` (HitAction of N rows, float64),
-    ``residual [N]`` eq. (3) residual [m/s], ``converged [N]`` phi_bvp converged and
-    ``outcome [N]`` int64 (:data:`OUTCOMES`): how the swing meets the ball."""
+    ``residual [N]`` eq. (3) residual [m/s], ``converged [N]`` phi_bvp converged,
+    ``outcome [N]`` int64 (:data:`OUTCOMES`): how the swing meets the ball, and ``q_hit
+    [N, 6]`` the hit pose's IK solution found on the way [rad] (NaN where none; pass it to
+    :func:`ttrl.planning.plan_swing`)."""
 
     action: HitAction
     residual: torch.Tensor
     converged: torch.Tensor
     outcome: torch.Tensor
+    q_hit: torch.Tensor
 
 
 class ModelBasedAgent(TensorDictModuleBase):
@@ -409,8 +381,8 @@ class ModelBasedAgent(TensorDictModuleBase):
         timing = self.config.timing
         # The unsafe planner never stretches a swing: nothing to be aware of, the paper's option.
         if not timing.aware or not self.planner.safe:
-            action, residual, converged = self.act(self._delayed(cand.at(first)), target, q0)
-            return Decision(action, residual, converged, torch.full_like(first, -1))
+            action, residual, converged, q_hit = self.act(self._delayed(cand.at(first)), target, q0)
+            return Decision(action, residual, converged, torch.full_like(first, -1), q_hit)
         arm = self.arm
         assert arm is not None
         flights = torch.tensor(timing.flight_times, dtype=pos.dtype, device=pos.device)
@@ -444,10 +416,10 @@ class ModelBasedAgent(TensorDictModuleBase):
         rep = lambda x: x[balls].repeat_interleave(k, 0)  # noqa: E731
         q_rep = rep(q0)
         aim = opts.aim.repeat(m, 1)
-        action, residual, converged = self.act(
+        action, residual, converged, q_act = self.act(
             hits, rep(target) + aim, q_rep, opts.flight.repeat(m)
         )
-        plan = plan_swing(arm, q_rep, action, self.planner)
+        plan = plan_swing(arm, q_rep, action, self.planner, q_hit=q_act)
         t_ball = action.time
         vlim = arm.velocity_limits.to(t_ball)
         travel = plan.q_hit - plan.q_init
@@ -487,7 +459,9 @@ class ModelBasedAgent(TensorDictModuleBase):
         # The planner has the last word (eq. 5's box, the swept checks of the new path): a
         # chosen swing it refuses or stretches past the ball falls back to eq. (3)'s velocity
         # shortened as above, then to the option as planned first (late by its sigma).
-        check = plan_swing(arm, q0[balls], chosen, self.planner)
+        # The chosen rows' hit poses are the options' (plan.q_hit solves them where feasible).
+        q_rows = plan.q_hit[rows]
+        check = plan_swing(arm, q0[balls], chosen, self.planner, q_hit=q_rows)
         on_time = check.feasible & (check.t_hit <= t_row + 1e-6)
         outcome = torch.where(chosen.time >= t_row, 0, 1)
         outcome = torch.where(found & on_time, outcome, 3)
@@ -497,12 +471,12 @@ class ModelBasedAgent(TensorDictModuleBase):
             rb = rows[b]
             t_old, fits = _on_time(travel[rb], plan.qd_hit[rb], t_ball[rb], vlim, timing)
             retry = HitAction(action.pos[rb], action.rpy[rb], action.vel[rb], t_old)
-            again = plan_swing(arm, q0[balls[b]], retry, self.planner)
+            again = plan_swing(arm, q0[balls[b]], retry, self.planner, q_hit=q_rows[b])
             ok = fits & again.feasible & (again.t_hit <= t_ball[rb] + 1e-6)
             chosen.vel[b] = action.vel[rb]
             chosen.time[b] = torch.where(ok, t_old, t_ball[rb])
             outcome[b] = torch.where(ok, 2, 3)
-        return Decision(chosen, residual[rows], converged[rows], outcome)
+        return Decision(chosen, residual[rows], converged[rows], outcome, check.q_hit)
 
     def _candidate_indices(self, cand: HitCandidates, first: torch.Tensor) -> torch.Tensor:
         """``[N, Kt]`` sample indices of the candidate hitting times: even steps in time over
@@ -528,7 +502,7 @@ class ModelBasedAgent(TensorDictModuleBase):
         target: torch.Tensor,
         q_init: torch.Tensor | None = None,
         flight_time: torch.Tensor | None = None,
-    ) -> tuple[HitAction, torch.Tensor, torch.Tensor]:
+    ) -> Acted:
         """The hitting action for predicted hits.
 
         Args:
@@ -540,8 +514,8 @@ class ModelBasedAgent(TensorDictModuleBase):
             flight_time: ``[N]`` T_tgt per row [s]; None: ``config.target_flight_time``.
 
         Returns:
-            ``(action, residual [N] m/s, bvp_converged [N] bool)``; computed in float64,
-            returned in ``hit.pos``'s dtype.
+            :class:`Acted` ``(action, residual [N] m/s, bvp_converged [N] bool, q_hit [N, 6])``;
+            computed in float64, returned in ``hit.pos``'s dtype (``q_hit`` float64).
         """
         cfg, model = self.config, self.model
         dtype = hit.pos.dtype
@@ -560,21 +534,24 @@ class ModelBasedAgent(TensorDictModuleBase):
             b_out, b_h, model.k_racket, cfg.bounds, cfg.face_rpy, max_iter=cfg.max_iter
         )
         k = model.k_racket
+        joints = self.arm.n_joints if self.arm is not None else 6
+        q_hit = torch.full((n, joints), math.nan, dtype=torch.float64, device=p_h.device)
         if self.arm is not None and cfg.spin_candidates and abs(k[0] - k[1]) <= _FRICTIONLESS_TOL:
-            angles = self._choose_spin(p_h, angles, q_init)
+            angles, q_hit = self._choose_spin(p_h, angles, q_init)
         rpy = facing_to_rpy(angles, face_matrix(cfg.face_rpy, angles))
         valid = hit.valid.to(p_h.device)
         vel = torch.where(valid.unsqueeze(-1), vel, torch.zeros_like(vel))
         action = HitAction(
             pos=p_h.to(dtype), rpy=rpy.to(dtype), vel=vel.to(dtype), time=hit.time.to(dtype)
         )
-        return action, residual.to(dtype), converged & valid
+        return Acted(action, residual.to(dtype), converged & valid, q_hit)
 
     def _choose_spin(
         self, pos: torch.Tensor, angles: torch.Tensor, q_init: torch.Tensor | None
-    ) -> torch.Tensor:
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Facing angles [N, 3] with the spin of ``config.spin_candidates`` that needs the
-        shortest swing from ``q_init`` (rows where no candidate's IK converges keep theirs)."""
+        shortest swing from ``q_init`` (rows where no candidate's IK converges keep theirs),
+        and that candidate's IK solution ``[N, n]`` (NaN for those rows)."""
         arm, cfg = self.arm, self.config
         assert arm is not None
         n, c = pos.shape[0], len(cfg.spin_candidates)
@@ -590,8 +567,11 @@ class ModelBasedAgent(TensorDictModuleBase):
         cost = ((q - q0).abs() / vlim).amax(-1).masked_fill(~ok, float("inf")).view(c, n)
         best = cost.argmin(0)
         found = torch.isfinite(cost.min(0).values)
-        chosen = cand.view(c, n, 3)[best, torch.arange(n, device=angles.device)]
-        return torch.where(found.unsqueeze(-1), chosen, angles)
+        rows = torch.arange(n, device=angles.device)
+        chosen = cand.view(c, n, 3)[best, rows]
+        q_best = q.view(c, n, -1)[best, rows].to(torch.float64)
+        q_best = torch.where(found.unsqueeze(-1), q_best, torch.full_like(q_best, math.nan))
+        return torch.where(found.unsqueeze(-1), chosen, angles), q_best
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         q_init = tensordict.get("q_init")
