@@ -1,26 +1,7 @@
-"""The ball model on real recorded balls: the held-out protocol of issue 15.
+"""The ball model on real recorded balls: issue 15's held-out protocol
+(:mod:`ttrl.physics.protocol`), printed per shared recording file.
 
-For each shared recording file (``../shared/data/ball-recordings/``, or ``$TTRL_DATA_DIR``):
-the frame transform and the model are fitted on the first half of the trajectories in h5
-key order; on each trajectory of the second half the state is estimated from 7 samples at
-~63 Hz (every sample at least 1/63 s after the last one kept, from the first sample on: the
-ball as the robot first sees it), predicted with the fitted model, and compared with the
-recorded position 30 ms and 100 ms after the recorded bounce (where the robot hits); the
-predicted bounce time is compared with the recorded one. Queries the recording does not
-cover (it ends, or a gap > 12 ms) are left out and counted.
-
-    PYTHONPATH=$PWD python experiments/ball_data.py [--model spin|spinless] [--out f.json]
-
-Models (``--model``, fitted on the first half only):
-
-- ``paper``: the paper's spinless model, ``fit_parameters(fit=("drag", "k_table_x",
-  "k_table_z"))`` (``k_table_y`` is not determinable from these flights without spin), and
-  its polynomial estimator (``estimate_state``, II-B-2);
-- ``spinless``: the same model with the model-based estimator (``estimate_ball``, lift 0);
-- ``spin``: Magnus lift fixed at Tebbe et al.'s (``LIFT_TEBBE``; with spin it is not
-  separable from the spin's size), per-flight spins, the friction contact bounce, the
-  table plane (tilt, height) fitted; ``estimate_ball`` with the fitted flights' mean spin
-  as its prior.
+    PYTHONPATH=$PWD python experiments/ball_data.py [--model paper|spinless|spin] [--out f.json]
 """
 
 from __future__ import annotations
@@ -28,153 +9,17 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 
-import numpy as np
 import torch
 
-from ttrl.physics import BallModel, estimate_state, fit_parameters
-from ttrl.physics.data import RECORDINGS, find_bounce, fit_frame, load_recordings, recording_path
-from ttrl.physics.estimation import estimate_ball
-from ttrl.physics.fitting import apply_plane
-from ttrl.physics.flight import predict, predict_at
-from ttrl.physics.model import LIFT_TEBBE
-
-# The paper's camera rate (IV-A) and estimator size (II-B-2).
-RATE = 63.0
-N_EST = 7
-QUERIES = (0.03, 0.10)
-# The spin model's fitted shared parameters (lift fixed: see the module docstring).
-SPIN_FIT = ("drag", "lift", "k_table", "table_friction", "plane")  # s after the recorded bounce
-MAX_GAP = 0.012  # s: a query needs a recorded sample this close on each side
-
-
-@dataclass
-class FileResult:
-    """The protocol's numbers for one file (errors in mm, times in ms)."""
-
-    name: str
-    model: str
-    n_fit: int
-    n_test: int
-    errors: dict[str, list[float]] = field(default_factory=dict)
-    bounce_time_error: list[float] = field(default_factory=list)
-    left_out: dict[str, int] = field(default_factory=dict)
-    fitted: dict[str, object] = field(default_factory=dict)
-    fit_error: str | None = None
-
-    def summary(self) -> dict[str, object]:
-        out: dict[str, object] = {"file": self.name, "model": self.model}
-        for key, e in self.errors.items():
-            a = np.asarray(e)
-            out[key] = (
-                {"median_mm": float(np.median(a)), "p90_mm": float(np.percentile(a, 90)),
-                 "n": len(a)} if len(a) else {"n": 0}
-            )  # fmt: skip
-        b = np.abs(np.asarray(self.bounce_time_error))
-        out["bounce_time"] = (
-            {"median_ms": float(np.median(b)), "p90_ms": float(np.percentile(b, 90)), "n": len(b)}
-            if len(b)
-            else {"n": 0}
-        )
-        out["left_out"] = self.left_out
-        if self.fit_error:
-            out["fit_error"] = self.fit_error
-        return out
-
-
-def estimation_samples(t: np.ndarray, rate: float = RATE, n: int = N_EST) -> np.ndarray:
-    """Indices of ``n`` samples at most ``rate`` Hz from the first one (greedy)."""
-    keep = [0]
-    for i in range(1, len(t)):
-        if t[i] - t[keep[-1]] >= 1.0 / rate - 1e-4:
-            keep.append(i)
-            if len(keep) == n:
-                break
-    return np.asarray(keep)
-
-
-def recorded_at(t: np.ndarray, pos: np.ndarray, tq: float) -> np.ndarray | None:
-    """The recorded position at ``tq`` (linear between the two samples around it; their
-    spacing is ~5.5 ms, so the curvature error is below 0.1 mm), or None if not covered."""
-    j = int(np.searchsorted(t, tq))
-    if j == 0 or j >= len(t) or t[j] - tq > MAX_GAP or tq - t[j - 1] > MAX_GAP:
-        return None
-    w = (tq - t[j - 1]) / (t[j] - t[j - 1])
-    return (1 - w) * pos[j - 1] + w * pos[j]
-
-
-def run_file(name: str, model_kind: str) -> FileResult:
-    """The held-out protocol on recording ``name``."""
-    raw = load_recordings(recording_path(name))
-    half = len(raw) // 2
-    frame = fit_frame(raw[:half])
-    train = [frame.trajectory(tr) for tr in raw[:half]]
-    test = [frame.trajectory(tr) for tr in raw[half:]]
-    try:
-        if model_kind == "spin":
-            fit = fit_parameters(train, BallModel(lift=LIFT_TEBBE), fit=SPIN_FIT)
-            spins = fit.states[:, 6:9]
-            prior = (torch.as_tensor(spins.mean(0)), float(max(10.0, spins.std(0).max())))
-        else:
-            # Lateral speeds are ~0.1 m/s and change at the bounce by more than their size
-            # (spin): k_table_y is not determinable without spin, kept at the default.
-            fit = fit_parameters(train, fit=("drag", "k_table_x", "k_table_z"))
-            prior = None
-    except ValueError as err:  # the fit refuses (e.g. an energy-creating bounce): say so
-        res = FileResult(name, model_kind, len(train), len(test), fit_error=str(err))
-        return res
-    model = fit.model
-    # The fitted plane correction applies to every flight of this frame (test ones too).
-    test = [type(tr)(tr.t, apply_plane(tr.pos, fit.plane)) for tr in test]
-    res = FileResult(name, model_kind, len(train), len(test))
-    res.fitted = {
-        "values": fit.values,
-        "std": fit.std,
-        "rms_mm": 1000 * fit.rms,
-        "n_flights": fit.n_flights,
-        "n_bounces": fit.n_bounces,
-        "spin_prior": None if prior is None else [prior[0].tolist(), prior[1]],
-        "frame_offset_m": frame.offset.tolist(),
-    }
-    res.errors = {f"{int(q * 1000)}ms_after_bounce": [] for q in QUERIES}
-    res.left_out = {"no_recorded_bounce": 0} | {k: 0 for k in res.errors}
-    for tr in test:
-        t, p = tr.t.numpy(), tr.pos.numpy()
-        b = find_bounce(t, p)
-        if b is None:
-            res.left_out["no_recorded_bounce"] += 1
-            continue
-        sel = estimation_samples(t)
-        t_est = torch.as_tensor(t[sel])[None]
-        p_est = torch.as_tensor(p[sel])[None]
-        w0 = None
-        if model_kind == "paper":
-            p0, v0 = estimate_state(t_est, p_est)
-        else:
-            mean, std = prior if prior is not None else (None, 100.0)
-            est = estimate_ball(t_est, p_est, model, spin_mean=mean, spin_std=std)
-            p0, v0, w0 = est.pos, est.vel, (est.spin if model.lift > 0 else None)
-        t0 = float(t[sel[-1]])
-        qs = torch.tensor([[b.t + q - t0 for q in QUERIES]], dtype=torch.float64)
-        pred = predict_at(p0, v0, qs, model, spin=w0).pos[0].numpy()
-        for k, (key, q) in enumerate(zip(res.errors, QUERIES, strict=True)):
-            truth = recorded_at(t, p, b.t + q)
-            if truth is None:
-                res.left_out[key] += 1
-            else:
-                res.errors[key].append(1000.0 * float(np.linalg.norm(pred[k] - truth)))
-        fine = predict(p0, v0, b.t - t0 + 0.2, 5e-4, model, spin=w0)
-        hits = fine.bounce[0].nonzero()
-        if len(hits):
-            t_pred = t0 + float(fine.t[int(hits[0, 0])]) - 2.5e-4
-            res.bounce_time_error.append(1000.0 * (t_pred - b.t))
-    return res
+from ttrl.physics.data import RECORDINGS
+from ttrl.physics.protocol import MODELS, run_file
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--model", choices=("paper", "spinless", "spin"), default="spin")
+    parser.add_argument("--model", choices=MODELS, default="spin")
     parser.add_argument("--out", help="write the results as JSON here")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
