@@ -68,3 +68,23 @@ def test_agent_uses_the_identified_world_model() -> None:
     assert agent.model.gravity == pytest.approx(world["gravity"])
     # ... which is not the simulator's ball.
     assert agent.model != p.make_env(1, 0).ball_model
+
+
+def test_a_hybrid_agent_with_a_world_model_predicts_with_it() -> None:
+    # agent.world_model on a hit-point agent: its pred_* prediction uses the identified ball;
+    # without one (the default) the env's predictor, the simulator's ball.
+    from ttrl.agents import HitPointTransform
+    from ttrl.training.problem import TableTennisProblem
+
+    world = load_config("world_model", "identified")
+    env_cfg = load_config("env", "default")
+    for given in (None, world):
+        cfg = {**load_config("agent", "hybrid_rl"), "world_model": given}
+        env = TableTennisProblem(cfg, env_cfg).make_env(1, 0, evaluation=True)
+        (hp,) = [t for t in env.transform if isinstance(t, HitPointTransform)]
+        if given is None:
+            assert hp.model == env.base_env.predictor_model
+        else:
+            assert hp.model.drag == pytest.approx(world["ball"]["drag"])
+            assert hp.model.k_table == pytest.approx(tuple(world["ball"]["k_table"]))
+            assert hp.model != env.base_env.ball_model

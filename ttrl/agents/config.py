@@ -204,12 +204,16 @@ class HybridRLSettings:
     Attributes:
         td3: overrides of ``ttrl.training.td3.TD3Config`` (which holds every default, chosen
             for this agent on validation runs, experiments/tune_rl.py).
+        world_model: the ball model of the agent's hitting-point prediction (``pred_*``), a
+            conf/world_model/ file composed by the YAML's defaults (``- /world_model@world_model:
+            identified``); None (the default): the env's predictor (``env.predictor_ball``).
         env_overrides: merged into the env config for this agent.
     """
 
     name: str = "hybrid_rl"
     kind: str = "hybrid_rl"
     description: str = ""
+    world_model: dict[str, Any] | None = None
     observation: ObservationSettings = field(default_factory=_hybrid_rl_observation)
     action: HybridRLAction = field(default_factory=HybridRLAction)
     td3: dict[str, Any] = field(default_factory=dict)

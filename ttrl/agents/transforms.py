@@ -66,15 +66,16 @@ class HitPointTransform(Transform):
         self._last: tuple[torch.Tensor, torch.Tensor, HitPoint] | None = None
 
     @classmethod
-    def from_env(cls, env: Any) -> HitPointTransform:
+    def from_env(cls, env: Any, model: BallModel | None = None) -> HitPointTransform:
         """The transform with the settings of a ``TableTennisEnv`` (duck-typed: its ``arm``,
         ``predictor_model``, ``planner_config``, ``config.hit_point`` and
         ``config.vision.latency``), the prediction the env computed itself before this
-        transform existed."""
+        transform existed; ``model``: the agent's own ball model instead of the env's
+        predictor (an agent's identified world model)."""
         hp = env.config.hit_point
         return cls(
             env.arm,
-            env.predictor_model,
+            env.predictor_model if model is None else model,
             env.planner_config,
             horizon=hp["horizon"],
             dt=hp["dt"],

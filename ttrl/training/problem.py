@@ -10,6 +10,7 @@ model-based policy.
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
@@ -86,14 +87,14 @@ class TableTennisProblem:
         from ttrl.envs import EnvConfig
 
         self.agent_cfg = plain(agent_cfg)
-        # An agent's identified world model (conf/world_model/<name>.yaml, written by
-        # experiments/identify.py and composed into the agent config by Hydra) becomes its
-        # ball_model; its own ball_model keys win.
+        # The model-based agent's identified world model (conf/world_model/<name>.yaml, written
+        # by experiments/identify.py and composed into the agent config by Hydra) becomes its
+        # ball_model; its own ball_model keys win. (The hit-point agents': make_env.)
+        self.agent = agent_kind(self.agent_cfg.get("kind"))
         world = self.agent_cfg.get("world_model")
-        if world:
+        if world and not self.agent.hit_point:
             ball = dict(_world_model(world).get("ball") or {})
             self.agent_cfg["ball_model"] = {**ball, **(self.agent_cfg.get("ball_model") or {})}
-        self.agent = agent_kind(self.agent_cfg.get("kind"))
         kind = self.agent.name
         self.kind: str = kind
         self.name: str = str(self.agent_cfg.get("name", kind))
@@ -157,7 +158,11 @@ class TableTennisProblem:
         )
         transforms: list[Any] = []
         if self.agent.hit_point:
-            transforms.append(HitPointTransform.from_env(base))
+            # The agent's world model, if it has one, predicts its hitting point (pred_*).
+            world = self.agent_cfg.get("world_model")
+            ball = dict(_world_model(world).get("ball") or {}) if world else {}
+            model = dataclasses.replace(base.predictor_model, **ball) if ball else None
+            transforms.append(HitPointTransform.from_env(base, model))
         if isinstance(self.mapping, HybridRLMapping) and self.mapping.config.prior == "model_based":
             # The hybrid's model-based prior: its agent config (conf/agent/hybrid_rl_mb.yaml
             # composes conf/agent/model_based.yaml as action.prior.agent) in this env. Its
