@@ -9,18 +9,15 @@ defaults:
   - _self_
 
 ball:                   # the simulated (true) ball: the real balls' values
-  # Per-trajectory fits (ttrl.physics.fit_parameters, one trajectory at a time) of the 48
-  # no-spin launcher balls of ../shared/data/ball-recordings/no_spin_robot_simple.hdf5 (MPI-IS,
-  # BSD-3; their x mirrored onto ours, X = 1.37 - x, Y = -y, Z = z + 0.02 for their 0.74 m
-  # table top), 43 of which fit (5 have too few samples after the bounce):
-  # C_d [1/m]: median 0.089, p10-p90 0.085-0.094 (nominal 0.1414, Koc et al.; C_D = 0.47
-  # gives 0.131).
-  drag: 0.089
-  # K_table: x median 0.53 (p10-p90 0.44-0.60; nominal 0.68), z median -0.95 (p10-p90 -1.05
-  # to -0.79: single bounces are noisy; MPI's own simulator uses 0.92 for that table, the
-  # other groups 0.85-0.88). y: the balls barely move across the table, so their fits do not
-  # inform it: the nominal 0.72.
-  k_table: [0.53, 0.72, -0.95]
+  # The 48 no-spin launcher balls of ../shared/data/ball-recordings/no_spin_robot_simple.hdf5
+  # (MPI-IS, BSD-3) fitted with the spinless model (ttrl.physics.fit_parameters, frame
+  # fitted; experiments/ball_data.py, results/ball_data/spinless.json: 24 fitting flights):
+  # C_d 0.0872 1/m (nominal 0.1414, Koc et al.; C_D = 0.47 gives 0.131), K_table x 0.548
+  # (nominal 0.68), z -0.901 (nominal -0.88). The spread over single flights (each fitted
+  # alone, 43 of 48): C_d p10-p90 0.085-0.094, x 0.44-0.60, z -1.05 to -0.79. y: the balls
+  # barely move across the table, so they do not inform it: the nominal 0.72.
+  drag: 0.0872
+  k_table: [0.548, 0.72, -0.901]
 predictor_ball:         # the pred_* observation keeps the nominal world's ball (default.yaml)
   drag: 0.1414
   k_table: [0.68, 0.72, -0.88]
