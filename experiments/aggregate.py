@@ -3,8 +3,9 @@
     python experiments/aggregate.py multirun/table3/<date>               # table3.md / .csv there
     python experiments/aggregate.py multirun/table3/<date> --out results/
 
-The rows, the paper's numbers, the targets and the learning curves (``table`` and
-``curves`` nodes) come from the sweep's own ``multirun.yaml`` (the config it ran with) or,
+The rows, the paper's numbers, the targets, the learning curves and the rates against sigma
+(``table``, ``curves`` and ``sigma_bins`` nodes) come from the sweep's own ``multirun.yaml``
+(the config it ran with) or,
 with ``--table NAME``, from ``+experiment=NAME`` (``conf/experiment/NAME.yaml``).
 ``experiments/reproduce.py`` runs this step itself at the end of its sweep.
 """
@@ -32,20 +33,23 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: sweep directory not found: {args.sweep_dir}", file=sys.stderr)
         return 2
     multirun = args.sweep_dir / "multirun.yaml"
+    keys = ("table", "curves", "sigma_bins")
     if args.table:
-        table, curves = (experiment_node(args.table, k) for k in ("table", "curves"))
+        table, curves, bins = (experiment_node(args.table, k) for k in keys)
     elif multirun.is_file():
         cfg = OmegaConf.load(multirun)
-        table, curves = (node(cfg, k) for k in ("table", "curves"))
+        table, curves, bins = (node(cfg, k) for k in keys)
     else:
-        table = curves = None
-    if table is None and curves is None:
+        table = curves = bins = None
+    if table is None and curves is None and bins is None:
         print(
             f"error: {args.sweep_dir} has no multirun.yaml with a table; pass --table table3",
             file=sys.stderr,
         )
         return 2
-    table = aggregate_sweep(args.sweep_dir, table or {"name": "runs"}, args.out, curves=curves)
+    table = aggregate_sweep(
+        args.sweep_dir, table or {"name": "runs"}, args.out, curves=curves, sigma_bins=bins
+    )
     return 1 if table.failed else 0
 
 

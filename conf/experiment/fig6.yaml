@@ -1,12 +1,13 @@
 # @package _global_
 # Fig. 6: hit and return rate against the plan's time-scaling factor sigma (III-D-2) for
-# Hybrid RL and Model-based, in the nominal world. The evaluation balls are binned by their
-# plan's sigma; to fill the bins at large sigma the arm's velocity limits are swept
-# (robot.velocity_scale: the planner and the motors both slower), so that each bin holds
-# >= 100 balls. Every run evaluates 1,000 balls of its own evaluation stream (eval seed =
-# run seed: the 5 seeds see different balls, the velocity scales the same ones); the
-# Hybrid RL agent is the nominal one (hybrid_rl_1500, trained at velocity_scale 1: from
-# nominal.sweep or trained here), evaluated as it is. Writes fig6.png and fig6.csv.
+# Hybrid RL and Model-based (our timing-aware agent and the paper's), in the nominal world.
+# The evaluation balls are binned by their plan's sigma; to fill the bins at large sigma the
+# arm's velocity limits are swept (robot.velocity_scale: the planner and the motors both
+# slower), so that each bin holds >= 100 balls. Every run evaluates 1,000 balls of its own
+# evaluation stream (eval seed = run seed: the 5 seeds see different balls, the velocity
+# scales the same ones); the Hybrid RL agent is the nominal one (hybrid_rl_1500, trained at
+# velocity_scale 1: from nominal.sweep or trained here), evaluated as it is. Writes fig6.png
+# and fig6.csv.
 #   python experiments/reproduce.py +experiment=fig6 nominal.sweep=multirun/table3/<date>
 defaults:
   - table3
@@ -27,7 +28,7 @@ hydra:
     params:
       seed: range(5)
       robot.velocity_scale: 1.0,0.8,0.6,0.5
-      +experiment@_global_: fig6_hybrid,fig6_model_based
+      +experiment@_global_: fig6_hybrid,fig6_model_based,fig6_model_based_paper
   sweep:
     dir: multirun/fig6/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra:runtime.choices.experiment@_global_}_vs${robot.velocity_scale}_seed${seed}
@@ -44,4 +45,5 @@ sigma_bins:
   min_balls: 100
   rows:
     fig6_hybrid: Hybrid RL
-    fig6_model_based: Model-based
+    fig6_model_based: Model-based (timing-aware, Table III's)
+    fig6_model_based_paper: Model-based (the paper's)

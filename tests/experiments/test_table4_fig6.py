@@ -74,7 +74,7 @@ def test_fig6_tiny(tmp_path: Path) -> None:
     assert (sw / "fig6.png").stat().st_size > 10_000
     with (sw / "fig6.csv").open() as f:
         got = list(csv.DictReader(f))
-    for row in ("fig6_hybrid", "fig6_model_based"):
+    for row in ("fig6_hybrid", "fig6_model_based", "fig6_model_based_paper"):
         mine = [r for r in got if r["row"] == row]
         assert len(mine) == 11  # the bins of conf/experiment/fig6.yaml
         # Every feasible ball of the two runs (2 x 10) is in exactly one bin.
