@@ -137,12 +137,8 @@ class StereoPipeline:
             if frame is None:
                 return NO_BALL  # the frame was lost
         roi, radius = self._predicted(tracker, cam, t)
-        det = self.detectors[cam].detect(frame, predicted=roi)
-        if det.found and radius is not None:
-            # A blob far from the predicted size (beyond the tolerance) is not this ball.
-            if abs(det.radius - radius) > self.cfg.detector.radius_tolerance * radius:
-                return NO_BALL
-        return det
+        # A blob far from the size the predicted depth gives is not this ball.
+        return self.detectors[cam].detect(frame, predicted=roi, expected_radius=radius)
 
     def run(
         self,

@@ -1,5 +1,5 @@
 """Synthetic camera frames of the table, the net and the ball (an analytic projection drawn
-with OpenCV), and chessboard images for the calibration tool.
+with OpenCV), and ChArUco board images for the calibration tool.
 
 The scene is projected with :meth:`Camera.project` (OpenCV's model, distortion included):
 the floor with optional clutter, the ITTF table top with its white lines, the net (a
