@@ -148,3 +148,28 @@ def test_bad_options_raise() -> None:
         synthetic_trajectories(2, BallModel(), noise=-1.0)
     with pytest.raises(ValueError, match=r"^n\b"):
         synthetic_trajectories(0, BallModel())
+
+
+def test_the_table_plane_of_data_in_a_tilted_frame() -> None:
+    """Flights recorded in a frame tilted by known small angles and shifted in height:
+    fitting ``plane`` recovers the tilt and the offset (and K_table as if untilted)."""
+    from ttrl.physics.fitting import apply_plane
+
+    true = BallModel(drag=0.15, k_table=(0.7, 0.7, -0.9))
+    data = synthetic_trajectories(12, true, rate=120.0, noise=5e-4, seed=8)
+    tilt = (0.02, -0.03, 0.01)  # rad, rad, m: the data = inverse of this correction
+    ax, ay, dz = tilt
+    cx, sx, cy, sy = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay)
+    rot = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]]) @ np.array(
+        [[1, 0, 0], [0, cx, -sx], [0, sx, cx]]
+    )
+    moved = [
+        ObservedTrajectory(d.t, torch.as_tensor((d.pos.numpy() - [0, 0, dz]) @ rot)) for d in data
+    ]
+    back = apply_plane(moved[0].pos, tilt)
+    torch.testing.assert_close(back, data[0].pos)  # the test's inverse is right
+    fit = fit_parameters(moved, fit=("drag", "k_table", "plane"))
+    got = (fit.values["tilt_x"], fit.values["tilt_y"], fit.values["height"])
+    np.testing.assert_allclose(got, tilt, atol=2e-3)
+    np.testing.assert_allclose(fit.model.k_table, true.k_table, atol=0.01)
+    assert fit.plane == pytest.approx(got)
