@@ -16,7 +16,12 @@ the compiled CPU kernel against the batched torch loop that GPUs and autograd ca
 (measured here on the CPU with autograd on) and against scipy (``root`` on a ``solve_ivp``
 shot, per ball).
 
-    python benchmarks/bench_physics.py [--repeats 5] [--scipy-balls 64] [--part all|predict|bvp]
+Then (``--part spin``) :func:`ttrl.physics.flight.predict_at` of spinning balls (Magnus,
+friction contact) at 100 irregular times each: the compiled kernel against the torch loop
+(the reference path) in the same run.
+
+    python benchmarks/bench_physics.py [--repeats 5] [--scipy-balls 64]
+        [--part all|predict|bvp|spin]
 """
 
 from __future__ import annotations
@@ -108,9 +113,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--scipy-balls", type=int, default=64)
-    parser.add_argument("--part", choices=("all", "predict", "bvp"), default="all")
+    parser.add_argument("--part", choices=("all", "predict", "bvp", "spin"), default="all")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.part in ("all", "spin"):
+        spin_benchmark(args.repeats)
+        if args.part == "spin":
+            return
+        print()
     if args.part != "predict":
         bvp_benchmark(args.repeats, min(args.scipy_balls, 16))
         if args.part == "bvp":
@@ -258,6 +268,35 @@ def bvp_benchmark(repeats: int, n_ref: int) -> None:
         f"scipy's over the first min(B, {n_ref}) balls ({BVP_STEPS} RK4 steps: discretisation "
         "error, not the solver's)."
     )
+
+
+def spin_benchmark(repeats: int) -> None:
+    """predict_at with spin: the numba kernel vs the torch loop, same balls, same run."""
+    from ttrl.numerics import reference_path
+    from ttrl.physics.flight import predict_at
+
+    model = BallModel(lift=0.0036, table_friction=0.3)
+    print("| B | kernel [ms] | torch loop [ms] | speed-up | max pos. difference [m] |")
+    print("|---|---|---|---|---|")
+    for b in (1, 24, 256):
+        pos, vel = (torch.as_tensor(x) for x in launches(b, seed=3))
+        g = torch.Generator().manual_seed(b)
+        spin = 80.0 * torch.randn(b, 3, generator=g, dtype=torch.float64)
+        times = torch.rand(b, 100, generator=g, dtype=torch.float64)
+
+        def kernel(pos=pos, vel=vel, spin=spin, times=times):
+            return predict_at(pos, vel, times, model, spin=spin)
+
+        def torch_loop(pos=pos, vel=vel, spin=spin, times=times):
+            with reference_path():
+                return predict_at(pos, vel, times, model, spin=spin)
+
+        wall_k, wall_t = timed(kernel, repeats), timed(torch_loop, max(1, repeats // 2))
+        diff = float((kernel().pos - torch_loop().pos).abs().max())
+        print(
+            f"| {b} | {wall_k * 1e3:.2f} | {wall_t * 1e3:.1f} | {wall_t / wall_k:.0f}x "
+            f"| {diff:.1e} |"
+        )
 
 
 if __name__ == "__main__":
