@@ -114,6 +114,7 @@ class Twin:
         arm: Arm | None = None,
         seed: int = 0,
         stop_log: str | Path | None = None,
+        ball_index: int = 0,
     ) -> None:
         self.arm = Arm.default() if arm is None else arm
         self.hw = hardware if hardware is not None else HardwareConfig(name="twin")
@@ -123,7 +124,11 @@ class Twin:
         self.cfg = EnvConfig.from_mapping(env)
         self.model = self.cfg.ball_model()
         self.sim = make_simulator(self.cfg, self.arm, self.model)
-        self.gen = torch.Generator().manual_seed(int(seed))
+        self.seed = int(seed)
+        self.gen = torch.Generator().manual_seed(self.seed)
+        # Ball k's launch and noise come from (seed, k): a resumed run (ball_index = the
+        # strokes already logged) continues the same sequence of balls.
+        self.ball_index = int(ball_index)
         self.clock = TwinClock()
         # The motor model at the 200 Hz command rate (1.4e-5 rad from its 400 Hz default,
         # ttrl/envs/config.py), half the twin's cost per period.
@@ -217,6 +222,8 @@ class Twin:
 
     def _launch(self) -> None:
         cfg = self.cfg
+        self.gen.manual_seed(self.seed * 1_000_003 + self.ball_index)
+        self.ball_index += 1
         launch = sample_launch(1, cfg.launch, self.model, self.gen)
         t0 = self.clock.t + BALL_GAP
         lo, hi = cfg.vision.first_frame
@@ -276,7 +283,10 @@ class Twin:
             max_speed=v.abs().amax(0).unsqueeze(0),
             max_accel=((v[1:] - v[:-1]).abs().amax(0) / h).unsqueeze(0),
         )
-        return self.sim.run(b.launch, motion, torch.ones(1, dtype=torch.bool))
+        out = self.sim.run(b.launch, motion, torch.ones(1, dtype=torch.bool))
+        # Times since the first sample, as the episode's observation counts them.
+        out.hit_time[0] = torch.where(out.hit[0], out.hit_time[0] - (ball.times[0] - t0), 0.0)
+        return out
 
     # ------------------------------------------------------------------ envs
     def env(
