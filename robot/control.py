@@ -207,10 +207,15 @@ class Controller:
         t_meas, q_hist = [], []
         if not check.ok:
             return StrokeResult(check, False, False, "", math.nan, 0, np.zeros((0, 6)), np.zeros(0))
+        # Vision is needed while the swing aims at the ball: until the hit (the return phase
+        # goes back to rest whatever the ball does; a missed ball may leave the view).
+        k_hit = int(math.ceil(float(plan.t_hit[row]) * self.cfg.rate))
         self.sup.begin_stroke()
         t_start, sent, stopped, reason = math.nan, 0, False, ""
         try:
             for k in range(q.shape[0]):
+                if k == k_hit + 1:
+                    self.sup.end_stroke()
                 woke = self._period()
                 if k == 0:
                     t_start = woke

@@ -152,5 +152,6 @@ def run_robot_finetune(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str,
         hardware,
         run_dir,
         {"episodes": out.episodes, "logged": len(episodes), "checkpoint": str(out.checkpoint),
+         "played": sum(e.strokes for e in world.envs), "served_from_log": len(replay),
          "evaluation": result, "hardware": hw.name},
     )

@@ -12,7 +12,7 @@ The paper's arm has no hardware safety of its own (section IV-B). Every joint co
   ends clear by half that keep every point in between clear);
 - the measured joint state: fresh (``feedback_timeout``), close to the command (a joint that
   lags or sticks), within limits and speeds;
-- fresh vision during a stroke (``vision_timeout``), the control loop's heartbeat, the
+- fresh vision during a stroke until its hit (``vision_timeout``), the control loop's heartbeat, the
   software e-stop (:meth:`request_estop`: a key, a signal).
 
 On any violation it commands the driver's emergency stop at once (the same call, so within
@@ -482,9 +482,11 @@ class SafetySupervisor:
         self._last_ball = max(self._last_ball, t)
 
     def begin_stroke(self) -> None:
+        """The swing starts: from now vision must be fresh (``vision_timeout``)."""
         self.in_stroke = True
 
     def end_stroke(self) -> None:
+        """The swing has passed its hit (or ended): vision is no longer required."""
         self.in_stroke = False
 
     # ------------------------------------------------------------------ every period
