@@ -12,7 +12,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -36,9 +36,16 @@ from ttrl.training.td3 import TD3Config
 
 
 def plain(cfg: Any) -> Any:
-    """A plain (resolved) dict/list from an OmegaConf node, or a deep copy of a plain value."""
+    """A plain (resolved) dict/list from an OmegaConf node, or a deep copy of a plain value
+    with every OmegaConf node inside it converted too (a dict of ``DictConfig`` sections,
+    as ``experiments/reproduce.py`` passes, must not reach a checkpoint: ``torch.load``'s
+    weights-only reader refuses OmegaConf objects)."""
     if isinstance(cfg, DictConfig) or OmegaConf.is_config(cfg):
         return OmegaConf.to_container(cfg, resolve=True)
+    if isinstance(cfg, Mapping):
+        return {k: plain(v) for k, v in cfg.items()}
+    if isinstance(cfg, list):
+        return [plain(v) for v in cfg]
     return copy.deepcopy(cfg)
 
 
@@ -62,6 +69,21 @@ def _world_model(world: Any) -> Mapping[str, Any]:
     return world
 
 
+class World(Protocol):
+    """Where an agent's balls are played: ``world(batch_size, seed, evaluation)`` returns a
+    TorchRL env of ``batch_size`` single-step episodes (one ball each) with
+    ``TableTennisEnv``'s interface: the observation keys the agent's transforms read
+    (``ball_state [N, 6]`` float64 estimate, ``q_init [N, 6]`` float64, ``target [N, 2]``,
+    ``ball_pos``/``ball_vel [N, 3]``), the world ``HitAction`` as action ``[N, 10]``,
+    ``reward [N, 1]`` and an ``info`` entry (``hit``, ``returned``, ``distance``, ``sigma``,
+    ``feasible``); and the attributes ``arm``, ``predictor_model``, ``planner_config``,
+    ``config.hit_point``, ``config.vision.latency``. ``evaluation`` fixes the target at the
+    centre (V-A-2). The simulated world is ``TableTennisEnv``; the robot package's real
+    one implements the same (one ball per step, ``set_seed`` may ignore the seed)."""
+
+    def __call__(self, batch_size: int, seed: int, evaluation: bool) -> EnvBase: ...
+
+
 class TableTennisProblem:
     """Env and agent factory for one agent config and one env config.
 
@@ -74,6 +96,9 @@ class TableTennisProblem:
         device: env and policy device.
         include_target: hybrid agent only; None decides from the env (random targets: yes).
             A checkpoint passes its training value so the observation size matches.
+        world: where the balls are played (:class:`World`); None: the simulated
+            ``TableTennisEnv`` of ``env_cfg``. Another world (the real robot) gets the same
+            agent transforms (:meth:`wrap`).
     """
 
     def __init__(
@@ -83,6 +108,7 @@ class TableTennisProblem:
         robot_cfg: Mapping[str, Any] | None = None,
         device: str | torch.device = "cpu",
         include_target: bool | None = None,
+        world: World | None = None,
     ) -> None:
         from ttrl.envs import EnvConfig
 
@@ -91,9 +117,9 @@ class TableTennisProblem:
         # by experiments/identify.py and composed into the agent config by Hydra) becomes its
         # ball_model; its own ball_model keys win. (The hit-point agents': make_env.)
         self.agent = agent_kind(self.agent_cfg.get("kind"))
-        world = self.agent_cfg.get("world_model")
-        if world and not self.agent.hit_point:
-            ball = dict(_world_model(world).get("ball") or {})
+        world_model = self.agent_cfg.get("world_model")  # not `world`: the argument
+        if world_model and not self.agent.hit_point:
+            ball = dict(_world_model(world_model).get("ball") or {})
             self.agent_cfg["ball_model"] = {**ball, **(self.agent_cfg.get("ball_model") or {})}
         kind = self.agent.name
         self.kind: str = kind
@@ -119,6 +145,7 @@ class TableTennisProblem:
         else:
             self.model_based_config = built
         self.td3 = TD3Config.from_mapping(self.agent_cfg.get("td3", {})) if self.learning else None
+        self.world = world
 
     @property
     def learning(self) -> bool:
@@ -145,8 +172,10 @@ class TableTennisProblem:
         return cfg
 
     def make_env(self, batch_size: int, seed: int, evaluation: bool = False) -> EnvBase:
-        """``TableTennisEnv`` (N = batch_size) in the agent's transforms: the hitting point
-        for the kinds that read it, then the learning agents' observation/action mappings."""
+        """``TableTennisEnv`` (N = batch_size; or the problem's :class:`World`) in the
+        agent's transforms (:meth:`wrap`)."""
+        if self.world is not None:
+            return self.wrap(self.world(batch_size, seed, evaluation))
         from ttrl.envs import TableTennisEnv
 
         base = TableTennisEnv(
@@ -156,6 +185,13 @@ class TableTennisProblem:
             seed=seed,
             arm=self.arm,
         )
+        return self.wrap(base)
+
+    def wrap(self, base: EnvBase) -> EnvBase:
+        """A world env in the agent's transforms: the hitting point for the kinds that read
+        it, the hybrid's model-based prior, then the learning agents' observation/action
+        mappings. ``base`` is a ``TableTennisEnv`` or anything with its keys and the
+        attributes the transforms read (:class:`World`)."""
         transforms: list[Any] = []
         if self.agent.hit_point:
             # The agent's world model, if it has one, predicts its hitting point (pred_*).
