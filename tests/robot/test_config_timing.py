@@ -39,3 +39,18 @@ def test_loop_timing_summary() -> None:
     assert s["overruns"] == sum(b + max(a, 0) > 0.0075 for a, b in zip(late, busy, strict=True))
     assert s["jitter_ms_max"] == pytest.approx(2.0)
     assert s["busy_ms_p99"] == pytest.approx(np.percentile(np.array(busy) * 1e3, 99))
+
+
+def test_robot_play_on_the_twin(tmp_path) -> None:
+    from robot.runs import run_play
+
+    register()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="robot_play", overrides=["hardware=twin", "episodes=2"])
+        compose(config_name="robot_finetune", overrides=["hardware=twin", "checkpoint=x"])
+    out = run_play(cfg, tmp_path)
+    assert out["episodes"] == 2 and out["hits"] >= 1  # the model-based agent on the twin
+    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 2
+    assert (tmp_path / "robot_summary.json").is_file()
+    with pytest.raises(ValueError, match="hardware: expected one of"):
+        run_play({**cfg, "hardware": "nope"}, tmp_path / "bad")
