@@ -54,6 +54,8 @@ def _setup(cfg: Mapping[str, Any], run_dir: Path, ball_index: int = 0):
 
 def _finish(hardware, run_dir: Path, extra: dict[str, Any]) -> dict[str, Any]:
     timing = hardware.controller.timing.summary()
+    if hardware.twin is not None:  # simulated seconds, to compare with the run's wall time
+        extra = {**extra, "twin_seconds": hardware.twin.clock.t}
     stops = [e.__dict__ for e in hardware.supervisor.events if e.latched]
     summary = {**extra, "loop_timing": timing, "stops": stops}
     (run_dir / "robot_summary.json").write_text(json.dumps(summary, indent=2, default=str))
@@ -101,9 +103,8 @@ def run_robot_finetune(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str,
     one ball per update round, a checkpoint after every stroke. Run it again with the same
     ``run_dir`` after a crash: it resumes from the checkpoint, serving the strokes the log holds
     beyond it from the log (nothing lost, nothing played or counted twice)."""
-    from ttrl.training.finetune import agent_problem, finetune
-
     from ttrl.training.checkpoint import load_checkpoint
+    from ttrl.training.finetune import agent_problem, finetune
     from ttrl.training.trainer import TrainSettings
 
     cfg = plain(cfg)
@@ -138,6 +139,11 @@ def run_robot_finetune(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str,
         eval_batch=1,
         progress=bool(cfg.get("progress", False)),
     )
+    from ttrl.training.run import make_logger
+
+    # TensorBoard (run_dir/tensorboard): the fine-tune's curves; a resumed run hides the
+    # stopped process's points after its checkpoint.
+    logger = make_logger(run_dir, purge_step=done + 1 if resume else None)
     out = finetune(
         problem,
         None if resume else parent,
@@ -146,6 +152,7 @@ def run_robot_finetune(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str,
         seed=int(cfg.get("seed", 0)),
         resume=resume,
         config={"env": cfg["env"], "robot": cfg.get("robot"), "hardware": hw.name},
+        logger=logger,
     )
     result = None if out.result is None else out.result.as_dict()
     return _finish(

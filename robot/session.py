@@ -4,6 +4,7 @@ build, and :class:`RobotWorld`, the ``ttrl.training.problem.World`` of the fine-
 from __future__ import annotations
 
 import logging
+import queue
 import signal
 import sys
 import threading
@@ -63,6 +64,12 @@ def make_hardware(
     return Hardware(ctl, sup, referee)
 
 
+# Terminal lines while a re-arm prompt waits go to it; any other line is the e-stop.
+_PROMPT = threading.Event()
+_ANSWERS: queue.Queue[str] = queue.Queue()
+_KEYS: list[threading.Thread] = []
+
+
 def install_estop(sup: SafetySupervisor) -> None:
     """The software e-stop: SIGUSR1 (``kill -USR1 <pid>``) or Enter on the terminal."""
     if hasattr(signal, "SIGUSR1"):
@@ -70,10 +77,25 @@ def install_estop(sup: SafetySupervisor) -> None:
     if sys.stdin is not None and sys.stdin.isatty():
 
         def keys() -> None:
-            for _ in sys.stdin:
-                sup.request_estop("keyboard")
+            for line in sys.stdin:
+                if _PROMPT.is_set():
+                    _ANSWERS.put(line.strip())
+                else:
+                    sup.request_estop("keyboard")
 
-        threading.Thread(target=keys, daemon=True, name="estop-keys").start()
+        _KEYS.append(threading.Thread(target=keys, daemon=True, name="estop-keys"))
+        _KEYS[-1].start()
+
+
+def _ask(prompt: str) -> str:
+    print(prompt, flush=True)
+    if not _KEYS:
+        return input().strip()
+    _PROMPT.set()
+    try:
+        return _ANSWERS.get()
+    finally:
+        _PROMPT.clear()
 
 
 def ask_rearm(hw: Hardware, auto: bool) -> Any:
@@ -85,8 +107,10 @@ def ask_rearm(hw: Hardware, auto: bool) -> Any:
             hw.twin.clear_faults()
             hw.controller.hold(0.05)
             return hw.supervisor.rearm("twin operator") and hw.controller.start()
-        print(f"\nSTOPPED: {stroke.stop_reason}. Check the arm, then type 'rearm' (else quit): ")
-        if input().strip() != "rearm":
+        answer = _ask(
+            f"\nSTOPPED: {stroke.stop_reason}. Check the arm, then type 'rearm' (else quit):"
+        )
+        if answer != "rearm":
             return False
         return hw.supervisor.rearm("operator at the terminal") and hw.controller.start()
 

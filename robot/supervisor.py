@@ -381,14 +381,12 @@ class SafetySupervisor:
             self._record(event)
 
     def request_estop(self, source: str = "software") -> None:
-        """The software e-stop (a key, a signal handler): safe to call from any thread or
-        handler; the arm stops now and the stop is logged at the next :meth:`tick`."""
+        """The software e-stop (a key, a signal handler): safe from any thread or handler.
+        It only raises a flag; the control loop's next period (<= one period later) stops
+        the arm and logs it. The bus is written by the loop's thread alone (a frame written
+        from a handler could interleave with one being written); a hung loop is stopped by
+        the motors' own watchdog (``driver.watchdog``)."""
         self._estop_request = source
-        if not self.dry_run:
-            try:
-                self.driver.emergency_stop()
-            except Exception:  # logged by tick's stop() below
-                pass
 
     def rearm(self, operator: str) -> bool:
         """A person clears the latch. Refused (False, logged) unless fresh joint feedback

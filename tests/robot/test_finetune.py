@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from robot.episode_log import EpisodeLog
 from robot.runs import run_robot_finetune
 from ttrl.config import load_config
 from ttrl.training.checkpoint import load_checkpoint
@@ -102,7 +103,7 @@ def test_kill_9_then_resume_loses_and_doubles_nothing(tmp_path: Path) -> None:
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    killed_at = len(_log(run))
+    killed_at = len(EpisodeLog(log))  # (a line torn by the kill would be dropped here)
     assert 4 <= killed_at < n
     done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]

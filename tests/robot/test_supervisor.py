@@ -148,11 +148,11 @@ def test_timers_stop_within_one_period(arm: Arm) -> None:
     clock.t += CFG.heartbeat_timeout + 0.001
     sup.read_feedback()
     assert not sup.tick() and sup.latched.reason == "HEARTBEAT"
-    # The software e-stop: the driver's stop at once, the latch at the next tick.
+    # The software e-stop: a flag, the stop at the next tick (the loop's own thread).
     sup, driver, clock = _supervisor(arm)
     sup.request_estop("key")
-    assert driver.calls[-1] == "estop"
-    assert not sup.tick() and sup.latched.reason == "ESTOP"
+    assert "estop" not in driver.calls
+    assert not sup.tick() and sup.latched.reason == "ESTOP" and driver.calls[-1] == "estop"
 
 
 def test_tracking_error_stops_a_stuck_joint(arm: Arm) -> None:

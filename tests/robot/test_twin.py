@@ -81,7 +81,7 @@ def test_a_fault_mid_stroke_stops_the_arm(kind: str, kw: dict, reason: str) -> N
         assert "joint 5" in ev.detail  # the wrist, which moves most in this swing
     # The motors got the emergency stop at that instant.
     stops = [t for t, k in tw.bus.received if k == wire.FrameType.ESTOP]
-    assert stops and abs(stops[0] - ev.t) <= 1e-9 or (kind == "estop" and stops)
+    assert stops and abs(stops[0] - ev.t) <= 1e-9
     _no_command_beyond_a_limit(tw)
     # The latch holds: nothing moves until a person re-arms, even with the fault gone.
     tw.clear_faults()
