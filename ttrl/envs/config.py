@@ -228,6 +228,11 @@ class ActuatorConfig:
             the field's comment below and the README.
         stop_at_limits: brake (at the acceleration limit) so that no joint passes its
             position limit; False: position limits are not enforced by the motor model.
+        velocity_scale: the speed the motors really reach, as a fraction of the robot's
+            limits (1: as rated). Below 1 the world's motors are slower than the planner
+            believes (a derated arm: a worn or hot motor, a lower supply voltage); the
+            acceleration limits scale with it. ``robot.velocity_scale`` instead changes
+            the limits the planner knows as well.
     """
 
     enabled: bool = True
@@ -244,6 +249,9 @@ class ActuatorConfig:
     # 25 / 50 / 100 / 200 ms (and the ideal world) is in the README (Execution section).
     accel_time: float = 0.05
     stop_at_limits: bool = True
+    # the motors' real speed / the robot's rated limits (< 1: a derated arm that the planner
+    # does not know about; conf/env/perturbed.yaml)
+    velocity_scale: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("enabled", "stop_at_limits"):
@@ -253,6 +261,7 @@ class ActuatorConfig:
                 )
         self.rate = _positive("actuator.rate", self.rate)
         self.accel_time = _positive("actuator.accel_time", self.accel_time)
+        self.velocity_scale = _positive("actuator.velocity_scale", self.velocity_scale)
 
 
 @dataclass
