@@ -12,7 +12,7 @@ The paper's arm has no hardware safety of its own (section IV-B). Every joint co
   ends clear by half that keep every point in between clear);
 - the measured joint state: fresh (``feedback_timeout``), close to the command (a joint that
   lags or sticks), within limits and speeds;
-- fresh vision during a stroke (``vision_timeout``), the control loop's heartbeat, the
+- fresh vision during a stroke until its hit (``vision_timeout``), the control loop's heartbeat, the
   software e-stop (:meth:`request_estop`: a key, a signal).
 
 On any violation it commands the driver's emergency stop at once (the same call, so within
@@ -381,14 +381,12 @@ class SafetySupervisor:
             self._record(event)
 
     def request_estop(self, source: str = "software") -> None:
-        """The software e-stop (a key, a signal handler): safe to call from any thread or
-        handler; the arm stops now and the stop is logged at the next :meth:`tick`."""
+        """The software e-stop (a key, a signal handler): safe from any thread or handler.
+        It only raises a flag; the control loop's next period (<= one period later) stops
+        the arm and logs it. The bus is written by the loop's thread alone (a frame written
+        from a handler could interleave with one being written); a hung loop is stopped by
+        the motors' own watchdog (``driver.watchdog``)."""
         self._estop_request = source
-        if not self.dry_run:
-            try:
-                self.driver.emergency_stop()
-            except Exception:  # logged by tick's stop() below
-                pass
 
     def rearm(self, operator: str) -> bool:
         """A person clears the latch. Refused (False, logged) unless fresh joint feedback
@@ -482,9 +480,11 @@ class SafetySupervisor:
         self._last_ball = max(self._last_ball, t)
 
     def begin_stroke(self) -> None:
+        """The swing starts: from now vision must be fresh (``vision_timeout``)."""
         self.in_stroke = True
 
     def end_stroke(self) -> None:
+        """The swing has passed its hit (or ended): vision is no longer required."""
         self.in_stroke = False
 
     # ------------------------------------------------------------------ every period
