@@ -231,7 +231,6 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
 
     from ttrl.training.checkpoint import CheckpointError, checkpoint_path, load_checkpoint
     from ttrl.training.problem import TableTennisProblem, plain
-    from ttrl.training.run import RESUME_OVERRIDES
     from ttrl.training.trainer import TrainSettings
 
     if kind == "train":
@@ -241,21 +240,7 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
                 load_checkpoint(resume)
             except CheckpointError as err:
                 fail(f"resume: {err}")
-            bad = [
-                o.partition("=")[0]
-                for o in overrides
-                if not o.lstrip("+~").startswith("hydra.")
-                and o.lstrip("+~").partition("=")[0] not in RESUME_OVERRIDES
-            ]
-            if bad:
-                fail(
-                    f"resume: the run's config comes from its checkpoint; cannot override "
-                    f"{', '.join(bad)} (allowed: {', '.join(RESUME_OVERRIDES)})"
-                )
-            run_dir = checkpoint_path(resume).parent
-            _check_writable(run_dir, "resume: run folder")
-            argv += [f"hydra.run.dir={run_dir}", "hydra.output_subdir=.hydra_resume"]
-            return argv
+            return [*argv, *_resume_in_place(resume, overrides)]
     if kind != "train":
         ckpt = _value(overrides, "checkpoint")
         if ckpt not in (None, "", "null"):
@@ -312,14 +297,35 @@ def prepare_argv(kind: str, argv: list[str] | None = None) -> list[str]:
     return argv
 
 
+def _resume_in_place(resume: str, overrides: Sequence[str]) -> list[str]:
+    """The Hydra overrides that continue run ``resume`` in its own folder; fails (naming
+    them) on overrides a resumed run cannot take, or on a folder that cannot be written."""
+    from ttrl.training.checkpoint import checkpoint_path
+    from ttrl.training.run import RESUME_OVERRIDES
+
+    bad = [
+        o.partition("=")[0]
+        for o in overrides
+        if not o.lstrip("+~").startswith("hydra.")
+        and o.lstrip("+~").partition("=")[0] not in RESUME_OVERRIDES
+    ]
+    if bad:
+        fail(
+            f"resume: the run's config comes from its checkpoint; cannot override "
+            f"{', '.join(bad)} (allowed: {', '.join(RESUME_OVERRIDES)})"
+        )
+    run_dir = checkpoint_path(resume).parent
+    _check_writable(run_dir, "resume: run folder")
+    return [f"hydra.run.dir={run_dir}", "hydra.output_subdir=.hydra_resume"]
+
+
 def _prepare_finetune(argv: list[str], overrides: Sequence[str]) -> list[str]:
     """``experiments/finetune.py``: the parent checkpoint (or the run to resume) exists and
     loads, the composed config and the parent's agent in the new world are valid, and the
     output folder can be written."""
-    from ttrl.training.checkpoint import CheckpointError, checkpoint_path, load_checkpoint
+    from ttrl.training.checkpoint import CheckpointError, load_checkpoint
     from ttrl.training.finetune import PARENT_KEY, agent_problem
     from ttrl.training.problem import plain
-    from ttrl.training.run import RESUME_OVERRIDES
     from ttrl.training.trainer import TrainSettings
 
     resume = _value(overrides, "resume")
@@ -331,20 +337,7 @@ def _prepare_finetune(argv: list[str], overrides: Sequence[str]) -> list[str]:
             fail(f"resume: {err}")
         if PARENT_KEY not in (state.get("config") or {}):
             fail(f"resume: {resume} is not a fine-tune run (no parent recorded)")
-        bad = [
-            o.partition("=")[0]
-            for o in overrides
-            if not o.lstrip("+~").startswith("hydra.")
-            and o.lstrip("+~").partition("=")[0] not in RESUME_OVERRIDES
-        ]
-        if bad:
-            fail(
-                f"resume: the run's config comes from its checkpoint; cannot override "
-                f"{', '.join(bad)} (allowed: {', '.join(RESUME_OVERRIDES)})"
-            )
-        run_dir = checkpoint_path(resume).parent
-        _check_writable(run_dir, "resume: run folder")
-        return [*argv, f"hydra.run.dir={run_dir}", "hydra.output_subdir=.hydra_resume"]
+        return [*argv, *_resume_in_place(resume, overrides)]
     ckpt = _value(overrides, "checkpoint")
     if ckpt in (None, "", "null"):
         fail("checkpoint: name the parent run, checkpoint=<run dir or its checkpoint.pt>")
