@@ -6,24 +6,13 @@ Units: SI (m, s, rad/s) in code; a key ending in ``_deg`` / ``_deg_s`` is in deg
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 from ttrl.config import structured
+from ttrl.config.checks import choice, integer, number, numbers
 
 T = TypeVar("T")
-
-
-def _finite(name: str, value: Any, lo: float = -math.inf, strict: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{name}: expected a number, got {value!r}") from err
-    if not math.isfinite(v) or v < lo or (strict and v == lo):
-        op = ">" if strict else ">="
-        raise ValueError(f"{name}: expected a finite number {op} {lo}, got {value!r}")
-    return v
 
 
 def from_mapping(cls: type[T], name: str, cfg: Any) -> T:
@@ -90,18 +79,15 @@ class SupervisorConfig:
     heartbeat_timeout: float = 0.05
 
     def __post_init__(self) -> None:
-        _finite("supervisor.rate", self.rate, 0.0, strict=True)
-        for name in (
+        numbers(self, "supervisor", (
             "position_margin_deg", "racket_table_clearance", "link_table_clearance",
             "floor_clearance", "base_radius", "base_height",
-        ):
-            setattr(self, name, _finite(f"supervisor.{name}", getattr(self, name), 0.0))
-        for name in (
-            "velocity_factor", "step_factor", "max_tracking_error_deg",
+        ), lo=0.0)
+        numbers(self, "supervisor", (
+            "rate", "velocity_factor", "step_factor", "max_tracking_error_deg",
             "max_measured_speed_factor", "max_reach", "vision_timeout", "feedback_timeout",
             "heartbeat_timeout",
-        ):
-            setattr(self, name, _finite(f"supervisor.{name}", getattr(self, name), 0.0, True))
+        ), lo=0.0, strict=True)
 
     @property
     def period(self) -> float:
@@ -132,10 +118,9 @@ class ControllerConfig:
     settle_time: float = 0.05
 
     def __post_init__(self) -> None:
-        _finite("controller.rate", self.rate, 0.0, strict=True)
-        _finite("controller.start_tolerance_deg", self.start_tolerance_deg, 0.0, strict=True)
-        _finite("controller.overrun_factor", self.overrun_factor, 1.0)
-        _finite("controller.settle_time", self.settle_time, 0.0)
+        numbers(self, "controller", ("rate", "start_tolerance_deg"), lo=0.0, strict=True)
+        self.overrun_factor = number("controller.overrun_factor", self.overrun_factor, lo=1.0)
+        self.settle_time = number("controller.settle_time", self.settle_time, lo=0.0)
         if not isinstance(self.dry_run, bool):
             raise ValueError(f"controller.dry_run: expected a bool, got {self.dry_run!r}")
 
@@ -173,15 +158,10 @@ class DriverConfig:
     velocity_scale: float = 1.0e4
 
     def __post_init__(self) -> None:
-        if self.kind not in ("serial", "loopback", "twin"):
-            raise ValueError(f"driver.kind: expected serial | loopback | twin, got {self.kind!r}")
-        _finite("driver.timeout", self.timeout, 0.0, strict=True)
-        _finite("driver.watchdog", self.watchdog, 0.0, strict=True)
-        _finite("driver.position_scale", self.position_scale, 0.0, strict=True)
-        _finite("driver.velocity_scale", self.velocity_scale, 0.0, strict=True)
-        baud = self.baudrate
-        if isinstance(baud, bool) or not isinstance(baud, int) or baud <= 0:
-            raise ValueError(f"driver.baudrate: expected a positive int, got {self.baudrate!r}")
+        choice("driver.kind", self.kind, ("serial", "loopback", "twin"))
+        numbers(self, "driver", ("timeout", "watchdog", "position_scale", "velocity_scale"),
+                lo=0.0, strict=True)
+        integer("driver.baudrate", self.baudrate, 1)
 
     @classmethod
     def from_mapping(cls, cfg: Any) -> DriverConfig:
@@ -213,16 +193,11 @@ class CameraConfig:
     exposure_us: float = 6500.0
 
     def __post_init__(self) -> None:
-        if self.kind not in ("opencv", "genicam", "replay", "twin"):
-            raise ValueError(
-                f"camera.kind: expected opencv | genicam | replay | twin, got {self.kind!r}"
-            )
-        _finite("camera.fps", self.fps, 0.0, strict=True)
-        _finite("camera.exposure_us", self.exposure_us, 0.0)
-        for name in ("width", "height"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-                raise ValueError(f"camera.{name}: expected a positive int, got {v!r}")
+        choice("camera.kind", self.kind, ("opencv", "genicam", "replay", "twin"))
+        self.fps = number("camera.fps", self.fps, lo=0.0, strict=True)
+        self.exposure_us = number("camera.exposure_us", self.exposure_us, lo=0.0)
+        integer("camera.width", self.width, 1)
+        integer("camera.height", self.height, 1)
         self.source = str(self.source)
 
     @classmethod

@@ -15,6 +15,11 @@ The paper's arm has no hardware safety of its own (section IV-B). Every joint co
 - fresh vision during a stroke until its hit (``vision_timeout``), the control loop's heartbeat, the
   software e-stop (:meth:`request_estop`: a key, a signal).
 
+Each period that passes all of these sends the motors a heartbeat (:meth:`tick`); their own
+watchdog brakes the arm when heartbeats stop (``robot.drivers.protocol``), which is what stops
+it when this process hangs or dies. A motor status reporting that watchdog stops and latches
+here as ``HEARTBEAT``.
+
 On any violation it commands the driver's emergency stop at once (the same call, so within
 the control period that saw it), latches, refuses everything until :meth:`rearm`, and logs
 the stop with its reason (:class:`StopEvent`, also appended to ``stop_log`` as JSON lines).
@@ -39,6 +44,7 @@ from typing import Protocol
 import torch
 
 from robot.config import SupervisorConfig
+from robot.drivers.protocol import Status
 from ttrl.frames import Table
 from ttrl.kinematics import Arm
 from ttrl.planning import PlanStatus, SwingPlan
@@ -457,7 +463,13 @@ class SafetySupervisor:
         # Plain floats: six joints, every period.
         q, qd = state.q, state.qd
         lim, vmax = self._limits_list, self._speed_list
-        if state.status != 0:
+        if state.status & Status.WATCHDOG:
+            self.stop(
+                Reason.HEARTBEAT,
+                f"the motors' watchdog braked the arm (status 0x{state.status:04x}): no "
+                "heartbeat reached them for their watchdog time (a frozen control loop)",
+            )
+        elif state.status != 0:
             self.stop(Reason.DRIVER_FAULT, f"motor status 0x{state.status:04x}")
         elif not all(math.isfinite(x) for x in (*q, *qd)):
             self.stop(Reason.MEASURED_LIMIT, "non-finite joint state")

@@ -14,7 +14,9 @@ time, with injectable faults.
   simulator's for what the arm really did.
 - Time: :class:`TwinClock` advances the simulated world instead of sleeping.
 - Faults (:meth:`Twin.inject`): camera dropout, latency spike, motor not answering, joint that
-  lags or sticks, corrupted serial frame, e-stop, each at a time after a stroke's start.
+  lags or sticks, corrupted serial frame, e-stop, a control loop that freezes (the host hangs
+  for ``delay`` seconds: nothing is sent, the motors' watchdog must stop the arm), each at a
+  time after a stroke's start.
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ PIPELINE_DELAY = 0.5 * 0.0065 + 0.012 + 0.0035
 BALL_GAP = 0.3
 
 FAULTS = ("camera_dropout", "latency_spike", "motor_mute", "joint_stick", "joint_lag",
-          "corrupt_frame", "estop")
+          "corrupt_frame", "estop", "loop_freeze")
 
 
 class TwinClock:
@@ -70,8 +72,8 @@ class TwinClock:
     def sleep_until(self, t: float) -> None:
         if t > self.t:
             for hook in self.hooks:
-                hook(t)
-            self.t = t
+                hook(t)  # may move the clock further (a frozen host wakes late)
+            self.t = max(t, self.t)
 
 
 @dataclass
@@ -148,6 +150,7 @@ class Twin:
         self.trace: list[tuple[float, np.ndarray, np.ndarray]] = []
         self._stroke_t0: float | None = None
         self._camera_dead = False
+        self._frozen_until: float | None = None
         self._pending: list[tuple[float, np.ndarray]] = []  # samples since next_ball looked
         self.clock.hooks.append(self._advance)
 
@@ -159,6 +162,9 @@ class Twin:
         for f in self.faults:
             if f.fired_at is None and self._stroke_t0 is not None and t >= self._stroke_t0 + f.at:
                 self._fire(f, t)
+        if self._frozen_until is not None:  # the host hangs: the world goes on without it
+            t, self._frozen_until = max(t, self._frozen_until), None
+            self.clock.t = t
         dt = self.bus.motor.dt
         while self.bus._t + dt <= t + 1e-12:
             self.bus.advance(self.bus._t + dt)
@@ -181,6 +187,8 @@ class Twin:
             faults.corrupt_next += 1
         elif f.kind == "estop":
             self.supervisor.request_estop("e-stop button")
+        elif f.kind == "loop_freeze":
+            self._frozen_until = t + f.delay
         else:
             raise ValueError(f"fault: expected one of {FAULTS}, got {f.kind!r}")
 

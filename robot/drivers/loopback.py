@@ -4,7 +4,9 @@
 The joints follow the interpolation mode's target (the last waypoint, extrapolated with its
 velocity feed-forward) through the simulator's motor model (``ttrl.envs.actuator.Motor``:
 first-order lag, speed and acceleration limits, braking onto the position limits), so the
-tests and the twin exercise the real driver, frames and checksums included. Faults are
+tests and the twin exercise the real driver, frames and checksums included; the motors'
+watchdog is the one the protocol describes (only HEARTBEAT frames with a new counter feed it).
+Faults are
 injected on the bus itself (:class:`BusFaults`). Every frame received is recorded
 (:attr:`LoopbackBus.received`), which is how the dry-run test proves no motion command left
 the host.
@@ -76,7 +78,9 @@ class LoopbackBus:
         self.watchdog = 0.0
         self.status = 0
         self._target: tuple[float, torch.Tensor, torch.Tensor] | None = None
-        self._last_frame = clock()
+        self._last_beat = clock()  # the last HEARTBEAT with a new counter (the watchdog)
+        self._beat: int | None = None
+        self.watchdog_tripped: float | None = None  # motor time the watchdog braked at
         self._t = clock()
         self._parser = wire.FrameParser()
         self._out = bytearray()
@@ -129,12 +133,20 @@ class LoopbackBus:
     def _handle(self, f: wire.Frame) -> None:
         now = self.clock()
         self.received.append((now, f.type))
-        self._last_frame = now
         T = wire.FrameType
-        if f.type == T.ENABLE:
+        if f.type == T.HEARTBEAT:
+            try:
+                beat = wire.parse_heartbeat(f.payload)
+            except wire.FrameError:
+                self._reply(T.NACK, b"\x02")
+                return
+            if beat != self._beat:  # a repeated counter does not feed the watchdog
+                self._beat, self._last_beat = beat, now
+        elif f.type == T.ENABLE:
             (ms,) = struct.unpack("<H", f.payload)
             self.watchdog = ms / 1000.0
             self.enabled, self.estopped, self.status = True, False, 0
+            self._last_beat, self.watchdog_tripped = now, None
             self._target = (now, self.q.clone(), torch.zeros(6, dtype=torch.float64))
         elif f.type == T.DISABLE:
             self.enabled = False
@@ -159,9 +171,11 @@ class LoopbackBus:
         dt = self.motor.dt
         while self._t + dt <= until + 1e-12:
             self._t += dt
-            if self.enabled and self.watchdog > 0 and self._t - self._last_frame > self.watchdog:
-                self.enabled = False
+            late = self._t - self._last_beat > self.watchdog + 1e-9  # (float time)
+            if self.enabled and self.watchdog > 0 and late:
+                self.enabled = False  # the power stage off, braking below
                 self.status |= wire.Status.WATCHDOG
+                self.watchdog_tripped = self._t
             if self.enabled and self._target is not None:
                 t0, q_t, qd_t = self._target
                 ref = q_t + qd_t * (self._t - t0)

@@ -13,12 +13,24 @@ Frame (little-endian)::
 
 ``crc`` is CRC-16/CCITT-FALSE (``binascii.crc_hqx`` from 0xFFFF) over type..payload.
 
-Host -> motors: ``ENABLE`` (watchdog ms u16: the motors brake when no frame arrives for that
-long), ``DISABLE``, ``WAYPOINT`` (6 positions i32, 6 velocities i32: the interpolation mode's
-target and feed-forward), ``ESTOP`` (brake at full deceleration and drop the power stage until
-the next ENABLE), ``HEARTBEAT``, ``READ_STATE``.
+Host -> motors: ``ENABLE`` (watchdog ms u16), ``DISABLE``, ``WAYPOINT`` (6 positions i32,
+6 velocities i32: the interpolation mode's target and feed-forward), ``ESTOP`` (brake at full
+deceleration and drop the power stage until the next ENABLE), ``HEARTBEAT`` (counter u16),
+``READ_STATE``.
 Motors -> host: ``STATE`` (time us u32, 6 positions i32, 6 velocities i32, status u16),
 ``NACK`` (code u8).
+
+The motors' watchdog (what stops the arm when the host hangs or dies). From ENABLE on, the
+motor side brakes at full deceleration, drops the power stage and sets ``Status.WATCHDOG``
+(until the next ENABLE) when no HEARTBEAT with a new counter (any value but the previous one)
+arrived for the ENABLE's watchdog time (``driver.watchdog``, 50 ms). Only HEARTBEAT feeds it,
+not WAYPOINT or READ_STATE: the host sends one per control period, after its supervisor's
+checks of that period passed (``robot.supervisor.SafetySupervisor.tick``), so a control loop
+that freezes, a host process that hangs or is killed, or a thread still talking on the bus
+after the loop died, all stop the arm within the watchdog time plus one motor step. The
+loopback bus (``robot.drivers.loopback``) implements it as the motors must; motors whose
+firmware has no such watchdog need one in front of their power stage (a relay that a
+microcontroller holds closed while heartbeats arrive).
 """
 
 from __future__ import annotations
@@ -168,4 +180,17 @@ def parse_state(
 
 
 def enable_payload(watchdog_s: float) -> bytes:
+    """ENABLE payload: the watchdog time [s] in ms (1 to 65535)."""
     return struct.pack("<H", max(1, min(65535, round(watchdog_s * 1000))))
+
+
+def heartbeat_payload(counter: int) -> bytes:
+    """HEARTBEAT payload: the host's counter (mod 2^16; the motors want a new one each time)."""
+    return struct.pack("<H", counter & 0xFFFF)
+
+
+def parse_heartbeat(payload: bytes) -> int:
+    """Inverse of :func:`heartbeat_payload` (the motor side)."""
+    if len(payload) != 2:
+        raise FrameError(f"HEARTBEAT payload of {len(payload)} bytes, expected 2")
+    return struct.unpack("<H", payload)[0]

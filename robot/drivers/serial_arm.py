@@ -47,6 +47,7 @@ class SerialArmDriver:
         self.clock = clock
         self._parser = wire.FrameParser()
         self._seq = 0
+        self._beat = 0
         self.frames_sent = 0
         self.bad_frames = 0
 
@@ -65,7 +66,9 @@ class SerialArmDriver:
         self._send(wire.FrameType.ESTOP)
 
     def heartbeat(self) -> None:
-        self._send(wire.FrameType.HEARTBEAT)
+        """Feed the motors' watchdog (``protocol``: a new counter each time)."""
+        self._beat = (self._beat + 1) & 0xFFFF
+        self._send(wire.FrameType.HEARTBEAT, wire.heartbeat_payload(self._beat))
 
     def send_waypoint(self, q: torch.Tensor, qd: torch.Tensor) -> None:
         try:

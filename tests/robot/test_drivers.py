@@ -54,14 +54,33 @@ def test_serial_driver_moves_the_loopback_motors(arm) -> None:
     drv.enable()
     target = arm.home.double().clone()
     target[0] += 0.2
-    for k in range(100):  # 0.5 s of holding the target
+    for k in range(100):  # 0.5 s of holding the target, a heartbeat every period
         clock.t = (k + 1) * 0.005
         drv.send_waypoint(target, torch.zeros(6, dtype=torch.float64))
+        drv.heartbeat()
         bus.advance(clock.t)
     s = drv.read_state()
     assert abs(s.q[0] - float(target[0])) < 1e-3 and s.status == 0
-    # The motors' watchdog brakes when the host falls silent; the status says so.
-    bus.advance(clock.t + 0.2)
+    # The motors' watchdog brakes when heartbeats stop, though waypoints and state requests
+    # still arrive (a loop frozen but for one thread); the status says so.
+    t_beat = clock.t
+    for k in range(40):
+        clock.t = t_beat + (k + 1) * 0.005
+        drv.send_waypoint(target, torch.zeros(6, dtype=torch.float64))
+        bus.advance(clock.t)
+        s = drv.read_state()
+        tripped = bool(s.status & wire.Status.WATCHDOG)
+        assert tripped == (clock.t - t_beat > cfg.watchdog + 1e-9), (k, clock.t - t_beat)
+    # The first motor step past the watchdog time.
+    assert t_beat + cfg.watchdog < bus.watchdog_tripped <= t_beat + cfg.watchdog + bus.motor.dt
+    # A repeated heartbeat counter does not feed it either; ENABLE clears the status.
+    drv.enable()
+    t0 = clock.t
+    frame = wire.encode(wire.FrameType.HEARTBEAT, wire.heartbeat_payload(7))
+    for k in range(20):
+        clock.t = t0 + (k + 1) * 0.005
+        bus.write(frame)
+        bus.advance(clock.t)
     assert drv.read_state().status & wire.Status.WATCHDOG
     # A corrupted reply is a driver fault, not a silent bad state.
     bus.faults.corrupt_next = 1

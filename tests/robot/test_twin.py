@@ -54,6 +54,7 @@ def _no_command_beyond_a_limit(tw: Twin) -> None:
         ("joint_lag", {"joint": 4, "factor": 0.05}, "TRACKING_ERROR"),
         ("corrupt_frame", {}, "DRIVER_FAULT"),
         ("estop", {}, "ESTOP"),
+        ("loop_freeze", {"delay": 0.3}, "HEARTBEAT"),
     ],
 )
 def test_a_fault_mid_stroke_stops_the_arm(kind: str, kw: dict, reason: str) -> None:
@@ -77,6 +78,22 @@ def test_a_fault_mid_stroke_stops_the_arm(kind: str, kw: dict, reason: str) -> N
         assert cfg.feedback_timeout - 1e-9 < since <= cfg.feedback_timeout + PERIOD
     elif reason in ("DRIVER_FAULT", "ESTOP"):
         assert 0.0 <= ev.t - fault.fired_at <= PERIOD + 1e-9
+    elif reason == "HEARTBEAT":
+        # The host sent nothing while frozen; the motors' own watchdog braked the arm one
+        # motor step (a control period) after its time ran out since the last heartbeat,
+        # the joints only slowed from then on, and the host latched as it woke.
+        bus = tw.bus
+        beats = [t for t, k in bus.received if k == wire.FrameType.HEARTBEAT]
+        last = max(t for t in beats if t <= fault.fired_at)
+        assert not [t for t, _ in bus.received if fault.fired_at < t < ev.t]
+        wd = tw.hw.driver.watchdog
+        assert bus.watchdog_tripped is not None
+        assert last + wd < bus.watchdog_tripped <= last + wd + PERIOD + 1e-9
+        speed = [np.abs(v).max() for t, _, v in tw.trace if t >= bus.watchdog_tripped]
+        assert len(speed) > 10 and (np.diff(speed) <= 1e-12).all()
+        assert speed[-1] < speed[0] or speed[0] == 0.0
+        assert abs(ev.t - (fault.fired_at + fault.delay)) <= PERIOD + 1e-9
+        assert "watchdog" in ev.detail
     else:  # the joint's error passed the threshold in the period of the stop, not before
         assert "joint 5" in ev.detail  # the wrist, which moves most in this swing
     # The motors got the emergency stop at that instant.

@@ -8,9 +8,11 @@ times in s, lengths in m.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
-from typing import Any
+
+from ttrl.config.checks import integer as _int
+from ttrl.config.checks import number as _num
+from ttrl.config.checks import vector as _vec
 
 # HSV thresholds (OpenCV ranges: H 0-179, S and V 0-255) of the two ITTF ball colours; the
 # paper tuned its thresholds by hand (IV-A). Orange: hue 5-25 (BGR (0, 128, 255) is H 15);
@@ -22,34 +24,6 @@ HSV_PRESETS: dict[str, tuple[tuple[int, int, int], tuple[int, int, int]]] = {
 # Ball colours of the renderer (BGR), matching the presets.
 BALL_BGR: dict[str, tuple[int, int, int]] = {"orange": (0, 128, 255), "white": (235, 235, 235)}
 BACKGROUNDS = ("static", "mog2", "none")
-
-
-def _num(name: str, value: Any, *, lo: float = -math.inf, strict: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{name}: expected a number, got {value!r}") from err
-    if not math.isfinite(v) or v < lo or (strict and v == lo):
-        raise ValueError(
-            f"{name}: expected a finite number {'>' if strict else '>='} {lo}, got {value!r}"
-        )
-    return v
-
-
-def _vec(name: str, value: Any, n: int) -> tuple[float, ...]:
-    try:
-        v = tuple(float(x) for x in value)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{name}: expected {n} numbers, got {value!r}") from err
-    if len(v) != n or not all(math.isfinite(x) for x in v):
-        raise ValueError(f"{name}: expected {n} finite numbers, got {value!r}")
-    return v
-
-
-def _int(name: str, value: Any, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        raise ValueError(f"{name}: expected an int >= {lo}, got {value!r}")
-    return value
 
 
 @dataclass
