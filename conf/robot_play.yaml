@@ -10,7 +10,7 @@ defaults:
   - override hydra/job_logging: ttrl
 
 hardware: serial    # conf/robot/hardware/<name>.yaml: serial (your robot) | twin
-hardware_overrides: {}  # e.g. hardware_overrides.supervisor.vision_timeout=0.04
+hardware_overrides: {}  # e.g. +hardware_overrides.supervisor.vision_timeout=0.04
 checkpoint: null
 episodes: 20
 seed: 0

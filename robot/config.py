@@ -206,6 +206,24 @@ class CameraConfig:
 
 
 @dataclass
+class TwinConfig:
+    """The digital twin's cameras (``robot.twin``; ``driver.kind: twin``).
+
+    Attributes:
+        vision: ``render``: the two cameras of ``env.stereo`` render the PyBullet ball's frames
+            (``ttrl.vision.FrameRenderer``: motion blur, sensor noise, a cluttered room) and
+            they go through :class:`robot.vision.StereoSampler`, the real cameras' path;
+            ``noise``: the ball's true positions with the vision noise model
+            (``ttrl.envs.vision_model.observe``), several times faster.
+    """
+
+    vision: str = "noise"
+
+    def __post_init__(self) -> None:
+        choice("twin.vision", self.vision, ("render", "noise"))
+
+
+@dataclass
 class HardwareConfig:
     """Everything of the hardware besides the arm's description (``conf/robot/*.yaml``,
     ``ttrl.kinematics``): the ``robot/hardware`` config group (``conf/robot/hardware/``)."""
@@ -215,6 +233,7 @@ class HardwareConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     driver: DriverConfig = field(default_factory=DriverConfig)
     cameras: list[CameraConfig] = field(default_factory=list)
+    twin: TwinConfig = field(default_factory=TwinConfig)
 
     @classmethod
     def from_mapping(cls, cfg: Any) -> HardwareConfig:

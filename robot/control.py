@@ -5,13 +5,24 @@ the rest pose between strokes, and measures its loop timing.
 Time comes from a :class:`Clock`: :class:`RealClock` sleeps until each period's deadline on the
 real arm; the twin's clock (``robot.twin``) steps the simulated world instead, so the same loop
 runs faster than real time.
+
+Between the controller's calls (the agent's decision, TD3 updates and checkpoints between
+strokes) the real arm must still get a command and a heartbeat every period, or the
+supervisor's heartbeat check and the motors' watchdog stop it. With ``background_hold`` a
+thread holds the rest pose whenever no call is running; a call waits for the period in
+progress and the thread waits for the call, so one thread at a time drives the bus, on one
+schedule of deadlines. The twin's clock does without (simulated time stands still between
+calls).
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -125,6 +136,8 @@ class Controller:
         supervisor: the only way to the motors.
         clock: its time source.
         balls: ball samples to forward to the supervisor (stale-vision check); None: none.
+        background_hold: hold the rest pose from a thread between calls (module docstring;
+            the real arm); :meth:`close` ends it.
     """
 
     def __init__(
@@ -133,6 +146,7 @@ class Controller:
         supervisor: SafetySupervisor,
         clock: Clock,
         balls: BallSink | None = None,
+        background_hold: bool = False,
     ) -> None:
         if not math.isclose(cfg.rate, supervisor.cfg.rate):
             raise ValueError(
@@ -145,22 +159,75 @@ class Controller:
         self.timing = LoopTiming(cfg.period, cfg.overrun_factor)
         self.rest: torch.Tensor | None = None
         self._deadline: float | None = None
+        self._bus = threading.RLock()  # held by whoever runs periods
+        self._cv = threading.Condition()
+        self._callers = 0
+        self._quit = False
+        self.background_periods = 0  # periods the holding thread ran
+        self._keeper: threading.Thread | None = None
+        if background_hold:
+            self._keeper = threading.Thread(target=self._keep, daemon=True, name="hold")
+            self._keeper.start()
 
     @property
     def dry_run(self) -> bool:
         return self.cfg.dry_run
 
+    @contextlib.contextmanager
+    def _call(self) -> Iterator[None]:
+        """The bus for a call of the main thread (the holding thread steps aside)."""
+        with self._cv:
+            self._callers += 1
+        self._bus.acquire()
+        try:
+            yield
+        finally:
+            self._bus.release()
+            with self._cv:
+                self._callers -= 1
+                self._cv.notify_all()
+
+    def _keep(self) -> None:
+        """The holding thread: one rest-pose period at a time while no call runs."""
+        while True:
+            with self._cv:
+                while (self._callers or self._deadline is None) and not self._quit:
+                    self._cv.wait(timeout=self.cfg.period)
+                if self._quit:
+                    return
+            with self._bus:
+                if self._callers or self._deadline is None:
+                    continue
+                self._hold_period()
+                self.background_periods += 1
+
+    def close(self) -> None:
+        """End the holding thread (after :meth:`stop`)."""
+        with self._cv:
+            self._quit = True
+            self._cv.notify_all()
+        if self._keeper is not None:
+            self._keeper.join(timeout=1.0)
+
     def start(self) -> bool:
         """Read the arm and enable the motors (never in dry run); the measured pose is the
         rest pose held between strokes."""
-        ok = self.sup.enable()
-        if ok and self.sup.last_command is not None:
-            self.rest = self.sup.last_command.clone()
-        self._deadline = self.clock.now()
-        return ok
+        with self._call():
+            ok = self.sup.enable()
+            if ok and self.sup.last_command is not None:
+                self.rest = self.sup.last_command.clone()
+            self._deadline = self.clock.now()
+            return ok
 
     def stop(self) -> None:
-        self.sup.disable()
+        with self._call():
+            self.sup.disable()
+
+    def rearm(self, operator: str) -> bool:
+        """A person clears the supervisor's latch (:meth:`SafetySupervisor.rearm`), then the
+        motors are enabled again (:meth:`start`)."""
+        with self._call():
+            return self.sup.rearm(operator) and self.start()
 
     def _period(self) -> float:
         """Wait for the next deadline, then read the arm and the ball, tick the supervisor.
@@ -185,16 +252,23 @@ class Controller:
         """Hold the rest pose for ``duration`` [s] (one command per period keeps the motors'
         watchdog fed)."""
         n = max(1, int(round(duration / self.cfg.period)))
-        zero = torch.zeros(6, dtype=torch.float64)
-        for _ in range(n):
-            self._period()
-            if self.rest is not None and self.sup.armed and (self.sup.enabled or self.dry_run):
-                self.sup.send(self.rest, zero)
-            self._done_period()
+        with self._call():
+            for _ in range(n):
+                self._hold_period()
+
+    def _hold_period(self) -> None:
+        self._period()
+        if self.rest is not None and self.sup.armed and (self.sup.enabled or self.dry_run):
+            self.sup.send(self.rest, torch.zeros(6, dtype=torch.float64))
+        self._done_period()
 
     def run_stroke(self, plan: SwingPlan, row: int = 0) -> StrokeResult:
         """Check plan row ``row`` as a whole, then stream it, one waypoint per period from
         the next period on; hold the rest pose ``settle_time`` after it."""
+        with self._call():
+            return self._run_stroke(plan, row)
+
+    def _run_stroke(self, plan: SwingPlan, row: int) -> StrokeResult:
         _, q, qd = plan.select(slice(row, row + 1)).waypoints(rate=self.cfg.rate)
         q, qd = q[0], qd[0]
         state = self.sup.state

@@ -34,6 +34,7 @@ class Hardware:
 
     def close(self) -> None:
         self.controller.stop()
+        self.controller.close()
         if self.twin is not None:
             self.twin.close()
 
@@ -60,7 +61,10 @@ def make_hardware(
         arm, hw.supervisor, driver, clock.now, stop_log=stop_log, dry_run=hw.controller.dry_run
     )
     referee = VisionReferee(hw.cameras, env_cfg, clock)
-    ctl = Controller(hw.controller, sup, clock, balls=referee)
+    # The rest pose is held from a thread between the controller's calls (decisions, TD3
+    # updates, checkpoints); a 1 ms GIL switch interval lets it in on time.
+    sys.setswitchinterval(0.001)
+    ctl = Controller(hw.controller, sup, clock, balls=referee, background_hold=True)
     return Hardware(ctl, sup, referee)
 
 
@@ -106,13 +110,13 @@ def ask_rearm(hw: Hardware, auto: bool) -> Any:
         if hw.twin is not None and auto:
             hw.twin.clear_faults()
             hw.controller.hold(0.05)
-            return hw.supervisor.rearm("twin operator") and hw.controller.start()
+            return hw.controller.rearm("twin operator")
         answer = _ask(
             f"\nSTOPPED: {stroke.stop_reason}. Check the arm, then type 'rearm' (else quit):"
         )
         if answer != "rearm":
             return False
-        return hw.supervisor.rearm("operator at the terminal") and hw.controller.start()
+        return hw.controller.rearm("operator at the terminal")
 
     return on_stop
 

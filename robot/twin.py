@@ -4,11 +4,17 @@ time, with injectable faults.
 
 - Motors: :class:`robot.drivers.loopback.LoopbackBus` (the simulator's motor model) behind the
   real :class:`robot.drivers.serial_arm.SerialArmDriver`.
-- Ball and cameras: launches of the simulator (``ttrl.envs.launch``), their flight in the
-  PyBullet world (``ttrl.envs.pybullet_sim``), seen at the vision rate with the vision noise
-  model (``ttrl.envs.vision_model.observe``), delivered after the camera pipeline's delay.
-  During a stroke the samples are the ball's flight without the racket (the outcome comes
-  from the simulator; the samples feed the stale-vision check).
+- Ball and cameras: launches of the simulator (``ttrl.envs.launch``) and their flight in the
+  PyBullet world (``ttrl.envs.pybullet_sim``). ``twin.vision: render`` (``twin.yaml``): the
+  two cameras of ``env.stereo`` render each frame of the ball over its exposure
+  (``ttrl.vision.FrameRenderer``, as ``env.observation: vision`` does) at ``vision.rate``,
+  camera b at a phase drawn per ball, and the frames go through
+  :class:`robot.vision.StereoSampler`, the real cameras' path (detect, pair, triangulate);
+  ``noise``: the true positions seen with the vision noise model
+  (``ttrl.envs.vision_model.observe``). Either way a sample is delivered the camera
+  pipeline's delay after its frame. During a stroke the frames show the ball's flight
+  without the racket (the outcome comes from the simulator; the samples feed the
+  stale-vision check).
 - Outcome: the executed joint motion (the bus's motor states at every motor step) replayed in
   the PyBullet world (``PyBulletSimulator.run``: eq. 2 at the racket), so the reward is the
   simulator's for what the arm really did.
@@ -37,6 +43,7 @@ from robot.drivers.loopback import LoopbackBus
 from robot.drivers.serial_arm import SerialArmDriver
 from robot.episode_log import EpisodeLog
 from robot.supervisor import SafetySupervisor
+from robot.vision import StereoSampler
 from robot.world import Ball, RobotEnv
 from ttrl.envs.config import EnvConfig
 from ttrl.envs.env import make_simulator
@@ -45,6 +52,7 @@ from ttrl.envs.outcome import Outcome
 from ttrl.envs.tracking import ArmMotion
 from ttrl.envs.vision_model import observe
 from ttrl.kinematics import Arm
+from ttrl.vision import StereoPipeline
 
 # Camera pipeline from mid-exposure to a 3D sample (IV-A): half the 6.5 ms exposure + 12 ms
 # grab + 3.5 ms detection.
@@ -92,10 +100,36 @@ class Fault:
 class _CurrentBall:
     launch: Launch
     t0: float  # twin time of the launch
-    times: np.ndarray  # [K] twin times of the frames
-    pos: np.ndarray  # [K, 3] observed positions
-    served: int = 0  # samples handed out by poll()
+    times: np.ndarray  # [K] twin times of the frames (rendered: of both cameras, in order)
+    pos: np.ndarray  # [K, 3] observed positions (rendered: [K, S, 3] over the exposure)
+    camera: np.ndarray | None = None  # [K] rendered: which camera took frame k
+    served: int = 0  # frames handed out by poll()
     extra_delay: list[tuple[float, float, float]] = field(default_factory=list)
+
+
+class RenderedCameras:
+    """The twin's two cameras (``twin.vision: render``): the rig of ``env.stereo``
+    (``ttrl.vision.StereoPipeline``'s true cameras and renderers, triangulated with its
+    calibrated ones) feeding a :class:`robot.vision.StereoSampler`."""
+
+    def __init__(self, cfg: EnvConfig) -> None:
+        self.rig = StereoPipeline(cfg.stereo, cfg.ball_model())
+        st = cfg.stereo
+        self.sampler = StereoSampler(self.rig.cameras, st.detector, st.max_gap,
+                                     st.max_reprojection)  # fmt: skip
+        for i, r in enumerate(self.rig.renderers):
+            self.sampler.set_background(i, r.render(None))
+        self.render_wall: list[float] = []
+
+    def frame(self, i: int, t: float, path: np.ndarray) -> None:
+        """Render camera ``i``'s frame of time ``t`` [s] with the ball along ``path [S, 3]``
+        and hand it to the sampler."""
+        import time
+
+        start = time.perf_counter()
+        image = self.rig.renderers[i].render(path)
+        self.render_wall.append(time.perf_counter() - start)
+        self.sampler.add_frame(i, t, image)
 
 
 class Twin:
@@ -145,6 +179,7 @@ class Twin:
             dry_run=self.hw.controller.dry_run,
         )
         self.controller = Controller(self.hw.controller, self.supervisor, self.clock, balls=self)
+        self.cameras = RenderedCameras(self.cfg) if self.hw.twin.vision == "render" else None
         self.faults: list[Fault] = []
         self.ball: _CurrentBall | None = None
         self.trace: list[tuple[float, np.ndarray, np.ndarray]] = []
@@ -169,6 +204,7 @@ class Twin:
         while self.bus._t + dt <= t + 1e-12:
             self.bus.advance(self.bus._t + dt)
             self.trace.append((self.bus._t, self.bus.q.numpy().copy(), self.bus.v.numpy().copy()))
+        self._render(t)
 
     def _fire(self, f: Fault, t: float) -> None:
         f.fired_at = t
@@ -209,22 +245,44 @@ class Twin:
         self._stroke_t0 = None
 
     # ------------------------------------------------------------------ vision
-    def poll(self, now: float) -> list[tuple[float, np.ndarray]]:
-        """Samples of the current ball whose pipeline finished by ``now``."""
+    def _ready(self, now: float) -> list[int]:
+        """Indices of the current ball's frames not served yet whose camera pipeline
+        finished by ``now`` (marked served)."""
         b = self.ball
-        if b is None or self._camera_dead:
-            return []
+        assert b is not None
         out = []
         while b.served < len(b.times):
-            t = float(b.times[b.served])
-            ready = t + PIPELINE_DELAY
+            ready = float(b.times[b.served]) + PIPELINE_DELAY
             for start, end, delay in b.extra_delay:
                 if start <= ready < end:
                     ready = max(ready, end) if delay > 0 else ready
             if ready > now:
                 break
-            out.append((t, b.pos[b.served]))
+            out.append(b.served)
             b.served += 1
+        return out
+
+    def _render(self, now: float) -> None:
+        """The rendered cameras' work up to ``now``, as their threads do it beside the control
+        loop: each frame whose pipeline finished is rendered and detected (a dead camera's
+        frames are lost)."""
+        b = self.ball
+        if self.cameras is None or b is None:
+            return
+        for k in self._ready(now):
+            if not self._camera_dead:
+                assert b.camera is not None
+                self.cameras.frame(int(b.camera[k]), float(b.times[k]), b.pos[k])
+
+    def poll(self, now: float) -> list[tuple[float, np.ndarray]]:
+        """Samples of the current ball whose pipeline finished by ``now``."""
+        b = self.ball
+        if b is None or self._camera_dead:
+            return []
+        if self.cameras is not None:
+            out = self.cameras.sampler.poll()
+        else:
+            out = [(float(b.times[k]), b.pos[k]) for k in self._ready(now)]
         self._pending += out
         return out
 
@@ -241,10 +299,36 @@ class Twin:
         u = torch.rand(rel.shape[0], generator=self.gen, dtype=torch.float64)
         keep = u >= cfg.vision.dropout
         rel = rel[keep]
-        true = self.sim.observe(launch, rel.unsqueeze(0))
-        seen = observe(true, rel.unsqueeze(0), cfg.vision, self.gen)
-        self.ball = _CurrentBall(launch, t0, (t0 + rel).numpy(), seen.pos[0].numpy())
+        if self.cameras is not None:
+            self.ball = self._rendered_ball(launch, t0, first, period)
+        else:
+            true = self.sim.observe(launch, rel.unsqueeze(0))
+            seen = observe(true, rel.unsqueeze(0), cfg.vision, self.gen)
+            self.ball = _CurrentBall(launch, t0, (t0 + rel).numpy(), seen.pos[0].numpy())
         self.trace.clear()
+
+    def _rendered_ball(self, launch: Launch, t0: float, first: float, period: float):
+        """Both cameras' frames of one ball (camera b at a phase from ``stereo.phase``, as
+        ``env.observation: vision`` draws it) with the true ball over each exposure."""
+        assert self.cameras is not None
+        rig, st = self.cameras.rig, self.cfg.stereo
+        u = float(torch.rand(1, generator=self.gen, dtype=torch.float64))
+        phase = st.phase[0] + (st.phase[1] - st.phase[0]) * u
+        rig.reseed(int(torch.randint(0, 2**31 - 1, (1,), generator=self.gen)))
+        k = int(self.cfg.sim.horizon / period)
+        t_a = first + period * np.arange(k)
+        t_b = np.maximum(first + phase - period + period * np.arange(k + 1), 1e-4)
+        t = np.concatenate([t_a, t_b])
+        cam = np.concatenate([np.zeros(k, dtype=int), np.ones(k + 1, dtype=int)])
+        order = np.argsort(t + PIPELINE_DELAY, kind="stable")
+        t, cam = t[order], cam[order]
+        e = rig.exposure_times(t)  # [F, S]
+        flat = e.reshape(-1)
+        idx = np.argsort(flat, kind="stable")
+        true_sorted = self.sim.observe(launch, torch.as_tensor(flat[idx]).unsqueeze(0))[0]
+        true = np.empty((flat.size, 3))
+        true[idx] = true_sorted.numpy()
+        return _CurrentBall(launch, t0, t0 + t, true.reshape(e.shape + (3,)), cam)
 
     # ------------------------------------------------------------------ referee
     def next_ball(self, controller: Controller, n_obs: int) -> Ball | None:
@@ -309,7 +393,7 @@ class Twin:
                 return False
             self.clear_faults()
             self.controller.hold(0.05)
-            return self.supervisor.rearm("twin operator") and self.controller.start()
+            return self.controller.rearm("twin operator")
 
         cfg = dict(self.env_cfg)
         cfg["backend"] = "torch"  # RobotEnv's own simulator only gives the specs

@@ -22,6 +22,10 @@ def test_hardware_configs_compose(name: str) -> None:
     if name == "serial":
         assert hw.driver.kind == "serial" and len(hw.cameras) == 2
         assert (hw.cameras[0].width, hw.cameras[0].height, hw.cameras[0].fps) == (1280, 800, 83.0)
+    else:  # the twin's cameras render frames through the real cameras' path
+        assert hw.driver.kind == "twin" and hw.twin.vision == "render"
+    with pytest.raises(ValueError, match="twin.vision: expected one of render | noise"):
+        HardwareConfig.from_mapping({"twin": {"vision": "pixels"}})
     with pytest.raises(ValueError, match="hardware.supervisor.vision_timout"):
         HardwareConfig.from_mapping({"supervisor": {"vision_timout": 0.1}})
     with pytest.raises(ValueError, match="driver.kind"):

@@ -42,7 +42,7 @@ def _cfg(parent: Path, episodes: int) -> dict:
         "env": load_config("env", "default"),
         "robot": None,
         "hardware": "twin",
-        "hardware_overrides": {},
+        "hardware_overrides": {"twin": {"vision": "noise"}},  # the fine-tuning path, fast
         "checkpoint": str(parent),
         "episodes": episodes,
         "eval_episodes": 0,
@@ -88,7 +88,8 @@ def test_kill_9_then_resume_loses_and_doubles_nothing(tmp_path: Path) -> None:
     n = 8
     cmd = [
         sys.executable, "-m", "robot.finetune", f"checkpoint={parent}", f"episodes={n}",
-        "hardware=twin", f"run_dir={run}", "auto_rearm=true",
+        "hardware=twin", "+hardware_overrides.twin.vision=noise", f"run_dir={run}",
+        "auto_rearm=true",
     ]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,

@@ -8,9 +8,10 @@ import math
 
 import numpy as np
 import pytest
+import torch
 from test_supervisor_properties import _violations
 
-from robot.config import ControllerConfig, HardwareConfig, SupervisorConfig
+from robot.config import ControllerConfig, HardwareConfig, SupervisorConfig, TwinConfig
 from robot.drivers import protocol as wire
 from robot.episode_log import EpisodeLog
 from robot.twin import Twin
@@ -58,7 +59,15 @@ def _no_command_beyond_a_limit(tw: Twin) -> None:
     ],
 )
 def test_a_fault_mid_stroke_stops_the_arm(kind: str, kw: dict, reason: str) -> None:
-    tw = _twin()
+    _fault_stops_the_arm(_twin(), kind, kw, reason)
+
+
+@pytest.mark.parametrize(("kind", "reason"), [("camera_dropout", "STALE_VISION")])
+def test_a_fault_stops_the_arm_with_rendered_vision(kind: str, reason: str) -> None:
+    _fault_stops_the_arm(_twin(twin=TwinConfig(vision="render")), kind, {}, reason)
+
+
+def _fault_stops_the_arm(tw: Twin, kind: str, kw: dict, reason: str) -> None:
     assert tw.controller.start()
     env = tw.env(auto_rearm=False)
     fault = tw.inject(kind, at=0.05, **kw)
@@ -145,4 +154,27 @@ def test_the_twin_plays_and_logs_every_stroke(tmp_path) -> None:
         f.write('{"index": 3, "observ')
     assert len(EpisodeLog(tmp_path / "episodes.jsonl")) == 3
     assert EpisodeLog(tmp_path / "episodes.jsonl").append({"reward": 0.0})["index"] == 3
+    tw.close()
+
+
+def test_the_twin_sees_through_rendered_frames() -> None:
+    # twin.vision = render: the rig's frames of the PyBullet ball through robot.vision's
+    # StereoSampler (the real cameras' path). The samples the agent got lie on the ball's
+    # true PyBullet flight, and the model-based agent still hits.
+    tw = _twin(twin=TwinConfig(vision="render"))
+    assert tw.controller.start()
+    env = tw.env(auto_rearm=False)
+    pol = TableTennisProblem(load_config("agent", "model_based"), tw.env_cfg).make_model_based(env)
+    hits = 0
+    for _ in range(2):
+        out = env.step(pol(env.reset()))
+        hits += bool(out["next", "info", "hit"])
+        ball, b = env._ball, tw.ball
+        assert ball is not None and b is not None and len(ball.times) == 7
+        rel = torch.as_tensor(ball.times - b.t0).unsqueeze(0)
+        true = tw.sim.observe(b.launch, rel)[0].numpy()
+        assert np.linalg.norm(ball.pos - true, axis=-1).max() < 0.01
+    assert hits >= 1
+    assert len(tw.cameras.sampler.detect_wall) > 100  # both cameras' frames were detected
+    _no_command_beyond_a_limit(tw)
     tw.close()
