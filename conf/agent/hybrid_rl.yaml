@@ -9,6 +9,10 @@
 # runs, experiments/tune_rl.py); agent.td3.<key>=<value> overrides one.
 defaults:
   - base_hybrid_rl
+  # The ball model of its hitting-point prediction (the state p_h, T_h, bdot_h): identified
+  # from observed simulated balls (conf/world_model/identified.yaml), as the model-based
+  # agent's, not the simulator's constants; `agent.world_model=null`: the env's predictor.
+  - /world_model@world_model: identified
   - _self_
 
 name: hybrid_rl

@@ -262,27 +262,25 @@ def test_hybrid_model_based_prior_offsets_every_part() -> None:
 
 
 def test_model_based_prior_transform_writes_the_model_based_action() -> None:
-    """agent=hybrid_rl_mb: the env's reset carries ``prior_action`` = the model-based agent's
-    action for the same balls (conf/agent/model_based.yaml in this env), and a = 0 steps it."""
+    """agent=hybrid_rl_mb: the env's reset carries ``prior_action`` = the action of the
+    model-based row (agent=model_based, its identified world model included) for the same
+    balls, and a = 0 steps it."""
     from hydra import compose, initialize_config_dir
 
-    from ttrl.agents import ModelBasedAgent, ModelBasedConfig
     from ttrl.config import conf_dir
     from ttrl.training.problem import TableTennisProblem, plain
 
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = plain(compose("config", overrides=["agent=hybrid_rl_mb"]))
+        mb_cfg = plain(compose("config", overrides=["agent=model_based"]))
     problem = TableTennisProblem(cfg["agent"], cfg["env"], cfg.get("robot"))
     env = problem.make_env(4, seed=5, evaluation=True)
     td = env.reset()
-    base = env.base_env
-    agent = ModelBasedAgent(
-        ModelBasedConfig.from_mapping(load_config("agent", "model_based"), problem.home_rpy),
-        base.predictor_model,
-        base.arm,
-        planner=base.planner_config,
-        start_delay=float(base.config.vision.latency),
-    )
+    mb_problem = TableTennisProblem(mb_cfg["agent"], mb_cfg["env"], mb_cfg.get("robot"))
+    mb_env = mb_problem.make_env(4, seed=5, evaluation=True)
+    agent = mb_problem.make_model_based(mb_env)
+    # the model-based row's ball model is the identified one, not the simulator's
+    assert agent.model.drag == pytest.approx(mb_cfg["agent"]["world_model"]["ball"]["drag"])
     want = agent(td.select("ball_pos", "ball_vel", "ball_state", "target", "q_init").clone())
     torch.testing.assert_close(td["prior_action"], want["action"].float())
     td["action"] = torch.zeros(4, 10)

@@ -6,7 +6,9 @@ of the frozen Table III sweep (written by ``python tests/config/_composed.py``).
 Keys added since (a new setting whose default keeps the old behaviour) are allowed; a
 changed or removed value is not, except where a value became what it named: the agent's
 ``world_model: identified`` is the composed conf/world_model/identified.yaml now (Hydra
-selects it instead of library code reading it by name).
+selects it instead of library code reading it by name). The hybrid agents' ``world_model``
+(identified, like the model-based agent's) is such an added key: before it they predicted
+their hitting point with the simulator's own ball.
 """
 
 from __future__ import annotations

@@ -206,7 +206,8 @@ class HybridRLSettings:
             for this agent on validation runs, experiments/tune_rl.py).
         world_model: the ball model of the agent's hitting-point prediction (``pred_*``), a
             conf/world_model/ file composed by the YAML's defaults (``- /world_model@world_model:
-            identified``); None (the default): the env's predictor (``env.predictor_ball``).
+            identified``, which conf/agent/hybrid_rl.yaml selects); None: the env's predictor
+            (``env.predictor_ball``, the simulator's own ball: an idealised agent).
         env_overrides: merged into the env config for this agent.
     """
 

@@ -69,6 +69,17 @@ def _world_model(world: Any) -> Mapping[str, Any]:
     return world
 
 
+def _world_ball(agent_cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """A model-based agent config with its world model's ball (``world_model.ball``, the
+    identified constants) folded into ``ball_model``; its own ``ball_model`` keys win."""
+    out = dict(agent_cfg)
+    world_model = out.get("world_model")
+    if world_model:
+        ball = dict(_world_model(world_model).get("ball") or {})
+        out["ball_model"] = {**ball, **(out.get("ball_model") or {})}
+    return out
+
+
 class World(Protocol):
     """Where an agent's balls are played: ``world(batch_size, seed, evaluation)`` returns a
     TorchRL env of ``batch_size`` single-step episodes (one ball each) with
@@ -117,10 +128,8 @@ class TableTennisProblem:
         # by experiments/identify.py and composed into the agent config by Hydra) becomes its
         # ball_model; its own ball_model keys win. (The hit-point agents': make_env.)
         self.agent = agent_kind(self.agent_cfg.get("kind"))
-        world_model = self.agent_cfg.get("world_model")  # not `world`: the argument
-        if world_model and not self.agent.hit_point:
-            ball = dict(_world_model(world_model).get("ball") or {})
-            self.agent_cfg["ball_model"] = {**ball, **(self.agent_cfg.get("ball_model") or {})}
+        if not self.agent.hit_point:
+            self.agent_cfg = _world_ball(self.agent_cfg)
         kind = self.agent.name
         self.kind: str = kind
         self.name: str = str(self.agent_cfg.get("name", kind))
@@ -201,15 +210,15 @@ class TableTennisProblem:
             transforms.append(HitPointTransform.from_env(base, model))
         if isinstance(self.mapping, HybridRLMapping) and self.mapping.config.prior == "model_based":
             # The hybrid's model-based prior: its agent config (conf/agent/hybrid_rl_mb.yaml
-            # composes conf/agent/model_based.yaml as action.prior.agent) in this env. Its
-            # world_model is not applied: the prior predicts with the env's predictor model.
+            # composes conf/agent/model_based.yaml as action.prior.agent) in this env, with
+            # that config's world model (identified) as the model-based row has it.
             prior = self.agent_cfg["action"]["prior"].get("agent")
             if not isinstance(prior, Mapping):
                 raise ValueError(
                     "agent.action.prior.agent: the model-based prior's agent config is missing"
                     " (conf/agent/hybrid_rl_mb.yaml composes it)"
                 )
-            cfg = ModelBasedConfig.from_mapping(prior, self.home_rpy)
+            cfg = ModelBasedConfig.from_mapping(_world_ball(prior), self.home_rpy)
             transforms.append(ModelBasedPrior(self._model_based_agent(base, cfg)))
         if self.mapping is not None:
             transforms += [ObservationMapping(self.mapping), ActionMapping(self.mapping)]
