@@ -282,29 +282,10 @@ class TD3Trainer:
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         """Restore :meth:`state_dict`; raises CheckpointError if it does not fit this run."""
-        p = self.problem
-        for key, mine in (
-            ("agent", p.name),
-            ("obs_dim", p.obs_dim),
-            ("act_dim", p.act_dim),
-            ("seed", self.seed),
-        ):
-            if state.get(key) != mine:
-                raise CheckpointError(
-                    f"checkpoint {key} = {state.get(key)!r} does not match this run's {mine!r}"
-                )
+        self._check_fits(state, seed=True)
         if state.get("td3") != asdict(self.cfg):
             raise CheckpointError("checkpoint TD3 hyper-parameters differ from this run's")
-        try:
-            self.actor.load_state_dict(state["actor"])
-            self.loss.load_state_dict(state["loss"])
-            self.explore[1].load_state_dict(state["exploration"])
-            self.actor_opt.load_state_dict(state["actor_opt"])
-            self.critic_opt.load_state_dict(state["critic_opt"])
-            self.replay.load_state_dict(state["replay"])
-        except (KeyError, RuntimeError, ValueError) as err:
-            msg = str(err).strip().splitlines()[0]
-            raise CheckpointError(f"checkpoint does not fit the networks: {msg}") from err
+        self._load_learner(state, replay=True)
         self.episodes = int(state["episodes"])
         self.batches = int(state["batches"])
         self.updates = int(state["updates"])
@@ -324,12 +305,7 @@ class TD3Trainer:
         Raises:
             CheckpointError: the checkpoint's agent, sizes or networks do not fit this run.
         """
-        p = self.problem
-        for key, mine in (("agent", p.name), ("obs_dim", p.obs_dim), ("act_dim", p.act_dim)):
-            if state.get(key) != mine:
-                raise CheckpointError(
-                    f"checkpoint {key} = {state.get(key)!r} does not match this run's {mine!r}"
-                )
+        self._check_fits(state, seed=False)
         theirs = state.get("td3") or {}
         for key in ("hidden", "activation"):
             want = asdict(self.cfg)[key]
@@ -340,6 +316,27 @@ class TD3Trainer:
             [dict(lr=g["lr"], weight_decay=g["weight_decay"]) for g in o.param_groups]
             for o in (self.actor_opt, self.critic_opt)
         ]
+        self._load_learner(state, replay=replay)
+        for opt, kept in zip((self.actor_opt, self.critic_opt), groups, strict=True):
+            for g, k in zip(opt.param_groups, kept, strict=True):
+                g.update(k)
+
+    def _check_fits(self, state: Mapping[str, Any], seed: bool) -> None:
+        """Raise CheckpointError unless ``state``'s agent and sizes (with ``seed``, also its
+        seed) are this run's."""
+        p = self.problem
+        mine: dict[str, Any] = {"agent": p.name, "obs_dim": p.obs_dim, "act_dim": p.act_dim}
+        if seed:
+            mine["seed"] = self.seed
+        for key, value in mine.items():
+            if state.get(key) != value:
+                raise CheckpointError(
+                    f"checkpoint {key} = {state.get(key)!r} does not match this run's {value!r}"
+                )
+
+    def _load_learner(self, state: Mapping[str, Any], replay: bool) -> None:
+        """Load ``state``'s actor, critics and targets, noise scale, both optimisers' state and
+        (with ``replay``) its replay buffer; CheckpointError if they do not fit."""
         try:
             self.actor.load_state_dict(state["actor"])
             self.loss.load_state_dict(state["loss"])
@@ -351,9 +348,6 @@ class TD3Trainer:
         except (KeyError, RuntimeError, ValueError) as err:
             msg = str(err).strip().splitlines()[0]
             raise CheckpointError(f"checkpoint does not fit the networks: {msg}") from err
-        for opt, kept in zip((self.actor_opt, self.critic_opt), groups, strict=True):
-            for g, k in zip(opt.param_groups, kept, strict=True):
-                g.update(k)
 
     def save(self, final: bool = False) -> Path:
         """Write ``run_dir/checkpoint.pt`` (and ``checkpoints/ep<N>.pt`` if kept)."""
