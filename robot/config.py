@@ -55,8 +55,8 @@ class SupervisorConfig:
         base_height: its top above the base origin [m].
         max_reach: racket centre at most this far from the base origin [m]; the planner's
             95 cm hit-point limit plus the follow-through after the hit (III-D).
-        vision_timeout: during a stroke, the longest time without a ball sample [s] (50 ms:
-            three frames of the paper's 63 Hz vision).
+        vision_timeout: during a stroke, the longest time without a ball sample arriving [s]
+            (50 ms: three frames of the paper's 63 Hz vision).
         feedback_timeout: the longest time without a joint-state reply while enabled [s].
         heartbeat_timeout: the longest gap between two supervisor ticks (the control loop
             is alive) [s]; the motor side has its own watchdog (``driver.watchdog``).

@@ -240,8 +240,11 @@ class Controller:
         self._lateness = woke - self._deadline
         self.sup.read_feedback()
         if self.balls is not None:
-            for t, _ in self.balls.poll(woke):
-                self.sup.ball_sample(t)
+            # The stale-vision timer runs from a sample's arrival: stereo pairing waits up to
+            # a frame for the other camera, so a capture time is up to the pipeline delay plus
+            # a frame older than its arrival even when no frame is lost.
+            if self.balls.poll(woke):
+                self.sup.ball_sample(woke)
         self.sup.tick()
         return woke
 

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from robot.config import HardwareConfig
@@ -55,7 +57,10 @@ def _setup(cfg: Mapping[str, Any], run_dir: Path, ball_index: int = 0):
 def _finish(hardware, run_dir: Path, extra: dict[str, Any]) -> dict[str, Any]:
     timing = hardware.controller.timing.summary()
     if hardware.twin is not None:  # simulated seconds, to compare with the run's wall time
-        extra = {**extra, "twin_seconds": hardware.twin.clock.t}
+        extra = {**extra, "twin_seconds": hardware.twin.clock.t,
+                 "wall_seconds": time.monotonic() - hardware.started}
+        if hardware.twin.cameras is not None:
+            extra["vision_timing"] = hardware.twin.cameras.timing()
     stops = [e.__dict__ for e in hardware.supervisor.events if e.latched]
     summary = {**extra, "loop_timing": timing, "stops": stops}
     (run_dir / "robot_summary.json").write_text(json.dumps(summary, indent=2, default=str))
@@ -155,10 +160,15 @@ def run_robot_finetune(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str,
         logger=logger,
     )
     result = None if out.result is None else out.result.as_dict()
+    between = np.asarray([x for e in world.envs for x in e.between_strokes]) * 1e3
+    gaps = {"strokes": int(between.size)}
+    if between.size:
+        gaps |= {"ms_p50": float(np.percentile(between, 50)),
+                 "ms_p99": float(np.percentile(between, 99)), "ms_max": float(between.max())}
     return _finish(
         hardware,
         run_dir,
         {"episodes": out.episodes, "logged": len(episodes), "checkpoint": str(out.checkpoint),
          "played": sum(e.strokes for e in world.envs), "served_from_log": len(replay),
-         "evaluation": result, "hardware": hw.name},
+         "evaluation": result, "hardware": hw.name, "between_strokes": gaps},
     )

@@ -8,8 +8,9 @@ import queue
 import signal
 import sys
 import threading
+import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,7 @@ class Hardware:
     supervisor: SafetySupervisor
     referee: Any
     twin: Any = None
+    started: float = field(default_factory=time.monotonic)  # wall time it was built [s]
 
     def close(self) -> None:
         self.controller.stop()
@@ -157,6 +159,7 @@ class RobotWorld:
             evaluation,
             self.on_stop,
             seed,
+            reset_each_batch=not evaluation,  # the fine-tune's collector drives it
         )
         if not evaluation:
             self.replay = None  # served once

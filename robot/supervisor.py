@@ -488,7 +488,7 @@ class SafetySupervisor:
                 )
 
     def ball_sample(self, t: float) -> None:
-        """A ball position arrived from vision at time ``t`` [s]."""
+        """A ball sample arrived from vision at time ``t`` [s] (this clock's)."""
         self._last_ball = max(self._last_ball, t)
 
     def begin_stroke(self) -> None:

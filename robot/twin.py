@@ -121,6 +121,19 @@ class RenderedCameras:
             self.sampler.set_background(i, r.render(None))
         self.render_wall: list[float] = []
 
+    def timing(self) -> dict[str, float]:
+        """Wall time per frame [ms] of rendering and of detection, per poll of the pairing
+        and triangulation (p50, p99, max), and the frame count."""
+        out: dict[str, float] = {"frames": len(self.render_wall)}
+        for name, xs in (("render", self.render_wall), ("detect", self.sampler.detect_wall),
+                         ("pair", self.sampler.pair_wall)):  # fmt: skip
+            if xs:
+                a = np.asarray(xs) * 1e3
+                out |= {f"{name}_ms_p50": float(np.percentile(a, 50)),
+                        f"{name}_ms_p99": float(np.percentile(a, 99)),
+                        f"{name}_ms_max": float(a.max())}  # fmt: skip
+        return out
+
     def frame(self, i: int, t: float, path: np.ndarray) -> None:
         """Render camera ``i``'s frame of time ``t`` [s] with the ball along ``path [S, 3]``
         and hand it to the sampler."""

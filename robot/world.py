@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -73,6 +74,12 @@ class RobotEnv(TableTennisEnv):
         on_stop: called after a stroke the supervisor stopped (e.g. ask a person to re-arm);
             returns whether to go on.
         seed: the env's generator (targets).
+        reset_each_batch: the env is run by the TD3 collector (``ttrl.training.td3.
+            make_collector``), which then draws each batch's ball at the batch's start, after
+            the previous update round: the ball is awaited after the updates, so none of them
+            sits between seeing a ball and striking it. The collector's other resets (at its
+            construction, and right after a finished step) get the last episode again
+            without waiting for a ball; the next reset replaces it before any action.
     """
 
     def __init__(
@@ -85,6 +92,7 @@ class RobotEnv(TableTennisEnv):
         evaluation: bool = False,
         on_stop: Callable[[StrokeResult], bool] | None = None,
         seed: int | None = None,
+        reset_each_batch: bool = False,
     ) -> None:
         cfg = dict(cfg)
         if evaluation:
@@ -99,6 +107,12 @@ class RobotEnv(TableTennisEnv):
         self._replaying: dict[str, Any] | None = None
         self.strokes = 0
         self.stops = 0
+        # Wall time [s] from each step's return to the next ball's wait: the learner's work
+        # between strokes (TD3 updates, checkpoint), which the rest pose is held through.
+        self.between_strokes: list[float] = []
+        self._stepped: float | None = None
+        self.reset_each_batch = reset_each_batch
+        self._last_call: str | None = None
 
     # ------------------------------------------------------------------ episodes
     def _target(self) -> torch.Tensor:
@@ -110,6 +124,12 @@ class RobotEnv(TableTennisEnv):
         return torch.tensor([cfg.target_region.center], dtype=torch.float64)
 
     def sample_episode(self, n: int | None = None) -> Episode:
+        last, self._last_call = self._last_call, "reset"
+        if self.reset_each_batch and last != "reset":  # a reset the collector overrides
+            return self._episode if self._episode is not None else self._placeholder()
+        if self._stepped is not None:
+            self.between_strokes.append(time.perf_counter() - self._stepped)
+            self._stepped = None
         if self.replay:
             rec = self._replaying = self.replay.pop(0)
             o = rec["observation"]
@@ -136,7 +156,17 @@ class RobotEnv(TableTennisEnv):
             q0 = self.arm.home.to(torch.float64).unsqueeze(0)
         return _episode(t, pos, torch.cat([est_pos, est_vel], -1), self._target(), q0)
 
+    def _placeholder(self) -> Episode:
+        """A finite episode of no real ball (the collector's first reset, never acted on)."""
+        n = self.config.vision.n_obs
+        t = (torch.arange(n, dtype=torch.float64) / self.config.vision.rate).unsqueeze(0)
+        pos = torch.zeros(1, n, 3, dtype=torch.float64)
+        target = torch.tensor([self.config.target_region.center], dtype=torch.float64)
+        q0 = self.arm.home.to(torch.float64).unsqueeze(0)
+        return _episode(t, pos, torch.zeros(1, 6, dtype=torch.float64), target, q0)
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self._last_call = "step"
         if self._episode is None:
             raise RuntimeError("step() before reset()")
         ep = self._episode
@@ -173,6 +203,7 @@ class RobotEnv(TableTennisEnv):
             self.stops += 1
             if self.on_stop is None or not self.on_stop(stroke):
                 raise RuntimeError(f"the supervisor stopped the arm: {stroke.stop_reason}")
+        self._stepped = time.perf_counter()
         return out
 
     def _replayed(

@@ -14,8 +14,11 @@ from pathlib import Path
 import pytest
 import torch
 
+import ttrl.training.trainer as trainer_module
 from robot.episode_log import EpisodeLog
 from robot.runs import run_robot_finetune
+from robot.twin import Twin
+from robot.world import RobotEnv
 from ttrl.config import load_config
 from ttrl.training.checkpoint import load_checkpoint
 from ttrl.training.problem import TableTennisProblem
@@ -60,15 +63,37 @@ def _replay_rewards(run: Path) -> list[float]:
     return [round(float(r), 4) for r in rewards]
 
 
+def _recording(fn, events: list[str], tag: str):
+    def wrapped(*a, **kw):
+        events.append(tag)
+        return fn(*a, **kw)
+
+    return wrapped
+
+
 def _log(run: Path) -> list[dict]:
     return [json.loads(s) for s in (run / "episodes.jsonl").read_text().splitlines()]
 
 
-def test_fifty_strokes_of_finetuning_on_the_twin(tmp_path: Path) -> None:
+def test_fifty_strokes_of_finetuning_on_the_twin(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     parent = _parent(tmp_path)
     run = tmp_path / "ft"
+    # What happens in which order: no TD3 update (nor checkpoint) may sit between seeing a
+    # ball and striking it (on the real arm it would make the stroke late); each ball
+    # launched is played.
+    events: list[str] = []
+    for owner, name, tag in ((trainer_module, "td3_update", "update"),
+                             (Twin, "next_ball", "ball"), (RobotEnv, "_step", "stroke"),
+                             (TD3Trainer, "save", "save")):  # fmt: skip
+        monkeypatch.setattr(owner, name, _recording(getattr(owner, name), events, tag))
     out = run_robot_finetune(_cfg(parent, 50), run)
     assert out["episodes"] == 50 and out["logged"] == 50
+    assert events.count("ball") == events.count("stroke") == 50
+    order = "".join(e[0] for e in events if e != "save")
+    assert "bu" not in order and order.count("u") >= 49 and order.startswith("bs")
+    assert out["between_strokes"]["strokes"] == 49
     recs = _log(run)
     assert [r["index"] for r in recs] == list(range(50))
     # Every stroke is in the fine-tune's replay buffer once, in play order (the same TD3

@@ -248,10 +248,14 @@ def make_replay_buffer(cfg: TD3Config) -> TensorDictReplayBuffer:
 
 
 def make_collector(
-    env: EnvBase, policy: Callable, episodes: int, random_episodes: int
+    env: EnvBase, policy: Callable, episodes: int, random_episodes: int,
+    reset_each_batch: bool = False,
 ) -> Collector:
     """One env step (= ``env.batch_size`` single-step episodes) per batch; the first
-    ``random_episodes`` episodes use uniformly random actions."""
+    ``random_episodes`` episodes use uniformly random actions. ``reset_each_batch``: the
+    batch's balls are drawn at its start (after the previous batch's update round) instead of
+    right after the previous step, as a real world needs (``robot.world.RobotEnv``: the next
+    ball is awaited after the updates, not observed before them)."""
     n = env.batch_size.numel()
     return Collector(
         env,
@@ -261,6 +265,7 @@ def make_collector(
         init_random_frames=random_episodes,
         exploration_type=ExplorationType.RANDOM,
         auto_register_policy_transforms=False,
+        reset_at_each_iter=reset_each_batch,
     )
 
 
