@@ -2,6 +2,11 @@
 
 Shared by the model-based agent and the hybrid agent's observation (its ``pred_*`` inputs),
 both through :class:`ttrl.agents.transforms.HitPointTransform`, once per ball at reset.
+
+A spin-aware ball model (``lift > 0``, beyond the paper) predicts with the ball's spin:
+:func:`spin_aware_state` estimates it with the state from the observed frames
+(:func:`ttrl.physics.estimate_ball`), and ``spin=`` carries it through the prediction. A
+spinless model takes the paper's path unchanged.
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ import torch
 
 from ttrl.kinematics import Arm
 from ttrl.numerics.xp import NUMPY, TORCH
-from ttrl.physics import BallModel, predict
+from ttrl.physics import BallModel, estimate_ball, predict
 from ttrl.physics.flight import COARSE_STEP, chunk_samples
 from ttrl.planning import PlannerConfig
 
@@ -25,6 +30,11 @@ _NO_HIT_TIME = 0.3
 _CHUNK = 0.1
 # Tests set this to run the torch loop (as on an accelerator) on the CPU.
 _FORCE_TORCH = False
+# The spin-aware estimate's prior on each spin component [rad/s]: the scale of human spin
+# (issue 15: serves ~26 rad/s, rally balls ~57 rad/s), zero mean; chosen a priori, not fitted.
+SPIN_PRIOR_STD = 30.0
+# Its position noise per coordinate [m]: the nominal cameras' (VisionConfig.noise_std).
+OBS_NOISE = 0.002
 
 
 @dataclass(frozen=True)
@@ -37,12 +47,51 @@ class HitPoint:
         ball_vel: ``[N, 3]`` ball velocity just before the hit, bdot_h, world frame [m/s].
         valid: ``[N]`` bool; False where no predicted sample passes the checks (then ``pos`` is
             the racket position at ``q_init``, ``time`` 0.3 s and ``ball_vel`` 0).
+        spin: ``[N, 3]`` predicted ball spin at the hit [rad/s] (0 where not valid); None
+            for a spinless prediction.
     """
 
     pos: torch.Tensor
     time: torch.Tensor
     ball_vel: torch.Tensor
     valid: torch.Tensor
+    spin: torch.Tensor | None = None
+
+
+def spin_aware_state(
+    obs_t: torch.Tensor,
+    obs_pos: torch.Tensor,
+    model: BallModel,
+    *,
+    spin_std: float = SPIN_PRIOR_STD,
+    noise: float = OBS_NOISE,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The state with spin at the latest frame from the observed frames, for a spin-aware
+    prediction: :func:`ttrl.physics.estimate_ball` (the MAP fit of ``model``'s flight to
+    the frames, Gaussian spin prior of zero mean and ``spin_std`` [rad/s], position noise
+    ``noise`` [m]).
+
+    Args:
+        obs_t: ``[N, M]`` frame times [s], increasing per row (any origin, e.g. the env's
+            ``ball_obs_t``: latest 0).
+        obs_pos: ``[N, M, 3]`` observed positions, world frame [m].
+        model: the spin-aware ball model of the prediction.
+
+    Returns:
+        ``(pos [N, 3], vel [N, 3], spin [N, 3], ok [N])`` float64 at the latest frame; rows
+        with non-finite frames (a ball the cameras lost) are not estimated: NaN state, zero
+        spin, ``ok`` False (the hitting-point search then finds no candidate for them).
+    """
+    t, p = obs_t.double(), obs_pos.double()
+    n = p.shape[0]
+    ok = torch.isfinite(p).all(-1).all(-1) & torch.isfinite(t).all(-1)
+    pos = torch.full((n, 3), math.nan, dtype=torch.float64, device=p.device)
+    vel, spin = pos.clone(), torch.zeros_like(pos)
+    if bool(ok.any()):
+        rows = ok.nonzero().squeeze(-1)
+        est = estimate_ball(t[rows], p[rows], model, spin_std=spin_std, noise=noise)
+        pos[rows], vel[rows], spin[rows] = est.pos, est.vel, est.spin
+    return pos, vel, spin, ok
 
 
 def select_hit_point(
@@ -54,6 +103,7 @@ def select_hit_point(
     planner_cfg: PlannerConfig | None = None,
     horizon: float = 1.5,
     dt: float = 1.0 / 200.0,
+    spin: torch.Tensor | None = None,
 ) -> HitPoint:
     """Pick the hitting point on the predicted trajectory (section III-B).
 
@@ -80,11 +130,13 @@ def select_hit_point(
             (defaults: :class:`PlannerConfig`).
         horizon: prediction horizon T_pred [s].
         dt: prediction sample period [s]; the resolution of the chosen hitting time.
+        spin: ``[N, 3]`` estimated ball spin [rad/s] (e.g. :func:`spin_aware_state`) for a
+            spin-aware ``model``; None: the spinless prediction (the paper's).
 
     Returns:
-        :class:`HitPoint` with the dtype and device of ``ball_pos``. Rows with non-finite
-        inputs or no candidate get ``valid = False`` and finite placeholders; nothing raises
-        inside a batch.
+        :class:`HitPoint` with the dtype and device of ``ball_pos`` (its ``spin`` set when
+        ``spin`` was given). Rows with non-finite inputs or no candidate get ``valid =
+        False`` and finite placeholders; nothing raises inside a batch.
 
     Raises:
         ValueError: wrong shapes or types, or non-positive ``horizon``/``dt``.
@@ -92,6 +144,7 @@ def select_hit_point(
     p, v, finite, racket_pos, base, checks = _prepare(
         ball_pos, ball_vel, arm, q_init, planner_cfg, horizon, dt
     )
+    w = _check_spin(spin, p)
     dtype, dev = p.dtype, p.device
     n_out = math.floor(float(horizon) / float(dt) + 1e-9) + 1
     t_all = torch.arange(n_out, dtype=dtype, device=dev) * float(dt)
@@ -102,16 +155,17 @@ def select_hit_point(
     chunk = chunk_samples(float(dt), _CHUNK, COARSE_STEP)
     if dev.type == "cpu" and not _FORCE_TORCH:
         arrays = (x.detach().numpy() for x in (p, v, finite, racket_pos, base, t_all))
-        best = _select_chunks(*arrays, chunk, float(dt), model, checks, NUMPY)
-        best = tuple(torch.from_numpy(x) for x in best)
+        w_np = None if w is None else w.detach().numpy()
+        best = _select_chunks(*arrays, chunk, float(dt), model, checks, NUMPY, w_np)
+        best = tuple(None if x is None else torch.from_numpy(x) for x in best)
     else:
         best = _select_chunks(
-            p, v, finite, racket_pos, base, t_all, chunk, float(dt), model, checks, TORCH
+            p, v, finite, racket_pos, base, t_all, chunk, float(dt), model, checks, TORCH, w
         )
-    best_d, best_i, best_pos, best_vel = best
+    best_d, best_i, best_pos, best_vel, best_spin = best
     valid = torch.isfinite(best_d)
     hit_time = torch.where(valid, t_all[best_i], torch.full_like(best_d, _NO_HIT_TIME))
-    return HitPoint(pos=best_pos, time=hit_time, ball_vel=best_vel, valid=valid)
+    return HitPoint(pos=best_pos, time=hit_time, ball_vel=best_vel, valid=valid, spin=best_spin)
 
 
 @dataclass(frozen=True)
@@ -125,6 +179,7 @@ class HitCandidates:
         ok: ``[N, T]`` bool, the samples passing :func:`select_hit_point`'s rules.
         dist: ``[N, T]`` distance to the racket centre at ``q_init`` [m]; ``inf`` where not ok.
         racket_pos: ``[N, 3]`` racket centre at ``q_init`` [m] (the placeholder hit).
+        spin: ``[N, T, 3]`` predicted spin [rad/s]; None for a spinless prediction.
     """
 
     time: torch.Tensor
@@ -133,6 +188,7 @@ class HitCandidates:
     ok: torch.Tensor
     dist: torch.Tensor
     racket_pos: torch.Tensor
+    spin: torch.Tensor | None = None
 
     @property
     def closest(self) -> torch.Tensor:
@@ -149,6 +205,7 @@ class HitCandidates:
             ok=self.ok[rows],
             dist=self.dist[rows],
             racket_pos=self.racket_pos[rows],
+            spin=None if self.spin is None else self.spin[rows],
         )
 
     def at(self, index: torch.Tensor) -> HitPoint:
@@ -172,6 +229,9 @@ class HitCandidates:
             ),
             ball_vel=torch.where(v3, self.ball_vel[rows, idx].reshape(-1, 3), 0.0),
             valid=valid,
+            spin=None
+            if self.spin is None
+            else torch.where(v3, self.spin[rows, idx].reshape(-1, 3), 0.0),
         )
 
 
@@ -184,13 +244,15 @@ def hit_candidates(
     planner_cfg: PlannerConfig | None = None,
     horizon: float = 1.5,
     dt: float = 1.0 / 200.0,
+    spin: torch.Tensor | None = None,
 ) -> HitCandidates:
     """All the hitting-point candidates of :func:`select_hit_point`, not only the closest.
 
     One prediction over ``horizon`` with the same steps as :func:`select_hit_point` (the
     second table bounce flagged, not resolved), so ``closest`` picks its hitting point; an
     agent that knows its swing will be time scaled chooses a later one (``ModelBasedAgent``).
-    Arguments as :func:`select_hit_point`; rows with non-finite inputs have no candidate.
+    Arguments as :func:`select_hit_point` (``spin``: the spin-aware prediction); rows with
+    non-finite inputs have no candidate.
 
     Returns:
         :class:`HitCandidates` with the dtype and device of ``ball_pos``.
@@ -198,18 +260,40 @@ def hit_candidates(
     p, v, finite, racket_pos, base, checks = _prepare(
         ball_pos, ball_vel, arm, q_init, planner_cfg, horizon, dt
     )
+    w = _check_spin(spin, p)
     dtype, dev = p.dtype, p.device
     n = p.shape[0]
     resolve = torch.ones(n, dtype=torch.int64, device=dev)
-    traj = predict(p, v, float(horizon), float(dt), model, resolve=resolve, max_step=COARSE_STEP)
+    traj = predict(
+        p, v, float(horizon), float(dt), model, resolve=resolve, max_step=COARSE_STEP, spin=w
+    )
     t = torch.arange(traj.pos.shape[1], dtype=dtype, device=dev) * float(dt)
     n_bounce = traj.bounce.to(torch.int64).cumsum(-1)
     ok = _candidate_rule(traj.pos, n_bounce, t[None], finite[:, None], base, checks, TORCH)
     dist = torch.linalg.vector_norm(traj.pos - racket_pos[:, None], dim=-1)
     dist = torch.where(ok, dist, torch.full_like(dist, math.inf))
     return HitCandidates(
-        time=t, pos=traj.pos, ball_vel=traj.vel, ok=ok, dist=dist, racket_pos=racket_pos
+        time=t,
+        pos=traj.pos,
+        ball_vel=traj.vel,
+        ok=ok,
+        dist=dist,
+        racket_pos=racket_pos,
+        spin=traj.spin,
     )
+
+
+def _check_spin(spin: torch.Tensor | None, p: torch.Tensor) -> torch.Tensor | None:
+    """``spin`` as ``[N, 3]`` in ``p``'s dtype and device (non-finite rows: zero spin), or
+    None; ValueError naming ``spin`` for a wrong shape or type."""
+    if spin is None:
+        return None
+    if not isinstance(spin, torch.Tensor) or not spin.is_floating_point():
+        raise ValueError("spin must be a floating-point torch.Tensor or None")
+    if tuple(spin.shape) != tuple(p.shape):
+        raise ValueError(f"spin must be [{p.shape[0]}, 3], got {list(spin.shape)}")
+    spin = spin.to(dtype=p.dtype, device=p.device)
+    return torch.where(torch.isfinite(spin), spin, torch.zeros_like(spin))
 
 
 def _prepare(
@@ -243,10 +327,13 @@ def _prepare(
     return p, v, finite, racket_pos, base, checks
 
 
-def _select_chunks(p, v, finite, racket_pos, base, t_all, chunk: int, dt: float, model, checks, xp):
+def _select_chunks(
+    p, v, finite, racket_pos, base, t_all, chunk: int, dt: float, model, checks, xp, w=None
+):
     """The chunk loop of :func:`select_hit_point` on torch tensors or numpy arrays (``xp`` =
     :data:`TORCH` or :data:`NUMPY`): ``(best distance [N], best sample index [N], position
-    [N, 3], velocity [N, 3])``. The per-chunk candidate arithmetic is ~40 small array
+    [N, 3], velocity [N, 3], spin [N, 3] or None)``; ``w [N, 3]``: the spin of a spin-aware
+    prediction (None: spinless). The per-chunk candidate arithmetic is ~40 small array
     operations, a third of the prediction's cost in torch and a fifth in numpy, so the CPU
     runs it on numpy."""
     safe, z_min, max_reach, t_lo, t_hi = checks
@@ -258,6 +345,10 @@ def _select_chunks(p, v, finite, racket_pos, base, t_all, chunk: int, dt: float,
     best_i, count = rows * 0, rows * 0
     best_pos = xp.clone(racket_pos)
     best_vel = v * 0.0
+    best_spin = None
+    if w is not None:
+        w = xp.clone(w)
+        best_spin = v * 0.0
     done = 0
     while xp.numel(rows) and done < n_out - 1:
         k = min(chunk, n_out - 1 - done)
@@ -271,10 +362,12 @@ def _select_chunks(p, v, finite, racket_pos, base, t_all, chunk: int, dt: float,
             model,
             resolve=to_torch(left),
             max_step=COARSE_STEP,
+            spin=None if w is None else to_torch(w[rows]),
         )
-        tp, tv, tb = traj.pos, traj.vel, traj.bounce
+        tp, tv, tb, tw = traj.pos, traj.vel, traj.bounce, traj.spin
         if xp.is_numpy:
             tp, tv, tb = tp.numpy(), tv.numpy(), tb.numpy()
+            tw = None if tw is None else tw.numpy()
         j0 = 0 if done == 0 else 1  # a chunk's first sample is the previous one's last
         pos, vel = tp[:, j0:], tv[:, j0:]
         n_bounce = count[rows][:, None] + tb[:, j0:].cumsum(-1)
@@ -291,6 +384,8 @@ def _select_chunks(p, v, finite, racket_pos, base, t_all, chunk: int, dt: float,
             best_i[br] = done + j0 + j[better]
             best_pos[br] = pos[better, j[better]]
             best_vel[br] = vel[better, j[better]]
+            if best_spin is not None and tw is not None:
+                best_spin[br] = tw[:, j0:][better, j[better]]
         nb_end = n_bounce[:, -1]
         count[rows] = nb_end
         end_p, end_v = tp[:, -1], tv[:, -1]
@@ -298,9 +393,11 @@ def _select_chunks(p, v, finite, racket_pos, base, t_all, chunk: int, dt: float,
         if safe:
             stop |= (nb_end >= 1) & (end_v[:, 2] < 0.0) & (end_p[:, 2] < z_min)
         p[rows], v[rows] = end_p, end_v
+        if w is not None and tw is not None:
+            w[rows] = tw[:, -1]
         rows = rows[~stop]
         done += k
-    return best_d, best_i, best_pos, best_vel
+    return best_d, best_i, best_pos, best_vel, best_spin
 
 
 def _candidate_rule(pos, n_bounce, t, finite, base, checks, xp):

@@ -27,7 +27,13 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from ttrl.agents.hit_point import HitCandidates, HitPoint, hit_candidates, select_hit_point
+from ttrl.agents.hit_point import (
+    HitCandidates,
+    HitPoint,
+    hit_candidates,
+    select_hit_point,
+    spin_aware_state,
+)
 from ttrl.agents.racket import (
     DEFAULT_FACE_RPY,
     RacketStateBounds,
@@ -39,6 +45,7 @@ from ttrl.config import structured
 from ttrl.frames import rpy_to_matrix
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, solve_bvp
+from ttrl.physics.bvp import solve_bvp_spinning
 from ttrl.planning import HitAction, PlannerConfig, plan_swing
 from ttrl.planning.quintic import rest_start_extrema
 
@@ -345,14 +352,27 @@ class ModelBasedAgent(TensorDictModuleBase):
         self.start_delay = float(start_delay)
 
     def candidates(
-        self, ball_pos: torch.Tensor, ball_vel: torch.Tensor, q_init: torch.Tensor
+        self,
+        ball_pos: torch.Tensor,
+        ball_vel: torch.Tensor,
+        q_init: torch.Tensor,
+        spin: torch.Tensor | None = None,
     ) -> HitCandidates:
-        """The hitting-point candidates of a batch of state estimates (times from now)."""
+        """The hitting-point candidates of a batch of state estimates (times from now);
+        ``spin [N, 3]``: a spin-aware model's prediction with the estimated spin."""
         if self.arm is None:
             raise ValueError("ModelBasedAgent needs an arm to choose hitting points")
         cfg = self.config
         return hit_candidates(
-            ball_pos, ball_vel, self.arm, q_init, self.model, self.planner, cfg.horizon, cfg.dt
+            ball_pos,
+            ball_vel,
+            self.arm,
+            q_init,
+            self.model,
+            self.planner,
+            cfg.horizon,
+            cfg.dt,
+            spin=spin,
         )
 
     def decide(
@@ -361,6 +381,7 @@ class ModelBasedAgent(TensorDictModuleBase):
         ball_vel: torch.Tensor,
         target: torch.Tensor,
         q_init: torch.Tensor,
+        spin: torch.Tensor | None = None,
     ) -> Decision:
         """The hitting action for state estimates: hitting point, then :meth:`act`.
 
@@ -369,6 +390,7 @@ class ModelBasedAgent(TensorDictModuleBase):
             ball_vel: ``[N, 3]`` estimated ball velocity [m/s].
             target: ``[N, 2]`` landing target (x, y) [m].
             q_init: ``[N, 6]`` arm configuration at stroke start [rad].
+            spin: ``[N, 3]`` estimated spin [rad/s] for a spin-aware model (None: spinless).
 
         Returns:
             :class:`Decision` (float64); ``action.time`` is T_h from the swing's start
@@ -376,7 +398,7 @@ class ModelBasedAgent(TensorDictModuleBase):
         """
         pos, vel = ball_pos.double(), ball_vel.double()
         q0 = q_init.double()
-        cand = self.candidates(pos, vel, q0)
+        cand = self.candidates(pos, vel, q0, None if spin is None else spin.double())
         first = cand.closest
         timing = self.config.timing
         # The unsafe planner never stretches a swing: nothing to be aware of, the paper's option.
@@ -426,8 +448,7 @@ class ModelBasedAgent(TensorDictModuleBase):
         # A frictionless racket (equal tangential restitutions of 1) returns the ball the same
         # whatever its velocity along the face: the agent adds the tangential velocity that
         # lets the swing arrive soonest at the speed limits.
-        k_r = self.model.k_racket
-        if max(abs(k_r[0] - 1.0), abs(k_r[1] - 1.0)) <= _FRICTIONLESS_TOL:
+        if _frictionless(self.model.k_racket):
             dv, qd = _tangential_search(arm, plan.q_hit, plan.qd_hit, travel, action, vlim, timing)
         else:
             dv, qd = torch.zeros_like(action.vel), plan.qd_hit
@@ -529,7 +550,11 @@ class ModelBasedAgent(TensorDictModuleBase):
         t_tgt = torch.full((n,), cfg.target_flight_time, dtype=torch.float64, device=p_h.device)
         if flight_time is not None:
             t_tgt = flight_time.to(t_tgt).expand(n)
-        b_out, converged = solve_bvp(p_h, b_tgt, t_tgt, model)
+        if hit.spin is not None and model.spinning and _frictionless(model.k_racket):
+            # A frictionless racket returns the spin unchanged: aim the spinning return flight.
+            b_out, converged = solve_bvp_spinning(p_h, b_tgt, t_tgt, model, hit.spin.double())
+        else:
+            b_out, converged = solve_bvp(p_h, b_tgt, t_tgt, model)
         vel, angles, residual = solve_racket_state(
             b_out, b_h, model.k_racket, cfg.bounds, cfg.face_rpy, max_iter=cfg.max_iter
         )
@@ -579,12 +604,25 @@ class ModelBasedAgent(TensorDictModuleBase):
         state = tensordict.get("ball_state", None)  # the unrounded float64 estimate
         if state is None:
             state = torch.cat([tensordict.get("ball_pos"), tensordict.get("ball_vel")], -1)
-        out = self.decide(state[:, :3], state[:, 3:], tensordict.get("target"), q_init)
+        spin = None
+        if self.model.spinning and "ball_obs" in tensordict.keys():
+            # A spin-aware model: the state and spin estimated from the frames (hit_point.py).
+            p, v, spin, _ = spin_aware_state(
+                tensordict.get("ball_obs_t"), tensordict.get("ball_obs"), self.model
+            )
+            state = torch.cat([p, v], -1)
+        out = self.decide(state[:, :3], state[:, 3:], tensordict.get("target"), q_init, spin)
         tensordict.set("action", out.action.to_tensor().to(dtype))
         tensordict.set("mb_residual", out.residual.to(dtype).unsqueeze(-1))
         tensordict.set("mb_converged", out.converged.unsqueeze(-1))
         tensordict.set("mb_outcome", out.outcome.unsqueeze(-1))
         return tensordict
+
+
+def _frictionless(k_r: tuple[float, float, float]) -> bool:
+    """Whether a racket of restitutions ``k_r`` has equal tangential entries of 1 (within
+    ``_FRICTIONLESS_TOL``): no tangential impulse, so the ball keeps its spin too."""
+    return max(abs(k_r[0] - 1.0), abs(k_r[1] - 1.0)) <= _FRICTIONLESS_TOL
 
 
 def _scaled_arrival(

@@ -15,7 +15,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Binary, Composite, Unbounded
 from torchrl.envs import Transform
 
-from ttrl.agents.hit_point import HitPoint, select_hit_point
+from ttrl.agents.hit_point import HitPoint, select_hit_point, spin_aware_state
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel
 from ttrl.planning import PlannerConfig
@@ -24,6 +24,8 @@ from ttrl.planning import PlannerConfig
 # at the latest frame, world frame, m and m/s) and the stroke's start configuration [N, 6].
 STATE_KEY = "ball_state"
 Q_INIT_KEY = "q_init"
+# A spin-aware model estimates the spin from the frames themselves ([N, M, 3] m, [N, M] s).
+OBS_KEY, OBS_T_KEY = "ball_obs", "ball_obs_t"
 PRED_KEYS = ("pred_hit_pos", "pred_hit_time", "pred_ball_vel", "pred_valid")
 
 
@@ -35,7 +37,10 @@ class HitPointTransform(Transform):
     action's clock) [s], ``pred_ball_vel [N, 3]``
     (bdot_h), ``pred_valid [N, 1]`` bool (False: no candidate; see :class:`HitPoint`).
     A single-step env returns the reset observation again with the step: the last result
-    is kept and reused while ``ball_state`` and ``q_init`` are unchanged.
+    is kept and reused while ``ball_state`` and ``q_init`` are unchanged. A spin-aware
+    ``model`` (``lift > 0``) predicts from the state and spin that
+    :func:`ttrl.agents.hit_point.spin_aware_state` estimates from ``ball_obs`` and
+    ``ball_obs_t`` instead of ``ball_state``.
 
     Args:
         arm: the robot (racket position at ``q_init``, the reach check).
@@ -56,7 +61,8 @@ class HitPointTransform(Transform):
         dt: float = 0.005,
         latency: float = 0.0,
     ) -> None:
-        super().__init__(in_keys=[STATE_KEY, Q_INIT_KEY], out_keys=list(PRED_KEYS))
+        keys = [STATE_KEY, Q_INIT_KEY] + ([OBS_KEY, OBS_T_KEY] if model.spinning else [])
+        super().__init__(in_keys=keys, out_keys=list(PRED_KEYS))
         self.arm = arm
         self.model = model
         self.planner_cfg = planner_cfg
@@ -82,9 +88,15 @@ class HitPointTransform(Transform):
             latency=env.config.vision.latency,
         )
 
-    def hit_point(self, state: torch.Tensor, q_init: torch.Tensor) -> HitPoint:
+    def hit_point(
+        self,
+        state: torch.Tensor,
+        q_init: torch.Tensor,
+        frames: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> HitPoint:
         """:func:`select_hit_point` of ``state [N, 6]`` from ``q_init [N, 6]`` (cached for the
-        last inputs), in the dtype of ``state``."""
+        last inputs), in the dtype of ``state``; ``frames = (ball_obs_t, ball_obs)``: a
+        spin-aware model's prediction from the state and spin estimated from them."""
         last = self._last
         if (
             last is not None
@@ -93,21 +105,29 @@ class HitPointTransform(Transform):
             and torch.equal(last[1], q_init)
         ):
             return last[2]
+        pos, vel, spin = state[:, :3], state[:, 3:], None
+        if self.model.spinning and frames is not None:
+            p, v, w, _ = spin_aware_state(*frames, self.model)
+            pos, vel, spin = p.to(state), v.to(state), w.to(state)
         hp = select_hit_point(
-            state[:, :3],
-            state[:, 3:],
+            pos,
+            vel,
             self.arm,
             q_init.to(state),
             self.model,
             self.planner_cfg,
             horizon=self.horizon,
             dt=self.dt,
+            spin=spin,
         )
         self._last = (state.clone(), q_init.clone(), hp)
         return hp
 
     def _add_prediction(self, td: TensorDictBase) -> TensorDictBase:
-        hp = self.hit_point(td.get(STATE_KEY), td.get(Q_INIT_KEY))
+        frames = None
+        if self.model.spinning:
+            frames = (td.get(OBS_T_KEY), td.get(OBS_KEY))
+        hp = self.hit_point(td.get(STATE_KEY), td.get(Q_INIT_KEY), frames)
         f32 = torch.float32
         td.set("pred_hit_pos", hp.pos.to(f32))
         td.set("pred_hit_time", (hp.time - self.latency).to(f32).unsqueeze(-1))

@@ -28,6 +28,8 @@ TARGETS = ("random", "center")
 OUT_OF_SPEC = ("reject", "clip")
 INTERPOLATIONS = ("cubic", "linear")
 OBSERVATIONS = ("noise", "vision")
+LAUNCH_SOURCES = ("bvp", "file")
+FILE_FRAMES = ("deepmind", "world")
 
 
 def _range(name: str, value: Any, *, lo: float = -math.inf, strict: bool = False) -> Range:
@@ -74,6 +76,24 @@ class LaunchConfig:
         net_clearance: the incoming ball's bottom passes at least this far over the net [m];
             launches that would touch the net are drawn again.
         max_tries: redraws of launches that fail the BVP or the net check.
+        spin_top, spin_side: the launch spin (beyond the paper), uniform in these ranges
+            [rad/s]: topspin about the horizontal axis across the launch velocity (> 0: the
+            ball's top turns forwards; < 0 backspin) and sidespin about +z. (0, 0) both (the
+            default) launch spinless balls exactly as before. A spinning ball flies by
+            ``env.ball``'s ``lift`` (Magnus) and bounces by its friction contact; the aim
+            (first bounce point and time) holds for the spinning flight too.
+        source: ``bvp`` (section V-A-1, the ranges above) or ``file``: balls drawn (with
+            replacement) from measured states in ``file``, launched as measured (position,
+            velocity, spin where the human's racket left them; the spin ranges unused).
+        file: the measured states (``source: file``): a JSON list of records with
+            ``pos_x/y/z`` [m], ``vel_x/y/z`` [m/s], ``w_vel_x/y/z`` [rad/s]; a relative path
+            is looked up in the shared data folder (``$TTRL_DATA_DIR`` or
+            ``../shared/data``), e.g. ``human-ball-states/serves.json``.
+        file_frame: the records' frame: ``deepmind`` (serves.json's: origin at the table
+            top's centre, y along the table towards the server; converted by
+            :func:`ttrl.physics.data.load_ball_states`) or ``world`` (ours).
+        file_rows: the fraction of the file's records drawn from, in file order (e.g.
+            ``[0, 0.5]`` to train and ``[0.5, 1]`` to evaluate on different serves).
     """
 
     start_x: Range = (1.2, 1.6)
@@ -84,8 +104,30 @@ class LaunchConfig:
     bounce_time: Range = (0.4, 0.6)
     net_clearance: float = 0.02
     max_tries: int = 20
+    spin_top: Range = (0.0, 0.0)
+    spin_side: Range = (0.0, 0.0)
+    source: str = "bvp"
+    file: str | None = None
+    file_frame: str = "deepmind"
+    file_rows: Range = (0.0, 1.0)
+
+    @property
+    def spinning(self) -> bool:
+        """True when launches may carry a spin (a spin range or the file source)."""
+        return self.source == "file" or self.spin_top != (0.0, 0.0) or self.spin_side != (0.0, 0.0)
 
     def __post_init__(self) -> None:
+        self.spin_top = _range("launch.spin_top", self.spin_top)
+        self.spin_side = _range("launch.spin_side", self.spin_side)
+        self.source = _choice("launch.source", self.source, LAUNCH_SOURCES)
+        self.file_frame = _choice("launch.file_frame", self.file_frame, FILE_FRAMES)
+        self.file_rows = _range("launch.file_rows", self.file_rows, lo=0.0, strict=True)
+        if self.file_rows[1] > 1.0:
+            raise ValueError(f"launch.file_rows: fractions in [0, 1], got {self.file_rows!r}")
+        if self.source == "file" and not self.file:
+            raise ValueError("launch.file: source 'file' needs a file of measured ball states")
+        if self.file is not None and not isinstance(self.file, str):
+            raise ValueError(f"launch.file: expected a path or null, got {self.file!r}")
         for name in ("start_x", "start_y", "bounce_x", "bounce_y"):
             setattr(self, name, _range(f"launch.{name}", getattr(self, name)))
         self.start_height = _range("launch.start_height", self.start_height, lo=0.0)

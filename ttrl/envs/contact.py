@@ -109,10 +109,15 @@ class ContactSearch:
         speed = traj.vel.norm(dim=-1)  # [N, T]
         base = arm.base_pose[0].to(dtype=dtype, device=dev)
         vmax = speed.amax(-1)
-        a_ball = acceleration_bound(vmax, model)
+        if traj.spin is None:
+            a_ball = acceleration_bound(vmax, model)
+        else:  # the Magnus term bends a spinning ball's path too
+            a_ball = acceleration_bound(vmax, model, traj.spin.norm(dim=-1).amax(-1))
         a_rel = a_ball + self._racket_accel_bound(motion)
         t_hit = torch.full((n,), math.inf, dtype=dtype, device=dev)
         none = {k: torch.zeros(0, 3, dtype=dtype, device=dev) for k in ("p0", "v0", "p1", "v1")}
+        if traj.spin is not None:
+            none.update({k: torch.zeros(0, 3, dtype=dtype, device=dev) for k in ("w0", "w1")})
         none["bounced"] = torch.zeros(0, dtype=torch.bool, device=dev)
         none["s"] = torch.zeros(0, dtype=dtype, device=dev)
 
@@ -212,7 +217,8 @@ class ContactSearch:
         samples around it, or None."""
         model, dt = self.model, self.dt
         m = self.n_fine
-        fine = predict(traj.pos[rows, ks], traj.vel[rows, ks], dt, self.fine, model)  # [C, m + 1]
+        w = None if traj.spin is None else traj.spin[rows, ks]
+        fine = predict(traj.pos[rows, ks], traj.vel[rows, ks], dt, self.fine, model, spin=w)
         tf = traj.t[ks].unsqueeze(-1) + fine.t.unsqueeze(0)  # [C, m + 1]
         c_pos, c_rot = self._pose(
             motion, rows.repeat_interleave(m + 1), tf.reshape(-1), rest_outside=False
@@ -297,6 +303,8 @@ class ContactSearch:
             "bounced": fine.bounce[ci, ii + 1],
             "s": s_touch * self.fine,
         }
+        if fine.spin is not None:
+            data["w0"], data["w1"] = fine.spin[ci, ii], fine.spin[ci, ii + 1]
         return hr, t_e, data
 
 

@@ -114,12 +114,7 @@ class Episode:
             return torch.where(m, b, a)
 
         return Episode(
-            launch=Launch(
-                *(
-                    pick(getattr(self.launch, f), getattr(other.launch, f))
-                    for f in ("pos", "vel", "bounce_pos", "bounce_time")
-                )
-            ),
+            launch=self.launch.where(rows, other.launch),
             obs=Observation(
                 *(
                     pick(getattr(self.obs, f), getattr(other.obs, f))
@@ -332,9 +327,9 @@ class TableTennisEnv(EnvBase):
             target = (
                 torch.tensor(cfg.target_region.center, dtype=torch.float64).expand(n, 2).clone()
             )
-        launch = Launch(
-            *(getattr(launch, f).to(dev) for f in ("pos", "vel", "bounce_pos", "bounce_time"))
-        )
+        launch = launch.to(dev)
+        if launch.watch_from is not None:  # a serve: watched after its own-side bounce
+            times = times + launch.watch_from.unsqueeze(-1).cpu()
         if self.vision is not None:  # env.observation = vision: rendered frames, ttrl.vision
             obs = self.vision.observe(self.simulator, launch, gen)
         else:

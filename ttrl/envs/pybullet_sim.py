@@ -4,7 +4,14 @@ are played one after the other. Settings and measured facts: shared reference py
 
 Ball flight: PyBullet integrates gravity; the drag of eq. (1) is applied every step with
 ``applyExternalForce`` (forces clear after each step); damping off; step ``sim.dt`` (1 ms
-holds a 20 m/s racket contact without tunnelling).
+holds a 20 m/s racket contact without tunnelling). A spinning ball (a launch with ``spin``,
+beyond the paper) keeps its spin as PyBullet's angular velocity of the ball; the Magnus
+force of ``model.lift`` (:func:`ttrl.physics.dynamics.magnus_acceleration`) joins the drag
+in the same external force, the spin decay (:func:`~ttrl.physics.dynamics.spin_rate`) is
+an external torque ``I dw/dt``, and the analytic contacts are the friction contacts
+(:func:`~ttrl.physics.dynamics.table_bounce_state`,
+:func:`~ttrl.physics.dynamics.racket_bounce_spin`). A serve's bounces on the opponent's
+half (``launch.pre_bounces``) do not count towards the end of play.
 
 Contacts, ``contact`` setting:
 - ``analytic`` (default): the ball's collisions are filtered out and contacts are found with
@@ -44,6 +51,7 @@ from ttrl.physics import BallModel, dynamics, racket_bounce
 
 _TABLE_THICKNESS = 0.04  # m, collision box of the table top
 _CENTRE_PERIOD = 0.005  # s, racket centres kept for the proximity test
+_MAX_SPIN = 1e4  # rad/s, PyBullet's cap on the ball's spin (a ball spins at most ~150 rad/s)
 StepHook = Callable[[float], None]
 
 
@@ -194,6 +202,10 @@ class PyBulletSimulator:
             localInertiaDiagonal=[inertia] * 3,
             contactProcessingThreshold=0.0,
         )
+        if m.spinning or self.cfg.launch.spinning:
+            # PyBullet caps a body's angular velocity at maxJointVelocity (100 rad/s by
+            # default, measured: a 131 rad/s spin after a bounce came back as 100).
+            c.changeDynamics(self.ball, -1, maxJointVelocity=_MAX_SPIN)
         if self.analytic:
             self.kin = BulletClient(connection_mode=pb.DIRECT)
             self.robot, self.racket, self.joints = self._load_arm(self.kin)
@@ -299,6 +311,9 @@ class PyBulletSimulator:
         self._get_pose = partial(pb.getBasePositionAndOrientation, self.ball, physicsClientId=cid)
         self._get_vel = partial(pb.getBaseVelocity, self.ball, physicsClientId=cid)
         self._force = partial(pb.applyExternalForce, self.ball, -1, physicsClientId=cid)
+        self._torque = partial(
+            pb.applyExternalTorque, self.ball, -1, flags=pb.WORLD_FRAME, physicsClientId=cid
+        )
         self._query = partial(pb.getClosestPoints, self.ball, physicsClientId=cid)
         self._contacts = partial(pb.getContactPoints, self.ball, physicsClientId=cid)
         arm_cid = self.kin._client if self.kin is not None else cid
@@ -329,31 +344,46 @@ class PyBulletSimulator:
             if self.visual_robot is not None:
                 self._set_visual(qs, targetVelocities=qds)
 
-    def _acc(self, v: tuple[float, float, float]) -> tuple[float, float, float]:
-        """Eq. (1) acceleration at velocity ``v`` [m/s^2]."""
-        return dynamics.acceleration(v[0], v[1], v[2], self.model.gravity, self.model.drag)
+    def _acc(self, v: tuple[float, ...], w: tuple[float, ...] | None = None) -> tuple[float, ...]:
+        """Eq. (1) acceleration at velocity ``v`` [m/s^2] (with the Magnus term of spin ``w``)."""
+        m = self.model
+        if w is None:
+            return dynamics.acceleration(v[0], v[1], v[2], m.gravity, m.drag)
+        return dynamics.spin_acceleration(*v, *w, m.gravity, m.drag, m.lift)
 
-    def _reset_ball(self, pos, vel) -> None:
-        """Put the ball at state (pos, vel) of the current time.
+    def _reset_ball(self, pos, vel, spin=None) -> None:
+        """Put the ball at state (pos, vel[, spin]) of the current time.
 
         PyBullet's integrator is semi-implicit Euler, whose velocity is best read as the
         velocity half a step earlier (leapfrog): we store ``v - a dt / 2`` and read back
         ``v_pb + a dt / 2``, which makes the flight second order (about 1e-5 m from RK4 over
-        0.5 s instead of the 3.5 mm of plain use, pybullet.md).
+        0.5 s instead of the 3.5 mm of plain use, pybullet.md); the spin likewise with its
+        decay rate.
         """
         v = tuple(float(x) for x in vel)
-        a = self._acc(v)
+        w = None if spin is None else tuple(float(x) for x in spin)
+        a = self._acc(v, w)
         h = 0.5 * self.dt
         self._set_pose([float(x) for x in pos], (0.0, 0.0, 0.0, 1.0))
-        self._set_vel((v[0] - h * a[0], v[1] - h * a[1], v[2] - h * a[2]), (0.0, 0.0, 0.0))
+        omega = (0.0, 0.0, 0.0)
+        if w is not None:
+            dw = dynamics.spin_rate(*w, self.model.spin_decay)
+            omega = (w[0] - h * dw[0], w[1] - h * dw[1], w[2] - h * dw[2])
+        self._set_vel((v[0] - h * a[0], v[1] - h * a[1], v[2] - h * a[2]), omega)
 
-    def _ball_state(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """(position, velocity) of the ball at the current time (see :meth:`_reset_ball`)."""
+    def _ball_state(self, spinning: bool = False) -> tuple[tuple[float, ...], ...]:
+        """(position, velocity) of the ball at the current time (see :meth:`_reset_ball`),
+        and its spin when ``spinning``."""
         pos = self._get_pose()[0]
-        v = self._get_vel()[0]
-        a = self._acc(v)
+        v, w = self._get_vel()
         h = 0.5 * self.dt
-        return pos, (v[0] + h * a[0], v[1] + h * a[1], v[2] + h * a[2])
+        if not spinning:
+            a = self._acc(v)
+            return pos, (v[0] + h * a[0], v[1] + h * a[1], v[2] + h * a[2])
+        dw = dynamics.spin_rate(*w, self.model.spin_decay)
+        w = (w[0] + h * dw[0], w[1] + h * dw[1], w[2] + h * dw[2])
+        a = self._acc(v, w)
+        return pos, (v[0] + h * a[0], v[1] + h * a[1], v[2] + h * a[2]), w
 
     def _closest(self, body: int, link: int, max_dist: float) -> float:
         """Signed ball-to-body distance [m] (negative: penetrating), ``inf`` beyond ``max_dist``."""
@@ -391,7 +421,13 @@ class PyBulletSimulator:
         for i in range(n):
             pos0, vel0 = launch.pos[i].tolist(), launch.vel[i].tolist()
             res = self._simulate(
-                pos0, vel0, None, q_rest, stop_time=float(t_np[i].max()) + self.dt, record=True
+                pos0,
+                vel0,
+                None,
+                q_rest,
+                stop_time=float(t_np[i].max()) + self.dt,
+                record=True,
+                **_ball_extras(launch, i),
             )
             path = np.asarray(res.path)  # [K, 4] (t, x, y, z)
             for d in range(3):
@@ -434,6 +470,7 @@ class PyBulletSimulator:
                 record=record,
                 on_step=on_step,
                 start=start,
+                **_ball_extras(launch, i),
             )
             if record:
                 self.paths[i] = np.asarray(res.path)
@@ -511,11 +548,15 @@ class PyBulletSimulator:
         record: bool = False,
         on_step: StepHook | None = None,
         start: tuple[int, tuple] | None = None,
+        spin0=None,
+        pre_bounces: int = 0,
     ) -> _Result:
         """One episode from the launch state; ``motion_row`` = (motion, row) or None (no
         stroke: observation only, until ``stop_time``, keeping the states on the path).
-        ``start = (k, (pos, vel))`` continues a flight recorded by :meth:`observe` at step k
-        (free flight before the stroke, so nothing else is needed)."""
+        ``start = (k, (pos, vel[, spin]))`` continues a flight recorded by :meth:`observe`
+        at step k (free flight before the stroke, so nothing else is needed). ``spin0``:
+        the launch spin [rad/s] (None: spinless); ``pre_bounces``: bounces on the
+        opponent's half before the robot's (a serve's own-side bounce)."""
         m, dt = self.model, self.dt
         table, sim = m.table, self.cfg.sim
         r, zc = m.radius, m.contact_height
@@ -534,15 +575,22 @@ class PyBulletSimulator:
         k = 0
         pos = tuple(float(x) for x in pos0)
         vel = tuple(float(x) for x in vel0)
+        spinning = spin0 is not None
+        spin = tuple(float(x) for x in spin0) if spinning else None
+        lift, decay = m.lift, m.spin_decay
+        torque_k = m.inertia * mass * r * r  # I = inertia m r^2
         if start is not None:
-            k, (pos, vel) = start
-        self._reset_ball(pos, vel)
+            k, state = start
+            pos, vel = state[0], state[1]
+            if spinning:
+                spin = state[2]
+        self._reset_ball(pos, vel, spin)
         self._arm_at(grid, k * dt, q_rest)
         keep_states = motion_row is None
         if record:
             res.path.append((k * dt, *pos))
             if keep_states:
-                res.states.append((pos, vel))
+                res.states.append((pos, vel, spin) if spinning else (pos, vel))
         n_bounce = 0
         table_contact_prev = False
         d_racket_prev = d_table_prev = math.inf
@@ -558,9 +606,18 @@ class PyBulletSimulator:
             speed = math.sqrt(vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
             # Eq. (1) without gravity (PyBullet's own), at the centre of mass.
             fx, fy, fz = dynamics.force_acceleration(vel[0], vel[1], vel[2], drag)
+            if spinning:  # + the Magnus force; the spin decay as a torque
+                mx, my, mz = dynamics.magnus_acceleration(*vel, *spin, lift)
+                fx, fy, fz = fx + mx, fy + my, fz + mz
+                if decay:
+                    dw = dynamics.spin_rate(*spin, decay)
+                    self._torque((torque_k * dw[0], torque_k * dw[1], torque_k * dw[2]))
             self._force((mass * fx, mass * fy, mass * fz), pos, pb.WORLD_FRAME)
             self._step()
-            pos, vel = self._ball_state()
+            if spinning:
+                pos, vel, spin = self._ball_state(True)
+            else:
+                pos, vel = self._ball_state()
             x, y, z = pos
             if self.analytic:
                 # ---- table: eq. (2) with K_table at the interpolated instant
@@ -575,17 +632,21 @@ class PyBulletSimulator:
                             self._land(res, p_c, t_c)
                             break
                         n_bounce += 1
-                        if n_bounce >= 2:  # the incoming ball bounced twice: out of play
+                        if n_bounce >= 2 + pre_bounces:  # bounced twice on the robot's half
                             res.end_time = t_c
                             break
-                        vel = dynamics.table_bounce(v_c[0], v_c[1], v_c[2], kx, ky, kz)
+                        if spinning:
+                            out = dynamics.table_bounce_state(*v_c, *spin, m)
+                            vel, spin = out[:3], out[3:]
+                        else:
+                            vel = dynamics.table_bounce(v_c[0], v_c[1], v_c[2], kx, ky, kz)
                         rest = (1.0 - frac) * dt
                         pos = (
                             p_c[0] + rest * vel[0],
                             p_c[1] + rest * vel[1],
                             p_c[2] + rest * vel[2],
                         )
-                        self._reset_ball(pos, vel)
+                        self._reset_ball(pos, vel, spin)
                         d = math.inf
                     d_table_prev = d
                 else:
@@ -597,8 +658,8 @@ class PyBulletSimulator:
                         d = self._closest(self.racket_body, self.racket_link, 0.1)
                         if d <= 0.0:
                             frac = _fraction(d_racket_prev, d, None)
-                            pos, vel = self._racket_hit(
-                                res, motion_row, t, frac, prev_pos, pos, prev_vel, vel
+                            pos, vel, spin = self._racket_hit(
+                                res, motion_row, t, frac, prev_pos, pos, prev_vel, vel, spin
                             )
                             self._arm_at(grid, t, q_rest)
                             d = math.inf
@@ -628,7 +689,7 @@ class PyBulletSimulator:
                         self._land(res, pos, t)
                         break
                     n_bounce += 1
-                    if n_bounce >= 2:
+                    if n_bounce >= 2 + pre_bounces:
                         res.end_time = t
                         break
                 table_contact_prev = table_contact
@@ -639,7 +700,7 @@ class PyBulletSimulator:
             if record:
                 res.path.append((t, *pos))
                 if keep_states:
-                    res.states.append((pos, vel))
+                    res.states.append((pos, vel, spin) if spinning else (pos, vel))
             x, y, z = pos
             # ---- crossing the net plane towards the opponent, after the hit
             if res.hit and prev_pos[0] < 0 <= x and not res.passed_net:
@@ -686,10 +747,20 @@ class PyBulletSimulator:
         res.termination = int(Termination.NET)
 
     def _racket_hit(
-        self, res: _Result, motion_row, t: float, frac: float, prev_pos, pos, prev_vel, vel
-    ) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """Eq. (2) at the interpolated contact instant; resets the ball, returns its new
-        (position, velocity) at the end of the step."""
+        self,
+        res: _Result,
+        motion_row,
+        t: float,
+        frac: float,
+        prev_pos,
+        pos,
+        prev_vel,
+        vel,
+        spin=None,
+    ) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...] | None]:
+        """Eq. (2) at the interpolated contact instant (with ``spin``: the friction contact
+        :func:`ttrl.physics.dynamics.racket_bounce_spin`); resets the ball, returns its new
+        (position, velocity, spin or None) at the end of the step."""
         dt = self.dt
         t_c = t - (1.0 - frac) * dt
         p_c = np.asarray(_lerp(prev_pos, pos, frac))
@@ -707,18 +778,33 @@ class PyBulletSimulator:
             xy = xy * (self.arm.racket_radius / rho)
         contact = centre + rot[:, :2] @ xy
         v_point = v_lin + np.cross(w, contact - centre)
-        out = racket_bounce(
-            torch.tensor(v_c).unsqueeze(0),
-            torch.tensor(v_point).unsqueeze(0),
-            torch.tensor(rot).unsqueeze(0),
-            self.model.k_racket,
-        )[0].numpy()
+        spin_out = None
+        if spin is None:
+            out = racket_bounce(
+                torch.tensor(v_c).unsqueeze(0),
+                torch.tensor(v_point).unsqueeze(0),
+                torch.tensor(rot).unsqueeze(0),
+                self.model.k_racket,
+            )[0].numpy()
+        else:
+            m = self.model
+            vel_t, spin_t = dynamics.racket_bounce_spin(
+                torch.tensor(v_c).unsqueeze(0),
+                torch.tensor(spin, dtype=torch.float64).unsqueeze(0),
+                torch.tensor(v_point).unsqueeze(0),
+                torch.tensor(rot).unsqueeze(0),
+                torch.tensor(m.k_racket, dtype=torch.float64),
+                m.friction_inv("racket"),
+                m.radius,
+                m.inertia,
+            )
+            out, spin_out = vel_t[0].numpy(), tuple(spin_t[0].tolist())
         new_pos = p_c + (1.0 - frac) * dt * out
-        self._reset_ball(new_pos, out)
+        self._reset_ball(new_pos, out, spin_out)
         res.hit, res.hit_time = True, t_c
         res.hit_pos, res.vel_in = tuple(p_c.tolist()), tuple(v_c.tolist())
         res.vel_out, res.racket_vel = tuple(out.tolist()), tuple(v_point.tolist())
-        return tuple(new_pos.tolist()), tuple(out.tolist())
+        return tuple(new_pos.tolist()), tuple(out.tolist()), spin_out
 
     def _engine_hit(self, res: _Result, t: float, prev_vel, pos, vel) -> None:
         """Record PyBullet's own racket contact (engine mode)."""
@@ -740,6 +826,16 @@ class _ArmGrid:
     stride: int
     centres: list
     v_racket: float
+
+
+def _ball_extras(launch: Launch, i: int) -> dict:
+    """``_simulate``'s spin and pre-bounce arguments for launch row ``i``."""
+    out: dict = {}
+    if launch.spin is not None:
+        out["spin0"] = launch.spin[i].tolist()
+    if launch.pre_bounces is not None:
+        out["pre_bounces"] = int(launch.pre_bounces[i])
+    return out
 
 
 def _lerp(a, b, s: float) -> tuple[float, float, float]:

@@ -14,6 +14,13 @@ for all N episodes at once.
   racket are ignored (as MPI's pam_mujoco mutes contacts after a hit).
 - Flight after the hit: the first net contact, bounce or exit through the table plane
   decides the outcome (section V-A).
+- Spin (beyond the paper; a launch with ``spin``): ``predict(spin=)`` carries it (the
+  Magnus force of ``model.lift``, spin decay, the friction contact of the table bounce,
+  :mod:`ttrl.physics.dynamics`), the racket contact is
+  :func:`ttrl.physics.dynamics.racket_bounce_spin`, and the event instants' local
+  quadratics use the spinning acceleration. A launch without spin runs the spinless path
+  unchanged. A serve's bounces on the opponent's half (``launch.pre_bounces``) do not count
+  towards the end of play.
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ from ttrl.envs.tracking import ArmMotion
 from ttrl.kinematics import Arm
 from ttrl.numerics import hermite, hermite_rate, hermite_rate_weights, hermite_weights
 from ttrl.physics import BallModel, BallTrajectory, predict, racket_bounce
-from ttrl.physics.dynamics import ball_acceleration
+from ttrl.physics.dynamics import ball_acceleration, racket_bounce_spin
 from ttrl.physics.flight import COARSE_STEP, chunk_samples
 
 _CHUNK = 0.3  # s of flight per predict call; most balls end within two or three
@@ -62,15 +69,18 @@ def ball_between(
     s: torch.Tensor,
     h: float,
     model: BallModel,
+    w0: torch.Tensor | None = None,
+    w1: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Ball state at local time ``s [...]`` of a sample interval of length ``h``.
 
     Hermite interpolation when no table bounce lies inside (``bounced`` False); otherwise a
-    quadratic from the sample on the same side of the bounce instant.
+    quadratic from the sample on the same side of the bounce instant (its acceleration with
+    the spins ``w0``, ``w1`` at the ends, when given).
     """
     pos, vel = hermite_state(p0, v0, p1, v1, s, h)
     if bool(bounced.any()):
-        a0, a1 = ball_acceleration(v0, model), ball_acceleration(v1, model)
+        a0, a1 = ball_acceleration(v0, model, spin=w0), ball_acceleration(v1, model, spin=w1)
         sb = first_root(p0[..., 2] - model.contact_height, v0[..., 2], a0[..., 2], h)
         early = (s <= sb).unsqueeze(-1)
         ss = s.unsqueeze(-1)
@@ -96,7 +106,10 @@ def sample_trajectory(
     gather1 = lambda x: torch.gather(x, 1, (k + 1).unsqueeze(-1).expand(-1, -1, 3))  # noqa: E731
     p0, v0, p1, v1 = gather(traj.pos), gather(traj.vel), gather1(traj.pos), gather1(traj.vel)
     bounced = torch.gather(traj.bounce, 1, k + 1)
-    return ball_between(p0, v0, p1, v1, bounced, s, dt, model)
+    if traj.spin is None:
+        return ball_between(p0, v0, p1, v1, bounced, s, dt, model)
+    w0, w1 = gather(traj.spin), gather1(traj.spin)
+    return ball_between(p0, v0, p1, v1, bounced, s, dt, model, w0, w1)
 
 
 class TorchSimulator:
@@ -147,8 +160,12 @@ class TorchSimulator:
         memo = self._memo
         if memo is not None and memo[0] is launch:
             return memo[1], memo[2]
-        traj = self._flight(launch.pos, launch.vel, self.cfg.sim.horizon, bounces=1)
-        t_end = self._end_of_play(traj)
+        pre = launch.pre_bounces
+        bounces = 1 if pre is None else 1 + pre
+        traj = self._flight(
+            launch.pos, launch.vel, self.cfg.sim.horizon, bounces=bounces, spin=launch.spin
+        )
+        t_end = self._end_of_play(traj, pre)
         self._memo = (launch, traj, t_end)
         return traj, t_end
 
@@ -166,7 +183,11 @@ class TorchSimulator:
             return out
         full, t_end = self._incoming(launch)
         traj = BallTrajectory(
-            t=full.t, pos=full.pos[rows], vel=full.vel[rows], bounce=full.bounce[rows]
+            t=full.t,
+            pos=full.pos[rows],
+            vel=full.vel[rows],
+            bounce=full.bounce[rows],
+            spin=None if full.spin is None else full.spin[rows],
         )
         res = self._run(traj, t_end[rows], motion.index(rows))
         out.set_rows(rows, res)
@@ -181,20 +202,26 @@ class TorchSimulator:
         if not bool(hit.any()):
             return out
         hrows = hit.nonzero().squeeze(-1)
-        b_pos, b_vel, r_vel, vel_out = self._respond(hrows, t_hit[hrows], info, motion)
-        post = self._after_hit(b_pos, vel_out, t_hit[hrows])
+        b_pos, b_vel, r_vel, vel_out, spin_out = self._respond(hrows, t_hit[hrows], info, motion)
+        post = self._after_hit(b_pos, vel_out, t_hit[hrows], spin_out)
         post.hit_pos, post.ball_vel_in, post.racket_vel = b_pos, b_vel, r_vel
         out.set_rows(hrows, post)
         return out
 
     def _flight(
-        self, pos: torch.Tensor, vel: torch.Tensor, horizon: float, bounces: int
+        self,
+        pos: torch.Tensor,
+        vel: torch.Tensor,
+        horizon: float,
+        bounces: int | torch.Tensor,
+        spin: torch.Tensor | None = None,
     ) -> BallTrajectory:
         """``predict`` every ``sim.coarse_dt`` up to ``horizon``, in chunks: a row stops once
-        it has bounced more than ``bounces`` times or left through the table plane outside
-        the footprint; its later samples hold the last position at zero velocity (no events).
-        RK4 steps of ``COARSE_STEP`` (20 ms, two samples each: ~3e-7 m over the flight;
-        eq. 1's time scale is 1 / (C_d |v|) > 1 s)."""
+        it has bounced more than ``bounces`` (an int or ``[N]``) times or left through the
+        table plane outside the footprint; its later samples hold the last position (and
+        spin) at zero velocity (no events). RK4 steps of ``COARSE_STEP`` (20 ms, two samples
+        each: ~3e-7 m over the flight; eq. 1's time scale is 1 / (C_d |v|) > 1 s). ``spin
+        [N, 3]``: the flight carries it (``predict(spin=)``) and the trajectory has it."""
         model, dt = self.model, self.dt
         n = pos.shape[0]
         total = max(1, int(round(horizon / dt)))
@@ -203,6 +230,12 @@ class TorchSimulator:
         out_v = pos.new_empty(n, total + 1, 3)
         out_b = torch.zeros(n, total + 1, dtype=torch.bool, device=pos.device)
         out_p[:, 0], out_v[:, 0] = pos, vel
+        out_w = None
+        if spin is not None:
+            out_w = pos.new_empty(n, total + 1, 3)
+            out_w[:, 0] = spin
+        if isinstance(bounces, torch.Tensor):
+            bounces = bounces.to(device=pos.device, dtype=torch.long)
         last = torch.full((n,), total, dtype=torch.long, device=pos.device)
         count = torch.zeros(n, dtype=torch.long, device=pos.device)
         rows = torch.arange(n, device=pos.device)
@@ -211,7 +244,8 @@ class TorchSimulator:
             k = min(chunk, total - done)
             # A row's bounce past `bounces` ends it: flagged, not resolved (its later states
             # are replaced by the hold below).
-            left = bounces - count.index_select(0, rows)
+            allowed = bounces if isinstance(bounces, int) else bounces.index_select(0, rows)
+            left = allowed - count.index_select(0, rows)
             tr = predict(
                 out_p[rows, done],
                 out_v[rows, done],
@@ -220,16 +254,17 @@ class TorchSimulator:
                 model,
                 resolve=left,
                 max_step=COARSE_STEP,
+                spin=None if out_w is None else out_w[rows, done],
             )
             out_p[rows, done + 1 : done + k + 1] = tr.pos[:, 1:]
             out_v[rows, done + 1 : done + k + 1] = tr.vel[:, 1:]
             out_b[rows, done + 1 : done + k + 1] = tr.bounce[:, 1:]
+            if out_w is not None and tr.spin is not None:
+                out_w[rows, done + 1 : done + k + 1] = tr.spin[:, 1:]
             z = tr.pos[..., 2]
             exit_ = (z[:, :-1] >= zc) & (z[:, 1:] < zc) & ~tr.bounce[:, 1:]
-            over = (
-                count.index_select(0, rows).unsqueeze(-1) + tr.bounce[:, 1:].long().cumsum(-1)
-                > bounces
-            )
+            cum = count.index_select(0, rows).unsqueeze(-1) + tr.bounce[:, 1:].long().cumsum(-1)
+            over = cum > (allowed if isinstance(allowed, int) else allowed.unsqueeze(-1))
             ev = exit_ | over
             stop = ev.any(-1)
             count[rows] += tr.bounce[:, 1:].long().sum(-1)
@@ -244,24 +279,32 @@ class TorchSimulator:
         out_p = torch.gather(out_p, 1, src)
         out_v = out_v.masked_fill_(after.unsqueeze(-1), 0.0)
         out_b &= ~after
+        if out_w is not None:
+            out_w = torch.gather(out_w, 1, src)
         t = torch.arange(total + 1, dtype=pos.dtype, device=pos.device) * dt
-        return BallTrajectory(t=t, pos=out_p, vel=out_v, bounce=out_b)
+        return BallTrajectory(t=t, pos=out_p, vel=out_v, bounce=out_b, spin=out_w)
 
-    def _end_of_play(self, traj: BallTrajectory) -> torch.Tensor:
-        """``[N]`` time the incoming ball stops being playable: its second bounce or its exit
+    def _end_of_play(
+        self, traj: BallTrajectory, pre_bounces: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``[N]`` time the incoming ball stops being playable: its second bounce on the
+        robot's half (after ``pre_bounces [N]`` on the opponent's, None: none) or its exit
         through the table plane outside the footprint (or the horizon) [s]."""
         model, dt = self.model, self.dt
         zc = model.contact_height
         z = traj.pos[..., 2]
         nb = traj.bounce.long().cumsum(-1)
-        second = traj.bounce & (nb == 2)
+        if pre_bounces is None:
+            second = traj.bounce & (nb == 2)
+        else:
+            second = traj.bounce & (nb == 2 + pre_bounces.to(nb).unsqueeze(-1))
         exit_ = (z[:, :-1] >= zc) & (z[:, 1:] < zc) & ~traj.bounce[:, 1:]
         ev = second[:, 1:] | exit_  # interval k -> k + 1
         has = ev.any(-1)
         k = ev.long().argmax(-1)
         rows = torch.arange(z.shape[0], device=z.device)
         p0, v0 = traj.pos[rows, k], traj.vel[rows, k]
-        a0 = ball_acceleration(v0, model)
+        a0 = ball_acceleration(v0, model, spin=None if traj.spin is None else traj.spin[rows, k])
         s = first_root(p0[:, 2] - zc, v0[:, 2], a0[:, 2], dt)
         t = traj.t[k] + s
         horizon = traj.t[-1]
@@ -274,8 +317,10 @@ class TorchSimulator:
         info: dict[str, torch.Tensor],
         motion: ArmMotion,
     ) -> tuple[torch.Tensor, ...]:
-        """Eq. (2) at the contact: (ball pos, ball vel in, racket point vel, ball vel out)."""
+        """Eq. (2) at the contact: (ball pos, ball vel in, racket point vel, ball vel out,
+        ball spin out or None for a spinless ball)."""
         arm, model = self.arm, self.model
+        w0, w1 = info.get("w0"), info.get("w1")
         pos_in, vel_in = ball_between(
             info["p0"],
             info["v0"],
@@ -285,6 +330,8 @@ class TorchSimulator:
             info["s"],
             self.fine,
             model,
+            w0,
+            w1,
         )
         q, qd = motion.state_of(hrows, t_hit)
         _, _, jac = arm.fk_jacobian(q)  # base frame, linear rows first
@@ -298,11 +345,34 @@ class TorchSimulator:
         xy = xy * (arm.racket_radius / rho).clamp(max=1.0)
         contact = c + torch.einsum("bij,bj->bi", rot[..., :2], xy)
         v_point = v_c + torch.cross(w, contact - c, dim=-1)
-        vel_out = racket_bounce(vel_in, v_point, rot, model.k_racket)
-        return pos_in, vel_in, v_point, vel_out
+        if w0 is None or w1 is None:
+            vel_out = racket_bounce(vel_in, v_point, rot, model.k_racket)
+            return pos_in, vel_in, v_point, vel_out, None
+        # The spin at the contact: linear over the 1 ms interval (exact without spin decay);
+        # the later end's where a table bounce lies inside it.
+        frac = (info["s"] / self.fine).unsqueeze(-1)
+        spin_in = torch.where(info["bounced"].unsqueeze(-1), w1, w0 + frac * (w1 - w0))
+        vel_out, spin_out = racket_bounce_spin(
+            vel_in,
+            spin_in,
+            v_point,
+            rot,
+            model.k_racket_tensor(vel_in),
+            model.friction_inv("racket"),
+            model.radius,
+            model.inertia,
+        )
+        return pos_in, vel_in, v_point, vel_out, spin_out
 
-    def _after_hit(self, pos: torch.Tensor, vel: torch.Tensor, t_hit: torch.Tensor) -> Outcome:
-        """Flight after the hit and its outcome (V-A), rows of the hit balls."""
+    def _after_hit(
+        self,
+        pos: torch.Tensor,
+        vel: torch.Tensor,
+        t_hit: torch.Tensor,
+        spin: torch.Tensor | None = None,
+    ) -> Outcome:
+        """Flight after the hit (with ``spin [H, 3]``, None: spinless) and its outcome
+        (V-A), rows of the hit balls."""
         model, dt = self.model, self.dt
         table = model.table
         n = pos.shape[0]
@@ -310,8 +380,9 @@ class TorchSimulator:
         out.hit[:] = True
         out.hit_time = t_hit.clone()
         out.ball_vel_out = vel.clone()
-        traj = self._flight(pos, vel, self.cfg.sim.post_hit_horizon, bounces=0)
+        traj = self._flight(pos, vel, self.cfg.sim.post_hit_horizon, bounces=0, spin=spin)
         p, v = traj.pos, traj.vel
+        w = traj.spin
         rows = torch.arange(n, device=pos.device)
         zc = model.contact_height
         # The first net-plane crossing towards the opponent (interval kx) and the first bounce
@@ -324,12 +395,12 @@ class TorchSimulator:
         has_e = ev.any(-1)
         ke = ev.long().argmax(-1)
         p0, v0x = p[rows, kx], v[rows, kx]
-        a0x = ball_acceleration(v0x, model)
+        a0x = ball_acceleration(v0x, model, spin=None if w is None else w[rows, kx])
         sx = first_root(p0[:, 0], v0x[:, 0], a0x[:, 0], dt)
         at_net = p0 + v0x * sx.unsqueeze(-1) + 0.5 * a0x * (sx * sx).unsqueeze(-1)
         t_net = traj.t[kx] + sx
         p0, v0 = p[rows, ke], v[rows, ke]
-        a0 = ball_acceleration(v0, model)
+        a0 = ball_acceleration(v0, model, spin=None if w is None else w[rows, ke])
         se = first_root(p0[:, 2] - zc, v0[:, 2], a0[:, 2], dt)
         land = p0 + v0 * se.unsqueeze(-1) + 0.5 * a0 * (se * se).unsqueeze(-1)
         t_ev = torch.where(has_e, traj.t[ke] + se, torch.full_like(se, math.inf))

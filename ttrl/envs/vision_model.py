@@ -134,6 +134,8 @@ class VisionObserver:
         seeds = torch.randint(0, 2**31 - 1, (n,), generator=generator).tolist()
         (f0, f1), (p0, p1) = v.first_frame, st.phase
         first, phase = f0 + (f1 - f0) * u[:, 0], p0 + (p1 - p0) * u[:, 1]
+        if launch.watch_from is not None:  # a serve: watched after its own-side bounce
+            first = first + launch.watch_from.cpu().double().numpy()
         times = np.zeros((n, v.n_obs))
         pos = np.full((n, v.n_obs, 3), np.nan)
         track = (np.full((n, 3), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan))
@@ -182,8 +184,7 @@ class VisionObserver:
         e_a, e_b = self.pipeline.exposure_times(t_a), self.pipeline.exposure_times(t_b)
         query = np.concatenate([e_a.reshape(len(rows), -1), e_b.reshape(len(rows), -1)], 1)
         order = np.argsort(query, axis=1, kind="stable")
-        sub = Launch(*(getattr(launch, f)[torch.as_tensor(rows, device=launch.pos.device)]
-                       for f in ("pos", "vel", "bounce_pos", "bounce_time")))  # fmt: skip
+        sub = launch.index(torch.as_tensor(rows, device=launch.pos.device))
         q = torch.as_tensor(np.take_along_axis(query, order, 1), device=launch.pos.device)
         true_sorted = sim.observe(sub, q).cpu().double().numpy()
         true = np.empty_like(true_sorted)

@@ -183,6 +183,55 @@ def solve_bvp(
     return _newton_torch(start, target, h, vel, model, steps, max_iter, tol)
 
 
+def solve_bvp_spinning(
+    start: torch.Tensor,
+    target: torch.Tensor,
+    flight_time: torch.Tensor,
+    model: BallModel,
+    spin: torch.Tensor,
+    *,
+    steps: int = 100,
+    iterations: int = 8,
+    tol: float = 1e-4,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """phi_bvp for a spinning ball: the launch velocity taking a ball launched with ``spin``
+    [B, 3] [rad/s] from ``start`` to ``target`` in ``flight_time`` under ``model``'s
+    Magnus force and spin decay (beyond the paper).
+
+    Fixed point on the aim of :func:`solve_bvp` (the spinless flight): aim the spinless
+    solution at ``aim``, fly it with the spin (:func:`ttrl.physics.predict_at`), move the
+    aim by the miss, ``aim += target - x(T)``. The spin's effect on x(T) hardly depends
+    on the aim (Magnus ``lift w x v`` is ~5 % of gravity at 30 rad/s), so the miss shrinks
+    by about that factor per step. Without spin (or with ``lift = 0``) the first step is
+    :func:`solve_bvp` itself. The flight is free (no table bounce, as in
+    :func:`solve_bvp`): it is flown over a table without footprint.
+
+    Returns:
+        ``(vel [B, 3], converged [B])``: converged where :func:`solve_bvp` converged and the
+        spinning flight ends within ``tol`` [m] of ``target``.
+    """
+    from dataclasses import replace
+
+    from ttrl.physics.flight import predict_at
+
+    spin = check_tensor("spin", spin, (start.shape[0], 3))
+    tol = check_positive("tol", tol)
+    iterations = check_positive_int("iterations", iterations)
+    # The ball passes the table plane of a table without footprint: free flight.
+    free = replace(model, table=replace(model.table, length=0.0, width=0.0))
+    aim = target
+    vel, ok = solve_bvp(start, aim, flight_time, model, steps=steps)
+    for _ in range(iterations):
+        x = predict_at(start, vel, flight_time.unsqueeze(-1), free, spin=spin).pos[:, 0]
+        miss = target - x
+        if bool((miss.norm(dim=-1) <= tol).all()):
+            break
+        aim = aim + miss
+        vel, ok = solve_bvp(start, aim, flight_time, model, steps=steps)
+    x = predict_at(start, vel, flight_time.unsqueeze(-1), free, spin=spin).pos[:, 0]
+    return vel, ok & ((target - x).norm(dim=-1) <= tol)
+
+
 def _sq_norm3(a: torch.Tensor) -> torch.Tensor:
     """|a|^2 [N] of ``a`` [N, 3] in the CPU kernel's order of operations (the loops compare
     squared misses, so that they decide alike on rows near the tolerance)."""

@@ -106,22 +106,31 @@ class BallStates:
     ids: torch.Tensor
 
 
-def load_ball_states(path: str | Path, table_height: float | None = None) -> BallStates:
+def load_ball_states(
+    path: str | Path, table_height: float | None = None, frame: str = "deepmind"
+) -> BallStates:
     """Ball states of a DeepMind ``serves.json``-style file, converted to our world frame.
 
-    Their frame: origin at the table top's centre, x across, y along the table (their
-    robot at -y), z up from the table top. Ours: ``X = y``, ``Y = -x``, ``Z = z + height``
-    (a rotation about z, so spin turns the same way as velocity), with the table top at
-    ``table_height`` (default :data:`ttrl.frames.TABLE_HEIGHT`).
+    Their frame (``frame="deepmind"``): origin at the table top's centre, x across, y along
+    the table (their robot at -y), z up from the table top. Ours: ``X = y``, ``Y = -x``,
+    ``Z = z + height`` (a rotation about z, so spin turns the same way as velocity), with
+    the table top at ``table_height`` (default :data:`ttrl.frames.TABLE_HEIGHT`).
+    ``frame="world"``: the records are in our frame already (no conversion).
 
     Raises:
-        ValueError: naming ``path`` for a record lacking a field or with a non-finite value.
+        ValueError: naming ``path`` for a missing or unreadable file, a record lacking a
+            field or with a non-finite value; naming ``frame`` for an unknown frame.
     """
     from ttrl.frames import TABLE_HEIGHT
 
+    if frame not in ("deepmind", "world"):
+        raise ValueError(f"frame: expected 'deepmind' or 'world', got {frame!r}")
     height = TABLE_HEIGHT if table_height is None else float(table_height)
-    with open(path) as f:
-        records = json.load(f)
+    try:
+        with open(path) as f:
+            records = json.load(f)
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"path: cannot read ball states from {path}: {err}") from err
     if not isinstance(records, list) or not records:
         raise ValueError(f"path: {path} is not a non-empty JSON list of records")
     keys = ("pos_x", "pos_y", "pos_z", "vel_x", "vel_y", "vel_z", "w_vel_x", "w_vel_y", "w_vel_z")
@@ -134,7 +143,10 @@ def load_ball_states(path: str | Path, table_height: float | None = None) -> Bal
     a = np.asarray(rows)
     if not np.isfinite(a).all():
         raise ValueError(f"path: {path} has non-finite values")
-    rot = FrameTransform.about_z(-math.pi / 2, (0.0, 0.0, height))
+    if frame == "world":
+        rot = FrameTransform.about_z(0.0)
+    else:
+        rot = FrameTransform.about_z(-math.pi / 2, (0.0, 0.0, height))
     ids = torch.as_tensor([int(r.get("id", i)) for i, r in enumerate(records)])
     t = torch.as_tensor(a)
     return BallStates(rot.point(t[:, 0:3]), rot.vector(t[:, 3:6]), rot.vector(t[:, 6:9]), ids)

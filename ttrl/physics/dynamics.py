@@ -156,15 +156,41 @@ def contact_bounce(
     return vx + jx, vy + jy, kz * vz, wx + turn * jy, wy - turn * jx, wz
 
 
-def ball_acceleration(vel: torch.Tensor, model: BallModel, dim: int = -1) -> torch.Tensor:
-    """Eq. (1) for velocity tensors whose ``dim`` holds (vx, vy, vz) [m/s^2], same layout."""
+def ball_acceleration(
+    vel: torch.Tensor, model: BallModel, dim: int = -1, spin: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Eq. (1) for velocity tensors whose ``dim`` holds (vx, vy, vz) [m/s^2], same layout;
+    with ``spin`` (same layout, [rad/s]) :func:`spin_acceleration` (the Magnus term added)."""
     vx, vy, vz = vel.unbind(dim)
-    return torch.stack(acceleration(vx, vy, vz, model.gravity, model.drag), dim)
+    if spin is None:
+        return torch.stack(acceleration(vx, vy, vz, model.gravity, model.drag), dim)
+    wx, wy, wz = spin.unbind(dim)
+    acc = spin_acceleration(vx, vy, vz, wx, wy, wz, model.gravity, model.drag, model.lift)
+    return torch.stack(acc, dim)
 
 
-def acceleration_bound(speed: Any, model: BallModel) -> Any:
-    """An upper bound on ``|acceleration(v)|`` for ``|v| <= speed`` [m/s^2]."""
-    return model.gravity + force_acceleration_bound(speed, model.drag)
+def acceleration_bound(speed: Any, model: BallModel, spin: Any = 0.0) -> Any:
+    """An upper bound on ``|acceleration(v)|`` for ``|v| <= speed`` [m/s^2]; with ``spin``
+    (a bound on ``|w|`` [rad/s]) the Magnus term's ``lift |w| |v|`` is added."""
+    bound = model.gravity + force_acceleration_bound(speed, model.drag)
+    if model.lift == 0.0:
+        return bound
+    return bound + model.lift * spin * speed
+
+
+def table_bounce_state(
+    vx: Any, vy: Any, vz: Any, wx: Any, wy: Any, wz: Any, model: BallModel
+) -> tuple[Any, Any, Any, Any, Any, Any]:
+    """The table bounce of a spinning ball's state ``(v, w)``: :func:`contact_bounce` when
+    the model is spin-aware (``lift > 0``), else eq. (2) with the spin kept (the paper's
+    spinless model: a spin is carried but acts nowhere). The one rule of both simulators and
+    :func:`ttrl.physics.predict` (operators only: tensors, arrays and floats)."""
+    kx, ky, kz = model.k_table
+    if not model.spinning:
+        return (*table_bounce(vx, vy, vz, kx, ky, kz), wx, wy, wz)
+    return contact_bounce(
+        vx, vy, vz, wx, wy, wz, kx, ky, kz, model.friction_inv(), model.radius, model.inertia
+    )
 
 
 def racket_bounce_velocity(

@@ -89,17 +89,11 @@ def _accel(
 
 def _table_bounce(vel: torch.Tensor, k: torch.Tensor, model: BallModel) -> torch.Tensor:
     """Eq. (2) for the table on component-major ``vel [3, N]``, ``k = k_table [3, 1]``; a
-    spinning ``vel [6, N]`` bounces by :func:`ttrl.physics.dynamics.contact_bounce` when the
-    model is spin-aware (``lift > 0``), else by eq. (2) with its spin kept (the paper's
-    spinless model: spin is carried but acts nowhere)."""
-    if vel.shape[0] == 3 or not model.spinning:
-        out = torch.stack(dynamics.table_bounce(vel[0], vel[1], vel[2], k[0], k[1], k[2]))
-        return out if vel.shape[0] == 3 else torch.cat((out, vel[3:]))
-    return torch.stack(
-        dynamics.contact_bounce(
-            *vel.unbind(0), k[0], k[1], k[2], model.friction_inv(), model.radius, model.inertia
-        )
-    )
+    spinning ``vel [6, N]`` bounces by :func:`ttrl.physics.dynamics.table_bounce_state`
+    (the friction contact when the model is spin-aware, else eq. 2 with the spin kept)."""
+    if vel.shape[0] == 3:
+        return torch.stack(dynamics.table_bounce(vel[0], vel[1], vel[2], k[0], k[1], k[2]))
+    return torch.stack(dynamics.table_bounce_state(*vel.unbind(0), model))
 
 
 def _lin(vel: torch.Tensor) -> torch.Tensor:
