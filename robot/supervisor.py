@@ -354,9 +354,12 @@ class SafetySupervisor:
 
     def _record(self, event: StopEvent) -> None:
         self.events.append(event)
-        (log.error if event.latched else log.warning)(
-            "%s %s: %s", "STOP" if event.latched else "refused", event.reason, event.detail
-        )
+        if event.reason == Reason.OK.name:  # a re-arm
+            log.warning("%s", event.detail)
+        else:
+            (log.error if event.latched else log.warning)(
+                "%s %s: %s", "STOP" if event.latched else "refused", event.reason, event.detail
+            )
         if self.stop_log is not None:
             self.stop_log.parent.mkdir(parents=True, exist_ok=True)
             with open(self.stop_log, "a") as f:

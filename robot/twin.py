@@ -120,13 +120,16 @@ class RenderedCameras:
         for i, r in enumerate(self.rig.renderers):
             self.sampler.set_background(i, r.render(None))
         self.render_wall: list[float] = []
+        self.sample_age: list[float] = []  # twin time from a frame to its sample's arrival
 
     def timing(self) -> dict[str, float]:
         """Wall time per frame [ms] of rendering and of detection, per poll of the pairing
-        and triangulation (p50, p99, max), and the frame count."""
+        and triangulation, and the samples' age at arrival (twin time: the camera pipeline's
+        delay plus the wait for the other camera's frame) (p50, p99, max); the frame count."""
         out: dict[str, float] = {"frames": len(self.render_wall)}
-        for name, xs in (("render", self.render_wall), ("detect", self.sampler.detect_wall),
-                         ("pair", self.sampler.pair_wall)):  # fmt: skip
+        series = {"render": self.render_wall, "detect": self.sampler.detect_wall,
+                  "pair": self.sampler.pair_wall, "sample_age": self.sample_age}  # fmt: skip
+        for name, xs in series.items():
             if xs:
                 a = np.asarray(xs) * 1e3
                 out |= {f"{name}_ms_p50": float(np.percentile(a, 50)),
@@ -294,6 +297,7 @@ class Twin:
             return []
         if self.cameras is not None:
             out = self.cameras.sampler.poll()
+            self.cameras.sample_age += [now - t for t, _ in out]
         else:
             out = [(float(b.times[k]), b.pos[k]) for k in self._ready(now)]
         self._pending += out

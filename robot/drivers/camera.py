@@ -4,6 +4,7 @@ optional extra imported only when selected) or a recorded video (replay)."""
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -87,6 +88,8 @@ class GenICamCamera:
         if cfg.exposure_us > 0:
             nm.ExposureTime.value = cfg.exposure_us
         nm.AcquisitionFrameRate.value = cfg.fps
+        self.pixel_format = str(nm.PixelFormat.value)
+        self.serial = cfg.serial
         self.ia.start()
         self.clock = clock
         self.exposure = cfg.exposure_us * 1e-6
@@ -97,16 +100,36 @@ class GenICamCamera:
 
         with self.ia.fetch(timeout=0.1) as buffer:
             comp = buffer.payload.components[0]
-            raw = comp.data.reshape(comp.height, comp.width).copy()
+            raw = comp.data.reshape(comp.height, comp.width, -1).copy()
         self.index += 1
-        # Bayer sensors such as the paper's colour cameras: demosaic to BGR.
-        image = cv2.cvtColor(raw, cv2.COLOR_BayerRG2BGR) if raw.ndim == 2 else raw
+        code = _pixel_formats().get(self.pixel_format)
+        if code is None:
+            raise RuntimeError(
+                f"camera {self.serial!r}: pixel format {self.pixel_format!r} is not one of "
+                f"{sorted(_pixel_formats())}; set the camera's PixelFormat to one of them"
+            )
+        image = raw if code < 0 else cv2.cvtColor(raw.squeeze(-1) if raw.shape[-1] == 1 else raw,
+                                                  code)  # fmt: skip
         return Frame(self.clock() - 0.5 * self.exposure, image, self.index)
 
     def close(self) -> None:
         self.ia.stop()
         self.ia.destroy()
         self.h.reset()
+
+
+# GenICam (SFNC) pixel formats -> the OpenCV conversion to BGR (-1: already BGR). OpenCV
+# names a Bayer pattern by its second row's start, so a GenICam BayerRG (RGGB) sensor is
+# OpenCV's BayerBG.
+@functools.cache
+def _pixel_formats() -> dict[str, int]:
+    import cv2
+
+    return {
+        "BayerRG8": cv2.COLOR_BayerBG2BGR, "BayerBG8": cv2.COLOR_BayerRG2BGR,
+        "BayerGR8": cv2.COLOR_BayerGB2BGR, "BayerGB8": cv2.COLOR_BayerGR2BGR,
+        "Mono8": cv2.COLOR_GRAY2BGR, "RGB8": cv2.COLOR_RGB2BGR, "BGR8": -1,
+    }
 
 
 class ReplayCamera:

@@ -105,3 +105,101 @@ def test_replay_camera_gives_timestamped_frames(tmp_path) -> None:
     assert frames[3].image.shape == (48, 64, 3) and abs(int(frames[3].image.mean()) - 120) < 8
     with pytest.raises(RuntimeError, match="genicam"):
         make_camera(CameraConfig(kind="genicam", source="none.cti"))
+
+
+def test_opencv_camera_reads_a_stream(tmp_path) -> None:
+    # cv2.VideoCapture on a file stands in for a device: frames stamped on the host clock
+    # at mid-exposure (clock - exposure / 2).
+    path = tmp_path / "dev.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 83.0, (64, 48))
+    for k in range(3):
+        w.write(np.full((48, 64, 3), 60 * k, np.uint8))
+    w.release()
+    clock = Clock(10.0)
+    cam = make_camera(CameraConfig(kind="opencv", source=str(path), exposure_us=6500.0), clock)
+    f = cam.grab()
+    assert f.t == pytest.approx(10.0 - 0.00325) and f.image.shape == (48, 64, 3)
+    assert [cam.grab().index for _ in range(2)] == [2, 3] and cam.grab() is None
+    cam.close()
+    with pytest.raises(RuntimeError, match="camera.source: cannot open"):
+        make_camera(CameraConfig(kind="opencv", source=str(tmp_path / "none.avi")))
+
+
+class _Node:
+    def __init__(self) -> None:
+        self.value = None
+
+
+class _FakeAcquirer:
+    """The part of harvesters' ImageAcquirer the GenICam backend uses, with a Bayer frame."""
+
+    def __init__(self, raw: np.ndarray) -> None:
+        names = ("Width", "Height", "ExposureTime", "AcquisitionFrameRate", "PixelFormat")
+        self.remote_device = type("Dev", (), {"node_map": type("NM", (), {
+            n: _Node() for n in names})()})()  # fmt: skip
+        self.remote_device.node_map.PixelFormat.value = "BayerRG8"  # an RGGB sensor
+        self.raw = raw
+        self.started = self.destroyed = False
+
+    def start(self) -> None:
+        self.started = True
+
+    def fetch(self, timeout: float):
+        comp = type("C", (), {"data": self.raw.ravel(), "height": self.raw.shape[0],
+                              "width": self.raw.shape[1]})()  # fmt: skip
+        buf = type("B", (), {"payload": type("P", (), {"components": [comp]})()})()
+        import contextlib
+
+        return contextlib.nullcontext(buf)
+
+    def stop(self) -> None:
+        self.started = False
+
+    def destroy(self) -> None:
+        self.destroyed = True
+
+
+def test_genicam_camera_through_harvesters(monkeypatch) -> None:
+    import sys
+    import types
+
+    # An RGGB Bayer mosaic of a uniform orange (B 0, G 128, R 255) scene.
+    raw = np.zeros((8, 8), np.uint8)
+    raw[0::2, 0::2], raw[0::2, 1::2], raw[1::2, 0::2] = 255, 128, 128
+    acq = _FakeAcquirer(raw)
+    made: dict = {}
+
+    class Harvester:
+        def add_file(self, path: str) -> None:
+            made["cti"] = path
+
+        def update(self) -> None:
+            pass
+
+        def create(self, query=None):
+            made["query"] = query
+            return acq
+
+        def reset(self) -> None:
+            made["reset"] = True
+
+    core = types.ModuleType("harvesters.core")
+    core.Harvester = Harvester
+    monkeypatch.setitem(sys.modules, "harvesters", types.ModuleType("harvesters"))
+    monkeypatch.setitem(sys.modules, "harvesters.core", core)
+    cfg = CameraConfig(kind="genicam", source="vendor.cti", serial="A1", width=8, height=8,
+                       fps=83.0, exposure_us=6500.0)  # fmt: skip
+    cam = make_camera(cfg, Clock(2.0))
+    nm = acq.remote_device.node_map
+    assert (nm.Width.value, nm.Height.value, nm.ExposureTime.value) == (8, 8, 6500.0)
+    assert nm.AcquisitionFrameRate.value == 83.0 and acq.started
+    assert made["cti"] == "vendor.cti" and made["query"] == {"serial_number": "A1"}
+    f = cam.grab()
+    assert f.t == pytest.approx(2.0 - 0.00325) and f.image.shape == (8, 8, 3)
+    # Demosaicked to BGR: the interior pixels are the scene's orange.
+    np.testing.assert_allclose(f.image[2:6, 2:6].reshape(-1, 3).mean(0), (0, 128, 255), atol=2)
+    acq.remote_device.node_map.PixelFormat.value = "YUV422"
+    with pytest.raises(RuntimeError, match="pixel format 'YUV422'"):
+        make_camera(cfg, Clock(2.0)).grab()
+    cam.close()
+    assert acq.destroyed and made["reset"]
