@@ -20,9 +20,9 @@ from pathlib import Path
 
 import torch
 
-from ttrl.config import load_config
 from ttrl.training.problem import TableTennisProblem
 from ttrl.training.run import evaluate_problem
+from ttrl.training.store import load_config
 from ttrl.training.trainer import TD3Trainer, TrainSettings
 
 TARGET_S = {"torch": 120.0, "pybullet": 600.0}

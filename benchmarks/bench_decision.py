@@ -31,13 +31,13 @@ import torch
 import ttrl.agents.model_based as model_based
 from ttrl.agents.hit_point import select_hit_point
 from ttrl.agents.model_based import ModelBasedAgent, ModelBasedConfig
-from ttrl.config import load_config
 from ttrl.envs import TableTennisEnv
 from ttrl.envs.launch import sample_launch
 from ttrl.envs.vision_model import frame_times, observe
 from ttrl.frames import matrix_to_rpy
 from ttrl.physics import estimate_state
 from ttrl.planning import plan_swing
+from ttrl.training.store import load_config
 
 
 def main() -> None:

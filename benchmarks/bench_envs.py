@@ -28,10 +28,10 @@ import ttrl.agents.transforms as transforms_module
 import ttrl.envs.env as env_module
 from ttrl.agents.scripted import scripted_action
 from ttrl.agents.transforms import HitPointTransform
-from ttrl.config import load_config
 from ttrl.envs import TableTennisEnv
 from ttrl.envs.config import EnvConfig
 from ttrl.envs.launch import sample_launch
+from ttrl.training.store import load_config
 
 
 class _Timed:

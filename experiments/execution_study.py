@@ -28,9 +28,9 @@ import numpy as np
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from ttrl.config import load_config
 from ttrl.training.evaluation import batch_seed
 from ttrl.training.problem import TableTennisProblem
+from ttrl.training.store import load_config
 
 AGENTS = ("model_based", "model_based_no_safety")
 

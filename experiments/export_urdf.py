@@ -21,8 +21,8 @@ def main(argv: list[str] | None = None) -> Path:
     ap.add_argument("--robot", default="paper_arm", help="conf/robot/<name>.yaml")
     ap.add_argument("--out", default=None, help="output file (default <robot>.urdf)")
     args = ap.parse_args(argv)
-    from ttrl.config import load_config
     from ttrl.kinematics import Arm
+    from ttrl.training.store import load_config
 
     try:
         arm = Arm.from_config(load_config("robot", args.robot))

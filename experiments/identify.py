@@ -16,6 +16,9 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from ttrl.config import conf_dir
+from ttrl.training.store import register
+
+register()
 
 
 @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="identify")

@@ -18,6 +18,9 @@ from omegaconf import DictConfig
 
 from ttrl.config import conf_dir
 from ttrl.training.cli import prepare_argv, user_errors
+from ttrl.training.store import register
+
+register()
 
 
 @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="render")

@@ -30,6 +30,9 @@ from omegaconf import DictConfig
 
 from ttrl.config import conf_dir
 from ttrl.training.aggregate import ERROR_FILE, TableCallback
+from ttrl.training.store import register
+
+register()
 
 
 @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="config")

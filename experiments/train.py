@@ -16,24 +16,20 @@ from __future__ import annotations
 import sys
 
 import hydra
-from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
 from ttrl.config import conf_dir
-from ttrl.training.cli import prepare_argv, user_errors
+from ttrl.training.cli import prepare_argv, run_task
+from ttrl.training.store import register
+
+register()
 
 
 @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="config")
 def main(cfg: DictConfig) -> None:
     from ttrl.training.run import run_training
-    from ttrl.training.trainer import TrainingInterrupted
 
-    with user_errors():
-        hc = HydraConfig.get()
-        try:
-            run_training(cfg, hc.runtime.output_dir, hc.overrides.task)
-        except TrainingInterrupted as stop:
-            raise SystemExit(stop.exit_code) from None
+    run_task(run_training, cfg)
 
 
 if __name__ == "__main__":

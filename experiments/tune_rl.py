@@ -28,18 +28,16 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from hydra import compose, initialize_config_dir
 
-from ttrl.config import conf_dir
 from ttrl.training.evaluation import rollout_batches, summarise
 from ttrl.training.problem import TableTennisProblem, plain
+from ttrl.training.store import compose
 from ttrl.training.trainer import TD3Trainer, TrainSettings
 
 
 def run(overrides: list[str], seed: int, val_seed: int, val_episodes: int) -> dict:
     """Train one run and evaluate it on the validation balls."""
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = plain(compose("config", overrides=[*overrides, f"seed={seed}"]))
+    cfg = plain(compose("config", [*overrides, f"seed={seed}"]))
     cfg["train"].update(threads=1, progress=False, eval_episodes=0)
     torch.set_num_threads(1)
     settings = TrainSettings.from_mapping(cfg["train"])

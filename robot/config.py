@@ -248,10 +248,15 @@ class HardwareConfig:
 
 def register() -> None:
     """Store :class:`HardwareConfig` as ``robot/hardware/base_hardware`` in Hydra's
-    ConfigStore (the files of ``conf/robot/hardware/`` select it); the robot entry points
-    call it (ttrl's own store never imports robot)."""
+    ConfigStore (the files of ``conf/robot/hardware/`` select it), after ttrl's schemas
+    (:func:`ttrl.training.store.register`); the robot entry points call it (ttrl's own store
+    never imports robot)."""
     from hydra.core.config_store import ConfigStore
     from omegaconf import OmegaConf
+
+    from ttrl.training.store import register as register_ttrl
+
+    register_ttrl()
 
     node = OmegaConf.structured(HardwareConfig)
     ConfigStore.instance().store(group="robot/hardware", name="base_hardware", node=node)

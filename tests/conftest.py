@@ -2,8 +2,8 @@
 
 torch runs single-threaded: the tests use small batches, and on a loaded 2-core CI machine
 intra-op threading makes them several times slower, not faster. The structured configs that
-conf/ selects are registered in Hydra's ConfigStore (as entry points do through
-``ttrl.config.conf_dir``), so tests may compose ``conf/`` by path.
+conf/ selects are registered in Hydra's ConfigStore (as every entry point does, with
+``ttrl.training.store.register``), so tests may compose ``conf/`` by path.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from ttrl.config.store import register
+from ttrl.training.store import register
 
 torch.set_num_threads(1)
 register()

@@ -10,7 +10,6 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from ttrl.config import load_config
 from ttrl.envs import TableTennisEnv
 from ttrl.physics import BallModel
 from ttrl.training.identification import (
@@ -19,6 +18,7 @@ from ttrl.training.identification import (
     identify_ball,
     observe_flights,
 )
+from ttrl.training.store import load_config
 
 
 def test_racket_fit_recovers_a_known_restitution() -> None:

@@ -20,8 +20,8 @@ from ttrl.agents import (
     PureRLConfig,
     PureRLMapping,
 )
-from ttrl.config import load_config
 from ttrl.frames import rpy_to_matrix
+from ttrl.training.store import load_config
 
 HOME_RPY = (math.pi / 2, 0.0, math.pi / 2)  # the paper arm's home racket frame (normal +x)
 ENV_BOX = load_config("env", "default")["action"]

@@ -10,11 +10,11 @@ import pytest
 import torch
 
 from ttrl.agents import HitPoint, ModelBasedAgent, ModelBasedConfig
-from ttrl.config import load_config
 from ttrl.frames import rpy_to_matrix
 from ttrl.kinematics import Arm, reference_path
 from ttrl.physics import BallModel
 from ttrl.planning import plan_swing
+from ttrl.training.store import load_config
 
 G = 9.81
 

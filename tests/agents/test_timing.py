@@ -16,10 +16,10 @@ from scipy.spatial.transform import Rotation
 
 from ttrl.agents import ModelBasedAgent, ModelBasedConfig
 from ttrl.agents.model_based import TimingConfig, _on_time, _scaled_arrival, _tangential_search
-from ttrl.config import load_config
 from ttrl.kinematics import Arm
 from ttrl.physics import BallModel
 from ttrl.planning import HitAction, PlannerConfig, plan_swing
+from ttrl.training.store import load_config
 
 
 @pytest.fixture(scope="module")

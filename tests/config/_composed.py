@@ -10,10 +10,10 @@ import sys
 from typing import Any
 
 import torch
-from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from ttrl.config import conf_dir
+from ttrl.training.store import compose
 
 
 def _cases() -> dict[str, tuple[str, list[str]]]:
@@ -35,8 +35,7 @@ def _cases() -> dict[str, tuple[str, list[str]]]:
 
 def composed(name: str, overrides: list[str]) -> dict[str, Any]:
     """``name`` composed with ``overrides``: a plain resolved dict without ``hydra``."""
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name=name, overrides=overrides)
+    cfg = compose(name, overrides)
     out = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(out, dict)
     out.pop("hydra", None)

@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 from _composed import _cases, built, composed
 
-from ttrl.config import load_config
+from ttrl.training.store import load_config
 
 SNAPSHOT = json.loads((Path(__file__).parent / "composed_2986575.json").read_text())
 

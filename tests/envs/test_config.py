@@ -8,8 +8,8 @@ import math
 
 import pytest
 
-from ttrl.config import load_config
 from ttrl.envs.config import EnvConfig
+from ttrl.training.store import load_config
 
 
 def test_the_default_world_is_the_dataclass_defaults() -> None:

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import torch
 
-from ttrl.config import load_config
 from ttrl.envs.config import EnvConfig
 from ttrl.envs.launch import sample_launch
+from ttrl.training.store import load_config
 
 
 def test_perturbed_world_keeps_the_nominal_predictor_and_is_slower() -> None:

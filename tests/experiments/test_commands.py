@@ -11,9 +11,9 @@ import pytest
 from _entry import ROOT
 from hydra import compose, initialize_config_dir
 
-from ttrl.config import load_config
 from ttrl.training.cli import prepare_argv
 from ttrl.training.run import run_render
+from ttrl.training.store import load_config
 
 sys.path.insert(0, str(ROOT / "experiments"))
 import export_urdf  # noqa: E402

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from _dh_reference import BASE_IN_WORLD, TABLE_II
 
-from ttrl.config import load_config
 from ttrl.kinematics import Arm, DHRow
+from ttrl.training.store import load_config
 
 CFG = load_config("robot", "paper_arm")
 

@@ -10,9 +10,9 @@ import numpy as np
 import torch
 from _dh_reference import racket_pose, rot_log
 
-from ttrl.config import load_config
 from ttrl.frames import Table, matrix_to_rpy
 from ttrl.kinematics import Arm
+from ttrl.training.store import load_config
 
 ARM = Arm.default()
 TABLE = Table()

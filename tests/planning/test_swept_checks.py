@@ -21,11 +21,11 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ttrl.config import load_config
 from ttrl.kinematics import Arm
 from ttrl.planning import PlannerConfig
 from ttrl.planning.quintic import rest_shape, rest_start_extrema
 from ttrl.planning.swing import _any0, _check_geometry, _swept_checks
+from ttrl.training.store import load_config
 
 N_MOTIONS = 100
 N_DENSE = 3000

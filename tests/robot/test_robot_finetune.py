@@ -16,9 +16,9 @@ import torch
 
 from robot.episode_log import EpisodeLog
 from robot.runs import run_robot_finetune
-from ttrl.config import load_config
 from ttrl.training.checkpoint import load_checkpoint
 from ttrl.training.problem import TableTennisProblem
+from ttrl.training.store import load_config
 from ttrl.training.trainer import TD3Trainer, TrainSettings
 
 ROOT = Path(__file__).resolve().parents[2]

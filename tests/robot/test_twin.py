@@ -14,8 +14,8 @@ from robot.config import ControllerConfig, HardwareConfig, SupervisorConfig
 from robot.drivers import protocol as wire
 from robot.episode_log import EpisodeLog
 from robot.twin import Twin
-from ttrl.config import load_config
 from ttrl.training.problem import TableTennisProblem
+from ttrl.training.store import load_config
 
 SEED = 1  # its first balls give feasible model-based swings
 PERIOD = SupervisorConfig().period

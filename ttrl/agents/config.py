@@ -1,6 +1,6 @@
 """The agent configs (schemas of the ``agent`` config group, one per kind): every key of
 ``conf/agent/*.yaml``, its default, unit and type. A kind's YAML files select its schema
-(``defaults: [base_<kind>, _self_]``, registered by :mod:`ttrl.config.store` from
+(``defaults: [base_<kind>, _self_]``, registered by :mod:`ttrl.training.store` from
 :mod:`ttrl.agents.registry`) and override values; the kind's builder
 (``ModelBasedConfig.from_mapping``, ``PureRLConfig.from_mapping``,
 ``HybridRLConfig.from_mapping``) turns one into its settings (degrees to radians, the

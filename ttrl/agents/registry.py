@@ -32,7 +32,7 @@ class AgentKind:
             observation by :class:`ttrl.agents.transforms.HitPointTransform`).
         build: the builder of the kind's settings from its config.
         schema: the kind's config dataclass (defaults, types), registered in Hydra's
-            ConfigStore as ``agent/base_<name>`` (:mod:`ttrl.config.store`); the kind's YAML
+            ConfigStore as ``agent/base_<name>`` (:mod:`ttrl.training.store`); the kind's YAML
             files select it.
     """
 

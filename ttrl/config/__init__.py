@@ -1,9 +1,10 @@
 """The one config mechanism: Hydra structured configs.
 
 Defaults and validation live in config dataclasses, each beside the code it configures (the
-*schema* of a config group); :mod:`ttrl.config.store` registers them in Hydra's
-``ConfigStore`` as ``<group>/base_<group>``, and the YAML files under ``conf/`` select a
-schema in their defaults list and override values::
+*schema* of a config group); :mod:`ttrl.training.store` (the top of the pipeline, since
+the schemas come from every stage) registers them in Hydra's ``ConfigStore`` as
+``<group>/base_<group>``, and the YAML files under ``conf/`` select a schema in their
+defaults list and override values::
 
     # conf/env/ideal.yaml
     defaults:
@@ -15,13 +16,13 @@ schema in their defaults list and override values::
 Hydra validates at composition (an unknown key or a value of the wrong type fails naming
 ``group.key``); the dataclass' ``__post_init__`` checks the values (ranges, choices) and
 raises ``ValueError`` naming the key. Library code receives config objects (or a mapping it
-turns into one with :func:`structured`) and never reads YAML: ``load_config`` is for entry
-points, benchmarks and tests.
+turns into one with :func:`structured`) and never reads YAML: composing ``conf/``
+(``ttrl.training.store.compose`` / ``load_config``) is for entry points, benchmarks and
+tests. This package is the ground floor: it imports no other ``ttrl`` package.
 """
 
 from __future__ import annotations
 
-import copy
 import functools
 import os
 from pathlib import Path
@@ -36,9 +37,8 @@ T = TypeVar("T")
 def conf_dir() -> Path:
     """The ``conf/`` folder: ``$TTRL_CONF_DIR`` if set, else the one beside the package.
 
-    Also registers the structured configs that its YAML files select
-    (:func:`ttrl.config.store.register`), so a Hydra entry point or compose call that finds
-    the folder here finds the schemas too.
+    Finding it registers nothing: an entry point that composes it calls
+    :func:`ttrl.training.store.register` first (the schemas its YAML files select).
     """
     env = os.environ.get("TTRL_CONF_DIR")
     path = Path(env) if env else Path(__file__).resolve().parent.parent.parent / "conf"
@@ -47,14 +47,11 @@ def conf_dir() -> Path:
             f"ttrl config folder not found at {path}; install ttrl from a clone "
             "(pip install -e .) or set TTRL_CONF_DIR"
         )
-    from ttrl.config.store import register
-
-    register()
     return path
 
 
 @functools.cache
-def _schema(cls: type) -> DictConfig:
+def schema_node(cls: type) -> DictConfig:
     """The structured node of ``cls`` (built once: it calls the default factories; merging
     onto it copies it). Writable even for a frozen dataclass: the YAML files and the
     command line override its values; the frozen instance comes out of ``to_object``."""
@@ -77,7 +74,7 @@ def structured(cls: type[T], cfg: Any, name: str) -> T:
     if not isinstance(cfg, DictConfig | dict) and not hasattr(cfg, "items"):
         raise ValueError(f"{name} config must be a mapping, got {type(cfg).__name__}")
     try:
-        node = OmegaConf.merge(_schema(cls), cfg)
+        node = OmegaConf.merge(schema_node(cls), cfg)
         out = OmegaConf.to_object(node)
     except ConfigKeyError as err:
         key = f"{name}.{err.full_key}" if err.full_key else name
@@ -91,28 +88,6 @@ def structured(cls: type[T], cfg: Any, name: str) -> T:
         raise ValueError(f"{key}: {msg}") from None
     assert isinstance(out, cls)
     return out
-
-
-@functools.cache
-def _composed(group: str, name: str) -> dict[str, Any]:
-    from hydra import compose, initialize_config_dir
-
-    folder = conf_dir()
-    if not (folder / group / f"{name}.yaml").is_file():
-        choices = sorted(p.stem for p in (folder / group).glob("*.yaml"))
-        raise FileNotFoundError(f"no config {group}/{name}.yaml; choices: {choices}")
-    with initialize_config_dir(config_dir=str(folder), version_base="1.3"):
-        cfg = compose(overrides=[f"+{group}={name}"])
-    out = OmegaConf.to_container(cfg[group], resolve=True)
-    assert isinstance(out, dict)
-    return out
-
-
-def load_config(group: str, name: str) -> dict[str, Any]:
-    """``conf/<group>/<name>.yaml`` composed by Hydra (its schema's defaults, then the file's
-    values), as a plain dict. For entry points, benchmarks and tests; library code receives
-    configs."""
-    return copy.deepcopy(_composed(group, name))
 
 
 def check_keys(name: str, cfg: Any, known: set[str]) -> None:

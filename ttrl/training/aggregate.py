@@ -15,13 +15,14 @@ The table's rows, the paper's numbers and the targets come from the experiment c
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import operator
 import re
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -279,13 +280,11 @@ def find_runs(sweep_dir: str | Path) -> list[RunResult]:
 def experiment_node(name: str, key: str) -> dict[str, Any] | None:
     """Node ``key`` (``table`` or ``curves``) of experiment ``name`` as composed by Hydra
     (``+experiment=<name>``, its defaults included); None if it has none."""
-    from hydra import compose, initialize_config_dir
+    from ttrl.training.store import compose
 
     if not (conf_dir() / "experiment" / f"{name}.yaml").is_file():
         raise FileNotFoundError(f"no experiment config conf/experiment/{name}.yaml")
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=[f"+experiment={name}"])
-    return node(cfg, key)
+    return node(compose("config", [f"+experiment={name}"]), key)
 
 
 def table_spec(name: str) -> dict[str, Any]:
@@ -521,6 +520,27 @@ def curve_stats(
     return out
 
 
+@contextlib.contextmanager
+def _figure(
+    path: Path, title: str, ncols: int, figsize: tuple[float, float], **subplots: Any
+) -> Iterator[Any]:
+    """A row of ``ncols`` matplotlib axes (headless Agg backend) for the block to draw on,
+    then titled ``title`` and saved to ``path`` (120 dpi) and closed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, ncols, figsize=figsize, **subplots)
+    try:
+        yield axes
+        fig.suptitle(title, fontsize=10)
+        fig.tight_layout()
+        fig.savefig(path, dpi=120)
+    finally:
+        plt.close(fig)
+
+
 def write_curves(
     runs: Sequence[RunResult], spec: Mapping[str, Any], out_dir: str | Path
 ) -> tuple[Path, Path] | None:
@@ -529,35 +549,26 @@ def write_curves(
     stats_ = curve_stats(runs, spec)
     if not stats_:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out_dir = Path(out_dir)
     name = str(spec.get("name", "curves"))
     labels: Mapping[str, str] = spec.get("rows") or {}
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    png, csv_path = Path(out_dir) / f"{name}.png", Path(out_dir) / f"{name}.csv"
     titles = {"hit": "hit rate [%]", "return": "return rate [%]", "distance": "distance [cm]"}
-    for row, c in stats_.items():
-        n = int(c["hit_n"].max())
+    with _figure(png, str(spec.get("title", name)), 3, (13, 3.8)) as axes:
+        for row, c in stats_.items():
+            n = int(c["hit_n"].max())
+            for ax, m in zip(axes, METRICS, strict=True):
+                label = f"{labels[row]} ({n} seeds)"
+                (line,) = ax.plot(c["episodes"], c[f"{m}_mean"], label=label)
+                ax.fill_between(
+                    c["episodes"], c[f"{m}_lo"], c[f"{m}_hi"], color=line.get_color(), alpha=0.25
+                )
         for ax, m in zip(axes, METRICS, strict=True):
-            (line,) = ax.plot(c["episodes"], c[f"{m}_mean"], label=f"{labels[row]} ({n} seeds)")
-            ax.fill_between(
-                c["episodes"], c[f"{m}_lo"], c[f"{m}_hi"], color=line.get_color(), alpha=0.25
-            )
-    for ax, m in zip(axes, METRICS, strict=True):
-        ax.set_xlabel("training episodes [balls]")
-        ax.set_ylabel(titles[m])
-        ax.grid(alpha=0.3)
-        if m != "distance":
-            ax.set_ylim(0, 100)
-    axes[0].legend()
-    fig.suptitle(str(spec.get("title", name)), fontsize=10)
-    fig.tight_layout()
-    png, csv_path = out_dir / f"{name}.png", out_dir / f"{name}.csv"
-    fig.savefig(png, dpi=120)
-    plt.close(fig)
+            ax.set_xlabel("training episodes [balls]")
+            ax.set_ylabel(titles[m])
+            ax.grid(alpha=0.3)
+            if m != "distance":
+                ax.set_ylim(0, 100)
+        axes[0].legend()
     with csv_path.open("w", newline="") as f:
         w = csv.writer(f)
         cols = [f"{m}_{k}" for m in METRICS for k in ("mean", "lo", "hi", "n")]
@@ -652,38 +663,28 @@ def write_sigma_bins(
     stats_ = sigma_bins(runs, spec)
     if not stats_:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out_dir = Path(out_dir)
     name = str(spec.get("name", "sigma_bins"))
     labels: Mapping[str, str] = spec.get("rows") or {}
     least = int(spec.get("min_balls", 0))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
-    for row, bins in stats_.items():
-        mid = np.array(
-            [(b.lo + min(b.hi, b.lo + 0.5)) / 2 if b.hi - b.lo > 1e-3 else b.lo for b in bins]
-        )
-        full = np.array([b.balls >= least for b in bins])
+    png, csv_path = Path(out_dir) / f"{name}.png", Path(out_dir) / f"{name}.csv"
+    with _figure(png, str(spec.get("title", name)), 2, (11, 3.8), sharey=True) as axes:
+        for row, bins in stats_.items():
+            mid = np.array(
+                [(b.lo + min(b.hi, b.lo + 0.5)) / 2 if b.hi - b.lo > 1e-3 else b.lo for b in bins]
+            )
+            full = np.array([b.balls >= least for b in bins])
+            for ax, what in zip(axes, ("hit", "return"), strict=True):
+                r = np.array([b.rate(what) for b in bins])
+                (line,) = ax.plot(mid, r[:, 0], "-", label=labels[row])
+                ax.fill_between(mid, r[:, 1], r[:, 2], color=line.get_color(), alpha=0.2)
+                ax.plot(mid[full], r[full, 0], "o", color=line.get_color())
+                ax.plot(mid[~full], r[~full, 0], "o", mfc="none", color=line.get_color())
         for ax, what in zip(axes, ("hit", "return"), strict=True):
-            r = np.array([b.rate(what) for b in bins])
-            (line,) = ax.plot(mid, r[:, 0], "-", label=labels[row])
-            ax.fill_between(mid, r[:, 1], r[:, 2], color=line.get_color(), alpha=0.2)
-            ax.plot(mid[full], r[full, 0], "o", color=line.get_color())
-            ax.plot(mid[~full], r[~full, 0], "o", mfc="none", color=line.get_color())
-    for ax, what in zip(axes, ("hit", "return"), strict=True):
-        ax.set_xlabel("time-scaling factor sigma of the plan [-]")
-        ax.set_ylabel(f"{what} rate [%]")
-        ax.set_ylim(0, 100)
-        ax.grid(alpha=0.3)
-    axes[0].legend(title=f"hollow: < {least} balls" if least else None)
-    fig.suptitle(str(spec.get("title", name)), fontsize=10)
-    fig.tight_layout()
-    png, csv_path = out_dir / f"{name}.png", out_dir / f"{name}.csv"
-    fig.savefig(png, dpi=120)
-    plt.close(fig)
+            ax.set_xlabel("time-scaling factor sigma of the plan [-]")
+            ax.set_ylabel(f"{what} rate [%]")
+            ax.set_ylim(0, 100)
+            ax.grid(alpha=0.3)
+        axes[0].legend(title=f"hollow: < {least} balls" if least else None)
     with csv_path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(

@@ -12,7 +12,7 @@ import contextlib
 import os
 import sys
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +43,21 @@ def user_errors() -> Iterator[None]:
         fail(str(err))
 
 
+def run_task(run: Callable[[Any, str, Sequence[str]], Any], cfg: Any) -> None:
+    """A training entry point's Hydra task: ``run(cfg, run directory, task overrides)`` with
+    user errors in one line (exit code 2); a stop signal's checkpoint exits with its code."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from ttrl.training.trainer import TrainingInterrupted
+
+    with user_errors():
+        hc = HydraConfig.get()
+        try:
+            run(cfg, hc.runtime.output_dir, hc.overrides.task)
+        except TrainingInterrupted as stop:
+            raise SystemExit(stop.exit_code) from None
+
+
 def _overrides(argv: Sequence[str]) -> list[str]:
     return [a for a in argv if not a.startswith("-") and "=" in a]
 
@@ -65,14 +80,14 @@ def _check_agent(value: str | None) -> None:
 
 
 def _compose(config_name: str, overrides: Sequence[str]):
-    from hydra import compose, initialize_config_dir
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
+    from ttrl.training.store import compose
+
     task = [o for o in overrides if not o.lstrip("+~").startswith(("hydra.", "hydra/"))]
     try:
-        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-            return compose(config_name=config_name, overrides=task)
+        return compose(config_name, task)
     except (HydraException, OmegaConfBaseException, ValueError) as err:
         msg = str(err).strip()
         raise UsageError(msg.splitlines()[0] if msg else "bad config") from err
@@ -105,6 +120,9 @@ def _sweep_jobs(config_name: str, overrides: Sequence[str]) -> list[list[str]]:
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
+    from ttrl.training.store import register
+
+    register()
     try:
         with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
             parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
@@ -157,11 +175,11 @@ def _output_dir(config_name: str, overrides: Sequence[str], multirun: bool) -> s
     given = _value(overrides, key)
     if given is not None:
         return _literal_dir(given)
-    from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name=config_name, return_hydra_config=True)
+    from ttrl.training.store import compose
+
+    cfg = compose(config_name, return_hydra_config=True)
     try:
         return str(OmegaConf.select(cfg, key, throw_on_resolution_failure=True))
     except Exception:  # job-time interpolations (hydra.job.num, ...): the literal prefix

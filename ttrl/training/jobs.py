@@ -26,9 +26,9 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from ttrl.config import conf_dir
 from ttrl.training.checkpoint import CheckpointError, load_checkpoint
 from ttrl.training.problem import merge, plain
+from ttrl.training.store import compose
 
 log = logging.getLogger("ttrl")
 
@@ -108,7 +108,7 @@ def nominal_config(
     ``nominal["train"]`` merged on top (a smaller budget for a smoke run)."""
     robot = str((cfg.get("robot") or {}).get("name", "paper_arm"))
     over = [f"+experiment={row}", f"seed={seed}", f"env={nominal.get('env', 'default')}"]
-    composed = plain(_compose("config", [*over, f"robot={robot}"]))
+    composed = plain(compose("config", [*over, f"robot={robot}"]))
     job_train = cfg.get("train") or {}
     train = {
         **composed["train"],
@@ -124,18 +124,6 @@ def nominal_config(
         "seed": int(seed),
         "device": cfg.get("device", "cpu"),
     }
-
-
-def _compose(config_name: str, overrides: list[str]) -> Any:
-    """Hydra's composition of ``config_name``: with the running app's Hydra inside a sweep
-    job (a second initialisation is refused), else with ``conf_dir()``."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    if GlobalHydra.instance().is_initialized():
-        return compose(config_name=config_name, overrides=overrides)
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        return compose(config_name=config_name, overrides=overrides)
 
 
 def _finished(path: Path, episodes: int) -> bool:
