@@ -14,7 +14,9 @@ ball:                   # the simulated (true) ball spins
   # Magnus K_M / m of Tebbe et al. (cogsys-tuebingen/tt3d: K_M = 9.726e-6 kg/m over the
   # ITTF 2.7 g; ttrl.physics.model.LIFT_TEBBE), and Coulomb friction 0.25 of the ball on the
   # table (Nakashima et al. 2010; the PyBullet world's engine-mode table friction). The
-  # restitutions stay the nominal ones: a serve without spin bounces as in default.yaml.
+  # restitutions stay the nominal ones; the friction caps the tangential impulse of a
+  # bounce at 0.25 (1 + e) |v_z|, so even a spinless ball bounces faster along the table
+  # than in default.yaml (and leaves it spinning).
   lift: 0.0036022
   table_friction: 0.25
 

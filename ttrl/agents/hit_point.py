@@ -35,6 +35,8 @@ _FORCE_TORCH = False
 SPIN_PRIOR_STD = 30.0
 # Its position noise per coordinate [m]: the nominal cameras' (VisionConfig.noise_std).
 OBS_NOISE = 0.002
+# Frames farther than this from the origin [m] are no ball in the room: not estimated.
+_FAR = 100.0
 
 
 @dataclass(frozen=True)
@@ -80,11 +82,13 @@ def spin_aware_state(
     Returns:
         ``(pos [N, 3], vel [N, 3], spin [N, 3], ok [N])`` float64 at the latest frame; rows
         with non-finite frames (a ball the cameras lost) are not estimated: NaN state, zero
-        spin, ``ok`` False (the hitting-point search then finds no candidate for them).
+        spin, ``ok`` False (the hitting-point search then finds no candidate for them);
+        likewise frames farther than 100 m from the origin (no ball in the room).
     """
     t, p = obs_t.double(), obs_pos.double()
     n = p.shape[0]
     ok = torch.isfinite(p).all(-1).all(-1) & torch.isfinite(t).all(-1)
+    ok &= p.nan_to_num(math.inf).abs().amax((-1, -2)) < _FAR  # a ball in the room
     pos = torch.full((n, 3), math.nan, dtype=torch.float64, device=p.device)
     vel, spin = pos.clone(), torch.zeros_like(pos)
     if bool(ok.any()):
