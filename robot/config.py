@@ -7,7 +7,7 @@ Units: SI (m, s, rad/s) in code; a key ending in ``_deg`` / ``_deg_s`` is in deg
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 from ttrl.config import structured
 from ttrl.config.checks import choice, integer, number, numbers
@@ -15,14 +15,32 @@ from ttrl.config.checks import choice, integer, number, numbers
 T = TypeVar("T")
 
 
-def from_mapping(cls: type[T], name: str, cfg: Any) -> T:
-    """``cls`` from a (partial) mapping, merged onto its defaults (``ttrl.config.structured``:
-    a typo or a wrong type is an error naming ``name.key``)."""
-    return structured(cls, cfg, name)
+class _Section:
+    """A config section (its key ``section`` in ``conf/robot/hardware/*.yaml``)."""
+
+    section: ClassVar[str]
+
+    @classmethod
+    def from_mapping(cls: type[T], cfg: Any) -> T:
+        """``cls`` from a (partial) mapping, merged onto its defaults
+        (``ttrl.config.structured``: a typo or a wrong type is an error naming
+        ``section.key``)."""
+        return structured(cls, cfg, cls.section)  # type: ignore[attr-defined]
+
+
+class _Rated(_Section):
+    """A section with a ``rate`` [Hz]."""
+
+    rate: float
+
+    @property
+    def period(self) -> float:
+        """Command period [s]."""
+        return 1.0 / self.rate
 
 
 @dataclass
-class SupervisorConfig:
+class SupervisorConfig(_Rated):
     """What :class:`robot.supervisor.SafetySupervisor` lets through to the motors.
 
     The supervisor is the backstop, not the planner: its limits are those of physical
@@ -62,6 +80,8 @@ class SupervisorConfig:
             is alive) [s]; the motor side has its own watchdog (``driver.watchdog``).
     """
 
+    section: ClassVar[str] = "supervisor"
+
     rate: float = 200.0
     position_margin_deg: float = 1.0
     velocity_factor: float = 1.0
@@ -89,18 +109,9 @@ class SupervisorConfig:
             "heartbeat_timeout",
         ), lo=0.0, strict=True)
 
-    @property
-    def period(self) -> float:
-        """Command period [s]."""
-        return 1.0 / self.rate
-
-    @classmethod
-    def from_mapping(cls, cfg: Any) -> SupervisorConfig:
-        return from_mapping(cls, "supervisor", cfg)
-
 
 @dataclass
-class ControllerConfig:
+class ControllerConfig(_Rated):
     """The 200 Hz waypoint streamer (section IV-B).
 
     Attributes:
@@ -110,6 +121,8 @@ class ControllerConfig:
         overrun_factor: a loop iteration longer than this times the period is an overrun.
         settle_time: hold the rest pose at least this long after a stroke [s].
     """
+
+    section: ClassVar[str] = "controller"
 
     rate: float = 200.0
     dry_run: bool = False
@@ -124,17 +137,9 @@ class ControllerConfig:
         if not isinstance(self.dry_run, bool):
             raise ValueError(f"controller.dry_run: expected a bool, got {self.dry_run!r}")
 
-    @property
-    def period(self) -> float:
-        return 1.0 / self.rate
-
-    @classmethod
-    def from_mapping(cls, cfg: Any) -> ControllerConfig:
-        return from_mapping(cls, "controller", cfg)
-
 
 @dataclass
-class DriverConfig:
+class DriverConfig(_Section):
     """The joint-motor bus (``robot.drivers.serial_arm``).
 
     Attributes:
@@ -148,6 +153,8 @@ class DriverConfig:
         position_scale: joint angle units per rad on the wire (``protocol.py``).
         velocity_scale: joint speed units per rad/s on the wire.
     """
+
+    section: ClassVar[str] = "driver"
 
     kind: str = "serial"
     port: str = "/dev/ttyUSB0"
@@ -163,13 +170,9 @@ class DriverConfig:
                 lo=0.0, strict=True)
         integer("driver.baudrate", self.baudrate, 1)
 
-    @classmethod
-    def from_mapping(cls, cfg: Any) -> DriverConfig:
-        return from_mapping(cls, "driver", cfg)
-
 
 @dataclass
-class CameraConfig:
+class CameraConfig(_Section):
     """One camera (``robot.drivers.camera``).
 
     Attributes:
@@ -183,6 +186,8 @@ class CameraConfig:
         fps: frame rate [Hz] (the paper's 83); a replay's timestamps without a sidecar file.
         exposure_us: exposure time [us] (the paper's 6.5 ms); 0 leaves the camera's own.
     """
+
+    section: ClassVar[str] = "camera"
 
     kind: str = "opencv"
     source: str = "0"
@@ -200,13 +205,9 @@ class CameraConfig:
         integer("camera.height", self.height, 1)
         self.source = str(self.source)
 
-    @classmethod
-    def from_mapping(cls, cfg: Any) -> CameraConfig:
-        return from_mapping(cls, "camera", cfg)
-
 
 @dataclass
-class TwinConfig:
+class TwinConfig(_Section):
     """The digital twin's cameras (``robot.twin``; ``driver.kind: twin``).
 
     Attributes:
@@ -217,6 +218,8 @@ class TwinConfig:
             (``ttrl.envs.vision_model.observe``), several times faster.
     """
 
+    section: ClassVar[str] = "twin"
+
     vision: str = "noise"
 
     def __post_init__(self) -> None:
@@ -224,9 +227,11 @@ class TwinConfig:
 
 
 @dataclass
-class HardwareConfig:
+class HardwareConfig(_Section):
     """Everything of the hardware besides the arm's description (``conf/robot/*.yaml``,
     ``ttrl.kinematics``): the ``robot/hardware`` config group (``conf/robot/hardware/``)."""
+
+    section: ClassVar[str] = "hardware"
 
     name: str = "serial"
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
@@ -235,9 +240,6 @@ class HardwareConfig:
     cameras: list[CameraConfig] = field(default_factory=list)
     twin: TwinConfig = field(default_factory=TwinConfig)
 
-    @classmethod
-    def from_mapping(cls, cfg: Any) -> HardwareConfig:
-        return from_mapping(cls, "hardware", cfg)
 
 
 def register() -> None:

@@ -90,12 +90,17 @@ def test_serial_driver_moves_the_loopback_motors(arm) -> None:
     assert drv.read_state() is None
 
 
-def test_replay_camera_gives_timestamped_frames(tmp_path) -> None:
-    path = tmp_path / "rec.avi"
+def _video(path, n: int, step: int):
+    """An MJPG video of ``n`` 64 x 48 uniform frames of grey ``step * k``."""
     w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 83.0, (64, 48))
-    for k in range(5):
-        w.write(np.full((48, 64, 3), 40 * k, np.uint8))
+    for k in range(n):
+        w.write(np.full((48, 64, 3), step * k, np.uint8))
     w.release()
+    return path
+
+
+def test_replay_camera_gives_timestamped_frames(tmp_path) -> None:
+    path = _video(tmp_path / "rec.avi", 5, 40)
     (tmp_path / "rec.avi.times.txt").write_text("\n".join(str(0.5 + 0.012 * k) for k in range(5)))
     cam = make_camera(CameraConfig(kind="replay", source=str(path)))
     assert isinstance(cam, ReplayCamera)
@@ -110,11 +115,7 @@ def test_replay_camera_gives_timestamped_frames(tmp_path) -> None:
 def test_opencv_camera_reads_a_stream(tmp_path) -> None:
     # cv2.VideoCapture on a file stands in for a device: frames stamped on the host clock
     # at mid-exposure (clock - exposure / 2).
-    path = tmp_path / "dev.avi"
-    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 83.0, (64, 48))
-    for k in range(3):
-        w.write(np.full((48, 64, 3), 60 * k, np.uint8))
-    w.release()
+    path = _video(tmp_path / "dev.avi", 3, 60)
     clock = Clock(10.0)
     cam = make_camera(CameraConfig(kind="opencv", source=str(path), exposure_us=6500.0), clock)
     f = cam.grab()

@@ -22,6 +22,7 @@ from torchrl.envs.transforms import Transform
 
 from ttrl.agents.racket import DEFAULT_FACE_RPY, face_matrix, facing_to_rpy
 from ttrl.config import check_keys
+from ttrl.config.checks import vector as floats  # n finite floats of a config entry
 
 SIGN_MODES = ("target_y", "-target_y", "positive", "negative")
 
@@ -29,17 +30,6 @@ SIGN_MODES = ("target_y", "-target_y", "positive", "negative")
 def affine(u: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
     """``u`` in [-1, 1] -> ``low + (u + 1) / 2 (high - low)`` (elementwise, broadcasting)."""
     return low + 0.5 * (u + 1.0) * (high - low)
-
-
-def floats(name: str, value: Any, n: int) -> tuple[float, ...]:
-    """``n`` finite floats from a config entry, or a ValueError naming it."""
-    try:
-        out = tuple(float(v) for v in value)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{name}: expected {n} numbers, got {value!r}") from err
-    if len(out) != n or not all(math.isfinite(v) for v in out):
-        raise ValueError(f"{name}: expected {n} finite numbers, got {value!r}")
-    return out
 
 
 def box(name: str, low: Any, high: Any, n: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
