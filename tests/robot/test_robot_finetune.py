@@ -40,6 +40,12 @@ def _parent(tmp: Path) -> Path:
     return trainer.save()
 
 
+@pytest.fixture(scope="module")
+def parent(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One parent for the module's tests (they only read it)."""
+    return _parent(tmp_path_factory.mktemp("parent"))
+
+
 def _cfg(parent: Path, episodes: int) -> dict:
     return {
         "env": load_config("env", "default"),
@@ -76,9 +82,8 @@ def _log(run: Path) -> list[dict]:
 
 
 def test_fifty_strokes_of_finetuning_on_the_twin(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, parent: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    parent = _parent(tmp_path)
     run = tmp_path / "ft"
     # What happens in which order: no TD3 update (nor checkpoint) may sit between seeing a
     # ball and striking it (on the real arm it would make the stroke late); each ball
@@ -107,8 +112,7 @@ def test_fifty_strokes_of_finetuning_on_the_twin(
 
 
 @pytest.mark.slow
-def test_kill_9_then_resume_loses_and_doubles_nothing(tmp_path: Path) -> None:
-    parent = _parent(tmp_path)
+def test_kill_9_then_resume_loses_and_doubles_nothing(tmp_path: Path, parent: Path) -> None:
     run = tmp_path / "ft"
     n = 8
     cmd = [
@@ -145,10 +149,9 @@ class _PowerCut(Exception):
 
 
 def test_strokes_logged_beyond_the_checkpoint_are_served_not_replayed(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, parent: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # A power cut after stroke 4 was logged but before its checkpoint was written.
-    parent = _parent(tmp_path)
     run = tmp_path / "ft"
     save = TD3Trainer.save
 
