@@ -254,3 +254,39 @@ def test_file_launch_errors_name_the_argument(tmp_path) -> None:
         LaunchConfig(source="file", file=SERVES, file_rows=(0.5, 1.5))
     with pytest.raises(ValueError, match=r"^launch\.spin_top\b"):
         LaunchConfig(spin_top=(10.0, -10.0))
+
+
+def test_backends_agree_on_spinning_serves() -> None:
+    """Both simulators play the same 32 serves with the same (scripted) strokes: the spin
+    through the racket (``racket_bounce_spin``) and the friction contacts of both."""
+    from _predicting import predicting
+
+    from ttrl.agents.scripted import scripted_action
+
+    cfg = {"ball": SPIN_BALL, "target": "center",
+           "launch": {"source": "file", "file": SERVES, "net_clearance": 0.0}}  # fmt: skip
+    envs = {
+        b: predicting({**cfg, "backend": b}, batch_size=32, seed=4) for b in ("torch", "pybullet")
+    }
+    tds = {b: e.reset() for b, e in envs.items()}
+    assert envs["torch"].episode.launch.spin is not None
+    action = scripted_action(tds["torch"], envs["torch"].arm, envs["torch"].ball_model)
+    out = {}
+    for b, e in envs.items():
+        td = tds[b].clone()
+        td["action"] = action
+        e.step(td)
+        out[b] = e.last_step.outcome
+        e.close()
+    ot, op = out["torch"], out["pybullet"]
+    assert int(ot.hit.sum()) >= 8
+    assert float((ot.hit == op.hit).float().mean()) >= 0.9
+    h = ot.hit & op.hit
+    assert float((ot.hit_time - op.hit_time)[h].abs().max()) < 2e-3
+    assert float((ot.ball_vel_out - op.ball_vel_out)[h].norm(dim=-1).median()) < 0.05
+    # the flight after the hit keeps its spin (Magnus) in both: the same end points (measured
+    # 2 mm median; 2 cm if PyBullet's ball lost its spin at the racket)
+    both = h & (ot.termination == op.termination)
+    assert int(both.sum()) >= 6
+    d = (ot.landing_pos - op.landing_pos)[both].norm(dim=-1)
+    assert float(d.median()) < 0.008
