@@ -19,9 +19,9 @@ from robot.episode_log import EpisodeLog
 from robot.runs import run_robot_finetune
 from robot.twin import Twin
 from robot.world import RobotEnv
-from ttrl.config import load_config
 from ttrl.training.checkpoint import load_checkpoint
 from ttrl.training.problem import TableTennisProblem
+from ttrl.training.store import load_config
 from ttrl.training.trainer import TD3Trainer, TrainSettings
 
 ROOT = Path(__file__).resolve().parents[2]
