@@ -25,7 +25,7 @@ hydra:
   sweeper:
     params:  # seed-major: a sweep stopped early has whole rows for its first seeds
       seed: range(5)
-      +experiment@_global_: model_based,model_based_no_safety,pure_rl_4k,pure_rl_8k,hybrid_rl_300,hybrid_rl_1500
+      +experiment@_global_: model_based,model_based_no_safety,pure_rl_4k,pure_rl_8k,hybrid_rl_300,hybrid_rl_1500,hybrid_rl_mb_300,hybrid_rl_mb_1500
   sweep:
     dir: multirun/table3/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra:runtime.choices.experiment@_global_}_seed${seed}
@@ -47,6 +47,9 @@ table:
     pure_rl_8k: {label: Pure RL, episodes: "8,000", paper: {hit: 98.4, return: 93.1, distance: 27}}
     hybrid_rl_300: {label: Hybrid RL, episodes: "300", paper: {hit: 96.9, return: 80.4, distance: 33}}
     hybrid_rl_1500: {label: Hybrid RL, episodes: "1,500", paper: {hit: 98.4, return: 93.6, distance: 20}}
+    # beyond the paper: offsets on the whole model-based action (conf/agent/hybrid_rl_mb.yaml)
+    hybrid_rl_mb_300: {label: Hybrid RL (model-based prior), episodes: "300"}
+    hybrid_rl_mb_1500: {label: Hybrid RL (model-based prior), episodes: "1,500"}
   # Issue 11's targets, checked on the 5-seed means: "<row>.<metric> <op> <row>.<metric>|number"
   # (metrics: hit, return [%], distance [cm]).
   targets:

@@ -9,6 +9,9 @@ changed or removed value is not, except where a value became what it named: the 
 selects it instead of library code reading it by name). The hybrid agents' ``world_model``
 (identified, like the model-based agent's) is such an added key: before it they predicted
 their hitting point with the simulator's own ball.
+
+Values changed on purpose since that commit are listed in ``CHANGED`` (path in a case ->
+the new value); every other value must still equal the snapshot.
 """
 
 from __future__ import annotations
@@ -24,6 +27,26 @@ from _composed import _cases, built, composed
 from ttrl.config import load_config
 
 SNAPSHOT = json.loads((Path(__file__).parent / "composed_2986575.json").read_text())
+
+# The arm's rest pose, chosen on training balls by experiments/rest_pose.py (the earlier one:
+# [0, 0, 45, 0, 45, 0] deg); written out here, not read from the code under test.
+_REST_DEG = [0.0, 10.0, 45.0, 0.0, 35.0, 0.0]
+CHANGED: dict[tuple[str, ...], Any] = {
+    ("composed", "robot", "home_deg"): _REST_DEG,
+    ("built", "arm", "home"): [math.radians(v) for v in _REST_DEG],
+}
+
+
+def _with_changes(case: dict[str, Any]) -> dict[str, Any]:
+    """A snapshot case with the ``CHANGED`` values in place where the case has the path."""
+    out = json.loads(json.dumps(case))
+    for path, value in CHANGED.items():
+        node = out
+        for key in path[:-1]:
+            node = node.get(key) if isinstance(node, dict) else None
+        if isinstance(node, dict) and path[-1] in node:
+            node[path[-1]] = value
+    return out
 
 
 def _named_to_composed(cfg: Any) -> Any:
@@ -57,8 +80,11 @@ def _differences(want: Any, got: Any, path: str = "") -> list[str]:
         return [d for i, (a, b) in pairs for d in _differences(a, b, f"{path}[{i}]")]
     number = int | float
     if isinstance(want, number) and isinstance(got, number) and bool not in (type(want), type(got)):
-        # 5 and 5.0 are one value (a typed schema field turns an int into a float)
-        same = want == got or (math.isnan(want) and math.isnan(got))
+        # 5 and 5.0 are one value (a typed schema field turns an int into a float); a value
+        # computed from the arm (the rest pose's rpy) may differ in its last bit or two
+        same = math.isclose(want, got, rel_tol=1e-12, abs_tol=1e-12) or (
+            math.isnan(want) and math.isnan(got)
+        )
         return [] if same else [f"{path}: {got!r} != {want!r}"]
     return [] if type(got) is type(want) and got == want else [f"{path}: {got!r} != {want!r}"]
 
@@ -70,6 +96,7 @@ def test_the_comparison_sees_a_change() -> None:
     assert _differences(want, {"a": {"b": [1.0, 2.0]}}) == [".c: missing"]
     assert _differences({"t": True}, {"t": 1}) == [".t: 1 != True"]
     assert _differences({"n": 5}, {"n": 5.0}) == []
+    assert _differences({"x": 0.1}, {"x": 0.1 + 1e-9}) == [".x: 0.100000001 != 0.1"]
 
 
 def test_every_snapshot_case_is_still_composed() -> None:
@@ -81,5 +108,5 @@ def test_composed_and_built_configs_are_unchanged(case: str) -> None:
     name, overrides = _cases()[case]
     cfg = composed(name, overrides)
     got = {"composed": cfg, "built": json.loads(json.dumps(built(cfg)))}
-    diff = _differences(_named_to_composed(SNAPSHOT[case]), got)
+    diff = _differences(_named_to_composed(_with_changes(SNAPSHOT[case])), got)
     assert not diff, diff[:20]

@@ -1,5 +1,5 @@
 """The whole Table III pipeline at a tiny budget: experiments/reproduce.py +experiment=table3
-(the joblib launcher, 6 rows x 2 seeds), the aggregation script on its folders, and the same
+(the joblib launcher, 8 rows x 2 seeds), the aggregation script on its folders, and the same
 sweep through submitit's local executor (the Slurm launcher's code path)."""
 
 from __future__ import annotations
@@ -33,6 +33,8 @@ ROWS = [
     "pure_rl_8k",
     "hybrid_rl_300",
     "hybrid_rl_1500",
+    "hybrid_rl_mb_300",
+    "hybrid_rl_mb_1500",
 ]
 
 
@@ -71,6 +73,7 @@ def test_table3_pipeline_tiny(tmp_path: Path) -> None:
     assert table["model_based"]["paper_return"] == "71.8"
     md = (sweep / "table3.md").read_text()
     assert "Wall time of the sweep" in md and "| Hybrid RL | 1,500 | 2 |" in md
+    assert "not in the paper |" in md  # the rows beyond the paper
     # Fig. 4 from the same runs: validation points at 10 and 20 episodes, both seeds.
     with (sweep / "fig4.csv").open() as f:
         curve = [(r["row"], r["episodes"], r["hit_n"]) for r in csv.DictReader(f)]

@@ -49,16 +49,21 @@ PAPER_POSITION_LIMITS_DEG = (
     (-180.0, 180.0),
 )
 
-# Rest configuration between strokes (deg): upper arm vertical, forearm 45 deg below the
-# horizontal, flange horizontal and pointing at the opponent. Racket centre at world
-# (-0.997, 0.080, 1.136): 0.37 m in from the robot's end of the table (x = -1.37) and
-# 0.38 m above the table top; racket normal = world +x, racket y axis = world +z
-# (world rpy = (90, 0, 90) deg). Every joint is >= 30 deg from its limits (the elbow is
-# the closest) and the wrist is 45 deg from its q5 = 90 singularity. An elbow 15 deg from
-# its limit (the earlier home, q3 = 60) made ~22 % of model-based swings overshoot it
-# (JOINT_LIMIT); with q3 = 45 the model-based agent's hit / return rates went from
-# 78 / 40 % to 96 / 51 % (experiments/evaluate.py agent=model_based).
-PAPER_HOME_DEG = (0.0, 0.0, 45.0, 0.0, 45.0, 0.0)
+# Rest configuration between strokes (deg; the paper does not give one). Every swing starts
+# here at rest, so it sets how far each joint must travel to the hit within the joint speed
+# limits. Chosen on training balls by experiments/rest_pose.py (the model-based agent,
+# 1,000 balls of training seed 100; results/rest_pose/): among poses that keep the racket
+# face of the model-based agent at rest (normal world +x, flange horizontal: q5 = 90 - q2 -
+# q3), shoulder 10 deg forward and wrist at 35 deg returned 74.0 % of balls against 62.7 %
+# for the earlier (0, 0, 45, 0, 45, 0) (validation balls, seed 7: 73.3 vs 63.3 %): the
+# wrist waited 45 deg from where the hits need it (median q5 at the hit ~2 deg), which made
+# it the joint that limited 75 % of on-time swings, and the shoulder 29 deg. Racket centre
+# at world (-0.969, 0.080, 1.063): 0.40 m in from the robot's end of the table (x = -1.37)
+# and 0.30 m above the table top; racket normal = world +x, racket y axis = world +z. Every
+# joint is >= 30 deg from its limits (the elbow is the closest) and the wrist is 55 deg from
+# its q5 = 90 singularity. The earlier pose: robot.home_deg=[0,0,45,0,45,0]. (Before it, an
+# elbow 15 deg from its limit, q3 = 60, made ~22 % of model-based swings overshoot it.)
+REST_POSE_DEG = (0.0, 10.0, 45.0, 0.0, 35.0, 0.0)
 
 
 @dataclass
@@ -132,7 +137,7 @@ class RobotConfig:
     position_limits_deg: list[Any] = field(
         default_factory=lambda: [list(r) for r in PAPER_POSITION_LIMITS_DEG]
     )
-    home_deg: list[float] = field(default_factory=lambda: list(PAPER_HOME_DEG))
+    home_deg: list[float] = field(default_factory=lambda: list(REST_POSE_DEG))
     base: PoseConfig = field(
         default_factory=lambda: PoseConfig(position=[-1.60, 0.0, 0.76], rpy_deg=[0.0, 0.0, 0.0])
     )

@@ -429,7 +429,11 @@ def markdown(table: Table) -> str:
         "|---|---|---|" + "---|" * (len(ms) + 1),
     ]
     for r in table.rows:
-        paper = " / ".join(f"{r.paper[m]:g}" if m in r.paper else "?" for m in ms)
+        paper = (
+            " / ".join(f"{r.paper[m]:g}" if m in r.paper else "?" for m in ms)
+            if r.paper
+            else "not in the paper"
+        )
         cells = " | ".join(r.stats[m].text() for m in ms)
         out.append(f"| {r.label} | {r.episodes} | {len(r.runs)} | {cells} | {paper} |")
     units = " / ".join("distance cm" if m == "distance" else HEADERS[m] for m in ms)

@@ -1,0 +1,13 @@
+# @package _global_
+# Beyond the paper, a Table III row: hybrid_rl_mb (offsets on the whole timing-aware
+# model-based action) trained for 300 episodes, evaluated on 1,000 (V-A).
+#   python experiments/train.py +experiment=hybrid_rl_mb_300 seed=0
+defaults:
+  - override /agent: hybrid_rl_mb
+train:
+  episodes: 300
+agent:
+  td3:
+    # Validation return (training seeds 100-102, 1,000 validation balls of seed 7):
+    # 67.4 % with 10 against 48.7 % with 3 (RESULTS.md, "What was tried").
+    actor_reg: 10.0
