@@ -6,34 +6,41 @@ Units: SI (m, s, rad/s) in code; a key ending in ``_deg`` / ``_deg_s`` is in deg
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 from ttrl.config import structured
+from ttrl.config.checks import choice, integer, number, numbers
 
 T = TypeVar("T")
 
 
-def _finite(name: str, value: Any, lo: float = -math.inf, strict: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{name}: expected a number, got {value!r}") from err
-    if not math.isfinite(v) or v < lo or (strict and v == lo):
-        op = ">" if strict else ">="
-        raise ValueError(f"{name}: expected a finite number {op} {lo}, got {value!r}")
-    return v
+class _Section:
+    """A config section (its key ``section`` in ``conf/robot/hardware/*.yaml``)."""
+
+    section: ClassVar[str]
+
+    @classmethod
+    def from_mapping(cls: type[T], cfg: Any) -> T:
+        """``cls`` from a (partial) mapping, merged onto its defaults
+        (``ttrl.config.structured``: a typo or a wrong type is an error naming
+        ``section.key``)."""
+        return structured(cls, cfg, cls.section)  # type: ignore[attr-defined]
 
 
-def from_mapping(cls: type[T], name: str, cfg: Any) -> T:
-    """``cls`` from a (partial) mapping, merged onto its defaults (``ttrl.config.structured``:
-    a typo or a wrong type is an error naming ``name.key``)."""
-    return structured(cls, cfg, name)
+class _Rated(_Section):
+    """A section with a ``rate`` [Hz]."""
+
+    rate: float
+
+    @property
+    def period(self) -> float:
+        """Command period [s]."""
+        return 1.0 / self.rate
 
 
 @dataclass
-class SupervisorConfig:
+class SupervisorConfig(_Rated):
     """What :class:`robot.supervisor.SafetySupervisor` lets through to the motors.
 
     The supervisor is the backstop, not the planner: its limits are those of physical
@@ -66,12 +73,14 @@ class SupervisorConfig:
         base_height: its top above the base origin [m].
         max_reach: racket centre at most this far from the base origin [m]; the planner's
             95 cm hit-point limit plus the follow-through after the hit (III-D).
-        vision_timeout: during a stroke, the longest time without a ball sample [s] (50 ms:
-            three frames of the paper's 63 Hz vision).
+        vision_timeout: during a stroke, the longest time without a ball sample arriving [s]
+            (50 ms: three frames of the paper's 63 Hz vision).
         feedback_timeout: the longest time without a joint-state reply while enabled [s].
         heartbeat_timeout: the longest gap between two supervisor ticks (the control loop
             is alive) [s]; the motor side has its own watchdog (``driver.watchdog``).
     """
+
+    section: ClassVar[str] = "supervisor"
 
     rate: float = 200.0
     position_margin_deg: float = 1.0
@@ -90,31 +99,19 @@ class SupervisorConfig:
     heartbeat_timeout: float = 0.05
 
     def __post_init__(self) -> None:
-        _finite("supervisor.rate", self.rate, 0.0, strict=True)
-        for name in (
+        numbers(self, "supervisor", (
             "position_margin_deg", "racket_table_clearance", "link_table_clearance",
             "floor_clearance", "base_radius", "base_height",
-        ):
-            setattr(self, name, _finite(f"supervisor.{name}", getattr(self, name), 0.0))
-        for name in (
-            "velocity_factor", "step_factor", "max_tracking_error_deg",
+        ), lo=0.0)
+        numbers(self, "supervisor", (
+            "rate", "velocity_factor", "step_factor", "max_tracking_error_deg",
             "max_measured_speed_factor", "max_reach", "vision_timeout", "feedback_timeout",
             "heartbeat_timeout",
-        ):
-            setattr(self, name, _finite(f"supervisor.{name}", getattr(self, name), 0.0, True))
-
-    @property
-    def period(self) -> float:
-        """Command period [s]."""
-        return 1.0 / self.rate
-
-    @classmethod
-    def from_mapping(cls, cfg: Any) -> SupervisorConfig:
-        return from_mapping(cls, "supervisor", cfg)
+        ), lo=0.0, strict=True)
 
 
 @dataclass
-class ControllerConfig:
+class ControllerConfig(_Rated):
     """The 200 Hz waypoint streamer (section IV-B).
 
     Attributes:
@@ -125,6 +122,8 @@ class ControllerConfig:
         settle_time: hold the rest pose at least this long after a stroke [s].
     """
 
+    section: ClassVar[str] = "controller"
+
     rate: float = 200.0
     dry_run: bool = False
     start_tolerance_deg: float = 2.0
@@ -132,24 +131,15 @@ class ControllerConfig:
     settle_time: float = 0.05
 
     def __post_init__(self) -> None:
-        _finite("controller.rate", self.rate, 0.0, strict=True)
-        _finite("controller.start_tolerance_deg", self.start_tolerance_deg, 0.0, strict=True)
-        _finite("controller.overrun_factor", self.overrun_factor, 1.0)
-        _finite("controller.settle_time", self.settle_time, 0.0)
+        numbers(self, "controller", ("rate", "start_tolerance_deg"), lo=0.0, strict=True)
+        self.overrun_factor = number("controller.overrun_factor", self.overrun_factor, lo=1.0)
+        self.settle_time = number("controller.settle_time", self.settle_time, lo=0.0)
         if not isinstance(self.dry_run, bool):
             raise ValueError(f"controller.dry_run: expected a bool, got {self.dry_run!r}")
 
-    @property
-    def period(self) -> float:
-        return 1.0 / self.rate
-
-    @classmethod
-    def from_mapping(cls, cfg: Any) -> ControllerConfig:
-        return from_mapping(cls, "controller", cfg)
-
 
 @dataclass
-class DriverConfig:
+class DriverConfig(_Section):
     """The joint-motor bus (``robot.drivers.serial_arm``).
 
     Attributes:
@@ -164,6 +154,8 @@ class DriverConfig:
         velocity_scale: joint speed units per rad/s on the wire.
     """
 
+    section: ClassVar[str] = "driver"
+
     kind: str = "serial"
     port: str = "/dev/ttyUSB0"
     baudrate: int = 1_000_000
@@ -173,23 +165,14 @@ class DriverConfig:
     velocity_scale: float = 1.0e4
 
     def __post_init__(self) -> None:
-        if self.kind not in ("serial", "loopback", "twin"):
-            raise ValueError(f"driver.kind: expected serial | loopback | twin, got {self.kind!r}")
-        _finite("driver.timeout", self.timeout, 0.0, strict=True)
-        _finite("driver.watchdog", self.watchdog, 0.0, strict=True)
-        _finite("driver.position_scale", self.position_scale, 0.0, strict=True)
-        _finite("driver.velocity_scale", self.velocity_scale, 0.0, strict=True)
-        baud = self.baudrate
-        if isinstance(baud, bool) or not isinstance(baud, int) or baud <= 0:
-            raise ValueError(f"driver.baudrate: expected a positive int, got {self.baudrate!r}")
-
-    @classmethod
-    def from_mapping(cls, cfg: Any) -> DriverConfig:
-        return from_mapping(cls, "driver", cfg)
+        choice("driver.kind", self.kind, ("serial", "loopback", "twin"))
+        numbers(self, "driver", ("timeout", "watchdog", "position_scale", "velocity_scale"),
+                lo=0.0, strict=True)
+        integer("driver.baudrate", self.baudrate, 1)
 
 
 @dataclass
-class CameraConfig:
+class CameraConfig(_Section):
     """One camera (``robot.drivers.camera``).
 
     Attributes:
@@ -204,6 +187,8 @@ class CameraConfig:
         exposure_us: exposure time [us] (the paper's 6.5 ms); 0 leaves the camera's own.
     """
 
+    section: ClassVar[str] = "camera"
+
     kind: str = "opencv"
     source: str = "0"
     serial: str = ""
@@ -213,45 +198,61 @@ class CameraConfig:
     exposure_us: float = 6500.0
 
     def __post_init__(self) -> None:
-        if self.kind not in ("opencv", "genicam", "replay", "twin"):
-            raise ValueError(
-                f"camera.kind: expected opencv | genicam | replay | twin, got {self.kind!r}"
-            )
-        _finite("camera.fps", self.fps, 0.0, strict=True)
-        _finite("camera.exposure_us", self.exposure_us, 0.0)
-        for name in ("width", "height"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-                raise ValueError(f"camera.{name}: expected a positive int, got {v!r}")
+        choice("camera.kind", self.kind, ("opencv", "genicam", "replay", "twin"))
+        self.fps = number("camera.fps", self.fps, lo=0.0, strict=True)
+        self.exposure_us = number("camera.exposure_us", self.exposure_us, lo=0.0)
+        integer("camera.width", self.width, 1)
+        integer("camera.height", self.height, 1)
         self.source = str(self.source)
-
-    @classmethod
-    def from_mapping(cls, cfg: Any) -> CameraConfig:
-        return from_mapping(cls, "camera", cfg)
 
 
 @dataclass
-class HardwareConfig:
+class TwinConfig(_Section):
+    """The digital twin's cameras (``robot.twin``; ``driver.kind: twin``).
+
+    Attributes:
+        vision: ``render``: the two cameras of ``env.stereo`` render the PyBullet ball's frames
+            (``ttrl.vision.FrameRenderer``: motion blur, sensor noise, a cluttered room) and
+            they go through :class:`robot.vision.StereoSampler`, the real cameras' path;
+            ``noise``: the ball's true positions with the vision noise model
+            (``ttrl.envs.vision_model.observe``), several times faster.
+    """
+
+    section: ClassVar[str] = "twin"
+
+    vision: str = "noise"
+
+    def __post_init__(self) -> None:
+        choice("twin.vision", self.vision, ("render", "noise"))
+
+
+@dataclass
+class HardwareConfig(_Section):
     """Everything of the hardware besides the arm's description (``conf/robot/*.yaml``,
     ``ttrl.kinematics``): the ``robot/hardware`` config group (``conf/robot/hardware/``)."""
+
+    section: ClassVar[str] = "hardware"
 
     name: str = "serial"
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     driver: DriverConfig = field(default_factory=DriverConfig)
     cameras: list[CameraConfig] = field(default_factory=list)
+    twin: TwinConfig = field(default_factory=TwinConfig)
 
-    @classmethod
-    def from_mapping(cls, cfg: Any) -> HardwareConfig:
-        return from_mapping(cls, "hardware", cfg)
 
 
 def register() -> None:
     """Store :class:`HardwareConfig` as ``robot/hardware/base_hardware`` in Hydra's
-    ConfigStore (the files of ``conf/robot/hardware/`` select it); the robot entry points
-    call it (ttrl's own store never imports robot)."""
+    ConfigStore (the files of ``conf/robot/hardware/`` select it), after ttrl's schemas
+    (:func:`ttrl.training.store.register`); the robot entry points call it (ttrl's own store
+    never imports robot)."""
     from hydra.core.config_store import ConfigStore
     from omegaconf import OmegaConf
+
+    from ttrl.training.store import register as register_ttrl
+
+    register_ttrl()
 
     node = OmegaConf.structured(HardwareConfig)
     ConfigStore.instance().store(group="robot/hardware", name="base_hardware", node=node)

@@ -8,8 +8,9 @@ import queue
 import signal
 import sys
 import threading
+import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,9 +32,11 @@ class Hardware:
     supervisor: SafetySupervisor
     referee: Any
     twin: Any = None
+    started: float = field(default_factory=time.monotonic)  # wall time it was built [s]
 
     def close(self) -> None:
         self.controller.stop()
+        self.controller.close()
         if self.twin is not None:
             self.twin.close()
 
@@ -60,7 +63,10 @@ def make_hardware(
         arm, hw.supervisor, driver, clock.now, stop_log=stop_log, dry_run=hw.controller.dry_run
     )
     referee = VisionReferee(hw.cameras, env_cfg, clock)
-    ctl = Controller(hw.controller, sup, clock, balls=referee)
+    # The rest pose is held from a thread between the controller's calls (decisions, TD3
+    # updates, checkpoints); a 1 ms GIL switch interval lets it in on time.
+    sys.setswitchinterval(0.001)
+    ctl = Controller(hw.controller, sup, clock, balls=referee, background_hold=True)
     return Hardware(ctl, sup, referee)
 
 
@@ -106,13 +112,13 @@ def ask_rearm(hw: Hardware, auto: bool) -> Any:
         if hw.twin is not None and auto:
             hw.twin.clear_faults()
             hw.controller.hold(0.05)
-            return hw.supervisor.rearm("twin operator") and hw.controller.start()
+            return hw.controller.rearm("twin operator")
         answer = _ask(
             f"\nSTOPPED: {stroke.stop_reason}. Check the arm, then type 'rearm' (else quit):"
         )
         if answer != "rearm":
             return False
-        return hw.supervisor.rearm("operator at the terminal") and hw.controller.start()
+        return hw.controller.rearm("operator at the terminal")
 
     return on_stop
 
@@ -153,6 +159,7 @@ class RobotWorld:
             evaluation,
             self.on_stop,
             seed,
+            reset_each_batch=not evaluation,  # the fine-tune's collector drives it
         )
         if not evaluation:
             self.replay = None  # served once
