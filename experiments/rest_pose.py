@@ -26,14 +26,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from hydra import compose, initialize_config_dir
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ttrl.agents.model_based import OUTCOMES
-from ttrl.config import conf_dir
 from ttrl.planning import PlanStatus
 from ttrl.training.evaluation import batch_seed
 from ttrl.training.problem import TableTennisProblem, plain
+from ttrl.training.store import compose
 
 BATCH = 100  # balls per env step
 
@@ -48,10 +47,7 @@ def evaluate_home(
 ) -> dict:
     """A model-based agent's outcomes on ``balls`` balls of ``stream`` with this rest pose."""
     home = "[" + ",".join(f"{v:g}" for v in home_deg) + "]"
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = plain(
-            compose("config", overrides=[f"agent={agent}", *overrides, f"robot.home_deg={home}"])
-        )
+    cfg = plain(compose("config", [f"agent={agent}", *overrides, f"robot.home_deg={home}"]))
     problem = TableTennisProblem(cfg["agent"], cfg["env"], cfg.get("robot"))
     arm = problem.arm
     pos, rot = arm.fk_world(arm.home.unsqueeze(0))
@@ -91,7 +87,8 @@ def evaluate_home(
             for o in np.unique(a["outcome"])
         },
         plan_reason_pct={
-            PlanStatus(int(r)).name: round(100 * c / balls, 1) for r, c in zip(reasons, counts)
+            PlanStatus(int(r)).name: round(100 * c / balls, 1)
+            for r, c in zip(reasons, counts, strict=True)
         },
     )
     return row

@@ -41,7 +41,7 @@ def run(overrides: list[str], seed: int, val_seed: int, val_episodes: int) -> di
     cfg["train"].update(threads=1, progress=False, eval_episodes=0)
     torch.set_num_threads(1)
     settings = TrainSettings.from_mapping(cfg["train"])
-    problem = TableTennisProblem(cfg["agent"], cfg["env"])
+    problem = TableTennisProblem(cfg["agent"], cfg["env"], cfg.get("robot"))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         trainer = TD3Trainer(problem, settings, seed, tmp)

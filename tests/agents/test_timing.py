@@ -196,9 +196,11 @@ def test_swing_meets_the_ball(agent: ModelBasedAgent, arm: Arm, x, y, h, vx, vy,
 
 
 def test_timing_aware_returns_more_than_the_paper(arm: Arm) -> None:
-    """Noiseless vision, analytic contact, the same 100 balls: the timing-aware agent
-    returns clearly more balls than the paper's (measured: 77 % vs 48 % on seed 5), and
-    every swing it reports on time at full speed is executed unscaled."""
+    """Noiseless vision, analytic contact, the same 100 balls, from the earlier rest pose
+    (0, 0, 45, 0, 45, 0) deg, where many swings need time scaling: the timing-aware agent
+    returns clearly more balls than the paper's (measured: 77 % vs 48 % on seed 5; from the
+    default rest pose, where fewer swings need it, 72 vs 64 %), and every swing it reports
+    on time at full speed is executed unscaled."""
     from ttrl.training.problem import TableTennisProblem
 
     env_cfg = load_config("env", "default")
@@ -207,7 +209,7 @@ def test_timing_aware_returns_more_than_the_paper(arm: Arm) -> None:
     for aware in (False, True):
         cfg = load_config("agent", "model_based")
         cfg["timing"]["aware"] = aware
-        p = TableTennisProblem(cfg, env_cfg)
+        p = TableTennisProblem(cfg, env_cfg, {"home_deg": [0.0, 0.0, 45.0, 0.0, 45.0, 0.0]})
         env = p.make_env(batch_size=100, seed=5, evaluation=True)
         td = p.make_model_based(env)(env.reset())
         out = env.step(td)
