@@ -28,7 +28,9 @@ SPIN_BALL = {"lift": LIFT_TEBBE, "table_friction": 0.25}
 SERVES = "human-ball-states/serves.json"
 
 # The default world before issue 15's spin (main at 1fe965b, computed there): 6 balls of
-# make_env(None, batch_size=6, seed=7) played by ModelBasedAgent with the env's settings.
+# make_env(None, batch_size=6, seed=7) played by ModelBasedAgent with the env's settings,
+# with that commit's arm (rest pose robot.home_deg [0, 0, 45, 0, 45, 0]).
+OLD_HOME_DEG = [0.0, 0.0, 45.0, 0.0, 45.0, 0.0]
 REF_VEL0 = [-4.803187238262509, 1.298788814274967, 2.371770605306368]
 REF_HIT = [True, True, True, True, True, False]
 REF_RETURNED = [False, False, True, True, False, False]
@@ -45,8 +47,8 @@ REF_HIT_TIME = [0.6377762814707939, 0.6395565406117594, 0.7567482847043566,
                 0.7873455911169167, 0.6462144700687031, 0.0]  # fmt: skip
 
 
-def _play(cfg, n: int, seed: int):
-    env = make_env(cfg, batch_size=n, seed=seed)
+def _play(cfg, n: int, seed: int, arm: Arm | None = None):
+    env = make_env(cfg, batch_size=n, seed=seed, arm=arm)
     td = env.reset()
     agent = ModelBasedAgent(
         model=env.predictor_model,
@@ -59,7 +61,7 @@ def _play(cfg, n: int, seed: int):
 
 
 def test_default_world_reproduces_the_spinless_numbers() -> None:
-    env, info = _play(None, 6, 7)
+    env, info = _play(None, 6, 7, Arm.from_config({"home_deg": OLD_HOME_DEG}))
     launch = env.episode.launch
     assert launch.spin is None and launch.pre_bounces is None and launch.watch_from is None
     assert launch.vel[0].tolist() == REF_VEL0
