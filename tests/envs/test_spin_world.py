@@ -28,7 +28,9 @@ SPIN_BALL = {"lift": LIFT_TEBBE, "table_friction": 0.25}
 SERVES = "human-ball-states/serves.json"
 
 # The default world before issue 15's spin (main at 1fe965b, computed there): 6 balls of
-# make_env(None, batch_size=6, seed=7) played by ModelBasedAgent with the env's settings.
+# make_env(None, batch_size=6, seed=7) played by ModelBasedAgent with the env's settings,
+# with that commit's arm (rest pose robot.home_deg [0, 0, 45, 0, 45, 0]).
+OLD_HOME_DEG = [0.0, 0.0, 45.0, 0.0, 45.0, 0.0]
 REF_VEL0 = [-4.803187238262509, 1.298788814274967, 2.371770605306368]
 REF_HIT = [True, True, True, True, True, False]
 REF_RETURNED = [False, False, True, True, False, False]
@@ -45,8 +47,8 @@ REF_HIT_TIME = [0.6377762814707939, 0.6395565406117594, 0.7567482847043566,
                 0.7873455911169167, 0.6462144700687031, 0.0]  # fmt: skip
 
 
-def _play(cfg, n: int, seed: int):
-    env = make_env(cfg, batch_size=n, seed=seed)
+def _play(cfg, n: int, seed: int, arm: Arm | None = None):
+    env = make_env(cfg, batch_size=n, seed=seed, arm=arm)
     td = env.reset()
     agent = ModelBasedAgent(
         model=env.predictor_model,
@@ -59,7 +61,7 @@ def _play(cfg, n: int, seed: int):
 
 
 def test_default_world_reproduces_the_spinless_numbers() -> None:
-    env, info = _play(None, 6, 7)
+    env, info = _play(None, 6, 7, Arm.from_config({"home_deg": OLD_HOME_DEG}))
     launch = env.episode.launch
     assert launch.spin is None and launch.pre_bounces is None and launch.watch_from is None
     assert launch.vel[0].tolist() == REF_VEL0
@@ -254,3 +256,39 @@ def test_file_launch_errors_name_the_argument(tmp_path) -> None:
         LaunchConfig(source="file", file=SERVES, file_rows=(0.5, 1.5))
     with pytest.raises(ValueError, match=r"^launch\.spin_top\b"):
         LaunchConfig(spin_top=(10.0, -10.0))
+
+
+def test_backends_agree_on_spinning_serves() -> None:
+    """Both simulators play the same 32 serves with the same (scripted) strokes: the spin
+    through the racket (``racket_bounce_spin``) and the friction contacts of both."""
+    from _predicting import predicting
+
+    from ttrl.agents.scripted import scripted_action
+
+    cfg = {"ball": SPIN_BALL, "target": "center",
+           "launch": {"source": "file", "file": SERVES, "net_clearance": 0.0}}  # fmt: skip
+    envs = {
+        b: predicting({**cfg, "backend": b}, batch_size=32, seed=4) for b in ("torch", "pybullet")
+    }
+    tds = {b: e.reset() for b, e in envs.items()}
+    assert envs["torch"].episode.launch.spin is not None
+    action = scripted_action(tds["torch"], envs["torch"].arm, envs["torch"].ball_model)
+    out = {}
+    for b, e in envs.items():
+        td = tds[b].clone()
+        td["action"] = action
+        e.step(td)
+        out[b] = e.last_step.outcome
+        e.close()
+    ot, op = out["torch"], out["pybullet"]
+    assert int(ot.hit.sum()) >= 8
+    assert float((ot.hit == op.hit).float().mean()) >= 0.9
+    h = ot.hit & op.hit
+    assert float((ot.hit_time - op.hit_time)[h].abs().max()) < 2e-3
+    assert float((ot.ball_vel_out - op.ball_vel_out)[h].norm(dim=-1).median()) < 0.05
+    # the flight after the hit keeps its spin (Magnus) in both: the same end points (measured
+    # 2 mm median; 2 cm if PyBullet's ball lost its spin at the racket)
+    both = h & (ot.termination == op.termination)
+    assert int(both.sum()) >= 6
+    d = (ot.landing_pos - op.landing_pos)[both].norm(dim=-1)
+    assert float(d.median()) < 0.008
