@@ -182,9 +182,10 @@ def test_read_result_and_targets_errors(tmp_path: Path) -> None:
 
 def test_table3_spec_lists_the_papers_numbers() -> None:
     spec = table_spec("table3")
-    paper = {
+    paper = {  # rows beyond the paper (hybrid_rl_mb_*) have no paper numbers
         k: tuple(v["paper"][m] for m in ("hit", "return", "distance"))
         for k, v in spec["rows"].items()
+        if "paper" in v
     }
     assert paper == {  # Table III of the paper
         "model_based": (85.8, 71.8, 24),
