@@ -9,5 +9,5 @@ train:
 agent:
   td3:
     # Validation return (training seeds 100-102, 1,000 validation balls of seed 7): 67.9 %
-    # with 3 (RESULTS.md, "What was tried"); 10 was not tried at this budget.
+    # with 3, at the earlier rest pose (RESULTS.md); 10 was not tried at this budget.
     actor_reg: 3.0

@@ -9,5 +9,5 @@ train:
 agent:
   td3:
     # Validation return (training seeds 100-102, 1,000 validation balls of seed 7):
-    # 67.4 % with 10 against 48.7 % with 3 (RESULTS.md, "What was tried").
+    # 67.4 % with 10 against 48.7 % with 3, at the earlier rest pose (RESULTS.md).
     actor_reg: 10.0
