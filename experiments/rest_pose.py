@@ -26,11 +26,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ttrl.agents.model_based import OUTCOMES
 from ttrl.planning import PlanStatus
-from ttrl.training.evaluation import batch_seed
+from ttrl.training.evaluation import rollout_batches
 from ttrl.training.problem import TableTennisProblem, plain
 from ttrl.training.store import compose
 
@@ -62,18 +61,16 @@ def evaluate_home(
         return row
     env = problem.make_env(BATCH, seed, evaluation=True)
     policy = problem.make_model_based(env)
-    keys = ("hit", "returned", "distance", "plan_reason", "crashed")
-    out: dict[str, list[np.ndarray]] = {k: [] for k in (*keys, "outcome")}
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        for i in range(-(-balls // BATCH)):
-            env.set_seed(batch_seed(seed, i, stream))
-            td = policy(env.reset())
-            info = env.step(td).get(("next", "info"))
-            for k in keys:
-                out[k].append(info.get(k).reshape(-1).float().numpy())
-            out["outcome"].append(td.get("mb_outcome").reshape(-1).float().numpy())
+    a = rollout_batches(
+        env,
+        policy,
+        balls,
+        seed,
+        stream=stream,
+        info_keys=("plan_reason", "crashed"),
+        keys=("mb_outcome",),
+    )
     env.close()
-    a = {k: np.concatenate(v)[:balls] for k, v in out.items()}
     returned = a["returned"] > 0
     reasons, counts = np.unique(a["plan_reason"].astype(int), return_counts=True)
     row.update(
@@ -83,8 +80,8 @@ def evaluate_home(
         dist_cm=round(100 * float(a["distance"][returned].mean()), 1) if returned.any() else None,
         crashed=round(100 * float(a["crashed"].mean()), 1),
         outcome_pct={
-            OUTCOMES[int(o)]: round(100 * float((a["outcome"] == o).mean()), 1)
-            for o in np.unique(a["outcome"])
+            OUTCOMES[int(o)]: round(100 * float((a["mb_outcome"] == o).mean()), 1)
+            for o in np.unique(a["mb_outcome"])
         },
         plan_reason_pct={
             PlanStatus(int(r)).name: round(100 * c / balls, 1)

@@ -8,7 +8,7 @@ and the longest rally (Table IV): the most consecutive returns in the evaluation
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -153,8 +153,12 @@ def write_episodes(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
     return path
 
 
-def episode_arrays(td: TensorDictBase) -> dict[str, np.ndarray]:
-    """Per-episode arrays from a step's output (``TableTennisEnv`` info, or just the reward)."""
+def episode_arrays(
+    td: TensorDictBase, info_keys: Sequence[str] = (), keys: Sequence[str] = ()
+) -> dict[str, np.ndarray]:
+    """Per-episode arrays from a step's output (``TableTennisEnv`` info, or just the reward);
+    ``info_keys``: more ``info`` entries to take (e.g. ``plan_reason``), ``keys``: entries of
+    the step's root (what the policy wrote, e.g. ``mb_outcome``)."""
     nxt = td.get("next")
     out = {"reward": nxt.get("reward").reshape(-1).float().cpu().numpy()}
     info = nxt.get("info", None)
@@ -171,9 +175,12 @@ def episode_arrays(td: TensorDictBase) -> dict[str, np.ndarray]:
             "r_height",
             "r_land",
             "r_distance",
+            *info_keys,
         ):
             if k in info.keys():
                 out[k] = info.get(k).reshape(-1).float().cpu().numpy()
+    for k in keys:
+        out[k] = td.get(k).reshape(-1).float().cpu().numpy()
     return out
 
 
@@ -185,10 +192,13 @@ def rollout_batches(
     progress: bool = False,
     desc: str = "evaluate",
     stream: str = "eval",
+    info_keys: Sequence[str] = (),
+    keys: Sequence[str] = (),
 ) -> dict[str, np.ndarray]:
     """Run ``episodes`` single-step episodes in batches of ``env.batch_size``, deterministic
     policy; batch i uses env seed ``batch_seed(seed, i, stream)`` (evaluation balls by
-    default; ``"validation"`` for a validation set). Returns concatenated arrays."""
+    default; ``"validation"`` for a validation set). Returns concatenated arrays
+    (:func:`episode_arrays`, with its ``info_keys`` and ``keys``)."""
     from tqdm import tqdm
 
     n = env.batch_size.numel()
@@ -200,7 +210,7 @@ def rollout_batches(
         while done < episodes:
             env.set_seed(batch_seed(seed, i, stream))
             td = env.step(policy(env.reset()))
-            arr = episode_arrays(td)
+            arr = episode_arrays(td, info_keys, keys)
             take = min(n, episodes - done)
             chunks.append({k: v[:take] for k, v in arr.items()})
             done += take
@@ -228,7 +238,7 @@ def batch_seed(seed: int, index: int, stream: str = "train") -> int:
     if stream not in STREAMS:
         raise ValueError(f"stream: expected one of {sorted(STREAMS)}, got {stream!r}")
     code = STREAMS[stream]
-    h = np.random.SeedSequence([int(seed) % 2**63, int(index), code]).generate_state(
-        1, np.uint64
-    )[0] >> np.uint64(2)
+    h = np.random.SeedSequence([int(seed) % 2**63, int(index), code]).generate_state(1, np.uint64)[
+        0
+    ] >> np.uint64(2)
     return int(h) & ~3 | code
