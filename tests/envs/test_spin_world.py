@@ -109,6 +109,18 @@ def _magnus_flight(p0, v0, w0, model: BallModel, times: np.ndarray) -> np.ndarra
     return sol.y[:3].T
 
 
+def _observe_both(
+    arm: Arm, model: BallModel, cfg: EnvConfig, launch: Launch, times: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ball positions at ``times`` in the torch and the PyBullet simulator."""
+    got_t = TorchSimulator(arm, model, cfg).observe(launch, times)
+    pb = PyBulletSimulator(arm, model, cfg)
+    try:
+        return got_t, pb.observe(launch, times)
+    finally:
+        pb.close()
+
+
 def test_both_simulators_fly_the_magnus_force(arm: Arm) -> None:
     cfg = EnvConfig.from_mapping({"ball": SPIN_BALL})
     model = cfg.ball_model()
@@ -117,12 +129,7 @@ def test_both_simulators_fly_the_magnus_force(arm: Arm) -> None:
     w0 = torch.tensor([[0.0, -60.0, 20.0], [10.0, 40.0, -30.0]], dtype=torch.float64)
     launch = Launch(p0, v0, p0, torch.ones(2, dtype=torch.float64), spin=w0)
     times = torch.linspace(0.0, 0.25, 6, dtype=torch.float64).expand(2, -1)  # before any bounce
-    got_t = TorchSimulator(arm, model, cfg).observe(launch, times)
-    pb = PyBulletSimulator(arm, model, cfg)
-    try:
-        got_p = pb.observe(launch, times)
-    finally:
-        pb.close()
+    got_t, got_p = _observe_both(arm, model, cfg, launch, times)
     for i in range(2):
         want = _magnus_flight(p0[i].numpy(), v0[i].numpy(), w0[i].numpy(), model, times[i].numpy())
         # the Magnus term moves these balls by ~3-7 cm over 0.25 s
@@ -143,12 +150,7 @@ def test_simulators_agree_on_a_spinning_bounce(arm: Arm) -> None:
     launch = Launch(p0, v0, p0, torch.ones(1, dtype=torch.float64), spin=w0)
     # bounces at 0.26 s and 0.58 s: the samples up to 0.55 s cover the first one's path
     times = torch.linspace(0.0, 0.55, 12, dtype=torch.float64).unsqueeze(0)
-    a = TorchSimulator(arm, model, cfg).observe(launch, times)
-    pb = PyBulletSimulator(arm, model, cfg)
-    try:
-        b = pb.observe(launch, times)
-    finally:
-        pb.close()
+    a, b = _observe_both(arm, model, cfg, launch, times)
     assert float((a - b).abs().max()) < 4e-3
     # the friction contact changed the path: the spinless bounce lands elsewhere
     spinless = predict(p0, v0, 0.55, 0.05, model).pos[0, -1]
