@@ -11,7 +11,8 @@ selects it instead of library code reading it by name). The hybrid agents' ``wor
 their hitting point with the simulator's own ball.
 
 Values changed on purpose since that commit are listed in ``CHANGED`` (path in a case ->
-the new value); every other value must still equal the snapshot.
+the new value, in every case that has the path) and ``CHANGED_IN`` (case -> path -> value, in
+that case only); every other value must still equal the snapshot.
 """
 
 from __future__ import annotations
@@ -35,12 +36,21 @@ CHANGED: dict[tuple[str, ...], Any] = {
     ("composed", "robot", "home_deg"): _REST_DEG,
     ("built", "arm", "home"): [math.radians(v) for v in _REST_DEG],
 }
+# Hybrid RL 300's pull to the box centre, re-chosen on validation balls at the rest pose
+# above (actor_reg 10: 73.2 % vs 3: 67.7 %, RESULTS.md); the snapshot's value was 3.0.
+CHANGED_IN: dict[str, dict[tuple[str, ...], Any]] = {
+    "experiment=hybrid_rl_300": {
+        ("composed", "agent", "td3", "actor_reg"): 10.0,
+        ("built", "td3", "actor_reg"): 10.0,
+    },
+}
 
 
-def _with_changes(case: dict[str, Any]) -> dict[str, Any]:
-    """A snapshot case with the ``CHANGED`` values in place where the case has the path."""
+def _with_changes(case: dict[str, Any], name: str = "") -> dict[str, Any]:
+    """The snapshot case ``name`` with the ``CHANGED`` values in place where it has the path,
+    then its own ``CHANGED_IN`` values."""
     out = json.loads(json.dumps(case))
-    for path, value in CHANGED.items():
+    for path, value in {**CHANGED, **CHANGED_IN.get(name, {})}.items():
         node = out
         for key in path[:-1]:
             node = node.get(key) if isinstance(node, dict) else None
@@ -101,6 +111,7 @@ def test_the_comparison_sees_a_change() -> None:
 
 def test_every_snapshot_case_is_still_composed() -> None:
     assert set(SNAPSHOT) <= set(_cases())
+    assert set(CHANGED_IN) <= set(SNAPSHOT)
 
 
 @pytest.mark.parametrize("case", sorted(SNAPSHOT))
@@ -108,5 +119,5 @@ def test_composed_and_built_configs_are_unchanged(case: str) -> None:
     name, overrides = _cases()[case]
     cfg = composed(name, overrides)
     got = {"composed": cfg, "built": json.loads(json.dumps(built(cfg)))}
-    diff = _differences(_named_to_composed(_with_changes(SNAPSHOT[case])), got)
+    diff = _differences(_named_to_composed(_with_changes(SNAPSHOT[case], case)), got)
     assert not diff, diff[:20]

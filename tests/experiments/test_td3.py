@@ -277,3 +277,40 @@ def test_learning_starts_delays_the_updates(tmp_path: Path) -> None:
     trainer.train()
     # Updates from the batch that reaches 96 episodes on: (128 - 96 + 16) * 0.5 (16 a batch).
     assert trainer.updates == (128 - 96 + 16) // 2
+
+
+def test_critic_norm_and_dropout() -> None:
+    """``critic_norm: layer`` normalises each hidden layer: a hand-written LayerNorm (mean 0,
+    variance 1 over the features, then the affine) of the layer's input reproduces it; dropout
+    zeroes activations only in training mode; bad values name their field."""
+    from torch import nn
+
+    from ttrl.training.td3 import make_critic
+
+    x = TensorDict({"observation": torch.randn(32, 5) * 4, "action": torch.rand(32, 3)}, [32])
+    critic = make_critic(5, 3, TD3Config(hidden=(16, 8), critic_norm="layer"))
+    layers = list(critic.module)
+    norms = [m for m in layers if isinstance(m, nn.LayerNorm)]
+    assert [n.normalized_shape for n in norms] == [(16,), (8,)]
+    h = torch.cat([x["action"], x["observation"]], -1)
+    pre = layers[0](h)
+    with torch.no_grad():
+        norms[0].weight.uniform_(0.5, 1.5)
+        norms[0].bias.uniform_(-0.5, 0.5)
+    mean, var = pre.mean(-1, keepdim=True), pre.var(-1, unbiased=False, keepdim=True)
+    by_hand = (pre - mean) / torch.sqrt(var + 1e-5) * norms[0].weight + norms[0].bias
+    assert torch.allclose(layers[1](pre), by_hand, atol=1e-5)
+    plain = make_critic(5, 3, TD3Config(hidden=(16, 8), critic_norm=None))
+    assert not any(isinstance(m, nn.LayerNorm | nn.Dropout) for m in plain.module.modules())
+
+    drop = make_critic(5, 3, TD3Config(hidden=(64,), critic_dropout=0.5))
+    drop.train()
+    hidden = drop.module[1](drop.module[0](h))
+    assert 0.3 < float((hidden == 0).float().mean()) < 0.7
+    drop.eval()
+    assert torch.equal(drop.module[1](drop.module[0](h)), drop.module[0](h))
+
+    with pytest.raises(ValueError, match="critic_norm"):
+        TD3Config(critic_norm="batch")
+    with pytest.raises(ValueError, match="critic_dropout"):
+        TD3Config(critic_dropout=1.0)

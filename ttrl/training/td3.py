@@ -31,6 +31,8 @@ _ACTIVATIONS: dict[str, type[nn.Module]] = {
     "elu": nn.ELU,
     "leaky_relu": nn.LeakyReLU,
 }
+# The critics' normalisation layer after each hidden layer (``td3.critic_norm``).
+_NORMS: dict[str | None, type[nn.Module] | None] = {None: None, "layer": nn.LayerNorm}
 
 # What the TD3 loss reads; the replay buffer stores only these (and so do checkpoints).
 REPLAY_KEYS = (
@@ -53,6 +55,13 @@ class TD3Config:
     Attributes:
         hidden: hidden layer sizes of actor and critics (MLP).
         activation: relu | tanh | elu | leaky_relu.
+        critic_norm: null | layer: a LayerNorm after each hidden layer of the critics
+            (``MLP(norm_class=nn.LayerNorm)``), as in RLPD (Ball et al. 2023) and DroQ
+            (Hiraoka et al. 2022): it keeps a critic fitted to few noisy rewards from
+            extrapolating wildly where the actor climbs it. Validation return with / without
+            (seeds 100-102): Pure RL 4k 61.9 / 44.6 %, Hybrid 300 75.1 / 73.2 %, Hybrid 1.5k
+            82.4 / 81.0 % (RESULTS.md).
+        critic_dropout: dropout probability in the critics' hidden layers (DroQ), 0: none.
         actor_lr, critic_lr: Adam learning rates.
         weight_decay: Adam weight decay.
         batch_size: replay samples per update.
@@ -83,6 +92,8 @@ class TD3Config:
 
     hidden: tuple[int, ...] = (256, 256)
     activation: str = "relu"
+    critic_norm: str | None = "layer"
+    critic_dropout: float = 0.0
     actor_lr: float = 1e-3
     critic_lr: float = 1e-3
     weight_decay: float = 0.0
@@ -116,6 +127,14 @@ class TD3Config:
         if self.activation not in _ACTIVATIONS:
             raise ValueError(
                 f"td3.activation: expected one of {list(_ACTIVATIONS)}, got {self.activation!r}"
+            )
+        if self.critic_norm not in _NORMS:
+            raise ValueError(
+                f"td3.critic_norm: expected one of {list(_NORMS)}, got {self.critic_norm!r}"
+            )
+        if not (math.isfinite(self.critic_dropout) and 0.0 <= self.critic_dropout < 1.0):
+            raise ValueError(
+                f"td3.critic_dropout: expected a number in [0, 1), got {self.critic_dropout!r}"
             )
         if self.loss_function not in ("l2", "l1", "smooth_l1"):
             raise ValueError(
@@ -182,12 +201,17 @@ def make_actor(
 def make_critic(
     obs_dim: int, act_dim: int, cfg: TD3Config, device: torch.device | str = "cpu"
 ) -> ValueOperator:
-    """Q-network ``(action, observation) -> state_action_value``; TD3Loss makes the twin."""
+    """Q-network ``(action, observation) -> state_action_value``; TD3Loss makes the twin.
+    ``cfg.critic_norm`` / ``cfg.critic_dropout`` add LayerNorm / dropout to its hidden layers."""
+    norm = _NORMS[cfg.critic_norm]
     net = MLP(
         in_features=obs_dim + act_dim,
         out_features=1,
         num_cells=list(cfg.hidden),
         activation_class=_ACTIVATIONS[cfg.activation],
+        norm_class=norm,
+        norm_kwargs=None if norm is None else [{"normalized_shape": h} for h in cfg.hidden],
+        dropout=cfg.critic_dropout or None,
         device=device,
     )
     return ValueOperator(module=net, in_keys=["action", "observation"])
