@@ -8,6 +8,9 @@
   ours, fitted from the recordings themselves when the table's placement is unknown.
 - :func:`find_bounce`: a recorded flight's table bounce (time, position) from the two
   quadratic fits that meet there.
+- :func:`camera_period` and :func:`regular_times`: a tracker's frame clock from its time
+  stamps, and stamps put back on it (the shared recordings' stamps jitter by ~0.3 ms about
+  a 180 Hz grid, and a ball at 4 m/s moves 1.2 mm in that time).
 
 The shared data is found as ``../shared/data`` beside the repository root, or in
 ``$TTRL_DATA_DIR`` (:func:`data_dir`).
@@ -321,3 +324,57 @@ def fit_frame(
         ]
     )
     return FrameTransform(torch.as_tensor(rot), torch.as_tensor(offset))
+
+
+def _frame_index(t: np.ndarray, period: float) -> np.ndarray:
+    """Integer frame numbers of stamps ``t`` on a clock of ``period`` s: each gap rounded to
+    whole frames (a dropped frame is a gap of 2), from 0 at the first stamp."""
+    return np.concatenate([[0.0], np.cumsum(np.round(np.diff(t) / period))])
+
+
+def camera_period(trajectories: Sequence[ObservedTrajectory], *, iterations: int = 3) -> float:
+    """The tracker's frame period [s] from the time stamps of its flights: per flight the
+    least-squares line through (frame number, stamp), the frame numbers counted from the
+    gaps (:func:`_frame_index`, starting from the median gap and refined ``iterations``
+    times); the median over flights.
+
+    Raises:
+        ValueError: naming ``trajectories`` when none has 3 stamps, or ``iterations``.
+    """
+    from ttrl.physics._checks import check_positive_int
+
+    iterations = check_positive_int("iterations", iterations)
+    periods = []
+    for tr in trajectories:
+        t = np.asarray(tr.t, dtype=np.float64)
+        if len(t) < 3:
+            continue
+        period = float(np.median(np.diff(t)))
+        for _ in range(iterations):
+            period = float(np.polyfit(_frame_index(t, period), t, 1)[0])
+        periods.append(period)
+    if not periods:
+        raise ValueError("trajectories: no flight has 3 time stamps to find the frame period")
+    return float(np.median(periods))
+
+
+def regular_times(t: np.ndarray | torch.Tensor, period: float) -> np.ndarray:
+    """Time stamps ``t [N]`` [s] put on a frame clock of ``period`` s: ``t0 + period * k``
+    with ``k`` the frame numbers (:func:`_frame_index`) and ``t0`` the least-squares offset
+    (the stamps' mean less ``period`` times the mean frame number), so the stamps' jitter is
+    gone and their mean is kept. Needs each gap to be within ~0.4 period of a whole number
+    of frames (stamp jitter below 0.2 period).
+
+    Raises:
+        ValueError: naming ``t`` (not 1-D, not increasing) or ``period`` (not > 0).
+    """
+    period = check_positive("period", period)
+    a = np.asarray(t, dtype=np.float64)
+    if a.ndim != 1 or not np.isfinite(a).all():
+        raise ValueError(f"t: expected finite stamps [N], got shape {a.shape}")
+    if len(a) > 1 and not (np.diff(a) > 0).all():
+        raise ValueError("t: stamps must be strictly increasing")
+    k = _frame_index(a, period)
+    if len(a) > 1 and not (np.diff(k) > 0).all():
+        raise ValueError(f"t: two stamps fall in one frame of period {period} s")
+    return float(np.mean(a - period * k)) + period * k

@@ -123,6 +123,7 @@ def estimate_ball(
     spin_std: float = 100.0,
     noise: float = 2e-3,
     iterations: int = 8,
+    state_prior: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> BallEstimate:
     """Ball state with spin at the latest sample from ``M >= 3`` positions at any time
     stamps, by the model itself: the maximum a posteriori fit of the flight
@@ -143,6 +144,10 @@ def estimate_ball(
         spin_std: prior std of each spin component [rad/s].
         noise: measurement noise std [m].
         iterations: Gauss-Newton steps.
+        state_prior: an optional Gaussian prior on the position and velocity at the FIRST
+            sample ``t[:, 0]``: ``(mean [6] or [B, 6], cov [6, 6] or [B, 6, 6])`` [m, m/s]
+            (e.g. the states of earlier flights from the same launcher); None (default):
+            the samples alone decide them.
 
     Returns:
         :class:`BallEstimate` at ``t[:, -1]``.
@@ -179,6 +184,22 @@ def estimate_ball(
     a_mat = fit_design(rel / span, 2)
     coef = torch.linalg.lstsq(a_mat, pos).solution  # [B, 3, 3]: rows are powers
     x = torch.cat((coef[:, 0], coef[:, 1] / span, mean), -1)  # [B, 9]
+    prior_l = None
+    if state_prior is not None:
+        if not isinstance(state_prior, tuple | list) or len(state_prior) != 2:
+            raise ValueError("state_prior: expected (mean [6] or [B, 6], cov [6, 6] or [B, 6, 6])")
+        try:
+            p_mean = torch.as_tensor(state_prior[0], dtype=t.dtype).expand(b, 6).clone()
+            p_cov = torch.as_tensor(state_prior[1], dtype=t.dtype).expand(b, 6, 6).clone()
+        except (RuntimeError, TypeError, ValueError) as err:
+            raise ValueError(
+                f"state_prior: expected mean [6] or [{b}, 6] and cov [6, 6] or [{b}, 6, 6]: {err}"
+            ) from err
+        p_mean = check_tensor("state_prior", p_mean)
+        p_cov = check_tensor("state_prior", p_cov)
+        prior_l, info = torch.linalg.cholesky_ex(p_cov)
+        if bool((info != 0).any()):
+            raise ValueError("state_prior: the covariance is not symmetric positive definite")
     w_pos, w_spin = 1.0 / noise, 1.0 / spin_std
     eps = torch.tensor([1e-5] * 3 + [1e-4] * 3 + [1e-2] * 3, dtype=t.dtype)
 
@@ -188,7 +209,12 @@ def estimate_ball(
         meas = pos.repeat(xs.shape[0] // b, 1, 1)
         r_p = ((out.pos - meas) * w_pos).reshape(xs.shape[0], -1)
         r_w = (xs[:, 6:] - mean.repeat(xs.shape[0] // b, 1)) * w_spin
-        return torch.cat((r_p, r_w), -1)
+        if prior_l is None:
+            return torch.cat((r_p, r_w), -1)
+        n = xs.shape[0] // b
+        d = (xs[:, :6] - p_mean.repeat(n, 1)).unsqueeze(-1)
+        r_s = torch.linalg.solve_triangular(prior_l.repeat(n, 1, 1), d, upper=False)
+        return torch.cat((r_p, r_w, r_s.squeeze(-1)), -1)
 
     times2 = rel.repeat(19, 1)
     steps = torch.eye(9, dtype=t.dtype)
