@@ -26,6 +26,11 @@ Contacts, ``contact`` setting:
 
 The arm is driven kinematically along the motion of :mod:`ttrl.envs.tracking`
 (``resetJointStatesMultiDof`` with positions and velocities; motors off).
+
+Measurement hook: after :meth:`PyBulletSimulator.run`, ``contacts`` maps each hit row to its
+:class:`RacketContact` (the ball's state before and after, the racket's frame and contact
+point velocity), in both contact modes; ``experiments/fit_contact.py`` fits the torch
+backend's racket law to the engine's contacts with it (:mod:`ttrl.envs.contact_fit`).
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ import math
 import os
 import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 
 import numpy as np
@@ -62,6 +67,42 @@ def _quat_from_matrix(rot: np.ndarray) -> list[float]:
     return Rotation.from_matrix(rot).as_quat().tolist()
 
 
+@dataclass(frozen=True)
+class RacketContact:
+    """One racket-ball contact as the simulator resolved it (world frame, SI units, float64).
+
+    ``analytic`` mode: the state at the interpolated contact instant and eq. (2)'s response.
+    ``engine`` mode: the step boundaries around PyBullet's response, ``dt`` apart (the
+    flight inside the step changes the velocity by at most ``(g + C_d |v|^2) dt``, 0.04 m/s
+    at 15 m/s and 1 ms); ``vel_out``/``spin_out`` are taken at the end of the last step with
+    a racket contact point (``steps`` of them), ``centre``/``rot``/``racket_vel``/
+    ``racket_ang_vel`` are the racket's as the solver saw it at the start of the first step.
+
+    Attributes:
+        time: contact instant since the launch [s] (engine: the end of the first step).
+        pos: ball centre at the contact [m].
+        vel_in, vel_out: ball velocity before and after [m/s].
+        spin_in, spin_out: ball angular velocity before and after [rad/s] (the engine's
+            own spin; analytic mode: the carried spin, zeros for a spinless ball).
+        centre: racket centre [m]; rot: racket frame ``[3, 3]`` (z: the face normal).
+        racket_vel: velocity of the racket point under the ball [m/s] (``v + w x r``).
+        racket_ang_vel: racket angular velocity [rad/s].
+        steps: physics steps with a racket contact point (engine), 1 (analytic).
+    """
+
+    time: float
+    pos: np.ndarray
+    vel_in: np.ndarray
+    vel_out: np.ndarray
+    spin_in: np.ndarray
+    spin_out: np.ndarray
+    centre: np.ndarray
+    rot: np.ndarray
+    racket_vel: np.ndarray
+    racket_ang_vel: np.ndarray
+    steps: int = 1
+
+
 @dataclass
 class _Result:
     """One episode's outcome as Python numbers (filled while simulating)."""
@@ -80,6 +121,7 @@ class _Result:
     termination: int = int(Termination.MISSED)
     path: list = field(default_factory=list)
     states: list = field(default_factory=list)
+    contact: RacketContact | None = None
 
 
 class PyBulletSimulator:
@@ -450,12 +492,14 @@ class PyBulletSimulator:
         """Play the episodes of ``active [N]`` rows one by one; the rest are MISSED.
 
         ``on_step(t)`` is called after every physics step (for video capture); with
-        ``record`` the ball paths ``[K, 4]`` (t, x, y, z) are kept in ``self.paths``.
+        ``record`` the ball paths ``[K, 4]`` (t, x, y, z) are kept in ``self.paths``. Each hit
+        row's :class:`RacketContact` is kept in ``self.contacts`` (row -> contact).
         """
         n = launch.pos.shape[0]
         dev = launch.pos.device
         out = Outcome.empty(n, device=dev)
         self.paths: dict[int, np.ndarray] = {}
+        self.contacts: dict[int, RacketContact] = {}
         resume = getattr(self, "_resume", {})
         for i in active.nonzero().squeeze(-1).tolist():
             pos0, vel0 = launch.pos[i].tolist(), launch.vel[i].tolist()
@@ -474,6 +518,8 @@ class PyBulletSimulator:
             )
             if record:
                 self.paths[i] = np.asarray(res.path)
+            if res.contact is not None:
+                self.contacts[i] = res.contact
             out.hit[i] = res.hit
             out.hit_time[i] = res.hit_time
             out.hit_pos[i] = torch.tensor(res.hit_pos)
@@ -592,7 +638,8 @@ class PyBulletSimulator:
             if keep_states:
                 res.states.append((pos, vel, spin) if spinning else (pos, vel))
         n_bounce = 0
-        table_contact_prev = False
+        table_contact_prev = racket_open = False
+        spin_pre: tuple | None = None
         d_racket_prev = d_table_prev = math.inf
         horizon = sim.horizon if stop_time is None else stop_time
         engine_arm = not self.analytic and motion_row is not None
@@ -603,6 +650,8 @@ class PyBulletSimulator:
             prev_pos, prev_vel = pos, vel
             if engine_arm:
                 self._arm_at(grid, t - dt, q_rest)  # the solver sees the arm's velocities
+                if not res.hit:  # the spin before a contact, for its record
+                    spin_pre = spin if spinning else self._get_vel()[1]
             speed = math.sqrt(vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
             # Eq. (1) without gravity (PyBullet's own), at the centre of mass.
             fx, fy, fz = dynamics.force_acceleration(vel[0], vel[1], vel[2], drag)
@@ -672,15 +721,22 @@ class PyBulletSimulator:
                         self._net(res, pos, t, net_top)
                         break
             else:
-                table_contact = False
+                table_contact = touching = False
+                first = not res.hit
                 for cp in self._contacts():
                     body, link = cp[2], cp[4]
                     if body == self.table:
                         table_contact = True
-                    elif body == self.robot and link == self.racket and not res.hit:
-                        self._engine_hit(res, t, prev_vel, pos, vel)
+                    elif body == self.robot and link == self.racket:
+                        if not res.hit:
+                            pre = partial(self._arm_at, grid, t - dt, q_rest)
+                            self._engine_hit(res, t, prev_vel, pos, vel, spin_pre, pre)
+                        touching = True
                     elif body == self.net and res.hit:
                         res.net_hit = True
+                if touching and racket_open and not first:  # the contact goes on
+                    self._engine_contact_goes_on(res, vel, spin if spinning else None)
+                racket_open = touching and (first or racket_open)
                 if res.net_hit:
                     self._net(res, pos, t, net_top)
                     break
@@ -772,12 +828,7 @@ class PyBulletSimulator:
         )
         self._set_arm(q[0].cpu().numpy(), qd[0].cpu().numpy())
         centre, rot, v_lin, w = self.racket_state()
-        xy = (rot.T @ (p_c - centre))[:2]
-        rho = float(np.linalg.norm(xy))
-        if rho > self.arm.racket_radius:
-            xy = xy * (self.arm.racket_radius / rho)
-        contact = centre + rot[:, :2] @ xy
-        v_point = v_lin + np.cross(w, contact - centre)
+        v_point = v_lin + np.cross(w, self._contact_point(p_c, centre, rot) - centre)
         spin_out = None
         if spin is None:
             out = racket_bounce(
@@ -804,15 +855,69 @@ class PyBulletSimulator:
         res.hit, res.hit_time = True, t_c
         res.hit_pos, res.vel_in = tuple(p_c.tolist()), tuple(v_c.tolist())
         res.vel_out, res.racket_vel = tuple(out.tolist()), tuple(v_point.tolist())
+        zero = np.zeros(3)
+        res.contact = RacketContact(
+            time=t_c,
+            pos=p_c,
+            vel_in=v_c,
+            vel_out=np.asarray(out, dtype=np.float64),
+            spin_in=zero if spin is None else np.asarray(spin, dtype=np.float64),
+            spin_out=zero if spin_out is None else np.asarray(spin_out, dtype=np.float64),
+            centre=centre,
+            rot=rot,
+            racket_vel=v_point,
+            racket_ang_vel=w,
+        )
         return tuple(new_pos.tolist()), tuple(out.tolist()), spin_out
 
-    def _engine_hit(self, res: _Result, t: float, prev_vel, pos, vel) -> None:
-        """Record PyBullet's own racket contact (engine mode)."""
+    def _engine_hit(
+        self, res: _Result, t: float, prev_vel, pos, vel, spin_pre, arm_before: Callable[[], None]
+    ) -> None:
+        """Record PyBullet's own racket contact (engine mode) and its :class:`RacketContact`
+        (``spin_pre``: the ball's spin before the step; ``arm_before()`` puts the arm back in
+        its state at the start of the step, as the solver saw it)."""
         centre, rot, v_lin, w = self.racket_state()
         res.hit, res.hit_time = True, t
         res.hit_pos, res.vel_in = tuple(pos), tuple(prev_vel)
         res.vel_out = tuple(vel)
         res.racket_vel = tuple((v_lin + np.cross(w, np.asarray(pos) - centre)).tolist())
+        arm_before()
+        centre, rot, v_lin, w = self.racket_state()
+        p = np.asarray(pos, dtype=np.float64)
+        res.contact = RacketContact(
+            time=t,
+            pos=p,
+            vel_in=np.asarray(prev_vel, dtype=np.float64),
+            vel_out=np.asarray(vel, dtype=np.float64),
+            spin_in=np.asarray(spin_pre if spin_pre is not None else (0.0,) * 3, dtype=np.float64),
+            spin_out=np.asarray(self._get_vel()[1], dtype=np.float64),
+            centre=centre,
+            rot=rot,
+            racket_vel=v_lin + np.cross(w, self._contact_point(p, centre, rot) - centre),
+            racket_ang_vel=w,
+        )
+
+    def _engine_contact_goes_on(self, res: _Result, vel, spin) -> None:
+        """A racket contact point in the step after the first one: the response is the
+        state after this step."""
+        c = res.contact
+        assert c is not None
+        w = spin if spin is not None else self._get_vel()[1]
+        res.contact = replace(
+            c,
+            vel_out=np.asarray(vel, dtype=np.float64),
+            spin_out=np.asarray(w, dtype=np.float64),
+            steps=c.steps + 1,
+        )
+
+    def _contact_point(self, p: np.ndarray, centre: np.ndarray, rot: np.ndarray) -> np.ndarray:
+        """The racket point under the ball centre ``p`` [m]: its projection on the face plane,
+        clamped to the disc."""
+        xy = (rot.T @ (p - centre))[:2]
+        rho = float(np.linalg.norm(xy))
+        if rho > self.arm.racket_radius:
+            xy = xy * (self.arm.racket_radius / rho)
+        return centre + rot[:, :2] @ xy
 
 
 @dataclass

@@ -203,7 +203,7 @@ class TorchSimulator:
             return out
         hrows = hit.nonzero().squeeze(-1)
         b_pos, b_vel, r_vel, vel_out, spin_out = self._respond(hrows, t_hit[hrows], info, motion)
-        post = self._after_hit(b_pos, vel_out, t_hit[hrows], spin_out)
+        post = self.after_hit(b_pos, vel_out, t_hit[hrows], spin_out)
         post.hit_pos, post.ball_vel_in, post.racket_vel = b_pos, b_vel, r_vel
         out.set_rows(hrows, post)
         return out
@@ -364,7 +364,7 @@ class TorchSimulator:
         )
         return pos_in, vel_in, v_point, vel_out, spin_out
 
-    def _after_hit(
+    def after_hit(
         self,
         pos: torch.Tensor,
         vel: torch.Tensor,
@@ -372,7 +372,9 @@ class TorchSimulator:
         spin: torch.Tensor | None = None,
     ) -> Outcome:
         """Flight after the hit (with ``spin [H, 3]``, None: spinless) and its outcome
-        (V-A), rows of the hit balls."""
+        (V-A), rows of the hit balls: ``pos, vel [H, 3]`` leaving the racket at ``t_hit
+        [H]`` since the launch. Public for contacts resolved elsewhere
+        (``experiments/fit_contact.py`` flies PyBullet's engine contacts on through it)."""
         model, dt = self.model, self.dt
         table = model.table
         n = pos.shape[0]
