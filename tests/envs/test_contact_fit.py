@@ -104,6 +104,7 @@ def test_fit_recovers_coulomb_friction_with_spin() -> None:
     (et, en, ef), (st, sn, sf) = fit.values, fit.std
     assert abs(et - k_t) < max(4 * st, 1e-3) and abs(en - k_n) < max(4 * sn, 1e-3)
     assert abs(ef - 1 / mu) < 4 * sf and fit.law.racket_friction == pytest.approx(mu, rel=0.02)
+    assert fit.to_dict()["racket_friction_identified"] is True
     # Eq. (2) (no cap, no spin) cannot describe these: its residuals are far above the noise.
     spinless = fit_contact_law(c, "restitution", use_spin=False)
     assert min(spinless.rms) > 5 * sigma and max(fit.rms) < 1.5 * sigma
@@ -116,7 +117,9 @@ def test_uncapped_friction_is_not_identified() -> None:
     out = _coulomb_by_hand(vel_in, racket_vel, rot, w, 0.6, -0.8, 1e9)
     fit = fit_contact_law(Contacts(vel_in, out, w, racket_vel, rot), "friction", use_spin=True)
     assert fit.values[0] == pytest.approx(0.6, abs=1e-6)
-    assert math.isinf(fit.std[2]) and fit.to_dict()["std"]["friction_inv"] is None
+    rep = fit.to_dict()
+    assert math.isinf(fit.std[2]) and rep["std"]["friction_inv"] is None
+    assert rep["racket_friction_identified"] is False
 
 
 def test_bad_inputs_name_the_argument() -> None:

@@ -228,7 +228,9 @@ class Fit:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain numbers (for JSON); ``racket_friction`` and its standard error by the delta
-        method (``std(1/f) = std(f) / f^2``) when friction is fitted."""
+        method (``std(1/f) = std(f) / f^2``) when friction is fitted, and whether the
+        contacts identify it (``racket_friction_identified``: False when no contact reaches
+        the cap, so ``racket_friction`` is only a value that fits as well as any larger)."""
         out: dict[str, Any] = {
             "n": self.n,
             "params": {k: v for k, v in zip(self.names, self.values, strict=True)},
@@ -242,6 +244,8 @@ class Fit:
         if "friction_inv" in self.names:
             f = self.law.friction_inv
             s = self.std[self.names.index("friction_inv")]
+            # Not identified (no contact at the cap): any larger mu fits as well.
+            out["racket_friction_identified"] = math.isfinite(s)
             out["racket_friction_std"] = _num(s / f**2) if f > 0 else None
         return out
 
