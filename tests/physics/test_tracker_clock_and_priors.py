@@ -58,13 +58,30 @@ def test_camera_period_and_regular_times_recover_the_clock() -> None:
     assert np.abs(np.diff(reg) - np.diff(true[::3])).max() < 1e-12
 
 
+def test_one_late_stamp_does_not_shift_the_rest() -> None:
+    """A stamp half a frame late (one of the topspin flights has one, 2.9 ms): counted gap
+    by gap the frames after it would slip by one (its gap rounds to 2 frames, the next to
+    1); on the clock only that stamp can be a frame off, every other one is right."""
+    rng = np.random.default_rng(5)
+    true, stamps = _stamps(rng, 120, 2e-4)
+    stamps[50] = true[50] + 0.52 * PERIOD
+    stamps[51] = true[51] + 0.13 * PERIOD
+    by_gap = np.concatenate([[0.0], np.cumsum(np.round(np.diff(stamps) / PERIOD))])
+    frames = np.round((true - true[0]) / PERIOD)
+    assert (by_gap[51:] - frames[51:] == 1).all()  # the slip the gap count makes
+    err = regular_times(stamps, PERIOD) - true
+    rest = np.delete(err, 50)
+    assert np.abs(rest - rest.mean()).max() < 5e-5
+    assert abs(err[50] - rest.mean()) <= PERIOD + 5e-5
+
+
 def test_regular_times_names_bad_input() -> None:
     with pytest.raises(ValueError, match="period"):
         regular_times(np.array([0.0, 0.01]), 0.0)
     with pytest.raises(ValueError, match="t:"):
         regular_times(np.array([0.0, 0.01, 0.005]), PERIOD)
     with pytest.raises(ValueError, match="one frame"):
-        regular_times(np.array([0.0, 0.001]), PERIOD)
+        regular_times(np.array([0.0, 0.0005, 0.001, 0.0015]), PERIOD)  # 4 within a frame
     with pytest.raises(ValueError, match="trajectories"):
         camera_period([ObservedTrajectory(torch.zeros(2, dtype=torch.float64), torch.zeros(2, 3))])
 

@@ -326,17 +326,32 @@ def fit_frame(
     return FrameTransform(torch.as_tensor(rot), torch.as_tensor(offset))
 
 
-def _frame_index(t: np.ndarray, period: float) -> np.ndarray:
-    """Integer frame numbers of stamps ``t`` on a clock of ``period`` s: each gap rounded to
-    whole frames (a dropped frame is a gap of 2), from 0 at the first stamp."""
-    return np.concatenate([[0.0], np.cumsum(np.round(np.diff(t) / period))])
+def _frame_index(t: np.ndarray, period: float, *, per_gap: bool = False) -> np.ndarray:
+    """Integer frame numbers of stamps ``t`` on a clock of ``period`` s, from 0 at the first
+    stamp (a dropped frame is a step of 2). ``per_gap``: each gap rounded to whole frames
+    (robust to a rough ``period``, but one stamp late by over half a frame slips the count
+    after it); else each stamp rounded on the clock through the stamps' mean offset (needs
+    ``period`` accurate to a fraction of a frame over the span; a late stamp moves only
+    itself, and of two stamps rounded into one frame the further goes to its side's
+    neighbour)."""
+    if per_gap:
+        return np.concatenate([[0.0], np.cumsum(np.round(np.diff(t) / period))])
+    k = np.round((t - t[0]) / period)
+    frac = (t - np.mean(t - period * k)) / period
+    k = np.round(frac)
+    # Two stamps rounded into one frame: the one further from it (a stamp ~half a frame
+    # late or early) goes to the neighbouring frame on its side.
+    for i in np.nonzero(np.diff(k) == 0)[0]:
+        j = i if abs(frac[i] - k[i]) > abs(frac[i + 1] - k[i + 1]) else i + 1
+        k[j] += np.sign(frac[j] - k[j])
+    return k - k[0]
 
 
 def camera_period(trajectories: Sequence[ObservedTrajectory], *, iterations: int = 3) -> float:
     """The tracker's frame period [s] from the time stamps of its flights: per flight the
-    least-squares line through (frame number, stamp), the frame numbers counted from the
-    gaps (:func:`_frame_index`, starting from the median gap and refined ``iterations``
-    times); the median over flights.
+    least-squares line through (frame number, stamp), the frame numbers first counted from
+    the gaps with the median gap as the period, then (``iterations - 1`` times) from each
+    stamp on the fitted clock (:func:`_frame_index`); the median over flights.
 
     Raises:
         ValueError: naming ``trajectories`` when none has 3 stamps, or ``iterations``.
@@ -350,8 +365,8 @@ def camera_period(trajectories: Sequence[ObservedTrajectory], *, iterations: int
         if len(t) < 3:
             continue
         period = float(np.median(np.diff(t)))
-        for _ in range(iterations):
-            period = float(np.polyfit(_frame_index(t, period), t, 1)[0])
+        for i in range(iterations):
+            period = float(np.polyfit(_frame_index(t, period, per_gap=i == 0), t, 1)[0])
         periods.append(period)
     if not periods:
         raise ValueError("trajectories: no flight has 3 time stamps to find the frame period")
@@ -375,6 +390,8 @@ def regular_times(t: np.ndarray | torch.Tensor, period: float) -> np.ndarray:
     if len(a) > 1 and not (np.diff(a) > 0).all():
         raise ValueError("t: stamps must be strictly increasing")
     k = _frame_index(a, period)
-    if len(a) > 1 and not (np.diff(k) > 0).all():
+    out = float(np.mean(a - period * k)) + period * k
+    # A stamp 3/4 of a frame off its frame: the stamps do not fit this clock.
+    if len(a) > 1 and (not (np.diff(k) > 0).all() or np.abs(a - out).max() > 0.75 * period):
         raise ValueError(f"t: two stamps fall in one frame of period {period} s")
-    return float(np.mean(a - period * k)) + period * k
+    return out
