@@ -7,6 +7,7 @@ hollow shell, Coulomb's cap mu (1 + e) |v_n| with mu = 0.3 x 1.0)."""
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -14,9 +15,15 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from ttrl.envs.config import EnvConfig
-from ttrl.envs.contact_fit import ContactLaw, Contacts, compare, fit_contact_law
+from ttrl.envs.contact_fit import (
+    ContactLaw,
+    Contacts,
+    collect_contacts,
+    compare,
+    fit_contact_law,
+)
 from ttrl.envs.launch import Launch
-from ttrl.physics import solve_bvp
+from ttrl.physics import BallModel, solve_bvp
 
 RADIUS, INERTIA = 0.02, 2.0 / 3.0  # the ball of BallModel(): 40 mm, hollow shell
 
@@ -153,6 +160,13 @@ def test_bad_inputs_name_the_argument() -> None:
         ContactLaw(float("nan"), -0.8)
     with pytest.raises(ValueError, match="level"):
         compare(ContactLaw(), c, level=1.5)
+    with pytest.raises(ValueError, match="model"):
+        ContactLaw.of(BallModel(k_racket=(0.9, 1.0, -0.78)))
+    with pytest.raises(ValueError, match="batches"):
+        collect_contacts(None, lambda td: td, 0, seed=0)
+    torch_env = SimpleNamespace(simulator=SimpleNamespace(name="torch"))
+    with pytest.raises(ValueError, match="env"):
+        collect_contacts(torch_env, lambda td: td, 1, seed=0)
 
 
 def _throw(arm, offsets):

@@ -133,7 +133,8 @@ class ContactLaw:
     otherwise the friction contact (:func:`~ttrl.physics.dynamics.racket_bounce_spin`),
     whose tangential impulse is capped at ``mu (1 - k_n) |v_n|`` and which reads the ball's
     spin (``use_spin``; False: the ball taken as spinless, what the torch backend knows of a
-    ball launched without spin).
+    ball launched without spin). The torch backend applies the friction contact to spinning
+    balls only: a spinless ball there bounces by eq. (2) whatever ``racket_friction`` is.
 
     Attributes:
         k_tangential: tangential factor of ``K`` (both face axes; a round racket's rubber
@@ -179,12 +180,6 @@ class ContactLaw:
         if kx != ky:
             raise ValueError(f"model: k_racket's tangentials differ ({kx} != {ky})")
         return cls(kx, kz, model.friction_inv("racket"), use_spin)
-
-    def ball_model(self, base: BallModel) -> BallModel:
-        """``base`` with this law's ``k_racket`` and ``racket_friction``."""
-        from dataclasses import replace
-
-        return replace(base, k_racket=self.k_racket, racket_friction=self.racket_friction)
 
     def predict(self, contacts: Contacts, model: BallModel | None = None) -> np.ndarray:
         """Outgoing ball velocities ``[M, 3]`` [m/s] of ``contacts`` by this law (``model``:
