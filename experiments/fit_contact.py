@@ -192,9 +192,7 @@ def run(cfg: dict) -> dict:
         "held_out": len(held),
         "face_share": float(contacts.on_face(radius).mean()),
         "engine": {
-            "pybullet_racket_friction": plain(compose("config", []))["env"]["pybullet"][
-                "racket_friction"
-            ],
+            "pybullet_racket_friction": problem.env_config.pybullet.racket_friction,
             "restitution": abs(truth.k_racket[2]),
         },
         "default_law": {"k_racket": list(truth.k_racket), "racket_friction": None},
