@@ -10,14 +10,17 @@ defaults:
 
 ball:                   # the simulated (true) ball: the real balls' values
   # The 48 no-spin launcher balls of ../shared/data/ball-recordings/no_spin_robot_simple.hdf5
-  # (MPI-IS, BSD-3) fitted with the spinless model (ttrl.physics.fit_parameters, frame
-  # fitted; experiments/ball_data.py, results/ball_data/spinless.json: 24 fitting flights):
-  # C_d 0.0872 1/m (nominal 0.1414, Koc et al.; C_D = 0.47 gives 0.131), K_table x 0.548
-  # (nominal 0.68), z -0.901 (nominal -0.88). The spread over single flights (each fitted
-  # alone, 43 of 48): C_d p10-p90 0.085-0.094, x 0.44-0.60, z -1.05 to -0.79. y: the balls
-  # barely move across the table, so they do not inform it: the nominal 0.72.
-  drag: 0.0872
-  k_table: [0.548, 0.72, -0.901]
+  # (MPI-IS, BSD-3) fitted with the spinless model in the recording's gravity frame
+  # (ttrl.physics.fit_parameters; experiments/ball_data.py, the physics-only variant
+  # `spinless_up_win_clock`, results/ball_data/spinless_up_win_clock.json: 24 fitting
+  # flights, 24 bounces, 4.0 mm rms): C_d 0.1148 1/m (nominal 0.1414, Koc et al.; C_D = 0.47
+  # gives 0.131), K_table x 0.597 (nominal 0.68), z -0.866 (nominal -0.88). The recording's
+  # frame is tilted 2.4 deg against gravity; fitted in its own +z (results/ball_data/
+  # spinless.json) the tilt read as a low drag, C_d 0.0872, K_table (0.548, -0.901), the
+  # values this world used before 2026-12-21. y: the balls barely move across the table, so
+  # they do not inform it: the nominal 0.72.
+  drag: 0.1148
+  k_table: [0.597, 0.72, -0.866]
 predictor_ball:         # the pred_* observation keeps the nominal world's ball (default.yaml)
   drag: 0.1414
   k_table: [0.68, 0.72, -0.88]
@@ -25,7 +28,7 @@ predictor_ball:         # the pred_* observation keeps the nominal world's ball 
 launch:                 # a human's balls (V-B: "about 4 m/s during training and testing")
   # Hit from just behind the opponent's end line (x 1.37) rather than a launcher's fixed
   # spread, bouncing nearer the net and arriving later: launch speed mean 4.1 m/s, p5-p95
-  # 3.6-4.5, range 3.4-5.0 (2,000 launches with this world's ball; nominal: 5.3, 4.1-7.2).
+  # 3.7-4.6, range 3.4-5.1 (2,000 launches with this world's ball; nominal: 5.3, 4.1-7.2).
   start_x: [0.9, 1.3]
   bounce_x: [-0.7, -0.3]
   bounce_time: [0.5, 0.7]
