@@ -52,6 +52,10 @@ def main(argv: list[str] | None = None) -> int:
         if r.fit_error:
             cells = [f"fit refused: {r.fit_error}"]
         print(f"{r.name} [{r.model}] fit {r.n_fit} test {r.n_test}: " + "; ".join(cells))
+        if r.fold_errors and not r.fit_error:  # (all refused: fit_error names each fold)
+            for fold, err in r.fold_errors:
+                print(f"  fold {fold} of {r.folds}: fit refused: {err}")
+            print(f"  the numbers above are from the other {r.folds - len(r.fold_errors)} folds")
         print(f"  fitted {r.fitted}; left out {r.left_out}")
         for key, vals in r.diagnostics.items():
             a = np.asarray(vals)

@@ -84,6 +84,10 @@ def test_spin_model_with_clock_and_pre_bounce_spin_prior() -> None:
         assert s["30ms_after_bounce"]["n"] == want["30ms_after_bounce"]["n"] == n
         got, rec = s["30ms_after_bounce"]["median_mm"], want["30ms_after_bounce"]["median_mm"]
         assert got == pytest.approx(rec, abs=0.5)
+        # Left out of the pre-bounce spin prior: topspin's training flights 2, 5 and 6 end
+        # at the table (their lowest sample is the last or next to last: no bounce found).
+        no_bounce = s["left_out"]["spin_prior_no_bounce"]  # type: ignore[index]
+        assert no_bounce == (3 if name == "mn5008_topspin" else 0)
     assert rec < 35.0
 
 

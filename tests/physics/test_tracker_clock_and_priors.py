@@ -4,7 +4,8 @@ reference: the tracker's frame clock (:func:`ttrl.physics.data.camera_period`,
 prior (``estimate_ball(state_prior=)``) against the closed-form Gaussian posterior of a
 drag-free flight (linear in its state) and on drag flights integrated by scipy; the
 gravity-frame fit (:func:`ttrl.physics.protocol.flight_up`) on scipy flights seen in a
-frame tilted by a known rotation."""
+frame tilted by a known rotation; the protocol's refusals (:func:`run_split` without stamps
+for the clock, :func:`cross_validate` with a refused fold) counted by hand."""
 
 from __future__ import annotations
 
@@ -15,11 +16,11 @@ import pytest
 import torch
 
 from tests.physics._ball_reference import reference_trajectory
-from ttrl.physics import BallModel
+from ttrl.physics import BallModel, protocol
 from ttrl.physics.data import FrameTransform, camera_period, regular_times
 from ttrl.physics.estimation import estimate_ball
 from ttrl.physics.fitting import ObservedTrajectory
-from ttrl.physics.protocol import flight_up
+from ttrl.physics.protocol import FileResult, cross_validate, flight_up, run_split
 
 PERIOD = 1.0 / 180.0  # the shared recordings' clock (5.556 ms)
 
@@ -82,6 +83,12 @@ def test_regular_times_names_bad_input() -> None:
         regular_times(np.array([0.0, 0.01, 0.005]), PERIOD)
     with pytest.raises(ValueError, match="one frame"):
         regular_times(np.array([0.0, 0.0005, 0.001, 0.0015]), PERIOD)  # 4 within a frame
+    # One stamp 0.9 frame late: its frame is taken, so it goes back to its own, where the
+    # clock (offset: the mean lateness 0.09 frame) leaves it 0.81 frame off.
+    late = np.arange(10) * PERIOD
+    late[5] += 0.9 * PERIOD
+    with pytest.raises(ValueError, match=r"t: stamp 5 is 0\.81 frames off"):
+        regular_times(late, PERIOD)
     with pytest.raises(ValueError, match="trajectories"):
         camera_period([ObservedTrajectory(torch.zeros(2, dtype=torch.float64), torch.zeros(2, 3))])
 
@@ -186,23 +193,82 @@ def _rot(ax: float, ay: float) -> np.ndarray:
 
 @pytest.mark.parametrize(("noise", "n", "tol"), [(1e-5, 8, 2e-4), (1e-3, 24, 5e-3)])
 def test_flight_up_finds_gravity_in_a_tilted_frame(noise: float, n: int, tol: float) -> None:
-    """Drag flights (C_d 0.115, not the model's default) integrated by scipy, seen in a
-    frame tilted by 2.4 deg about y and 0.4 deg about x, at 180 Hz: the fitted up is the
-    tilted frame's image of gravity's up (C_d fitted alongside). Nearly noise-free it is
-    exact (5e-5 rad measured); with the recordings' ~1 mm noise on 24 flights the fit's
-    own 1-sigma is ~1.6e-3 rad, the tolerance 3 sigma (the tilt itself is 0.043 rad)."""
-    truth_model = BallModel(drag=0.115)
+    """Drag flights (C_d 0.115 and a table bounce k_table (0.5, 0.72, -0.8), neither the
+    model's default) integrated by scipy, in a frame tilted by 2.4 deg about y and 0.4 deg
+    about x, recorded at 180 Hz in a data frame turned 0.4 rad about z from it (and
+    shifted): the fitted up is gravity's up in the data frame (C_d fitted alongside). One
+    more flight has its bounce in a gap (no recorded bounce): kept whole, its post-bounce
+    samples moved the up 0.05-0.1 rad (measured); it is left out and counted. Nearly
+    noise-free the up is exact (3e-5 rad measured); with the recordings' ~1 mm noise on 24
+    flights the fit's own 1-sigma is ~1.6e-3 rad, the tolerance 3 sigma (the tilt itself
+    is 0.043 rad)."""
+    truth_model = BallModel(drag=0.115, k_table=(0.5, 0.72, -0.8))
     rng = np.random.default_rng(2)
-    tilt = _rot(0.007, -0.042)  # data = tilt @ gravity-frame positions
-    t = np.arange(80) * PERIOD
+    ax, ay, az = 0.007, -0.042, 0.4
+    tilt = _rot(ax, ay)  # ours = tilt @ gravity-frame positions
+    frame = FrameTransform.about_z(az, (0.1, -0.2, 0.05))  # ours = rot @ data + offset
+    rot, off = frame.rot.numpy(), frame.offset.numpy()
+    t = np.arange(110) * PERIOD  # the bounce at ~0.47 s
     flights = []
-    for _ in range(n):
+    for i in range(n + 1):
         p0 = np.array([1.3, 0.0, 1.2]) + rng.normal(0.0, 0.02, 3)
         v0 = np.array([-4.2, 0.0, 1.5]) + rng.normal(0.0, 0.1, 3)
-        pos, _, _ = reference_trajectory(truth_model, p0, v0, t)  # no bounce in 0.44 s
-        seen = pos @ tilt.T + rng.normal(0.0, noise, pos.shape)
-        flights.append(ObservedTrajectory(torch.as_tensor(t), torch.as_tensor(seen)))
-    up = flight_up(flights, FrameTransform.about_z(0.0), None)
-    want = tilt @ np.array([0.0, 0.0, 1.0])
+        pos, _, bounces = reference_trajectory(truth_model, p0, v0, t)
+        assert len(bounces) == 1
+        keep = np.ones(len(t), bool)
+        if i == n:  # the bounce in a gap from 30 ms before to 70 ms after it
+            keep = (t < bounces[0] - 0.03) | (t > bounces[0] + 0.07)
+        seen = (pos @ tilt.T - off) @ rot + rng.normal(0.0, noise, pos.shape)
+        flights.append(ObservedTrajectory(torch.as_tensor(t[keep]), torch.as_tensor(seen[keep])))
+    up, left_out = flight_up(flights, frame, None)
+    assert left_out == 1
+    # By hand: tilt e_z = (sin ay cos ax, -sin ax, cos ay cos ax) in ours; the data frame's
+    # axes are ours turned by -az about z.
+    u = (math.sin(ay) * math.cos(ax), -math.sin(ax), math.cos(ay) * math.cos(ax))
+    c, s = math.cos(az), math.sin(az)
+    want = np.array([c * u[0] + s * u[1], -s * u[0] + c * u[1], u[2]])
     angle = math.acos(min(1.0, float(up @ want) / float(np.linalg.norm(up))))
     assert angle < tol
+    # No flight with a recorded bounce: refused, naming the argument.
+    with pytest.raises(ValueError, match="trajectories: no flight has a recorded bounce"):
+        flight_up(flights[-1:], frame, None)
+
+
+def test_run_split_refuses_a_clock_without_stamps() -> None:
+    """Training flights with 2 stamps each: no frame period to find, so a clock variant's
+    fit is refused in ``fit_error`` like the other refusals, not raised."""
+    two = ObservedTrajectory(torch.tensor([0.0, PERIOD], dtype=torch.float64), torch.zeros(2, 3))
+    res = run_split("f", [two, two], [two], "spinless_clock")
+    assert res.fit_error is not None and "3 time stamps" in res.fit_error
+    assert (res.n_fit, res.n_test, res.errors) == (2, 1, {})
+
+
+def test_cross_validate_leaves_a_refused_fold_out(monkeypatch: pytest.MonkeyPatch) -> None:
+    """12 flights, first half 6, 3 folds of 2 test flights each (cuts 0, 2, 4, 6); a split
+    whose test flights include flight 3 is refused: fold 1 adds nothing, the others 4
+    fitted and 2 tested flights each. Every fold refused: ``fit_error`` names them all."""
+    flights = [ObservedTrajectory(torch.tensor([float(i)]), torch.zeros(1, 3)) for i in range(12)]
+    monkeypatch.setattr(protocol, "recording_path", lambda name: name)
+    monkeypatch.setattr(protocol, "load_recordings", lambda path: flights)
+    bad = {3}
+
+    def split(name, train, test, kind, *, diagnose=False) -> FileResult:
+        ids = [int(tr.t[0]) for tr in test]
+        if bad & set(ids):
+            return FileResult(name, kind, len(train), len(test), fit_error=f"no {ids}")
+        res = FileResult(name, kind, len(train), len(test), errors={"e": [float(i) for i in ids]})
+        res.left_out = {"n": 1}
+        return res
+
+    monkeypatch.setattr(protocol, "run_split", split)
+    res = cross_validate("f", "spinless", 3)
+    assert (res.n_fit, res.n_test) == (8, 4)
+    assert res.errors == {"e": [0.0, 1.0, 4.0, 5.0]} and res.left_out == {"n": 2}
+    assert res.fold_errors == [(1, "no [2, 3]")] and res.fit_error is None
+    assert [f["fold"] for f in res.fitted["folds"]] == [0, 2]  # type: ignore[index, union-attr]
+    note = res.summary()["note"]
+    assert "fold(s) [1] of 3" in note and "other 2" in note  # type: ignore[operator]
+    bad.update(range(6))
+    res = cross_validate("f", "spinless", 3)
+    assert (res.n_fit, res.n_test, res.errors) == (0, 0, {})
+    assert res.fit_error == "fold 0: no [0, 1]; fold 1: no [2, 3]; fold 2: no [4, 5]"

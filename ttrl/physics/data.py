@@ -377,11 +377,14 @@ def regular_times(t: np.ndarray | torch.Tensor, period: float) -> np.ndarray:
     """Time stamps ``t [N]`` [s] put on a frame clock of ``period`` s: ``t0 + period * k``
     with ``k`` the frame numbers (:func:`_frame_index`) and ``t0`` the least-squares offset
     (the stamps' mean less ``period`` times the mean frame number), so the stamps' jitter is
-    gone and their mean is kept. Needs each gap to be within ~0.4 period of a whole number
-    of frames (stamp jitter below 0.2 period).
+    gone and their mean is kept. Each stamp is rounded on that clock, not gap by gap: needs
+    each stamp within about half a frame of the fitted clock, so ``period`` accurate to a
+    fraction of a frame over the span (:func:`_frame_index`).
 
     Raises:
-        ValueError: naming ``t`` (not 1-D, not increasing) or ``period`` (not > 0).
+        ValueError: naming ``t`` (not 1-D, not increasing, two stamps left in one frame, or
+            a stamp over 3/4 of a frame off the fitted clock: they do not fit it) or
+            ``period`` (not > 0).
     """
     period = check_positive("period", period)
     a = np.asarray(t, dtype=np.float64)
@@ -391,7 +394,13 @@ def regular_times(t: np.ndarray | torch.Tensor, period: float) -> np.ndarray:
         raise ValueError("t: stamps must be strictly increasing")
     k = _frame_index(a, period)
     out = float(np.mean(a - period * k)) + period * k
-    # A stamp 3/4 of a frame off its frame: the stamps do not fit this clock.
-    if len(a) > 1 and (not (np.diff(k) > 0).all() or np.abs(a - out).max() > 0.75 * period):
+    if len(a) > 1 and not (np.diff(k) > 0).all():
         raise ValueError(f"t: two stamps fall in one frame of period {period} s")
+    off = np.abs(a - out) / period
+    if len(a) > 1 and off.max() > 0.75:
+        i = int(np.argmax(off))
+        raise ValueError(
+            f"t: stamp {i} is {off[i]:.2f} frames off the clock of period {period} s fitted"
+            " to the stamps (over 0.75): they do not fit a clock of that period"
+        )
     return out

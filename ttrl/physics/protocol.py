@@ -82,6 +82,10 @@ class FileResult:
     fitted: dict[str, object] = field(default_factory=dict)
     fit_error: str | None = None
     diagnostics: dict[str, list] = field(default_factory=dict)
+    # cross_validate: the folds whose fit was refused (fold index, message); the numbers
+    # above are from the other folds.
+    fold_errors: list[tuple[int, str]] = field(default_factory=list)
+    folds: int = 0
 
     def summary(self) -> dict[str, object]:
         out: dict[str, object] = {"file": self.name, "model": self.model}
@@ -100,6 +104,12 @@ class FileResult:
         out["left_out"] = self.left_out
         if self.fit_error:
             out["fit_error"] = self.fit_error
+        if self.fold_errors:
+            out["fold_errors"] = [list(e) for e in self.fold_errors]
+            out["note"] = (
+                f"fit refused in fold(s) {[f for f, _ in self.fold_errors]} of {self.folds}:"
+                f" the numbers are from the other {self.folds - len(self.fold_errors)}"
+            )
         return out
 
 
@@ -217,7 +227,11 @@ def cross_validate(
     """The protocol inside the FIRST half of recording ``name`` only (the half the held-out
     run fits on): its flights in h5 key order are cut into ``folds`` contiguous parts, each
     is tested with the model fitted on the others, and the errors are pooled. Choices
-    (variants, estimator settings) are made on these numbers, never on the second half."""
+    (variants, estimator settings) are made on these numbers, never on the second half.
+
+    A fold whose fit is refused adds nothing (not to ``n_fit``/``n_test`` either) and is
+    listed in ``fold_errors`` (index from 0, message); when every fold is refused,
+    ``fit_error`` joins their messages."""
     if model_kind not in VARIANTS:
         raise ValueError(f"model_kind: expected one of {MODELS}, got {model_kind!r}")
     folds = check_positive_int("folds", folds)
@@ -226,16 +240,15 @@ def cross_validate(
     if not 2 <= folds <= len(first):
         raise ValueError(f"folds: expected 2..{len(first)}, got {folds}")
     cuts = np.linspace(0, len(first), folds + 1).round().astype(int)
-    pooled: FileResult | None = None
-    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+    pooled = FileResult(name, f"{model_kind} (cv {folds} folds, first half)", 0, 0, folds=folds)
+    pooled.fitted = {"folds": []}
+    for i, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True)):
         part = run_split(name, first[:a] + first[b:], first[a:b], model_kind, diagnose=diagnose)
-        if pooled is None:
-            pooled = part
-            pooled.fitted = {"folds": [part.fitted]}
+        if part.fit_error is not None:  # this fold has no numbers: leave it out, say so
+            pooled.fold_errors.append((i, part.fit_error))
             continue
         pooled.n_fit += part.n_fit
         pooled.n_test += part.n_test
-        pooled.fit_error = pooled.fit_error or part.fit_error
         for key, e in part.errors.items():
             pooled.errors.setdefault(key, []).extend(e)
         pooled.bounce_time_error += part.bounce_time_error
@@ -243,9 +256,9 @@ def cross_validate(
             pooled.diagnostics.setdefault(key, []).extend(d)
         for key, n in part.left_out.items():
             pooled.left_out[key] = pooled.left_out.get(key, 0) + n
-        pooled.fitted["folds"].append(part.fitted)  # type: ignore[union-attr]
-    assert pooled is not None
-    pooled.model = f"{model_kind} (cv {folds} folds, first half)"
+        pooled.fitted["folds"].append({"fold": i} | part.fitted)  # type: ignore[union-attr]
+    if len(pooled.fold_errors) == folds:
+        pooled.fit_error = "; ".join(f"fold {i}: {e}" for i, e in pooled.fold_errors)
     return pooled
 
 
@@ -267,17 +280,20 @@ def run_split(
     reference's ("state_30ms": the estimate's error carried to there), and the 7-sample
     prediction against the recording just before the bounce ("pre_bounce")."""
     spec = VARIANTS[model_kind]
-    period = camera_period(train_raw) if spec.clock else None
-    try:
+    no_bounce: dict[str, int] = {}  # training flights a pre-bounce fit left out
+    try:  # refusals (no stamps for the clock, too few bounces to place the table): say so
+        period = camera_period(train_raw) if spec.clock else None
         frame = fit_frame(train_raw)
         if spec.up == "flight":
-            frame = fit_frame(train_raw, up=flight_up(train_raw, frame, period))
-    except ValueError as err:  # too few bounces to place the table: say so
-        return FileResult(name, model_kind, len(train_raw), len(test_raw), fit_error=str(err))
+            up, no_bounce["up_fit_no_bounce"] = flight_up(train_raw, frame, period)
+            frame = fit_frame(train_raw, up=up)
+    except ValueError as err:
+        n_fit, n_test = len(train_raw), len(test_raw)
+        return FileResult(name, model_kind, n_fit, n_test, left_out=no_bounce, fit_error=str(err))
     train = [frame.trajectory(tr) for tr in train_raw]
     test = [frame.trajectory(tr) for tr in test_raw]
-    if spec.post_window is not None:
-        train = [_until(tr, spec.post_window) for tr in train]
+    if spec.post_window is not None:  # a flight without a recorded bounce: all of it
+        train = [_until(tr, spec.post_window) or tr for tr in train]
     if period is not None:
         train = [ObservedTrajectory(_times(tr.t.numpy(), period), tr.pos) for tr in train]
     try:
@@ -285,7 +301,7 @@ def run_split(
             fit = fit_parameters(train, BallModel(lift=spec.lift), fit=spec.fit)
             spins = fit.states[:, 6:9]
             if spec.spin_prior == "pre_bounce":
-                pre = [_until(tr, -REF_BEFORE) for tr in train]
+                pre, no_bounce["spin_prior_no_bounce"] = _pre_bounce(train)
                 pre = [type(tr)(tr.t, apply_plane(tr.pos, fit.plane)) for tr in pre]
                 spins = fit_parameters(pre, fit.model, fit=()).states[:, 6:9]
             prior = (torch.as_tensor(spins.mean(0)), float(max(10.0, spins.std(0).max())))
@@ -295,8 +311,8 @@ def run_split(
             fit = fit_parameters(train, fit=spec.fit)
             prior = None
     except ValueError as err:  # the fit refuses (e.g. an energy-creating bounce): say so
-        res = FileResult(name, model_kind, len(train), len(test), fit_error=str(err))
-        return res
+        n_fit, n_test = len(train), len(test)
+        return FileResult(name, model_kind, n_fit, n_test, left_out=no_bounce, fit_error=str(err))
     model = fit.model
     s_prior = None
     if spec.state_prior:
@@ -317,7 +333,7 @@ def run_split(
         "camera_period_ms": None if period is None else 1000 * period,
     }
     res.errors = {f"{int(q * 1000)}ms_after_bounce": [] for q in QUERIES}
-    res.left_out = {"no_recorded_bounce": 0} | {k: 0 for k in res.errors}
+    res.left_out = {"no_recorded_bounce": 0} | {k: 0 for k in res.errors} | no_bounce
     for tr in test:
         t, p = tr.t.numpy(), tr.pos.numpy()
         b = find_bounce(t, p)
@@ -357,19 +373,25 @@ def run_split(
 
 def flight_up(
     trajectories: Sequence[ObservedTrajectory], frame: FrameTransform, period: float | None
-) -> np.ndarray:
+) -> tuple[np.ndarray, int]:
     """Gravity's up [3] in the recording's frame, from its flights before their bounces
-    (up to :data:`REF_BEFORE` before the recorded one): :func:`fit_parameters` with C_d and
-    the ``plane`` tilt fitted on the flights mapped by ``frame`` (their stamps on the frame
-    clock when ``period`` is given), the fitted tilt turned back into the data frame."""
-    pre = [_until(frame.trajectory(tr), -REF_BEFORE) for tr in trajectories]
+    (up to :data:`REF_BEFORE` before the recorded one, :func:`_pre_bounce`):
+    :func:`fit_parameters` with C_d and the ``plane`` tilt fitted on the flights mapped by
+    ``frame`` (their stamps on the frame clock when ``period`` is given), the fitted tilt
+    turned back into the data frame; and how many flights were left out for having no
+    recorded bounce.
+
+    Raises:
+        ValueError: naming ``trajectories`` when none has a recorded bounce.
+    """
+    pre, left_out = _pre_bounce([frame.trajectory(tr) for tr in trajectories])
     pre = [ObservedTrajectory(_times(tr.t.numpy(), period), tr.pos) for tr in pre]
     fit = fit_parameters(pre, fit=("drag", "plane"))
     # apply_plane's rotation R maps ours to gravity's frame: up there is R^T e_z.
     eye = torch.eye(3, dtype=torch.float64)
     rot = apply_plane(eye, (*fit.plane[:2], 0.0))  # rows: R e_i, i.e. R^T
     up_ours = rot[:, 2].numpy()
-    return frame.rot.numpy().T @ up_ours
+    return frame.rot.numpy().T @ up_ours, left_out
 
 
 def _times(t: np.ndarray, period: float | None) -> torch.Tensor:
@@ -377,14 +399,31 @@ def _times(t: np.ndarray, period: float | None) -> torch.Tensor:
     return torch.as_tensor(t if period is None else regular_times(t, period))
 
 
-def _until(tr: ObservedTrajectory, after: float) -> ObservedTrajectory:
-    """``tr`` up to ``after`` s past its recorded bounce (negative: before it; all of it
-    without one)."""
+def _until(tr: ObservedTrajectory, after: float) -> ObservedTrajectory | None:
+    """``tr`` up to ``after`` s past its recorded bounce (negative: before it); None without
+    one (the caller decides: all of it may hold post-bounce samples)."""
     b = find_bounce(tr.t.numpy(), tr.pos.numpy())
     if b is None:
-        return tr
+        return None
     keep = tr.t <= b.t + after
     return ObservedTrajectory(tr.t[keep], tr.pos[keep])
+
+
+def _pre_bounce(
+    trajectories: Sequence[ObservedTrajectory],
+) -> tuple[list[ObservedTrajectory], int]:
+    """The flights up to :data:`REF_BEFORE` before their recorded bounce, for the free-flight
+    fits; a flight without one (:func:`find_bounce` None: it may end at the table, or have
+    its bounce in a gap) is left out, as it might hold post-bounce samples; and that count.
+
+    Raises:
+        ValueError: naming ``trajectories`` when none has a recorded bounce.
+    """
+    cut = [_until(tr, -REF_BEFORE) for tr in trajectories]
+    kept = [tr for tr in cut if tr is not None]
+    if not kept:
+        raise ValueError("trajectories: no flight has a recorded bounce to fit before")
+    return kept, len(cut) - len(kept)
 
 
 REF_BEFORE = 0.015  # s: the reference state's samples end this long before the bounce
