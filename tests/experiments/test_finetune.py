@@ -83,6 +83,14 @@ def test_init_from_refuses_other_networks(parent: Path, tmp_path: Path) -> None:
         TD3Trainer(BanditProblem(TD3, obs_dim=5), SETTINGS, 0, tmp_path).init_from(
             load_checkpoint(parent)
         )
+    plain = dataclasses.replace(TD3, critic_norm=None)
+    with pytest.raises(CheckpointError, match="critic_norm = 'layer' differs"):
+        TD3Trainer(BanditProblem(plain), SETTINGS, 0, tmp_path).init_from(load_checkpoint(parent))
+    # A checkpoint written before critic_norm existed: plain MLP critics, read as None.
+    old = load_checkpoint(parent)
+    del old["td3"]["critic_norm"]
+    with pytest.raises(CheckpointError, match="critic_norm = None differs from this run's 'layer'"):
+        TD3Trainer(BanditProblem(TD3), SETTINGS, 0, tmp_path).init_from(old)
 
 
 def test_finetune_records_the_parent_and_resumes_exactly(parent: Path, tmp_path: Path) -> None:

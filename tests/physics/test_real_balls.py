@@ -55,10 +55,10 @@ def test_no_spin_file_with_the_paper_model() -> None:
 
 def test_no_spin_file_with_the_kept_physics_variant() -> None:
     """no_spin_robot_simple, ``spinless_up_win_clock`` (the stamps on the 180 Hz frame clock,
-    the recording's up from its free flights, fit up to 0.12 s past the bounce): the run
-    reproduces the recorded numbers (the code is deterministic; 0.5 mm for BLAS round-off),
-    the recorded median meets the issue's target (< 20 mm), and the bounce time is within
-    3 ms (the paper's model: 6.3 ms)."""
+    the recording's up from its free flights, fit up to 0.12 s past the bounce): the run's
+    median meets the issue's target (< 20 mm) and is the README's, it reproduces the
+    recorded numbers (the code is deterministic; 0.5 mm for BLAS round-off), and the bounce
+    time is within 3 ms (the paper's model: 6.3 ms)."""
     res = run_file("no_spin_robot_simple", "spinless_up_win_clock")
     want = _recorded("spinless_up_win_clock", "no_spin_robot_simple")
     s = res.summary()
@@ -66,9 +66,11 @@ def test_no_spin_file_with_the_kept_physics_variant() -> None:
         assert s[key]["n"] == want[key]["n"] == 24
         assert s[key]["median_mm"] == pytest.approx(want[key]["median_mm"], abs=0.5)
         assert s[key]["p90_mm"] == pytest.approx(want[key]["p90_mm"], abs=0.5)
-    # The README's claim is the recorded run's (19.9 mm: 0.1 under the target, within
-    # what 24 test flights resolve); this run must agree with it to 0.5 mm.
-    assert want["30ms_after_bounce"]["median_mm"] < 20.0
+    # The issue's target on this run's own numbers (19.95 mm measured: 0.05 under it,
+    # within what 24 test flights resolve), and the values the README states.
+    assert s["30ms_after_bounce"]["median_mm"] < 20.0
+    assert s["30ms_after_bounce"]["median_mm"] == pytest.approx(19.95, abs=0.5)
+    assert s["30ms_after_bounce"]["p90_mm"] == pytest.approx(31.3, abs=3.0)
     assert s["bounce_time"]["median_ms"] < 3.0
     # The clock: 180 Hz; the up fit found C_d near the pre-bounce fit's 0.115, not 0.087.
     assert res.fitted["camera_period_ms"] == pytest.approx(1000 / 180, abs=2e-3)
@@ -77,14 +79,16 @@ def test_no_spin_file_with_the_kept_physics_variant() -> None:
 
 def test_spin_model_with_clock_and_pre_bounce_spin_prior() -> None:
     """``spin_clock_pre`` on both files: the recorded numbers again, topspin within the
-    issue's 35 mm."""
+    issue's 35 mm (this run's median, the last file of the loop)."""
     for name, n in (("no_spin_robot_simple", 24), ("mn5008_topspin", 4)):
         s = run_file(name, "spin_clock_pre").summary()
         want = _recorded("spin_clock_pre", name)
         assert s["30ms_after_bounce"]["n"] == want["30ms_after_bounce"]["n"] == n
         got, rec = s["30ms_after_bounce"]["median_mm"], want["30ms_after_bounce"]["median_mm"]
         assert got == pytest.approx(rec, abs=0.5)
-    assert rec < 35.0
+    # The issue's topspin target on this run's own median (23.7 mm measured, README).
+    assert got < 35.0
+    assert got == pytest.approx(23.7, abs=5.0)
 
 
 def test_cross_validation_stays_in_the_first_half() -> None:

@@ -168,8 +168,12 @@ def test_state_prior_on_scipy_drag_flights() -> None:
 def test_state_prior_names_bad_input() -> None:
     t = torch.linspace(0, 0.1, 7, dtype=torch.float64)[None]
     y = torch.zeros(1, 7, 3, dtype=torch.float64)
-    with pytest.raises(ValueError, match="state_prior"):
+    with pytest.raises(ValueError, match="state_prior: the covariance is not positive"):
         estimate_ball(t, y, BallModel(), state_prior=(torch.zeros(6), -torch.eye(6)))
+    skew = torch.eye(6, dtype=torch.float64)
+    skew[0, 3] = 50.0  # the lower triangle alone is the identity: cholesky would accept it
+    with pytest.raises(ValueError, match="state_prior: the covariance is not symmetric"):
+        estimate_ball(t, y, BallModel(), state_prior=(torch.zeros(6), skew))
     with pytest.raises(ValueError, match="state_prior"):
         estimate_ball(t, y, BallModel(), state_prior=(torch.zeros(5), torch.eye(6)))
     with pytest.raises(ValueError, match="state_prior"):

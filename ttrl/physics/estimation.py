@@ -197,9 +197,13 @@ def estimate_ball(
             ) from err
         p_mean = check_tensor("state_prior", p_mean)
         p_cov = check_tensor("state_prior", p_cov)
+        # cholesky reads only the lower triangle: an asymmetric matrix would pass unseen.
+        scale = p_cov.abs().amax(dim=(-2, -1), keepdim=True).clamp(min=1e-300)
+        if not torch.allclose(p_cov / scale, p_cov.mT / scale, rtol=0.0, atol=1e-9):
+            raise ValueError("state_prior: the covariance is not symmetric")
         prior_l, info = torch.linalg.cholesky_ex(p_cov)
         if bool((info != 0).any()):
-            raise ValueError("state_prior: the covariance is not symmetric positive definite")
+            raise ValueError("state_prior: the covariance is not positive definite")
     w_pos, w_spin = 1.0 / noise, 1.0 / spin_std
     eps = torch.tensor([1e-5] * 3 + [1e-4] * 3 + [1e-2] * 3, dtype=t.dtype)
 

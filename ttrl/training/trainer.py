@@ -307,11 +307,16 @@ class TD3Trainer:
         """
         self._check_fits(state, seed=False)
         theirs = state.get("td3") or {}
-        for key in ("hidden", "activation"):
+        # The keys that shape the networks' parameters. A checkpoint written before
+        # ``critic_norm`` existed (2026-12-21) has plain MLP critics: a missing key is None.
+        for key in ("hidden", "activation", "critic_norm"):
             want = asdict(self.cfg)[key]
             got = theirs.get(key)
             if (tuple(got) if isinstance(got, list | tuple) else got) != want:
-                raise CheckpointError(f"checkpoint td3.{key} = {got!r} differs from this run's")
+                raise CheckpointError(
+                    f"checkpoint td3.{key} = {got!r} differs from this run's {want!r} (set "
+                    f"++agent.td3.{key}=<the checkpoint's value> to continue from it)"
+                )
         groups = [
             [dict(lr=g["lr"], weight_decay=g["weight_decay"]) for g in o.param_groups]
             for o in (self.actor_opt, self.critic_opt)
