@@ -109,8 +109,10 @@ def _contact_only(problem, model, kept: list, laws: dict) -> dict:
         np.stack([r.rot for r in recs]),
     )  # fmt: skip
     sim = TorchSimulator(problem.arm, model, problem.env_config)
-    pos = torch.as_tensor(np.stack([r.pos for r in recs]))
-    t_hit = torch.as_tensor([r.time for r in recs], dtype=torch.float64)
+    # Flown on from where and when the outgoing velocity holds (engine: the end of the
+    # contact's last step).
+    pos = torch.as_tensor(np.stack([r.pos_out for r in recs]))
+    t_hit = torch.as_tensor([r.time_out for r in recs], dtype=torch.float64)
     eng = {"returned": np.asarray(eng_ret), "landing": np.stack(eng_land)}
     out: dict = {"contacts": len(recs)}
     for name, law in laws.items():
@@ -124,8 +126,29 @@ def _contact_only(problem, model, kept: list, laws: dict) -> dict:
     return out
 
 
+def _check(cfg: dict) -> None:
+    """The settings ``run`` needs, checked before any collection: ValueError naming the
+    field."""
+    for name in ("batches", "replay_batches"):
+        v = cfg.get(name)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ValueError(f"{name}: expected an int, got {v!r}")
+    if cfg["batches"] < 2:
+        raise ValueError(
+            f"batches: need at least 2 per agent (even ones fitted, odd held out), "
+            f"got {cfg['batches']}"
+        )
+    odd = cfg["batches"] // 2
+    if not 1 <= cfg["replay_batches"] <= odd:
+        raise ValueError(
+            f"replay_batches: expected 1 to {odd} (the held-out odd batches of "
+            f"batches={cfg['batches']}), got {cfg['replay_batches']}"
+        )
+
+
 def run(cfg: dict) -> dict:
     """Collect, fit, check (module docstring); returns the report."""
+    import math
     import time
 
     import numpy as np
@@ -139,9 +162,11 @@ def run(cfg: dict) -> dict:
         compare,
         fit_contact_law,
     )
+    from ttrl.physics import BallModel
     from ttrl.training.problem import TableTennisProblem, plain
     from ttrl.training.store import compose
 
+    _check(cfg)
     t0 = time.time()
     batch, seed = int(cfg["batch"]), int(cfg["seed"])
     fit_parts, held_parts, episodes = [], [], []
@@ -167,7 +192,7 @@ def run(cfg: dict) -> dict:
                 }
             )
 
-        c, rows_of = collect_contacts(env, policy, int(cfg["batches"]), seed + a_i, keep)
+        c, rows_of = collect_contacts(env, policy, cfg["batches"], seed + a_i, keep)
         # Fit on the even batches, check on the odd ones (contacts and episodes held out).
         start = 0
         for b, size in enumerate(r.size for r in rows_of):
@@ -175,13 +200,13 @@ def run(cfg: dict) -> dict:
                 part = c.index(slice(start, start + size))
                 (fit_parts if b % 2 == 0 else held_parts).append(part)
             start += size
-        held_eps = [k for k in kept if k["batch"] % 2 == 1][: int(cfg["replay_batches"])]
+        held_eps = [k for k in kept if k["batch"] % 2 == 1][: cfg["replay_batches"]]
         episodes.append((agent, seed + a_i, problem, held_eps))
         radius = base.arm.racket_radius
         truth = base.ball_model
         env.close()
     if not fit_parts or not held_parts:
-        raise ValueError("batches: need at least 2 per agent (even ones fitted, odd held out)")
+        raise ValueError("agents: hit no ball in the even (fitted) or odd (held-out) batches")
     fit_half, held = Contacts.cat(fit_parts), Contacts.cat(held_parts)
     contacts = Contacts.cat([fit_half, held])
     t_collect = time.time() - t0
@@ -195,12 +220,17 @@ def run(cfg: dict) -> dict:
             "pybullet_racket_friction": problem.env_config.pybullet.racket_friction,
             "restitution": abs(truth.k_racket[2]),
         },
-        "default_law": {"k_racket": list(truth.k_racket), "racket_friction": None},
+        "default_law": {  # racket_friction None: no cap (inf), as Fit.to_dict
+            "k_racket": list(truth.k_racket),
+            "racket_friction": (
+                truth.racket_friction if math.isfinite(truth.racket_friction) else None
+            ),
+        },
         "fits": {},
     }
-    rel_in, rel_out = contacts.relative()
+    rel_in, _ = contacts.relative()
     face = contacts.on_face(radius)
-    imp = np.linalg.norm((rel_out - rel_in)[:, :2], axis=-1) / np.abs((rel_out - rel_in)[:, 2])
+    imp = contacts.impulse_ratio()
     report["friction_needed_face"] = {
         "median": float(np.median(imp[face])),
         "p99": float(np.percentile(imp[face], 99)),
@@ -243,7 +273,7 @@ def run(cfg: dict) -> dict:
     wm = (mb.get("world_model") or {}).get("ball") or {}
     if "k_racket" in wm:
         k = [float(v) for v in wm["k_racket"]]
-        agent_law = ContactLaw(k[0], k[2], 0.0, use_spin=False)
+        agent_law = ContactLaw.of(BallModel(k_racket=tuple(k)), use_spin=False)
         report["agent_racket_model"] = {
             "k_racket": k,
             "held_out": {"all": compare(agent_law, held), "face": compare(agent_law, held_face)},

@@ -169,6 +169,28 @@ def test_bad_inputs_name_the_argument() -> None:
         collect_contacts(torch_env, lambda td: td, 1, seed=0)
 
 
+def test_spinless_law_of_a_model_has_no_cap_and_the_impulse_ratio_is_mu() -> None:
+    """A spinless ball in the torch backend bounces by eq. (2) whatever racket_friction is:
+    ContactLaw.of(..., use_spin=False) drops the cap, though these contacts would reach it;
+    with the cap, sliding contacts' tangential over normal impulse is mu itself."""
+    vel_in, racket_vel, rot, _, _ = _inputs(200, seed=4)
+    zero = np.zeros_like(vel_in)
+    k_t, k_n, mu = 0.6, -0.78, 0.1
+    model = BallModel(k_racket=(k_t, k_t, k_n), racket_friction=mu)
+    spinless = ContactLaw.of(model, use_spin=False)
+    assert spinless.friction_inv == 0.0 and math.isinf(spinless.racket_friction)
+    eq2 = _eq2_by_hand(vel_in, racket_vel, rot, (k_t, k_t, k_n))
+    assert (
+        np.abs(spinless.predict(Contacts(vel_in, zero, zero, racket_vel, rot)) - eq2).max() < 1e-9
+    )
+    assert ContactLaw.of(model).racket_friction == pytest.approx(mu)
+    capped = _coulomb_by_hand(vel_in, racket_vel, rot, zero, k_t, k_n, mu)
+    ratio = Contacts(vel_in, capped, zero, racket_vel, rot).impulse_ratio()
+    slides = np.linalg.norm(eq2 - capped, axis=-1) > 1e-9  # the cap binds
+    assert 0 < slides.sum() < len(slides)
+    assert np.allclose(ratio[slides], mu) and (ratio[~slides] <= mu + 1e-12).all()
+
+
 def _throw(arm, offsets):
     cfg = EnvConfig()
     model = cfg.ball_model()
@@ -199,6 +221,7 @@ def test_engine_contact_is_the_friction_law(arm, resting) -> None:
         sim.close()
     mu, e = cfg.pybullet.racket_friction * 1.0, 0.78
     for i, rec in enumerate(recs):
+        assert rec.time_out == pytest.approx(rec.time + (rec.steps - 1) * sim.dt)
         assert np.allclose(rec.racket_vel, 0.0, atol=1e-9)
         n = rec.rot[:, 2]
         vn = float(rec.vel_in @ n)

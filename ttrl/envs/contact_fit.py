@@ -123,6 +123,14 @@ class Contacts:
         rel_out = np.einsum("mij,mj->mi", rt, self.vel_out - self.racket_vel)
         return rel_in, rel_out
 
+    def impulse_ratio(self) -> np.ndarray:
+        """``[M]`` tangential over normal impulse, ``|dv_t| / |dv_n|`` of the relative
+        velocity in the racket frame: the least Coulomb friction each contact needs (a
+        contact at the cap has exactly ``mu``)."""
+        rel_in, rel_out = self.relative()
+        d = rel_out - rel_in
+        return np.linalg.norm(d[:, :2], axis=-1) / np.maximum(np.abs(d[:, 2]), 1e-12)
+
 
 @dataclass(frozen=True)
 class ContactLaw:
@@ -175,11 +183,16 @@ class ContactLaw:
 
     @classmethod
     def of(cls, model: BallModel, use_spin: bool = True) -> ContactLaw:
-        """The law of ``model`` (``k_racket`` with equal tangentials, ``racket_friction``)."""
+        """The law the torch backend applies with ``model`` (``k_racket`` with equal
+        tangentials): to a spinning ball (``use_spin``) the friction contact with
+        ``racket_friction``; to a spinless one (``use_spin=False``) eq. (2), no Coulomb cap,
+        whatever ``racket_friction`` is (the torch backend's spinless balls never meet it)."""
+        if not isinstance(model, BallModel):
+            raise ValueError(f"model: expected a BallModel, got {type(model).__name__}")
         kx, ky, kz = model.k_racket
         if kx != ky:
             raise ValueError(f"model: k_racket's tangentials differ ({kx} != {ky})")
-        return cls(kx, kz, model.friction_inv("racket"), use_spin)
+        return cls(kx, kz, model.friction_inv("racket") if use_spin else 0.0, use_spin)
 
     def predict(self, contacts: Contacts, model: BallModel | None = None) -> np.ndarray:
         """Outgoing ball velocities ``[M, 3]`` [m/s] of ``contacts`` by this law (``model``:
@@ -298,8 +311,7 @@ def fit_contact_law(
         # The cap is flat where no contact reaches it (zero gradient), so several starts:
         # the given one and caps at quantiles of the measured tangential-over-normal
         # impulse (a capped contact's is mu itself), keeping the lowest cost.
-        d = rel_out - rel_in
-        ratio = np.linalg.norm(d[:, :2], axis=-1) / np.maximum(np.abs(d[:, 2]), 1e-12)
+        ratio = contacts.impulse_ratio()
         cands = [start.friction_inv] + [
             1.0 / max(float(np.quantile(ratio, q)), 1e-3) for q in (0.5, 0.8, 0.95, 1.0)
         ]

@@ -74,13 +74,17 @@ class RacketContact:
     ``analytic`` mode: the state at the interpolated contact instant and eq. (2)'s response.
     ``engine`` mode: the step boundaries around PyBullet's response, ``dt`` apart (the
     flight inside the step changes the velocity by at most ``(g + C_d |v|^2) dt``, 0.04 m/s
-    at 15 m/s and 1 ms); ``vel_out``/``spin_out`` are taken at the end of the last step with
-    a racket contact point (``steps`` of them), ``centre``/``rot``/``racket_vel``/
-    ``racket_ang_vel`` are the racket's as the solver saw it at the start of the first step.
+    at 15 m/s and 1 ms); ``time``/``pos`` are the end of the first step with a racket
+    contact point, ``time_out``/``pos_out``/``vel_out``/``spin_out`` the end of the last one
+    (``steps`` of them, so ``time_out = time + (steps - 1) dt``), ``centre``/``rot``/
+    ``racket_vel``/``racket_ang_vel`` are the racket's as the solver saw it at the start of
+    the first step. The ball flies on from ``(pos_out, vel_out)`` at ``time_out``.
 
     Attributes:
         time: contact instant since the launch [s] (engine: the end of the first step).
-        pos: ball centre at the contact [m].
+        pos: ball centre at the contact [m] (engine: at ``time``; where it met the racket).
+        time_out, pos_out: when and where ``vel_out`` holds [s], [m] (analytic: ``time``,
+            ``pos``; engine: the end of the last step with a racket contact point).
         vel_in, vel_out: ball velocity before and after [m/s].
         spin_in, spin_out: ball angular velocity before and after [rad/s] (the engine's
             own spin; analytic mode: the carried spin, zeros for a spinless ball).
@@ -100,6 +104,8 @@ class RacketContact:
     rot: np.ndarray
     racket_vel: np.ndarray
     racket_ang_vel: np.ndarray
+    time_out: float
+    pos_out: np.ndarray
     steps: int = 1
 
 
@@ -735,7 +741,7 @@ class PyBulletSimulator:
                     elif body == self.net and res.hit:
                         res.net_hit = True
                 if touching and racket_open and not first:  # the contact goes on
-                    self._engine_contact_goes_on(res, vel, spin if spinning else None)
+                    self._engine_contact_goes_on(res, t, pos, vel, spin if spinning else None)
                 racket_open = touching and (first or racket_open)
                 if res.net_hit:
                     self._net(res, pos, t, net_top)
@@ -867,6 +873,8 @@ class PyBulletSimulator:
             rot=rot,
             racket_vel=v_point,
             racket_ang_vel=w,
+            time_out=t_c,
+            pos_out=p_c,
         )
         return tuple(new_pos.tolist()), tuple(out.tolist()), spin_out
 
@@ -895,16 +903,20 @@ class PyBulletSimulator:
             rot=rot,
             racket_vel=v_lin + np.cross(w, self._contact_point(p, centre, rot) - centre),
             racket_ang_vel=w,
+            time_out=t,
+            pos_out=p,
         )
 
-    def _engine_contact_goes_on(self, res: _Result, vel, spin) -> None:
+    def _engine_contact_goes_on(self, res: _Result, t: float, pos, vel, spin) -> None:
         """A racket contact point in the step after the first one: the response is the
-        state after this step."""
+        state after this step (time ``t``, ball ``pos``, ``vel``, ``spin``)."""
         c = res.contact
         assert c is not None
         w = spin if spin is not None else self._get_vel()[1]
         res.contact = replace(
             c,
+            time_out=t,
+            pos_out=np.asarray(pos, dtype=np.float64),
             vel_out=np.asarray(vel, dtype=np.float64),
             spin_out=np.asarray(w, dtype=np.float64),
             steps=c.steps + 1,
