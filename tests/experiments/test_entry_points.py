@@ -1,4 +1,8 @@
-"""Smoke runs of every agent through the Hydra entry points, and their bad-input exits."""
+"""Smoke runs of every agent through the Hydra entry points, and their bad-input exits.
+
+The real ``python experiments/train.py`` / ``evaluate.py`` processes are the shared
+training run (conftest.py) and the evaluation of its checkpoint; the bad commands run the
+same scripts in this process (``run_in_process``: same argv, exit code and stderr)."""
 
 from __future__ import annotations
 
@@ -8,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _entry import ROOT, SMOKE, run_entry
+from _entry import ROOT, SMOKE, run_entry, run_in_process
 from hydra import compose, initialize_config_dir
 
 from ttrl.training.checkpoint import CheckpointError, load_checkpoint
@@ -139,12 +143,12 @@ def test_evaluate_checkpoint_writes_beside_the_training_results(
 
 def test_evaluate_mismatched_and_corrupt_checkpoints(trained_run: Path, tmp_path: Path) -> None:
     line = _one_error_line(
-        run_entry("evaluate", [f"checkpoint={trained_run}", "agent=pure_rl"], tmp_path)
+        run_in_process("evaluate", [f"checkpoint={trained_run}", "agent=pure_rl"], tmp_path)
     )
     assert "hybrid_rl" in line and "pure_rl" in line
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint at all")
-    line = _one_error_line(run_entry("evaluate", [f"checkpoint={bad}"], tmp_path))
+    line = _one_error_line(run_in_process("evaluate", [f"checkpoint={bad}"], tmp_path))
     assert "corrupt" in line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.pt"]
     truncated = tmp_path / "truncated.pt"
@@ -159,23 +163,27 @@ def test_evaluate_mismatched_and_corrupt_checkpoints(trained_run: Path, tmp_path
 
 
 def test_bad_commands_exit_with_one_line(tmp_path: Path) -> None:
-    line = _one_error_line(run_entry("train", ["agent=nope"], tmp_path))
+    line = _one_error_line(run_in_process("train", ["agent=nope"], tmp_path))
     assert "unknown agent 'nope'" in line and "hybrid_rl" in line
-    _one_error_line(run_entry("evaluate", ["agent=nope"], tmp_path))
-    assert "not found" in _one_error_line(run_entry("evaluate", ["checkpoint=missing"], tmp_path))
-    assert "not found" in _one_error_line(run_entry("train", ["resume=missing_dir"], tmp_path))
+    _one_error_line(run_in_process("evaluate", ["agent=nope"], tmp_path))
+    assert "not found" in _one_error_line(
+        run_in_process("evaluate", ["checkpoint=missing"], tmp_path)
+    )
+    assert "not found" in _one_error_line(run_in_process("train", ["resume=missing_dir"], tmp_path))
     assert "needs checkpoint" in _one_error_line(
-        run_entry("evaluate", ["agent=hybrid_rl"], tmp_path)
+        run_in_process("evaluate", ["agent=hybrid_rl"], tmp_path)
     )
     assert "train.episodes" in _one_error_line(
-        run_entry("train", ["train.episodes=45", "train.env_batch=10"], tmp_path)
+        run_in_process("train", ["train.episodes=45", "train.env_batch=10"], tmp_path)
     )
-    assert "threads" in _one_error_line(run_entry("evaluate", ["threads=0"], tmp_path))
+    assert "threads" in _one_error_line(run_in_process("evaluate", ["threads=0"], tmp_path))
     assert list(tmp_path.iterdir()) == []  # nothing half-written, not even Hydra's run dir
 
 
 def test_resume_refuses_config_changes(trained_run: Path, tmp_path: Path) -> None:
-    line = _one_error_line(run_entry("train", [f"resume={trained_run}", "agent=pure_rl"], tmp_path))
+    line = _one_error_line(
+        run_in_process("train", [f"resume={trained_run}", "agent=pure_rl"], tmp_path)
+    )
     assert "agent" in line and "checkpoint" in line
 
 

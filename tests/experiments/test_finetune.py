@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from _entry import run_entry
+from _entry import run_entry, run_in_process
 
 from ttrl.training.checkpoint import CheckpointError, load_checkpoint
 from ttrl.training.evaluation import longest_run
@@ -166,10 +166,11 @@ def test_finetune_command_writes_its_run(trained_run: Path, tmp_path: Path) -> N
     acc = EventAccumulator(str(run / "tensorboard"), size_guidance={"tensors": 0})
     acc.Reload()
     assert "parent/text_summary" in acc.Tags()["tensors"]
-    # A training run is no fine-tune to resume; a missing parent is one error line.
-    bad = run_entry("finetune", [f"resume={trained_run}"], tmp_path)
+    # A training run is no fine-tune to resume; a missing parent is one error line (the
+    # same script, in this process).
+    bad = run_in_process("finetune", [f"resume={trained_run}"], tmp_path)
     assert bad.returncode == 2 and "not a fine-tune run" in bad.stderr
-    bad = run_entry("finetune", ["checkpoint=nowhere", "env=perturbed"], tmp_path)
+    bad = run_in_process("finetune", ["checkpoint=nowhere", "env=perturbed"], tmp_path)
     assert bad.returncode == 2 and "checkpoint not found: nowhere" in bad.stderr
 
 

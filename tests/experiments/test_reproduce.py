@@ -9,7 +9,7 @@ import json
 from pathlib import Path
 
 import pytest
-from _entry import run_entry
+from _entry import run_entry, run_in_process
 
 from ttrl.training.aggregate import code_version
 
@@ -92,7 +92,7 @@ def test_table3_through_submitit_local(tmp_path: Path) -> None:
     """hydra/launcher=submitit_local: the Slurm launcher's submission and result path,
     one evaluation-only row."""
     args = [*TINY, "seed=3", "+experiment@_global_=model_based", "hydra/launcher=submitit_local"]
-    proc = run_entry("reproduce", args, tmp_path, timeout=600)
+    proc = run_in_process("reproduce", args, tmp_path)  # its own process: the test above
     assert proc.returncode == 0, proc.stderr[-3000:]
     table = _csv(tmp_path / "sweep" / "table3.csv")
     assert table["model_based"]["seeds"] == "3" and table["hybrid_rl_300"]["n_seeds"] == "0"
@@ -100,9 +100,10 @@ def test_table3_through_submitit_local(tmp_path: Path) -> None:
 
 
 def test_reproduce_bad_commands(tmp_path: Path) -> None:
-    proc = run_entry("reproduce", [], tmp_path)
+    # The scripts' own processes run in test_table3_pipeline_tiny; these, in this one.
+    proc = run_in_process("reproduce", [], tmp_path)
     assert proc.returncode == 2 and "+experiment=table3" in proc.stderr
-    proc = run_entry("aggregate", [str(tmp_path / "nothing")], tmp_path)
+    proc = run_in_process("aggregate", [str(tmp_path / "nothing")], tmp_path)
     assert proc.returncode == 2 and "not found" in proc.stderr
     assert list(tmp_path.iterdir()) == []
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _entry import EXPERIMENTS, SMOKE, run_entry
+from _entry import ENV, EXPERIMENTS, SMOKE, run_in_process
 
 from ttrl.training.checkpoint import load_checkpoint
 
@@ -30,10 +30,12 @@ ARGS = [
 def test_sigterm_checkpoints_and_resume_matches_uninterrupted(tmp_path: Path) -> None:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    full = run_entry("train", [*ARGS, "hydra.run.dir=full"], tmp_path)
+    # The uninterrupted run and the resume run experiments/train.py in this process; the
+    # run that is stopped is a process of its own (the signal goes to it).
+    full = run_in_process("train", [*ARGS, "hydra.run.dir=full"], tmp_path)
     assert full.returncode == 0, full.stderr[-2000:]
 
-    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    env = {**os.environ, **ENV}
     proc = subprocess.Popen(
         [sys.executable, str(EXPERIMENTS / "train.py"), *ARGS, "hydra.run.dir=killed"],
         cwd=tmp_path,
@@ -58,7 +60,7 @@ def test_sigterm_checkpoints_and_resume_matches_uninterrupted(tmp_path: Path) ->
     assert killed_at > 0 and f"SIGTERM: stopped at episode {killed_at}" in out
     assert "resume=" in out
 
-    resumed = run_entry("train", ["resume=killed", "train.episodes=100"], tmp_path)
+    resumed = run_in_process("train", ["resume=killed", "train.episodes=100"], tmp_path)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert "resuming" in resumed.stdout and f"episode {killed_at}" in resumed.stdout
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _entry import ROOT, SMOKE, run_entry
+from _entry import ROOT, SMOKE, run_in_process
 from hydra import compose, initialize_config_dir
 
 from ttrl.training.checkpoint import load_checkpoint
@@ -26,7 +26,8 @@ def _compose(name: str, overrides: list[str]):
 
 def test_train_entry_point_takes_robot_velocity_scale(tmp_path: Path) -> None:
     args = [*SMOKE, "train.episodes=20", "train.eval_episodes=10", "robot.velocity_scale=0.8"]
-    proc = run_entry("train", [*args, "hydra.run.dir=run"], tmp_path)
+    # experiments/train.py in this process (its own process: the conftest's trained_run)
+    proc = run_in_process("train", [*args, "hydra.run.dir=run"], tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     state = load_checkpoint(tmp_path / "run")
     robot = state["config"]["robot"]

@@ -1,13 +1,14 @@
 """Tiny-budget runs of experiments/reproduce.py +experiment=table4_sim and +experiment=fig6:
 every kind of job (train, evaluate a nominal agent in another world, fine-tune it) and the
-table / figure they make, with the nominal agent trained by the fallback (20 balls)."""
+table / figure they make, with the nominal agent trained by the fallback (20 balls). The
+script runs in this process (its own process: tests/experiments/test_reproduce.py)."""
 
 from __future__ import annotations
 
 import csv
 from pathlib import Path
 
-from _entry import run_entry
+from _entry import run_in_process
 
 # The nominal parent trained in the sweep itself: 20 balls of a small TD3.
 NOMINAL = [
@@ -33,7 +34,7 @@ def test_table4_sim_tiny(tmp_path: Path) -> None:
         "train.episodes=20",  # the from-scratch row's budget
         "hydra.sweep.dir=sw",
     ]
-    proc = run_entry("reproduce", args, tmp_path, timeout=600)
+    proc = run_in_process("reproduce", args, tmp_path)
     sw = tmp_path / "sw"
     table = (sw / "table4_sim.md").read_text()
     # The two rows not run are listed without values; the command exits 0 (no run failed).
@@ -68,7 +69,7 @@ def test_fig6_tiny(tmp_path: Path) -> None:
         "robot.velocity_scale=1.0,0.5",
         "hydra.sweep.dir=sw",
     ]
-    proc = run_entry("reproduce", args, tmp_path, timeout=600)
+    proc = run_in_process("reproduce", args, tmp_path)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
     sw = tmp_path / "sw"
     assert (sw / "fig6.png").stat().st_size > 10_000

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from _inprocess import run_in_process
 
 import ttrl.training.trainer as trainer_module
 from robot.episode_log import EpisodeLog
@@ -135,7 +136,8 @@ def test_kill_9_then_resume_loses_and_doubles_nothing(tmp_path: Path, parent: Pa
     proc.wait()
     killed_at = len(EpisodeLog(log))  # (a line torn by the kill would be dropped here)
     assert 4 <= killed_at < n
-    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    # The resume: the same command, run in this process (the killed run was the real one).
+    done = run_in_process("robot.finetune", cmd[3:], ROOT)
     assert done.returncode == 0, done.stderr[-2000:]
     recs = _log(run)
     assert [r["index"] for r in recs] == list(range(n))  # nothing lost, nothing twice
