@@ -106,6 +106,18 @@ class Episode:
     target: torch.Tensor
     q_init: torch.Tensor
 
+    def index(self, rows: torch.Tensor | slice) -> Episode:
+        """The episodes of ``rows`` (a slice or an int64 index ``[M]``, which may repeat rows:
+        ``arange(N).repeat_interleave(k)`` plays every ball ``k`` times, for
+        :meth:`TableTennisEnv.replay`)."""
+        obs = self.obs
+        return Episode(
+            launch=self.launch.index(rows),
+            obs=Observation(obs.times[rows], obs.pos[rows], obs.est_pos[rows], obs.est_vel[rows]),
+            target=self.target[rows],
+            q_init=self.q_init[rows],
+        )
+
     def merge(self, other: Episode, rows: torch.Tensor) -> Episode:
         """This episode batch with ``rows`` (bool ``[N]``) taken from ``other``."""
 
@@ -337,6 +349,35 @@ class TableTennisEnv(EnvBase):
             obs = observe(true_pos, times.to(dev), cfg.vision, gen)
         q_init = self.arm.home.to(dev).expand(n, -1).clone()
         return Episode(launch=launch, obs=obs, target=target.to(dev), q_init=q_init)
+
+    def replay(self, episode: Episode) -> TensorDictBase:
+        """Play ``episode`` (N rows: balls of an earlier ``reset``, e.g. :meth:`Episode.index`
+        of them to try several actions on the same ball) at the next ``step`` instead of new
+        balls: the same launches, observations, targets and start configurations. Returns
+        the observation as ``reset`` does; draws no random numbers (the env's generator, and
+        so its later balls, stay as they were)."""
+        if not isinstance(episode, Episode):
+            raise ValueError(f"episode: expected an Episode, got {type(episode).__name__}")
+        n = self.batch_size[0]
+        if episode.target.shape[0] != n:
+            raise ValueError(
+                f"episode: expected {n} rows (the env's batch size), got {episode.target.shape[0]}"
+            )
+        ep = Episode(
+            launch=episode.launch.to(self.device),
+            obs=Observation(
+                *(
+                    getattr(episode.obs, f).to(self.device)
+                    for f in ("times", "pos", "est_pos", "est_vel")
+                )
+            ),
+            target=episode.target.to(self.device),
+            q_init=episode.q_init.to(self.device),
+        )
+        self._episode = ep
+        out = self._observation(ep)
+        out.set("info", self._zero_info())
+        return out
 
     def _observation(self, ep: Episode) -> TensorDict:
         f32 = torch.float32
