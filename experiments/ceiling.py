@@ -516,12 +516,13 @@ def main() -> None:
         vel_range=args.vel_range,
         time_range=args.time_range,
     )
+    code = code_version()  # what runs: before any later edit of the tree
     t0 = time.perf_counter()
     a = run(args.balls, args.batch, args.seed, spec, args.repeats, args.chunk,
             args.oracle_seed, args.world)  # fmt: skip
     meta = dict(balls=args.balls, batch=args.batch, seed=args.seed, world=args.world,
                 k=spec.k, counts=spec.counts, spec=asdict(spec), repeats=args.repeats,
-                oracle_seed=args.oracle_seed, code=code_version(),
+                oracle_seed=args.oracle_seed, code=code,
                 wall_s=time.perf_counter() - t0)  # fmt: skip
     text = report(a, meta)
     print("\n" + text)
