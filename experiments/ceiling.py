@@ -19,7 +19,11 @@ by the model-based agent's sigma and ``mb_outcome``. Candidates per ball:
 - ``uniform``: uniform samples of Pure RL's action box (``conf/agent/pure_rl.yaml``, its own
   mapping with forced angle signs);
 - ``refined``: ``--refine`` rounds of ``--perturb`` more perturbations, each around the ball's
-  best action so far (the env's reward: hit, net, height, landing, distance).
+  best action so far (the env's reward: hit, net, height, landing, distance);
+- ``pure_box``, ``hybrid_box`` (with ``--box``): searches inside Pure RL's and the Hybrid's
+  action boxes through their own mappings (the Hybrid's around its own predicted hitting
+  point): ``--box`` uniform policy outputs, then ``--box-rounds`` rounds of ``--box``
+  perturbations around the best so far: what an agent confined to that box could return.
 
 The torch backend draws no random numbers in ``step``, so a returning action returns again;
 the best one per ball (returned, closest to the target) is replayed ``--repeats`` times in
@@ -50,7 +54,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from ttrl.agents import ModelBasedAgent, PureRLMapping
+from ttrl.agents import HybridRLMapping, ModelBasedAgent, PureRLMapping
 from ttrl.agents.model_based import OUTCOMES, _Options
 from ttrl.envs import TableTennisEnv
 from ttrl.envs.env import Episode
@@ -60,7 +64,9 @@ from ttrl.training.problem import TableTennisProblem
 from ttrl.training.stats import wilson_interval
 from ttrl.training.store import load_config
 
-SOURCES = ("model_based", "options", "perturbed", "uniform", "refined")
+# A learning agent's policy-output -> world-action mapping (its action box).
+BoxMapping = PureRLMapping | HybridRLMapping
+SOURCES = ("model_based", "options", "perturbed", "uniform", "refined", "pure_box", "hybrid_box")
 
 
 @dataclass(frozen=True)
@@ -73,6 +79,8 @@ class CandidateSpec:
     perturb: int = 64
     uniform: int = 16
     refine: int = 2
+    box: int = 0
+    box_rounds: int = 4
     robust: int = 16
     jitter_pos: float = 0.01
     jitter_rpy_deg: float = 1.0
@@ -84,7 +92,7 @@ class CandidateSpec:
     time_range: float = 0.10
 
     def __post_init__(self) -> None:
-        for name in ("hit_times", "perturb", "uniform", "refine", "robust"):
+        for name in ("hit_times", "perturb", "uniform", "refine", "box", "box_rounds", "robust"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
                 raise ValueError(f"{name}: expected an int >= 0, got {v!r}")
@@ -100,9 +108,10 @@ class CandidateSpec:
     def counts(self) -> dict[str, int]:
         """Candidates per ball of each source."""
         opts = self.hit_times * len(self.flight_times) * len(self.aims)
+        box = self.box * (1 + self.box_rounds)
         return dict(
             model_based=1, options=opts, perturbed=self.perturb, uniform=self.uniform,
-            refined=self.refine * self.perturb,
+            refined=self.refine * self.perturb, pure_box=box, hybrid_box=box,
         )  # fmt: skip
 
     @property
@@ -171,14 +180,53 @@ def perturbed_actions(
     return torch.minimum(torch.maximum(out, low), high)
 
 
+def box_actions(mapping: BoxMapping, obs: TensorDictBase, u: torch.Tensor) -> torch.Tensor:
+    """``[N, C, 10]`` world actions of a learning agent's policy outputs ``u [N, C, 10]`` in
+    [-1, 1] (its own mapping onto its action box) for the balls of ``obs`` (``N`` rows with
+    the keys the mapping reads: ``target``, the hybrid's ``pred_*``)."""
+    n, c = u.shape[:2]
+    keys = [k for k in ("target", "pred_hit_pos", "pred_hit_time") if k in obs.keys()]
+    td = TensorDict({k: obs[k].double().repeat_interleave(c, 0) for k in keys}, [n * c])
+    return mapping.action(u.reshape(n * c, 10), td).view(n, c, 10)
+
+
 def uniform_actions(
-    mapping: PureRLMapping, target: torch.Tensor, count: int, gen: torch.Generator
+    mapping: BoxMapping, obs: TensorDictBase, count: int, gen: torch.Generator
 ) -> torch.Tensor:
-    """``[N, U, 10]`` uniform samples of Pure RL's action box for the targets ``[N, 2]``."""
-    n = target.shape[0]
-    u = 2.0 * torch.rand(n * count, 10, generator=gen, dtype=torch.float64) - 1.0
-    td = TensorDict({"target": target.double().repeat_interleave(count, 0)}, [n * count])
-    return mapping.action(u, td).view(n, count, 10)
+    """``[N, U, 10]`` uniform samples of a learning agent's action box (:func:`box_actions`)."""
+    u = 2.0 * torch.rand(obs.batch_size[0], count, 10, generator=gen, dtype=torch.float64) - 1.0
+    return box_actions(mapping, obs, u)
+
+
+def box_search(
+    replayer: Replayer, ep: Episode, mapping: BoxMapping, obs: TensorDictBase, spec: CandidateSpec,
+    gen: torch.Generator,
+) -> tuple[torch.Tensor, dict[str, np.ndarray]]:  # fmt: skip
+    """A search inside a learning agent's action box: ``spec.box`` uniform policy outputs,
+    then ``spec.box_rounds`` rounds of ``spec.box`` perturbations (up to +-0.5 in policy
+    units, clipped to [-1, 1]) around each ball's best so far (the env's reward). Returns
+    the world actions ``[N, C, 10]`` and their outcomes (:meth:`Replayer.play`)."""
+    n, c = obs.batch_size[0], spec.box
+    rows = torch.arange(n).repeat_interleave(c)
+    u = 2.0 * torch.rand(n, c, 10, generator=gen, dtype=torch.float64) - 1.0
+    acts = box_actions(mapping, obs, u)
+    res = replayer.play(ep, rows, acts.reshape(-1, 10))
+    for _ in range(spec.box_rounds):
+        top = u[torch.arange(n), torch.as_tensor(res["reward"].reshape(n, -1).argmax(1))]
+        scale = torch.rand(n, c, 1, generator=gen, dtype=torch.float64)
+        step = 0.5 * scale * (2.0 * torch.rand(n, c, 10, generator=gen, dtype=torch.float64) - 1)
+        more_u = (top.unsqueeze(1) + step).clamp(-1.0, 1.0)
+        more = box_actions(mapping, obs, more_u)
+        got = replayer.play(ep, rows, more.reshape(-1, 10))
+        u, acts = torch.cat([u, more_u], 1), torch.cat([acts, more], 1)
+        res = _append(res, got, n)
+    return acts, res
+
+
+def _append(res: dict[str, np.ndarray], got: dict[str, np.ndarray], n: int) -> dict[str, Any]:
+    """Per-row outcomes of two candidate blocks of ``n`` balls, ball-major."""
+    both = {k: np.concatenate([res[k].reshape(n, -1), got[k].reshape(n, -1)], 1) for k in res}
+    return {k: v.reshape(-1) for k, v in both.items()}
 
 
 def _col(info: TensorDictBase, key: str, n: int) -> np.ndarray:
@@ -238,8 +286,7 @@ def _refine(
     top = cand[torch.arange(n), torch.as_tensor(res["reward"].reshape(n, -1).argmax(1))]
     more = perturbed_actions(top, spec, low, high, gen)
     got = replayer.play(ep, torch.arange(n).repeat_interleave(spec.perturb), more.reshape(-1, 10))
-    both = {k: np.concatenate([res[k].reshape(n, -1), got[k].reshape(n, -1)], 1) for k in res}
-    return torch.cat([cand, more], 1), {k: v.reshape(-1) for k, v in both.items()}
+    return torch.cat([cand, more], 1), _append(res, got, n)
 
 
 def _repeat(
@@ -269,7 +316,8 @@ def run(
     env_cfg["backend"] = "torch"
     problem = TableTennisProblem(load_config("agent", "model_based"), env_cfg)
     pure = TableTennisProblem(load_config("agent", "pure_rl"), env_cfg)
-    assert isinstance(pure.mapping, PureRLMapping)
+    hybrid = TableTennisProblem(load_config("agent", "hybrid_rl"), env_cfg)
+    assert pure.mapping is not None and hybrid.mapping is not None
     env = problem.make_env(min(batch, balls), seed, evaluation=True)
     base = env.base_env if hasattr(env, "base_env") else env
     agent = problem.make_model_based(env)
@@ -282,7 +330,8 @@ def run(
             "source_any", "best_source", "best_distance", "repeat_returned", "stage_any",
             "jitter_returned")  # fmt: skip
     out: dict[str, list[np.ndarray]] = {k: [] for k in keys}
-    k, k0 = spec.k, spec.k - spec.counts["refined"]
+    counts = spec.counts
+    k, k0 = spec.k, spec.k - counts["refined"] - counts["pure_box"] - counts["hybrid_box"]
     src = np.repeat(np.arange(len(SOURCES)), [spec.counts[s] for s in SOURCES])
     done, i = 0, 0
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -301,13 +350,20 @@ def run(
             if spec.perturb:
                 blocks.append(perturbed_actions(a_mb, spec, low, high, gen))
             if spec.uniform:
-                blocks.append(uniform_actions(pure.mapping, obs["target"], spec.uniform, gen))
+                blocks.append(uniform_actions(pure.mapping, obs, spec.uniform, gen))
             cand = torch.cat(blocks, 1)  # [take, K, 10]
             res = replayer.play(ep, torch.arange(take).repeat_interleave(k0), cand.reshape(-1, 10))
             stages = [res["returned"].reshape(take, k0).any(1)]
             for _ in range(spec.refine if spec.perturb else 0):
                 cand, res = _refine(replayer, ep, cand, res, spec, low, high, gen)
                 stages.append(res["returned"].reshape(take, -1).any(1))
+            if spec.box:  # inside Pure RL's and the Hybrid's action boxes (their own mappings)
+                # The hybrid's box is around its own predicted hitting point (pred_*: its
+                # HitPointTransform, the first of its env's transforms, with its world model).
+                pred = hybrid.wrap(base).transform[0](obs.clone())
+                for mapping, o in ((pure.mapping, obs), (hybrid.mapping, pred)):
+                    acts, got = box_search(replayer, ep, mapping, o, spec, gen)
+                    cand, res = torch.cat([cand, acts], 1), _append(res, got, take)
             ret = res["returned"].reshape(take, k)
             dist = np.where(ret, res["distance"].reshape(take, k), np.inf)
             best = dist.argmin(1)
@@ -491,6 +547,13 @@ def main() -> None:
     parser.add_argument("--time-range", type=float, default=CandidateSpec.time_range)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument(
+        "--box",
+        type=int,
+        default=CandidateSpec.box,
+        help="samples per round of the searches in Pure RL's / Hybrid's box",
+    )
+    parser.add_argument("--box-rounds", type=int, default=CandidateSpec.box_rounds)
+    parser.add_argument(
         "--robust",
         type=int,
         default=CandidateSpec.robust,
@@ -510,6 +573,8 @@ def main() -> None:
         perturb=args.perturb,
         uniform=args.uniform,
         refine=args.refine,
+        box=args.box,
+        box_rounds=args.box_rounds,
         robust=args.robust,
         pos_range=args.pos_range,
         rpy_range_deg=args.rpy_range_deg,

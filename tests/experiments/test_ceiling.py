@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 from _entry import EXPERIMENTS
+from tensordict import TensorDict
 
 from ttrl.training.evaluation import rollout_batches
 from ttrl.training.problem import TableTennisProblem
@@ -38,6 +39,25 @@ def test_hit_indices_spread_over_the_checked_samples() -> None:
     assert not bool(ok[1, idx[1]].any())
 
 
+def test_hybrid_box_actions_sit_on_each_balls_own_prediction() -> None:
+    """Policy outputs 0 and +-1 through the Hybrid's mapping: p_h at the ball's own predicted
+    hitting point and +-10 cm from it, T_h at its time +-50 ms (conf/agent/hybrid_rl.yaml's
+    box), each ball's samples in its own rows."""
+    ceiling = _script()
+    hybrid = TableTennisProblem(load_config("agent", "hybrid_rl"), load_config("env", "default"))
+    pred = torch.tensor([[-1.0, 0.2, 1.0], [-1.2, -0.3, 1.1]], dtype=torch.float64)
+    obs = TensorDict(
+        {"target": torch.zeros(2, 2), "pred_hit_pos": pred,
+         "pred_hit_time": torch.tensor([[0.5], [0.7]])}, [2],
+    )  # fmt: skip
+    u = torch.zeros(2, 3, 10, dtype=torch.float64)
+    u[:, 1], u[:, 2] = 1.0, -1.0
+    act = ceiling.box_actions(hybrid.mapping, obs, u)
+    for j, sign in enumerate((0.0, 1.0, -1.0)):
+        torch.testing.assert_close(act[:, j, :3], pred + sign * 0.10)
+        torch.testing.assert_close(act[:, j, 9], torch.tensor([0.5, 0.7]).double() + sign * 0.05)
+
+
 def test_model_based_only_oracle_is_the_agents_own_evaluation() -> None:
     ceiling = _script()
     torch.set_num_threads(1)
@@ -58,11 +78,11 @@ def test_script_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     out = tmp_path / "ceiling"
     args = ["--balls", "6", "--batch", "6", "--hit-times", "2", "--flight-times", "0.6",
             "--aims", "0,0;0,0.3", "--perturb", "3", "--uniform", "2", "--refine", "1",
-            "--out", str(out)]  # fmt: skip
+            "--box", "2", "--box-rounds", "1", "--out", str(out)]  # fmt: skip
     monkeypatch.setattr(sys, "argv", ["ceiling.py", *args])
     _script().main()
     rep = json.loads((out / "ceiling.json").read_text())
-    assert rep["meta"]["k"] == 1 + 2 * 2 + 3 + 2 + 3
+    assert rep["meta"]["k"] == 1 + 2 * 2 + 3 + 2 + 3 + 2 * 2 * 2
     assert (out / "ceiling.md").read_text().startswith("# How many balls")
     s = rep["summary"]
     balls = rep["per_ball"]
