@@ -23,7 +23,10 @@ by the model-based agent's sigma and ``mb_outcome``. Candidates per ball:
 - ``pure_box``, ``hybrid_box`` (with ``--box``): searches inside Pure RL's and the Hybrid's
   action boxes through their own mappings (the Hybrid's around its own predicted hitting
   point): ``--box`` uniform policy outputs, then ``--box-rounds`` rounds of ``--box``
-  perturbations around the best so far: what an agent confined to that box could return.
+  perturbations around the best so far: what an agent confined to that box could return;
+- ``deep`` (with ``--deep``): on the balls none of the above returns only, ``--deep`` rounds
+  of ``--deep-samples`` perturbations around the best so far, their ranges twice the
+  perturbations' at first and shrinking by 0.7 per round.
 
 The torch backend draws no random numbers in ``step``, so a returning action returns again;
 the best one per ball (returned, closest to the target) is replayed ``--repeats`` times in
@@ -66,7 +69,9 @@ from ttrl.training.store import load_config
 
 # A learning agent's policy-output -> world-action mapping (its action box).
 BoxMapping = PureRLMapping | HybridRLMapping
-SOURCES = ("model_based", "options", "perturbed", "uniform", "refined", "pure_box", "hybrid_box")
+SOURCES = (
+    "model_based", "options", "perturbed", "uniform", "refined", "pure_box", "hybrid_box", "deep",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -80,6 +85,10 @@ class CandidateSpec:
     uniform: int = 16
     refine: int = 2
     box: int = 0
+    deep: int = 0
+    deep_samples: int = 256
+    deep_scale: float = 2.0
+    deep_shrink: float = 0.7
     box_rounds: int = 4
     robust: int = 16
     jitter_pos: float = 0.01
@@ -92,13 +101,15 @@ class CandidateSpec:
     time_range: float = 0.10
 
     def __post_init__(self) -> None:
-        for name in ("hit_times", "perturb", "uniform", "refine", "box", "box_rounds", "robust"):
+        for name in ("hit_times", "perturb", "uniform", "refine", "box", "box_rounds", "robust",
+                     "deep", "deep_samples"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
                 raise ValueError(f"{name}: expected an int >= 0, got {v!r}")
         if self.hit_times and not (self.flight_times and self.aims):
             raise ValueError("flight_times, aims: at least one each when hit_times > 0")
         for name in ("pos_range", "rpy_range_deg", "vel_range", "time_range", "jitter_pos",
+                     "deep_scale", "deep_shrink",
                      "jitter_rpy_deg", "jitter_vel", "jitter_time"):  # fmt: skip
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -112,6 +123,7 @@ class CandidateSpec:
         return dict(
             model_based=1, options=opts, perturbed=self.perturb, uniform=self.uniform,
             refined=self.refine * self.perturb, pure_box=box, hybrid_box=box,
+            deep=0,  # only on the balls nothing else returns: deep * deep_samples each
         )  # fmt: skip
 
     @property
@@ -289,6 +301,25 @@ def _refine(
     return torch.cat([cand, more], 1), _append(res, got, n)
 
 
+def _deep(
+    replayer: Replayer, ep: Episode, cand: torch.Tensor, res: dict[str, np.ndarray],
+    spec: CandidateSpec, low: torch.Tensor, high: torch.Tensor, gen: torch.Generator,
+) -> tuple[torch.Tensor, dict[str, np.ndarray]]:  # fmt: skip
+    """``spec.deep`` refinement rounds of ``spec.deep_samples`` on some balls (``ep``, their
+    candidates so far ``cand [M, K, 10]`` and outcomes ``res``), the ranges ``deep_scale``
+    times the perturbations' and shrinking by ``deep_shrink`` per round. Returns only the new
+    candidates ``[M, D, 10]`` and their outcomes."""
+    k = cand.shape[1]
+    for r in range(spec.deep):
+        f = spec.deep_scale * spec.deep_shrink**r
+        wide = replace(spec, perturb=spec.deep_samples, pos_range=f * spec.pos_range,
+                       rpy_range_deg=f * spec.rpy_range_deg, vel_range=f * spec.vel_range,
+                       time_range=f * spec.time_range)  # fmt: skip
+        cand, res = _refine(replayer, ep, cand, res, wide, low, high, gen)
+    m = cand.shape[0]
+    return cand[:, k:], {key: v.reshape(m, -1)[:, k:].reshape(-1) for key, v in res.items()}
+
+
 def _repeat(
     problem: TableTennisProblem, chunk: int, ep: Episode, chosen: torch.Tensor, repeats: int
 ) -> np.ndarray:
@@ -367,18 +398,41 @@ def run(
             ret = res["returned"].reshape(take, k)
             dist = np.where(ret, res["distance"].reshape(take, k), np.inf)
             best = dist.argmin(1)
+            chosen = cand[torch.arange(take), torch.as_tensor(best)]
+            n_ret, any_hit = ret.sum(1), res["hit"].reshape(take, k).any(1)
+            best_src = np.where(ret.any(1), src[best], -1)
+            best_dist = dist[np.arange(take), best]
+            deep = np.zeros(take, dtype=bool)
+            lost = np.flatnonzero(~ret.any(1))
+            if spec.deep and lost.size:  # the balls nothing returned: a wider, narrowing search
+                got = _deep(replayer, ep.index(torch.as_tensor(lost)), cand[torch.as_tensor(lost)],
+                            {key: v.reshape(take, -1)[lost].reshape(-1) for key, v in res.items()},
+                            spec, low, high, gen)  # fmt: skip
+                d_acts, d_res = got
+                d_ret = d_res["returned"].reshape(lost.size, -1)
+                d_dist = np.where(d_ret, d_res["distance"].reshape(lost.size, -1), np.inf)
+                d_best = d_dist.argmin(1)
+                n_ret[lost] += d_ret.sum(1)
+                any_hit[lost] |= d_res["hit"].reshape(lost.size, -1).any(1)
+                deep[lost] = d_ret.any(1)
+                win = lost[d_ret.any(1)]
+                pick = d_best[d_ret.any(1)]
+                chosen[win] = d_acts[torch.as_tensor(np.flatnonzero(d_ret.any(1))),
+                                     torch.as_tensor(pick)]  # fmt: skip
+                best_src[win] = SOURCES.index("deep")
+                best_dist[win] = d_dist[d_ret.any(1), pick]
+            stages.append(ret.any(1) | deep)
             out["mb_returned"].append(_returned(played, take))
             out["mb_hit"].append(_col(played, "hit", take))
             out["mb_sigma"].append(_col(played, "sigma", take).astype(np.float64))
             out["mb_outcome"].append(td["mb_outcome"].reshape(-1)[:take].numpy())
-            out["n_returned"].append(ret.sum(1))
-            out["any_hit"].append(res["hit"].reshape(take, k).any(1))
-            out["source_any"].append(np.stack([ret[:, src == j].any(1)
-                                               for j in range(len(SOURCES))], 1))  # fmt: skip
-            out["best_source"].append(np.where(ret.any(1), src[best], -1))
-            out["best_distance"].append(dist[np.arange(take), best])
-            chosen = cand[torch.arange(take), torch.as_tensor(best)]
-            found = ret.any(1)
+            out["n_returned"].append(n_ret)
+            out["any_hit"].append(any_hit)
+            alone = [ret[:, src == j].any(1) for j in range(len(SOURCES) - 1)]
+            out["source_any"].append(np.stack([*alone, deep], 1))
+            out["best_source"].append(best_src)
+            out["best_distance"].append(best_dist)
+            found = n_ret > 0
             out["stage_any"].append(np.stack(stages, 1))
             out["repeat_returned"].append(_repeat(problem, chunk, ep, chosen, repeats) & found)
             # The best action jittered: does it return only on a knife edge?
@@ -508,7 +562,8 @@ def report(a: dict[str, np.ndarray], meta: dict[str, Any]) -> str:
         f"half of {j['robust']} copies jittered by up to +-{100 * j['jitter_pos']:g} cm, "
         f"+-{j['jitter_rpy_deg']:g} deg, +-{j['jitter_vel']:g} m/s, "
         f"+-{1000 * j['jitter_time']:g} ms.)\n\nCeiling after the first stage, then after "
-        f"each refinement round [%]: {stages}. Ceiling of each source alone: {src}. "
+        f"each refinement round, then with the box and deep searches [%]: {stages}. "
+        f"Ceiling of each source alone: {src}. "
         f"Best action (closest to the target) from: {best}. Median returning actions per ball: "
         f"{s['returning_actions_median']:.0f} of {meta['k']}; mean distance of the best "
         f"actions {s['best_distance_cm']:.1f} cm. Of the {int(lost.sum())} balls no action "
@@ -554,6 +609,13 @@ def main() -> None:
     )
     parser.add_argument("--box-rounds", type=int, default=CandidateSpec.box_rounds)
     parser.add_argument(
+        "--deep",
+        type=int,
+        default=CandidateSpec.deep,
+        help="rounds of the narrowing search on the balls nothing returned",
+    )
+    parser.add_argument("--deep-samples", type=int, default=CandidateSpec.deep_samples)
+    parser.add_argument(
         "--robust",
         type=int,
         default=CandidateSpec.robust,
@@ -575,6 +637,8 @@ def main() -> None:
         refine=args.refine,
         box=args.box,
         box_rounds=args.box_rounds,
+        deep=args.deep,
+        deep_samples=args.deep_samples,
         robust=args.robust,
         pos_range=args.pos_range,
         rpy_range_deg=args.rpy_range_deg,

@@ -78,7 +78,8 @@ def test_script_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     out = tmp_path / "ceiling"
     args = ["--balls", "6", "--batch", "6", "--hit-times", "2", "--flight-times", "0.6",
             "--aims", "0,0;0,0.3", "--perturb", "3", "--uniform", "2", "--refine", "1",
-            "--box", "2", "--box-rounds", "1", "--out", str(out)]  # fmt: skip
+            "--box", "2", "--box-rounds", "1", "--deep", "1", "--deep-samples", "2",
+            "--out", str(out)]  # fmt: skip
     monkeypatch.setattr(sys, "argv", ["ceiling.py", *args])
     _script().main()
     rep = json.loads((out / "ceiling.json").read_text())
@@ -92,6 +93,9 @@ def test_script_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
         assert k >= int(mb)
     assert s["overall"]["ceiling"] >= s["overall"]["model_based"]
     assert sum(v["balls"] for v in s["sigma"].values()) == 6
+    # Each stage adds candidates: the ceiling never falls from one to the next.
+    assert s["ceiling_by_stage"] == sorted(s["ceiling_by_stage"])
+    assert s["ceiling_by_stage"][-1] == s["overall"]["ceiling"]
 
 
 def test_evaluation_seed_is_refused(
