@@ -59,15 +59,15 @@ def _loggers() -> dict[str | None, logging.Logger]:
 @contextlib.contextmanager
 def _logging_kept() -> Iterator[None]:
     """Undo what a Hydra job's logging config does to this process's loggers (handlers and
-    levels), closing the handlers it added (its <run dir>/<job>.log file among them)."""
+    levels), closing the handlers it added (its <run dir>/<job>.log file among them).
+    Loggers first made during the block (by an import) are left as their library made them."""
     kept = {
-        n: (lg.level, lg.disabled, lg.propagate, lg.handlers[:]) for n, lg in _loggers().items()
+        n: (lg, lg.level, lg.disabled, lg.propagate, lg.handlers[:]) for n, lg in _loggers().items()
     }
     try:
         yield
     finally:
-        for name, lg in _loggers().items():
-            level, disabled, propagate, handlers = kept.get(name, (logging.NOTSET, False, True, []))
+        for lg, level, disabled, propagate, handlers in kept.values():
             for h in lg.handlers:
                 if h not in handlers:
                     h.close()

@@ -8,7 +8,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from _entry import SMOKE, run_entry
+from _entry import SMOKE, run_in_process
 
 from ttrl.training.cli import EXIT_USAGE, prepare_argv
 
@@ -92,8 +92,9 @@ def test_read_only_output_folder(
 
 
 def test_the_script_exits_2_and_writes_nothing(tmp_path: Path) -> None:
-    """The same checks through ``experiments/train.py`` itself, with a sweep."""
-    proc = run_entry("train", ["-m", *SMOKE, "seed=0,abc"], tmp_path)
+    """The same checks through ``experiments/train.py`` itself, with a sweep (run in this
+    process; the script's own process: the shared trained_run of conftest.py)."""
+    proc = run_in_process("train", ["-m", *SMOKE, "seed=0,abc"], tmp_path)
     assert proc.returncode == 2, proc.stderr[-1500:]
     assert "Traceback" not in proc.stderr
     errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("error: ")]
