@@ -571,6 +571,17 @@ def report(a: dict[str, np.ndarray], meta: dict[str, Any]) -> str:
     )
 
 
+def write(out: Path, a: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+    """``ceiling.md`` (:func:`report`) and ``ceiling.json`` (meta, :func:`summary`, and the
+    per-ball arrays, one line each) into the folder ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "ceiling.md").write_text(report(a, meta))
+    head = json.dumps(dict(meta=meta, summary=summary(a)), indent=1)[:-2]
+    rounded = {k: v.round(6) if v.dtype.kind == "f" else v for k, v in a.items() if k != "k"}
+    balls = ",\n".join(f"  {json.dumps(k)}: {json.dumps(v.tolist())}" for k, v in rounded.items())
+    (out / "ceiling.json").write_text(f'{head},\n "per_ball": {{\n{balls}\n }}\n}}\n')
+
+
 def _pair(text: str) -> tuple[float, float]:
     try:
         dx, dy = (float(v) for v in text.split(","))
@@ -656,12 +667,7 @@ def main() -> None:
     text = report(a, meta)
     print("\n" + text)
     if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "ceiling.md").write_text(text)
-        per_ball = {k: v.tolist() for k, v in a.items() if k != "k"}
-        blob = dict(meta=meta, summary=summary(a), per_ball=per_ball)
-        (out / "ceiling.json").write_text(json.dumps(blob, indent=1) + "\n")
+        write(Path(args.out), a, meta)
 
 
 if __name__ == "__main__":
