@@ -1,12 +1,12 @@
-"""How many balls can the arm return at all (issue 11): an oracle ceiling of the safe planner
-and the arm's speed limits.
+"""How many balls can the arm return at all (issue 11): an oracle ceiling.
 
-For N validation balls (the ``validation`` stream of ``ttrl.training.evaluation.batch_seed``,
-seed 7: never the evaluation balls) K hitting actions are tried on the SAME ball (the same
-launch, observations and target at the centre: the paper's protocol) through the env's own
-safe planner and execution (``TableTennisEnv.replay``: every ball's row repeated K times),
-and the fraction of balls that at least one action returns is reported, overall and binned
-by the model-based agent's sigma and ``mb_outcome``. Candidates per ball:
+The ceiling of the safe planner and the arm's speed limits: for N validation balls (the
+``validation`` stream of ``ttrl.training.evaluation.batch_seed``, seed 7: never the
+evaluation balls) K hitting actions are tried on the SAME ball (the same launch, observations
+and target at the centre: the paper's protocol) through the env's own safe planner and
+execution (``TableTennisEnv.replay``: every ball's row repeated K times), and the fraction of
+balls that at least one action returns is reported, overall and binned by the model-based
+agent's sigma and ``mb_outcome``. Candidates per ball:
 
 - ``model_based``: the model-based agent's own action (``conf/agent/model_based.yaml``);
 - ``options``: its option set widened: ``--hit-times`` hitting points spread evenly over all
@@ -35,8 +35,8 @@ copies of it jittered by up to +-1 cm, 1 deg, 0.05 m/s, 5 ms are played ("robust
 half of them return: not a knife edge). The ceiling is a lower bound of what the arm can
 return (more or better candidates may find more; the report gives it after each stage).
 
-    python experiments/ceiling.py                                   # 100 balls
-    python experiments/ceiling.py --balls 500 --perturb 128 --out results/ceiling
+    python experiments/ceiling.py                                  # 100 balls, ~5 min
+    python experiments/ceiling.py --balls 500 --out results/ceiling  # results/ceiling/
 
 Prints a Markdown table and writes ``ceiling.md`` and ``ceiling.json`` to ``--out``.
 """
@@ -48,7 +48,7 @@ import json
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -74,46 +74,49 @@ SOURCES = (
 )  # fmt: skip
 
 
+def _spec(default: Any, doc: str) -> Any:
+    """A :class:`CandidateSpec` field with its ``--option``'s help."""
+    return field(default=default, metadata={"help": doc})
+
+
 @dataclass(frozen=True)
 class CandidateSpec:
-    """The candidate actions per ball (module docstring); ranges in m, deg, m/s, s."""
+    """The candidate actions per ball (module docstring); each field is an ``--option``.
+    The defaults are the settings of ``results/ceiling/``."""
 
-    hit_times: int = 5
-    flight_times: tuple[float, ...] = (0.45, 0.6, 0.75)
-    aims: tuple[tuple[float, float], ...] = ((0.0, 0.0), (0.0, 0.3), (0.0, -0.3))
-    perturb: int = 64
-    uniform: int = 16
-    refine: int = 2
-    box: int = 0
-    deep: int = 0
-    deep_samples: int = 256
-    deep_scale: float = 2.0
-    deep_shrink: float = 0.7
-    box_rounds: int = 4
-    robust: int = 16
-    jitter_pos: float = 0.01
-    jitter_rpy_deg: float = 1.0
-    jitter_vel: float = 0.05
-    jitter_time: float = 0.005
-    pos_range: float = 0.10
-    rpy_range_deg: float = 10.0
-    vel_range: float = 0.5
-    time_range: float = 0.10
+    hit_times: int = _spec(8, "hitting points per ball of the widened options")
+    flight_times: tuple[float, ...] = _spec((0.4, 0.5, 0.6, 0.7, 0.8), "T_tgt of the options [s]")
+    aims: tuple[tuple[float, float], ...] = _spec(
+        ((0.0, 0.0), (0.0, 0.3), (0.0, -0.3)), "landing offsets of the options, dx,dy [m]"
+    )
+    perturb: int = _spec(128, "perturbations of the model-based action (and per round)")
+    pos_range: float = _spec(0.10, "their largest p_h offset per axis [m]")
+    rpy_range_deg: float = _spec(10.0, "... rpy offset per angle [deg]")
+    vel_range: float = _spec(0.5, "... v_h offset per axis [m/s]")
+    time_range: float = _spec(0.10, "... T_h offset [s]")
+    uniform: int = _spec(32, "uniform samples of Pure RL's box")
+    refine: int = _spec(6, "rounds of --perturb perturbations around each ball's best so far")
+    box: int = _spec(128, "samples per round of the searches in Pure RL's / the Hybrid's box")
+    box_rounds: int = _spec(6, "refinement rounds of those searches")
+    deep: int = _spec(8, "rounds of the narrowing search on the balls nothing returned")
+    deep_samples: int = _spec(256, "samples per round of that search")
+    deep_scale: float = _spec(2.0, "its first ranges over the perturbations'")
+    deep_shrink: float = _spec(0.7, "its ranges' factor per round")
+    robust: int = _spec(16, "jittered copies of each ball's best action")
+    jitter_pos: float = _spec(0.01, "their largest p_h offset [m]")
+    jitter_rpy_deg: float = _spec(1.0, "... rpy offset [deg]")
+    jitter_vel: float = _spec(0.05, "... v_h offset [m/s]")
+    jitter_time: float = _spec(0.005, "... T_h offset [s]")
 
     def __post_init__(self) -> None:
-        for name in ("hit_times", "perturb", "uniform", "refine", "box", "box_rounds", "robust",
-                     "deep", "deep_samples"):  # fmt: skip
-            v = getattr(self, name)
-            if not (isinstance(v, int) and v >= 0):
-                raise ValueError(f"{name}: expected an int >= 0, got {v!r}")
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.type == "int" and not (isinstance(v, int) and v >= 0):
+                raise ValueError(f"{f.name}: expected an int >= 0, got {v!r}")
+            if f.type == "float" and not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{f.name}: expected a number >= 0, got {v!r}")
         if self.hit_times and not (self.flight_times and self.aims):
             raise ValueError("flight_times, aims: at least one each when hit_times > 0")
-        for name in ("pos_range", "rpy_range_deg", "vel_range", "time_range", "jitter_pos",
-                     "deep_scale", "deep_shrink",
-                     "jitter_rpy_deg", "jitter_vel", "jitter_time"):  # fmt: skip
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name}: expected a number >= 0, got {v!r}")
 
     @property
     def counts(self) -> dict[str, int]:
@@ -596,42 +599,14 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=100, help="balls per validation batch")
     parser.add_argument("--seed", type=int, default=7, help="validation balls (never 2024)")
     parser.add_argument("--world", default="default", help="conf/env/<world>.yaml")
-    parser.add_argument("--hit-times", type=int, default=CandidateSpec.hit_times)
-    parser.add_argument("--flight-times", default="0.45,0.6,0.75")
+    for f in fields(CandidateSpec):
+        name, help_ = "--" + f.name.replace("_", "-"), f.metadata["help"]
+        if f.type in ("int", "float"):
+            parser.add_argument(name, type=int if f.type == "int" else float, default=f.default,
+                                help=help_)  # fmt: skip
+    parser.add_argument("--flight-times", default="0.4,0.5,0.6,0.7,0.8", help="T_tgt [s]")
     parser.add_argument("--aims", default="0,0;0,0.3;0,-0.3", help="dx,dy;... [m]")
-    parser.add_argument("--perturb", type=int, default=CandidateSpec.perturb)
-    parser.add_argument("--uniform", type=int, default=CandidateSpec.uniform)
-    parser.add_argument(
-        "--refine",
-        type=int,
-        default=CandidateSpec.refine,
-        help="rounds of --perturb samples around each ball's best so far",
-    )
-    parser.add_argument("--pos-range", type=float, default=CandidateSpec.pos_range)
-    parser.add_argument("--rpy-range-deg", type=float, default=CandidateSpec.rpy_range_deg)
-    parser.add_argument("--vel-range", type=float, default=CandidateSpec.vel_range)
-    parser.add_argument("--time-range", type=float, default=CandidateSpec.time_range)
-    parser.add_argument("--repeats", type=int, default=2)
-    parser.add_argument(
-        "--box",
-        type=int,
-        default=CandidateSpec.box,
-        help="samples per round of the searches in Pure RL's / Hybrid's box",
-    )
-    parser.add_argument("--box-rounds", type=int, default=CandidateSpec.box_rounds)
-    parser.add_argument(
-        "--deep",
-        type=int,
-        default=CandidateSpec.deep,
-        help="rounds of the narrowing search on the balls nothing returned",
-    )
-    parser.add_argument("--deep-samples", type=int, default=CandidateSpec.deep_samples)
-    parser.add_argument(
-        "--robust",
-        type=int,
-        default=CandidateSpec.robust,
-        help="jittered copies of each ball's best action",
-    )
+    parser.add_argument("--repeats", type=int, default=2, help="fresh replays of the best")
     parser.add_argument("--chunk", type=int, default=4096, help="rows per env step")
     parser.add_argument("--oracle-seed", type=int, default=0, help="perturbations, uniform")
     parser.add_argument("--out", default=None, help="folder for ceiling.md / ceiling.json")
@@ -640,21 +615,13 @@ def main() -> None:
         parser.error("--seed: 2024 is the evaluation seed; the oracle plays validation balls")
     torch.set_num_threads(1)
     spec = CandidateSpec(
-        hit_times=args.hit_times,
         flight_times=tuple(float(x) for x in args.flight_times.split(",") if x),
         aims=tuple(_pair(a) for a in args.aims.split(";") if a),
-        perturb=args.perturb,
-        uniform=args.uniform,
-        refine=args.refine,
-        box=args.box,
-        box_rounds=args.box_rounds,
-        deep=args.deep,
-        deep_samples=args.deep_samples,
-        robust=args.robust,
-        pos_range=args.pos_range,
-        rpy_range_deg=args.rpy_range_deg,
-        vel_range=args.vel_range,
-        time_range=args.time_range,
+        **{
+            f.name: getattr(args, f.name)
+            for f in fields(CandidateSpec)
+            if f.type in ("int", "float")
+        },
     )
     code = code_version()  # what runs: before any later edit of the tree
     t0 = time.perf_counter()

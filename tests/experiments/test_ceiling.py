@@ -62,7 +62,7 @@ def test_model_based_only_oracle_is_the_agents_own_evaluation() -> None:
     ceiling = _script()
     torch.set_num_threads(1)
     n, seed = 12, 7
-    alone = ceiling.CandidateSpec(hit_times=0, perturb=0, uniform=0)
+    alone = ceiling.CandidateSpec(hit_times=0, perturb=0, uniform=0, box=0, deep=0)
     a = ceiling.run(n, 6, seed, alone, repeats=1)
     problem = TableTennisProblem(load_config("agent", "model_based"), load_config("env", "default"))
     env = problem.make_env(6, seed, evaluation=True)
