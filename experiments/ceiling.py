@@ -172,6 +172,8 @@ def option_actions(
                 aim=torch.tensor([aim], dtype=torch.float64),
                 rank=torch.zeros(1, dtype=torch.int64),
             )
+            # The agent's own option search (private: it has no public per-option call), so
+            # the widened options are planned by the same code as its chosen action.
             dec = agent._search(cand, balls, opts, target, q0)
             blocks.append(dec.action.to_tensor().double().view(n, kt, 10))
     return torch.cat(blocks, 1) if blocks else torch.zeros(n, 0, 10, dtype=torch.float64)
