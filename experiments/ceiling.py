@@ -96,8 +96,8 @@ class CandidateSpec:
     time_range: float = _spec(0.10, "... T_h offset [s]")
     uniform: int = _spec(32, "uniform samples of Pure RL's box")
     refine: int = _spec(6, "rounds of --perturb perturbations around each ball's best so far")
-    box: int = _spec(128, "samples per round of the searches in Pure RL's / the Hybrid's box")
-    box_rounds: int = _spec(6, "refinement rounds of those searches")
+    box: int = _spec(256, "samples per round of the searches in Pure RL's / the Hybrid's box")
+    box_rounds: int = _spec(10, "refinement rounds of those searches")
     deep: int = _spec(8, "rounds of the narrowing search on the balls nothing returned")
     deep_samples: int = _spec(256, "samples per round of that search")
     deep_scale: float = _spec(2.0, "its first ranges over the perturbations'")
@@ -172,6 +172,8 @@ def option_actions(
                 aim=torch.tensor([aim], dtype=torch.float64),
                 rank=torch.zeros(1, dtype=torch.int64),
             )
+            # The agent's own option search (private: it has no public per-option call), so
+            # the widened options are planned by the same code as its chosen action.
             dec = agent._search(cand, balls, opts, target, q0)
             blocks.append(dec.action.to_tensor().double().view(n, kt, 10))
     return torch.cat(blocks, 1) if blocks else torch.zeros(n, 0, 10, dtype=torch.float64)
