@@ -252,8 +252,8 @@ def _col(info: TensorDictBase, key: str, n: int) -> np.ndarray:
 
 
 def _returned(info: TensorDictBase, n: int) -> np.ndarray:
-    """``[n]`` bool: returned (and hit, no crash)."""
-    return _col(info, "returned", n) & _col(info, "hit", n) & ~_col(info, "crashed", n)
+    """``[n]`` bool: returned (the outcome's flag: implies a hit, and a crash clears it)."""
+    return _col(info, "returned", n).astype(bool)
 
 
 class Replayer:
@@ -274,7 +274,7 @@ class Replayer:
 
     def play(self, episode: Episode, rows: torch.Tensor, action: torch.Tensor) -> dict[str, Any]:
         """Outcome arrays of ``action [M, 10]`` on the balls ``episode.index(rows [M])``, in
-        chunks of at most ``chunk`` rows: ``returned`` (and hit, no crash), ``hit``,
+        chunks of at most ``chunk`` rows: ``returned``, ``hit``,
         ``distance`` [m], ``sigma``, ``feasible``, ``reward``."""
         keys = ("returned", "hit", "distance", "sigma", "feasible", "reward")
         out: dict[str, list[np.ndarray]] = {k: [] for k in keys}
@@ -485,7 +485,8 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
 
 def sigma_bins(sigma: np.ndarray) -> dict[str, np.ndarray]:
-    """Fig. 6's bins of the model-based agent's sigma ``[N]``: name -> ball mask."""
+    """Bins of the model-based agent's sigma ``[N]`` (Fig. 6's up to 1.3, then [1.3, 1.5)
+    and >= 1.5, for the few balls there): name -> ball mask."""
     out = {"1 (no scaling)": sigma <= 1.0}
     edges = (1.0, 1.1, 1.2, 1.3, 1.5)
     for lo, hi in zip(edges, (*edges[1:], math.inf), strict=True):
