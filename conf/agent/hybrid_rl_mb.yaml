@@ -3,6 +3,9 @@
 # (conf/agent/model_based.yaml, timing-aware) would play, so the untrained policy plays it:
 # p_h +- dpos_limit, T_h + dtime_range (as hybrid_rl), v_h +- vel_offset, world rpy
 # +- rpy_offset_deg. The paper learns v_h and the orientation from scratch (hybrid_rl).
+# `agent.observation.prior=true` also puts the model-based action (rpy, v_h, T_h minus the
+# predicted T_h) and its swing's timing outcome in the state (R^20; residual policy learning
+# conditions the residual on the base action); conf/experiment/hybrid_rl_mb_1500.yaml does.
 #   python experiments/train.py agent=hybrid_rl_mb train.episodes=300
 defaults:
   - hybrid_rl

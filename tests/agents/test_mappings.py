@@ -283,6 +283,56 @@ def test_model_based_prior_transform_writes_the_model_based_action() -> None:
     assert agent.model.drag == pytest.approx(mb_cfg["agent"]["world_model"]["ball"]["drag"])
     want = agent(td.select("ball_pos", "ball_vel", "ball_state", "target", "q_init").clone())
     torch.testing.assert_close(td["prior_action"], want["action"].float())
+    torch.testing.assert_close(td["prior_outcome"], want["mb_outcome"])
     td["action"] = torch.zeros(4, 10)
     out = env.step(td)
     assert out["next", "reward"].shape == (4, 1)
+
+
+def test_hybrid_observes_the_prior_action_by_hand() -> None:
+    """observation.prior: the state is the paper's 9 entries, then the prior's rpy, v_h and
+    T_h minus the predicted T_h normalised, then its timing outcome one-hot (full_speed,
+    slowed, slowed_eq3, late; an unchecked -1 row all zero)."""
+    raw = load_config("agent", "hybrid_rl")
+    obs = {**raw["observation"], "prior": True}
+    m = HybridRLMapping(HybridRLConfig.from_mapping({**raw, "observation": obs}, True, HOME_RPY))
+    assert m.obs_dim == 9 + 7 + 4
+    td = _td(5)
+    g = torch.Generator().manual_seed(4)
+    td["prior_action"] = torch.randn(5, 10, generator=g)
+    td["prior_outcome"] = torch.tensor([[0], [1], [2], [3], [-1]])
+    out = m.observation(td)
+    torch.testing.assert_close(out[:, :9], _hybrid(True).observation(td))
+    c, s = np.array(obs["prior_center"]), np.array(obs["prior_scale"])
+    p = td["prior_action"].numpy()
+    dtime = p[:, 9] - td["pred_hit_time"].numpy()[:, 0]
+    want = (np.column_stack([p[:, 3:9], dtime]) - c) / s
+    np.testing.assert_allclose(out[:, 9:16].numpy(), want, rtol=1e-5, atol=1e-6)
+    onehot = np.zeros((5, 4))
+    onehot[np.arange(4), np.arange(4)] = 1.0
+    np.testing.assert_array_equal(out[:, 16:].numpy(), onehot)
+    bad = {**raw, "observation": {**obs, "prior_scale": [1.0] * 6}}
+    with pytest.raises(ValueError, match="prior_scale"):
+        HybridRLConfig.from_mapping(bad, True, HOME_RPY)
+
+
+def test_prior_in_the_state_reaches_the_env() -> None:
+    """agent=hybrid_rl_mb with observation.prior: the env's observation is R^20 and its last
+    4 entries one-hot the prior's outcome; agent=hybrid_rl with it but no prior agent config
+    is refused with a message naming the missing key."""
+    from ttrl.training.problem import TableTennisProblem, plain
+    from ttrl.training.store import compose
+
+    cfg = plain(compose("config", ["agent=hybrid_rl_mb", "++agent.observation.prior=true"]))
+    problem = TableTennisProblem(cfg["agent"], cfg["env"], cfg.get("robot"))
+    assert problem.obs_dim == 20
+    env = problem.make_env(3, seed=2, evaluation=True)
+    td = env.reset()
+    assert td["observation"].shape == (3, 20)
+    onehot = td["observation"][:, 16:]
+    want = (td["prior_outcome"] == torch.arange(4)).float()
+    torch.testing.assert_close(onehot, want)
+    raw = plain(compose("config", ["agent=hybrid_rl", "++agent.observation.prior=true"]))
+    box = TableTennisProblem(raw["agent"], raw["env"], raw.get("robot"))
+    with pytest.raises(ValueError, match="action.prior.agent"):
+        box.make_env(2, seed=0)

@@ -155,10 +155,35 @@ class PureRLSettings:
     env_overrides: dict[str, Any] = field(default_factory=dict)
 
 
-def _hybrid_rl_observation() -> ObservationSettings:
+@dataclass
+class HybridObservationSettings(ObservationSettings):
+    """The hybrid's state normalisation and, beyond the paper, what it sees of the model-based
+    action (residual policy learning conditions the residual on the base action).
+
+    Attributes:
+        prior: with ``action.prior.kind: model_based``, the state also holds the model-based
+            action it offsets: its roll-pitch-yaw [rad], v_h [m/s] and T_h minus the
+            predicted T_h [s] (7 entries, ``(x - prior_center) / prior_scale``), and its swing's
+            timing outcome one-hot (``ttrl.agents.model_based.OUTCOMES`` full_speed, slowed,
+            slowed_eq3, late): R^20 with the target. False (the default): the paper's state.
+        prior_center, prior_scale: normalisation of the 7 prior entries.
+    """
+
+    prior: bool = False
+    # Mean and spread of the model-based action on 500 launches of the default world
+    # (random targets): rpy x, y, z, v_h x, y, z, T_h - predicted T_h.
+    prior_center: list[float] = field(
+        default_factory=lambda: [1.12, 0.10, 1.48, 1.36, -0.47, 0.37, -0.02]
+    )
+    prior_scale: list[float] = field(
+        default_factory=lambda: [0.29, 0.64, 0.34, 0.38, 0.68, 0.88, 0.08]
+    )
+
+
+def _hybrid_rl_observation() -> HybridObservationSettings:
     # Mean and spread of 500 launches of the default world:
     #   p_h x, y, z, T_h, bdot_h x, y, z, b_tgt x, y
-    return ObservationSettings(
+    return HybridObservationSettings(
         center=[-1.05, 0.0, 1.0, 0.57, -2.3, 0.0, 0.5, 0.69, 0.0],
         scale=[0.06, 0.35, 0.05, 0.10, 0.35, 0.45, 0.63, 0.23, 0.32],
     )
@@ -215,7 +240,7 @@ class HybridRLSettings:
     kind: str = "hybrid_rl"
     description: str = ""
     world_model: dict[str, Any] | None = None
-    observation: ObservationSettings = field(default_factory=_hybrid_rl_observation)
+    observation: HybridObservationSettings = field(default_factory=_hybrid_rl_observation)
     action: HybridRLAction = field(default_factory=HybridRLAction)
     td3: dict[str, Any] = field(default_factory=dict)
     env_overrides: dict[str, Any] = field(default_factory=dict)

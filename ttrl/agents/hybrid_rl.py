@@ -25,6 +25,9 @@ from ttrl.config import structured
 
 PRED_KEYS = ("pred_hit_pos", "pred_hit_time", "pred_ball_vel")
 PRIOR_KEY = "prior_action"  # [N, 10] the model-based HitAction (ModelBasedPrior)
+PRIOR_OUTCOME_KEY = "prior_outcome"  # [N, 1] int64 its timing outcome (model_based.OUTCOMES)
+# The outcomes one-hot in the state (observation.prior); "unchecked" (-1) rows are all zero.
+PRIOR_OUTCOMES = (0, 1, 2, 3)
 PRIORS = ("box", "model_based")
 
 
@@ -47,6 +50,9 @@ class HybridRLConfig:
             world rpy +- prior_rpy_offset).
         prior_vel_offset: ``[3]`` half-widths of the v_h offset [m/s] (model_based prior).
         prior_rpy_offset: ``[3]`` half-widths of the roll-pitch-yaw offset [rad] (model_based).
+        observe_prior: the state also holds the prior action and its timing outcome
+            (``observation.prior``, model_based prior only).
+        prior_obs_center, prior_obs_scale: normalisation of the prior's 7 state entries.
     """
 
     dpos_limit: tuple[float, ...]
@@ -60,6 +66,9 @@ class HybridRLConfig:
     prior: str = "box"
     prior_vel_offset: tuple[float, ...] = (0.0, 0.0, 0.0)
     prior_rpy_offset: tuple[float, ...] = (0.0, 0.0, 0.0)
+    observe_prior: bool = False
+    prior_obs_center: tuple[float, ...] = (0.0,) * 7
+    prior_obs_scale: tuple[float, ...] = (1.0,) * 7
 
     @classmethod
     def from_mapping(
@@ -94,6 +103,7 @@ class HybridRLConfig:
             raise ValueError(f"dtime_range: expected low <= high, got {dt}")
         vel = box("vel", a["vel_low"], a["vel_high"], 3)
         o = cfg["observation"]
+        observe_prior = bool(o.get("prior", False))
         return cls(
             dpos_limit=dpos,
             dtime_range=dt,
@@ -106,6 +116,9 @@ class HybridRLConfig:
             prior=prior,
             prior_vel_offset=vel_off,
             prior_rpy_offset=tuple(math.radians(v) for v in rpy_off),
+            observe_prior=observe_prior,
+            prior_obs_center=floats("observation.prior_center", o["prior_center"], 7),
+            prior_obs_scale=floats("observation.prior_scale", o["prior_scale"], 7),
         )
 
 
@@ -124,14 +137,29 @@ class HybridRLMapping:
     def __init__(self, config: HybridRLConfig) -> None:
         self.config = config
         n = 9 if config.include_target else 7
-        self.obs_keys = PRED_KEYS + (("target",) if config.include_target else ())
-        self.obs_dim = n
+        keys = PRED_KEYS + (("target",) if config.include_target else ())
+        self.state_keys = keys
+        if config.observe_prior:
+            keys += (PRIOR_KEY, PRIOR_OUTCOME_KEY)
+        self.obs_keys = keys
+        self.obs_dim = n + (7 + len(PRIOR_OUTCOMES) if config.observe_prior else 0)
         self.normalise = Normaliser(config.obs_center[:n], config.obs_scale[:n])
+        self.normalise_prior = Normaliser(config.prior_obs_center, config.prior_obs_scale)
 
     def observation(self, td: TensorDictBase) -> torch.Tensor:
-        """``[N, 7|9]`` = normalised (p_hat [m], T_hat [s], bdot_h [m/s][, b_tgt [m]])."""
-        parts = [td.get(k) for k in self.obs_keys]
-        return self.normalise(torch.cat(parts, -1))
+        """``[N, 7|9]`` = normalised (p_hat [m], T_hat [s], bdot_h [m/s][, b_tgt [m]]); with
+        ``observe_prior`` then the prior's normalised (rpy [rad], v_h [m/s], T_h - T_hat [s])
+        and its outcome one-hot: ``[N, 18|20]``."""
+        state = self.normalise(torch.cat([td.get(k) for k in self.state_keys], -1))
+        if not self.config.observe_prior:
+            return state
+        prior = td.get(PRIOR_KEY).to(state.dtype)
+        dtime = prior[:, 9:10] - td.get("pred_hit_time").to(state.dtype)
+        seen = self.normalise_prior(torch.cat([prior[:, 3:9], dtime], -1))
+        outcome = td.get(PRIOR_OUTCOME_KEY)
+        codes = torch.tensor(PRIOR_OUTCOMES, device=outcome.device)
+        onehot = (outcome == codes).to(state.dtype)  # [N, 1] against [4] -> [N, 4]
+        return torch.cat([state, seen, onehot], -1)
 
     def action(self, a: torch.Tensor, td: TensorDictBase) -> torch.Tensor:
         """Policy output ``a [N, 10]`` in [-1, 1] -> HitAction tensor ``[N, 10]`` (world, SI)."""
@@ -159,7 +187,8 @@ class HybridRLMapping:
 
 class ModelBasedPrior(Transform):
     """Writes the model-based agent's action ``prior_action [N, 10]`` (float32 HitAction
-    ``[p_h, rpy, v_h, T_h]``) on reset, the centre of the hybrid agent's offsets with
+    ``[p_h, rpy, v_h, T_h]``) and its swing's timing outcome ``prior_outcome [N, 1]`` (int64,
+    ``ttrl.agents.model_based.OUTCOMES``) on reset, the centre of the hybrid agent's offsets with
     ``action.prior: model_based``. A single-step env returns the reset observation with the
     step; the prior is kept from the reset.
 
@@ -169,9 +198,9 @@ class ModelBasedPrior(Transform):
     """
 
     def __init__(self, agent: Any) -> None:
-        super().__init__(in_keys=list(agent.in_keys), out_keys=[PRIOR_KEY])
+        super().__init__(in_keys=list(agent.in_keys), out_keys=[PRIOR_KEY, PRIOR_OUTCOME_KEY])
         self.agent = agent
-        self._last: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._last: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
     def _add_prior(self, td: TensorDictBase) -> TensorDictBase:
         keys = [k for k in (*self.agent.in_keys, "ball_state") if k in td.keys()]
@@ -179,9 +208,11 @@ class ModelBasedPrior(Transform):
         state = torch.cat([inputs.get(k).reshape(td.batch_size[0], -1).double() for k in keys], -1)
         last = self._last
         if last is None or last[0].shape != state.shape or not torch.equal(last[0], state):
-            action = self.agent(inputs.clone()).get("action").to(torch.float32)
-            self._last = last = (state, action)
+            out = self.agent(inputs.clone())
+            action = out.get("action").to(torch.float32)
+            self._last = last = (state, action, out.get("mb_outcome"))
         td.set(PRIOR_KEY, last[1].clone())
+        td.set(PRIOR_OUTCOME_KEY, last[2].clone())
         return td
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -199,5 +230,8 @@ class ModelBasedPrior(Transform):
         shape = observation_spec.shape
         observation_spec[PRIOR_KEY] = Unbounded(
             shape=(*shape, 10), dtype=torch.float32, device=observation_spec.device
+        )
+        observation_spec[PRIOR_OUTCOME_KEY] = Unbounded(
+            shape=(*shape, 1), dtype=torch.int64, device=observation_spec.device
         )
         return observation_spec

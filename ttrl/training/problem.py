@@ -208,15 +208,20 @@ class TableTennisProblem:
             ball = dict(_world_model(world).get("ball") or {}) if world else {}
             model = dataclasses.replace(base.predictor_model, **ball) if ball else None
             transforms.append(HitPointTransform.from_env(base, model))
-        if isinstance(self.mapping, HybridRLMapping) and self.mapping.config.prior == "model_based":
-            # The hybrid's model-based prior: its agent config (conf/agent/hybrid_rl_mb.yaml
+        m = self.mapping
+        if isinstance(m, HybridRLMapping) and (
+            m.config.prior == "model_based" or m.config.observe_prior
+        ):
+            # The hybrid's model-based prior (the centre of its offsets, or only seen in its
+            # state with observation.prior): its agent config (conf/agent/hybrid_rl_mb.yaml
             # composes conf/agent/model_based.yaml as action.prior.agent) in this env, with
             # that config's world model (identified) as the model-based row has it.
             prior = self.agent_cfg["action"]["prior"].get("agent")
             if not isinstance(prior, Mapping):
                 raise ValueError(
                     "agent.action.prior.agent: the model-based prior's agent config is missing"
-                    " (conf/agent/hybrid_rl_mb.yaml composes it)"
+                    " (conf/agent/hybrid_rl_mb.yaml composes it; with agent=hybrid_rl and "
+                    "agent.observation.prior=true add +agent@agent.action.prior.agent=model_based)"
                 )
             cfg = ModelBasedConfig.from_mapping(_world_ball(prior), self.home_rpy)
             transforms.append(ModelBasedPrior(self._model_based_agent(base, cfg)))
