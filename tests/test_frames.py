@@ -14,8 +14,13 @@ from ttrl.frames import Table, matrix_to_rpy, rpy_to_matrix
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.tuples(st.floats(-math.pi, math.pi), st.floats(-math.pi / 2, math.pi / 2),
-                 st.floats(-math.pi, math.pi)))
+@given(
+    st.tuples(
+        st.floats(-math.pi, math.pi),
+        st.floats(-math.pi / 2, math.pi / 2),
+        st.floats(-math.pi, math.pi),
+    )
+)
 def test_rpy_matches_scipy_and_round_trips(rpy) -> None:
     r = rpy_to_matrix(torch.tensor(rpy, dtype=torch.float64))
     # scipy's intrinsic "ZYX" with angles (yaw, pitch, roll) is R = Rz Ry Rx.

@@ -225,9 +225,7 @@ def test_serves_launch_as_measured_in_our_frame() -> None:
 
 
 def test_serve_plays_until_its_second_bounce_on_the_robots_half(arm: Arm) -> None:
-    cfg = EnvConfig.from_mapping(
-        {"ball": SPIN_BALL, "launch": {"source": "file", "file": SERVES}}
-    )
+    cfg = EnvConfig.from_mapping({"ball": SPIN_BALL, "launch": {"source": "file", "file": SERVES}})
     model = cfg.ball_model()
     launch = sample_launch(6, cfg.launch, model, torch.Generator().manual_seed(1))
     _, t_end = TorchSimulator(arm, model, cfg)._incoming(launch)

@@ -116,7 +116,8 @@ def test_motor_speed_saturation() -> None:
     p, r = arm.fk_world(q0)
     offset = torch.tensor([[0.20, 0.25, 0.10], [0.15, -0.25, 0.05]], dtype=torch.float64)
     action = HitAction(
-        p + offset, matrix_to_rpy(r),
+        p + offset,
+        matrix_to_rpy(r),
         torch.tensor([[2.0, 0.0, 0.2], [1.5, 0.3, 0.0]], dtype=torch.float64),
         torch.tensor([0.12, 0.12], dtype=torch.float64),
     )
@@ -154,8 +155,15 @@ def test_joint_major_sampling_matches_plan_sample(plan) -> None:
     feasible = sel.feasible.clone()
     feasible[2] = False
     sel = type(sel)(
-        sel.q_init, sel.q_hit, sel.qd_hit, sel.coeffs, sel.phase_time, sel.sigma,
-        feasible, sel.reason, sel.safe,
+        sel.q_init,
+        sel.q_hit,
+        sel.qd_hit,
+        sel.coeffs,
+        sel.phase_time,
+        sel.sigma,
+        feasible,
+        sel.reason,
+        sel.safe,
     )
     q_ref, qd_ref = sel.sample(tk, derivatives=1)
     out = _sample_joint_major(sel, tk)

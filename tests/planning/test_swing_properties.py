@@ -23,8 +23,9 @@ CFG = PlannerConfig()
 VLIM = ARM.velocity_limits
 QLIM = ARM.position_limits
 
-_extreme = st.sampled_from([0.0, -0.0, 1e-12, -1e-12, 1e6, -1e6, 1e300, -1e300,
-                            math.inf, -math.inf, math.nan])
+_extreme = st.sampled_from(
+    [0.0, -0.0, 1e-12, -1e-12, 1e6, -1e6, 1e300, -1e300, math.inf, -math.inf, math.nan]
+)
 
 
 def _coord(lo: float, hi: float) -> st.SearchStrategy[float]:
@@ -42,7 +43,7 @@ _row = st.tuples(
     _coord(-math.pi, math.pi), _coord(-math.pi, math.pi), _coord(-math.pi, math.pi),  # phi_h
     _coord(-6.0, 6.0), _coord(-6.0, 6.0), _coord(-6.0, 6.0),  # v_h
     _coord(0.02, 0.8),  # T_h
-)
+)  # fmt: skip
 # q_init: home, a random configuration inside the limits, or an adversarial one.
 _q_choice = st.one_of(
     st.just(None),

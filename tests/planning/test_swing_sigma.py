@@ -15,8 +15,12 @@ from ttrl.planning import HitAction, PlannerConfig, PlanStatus, plan_swing
 ARM = Arm.default()
 # Checks that run after time scaling: a row refused by one of them still had its sigma
 # computed from a real hit pose.
-AFTER_SIGMA = (PlanStatus.OK, PlanStatus.JOINT_LIMIT, PlanStatus.TABLE_COLLISION,
-               PlanStatus.BASE_COLLISION)
+AFTER_SIGMA = (
+    PlanStatus.OK,
+    PlanStatus.JOINT_LIMIT,
+    PlanStatus.TABLE_COLLISION,
+    PlanStatus.BASE_COLLISION,
+)
 
 
 def _plausible(seed: int, speed: float, t_h: float, n: int = 6) -> HitAction:
@@ -92,8 +96,9 @@ def test_sigma_one_executes_the_request() -> None:
     torch.testing.assert_close(plan.t_hit, act.time.double(), atol=1e-7, rtol=0)
     torch.testing.assert_close(plan.hit_vel, act.vel.double(), atol=1e-6, rtol=0)
     # A 2 m/s request of the same pose needs sigma > 2: refused with max_sigma = 1.5.
-    fast = HitAction(act.pos, torch.tensor([[0.0, 1.4, 0.0]]), torch.tensor([[2.0, 0.0, 0.3]]),
-                     act.time)
+    fast = HitAction(
+        act.pos, torch.tensor([[0.0, 1.4, 0.0]]), torch.tensor([[2.0, 0.0, 0.3]]), act.time
+    )
     slow = plan_swing(ARM, ARM.home.unsqueeze(0), fast)
     assert bool(slow.feasible) and float(slow.sigma) > 2.0
     assert float(slow.t_hit) > 2.0 * 0.35 and float(slow.hit_vel.norm()) < 1.0

@@ -34,10 +34,12 @@ def _parent(tmp: Path) -> Path:
     env = load_config("env", "default")
     agent = load_config("agent", "hybrid_rl")
     problem = TableTennisProblem(agent, env)
-    settings = TrainSettings(episodes=0, env_batch=1, checkpoint_every=1, eval_episodes=0,
-                             progress=False)
-    trainer = TD3Trainer(problem, settings, 0, tmp / "parent",
-                         config={"agent": problem.agent_cfg, "env": env})
+    settings = TrainSettings(
+        episodes=0, env_batch=1, checkpoint_every=1, eval_episodes=0, progress=False
+    )
+    trainer = TD3Trainer(
+        problem, settings, 0, tmp / "parent", config={"agent": problem.agent_cfg, "env": env}
+    )
     return trainer.save()
 
 
@@ -117,13 +119,20 @@ def test_kill_9_then_resume_loses_and_doubles_nothing(tmp_path: Path, parent: Pa
     run = tmp_path / "ft"
     n = 8
     cmd = [
-        sys.executable, "-m", "robot.finetune", f"checkpoint={parent}", f"episodes={n}",
-        "hardware=twin", "+hardware_overrides.twin.vision=noise", f"run_dir={run}",
+        sys.executable,
+        "-m",
+        "robot.finetune",
+        f"checkpoint={parent}",
+        f"episodes={n}",
+        "hardware=twin",
+        "+hardware_overrides.twin.vision=noise",
+        f"run_dir={run}",
         "auto_rearm=true",
     ]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     log = run / "episodes.jsonl"
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline:

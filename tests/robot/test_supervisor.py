@@ -85,8 +85,12 @@ def test_the_racket_never_reaches_the_table(arm: Arm) -> None:
     cmds = _walk(arm.home.double(), q_table, arm)
     n = sup.send(cmds, torch.zeros_like(cmds))
     assert n < len(cmds) and sup.latched is not None
-    assert sup.latched.reason in (Reason.TABLE_CLEARANCE.name, Reason.FLOOR_CLEARANCE.name,
-                                  Reason.BASE_CLEARANCE.name, Reason.WORKSPACE.name)
+    assert sup.latched.reason in (
+        Reason.TABLE_CLEARANCE.name,
+        Reason.FLOOR_CLEARANCE.name,
+        Reason.BASE_CLEARANCE.name,
+        Reason.WORKSPACE.name,
+    )
     # Every command that passed keeps the racket centre >= the racket radius above the top
     # wherever it is over the (grown) table, by pytorch-kinematics.
     sent = torch.stack([q for q, _ in driver.sent])
