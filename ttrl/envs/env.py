@@ -107,9 +107,10 @@ class Episode:
     q_init: torch.Tensor
 
     def index(self, rows: torch.Tensor | slice) -> Episode:
-        """The episodes of ``rows`` (a slice or an int64 index ``[M]``, which may repeat rows:
-        ``arange(N).repeat_interleave(k)`` plays every ball ``k`` times, for
-        :meth:`TableTennisEnv.replay`)."""
+        """The episodes of ``rows`` (a slice, an int64 index ``[M]`` in ``[-N, N)``, which may
+        repeat rows: ``arange(N).repeat_interleave(k)`` plays every ball ``k`` times, for
+        :meth:`TableTennisEnv.replay`; or a bool mask ``[N]``)."""
+        _check_rows(rows, int(self.target.shape[0]))
         obs = self.obs
         return Episode(
             launch=self.launch.index(rows),
@@ -136,6 +137,29 @@ class Episode:
             target=pick(self.target, other.target),
             q_init=pick(self.q_init, other.q_init),
         )
+
+
+def _check_rows(rows: object, n: int) -> None:
+    """A ValueError naming ``rows`` unless it indexes a batch of ``n`` episodes."""
+    want = (
+        f"rows: expected a slice, an int64 index [M] in [-{n}, {n}) or a bool mask [{n}] "
+        f"(the batch has {n} rows)"
+    )
+    if isinstance(rows, slice):
+        if rows.step is not None and (not isinstance(rows.step, int) or rows.step <= 0):
+            raise ValueError(f"{want}, got a slice with step {rows.step!r} (a positive int)")
+        return
+    if not isinstance(rows, torch.Tensor):
+        raise ValueError(f"{want}, got {type(rows).__name__}")
+    if rows.dtype not in (torch.int64, torch.bool):
+        raise ValueError(f"{want}, got dtype {str(rows.dtype).removeprefix('torch.')}")
+    if rows.ndim != 1:
+        raise ValueError(f"{want}, got shape {tuple(rows.shape)}")
+    if rows.dtype == torch.bool:
+        if rows.numel() != n:
+            raise ValueError(f"{want}, got a bool mask of length {rows.numel()}")
+    elif rows.numel() and (int(rows.min()) < -n or int(rows.max()) >= n):
+        raise ValueError(f"{want}, got values in [{int(rows.min())}, {int(rows.max())}]")
 
 
 @dataclass
