@@ -258,13 +258,16 @@ def _returned(info: TensorDictBase, n: int) -> np.ndarray:
 
 class Replayer:
     """Plays given actions on given balls through fresh ``TableTennisEnv`` s of the world
-    (one per batch size, built on first use)."""
+    (one per batch size, built on first use); ``internal``: of the agent's own simulation
+    (``TableTennisProblem.internal_env``, episodes given ``as_estimated``)."""
 
-    def __init__(self, problem: TableTennisProblem, chunk: int) -> None:
-        self.problem, self.chunk = problem, chunk
+    def __init__(self, problem: TableTennisProblem, chunk: int, internal: bool = False) -> None:
+        self.problem, self.chunk, self.internal = problem, chunk, internal
         self.envs: dict[int, TableTennisEnv] = {}
 
     def env(self, n: int) -> TableTennisEnv:
+        if self.internal:
+            return self.problem.internal_env(n)
         if n not in self.envs:
             self.envs[n] = TableTennisEnv(
                 self.problem.env_settings(evaluation=True), batch_size=n, seed=0,

@@ -9,10 +9,11 @@ on the balls whose swing it plans with the timing outcome(s) ``--outcomes`` (def
 ``late``: no swing of its options arrives on time) it tries ``--k`` candidates, its action
 and perturbations of it (``ceiling.perturbed_actions``, the oracle's ranges), in its
 INTERNAL world, then ``--rounds`` rounds of ``--k`` perturbations around the best predicted
-one so far. The internal world is a ``TableTennisEnv`` of the same world config whose ball
-is the agent's identified world model (``conf/world_model/identified.yaml``: drag, table
-and racket restitutions; the agent's world model), launched from the agent's own state
-estimate at the latest frame (time 0 there), through the same planner, motors and contact.
+one so far. The internal world (``TableTennisProblem.internal_env``) is a
+``TableTennisEnv`` of the same world config whose ball is the agent's identified world
+model (``conf/world_model/identified.yaml``: drag, table and racket restitutions), the ball
+launched from the agent's own state estimate at the latest frame (``Episode.as_estimated``),
+through the same planner, motors and contact.
 The candidate it predicts best (returned and closest to the target, else the highest
 reward) is played in the true world.
 
@@ -41,8 +42,6 @@ import torch
 
 from ttrl.agents.model_based import OUTCOMES
 from ttrl.envs.env import Episode
-from ttrl.envs.launch import Launch
-from ttrl.envs.vision_model import Observation
 from ttrl.training.aggregate import code_version
 from ttrl.training.evaluation import batch_seed
 from ttrl.training.problem import TableTennisProblem
@@ -53,33 +52,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ceiling  # noqa: E402  (the oracle's replayer and perturbations, one source)
 
 
-def internal_episode(ep: Episode) -> Episode:
-    """``ep`` as the agent knows it: the ball launched at its latest frame (time 0 there)
-    from the agent's state estimate (``obs.est_pos``, ``obs.est_vel``), the frame times
-    shifted so the latest is 0; target and start configuration as in ``ep``."""
-    n = ep.target.shape[0]
-    t_now = ep.obs.times[:, -1:]
-    f64 = dict(dtype=torch.float64, device=ep.target.device)
-    launch = Launch(
-        pos=ep.obs.est_pos.clone(),
-        vel=ep.obs.est_vel.clone(),
-        bounce_pos=torch.zeros(n, 3, **f64),
-        bounce_time=torch.zeros(n, **f64),
-    )
-    obs = Observation(ep.obs.times - t_now, ep.obs.pos.clone(), ep.obs.est_pos, ep.obs.est_vel)
-    return Episode(launch=launch, obs=obs, target=ep.target.clone(), q_init=ep.q_init.clone())
-
-
-def internal_problem(
-    world: str = "default", ball: dict[str, Any] | None = None, **env: Any
-) -> TableTennisProblem:
-    """The agent's internal world: ``conf/env/<world>.yaml`` (torch backend, the keys
-    ``env`` on top) with its true ball replaced by ``ball`` (None: the agent's identified
-    world model, ``conf/world_model/identified.yaml``)."""
+def internal_problem(world: str = "default", **env: Any) -> TableTennisProblem:
+    """The model-based agent (``conf/agent/model_based.yaml``, its identified world model)
+    in ``conf/env/<world>.yaml`` (torch backend, the keys ``env`` on top); its
+    ``internal_env`` is the agent's own simulation."""
     env_cfg = {**load_config("env", world), **env, "backend": "torch"}
-    if ball is None:
-        ball = load_config("world_model", "identified")["ball"]
-    env_cfg["ball"] = {**(env_cfg.get("ball") or {}), **ball}
     return TableTennisProblem(load_config("agent", "model_based"), env_cfg)
 
 
@@ -107,7 +84,7 @@ class Search:
         n, spec = action.shape[0], self.spec
         pert = ceiling.perturbed_actions(action, spec, self.low, self.high, self.gen)
         cand = torch.cat([action.unsqueeze(1), pert], 1)
-        known = internal_episode(ep)
+        known = ep.as_estimated()
         k = cand.shape[1]
         pred = self.inner.play(known, torch.arange(n).repeat_interleave(k), cand.reshape(-1, 10))
         for _ in range(self.rounds):
@@ -124,14 +101,12 @@ def run(
     """Per-ball arrays of the study (module docstring) and the per-ball search times."""
     if balls < 1 or batch < 1 or k < 1 or rounds < 0:
         raise ValueError(f"balls, batch, k >= 1 and rounds >= 0, got {balls, batch, k, rounds}")
-    env_cfg = load_config("env", world)
-    env_cfg["backend"] = "torch"
-    problem = TableTennisProblem(load_config("agent", "model_based"), env_cfg)
+    problem = internal_problem(world)
     env = problem.make_env(min(batch, balls), seed, evaluation=True)
     base = env.base_env if hasattr(env, "base_env") else env
     agent = problem.make_model_based(env)
     true = ceiling.Replayer(problem, 4096)
-    inner = ceiling.Replayer(internal_problem(world), 4096)
+    inner = ceiling.Replayer(problem, 4096, internal=True)
     low, high = (x.double() for x in (env.action_spec.space.low[0], env.action_spec.space.high[0]))
     spec = replace(ceiling.CandidateSpec(), perturb=k)
     search = Search(inner, spec, low, high, rounds, torch.Generator().manual_seed(search_seed))

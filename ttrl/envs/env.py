@@ -119,6 +119,27 @@ class Episode:
             q_init=self.q_init[rows],
         )
 
+    def as_estimated(self) -> Episode:
+        """These episodes as the agent knows them, to be played in its own simulation (an
+        env whose ball is the agent's world model): each ball launched at its latest frame
+        (time 0 there) from the state estimate (``obs.est_pos``, ``obs.est_vel``), the frame
+        times shifted so that the latest is 0 (the stroke starts ``vision.latency`` after
+        it, as in the true episode); no spin, no own-side bounce before it, the aimed
+        bounce unknown (zeros); target and start configuration as here."""
+        n = self.target.shape[0]
+        f64 = dict(dtype=torch.float64, device=self.target.device)
+        obs = self.obs
+        launch = Launch(
+            pos=obs.est_pos.clone(),
+            vel=obs.est_vel.clone(),
+            bounce_pos=torch.zeros(n, 3, **f64),
+            bounce_time=torch.zeros(n, **f64),
+        )
+        seen = Observation(obs.times - obs.times[:, -1:], obs.pos.clone(), obs.est_pos, obs.est_vel)
+        return Episode(
+            launch=launch, obs=seen, target=self.target.clone(), q_init=self.q_init.clone()
+        )
+
     def merge(self, other: Episode, rows: torch.Tensor) -> Episode:
         """This episode batch with ``rows`` (bool ``[N]``) taken from ``other``."""
 

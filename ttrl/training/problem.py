@@ -16,6 +16,7 @@ from typing import Any, Protocol
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from ttrl.agents import (
@@ -154,7 +155,13 @@ class TableTennisProblem:
         else:
             self.model_based_config = built
         self.td3 = TD3Config.from_mapping(self.agent_cfg.get("td3", {})) if self.learning else None
+        if self.td3 is not None and self.td3.model_rollouts and not self.agent.hit_point:
+            raise ValueError(
+                f"agent.td3.model_rollouts: agent {self.kind!r} is model-free (it has no world "
+                "model of its own to imagine balls in); set it to 0"
+            )
         self.world = world
+        self._internal: dict[int, Any] = {}
 
     @property
     def learning(self) -> bool:
@@ -195,6 +202,69 @@ class TableTennisProblem:
             arm=self.arm,
         )
         return self.wrap(base)
+
+    def internal_env(self, batch_size: int) -> Any:
+        """The agent's own simulation of its world (``TableTennisEnv``, ``batch_size`` rows,
+        built once per size): this problem's env settings with the true ball replaced by the
+        agent's world model (``agent.world_model.ball``, the identified constants; without
+        one, the env's predictor ball, which the agent's prediction uses). Episodes are
+        played in it with :meth:`TableTennisEnv.replay` of ``Episode.as_estimated``."""
+        if self.world is not None:
+            raise ValueError("internal_env: a problem with its own world has no simulated one")
+        if batch_size not in self._internal:
+            from ttrl.envs import TableTennisEnv
+
+            cfg = self.env_settings()
+            world = self.agent_cfg.get("world_model")
+            if world:
+                ball = dict(_world_model(world).get("ball") or {})
+            else:
+                ball = dict(cfg.get("predictor_ball") or {})
+            cfg["ball"] = {**(cfg.get("ball") or {}), **ball}
+            cfg["backend"] = "torch"
+            self._internal[batch_size] = TableTennisEnv(
+                cfg, batch_size=batch_size, device=self.device, seed=0, arm=self.arm
+            )
+        return self._internal[batch_size]
+
+    def imagine(
+        self, env: EnvBase, data: TensorDictBase, k: int, std: float, generator: torch.Generator
+    ) -> TensorDictBase:
+        """Dyna's imagined transitions (``td3.model_rollouts``): for each ball of the last
+        step of ``env`` (``data``: that step's ``[N]`` transitions as collected, policy
+        actions in [-1, 1]), ``k`` actions, the played one plus Gaussian noise of std ``std``
+        (clipped to the box), mapped to world actions by the agent's mapping and played in
+        :meth:`internal_env` on the ball as the agent knows it (``Episode.as_estimated``).
+        Returns ``[N k]`` transitions with the replay keys: ``data``'s, the imagined action
+        and its predicted reward."""
+        from ttrl.training.td3 import REPLAY_KEYS
+
+        assert self.mapping is not None
+        base = env.base_env if isinstance(env, TransformedEnv) else env
+        rec = getattr(base, "last_step", None)
+        n = data.shape[0]
+        if rec is None or rec.episode.target.shape[0] != n:
+            raise ValueError(f"imagine: data has {n} rows, not the env's last step's balls")
+        ep = rec.episode
+        state = torch.cat([ep.obs.est_pos, ep.obs.est_vel], -1)
+        if "ball_state" in data.keys() and not torch.equal(
+            data.get("ball_state").to(state), state
+        ):
+            raise ValueError("imagine: data's balls are not the env's last step's balls")
+        rows = torch.arange(n, device=state.device).repeat_interleave(k)
+        seen = data[rows]
+        a = seen.get("action")
+        noise = torch.randn(a.shape, generator=generator, dtype=a.dtype).to(a.device)
+        a = (a + std * noise).clamp(-1.0, 1.0)
+        world = self.mapping.action(a, seen)
+        sim = self.internal_env(n * k)
+        td = sim.replay(ep.as_estimated().index(rows))
+        td.set("action", world.to(torch.float32))
+        reward = sim.step(td).get(("next", "reward"))
+        out = seen.select(*REPLAY_KEYS).clone()
+        out.set("action", a)
+        out.set(("next", "reward"), reward.to(out.get(("next", "reward")).dtype))
+        return out
 
     def wrap(self, base: EnvBase) -> EnvBase:
         """A world env in the agent's transforms: the hitting point for the kinds that read

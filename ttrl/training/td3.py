@@ -88,6 +88,14 @@ class TD3Config:
         explore_std: exploration noise std (normalised units) at sigma = 1.
         explore_sigma_init, explore_sigma_end, explore_anneal_episodes: linear annealing of
             the noise scale by ``AdditiveGaussianModule``.
+        model_rollouts: imagined transitions per real ball (Dyna, Sutton 1990; beyond the
+            paper): after each batch, ``model_rollouts`` actions per ball (the played one
+            plus Gaussian noise of std ``model_rollout_std``, policy units, clipped to the
+            box) are played in the agent's own simulation of that ball (its world model,
+            launched from its state estimate: ``TableTennisProblem.imagine``) and their
+            predicted rewards join the replay buffer beside the real one. 0: none (the
+            paper's TD3). Size ``buffer_size`` for them (``(1 + model_rollouts)`` x balls).
+        model_rollout_std: std of those actions around the played one [policy units].
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -115,6 +123,8 @@ class TD3Config:
     explore_sigma_init: float = 1.0
     explore_sigma_end: float = 0.5
     explore_anneal_episodes: int = 1500
+    model_rollouts: int = 0
+    model_rollout_std: float = 0.3
 
     def __post_init__(self) -> None:
         try:
@@ -148,7 +158,11 @@ class TD3Config:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"td3.{name}: expected an int >= 1, got {v!r}")
-        for name in ("init_random_episodes", "learning_starts"):
+        if not (math.isfinite(self.model_rollout_std) and self.model_rollout_std >= 0):
+            raise ValueError(
+                f"td3.model_rollout_std: expected a number >= 0, got {self.model_rollout_std!r}"
+            )
+        for name in ("init_random_episodes", "learning_starts", "model_rollouts"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
                 raise ValueError(f"td3.{name}: expected an int >= 0, got {v!r}")

@@ -410,6 +410,8 @@ class TD3Trainer:
             data = data.reshape(-1)
             n = data.numel()
             self.replay.extend(data.select(*REPLAY_KEYS).cpu())
+            if cfg.model_rollouts:  # Dyna: the same balls, other actions, in the agent's model
+                self.replay.extend(self._imagined(data).cpu())
             self._window.append(episode_arrays(data))
             self.explore[1].step(n)
             self.episodes += n
@@ -458,6 +460,20 @@ class TD3Trainer:
             self._val_env.close()
             self._val_env = None
         self.save(final=True)
+
+    def _imagined(self, data: TensorDictBase) -> TensorDictBase:
+        """``td3.model_rollouts`` imagined transitions per ball of the batch ``data``
+        (:meth:`TableTennisProblem.imagine`); the noise from a generator seeded by the run's
+        seed and the batch index, so a resumed run imagines as an uninterrupted one."""
+        imagine = getattr(self.problem, "imagine", None)
+        if imagine is None:
+            raise ValueError(
+                f"agent.td3.model_rollouts: problem {self.problem.name!r} has no model to "
+                "imagine balls in"
+            )
+        gen = torch.Generator().manual_seed(1_000_003 * self.seed + self.batches)
+        cfg = self.cfg
+        return imagine(self.env, data, cfg.model_rollouts, cfg.model_rollout_std, gen)
 
     def _validate(self) -> None:
         """The deterministic actor on the validation balls (same balls every time): one point
