@@ -25,7 +25,7 @@ hydra:
   sweeper:
     params:  # seed-major: a sweep stopped early has whole rows for its first seeds
       seed: range(5)
-      +experiment@_global_: model_based,model_based_no_safety,pure_rl_4k,pure_rl_8k,hybrid_rl_300,hybrid_rl_1500,hybrid_rl_mb_300,hybrid_rl_mb_1500
+      +experiment@_global_: model_based,model_based_no_safety,pure_rl_4k,pure_rl_8k,hybrid_rl_300,hybrid_rl_1500,hybrid_rl_mb_300,hybrid_rl_mb_1500,hybrid_rl_dyna_300,hybrid_rl_dyna_1500
   sweep:
     dir: multirun/table3/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra:runtime.choices.experiment@_global_}_seed${seed}
@@ -50,6 +50,9 @@ table:
     # beyond the paper: offsets on the whole model-based action (conf/agent/hybrid_rl_mb.yaml)
     hybrid_rl_mb_300: {label: Hybrid RL (model-based prior), episodes: "300"}
     hybrid_rl_mb_1500: {label: Hybrid RL (model-based prior), episodes: "1,500"}
+    # beyond the paper: the paper's Hybrid RL with Dyna (rollouts in its own model)
+    hybrid_rl_dyna_300: {label: Hybrid RL (Dyna), episodes: "300"}
+    hybrid_rl_dyna_1500: {label: Hybrid RL (Dyna), episodes: "1,500"}
   # Issue 11's targets, checked on the 5-seed means: "<row>.<metric> <op> <row>.<metric>|number"
   # (metrics: hit, return [%], distance [cm]).
   targets:
@@ -63,6 +66,12 @@ table:
     - pure_rl_8k.return >= 93.1
     - hybrid_rl_300.return > pure_rl_4k.return
     - hybrid_rl_1500.return > pure_rl_8k.return
+    # the same targets for the Hybrid agent with Dyna (beyond the paper's TD3)
+    - hybrid_rl_dyna_300.return >= 80.4
+    - hybrid_rl_dyna_1500.return >= 93.6
+    - hybrid_rl_dyna_1500.distance <= 20
+    - hybrid_rl_dyna_300.return > pure_rl_4k.return
+    - hybrid_rl_dyna_1500.return > pure_rl_8k.return
 
 # Fig. 4 from the same runs: validation curves (train.val_every) of these rows, mean and
 # 95 % band over seeds -> fig4.png / fig4.csv (paper: Fig. 4, "Training performance over 5

@@ -1,5 +1,5 @@
 """The whole Table III pipeline at a tiny budget: experiments/reproduce.py +experiment=table3
-(the joblib launcher, 8 rows x 2 seeds), the aggregation script on its folders, and the same
+(the joblib launcher, 10 rows x 2 seeds), the aggregation script on its folders, and the same
 sweep through submitit's local executor (the Slurm launcher's code path)."""
 
 from __future__ import annotations
@@ -35,6 +35,8 @@ ROWS = [
     "hybrid_rl_1500",
     "hybrid_rl_mb_300",
     "hybrid_rl_mb_1500",
+    "hybrid_rl_dyna_300",
+    "hybrid_rl_dyna_1500",
 ]
 
 

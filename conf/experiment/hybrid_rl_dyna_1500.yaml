@@ -1,0 +1,19 @@
+# @package _global_
+# Beyond the paper, a Table III row: the Hybrid RL agent (hybrid_rl) trained for 1,500
+# episodes with Dyna, as conf/experiment/hybrid_rl_dyna_300.yaml: 64 imagined actions per
+# real ball in the agent's own simulation, 4 gradient steps per real ball. Evaluated on
+# 1,000 balls (V-A).
+#   python experiments/train.py +experiment=hybrid_rl_dyna_1500 seed=0
+# Chosen on validation balls (training seeds 100-102, the 1,000 validation balls of seed 7;
+# RESULTS.md, session 6): return 89.4 % [89.3, 88.3, 90.5] (TD3 alone, hybrid_rl_1500:
+# 82.4 %); 32 rollouts 87.5 % [87.4, 87.5, 87.6].
+defaults:
+  - override /agent: hybrid_rl
+train:
+  episodes: 1500
+agent:
+  td3:
+    model_rollouts: 64
+    updates_per_episode: 4
+    actor_reg: 1.0
+    buffer_size: 100000   # (1 + 64) x 1,500 = 97,500 transitions: no real ball is evicted
