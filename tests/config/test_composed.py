@@ -38,11 +38,31 @@ CHANGED: dict[tuple[str, ...], Any] = {
 }
 # Hybrid RL 300's pull to the box centre, re-chosen on validation balls at the rest pose
 # above (actor_reg 10: 73.2 % vs 3: 67.7 %, RESULTS.md); the snapshot's value was 3.0.
+# Table III's targets: the issue's ten, then (session 6) the Hybrid ones again on the rows
+# with Dyna (hybrid_rl_dyna_300/1500, beyond the paper's TD3).
+_TARGETS = [
+    "model_based_no_safety.hit < model_based.hit",
+    "model_based_no_safety.return < model_based.return",
+    "model_based.return >= 71.8",
+    "hybrid_rl_300.return >= 80.4",
+    "hybrid_rl_1500.return >= 93.6",
+    "hybrid_rl_1500.distance <= 20",
+    "pure_rl_4k.return >= 83.4",
+    "pure_rl_8k.return >= 93.1",
+    "hybrid_rl_300.return > pure_rl_4k.return",
+    "hybrid_rl_1500.return > pure_rl_8k.return",
+    "hybrid_rl_dyna_300.return >= 80.4",
+    "hybrid_rl_dyna_1500.return >= 93.6",
+    "hybrid_rl_dyna_1500.distance <= 20",
+    "hybrid_rl_dyna_300.return > pure_rl_4k.return",
+    "hybrid_rl_dyna_1500.return > pure_rl_8k.return",
+]
 CHANGED_IN: dict[str, dict[tuple[str, ...], Any]] = {
     "experiment=hybrid_rl_300": {
         ("composed", "agent", "td3", "actor_reg"): 10.0,
         ("built", "td3", "actor_reg"): 10.0,
     },
+    "experiment=table3": {("composed", "table", "targets"): _TARGETS},
 }
 
 
