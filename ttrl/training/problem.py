@@ -210,7 +210,11 @@ class TableTennisProblem:
         one, the env's predictor ball, which the agent's prediction uses). Episodes are
         played in it with :meth:`TableTennisEnv.replay` of ``Episode.as_estimated``."""
         if self.world is not None:
-            raise ValueError("internal_env: a problem with its own world has no simulated one")
+            raise ValueError(
+                "internal_env (agent.td3.model_rollouts): this problem plays in its own world "
+                "(e.g. the robot), which keeps no simulated episode to imagine from; set "
+                "agent.td3.model_rollouts=0"
+            )
         if batch_size not in self._internal:
             from ttrl.envs import TableTennisEnv
 
@@ -247,9 +251,7 @@ class TableTennisProblem:
             raise ValueError(f"imagine: data has {n} rows, not the env's last step's balls")
         ep = rec.episode
         state = torch.cat([ep.obs.est_pos, ep.obs.est_vel], -1)
-        if "ball_state" in data.keys() and not torch.equal(
-            data.get("ball_state").to(state), state
-        ):
+        if "ball_state" in data.keys() and not torch.equal(data.get("ball_state").to(state), state):
             raise ValueError("imagine: data's balls are not the env's last step's balls")
         rows = torch.arange(n, device=state.device).repeat_interleave(k)
         seen = data[rows]
