@@ -15,5 +15,5 @@ agent:
   td3:
     model_rollouts: 64
     updates_per_episode: 4
-    actor_reg: 1.0
+    # actor_reg: the TD3 default, 1.0 (hybrid_rl_300 sets 10)
     buffer_size: 100000   # (1 + 64) x 1,500 = 97,500 transitions: no real ball is evicted
