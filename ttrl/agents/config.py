@@ -161,11 +161,13 @@ class HybridObservationSettings(ObservationSettings):
     action (residual policy learning conditions the residual on the base action).
 
     Attributes:
-        prior: with ``action.prior.kind: model_based``, the state also holds the model-based
-            action it offsets: its roll-pitch-yaw [rad], v_h [m/s] and T_h minus the
-            predicted T_h [s] (7 entries, ``(x - prior_center) / prior_scale``), and its swing's
-            timing outcome one-hot (``ttrl.agents.model_based.OUTCOMES`` full_speed, slowed,
-            slowed_eq3, late): R^20 with the target. False (the default): the paper's state.
+        prior: the state also holds the model-based action (the one it offsets with
+            ``action.prior.kind: model_based``; with ``box`` the config must compose the
+            model-based agent as ``action.prior.agent``): its roll-pitch-yaw [rad], v_h [m/s]
+            and T_h minus the predicted T_h [s] (7 entries, ``(x - prior_center) /
+            prior_scale``), and its swing's timing outcome one-hot
+            (``ttrl.agents.model_based.OUTCOMES`` full_speed, slowed, slowed_eq3, late): R^20
+            with the target. False (the default): the paper's state.
         prior_center, prior_scale: normalisation of the 7 prior entries.
     """
 

@@ -50,8 +50,8 @@ class HybridRLConfig:
             world rpy +- prior_rpy_offset).
         prior_vel_offset: ``[3]`` half-widths of the v_h offset [m/s] (model_based prior).
         prior_rpy_offset: ``[3]`` half-widths of the roll-pitch-yaw offset [rad] (model_based).
-        observe_prior: the state also holds the prior action and its timing outcome
-            (``observation.prior``, model_based prior only).
+        observe_prior: the state also holds the model-based action and its timing outcome
+            (``observation.prior``; ``ModelBasedPrior`` writes them, with either prior kind).
         prior_obs_center, prior_obs_scale: normalisation of the prior's 7 state entries.
     """
 
