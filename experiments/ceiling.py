@@ -47,7 +47,7 @@ import argparse
 import json
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -344,6 +344,25 @@ def _repeat(
     return again
 
 
+def model_based_batches(
+    env: Any, agent: ModelBasedAgent, balls: int, seed: int
+) -> Iterator[tuple[TensorDictBase, TensorDictBase, TensorDictBase, int]]:
+    """The model-based agent on ``balls`` validation balls (stream ``validation`` of seed
+    ``seed``), a batch of ``env`` at a time: yields ``(obs, td, info, take)``, the reset
+    observation, the agent's output, the played step's ``info`` and the number of the
+    batch's first rows that count (the last batch may be cut)."""
+    done, i = 0, 0
+    while done < balls:
+        env.set_seed(batch_seed(seed, i, "validation"))
+        obs = env.reset()
+        td = agent(obs.clone())
+        info = env.step(td)["next", "info"]
+        take = min(env.batch_size[0], balls - done)
+        yield obs, td, info, take
+        done += take
+        i += 1
+
+
 def run(
     balls: int, batch: int, seed: int, spec: CandidateSpec, repeats: int = 2,
     chunk: int = 4096, oracle_seed: int = 0, world: str = "default",
@@ -372,14 +391,9 @@ def run(
     counts = spec.counts
     k, k0 = spec.k, spec.k - counts["refined"] - counts["pure_box"] - counts["hybrid_box"]
     src = np.repeat(np.arange(len(SOURCES)), [spec.counts[s] for s in SOURCES])
-    done, i = 0, 0
+    done = 0  # balls so far, for the progress line
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        while done < balls:
-            env.set_seed(batch_seed(seed, i, "validation"))
-            obs = env.reset()
-            td = agent(obs.clone())
-            played = env.step(td)["next", "info"]
-            take = min(env.batch_size[0], balls - done)
+        for obs, td, played, take in model_based_batches(env, agent, balls, seed):
             ep = base.episode.index(slice(0, take))
             obs = obs[:take]
             a_mb = td["action"][:take].double()
@@ -456,7 +470,6 @@ def run(
                 frac = np.full(take, np.nan)
             out["jitter_returned"].append(np.where(found, frac, 0.0))
             done += take
-            i += 1
             print(f"{done}/{balls} balls", flush=True)
     env.close()
     arrays = {key: np.concatenate(v) for key, v in out.items()}

@@ -43,7 +43,6 @@ import torch
 from ttrl.agents.model_based import OUTCOMES
 from ttrl.envs.env import Episode
 from ttrl.training.aggregate import code_version
-from ttrl.training.evaluation import batch_seed
 from ttrl.training.problem import TableTennisProblem
 from ttrl.training.stats import wilson_interval
 from ttrl.training.store import load_config
@@ -113,14 +112,8 @@ def run(
     keys = ("outcome", "searched", "mb_returned", "returned", "oracle", "agree", "pred_any")
     out: dict[str, list[np.ndarray]] = {key: [] for key in keys}
     times: list[float] = []
-    done, i = 0, 0
     with torch.no_grad():
-        while done < balls:
-            env.set_seed(batch_seed(seed, i, "validation"))
-            obs = env.reset()
-            td = agent(obs.clone())
-            info = env.step(td)["next", "info"]
-            take = min(env.batch_size[0], balls - done)
+        for _, td, info, take in ceiling.model_based_batches(env, agent, balls, seed):
             mb_ret = ceiling._returned(info, env.batch_size[0])[:take]
             outcome = td["mb_outcome"].reshape(-1)[:take].numpy()
             searched = np.isin(outcome, outcomes)
@@ -151,8 +144,6 @@ def run(
             for key, v in zip(keys, (outcome, searched, mb_ret, ret, oracle, agree, pred_any),
                               strict=True):  # fmt: skip
                 out[key].append(np.asarray(v))
-            done += take
-            i += 1
     a = {key: np.concatenate(v) for key, v in out.items()}
     a["search_s"] = np.asarray(times)
     return a
