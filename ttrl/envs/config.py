@@ -15,6 +15,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import torch
+
 from ttrl.config import structured
 from ttrl.physics import BallModel
 from ttrl.planning import PlannerConfig
@@ -393,6 +395,12 @@ class TargetConfig:
                 f"target_region.center: expected 2 finite numbers, got {self.center!r}"
             )
         self.center = c  # type: ignore[assignment]
+
+    def sample(self, n: int, generator: torch.Generator) -> torch.Tensor:
+        """``[n, 2]`` float64 random (training) targets, uniform over ``x`` x ``y``."""
+        u = torch.rand(n, 2, generator=generator, dtype=torch.float64)
+        (x0, x1), (y0, y1) = self.x, self.y
+        return torch.stack([x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1]], -1)
 
 
 @dataclass

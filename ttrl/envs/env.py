@@ -377,9 +377,7 @@ class TableTennisEnv(EnvBase):
         launch = sample_launch(n, cfg.launch, self.ball_model, gen)
         times = frame_times(n, cfg.vision, gen)
         if cfg.target == "random":
-            u = torch.rand(n, 2, generator=gen, dtype=torch.float64)
-            (x0, x1), (y0, y1) = cfg.target_region.x, cfg.target_region.y
-            target = torch.stack([x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1]], -1)
+            target = cfg.target_region.sample(n, gen)
         else:
             target = (
                 torch.tensor(cfg.target_region.center, dtype=torch.float64).expand(n, 2).clone()

@@ -22,6 +22,18 @@ def height_score(height: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:
     )
 
 
+def distance_reward(
+    returned: torch.Tensor, landing_pos: torch.Tensor, target: torch.Tensor, cfg: RewardConfig
+) -> torch.Tensor:
+    """``[N]`` ``r_distance = w_distance * returned * d0 / (d0 + |landing_pos - target|)``
+    (``returned [N]`` 0/1, ``landing_pos``, ``target [N, 2]`` [m]; d0 = distance_scale): the
+    only term that depends on the target (hindsight relabelling recomputes it alone)."""
+    d = (landing_pos - target.to(landing_pos)).norm(dim=-1)
+    d0 = cfg.distance_scale
+    term = cfg.w_distance * d0 / (d0 + d)
+    return torch.where(returned.to(torch.bool), term, torch.zeros_like(term))
+
+
 def reward_terms(
     outcome: Outcome, target: torch.Tensor, cfg: RewardConfig
 ) -> dict[str, torch.Tensor]:
@@ -39,12 +51,10 @@ def reward_terms(
     passed = outcome.passed_net.to(dtype)
     reached = (outcome.passed_net | outcome.net_hit).to(dtype)
     returned = outcome.returned.to(dtype)
-    dist = outcome.distance(target)
-    d0 = cfg.distance_scale
     return {
         "r_hit": cfg.w_hit * hit,
         "r_net": cfg.w_net * passed,
         "r_height": cfg.w_height * reached * height_score(outcome.net_height, cfg),
         "r_land": cfg.w_land * returned,
-        "r_distance": cfg.w_distance * returned * d0 / (d0 + dist),
+        "r_distance": distance_reward(returned, outcome.landing_pos, target, cfg).to(dtype),
     }

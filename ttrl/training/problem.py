@@ -35,6 +35,9 @@ from ttrl.kinematics import Arm
 from ttrl.training.bandit import ContextualBanditEnv
 from ttrl.training.td3 import TD3Config
 
+# The info entries of a transition that target relabelling reads (TableTennisProblem.relabel).
+RELABEL_INFO = ("returned", "landing_pos", "r_distance")
+
 
 def plain(cfg: Any) -> Any:
     """A plain (resolved) dict/list from an OmegaConf node, or a deep copy of a plain value
@@ -160,8 +163,28 @@ class TableTennisProblem:
                 f"agent.td3.model_rollouts: agent {self.kind!r} is model-free (it has no world "
                 "model of its own to imagine balls in); set it to 0"
             )
+        if self.td3 is not None and self.td3.relabel_targets:
+            why = self._no_relabel()
+            if why:
+                raise ValueError(f"agent.td3.relabel_targets: {why}; set it to 0")
         self.world = world
         self._internal: dict[int, Any] = {}
+
+    def _no_relabel(self) -> str | None:
+        """Why this agent's transitions cannot take another target (None: they can)."""
+        m = self.mapping
+        if self.env_config.target != "random":
+            return "the training target is fixed (env.target), there is no other to relabel with"
+        if isinstance(m, HybridRLMapping):
+            c = m.config
+            if not c.include_target:
+                return "the hybrid's state holds no target"
+            if c.prior == "model_based" or c.observe_prior:
+                return (
+                    "the model-based prior aims at the target: its action (the centre of the "
+                    "offsets, or part of the state) would differ for another"
+                )
+        return None
 
     @property
     def learning(self) -> bool:
@@ -239,10 +262,9 @@ class TableTennisProblem:
         actions in [-1, 1]), ``k`` actions, the played one plus Gaussian noise of std ``std``
         (clipped to the box), mapped to world actions by the agent's mapping and played in
         :meth:`internal_env` on the ball as the agent knows it (``Episode.as_estimated``).
-        Returns ``[N k]`` transitions with the replay keys: ``data``'s, the imagined action
-        and its predicted reward."""
-        from ttrl.training.td3 import REPLAY_KEYS
-
+        Returns ``[N k]`` transitions: ``data``'s keys with the imagined action, its
+        predicted reward and the predicted info :data:`RELABEL_INFO` (what :meth:`relabel`
+        reads)."""
         assert self.mapping is not None
         base = env.base_env if isinstance(env, TransformedEnv) else env
         rec = getattr(base, "last_step", None)
@@ -262,11 +284,56 @@ class TableTennisProblem:
         sim = self.internal_env(n * k)
         td = sim.replay(ep.as_estimated().index(rows))
         td.set("action", world.to(torch.float32))
-        reward = sim.step(td).get(("next", "reward"))
-        out = seen.select(*REPLAY_KEYS).clone()
+        nxt = sim.step(td).get("next")
+        out = seen.exclude(("next", "info")).clone()
         out.set("action", a)
-        out.set(("next", "reward"), reward.to(out.get(("next", "reward")).dtype))
+        out.set(("next", "reward"), nxt.get("reward").to(out.get(("next", "reward")).dtype))
+        out.set(("next", "info"), nxt.get("info").select(*RELABEL_INFO))
         return out
+
+    def relabel(self, data: TensorDictBase, k: int, generator: torch.Generator) -> TensorDictBase:
+        """Hindsight target relabelling (``td3.relabel_targets``): each transition of
+        ``data`` (``[N]`` as collected or imagined: the root keys the mapping reads, the
+        policy action, ``next`` reward and info :data:`RELABEL_INFO`) ``k`` times with a new
+        target drawn from the training region (``env.target_region``). The reward changes by
+        the distance term alone (:func:`ttrl.envs.reward.distance_reward` for the new
+        target; hit, net, height and landing do not depend on it), the observation is the
+        mapping's for the new target. A copy is dropped where the mapping turns its action
+        into another world action under the new target (the learned orientation's signs
+        follow the target's side of the hit): what it records did not happen for that
+        target. Returns the kept ``[M <= N k]`` transitions, ``data``'s keys."""
+        from ttrl.envs.reward import distance_reward
+
+        assert self.mapping is not None
+        why = self._no_relabel()
+        if why:
+            raise ValueError(f"relabel: {why}")
+        if not (isinstance(k, int) and k >= 1):
+            raise ValueError(f"relabel: k must be an int >= 1, got {k!r}")
+        n = data.shape[0]
+        rows = torch.arange(n, device=data.device).repeat_interleave(k)
+        td = data[rows].clone()
+        a = td.get("action")
+        before = self.mapping.action(a, td)
+        old_target = td.get("target")
+        td.set("target", self.env_config.target_region.sample(n * k, generator).to(old_target))
+        td = td[(self.mapping.action(a, td) == before).all(-1)]
+        obs = td.get("observation")
+        new_obs = self.mapping.observation(td).to(obs.dtype)
+        td.set("observation", new_obs)
+        td.set(("next", "observation"), new_obs.clone())
+        info = td.get(("next", "info"))
+        old = info.get("r_distance")
+        new = distance_reward(
+            info.get("returned").reshape(-1),
+            info.get("landing_pos").reshape(-1, 2),
+            td.get("target"),
+            self.env_config.reward,
+        ).reshape(old.shape)
+        reward = td.get(("next", "reward"))
+        td.set(("next", "reward"), reward + (new - old).to(reward.dtype).reshape(reward.shape))
+        info.set("r_distance", new.to(old.dtype))
+        return td
 
     def wrap(self, base: EnvBase) -> EnvBase:
         """A world env in the agent's transforms: the hitting point for the kinds that read

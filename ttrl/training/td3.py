@@ -96,6 +96,15 @@ class TD3Config:
             predicted rewards join the replay buffer beside the real one. 0: none (the
             paper's TD3). Size ``buffer_size`` for them (``(1 + model_rollouts)`` x balls).
         model_rollout_std: std of those actions around the played one [policy units].
+        relabel_targets: hindsight target relabelling (HER, Andrychowicz et al. 2017, for a
+            one-step task; beyond the paper): every collected transition (real and imagined)
+            joins the buffer again with this many other targets drawn from the training
+            region, its reward's distance term recomputed for the new target (the other
+            four terms do not depend on it) and its observation remapped; a copy whose action
+            would be another world action under the new target (the learned orientation's
+            signs follow the target's side) is dropped. Model-free: the reward is the
+            task's. 0: none. Agents whose state or action depends on the target beyond
+            that (a model-based prior) refuse it.
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -125,6 +134,7 @@ class TD3Config:
     explore_anneal_episodes: int = 1500
     model_rollouts: int = 0
     model_rollout_std: float = 0.3
+    relabel_targets: int = 0
 
     def __post_init__(self) -> None:
         try:
@@ -162,7 +172,12 @@ class TD3Config:
             raise ValueError(
                 f"td3.model_rollout_std: expected a number >= 0, got {self.model_rollout_std!r}"
             )
-        for name in ("init_random_episodes", "learning_starts", "model_rollouts"):
+        for name in (
+            "init_random_episodes",
+            "learning_starts",
+            "model_rollouts",
+            "relabel_targets",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
                 raise ValueError(f"td3.{name}: expected an int >= 0, got {v!r}")

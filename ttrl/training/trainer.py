@@ -410,8 +410,13 @@ class TD3Trainer:
             data = data.reshape(-1)
             n = data.numel()
             self.replay.extend(data.select(*REPLAY_KEYS).cpu())
+            parts = [data]
             if cfg.model_rollouts:  # Dyna: the same balls, other actions, in the agent's model
-                self.replay.extend(self._imagined(data).cpu())
+                parts.append(self._imagined(data))
+                self.replay.extend(parts[-1].select(*REPLAY_KEYS).cpu())
+            if cfg.relabel_targets:  # hindsight: the same outcomes, other targets
+                for more in self._relabelled(parts):
+                    self.replay.extend(more.select(*REPLAY_KEYS).cpu())
             self._window.append(episode_arrays(data))
             self.explore[1].step(n)
             self.episodes += n
@@ -474,6 +479,21 @@ class TD3Trainer:
         gen = torch.Generator().manual_seed(1_000_003 * self.seed + self.batches)
         cfg = self.cfg
         return imagine(self.env, data, cfg.model_rollouts, cfg.model_rollout_std, gen)
+
+    def _relabelled(self, parts: list[TensorDictBase]) -> list[TensorDictBase]:
+        """``td3.relabel_targets`` copies of each transition of ``parts`` with other targets
+        (:meth:`TableTennisProblem.relabel`), the non-empty ones; the targets from a
+        generator seeded by the run's seed and the batch index (a resumed run draws the
+        same)."""
+        relabel = getattr(self.problem, "relabel", None)
+        if relabel is None:
+            raise ValueError(
+                f"agent.td3.relabel_targets: problem {self.problem.name!r} has no targets to "
+                "relabel"
+            )
+        gen = torch.Generator().manual_seed(2_000_003 * self.seed + self.batches)
+        out = [relabel(part, self.cfg.relabel_targets, gen) for part in parts]
+        return [td for td in out if td.numel()]
 
     def _validate(self) -> None:
         """The deterministic actor on the validation balls (same balls every time): one point
