@@ -5,3 +5,11 @@ defaults:
   - override /agent: hybrid_rl
 train:
   episodes: 1500
+agent:
+  td3:
+    # Hindsight target relabelling (td3.relabel_targets; beyond the paper's TD3), chosen on
+    # validation balls (training seeds 100-102, the 1,000 validation balls of seed 7;
+    # RESULTS.md, session 7): return 84.1 % [86.1, 82.2, 84.1] with 4 relabelled copies per
+    # ball against 82.4 % [82.8, 80.9, 83.5] without (at 300 balls it measured worse, 73.5
+    # against 75.1 %: hybrid_rl_300 keeps none).
+    relabel_targets: 4

@@ -5,8 +5,10 @@
 # 1,000 balls (V-A).
 #   python experiments/train.py +experiment=hybrid_rl_dyna_1500 seed=0
 # Chosen on validation balls (training seeds 100-102, the 1,000 validation balls of seed 7;
-# RESULTS.md, session 6): return 89.4 % [89.3, 88.3, 90.5] (TD3 alone, hybrid_rl_1500:
-# 82.4 %); 32 rollouts 87.5 % [87.4, 87.5, 87.6].
+# RESULTS.md, sessions 6-7): return 89.4 % [89.3, 88.3, 90.5] (TD3 alone, hybrid_rl_1500:
+# 82.4 %); 32 rollouts 87.5 % [87.4, 87.5, 87.6], 128 rollouts 89.1 % [91.1, 86.4, 89.7], 8
+# steps per ball 86.4 % (seed 100); with one hindsight copy of every real and imagined
+# transition (td3.relabel_targets) 90.6 % [90.5, 91.4, 90.0]: kept.
 defaults:
   - override /agent: hybrid_rl
 train:
@@ -16,4 +18,5 @@ agent:
     model_rollouts: 64
     updates_per_episode: 4
     # actor_reg: the TD3 default, 1.0 (hybrid_rl_300 sets 10)
-    buffer_size: 100000   # (1 + 64) x 1,500 = 97,500 transitions: no real ball is evicted
+    relabel_targets: 1
+    buffer_size: 200000   # (1 + 64) x 1,500 = 97,500 transitions and their kept copies

@@ -5,3 +5,10 @@ defaults:
   - override /agent: pure_rl
 train:
   episodes: 4000
+agent:
+  td3:
+    # Hindsight target relabelling (td3.relabel_targets; beyond the paper's TD3), chosen on
+    # validation balls (training seeds 100-102, the 1,000 validation balls of seed 7;
+    # RESULTS.md, session 7): return 75.1 % [76.4, 76.4, 72.4] with 4 relabelled copies per
+    # ball against 61.9 % [71.2, 65.2, 49.4] without.
+    relabel_targets: 4

@@ -25,7 +25,7 @@ hydra:
   sweeper:
     params:  # seed-major: a sweep stopped early has whole rows for its first seeds
       seed: range(5)
-      +experiment@_global_: model_based,model_based_no_safety,pure_rl_4k,pure_rl_8k,hybrid_rl_300,hybrid_rl_1500,hybrid_rl_mb_300,hybrid_rl_mb_1500,hybrid_rl_dyna_300,hybrid_rl_dyna_1500
+      +experiment@_global_: model_based,model_based_no_safety,pure_rl_4k,pure_rl_8k,hybrid_rl_300,hybrid_rl_1500,hybrid_rl_mb_300,hybrid_rl_mb_1500,hybrid_rl_dyna_300,hybrid_rl_dyna_1500,hybrid_rl_mb_dyna_300,hybrid_rl_mb_dyna_1500
   sweep:
     dir: multirun/table3/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra:runtime.choices.experiment@_global_}_seed${seed}
@@ -53,6 +53,9 @@ table:
     # beyond the paper: the paper's Hybrid RL with Dyna (rollouts in its own model)
     hybrid_rl_dyna_300: {label: Hybrid RL (Dyna), episodes: "300"}
     hybrid_rl_dyna_1500: {label: Hybrid RL (Dyna), episodes: "1,500"}
+    # beyond the paper: the model-based-prior Hybrid with Dyna
+    hybrid_rl_mb_dyna_300: {label: Hybrid RL (model-based prior, Dyna), episodes: "300"}
+    hybrid_rl_mb_dyna_1500: {label: Hybrid RL (model-based prior, Dyna), episodes: "1,500"}
   # Issue 11's targets, checked on the 5-seed means: "<row>.<metric> <op> <row>.<metric>|number"
   # (metrics: hit, return [%], distance [cm]).
   targets:

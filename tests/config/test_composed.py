@@ -63,6 +63,12 @@ CHANGED_IN: dict[str, dict[tuple[str, ...], Any]] = {
         ("built", "td3", "actor_reg"): 10.0,
     },
     "experiment=table3": {("composed", "table", "targets"): _TARGETS},
+    # Pure RL 8k keeps its real balls and their hindsight copies (td3.relabel_targets, an
+    # added key, session 7: 8,000 x ~3 transitions); the snapshot's buffer held 20,000.
+    "experiment=pure_rl_8k": {
+        ("composed", "agent", "td3", "buffer_size"): 50000,
+        ("built", "td3", "buffer_size"): 50000,
+    },
 }
 
 
