@@ -37,6 +37,8 @@ ROWS = [
     "hybrid_rl_mb_1500",
     "hybrid_rl_dyna_300",
     "hybrid_rl_dyna_1500",
+    "hybrid_rl_mb_dyna_300",
+    "hybrid_rl_mb_dyna_1500",
 ]
 
 
