@@ -54,8 +54,8 @@ table:
     hybrid_rl_dyna_300: {label: Hybrid RL (Dyna), episodes: "300"}
     hybrid_rl_dyna_1500: {label: Hybrid RL (Dyna), episodes: "1,500"}
     # beyond the paper: the model-based-prior Hybrid with Dyna
-    hybrid_rl_mb_dyna_300: {label: Hybrid RL (model-based prior, Dyna), episodes: "300"}
-    hybrid_rl_mb_dyna_1500: {label: Hybrid RL (model-based prior, Dyna), episodes: "1,500"}
+    hybrid_rl_mb_dyna_300: {label: "Hybrid RL (model-based prior, Dyna)", episodes: "300"}
+    hybrid_rl_mb_dyna_1500: {label: "Hybrid RL (model-based prior, Dyna)", episodes: "1,500"}
   # Issue 11's targets, checked on the 5-seed means: "<row>.<metric> <op> <row>.<metric>|number"
   # (metrics: hit, return [%], distance [cm]).
   targets:

@@ -197,6 +197,12 @@ def test_table3_spec_lists_the_papers_numbers() -> None:
     }
     for t in spec["targets"]:
         check_target(t, {})  # every target parses
+    # every row's label is whole (an unquoted comma in a YAML flow mapping cuts it short)
+    for row, v in spec["rows"].items():
+        label = v["label"]
+        assert label.count("(") == label.count(")"), row
+        assert set(v) <= {"label", "episodes", "paper"}, row
+    assert spec["rows"]["hybrid_rl_mb_dyna_1500"]["label"] == "Hybrid RL (model-based prior, Dyna)"
 
 
 # ---------------------------------------------------------------------- ball streams
