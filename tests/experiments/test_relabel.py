@@ -100,6 +100,9 @@ def test_agents_aiming_with_a_prior_refuse_relabelling(tmp_path: Path) -> None:
         TableTennisProblem(cfg, {**ENV, "target": "center"})
     with pytest.raises(ValueError, match="relabel_targets"):
         TD3Config(relabel_targets=-1)
+    problem, _, data = _step("pure_rl", 4, 0.3)
+    with pytest.raises(ValueError, match=r"lack next/info \['r_distance'\]"):
+        problem.relabel(data.exclude(("next", "info", "r_distance")), 2, torch.Generator())
 
     # The trainer: every real ball once, plus its kept copies.
     cfg["td3"] = {**cfg["td3"], "batch_size": 16}

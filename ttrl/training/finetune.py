@@ -44,10 +44,10 @@ log = logging.getLogger("ttrl")
 PARENT_KEY = "parent"  # the parent run (parent_record), stored in config and checkpoint
 FINETUNE_KEY = "finetune"  # the fine-tune's own options (keep_replay)
 # What a fine-tune changes in the parent's TD3 settings unless told otherwise: no uniformly
-# random warm-up balls (the agent is trained) and updates from the first ball.
-# A fine-tune is TD3 on the new world's balls from the parent's networks: no random warm-up,
-# and neither the parent's imagined balls (Dyna's internal world is the parent's model of its
-# own world) nor its hindsight copies; a fine-tune's own td3 overrides turn them back on.
+# random warm-up balls (the agent is trained), updates from the first ball, and plain TD3 on
+# the new world's balls: neither the parent's imagined balls (Dyna's internal world is the
+# parent's model of its own world) nor hindsight copies; a fine-tune's own td3 overrides
+# turn them back on.
 FINETUNE_TD3 = {
     "init_random_episodes": 0,
     "learning_starts": 0,

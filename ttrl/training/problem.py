@@ -310,6 +310,13 @@ class TableTennisProblem:
             raise ValueError(f"relabel: {why}")
         if not (isinstance(k, int) and k >= 1):
             raise ValueError(f"relabel: k must be an int >= 1, got {k!r}")
+        info = data.get(("next", "info"), None)
+        missing = [k for k in RELABEL_INFO if info is None or k not in info.keys()]
+        if missing:
+            raise ValueError(
+                f"relabel: the transitions lack next/info {missing} (the world's step must "
+                "report the outcome the distance term is computed from)"
+            )
         n = data.shape[0]
         rows = torch.arange(n, device=data.device).repeat_interleave(k)
         td = data[rows].clone()
