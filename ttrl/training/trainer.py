@@ -466,32 +466,29 @@ class TD3Trainer:
             self._val_env = None
         self.save(final=True)
 
+    def _replay_hook(self, method: str, option: str, lacks: str) -> tuple[Any, torch.Generator]:
+        """The problem's ``method`` that ``td3.<option>`` needs (a ValueError naming the option
+        where the problem ``lacks`` it) and a generator seeded by the option, the run's seed
+        and the batch index, so a resumed run draws as an uninterrupted one."""
+        fn = getattr(self.problem, method, None)
+        if fn is None:
+            raise ValueError(f"agent.td3.{option}: problem {self.problem.name!r} has {lacks}")
+        salt = {"model_rollouts": 1_000_003, "relabel_targets": 2_000_003}[option]
+        return fn, torch.Generator().manual_seed(salt * self.seed + self.batches)
+
     def _imagined(self, data: TensorDictBase) -> TensorDictBase:
         """``td3.model_rollouts`` imagined transitions per ball of the batch ``data``
-        (:meth:`TableTennisProblem.imagine`); the noise from a generator seeded by the run's
-        seed and the batch index, so a resumed run imagines as an uninterrupted one."""
-        imagine = getattr(self.problem, "imagine", None)
-        if imagine is None:
-            raise ValueError(
-                f"agent.td3.model_rollouts: problem {self.problem.name!r} has no model to "
-                "imagine balls in"
-            )
-        gen = torch.Generator().manual_seed(1_000_003 * self.seed + self.batches)
+        (:meth:`TableTennisProblem.imagine`)."""
+        imagine, gen = self._replay_hook(
+            "imagine", "model_rollouts", "no model to imagine balls in"
+        )
         cfg = self.cfg
         return imagine(self.env, data, cfg.model_rollouts, cfg.model_rollout_std, gen)
 
     def _relabelled(self, parts: list[TensorDictBase]) -> list[TensorDictBase]:
         """``td3.relabel_targets`` copies of each transition of ``parts`` with other targets
-        (:meth:`TableTennisProblem.relabel`), the non-empty ones; the targets from a
-        generator seeded by the run's seed and the batch index (a resumed run draws the
-        same)."""
-        relabel = getattr(self.problem, "relabel", None)
-        if relabel is None:
-            raise ValueError(
-                f"agent.td3.relabel_targets: problem {self.problem.name!r} has no targets to "
-                "relabel"
-            )
-        gen = torch.Generator().manual_seed(2_000_003 * self.seed + self.batches)
+        (:meth:`TableTennisProblem.relabel`), the non-empty ones."""
+        relabel, gen = self._replay_hook("relabel", "relabel_targets", "no targets to relabel")
         out = [relabel(part, self.cfg.relabel_targets, gen) for part in parts]
         return [td for td in out if td.numel()]
 
