@@ -54,8 +54,14 @@ class ScipyPlanner:
         frames = [t]
         for qi, (d, th, a, al) in zip(q, self.dh, strict=True):
             c, s, ca, sa = np.cos(qi + th), np.sin(qi + th), np.cos(al), np.sin(al)
-            t = t @ np.array([[c, -s * ca, s * sa, a * c], [s, c * ca, -c * sa, a * s],
-                              [0, sa, ca, d], [0, 0, 0, 1.0]])
+            t = t @ np.array(
+                [
+                    [c, -s * ca, s * sa, a * c],
+                    [s, c * ca, -c * sa, a * s],
+                    [0, sa, ca, d],
+                    [0, 0, 0, 1.0],
+                ]
+            )
             frames.append(t)
         return t @ self.tool, frames
 
@@ -67,8 +73,9 @@ class ScipyPlanner:
             cols.append(np.concatenate([np.cross(z, end[:3, 3] - f[:3, 3]), z]))
         return np.stack(cols, 1)
 
-    def plan(self, q0: np.ndarray, pos: np.ndarray, rpy: np.ndarray, vel: np.ndarray,
-             t_h: float) -> tuple[bool, float]:
+    def plan(
+        self, q0: np.ndarray, pos: np.ndarray, rpy: np.ndarray, vel: np.ndarray, t_h: float
+    ) -> tuple[bool, float]:
         cfg = self.cfg
         if pos[2] < self.table.height + cfg.min_hit_height:
             return False, 1.0
@@ -82,21 +89,34 @@ class ScipyPlanner:
             rv = Rotation.from_matrix(r_b @ end[:3, :3].T).as_rotvec()
             return np.concatenate([p_b - end[:3, 3], rv])
 
-        sol = least_squares(residual, np.clip(q0, *self.qlim.T), bounds=(self.qlim[:, 0],
-                            self.qlim[:, 1]), xtol=1e-10, ftol=1e-10, max_nfev=100)
+        sol = least_squares(
+            residual,
+            np.clip(q0, *self.qlim.T),
+            bounds=(self.qlim[:, 0], self.qlim[:, 1]),
+            xtol=1e-10,
+            ftol=1e-10,
+            max_nfev=100,
+        )
         err = residual(sol.x)
         if np.linalg.norm(err[:3]) > 1e-4 or np.linalg.norm(err[3:]) > 1e-3:
             return False, 1.0
         q_hit = sol.x
         jac = self._jac(q_hit)
         target = np.concatenate([self.base_r.T @ vel, np.zeros(3)])
-        qd_hit = lsq_linear(self.w[:, None] * jac, self.w * target,
-                            bounds=(-self.vlim, self.vlim)).x
+        qd_hit = lsq_linear(
+            self.w[:, None] * jac, self.w * target, bounds=(-self.vlim, self.vlim)
+        ).x
         # Table I quintics per joint and phase, in physical time.
-        m = np.array([[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0], [0, 0, 2, 0, 0, 0],
-                      [1, t_h, t_h**2, t_h**3, t_h**4, t_h**5],
-                      [0, 1, 2 * t_h, 3 * t_h**2, 4 * t_h**3, 5 * t_h**4],
-                      [0, 0, 2, 6 * t_h, 12 * t_h**2, 20 * t_h**3]])
+        m = np.array(
+            [
+                [1, 0, 0, 0, 0, 0],
+                [0, 1, 0, 0, 0, 0],
+                [0, 0, 2, 0, 0, 0],
+                [1, t_h, t_h**2, t_h**3, t_h**4, t_h**5],
+                [0, 1, 2 * t_h, 3 * t_h**2, 4 * t_h**3, 5 * t_h**4],
+                [0, 0, 2, 6 * t_h, 12 * t_h**2, 20 * t_h**3],
+            ]
+        )
         polys = []
         for j in range(6):
             polys.append(np.linalg.solve(m, [q0[j], 0, 0, q_hit[j], qd_hit[j], 0]))
@@ -106,20 +126,25 @@ class ScipyPlanner:
             dc = np.polynomial.polynomial.polyder(c)
             ext = np.roots(np.polynomial.polynomial.polyder(dc)[::-1])
             ts = np.concatenate([[0.0, t_h], ext[np.isreal(ext)].real.clip(0, t_h)])
-            speed[k // 2] = max(speed[k // 2],
-                                np.abs(np.polynomial.polynomial.polyval(ts, dc)).max())
+            speed[k // 2] = max(
+                speed[k // 2], np.abs(np.polynomial.polynomial.polyval(ts, dc)).max()
+            )
         sigma = max(1.0, float((speed / self.vlim).max()))
         # Swept check: racket centre sampled at the check rate over both phases.
         ts = np.arange(0.0, t_h, 1.0 / cfg.check_rate)
         for k in range(2):
-            q = np.stack([np.polynomial.polynomial.polyval(ts, polys[2 * j + k])
-                          for j in range(6)], -1)
+            q = np.stack(
+                [np.polynomial.polynomial.polyval(ts, polys[2 * j + k]) for j in range(6)], -1
+            )
             if (q < self.qlim[:, 0]).any() or (q > self.qlim[:, 1]).any():
                 return False, sigma
             for qi in q:
                 p = self.base_r @ self._fk(qi)[0][:3, 3] + self.base_p
-                if (abs(p[0]) <= self.table.half_length and abs(p[1]) <= self.table.half_width
-                        and p[2] < self.table.height + cfg.table_clearance):
+                if (
+                    abs(p[0]) <= self.table.half_length
+                    and abs(p[1]) <= self.table.half_width
+                    and p[2] < self.table.height + cfg.table_clearance
+                ):
                     return False, sigma
         return True, sigma
 
@@ -148,9 +173,22 @@ def main() -> None:
     one = HitAction(acts.pos[:1], acts.rpy[:1], acts.vel[:1], acts.time[:1])
     plan_swing(arm, q0[:1], one)  # warm-up (caches, allocator)
 
-    t1 = [_median_ms(lambda i=i: plan_swing(arm, q0[i:i + 1], HitAction(
-        acts.pos[i:i + 1], acts.rpy[i:i + 1], acts.vel[i:i + 1], acts.time[i:i + 1])), 1)
-        for i in range(reps)]
+    t1 = [
+        _median_ms(
+            lambda i=i: plan_swing(
+                arm,
+                q0[i : i + 1],
+                HitAction(
+                    acts.pos[i : i + 1],
+                    acts.rpy[i : i + 1],
+                    acts.vel[i : i + 1],
+                    acts.time[i : i + 1],
+                ),
+            ),
+            1,
+        )
+        for i in range(reps)
+    ]
     ours_1 = statistics.median(t1)
     ours_1_p90 = float(np.percentile(t1, 90))
     ours_b = _median_ms(lambda: plan_swing(arm, q0, acts), 3 if args.quick else 5)
@@ -160,19 +198,31 @@ def main() -> None:
     a_np = [x.numpy() for x in (acts.pos, acts.rpy, acts.vel, acts.time)]
     q0_np = arm.home.numpy()
     n_base = min(reps, 50)
-    tb = [_median_ms(lambda i=i: base.plan(q0_np, a_np[0][i], a_np[1][i], a_np[2][i],
-                                           float(a_np[3][i])), 1) for i in range(n_base)]
+    tb = [
+        _median_ms(
+            lambda i=i: base.plan(q0_np, a_np[0][i], a_np[1][i], a_np[2][i], float(a_np[3][i])), 1
+        )
+        for i in range(n_base)
+    ]
     base_1 = statistics.median(tb)
-    base_feas = np.mean([base.plan(q0_np, a_np[0][i], a_np[1][i], a_np[2][i],
-                                   float(a_np[3][i]))[0] for i in range(n_base)])
+    base_feas = np.mean(
+        [
+            base.plan(q0_np, a_np[0][i], a_np[1][i], a_np[2][i], float(a_np[3][i]))[0]
+            for i in range(n_base)
+        ]
+    )
     base_b = base_1 * big  # one row at a time: a batch costs B rows
 
-    print(f"torch threads: {args.threads}; feasible: ours {feas:.1%} of {big}, "
-          f"scipy {base_feas:.1%} of {n_base}")
+    print(
+        f"torch threads: {args.threads}; feasible: ours {feas:.1%} of {big}, "
+        f"scipy {base_feas:.1%} of {n_base}"
+    )
     print("| case | ttrl plan_swing | scipy/numpy pipeline | speed-up |")
     print("|---|---|---|---|")
-    print(f"| B = 1, p50 [ms] | {ours_1:.2f} (p90 {ours_1_p90:.2f}) | {base_1:.2f} | "
-          f"{base_1 / ours_1:.1f}x |")
+    print(
+        f"| B = 1, p50 [ms] | {ours_1:.2f} (p90 {ours_1_p90:.2f}) | {base_1:.2f} | "
+        f"{base_1 / ours_1:.1f}x |"
+    )
     print(f"| B = {big} [ms] | {ours_b:.1f} | {base_b:.0f} (B x p50) | {base_b / ours_b:.0f}x |")
 
 

@@ -46,10 +46,12 @@ class _BusClock(RealClock):
 
 def _learner() -> tuple:
     """One TD3 step's networks and a fine-tune checkpoint's content."""
+
     def mlp(i: int, o: int) -> torch.nn.Module:
         return torch.nn.Sequential(torch.nn.Linear(i, 256), torch.nn.ReLU(),
                                    torch.nn.Linear(256, 256), torch.nn.ReLU(),
                                    torch.nn.Linear(256, o))  # fmt: skip
+
     actor, critics = mlp(7, 10), [mlp(17, 1), mlp(17, 1)]
     opt_a = torch.optim.Adam(actor.parameters())
     opt_c = torch.optim.Adam([p for c in critics for p in c.parameters()])
@@ -126,8 +128,12 @@ def main() -> None:
     for r in range(args.repeats):
         for name, every in modes.items():
             out = _run(args.seconds, every)
-            print(f"run {r} {name}: " + ", ".join(
-                f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in out.items()))
+            print(
+                f"run {r} {name}: "
+                + ", ".join(
+                    f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in out.items()
+                )
+            )
 
 
 if __name__ == "__main__":

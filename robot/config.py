@@ -99,15 +99,36 @@ class SupervisorConfig(_Rated):
     heartbeat_timeout: float = 0.05
 
     def __post_init__(self) -> None:
-        numbers(self, "supervisor", (
-            "position_margin_deg", "racket_table_clearance", "link_table_clearance",
-            "floor_clearance", "base_radius", "base_height",
-        ), lo=0.0)
-        numbers(self, "supervisor", (
-            "rate", "velocity_factor", "step_factor", "max_tracking_error_deg",
-            "max_measured_speed_factor", "max_reach", "vision_timeout", "feedback_timeout",
-            "heartbeat_timeout",
-        ), lo=0.0, strict=True)
+        numbers(
+            self,
+            "supervisor",
+            (
+                "position_margin_deg",
+                "racket_table_clearance",
+                "link_table_clearance",
+                "floor_clearance",
+                "base_radius",
+                "base_height",
+            ),
+            lo=0.0,
+        )
+        numbers(
+            self,
+            "supervisor",
+            (
+                "rate",
+                "velocity_factor",
+                "step_factor",
+                "max_tracking_error_deg",
+                "max_measured_speed_factor",
+                "max_reach",
+                "vision_timeout",
+                "feedback_timeout",
+                "heartbeat_timeout",
+            ),
+            lo=0.0,
+            strict=True,
+        )
 
 
 @dataclass
@@ -166,8 +187,13 @@ class DriverConfig(_Section):
 
     def __post_init__(self) -> None:
         choice("driver.kind", self.kind, ("serial", "loopback", "twin"))
-        numbers(self, "driver", ("timeout", "watchdog", "position_scale", "velocity_scale"),
-                lo=0.0, strict=True)
+        numbers(
+            self,
+            "driver",
+            ("timeout", "watchdog", "position_scale", "velocity_scale"),
+            lo=0.0,
+            strict=True,
+        )
         integer("driver.baudrate", self.baudrate, 1)
 
 
@@ -239,7 +265,6 @@ class HardwareConfig(_Section):
     driver: DriverConfig = field(default_factory=DriverConfig)
     cameras: list[CameraConfig] = field(default_factory=list)
     twin: TwinConfig = field(default_factory=TwinConfig)
-
 
 
 def register() -> None:

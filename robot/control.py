@@ -314,6 +314,12 @@ class Controller:
         if not stopped:
             self.hold(self.cfg.settle_time)
         return StrokeResult(
-            check, not stopped, stopped, reason, t_start, sent,
-            np.asarray(q_hist, dtype=np.float64).reshape(-1, 6), np.asarray(t_meas),
+            check,
+            not stopped,
+            stopped,
+            reason,
+            t_start,
+            sent,
+            np.asarray(q_hist, dtype=np.float64).reshape(-1, 6),
+            np.asarray(t_meas),
         )

@@ -1,8 +1,8 @@
 """Cooperative play on the robot or its twin (config: conf/robot_play.yaml).
 
-    python -m robot.play hardware=twin episodes=20                  # the model-based agent
-    python -m robot.play hardware=serial checkpoint=outputs/train/hybrid_rl/<run>
-    python -m robot.play hardware=serial dry_run=true               # plan and check, motors off
+python -m robot.play hardware=twin episodes=20                  # the model-based agent
+python -m robot.play hardware=serial checkpoint=outputs/train/hybrid_rl/<run>
+python -m robot.play hardware=serial dry_run=true               # plan and check, motors off
 """
 
 from __future__ import annotations

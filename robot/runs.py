@@ -57,8 +57,11 @@ def _setup(cfg: Mapping[str, Any], run_dir: Path, ball_index: int = 0):
 def _finish(hardware, run_dir: Path, extra: dict[str, Any]) -> dict[str, Any]:
     timing = hardware.controller.timing.summary()
     if hardware.twin is not None:  # simulated seconds, to compare with the run's wall time
-        extra = {**extra, "twin_seconds": hardware.twin.clock.t,
-                 "wall_seconds": time.monotonic() - hardware.started}
+        extra = {
+            **extra,
+            "twin_seconds": hardware.twin.clock.t,
+            "wall_seconds": time.monotonic() - hardware.started,
+        }
         if hardware.twin.cameras is not None:
             extra["vision_timing"] = hardware.twin.cameras.timing()
     stops = [e.__dict__ for e in hardware.supervisor.events if e.latched]
@@ -128,7 +131,11 @@ def run_robot_finetune(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str,
         log.info("resuming at stroke %d (%d from the log)", done, len(replay))
     hw, hardware = _setup(cfg, run_dir, ball_index=len(episodes))
     world = RobotWorld(
-        hardware, cfg["env"], episodes, EpisodeLog(run_dir / "eval_episodes.jsonl"), replay,
+        hardware,
+        cfg["env"],
+        episodes,
+        EpisodeLog(run_dir / "eval_episodes.jsonl"),
+        replay,
         auto_rearm=bool(cfg.get("auto_rearm")),
     )
     parent = {**load_checkpoint(cfg["checkpoint"]), "path": str(cfg["checkpoint"])}
@@ -163,12 +170,22 @@ def run_robot_finetune(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str,
     between = np.asarray([x for e in world.envs for x in e.between_strokes]) * 1e3
     gaps = {"strokes": int(between.size)}
     if between.size:
-        gaps |= {"ms_p50": float(np.percentile(between, 50)),
-                 "ms_p99": float(np.percentile(between, 99)), "ms_max": float(between.max())}
+        gaps |= {
+            "ms_p50": float(np.percentile(between, 50)),
+            "ms_p99": float(np.percentile(between, 99)),
+            "ms_max": float(between.max()),
+        }
     return _finish(
         hardware,
         run_dir,
-        {"episodes": out.episodes, "logged": len(episodes), "checkpoint": str(out.checkpoint),
-         "played": sum(e.strokes for e in world.envs), "served_from_log": len(replay),
-         "evaluation": result, "hardware": hw.name, "between_strokes": gaps},
+        {
+            "episodes": out.episodes,
+            "logged": len(episodes),
+            "checkpoint": str(out.checkpoint),
+            "played": sum(e.strokes for e in world.envs),
+            "served_from_log": len(replay),
+            "evaluation": result,
+            "hardware": hw.name,
+            "between_strokes": gaps,
+        },
     )

@@ -42,7 +42,11 @@ class Hardware:
 
 
 def make_hardware(
-    hw: HardwareConfig, env_cfg: Mapping[str, Any], arm: Arm, seed: int, stop_log: Path,
+    hw: HardwareConfig,
+    env_cfg: Mapping[str, Any],
+    arm: Arm,
+    seed: int,
+    stop_log: Path,
     ball_index: int = 0,
 ) -> Hardware:
     """The twin (``driver.kind = twin``) or the real arm (``serial``: the motors on

@@ -86,8 +86,14 @@ class Reason(IntEnum):
 
 # The checks of a command, in the order in which the first failure names the reason.
 _COMMAND_REASONS = (
-    Reason.NON_FINITE, Reason.POSITION_LIMIT, Reason.VELOCITY_LIMIT, Reason.COMMAND_STEP,
-    Reason.TABLE_CLEARANCE, Reason.BASE_CLEARANCE, Reason.FLOOR_CLEARANCE, Reason.WORKSPACE,
+    Reason.NON_FINITE,
+    Reason.POSITION_LIMIT,
+    Reason.VELOCITY_LIMIT,
+    Reason.COMMAND_STEP,
+    Reason.TABLE_CLEARANCE,
+    Reason.BASE_CLEARANCE,
+    Reason.FLOOR_CLEARANCE,
+    Reason.WORKSPACE,
 )
 
 
@@ -587,8 +593,12 @@ class SafetySupervisor:
         return n_ok
 
     def check_plan(
-        self, plan: SwingPlan, row: int, waypoints: tuple[torch.Tensor, torch.Tensor],
-        q_measured: torch.Tensor, start_tolerance: float,
+        self,
+        plan: SwingPlan,
+        row: int,
+        waypoints: tuple[torch.Tensor, torch.Tensor],
+        q_measured: torch.Tensor,
+        start_tolerance: float,
     ) -> PlanCheck:
         """Whether plan row ``row`` may be streamed as ``waypoints = (q, qd) [K, 6]`` from the
         measured pose ``q_measured [6]``: feasible, planned with the safe planner, finite,
@@ -642,4 +652,3 @@ def _inf_clear(g: CommandGeometry) -> torch.Tensor:
     """Clearances of a 'previous command' that constrains nothing (the re-arm check of a
     pose on its own)."""
     return torch.full((4, g.weights.shape[0]), math.inf, dtype=_DTYPE)
-

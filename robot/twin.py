@@ -60,8 +60,16 @@ PIPELINE_DELAY = 0.5 * 0.0065 + 0.012 + 0.0035
 # Simulated time between one ball's end and the next launch [s].
 BALL_GAP = 0.3
 
-FAULTS = ("camera_dropout", "latency_spike", "motor_mute", "joint_stick", "joint_lag",
-          "corrupt_frame", "estop", "loop_freeze")
+FAULTS = (
+    "camera_dropout",
+    "latency_spike",
+    "motor_mute",
+    "joint_stick",
+    "joint_lag",
+    "corrupt_frame",
+    "estop",
+    "loop_freeze",
+)
 
 
 class TwinClock:
@@ -186,12 +194,19 @@ class Twin:
         # ttrl/envs/config.py), half the twin's cost per period.
         actuator = dataclasses.replace(self.cfg.actuator, rate=self.hw.controller.rate)
         self.bus = LoopbackBus(
-            self.arm, self.hw.driver, self.clock, actuator=actuator,
+            self.arm,
+            self.hw.driver,
+            self.clock,
+            actuator=actuator,
             time_constant=self.cfg.tracking.time_constant,
         )
         self.driver = SerialArmDriver(self.bus, self.hw.driver, self.clock)
         self.supervisor = SafetySupervisor(
-            self.arm, self.hw.supervisor, self.driver, self.clock, stop_log=stop_log,
+            self.arm,
+            self.hw.supervisor,
+            self.driver,
+            self.clock,
+            stop_log=stop_log,
             dry_run=self.hw.controller.dry_run,
         )
         self.controller = Controller(self.hw.controller, self.supervisor, self.clock, balls=self)
@@ -399,8 +414,12 @@ class Twin:
 
     # ------------------------------------------------------------------ envs
     def env(
-        self, episode_log: EpisodeLog | None = None, evaluation: bool = False,
-        replay: list[dict[str, Any]] | None = None, auto_rearm: bool = True, seed: int = 0,
+        self,
+        episode_log: EpisodeLog | None = None,
+        evaluation: bool = False,
+        replay: list[dict[str, Any]] | None = None,
+        auto_rearm: bool = True,
+        seed: int = 0,
     ) -> RobotEnv:
         """A :class:`RobotEnv` on the twin (``auto_rearm``: a simulated person re-arms after a
         stop once the faults are cleared)."""

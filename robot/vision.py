@@ -63,9 +63,7 @@ class StereoSampler:
         self.detectors = [BallDetector(detector) for _ in cameras]
         self.max_gap = float(max_gap)
         self.max_reprojection = float(max_reprojection)
-        self.tracks: list[collections.deque] = [
-            collections.deque(maxlen=history) for _ in cameras
-        ]
+        self.tracks: list[collections.deque] = [collections.deque(maxlen=history) for _ in cameras]
         self._done_a = -np.inf
         # Wall time [s] of each detection and each pairing (the pipeline's compute latency).
         self.detect_wall: list[float] = []
@@ -97,9 +95,7 @@ class StereoSampler:
         roi, radius = self._predicted(i, t)
         d = det.detect(image, predicted=roi, expected_radius=radius)
         self.detect_wall.append(time.perf_counter() - start)
-        self.tracks[i].append(
-            (t, d.center if d.found else (np.nan, np.nan), d.found, d.radius)
-        )
+        self.tracks[i].append((t, d.center if d.found else (np.nan, np.nan), d.found, d.radius))
         return d.found
 
     def poll(self) -> list[tuple[float, np.ndarray]]:
@@ -196,8 +192,10 @@ class VisionReferee:
         if not st.calibration:
             raise ValueError("env.stereo.calibration: the calibration YAML of the two cameras")
         self.sampler = StereoSampler(
-            load_calibration(st.calibration)[:2], st.detector,
-            max_gap=2.0 / min(c.fps for c in cameras), max_reprojection=st.max_reprojection,
+            load_calibration(st.calibration)[:2],
+            st.detector,
+            max_gap=2.0 / min(c.fps for c in cameras),
+            max_reprojection=st.max_reprojection,
         )
         self.cams = [make_camera(c, clock.now) for c in cameras]
         self._samples: list[tuple[float, np.ndarray]] = []

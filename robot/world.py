@@ -237,7 +237,10 @@ class RobotEnv(TableTennisEnv):
 
 
 def _episode(
-    times: torch.Tensor, pos: torch.Tensor, state: torch.Tensor, target: torch.Tensor,
+    times: torch.Tensor,
+    pos: torch.Tensor,
+    state: torch.Tensor,
+    target: torch.Tensor,
     q0: torch.Tensor,
 ) -> Episode:
     """An :class:`Episode` of one observed ball; its "launch" is the estimate at the latest
@@ -249,7 +252,10 @@ def _episode(
 
 
 def _record(
-    ep: Episode, action: torch.Tensor, plan: SwingPlan, stroke: StrokeResult | None,
+    ep: Episode,
+    action: torch.Tensor,
+    plan: SwingPlan,
+    stroke: StrokeResult | None,
     out: TensorDictBase,
 ) -> dict[str, Any]:
     info = out["info"]

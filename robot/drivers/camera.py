@@ -126,9 +126,13 @@ def _pixel_formats() -> dict[str, int]:
     import cv2
 
     return {
-        "BayerRG8": cv2.COLOR_BayerBG2BGR, "BayerBG8": cv2.COLOR_BayerRG2BGR,
-        "BayerGR8": cv2.COLOR_BayerGB2BGR, "BayerGB8": cv2.COLOR_BayerGR2BGR,
-        "Mono8": cv2.COLOR_GRAY2BGR, "RGB8": cv2.COLOR_RGB2BGR, "BGR8": -1,
+        "BayerRG8": cv2.COLOR_BayerBG2BGR,
+        "BayerBG8": cv2.COLOR_BayerRG2BGR,
+        "BayerGR8": cv2.COLOR_BayerGB2BGR,
+        "BayerGB8": cv2.COLOR_BayerGR2BGR,
+        "Mono8": cv2.COLOR_GRAY2BGR,
+        "RGB8": cv2.COLOR_RGB2BGR,
+        "BGR8": -1,
     }
 
 

@@ -156,13 +156,19 @@ class LoopbackBus:
         elif f.type == T.WAYPOINT and self.enabled:
             q, qd = wire.parse_waypoint(f.payload, self.cfg.position_scale, self.cfg.velocity_scale)
             self._target = (
-                now, torch.tensor(q, dtype=torch.float64), torch.tensor(qd, dtype=torch.float64)
+                now,
+                torch.tensor(q, dtype=torch.float64),
+                torch.tensor(qd, dtype=torch.float64),
             )
             self.waypoints.append((now, q, qd))
         elif f.type == T.READ_STATE:
             payload = wire.state_payload(
-                int(now * 1e6), self.q.tolist(), self.v.tolist(), self.status,
-                self.cfg.position_scale, self.cfg.velocity_scale,
+                int(now * 1e6),
+                self.q.tolist(),
+                self.v.tolist(),
+                self.status,
+                self.cfg.position_scale,
+                self.cfg.velocity_scale,
             )
             self._reply(T.STATE, payload)
 

@@ -142,9 +142,7 @@ def waypoint_payload(
     q: Sequence[float], qd: Sequence[float], position_scale: float, velocity_scale: float
 ) -> bytes:
     """WAYPOINT payload: positions [rad] and velocity feed-forward [rad/s]."""
-    return struct.pack(
-        f"<{2 * N_JOINTS}i", *_ints(q, position_scale), *_ints(qd, velocity_scale)
-    )
+    return struct.pack(f"<{2 * N_JOINTS}i", *_ints(q, position_scale), *_ints(qd, velocity_scale))
 
 
 def parse_waypoint(
@@ -156,13 +154,20 @@ def parse_waypoint(
 
 
 def state_payload(
-    t_us: int, q: Sequence[float], qd: Sequence[float], status: int,
-    position_scale: float, velocity_scale: float,
+    t_us: int,
+    q: Sequence[float],
+    qd: Sequence[float],
+    status: int,
+    position_scale: float,
+    velocity_scale: float,
 ) -> bytes:
     """STATE payload (the motor side)."""
     return struct.pack(
         f"<I{2 * N_JOINTS}iH",
-        t_us & 0xFFFFFFFF, *_ints(q, position_scale), *_ints(qd, velocity_scale), status,
+        t_us & 0xFFFFFFFF,
+        *_ints(q, position_scale),
+        *_ints(qd, velocity_scale),
+        status,
     )
 
 

@@ -20,8 +20,9 @@ def number(name: str, value: Any, *, lo: float = -math.inf, strict: bool = False
     return v
 
 
-def numbers(obj: Any, section: str, names: tuple[str, ...], *, lo: float = -math.inf,
-            strict: bool = False) -> None:
+def numbers(
+    obj: Any, section: str, names: tuple[str, ...], *, lo: float = -math.inf, strict: bool = False
+) -> None:
     """:func:`number` of each attribute ``names`` of ``obj``, stored back (as floats)."""
     for n in names:
         setattr(obj, n, number(f"{section}.{n}", getattr(obj, n), lo=lo, strict=strict))

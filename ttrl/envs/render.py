@@ -141,14 +141,29 @@ def plot_episode(env: TableTennisEnv, index: int = 0, path: str | Path | None = 
     for ax, j in ((side, 2), (top, 1)):
         ax.plot(obs[:, 0], obs[:, j], "o", ms=3, color="darkgreen", label="observations")
         ax.plot(*curves["hit_point"][0, [0, j]], "kx", ms=10, mew=2, label="hitting point")
-        ax.plot(ball[marks, 0], ball[marks, j], "|", ms=8, mew=1.5, color="green",
-                label="ball every 0.1 s")
+        ax.plot(
+            ball[marks, 0],
+            ball[marks, j],
+            "|",
+            ms=8,
+            mew=1.5,
+            color="green",
+            label="ball every 0.1 s",
+        )
         for k in marks[1::2]:  # every 0.2 s a label, to stay readable
-            ax.annotate(f"{ball_t[k]:.1f}s", (ball[k, 0], ball[k, j]), textcoords="offset points",
-                        xytext=(0, 6), ha="center", fontsize=6, color="green")
+            ax.annotate(
+                f"{ball_t[k]:.1f}s",
+                (ball[k, 0], ball[k, j]),
+                textcoords="offset points",
+                xytext=(0, 6),
+                ha="center",
+                fontsize=6,
+                color="green",
+            )
         if len(curves["landing"]):
-            ax.plot(*curves["landing"][0, [0, j]], "v", ms=9, color="darkorange",
-                    label="landing point")
+            ax.plot(
+                *curves["landing"][0, [0, j]], "v", ms=9, color="darkorange", label="landing point"
+            )
     top.plot(*curves["target"][0, :2], "*", ms=12, color="purple", label="target")
     i = index
     out = rec.outcome

@@ -136,7 +136,19 @@ def _active_set(
             idx, x, H, g, lo, hi, at_lo, at_hi, stationary, g_scale, cols, x_out, done_out = (
                 t.numpy()
                 for t in (
-                    idx, x, H, g, lo, hi, at_lo, at_hi, stationary, g_scale, cols, x_out, done_out
+                    idx,
+                    x,
+                    H,
+                    g,
+                    lo,
+                    hi,
+                    at_lo,
+                    at_hi,
+                    stationary,
+                    g_scale,
+                    cols,
+                    x_out,
+                    done_out,
                 )
             )
             xp, tail = NUMPY, None

@@ -270,9 +270,7 @@ def _weights(weights: tuple[float, ...], dev: torch.device) -> torch.Tensor:
     return _WEIGHTS[key]
 
 
-_ARM_TENSORS: weakref.WeakKeyDictionary[Arm, dict[str, _ArmTensors]] = (
-    weakref.WeakKeyDictionary()
-)
+_ARM_TENSORS: weakref.WeakKeyDictionary[Arm, dict[str, _ArmTensors]] = weakref.WeakKeyDictionary()
 
 
 def _arm_tensors(arm: Arm, dev: torch.device) -> _ArmTensors:
@@ -649,17 +647,21 @@ class _SweptConstants(NamedTuple):
     first_shape: tuple[torch.Tensor, ...]  # rest_shape at the first-level centres, [1,1,k0,1]
 
 
-_SWEPT: weakref.WeakKeyDictionary[Arm, dict[tuple, _SweptConstants]] = (
-    weakref.WeakKeyDictionary()
-)
+_SWEPT: weakref.WeakKeyDictionary[Arm, dict[tuple, _SweptConstants]] = weakref.WeakKeyDictionary()
 
 
 def _swept_constants(arm: Arm, cfg: PlannerConfig, dev: torch.device) -> _SweptConstants:
     """Cached :class:`_SweptConstants` per arm, device and the config values they use."""
     tb = cfg.table
     key = (
-        str(dev), tb.height, tb.length, tb.width, cfg.table_clearance, cfg.link_clearance,
-        cfg.base_radius, cfg.base_height,
+        str(dev),
+        tb.height,
+        tb.length,
+        tb.width,
+        cfg.table_clearance,
+        cfg.link_clearance,
+        cfg.base_radius,
+        cfg.base_height,
     )
     per_arm = _SWEPT.setdefault(arm, {})
     if key not in per_arm:
@@ -833,12 +835,16 @@ def _swept_checks(
         first = False
         # In chunks that keep the [P, chunk] temporaries in cache (~25 % faster at B = 1024).
         M = row.numel()
-        parts = [
-            classify(
-                q[i : i + _CHUNK], dq[i : i + _CHUNK], acc[i : i + _CHUNK], half[i : i + _CHUNK]
-            )
-            for i in range(0, M, _CHUNK)
-        ] if M > _CHUNK else [classify(q, dq, acc, half)]
+        parts = (
+            [
+                classify(
+                    q[i : i + _CHUNK], dq[i : i + _CHUNK], acc[i : i + _CHUNK], half[i : i + _CHUNK]
+                )
+                for i in range(0, M, _CHUNK)
+            ]
+            if M > _CHUNK
+            else [classify(q, dq, acc, half)]
+        )
         if len(parts) == 1:
             unsure_t, unsure_b, inside_t, inside_b = parts[0]
         else:

@@ -401,9 +401,7 @@ def run_evaluation(cfg: Mapping[str, Any]) -> dict[str, Any]:
         out = ckpt.parent / name
     else:
         out = Path("outputs") / "evaluate" / f"{problem.name}_{name}"
-    meta = results_meta(
-        "evaluate", problem, seed, training["seed"], training["episodes"], ckpt
-    )
+    meta = results_meta("evaluate", problem, seed, training["seed"], training["episodes"], ckpt)
     result = evaluate_problem(
         problem,
         actor,

@@ -301,7 +301,10 @@ def make_replay_buffer(cfg: TD3Config) -> TensorDictReplayBuffer:
 
 
 def make_collector(
-    env: EnvBase, policy: Callable, episodes: int, random_episodes: int,
+    env: EnvBase,
+    policy: Callable,
+    episodes: int,
+    random_episodes: int,
     reset_each_batch: bool = False,
 ) -> Collector:
     """One env step (= ``env.batch_size`` single-step episodes) per batch; the first

@@ -391,7 +391,10 @@ class TD3Trainer:
             return
         self.reseed.count = self.batches  # the collector's first reset makes batch `batches`
         collector = make_collector(
-            self.env, self.explore, remaining, max(0, cfg.init_random_episodes - self.episodes),
+            self.env,
+            self.explore,
+            remaining,
+            max(0, cfg.init_random_episodes - self.episodes),
             reset_each_batch=bool(getattr(self.env, "reset_each_batch", False)),
         )
         if self._pending_rng is not None:
