@@ -34,6 +34,14 @@ def distance_reward(
     return torch.where(returned.to(torch.bool), term, torch.zeros_like(term))
 
 
+def reward_bounds(cfg: RewardConfig) -> tuple[float, float]:
+    """``(low, high)``: the least and the most one episode's reward can be (``r_height`` alone
+    can be negative, down to ``-w_height``; every term at its best gives the sum of the
+    weights), e.g. the range of a histogram critic's values (``td3.critic_head``)."""
+    high = cfg.w_hit + cfg.w_net + cfg.w_height + cfg.w_land + cfg.w_distance
+    return -cfg.w_height, high
+
+
 def reward_terms(
     outcome: Outcome, target: torch.Tensor, cfg: RewardConfig
 ) -> dict[str, torch.Tensor]:

@@ -199,6 +199,14 @@ class TableTennisProblem:
         return 10
 
     @property
+    def value_range(self) -> list[float]:
+        """The reward's bounds (:func:`ttrl.envs.reward.reward_bounds`): one-step episodes,
+        so every Q lies within them (a histogram critic's default range)."""
+        from ttrl.envs.reward import reward_bounds
+
+        return list(reward_bounds(self.env_config.reward))
+
+    @property
     def include_target(self) -> bool | None:
         m = self.mapping
         return m.config.include_target if isinstance(m, HybridRLMapping) else None
@@ -408,6 +416,11 @@ class BanditProblem:
         self.obs_dim = obs_dim
         self.act_dim = act_dim
         self.device = torch.device("cpu")
+
+    @property
+    def value_range(self) -> list[float]:
+        """The bandit's reward bounds: minus a mean squared difference of actions in [-1, 1]."""
+        return [-4.0, 0.0]
 
     def make_env(self, batch_size: int, seed: int, evaluation: bool = False) -> EnvBase:
         return ContextualBanditEnv(self.obs_dim, self.act_dim, batch_size=batch_size, seed=seed)

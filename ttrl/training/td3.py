@@ -34,6 +34,9 @@ _ACTIVATIONS: dict[str, type[nn.Module]] = {
 # The critics' normalisation layer after each hidden layer (``td3.critic_norm``).
 _NORMS: dict[str | None, type[nn.Module] | None] = {None: None, "layer": nn.LayerNorm}
 
+CRITIC_HEADS = ("scalar", "hl_gauss")
+ACTOR_CRITICS = ("first", "mean")
+
 # What the TD3 loss reads; the replay buffer stores only these (and so do checkpoints).
 REPLAY_KEYS = (
     "observation",
@@ -72,7 +75,21 @@ class TD3Config:
         tau: soft target update rate (``SoftUpdate(tau=...)``).
         policy_delay: critic updates per actor (and target) update.
         policy_noise, noise_clip: target policy smoothing, in normalised action units.
-        loss_function: l2 | l1 | smooth_l1 (critic regression).
+        loss_function: l2 | l1 | smooth_l1 (critic regression; ``critic_head: scalar``).
+        critics: number of critics (TD3's twin: 2); the TD target takes their minimum.
+        actor_critic: first | mean: the actor climbs the first critic (TD3) or the mean of
+            all ``critics`` (an ensemble, as in REDQ, Chen et al. 2021; beyond the paper).
+        critic_head: scalar | hl_gauss. ``scalar``: each critic outputs Q and regresses the
+            TD target (``loss_function``). ``hl_gauss`` (beyond the paper's TD3): each critic
+            outputs a histogram over ``value_bins`` equal bins of ``value_range``, Q is its
+            mean, and it is trained by cross-entropy against the TD target smoothed by a
+            Gaussian (HL-Gauss: Imani & White 2018; Farebrother et al. 2024, "Stop
+            regressing"): a classification loss for a value whose targets are multimodal
+            (here the sum of the reward's event terms: miss, hit, net, landing).
+        value_bins: histogram bins of ``critic_head: hl_gauss`` (>= 2).
+        value_range: ``[low, high]`` of the histogram; null: the task's reward bounds
+            (``problem.value_range``: one-step episodes, so Q lies within them).
+        value_sigma: std of the smoothing Gaussian in bin widths (0.75, Farebrother et al.).
         updates_per_episode: gradient steps per collected episode (UTD ratio).
         init_random_episodes: episodes with uniformly random actions before learning.
         learning_starts: episodes collected before the first gradient step (and at least
@@ -123,6 +140,12 @@ class TD3Config:
     policy_noise: float = 0.2
     noise_clip: float = 0.5
     loss_function: str = "l2"
+    critics: int = 2
+    actor_critic: str = "first"
+    critic_head: str = "scalar"
+    value_bins: int = 101
+    value_range: list[float] | None = None
+    value_sigma: float = 0.75
     updates_per_episode: float = 1.0
     init_random_episodes: int = 0
     learning_starts: int = 0
@@ -160,11 +183,37 @@ class TD3Config:
             raise ValueError(
                 f"td3.loss_function: expected l2 | l1 | smooth_l1, got {self.loss_function!r}"
             )
-        for name in ("actor_lr", "critic_lr", "tau", "explore_std", "updates_per_episode"):
+        if self.actor_critic not in ACTOR_CRITICS:
+            raise ValueError(
+                f"td3.actor_critic: expected one of {list(ACTOR_CRITICS)}, "
+                f"got {self.actor_critic!r}"
+            )
+        if self.critic_head not in CRITIC_HEADS:
+            raise ValueError(
+                f"td3.critic_head: expected one of {list(CRITIC_HEADS)}, got {self.critic_head!r}"
+            )
+        if not (isinstance(self.value_bins, int) and self.value_bins >= 2):
+            raise ValueError(f"td3.value_bins: expected an int >= 2, got {self.value_bins!r}")
+        if self.value_range is not None:
+            object.__setattr__(self, "value_range", _checked_range(self.value_range))
+        for name in (
+            "actor_lr",
+            "critic_lr",
+            "tau",
+            "explore_std",
+            "updates_per_episode",
+            "value_sigma",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"td3.{name}: expected a number > 0, got {v!r}")
-        for name in ("batch_size", "buffer_size", "policy_delay", "explore_anneal_episodes"):
+        for name in (
+            "batch_size",
+            "buffer_size",
+            "policy_delay",
+            "explore_anneal_episodes",
+            "critics",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"td3.{name}: expected an int >= 1, got {v!r}")
@@ -227,15 +276,67 @@ def make_actor(
     )
 
 
+def _checked_range(value: Any, name: str = "td3.value_range") -> list[float]:
+    """A checked ``[low, high]`` (finite, low < high)."""
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}: expected [low, high], got {value!r}") from err
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"{name}: expected finite low < high, got {value!r}")
+    return [lo, hi]
+
+
+class HistogramValue(nn.Module):
+    """``net``'s logits over ``len(edges) - 1`` bins -> ``(value, logits)``: the value is the
+    mean of the histogram ``softmax(logits)`` at the bin centres (``critic_head: hl_gauss``).
+
+    Attributes:
+        edges: ``[bins + 1]`` bin edges (a plain tensor, not a buffer: TD3Loss turns the
+            critic's buffers into functional state, and the edges are no learned state).
+    """
+
+    def __init__(self, net: nn.Module, edges: torch.Tensor) -> None:
+        super().__init__()
+        self.net = net
+        self.edges = edges
+        self.centres = 0.5 * (edges[1:] + edges[:-1])
+
+    def forward(
+        self, action: torch.Tensor, observation: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        logits = self.net(action, observation)
+        centres = self.centres.to(logits)
+        return (logits.softmax(-1) * centres).sum(-1, keepdim=True), logits
+
+
+def hl_gauss_probs(target: torch.Tensor, edges: torch.Tensor, sigma: float) -> torch.Tensor:
+    """The HL-Gauss histogram ``[..., bins]`` of targets ``[...]``: the mass of a Gaussian of
+    mean ``target`` and std ``sigma`` in each bin of ``edges [bins + 1]``, renormalised to the
+    histogram's range (Imani & White 2018)."""
+    edges = edges.to(target)
+    cdf = torch.special.ndtr((edges - target.unsqueeze(-1)) / sigma)
+    mass = cdf[..., 1:] - cdf[..., :-1]
+    return mass / (cdf[..., -1:] - cdf[..., :1]).clamp_min(1e-12)
+
+
 def make_critic(
-    obs_dim: int, act_dim: int, cfg: TD3Config, device: torch.device | str = "cpu"
+    obs_dim: int,
+    act_dim: int,
+    cfg: TD3Config,
+    device: torch.device | str = "cpu",
+    value_range: list[float] | None = None,
 ) -> ValueOperator:
     """Q-network ``(action, observation) -> state_action_value``; TD3Loss makes the twin.
-    ``cfg.critic_norm`` / ``cfg.critic_dropout`` add LayerNorm / dropout to its hidden layers."""
+    ``cfg.critic_norm`` / ``cfg.critic_dropout`` add LayerNorm / dropout to its hidden layers.
+    With ``cfg.critic_head: hl_gauss`` it also outputs ``state_action_logits`` over the bins
+    of ``cfg.value_range`` (or, if that is null, of ``value_range``: the task's bounds)."""
+    hist = cfg.critic_head == "hl_gauss"
+    bins = _value_edges(cfg, value_range) if hist else None
     norm = _NORMS[cfg.critic_norm]
     net = MLP(
         in_features=obs_dim + act_dim,
-        out_features=1,
+        out_features=cfg.value_bins if hist else 1,
         num_cells=list(cfg.hidden),
         activation_class=_ACTIVATIONS[cfg.activation],
         norm_class=norm,
@@ -243,7 +344,25 @@ def make_critic(
         dropout=cfg.critic_dropout or None,
         device=device,
     )
-    return ValueOperator(module=net, in_keys=["action", "observation"])
+    if bins is None:
+        return ValueOperator(module=net, in_keys=["action", "observation"])
+    return ValueOperator(
+        module=HistogramValue(net, bins.to(device)),
+        in_keys=["action", "observation"],
+        out_keys=["state_action_value", "state_action_logits"],
+    )
+
+
+def _value_edges(cfg: TD3Config, fallback: list[float] | None) -> torch.Tensor:
+    """The ``cfg.value_bins + 1`` bin edges of ``cfg.value_range`` (else ``fallback``)."""
+    rng = cfg.value_range if cfg.value_range is not None else fallback
+    if rng is None:
+        raise ValueError(
+            "td3.value_range: critic_head hl_gauss needs [low, high] (this problem gives no "
+            "reward bounds)"
+        )
+    lo, hi = _checked_range(rng)
+    return torch.linspace(lo, hi, cfg.value_bins + 1)
 
 
 def make_exploration(
@@ -262,20 +381,96 @@ def make_exploration(
     return TensorDictSequential(actor, noise)
 
 
+class EnsembleTD3Loss(TD3Loss):
+    """TorchRL's ``TD3Loss`` with two options beyond the paper's TD3 (with neither it is
+    ``TD3Loss`` itself):
+
+    - histogram critics (``edges`` given; ``td3.critic_head: hl_gauss``): the same TD target
+      (reward plus the smoothed, delayed, clipped-double-Q next value), but each critic is
+      trained by the cross-entropy of its logits against :func:`hl_gauss_probs` of it;
+    - ``actor_on="mean"`` (``td3.actor_critic: mean``): the actor climbs the mean of all
+      ``num_qvalue_nets`` critics instead of the first one's value (an ensemble's mean, as in
+      REDQ, Chen et al. 2021: an error of one critic is less of a ridge to climb).
+
+    Args:
+        edges: ``[bins + 1]`` bin edges of the critics' histogram; None: scalar critics.
+        sigma: std of the smoothing Gaussian in bin widths.
+        actor_on: first | mean.
+        **kwargs: ``TD3Loss``'s.
+    """
+
+    def __init__(
+        self,
+        *args: Any,
+        edges: torch.Tensor | None = None,
+        sigma: float = 0.75,
+        actor_on: str = "first",
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(*args, **kwargs)
+        if actor_on not in ACTOR_CRITICS:
+            raise ValueError(
+                f"td3.actor_critic: expected one of {list(ACTOR_CRITICS)}, got {actor_on!r}"
+            )
+        self.edges = edges
+        self.sigma = None if edges is None else float(sigma) * float(edges[1] - edges[0])
+        self.actor_on = actor_on
+
+    def _critics(self, tensordict: TensorDictBase, params: Any, key: str) -> torch.Tensor:
+        """Every critic's ``key`` on ``tensordict``: ``[num_qvalue_nets, B, ...]``."""
+        td = tensordict.select(*self.qvalue_network.in_keys, strict=False).expand(
+            self.num_qvalue_nets, *tensordict.batch_size
+        )
+        return self._vmap_qvalue_network00(td, params).get(key)
+
+    def value_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        loss, meta = super().value_loss(tensordict)
+        if self.edges is None:
+            return loss, meta
+        # TD3Loss computed the target (and a regression loss, not used here); the critics
+        # are run once more for their logits.
+        logits = self._critics(tensordict, self.qvalue_network_params, "state_action_logits")
+        probs = hl_gauss_probs(meta["target_value"], self.edges, self.sigma)  # [B, bins]
+        ce = -(probs * logits.log_softmax(-1)).sum(-1)  # [nets, B]
+        return ce.sum(0).mean(), meta
+
+    def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        if self.actor_on == "first":
+            return super().actor_loss(tensordict)
+        td = tensordict.select(*self.actor_network.in_keys, strict=False)
+        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
+            td = self.actor_network(td)
+        q = self._critics(
+            td, self._cached_detach_qvalue_network_params, self.tensor_keys.state_action_value
+        ).squeeze(-1)  # [nets, B]
+        return -q.mean(0).mean(), {"state_action_value_actor": q.detach()}
+
+
 def make_loss(
     actor: TensorDictSequential, critic: ValueOperator, act_dim: int, cfg: TD3Config
 ) -> tuple[TD3Loss, SoftUpdate]:
-    """``TD3Loss`` (twin critics, target smoothing, delayed targets) and its ``SoftUpdate``."""
-    loss = TD3Loss(
+    """:class:`EnsembleTD3Loss` (TorchRL's ``TD3Loss``: ``cfg.critics`` critics, target
+    smoothing, delayed targets; the histogram critic of ``critic_head: hl_gauss``, the actor
+    on ``cfg.actor_critic``) and its ``SoftUpdate``."""
+    edges = None
+    if cfg.critic_head == "hl_gauss":
+        head = critic.module
+        if not isinstance(head, HistogramValue):
+            raise ValueError("td3.critic_head: hl_gauss needs make_critic's histogram critic")
+        edges = head.edges
+    loss = EnsembleTD3Loss(
         actor_network=actor,
         qvalue_network=critic,
-        num_qvalue_nets=2,
+        num_qvalue_nets=cfg.critics,
         loss_function=cfg.loss_function,
         delay_actor=True,
         delay_qvalue=True,
         action_spec=unit_action_spec(act_dim),
         policy_noise=cfg.policy_noise,
         noise_clip=cfg.noise_clip,
+        edges=edges,
+        sigma=cfg.value_sigma,
+        actor_on=cfg.actor_critic,
     )
     loss.make_value_estimator(gamma=cfg.gamma)
     return loss, SoftUpdate(loss, tau=cfg.tau)

@@ -239,7 +239,7 @@ class TD3Trainer:
         self.env = env
         o, a = problem.obs_dim, problem.act_dim
         self.actor = make_actor(o, a, self.cfg)
-        self.critic = make_critic(o, a, self.cfg)
+        self.critic = make_critic(o, a, self.cfg, value_range=getattr(problem, "value_range", None))
         init_lazy([self.actor, self.critic], self.env.fake_tensordict())
         self.explore = make_exploration(self.actor, a, self.cfg)
         self.loss, self.target_update = make_loss(self.actor, self.critic, a, self.cfg)
