@@ -8,7 +8,9 @@
 # RESULTS.md, sessions 6-7): return 89.4 % [89.3, 88.3, 90.5] (TD3 alone, hybrid_rl_1500:
 # 82.4 %); 32 rollouts 87.5 % [87.4, 87.5, 87.6], 128 rollouts 89.1 % [91.1, 86.4, 89.7], 8
 # steps per ball 86.4 % (seed 100); with one hindsight copy of every real and imagined
-# transition (td3.relabel_targets) 90.6 % [90.5, 91.4, 90.0]: kept.
+# transition (td3.relabel_targets) 90.6 % [90.5, 91.4, 90.0] at 36.1 cm: kept; with the
+# histogram critics too (td3.critic_head: hl_gauss, session 8) 91.9 % [91.9, 91.9, 92.0] at
+# 15.0 cm: kept (at 300 balls they measured worse: hybrid_rl_dyna_300 keeps the scalar ones).
 defaults:
   - override /agent: hybrid_rl
 train:
@@ -19,4 +21,5 @@ agent:
     updates_per_episode: 4
     # actor_reg: the TD3 default, 1.0 (hybrid_rl_300 sets 10)
     relabel_targets: 1
+    critic_head: hl_gauss
     buffer_size: 200000   # (1 + 64) x 1,500 = 97,500 transitions and their kept copies

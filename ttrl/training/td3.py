@@ -477,7 +477,7 @@ def make_loss(
 
 
 def make_optimizers(loss: TD3Loss, cfg: TD3Config) -> tuple[torch.optim.Adam, torch.optim.Adam]:
-    """Adam for the actor and for the twin critics (targets are not optimised)."""
+    """Adam for the actor and for the critics (targets are not optimised)."""
     actor_params = list(loss.actor_network_params.flatten_keys().values())
     critic_params = list(loss.qvalue_network_params.flatten_keys().values())
     return (
