@@ -86,6 +86,27 @@ def test_init_from_refuses_other_networks(parent: Path, tmp_path: Path) -> None:
     plain = dataclasses.replace(TD3, critic_norm=None)
     with pytest.raises(CheckpointError, match="critic_norm = 'layer' differs"):
         TD3Trainer(BanditProblem(plain), SETTINGS, 0, tmp_path).init_from(load_checkpoint(parent))
+    for key, value in (("critic_head", "hl_gauss"), ("critics", 3)):
+        other = dataclasses.replace(TD3, **{key: value})
+        with pytest.raises(CheckpointError, match=f"td3.{key} = .* differs"):
+            TD3Trainer(BanditProblem(other), SETTINGS, 0, tmp_path).init_from(
+                load_checkpoint(parent)
+            )
+    # A histogram parent: its child must have the same bins (and the same range) ...
+    hist = dataclasses.replace(TD3, critic_head="hl_gauss", value_bins=11)
+    hist_run = tmp_path / "hist"
+    TD3Trainer(BanditProblem(hist), SETTINGS, seed=1, run_dir=hist_run).train()
+    for key, value in (("value_bins", 21), ("value_range", [-2.0, 0.0])):
+        other = dataclasses.replace(hist, **{key: value})
+        with pytest.raises(CheckpointError, match=f"td3.{key} = .* differs"):
+            TD3Trainer(BanditProblem(other), SETTINGS, 0, tmp_path / key).init_from(
+                load_checkpoint(hist_run)
+            )
+    # ... and with them it starts from the parent's critics.
+    child = TD3Trainer(BanditProblem(hist), SETTINGS, 0, tmp_path / "child")
+    child.init_from(load_checkpoint(hist_run))
+    for k, v in load_checkpoint(hist_run)["loss"].items():
+        assert torch.equal(child.loss.state_dict()[k], v), k
     # A checkpoint written before critic_norm existed: plain MLP critics, read as None.
     old = load_checkpoint(parent)
     del old["td3"]["critic_norm"]

@@ -307,12 +307,18 @@ class TD3Trainer:
         """
         self._check_fits(state, seed=False)
         theirs = state.get("td3") or {}
-        # The keys that shape the networks' parameters. A checkpoint written before
-        # ``critic_norm`` existed (2026-12-21) has plain MLP critics: a missing key is None.
-        for key in ("hidden", "activation", "critic_norm"):
+        # The keys that shape the networks' parameters (and what a histogram critic's bins
+        # mean). A checkpoint written before a key existed has what was built then: plain
+        # MLP critics (``critic_norm`` None), two scalar critics.
+        missing = {"critic_norm": None, "critic_head": "scalar", "critics": 2}
+        keys = ["hidden", "activation", "critic_norm", "critics", "critic_head"]
+        if self.cfg.critic_head == "hl_gauss":
+            keys += ["value_bins", "value_range"]
+        for key in keys:
             want = asdict(self.cfg)[key]
-            got = theirs.get(key)
-            if (tuple(got) if isinstance(got, list | tuple) else got) != want:
+            got = theirs.get(key, missing.get(key))
+            seq = lambda v: tuple(v) if isinstance(v, list | tuple) else v  # noqa: E731
+            if seq(got) != seq(want):
                 raise CheckpointError(
                     f"checkpoint td3.{key} = {got!r} differs from this run's {want!r} (set "
                     f"++agent.td3.{key}=<the checkpoint's value> to continue from it)"
