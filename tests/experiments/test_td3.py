@@ -15,7 +15,11 @@ from ttrl.training.problem import BanditProblem
 from ttrl.training.td3 import TD3Config
 from ttrl.training.trainer import TD3Trainer, TrainSettings
 
+# actor_reg 0: the bandit's best actions lie anywhere in the box, and the default pull to its
+# centre (1.0, chosen for the hybrid agent) leaves the learned reward at -0.127, on the
+# margin of the test below.
 TD3 = TD3Config(
+    actor_reg=0.0,
     hidden=(64, 64),
     batch_size=64,
     init_random_episodes=64,
@@ -38,7 +42,7 @@ SETTINGS = TrainSettings(
 
 def test_td3_learns_the_bandit(tmp_path: Path) -> None:
     """Optimum 0, uniform random about -0.66: TD3 must close >= 80 % of the gap (margin 0.53)
-    after 1,024 episodes (measured: -0.017)."""
+    after 1,024 episodes (measured: -0.028)."""
     trainer = TD3Trainer(BanditProblem(TD3), SETTINGS, seed=0, run_dir=tmp_path)
     trainer.train()
     random_reward = ContextualBanditEnv().random_policy_reward()
