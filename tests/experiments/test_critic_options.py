@@ -140,7 +140,7 @@ def test_a_problem_without_bounds_needs_a_range(tmp_path: Path) -> None:
     )
     with pytest.raises(ValueError, match=r"td3\.value_range"):
         TD3Trainer(NoBounds(cfg), settings, seed=0, run_dir=tmp_path)
-    # the bandit's own bounds are taken, and a run with them trains and saves
+    # with no value_range set, the problem's own bounds (the bandit's [-4, 0]) become the edges
     trainer = TD3Trainer(BanditProblem(cfg), settings, seed=0, run_dir=tmp_path)
     assert trainer.critic.module.edges[[0, -1]].tolist() == [-4.0, 0.0]
 

@@ -314,10 +314,10 @@ class TD3Trainer:
         keys = ["hidden", "activation", "critic_norm", "critics", "critic_head"]
         if self.cfg.critic_head == "hl_gauss":
             keys += ["value_bins", "value_range"]
+        seq = lambda v: tuple(v) if isinstance(v, list | tuple) else v  # noqa: E731
         for key in keys:
             want = asdict(self.cfg)[key]
             got = theirs.get(key, missing.get(key))
-            seq = lambda v: tuple(v) if isinstance(v, list | tuple) else v  # noqa: E731
             if seq(got) != seq(want):
                 raise CheckpointError(
                     f"checkpoint td3.{key} = {got!r} differs from this run's {want!r} (set "
