@@ -174,3 +174,50 @@ def test_actor_climbs_the_first_critic_or_the_ensemble_mean(actor_critic: str) -
     assert grads and all(g is not None and torch.isfinite(g).all() for g in grads.values())
     critic_params = loss.qvalue_network_params.flatten_keys().values()
     assert all(getattr(p, "grad", None) is None for p in critic_params)
+
+
+def test_histogram_value_loss_is_the_cross_entropy_against_the_smoothed_target() -> None:
+    """One-step transitions (done): the value loss against a hand cross-entropy, each critic
+    run on its own and the target histogram from scipy's normal; its gradient reaches every
+    critic and not the actor."""
+    torch.manual_seed(2)
+    cfg = TD3Config(hidden=(16, 16), critics=3, critic_head="hl_gauss", value_bins=21)
+    lo, hi = -1.0, 3.0
+    actor, critic = make_actor(3, 2, cfg), make_critic(3, 2, cfg, value_range=[lo, hi])
+    n = 24
+    reward = torch.rand(n, 1) * 4.0 - 1.0
+    done = torch.ones(n, 1, dtype=torch.bool)
+    td = TensorDict(
+        {
+            "observation": torch.randn(n, 3),
+            "action": torch.rand(n, 2) * 2 - 1,
+            "next": {
+                "observation": torch.randn(n, 3),
+                "reward": reward,
+                "done": done,
+                "terminated": done.clone(),
+            },
+        },
+        batch_size=[n],
+    )
+    init_lazy([actor, critic], td.clone())
+    loss, _ = make_loss(actor, critic, 2, cfg)
+    got, _ = loss.value_loss(td.clone())
+    edges = np.linspace(lo, hi, cfg.value_bins + 1)
+    sigma = cfg.value_sigma * (edges[1] - edges[0])
+    cdf = norm.cdf((edges[None, :] - reward.numpy()) / sigma)
+    probs = np.diff(cdf, axis=1) / (cdf[:, -1:] - cdf[:, :1])  # [n, bins]
+    want = 0.0
+    with torch.no_grad():
+        for i in range(cfg.critics):
+            with loss.qvalue_network_params[i].to_module(critic):
+                logits = critic(td.clone())["state_action_logits"].double().numpy()
+            logp = logits - np.log(np.exp(logits).sum(1, keepdims=True))
+            want += -(probs * logp).sum(1).mean()
+    assert float(got) == pytest.approx(want, rel=1e-5)
+    got.backward()
+    critic_params = loss.qvalue_network_params.flatten_keys()
+    grads = [p.grad for p in critic_params.values() if isinstance(p, torch.nn.Parameter)]
+    assert grads and all(g is not None and float(g.abs().sum()) > 0 for g in grads)
+    actor_params = loss.actor_network_params.flatten_keys().values()
+    assert all(getattr(p, "grad", None) is None for p in actor_params)

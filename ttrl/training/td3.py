@@ -424,12 +424,31 @@ class EnsembleTD3Loss(TD3Loss):
         return self._vmap_qvalue_network00(td, params).get(key)
 
     def value_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        loss, meta = super().value_loss(tensordict)
         if self.edges is None:
-            return loss, meta
-        # TD3Loss computed the target (and a regression loss, not used here); the critics
-        # are run once more for their logits.
-        logits = self._critics(tensordict, self.qvalue_network_params, "state_action_logits")
+            return super().value_loss(tensordict)
+        # TD3Loss computes the target and runs the critics (with gradients) on the batch for
+        # a regression loss that is not used here. That pass's output also holds the
+        # histogram's logits: keep it instead of running the critics once more.
+        critics = self._vmap_qvalue_network00
+        kept: list[TensorDictBase] = []
+
+        def keep(td: TensorDictBase, params: Any) -> TensorDictBase:
+            out = critics(td, params)
+            if params is self.qvalue_network_params:
+                kept.append(out)
+            return out
+
+        self._vmap_qvalue_network00 = keep
+        try:
+            _, meta = super().value_loss(tensordict)
+        finally:
+            self._vmap_qvalue_network00 = critics
+        if len(kept) != 1:  # a TorchRL whose TD3Loss.value_loss no longer makes that pass
+            raise RuntimeError(
+                f"EnsembleTD3Loss: expected TD3Loss.value_loss to run the critics once on "
+                f"the batch, saw {len(kept)} passes"
+            )
+        logits = kept[0].get("state_action_logits")
         probs = hl_gauss_probs(meta["target_value"], self.edges, self.sigma)  # [B, bins]
         ce = -(probs * logits.log_softmax(-1)).sum(-1)  # [nets, B]
         return ce.sum(0).mean(), meta
