@@ -168,6 +168,7 @@ def summary(a: dict[str, np.ndarray]) -> dict[str, Any]:
         searched_return=100 * float(a["returned"][s].mean()) if s.any() else None,
         searched_oracle=100 * float(a["oracle"][s].mean()) if s.any() else None,
         agreement=100 * float(a["agree"][s].mean()) if s.any() else None,
+        searched_predicted_any=100 * float(a["pred_any"][s].mean()) if s.any() else None,
         search_ms_p50=float(np.percentile(t, 50)) if t.size else None,
         search_ms_p99=float(np.percentile(t, 99)) if t.size else None,
     )  # fmt: skip
@@ -190,7 +191,8 @@ def report(a: dict[str, np.ndarray], meta: dict[str, Any]) -> str:
         f" | {_pct(a['oracle'][s])} |",
         "",
         f"Internal world's return flag = true one: {100 * a['agree'][s].mean():.1f} % of the "
-        "searched candidates."
+        "searched candidates; it predicts a return for at least one candidate on "
+        f"{_pct(a['pred_any'][s])} % of the searched balls."
         if s.any()
         else "No ball searched.",
     ]
