@@ -17,6 +17,7 @@ from ttrl.training.identification import (
     fit_racket,
     identify_ball,
     observe_flights,
+    observe_hits,
 )
 from ttrl.training.store import load_config
 
@@ -88,3 +89,10 @@ def test_a_hybrid_agent_with_a_world_model_predicts_with_it() -> None:
             assert hp.model.drag == pytest.approx(world["ball"]["drag"])
             assert hp.model.k_table == pytest.approx(tuple(world["ball"]["k_table"]))
             assert hp.model != env.base_env.ball_model
+
+
+@pytest.mark.parametrize("batches", [0, 1001, 2.0])
+def test_observe_hits_refuses_a_bad_batch_count(batches: object) -> None:
+    """At most 1000 steps: step b is seeded seed * 1000 + b, so more would replay seed + 1's."""
+    with pytest.raises(ValueError, match="batches"):
+        observe_hits(None, None, batches, seed=0)  # type: ignore[arg-type]

@@ -164,6 +164,8 @@ def test_bad_inputs_name_the_argument() -> None:
         ContactLaw.of(BallModel(k_racket=(0.9, 1.0, -0.78)))
     with pytest.raises(ValueError, match="batches"):
         collect_contacts(None, lambda td: td, 0, seed=0)
+    with pytest.raises(ValueError, match=r"batches.*1000"):  # its seeds would meet seed + 1's
+        collect_contacts(None, lambda td: td, 1001, seed=0)
     torch_env = SimpleNamespace(simulator=SimpleNamespace(name="torch"))
     with pytest.raises(ValueError, match="env"):
         collect_contacts(torch_env, lambda td: td, 1, seed=0)

@@ -430,8 +430,9 @@ def collect_contacts(
     Returns:
         ``(contacts, rows)``: the contacts and, per batch, the rows that were hit.
     """
-    if not (isinstance(batches, int) and batches >= 1):
-        raise ValueError(f"batches: expected an int >= 1, got {batches!r}")
+    if not (isinstance(batches, int) and 1 <= batches <= 1000):
+        # at most 1000: step b is seeded seed * 1000 + b, and seed + 1's steps start at 1000
+        raise ValueError(f"batches: expected an int in [1, 1000], got {batches!r}")
     base = env.base_env if hasattr(env, "base_env") else env
     sim = base.simulator
     if not hasattr(sim, "contacts") and getattr(sim, "name", "") != "pybullet":

@@ -92,6 +92,9 @@ class ObservedHits:
 def observe_hits(env: TableTennisEnv, policy: Any, batches: int = 1, seed: int = 0) -> ObservedHits:
     """The racket contacts of ``batches`` env steps played by ``policy`` (a TensorDict
     module, e.g. the model-based agent) on the env's balls, seeded ``seed``."""
+    if not (isinstance(batches, int) and 1 <= batches <= 1000):
+        # at most 1000: step b is seeded seed * 1000 + b, and seed + 1's steps start at 1000
+        raise ValueError(f"batches: expected an int in [1, 1000], got {batches!r}")
     cfg = env.config
     m = cfg.vision.n_obs
     # The velocity noise of a line fit to m frames at the vision rate.
