@@ -77,15 +77,22 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=None, help="JSONL file to append to")
     p.add_argument("--grid", type=Path, default=None, help="one line of overrides per setting")
     args, overrides = p.parse_known_args()
-    if args.grid is None:
-        settings = [overrides]
-    else:
-        lines = [ln.split("#")[0].split() for ln in args.grid.read_text().splitlines()]
-        settings = [[*overrides, *(x for x in ln if x != ".")] for ln in lines if ln]
-        if not settings:
-            p.error(f"--grid {args.grid}: no settings in the file")
-    for setting in settings:
+    for setting in read_grid(p, args.grid, overrides):
         _run_setting(args, setting)
+
+
+def read_grid(
+    parser: argparse.ArgumentParser, grid: Path | None, overrides: list[str]
+) -> list[list[str]]:
+    """The settings of ``--grid`` (module docstring), each with ``overrides`` first; without
+    a grid, ``overrides`` alone."""
+    if grid is None:
+        return [overrides]
+    lines = [ln.split("#")[0].split() for ln in grid.read_text().splitlines()]
+    settings = [[*overrides, *(x for x in ln if x != ".")] for ln in lines if ln]
+    if not settings:
+        parser.error(f"--grid {grid}: no settings in the file")
+    return settings
 
 
 def _run_setting(args: argparse.Namespace, overrides: list[str]) -> None:
