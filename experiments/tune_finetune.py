@@ -64,6 +64,7 @@ def run(
         "seed": seed,
         "episodes": episodes,
         "val_seed": val_seed,
+        "balls": res.episodes,
         "hit": round(100 * res.hit_rate, 1),
         "ret": round(100 * res.return_rate, 1),
         "dist_cm": round(100 * res.distance_mean, 1) if res.returns else None,

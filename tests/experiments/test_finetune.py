@@ -47,7 +47,9 @@ def _params(opt: torch.optim.Optimizer) -> list[dict]:
 
 def test_init_from_keeps_networks_and_optimiser_state(parent: Path, tmp_path: Path) -> None:
     state = load_checkpoint(parent)
-    ft_td3 = dataclasses.replace(TD3, actor_lr=3e-4, init_random_episodes=0)
+    ft_td3 = dataclasses.replace(
+        TD3, actor_lr=3e-4, init_random_episodes=0, explore_std=0.15, explore_sigma_end=0.2
+    )
     ft = TD3Trainer(BanditProblem(ft_td3), SETTINGS, seed=5, run_dir=tmp_path)
     ft.init_from(state)
     for k, v in state["actor"].items():
@@ -70,6 +72,13 @@ def test_init_from_keeps_networks_and_optimiser_state(parent: Path, tmp_path: Pa
     assert ft.actor_opt.param_groups[0]["lr"] == 3e-4
     assert ft.critic_opt.param_groups[0]["lr"] == TD3.critic_lr
     assert (ft.episodes, ft.updates, len(ft.replay)) == (0, 0, 0)
+    # The noise scale continues where the parent's annealing left it (64 of 64 episodes:
+    # its end, 0.5), with this run's noise std and schedule end.
+    noise = ft.explore[1]
+    assert float(state["exploration"]["sigma"]) == pytest.approx(TD3.explore_sigma_end)
+    assert float(noise.sigma) == pytest.approx(float(state["exploration"]["sigma"]))
+    assert float(noise.std) == pytest.approx(0.15) and float(noise.sigma_end) == pytest.approx(0.2)
+    assert float(state["exploration"]["std"]) == pytest.approx(TD3.explore_std)
     kept = TD3Trainer(BanditProblem(ft_td3), SETTINGS, seed=5, run_dir=tmp_path / "kept")
     kept.init_from(state, replay=True)
     assert len(kept.replay) == 64

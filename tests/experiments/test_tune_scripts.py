@@ -42,7 +42,7 @@ def test_finetune_validation_of_a_trained_run(trained_run: Path, tmp_path: Path)
     rows = [json.loads(x) for x in lines if not x.startswith("MEAN ")]
     means = [json.loads(x[5:]) for x in lines if x.startswith("MEAN ")]
     assert [r["episodes"] for r in rows] == [0, 10] and [m["episodes"] for m in means] == [0, 10]
-    assert all(r["seed"] == 100 and r["val_seed"] == 7 for r in rows)
+    assert all(r["seed"] == 100 and r["val_seed"] == 7 and r["balls"] == 20 for r in rows)
     for r, m in zip(rows, means, strict=True):  # one parent: the mean is its row
         assert 0 <= r["ret"] <= r["hit"] <= 100 and m["ret_per_parent"] == [r["ret"]]
 

@@ -296,11 +296,13 @@ class TD3Trainer:
 
     def init_from(self, state: Mapping[str, Any], replay: bool = False) -> None:
         """Start from another run's agent (fine-tuning): its actor, critics and their targets,
-        exploration noise scale and both optimisers' state (Adam moments and step counts;
-        the learning rates and weight decay stay this run's), and with ``replay`` its replay
-        buffer. Counters and RNG stay this run's: it counts its own episodes from 0 and
-        draws its own balls. The observation normalisation is the agent config's fixed
-        centre/scale, carried over with the config (there is no running normaliser).
+        exploration noise scale (the annealed ``sigma``; the noise's ``std`` and the
+        schedule's ends stay this run's ``td3.explore_*``) and both optimisers' state (Adam
+        moments and step counts; the learning rates and weight decay stay this run's), and
+        with ``replay`` its replay buffer. Counters and RNG stay this run's: it counts its
+        own episodes from 0 and draws its own balls. The observation normalisation is the
+        agent config's fixed centre/scale, carried over with the config (there is no running
+        normaliser).
 
         Raises:
             CheckpointError: the checkpoint's agent, sizes or networks do not fit this run.
@@ -327,10 +329,14 @@ class TD3Trainer:
             [dict(lr=g["lr"], weight_decay=g["weight_decay"]) for g in o.param_groups]
             for o in (self.actor_opt, self.critic_opt)
         ]
+        noise = self.explore[1]
+        own_noise = {k: getattr(noise, k).clone() for k in ("std", "sigma_init", "sigma_end")}
         self._load_learner(state, replay=replay)
         for opt, kept in zip((self.actor_opt, self.critic_opt), groups, strict=True):
             for g, k in zip(opt.param_groups, kept, strict=True):
                 g.update(k)
+        for key, value in own_noise.items():  # the loaded state had the parent's
+            getattr(noise, key).copy_(value)
 
     def _check_fits(self, state: Mapping[str, Any], seed: bool) -> None:
         """Raise CheckpointError unless ``state``'s agent and sizes (with ``seed``, also its
