@@ -21,7 +21,8 @@ device: cpu
 resume: null       # a fine-tune run directory to continue exactly
 # Overrides of the parent's TD3 settings (ttrl.training.td3.TD3Config fields); the
 # fine-tune always starts without random warm-up and updates from the first ball
-# (ttrl.training.finetune.FINETUNE_TD3), e.g. td3.actor_lr=3e-4.
+# (ttrl.training.finetune.FINETUNE_TD3), e.g. +td3.actor_lr=3e-4 (a key the
+# empty node below does not have yet: +, or ++ to add or replace).
 td3: {}
 
 train:

@@ -10,7 +10,7 @@ Prints one JSON line per run and the mean over parents; ``--out`` appends them t
 file.
 
     python experiments/tune_finetune.py --sweep multirun/table3/<date> --episodes 0 100 200
-    python experiments/tune_finetune.py --sweep multirun/table3/<date> td3.actor_lr=1e-4
+    python experiments/tune_finetune.py --sweep multirun/table3/<date> ++td3.actor_lr=1e-4
     python experiments/tune_finetune.py --sweep multirun/table3/<date> --grid grid.txt
 
 Everything after the options is a Hydra override of ``conf/finetune.yaml`` (``td3.*``,
