@@ -14,7 +14,12 @@ checkpoint: ???
 episodes: 200
 eval_episodes: 0    # strokes of the evaluation after fine-tuning (target at the centre)
 seed: 0
-td3: {}             # overrides of the parent's TD3 settings
+td3: {}             # overrides of the parent's TD3 settings (+td3.<key>=...)
+# Start from the parent's replay buffer (its simulated balls). Table IV in simulation
+# fine-tunes with keep_replay=true +td3.actor_reg=10, chosen on a perturbed simulated
+# world's validation balls (RESULTS.md, "Tried in session 9"); not validated on a real arm,
+# so not the default here.
+keep_replay: false
 dry_run: false
 auto_rearm: false
 progress: false

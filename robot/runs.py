@@ -116,6 +116,9 @@ def run_robot_finetune(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str,
     from ttrl.training.trainer import TrainSettings
 
     cfg = plain(cfg)
+    keep_replay = cfg.get("keep_replay", False)
+    if not isinstance(keep_replay, bool):  # before anything is set up or moved
+        raise ValueError(f"keep_replay: expected true or false, got {keep_replay!r}")
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     episodes = EpisodeLog(run_dir / "episodes.jsonl")
@@ -162,6 +165,7 @@ def run_robot_finetune(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str,
         settings,
         run_dir,
         seed=int(cfg.get("seed", 0)),
+        keep_replay=keep_replay,
         resume=resume,
         config={"env": cfg["env"], "robot": cfg.get("robot"), "hardware": hw.name},
         logger=logger,

@@ -181,3 +181,24 @@ def test_strokes_logged_beyond_the_checkpoint_are_served_not_replayed(
     recs = _log(run)
     assert [r["index"] for r in recs] == list(range(6))
     assert _replay_rewards(run) == [round(r["reward"], 4) for r in recs]
+
+
+def test_keep_replay_reaches_the_finetune_and_a_bad_value_is_refused(
+    tmp_path: Path, parent: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import ttrl.training.finetune as finetune_module
+
+    seen: list[bool] = []
+
+    def stop(*args, **kwargs):  # what run_robot_finetune hands the fine-tune, then stop
+        seen.append(kwargs["keep_replay"])
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(finetune_module, "finetune", stop)
+    for keep in (True, False):
+        with pytest.raises(KeyboardInterrupt):
+            run_robot_finetune({**_cfg(parent, 1), "keep_replay": keep}, tmp_path / str(keep))
+    assert seen == [True, False]
+    with pytest.raises(ValueError, match="keep_replay"):
+        run_robot_finetune({**_cfg(parent, 1), "keep_replay": "yes"}, tmp_path / "bad")
+    assert not (tmp_path / "bad").exists()  # refused before anything was set up
