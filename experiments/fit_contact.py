@@ -161,6 +161,7 @@ def run(cfg: dict) -> dict:
         collect_contacts,
         compare,
         fit_contact_law,
+        step_seed,
     )
     from ttrl.physics import BallModel
     from ttrl.training.problem import TableTennisProblem, plain
@@ -303,7 +304,7 @@ def run(cfg: dict) -> dict:
             env = TableTennisEnv(env_cfg, batch_size=batch, seed=a_seed, arm=problem.arm)
             got = []
             for rec in kept:
-                env.set_seed(a_seed * 1000 + rec["batch"])
+                env.set_seed(step_seed(a_seed, rec["batch"]))  # collect_contacts' balls
                 td = env.reset()
                 td["action"] = rec["action"]
                 info = env.step(td)["next", "info"]

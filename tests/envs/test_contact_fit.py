@@ -21,6 +21,7 @@ from ttrl.envs.contact_fit import (
     collect_contacts,
     compare,
     fit_contact_law,
+    step_seed,
 )
 from ttrl.envs.launch import Launch
 from ttrl.physics import BallModel, solve_bvp
@@ -166,6 +167,10 @@ def test_bad_inputs_name_the_argument() -> None:
         collect_contacts(None, lambda td: td, 0, seed=0)
     with pytest.raises(ValueError, match=r"batches.*1000"):  # its seeds would meet seed + 1's
         collect_contacts(None, lambda td: td, 1001, seed=0)
+    # seed * 1000 + step: seed 1's last step and seed 2's first are neighbours, never equal
+    assert [step_seed(1, 999), step_seed(2, 0), step_seed(0, 7)] == [1999, 2000, 7]
+    with pytest.raises(ValueError, match="step"):
+        step_seed(1, 1000)
     torch_env = SimpleNamespace(simulator=SimpleNamespace(name="torch"))
     with pytest.raises(ValueError, match="env"):
         collect_contacts(torch_env, lambda td: td, 1, seed=0)

@@ -35,6 +35,18 @@ from ttrl.physics import BallModel
 from ttrl.physics._checks import check_tensor
 from ttrl.physics.dynamics import racket_bounce_spin, racket_bounce_velocity
 
+MAX_STEPS = 1000  # env steps of one seed's study: seed + 1's start where seed's would end
+
+
+def step_seed(seed: int, step: int) -> int:
+    """The env seed of step ``step`` (0 to ``MAX_STEPS - 1``) of a study of env steps seeded
+    ``seed`` (:func:`collect_contacts`, ``ttrl.training.identification.observe_hits``):
+    ``seed * MAX_STEPS + step``, so no two (seed, step) pairs play the same balls."""
+    if not 0 <= int(step) < MAX_STEPS:
+        raise ValueError(f"step: expected 0 to {MAX_STEPS - 1}, got {step!r}")
+    return int(seed) * MAX_STEPS + int(step)
+
+
 # The fitted parameters, in the order of the least-squares vector.
 RESTITUTION = ("k_tangential", "k_normal")
 FRICTION = ("k_tangential", "k_normal", "friction_inv")
@@ -422,7 +434,8 @@ def collect_contacts(
             ``simulator`` keeps each step's :class:`~ttrl.envs.pybullet_sim.RacketContact`).
         policy: maps the reset observation to one with ``action`` (e.g. the model-based
             agent).
-        batches: env steps; step ``b`` is seeded ``seed * 1000 + b``.
+        batches: env steps (at most ``MAX_STEPS``); step ``b`` is seeded
+            ``step_seed(seed, b)``.
         seed: the balls' seed.
         on_batch: called as ``on_batch(b, td)`` with each step's result (e.g. to keep the
             actions for a replay in another backend).
@@ -430,16 +443,15 @@ def collect_contacts(
     Returns:
         ``(contacts, rows)``: the contacts and, per batch, the rows that were hit.
     """
-    if not (isinstance(batches, int) and 1 <= batches <= 1000):
-        # at most 1000: step b is seeded seed * 1000 + b, and seed + 1's steps start at 1000
-        raise ValueError(f"batches: expected an int in [1, 1000], got {batches!r}")
+    if not (isinstance(batches, int) and 1 <= batches <= MAX_STEPS):  # see step_seed
+        raise ValueError(f"batches: expected an int in [1, {MAX_STEPS}], got {batches!r}")
     base = env.base_env if hasattr(env, "base_env") else env
     sim = base.simulator
     if not hasattr(sim, "contacts") and getattr(sim, "name", "") != "pybullet":
         raise ValueError(f"env: needs the pybullet backend, got {getattr(sim, 'name', sim)!r}")
     parts, rows_of = [], []
     for b in range(batches):
-        env.set_seed(int(seed) * 1000 + b)
+        env.set_seed(step_seed(seed, b))
         td = policy(env.reset())
         out = env.step(td)
         if on_batch is not None:

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from ttrl.envs import TableTennisEnv
+from ttrl.envs.contact_fit import MAX_STEPS, step_seed
 from ttrl.envs.launch import sample_launch
 from ttrl.physics import BallModel, fit_parameters
 from ttrl.physics.fitting import ObservedTrajectory
@@ -92,9 +93,8 @@ class ObservedHits:
 def observe_hits(env: TableTennisEnv, policy: Any, batches: int = 1, seed: int = 0) -> ObservedHits:
     """The racket contacts of ``batches`` env steps played by ``policy`` (a TensorDict
     module, e.g. the model-based agent) on the env's balls, seeded ``seed``."""
-    if not (isinstance(batches, int) and 1 <= batches <= 1000):
-        # at most 1000: step b is seeded seed * 1000 + b, and seed + 1's steps start at 1000
-        raise ValueError(f"batches: expected an int in [1, 1000], got {batches!r}")
+    if not (isinstance(batches, int) and 1 <= batches <= MAX_STEPS):  # see step_seed
+        raise ValueError(f"batches: expected an int in [1, {MAX_STEPS}], got {batches!r}")
     cfg = env.config
     m = cfg.vision.n_obs
     # The velocity noise of a line fit to m frames at the vision rate.
@@ -102,7 +102,7 @@ def observe_hits(env: TableTennisEnv, policy: Any, batches: int = 1, seed: int =
     gen = torch.Generator().manual_seed(int(seed) + 1)
     parts: list[tuple[torch.Tensor, ...]] = []
     for b in range(batches):
-        env.set_seed(int(seed) * 1000 + b)
+        env.set_seed(step_seed(seed, b))
         env.step(policy(env.reset()))
         rec = env.last_step
         assert rec is not None
