@@ -80,7 +80,8 @@ class ObservedHits:
     Attributes:
         ball_in: ``[M, 3]`` ball velocity just before the contact [m/s] (with noise).
         ball_out: ``[M, 3]`` ball velocity just after the contact [m/s] (with noise).
-        racket_vel: ``[M, 3]`` racket centre velocity at the contact [m/s].
+        racket_vel: ``[M, 3]`` velocity of the racket point under the ball at the contact
+            [m/s] (``Outcome.racket_vel``: the centre's plus the racket's spin about it).
         racket_rot: ``[M, 3, 3]`` racket orientation at the contact (z: the normal).
     """
 
