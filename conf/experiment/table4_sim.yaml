@@ -3,11 +3,13 @@
 # seeds, 200 evaluation balls per run in the perturbed world, target at the centre:
 # Hybrid RL trained in the nominal world evaluated there (sim), fine-tuned there for 100 and
 # 200 balls, trained there from scratch for 400; Pure RL (sim) and Model-based evaluated
-# there. Columns as Table IV plus the longest rally (most consecutive returns in the
-# evaluation order); ttrl.training.aggregate writes table4_sim.md / .csv.
+# there; beyond the paper, the Hybrid trained with Dyna (Table III's hybrid_rl_dyna_1500)
+# evaluated there and fine-tuned there for 200 balls. Columns as Table IV plus the longest
+# rally (most consecutive returns in the evaluation order); ttrl.training.aggregate writes
+# table4_sim.md / .csv.
 #   python experiments/reproduce.py +experiment=table4_sim nominal.sweep=multirun/table3/<date>
 #   python experiments/reproduce.py +experiment=table4_sim      # trains the nominal agents too
-# The nominal agents (hybrid_rl_1500, pure_rl_8k) come from a finished Table III sweep's
+# The nominal agents (hybrid_rl_1500, pure_rl_8k, hybrid_rl_dyna_1500) come from a finished Table III sweep's
 # <row>_seed<k>/checkpoint.pt (nominal.sweep) or are trained once per seed into
 # <sweep>/nominal/ (ttrl.training.jobs).
 defaults:
@@ -29,7 +31,7 @@ hydra:
   sweeper:
     params:  # seed-major, as table3
       seed: range(5)
-      +experiment@_global_: t4_model_based,t4_pure_rl_sim,t4_hybrid_sim,t4_hybrid_ft100,t4_hybrid_ft200,t4_hybrid_scratch400
+      +experiment@_global_: t4_model_based,t4_pure_rl_sim,t4_hybrid_sim,t4_hybrid_ft100,t4_hybrid_ft200,t4_hybrid_scratch400,t4_hybrid_dyna_sim,t4_hybrid_dyna_ft200
   sweep:
     dir: multirun/table4_sim/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra:runtime.choices.experiment@_global_}_seed${seed}
@@ -52,9 +54,12 @@ table:
     t4_hybrid_ft100: {label: Hybrid RL (sim + fine-tune), episodes: "100", paper: {hit: 91.0, return: 85.0, distance: 29.2, rally: 18}}
     t4_hybrid_ft200: {label: Hybrid RL (sim + fine-tune), episodes: "200", paper: {hit: 95.5, return: 90.0, distance: 26.3, rally: 15}}
     t4_hybrid_scratch400: {label: Hybrid RL (from scratch), episodes: "400", paper: {hit: 94.0, return: 87.5, distance: 32.2, rally: 30}}
+    t4_hybrid_dyna_sim: {label: Hybrid RL (Dyna; sim), episodes: "0"}   # beyond the paper
+    t4_hybrid_dyna_ft200: {label: Hybrid RL (Dyna; sim + fine-tune), episodes: "200"}
   # The paper's claims (V-B), checked on the 5-seed means.
   targets:
     - t4_hybrid_ft200.return > t4_hybrid_sim.return
     - t4_hybrid_ft100.return > t4_hybrid_sim.return
     - t4_hybrid_ft200.return >= t4_hybrid_scratch400.return
     - t4_hybrid_sim.return > t4_pure_rl_sim.return
+    - t4_hybrid_dyna_ft200.return > t4_hybrid_dyna_sim.return   # beyond the paper

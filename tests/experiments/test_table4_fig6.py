@@ -37,7 +37,7 @@ def test_table4_sim_tiny(tmp_path: Path) -> None:
     proc = run_in_process("reproduce", args, tmp_path)
     sw = tmp_path / "sw"
     table = (sw / "table4_sim.md").read_text()
-    # The two rows not run are listed without values; the command exits 0 (no run failed).
+    # The rows not run are listed without values; the command exits 0 (no run failed).
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
     assert "| longest rally |" in table
     with (sw / "table4_sim.csv").open() as f:
@@ -59,6 +59,12 @@ def test_table4_sim_tiny(tmp_path: Path) -> None:
     )
     assert ft["config"]["env"]["actuator"]["velocity_scale"] == 0.9  # the perturbed world
     assert ft["config"]["parent"]["env"]["actuator"]["velocity_scale"] == 1.0
+    # Table IV's fine-tune recipe: the parent's replay buffer, then its own 100 balls, and
+    # the actor's pull to the box centre at 10 (the parent trained with 1).
+    parent = load_checkpoint(sw / "nominal" / "hybrid_rl_1500_seed0")
+    size = lambda state: int(state["replay"]["_storage"]["_len"])  # noqa: E731
+    assert size(parent) >= 20 and size(ft) == size(parent) + 100
+    assert (parent["td3"]["actor_reg"], ft["td3"]["actor_reg"]) == (1.0, 10.0)
 
 
 def test_fig6_tiny(tmp_path: Path) -> None:
