@@ -9,9 +9,9 @@
 # table4_sim.md / .csv.
 #   python experiments/reproduce.py +experiment=table4_sim nominal.sweep=multirun/table3/<date>
 #   python experiments/reproduce.py +experiment=table4_sim      # trains the nominal agents too
-# The nominal agents (hybrid_rl_1500, pure_rl_8k, hybrid_rl_dyna_1500) come from a finished Table III sweep's
-# <row>_seed<k>/checkpoint.pt (nominal.sweep) or are trained once per seed into
-# <sweep>/nominal/ (ttrl.training.jobs).
+# The nominal agents (hybrid_rl_1500, pure_rl_8k, hybrid_rl_dyna_1500) come from a finished
+# Table III sweep's <row>_seed<k>/checkpoint.pt (nominal.sweep) or are trained once per seed
+# into <sweep>/nominal/ (ttrl.training.jobs).
 defaults:
   - override /hydra/launcher: joblib_local   # 2 local jobs (hydra/launcher=slurm: a cluster)
 
