@@ -4,7 +4,7 @@
 # Hybrid RL trained in the nominal world evaluated there (sim), fine-tuned there for 100 and
 # 200 balls, trained there from scratch for 400; Pure RL (sim) and Model-based evaluated
 # there; beyond the paper, the Hybrid trained with Dyna (Table III's hybrid_rl_dyna_1500)
-# evaluated there and fine-tuned there for 200 balls. Columns as Table IV plus the longest
+# evaluated there and fine-tuned there for 100 and 200 balls. Columns as Table IV plus the longest
 # rally (most consecutive returns in the evaluation order); ttrl.training.aggregate writes
 # table4_sim.md / .csv.
 #   python experiments/reproduce.py +experiment=table4_sim nominal.sweep=multirun/table3/<date>
@@ -31,7 +31,7 @@ hydra:
   sweeper:
     params:  # seed-major, as table3
       seed: range(5)
-      +experiment@_global_: t4_model_based,t4_pure_rl_sim,t4_hybrid_sim,t4_hybrid_ft100,t4_hybrid_ft200,t4_hybrid_scratch400,t4_hybrid_dyna_sim,t4_hybrid_dyna_ft200
+      +experiment@_global_: t4_model_based,t4_pure_rl_sim,t4_hybrid_sim,t4_hybrid_ft100,t4_hybrid_ft200,t4_hybrid_scratch400,t4_hybrid_dyna_sim,t4_hybrid_dyna_ft100,t4_hybrid_dyna_ft200
   sweep:
     dir: multirun/table4_sim/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra:runtime.choices.experiment@_global_}_seed${seed}
@@ -55,6 +55,7 @@ table:
     t4_hybrid_ft200: {label: Hybrid RL (sim + fine-tune), episodes: "200", paper: {hit: 95.5, return: 90.0, distance: 26.3, rally: 15}}
     t4_hybrid_scratch400: {label: Hybrid RL (from scratch), episodes: "400", paper: {hit: 94.0, return: 87.5, distance: 32.2, rally: 30}}
     t4_hybrid_dyna_sim: {label: Hybrid RL (Dyna; sim), episodes: "0"}   # beyond the paper
+    t4_hybrid_dyna_ft100: {label: Hybrid RL (Dyna; sim + fine-tune), episodes: "100"}
     t4_hybrid_dyna_ft200: {label: Hybrid RL (Dyna; sim + fine-tune), episodes: "200"}
   # The paper's claims (V-B), checked on the 5-seed means.
   targets:
@@ -63,3 +64,4 @@ table:
     - t4_hybrid_ft200.return >= t4_hybrid_scratch400.return
     - t4_hybrid_sim.return > t4_pure_rl_sim.return
     - t4_hybrid_dyna_ft200.return > t4_hybrid_dyna_sim.return   # beyond the paper
+    - t4_hybrid_dyna_ft100.return > t4_hybrid_dyna_sim.return
