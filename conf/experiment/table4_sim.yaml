@@ -4,9 +4,9 @@
 # Hybrid RL trained in the nominal world evaluated there (sim), fine-tuned there for 100 and
 # 200 balls, trained there from scratch for 400; Pure RL (sim) and Model-based evaluated
 # there; beyond the paper, the Hybrid trained with Dyna (Table III's hybrid_rl_dyna_1500)
-# evaluated there and fine-tuned there for 100 and 200 balls. Columns as Table IV plus the longest
-# rally (most consecutive returns in the evaluation order); ttrl.training.aggregate writes
-# table4_sim.md / .csv.
+# evaluated there and fine-tuned there for 100 and 200 balls. Columns as Table IV plus the
+# longest rally (most consecutive returns in the evaluation order);
+# ttrl.training.aggregate writes table4_sim.md / .csv.
 #   python experiments/reproduce.py +experiment=table4_sim nominal.sweep=multirun/table3/<date>
 #   python experiments/reproduce.py +experiment=table4_sim      # trains the nominal agents too
 # The nominal agents (hybrid_rl_1500, pure_rl_8k, hybrid_rl_dyna_1500) come from a finished
