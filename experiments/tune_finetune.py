@@ -25,9 +25,8 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
-from tune_rl import read_grid
+from tune_rl import means, rates, read_grid
 
 from ttrl.training.checkpoint import load_checkpoint
 from ttrl.training.evaluation import rollout_batches, summarise
@@ -65,9 +64,7 @@ def run(
         "episodes": episodes,
         "val_seed": val_seed,
         "balls": res.episodes,
-        "hit": round(100 * res.hit_rate, 1),
-        "ret": round(100 * res.return_rate, 1),
-        "dist_cm": round(100 * res.distance_mean, 1) if res.returns else None,
+        **rates(res),
         "total_s": round(time.perf_counter() - t0, 1),
     }
 
@@ -103,11 +100,7 @@ def main() -> None:
                 "overrides": setting,
                 "episodes": episodes,
                 "parents": args.parents,
-                **{
-                    k: round(float(np.mean([r[k] for r in rows if r[k] is not None])), 1)
-                    for k in ("hit", "ret", "dist_cm", "total_s")
-                    if any(r[k] is not None for r in rows)
-                },
+                **means(rows, ("hit", "ret", "dist_cm", "total_s")),
                 "ret_per_parent": [r["ret"] for r in rows],
             }
             _emit(args.out, "MEAN " + json.dumps(summary))

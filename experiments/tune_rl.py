@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ttrl.training.evaluation import rollout_batches, summarise
+from ttrl.training.evaluation import EvalResult, rollout_batches, summarise
 from ttrl.training.problem import TableTennisProblem, plain
 from ttrl.training.store import compose
 from ttrl.training.trainer import TD3Trainer, TrainSettings
@@ -58,14 +58,31 @@ def run(overrides: list[str], seed: int, val_seed: int, val_episodes: int) -> di
         "seed": seed,
         "val_seed": val_seed,
         "episodes": settings.episodes,
-        "hit": round(100 * res.hit_rate, 1),
-        "ret": round(100 * res.return_rate, 1),
-        "dist_cm": round(100 * res.distance_mean, 1) if res.returns else None,
+        **rates(res),
         "sigma": round(res.sigma_mean, 3),
         "act_abs": round(float(a.abs().mean()), 2),  # mean |a| of the actor (0 = box centre)
         "act_sat": round(float((a.abs() > 0.9).float().mean()), 2),  # share of |a| > 0.9
         "train_s": round(t_train, 1),
         "total_s": round(time.perf_counter() - t0, 1),
+    }
+
+
+def rates(res: EvalResult) -> dict:
+    """An evaluation's hit and return rates (%) and landing distance (cm; None without a
+    returned ball), rounded for the JSON lines."""
+    return {
+        "hit": round(100 * res.hit_rate, 1),
+        "ret": round(100 * res.return_rate, 1),
+        "dist_cm": round(100 * res.distance_mean, 1) if res.returns else None,
+    }
+
+
+def means(rows: list[dict], keys: tuple[str, ...]) -> dict:
+    """The mean over ``rows`` of each of ``keys`` that some row has (None values skipped)."""
+    return {
+        k: round(float(np.mean([r[k] for r in rows if r[k] is not None])), 1)
+        for k in keys
+        if any(r[k] is not None for r in rows)
     }
 
 
@@ -108,11 +125,7 @@ def _run_setting(args: argparse.Namespace, overrides: list[str]) -> None:
     summary = {
         "overrides": overrides,
         "seeds": args.seeds,
-        **{
-            k: round(float(np.mean([r[k] for r in rows if r[k] is not None])), 1)
-            for k in ("hit", "ret", "dist_cm", "train_s", "total_s")
-            if any(r[k] is not None for r in rows)
-        },
+        **means(rows, ("hit", "ret", "dist_cm", "train_s", "total_s")),
         "ret_per_seed": [r["ret"] for r in rows],
     }
     print("MEAN " + json.dumps(summary), flush=True)

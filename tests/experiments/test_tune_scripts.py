@@ -55,3 +55,19 @@ def test_finetune_validation_refuses_the_evaluation_seed_and_a_missing_parent(
     assert proc.returncode == 2 and "--val-seed" in proc.stderr
     proc = run_in_process("tune_finetune", ["--sweep", str(tmp_path), "--parents", "3"], tmp_path)
     assert proc.returncode == 2 and "hybrid_rl_1500_seed3" in proc.stderr
+
+
+def test_rates_and_means_by_hand() -> None:
+    from ttrl.training.evaluation import EvalResult
+
+    res = EvalResult(
+        episodes=8, hits=6, returns=3, hit_rate=0.75, hit_ci=(0.4, 0.9), return_rate=0.375,
+        return_ci=(0.1, 0.7), distance_mean=0.2846, distance_ci=(0.2, 0.3), sigma_mean=1.0,
+        feasible_rate=1.0,
+    )  # fmt: skip
+    assert tune_rl.rates(res) == {"hit": 75.0, "ret": 37.5, "dist_cm": 28.5}
+    none = EvalResult(**{**res.__dict__, "returns": 0, "return_rate": 0.0})
+    assert tune_rl.rates(none)["dist_cm"] is None  # no returned ball: no distance
+    rows = [{"a": 1.0, "b": None}, {"a": 2.0, "b": 4.0}, {"a": 4.5, "b": None}]
+    assert tune_rl.means(rows, ("a", "b")) == {"a": 2.5, "b": 4.0}
+    assert tune_rl.means([{"a": None}], ("a",)) == {}
