@@ -34,12 +34,26 @@ def distance_reward(
     return torch.where(returned.to(torch.bool), term, torch.zeros_like(term))
 
 
+def term_bounds(cfg: RewardConfig) -> dict[str, tuple[float, float]]:
+    """``{name: (low, high)}`` of each term (names in :data:`TERMS`, in order): ``[0, w]``
+    for the four that are non-negative, ``[-w_height, w_height]`` for ``r_height``
+    (:func:`height_score` lies in [-1, 1]); e.g. the ranges of a per-term critic's heads
+    (``td3.critic_head: terms``)."""
+    return {
+        "r_hit": (0.0, cfg.w_hit),
+        "r_net": (0.0, cfg.w_net),
+        "r_height": (-cfg.w_height, cfg.w_height),
+        "r_land": (0.0, cfg.w_land),
+        "r_distance": (0.0, cfg.w_distance),
+    }
+
+
 def reward_bounds(cfg: RewardConfig) -> tuple[float, float]:
-    """``(low, high)``: the least and the most one episode's reward can be (``r_height`` alone
-    can be negative, down to ``-w_height``; every term at its best gives the sum of the
-    weights), e.g. the range of a histogram critic's values (``td3.critic_head``)."""
-    high = cfg.w_hit + cfg.w_net + cfg.w_height + cfg.w_land + cfg.w_distance
-    return -cfg.w_height, high
+    """``(low, high)``: the least and the most one episode's reward can be, the sums of the
+    terms' bounds (:func:`term_bounds`), e.g. the range of a histogram critic's values
+    (``td3.critic_head``)."""
+    bounds = term_bounds(cfg).values()
+    return sum(lo for lo, _ in bounds), sum(hi for _, hi in bounds)
 
 
 def reward_terms(

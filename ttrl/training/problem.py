@@ -207,6 +207,14 @@ class TableTennisProblem:
         return list(reward_bounds(self.env_config.reward))
 
     @property
+    def value_terms(self) -> dict[str, tuple[float, float]]:
+        """The reward's terms and their bounds (:func:`ttrl.envs.reward.term_bounds`): the
+        heads of a per-term critic (``td3.critic_head: terms``)."""
+        from ttrl.envs.reward import term_bounds
+
+        return term_bounds(self.env_config.reward)
+
+    @property
     def include_target(self) -> bool | None:
         m = self.mapping
         return m.config.include_target if isinstance(m, HybridRLMapping) else None
@@ -272,7 +280,9 @@ class TableTennisProblem:
         :meth:`internal_env` on the ball as the agent knows it (``Episode.as_estimated``).
         Returns ``[N k]`` transitions: ``data``'s keys with the imagined action, its
         predicted reward and the predicted info :data:`RELABEL_INFO` (what :meth:`relabel`
-        reads)."""
+        reads) and reward terms (what a per-term critic learns)."""
+        from ttrl.envs.reward import TERMS
+
         assert self.mapping is not None
         base = env.base_env if isinstance(env, TransformedEnv) else env
         rec = getattr(base, "last_step", None)
@@ -296,7 +306,7 @@ class TableTennisProblem:
         out = seen.exclude(("next", "info")).clone()
         out.set("action", a)
         out.set(("next", "reward"), nxt.get("reward").to(out.get(("next", "reward")).dtype))
-        out.set(("next", "info"), nxt.get("info").select(*RELABEL_INFO))
+        out.set(("next", "info"), nxt.get("info").select(*RELABEL_INFO, *TERMS))
         return out
 
     def relabel(self, data: TensorDictBase, k: int, generator: torch.Generator) -> TensorDictBase:

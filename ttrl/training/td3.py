@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
@@ -34,10 +35,11 @@ _ACTIVATIONS: dict[str, type[nn.Module]] = {
 # The critics' normalisation layer after each hidden layer (``td3.critic_norm``).
 _NORMS: dict[str | None, type[nn.Module] | None] = {None: None, "layer": nn.LayerNorm}
 
-CRITIC_HEADS = ("scalar", "hl_gauss")
+CRITIC_HEADS = ("scalar", "hl_gauss", "terms")
 ACTOR_CRITICS = ("first", "mean")
 
-# What the TD3 loss reads; the replay buffer stores only these (and so do checkpoints).
+# What the TD3 loss reads; the replay buffer stores only these (and so do checkpoints), and
+# with ``critic_head: terms`` the reward's terms (:func:`replay_keys`).
 REPLAY_KEYS = (
     "observation",
     "action",
@@ -46,6 +48,15 @@ REPLAY_KEYS = (
     ("next", "done"),
     ("next", "terminated"),
 )
+
+
+def replay_keys(critic: nn.Module | None = None) -> tuple:
+    """The keys the replay buffer keeps for the loss of ``critic`` (``make_critic``'s):
+    :data:`REPLAY_KEYS`, and ``next/info/<term>`` for each head of a per-term critic."""
+    head = getattr(critic, "module", None)
+    if isinstance(head, TermValue):
+        return (*REPLAY_KEYS, *(("next", "info", name) for name in head.terms.names))
+    return REPLAY_KEYS
 
 
 @dataclass(frozen=True)
@@ -79,13 +90,20 @@ class TD3Config:
         critics: number of critics (TD3's twin: 2); the TD target takes their minimum.
         actor_critic: first | mean: the actor climbs the first critic (TD3) or the mean of
             all ``critics`` (an ensemble, as in REDQ, Chen et al. 2021; beyond the paper).
-        critic_head: scalar | hl_gauss. ``scalar``: each critic outputs Q and regresses the
-            TD target (``loss_function``). ``hl_gauss`` (beyond the paper's TD3): each critic
-            outputs a histogram over ``value_bins`` equal bins of ``value_range``, Q is its
-            mean, and it is trained by cross-entropy against the TD target smoothed by a
-            Gaussian (HL-Gauss: Imani & White 2018; Farebrother et al. 2024, "Stop
-            regressing"): a classification loss for a value whose targets are multimodal
-            (here the sum of the reward's event terms: miss, hit, net, landing).
+        critic_head: scalar | hl_gauss | terms. ``scalar``: each critic outputs Q and
+            regresses the TD target (``loss_function``). ``hl_gauss`` (beyond the paper's
+            TD3): each critic outputs a histogram over ``value_bins`` equal bins of
+            ``value_range``, Q is its mean, and it is trained by cross-entropy against the TD
+            target smoothed by a Gaussian (HL-Gauss: Imani & White 2018; Farebrother et al.
+            2024, "Stop regressing"): a classification loss for a value whose targets are
+            multimodal (here the sum of the reward's event terms: miss, hit, net, landing).
+            ``terms`` (beyond the paper's TD3; one-step episodes only): each critic has one
+            head per reward term (``problem.value_terms``: name -> its bounds [lo, hi];
+            ``ttrl.envs.reward.term_bounds``), head k predicts ``lo + (hi - lo) p_k`` with
+            ``p_k = sigmoid(logit_k)``, trained by the cross-entropy of ``p_k`` against the
+            term's observed value scaled to [0, 1] (the hit, net and landing terms are
+            events: a logistic classifier each), and Q is the sum of the heads (a
+            decomposed value, as in van Seijen et al. 2017, "Hybrid Reward Architecture").
         value_bins: histogram bins of ``critic_head: hl_gauss`` (>= 2).
         value_range: ``[low, high]`` of the histogram; null: the task's reward bounds
             (``problem.value_range``: one-step episodes, so Q lies within them).
@@ -287,6 +305,59 @@ def _checked_range(value: Any, name: str = "td3.value_range") -> list[float]:
     return [lo, hi]
 
 
+class RewardTerms:
+    """The heads of a per-term critic (``critic_head: terms``): the reward's terms, their
+    bounds and the map between a head's logit and the term's value.
+
+    Args:
+        bounds: ``{name: (low, high)}``, the terms' keys in ``next/info`` (e.g. ``r_hit``)
+            in the heads' order (``ttrl.envs.reward.term_bounds``).
+    """
+
+    def __init__(self, bounds: Mapping[str, tuple[float, float]]) -> None:
+        if not bounds:
+            raise ValueError("td3.critic_head: terms needs at least one reward term")
+        self.names = tuple(bounds)
+        self.low = torch.tensor([float(bounds[k][0]) for k in self.names])
+        self.high = torch.tensor([float(bounds[k][1]) for k in self.names])
+        if not bool((self.high > self.low).all()):
+            raise ValueError(f"td3.critic_head: terms: expected low < high per term, got {bounds}")
+
+    def values(self, logits: torch.Tensor) -> torch.Tensor:
+        """Each term's value ``low + (high - low) sigmoid(logit)`` ``[..., terms]``."""
+        low, high = self.low.to(logits), self.high.to(logits)
+        return low + (high - low) * logits.sigmoid()
+
+    def targets(self, info: TensorDictBase) -> torch.Tensor:
+        """The observed terms of ``info`` (``[B]``, each ``[B, 1]``) scaled to [0, 1]:
+        ``[B, terms]``, the heads' cross-entropy targets."""
+        missing = [k for k in self.names if k not in info.keys()]
+        if missing:
+            raise ValueError(
+                f"td3.critic_head: terms: the transitions lack next/info {missing} (the "
+                "world's step must report each reward term)"
+            )
+        r = torch.cat([info.get(k).reshape(-1, 1) for k in self.names], -1)
+        low, high = self.low.to(r), self.high.to(r)
+        return ((r - low) / (high - low)).clamp(0.0, 1.0)
+
+
+class TermValue(nn.Module):
+    """``net``'s logits, one per reward term of ``terms`` -> ``(value, logits)``: the value
+    is the sum of the terms' values (:meth:`RewardTerms.values`)."""
+
+    def __init__(self, net: nn.Module, terms: RewardTerms) -> None:
+        super().__init__()
+        self.net = net
+        self.terms = terms
+
+    def forward(
+        self, action: torch.Tensor, observation: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        logits = self.net(action, observation)
+        return self.terms.values(logits).sum(-1, keepdim=True), logits
+
+
 class HistogramValue(nn.Module):
     """``net``'s logits over ``len(edges) - 1`` bins -> ``(value, logits)``: the value is the
     mean of the histogram ``softmax(logits)`` at the bin centres (``critic_head: hl_gauss``).
@@ -326,17 +397,25 @@ def make_critic(
     cfg: TD3Config,
     device: torch.device | str = "cpu",
     value_range: list[float] | None = None,
+    value_terms: Mapping[str, tuple[float, float]] | None = None,
 ) -> ValueOperator:
     """Q-network ``(action, observation) -> state_action_value``; TD3Loss makes the twin.
     ``cfg.critic_norm`` / ``cfg.critic_dropout`` add LayerNorm / dropout to its hidden layers.
     With ``cfg.critic_head: hl_gauss`` it also outputs ``state_action_logits`` over the bins
-    of ``cfg.value_range`` (or, if that is null, of ``value_range``: the task's bounds)."""
+    of ``cfg.value_range`` (or, if that is null, of ``value_range``: the task's bounds); with
+    ``terms``, one logit per reward term of ``value_terms`` (name -> bounds: the task's)."""
     hist = cfg.critic_head == "hl_gauss"
     bins = _value_edges(cfg, value_range) if hist else None
+    if cfg.critic_head == "terms" and not value_terms:
+        raise ValueError(
+            "td3.critic_head: terms needs the task's reward terms and their bounds (this "
+            "problem gives none); use scalar or hl_gauss"
+        )
+    outputs = {"scalar": 1, "hl_gauss": cfg.value_bins, "terms": len(value_terms or ())}
     norm = _NORMS[cfg.critic_norm]
     net = MLP(
         in_features=obs_dim + act_dim,
-        out_features=cfg.value_bins if hist else 1,
+        out_features=outputs[cfg.critic_head],
         num_cells=list(cfg.hidden),
         activation_class=_ACTIVATIONS[cfg.activation],
         norm_class=norm,
@@ -344,6 +423,13 @@ def make_critic(
         dropout=cfg.critic_dropout or None,
         device=device,
     )
+    if cfg.critic_head == "terms":
+        assert value_terms is not None
+        return ValueOperator(
+            module=TermValue(net, RewardTerms(value_terms)),
+            in_keys=["action", "observation"],
+            out_keys=["state_action_value", "state_action_logits"],
+        )
     if bins is None:
         return ValueOperator(module=net, in_keys=["action", "observation"])
     return ValueOperator(
@@ -382,18 +468,23 @@ def make_exploration(
 
 
 class EnsembleTD3Loss(TD3Loss):
-    """TorchRL's ``TD3Loss`` with two options beyond the paper's TD3 (with neither it is
+    """TorchRL's ``TD3Loss`` with three options beyond the paper's TD3 (with none it is
     ``TD3Loss`` itself):
 
     - histogram critics (``edges`` given; ``td3.critic_head: hl_gauss``): the same TD target
       (reward plus the smoothed, delayed, clipped-double-Q next value), but each critic is
       trained by the cross-entropy of its logits against :func:`hl_gauss_probs` of it;
+    - per-term critics (``terms`` given; ``td3.critic_head: terms``): each critic's heads
+      (:class:`TermValue`) are trained by the cross-entropy against the observed reward
+      terms of one-step episodes (no bootstrapped next value: a transition that is not
+      terminal is refused);
     - ``actor_on="mean"`` (``td3.actor_critic: mean``): the actor climbs the mean of all
       ``num_qvalue_nets`` critics instead of the first one's value (an ensemble's mean, as in
       REDQ, Chen et al. 2021: an error of one critic is less of a ridge to climb).
 
     Args:
         edges: ``[bins + 1]`` bin edges of the critics' histogram; None: scalar critics.
+        terms: the per-term critics' heads (names, bounds, targets); None: none.
         sigma: std of the smoothing Gaussian in bin widths.
         actor_on: first | mean.
         **kwargs: ``TD3Loss``'s.
@@ -405,9 +496,12 @@ class EnsembleTD3Loss(TD3Loss):
         edges: torch.Tensor | None = None,
         sigma: float = 0.75,
         actor_on: str = "first",
+        terms: RewardTerms | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(*args, **kwargs)
+        if edges is not None and terms is not None:
+            raise ValueError("EnsembleTD3Loss: edges (hl_gauss) and terms are exclusive")
         if actor_on not in ACTOR_CRITICS:
             raise ValueError(
                 f"td3.actor_critic: expected one of {list(ACTOR_CRITICS)}, got {actor_on!r}"
@@ -415,6 +509,7 @@ class EnsembleTD3Loss(TD3Loss):
         self.edges = edges
         self.sigma = None if edges is None else float(sigma) * float(edges[1] - edges[0])
         self.actor_on = actor_on
+        self.terms = terms
 
     def _critics(self, tensordict: TensorDictBase, params: Any, key: str) -> torch.Tensor:
         """Every critic's ``key`` on ``tensordict``: ``[num_qvalue_nets, B, ...]``."""
@@ -423,7 +518,34 @@ class EnsembleTD3Loss(TD3Loss):
         )
         return self._vmap_qvalue_network00(td, params).get(key)
 
+    def _terms_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """The per-term critics' cross-entropy (``critic_head: terms``), summed over terms
+        and critics, averaged over the batch."""
+        terms = self.terms
+        assert terms is not None
+        done = tensordict.get(("next", "terminated"))
+        if not bool(done.all()):
+            raise ValueError(
+                "td3.critic_head: terms needs one-step episodes (every transition terminal): "
+                "its heads learn the reward's terms, with no bootstrapped next value"
+            )
+        target = terms.targets(tensordict.get(("next", "info")))  # [B, terms]
+        logits = self._critics(tensordict, self.qvalue_network_params, "state_action_logits")
+        ce = F.binary_cross_entropy_with_logits(
+            logits, target.expand_as(logits), reduction="none"
+        ).sum(-1)  # [nets, B]
+        pred = terms.values(logits.detach()).sum(-1)  # [nets, B]
+        reward = tensordict.get(("next", "reward")).reshape(-1).to(pred)
+        meta = {
+            "td_error": (pred - reward).abs().max(0).values,
+            "pred_value": pred,
+            "target_value": reward,
+        }
+        return ce.sum(0).mean(), meta
+
     def value_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        if self.terms is not None:
+            return self._terms_loss(tensordict)
         if self.edges is None:
             return super().value_loss(tensordict)
         # TD3Loss computes the target and runs the critics (with gradients) on the batch for
@@ -471,12 +593,16 @@ def make_loss(
     """:class:`EnsembleTD3Loss` (TorchRL's ``TD3Loss``: ``cfg.critics`` critics, target
     smoothing, delayed targets; the histogram critic of ``critic_head: hl_gauss``, the actor
     on ``cfg.actor_critic``) and its ``SoftUpdate``."""
-    edges = None
+    edges, terms = None, None
+    head = critic.module
     if cfg.critic_head == "hl_gauss":
-        head = critic.module
         if not isinstance(head, HistogramValue):
             raise ValueError("td3.critic_head: hl_gauss needs make_critic's histogram critic")
         edges = head.edges
+    if cfg.critic_head == "terms":
+        if not isinstance(head, TermValue):
+            raise ValueError("td3.critic_head: terms needs make_critic's per-term critic")
+        terms = head.terms
     loss = EnsembleTD3Loss(
         actor_network=actor,
         qvalue_network=critic,
@@ -490,6 +616,7 @@ def make_loss(
         edges=edges,
         sigma=cfg.value_sigma,
         actor_on=cfg.actor_critic,
+        terms=terms,
     )
     loss.make_value_estimator(gamma=cfg.gamma)
     return loss, SoftUpdate(loss, tau=cfg.tau)

@@ -41,7 +41,6 @@ from ttrl.training.evaluation import (
     summarise,
 )
 from ttrl.training.td3 import (
-    REPLAY_KEYS,
     TD3Config,
     init_lazy,
     make_actor,
@@ -51,6 +50,7 @@ from ttrl.training.td3 import (
     make_loss,
     make_optimizers,
     make_replay_buffer,
+    replay_keys,
     td3_update,
 )
 
@@ -239,12 +239,19 @@ class TD3Trainer:
         self.env = env
         o, a = problem.obs_dim, problem.act_dim
         self.actor = make_actor(o, a, self.cfg)
-        self.critic = make_critic(o, a, self.cfg, value_range=getattr(problem, "value_range", None))
+        self.critic = make_critic(
+            o,
+            a,
+            self.cfg,
+            value_range=getattr(problem, "value_range", None),
+            value_terms=getattr(problem, "value_terms", None),
+        )
         init_lazy([self.actor, self.critic], self.env.fake_tensordict())
         self.explore = make_exploration(self.actor, a, self.cfg)
         self.loss, self.target_update = make_loss(self.actor, self.critic, a, self.cfg)
         self.actor_opt, self.critic_opt = make_optimizers(self.loss, self.cfg)
         self.replay = make_replay_buffer(self.cfg)
+        self.replay_keys = replay_keys(self.critic)
         self.episodes = 0
         self.batches = 0
         self.updates = 0
@@ -424,14 +431,14 @@ class TD3Trainer:
         for data in collector:
             data = data.reshape(-1)
             n = data.numel()
-            self.replay.extend(data.select(*REPLAY_KEYS).cpu())
+            self.replay.extend(data.select(*self.replay_keys).cpu())
             parts = [data]
             if cfg.model_rollouts:  # Dyna: the same balls, other actions, in the agent's model
                 parts.append(self._imagined(data))
-                self.replay.extend(parts[-1].select(*REPLAY_KEYS).cpu())
+                self.replay.extend(parts[-1].select(*self.replay_keys).cpu())
             if cfg.relabel_targets:  # hindsight: the same outcomes, other targets
                 for more in self._relabelled(parts):
-                    self.replay.extend(more.select(*REPLAY_KEYS).cpu())
+                    self.replay.extend(more.select(*self.replay_keys).cpu())
             self._window.append(episode_arrays(data))
             self.explore[1].step(n)
             self.episodes += n
