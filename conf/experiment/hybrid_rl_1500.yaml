@@ -17,5 +17,5 @@ agent:
     # TD3), chosen on validation balls (training seeds 100-104, RESULTS.md, session 8):
     # return 84.8 % [84.9, 82.9, 86.8, 84.7, 84.6] at 29.0 cm against 83.2 % [86.1, 82.2,
     # 84.1, 83.6, 80.2] at 32.2 cm with the scalar critics (at 300 balls it measured worse,
-    # 70.4 against 75.1 %, as for Pure RL 4k, 71.6 against 75.1 %).
+    # 70.4 against 75.1 %; Pure RL 4k no better, 71.3 against 73.6 %, RESULTS.md session 10).
     critic_head: hl_gauss

@@ -12,6 +12,6 @@ agent:
     # Histogram critics (td3.critic_head: hl_gauss, HL-Gauss cross-entropy; beyond the paper's
     # TD3), chosen on validation balls (training seeds 100-102, RESULTS.md, sessions 8-9):
     # return 85.4 % [85.1, 88.6, 82.6] at 29.4 cm against 80.9 % [81.1, 80.7, 80.9] at
-    # 36.9 cm with the scalar critics (at 4,000 balls it measured worse, 71.6 against 75.1 %:
-    # pure_rl_4k keeps none).
+    # 36.9 cm with the scalar critics (at 4,000 balls no better, 71.3 against 73.6 % on seeds
+    # 100-104, RESULTS.md session 10: pure_rl_4k keeps none).
     critic_head: hl_gauss
