@@ -116,6 +116,22 @@ def test_init_from_refuses_other_networks(parent: Path, tmp_path: Path) -> None:
     child.init_from(load_checkpoint(hist_run))
     for k, v in load_checkpoint(hist_run)["loss"].items():
         assert torch.equal(child.loss.state_dict()[k], v), k
+    # The bins' values come from the task's reward bounds (value_range null): the checkpoint
+    # keeps its edges, and a task with other bounds (other reward weights) is refused, on a
+    # fine-tune and on a resume alike.
+    kept = load_checkpoint(hist_run)["value_scale"]["edges"]
+    np.testing.assert_allclose(kept, np.linspace(-4.0, 0.0, 12), atol=1e-6)
+
+    class OtherBounds(BanditProblem):
+        value_range = [-5.0, 0.0]  # type: ignore[assignment]
+
+    with pytest.raises(CheckpointError, match="value scale"):
+        TD3Trainer(OtherBounds(hist), SETTINGS, 0, tmp_path / "b").init_from(
+            load_checkpoint(hist_run)
+        )
+    resumed = TD3Trainer(OtherBounds(hist), SETTINGS, 1, tmp_path / "r")
+    with pytest.raises(CheckpointError, match="value scale"):
+        resumed.load_state_dict(load_checkpoint(hist_run))
     # A checkpoint written before critic_norm existed: plain MLP critics, read as None.
     old = load_checkpoint(parent)
     del old["td3"]["critic_norm"]

@@ -25,6 +25,7 @@ from ttrl.training.td3 import (
     make_critic,
     make_loss,
     make_optimizers,
+    value_scale,
 )
 from ttrl.training.trainer import TD3Trainer, TrainSettings
 
@@ -96,6 +97,13 @@ def test_value_and_loss_are_the_heads_sum_and_cross_entropy() -> None:
     assert grads and all(gr is not None and float(gr.abs().sum()) > 0 for gr in grads)
     actor_params = loss.actor_network_params.flatten_keys().values()
     assert all(getattr(q, "grad", None) is None for q in actor_params)
+
+
+def test_value_scale_is_what_the_heads_mean() -> None:
+    """A checkpoint keeps the term bounds (``value_scale``), a scalar critic has none."""
+    terms = make_critic(3, 2, TD3Config(hidden=(8,), critic_head="terms"), value_terms=BOUNDS)
+    assert value_scale(terms) == {"terms": {"r_a": [0.0, 2.0], "r_b": [-1.0, 1.0]}}
+    assert value_scale(make_critic(3, 2, TD3Config(hidden=(8,)))) is None
 
 
 def test_critic_fits_event_rewards() -> None:

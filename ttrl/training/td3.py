@@ -451,6 +451,21 @@ def _value_edges(cfg: TD3Config, fallback: list[float] | None) -> torch.Tensor:
     return torch.linspace(lo, hi, cfg.value_bins + 1)
 
 
+def value_scale(critic: nn.Module) -> dict[str, Any] | None:
+    """What ``critic``'s (``make_critic``'s) outputs mean beyond its parameters: the bin
+    edges of a histogram critic, the term bounds of a per-term critic (both set by the task's
+    reward weights when ``td3.value_range`` is null); None for a scalar critic. A checkpoint
+    keeps it, so a run started from it can refuse heads that would mean other values."""
+    head = getattr(critic, "module", None)
+    if isinstance(head, HistogramValue):
+        return {"edges": [float(e) for e in head.edges]}
+    if isinstance(head, TermValue):
+        t = head.terms
+        bounds = zip(t.low.tolist(), t.high.tolist(), strict=True)
+        return {"terms": {k: [lo, hi] for k, (lo, hi) in zip(t.names, bounds, strict=True)}}
+    return None
+
+
 def make_exploration(
     actor: TensorDictSequential, act_dim: int, cfg: TD3Config, device: torch.device | str = "cpu"
 ) -> TensorDictSequential:

@@ -52,6 +52,7 @@ from ttrl.training.td3 import (
     make_replay_buffer,
     replay_keys,
     td3_update,
+    value_scale,
 )
 
 log = logging.getLogger("ttrl")
@@ -277,6 +278,7 @@ class TD3Trainer:
             "update_credit": self.update_credit,
             "config": self.config,
             "td3": asdict(self.cfg),
+            "value_scale": value_scale(self.critic),
             "actor": self.actor.state_dict(),
             "loss": self.loss.state_dict(),
             "exploration": self.explore[1].state_dict(),
@@ -292,6 +294,7 @@ class TD3Trainer:
         self._check_fits(state, seed=True)
         if state.get("td3") != asdict(self.cfg):
             raise CheckpointError("checkpoint TD3 hyper-parameters differ from this run's")
+        self._check_scale(state)
         self._load_learner(state, replay=True)
         self.episodes = int(state["episodes"])
         self.batches = int(state["batches"])
@@ -332,6 +335,7 @@ class TD3Trainer:
                     f"checkpoint td3.{key} = {got!r} differs from this run's {want!r} (set "
                     f"++agent.td3.{key}=<the checkpoint's value> to continue from it)"
                 )
+        self._check_scale(state)
         groups = [
             [dict(lr=g["lr"], weight_decay=g["weight_decay"]) for g in o.param_groups]
             for o in (self.actor_opt, self.critic_opt)
@@ -357,6 +361,19 @@ class TD3Trainer:
                 raise CheckpointError(
                     f"checkpoint {key} = {state.get(key)!r} does not match this run's {value!r}"
                 )
+
+    def _check_scale(self, state: Mapping[str, Any]) -> None:
+        """Raise CheckpointError unless ``state``'s critics' outputs mean what this run's do:
+        a histogram or per-term critic's values are set by the reward's weights (with
+        ``td3.value_range`` null), and the same parameters under other weights would mean
+        other values. A checkpoint written before the key existed is not checked."""
+        scale = value_scale(self.critic)
+        if "value_scale" in state and state["value_scale"] != scale:
+            raise CheckpointError(
+                f"checkpoint critics' value scale {state['value_scale']} differs from this "
+                f"run's {scale}: set env.reward.w_* (or agent.td3.value_range) as the "
+                "checkpoint's run had them"
+            )
 
     def _load_learner(self, state: Mapping[str, Any], replay: bool) -> None:
         """Load ``state``'s actor, critics and targets, noise scale, both optimisers' state and
