@@ -77,7 +77,7 @@ def test_value_and_loss_are_the_heads_sum_and_cross_entropy() -> None:
     loss, _ = make_loss(actor, critic, 2, cfg)
     got, meta = loss.value_loss(td.clone())
     p = np.stack([r_a.numpy() / 2.0, (r_b.numpy() + 1.0) / 2.0], 1)  # [n, 2] in [0, 1]
-    want, first_value = 0.0, None
+    want, values = 0.0, []
     with torch.no_grad():
         for i in range(cfg.critics):
             with loss.qvalue_network_params[i].to_module(critic):
@@ -85,11 +85,10 @@ def test_value_and_loss_are_the_heads_sum_and_cross_entropy() -> None:
             z = out["state_action_logits"].double().numpy()
             s = 1.0 / (1.0 + np.exp(-z))
             want += -(p * np.log(s) + (1 - p) * np.log(1 - s)).sum(1).mean()
-            value = (0.0 + 2.0 * s[:, 0]) + (-1.0 + 2.0 * s[:, 1])
-            np.testing.assert_allclose(out["state_action_value"].squeeze(-1), value, rtol=1e-5)
-            first_value = value if first_value is None else first_value
+            values.append((0.0 + 2.0 * s[:, 0]) + (-1.0 + 2.0 * s[:, 1]))
+            np.testing.assert_allclose(out["state_action_value"].squeeze(-1), values[-1], rtol=1e-5)
     assert float(got.detach()) == pytest.approx(want, rel=1e-5)
-    np.testing.assert_allclose(meta["pred_value"][0].numpy(), first_value, rtol=1e-5)
+    np.testing.assert_allclose(meta["pred_value"][0].numpy(), values[0], rtol=1e-5)
     np.testing.assert_allclose(meta["target_value"].numpy(), (r_a + r_b).numpy(), rtol=1e-6)
     got.backward()
     critic_params = loss.qvalue_network_params.flatten_keys()

@@ -50,7 +50,7 @@ REPLAY_KEYS = (
 )
 
 
-def replay_keys(critic: nn.Module | None = None) -> tuple:
+def replay_keys(critic: nn.Module) -> tuple:
     """The keys the replay buffer keeps for the loss of ``critic`` (``make_critic``'s):
     :data:`REPLAY_KEYS`, and ``next/info/<term>`` for each head of a per-term critic."""
     head = getattr(critic, "module", None)
