@@ -237,3 +237,82 @@ def test_derated_motors_ramp_to_the_scaled_limit() -> None:
     assert bool((v.abs() <= 0.6 * rated * (1 + 1e-12)).all())
     with pytest.raises(ValueError, match="actuator.velocity_scale"):
         ActuatorConfig(velocity_scale=0.0)
+
+
+# Per-joint acceleration limits as a motor datasheet would give them [deg/s^2]: each joint
+# another time to full speed (V_i / A_i: 180 / 2000 = 90 ms, ..., 200 / 10000 = 20 ms).
+_ACCEL_DEG = [2000.0, 3000.0, 4400.0, 5500.0, 8000.0, 10000.0]
+
+
+def test_measured_accel_limits_give_each_joint_its_own_ramp() -> None:
+    """actuator.accel_limits_deg_s2 replaces V_i / accel_time: from rest towards a far
+    target each joint follows v(t) = min(s A_i t, s V_i) with A_i the given limits in rad/s^2
+    and s = velocity_scale (hand formula), whatever accel_time says."""
+    q, qd = adversarial("far", 3.0, 1.0, 5, n=2)
+    for scale in (1.0, 0.8):
+        cfg = ActuatorConfig(
+            accel_time=0.2,
+            accel_limits_deg_s2=_ACCEL_DEG,
+            stop_at_limits=False,
+            velocity_scale=scale,
+        )
+        m = Motor.from_config(ARM, cfg, 0.005)
+        amax = torch.tensor([math.radians(a) for a in _ACCEL_DEG], dtype=F64) * scale
+        vmax = torch.tensor([math.radians(v) for v in (180, 180, 220, 220, 200, 200)], dtype=F64)
+        vmax = vmax * scale
+        torch.testing.assert_close(m.accel, amax, atol=1e-12, rtol=0)
+        v = m.execute(reference(q, qd), until=0.2).waypoint_vel
+        sign = (q[:, 1] - q[:, 0]).sign()
+        t = torch.arange(v.shape[1], dtype=F64) * m.dt
+        expected = torch.minimum(amax * t.view(1, -1, 1), vmax) * sign.unsqueeze(1)
+        upto = int(0.12 / m.dt)
+        torch.testing.assert_close(v[:, :upto], expected[:, :upto], atol=1e-9, rtol=0)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    kind=st.sampled_from(KINDS),
+    amp=st.floats(0.05, 3.0),
+    freq=st.floats(0.5, 40.0),
+    seed=st.integers(0, 2**16),
+    # each joint from the fastest limit the 400 Hz step resolves (full speed in 2 steps,
+    # V_i * 200 / s) down to 1/40 of it: full speed in 0.2 s
+    fractions=st.lists(st.floats(0.025, 1.0), min_size=6, max_size=6),
+)
+def test_limits_hold_with_measured_accel_limits(kind, amp, freq, seed, fractions) -> None:
+    vmax = [180.0, 180.0, 220.0, 220.0, 200.0, 200.0]
+    limits = [f * v * 200.0 for f, v in zip(fractions, vmax, strict=True)]
+    cfg = ActuatorConfig(accel_limits_deg_s2=limits)
+    m = Motor.from_config(ARM, cfg, 0.005)
+    q, qd = adversarial(kind, amp, freq, seed)
+    check_limits(m, m.execute(reference(q, qd)))
+
+
+@pytest.mark.parametrize(
+    ("limits", "match"),
+    [
+        ("fast", "expected a list"),
+        (5000.0, "expected a list"),
+        ([2000.0, 3000.0, 4400.0, 5500.0, 8000.0], "one limit per joint"),
+        ([2000.0, 0.0, 4400.0, 5500.0, 8000.0, 1e4], r"accel_limits_deg_s2\[1\]"),
+        ([2000.0, 3000.0, float("nan"), 5500.0, 8000.0, 1e4], r"accel_limits_deg_s2\[2\]"),
+        ([2000.0, 3000.0, 4400.0, "x", 8000.0, 1e4], r"accel_limits_deg_s2\[3\]"),
+        ([2000.0, 3000.0, 4400.0, 5500.0, 8000.0, 1e6], "within two steps"),
+    ],
+)
+def test_bad_accel_limits_are_refused_by_name(limits, match) -> None:
+    with pytest.raises(ValueError, match="actuator.accel_limits_deg_s2") as err:
+        Motor.from_config(ARM, ActuatorConfig(accel_limits_deg_s2=limits), 0.005)
+    assert err.match(match)
+
+
+def test_env_config_carries_measured_accel_limits() -> None:
+    """The env's motors (both backends execute through them) take the limits from
+    ``env.actuator.accel_limits_deg_s2``; a short list is refused by name at construction."""
+    from ttrl.envs import TableTennisEnv
+
+    env = TableTennisEnv({"actuator": {"accel_limits_deg_s2": _ACCEL_DEG}}, batch_size=1, seed=0)
+    expected = torch.tensor([math.radians(a) for a in _ACCEL_DEG], dtype=F64)
+    torch.testing.assert_close(env.motor.accel, expected, atol=1e-12, rtol=0)
+    with pytest.raises(ValueError, match="actuator.accel_limits_deg_s2"):
+        TableTennisEnv({"actuator": {"accel_limits_deg_s2": _ACCEL_DEG[:3]}}, batch_size=1)
