@@ -19,6 +19,8 @@ from ttrl.numerics import reference_path
 
 F64 = torch.float64
 ARM = Arm.default()
+# The paper arm's joint speed limits [deg/s] (IV-B), written out: the hand references below.
+_VMAX_DEG = [180.0, 180.0, 220.0, 220.0, 200.0, 200.0]
 H = 0.005  # the 200 Hz stream
 
 
@@ -96,18 +98,26 @@ def adversarial(kind: str, amp: float, freq: float, seed: int, n: int = 3, k: in
     return q, qd
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     kind=st.sampled_from(KINDS),
     amp=st.floats(0.05, 3.0),
     freq=st.floats(0.5, 40.0),
     seed=st.integers(0, 2**16),
     accel_time=st.sampled_from([0.005, 0.025, 0.05, 0.2]),
+    # or measured per-joint limits (actuator.accel_limits_deg_s2): each joint from the
+    # fastest the 400 Hz step resolves (full speed in 2 steps) down to 1/40 of it (0.2 s)
+    per_joint=st.one_of(st.none(), st.lists(st.floats(0.025, 1.0), min_size=6, max_size=6)),
     kernels=st.booleans(),
 )
-def test_limits_hold_on_adversarial_commands(kind, amp, freq, seed, accel_time, kernels) -> None:
+def test_limits_hold_on_adversarial_commands(
+    kind, amp, freq, seed, accel_time, per_joint, kernels
+) -> None:
     q, qd = adversarial(kind, amp, freq, seed)
     m = motor(accel_time)
+    if per_joint is not None:
+        limits = [f * v * 200.0 for f, v in zip(per_joint, _VMAX_DEG, strict=True)]
+        m = Motor.from_config(ARM, ActuatorConfig(accel_limits_deg_s2=limits), 0.005)
     if kernels:
         ex = m.execute(reference(q, qd))
     else:
@@ -258,8 +268,7 @@ def test_measured_accel_limits_give_each_joint_its_own_ramp() -> None:
         )
         m = Motor.from_config(ARM, cfg, 0.005)
         amax = torch.tensor([math.radians(a) for a in _ACCEL_DEG], dtype=F64) * scale
-        vmax = torch.tensor([math.radians(v) for v in (180, 180, 220, 220, 200, 200)], dtype=F64)
-        vmax = vmax * scale
+        vmax = torch.tensor([math.radians(v) for v in _VMAX_DEG], dtype=F64) * scale
         torch.testing.assert_close(m.accel, amax, atol=1e-12, rtol=0)
         v = m.execute(reference(q, qd), until=0.2).waypoint_vel
         sign = (q[:, 1] - q[:, 0]).sign()
@@ -267,25 +276,6 @@ def test_measured_accel_limits_give_each_joint_its_own_ramp() -> None:
         expected = torch.minimum(amax * t.view(1, -1, 1), vmax) * sign.unsqueeze(1)
         upto = int(0.12 / m.dt)
         torch.testing.assert_close(v[:, :upto], expected[:, :upto], atol=1e-9, rtol=0)
-
-
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(
-    kind=st.sampled_from(KINDS),
-    amp=st.floats(0.05, 3.0),
-    freq=st.floats(0.5, 40.0),
-    seed=st.integers(0, 2**16),
-    # each joint from the fastest limit the 400 Hz step resolves (full speed in 2 steps,
-    # V_i * 200 / s) down to 1/40 of it: full speed in 0.2 s
-    fractions=st.lists(st.floats(0.025, 1.0), min_size=6, max_size=6),
-)
-def test_limits_hold_with_measured_accel_limits(kind, amp, freq, seed, fractions) -> None:
-    vmax = [180.0, 180.0, 220.0, 220.0, 200.0, 200.0]
-    limits = [f * v * 200.0 for f, v in zip(fractions, vmax, strict=True)]
-    cfg = ActuatorConfig(accel_limits_deg_s2=limits)
-    m = Motor.from_config(ARM, cfg, 0.005)
-    q, qd = adversarial(kind, amp, freq, seed)
-    check_limits(m, m.execute(reference(q, qd)))
 
 
 @pytest.mark.parametrize(
