@@ -13,6 +13,11 @@ return, return).
     python experiments/execution_study.py                               # torch, 1,000 balls
     python experiments/execution_study.py --backend pybullet --episodes 200 --accel-times 0.05
     python experiments/execution_study.py --out execution_study.md
+    python experiments/execution_study.py --worlds default --accel-times 0.1,0.2 --known-accel
+
+``--known-accel``: the arm knows its motors' acceleration limits (the swept ones,
+``robot.acceleration_limits_deg_s2 = V_i / accel_time``), so the safe planner time-scales
+for them too and the model-based agent's timing accounts for them.
 
 Prints Markdown tables (and writes them to ``--out``).
 """
@@ -37,14 +42,19 @@ AGENTS = ("model_based", "model_based_no_safety")
 
 def study(
     world: str, accel_time: float | None, agent: str, backend: str, episodes: int, batch: int,
-    seed: int,
+    seed: int, known_accel: bool = False,
 ) -> dict[str, np.ndarray]:  # fmt: skip
     """Per-episode arrays of one configuration (the evaluation protocol's balls)."""
     env_cfg = load_config("env", world)
     env_cfg["backend"] = backend
+    robot = None
     if accel_time is not None:
         env_cfg.setdefault("actuator", {})["accel_time"] = accel_time
-    problem = TableTennisProblem(load_config("agent", agent), env_cfg)
+        if known_accel:  # the same limits, known to the arm (planner and agent)
+            robot = load_config("robot", "paper_arm")
+            vel = robot["velocity_limits_deg_s"]
+            robot["acceleration_limits_deg_s2"] = [v / accel_time for v in vel]
+    problem = TableTennisProblem(load_config("agent", agent), env_cfg, robot)
     env = problem.make_env(min(batch, episodes), seed, evaluation=True)
     policy = problem.make_model_based(env)
     vel = env.arm.velocity_limits.double()
@@ -125,6 +135,7 @@ def main() -> None:
     parser.add_argument("--worlds", default="ideal,default")
     parser.add_argument("--accel-times", default="0.025,0.05,0.1,0.2")
     parser.add_argument("--agents", default=",".join(AGENTS))
+    parser.add_argument("--known-accel", action="store_true", help="the arm knows them")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -134,8 +145,12 @@ def main() -> None:
         for at in sweep:
             for agent in args.agents.split(","):
                 t0 = time.perf_counter()
-                a = study(world, at, agent, args.backend, args.episodes, args.batch, args.seed)
-                name = f"{world}{'' if at is None else f' accel_time={at:g}'}: {agent}"
+                a = study(
+                    world, at, agent, args.backend, args.episodes, args.batch, args.seed,
+                    args.known_accel,
+                )  # fmt: skip
+                known = " (known)" if args.known_accel and at is not None else ""
+                name = f"{world}{'' if at is None else f' accel_time={at:g}{known}'}: {agent}"
                 m, d = summary_rows(name, a)
                 mains.append(m)
                 details.append(d)

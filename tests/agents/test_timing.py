@@ -27,9 +27,16 @@ def arm() -> Arm:
     return Arm.default()
 
 
-def _dense_arrival(travel: np.ndarray, qd: np.ndarray, t_h: float, vlim: np.ndarray) -> float:
+def _dense_arrival(
+    travel: np.ndarray,
+    qd: np.ndarray,
+    t_h: float,
+    vlim: np.ndarray,
+    alim: np.ndarray | None = None,
+) -> float:
     """sigma * T_h by brute force: the Table I forward and backward quintics solved from their
-    boundary conditions (eq. 6) with numpy, their speed sampled densely."""
+    boundary conditions (eq. 6) with numpy, their speed (and with acceleration limits
+    ``alim`` their acceleration: stretched by sigma it falls by sigma^2) sampled densely."""
     rows = lambda t: [  # noqa: E731
         [t**k for k in range(6)],
         [k * t ** (k - 1) if k else 0.0 for k in range(6)],
@@ -46,20 +53,26 @@ def _dense_arrival(travel: np.ndarray, qd: np.ndarray, t_h: float, vlim: np.ndar
             c = np.linalg.solve(m, np.array([*b0, *b1]))
             speed = np.polyval(np.polyder(c[::-1]), ts)
             peak = max(peak, np.abs(speed).max() / vlim[j])
+            if alim is not None:
+                accel = np.polyval(np.polyder(c[::-1], 2), ts)
+                peak = max(peak, math.sqrt(np.abs(accel).max() / alim[j]))
     return max(1.0, peak) * t_h
 
 
-def test_scaled_arrival_matches_dense_quintics(arm: Arm) -> None:
+@pytest.mark.parametrize("to_full", [None, 0.3])
+def test_scaled_arrival_matches_dense_quintics(arm: Arm, to_full: float | None) -> None:
+    """With ``to_full``, the motors' acceleration limits are known: V / 0.3 s."""
     g = np.random.default_rng(0)
     vlim = arm.velocity_limits.double()
+    alim = None if to_full is None else vlim / to_full
     for _ in range(12):
         travel = g.uniform(-1.2, 1.2, 6)
         qd = g.uniform(-1, 1, 6) * vlim.numpy()
         t_h = float(g.uniform(0.2, 0.8))
         got = _scaled_arrival(
-            torch.tensor(travel)[None], torch.tensor(qd)[None], torch.tensor([t_h]), vlim
+            torch.tensor(travel)[None], torch.tensor(qd)[None], torch.tensor([t_h]), vlim, alim
         )
-        ref = _dense_arrival(travel, qd, t_h, vlim.numpy())
+        ref = _dense_arrival(travel, qd, t_h, vlim.numpy(), None if alim is None else alim.numpy())
         assert float(got[0]) == pytest.approx(ref, rel=1e-6, abs=1e-7)
 
 
@@ -76,16 +89,29 @@ def paper_actions(arm: Arm) -> tuple[HitAction, torch.Tensor]:
     return HitAction.from_tensor(td["action"].double()), td["q_init"].double()
 
 
+@pytest.mark.parametrize("to_full", [None, 0.15])
 def test_shortened_swing_arrives_with_the_ball(
-    arm: Arm, paper_actions: tuple[HitAction, torch.Tensor]
+    arm: Arm, paper_actions: tuple[HitAction, torch.Tensor], to_full: float | None
 ) -> None:
     """_on_time's T_h' makes the planner's stretched swing (sigma T_h' from plan_swing)
-    reach the hit at the ball's time, never later; swings that fit keep T_h."""
+    reach the hit at the ball's time, never later; swings that fit keep T_h. With
+    ``to_full`` the arm's motors' acceleration limits are known (V / 0.15 s: the planner's
+    sigma also scales for them) and the agent's timing accounts for them."""
     action, q0 = paper_actions
     pos, rpy, vel, t_ball = action.pos, action.rpy, action.vel, action.time
+    if to_full is not None:
+        deg = torch.rad2deg(arm.velocity_limits) / to_full
+        arm = Arm.from_config({"acceleration_limits_deg_s2": deg.tolist()})
     plan = plan_swing(arm, q0, action)
     vlim = arm.velocity_limits.double()
-    t_new, fits = _on_time(plan.q_hit - plan.q_init, plan.qd_hit, t_ball, vlim, TimingConfig())
+    t_new, fits = _on_time(
+        plan.q_hit - plan.q_init,
+        plan.qd_hit,
+        t_ball,
+        vlim,
+        arm.acceleration_limits,
+        TimingConfig(),
+    )
     late = plan.feasible & (plan.sigma > 1.0)
     assert int((late & fits).sum()) >= 10  # the case the agent needs is exercised
     again = plan_swing(arm, q0, HitAction(pos, rpy, vel, t_new))
@@ -106,7 +132,9 @@ def test_tangential_velocity_is_along_the_face_and_helps(
     plan = plan_swing(arm, q0, action)
     vlim = arm.velocity_limits.double()
     travel = plan.q_hit - plan.q_init
-    dv, qd = _tangential_search(arm, plan.q_hit, plan.qd_hit, travel, action, vlim, TimingConfig())
+    dv, qd = _tangential_search(
+        arm, plan.q_hit, plan.qd_hit, travel, action, vlim, None, TimingConfig()
+    )
     normal = Rotation.from_euler("ZYX", rpy.numpy()[:, ::-1]).as_matrix()[:, :, 2]
     np.testing.assert_allclose((dv.numpy() * normal).sum(-1), 0.0, atol=1e-9)
     assert (dv.abs() <= 2.0 * math.sqrt(2) + 1e-9).all()

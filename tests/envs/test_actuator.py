@@ -105,7 +105,7 @@ def adversarial(kind: str, amp: float, freq: float, seed: int, n: int = 3, k: in
     freq=st.floats(0.5, 40.0),
     seed=st.integers(0, 2**16),
     accel_time=st.sampled_from([0.005, 0.025, 0.05, 0.2]),
-    # or measured per-joint limits (actuator.accel_limits_deg_s2): each joint from the
+    # or measured per-joint limits (robot.acceleration_limits_deg_s2): each joint from the
     # fastest the 400 Hz step resolves (full speed in 2 steps) down to 1/40 of it (0.2 s)
     per_joint=st.one_of(st.none(), st.lists(st.floats(0.025, 1.0), min_size=6, max_size=6)),
     kernels=st.booleans(),
@@ -117,7 +117,7 @@ def test_limits_hold_on_adversarial_commands(
     m = motor(accel_time)
     if per_joint is not None:
         limits = [f * v * 200.0 for f, v in zip(per_joint, _VMAX_DEG, strict=True)]
-        m = Motor.from_config(ARM, ActuatorConfig(accel_limits_deg_s2=limits), 0.005)
+        m = Motor.from_config(_arm(limits), ActuatorConfig(), 0.005)
     if kernels:
         ex = m.execute(reference(q, qd))
     else:
@@ -254,21 +254,25 @@ def test_derated_motors_ramp_to_the_scaled_limit() -> None:
 _ACCEL_DEG = [2000.0, 3000.0, 4400.0, 5500.0, 8000.0, 10000.0]
 
 
-def test_measured_accel_limits_give_each_joint_its_own_ramp() -> None:
-    """actuator.accel_limits_deg_s2 replaces V_i / accel_time: from rest towards a far
-    target each joint follows v(t) = min(s A_i t, s V_i) with A_i the given limits in rad/s^2
-    and s = velocity_scale (hand formula), whatever accel_time says."""
+def _arm(accel_deg: list[float], velocity_scale: float = 1.0) -> Arm:
+    """The paper's arm with known acceleration limits (robot.acceleration_limits_deg_s2)."""
+    return Arm.from_config(
+        {"acceleration_limits_deg_s2": accel_deg, "velocity_scale": velocity_scale}
+    )
+
+
+def test_known_accel_limits_give_each_joint_its_own_ramp() -> None:
+    """An arm's robot.acceleration_limits_deg_s2 replace V_i / accel_time: from rest towards
+    a far target each joint follows v(t) = min(s A_i t, s V_i) with A_i the given limits in
+    rad/s^2 and s the product of robot.velocity_scale and actuator.velocity_scale (hand
+    formula: the same time to full speed), whatever accel_time says."""
     q, qd = adversarial("far", 3.0, 1.0, 5, n=2)
-    for scale in (1.0, 0.8):
-        cfg = ActuatorConfig(
-            accel_time=0.2,
-            accel_limits_deg_s2=_ACCEL_DEG,
-            stop_at_limits=False,
-            velocity_scale=scale,
-        )
-        m = Motor.from_config(ARM, cfg, 0.005)
-        amax = torch.tensor([math.radians(a) for a in _ACCEL_DEG], dtype=F64) * scale
-        vmax = torch.tensor([math.radians(v) for v in _VMAX_DEG], dtype=F64) * scale
+    for robot_scale, motor_scale in ((1.0, 1.0), (1.0, 0.8), (0.7, 1.0), (0.7, 0.8)):
+        cfg = ActuatorConfig(accel_time=0.2, stop_at_limits=False, velocity_scale=motor_scale)
+        m = Motor.from_config(_arm(_ACCEL_DEG, robot_scale), cfg, 0.005)
+        s = robot_scale * motor_scale
+        amax = torch.tensor([math.radians(a) for a in _ACCEL_DEG], dtype=F64) * s
+        vmax = torch.tensor([math.radians(v) for v in _VMAX_DEG], dtype=F64) * s
         torch.testing.assert_close(m.accel, amax, atol=1e-12, rtol=0)
         v = m.execute(reference(q, qd), until=0.2).waypoint_vel
         sign = (q[:, 1] - q[:, 0]).sign()
@@ -281,28 +285,34 @@ def test_measured_accel_limits_give_each_joint_its_own_ramp() -> None:
 @pytest.mark.parametrize(
     ("limits", "match"),
     [
-        ("fast", "expected a list"),
-        (5000.0, "expected a list"),
-        ([2000.0, 3000.0, 4400.0, 5500.0, 8000.0], "one limit per joint"),
-        ([2000.0, 0.0, 4400.0, 5500.0, 8000.0, 1e4], r"accel_limits_deg_s2\[1\]"),
-        ([2000.0, 3000.0, float("nan"), 5500.0, 8000.0, 1e4], r"accel_limits_deg_s2\[2\]"),
-        ([2000.0, 3000.0, 4400.0, "x", 8000.0, 1e4], r"accel_limits_deg_s2\[3\]"),
-        ([2000.0, 3000.0, 4400.0, 5500.0, 8000.0, 1e6], "within two steps"),
+        ("fast", "list"),
+        (5000.0, "list"),
+        ([2000.0, 3000.0, 4400.0, 5500.0, 8000.0], "must have 6 entries"),
+        ([2000.0, 0.0, 4400.0, 5500.0, 8000.0, 1e4], "must be positive"),
+        ([2000.0, -1.0, 4400.0, 5500.0, 8000.0, 1e4], "must be positive"),
+        ([2000.0, 3000.0, float("nan"), 5500.0, 8000.0, 1e4], "must be finite"),
+        ([2000.0, 3000.0, 4400.0, "x", 8000.0, 1e4], r"\[3\].*could not be converted"),
     ],
 )
 def test_bad_accel_limits_are_refused_by_name(limits, match) -> None:
-    with pytest.raises(ValueError, match="actuator.accel_limits_deg_s2") as err:
-        Motor.from_config(ARM, ActuatorConfig(accel_limits_deg_s2=limits), 0.005)
+    with pytest.raises(ValueError, match="acceleration_limits_deg_s2") as err:
+        _arm(limits)
     assert err.match(match)
 
 
-def test_env_config_carries_measured_accel_limits() -> None:
-    """The env's motors (both backends execute through them) take the limits from
-    ``env.actuator.accel_limits_deg_s2``; a short list is refused by name at construction."""
+def test_accel_limits_beyond_the_motor_step_are_refused() -> None:
+    """A joint reaching full speed within two 400 Hz steps is not resolved by the motor
+    model: refused by name when the world is built."""
+    with pytest.raises(ValueError, match="robot.acceleration_limits_deg_s2.*two steps"):
+        Motor.from_config(
+            _arm([2000.0, 3000.0, 4400.0, 5500.0, 8000.0, 1e6]), ActuatorConfig(), 0.005
+        )
+
+
+def test_env_motors_follow_the_arm_accel_limits() -> None:
+    """The env's motors (both backends execute through them) take the arm's limits."""
     from ttrl.envs import TableTennisEnv
 
-    env = TableTennisEnv({"actuator": {"accel_limits_deg_s2": _ACCEL_DEG}}, batch_size=1, seed=0)
+    env = TableTennisEnv(batch_size=1, seed=0, arm=_arm(_ACCEL_DEG))
     expected = torch.tensor([math.radians(a) for a in _ACCEL_DEG], dtype=F64)
     torch.testing.assert_close(env.motor.accel, expected, atol=1e-12, rtol=0)
-    with pytest.raises(ValueError, match="actuator.accel_limits_deg_s2"):
-        TableTennisEnv({"actuator": {"accel_limits_deg_s2": _ACCEL_DEG[:3]}}, batch_size=1)

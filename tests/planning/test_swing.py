@@ -150,6 +150,33 @@ def test_sigma_is_the_exact_speed_maximum(arm: Arm) -> None:
         )
 
 
+def test_sigma_is_the_exact_speed_or_acceleration_maximum() -> None:
+    """With the motors' acceleration limits known (robot.acceleration_limits_deg_s2; 300 ms
+    to full speed, slower than the safe swings' needs), sigma scales each plan exactly onto
+    its first limit, speed or acceleration: on a dense grid every row stays within both and
+    touches one (within the grid's 1e-4), and some rows are set by their accelerations."""
+    vel_deg = (180.0, 180.0, 220.0, 220.0, 200.0, 200.0)
+    arm = Arm.from_config({"acceleration_limits_deg_s2": [v / 0.3 for v in vel_deg]})
+    vlim = torch.tensor([math.radians(v) for v in vel_deg], dtype=torch.float64)
+    alim = vlim / 0.3
+    n = 48
+    act = _hit_actions(n, seed=3, speed=2.0)
+    plan = plan_swing(arm, _q_init(arm, n), act)
+    ok = plan.feasible
+    assert int(ok.sum()) >= 10, plan.reason_names()
+    t = torch.linspace(0, 1, 20001, dtype=torch.float64) * plan.duration.unsqueeze(-1)
+    _, qd_all, qdd_all = plan.sample(t)
+    by_accel = 0
+    for i in ok.nonzero().squeeze(-1).tolist():
+        speed = float((qd_all[i].abs() / vlim).max())
+        accel = float((qdd_all[i].abs() / alim).max())
+        assert speed <= 1.0 + 1e-9 and accel <= 1.0 + 1e-9
+        if plan.sigma[i] > 1.0:
+            assert max(speed, accel) >= 1.0 - 1e-4
+            by_accel += int(accel >= 1.0 - 1e-4 and speed < 1.0 - 1e-3)
+    assert by_accel >= 5
+
+
 def test_no_safety_mode_skips_checks_and_scaling(arm: Arm) -> None:
     n = 32
     act = _hit_actions(n, seed=4, speed=4.0)

@@ -130,3 +130,50 @@ def test_plausible_hits_respect_limits(seed, speed, t_h, backend) -> None:
     q0 = ARM.home.expand(4, -1).clone()
     plan = plan_swing(ARM, q0, act)
     _check(plan, q0)
+
+
+@settings(
+    max_examples=30,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    speed=st.floats(0.5, 8.0),
+    t_h=st.floats(0.05, 0.6),
+    # per joint the time to full speed at full acceleration, V_i / A_i [s]
+    to_full=st.lists(st.floats(0.005, 0.4), min_size=6, max_size=6),
+)
+def test_known_accel_limits_bound_the_plans_accelerations(
+    seed, speed, t_h, to_full, backend
+) -> None:
+    """An arm whose motors' acceleration limits are known (robot.acceleration_limits_deg_s2):
+    every feasible plan sampled at 1 kHz keeps |qdd| <= A (and still |qd| <= V), its sigma is
+    at least the speed's alone (the same actions on the arm without them), and where the
+    accelerations set it, some joint reaches its limit (sigma is the smallest that fits)."""
+    acc_deg = [v / t for v, t in zip((180, 180, 220, 220, 200, 200), to_full, strict=True)]
+    arm = Arm.from_config({"acceleration_limits_deg_s2": acc_deg})
+    alim = torch.tensor([math.radians(a) for a in acc_deg], dtype=torch.float64)
+    g = torch.Generator().manual_seed(seed)
+    u = torch.rand(4, 10, generator=g, dtype=torch.float64)
+    pos = torch.stack([-1.35 + 0.5 * u[:, 0], -0.5 + u[:, 1], 0.92 + 0.4 * u[:, 2]], -1)
+    rpy = math.pi / 2 * torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64) + 0.6 * (u[:, 3:6] - 0.5)
+    vel = speed * torch.nn.functional.normalize(u[:, 6:9] - torch.tensor([0.0, 0.5, 0.5]), dim=-1)
+    act = HitAction(pos, rpy, vel, torch.full((4,), t_h, dtype=torch.float64))
+    q0 = ARM.home.expand(4, -1).clone()
+    plan = plan_swing(arm, q0, act)
+    _check(plan, q0)
+    speed_only = plan_swing(ARM, q0, act)
+    both = plan.feasible & speed_only.feasible
+    assert bool((plan.sigma[both] >= speed_only.sigma[both] * (1 - 1e-12)).all())
+    if not bool(plan.feasible.any()):
+        return
+    end = float(plan.duration.max())
+    t = torch.arange(0.0, end + 0.002, 0.001, dtype=torch.float64)
+    _, _, qdd = plan.sample(t)
+    ratio = (qdd[plan.feasible].abs() / alim).amax(1)  # [F, 6] largest |qdd| / A per joint
+    assert bool((ratio <= 1 + 1e-9).all())
+    set_by_accel = both & (plan.sigma > speed_only.sigma * (1 + 1e-6))
+    tight = ratio.amax(-1)[set_by_accel[plan.feasible]]
+    # The 1 kHz samples miss the exact peak by at most ~1e-3 of it (the quintics are smooth).
+    assert bool((tight >= 0.99).all())

@@ -47,7 +47,7 @@ from ttrl.kinematics import Arm
 from ttrl.physics import BallModel, solve_bvp
 from ttrl.physics.bvp import solve_bvp_spinning
 from ttrl.planning import HitAction, PlannerConfig, plan_swing
-from ttrl.planning.quintic import rest_start_extrema
+from ttrl.planning.quintic import accel_limited_time, rest_start_extrema
 
 __all__ = [
     "OUTCOMES",
@@ -444,18 +444,22 @@ class ModelBasedAgent(TensorDictModuleBase):
         plan = plan_swing(arm, q_rep, action, self.planner, q_hit=q_act)
         t_ball = action.time
         vlim = arm.velocity_limits.to(t_ball)
+        alim = arm.acceleration_limits
+        alim = None if alim is None else alim.to(t_ball)
         travel = plan.q_hit - plan.q_init
         # A frictionless racket (equal tangential restitutions of 1) returns the ball the same
         # whatever its velocity along the face: the agent adds the tangential velocity that
         # lets the swing arrive soonest at the speed limits.
         if _frictionless(self.model.k_racket):
-            dv, qd = _tangential_search(arm, plan.q_hit, plan.qd_hit, travel, action, vlim, timing)
+            dv, qd = _tangential_search(
+                arm, plan.q_hit, plan.qd_hit, travel, action, vlim, alim, timing
+            )
         else:
             dv, qd = torch.zeros_like(action.vel), plan.qd_hit
         # The planner stretches the swing to sigma(T) T: plan it with the T_h' <= T_h at which
         # the stretched swing reaches p_h at the ball's time T_h (at the speed-limited
         # fraction alpha = T_h' / T_h of the racket velocity); alpha = 1 needs no scaling.
-        t_new, reachable = _on_time(travel, qd, t_ball, vlim, timing)
+        t_new, reachable = _on_time(travel, qd, t_ball, vlim, alim, timing)
         usable = (hits.valid & plan.feasible & reachable).view(m, k)
         alpha = (t_new / t_ball).view(m, k)
         dist = cand.dist[balls].gather(1, idx)
@@ -490,7 +494,7 @@ class ModelBasedAgent(TensorDictModuleBase):
         if bool(bad.any()):
             b = bad.nonzero().squeeze(-1)
             rb = rows[b]
-            t_old, fits = _on_time(travel[rb], plan.qd_hit[rb], t_ball[rb], vlim, timing)
+            t_old, fits = _on_time(travel[rb], plan.qd_hit[rb], t_ball[rb], vlim, alim, timing)
             retry = HitAction(action.pos[rb], action.rpy[rb], action.vel[rb], t_old)
             again = plan_swing(arm, q0[balls[b]], retry, self.planner, q_hit=q_rows[b])
             ok = fits & again.feasible & (again.t_hit <= t_ball[rb] + 1e-6)
@@ -626,18 +630,27 @@ def _frictionless(k_r: tuple[float, float, float]) -> bool:
 
 
 def _scaled_arrival(
-    travel: torch.Tensor, qd_hit: torch.Tensor, t_h: torch.Tensor, vlim: torch.Tensor
+    travel: torch.Tensor,
+    qd_hit: torch.Tensor,
+    t_h: torch.Tensor,
+    vlim: torch.Tensor,
+    alim: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """``[B]`` time at which the safe planner's stretched swing reaches the hit, sigma * T_h
-    (III-D-2: sigma from the exact largest joint speed of both quintic phases, Table I).
+    (III-D-2: sigma from the exact largest joint speed of both quintic phases, Table I, and
+    with known acceleration limits ``alim [n]`` [rad/s^2] their largest accelerations).
 
     ``travel [B, n]`` = q_hit - q_init [rad], ``qd_hit [B, n]`` eq. (5)'s hit velocity [rad/s],
     ``t_h [B]`` the planned T_h [s], ``vlim [n]`` [rad/s]. sigma * T_h = max(T_h, max_j
-    max|F_j'| / qd_M_j) with F' in phase time, so it needs no division by T_h.
+    max|F_j'| / qd_M_j, sqrt(max_j max|F_j''| / A_j)) with F in phase time, so it needs no
+    division by T_h (:func:`~ttrl.planning.quintic.accel_limited_time`).
     """
     v = qd_hit * t_h.unsqueeze(-1)
-    dq_max = rest_start_extrema(travel.unsqueeze(1), torch.stack([v, -v], 1))[0]  # [B, 2, n]
-    return torch.maximum(t_h, (dq_max.amax(1) / vlim).amax(-1))
+    ext = rest_start_extrema(travel.unsqueeze(1), torch.stack([v, -v], 1))  # each [B, 2, n]
+    arrival = torch.maximum(t_h, (ext[0].amax(1) / vlim).amax(-1))
+    if alim is not None:
+        arrival = torch.maximum(arrival, accel_limited_time(ext[3].amax(1), alim))
+    return arrival
 
 
 def _on_time(
@@ -645,19 +658,22 @@ def _on_time(
     qd_hit: torch.Tensor,
     t_ball: torch.Tensor,
     vlim: torch.Tensor,
+    alim: torch.Tensor | None,
     timing: TimingConfig,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The largest T_h' <= ``t_ball [B]`` whose stretched swing arrives by ``t_ball``
     (:func:`_scaled_arrival` <= ``t_ball``), and ``[B]`` bool whether one exists (the travel
     alone must fit: the arrival time at T_h' -> 0 is the rest-to-rest time at the speed limits).
 
-    The arrival time is ``max(T, g(T))`` with ``g`` a maximum of |affine functions of T|
-    (convex), so ``{T: arrival(T) <= t_ball}`` is an interval containing 0 when the travel
-    fits; bisection finds its upper end to ``t_ball / 2^bisect_steps``.
+    The arrival time is ``max(T, g(T), sqrt(h(T)))`` with ``g`` and ``h`` maxima of |affine
+    functions of T| (convex; ``h`` only with acceleration limits ``alim``), so ``{T:
+    arrival(T) <= t_ball}`` is an interval containing 0 when the travel fits (each of the
+    three is at most t_ball on an interval); bisection finds its upper end to
+    ``t_ball / 2^bisect_steps``.
     """
     zero = torch.zeros_like(t_ball)
-    fits = _scaled_arrival(travel, qd_hit, zero, vlim) <= t_ball
-    on_time = _scaled_arrival(travel, qd_hit, t_ball, vlim) <= t_ball
+    fits = _scaled_arrival(travel, qd_hit, zero, vlim, alim) <= t_ball
+    on_time = _scaled_arrival(travel, qd_hit, t_ball, vlim, alim) <= t_ball
     lo = zero.clone()
     rows = (fits & ~on_time).nonzero().squeeze(-1)  # only these need the bisection
     if rows.numel():
@@ -665,7 +681,7 @@ def _on_time(
         a, b = zero[rows], t.clone()
         for _ in range(timing.bisect_steps):
             mid = 0.5 * (a + b)
-            ok = _scaled_arrival(trav, qd, mid, vlim) <= t
+            ok = _scaled_arrival(trav, qd, mid, vlim, alim) <= t
             a = torch.where(ok, mid, a)
             b = torch.where(ok, b, mid)
         lo[rows] = a
@@ -679,6 +695,7 @@ def _tangential_search(
     travel: torch.Tensor,
     action: HitAction,
     vlim: torch.Tensor,
+    alim: torch.Tensor | None,
     timing: TimingConfig,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The racket velocity along the face ``dv [B, 3]`` (world) that makes the swing arrive
@@ -688,7 +705,8 @@ def _tangential_search(
     Eq. (5) reaches ``[v_h, 0]`` exactly when the Jacobian is regular and the box inactive,
     so adding ``t_a a + t_b b`` (face axes a, b) adds ``t_a J^-1 [a; 0] + t_b J^-1 [b; 0]``
     to the joint velocity. The arrival time is convex in (t_a, t_b) (a maximum of |affine|
-    functions); a 5 x 5 grid over +-``tangential_speed``, recentred and halved
+    functions; with acceleration limits ``alim`` also the square root of one: quasi-convex,
+    its sublevel sets still convex); a 5 x 5 grid over +-``tangential_speed``, recentred and halved
     ``tangential_levels`` times, finds its minimum among the joint velocities inside the box.
     """
     b = q_hit.shape[0]
@@ -713,7 +731,7 @@ def _tangential_search(
             -timing.tangential_speed, timing.tangential_speed
         )  # [B, G, 2]
         qd = qd_hit.unsqueeze(1) + (q_dirs.unsqueeze(1) @ coef.unsqueeze(-1)).squeeze(-1)
-        arrival = _scaled_arrival(trav, qd.reshape(b * g, -1), t_h, vlim).view(b, g)
+        arrival = _scaled_arrival(trav, qd.reshape(b * g, -1), t_h, vlim, alim).view(b, g)
         arrival = torch.where((qd.abs() <= vlim).all(-1), arrival, math.inf)
         centre = coef[torch.arange(b, device=face.device), arrival.argmin(-1)]
         step *= 0.5

@@ -71,27 +71,21 @@ class Motor:
     @classmethod
     def from_config(cls, arm: Arm, cfg: ActuatorConfig, time_constant: float) -> Motor:
         """The motors of ``arm``: ``V_i`` its limits times ``cfg.velocity_scale``, ``A_i``
-        the motors' ``cfg.accel_limits_deg_s2`` times that scale or, without them,
-        ``V_i / cfg.accel_time``, the arm's position limits (``cfg.stop_at_limits``), step
-        ``1 / cfg.rate``."""
+        its motors' acceleration limits (``robot.acceleration_limits_deg_s2``) times that
+        scale or, where the arm has none, ``V_i / cfg.accel_time`` (the assumption); the
+        arm's position limits (``cfg.stop_at_limits``), step ``1 / cfg.rate``."""
         vel = arm.velocity_limits.to(torch.float64) * cfg.velocity_scale
-        if cfg.accel_limits_deg_s2 is None:
+        known = arm.acceleration_limits
+        if known is None:
             accel = vel / cfg.accel_time
         else:
-            if len(cfg.accel_limits_deg_s2) != vel.shape[0]:
-                raise ValueError(
-                    f"actuator.accel_limits_deg_s2: expected one limit per joint "
-                    f"({vel.shape[0]}), got {cfg.accel_limits_deg_s2!r}"
-                )
-            accel = (
-                torch.tensor(cfg.accel_limits_deg_s2, dtype=torch.float64).deg2rad()
-                * cfg.velocity_scale
-            )
+            accel = known.to(torch.float64) * cfg.velocity_scale
             if bool((vel / accel < 2.0 / cfg.rate * (1.0 - 1e-9)).any()):
                 raise ValueError(
-                    "actuator.accel_limits_deg_s2: a joint would reach full speed within two "
-                    f"steps of actuator.rate ({cfg.rate} Hz), beyond what the step resolves: "
-                    f"expected each limit <= V_i * rate / 2, got {cfg.accel_limits_deg_s2!r}"
+                    "robot.acceleration_limits_deg_s2: a joint would reach full speed within "
+                    f"two steps of actuator.rate ({cfg.rate} Hz), which the motor model does "
+                    "not resolve: raise actuator.rate or check the limits, got "
+                    f"{torch.rad2deg(known).tolist()} deg/s^2"
                 )
         lim = arm.position_limits.to(torch.float64)
         if not cfg.stop_at_limits:

@@ -269,18 +269,15 @@ class ActuatorConfig:
         accel_time: time a joint takes from rest to its speed limit at full acceleration
             [s]; the acceleration limits are ``V_i / accel_time``. The paper gives no motor
             torques or accelerations; the assumption and its sensitivity sweep are in
-            the field's comment below and the README.
-        accel_limits_deg_s2: the motors' acceleration limits, one per joint [deg/s^2], from
-            their data (a datasheet's peak torque over the joint's reflected inertia, or the
-            slope of a measured full-speed step response); set, they replace
-            ``V_i / accel_time`` (which then has no effect). null: the assumption.
+            the field's comment below and the README. An arm whose motors' limits are known
+            (``robot.acceleration_limits_deg_s2``) uses those instead.
         stop_at_limits: brake (at the acceleration limit) so that no joint passes its
             position limit; False: position limits are not enforced by the motor model.
         velocity_scale: the speed the motors really reach, as a fraction of the robot's
             limits (1: as rated). Below 1 the world's motors are slower than the planner
             believes (a derated arm: a worn or hot motor, a lower supply voltage); the
-            acceleration limits (assumed or ``accel_limits_deg_s2``) scale with it.
-            ``robot.velocity_scale`` instead changes the limits the planner knows as well.
+            acceleration limits scale with it. ``robot.velocity_scale`` instead changes
+            the limits the planner knows as well.
     """
 
     enabled: bool = True
@@ -296,8 +293,6 @@ class ActuatorConfig:
     # usual margin of a servo sized for its load. Not tuned to any table: the sweep over
     # 25 / 50 / 100 / 200 ms (and the ideal world) is in the README (Execution section).
     accel_time: float = 0.05
-    # deg/s^2 per joint, measured or from the motors' datasheets; null: V_i / accel_time
-    accel_limits_deg_s2: list[float] | None = None
     stop_at_limits: bool = True
     # the motors' real speed / the robot's rated limits (< 1: a derated arm that the planner
     # does not know about; conf/env/perturbed.yaml)
@@ -311,16 +306,6 @@ class ActuatorConfig:
                 )
         self.rate = _positive("actuator.rate", self.rate)
         self.accel_time = _positive("actuator.accel_time", self.accel_time)
-        if self.accel_limits_deg_s2 is not None:
-            limits = self.accel_limits_deg_s2
-            if isinstance(limits, (str, bytes)) or not hasattr(limits, "__len__"):
-                raise ValueError(
-                    "actuator.accel_limits_deg_s2: expected a list of one acceleration limit "
-                    f"per joint [deg/s^2] or null, got {limits!r}"
-                )
-            self.accel_limits_deg_s2 = [
-                _positive(f"actuator.accel_limits_deg_s2[{i}]", a) for i, a in enumerate(limits)
-            ]
         self.velocity_scale = _positive("actuator.velocity_scale", self.velocity_scale)
 
 
@@ -615,10 +600,7 @@ class EnvConfig:
                     f"lag at actuator.rate and needs it >= 1 / rate = {1.0 / self.actuator.rate} s,"
                     f" got {self.tracking.time_constant}"
                 )
-            if (
-                self.actuator.accel_limits_deg_s2 is None
-                and self.actuator.accel_time < 2.0 / self.actuator.rate
-            ):
+            if self.actuator.accel_time < 2.0 / self.actuator.rate:
                 raise ValueError(
                     "actuator.accel_time: expected >= 2 / actuator.rate (a joint may not reach "
                     f"full speed within one step), got {self.actuator.accel_time}"

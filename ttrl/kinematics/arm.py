@@ -88,6 +88,8 @@ class Arm:
             whose range spans a full turn (``upper - lower >= 2 pi``) is treated as
             wrapping by IK (it may pass from the upper to the lower limit).
         velocity_limits: ``[n]`` joint speed limits [rad/s]; default pi.
+        acceleration_limits: ``[n]`` the motors' acceleration limits [rad/s^2]; None:
+            unknown (the planner then scales for speed alone, as the paper's).
         home: ``[n]`` rest configuration between strokes [rad]; default zeros.
         base_position: ``[3]`` base-frame origin in the world frame [m].
         base_rpy: ``[3]`` base-frame orientation in the world frame [rad] (R = Rz Ry Rx).
@@ -104,6 +106,7 @@ class Arm:
         dh: Sequence[DHRow],
         position_limits: Any = None,
         velocity_limits: Any = None,
+        acceleration_limits: Any = None,
         home: Any = None,
         base_position: Any = (0.0, 0.0, 0.0),
         base_rpy: Any = (0.0, 0.0, 0.0),
@@ -140,6 +143,14 @@ class Arm:
         if not (vel > 0).all():
             raise ValueError(f"velocity_limits must be positive, got {vel.tolist()}")
         self._velocity_limits = vel
+        acc = None
+        if acceleration_limits is not None:
+            acc = _as_tensor_1d(acceleration_limits, "acceleration_limits", n)
+            if not (acc.isfinite() & (acc > 0)).all():
+                raise ValueError(
+                    f"acceleration_limits must be finite and positive, got {acc.tolist()}"
+                )
+        self._acceleration_limits = acc
         home_t = _as_tensor_1d([0.0] * n if home is None else home, "home", n)
         if not ((home_t >= lim[:, 0]) & (home_t <= lim[:, 1])).all():
             raise ValueError(f"home {home_t.tolist()} is outside position_limits {lim.tolist()}")
@@ -215,6 +226,13 @@ class Arm:
             )
         scale = positive(cfg["velocity_scale"], "config field 'velocity_scale'")
         vel_deg = [v * scale for v in vel_deg]
+        acc_rad = None
+        if cfg["acceleration_limits_deg_s2"] is not None:
+            field_ = "acceleration_limits_deg_s2"
+            acc_deg = _floats(cfg["acceleration_limits_deg_s2"], field_, n)
+            if not all(math.isfinite(a) and a > 0 for a in acc_deg):
+                raise ValueError(f"config field '{field_}' must be positive, got {acc_deg}")
+            acc_rad = [math.radians(a * scale) for a in acc_deg]
         home = [math.radians(v) for v in _floats(cfg["home_deg"], "home_deg", n)]
         if not all(lo <= h <= hi for h, (lo, hi) in zip(home, limits, strict=True)):
             raise ValueError("config field 'home_deg' lies outside 'position_limits_deg'")
@@ -227,6 +245,7 @@ class Arm:
                 dh,
                 position_limits=limits,
                 velocity_limits=[math.radians(v) for v in vel_deg],
+                acceleration_limits=acc_rad,
                 home=home,
                 base_position=base_pos,
                 base_rpy=base_rpy,
@@ -281,6 +300,11 @@ class Arm:
     def position_limits(self) -> torch.Tensor:
         """``[n, 2]`` float64 lower/upper joint limits [rad]."""
         return self._position_limits.clone()
+
+    @property
+    def acceleration_limits(self) -> torch.Tensor | None:
+        """``[n]`` the motors' acceleration limits [rad/s^2], or None (unknown)."""
+        return None if self._acceleration_limits is None else self._acceleration_limits.clone()
 
     @property
     def velocity_limits(self) -> torch.Tensor:

@@ -113,6 +113,12 @@ class RobotConfig:
         velocity_limits_deg_s: ``[n]`` joint speed limits, symmetric +- [deg/s] (IV-B).
         velocity_scale: multiplier (> 0) on every velocity limit; 1 = the paper's motors. A
             study knob, not hardware (Fig. 6's sweep: ``robot.velocity_scale=0.8``).
+        acceleration_limits_deg_s2: ``[n]`` the motors' acceleration limits [deg/s^2], from
+            their data (a datasheet's peak torque over the joint's reflected inertia, or the
+            slope of a measured full-speed step response), times ``velocity_scale`` (the
+            same time to full speed); None: unknown (the paper gives none). Set, the safe
+            planner time-scales its swings for them as for the speeds, and the simulated
+            motors follow them (instead of ``env.actuator.accel_time``'s assumption).
         position_limits_deg: ``[n, 2]`` joint limits [deg] (ours, the paper gives none).
         home_deg: ``[n]`` rest configuration between strokes [deg].
         base: DH frame 0 in the world frame (:mod:`ttrl.frames`): behind the robot's table
@@ -134,6 +140,7 @@ class RobotConfig:
         default_factory=lambda: list(PAPER_VELOCITY_LIMITS_DEG_S)
     )
     velocity_scale: float = 1.0
+    acceleration_limits_deg_s2: list[float] | None = None
     position_limits_deg: list[Any] = field(
         default_factory=lambda: [list(r) for r in PAPER_POSITION_LIMITS_DEG]
     )

@@ -128,6 +128,15 @@ def _unit_roots(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor, dim: int) -> 
     return torch.nan_to_num_(roots, nan=0.0, posinf=0.0, neginf=0.0).clamp_(0.0, 1.0)
 
 
+def accel_limited_time(ddq_max: torch.Tensor, alim: torch.Tensor) -> torch.Tensor:
+    """``[...]`` the shortest duration of a phase whose largest ``|F''|`` per joint, in
+    phase-time units (eta in [0, 1]), is ``ddq_max [..., n]`` [rad], within the joints'
+    acceleration limits ``alim [n]`` [rad/s^2]: stretched to a duration D the accelerations
+    are ``F'' / D^2``, so ``D >= sqrt(max_j ddq_max_j / A_j)`` (what an arm with known
+    acceleration limits adds to the speed's time scaling, III-D-2)."""
+    return (ddq_max / alim).amax(-1).sqrt()
+
+
 def rest_start_extrema(
     h: torch.Tensor, v: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:

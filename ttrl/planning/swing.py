@@ -24,6 +24,7 @@ from ttrl.kinematics import Arm
 from ttrl.planning.box_lsq import solve_box_lsq
 from ttrl.planning.config import PlannerConfig
 from ttrl.planning.quintic import (
+    accel_limited_time,
     rest_shape,
     rest_start_extrema,
     table1_coefficients,
@@ -255,6 +256,7 @@ class _ArmTensors(NamedTuple):
     base_rot: torch.Tensor  # [3, 3] base orientation in the world frame
     rotated: bool  # base_rot is not the identity
     neg_vlim: torch.Tensor  # [n] -vlim
+    alim: torch.Tensor | None  # [n] the motors' acceleration limits [rad/s^2]; None: unknown
 
 
 _WEIGHTS: dict[tuple, torch.Tensor] = {}
@@ -282,6 +284,7 @@ def _arm_tensors(arm: Arm, dev: torch.device) -> _ArmTensors:
             qlim = arm.position_limits.to(dev, _DTYPE)
             base_pos, base_rot = (x.to(dev, _DTYPE) for x in arm.base_pose)
             eye = torch.eye(3, dtype=_DTYPE, device=dev)
+            acc = arm.acceleration_limits
             per_dev[key] = _ArmTensors(
                 qlim[:, 0].clone(),
                 qlim[:, 1].clone(),
@@ -291,6 +294,7 @@ def _arm_tensors(arm: Arm, dev: torch.device) -> _ArmTensors:
                 base_rot,
                 not bool((base_rot == eye).all()),
                 -arm.velocity_limits.to(dev, _DTYPE),
+                None if acc is None else acc.to(dev, _DTYPE),
             )
     return per_dev[key]
 
@@ -472,6 +476,10 @@ def _plan_swing(
     dq_max, f_min, f_max, ddq_max = rest_start_extrema(travel.unsqueeze(1), v_phases)
     speed = dq_max.amax(1) / Tb  # [B, 6] rad/s
     sigma = (speed / k.vlim).amax(-1).clamp_min(1.0)
+    if k.alim is not None:
+        # Beyond the paper (an arm whose motors' acceleration limits are known): scaling
+        # time by sigma divides the accelerations by sigma^2 (ddq_max: exact extrema).
+        sigma = torch.maximum(sigma, accel_limited_time(ddq_max.amax(1), k.alim) / T)
     if not cfg.safe:
         sigma = torch.ones_like(sigma)
     if cfg.max_sigma < math.inf:
