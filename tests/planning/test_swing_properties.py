@@ -95,6 +95,17 @@ def _check(plan, q0: torch.Tensor) -> None:
             assert torch.equal(plan.q_init[i], q0[i])
 
 
+def _plausible_hits(seed: int, speed: float, t_h: float) -> HitAction:
+    """4 hits an agent would ask for: over the robot's half, racket speed ``speed`` [m/s],
+    around the natural hitting orientation rpy (90, 0, 90) deg (normal +x, racket y up)."""
+    g = torch.Generator().manual_seed(seed)
+    u = torch.rand(4, 10, generator=g, dtype=torch.float64)
+    pos = torch.stack([-1.35 + 0.5 * u[:, 0], -0.5 + u[:, 1], 0.92 + 0.4 * u[:, 2]], -1)
+    rpy = math.pi / 2 * torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64) + 0.6 * (u[:, 3:6] - 0.5)
+    vel = speed * torch.nn.functional.normalize(u[:, 6:9] - torch.tensor([0.0, 0.5, 0.5]), dim=-1)
+    return HitAction(pos, rpy, vel, torch.full((4,), t_h, dtype=torch.float64))
+
+
 @settings(
     max_examples=60,
     deadline=None,
@@ -108,39 +119,32 @@ def test_any_action_gives_a_safe_plan_or_a_reason(rows, q_choice, backend) -> No
     _check(plan, q0)
 
 
-@settings(
-    max_examples=30,
-    deadline=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
-)
-@given(
+# The plausible hits' draws (_plausible_hits) and settings, shared by the tests on them.
+_HITS = dict(
     seed=st.integers(0, 2**31 - 1),
     speed=st.floats(0.5, 8.0),
     t_h=st.floats(0.05, 0.6),
 )
+_HIT_SETTINGS = settings(
+    max_examples=30,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+
+
+@_HIT_SETTINGS
+@given(**_HITS)
 def test_plausible_hits_respect_limits(seed, speed, t_h, backend) -> None:
     """Hits an agent would ask for (over the robot's half, facing +x), fast and slow."""
-    g = torch.Generator().manual_seed(seed)
-    u = torch.rand(4, 10, generator=g, dtype=torch.float64)
-    pos = torch.stack([-1.35 + 0.5 * u[:, 0], -0.5 + u[:, 1], 0.92 + 0.4 * u[:, 2]], -1)
-    # Around the natural hitting orientation rpy (90, 0, 90) deg: normal +x, racket y up.
-    rpy = math.pi / 2 * torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64) + 0.6 * (u[:, 3:6] - 0.5)
-    vel = speed * torch.nn.functional.normalize(u[:, 6:9] - torch.tensor([0.0, 0.5, 0.5]), dim=-1)
-    act = HitAction(pos, rpy, vel, torch.full((4,), t_h, dtype=torch.float64))
+    act = _plausible_hits(seed, speed, t_h)
     q0 = ARM.home.expand(4, -1).clone()
     plan = plan_swing(ARM, q0, act)
     _check(plan, q0)
 
 
-@settings(
-    max_examples=30,
-    deadline=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
-)
+@_HIT_SETTINGS
 @given(
-    seed=st.integers(0, 2**31 - 1),
-    speed=st.floats(0.5, 8.0),
-    t_h=st.floats(0.05, 0.6),
+    **_HITS,
     # per joint the time to full speed at full acceleration, V_i / A_i [s]
     to_full=st.lists(st.floats(0.005, 0.4), min_size=6, max_size=6),
 )
@@ -154,12 +158,7 @@ def test_known_accel_limits_bound_the_plans_accelerations(
     acc_deg = [v / t for v, t in zip((180, 180, 220, 220, 200, 200), to_full, strict=True)]
     arm = Arm.from_config({"acceleration_limits_deg_s2": acc_deg})
     alim = torch.tensor([math.radians(a) for a in acc_deg], dtype=torch.float64)
-    g = torch.Generator().manual_seed(seed)
-    u = torch.rand(4, 10, generator=g, dtype=torch.float64)
-    pos = torch.stack([-1.35 + 0.5 * u[:, 0], -0.5 + u[:, 1], 0.92 + 0.4 * u[:, 2]], -1)
-    rpy = math.pi / 2 * torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64) + 0.6 * (u[:, 3:6] - 0.5)
-    vel = speed * torch.nn.functional.normalize(u[:, 6:9] - torch.tensor([0.0, 0.5, 0.5]), dim=-1)
-    act = HitAction(pos, rpy, vel, torch.full((4,), t_h, dtype=torch.float64))
+    act = _plausible_hits(seed, speed, t_h)
     q0 = ARM.home.expand(4, -1).clone()
     plan = plan_swing(arm, q0, act)
     _check(plan, q0)
