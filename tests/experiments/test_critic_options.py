@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from _loss_checks import assert_only_critics_get_gradients, fit_critics
 from scipy.stats import norm
 from tensordict import TensorDict
 
@@ -26,7 +27,6 @@ from ttrl.training.td3 import (
     make_actor,
     make_critic,
     make_loss,
-    make_optimizers,
 )
 from ttrl.training.trainer import TD3Trainer, TrainSettings
 
@@ -83,12 +83,7 @@ def test_critic_fits_a_multimodal_reward() -> None:
     init_lazy([actor, critic], batch)
     loss, _ = make_loss(actor, critic, 2, cfg)
     assert isinstance(loss, EnsembleTD3Loss)
-    _, critic_opt = make_optimizers(loss, cfg)
-    for _ in range(400):
-        q_loss, _ = loss.value_loss(batch)
-        critic_opt.zero_grad()
-        q_loss.backward()
-        critic_opt.step()
+    fit_critics(loss, cfg, batch)
     with loss.qvalue_network_params[0].to_module(critic):
         pred = critic(batch.select("observation", "action").clone())["state_action_value"]
     err = (pred.squeeze(-1) - reward).abs()
@@ -122,7 +117,7 @@ def test_bad_settings_name_the_key(overrides: dict, key: str) -> None:
         TD3Config.from_mapping(overrides)
 
 
-def test_a_problem_without_bounds_needs_a_range(tmp_path: Path) -> None:
+def test_a_problem_without_bounds_needs_a_range(tmp_path: Path, one_batch: TrainSettings) -> None:
     cfg = TD3Config(hidden=(8,), critic_head="hl_gauss")
     with pytest.raises(ValueError, match=r"td3\.value_range"):
         make_critic(2, 2, cfg)
@@ -130,14 +125,7 @@ def test_a_problem_without_bounds_needs_a_range(tmp_path: Path) -> None:
     class NoBounds(BanditProblem):
         value_range = None  # type: ignore[assignment]
 
-    settings = TrainSettings(
-        episodes=16,
-        env_batch=16,
-        checkpoint_every=16,
-        log_every=16,
-        eval_episodes=0,
-        progress=False,
-    )
+    settings = one_batch
     with pytest.raises(ValueError, match=r"td3\.value_range"):
         TD3Trainer(NoBounds(cfg), settings, seed=0, run_dir=tmp_path)
     # with no value_range set, the problem's own bounds (the bandit's [-4, 0]) become the edges
@@ -216,8 +204,4 @@ def test_histogram_value_loss_is_the_cross_entropy_against_the_smoothed_target()
             want += -(probs * logp).sum(1).mean()
     assert float(got) == pytest.approx(want, rel=1e-5)
     got.backward()
-    critic_params = loss.qvalue_network_params.flatten_keys()
-    grads = [p.grad for p in critic_params.values() if isinstance(p, torch.nn.Parameter)]
-    assert grads and all(g is not None and float(g.abs().sum()) > 0 for g in grads)
-    actor_params = loss.actor_network_params.flatten_keys().values()
-    assert all(getattr(p, "grad", None) is None for p in actor_params)
+    assert_only_critics_get_gradients(loss)

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from _loss_checks import assert_only_critics_get_gradients, fit_critics
 from tensordict import TensorDict
 
 from ttrl.envs.config import RewardConfig
@@ -24,7 +25,6 @@ from ttrl.training.td3 import (
     make_actor,
     make_critic,
     make_loss,
-    make_optimizers,
     value_scale,
 )
 from ttrl.training.trainer import TD3Trainer, TrainSettings
@@ -91,11 +91,7 @@ def test_value_and_loss_are_the_heads_sum_and_cross_entropy() -> None:
     np.testing.assert_allclose(meta["pred_value"][0].numpy(), values[0], rtol=1e-5)
     np.testing.assert_allclose(meta["target_value"].numpy(), (r_a + r_b).numpy(), rtol=1e-6)
     got.backward()
-    critic_params = loss.qvalue_network_params.flatten_keys()
-    grads = [q.grad for q in critic_params.values() if isinstance(q, torch.nn.Parameter)]
-    assert grads and all(gr is not None and float(gr.abs().sum()) > 0 for gr in grads)
-    actor_params = loss.actor_network_params.flatten_keys().values()
-    assert all(getattr(q, "grad", None) is None for q in actor_params)
+    assert_only_critics_get_gradients(loss)
 
 
 def test_value_scale_is_what_the_heads_mean() -> None:
@@ -117,12 +113,7 @@ def test_critic_fits_event_rewards() -> None:
     td = _batch(n, r_a, r_b, act)
     init_lazy([actor, critic], td.clone())
     loss, _ = make_loss(actor, critic, 2, cfg)
-    _, critic_opt = make_optimizers(loss, cfg)
-    for _ in range(400):
-        q_loss, _ = loss.value_loss(td)
-        critic_opt.zero_grad()
-        q_loss.backward()
-        critic_opt.step()
+    fit_critics(loss, cfg, td)
     with torch.no_grad(), loss.qvalue_network_params[0].to_module(critic):
         pred = critic(td.select("observation", "action").clone())["state_action_value"]
     err = (pred.squeeze(-1) - (r_a + r_b)).abs()
@@ -131,20 +122,13 @@ def test_critic_fits_event_rewards() -> None:
     assert float(err[inner].max()) < 0.6
 
 
-def test_bad_input_names_the_option(tmp_path: Path) -> None:
+def test_bad_input_names_the_option(tmp_path: Path, one_batch: TrainSettings) -> None:
     cfg = TD3Config(hidden=(8,), critic_head="terms")
     with pytest.raises(ValueError, match=r"td3\.critic_head"):
         make_critic(3, 2, cfg)  # no terms given
     with pytest.raises(ValueError, match=r"td3\.critic_head.*low < high"):
         RewardTerms({"r_a": (1.0, 1.0)})
-    settings = TrainSettings(
-        episodes=16,
-        env_batch=16,
-        checkpoint_every=16,
-        log_every=16,
-        eval_episodes=0,
-        progress=False,
-    )
+    settings = one_batch
     with pytest.raises(ValueError, match=r"td3\.critic_head"):
         TD3Trainer(BanditProblem(cfg), settings, seed=0, run_dir=tmp_path)  # no reward terms
     actor, critic = make_actor(3, 2, cfg), make_critic(3, 2, cfg, value_terms=BOUNDS)
